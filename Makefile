@@ -1,0 +1,35 @@
+# Two entry points: `make demo` (main job on the simulated rig) and `make test`.
+# Both create .venv with Python 3.12 if it is missing and install the project into it.
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+# python3.12 from PATH; under pyenv the shim needs a version selected, so fall back to it.
+PYTHON312 := $(shell command -v python3.12 >/dev/null 2>&1 && python3.12 -c 'print(1)' >/dev/null 2>&1 && echo python3.12 || \
+	( command -v pyenv >/dev/null 2>&1 && v=$$(pyenv versions --bare | grep -E '^3\.12' | tail -1) && [ -n "$$v" ] && echo "$$(pyenv root)/versions/$$v/bin/python3.12" ) )
+
+.PHONY: demo test bench venv clean
+
+$(PY):
+	@test -n "$(PYTHON312)" || (echo "python3.12 not found: install Python 3.12" >&2; exit 1)
+	$(PYTHON312) -m venv $(VENV)
+
+$(STAMP): $(PY) pyproject.toml
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/jaxpalp demo
+
+test: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(PY) -m pytest -n 2 -q
+
+bench: $(STAMP)
+	$(PY) benchmarks/run_all.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,124 @@
+"""Reading and writing the core's sensor tables (JSON with a schema version).
+
+The file layout (``schema = "jaxpalp.sensor_tables"``, ``schema_version = 1``)::
+
+    {"schema": "jaxpalp.sensor_tables", "schema_version": 1,
+     "name": "...", "synthetic": true|false, "description": "...",
+     "grid": {"depths_mm": [...], "stiffnesses_nm_per_rad": [...],
+              "k_detect_nm_per_rad": 0.68, "stiffness_range_nm_per_rad": [0.65, 0.94]},
+     "tables": {"lateral": {"family": "normal", "weights": [[[...]]], "means": ...,
+                            "scales": ...},
+                "longitudinal": {...}}}
+
+Arrays are nested lists shaped (n_stiffness, n_depth + 1, n_components); the last cell
+along the second axis is "no nodule".
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .grid import Grid
+from .sensor import MixtureTable
+
+TABLES_SCHEMA = "jaxpalp.sensor_tables"
+TABLES_SCHEMA_VERSION = 1
+DIRECTIONS = ("lateral", "longitudinal")
+#: The shipped synthetic tables (see jaxpalp.synthetic).
+SYNTHETIC_TABLES = "synthetic_table_v1.json"
+
+
+def save_tables(
+    path: str | os.PathLike,
+    grid: Grid,
+    tables: dict[str, MixtureTable],
+    *,
+    name: str,
+    synthetic: bool,
+    description: str = "",
+) -> None:
+    """Write a grid and its per-direction tables as schema-versioned JSON."""
+    doc = {
+        "schema": TABLES_SCHEMA,
+        "schema_version": TABLES_SCHEMA_VERSION,
+        "name": name,
+        "synthetic": bool(synthetic),
+        "description": description,
+        "grid": {
+            "depths_mm": grid.depths.tolist(),
+            "stiffnesses_nm_per_rad": grid.stiffnesses.tolist(),
+            "k_detect_nm_per_rad": grid.k_detect,
+            "stiffness_range_nm_per_rad": list(grid.stiffness_range),
+        },
+        "tables": {
+            d: {
+                "family": t.family,
+                "weights": np.asarray(t.weights, np.float64).tolist(),
+                "means": np.asarray(t.means, np.float64).tolist(),
+                "scales": np.asarray(t.scales, np.float64).tolist(),
+            }
+            for d, t in tables.items()
+        },
+    }
+    for d in tables:
+        if d not in DIRECTIONS:
+            raise ValueError(f"tables: expected directions {DIRECTIONS}, got {d!r}")
+    tmp = Path(path).with_suffix(Path(path).suffix + ".tmp")
+    tmp.write_text(json.dumps(doc))
+    os.replace(tmp, path)
+
+
+def load_tables(path: str | os.PathLike) -> tuple[Grid, dict[str, MixtureTable], dict]:
+    """Read a file written by :func:`save_tables`.
+
+    Returns:
+        (grid, tables by direction, metadata with name / synthetic / description).
+
+    Raises:
+        ValueError: if the file is not valid JSON, is of another schema or version,
+            or a table does not match the grid.
+    """
+    try:
+        doc = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not a jaxpalp sensor-table file (invalid JSON: {e})") from e
+    if not isinstance(doc, dict) or doc.get("schema") != TABLES_SCHEMA:
+        raise ValueError(f"{path}: schema: expected {TABLES_SCHEMA!r}, got {doc.get('schema')!r}")
+    if doc.get("schema_version") != TABLES_SCHEMA_VERSION:
+        raise ValueError(
+            f"{path}: schema_version: expected {TABLES_SCHEMA_VERSION}, "
+            f"got {doc.get('schema_version')!r}"
+        )
+    try:
+        g = doc["grid"]
+        grid = Grid(
+            g["depths_mm"], g["stiffnesses_nm_per_rad"], k_detect=g["k_detect_nm_per_rad"],
+            stiffness_range=tuple(g["stiffness_range_nm_per_rad"]),
+        )
+        tables = {}
+        for d, t in doc["tables"].items():
+            if d not in DIRECTIONS:
+                raise ValueError(f"{path}: tables: unknown direction {d!r}")
+            table = MixtureTable(t["weights"], t["means"], t["scales"], family=t["family"])
+            if table.n_stiffness != grid.n_stiffness or table.n_depth != grid.n_depth:
+                raise ValueError(
+                    f"{path}: tables.{d}: shape {table.weights.shape} does not match the grid "
+                    f"({grid.n_stiffness}, {grid.n_depth + 1}, n_components)"
+                )
+            tables[d] = table
+    except KeyError as e:
+        raise ValueError(f"{path}: missing field {e}") from e
+    meta = {k: doc.get(k) for k in ("name", "synthetic", "description")}
+    return grid, tables, meta
+
+
+def load_synthetic_tables() -> tuple[Grid, dict[str, MixtureTable], dict]:
+    """The shipped synthetic tables on ``Grid.paper()`` (see :mod:`jaxpalp.synthetic`)."""
+    ref = resources.files("jaxpalp") / "data" / SYNTHETIC_TABLES
+    with resources.as_file(ref) as p:
+        return load_tables(p)
