@@ -1,0 +1,40 @@
+"""A differentiable reduced-order simulator of the VLM probe sweeping a silicone phantom.
+
+``Phantom`` / ``Probe`` are PyTrees (traceable: grad w.r.t. nodule depth, tissue modulus,
+joint stiffness), ``Protocol`` is static. ``simulate_raw`` is the jit / vmap / grad-able
+array core, ``simulate_sweep`` returns a ``jaxpalp.recording.SweepRecording``, and
+``campaign`` runs the paper's calibration protocol (15 stiffnesses x 5 conditions x 25
+trials x 2 directions) into an xarray Dataset.
+"""
+
+from .phantom import Phantom, Surface, ecoflex_phantom, flat_surface, random_surface
+from .probe import PRESETS, Probe, vlm_probe
+from .sweep import (
+    Protocol,
+    RawSweep,
+    default_protocol,
+    lateral_protocol,
+    longitudinal_protocol,
+    simulate_raw,
+    simulate_sweep,
+    to_recording,
+)
+
+__all__ = [
+    "PRESETS",
+    "Phantom",
+    "Probe",
+    "Protocol",
+    "RawSweep",
+    "Surface",
+    "default_protocol",
+    "ecoflex_phantom",
+    "flat_surface",
+    "lateral_protocol",
+    "longitudinal_protocol",
+    "random_surface",
+    "simulate_raw",
+    "simulate_sweep",
+    "to_recording",
+    "vlm_probe",
+]
