@@ -86,39 +86,32 @@ def component_sample(family: str, key, loc, scale):
     raise ValueError(f"MixtureTable.family: expected one of {FAMILIES}, got {family!r}")
 
 
-def expectation_nodes(family: str, loc, scale, n_nodes: int):
-    """Quadrature nodes for E_component[g(F)] = sum_i w_i g(F_i).
+def quadrature_points(family: str, loc, scale, z):
+    """Points on the F axis placed by a component's own scale (for integrals over F).
 
-    normal / lognormal: Gauss–Hermite in the (log-)normal variable, exact for
-    polynomials of degree 2 n - 1 in z. truncnormal: Gauss–Legendre on the kept
-    probability mass (F = Q(u)), which avoids the truncation kink.
+    Each component (loc, scale) contributes the points "loc + scale z" mapped into its
+    family (exp(.) for lognormal; clipped at 0, with 0 itself, for truncnormal, whose
+    density jumps there). The union of all components' points, sorted, is a grid on
+    which the trapezoid rule resolves every component, narrow or wide.
 
     Args:
         family: component family.
-        loc, scale: component parameters, any common shape ``S``.
-        n_nodes: number of nodes.
+        loc, scale: component parameters, shape ``(..., m)`` over m components.
+        z: standardised offsets, shape (n_z,).
 
     Returns:
-        (nodes, weights): nodes of shape ``S + (n_nodes,)``, weights ``(n_nodes,)``
-        summing to one.
+        Sorted points, shape ``(..., m * n_z)`` (plus one point at 0 for truncnormal).
     """
-    loc = jnp.asarray(loc)[..., None]
-    scale = jnp.asarray(scale)[..., None]
-    if family in ("normal", "lognormal"):
-        x, w = np.polynomial.hermite_e.hermegauss(n_nodes)  # probabilists': weight e^{-x^2/2}
-        w = w / w.sum()
-        z = loc + scale * jnp.asarray(x, loc.dtype)
-        nodes = z if family == "normal" else jnp.exp(z)
-        return nodes, jnp.asarray(w, loc.dtype)
-    if family == "truncnormal":
-        x, w = np.polynomial.legendre.leggauss(n_nodes)
-        u = jnp.asarray(0.5 * (x + 1.0), loc.dtype)
-        lo = ndtr(-loc / scale)
-        p = lo + u * (1.0 - lo)
-        p = jnp.clip(p, 1e-12, 1.0 - 1e-7)
-        nodes = jnp.maximum(loc + scale * ndtri(p), 0.0)
-        return nodes, jnp.asarray(0.5 * w, loc.dtype)
-    raise ValueError(f"MixtureTable.family: expected one of {FAMILIES}, got {family!r}")
+    z = jnp.asarray(z, jnp.result_type(loc))
+    pts = loc[..., None] + scale[..., None] * z
+    pts = pts.reshape(pts.shape[:-2] + (-1,))
+    if family == "lognormal":
+        pts = jnp.exp(pts)
+    elif family == "truncnormal":
+        pts = jnp.concatenate([jnp.maximum(pts, 0.0), jnp.zeros(pts.shape[:-1] + (1,))], -1)
+    elif family != "normal":
+        raise ValueError(f"MixtureTable.family: expected one of {FAMILIES}, got {family!r}")
+    return jnp.sort(pts, axis=-1)
 
 
 # ---------------------------------------------------------------------------------------
@@ -283,14 +276,6 @@ class MixtureTable:
         loc = self.means[stiffness_index, cell, c]
         scale = self.scales[stiffness_index, cell, c]
         return component_sample(self.family, k_draw, loc, scale)
-
-    def expectation_nodes(self, n_nodes: int):
-        """Quadrature nodes per component: see :func:`expectation_nodes`.
-
-        Returns:
-            nodes (n_stiffness, n_cell, n_components, n_nodes) and weights (n_nodes,).
-        """
-        return expectation_nodes(self.family, self.means, self.scales, n_nodes)
 
     def astype(self, dtype) -> MixtureTable:
         """The same table with its arrays cast to ``dtype`` (for float64 references)."""

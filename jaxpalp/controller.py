@@ -1,0 +1,462 @@
+"""Algorithm 1 of the paper as pure functions over a PyTree state.
+
+One implementation serves every user: the rig loop calls :meth:`Controller.next_action`
+and :meth:`Controller.observe` sweep by sweep (each jitted once per controller
+configuration), and :func:`run_episode` runs the same two functions inside
+``lax.while_loop`` with a pure sensing function, vmappable over episodes.
+
+Algorithm 1, as implemented (line numbers of the paper):
+
+- 1: P(N) = ``p_nodule`` (0.5), flat P(d).
+- 3-9: if P(N) < P_N^th, a lateral sweep at K_detect; else a longitudinal sweep at the
+  stiffness chosen by the rule: ``"min_variance"`` (the paper's argmin Var(F_K), Eq. 2),
+  ``"eig"`` (argmax of the mutual information I(F_K; d)), ``"fixed"`` (one stiffness,
+  K_detect unless ``fixed_stiffness`` is given: the paper's comparison), ``"random"``.
+- 14-19: Eq. 3 with the direction's sensor table; IG = KL over {N, not N} after a
+  lateral sweep, over D after a longitudinal one (Eq. 4).
+- 20-21: the nodule position is updated when the posterior P(N | F) is above P_N^th
+  (the paper's text; its line 20 prints the inequality the other way), from the
+  coordinates given with the observation (NaN or None: not measured).
+- 23: the posterior becomes the prior.
+- 24: continue while P(N) > 1 - P_N^th and max P(d) < P_d^th and IG > IG^th, at most
+  ``max_sweeps`` sweeps.
+
+A rejected observation (NaN prominence, outside every density's support; see
+:mod:`jaxpalp.belief`) leaves the belief as it was, is recorded in the history with
+``valid = False`` and counted in ``n_rejected``; it counts as a sweep (so
+``max_sweeps`` still bounds the loop) but does not reset the stopping rule's IG, which
+keeps the last valid sweep's value.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
+
+from . import belief as belief_lib
+from . import policy
+from .belief import Belief
+from .grid import Grid
+from .sensor import MixtureTable
+
+RULES = ("min_variance", "eig", "fixed", "random")
+LATERAL, LONGITUDINAL = 0, 1
+DIRECTION_NAMES = ("lateral", "longitudinal")
+
+
+class Thresholds(NamedTuple):
+    """Algorithm 1's thresholds (the paper's values by default).
+
+    Attributes:
+        p_nodule: P_N^th: lateral sweeps while P(N) is below it; P(N) <= 1 - P_N^th
+            stops (no nodule).
+        p_depth: P_d^th: stop once max P(d) reaches it.
+        info_gain: IG^th (nats): stop once a sweep's KL divergence falls to it.
+    """
+
+    p_nodule: float = 0.8
+    p_depth: float = 0.7
+    info_gain: float = 0.02
+
+
+class Action(NamedTuple):
+    """The next sweep: direction (0 lateral, 1 longitudinal) and stiffness index."""
+
+    direction: Int[Array, ""]
+    stiffness_index: Int[Array, ""]
+
+
+class Result(NamedTuple):
+    """The palpation's estimate (Algorithm 1, line 25).
+
+    Attributes:
+        p_nodule: P(N).
+        p_depth: P(d) on the grid, (n_depth,).
+        depth_estimate: sum_d P(d) d in mm (Eq. 5).
+        x, y: nodule position estimate (mm); NaN if never localised.
+        sweeps: number of sweeps taken.
+    """
+
+    p_nodule: Float[Array, ""]
+    p_depth: Float[Array, " n_depth"]
+    depth_estimate: Float[Array, ""]
+    x: Float[Array, ""]
+    y: Float[Array, ""]
+    sweeps: Int[Array, ""]
+
+
+class History(NamedTuple):
+    """Fixed-size record of every sweep (for Fig. 14-style plots); row i = sweep i.
+
+    Rows past ``sweeps`` hold their initial values (direction -1).
+    """
+
+    logit_nodule: Float[Array, " max_sweeps"]
+    log_p_depth: Float[Array, "max_sweeps n_depth"]
+    direction: Int[Array, " max_sweeps"]
+    stiffness_index: Int[Array, " max_sweeps"]
+    prominence: Float[Array, " max_sweeps"]
+    info_gain: Float[Array, " max_sweeps"]
+    valid: Bool[Array, " max_sweeps"]
+
+
+class ControllerState(NamedTuple):
+    """Everything Algorithm 1 carries between sweeps.
+
+    Attributes:
+        belief: P(N) (log-odds) and P(d) (log).
+        info_gain: IG of the last valid sweep (nats); +inf before the first.
+        x, y: nodule position estimate (mm), meaningful where ``localised``.
+        localised: whether (x, y) have been set (each coordinate separately).
+        sweeps: sweeps taken.
+        n_rejected: sweeps whose observation was rejected.
+        key: PRNG key of the ``"random"`` rule.
+        history: per-sweep record.
+    """
+
+    belief: Belief
+    info_gain: Float[Array, ""]
+    x: Float[Array, ""]
+    y: Float[Array, ""]
+    localised: Bool[Array, "2"]
+    sweeps: Int[Array, ""]
+    n_rejected: Int[Array, ""]
+    key: PRNGKeyArray
+    history: History
+
+
+@jax.tree_util.register_pytree_node_class
+class Controller:
+    """Algorithm 1 for one grid and one pair of sensor tables.
+
+    A PyTree: the tables, thresholds and cached quadrature are leaves (so a batch of
+    thresholds can be vmapped); grid, rule and sizes are static.
+
+    Args:
+        grid: depth and stiffness grid.
+        lateral: sensor table of lateral sweeps, (n_stiffness, n_depth + 1, C).
+        longitudinal: sensor table of longitudinal sweeps, same leading shape.
+        thresholds: Algorithm 1's thresholds.
+        rule: "min_variance" (the paper's), "eig", "fixed" or "random".
+        fixed_stiffness: the stiffness (Nm/rad) of the "fixed" rule; K_detect if None.
+        max_sweeps: bound on the number of sweeps (and the history's length).
+        p_nodule: prior P(N).
+        eig_points: quadrature points per component of the "eig" rule.
+
+    Raises:
+        ValueError: naming the field, for an unknown rule, tables that do not match the
+            grid, thresholds outside (0, 1) / negative IG threshold, bad sizes.
+    """
+
+    def __init__(
+        self,
+        grid: Grid,
+        lateral: MixtureTable,
+        longitudinal: MixtureTable,
+        thresholds: Thresholds = Thresholds(),
+        rule: str = "min_variance",
+        *,
+        fixed_stiffness: float | None = None,
+        max_sweeps: int = 30,
+        p_nodule: float = 0.5,
+        eig_points: int = policy.EIG_POINTS,
+    ):
+        if not isinstance(grid, Grid):
+            raise ValueError(f"grid: expected a jaxpalp.Grid, got {type(grid).__name__}")
+        if rule not in RULES:
+            raise ValueError(f"rule: expected one of {RULES}, got {rule!r}")
+        for name, table in (("lateral", lateral), ("longitudinal", longitudinal)):
+            if not isinstance(table, MixtureTable):
+                raise ValueError(
+                    f"{name}: expected a jaxpalp.MixtureTable, got {type(table).__name__}"
+                )
+            want = (grid.n_stiffness, grid.n_depth + 1)
+            if tuple(table.weights.shape[:2]) != want:
+                raise ValueError(
+                    f"{name}: expected a table of shape {want} + (n_components,) for the "
+                    f"grid, got {tuple(table.weights.shape)}"
+                )
+        th = Thresholds(*(float(v) for v in thresholds))
+        if not 0.5 < th.p_nodule < 1.0:
+            raise ValueError(
+                f"thresholds.p_nodule: expected a value in (0.5, 1), got {th.p_nodule}"
+            )
+        if not 0.0 < th.p_depth <= 1.0:
+            raise ValueError(f"thresholds.p_depth: expected a value in (0, 1], got {th.p_depth}")
+        if not th.info_gain >= 0.0:
+            raise ValueError(f"thresholds.info_gain: expected >= 0 nats, got {th.info_gain}")
+        if int(max_sweeps) < 1:
+            raise ValueError(f"max_sweeps: expected >= 1, got {max_sweeps}")
+        if not 0.0 < float(p_nodule) < 1.0:
+            raise ValueError(f"p_nodule: expected a probability in (0, 1), got {p_nodule}")
+        if fixed_stiffness is None:
+            fixed_index = grid.k_detect_index
+        else:
+            fixed_index = grid.stiffness_index(grid.check_stiffness(fixed_stiffness))
+        self.grid = grid
+        self.lateral = lateral
+        self.longitudinal = longitudinal
+        self.thresholds = th
+        self.rule = rule
+        self.fixed_index = int(fixed_index)
+        self.max_sweeps = int(max_sweeps)
+        self.p_nodule = float(p_nodule)
+        self.eig = policy.eig_nodes(longitudinal, int(eig_points)) if rule == "eig" else None
+
+    # -- PyTree ------------------------------------------------------------------------
+
+    def tree_flatten(self):
+        children = (self.lateral, self.longitudinal, self.thresholds, self.eig)
+        aux = (self.grid, self.rule, self.fixed_index, self.max_sweeps, self.p_nodule)
+        return children, aux
+
+    @classmethod
+    def tree_unflatten(cls, aux, children):
+        obj = object.__new__(cls)
+        obj.lateral, obj.longitudinal, obj.thresholds, obj.eig = children
+        obj.grid, obj.rule, obj.fixed_index, obj.max_sweeps, obj.p_nodule = aux
+        return obj
+
+    def replace(self, **changes) -> Controller:
+        """A copy with some of thresholds / tables replaced (no re-validation of rule)."""
+        children, aux = self.tree_flatten()
+        obj = Controller.tree_unflatten(aux, children)
+        for k, v in changes.items():
+            if k not in ("lateral", "longitudinal", "thresholds"):
+                raise ValueError(f"replace: cannot replace {k!r}")
+            setattr(obj, k, Thresholds(*v) if k == "thresholds" else v)
+        if "longitudinal" in changes and obj.rule == "eig":
+            obj.eig = policy.eig_nodes(obj.longitudinal)
+        return obj
+
+    # -- Algorithm 1 -------------------------------------------------------------------
+
+    def init(self, key: PRNGKeyArray | None = None) -> ControllerState:
+        """The state before the first sweep (Algorithm 1, line 1)."""
+        key = jax.random.key(0) if key is None else key
+        return _init(self, key)
+
+    def next_action(self, state: ControllerState) -> Action:
+        """The next sweep's direction and stiffness (Algorithm 1, lines 3-9)."""
+        return _next_action_jit(self, state)
+
+    def observe(
+        self,
+        state: ControllerState,
+        action: Action,
+        prominence: float | Float[Array, ""],
+        x: float | None = None,
+        y: float | None = None,
+    ) -> ControllerState:
+        """Update with one sweep's prominence F (N) and nodule coordinates (mm).
+
+        Algorithm 1, lines 14-23. ``x`` / ``y`` are the coordinates measured at the
+        force peak (tactile x_n and probe y_n of a lateral sweep; None or NaN if the
+        sweep did not measure them).
+        """
+        nan = jnp.nan
+        return _observe_jit(
+            self, state, action, prominence, nan if x is None else x, nan if y is None else y
+        )
+
+    def should_continue(self, state: ControllerState) -> Bool[Array, ""]:
+        """Algorithm 1, line 24 (always True before the first sweep)."""
+        return _should_continue_jit(self, state)
+
+    def result(self, state: ControllerState) -> Result:
+        """The estimate: P(N), P(d), depth (Eq. 5), position, sweeps."""
+        return _result_jit(self, state)
+
+    def detected(self, state: ControllerState) -> Bool[Array, ""]:
+        """Whether P(N) >= P_N^th."""
+        return belief_lib.p_nodule(state.belief) >= self.thresholds.p_nodule
+
+    def stiffness(self, action: Action) -> float:
+        """The action's stiffness in Nm/rad."""
+        return float(self.grid.stiffnesses[int(action.stiffness_index)])
+
+
+# -- pure functions (jitted once per controller configuration) -----------------------------
+
+
+def _init(ctrl: Controller, key: PRNGKeyArray) -> ControllerState:
+    dtype = ctrl.lateral.means.dtype
+    b = belief_lib.init(ctrl.grid.n_depth, ctrl.p_nodule, dtype)
+    h = ctrl.max_sweeps
+    history = History(
+        logit_nodule=jnp.zeros((h,), dtype),
+        log_p_depth=jnp.zeros((h, ctrl.grid.n_depth), dtype),
+        direction=jnp.full((h,), -1, jnp.int32),
+        stiffness_index=jnp.full((h,), -1, jnp.int32),
+        prominence=jnp.zeros((h,), dtype),
+        info_gain=jnp.zeros((h,), dtype),
+        valid=jnp.zeros((h,), bool),
+    )
+    return ControllerState(
+        belief=b,
+        info_gain=jnp.asarray(jnp.inf, dtype),
+        x=jnp.zeros((), dtype),
+        y=jnp.zeros((), dtype),
+        localised=jnp.zeros((2,), bool),
+        sweeps=jnp.zeros((), jnp.int32),
+        n_rejected=jnp.zeros((), jnp.int32),
+        key=key,
+        history=history,
+    )
+
+
+def _longitudinal_index(ctrl: Controller, state: ControllerState) -> Array:
+    if ctrl.rule == "min_variance":
+        return policy.min_variance(state.belief, ctrl.longitudinal)
+    if ctrl.rule == "eig":
+        return policy.max_information_gain(state.belief, ctrl.eig)
+    if ctrl.rule == "fixed":
+        return policy.fixed(ctrl.fixed_index)
+    return policy.random(jax.random.fold_in(state.key, state.sweeps), ctrl.grid.n_stiffness)
+
+
+def _next_action(ctrl: Controller, state: ControllerState) -> Action:
+    lateral = belief_lib.p_nodule(state.belief) < ctrl.thresholds.p_nodule
+    k = jnp.where(lateral, ctrl.grid.k_detect_index, _longitudinal_index(ctrl, state))
+    direction = jnp.where(lateral, LATERAL, LONGITUDINAL)
+    return Action(direction.astype(jnp.int32), k.astype(jnp.int32))
+
+
+def _observe(ctrl, state: ControllerState, action: Action, prominence, x, y) -> ControllerState:
+    dtype = state.belief.log_p_depth.dtype
+    f = jnp.asarray(prominence, dtype)
+    k = action.stiffness_index
+    lateral = action.direction == LATERAL
+    log_lik = jnp.where(
+        lateral, ctrl.lateral.log_prob_at(f, k), ctrl.longitudinal.log_prob_at(f, k)
+    )
+    post, info = belief_lib.update(state.belief, log_lik)
+    ig = jnp.where(lateral, info.kl_nodule, info.kl_depth)
+    # lines 20-21: position from this sweep when the posterior P(N|F) exceeds P_N^th
+    confident = info.valid & (belief_lib.p_nodule(post) > ctrl.thresholds.p_nodule)
+    xy_new = jnp.stack([jnp.asarray(x, dtype), jnp.asarray(y, dtype)])
+    take = confident & jnp.isfinite(xy_new)
+    xy = jnp.where(take, xy_new, jnp.stack([state.x, state.y]))
+    i = state.sweeps
+    h = state.history
+    history = History(
+        logit_nodule=h.logit_nodule.at[i].set(post.logit_nodule, mode="drop"),
+        log_p_depth=h.log_p_depth.at[i].set(post.log_p_depth, mode="drop"),
+        direction=h.direction.at[i].set(action.direction, mode="drop"),
+        stiffness_index=h.stiffness_index.at[i].set(k, mode="drop"),
+        prominence=h.prominence.at[i].set(jnp.where(jnp.isfinite(f), f, 0.0), mode="drop"),
+        info_gain=h.info_gain.at[i].set(ig, mode="drop"),
+        valid=h.valid.at[i].set(info.valid, mode="drop"),
+    )
+    return ControllerState(
+        belief=post,
+        info_gain=jnp.where(info.valid, ig, state.info_gain),
+        x=xy[0],
+        y=xy[1],
+        localised=state.localised | take,
+        sweeps=state.sweeps + 1,
+        n_rejected=state.n_rejected + (~info.valid).astype(jnp.int32),
+        key=state.key,
+        history=history,
+    )
+
+
+def _should_continue(ctrl: Controller, state: ControllerState) -> Array:
+    th = ctrl.thresholds
+    p_n = belief_lib.p_nodule(state.belief)
+    max_pd = jnp.max(jnp.exp(state.belief.log_p_depth))
+    go_on = (p_n > 1.0 - th.p_nodule) & (max_pd < th.p_depth) & (state.info_gain > th.info_gain)
+    return ((state.sweeps == 0) | go_on) & (state.sweeps < ctrl.max_sweeps)
+
+
+def _result(ctrl: Controller, state: ControllerState) -> Result:
+    p_n, p_d = belief_lib.probabilities(state.belief)
+    depths = jnp.asarray(ctrl.grid.depths, p_d.dtype)
+    return Result(
+        p_nodule=p_n,
+        p_depth=p_d,
+        depth_estimate=belief_lib.depth_estimate(state.belief, depths),
+        x=jnp.where(state.localised[0], state.x, jnp.nan),
+        y=jnp.where(state.localised[1], state.y, jnp.nan),
+        sweeps=state.sweeps,
+    )
+
+
+_next_action_jit = jax.jit(_next_action)
+_observe_jit = jax.jit(_observe)
+_should_continue_jit = jax.jit(_should_continue)
+_result_jit = jax.jit(_result)
+
+#: A sensing function: (key, action) -> (prominence (N), x (mm), y (mm)); NaN x / y for
+#: coordinates the sweep does not measure.
+Sense = Callable[[PRNGKeyArray, Action], tuple[Array, Array, Array]]
+
+
+def run_episode(
+    controller: Controller,
+    sense: Sense,
+    key: PRNGKeyArray,
+    state: ControllerState | None = None,
+) -> ControllerState:
+    """Run Algorithm 1 to its stop inside ``lax.while_loop``.
+
+    The loop body is the same ``next_action`` / ``observe`` pair the rig loop calls.
+    Pure, so it jits and vmaps over episodes (keys, and whatever ``sense`` closes over,
+    such as the hidden nodule depth).
+
+    Args:
+        controller: the controller.
+        sense: pure sensing function, (key, action) -> (prominence, x, y).
+        key: PRNG key of the episode (split between the controller and the sensing).
+        state: start state (default: ``controller.init``).
+
+    Returns:
+        The final controller state; ``controller.result(state)`` gives the estimate.
+    """
+    k_ctrl, k_loop = jax.random.split(key)
+    state = _init(controller, k_ctrl) if state is None else state
+
+    def cond(carry):
+        return _should_continue(controller, carry[0])
+
+    def body(carry):
+        st, k = carry
+        k, k_sense = jax.random.split(k)
+        action = _next_action(controller, st)
+        f, x, y = sense(k_sense, action)
+        return _observe(controller, st, action, f, x, y), k
+
+    final, _ = jax.lax.while_loop(cond, body, (state, k_loop))
+    return final
+
+
+def table_sense(
+    lateral: MixtureTable,
+    longitudinal: MixtureTable,
+    cell: Int[Array, ""],
+    x: float = jnp.nan,
+    y: float = jnp.nan,
+) -> Sense:
+    """A sensing function that samples prominences from sensor tables.
+
+    The prominence-level simulation: F ~ p_K(F | cell) of the action's direction, and the
+    given true nodule coordinates (mm) reported when the cell holds a nodule.
+
+    Args:
+        lateral, longitudinal: tables to sample from (for example the fitted ones).
+        cell: the hidden truth: depth index, or ``n_depth`` for no nodule.
+        x, y: the nodule's position (mm) returned with every sweep over a nodule.
+    """
+
+    def sense(key, action):
+        f_lat = lateral.sample(key, action.stiffness_index, cell)
+        f_long = longitudinal.sample(key, action.stiffness_index, cell)
+        f = jnp.where(action.direction == LATERAL, f_lat, f_long)
+        has = cell < lateral.n_depth
+        return f, jnp.where(has, x, jnp.nan), jnp.where(has, y, jnp.nan)
+
+    return sense
