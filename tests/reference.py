@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
+from scipy import special, stats
 
 
 def mixture_pdf(family, f, w, m, s):
@@ -45,6 +45,25 @@ def bayes_update(p_n, p_d, lik):
     nz = p_d_post > 0
     kl_d = np.sum(p_d_post[nz] * np.log(p_d_post[nz] / p_d[nz]))
     return p_n_post, p_d_post, kl_n, kl_d, evidence
+
+
+def bayes_update_odds(logit_n, p_d, lik):
+    """Eq. 2-4 with P(N) as float64 log-odds (P(N) -> 1 exhausts float64 itself).
+
+    Bayes's rule in odds form: odds(N | F) = odds(N) p(F|N) / p(F|no nodule).
+    Returns (logit P(N|F), P(d|F), KL_N, KL_d).
+    """
+    lik_d, lik_none = lik[:-1], lik[-1]
+    p_f_n = np.sum(p_d * lik_d)
+    logit_post = logit_n + np.log(p_f_n) - np.log(lik_none)
+    p_d_post = p_d * lik_d / p_f_n
+    q, q_bar = special.expit(logit_post), special.expit(-logit_post)
+    kl_n = q * (special.log_expit(logit_post) - special.log_expit(logit_n)) + q_bar * (
+        special.log_expit(-logit_post) - special.log_expit(-logit_n)
+    )
+    nz = p_d_post > 0
+    kl_d = np.sum(p_d_post[nz] * np.log(p_d_post[nz] / p_d[nz]))
+    return logit_post, p_d_post, kl_n, kl_d
 
 
 def _nodule_cells(table):
