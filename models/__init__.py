@@ -1,1 +1,67 @@
-"""models package."""
+"""models: NumPyro likelihood models of the force peak prominence, the KDE reference, and
+their conversion to the core's sensor table (``jaxpalp.MixtureTable``).
+
+API tour::
+
+    from models import fit_kde, to_table, predictive_table, load_default, default_tables
+    model = load_default()                       # shipped synthetic VLM / Ecoflex fit
+    tables = default_tables(grid)                # {"lateral": MixtureTable, ...}
+    table = to_table(model, grid, "longitudinal")
+
+Fitting lives in the ``fitting`` package (``fitting.fit_svi`` / ``fit_nuts``), which
+imports this one, never the reverse.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+
+from jaxpalp.grid import Grid
+from jaxpalp.sensor import MixtureTable
+
+from .calibration import DIRECTIONS, Calibration, validate
+from .fitted import SCHEMA, SCHEMA_VERSION, DirectionFit, FittedModel, read_netcdf
+from .kde import KDEModel, bandwidth, fit_kde
+from .mixture import MixtureSpec, likelihood_model, mixture_distribution, spec_for_data
+from .table import predictive_table, to_table
+
+#: The shipped model: fitted on a SIMULATED (synthetic) VLM / Ecoflex 00-10 campaign.
+DEFAULT_MODEL = "synthetic_vlm_ecoflex_v1.nc"
+
+__all__ = [
+    "DEFAULT_MODEL",
+    "DIRECTIONS",
+    "SCHEMA",
+    "SCHEMA_VERSION",
+    "Calibration",
+    "DirectionFit",
+    "FittedModel",
+    "KDEModel",
+    "MixtureSpec",
+    "bandwidth",
+    "default_tables",
+    "fit_kde",
+    "likelihood_model",
+    "load_default",
+    "mixture_distribution",
+    "predictive_table",
+    "read_netcdf",
+    "spec_for_data",
+    "to_table",
+    "validate",
+]
+
+
+def load_default() -> FittedModel:
+    """The shipped fitted model (synthetic: fitted on simulated sweeps, not measured)."""
+    ref = resources.files("models") / "data" / DEFAULT_MODEL
+    with resources.as_file(ref) as p:
+        return read_netcdf(p)
+
+
+def default_tables(grid: Grid | None = None) -> dict[str, MixtureTable]:
+    """The shipped model's sensor tables by direction on ``grid`` (default: its own grid,
+    ``Grid.paper()``), ready for ``jaxpalp.Controller``."""
+    model = load_default()
+    grid = model.grid if grid is None else grid
+    return {d: to_table(model, grid, d) for d in DIRECTIONS}

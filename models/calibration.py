@@ -1,0 +1,221 @@
+"""The long-form calibration data every likelihood model is fitted on.
+
+One row per sweep: its direction, the probe stiffness K (Nm/rad), the nodule depth d (mm;
+NaN for a sweep over tissue without a nodule) and the force peak prominence F (N). Both
+inputs of :mod:`fitting.data` (the simulator's campaign Dataset and the tidy CSV
+``direction,stiffness_nm_per_rad,depth_mm,prominence_n``) convert to this one type, and
+:func:`validate` is the one place where bad rows are refused and thin cells excluded.
+
+It lives in ``models`` (not ``fitting``) because the KDE reference of :mod:`models.kde`
+consumes it and ``models`` must not import ``fitting``.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from jaxpalp.grid import PROBE_STIFFNESS_RANGE
+
+DIRECTIONS = ("lateral", "longitudinal")
+#: A (direction, stiffness, condition) cell with fewer trials than this is excluded.
+MIN_TRIALS_PER_CELL = 3
+#: Stiffness levels closer than this (Nm/rad) are the same level.
+STIFFNESS_ATOL = 1e-6
+
+
+def condition_label(depth_mm: float) -> str:
+    """The condition name of a depth (mm): ``"d4"`` for 4 mm, ``"d4.5"``, ``"none"`` for NaN."""
+    if not np.isfinite(depth_mm):
+        return "none"
+    return f"d{float(depth_mm):g}"
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Calibration sweeps in long form (one row per sweep), validated.
+
+    Args:
+        direction: sweep direction of each row, "lateral" or "longitudinal", shape (n,).
+        stiffness_nm_per_rad: probe stiffness K (Nm/rad), shape (n,).
+        depth_mm: nodule depth d (mm), NaN for "no nodule", shape (n,).
+        prominence_n: force peak prominence F (N), >= 0, shape (n,).
+        source: where the rows came from (a path or "campaign" / "synthetic").
+        synthetic: whether the rows are simulated rather than measured.
+        tissue: tissue / phantom name, if known.
+        exclusions: human-readable notes on rows dropped by :func:`validate`.
+
+    Build it with :func:`validate`, which checks every field; the constructor does not.
+    """
+
+    direction: np.ndarray
+    stiffness_nm_per_rad: np.ndarray
+    depth_mm: np.ndarray
+    prominence_n: np.ndarray
+    source: str = ""
+    synthetic: bool = False
+    tissue: str = ""
+    exclusions: tuple[str, ...] = field(default=())
+
+    def __len__(self) -> int:
+        return int(self.prominence_n.shape[0])
+
+    @property
+    def nodule(self) -> np.ndarray:
+        """True where the sweep went over a nodule, shape (n,)."""
+        return np.isfinite(self.depth_mm)
+
+    def select(self, mask: np.ndarray) -> Calibration:
+        """The rows where ``mask`` is true (metadata kept)."""
+        mask = np.asarray(mask, bool)
+        return Calibration(
+            self.direction[mask], self.stiffness_nm_per_rad[mask], self.depth_mm[mask],
+            self.prominence_n[mask], self.source, self.synthetic, self.tissue, self.exclusions,
+        )
+
+    def where_direction(self, direction: str) -> Calibration:
+        """The rows of one direction."""
+        _check_direction(direction)
+        return self.select(self.direction == direction)
+
+    def depths(self) -> np.ndarray:
+        """Distinct nodule depths (mm), sorted."""
+        d = self.depth_mm[self.nodule]
+        return np.unique(d)
+
+    def stiffnesses(self) -> np.ndarray:
+        """Distinct stiffness levels (Nm/rad), sorted."""
+        return np.unique(self.stiffness_nm_per_rad)
+
+    def cells(self, direction: str):
+        """Yield ``(stiffness, depth_mm, prominences)`` per cell of one direction.
+
+        ``depth_mm`` is NaN for the no-nodule cell; cells are ordered by stiffness, then
+        depth with "no nodule" last.
+        """
+        sub = self.where_direction(direction)
+        for k in sub.stiffnesses():
+            at_k = sub.stiffness_nm_per_rad == k
+            for d in [*sub.depths(), np.nan]:
+                in_cell = at_k & (np.isnan(sub.depth_mm) if np.isnan(d) else sub.depth_mm == d)
+                if np.any(in_cell):
+                    yield float(k), float(d), sub.prominence_n[in_cell]
+
+
+def _check_direction(direction: str) -> None:
+    if direction not in DIRECTIONS:
+        raise ValueError(f"direction: expected one of {DIRECTIONS}, got {direction!r}")
+
+
+def validate(
+    direction,
+    stiffness_nm_per_rad,
+    depth_mm,
+    prominence_n,
+    *,
+    source: str = "",
+    synthetic: bool = False,
+    tissue: str = "",
+    stiffness_range: tuple[float, float] = PROBE_STIFFNESS_RANGE,
+    min_trials: int = MIN_TRIALS_PER_CELL,
+    exclusions: tuple[str, ...] = (),
+) -> Calibration:
+    """Check calibration rows and build a :class:`Calibration`.
+
+    Refused (``ValueError`` naming the field, the offending row and the expected value):
+    an unknown direction, a non-finite or out-of-range stiffness, a negative depth, a NaN,
+    infinite or negative prominence, arrays of different lengths, no rows at all.
+
+    Excluded and reported (a ``UserWarning`` and a note in ``Calibration.exclusions``):
+    every (direction, stiffness, condition) cell with fewer than ``min_trials`` rows; a
+    density cannot be estimated from one or two sweeps (a KDE bandwidth is undefined).
+
+    Args:
+        direction: "lateral" / "longitudinal" per row, shape (n,).
+        stiffness_nm_per_rad: K (Nm/rad) per row, shape (n,).
+        depth_mm: depth (mm) per row, NaN for no nodule, shape (n,).
+        prominence_n: F (N) per row, shape (n,).
+        source, synthetic, tissue: provenance, copied into the result.
+        stiffness_range: allowed (min, max) K (Nm/rad); the VLM probe's by default.
+        min_trials: fewest rows a cell must have to be kept.
+        exclusions: notes already made upstream (e.g. invalid simulated trials).
+
+    Returns:
+        The validated calibration, thin cells removed.
+    """
+    arrays = {
+        "direction": np.asarray(direction).astype(str),
+        "stiffness_nm_per_rad": np.asarray(stiffness_nm_per_rad, np.float64),
+        "depth_mm": np.asarray(depth_mm, np.float64),
+        "prominence_n": np.asarray(prominence_n, np.float64),
+    }
+    n = arrays["prominence_n"].shape
+    for name, a in arrays.items():
+        if a.ndim != 1 or a.shape != n:
+            raise ValueError(
+                f"{name}: expected a 1-D array of the length of prominence_n {n}, got {a.shape}"
+            )
+    if n[0] == 0:
+        raise ValueError("prominence_n: expected at least one calibration row, got none")
+    bad = ~np.isin(arrays["direction"], DIRECTIONS)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise ValueError(
+            f"direction: expected one of {DIRECTIONS}, got {arrays['direction'][i]!r} (row {i})"
+        )
+    f = arrays["prominence_n"]
+    bad = ~np.isfinite(f) | (f < 0)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise ValueError(
+            f"prominence_n: expected finite prominences >= 0 N, got {f[i]} (row {i}; "
+            f"{int(bad.sum())} such rows)"
+        )
+    k = arrays["stiffness_nm_per_rad"]
+    lo, hi = stiffness_range
+    bad = ~np.isfinite(k) | (k < lo - 1e-9) | (k > hi + 1e-9)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise ValueError(
+            f"stiffness_nm_per_rad: expected a stiffness in the probe's range [{lo}, {hi}] "
+            f"Nm/rad, got {k[i]} (row {i})"
+        )
+    d = arrays["depth_mm"]
+    bad = np.isinf(d) | (d < 0)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise ValueError(
+            f"depth_mm: expected a depth >= 0 mm or empty/NaN for no nodule, got {d[i]} "
+            f"(row {i})"
+        )
+    # snap stiffnesses within STIFFNESS_ATOL onto one level (CSV round-off)
+    levels = np.unique(np.round(k, 6))
+    k = levels[np.argmin(np.abs(k[:, None] - levels[None, :]), axis=1)]
+    keep = np.ones(n, bool)
+    notes = list(exclusions)
+    for dirn in DIRECTIONS:
+        for kk in levels:
+            for dd in [*np.unique(d[np.isfinite(d)]), np.nan]:
+                cell = (arrays["direction"] == dirn) & (k == kk)
+                cell &= np.isnan(d) if np.isnan(dd) else (d == dd)
+                count = int(cell.sum())
+                if 0 < count < min_trials:
+                    keep &= ~cell
+                    notes.append(
+                        f"excluded {dirn} K={kk:g} Nm/rad {condition_label(dd)}: {count} "
+                        f"trial(s), fewer than the {min_trials} a density needs"
+                    )
+    if len(notes) > len(exclusions):
+        warnings.warn(
+            "calibration: " + "; ".join(notes[len(exclusions):]), UserWarning, stacklevel=2
+        )
+    if not np.any(keep):
+        raise ValueError(
+            f"prominence_n: every cell has fewer than {min_trials} trials; nothing to fit"
+        )
+    return Calibration(
+        arrays["direction"][keep], k[keep], d[keep], f[keep], str(source), bool(synthetic),
+        str(tissue), tuple(notes),
+    )

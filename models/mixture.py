@@ -1,0 +1,464 @@
+r"""The parametric likelihood p_K(F | d) and p_K(F | no nodule) of one sweep direction.
+
+The paper fits one kernel density per (stiffness, depth) and interpolates the densities
+linearly in depth (Likelihood functions section, Fig. 13). Here each density is a finite
+mixture whose weights, locations and scales are *smooth functions* of the depth d (mm)
+and the stiffness K (Nm/rad), so that every d in the calibrated depth range and every K
+in the probe's range has a density, fitted jointly on all cells (SVI or NUTS, see
+:mod:`fitting`).
+
+Parametrisation (C components, family ``"lognormal" | "truncnormal" | "normal"``, all
+densities in the family's *working variable* y: y = log F for the log-normal, y = F
+otherwise; ``center`` and ``spread`` are the mean and standard deviation of y over the
+calibration rows with a nodule, ``nn_center`` / ``nn_spread`` over those without, fixed
+at fit time so that the priors below are on a unit scale)::
+
+    u = 2 (d - d_lo) / (d_hi - d_lo) - 1,   v = 2 (K - K_lo) / (K_hi - K_lo) - 1   in [-1, 1]
+    B(d, K)  = P_i(u) P_j(v),  i <= depth_degree, j <= stiffness_degree   (Legendre, tensor)
+    W(d, K)  = [1, u, v]                                                  (weight basis)
+
+    loc_0   = center + spread * B . loc_coef                 location of the main component
+    loc_c   = loc_0 + spread * loc_shift[c-1]                c = 1 .. C-1
+    log s_0 = log(spread) + B . log_scale_coef               scale of the main component
+    log s_c = log s_{c-1} + softplus(scale_gap_raw[c-1])     gaps > 0: scales are ordered
+    logit_0 = 0,  logit_c = W . logit_coef[c-1]              mixture weights = softmax
+
+The no-nodule density has the same structure with its own parameters (block names
+prefixed ``nn_``, scaled by ``nn_center`` / ``nn_spread``) on bases in K only (``P_j(v)``
+and ``[1, v]``). Ordering the scales identifies the components (component 0 is the
+sharpest, the others are wider "disturbed sweep" modes), so NUTS chains do not
+label-switch.
+
+All blocks form one parameter vector ``theta`` (:func:`pack` / :func:`unpack`), with
+independent normal priors (on the unit scale above; stated once here, built by
+:func:`prior`, identical for the ``nn_`` blocks)::
+
+    loc_coef, log_scale_coef:  Normal(0, 1); the intercepts Normal(0, 2) and Normal(-1, 1.5)
+                               (a component is narrower than the spread over cells)
+    loc_shift:                 Normal(0, 0.5)
+    scale_gap_raw:             Normal(0, 1.5)  (a median scale ratio of e^0.69 = 2)
+    logit_coef:                Normal(0, 1); intercept Normal(-2, 1.5) (extra modes are
+                               minor a priori, which shrinks towards fewer components)
+
+Everything a tissue-level (transfer) layer needs is explicit: the shape over (d, K) lives
+in the coefficient vectors, ``center``/``spread`` are the offset and gain of the working
+variable, and :func:`mixture_params` is a pure function of a parameter dict, so a
+hierarchical model can sample tissue-level offsets and call it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+import numpyro.distributions as dist
+from jaxtyping import Array, Bool, Float
+
+from jaxpalp.grid import PROBE_STIFFNESS_RANGE
+from jaxpalp.sensor import FAMILIES
+
+#: Default component family: the prominence is a non-negative, right-skewed peak height
+#: (see ``fitting.diagnostics.compare_families`` for the PSIS-LOO comparison on data).
+DEFAULT_FAMILY = "lognormal"
+
+
+@dataclass(frozen=True)
+class MixtureSpec:
+    """Static description of one direction's mixture (hyper-parameters and data scaling).
+
+    Args:
+        family: component family, one of ``jaxpalp.sensor.FAMILIES``.
+        n_components: number of mixture components C >= 1.
+        depth_degree: Legendre degree in depth of locations and log-scales (>= 0).
+        stiffness_degree: Legendre degree in stiffness (>= 0).
+        depth_range_mm: (d_lo, d_hi) mapped to [-1, 1]; the calibrated depths' range.
+        stiffness_range_nm_per_rad: (K_lo, K_hi) mapped to [-1, 1]; the probe's range.
+        center: mean of the working variable over the rows with a nodule.
+        spread: standard deviation of the working variable over those rows (> 0).
+        nn_center, nn_spread: the same over the rows without a nodule.
+    """
+
+    family: str = DEFAULT_FAMILY
+    n_components: int = 2
+    depth_degree: int = 2
+    stiffness_degree: int = 3
+    depth_range_mm: tuple[float, float] = (2.0, 8.0)
+    stiffness_range_nm_per_rad: tuple[float, float] = PROBE_STIFFNESS_RANGE
+    center: float = 0.0
+    spread: float = 1.0
+    nn_center: float = 0.0
+    nn_spread: float = 1.0
+
+    def __post_init__(self):
+        if self.family not in FAMILIES:
+            raise ValueError(f"family: expected one of {FAMILIES}, got {self.family!r}")
+        for name in ("n_components", "depth_degree", "stiffness_degree"):
+            v = getattr(self, name)
+            lo = 1 if name == "n_components" else 0
+            if not isinstance(v, (int, np.integer)) or v < lo or v > 8:
+                raise ValueError(f"{name}: expected an integer in [{lo}, 8], got {v!r}")
+        for name in ("depth_range_mm", "stiffness_range_nm_per_rad"):
+            lo, hi = getattr(self, name)
+            if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+                raise ValueError(f"{name}: expected finite (lo, hi) with lo < hi, got {(lo, hi)}")
+        for c, sp in (("center", "spread"), ("nn_center", "nn_spread")):
+            cv, sv = getattr(self, c), getattr(self, sp)
+            if not (np.isfinite(sv) and sv > 0 and np.isfinite(cv)):
+                raise ValueError(
+                    f"{sp}: expected a finite scale > 0 and a finite {c}, got {c}={cv}, "
+                    f"{sp}={sv}"
+                )
+
+    @property
+    def n_basis(self) -> int:
+        return (self.depth_degree + 1) * (self.stiffness_degree + 1)
+
+    def to_attrs(self) -> dict:
+        """Flat attributes (for netCDF)."""
+        a = asdict(self)
+        for name in ("depth_range_mm", "stiffness_range_nm_per_rad"):
+            a[name] = list(a[name])
+        return a
+
+    @classmethod
+    def from_attrs(cls, attrs: dict) -> MixtureSpec:
+        """Inverse of :meth:`to_attrs` (missing fields raise ``ValueError``)."""
+        try:
+            return cls(
+                family=str(attrs["family"]),
+                n_components=int(attrs["n_components"]),
+                depth_degree=int(attrs["depth_degree"]),
+                stiffness_degree=int(attrs["stiffness_degree"]),
+                depth_range_mm=tuple(float(v) for v in np.ravel(attrs["depth_range_mm"])),
+                stiffness_range_nm_per_rad=tuple(
+                    float(v) for v in np.ravel(attrs["stiffness_range_nm_per_rad"])
+                ),
+                center=float(attrs["center"]),
+                spread=float(attrs["spread"]),
+                nn_center=float(attrs["nn_center"]),
+                nn_spread=float(attrs["nn_spread"]),
+            )
+        except KeyError as e:
+            raise ValueError(f"mixture spec: missing attribute {e}") from e
+
+
+def working_variable(family: str, prominence_n) -> np.ndarray:
+    """y = log F (lognormal) or y = F (normal, truncnormal)."""
+    f = np.asarray(prominence_n, np.float64)
+    if family == "lognormal":
+        return np.log(np.maximum(f, 1e-12))
+    return f
+
+
+def spec_for_data(
+    prominence_n,
+    depth_mm,
+    *,
+    family: str = DEFAULT_FAMILY,
+    n_components: int = 2,
+    depth_degree: int = 2,
+    stiffness_degree: int = 3,
+    stiffness_range_nm_per_rad: tuple[float, float] = PROBE_STIFFNESS_RANGE,
+) -> MixtureSpec:
+    """A :class:`MixtureSpec` scaled to one direction's calibration rows.
+
+    Raises:
+        ValueError: if the family is the log-normal and some prominence is 0 N (outside
+            its support), or no row has a nodule.
+    """
+    f = np.asarray(prominence_n, np.float64)
+    d = np.asarray(depth_mm, np.float64)
+    if family == "lognormal" and np.any(f <= 0):
+        raise ValueError(
+            f"prominence_n: the lognormal family needs prominences > 0 N; {int(np.sum(f <= 0))} "
+            f"rows are 0 N (use family='truncnormal')"
+        )
+    depths = d[np.isfinite(d)]
+    if depths.size == 0:
+        raise ValueError("depth_mm: expected some rows with a nodule depth, got none")
+    lo, hi = float(depths.min()), float(depths.max())
+    if hi - lo < 1e-9:
+        lo, hi = lo - 1.0, hi + 1.0
+    y = working_variable(family, f)
+    nod = np.isfinite(d)
+
+    def moments(v):
+        if v.size == 0:  # no row of this kind: the pooled moments stand in
+            v = y
+        sd = float(np.std(v))
+        return float(np.mean(v)), sd if v.size > 1 and sd > 0 else 1.0
+
+    (c, s), (nc, ns) = moments(y[nod]), moments(y[~nod])
+    return MixtureSpec(
+        family=family, n_components=n_components, depth_degree=depth_degree,
+        stiffness_degree=stiffness_degree, depth_range_mm=(lo, hi),
+        stiffness_range_nm_per_rad=tuple(float(v) for v in stiffness_range_nm_per_rad),
+        center=c, spread=s, nn_center=nc, nn_spread=ns,
+    )
+
+
+class Design(NamedTuple):
+    """Basis functions evaluated at n (depth, stiffness) points.
+
+    Attributes:
+        nodule: True where the point has a nodule, shape (n,).
+        basis: tensor Legendre basis B(d, K), shape (n, n_basis); zero rows for no nodule.
+        weight_basis: [1, u, v], shape (n, 3).
+        nn_basis: Legendre basis in K, shape (n, stiffness_degree + 1).
+        nn_weight_basis: [1, v], shape (n, 2).
+        scaling: (center, spread, nn_center, nn_spread) of the spec, shape (4,). Carried
+            as data rather than as compile-time constants, so that both directions (and
+            any refit) share one compiled program.
+    """
+
+    nodule: Bool[Array, " n"]
+    basis: Float[Array, "n n_basis"]
+    weight_basis: Float[Array, "n 3"]
+    nn_basis: Float[Array, "n n_kbasis"]
+    nn_weight_basis: Float[Array, "n 2"]
+    scaling: Float[Array, "4"]
+
+
+def _scaled(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    return 2.0 * (x - lo) / (hi - lo) - 1.0
+
+
+def design(depth_mm, stiffness_nm_per_rad, spec: MixtureSpec) -> Design:
+    """Evaluate the bases at points (numpy, outside jit: the points are data).
+
+    Args:
+        depth_mm: depths d (mm), NaN for no nodule, shape (n,).
+        stiffness_nm_per_rad: stiffnesses K (Nm/rad), shape (n,).
+        spec: the mixture's spec (degrees and ranges).
+
+    Returns:
+        The :class:`Design` (float64 numpy arrays; cast by the caller).
+    """
+    d = np.atleast_1d(np.asarray(depth_mm, np.float64))
+    k = np.atleast_1d(np.asarray(stiffness_nm_per_rad, np.float64))
+    d, k = np.broadcast_arrays(d, k)
+    nodule = np.isfinite(d)
+    u = np.where(nodule, _scaled(np.where(nodule, d, 0.0), *spec.depth_range_mm), 0.0)
+    v = _scaled(k, *spec.stiffness_range_nm_per_rad)
+    pu = np.polynomial.legendre.legvander(u, spec.depth_degree)
+    pv = np.polynomial.legendre.legvander(v, spec.stiffness_degree)
+    basis = (pu[:, :, None] * pv[:, None, :]).reshape(d.shape[0], -1)
+    basis = np.where(nodule[:, None], basis, 0.0)
+    ones = np.ones_like(u)
+    return Design(
+        nodule=nodule,
+        basis=basis,
+        weight_basis=np.stack([ones, u, v], axis=-1),
+        nn_basis=pv,
+        nn_weight_basis=np.stack([ones, v], axis=-1),
+        scaling=np.array([spec.center, spec.spread, spec.nn_center, spec.nn_spread]),
+    )
+
+
+def site_shapes(spec: MixtureSpec) -> dict[str, tuple[int, ...]]:
+    """Name and shape of every named block of the parameter vector ``theta``, in order."""
+    extra = spec.n_components - 1
+    nk = spec.stiffness_degree + 1
+    shapes = {
+        "loc_coef": (spec.n_basis,), "log_scale_coef": (spec.n_basis,),
+        "nn_loc_coef": (nk,), "nn_log_scale_coef": (nk,),
+    }
+    if extra:
+        shapes |= {
+            "loc_shift": (extra,), "scale_gap_raw": (extra,), "logit_coef": (extra, 3),
+            "nn_loc_shift": (extra,), "nn_scale_gap_raw": (extra,),
+            "nn_logit_coef": (extra, 2),
+        }
+    return shapes
+
+
+def n_params(spec: MixtureSpec) -> int:
+    """Length of the parameter vector ``theta``."""
+    return int(sum(np.prod(s) for s in site_shapes(spec).values()))
+
+
+def prior(spec: MixtureSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Prior mean and sd of ``theta`` (independent normals; module docstring)."""
+    loc, scale = {}, {}
+    for name, shape in site_shapes(spec).items():
+        m, sd = np.zeros(shape), np.ones(shape)
+        base = name.removeprefix("nn_")
+        if base == "loc_coef":
+            sd[0] = 2.0
+        elif base == "log_scale_coef":
+            m[0], sd[0] = -1.0, 1.5
+        elif base == "loc_shift":
+            sd[:] = 0.5
+        elif base == "scale_gap_raw":
+            sd[:] = 1.5
+        elif base == "logit_coef":
+            m[:, 0], sd[:, 0] = -2.0, 1.5
+        loc[name], scale[name] = m, sd
+    return pack(loc, spec), pack(scale, spec)
+
+
+def pack(named: dict, spec: MixtureSpec):
+    """Named blocks (leading batch dims allowed) -> ``theta`` of shape (..., n_params)."""
+    shapes = site_shapes(spec)
+    parts = []
+    for name, shape in shapes.items():
+        a = jnp.asarray(named[name]) if not isinstance(named[name], np.ndarray) else named[name]
+        batch = a.shape[: a.ndim - len(shape)]
+        parts.append(a.reshape((*batch, -1)))
+    xp = np if all(isinstance(p, np.ndarray) for p in parts) else jnp
+    return xp.concatenate(parts, axis=-1)
+
+
+def unpack(theta, spec: MixtureSpec) -> dict:
+    """``theta`` of shape (..., n_params) -> named blocks of shape (..., *block_shape)."""
+    out, i = {}, 0
+    batch = theta.shape[:-1]
+    for name, shape in site_shapes(spec).items():
+        n = int(np.prod(shape))
+        out[name] = theta[..., i : i + n].reshape((*batch, *shape))
+        i += n
+    return out
+
+
+def sample_params(spec: MixtureSpec) -> dict:
+    """Sample the parameter vector (one NumPyro site, ``theta``) and return its blocks.
+
+    One vector site rather than one site per block: the autoguide and the ELBO then
+    trace a handful of operations instead of ten sites' worth, which cuts XLA compile
+    time several-fold for the same model.
+    """
+    m, sd = prior(spec)
+    theta = numpyro.sample("theta", dist.Normal(jnp.asarray(m), jnp.asarray(sd)).to_event(1))
+    return unpack(theta, spec)
+
+
+def _head_params(p: dict, prefix: str, basis, wbasis, scaling, spec: MixtureSpec):
+    center, spread = (scaling[2], scaling[3]) if prefix else (scaling[0], scaling[1])
+    loc0 = center + spread * (basis @ p[prefix + "loc_coef"])
+    log_s0 = jnp.log(spread) + basis @ p[prefix + "log_scale_coef"]
+    n = basis.shape[0]
+    if spec.n_components == 1:
+        return jnp.zeros((n, 1)), loc0[:, None], jnp.exp(log_s0)[:, None]
+    shift = spread * p[prefix + "loc_shift"]
+    loc = jnp.concatenate([loc0[:, None], loc0[:, None] + shift[None, :]], axis=1)
+    gaps = jax.nn.softplus(p[prefix + "scale_gap_raw"])
+    log_s = log_s0[:, None] + jnp.concatenate([jnp.zeros(1), jnp.cumsum(gaps)])[None, :]
+    logits = jnp.concatenate([jnp.zeros((n, 1)), wbasis @ p[prefix + "logit_coef"].T], axis=1)
+    return logits, loc, jnp.exp(log_s)
+
+
+def mixture_params(
+    params: dict, x: Design, spec: MixtureSpec
+) -> tuple[Float[Array, "n C"], Float[Array, "n C"], Float[Array, "n C"]]:
+    """Mixture logits, component locations and scales at every design point (pure JAX).
+
+    Args:
+        params: the named blocks of :func:`unpack` (one draw; no batch dims).
+        x: the design points.
+        spec: the mixture's spec.
+
+    Returns:
+        (logits, loc, scale), each of shape (n, n_components); loc / scale are those of
+        the family's working variable (see the module docstring).
+    """
+    nod = _head_params(params, "", x.basis, x.weight_basis, x.scaling, spec)
+    nn = _head_params(params, "nn_", x.nn_basis, x.nn_weight_basis, x.scaling, spec)
+    m = jnp.asarray(x.nodule)[:, None]
+    return tuple(jnp.where(m, a, b) for a, b in zip(nod, nn, strict=True))
+
+
+def component_distribution(family: str, loc, scale) -> dist.Distribution:
+    """The NumPyro distribution of one family's components (batch shape of loc)."""
+    if family == "lognormal":
+        return dist.LogNormal(loc, scale)
+    if family == "truncnormal":
+        return dist.TruncatedNormal(loc, scale, low=0.0)
+    if family == "normal":
+        return dist.Normal(loc, scale)
+    raise ValueError(f"family: expected one of {FAMILIES}, got {family!r}")
+
+
+class TruncatedNormalMixture(dist.Distribution):
+    """A finite mixture of normals each truncated to F >= 0 (batch shape of ``logits[..., 0]``).
+
+    NumPyro's ``MixtureSameFamily`` refuses components whose support is a parametrised
+    constraint (a truncated normal's ``GreaterThanEq(0)``), although here all components
+    share the support [0, inf). This class is that mixture, written out:
+    log p(F) = logsumexp_c(log w_c + log TruncNormal(F; loc_c, scale_c, low=0)).
+    """
+
+    arg_constraints = {
+        "logits": dist.constraints.real_vector,
+        "loc": dist.constraints.real_vector,
+        "scale": dist.constraints.independent(dist.constraints.positive, 1),
+    }
+    support = dist.constraints.nonnegative
+    reparametrized_params = []
+
+    def __init__(self, logits, loc, scale, *, validate_args=None):
+        self.logits, self.loc, self.scale = jnp.broadcast_arrays(logits, loc, scale)
+        self._components = dist.TruncatedNormal(self.loc, self.scale, low=0.0)
+        super().__init__(batch_shape=self.logits.shape[:-1], validate_args=validate_args)
+
+    def log_prob(self, value):
+        lw = jax.nn.log_softmax(self.logits, axis=-1)
+        return jax.scipy.special.logsumexp(
+            lw + self._components.log_prob(jnp.asarray(value)[..., None]), axis=-1
+        )
+
+    def sample(self, key, sample_shape=()):
+        k_c, k_x = jax.random.split(key)
+        shape = sample_shape + self.batch_shape
+        c = jax.random.categorical(k_c, self.logits, shape=shape)
+        x = self._components.sample(k_x, sample_shape)
+        return jnp.take_along_axis(x, c[..., None], axis=-1)[..., 0]
+
+
+def mixture_distribution(params: dict, x: Design, spec: MixtureSpec) -> dist.Distribution:
+    """p(F | d, K) at every design point, batch shape (n,): a ``MixtureSameFamily`` of
+    log-normals or normals, or a :class:`TruncatedNormalMixture`."""
+    logits, loc, scale = mixture_params(params, x, spec)
+    if spec.family == "truncnormal":
+        return TruncatedNormalMixture(logits, loc, scale)
+    return dist.MixtureSameFamily(
+        dist.Categorical(logits=logits), component_distribution(spec.family, loc, scale)
+    )
+
+
+def likelihood_model(x: Design, prominence_n=None, *, spec: MixtureSpec) -> None:
+    """The NumPyro model of one direction's calibration rows.
+
+    Args:
+        x: the rows' design (see :func:`design`).
+        prominence_n: observed F (N), shape (n,), or None to sample from the prior
+            predictive.
+        spec: the mixture's spec (static).
+    """
+    params = sample_params(spec)
+    mix = mixture_distribution(params, x, spec)
+    with numpyro.plate("obs", x.basis.shape[0]):
+        numpyro.sample("F", mix, obs=prominence_n)
+
+
+def log_prob(params: dict, spec: MixtureSpec, f, depth_mm, stiffness_nm_per_rad) -> jax.Array:
+    """log p(F | d, K) at rows (d NaN: no nodule) for one parameter draw, shape (n,)."""
+    x = design(depth_mm, stiffness_nm_per_rad, spec)
+    x = Design(*(jnp.asarray(a) for a in x))
+    return mixture_distribution(params, x, spec).log_prob(jnp.asarray(f))
+
+
+def batched_log_prob(draws: dict, spec: MixtureSpec, f, depth_mm, stiffness_nm_per_rad):
+    """log p(F | d, K, theta_s) for each of S draws (leading dim S of every site), (S, n)."""
+    x = design(depth_mm, stiffness_nm_per_rad, spec)
+    x = Design(*(jnp.asarray(a) for a in x))
+    f = jnp.asarray(f)
+
+    @jax.jit
+    def one(p):
+        return mixture_distribution(p, x, spec).log_prob(f)
+
+    return jax.lax.map(one, {k: jnp.asarray(v) for k, v in draws.items()})
