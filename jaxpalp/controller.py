@@ -263,6 +263,24 @@ class Controller:
             self, state, action, prominence, nan if x is None else x, nan if y is None else y
         )
 
+    def step(
+        self,
+        state: ControllerState,
+        action: Action,
+        prominence: float | Float[Array, ""],
+        x: float | None = None,
+        y: float | None = None,
+    ) -> tuple[ControllerState, Action, Bool[Array, ""]]:
+        """``observe``, then ``next_action`` and ``should_continue``, in one jitted call.
+
+        The rig loop's per-sweep step (recording's features in, next action out) with a
+        single dispatch; the same functions as :meth:`observe` / :meth:`next_action`.
+        """
+        nan = jnp.nan
+        return _step_jit(
+            self, state, action, prominence, nan if x is None else x, nan if y is None else y
+        )
+
     def should_continue(self, state: ControllerState) -> Bool[Array, ""]:
         """Algorithm 1, line 24 (always True before the first sweep)."""
         return _should_continue_jit(self, state)
@@ -386,6 +404,12 @@ def _result(ctrl: Controller, state: ControllerState) -> Result:
     )
 
 
+def _step(ctrl, state, action, prominence, x, y):
+    new = _observe(ctrl, state, action, prominence, x, y)
+    return new, _next_action(ctrl, new), _should_continue(ctrl, new)
+
+
+_step_jit = jax.jit(_step)
 _next_action_jit = jax.jit(_next_action)
 _observe_jit = jax.jit(_observe)
 _should_continue_jit = jax.jit(_should_continue)

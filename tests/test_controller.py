@@ -95,7 +95,9 @@ def test_rejected_observation_keeps_belief_and_counts(setup):
     a = ctrl.next_action(s0)
     s1 = ctrl.observe(s0, a, float("nan"), x=1.0, y=2.0)
     assert int(s1.n_rejected) == 1 and int(s1.sweeps) == 1
-    np.testing.assert_array_equal(np.asarray(s1.belief.log_p_depth), np.asarray(s0.belief.log_p_depth))
+    np.testing.assert_array_equal(
+        np.asarray(s1.belief.log_p_depth), np.asarray(s0.belief.log_p_depth)
+    )
     assert not bool(jnp.any(s1.localised))
     assert bool(ctrl.should_continue(s1))  # IG of +inf is kept: the loop goes on
     s2 = ctrl.observe(s1, a, float("inf"))
