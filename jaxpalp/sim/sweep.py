@@ -68,6 +68,10 @@ WRINKLE_SPACING_MM = 1.3
 WRINKLE_BANDWIDTH = 0.25
 #: Sample step (s) of the quasi-static periods P1, P2, P4.
 QUASI_STATIC_RATE_HZ = 100.0
+#: Unrolling of the inner 10 kHz scan (fewer loop iterations per row).
+INNER_UNROLL = 1
+#: Newton steps per quasi-static sample (warm-started from the previous sample).
+NEWTON_STEPS = 5
 DIRECTIONS = ("lateral", "longitudinal")
 
 
@@ -86,7 +90,10 @@ class Protocol:
         hold_s: duration of the final hold P4 (s).
         tip_trailing: longitudinal only: sweep along -x so the tip trails the joint.
         segment_edges_mm: palmar distances (mm) bounding the contact segments.
-        row_steps: 10 kHz steps per tabulated row of the phantom's fields in P3.
+        row_steps: 10 kHz samples per tabulated row of the phantom's fields in P3.
+        decimation: 10 kHz samples per dynamic integration step in P3 (the joint and
+            friction dynamics, tens of Hz, are integrated at 10 kHz / decimation and the
+            force is linearly interpolated back to 10 kHz before the sensor noise).
         zero_error_mm: sd of the autonomous zero-indentation detection (mm).
         start_jitter_mm: sd of the start position relative to the command (mm).
         actuator_lag_s: time constant of the z actuator's position loop (s).
@@ -103,7 +110,8 @@ class Protocol:
     hold_s: float = 1.0
     tip_trailing: bool = True
     segment_edges_mm: tuple[float, ...] = (0.0, 1.0, 2.5, 4.5, 7.0, 10.0, 14.0, 20.0)
-    row_steps: int = 25
+    row_steps: int = 20
+    decimation: int = 4
     zero_error_mm: float = 0.08
     start_jitter_mm: float = 0.3
     actuator_lag_s: float = 0.12
@@ -131,6 +139,12 @@ class Protocol:
             )
         if not (isinstance(self.row_steps, int) and self.row_steps >= 1):
             raise ValueError(f"Protocol.row_steps: expected an int >= 1, got {self.row_steps}")
+        if not (isinstance(self.decimation, int) and self.decimation >= 1
+                and self.row_steps % self.decimation == 0):
+            raise ValueError(
+                "Protocol.decimation: expected an int >= 1 dividing row_steps = "
+                f"{self.row_steps}, got {self.decimation!r}"
+            )
         n = self.sweep_s * FORCE_RATE_HZ
         if abs(n - round(n)) > 1e-6 or round(n) % self.row_steps:
             raise ValueError(
@@ -379,7 +393,7 @@ def _quasi_static(theta0, r0, ne0, zj, xj, yj, probe, phantom, edges, dt_s):
     """Quasi-static joint angle along a slow z_j(t) history (P1, P2, P4), at 100 Hz.
 
     Each sample solves K theta = tau(theta) + tau_stop(theta) by Newton (5 steps from the
-    previous angle), with the SLS relaxation state carried between samples.
+    previous angle; ``NEWTON_STEPS``), with the SLS relaxation state carried between samples.
 
     Returns:
         (theta, force N, final (theta, r, ne)) with theta, force of shape (n,).
@@ -399,11 +413,11 @@ def _quasi_static(theta0, r0, ne0, zj, xj, yj, probe, phantom, edges, dt_s):
             ratio = n_tot / jnp.maximum(ne, 1e-6)
             return probe.stiffness * th - 1e-3 * mom * ratio + _stop_torque_nm(th, probe)
 
-        th = theta
-        for _ in range(5):
+        def newton(_, th):
             f, df = jax.jvp(residual, (th,), (jnp.ones_like(th),))
-            th = th - f / jnp.maximum(df, 1e-3)
-            th = jnp.maximum(th, 0.0)
+            return jnp.maximum(th - f / jnp.maximum(df, 1e-3), 0.0)
+
+        th = jax.lax.fori_loop(0, NEWTON_STEPS, newton, theta)
         ne, _, _, _ = contact_force(th, z, surf, inv_h, probe, phantom, edges)
         r_new = r_dec + (ne - ne_prev)
         force = (1.0 - beta) * ne + beta * r_new
@@ -450,6 +464,8 @@ def simulate_raw(
     k_zero, k_jit, k_tex, k_noise, k_tac, k_pos = jax.random.split(key, 6)
     dt_qs = 1.0 / QUASI_STATIC_RATE_HZ
     dt = 1.0 / FORCE_RATE_HZ
+    dt_dyn = dt * protocol.decimation
+    n_sub = protocol.row_steps // protocol.decimation
     edges = protocol.segment_edges_mm
     length = probe.link_length_mm
     alpha0 = jnp.deg2rad(probe.angle_deg)
@@ -523,7 +539,7 @@ def simulate_raw(
         ne, mom, lever, clen = contact_force(theta, zj, surf, inv_h, probe, phantom, edges)
         lres = renew_len if renew_len is not None else jnp.maximum(clen, 1.0)
         rho = speed / lres
-        r = r + (ne - ne_prev) - dt * (r / tau + rho * (r - ne))
+        r = r + (ne - ne_prev) - dt_dyn * (r / tau + rho * (r - ne))
         n_tot = (1.0 - beta) * ne + beta * r
         ratio = n_tot / jnp.maximum(ne, 1e-6)
         alpha = alpha0 - theta
@@ -532,12 +548,12 @@ def simulate_raw(
         g = tex * (mu_k + (mu_s - mu_k) * jnp.exp(-((u / vs) ** 2)))
         absu = jnp.sqrt(u * u + 1e-4)
         zdot = u - sigma0 * absu * z / g
-        z = z + dt * zdot
+        z = z + dt_dyn * zdot
         mu_f = sigma0 * z + sigma1 * zdot
         torque = 1e-3 * (mom * ratio + eta * b_arm * mu_f * n_tot)  # Nm
         acc = (torque - stiff * theta - damp * omega - _stop_torque_nm(theta, probe)) / inertia
-        omega = omega + dt * acc
-        theta = theta + dt * omega
+        omega = omega + dt_dyn * acc
+        theta = theta + dt_dyn * omega
         # Wrist force: contact force minus the link's inertial force (z of its centre).
         zdd_cm = -(0.5 * length) * (jnp.sin(alpha) * omega**2 - jnp.cos(alpha) * acc)
         f_meas = n_tot - m_link * 1e-3 * zdd_cm
@@ -545,21 +561,25 @@ def simulate_raw(
 
     def row_step(carry, rows):
         (zj0_, s0_, h0_, t0_), (zj1_, s1_, h1_, t1_) = rows
-        w = (jnp.arange(protocol.row_steps) / protocol.row_steps)[:, None]
+        w = (jnp.arange(n_sub) / n_sub)[:, None]
         inp = (
             zj0_ + (zj1_ - zj0_) * w[:, 0],
             s0_ + (s1_ - s0_) * w,
             h0_ + (h1_ - h0_) * w,
             t0_ + (t1_ - t0_) * w[:, 0],
         )
-        carry, (f, th) = jax.lax.scan(dyn_step, carry, inp)
+        carry, (f, th) = jax.lax.scan(dyn_step, carry, inp, unroll=INNER_UNROLL)
         return carry, (f, th[0])
 
     rows_a = (zj_rows[:-1], surf_rows[:-1], invh_rows[:-1], texture[:-1])
     rows_b = (zj_rows[1:], surf_rows[1:], invh_rows[1:], texture[1:])
     carry0 = (th_a, jnp.zeros(()), jnp.zeros(()), r_a, ne_a)
     (th_b, _, _, r_b, ne_b), (f_sweep, th_rows) = jax.lax.scan(row_step, carry0, (rows_a, rows_b))
-    f_sweep = f_sweep.reshape(-1)
+    f_dyn = f_sweep.reshape(-1)
+    # Back to 10 kHz: linear interpolation between dynamic steps.
+    f_next = jnp.concatenate([f_dyn[1:], f_dyn[-1:]])
+    frac = jnp.arange(protocol.decimation) / protocol.decimation
+    f_sweep = (f_dyn[:, None] + (f_next - f_dyn)[:, None] * frac[None, :]).reshape(-1)
 
     # P4 hold (quasi-static) at the final pose.
     n_hold = protocol.n_hold

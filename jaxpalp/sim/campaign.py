@@ -1,0 +1,407 @@
+"""The paper's calibration campaign, simulated: every (direction, stiffness, condition,
+trial) sweep, processed into prominences, as an xarray Dataset saved to netCDF.
+
+The paper ("Sweeping directions"): 15 stiffnesses x (nodule 2, 4, 6, 8 mm deep, and no
+nodule) x 25 trials, in two directions: lateral (5 shifts of 5 mm along x x 5 repeats)
+and longitudinal (25 repeats), 3,750 sweeps. Each condition sits on its own region of one
+phantom (one uneven surface), 40 mm apart along x, as on the paper's phantom; each region
+holds only its own nodule.
+
+Dataset schema (``schema = "jaxpalp.campaign"``, ``schema_version = 1``): dims
+``direction`` ("lateral", "longitudinal"), ``stiffness`` (Nm/rad), ``condition``
+("d2", "d4", "d6", "d8", "none"), ``trial`` (int); coordinate ``depth_mm`` on
+``condition`` (NaN for "none"); data variables ``prominence`` (N), ``t_peak_s``,
+``x_n_mm``, ``y_n_mm`` (direction, stiffness, condition, trial; NaN where undefined),
+``valid`` (bool, same dims) and ``shift_mm`` (direction, trial); attributes ``schema``,
+``schema_version``, ``tissue``, ``synthetic`` (1), ``seed``, ``n_raw_kept``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..grid import PAPER_STIFFNESSES
+from ..recording import SweepRecording
+from .phantom import Phantom, ecoflex_phantom, random_surface
+from .probe import Probe, vlm_probe
+from .sweep import RawSweep, default_protocol, simulate_raw, to_recording
+
+CAMPAIGN_SCHEMA = "jaxpalp.campaign"
+CAMPAIGN_SCHEMA_VERSION = 1
+CONDITIONS = ("d2", "d4", "d6", "d8", "none")
+CONDITION_DEPTHS_MM = (2.0, 4.0, 6.0, 8.0, float("nan"))
+DIRECTIONS = ("lateral", "longitudinal")
+#: Lateral trials: shift index = trial // 5, shift = 5 mm x index (0 .. 20 mm).
+LATERAL_SHIFT_STEP_MM = 5.0
+LATERAL_REPEATS = 5
+#: Distance between the conditions' regions along x (mm), as between the paper's nodules.
+REGION_SPACING_MM = 40.0
+DATA_VARS = ("prominence", "t_peak_s", "x_n_mm", "y_n_mm", "valid")
+
+#: ``features_fn(stacked_recording) -> {name: (n,) array}`` for name in DATA_VARS.
+FeaturesFn = Callable[[SweepRecording], dict[str, np.ndarray]]
+
+
+class CampaignResult(NamedTuple):
+    """What ``campaign`` returns.
+
+    Attributes:
+        dataset: the campaign Dataset (see the module docstring for the schema).
+        recordings: the kept raw sweeps, {(direction, stiffness, condition, trial):
+            SweepRecording}.
+    """
+
+    dataset: Any
+    recordings: dict
+
+
+def signal_features(stacked: SweepRecording) -> dict[str, np.ndarray]:
+    """Features of a stack of sweeps through the signal pipeline (``jaxpalp.signal``).
+
+    Uses ``jaxpalp.signal.process_batch(stacked)`` where the pipeline offers it, else
+    ``jaxpalp.signal.process`` on each sweep.
+
+    Args:
+        stacked: a ``SweepRecording`` whose leaves carry a leading batch axis.
+
+    Returns:
+        {name: (n,) array} for name in ``DATA_VARS``.
+
+    Raises:
+        ImportError: if ``jaxpalp.signal`` offers neither function.
+    """
+    from .. import signal as sig
+
+    n = int(np.shape(stacked.force)[0])
+    if hasattr(sig, "process_batch"):
+        feats = [sig.process_batch(stacked)]
+        many = True
+    elif hasattr(sig, "process"):
+        feats = [sig.process(unstack(stacked, i)) for i in range(n)]
+        many = False
+    else:
+        raise ImportError(
+            "jaxpalp.signal offers neither process nor process_batch: pass features_fn= "
+            "to campaign()"
+        )
+    names = {"prominence": "prominence", "t_peak_s": "t_peak", "x_n_mm": "x_n",
+             "y_n_mm": "y_n", "valid": "valid"}
+    out = {}
+    for v, attr in names.items():
+        if many:
+            val = getattr(feats[0], attr, None)
+            out[v] = np.full(n, np.nan) if val is None else np.asarray(val, float).reshape(n)
+        else:
+            out[v] = np.asarray([np.nan if getattr(f, attr, None) is None
+                                 else float(np.asarray(getattr(f, attr))) for f in feats])
+    if np.all(np.isnan(out["valid"])):
+        out["valid"] = np.isfinite(out["prominence"]).astype(float)
+    return out
+
+
+def unstack(stacked: SweepRecording, i: int) -> SweepRecording:
+    """Sweep ``i`` of a stacked ``SweepRecording``."""
+    return jax.tree.map(lambda a: np.asarray(a)[i], stacked)
+
+
+def stack_raw(raw: RawSweep, template: SweepRecording, stiffness, starts) -> SweepRecording:
+    """A stacked ``SweepRecording`` of a batch of raw sweeps sharing one protocol.
+
+    ``template`` is the validated recording of one sweep of the batch (same protocol, so
+    the same timestamps and static metadata); every leaf gains the batch axis.
+    """
+    n = raw.force_n.shape[0]
+
+    def bcast(a):
+        return None if a is None else np.broadcast_to(np.asarray(a), (n,) + np.shape(a))
+
+    return dataclasses.replace(
+        template,
+        force_time=bcast(template.force_time),
+        force=np.asarray(raw.force_n, np.float64),
+        indentation=np.asarray(raw.indentation_mm, np.float64),
+        position_time=bcast(template.position_time),
+        x=np.asarray(raw.x_mm, np.float64),
+        y=np.asarray(raw.y_mm, np.float64),
+        tactile_time=bcast(template.tactile_time),
+        tactile=np.asarray(raw.tactile, np.float64),
+        taxel_positions=bcast(template.taxel_positions),
+        stiffness=np.asarray(stiffness, np.float64),
+        commanded_start_mm=np.asarray(starts, np.float64),
+        commanded_length_mm=bcast(template.commanded_length_mm),
+        commanded_speed_mm_per_s=bcast(template.commanded_speed_mm_per_s),
+        commanded_indentation_mm=bcast(template.commanded_indentation_mm),
+    )
+
+
+def _check_levels(stiffnesses, conditions, n_trials):
+    k = np.asarray(stiffnesses, np.float64)
+    if k.ndim != 1 or k.size == 0 or not np.all(np.isfinite(k)):
+        raise ValueError(f"campaign.stiffnesses: expected a non-empty 1-D sequence, got {k}")
+    bad = [c for c in conditions if c not in CONDITIONS]
+    if bad or len(conditions) == 0 or len(set(conditions)) != len(conditions):
+        raise ValueError(
+            f"campaign.conditions: expected distinct names from {CONDITIONS}, got "
+            f"{list(conditions)}"
+        )
+    if not (isinstance(n_trials, int | np.integer) and n_trials >= 1):
+        raise ValueError(f"campaign.n_trials: expected an int >= 1, got {n_trials!r}")
+    return k
+
+
+def _phantom_axes() -> Phantom:
+    """vmap axes of a per-sweep phantom: nodule arrays batched, the rest shared."""
+    return Phantom(**{f: (0 if f.startswith("nodule_") else None) for f in Phantom._fields})
+
+
+def _probe_axes() -> Probe:
+    return Probe(**{f: (0 if f == "stiffness" else None) for f in Probe._fields})
+
+
+_fold_keys = jax.jit(jax.vmap(jax.random.fold_in, in_axes=(None, 0)))
+_batched = jax.jit(
+    jax.vmap(simulate_raw, in_axes=(0, _phantom_axes(), _probe_axes(), None, 0)),
+    static_argnums=(3,),
+)
+
+
+def campaign(
+    key,
+    *,
+    stiffnesses: Sequence[float] = PAPER_STIFFNESSES,
+    conditions: Sequence[str] = CONDITIONS,
+    n_trials: int = 25,
+    directions: Sequence[str] = DIRECTIONS,
+    phantom_overrides: dict | None = None,
+    probe_overrides: dict | None = None,
+    protocol_overrides: dict | None = None,
+    surface_overrides: dict | None = None,
+    features_fn: FeaturesFn | None = None,
+    keep_raw: int = 0,
+    batch_size: int = 125,
+    progress: bool | None = None,
+    tissue: str = "sim-ecoflex-00-10",
+) -> CampaignResult:
+    """Run the paper's calibration protocol in simulation (deterministic for a key).
+
+    Args:
+        key: PRNG key (the phantom's surface and every sweep derive from it).
+        stiffnesses: stiffness levels (Nm/rad); the paper's 15 by default.
+        conditions: names from ``CONDITIONS``.
+        n_trials: trials per cell (25). Lateral trial t uses shift 5 mm x (t // 5).
+        directions: which directions to run.
+        phantom_overrides: keyword arguments for ``ecoflex_phantom`` (e.g.
+            ``shear_modulus_kpa``, ``thickness_mm``, ``nodule_diameter_mm``).
+        probe_overrides: keyword arguments for ``vlm_probe`` (besides the stiffness).
+        protocol_overrides: keyword arguments for both protocols (e.g. ``speed_mm_s``),
+            or {"lateral": {...}, "longitudinal": {...}}.
+        surface_overrides: keyword arguments for ``random_surface`` (e.g. ``rms_mm``).
+        features_fn: maps a stacked ``SweepRecording`` (leading batch axis) to the
+            DATA_VARS arrays; default ``signal_features`` (the signal pipeline).
+        keep_raw: keep this many first trials of every cell as ``SweepRecording``s.
+        batch_size: sweeps per vmapped simulator call.
+        progress: show a tqdm bar; default when stderr is a terminal.
+        tissue: the tissue id stored in the Dataset and the recordings.
+
+    Returns:
+        A ``CampaignResult`` (Dataset, kept recordings).
+    """
+    import xarray as xr
+
+    k_levels = _check_levels(stiffnesses, tuple(conditions), n_trials)
+    for d in directions:
+        if d not in DIRECTIONS:
+            raise ValueError(f"campaign.directions: expected names from {DIRECTIONS}, got {d!r}")
+    if not (isinstance(batch_size, int) and batch_size >= 1):
+        raise ValueError(f"campaign.batch_size: expected an int >= 1, got {batch_size!r}")
+    features_fn = signal_features if features_fn is None else features_fn
+    if progress is None:
+        progress = sys.stderr.isatty()
+    seed = int(np.asarray(jax.random.key_data(key)).ravel()[-1]) if key is not None else 0
+    k_surf, k_sweeps = jax.random.split(key)
+    surface = random_surface(k_surf, **(surface_overrides or {}))
+    po = dict(phantom_overrides or {})
+    proto_over = protocol_overrides or {}
+
+    conds = tuple(conditions)
+    n_k, n_c, n_t = len(k_levels), len(conds), n_trials
+    shape = (len(DIRECTIONS), n_k, n_c, n_t)
+    data = {v: np.full(shape, np.nan) for v in DATA_VARS}
+    data["valid"] = np.zeros(shape, bool)
+    shift = np.zeros((len(DIRECTIONS), n_t))
+    shift[0] = LATERAL_SHIFT_STEP_MM * (np.arange(n_t) // LATERAL_REPEATS)
+    kept: dict = {}
+
+    total = len(directions) * n_k * n_c * n_t
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=total, desc="campaign", unit="sweep")
+
+    for direction in directions:
+        di = DIRECTIONS.index(direction)
+        over = proto_over.get(direction, proto_over) if any(
+            k in proto_over for k in DIRECTIONS) else proto_over
+        protocol = default_protocol(direction, **over)
+        # Cell index grids, flattened in (stiffness, condition, trial) order.
+        ki, ci, ti = (a.ravel() for a in np.meshgrid(
+            np.arange(n_k), np.arange(n_c), np.arange(n_t), indexing="ij"))
+        region_x = REGION_SPACING_MM * (np.asarray(
+            [CONDITIONS.index(c) for c in conds], float) - 2.0)
+        x_c = region_x[ci]
+        if direction == "lateral":
+            start = np.stack([x_c + shift[0, ti], np.full(ti.shape, -protocol.length_mm / 2)], 1)
+        else:
+            s = protocol.sweep_sign
+            start = np.stack([x_c - s * protocol.length_mm / 2, np.zeros(ti.shape)], 1)
+        depth = np.asarray([CONDITION_DEPTHS_MM[CONDITIONS.index(c)] for c in conds])[ci]
+        present = np.isfinite(depth).astype(np.float32)
+        depth = np.where(np.isfinite(depth), depth, 5.0)
+        template = ecoflex_phantom(surface=surface, nodule_depth_mm=[5.0], nodule_x_mm=[0.0],
+                                   nodule_y_mm=[0.0], **po)
+        probe0 = vlm_probe(float(k_levels[0]), **(probe_overrides or {}))
+        for k in k_levels:  # validate every level up front
+            vlm_probe(float(k), **(probe_overrides or {}))
+        dkey = jax.random.fold_in(k_sweeps, di)
+        n = ki.size
+        for lo in range(0, n, batch_size):
+            idx = np.arange(lo, min(lo + batch_size, n))
+            pad = batch_size - idx.size
+            idx_p = np.concatenate([idx, np.full(pad, idx[-1])]) if pad else idx
+            flat = (ki[idx_p] * n_c + ci[idx_p]) * n_t + ti[idx_p]
+            keys = _fold_keys(dkey, jnp.asarray(flat))
+            ph = template._replace(
+                nodule_depth_mm=jnp.asarray(depth[idx_p, None], jnp.float32),
+                nodule_x_mm=jnp.asarray(x_c[idx_p, None], jnp.float32),
+                nodule_y_mm=jnp.zeros((idx_p.size, 1), jnp.float32),
+                nodule_radius_mm=jnp.broadcast_to(template.nodule_radius_mm, (idx_p.size, 1)),
+                nodule_present=jnp.asarray(present[idx_p, None]),
+            )
+            pr = probe0._replace(stiffness=jnp.asarray(k_levels[ki[idx_p]], jnp.float32))
+            raw = _batched(keys, ph, pr, protocol, jnp.asarray(start[idx_p], jnp.float32))
+            raw = jax.tree.map(np.asarray, raw)
+            template = to_recording(
+                RawSweep(*(a[0] for a in raw)), probe0.with_stiffness(float(k_levels[ki[idx[0]]])),
+                protocol, start[idx[0]], tissue_id=tissue,
+            )
+            m = idx.size
+            stacked = stack_raw(RawSweep(*(a[:m] for a in raw)), template,
+                                k_levels[ki[idx]], start[idx])
+            for j, i in enumerate(idx):
+                if ti[i] < keep_raw:
+                    kept[(direction, float(k_levels[ki[i]]), conds[ci[i]], int(ti[i]))] = (
+                        to_recording(
+                            RawSweep(*(a[j] for a in raw)),
+                            probe0.with_stiffness(float(k_levels[ki[i]])), protocol, start[i],
+                            tissue_id=tissue, condition=conds[ci[i]], trial=int(ti[i]),
+                        )
+                    )
+            feats = features_fn(stacked)
+            for v in DATA_VARS:
+                vals = np.asarray(feats[v])
+                if v == "valid":
+                    vals = vals.astype(bool)
+                data[v][di, ki[idx], ci[idx], ti[idx]] = vals
+            if bar is not None:
+                bar.update(idx.size)
+    if bar is not None:
+        bar.close()
+
+    dims = ("direction", "stiffness", "condition", "trial")
+    ds = xr.Dataset(
+        {
+            "prominence": (dims, data["prominence"], {"units": "N"}),
+            "t_peak_s": (dims, data["t_peak_s"], {"units": "s"}),
+            "x_n_mm": (dims, data["x_n_mm"], {"units": "mm"}),
+            "y_n_mm": (dims, data["y_n_mm"], {"units": "mm"}),
+            "valid": (dims, data["valid"]),
+            "shift_mm": (("direction", "trial"), shift, {"units": "mm"}),
+        },
+        coords={
+            "direction": list(DIRECTIONS),
+            "stiffness": ("stiffness", k_levels, {"units": "Nm/rad"}),
+            "condition": list(conds),
+            "trial": np.arange(n_t),
+            "depth_mm": ("condition", np.asarray(
+                [CONDITION_DEPTHS_MM[CONDITIONS.index(c)] for c in conds]), {"units": "mm"}),
+        },
+        attrs={
+            "schema": CAMPAIGN_SCHEMA,
+            "schema_version": CAMPAIGN_SCHEMA_VERSION,
+            "tissue": tissue,
+            "synthetic": 1,
+            "seed": seed,
+            "n_raw_kept": len(kept),
+        },
+    )
+    missing = [d for d in DIRECTIONS if d not in directions]
+    if missing:
+        ds = ds.sel(direction=[d for d in DIRECTIONS if d in directions])
+    return CampaignResult(ds, kept)
+
+
+def save_campaign(ds, path: str | os.PathLike) -> None:
+    """Write a campaign Dataset to netCDF (h5netcdf), checking its schema first."""
+    check_campaign(ds)
+    out = ds.copy()
+    out["valid"] = out["valid"].astype(np.int8)
+    out.to_netcdf(path, engine="h5netcdf")
+
+
+def load_campaign(path: str | os.PathLike):
+    """Read a campaign Dataset from netCDF and check its schema.
+
+    Raises:
+        ValueError: naming the field, if the file is not a version-1 campaign.
+    """
+    import xarray as xr
+
+    with xr.open_dataset(path, engine="h5netcdf") as f:
+        ds = f.load()
+    if "valid" in ds:
+        ds["valid"] = ds["valid"].astype(bool)
+    check_campaign(ds)
+    return ds
+
+
+def check_campaign(ds) -> None:
+    """Check a Dataset against the campaign schema; raise ``ValueError`` naming the field."""
+    if ds.attrs.get("schema") != CAMPAIGN_SCHEMA:
+        raise ValueError(
+            f"campaign.attrs['schema']: expected {CAMPAIGN_SCHEMA!r}, "
+            f"got {ds.attrs.get('schema')!r}"
+        )
+    if int(ds.attrs.get("schema_version", -1)) != CAMPAIGN_SCHEMA_VERSION:
+        raise ValueError(
+            f"campaign.attrs['schema_version']: expected {CAMPAIGN_SCHEMA_VERSION}, "
+            f"got {ds.attrs.get('schema_version')!r}"
+        )
+    for a in ("tissue", "synthetic", "seed", "n_raw_kept"):
+        if a not in ds.attrs:
+            raise ValueError(f"campaign.attrs[{a!r}]: expected it to be present")
+    dims = ("direction", "stiffness", "condition", "trial")
+    for v in DATA_VARS:
+        if v not in ds:
+            raise ValueError(f"campaign.{v}: expected a data variable with dims {dims}")
+        if tuple(ds[v].dims) != dims:
+            raise ValueError(f"campaign.{v}: expected dims {dims}, got {tuple(ds[v].dims)}")
+    if "shift_mm" not in ds or tuple(ds["shift_mm"].dims) != ("direction", "trial"):
+        raise ValueError("campaign.shift_mm: expected a data variable with dims "
+                         "('direction', 'trial')")
+    if "depth_mm" not in ds.coords or tuple(ds["depth_mm"].dims) != ("condition",):
+        raise ValueError("campaign.depth_mm: expected a coordinate on 'condition'")
+    bad = [c for c in ds["condition"].values.tolist() if c not in CONDITIONS]
+    if bad:
+        raise ValueError(f"campaign.condition: expected names from {CONDITIONS}, got {bad}")
+    bad = [d for d in ds["direction"].values.tolist() if d not in DIRECTIONS]
+    if bad:
+        raise ValueError(f"campaign.direction: expected names from {DIRECTIONS}, got {bad}")
