@@ -16,7 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .controller import DIRECTION_NAMES, Controller, Thresholds, run_episode, table_sense
+from .controller import Controller, Thresholds, run_episode, table_sense
+from .report import format_sweeps, plot_palpations, result_dict, sweep_rows
 
 #: The demo's cases: depths (mm) and None for no nodule.
 CASES: tuple[float | None, ...] = (2.0, 4.0, 6.0, 8.0, None)
@@ -57,106 +58,25 @@ def run_demo(
 
     keys = jax.random.split(jax.random.key(seed), len(CASES))
     states = jax.jit(jax.vmap(episode))(keys, cells)
-    results = jax.vmap(ctrl.result)(states)
     out = []
     for i, depth in enumerate(CASES):
-        h = jax.tree.map(lambda a, i=i: np.asarray(a[i]), states.history)
-        n = int(states.sweeps[i])
-        rows = []
-        for j in range(n):
-            p_d = np.exp(h.log_p_depth[j])
-            rows.append(
-                {
-                    "sweep": j + 1,
-                    "direction": DIRECTION_NAMES[int(h.direction[j])],
-                    "stiffness_nm_per_rad": float(grid.stiffnesses[int(h.stiffness_index[j])]),
-                    "prominence_n": float(h.prominence[j]),
-                    "p_nodule": float(jax.nn.sigmoid(h.logit_nodule[j])),
-                    "max_p_depth": float(p_d.max()),
-                    "info_gain_nats": float(h.info_gain[j]),
-                    "valid": bool(h.valid[j]),
-                    "p_depth": p_d.tolist(),
-                }
-            )
-        r = jax.tree.map(lambda a, i=i: np.asarray(a[i]), results)
-        result = {
-            "p_nodule": float(r.p_nodule),
-            "detected": bool(r.p_nodule >= ctrl.thresholds.p_nodule),
-            "depth_mm": float(r.depth_estimate),
-            "max_p_depth": float(r.p_depth.max()),
-            "x_mm": None if np.isnan(r.x) else float(r.x),
-            "y_mm": None if np.isnan(r.y) else float(r.y),
-            "sweeps": int(r.sweeps),
-        }
-        out.append(Episode(depth, rows, result))
+        state = jax.tree.map(lambda a, i=i: a[i], states)
+        out.append(Episode(depth, sweep_rows(ctrl, state), result_dict(ctrl, state)))
     return out
 
 
 def format_episode(ep: Episode) -> str:
     """A readable per-sweep table and the final estimate."""
     truth = "no nodule" if ep.true_depth_mm is None else f"nodule at {ep.true_depth_mm:g} mm"
-    lines = [
-        f"== {truth} ==",
-        f"{'sweep':>5} {'direction':<12} {'K Nm/rad':>8} {'F N':>8} {'P(N)':>9} "
-        f"{'max P(d)':>8} {'IG nats':>8}",
-    ]
-    for s in ep.sweeps:
-        lines.append(
-            f"{s['sweep']:>5} {s['direction']:<12} {s['stiffness_nm_per_rad']:>8.2f} "
-            f"{s['prominence_n']:>8.3f} {s['p_nodule']:>9.5f} {s['max_p_depth']:>8.3f} "
-            f"{s['info_gain_nats']:>8.3f}" + ("" if s["valid"] else "  (rejected)")
-        )
-    r = ep.result
-    if r["detected"]:
-        where = ""
-        if r["x_mm"] is not None and r["y_mm"] is not None:
-            where = f" at (x, y) = ({r['x_mm']:.1f}, {r['y_mm']:.1f}) mm"
-        lines.append(
-            f"-> nodule detected (P(N) = {r['p_nodule']:.5f}){where}, depth "
-            f"{r['depth_mm']:.2f} mm (max P(d) = {r['max_p_depth']:.2f}), {r['sweeps']} sweeps"
-        )
-    else:
-        lines.append(f"-> no nodule (P(N) = {r['p_nodule']:.5f}), {r['sweeps']} sweeps")
-    return "\n".join(lines)
+    return format_sweeps(ep.sweeps, ep.result, truth)
 
 
 def plot_episodes(episodes: list[Episode], depths: np.ndarray, path: str) -> None:
-    """A Fig. 14-style figure: P(d) after each sweep; IG and stiffness across sweeps."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    with_nodule = [e for e in episodes if e.true_depth_mm is not None]
-    fig, axes = plt.subplots(2, len(with_nodule), figsize=(3.2 * len(with_nodule), 5.6))
-    axes = np.atleast_2d(axes)
-    for col, ep in enumerate(with_nodule):
-        ax = axes[0, col]
-        cmap = plt.get_cmap("viridis")
-        n = len(ep.sweeps)
-        for j, s in enumerate(ep.sweeps):
-            ax.plot(depths, s["p_depth"], color=cmap(j / max(n - 1, 1)), label=f"sweep {j + 1}")
-        ax.axvline(ep.true_depth_mm, color="k", ls="--", lw=0.8)
-        ax.set_title(f"nodule {ep.true_depth_mm:g} mm: est. {ep.result['depth_mm']:.2f} mm")
-        ax.set_xlabel("depth d (mm)")
-        if col == 0:
-            ax.set_ylabel("P(d)")
-        ax.legend(fontsize=6)
-        ax2 = axes[1, col]
-        sweeps = [s["sweep"] for s in ep.sweeps]
-        ax2.bar(sweeps, [s["info_gain_nats"] for s in ep.sweeps], color="tab:blue", alpha=0.6)
-        ax2.set_xlabel("sweep")
-        if col == 0:
-            ax2.set_ylabel("IG = KL (nats)")
-        ax3 = ax2.twinx()
-        ax3.plot(sweeps, [s["stiffness_nm_per_rad"] for s in ep.sweeps], "o-", color="tab:red")
-        ax3.set_ylim(0.64, 0.95)
-        if col == len(with_nodule) - 1:
-            ax3.set_ylabel("stiffness K (Nm/rad)", color="tab:red")
-    fig.suptitle("jaxpalp demo (synthetic sensor tables): P(d) after each sweep, IG and K")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    """A Fig. 14-style figure of the nodule cases."""
+    cols = [(e.true_depth_mm, e.sweeps, e.result) for e in episodes if e.true_depth_mm is not None]
+    plot_palpations(
+        cols, depths, path, "jaxpalp demo (synthetic sensor tables): P(d) after each sweep, IG, K"
+    )
 
 
 def _run(args) -> int:

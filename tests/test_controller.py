@@ -219,3 +219,18 @@ def test_tables_must_match_the_grid(setup):
         Controller(grid, lat, MixtureTable(w[:, :10], w[:, :10], w[:, :10]))
     with pytest.raises(ValueError, match="lateral"):
         Controller(grid, "table", other)
+
+
+def test_step_equals_observe_then_next_action(setup):
+    grid, lat, lon = setup
+    ctrl = Controller(grid, lat, lon, rule="eig")
+    s = ctrl.init()
+    a = ctrl.next_action(s)
+    for f in SCRIPTS["mid"][:5]:
+        s_ref = ctrl.observe(s, a, f, x=1.0)
+        s, a_next, go = ctrl.step(s, a, f, x=1.0)
+        for u, v in zip(jax.tree.leaves(s), jax.tree.leaves(s_ref), strict=True):
+            if not jnp.issubdtype(u.dtype, jax.dtypes.prng_key):
+                np.testing.assert_array_equal(np.asarray(u), np.asarray(v))
+        assert a_next == ctrl.next_action(s_ref) and bool(go) == bool(ctrl.should_continue(s))
+        a = a_next

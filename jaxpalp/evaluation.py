@@ -1,0 +1,266 @@
+"""Batched closed-loop evaluation of Algorithm 1 (the paper's protocol, in simulation).
+
+Episodes run through :func:`jaxpalp.controller.run_episode`, vmapped over episodes and
+sharded over every local device with ``jax.sharding`` (one mesh axis, "episodes"), in
+chunks so that a progress bar can follow them. The same command therefore scales from
+this laptop-class CPU to a multi-GPU host.
+
+Two fidelities share the metrics:
+
+- **prominence level** (:func:`prominence_level`): the sensing samples prominences from
+  "truth" sensor tables (a fitted model), the controller decides with its own tables
+  (the same fitted model, or the KDE route): fast, tens of thousands of episodes.
+- **trace level**: raw simulated sweeps through the signal pipeline; the episodes are
+  produced elsewhere (``fitting.evaluation``) and summarised with :func:`summarise`.
+
+Metrics per case (true depth, or no nodule) and overall: detection rate, false-positive
+rate, P(N) after the first lateral sweep (lowest with a nodule, highest without), depth
+RMSE and worst absolute error (over the detected episodes), sweeps (median, min, max), final max P(d), and (x, y)
+localisation RMSE where the sensing reports coordinates.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jaxtyping import Array, Int
+
+from .controller import Controller, ControllerState, Sense, run_episode, table_sense
+from .sensor import MixtureTable
+
+
+class Outcome(NamedTuple):
+    """Per-episode outcome of a batch (numpy arrays, leading axis = episode).
+
+    Attributes:
+        cell: the hidden truth: depth index, or n_depth for no nodule.
+        p_nodule: final P(N).
+        p_nodule_first: P(N) after the first (lateral) sweep.
+        depth_mm: final depth estimate (Eq. 5).
+        max_p_depth: final max P(d).
+        x_mm, y_mm: final position estimate (NaN if never localised).
+        sweeps: sweeps taken.
+        n_rejected: rejected observations.
+    """
+
+    cell: np.ndarray
+    p_nodule: np.ndarray
+    p_nodule_first: np.ndarray
+    depth_mm: np.ndarray
+    max_p_depth: np.ndarray
+    x_mm: np.ndarray
+    y_mm: np.ndarray
+    sweeps: np.ndarray
+    n_rejected: np.ndarray
+
+
+def outcome(ctrl: Controller, states: ControllerState, cells) -> Outcome:
+    """Summarise a batch of final controller states."""
+    res = jax.vmap(ctrl.result)(states)
+    first = jax.nn.sigmoid(states.history.logit_nodule[:, 0])
+    return Outcome(
+        cell=np.asarray(cells),
+        p_nodule=np.asarray(res.p_nodule),
+        p_nodule_first=np.asarray(first),
+        depth_mm=np.asarray(res.depth_estimate),
+        max_p_depth=np.asarray(jnp.max(res.p_depth, axis=-1)),
+        x_mm=np.asarray(res.x),
+        y_mm=np.asarray(res.y),
+        sweeps=np.asarray(res.sweeps),
+        n_rejected=np.asarray(states.n_rejected),
+    )
+
+
+def episode_mesh(devices=None) -> Mesh:
+    """A one-axis mesh ("episodes") over the given (default: all local) devices."""
+    devices = jax.local_devices() if devices is None else devices
+    return Mesh(np.asarray(devices), ("episodes",))
+
+
+def run_batched(
+    ctrl: Controller,
+    make_sense: Callable[[Int[Array, ""]], Sense],
+    cells,
+    key,
+    *,
+    chunk: int = 8192,
+    progress: bool = False,
+    mesh: Mesh | None = None,
+    desc: str = "episodes",
+) -> tuple[Outcome, ControllerState]:
+    """Run one episode per entry of ``cells``, sharded over ``mesh``, in chunks.
+
+    Args:
+        ctrl: the controller.
+        make_sense: builds the episode's pure sensing function from its hidden cell.
+        cells: (n_episodes,) hidden truths (depth index, or n_depth for no nodule).
+        key: PRNG key; episode i uses fold_in(key, i), so results do not depend on the
+            chunk size or the number of devices.
+        chunk: episodes per compiled call (rounded up to a multiple of the devices).
+        progress: show a tqdm progress bar.
+        mesh: device mesh (default: every local device).
+        desc: progress-bar label.
+
+    Returns:
+        (outcome of every episode, the final states of the last chunk).
+    """
+    mesh = episode_mesh() if mesh is None else mesh
+    n_dev = mesh.devices.size
+    cells = np.asarray(cells, np.int32)
+    n = cells.shape[0]
+    chunk = max(n_dev, -(-min(chunk, n) // n_dev) * n_dev)
+    sharding = NamedSharding(mesh, PartitionSpec("episodes"))
+
+    def one(k, cell):
+        return run_episode(ctrl, make_sense(cell), k)
+
+    batched = jax.jit(jax.vmap(one), in_shardings=(sharding, sharding), out_shardings=sharding)
+    index = np.arange(n)
+    parts = []
+    states = None
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n, desc=desc, unit="ep")
+    for start in range(0, n, chunk):
+        idx = index[start : start + chunk]
+        pad = chunk - idx.size
+        idx_p = np.concatenate([idx, np.zeros(pad, idx.dtype)])
+        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.asarray(idx_p))
+        c = jnp.asarray(cells[idx_p])
+        keys = jax.device_put(keys, sharding)
+        c = jax.device_put(c, sharding)
+        states = batched(keys, c)
+        out = outcome(ctrl, states, cells[idx_p])
+        parts.append(Outcome(*(a[: idx.size] for a in out)))
+        if bar is not None:
+            bar.update(idx.size)
+    if bar is not None:
+        bar.close()
+    merged = Outcome(*(np.concatenate(a) for a in zip(*parts, strict=True)))
+    return merged, states
+
+
+def prominence_level(
+    ctrl: Controller,
+    truth_lateral: MixtureTable,
+    truth_longitudinal: MixtureTable,
+    cells,
+    key,
+    **kwargs,
+) -> Outcome:
+    """Episodes whose sweeps sample prominences from the "truth" tables.
+
+    Coordinates are not simulated at this level (x, y of the outcome are NaN).
+    """
+
+    def make_sense(cell):
+        return table_sense(truth_lateral, truth_longitudinal, cell)
+
+    out, _ = run_batched(ctrl, make_sense, cells, key, **kwargs)
+    return out
+
+
+def protocol_cells(grid, depths_mm=(2.0, 4.0, 6.0, 8.0), n_per_case: int = 1000) -> np.ndarray:
+    """The paper's cases: ``n_per_case`` episodes per depth and as many without a nodule."""
+    idx = [int(np.argmin(np.abs(grid.depths - d))) for d in depths_mm] + [grid.n_depth]
+    return np.repeat(np.asarray(idx, np.int32), int(n_per_case))
+
+
+def summarise(
+    out: Outcome,
+    depths_mm: np.ndarray,
+    threshold: float,
+    true_xy_mm: tuple[np.ndarray, np.ndarray] | None = None,
+) -> dict:
+    """Metrics per case and overall.
+
+    Args:
+        out: episode outcomes.
+        depths_mm: the grid's depths (mm); cell n_depth means no nodule.
+        threshold: P_N^th (detection is P(N) >= threshold).
+        true_xy_mm: per-episode true (x, y) in mm, for the localisation RMSE.
+
+    Returns:
+        {"cases": [ {case metrics} ...], "overall": {...}}.
+    """
+    n_depth = len(depths_mm)
+    has = out.cell < n_depth
+    detected = out.p_nodule >= threshold
+    true_depth = np.where(has, np.asarray(depths_mm)[np.minimum(out.cell, n_depth - 1)], np.nan)
+    err = out.depth_mm - true_depth
+
+    def block(mask, label, nodule):
+        m = {"case": label, "episodes": int(mask.sum())}
+        if mask.sum() == 0:
+            return m
+        sw = out.sweeps[mask]
+        m.update(
+            sweeps_median=float(np.median(sw)), sweeps_min=int(sw.min()), sweeps_max=int(sw.max()),
+        )
+        if nodule:
+            # depth errors of the detected episodes (a missed nodule has no depth estimate)
+            e = err[mask & detected] if (mask & detected).any() else np.full(1, np.nan)
+            m.update(
+                detection_rate=float(detected[mask].mean()),
+                p_nodule_first_min=float(out.p_nodule_first[mask].min()),
+                depth_rmse_mm=float(np.sqrt(np.mean(e**2))),
+                depth_max_abs_error_mm=float(np.max(np.abs(e))),
+                final_max_p_depth_median=float(np.median(out.max_p_depth[mask])),
+            )
+            if true_xy_mm is not None:
+                tx, ty = (np.asarray(a)[mask] for a in true_xy_mm)
+                dx, dy = out.x_mm[mask] - tx, out.y_mm[mask] - ty
+                ok = np.isfinite(dx) & np.isfinite(dy)
+                m["xy_rmse_mm"] = float(np.sqrt(np.mean(dx[ok] ** 2 + dy[ok] ** 2))) if ok.any() \
+                    else float("nan")
+                m["localised_rate"] = float(ok.mean())
+        else:
+            m.update(
+                false_positive_rate=float(detected[mask].mean()),
+                p_nodule_first_max=float(out.p_nodule_first[mask].max()),
+            )
+        return m
+
+    cases = []
+    for c in np.unique(out.cell):
+        mask = out.cell == c
+        if c < n_depth:
+            cases.append(block(mask, f"{depths_mm[c]:g} mm", True))
+        else:
+            cases.append(block(mask, "no nodule", False))
+    overall = block(has, "all nodules", True)
+    overall.update({k: v for k, v in block(~has, "none", False).items()
+                    if k in ("false_positive_rate", "p_nodule_first_max")})
+    overall["sweeps_median_all"] = float(np.median(out.sweeps))
+    return {"cases": cases, "overall": overall}
+
+
+def threshold_sweep(
+    make_ctrl: Callable[..., Controller],
+    thresholds: list,
+    truth_lateral: MixtureTable,
+    truth_longitudinal: MixtureTable,
+    cells,
+    key,
+    **kwargs,
+) -> list[dict]:
+    """Depth RMSE, detection, false positives and sweeps for each threshold triple.
+
+    Thresholds are leaves of the controller's PyTree, so every triple reuses one
+    compiled episode function.
+    """
+    rows = []
+    for th in thresholds:
+        ctrl = make_ctrl(th)
+        out = prominence_level(ctrl, truth_lateral, truth_longitudinal, cells, key, **kwargs)
+        depths = np.asarray(ctrl.grid.depths)
+        s = summarise(out, depths, ctrl.thresholds.p_nodule)["overall"]
+        rows.append({"p_nodule": th[0], "p_depth": th[1], "info_gain": th[2], **s})
+    return rows

@@ -1,0 +1,81 @@
+"""Batched evaluation: sharding, chunking, and the metrics against a hand computation."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+
+from jaxpalp import Controller
+from jaxpalp.evaluation import Outcome, prominence_level, protocol_cells, summarise
+from jaxpalp.io import load_synthetic_tables
+
+
+def test_summarise_against_hand_computation():
+    depths = np.array([2.0, 4.0])
+    out = Outcome(
+        cell=np.array([0, 0, 1, 2, 2]),
+        p_nodule=np.array([0.99, 0.5, 0.95, 0.1, 0.9]),
+        p_nodule_first=np.array([0.9, 0.5, 0.8, 0.2, 0.85]),
+        depth_mm=np.array([2.3, 9.0, 3.6, 5.0, 5.0]),
+        max_p_depth=np.array([0.8, 0.1, 0.7, 0.05, 0.3]),
+        x_mm=np.array([1.0, np.nan, 2.0, np.nan, 0.0]),
+        y_mm=np.array([1.0, np.nan, 2.0, np.nan, 0.0]),
+        sweeps=np.array([3, 1, 5, 1, 2]),
+        n_rejected=np.zeros(5, int),
+    )
+    s = summarise(out, depths, 0.8, true_xy_mm=(np.zeros(5), np.zeros(5)))
+    c2, c4, none = s["cases"]
+    assert c2["detection_rate"] == 0.5
+    assert abs(c2["depth_rmse_mm"] - 0.3) < 1e-12  # the missed episode has no depth estimate
+    assert abs(c4["depth_rmse_mm"] - 0.4) < 1e-12
+    assert none["false_positive_rate"] == 0.5 and none["p_nodule_first_max"] == 0.85
+    o = s["overall"]
+    assert abs(o["depth_rmse_mm"] - np.sqrt((0.09 + 0.16) / 2)) < 1e-12
+    assert abs(o["depth_max_abs_error_mm"] - 0.4) < 1e-12
+    assert o["detection_rate"] == 2 / 3 and o["sweeps_median"] == 3
+    assert abs(c2["xy_rmse_mm"] - np.sqrt(2.0)) < 1e-12 and c2["localised_rate"] == 0.5
+
+
+def test_results_do_not_depend_on_chunking():
+    grid, t, _ = load_synthetic_tables()
+    ctrl = Controller(grid, t["lateral"], t["longitudinal"], max_sweeps=12)
+    cells = protocol_cells(grid, n_per_case=12)
+    key = jax.random.key(4)
+    a = prominence_level(ctrl, t["lateral"], t["longitudinal"], cells, key, chunk=60)
+    b = prominence_level(ctrl, t["lateral"], t["longitudinal"], cells, key, chunk=25)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    s = summarise(a, grid.depths, 0.8)
+    assert len(s["cases"]) == 5 and s["cases"][-1]["case"] == "no nodule"
+
+
+def test_shards_over_two_host_devices():
+    """Two fake CPU devices: the sharded run equals the one-device run."""
+    code = textwrap.dedent(
+        """
+        import jax, numpy as np
+        from jaxpalp import Controller
+        from jaxpalp.evaluation import prominence_level, protocol_cells, episode_mesh
+        from jaxpalp.io import load_synthetic_tables
+        assert len(jax.devices()) == 2, jax.devices()
+        grid, t, _ = load_synthetic_tables()
+        ctrl = Controller(grid, t["lateral"], t["longitudinal"], max_sweeps=12)
+        cells = protocol_cells(grid, n_per_case=6)
+        key = jax.random.key(1)
+        two = prominence_level(ctrl, t["lateral"], t["longitudinal"], cells, key, chunk=16)
+        one = prominence_level(ctrl, t["lateral"], t["longitudinal"], cells, key, chunk=16,
+                               mesh=episode_mesh(jax.devices()[:1]))
+        for x, y in zip(one, two):
+            np.testing.assert_allclose(x, y, rtol=1e-6)
+        print("OK", len(cells))
+        """
+    )
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               JAX_PLATFORMS="cpu")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "OK 30" in r.stdout
