@@ -15,8 +15,8 @@ Two fidelities share the metrics:
 
 Metrics per case (true depth, or no nodule) and overall: detection rate, false-positive
 rate, P(N) after the first lateral sweep (lowest with a nodule, highest without), depth
-RMSE and worst absolute error (over the detected episodes), sweeps (median, min, max), final max P(d), and (x, y)
-localisation RMSE where the sensing reports coordinates.
+RMSE and worst absolute error (over the detected episodes), sweeps (median, min, max),
+final max P(d), and (x, y) localisation RMSE where the sensing reports coordinates.
 """
 
 from __future__ import annotations
