@@ -1,0 +1,696 @@
+"""Transfer a fitted likelihood model to a new tissue from a few labelled sweeps.
+
+The paper's likelihoods hold for one tissue thickness, nodule size and sweep speed
+(Discussion). :func:`transfer` keeps the source model's shape over (depth, stiffness) and
+re-learns the tissue-level parameters of :mod:`models.hierarchical` (prominence offset,
+depth contrast, stiffness response, noise scale; per direction) from as few as
+:data:`MIN_SWEEPS` labelled sweeps on the new tissue (known depth, or known to have no
+nodule), by SVI or NUTS. The posterior draws of the moved shape are an ordinary
+:class:`models.FittedModel`, so ``models.predictive_table`` carries the remaining
+uncertainty into the controller's tables.
+
+:func:`learn_population` learns the population prior of the tissue-level parameters from
+several source tissues' calibrations (the hierarchical model with T tissues); without it
+the prior is :func:`models.hierarchical.default_population`.
+
+Evaluation helpers (closed loop, resampling held-out simulated prominences):
+:func:`split_trials`, :func:`few_shot`, :func:`campaign_sense`, :func:`closed_loop`.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import functools
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import xarray as xr
+from numpyro.infer import MCMC, NUTS, SVI, Predictive, Trace_ELBO, init_to_value
+from numpyro.infer.autoguide import AutoNormal
+
+from jaxpalp.controller import LATERAL, Controller, Thresholds, run_episode
+from jaxpalp.grid import Grid
+from models.calibration import DIRECTIONS, Calibration, validate
+from models.fitted import DirectionFit, FittedModel
+from models.hierarchical import (
+    N_TISSUE,
+    PopulationPrior,
+    apply_tissue_theta,
+    check_spec,
+    default_population,
+    hierarchical_model,
+)
+from models.mixture import Design, MixtureSpec, design, pack, unpack
+from models.table import predictive_table
+
+from ._prepare import cell_counts, interactive, provenance
+from .data import CSV_COLUMNS, from_campaign
+
+METHODS = ("svi", "nuts")
+#: Fewest labelled sweeps a transfer accepts, in all and per fitted direction.
+MIN_SWEEPS = 5
+MIN_SWEEPS_PER_DIRECTION = 2
+#: Floor on the sd of the shared shape's prior (unit scale): a MAP source fit has none.
+SHAPE_SD_FLOOR = 1e-3
+#: Rows are zero-padded (weight 0) to the next of these sizes, so that one compiled
+#: program serves calibrations of many sizes; beyond the last, to a multiple of it.
+PAD_SIZES = (16, 64, 256, 1024, 4096)
+
+
+# -- inputs ------------------------------------------------------------------------------
+
+
+def load_new_calibration(path: str | os.PathLike) -> Calibration:
+    """A few-shot calibration from a tidy CSV or a campaign ``.nc`` file.
+
+    Unlike ``fitting.data.load_calibration``, cells with fewer than 3 trials are kept
+    (``min_trials=1``): a transfer takes single labelled sweeps, it estimates no
+    per-cell density. Same columns / schema and the same checks otherwise.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: naming the column, line or schema field that is wrong.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such calibration file")
+    suffix = path.suffix.lower()
+    if suffix == ".csv":
+        with path.open(newline="") as fh:
+            reader = csv.DictReader(fh)
+            header = [c.strip() for c in (reader.fieldnames or [])]
+            if sorted(header) != sorted(CSV_COLUMNS):
+                raise ValueError(
+                    f"{path}: columns: expected exactly {list(CSV_COLUMNS)}, got {header}"
+                )
+            rows = [{k.strip(): (v or "").strip() for k, v in r.items()} for r in reader]
+        if not rows:
+            raise ValueError(f"{path}: expected calibration rows after the header, found none")
+        cols = {}
+        for c in CSV_COLUMNS[1:]:
+            vals = []
+            for line, r in enumerate(rows, start=2):
+                text = r[c]
+                try:
+                    vals.append(np.nan if (c == "depth_mm" and text == "") else float(text))
+                except ValueError:
+                    raise ValueError(
+                        f"{path}: line {line}: {c}: expected a number, got {text!r}"
+                    ) from None
+            cols[c] = np.asarray(vals)
+        return validate(
+            np.asarray([r["direction"] for r in rows]), cols["stiffness_nm_per_rad"],
+            cols["depth_mm"], cols["prominence_n"], source=str(path), min_trials=1,
+        )
+    if suffix in (".nc", ".nc4", ".h5"):
+        try:
+            with xr.open_dataset(path, engine="h5netcdf") as f:
+                ds = f.load()
+        except OSError as e:
+            raise ValueError(f"{path}: not a netCDF campaign file ({e})") from e
+        return campaign_rows(ds, source=str(path))
+    raise ValueError(f"{path}: expected a .csv (columns {','.join(CSV_COLUMNS)}) or a .nc file")
+
+
+def campaign_rows(ds: xr.Dataset, *, source: str = "campaign") -> Calibration:
+    """Every valid (non-NaN) sweep of a campaign Dataset as rows, thin cells kept.
+
+    The schema is checked by ``fitting.data.from_campaign`` on the dataset's first trial
+    broadcast (so the same messages name the same fields); the rows then come from all
+    trials with ``min_trials=1``.
+    """
+    if "trial" in ds.dims and "prominence" in ds:
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            try:
+                from_campaign(ds)  # schema and field checks
+            except ValueError as e:
+                if "fewer than" not in str(e):
+                    raise
+    else:
+        from_campaign(ds)  # raises, naming the missing field
+    p = ds["prominence"].transpose("direction", "stiffness", "condition", "trial")
+    valid = np.isfinite(p.values)
+    if "valid" in ds:
+        valid &= ds["valid"].transpose(*p.dims).values.astype(bool)
+    shape = p.shape
+    direction = np.broadcast_to(ds["direction"].values.astype(str)[:, None, None, None], shape)
+    stiff = np.broadcast_to(ds["stiffness"].values.astype(float)[None, :, None, None], shape)
+    depth = np.broadcast_to(ds["depth_mm"].values.astype(float)[None, None, :, None], shape)
+    return validate(
+        direction[valid], stiff[valid], depth[valid], p.values[valid], source=source,
+        synthetic=bool(int(ds.attrs.get("synthetic", 0))), tissue=str(ds.attrs.get("tissue", "")),
+        min_trials=1,
+    )
+
+
+def check_compatible(source: FittedModel, cal: Calibration, *, min_sweeps: int = MIN_SWEEPS):
+    """Refuse a calibration the source model cannot be transferred with.
+
+    Raises:
+        TypeError: if the inputs are not a ``FittedModel`` and a ``Calibration``.
+        ValueError: naming the field: a direction the source has no fit for, too few
+            sweeps in all or in a direction, a stiffness outside the source's calibrated
+            levels, a depth outside its depth range, F = 0 N under a log-normal family.
+    """
+    if not isinstance(source, FittedModel):
+        raise TypeError(f"source: expected a models.FittedModel, got {type(source).__name__}")
+    if not isinstance(cal, Calibration):
+        raise TypeError(
+            f"new_calibration: expected a models.Calibration, got {type(cal).__name__}"
+        )
+    if len(cal) < int(min_sweeps):
+        raise ValueError(
+            f"new_calibration: expected at least {min_sweeps} labelled sweeps, got {len(cal)}"
+        )
+    for d in np.unique(cal.direction):
+        if d not in source.fits:
+            raise ValueError(
+                f"new_calibration.direction: the source model has fits for "
+                f"{tuple(source.fits)}, got sweeps in {d!r}"
+            )
+    for d, fit in source.fits.items():
+        sub = cal.where_direction(d)
+        if len(sub) < MIN_SWEEPS_PER_DIRECTION:
+            raise ValueError(
+                f"new_calibration.direction: expected at least {MIN_SWEEPS_PER_DIRECTION} "
+                f"labelled {d} sweeps (the source fits {d}), got {len(sub)}"
+            )
+        klo, khi = _calibrated_stiffness_range(fit)
+        k = sub.stiffness_nm_per_rad
+        bad = (k < klo - 1e-6) | (k > khi + 1e-6)
+        if np.any(bad):
+            raise ValueError(
+                f"new_calibration.stiffness_nm_per_rad: expected {d} stiffnesses within the "
+                f"source's calibrated range [{klo:g}, {khi:g}] Nm/rad, got {k[bad][0]:g}"
+            )
+        dlo, dhi = fit.spec.depth_range_mm
+        dd = sub.depth_mm[sub.nodule]
+        bad = (dd < dlo - 1e-6) | (dd > dhi + 1e-6)
+        if np.any(bad):
+            raise ValueError(
+                f"new_calibration.depth_mm: expected {d} depths within the source's depth "
+                f"range [{dlo:g}, {dhi:g}] mm (no extrapolation), got {dd[bad][0]:g}"
+            )
+        if fit.spec.family == "lognormal" and np.any(sub.prominence_n <= 0):
+            raise ValueError(
+                f"new_calibration.prominence_n: the source's {d} family is log-normal and "
+                f"needs F > 0 N; {int(np.sum(sub.prominence_n <= 0))} rows are 0 N"
+            )
+
+
+def _calibrated_stiffness_range(fit: DirectionFit) -> tuple[float, float]:
+    """The span of stiffness levels the source saw (its ``n_obs``), else its spec's range."""
+    if fit.n_obs is not None and "stiffness" in fit.n_obs.coords:
+        ks = np.asarray(fit.n_obs["stiffness"].values, float)
+        counts = np.asarray(fit.n_obs.values).sum(axis=0)
+        ks = ks[counts > 0] if np.any(counts > 0) else ks
+        return float(ks.min()), float(ks.max())
+    return tuple(float(v) for v in fit.spec.stiffness_range_nm_per_rad)
+
+
+# -- population prior stored with a model -----------------------------------------------
+
+
+def population_of(model: FittedModel, direction: str) -> PopulationPrior:
+    """The population prior stored in ``model.meta["fit_info"]["population"]``, else the
+    default (one source tissue)."""
+    pops = (model.meta.get("fit_info") or {}).get("population") or {}
+    if direction in pops:
+        return PopulationPrior.from_dict(pops[direction])
+    return default_population()
+
+
+def with_population(model: FittedModel, populations: dict[str, PopulationPrior]):
+    """A copy of ``model`` that carries ``populations`` (saved with it in the netCDF)."""
+    meta = dict(model.meta)
+    info = dict(meta.get("fit_info") or {})
+    info["population"] = {d: p.to_dict() for d, p in populations.items()}
+    meta["fit_info"] = info
+    return dataclasses.replace(model, meta=meta)
+
+
+def shape_prior(fit: DirectionFit, inflation: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and sd of the source's packed ``theta`` draws: the shared shape's prior."""
+    theta = pack({k: np.asarray(v, np.float64) for k, v in fit.flat_draws().items()}, fit.spec)
+    sd = np.maximum(theta.std(axis=0) * float(inflation), SHAPE_SD_FLOOR)
+    return theta.mean(axis=0), sd
+
+
+# -- fitting ----------------------------------------------------------------------------
+
+
+class _Rows(NamedTuple):
+    x: Design
+    tissue: jax.Array
+    weight: jax.Array
+    f: jax.Array
+    n: int
+
+
+def _pad_size(n: int) -> int:
+    for s in PAD_SIZES:
+        if n <= s:
+            return s
+    top = PAD_SIZES[-1]
+    return -(-n // top) * top
+
+
+def _rows(cals: Sequence[Calibration], direction: str, spec: MixtureSpec) -> _Rows:
+    subs = [c.where_direction(direction) for c in cals]
+    d = np.concatenate([s.depth_mm for s in subs])
+    k = np.concatenate([s.stiffness_nm_per_rad for s in subs])
+    f = np.concatenate([s.prominence_n for s in subs])
+    t = np.concatenate([np.full(len(s), i) for i, s in enumerate(subs)])
+    n = f.size
+    pad = _pad_size(n) - n
+    d = np.concatenate([d, np.full(pad, np.nan)])
+    k = np.concatenate([k, np.full(pad, k[0])])
+    fill = float(np.median(f))  # in every family's support; its weight is 0
+    f = np.concatenate([f, np.full(pad, fill)])
+    t = np.concatenate([t, np.zeros(pad, int)])
+    w = np.concatenate([np.ones(n), np.zeros(pad)])
+    x = Design(*(jnp.asarray(a) for a in design(d, k, spec)))
+    return _Rows(x, jnp.asarray(t), jnp.asarray(w), jnp.asarray(f), n)
+
+
+def _structure(spec: MixtureSpec) -> MixtureSpec:
+    return dataclasses.replace(spec, center=0.0, spread=1.0, nn_center=0.0, nn_spread=1.0)
+
+
+def _model(structure: MixtureSpec, n_tissues: int, learn: bool):
+    def model(x, tissue, weight, f, shape_loc, shape_scale, pop_loc, pop_scale):
+        hierarchical_model(
+            x, tissue, weight, f, spec=structure, n_tissues=n_tissues, shape_loc=shape_loc,
+            shape_scale=shape_scale, pop_loc=pop_loc, pop_scale=pop_scale,
+            learn_population=learn,
+        )
+
+    return model
+
+
+def _init_values(structure: MixtureSpec, n_theta: int, n_tissues: int, learn: bool) -> dict:
+    v = {"shape_z": jnp.zeros(n_theta), "z": jnp.zeros((n_tissues, N_TISSUE))}
+    if learn:
+        v |= {"pop_z": jnp.zeros(N_TISSUE), "pop_h": jnp.ones(N_TISSUE)}
+    return v
+
+
+@functools.lru_cache(maxsize=16)
+def _svi_runner(structure: MixtureSpec, n_theta: int, n_tissues: int, learn: bool,
+                learning_rate: float, chunk: int, num_draws: int):
+    """Jitted SVI init / chunk / draw functions for one model structure (data-free key)."""
+    model = _model(structure, n_tissues, learn)
+    guide = AutoNormal(model, init_loc_fn=init_to_value(
+        values=_init_values(structure, n_theta, n_tissues, learn)), init_scale=0.1)
+    opt = optax.chain(optax.clip_by_global_norm(10.0), optax.adam(learning_rate))
+    svi = SVI(model, guide, opt, Trace_ELBO())
+
+    @jax.jit
+    def run_chunk(state, *args):
+        return jax.lax.scan(lambda s, _: svi.update(s, *args), state, None, length=chunk)
+
+    @jax.jit
+    def draw(key, params, *args):
+        pred = Predictive(model, guide=guide, params=params, num_samples=num_draws,
+                          return_sites=["theta", "phi", "pop_loc", "pop_scale"])
+        return pred(key, *args)
+
+    return jax.jit(svi.init), run_chunk, draw, svi
+
+
+def _fit(structure, args, n_obs_rows, *, n_tissues, learn, method, key, steps, lr, chunk,
+         tol, num_draws, num_warmup, num_samples, num_chains, progress, label):
+    n_theta = int(args[4].shape[0])
+    if method == "svi":
+        init, run_chunk, draw, svi = _svi_runner(
+            structure, n_theta, n_tissues, learn, float(lr), int(chunk), int(num_draws))
+        k_init, k_draw = jax.random.split(key)
+        state = init(k_init, *args)
+        means, done, converged = [], 0, False
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=steps, desc=f"transfer SVI {label}", leave=False)
+        while done < steps:
+            state, losses = run_chunk(state, *args)
+            done += chunk
+            m = float(np.mean(np.asarray(losses)))
+            if not np.isfinite(m):
+                raise FloatingPointError(
+                    f"transfer SVI {label}: the loss became {m} after {done} steps; lower "
+                    f"learning_rate"
+                )
+            means.append(m)
+            if bar is not None:
+                bar.update(chunk)
+            if len(means) >= 2 and abs(means[-1] - means[-2]) / n_obs_rows < tol:
+                converged = True
+                break
+        if bar is not None:
+            bar.close()
+        out = draw(k_draw, svi.get_params(state), *args)
+        out = {k: np.asarray(v, np.float64)[None] for k, v in out.items()}
+        info = {"method": "svi", "steps": done, "converged": converged,
+                "loss_per_obs_by_chunk": [float(v / n_obs_rows) for v in means]}
+        return out, info
+    model = _model(structure, n_tissues, learn)
+    kernel = NUTS(model, init_strategy=init_to_value(
+        values=_init_values(structure, n_theta, n_tissues, learn)), target_accept_prob=0.9)
+    mcmc = MCMC(kernel, num_warmup=int(num_warmup), num_samples=int(num_samples),
+                num_chains=int(num_chains), chain_method="sequential", progress_bar=progress)
+    mcmc.run(key, *args, extra_fields=("diverging",))
+    out = mcmc.get_samples(group_by_chain=True)
+    keep = ("theta", "phi", "pop_loc", "pop_scale")
+    out = {k: np.asarray(v, np.float64) for k, v in out.items() if k in keep}
+    div = int(np.asarray(mcmc.get_extra_fields()["diverging"]).sum())
+    info = {"method": "nuts", "num_warmup": int(num_warmup), "num_samples": int(num_samples),
+            "num_chains": int(num_chains), "divergences": div}
+    return out, info
+
+
+def _check_method(method: str) -> None:
+    if method not in METHODS:
+        raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+
+
+def transfer(
+    source: FittedModel,
+    new_calibration: Calibration,
+    *,
+    method: str = "svi",
+    population: dict[str, PopulationPrior] | None = None,
+    min_sweeps: int = MIN_SWEEPS,
+    shape_inflation: float = 1.0,
+    max_steps: int = 4000,
+    chunk: int = 250,
+    tol: float = 1e-3,
+    learning_rate: float = 0.02,
+    num_draws: int = 400,
+    num_warmup: int = 500,
+    num_samples: int = 500,
+    num_chains: int = 1,
+    seed: int = 0,
+    progress: bool | None = None,
+    name: str = "",
+    description: str = "",
+) -> FittedModel:
+    """Fit the tissue-level parameters of a new tissue; return its likelihood model.
+
+    Per direction of the source: the shared shape's prior is the source posterior
+    (:func:`shape_prior`), the tissue parameters' prior is ``population[direction]`` (or
+    the one stored in the source, :func:`population_of`), and the posterior over both is
+    found by SVI (mean-field normal guide, optax Adam) or NUTS. The draws of
+    ``apply_tissue(theta, phi)`` form the returned model, so ``models.predictive_table``
+    integrates the remaining uncertainty (source shape and new-tissue parameters).
+
+    Args:
+        source: the source tissue's fitted model.
+        new_calibration: labelled sweeps on the new tissue (known depth or no nodule);
+            single sweeps per cell are fine (:func:`load_new_calibration`).
+        method: "svi" or "nuts".
+        population: population prior by direction (default: stored / default prior).
+        min_sweeps: fewest sweeps accepted in all (>= :data:`MIN_SWEEPS` recommended).
+        shape_inflation: factor on the source posterior's sd for the shared shape.
+        max_steps, chunk, tol, learning_rate: SVI budget, chunk length, convergence
+            (change of the chunk-mean loss below ``tol`` nats per sweep), Adam step.
+        num_draws: SVI draws kept.
+        num_warmup, num_samples, num_chains: NUTS settings.
+        seed: PRNG seed.
+        progress: progress bars (default: when stderr is a terminal).
+        name, description: provenance of the new model.
+
+    Returns:
+        A :class:`models.FittedModel` for the new tissue (method "transfer-svi" /
+        "transfer-nuts"); ``meta["fit_info"]`` holds, per direction, the tissue
+        parameters' posterior mean and sd ("transfer") and the population prior used.
+
+    Raises:
+        ValueError: see :func:`check_compatible`; an unknown ``method``.
+    """
+    _check_method(method)
+    check_compatible(source, new_calibration, min_sweeps=min_sweeps)
+    key = jax.random.PRNGKey(seed)
+    fits, info, pops = {}, {}, {}
+    for i, (direction, fit) in enumerate(source.fits.items()):
+        check_spec(fit.spec)
+        pop = (population or {}).get(direction) or population_of(source, direction)
+        pops[direction] = pop
+        loc, sd = shape_prior(fit, shape_inflation)
+        rows = _rows([new_calibration], direction, fit.spec)
+        args = (rows.x, rows.tissue, rows.weight, rows.f, jnp.asarray(loc), jnp.asarray(sd),
+                jnp.asarray(pop.loc), jnp.asarray(pop.scale))
+        out, fi = _fit(
+            _structure(fit.spec), args, rows.n, n_tissues=1, learn=False, method=method,
+            key=jax.random.fold_in(key, i), steps=int(max_steps), lr=learning_rate,
+            chunk=int(chunk), tol=float(tol), num_draws=num_draws, num_warmup=num_warmup,
+            num_samples=num_samples, num_chains=num_chains, progress=interactive(progress),
+            label=direction,
+        )
+        theta, phi = out["theta"], out["phi"][..., 0, :]
+        moved = np.asarray(apply_tissue_theta(theta, phi, fit.spec), np.float64)
+        fits[direction] = DirectionFit(
+            fit.spec, unpack(moved, fit.spec), cell_counts(new_calibration, direction)
+        )
+        flat = phi.reshape(-1, N_TISSUE)
+        info[direction] = fi | {
+            "n_obs": rows.n, "phi_mean": flat.mean(0).tolist(), "phi_sd": flat.std(0).tolist(),
+        }
+    src_meta = {"name": source.meta.get("name", ""), "method": source.method,
+                "tissue": source.meta.get("tissue", ""), "source": source.meta.get("source", "")}
+    meta = provenance(
+        new_calibration, name=name, description=description or (
+            f"transferred from {src_meta['name'] or 'a source model'} with "
+            f"{len(new_calibration)} labelled sweeps ({method})"),
+        fit_info={"transfer": info, "transferred_from": src_meta,
+                  "population": {d: p.to_dict() for d, p in pops.items()}},
+    )
+    return FittedModel(fits, f"transfer-{method}", source.grid, meta)
+
+
+def learn_population(
+    source: FittedModel,
+    calibrations: Sequence[Calibration],
+    *,
+    hyper: PopulationPrior | None = None,
+    method: str = "svi",
+    max_steps: int = 4000,
+    chunk: int = 250,
+    tol: float = 1e-3,
+    learning_rate: float = 0.02,
+    num_draws: int = 400,
+    num_warmup: int = 500,
+    num_samples: int = 500,
+    seed: int = 0,
+    progress: bool | None = None,
+) -> dict[str, PopulationPrior]:
+    """Learn the population prior of the tissue-level parameters from source tissues.
+
+    The hierarchical model with T = ``len(calibrations)`` tissues sharing the source's
+    shape; (mu, tau) get hyperpriors centred on ``hyper`` (default: the default
+    population). The prior of a *new* tissue is the posterior predictive of phi:
+    mean E[mu], sd sqrt(E[tau^2] + Var[mu]) (per parameter).
+
+    Args:
+        source: the model whose shape is shared (fitted on one of the tissues, or on
+            their pool).
+        calibrations: one calibration per source tissue (>= 2 to learn a spread).
+
+    Returns:
+        Population prior by direction; store it with :func:`with_population`.
+    """
+    _check_method(method)
+    if len(calibrations) < 2:
+        raise ValueError(
+            f"calibrations: expected at least 2 source tissues to learn a population "
+            f"spread, got {len(calibrations)} (one tissue: use default_population())"
+        )
+    for c in calibrations:
+        check_compatible(source, c)
+    hyper = hyper or default_population()
+    key = jax.random.PRNGKey(seed)
+    out_pops = {}
+    for i, (direction, fit) in enumerate(source.fits.items()):
+        loc, sd = shape_prior(fit)
+        rows = _rows(calibrations, direction, fit.spec)
+        args = (rows.x, rows.tissue, rows.weight, rows.f, jnp.asarray(loc), jnp.asarray(sd),
+                jnp.asarray(hyper.loc), jnp.asarray(hyper.scale))
+        out, _ = _fit(
+            _structure(fit.spec), args, rows.n, n_tissues=len(calibrations), learn=True,
+            method=method, key=jax.random.fold_in(key, i), steps=int(max_steps),
+            lr=learning_rate, chunk=int(chunk), tol=float(tol), num_draws=num_draws,
+            num_warmup=num_warmup, num_samples=num_samples, num_chains=1,
+            progress=interactive(progress), label=f"population {direction}",
+        )
+        mu = out["pop_loc"].reshape(-1, N_TISSUE)
+        tau = out["pop_scale"].reshape(-1, N_TISSUE)
+        scale = np.sqrt(np.mean(tau**2, axis=0) + np.var(mu, axis=0))
+        out_pops[direction] = PopulationPrior(
+            tuple(mu.mean(0)), tuple(np.maximum(scale, 1e-3)), len(calibrations)
+        )
+    return out_pops
+
+
+# -- evaluation helpers -----------------------------------------------------------------
+
+
+def split_trials(ds: xr.Dataset) -> tuple[xr.Dataset, xr.Dataset]:
+    """Split a campaign by trial parity: even trials to fit on, odd trials held out.
+
+    Parity, not a block split: lateral trial t sweeps at shift 5 mm x (t // 5), so both
+    halves cover the same shifts.
+    """
+    t = np.asarray(ds["trial"].values)
+    if t.size < 2:
+        raise ValueError(f"campaign.trial: expected at least 2 trials to split, got {t.size}")
+    return ds.isel(trial=np.flatnonzero(t % 2 == 0)), ds.isel(trial=np.flatnonzero(t % 2 == 1))
+
+
+def few_shot(ds: xr.Dataset, n: int, key: jax.Array) -> Calibration:
+    """``n`` labelled sweeps drawn from a campaign, as an experimenter would take them.
+
+    Sampling: directions alternate (lateral first, so n = 5 gives 3 lateral and 2
+    longitudinal); within a direction the conditions (d2, d4, d6, d8, none) are taken in
+    a random order, cycling, so every condition appears before any repeats; each sweep's
+    stiffness level and trial are uniform among the campaign's levels and valid trials.
+    """
+    if int(n) < 1:
+        raise ValueError(f"n: expected >= 1 labelled sweeps, got {n}")
+    rng = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel())
+    p = ds["prominence"].transpose("direction", "stiffness", "condition", "trial").values
+    valid = np.isfinite(p)
+    if "valid" in ds:
+        valid &= ds["valid"].transpose("direction", "stiffness", "condition",
+                                       "trial").values.astype(bool)
+    dirs = list(ds["direction"].values.astype(str))
+    ks = ds["stiffness"].values.astype(float)
+    depth = ds["depth_mm"].values.astype(float)
+    n_c = depth.size
+    orders = {a: [] for a in range(len(dirs))}
+    rows = []
+    for j in range(int(n)):
+        a = j % len(dirs)
+        if not orders[a]:
+            orders[a] = list(rng.permutation(n_c))
+        c = orders[a].pop()
+        for _ in range(100):
+            k = int(rng.integers(ks.size))
+            ok = np.flatnonzero(valid[a, k, c])
+            if ok.size:
+                t = int(rng.choice(ok))
+                break
+        else:
+            raise ValueError(f"campaign.valid: no valid trial in {dirs[a]} condition {c}")
+        rows.append((dirs[a], ks[k], depth[c], p[a, k, c, t]))
+    d, k, dd, f = (np.asarray(v) for v in zip(*rows, strict=True))
+    return validate(d, k, dd, f, source=f"few-shot ({n} sweeps)", min_trials=1,
+                    synthetic=bool(int(ds.attrs.get("synthetic", 0))),
+                    tissue=str(ds.attrs.get("tissue", "")))
+
+
+def campaign_sense(prominence_n, valid, condition):
+    """A pure sensing function that resamples held-out prominences of a campaign.
+
+    Args:
+        prominence_n: (direction, stiffness, condition, trial) F (N) array, the
+            directions in ``models.DIRECTIONS`` order and the stiffnesses those of the
+            controller's grid.
+        valid: bool mask of the same shape (NaN prominences must be False).
+        condition: the hidden truth, a condition index (traced; vmappable).
+
+    Returns:
+        ``sense(key, action) -> (F, nan, nan)``: a uniformly drawn valid trial of the
+        action's (direction, stiffness) in that condition.
+    """
+    p = jnp.asarray(np.where(valid, prominence_n, 0.0), jnp.float32)
+    logw = jnp.asarray(np.where(valid, 0.0, -np.inf), jnp.float32)
+
+    def sense(key, action):
+        a = jnp.where(action.direction == LATERAL, 0, 1)
+        t = jax.random.categorical(key, logw[a, action.stiffness_index, condition])
+        f = p[a, action.stiffness_index, condition, t]
+        return f, jnp.float32(jnp.nan), jnp.float32(jnp.nan)
+
+    return sense
+
+
+def controller_grid(ds: xr.Dataset, k_detect: float | None = None) -> Grid:
+    """The paper's depth grid on the campaign's stiffness levels (K_detect: the level
+    nearest the paper's 0.68 Nm/rad unless given)."""
+    base = Grid.paper()
+    ks = ds["stiffness"].values.astype(float)
+    kd = base.k_detect if k_detect is None else float(k_detect)
+    kd = float(ks[np.argmin(np.abs(ks - kd))])
+    return Grid(base.depths, ks, k_detect=kd)
+
+
+def closed_loop(
+    model: FittedModel,
+    held_out: xr.Dataset,
+    key: jax.Array,
+    *,
+    n_episodes: int = 200,
+    rule: str = "min_variance",
+    n_draws: int = 8,
+    thresholds: Thresholds = Thresholds(),
+    grid: Grid | None = None,
+) -> dict:
+    """Closed-loop palpation of a campaign's conditions with ``model``'s tables.
+
+    ``n_episodes`` episodes per condition (nodule at each calibrated depth, and none),
+    sensing by :func:`campaign_sense` on ``held_out``; the tables are
+    ``models.predictive_table(model, grid, direction, n_draws)`` (parameter uncertainty
+    integrated). Depth RMSE (mm) is over every nodule episode; detection = P(N) >
+    ``thresholds.p_nodule`` at the end.
+
+    Returns:
+        dict: rmse_mm, max_abs_error_mm, detection_rate, false_positive_rate,
+        median_sweeps, rmse_by_depth_mm {depth: rmse}.
+    """
+    grid = controller_grid(held_out) if grid is None else grid
+    ds = held_out.transpose("direction", "stiffness", "condition", "trial")
+    if list(ds["direction"].values.astype(str)) != list(DIRECTIONS):
+        raise ValueError(f"held_out.direction: expected {DIRECTIONS}, got "
+                         f"{list(ds['direction'].values)}")
+    p = ds["prominence"].values
+    valid = np.isfinite(p)
+    if "valid" in ds:
+        valid &= ds["valid"].values.astype(bool)
+    tables = {d: predictive_table(model, grid, d, n_draws) for d in DIRECTIONS}
+    ctrl = Controller(grid, tables["lateral"], tables["longitudinal"], thresholds=thresholds,
+                      rule=rule)
+    depth = ds["depth_mm"].values.astype(float)
+    conds = np.repeat(np.arange(depth.size), int(n_episodes))
+
+    def episode(k, c):
+        st = run_episode(ctrl, campaign_sense(p, valid, c), k)
+        r = ctrl.result(st)
+        return r.p_nodule, r.depth_estimate, r.sweeps
+
+    keys = jax.random.split(key, conds.size)
+    pn, est, sweeps = (np.asarray(a, np.float64) for a in
+                       jax.jit(jax.vmap(episode))(keys, jnp.asarray(conds)))
+    truth = depth[conds]
+    nod = np.isfinite(truth)
+    err = est[nod] - truth[nod]
+    by_depth = {float(d): float(np.sqrt(np.mean((est[truth == d] - d) ** 2)))
+                for d in depth[np.isfinite(depth)]}
+    det = pn > thresholds.p_nodule
+    return {
+        "rmse_mm": float(np.sqrt(np.mean(err**2))),
+        "max_abs_error_mm": float(np.max(np.abs(err))),
+        "detection_rate": float(np.mean(det[nod])),
+        "false_positive_rate": float(np.mean(det[~nod])) if np.any(~nod) else float("nan"),
+        "median_sweeps": float(np.median(sweeps)),
+        "rmse_by_depth_mm": by_depth,
+    }
