@@ -15,9 +15,10 @@ import sys
 #: Modules contributing subcommands, in the order ``--help`` lists them.
 COMMAND_MODULES = (
     "jaxpalp.demo",  # demo
-    "fitting.cli",  # fit, transfer
+    "fitting.cli",  # fit
     "hw.cli",  # palpate, rig-server
-    "jaxpalp.evaluation_cli",  # evaluate
+    "fitting.transfer_cli",  # transfer
+    "fitting.evaluate_cli",  # evaluate
 )
 
 
