@@ -1,0 +1,118 @@
+"""Where each sweep goes: the session's exploration pattern (Algorithm 1, lines 1, 4-8).
+
+Algorithm 1 decides *what* to sweep (direction and stiffness); this module decides
+*where*, from the paper's protocol ("Sweeping directions", Fig. 2):
+
+* Line 1: the probe is placed over the region to explore. Here the region is a line
+  x = ``region_x_mm`` on the phantom, swept from y = ``region_y_mm``.
+* Lateral sweeps (line 5) run along +y, ``lateral_length_mm`` (120) at 30 mm/s and 25 mm
+  indentation, with the tactile module's centre on x = region_x + shift: the k-th lateral
+  sweep of a session is shifted by 0, +s, -s, +2s, -2s, ... (s = ``lateral_shift_mm``, 5 mm
+  as in the paper; ``n_shifts`` positions, 5 by default, i.e. the paper's 20 mm span),
+  then the pattern repeats. The tip edge (the probe's reported point) sits
+  ``tactile_offset_mm`` ahead (+x) of the tactile module's centre.
+* Longitudinal sweeps (line 7) run along -x (tip trailing), 120 mm at 30 mm/s and 4 mm
+  indentation, centred on the current estimate (x_n, y_n): from (x_n + L/2, y_n). A
+  coordinate not yet localised falls back to the region (x = region_x, y = the middle of
+  the lateral sweep).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from jaxpalp.recording import SWEEP_DEFAULTS
+
+from .rig import SweepCommand
+
+#: Tactile module centre behind the tip edge (mm, along -x) of the VLM probe: 14 mm up
+#: the palm at 32 degrees (jaxpalp.sim.probe.TAXEL_CENTRE_S_MM * cos 32 deg).
+TACTILE_OFFSET_MM = 14.0 * math.cos(math.radians(32.0))
+
+
+@dataclasses.dataclass(frozen=True)
+class ExplorationPlan:
+    """The session's sweep geometry (see the module docstring). Lengths in mm, mm/s.
+
+    Attributes:
+        region_x_mm: x of the region's centre line (mm).
+        region_y_mm: y where lateral sweeps start (mm).
+        lateral_shift_mm: x shift between successive lateral sweeps (mm).
+        n_shifts: number of distinct lateral positions before the pattern repeats.
+        tactile_offset_mm: tactile module centre behind the tip edge (mm).
+        lateral_length_mm, lateral_speed_mm_per_s, lateral_indentation_mm: lateral sweep.
+        longitudinal_length_mm, longitudinal_speed_mm_per_s,
+        longitudinal_indentation_mm: longitudinal sweep.
+    """
+
+    region_x_mm: float = 20.0
+    region_y_mm: float = 0.0
+    lateral_shift_mm: float = 5.0
+    n_shifts: int = 5
+    tactile_offset_mm: float = TACTILE_OFFSET_MM
+    lateral_length_mm: float = SWEEP_DEFAULTS["lateral"]["commanded_length_mm"]
+    lateral_speed_mm_per_s: float = SWEEP_DEFAULTS["lateral"]["commanded_speed_mm_per_s"]
+    lateral_indentation_mm: float = SWEEP_DEFAULTS["lateral"]["commanded_indentation_mm"]
+    longitudinal_length_mm: float = SWEEP_DEFAULTS["longitudinal"]["commanded_length_mm"]
+    longitudinal_speed_mm_per_s: float = SWEEP_DEFAULTS["longitudinal"][
+        "commanded_speed_mm_per_s"]
+    longitudinal_indentation_mm: float = SWEEP_DEFAULTS["longitudinal"][
+        "commanded_indentation_mm"]
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name == "n_shifts":
+                if not isinstance(v, int) or v < 1:
+                    raise ValueError(f"ExplorationPlan.n_shifts: expected an int >= 1, got {v!r}")
+                continue
+            if not (isinstance(v, int | float) and math.isfinite(v)):
+                raise ValueError(f"ExplorationPlan.{f.name}: expected a finite number, got {v!r}")
+            if f.name.endswith(("length_mm", "speed_mm_per_s", "indentation_mm")) and v <= 0:
+                raise ValueError(f"ExplorationPlan.{f.name}: expected > 0, got {v!r}")
+
+    def lateral_shift(self, k: int) -> float:
+        """Shift (mm) of the k-th lateral sweep: 0, +s, -s, +2s, -2s, ..."""
+        j = k % self.n_shifts
+        return self.lateral_shift_mm * ((j + 1) // 2) * (1 if j % 2 else -1)
+
+    def command(self, sequence: int, direction: str, stiffness_nm_per_rad: float,
+                n_lateral_done: int, estimate_xy_mm: tuple[float, float]) -> SweepCommand:
+        """The command of sweep ``sequence``.
+
+        Args:
+            sequence: index of the sweep in the session.
+            direction: "lateral" or "longitudinal" (Algorithm 1's choice).
+            stiffness_nm_per_rad: the stiffness Algorithm 1 chose (Nm/rad).
+            n_lateral_done: lateral sweeps already performed in the session.
+            estimate_xy_mm: the current nodule position estimate (NaN where unknown).
+        """
+        if direction == "lateral":
+            x = self.region_x_mm + self.lateral_shift(n_lateral_done) + self.tactile_offset_mm
+            return SweepCommand(sequence, "lateral", stiffness_nm_per_rad, (x, self.region_y_mm),
+                                self.lateral_length_mm, self.lateral_speed_mm_per_s,
+                                self.lateral_indentation_mm)
+        if direction != "longitudinal":
+            raise ValueError(f"direction: expected 'lateral' or 'longitudinal', got {direction!r}")
+        ex, ey = (float(v) for v in estimate_xy_mm)
+        xn = ex if math.isfinite(ex) else self.region_x_mm
+        yn = ey if math.isfinite(ey) else self.region_y_mm + 0.5 * self.lateral_length_mm
+        return SweepCommand(sequence, "longitudinal", stiffness_nm_per_rad,
+                            (xn + 0.5 * self.longitudinal_length_mm, yn),
+                            self.longitudinal_length_mm, self.longitudinal_speed_mm_per_s,
+                            self.longitudinal_indentation_mm)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ExplorationPlan:
+        names = {f.name for f in dataclasses.fields(cls)}
+        if not isinstance(d, dict) or set(d) - names:
+            raise ValueError(f"plan: expected keys among {sorted(names)}, got {d!r}")
+        return cls(**d)
+
+
+#: The default plan (region centre line x = 20 mm, lateral sweeps from y = 0).
+DEFAULT_PLAN = ExplorationPlan()

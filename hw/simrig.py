@@ -1,0 +1,367 @@
+"""SimRig: the simulator as a rig, with a phantom that hides one nodule (or none).
+
+Two sensing models, one rig:
+
+* ``model="physics"``: every sweep runs :func:`jaxpalp.sim.simulate_sweep` (the
+  reduced-order probe-phantom simulator: Winkler contact, SLS relaxation, LuGre
+  stick-slip through the VLM joint) on an Ecoflex 00-10 phantom with the hidden nodule.
+  Its prominences follow the simulator, so pair it with sensor tables fitted on the
+  simulator (``models.default_tables``). Each direction's protocol is compiled once per
+  process (tens of seconds on a small CPU), then a sweep takes tens of milliseconds.
+* ``model="table"``: the prominence is drawn from the sensor table the controller uses
+  (:meth:`jaxpalp.MixtureTable.sample` at the commanded stiffness and the hidden nodule's
+  depth cell; the "no nodule" cell when the nodule is out of the probe's reach), and a
+  recording is rendered around it: the paper's timeline (approach, indentation, sweep,
+  hold), a relaxing contact force, a peak of that prominence where the probe passes the
+  nodule, sensor noise and quantisation, and a tactile bump under the taxels near it.
+  No compilation, so it is the fast default of tests, the notebook's reduced mode and
+  the demo with the shipped synthetic tables.
+
+Coordinates are the stage's (mm). The nodule's reported position is its centre; the
+rendered (table) recordings place the force peak where the probe's reported point passes
+the nodule's y (lateral) or x (longitudinal), as the paper reads y_n and x_n off the
+probe position at the force peak.
+
+The rig enforces the force limit itself: a sweep whose force exceeds
+``safety.max_force_n`` is cut at that sample, the probe retracted, the rig left in state
+"aborted", and :class:`hw.rig.SafetyAbort` raised with the partial recording.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import numpy as np
+
+from jaxpalp.grid import Grid
+from jaxpalp.recording import (
+    DEFAULT_TACTILE_FULL_SCALE,
+    SweepRecording,
+)
+from jaxpalp.sensor import MixtureTable
+
+from .rig import (
+    DEFAULT_SAFETY,
+    RigStatus,
+    SafetyAbort,
+    SafetyLimits,
+    SweepCommand,
+    force_exceedance,
+)
+
+SIM_MODELS = ("physics", "table")
+#: The default hidden nodule position (mm): the demo's.
+DEFAULT_NODULE_XY_MM = (20.0, 60.0)
+#: Nodule radius (mm) of the paper's 16 mm acrylic spheres.
+NODULE_RADIUS_MM = 8.0
+
+# Rendering constants of the "table" model (chosen to resemble jaxpalp.sim's sweeps;
+# measured there: lateral baseline ~4.6 N at 0.68 Nm/rad, ~6.1 N at 0.94; longitudinal
+# ~0.35 N / 0.40 N).
+_BASE_FORCE_N = {"lateral": 4.6, "longitudinal": 0.35}
+_RELAX_FRACTION = 0.08  # drift of the baseline over the sweep (SLS relaxation)
+_RELAX_TIME_S = 2.3
+_PEAK_WIDTH_MM = 6.0  # sd of the force peak along the sweep
+_FORCE_NOISE_N = 0.006
+_FORCE_RESOLUTION_N = 1.0 / 160.0
+_TACTILE_WIDTH_MM = 7.0
+_TACTILE_CONTACT = {"lateral": 0.15, "longitudinal": 0.0}
+_TACTILE_NOISE = 0.004
+#: Palm footprint behind the tip edge (mm along -x), ~40 mm palm at 32 degrees, and
+#: half its width (mm): a nodule farther than its radius from the footprint is out of
+#: reach of a sweep.
+_PALM_X_MM = 34.0
+_PALM_HALF_WIDTH_MM = 10.0
+
+
+class SimRig:
+    """The simulated rig (implements :class:`hw.rig.Rig`).
+
+    Args:
+        depth_mm: depth of the hidden nodule (surface to its top, mm), or None for no
+            nodule. The "table" model needs a depth within the grid's range.
+        nodule_xy_mm: (x, y) of the nodule's centre (mm).
+        seed: seed of the phantom's surface and of every sweep's noise (a sweep's random
+            stream depends only on the seed and the command's ``sequence``, so a resumed
+            session sees the sweeps an uninterrupted one would).
+        model: "physics" or "table" (see the module docstring).
+        grid, tables: the grid and the {"lateral", "longitudinal"} sensor tables the
+            "table" model samples from (default: the shipped synthetic tables).
+        safety: limits the rig enforces itself (the force limit).
+        surface_rms_mm: RMS height of the phantom's uneven surface ("physics"), mm.
+        tissue_id: the recordings' tissue id.
+
+    Raises:
+        ValueError: naming the field, for a bad depth, position, model or table.
+    """
+
+    kind = "sim"
+
+    def __init__(
+        self,
+        depth_mm: float | None = 4.0,
+        nodule_xy_mm: tuple[float, float] = DEFAULT_NODULE_XY_MM,
+        *,
+        seed: int = 0,
+        model: str = "table",
+        grid: Grid | None = None,
+        tables: dict[str, MixtureTable] | None = None,
+        safety: SafetyLimits = DEFAULT_SAFETY,
+        surface_rms_mm: float = 0.25,
+        tissue_id: str = "sim-ecoflex-00-10",
+    ):
+        if model not in SIM_MODELS:
+            raise ValueError(f"model: expected one of {SIM_MODELS}, got {model!r}")
+        xy = np.asarray(nodule_xy_mm, np.float64).reshape(-1)
+        if xy.shape != (2,) or not np.all(np.isfinite(xy)):
+            raise ValueError(f"nodule_xy_mm: expected 2 finite numbers (mm), got {nodule_xy_mm!r}")
+        if depth_mm is not None and not (math.isfinite(float(depth_mm)) and depth_mm > 0):
+            raise ValueError(f"depth_mm: expected a finite depth > 0 mm or None, got {depth_mm!r}")
+        if not isinstance(safety, SafetyLimits):
+            raise ValueError(f"safety: expected a SafetyLimits, got {type(safety).__name__}")
+        self.depth_mm = None if depth_mm is None else float(depth_mm)
+        self.nodule_xy_mm = (float(xy[0]), float(xy[1]))
+        self.seed = int(seed)
+        self.model = model
+        self.safety = safety
+        self.tissue_id = tissue_id
+        self.surface_rms_mm = float(surface_rms_mm)
+        self._key = jax.random.key(self.seed)
+        self._stiffness = float("nan")
+        self._position = (float("nan"), float("nan"))
+        self._zero = float("nan")
+        self._sweeps = 0
+        self._state = "idle"
+        self._last_abort: str | None = None
+        if model == "table":
+            if tables is None or grid is None:
+                from jaxpalp.io import load_synthetic_tables
+
+                g, t, _ = load_synthetic_tables()
+                grid = g if grid is None else grid
+                tables = t if tables is None else tables
+            for d in ("lateral", "longitudinal"):
+                if d not in tables or not isinstance(tables[d], MixtureTable):
+                    raise ValueError(f"tables[{d!r}]: expected a jaxpalp.MixtureTable")
+            self.grid, self.tables = grid, tables
+            if self.depth_mm is None:
+                self._cell = grid.n_depth
+            else:
+                lo, hi = float(grid.depths[0]), float(grid.depths[-1])
+                if not lo - 1e-9 <= self.depth_mm <= hi + 1e-9:
+                    raise ValueError(f"depth_mm: expected a depth in the grid's [{lo}, {hi}] "
+                                     f"mm for the 'table' model, got {self.depth_mm}")
+                self._cell = int(np.argmin(np.abs(grid.depths - self.depth_mm)))
+        else:
+            self._build_physics()
+
+    # -- configuration -------------------------------------------------------------------
+
+    def _build_physics(self) -> None:
+        from jaxpalp.sim import ecoflex_phantom, random_surface, vlm_probe
+
+        surface = random_surface(jax.random.fold_in(self._key, 2**20),
+                                 rms_mm=self.surface_rms_mm)
+        if self.depth_mm is None:
+            self._phantom = ecoflex_phantom(surface=surface)
+        else:
+            self._phantom = ecoflex_phantom(surface=surface, nodule_depth_mm=(self.depth_mm,),
+                                            nodule_x_mm=(self.nodule_xy_mm[0],),
+                                            nodule_y_mm=(self.nodule_xy_mm[1],))
+        self._probe = vlm_probe()
+
+    def describe(self) -> dict:
+        nodule = None if self.depth_mm is None else {
+            "depth_mm": self.depth_mm, "x_mm": self.nodule_xy_mm[0],
+            "y_mm": self.nodule_xy_mm[1]}
+        return {"kind": self.kind, "model": self.model, "seed": self.seed, "nodule": nodule,
+                "tissue_id": self.tissue_id, "safety": self.safety.to_dict()}
+
+    # -- the Rig protocol ----------------------------------------------------------------
+
+    def status(self) -> RigStatus:
+        return RigStatus(self._state, self._state not in ("fault", "closed"), self._stiffness,
+                         self._position, self._zero, self._sweeps, self._last_abort)
+
+    def _check_open(self) -> None:
+        if self._state == "closed":
+            from .rig import RigError
+
+            raise RigError("rig: closed")
+
+    def find_zero(self, x_mm: float, y_mm: float) -> float:
+        """Height (mm) of the surface at (x, y): where the undeflected tip first touches."""
+        self._check_open()
+        if self.model == "physics":
+            from jaxpalp.sim.phantom import surface_height_mm
+
+            z = float(surface_height_mm(self._phantom.surface, float(x_mm), float(y_mm)))
+        else:
+            z = 0.0
+        self._zero = z
+        self._position = (float(x_mm), float(y_mm))
+        return z
+
+    def set_stiffness(self, stiffness_nm_per_rad: float) -> float:
+        self._check_open()
+        lo, hi = self.safety.stiffness_range_nm_per_rad
+        k = float(stiffness_nm_per_rad)
+        if not (math.isfinite(k) and lo - 1e-9 <= k <= hi + 1e-9):
+            raise ValueError(f"stiffness_nm_per_rad: expected a value in [{lo}, {hi}] Nm/rad, "
+                             f"got {stiffness_nm_per_rad!r}")
+        self._stiffness = k
+        return k
+
+    def sweep(self, command: SweepCommand) -> SweepRecording:
+        self._check_open()
+        if not isinstance(command, SweepCommand):
+            raise ValueError(f"command: expected a SweepCommand, got {type(command).__name__}")
+        if not math.isfinite(self._stiffness):
+            raise ValueError("stiffness: expected set_stiffness before the first sweep")
+        if abs(command.stiffness_nm_per_rad - self._stiffness) > 1e-9:
+            raise ValueError(f"command.stiffness_nm_per_rad: expected the stiffness set, "
+                             f"{self._stiffness}, got {command.stiffness_nm_per_rad}")
+        self._state = "sweeping"
+        key = jax.random.fold_in(self._key, command.sequence)
+        rec = self._physics(key, command) if self.model == "physics" else self._table(key, command)
+        self._sweeps += 1
+        i = force_exceedance(rec, self.safety)
+        if i is not None:
+            self._state, self._last_abort = "aborted", "force_limit"
+            self._position = command.start_mm
+            raise SafetyAbort(
+                "force_limit",
+                f"force: expected <= {self.safety.max_force_n} N, measured "
+                f"{float(rec.force[i]):.3f} N at t = {float(rec.force_time[i]):.4f} s "
+                f"(sweep {command.sequence} aborted, probe retracted)",
+                _truncate(rec, float(rec.force_time[i])),
+            )
+        self._state, self._position = "idle", command.end_mm
+        return rec
+
+    def close(self) -> None:
+        self._state = "closed"
+
+    # -- sensing models ------------------------------------------------------------------
+
+    def _protocol(self, command: SweepCommand):
+        from jaxpalp.sim import default_protocol
+
+        return default_protocol(command.direction, indentation_mm=command.indentation_mm,
+                                length_mm=command.length_mm,
+                                speed_mm_s=command.speed_mm_per_s)
+
+    def _physics(self, key, command: SweepCommand) -> SweepRecording:
+        from jaxpalp.sim import simulate_sweep
+
+        probe = self._probe.with_stiffness(command.stiffness_nm_per_rad)
+        return simulate_sweep(key, self._phantom, probe, self._protocol(command),
+                              command.start_mm, tissue_id=self.tissue_id, sim_model="physics",
+                              sequence=command.sequence)
+
+    def in_reach(self, command: SweepCommand) -> bool:
+        """Whether the hidden nodule lies under the probe's path during the sweep."""
+        if self.depth_mm is None:
+            return False
+        nx, ny = self.nodule_xy_mm
+        x0, y0 = command.start_mm
+        r = NODULE_RADIUS_MM
+        if command.direction == "lateral":
+            return (x0 - _PALM_X_MM - r <= nx <= x0 + r
+                    and y0 - r <= ny <= y0 + command.length_mm + r)
+        return (abs(ny - y0) <= _PALM_HALF_WIDTH_MM + r
+                and x0 - command.length_mm - r <= nx <= x0 + r)
+
+    def _table(self, key, command: SweepCommand) -> SweepRecording:
+        from jaxpalp.sim import vlm_probe
+
+        k_f, k_noise = jax.random.split(key)
+        rng = np.random.default_rng(np.asarray(jax.random.key_data(k_noise)).astype(np.uint32))
+        grid, table = self.grid, self.tables[command.direction]
+        k_index = grid.stiffness_index(command.stiffness_nm_per_rad)
+        reach = self.in_reach(command)
+        cell = self._cell if reach else grid.n_depth
+        prominence = max(float(table.sample(k_f, k_index, cell)), 0.0)
+        proto = self._protocol(command)
+        t_f = proto.force_time()
+        t3, t_sw = proto.t_sweep_start_s, proto.sweep_s
+        axis = 1 if command.direction == "lateral" else 0
+        sign = 1.0 if command.direction == "lateral" else -1.0
+        s0 = command.start_mm[axis]
+        if reach:
+            target = self.nodule_xy_mm[axis]
+        else:  # a surface irregularity somewhere along the middle of the path
+            target = s0 + sign * command.length_mm * rng.uniform(0.2, 0.8)
+        travel = lambda t: sign * command.speed_mm_per_s * np.clip(t - t3, 0.0, t_sw)  # noqa: E731
+        ta = proto.approach_s
+        ramp = np.clip((t_f - ta) / proto.indent_s, 0.0, 1.0) ** 1.5
+        since = np.clip(t_f - t3, 0.0, None)
+        relax = 1.0 - _RELAX_FRACTION * (1.0 - np.exp(-since / _RELAX_TIME_S))
+        base = _BASE_FORCE_N[command.direction] * (command.stiffness_nm_per_rad / 0.68) ** 0.9
+        base *= command.indentation_mm / (25.0 if command.direction == "lateral" else 4.0)
+        s_f = s0 + travel(t_f)
+        sweeping = (t_f >= t3) & (t_f <= t3 + t_sw)
+        bump = np.exp(-0.5 * ((s_f - target) / _PEAK_WIDTH_MM) ** 2)
+        peak = np.where(sweeping, prominence * bump, 0.0)
+        clean = base * ramp * relax + peak
+        noisy = clean + _FORCE_NOISE_N * rng.standard_normal(t_f.shape)
+        force = np.round(noisy / _FORCE_RESOLUTION_N) * _FORCE_RESOLUTION_N
+        above = proto.approach_mm * np.clip(1.0 - t_f / ta, 0.0, 1.0)
+        indentation = command.indentation_mm * ramp - above
+        t_p = proto.position_time()
+        x = np.full(t_p.shape, command.start_mm[0]) + 0.005 * rng.standard_normal(t_p.shape)
+        y = np.full(t_p.shape, command.start_mm[1]) + 0.005 * rng.standard_normal(t_p.shape)
+        (y if axis == 1 else x)[:] += travel(t_p)
+        t_t = proto.tactile_time()
+        taxels = vlm_probe().taxel_positions_mm
+        px = command.start_mm[0] + (travel(t_t) if axis == 0 else np.zeros_like(t_t))
+        py = command.start_mm[1] + (travel(t_t) if axis == 1 else np.zeros_like(t_t))
+        contact = np.clip((t_t - ta) / proto.indent_s, 0.0, 1.0)
+        contact = contact * _TACTILE_CONTACT[command.direction]
+        tactile = np.repeat(contact[:, None], len(taxels), axis=1)
+        if reach:
+            dx = px[:, None] + taxels[None, :, 0] - self.nodule_xy_mm[0]
+            dy = py[:, None] + taxels[None, :, 1] - self.nodule_xy_mm[1]
+            amp = np.tanh(prominence) * 0.7
+            moving = ((t_t >= t3) & (t_t <= t3 + t_sw))[:, None]
+            tactile = tactile + moving * amp * np.exp(-0.5 * (dx**2 + dy**2) / _TACTILE_WIDTH_MM**2)
+        tactile = np.clip(tactile + _TACTILE_NOISE * rng.standard_normal(tactile.shape), 0.0, 1.0)
+        return SweepRecording.from_arrays(
+            direction=command.direction, stiffness=command.stiffness_nm_per_rad,
+            force_time=t_f, force=force, indentation=indentation, position_time=t_p, x=x, y=y,
+            tactile_time=t_t, tactile=tactile, taxel_positions=taxels,
+            commanded_start_mm=command.start_mm, commanded_length_mm=command.length_mm,
+            commanded_speed_mm_per_s=command.speed_mm_per_s,
+            commanded_indentation_mm=command.indentation_mm, tissue_id=self.tissue_id,
+            tactile_full_scale=DEFAULT_TACTILE_FULL_SCALE,
+            extra={"simulated": 1, "sim_model": "table", "sequence": command.sequence,
+                   "t_sweep_start_s": t3, "t_sweep_end_s": t3 + t_sw},
+        )
+
+
+def _truncate(rec: SweepRecording, t_abort_s: float) -> SweepRecording | None:
+    """The recording up to the abort instant (None if too short to be a valid recording)."""
+    def cut(t):
+        return None if t is None else int(np.searchsorted(np.asarray(t), t_abort_s, "right"))
+
+    nf, npos, nt = cut(rec.force_time), cut(rec.position_time), cut(rec.tactile_time)
+    try:
+        return SweepRecording.from_arrays(
+            direction=rec.direction, stiffness=float(rec.stiffness),
+            force_time=rec.force_time[:nf], force=rec.force[:nf],
+            indentation=None if rec.indentation is None else rec.indentation[:nf],
+            position_time=rec.position_time[:npos], x=rec.x[:npos], y=rec.y[:npos],
+            tactile_time=None if rec.tactile is None else rec.tactile_time[:nt],
+            tactile=None if rec.tactile is None else rec.tactile[:nt],
+            taxel_positions=rec.taxel_positions,
+            commanded_start_mm=tuple(np.asarray(rec.commanded_start_mm, float)),
+            commanded_length_mm=float(rec.commanded_length_mm),
+            commanded_speed_mm_per_s=float(rec.commanded_speed_mm_per_s),
+            commanded_indentation_mm=float(rec.commanded_indentation_mm),
+            tissue_id=rec.tissue_id, tactile_full_scale=rec.tactile_full_scale,
+            extra=dict(rec.extra, aborted=True),
+        )
+    except ValueError:
+        return None
+

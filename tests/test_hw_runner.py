@@ -1,0 +1,194 @@
+"""The online runner on the SimRig: sessions, the run log, resume, safety aborts."""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+
+import numpy as np
+import pytest
+from hw_reference import scipy_features
+
+from hw.plan import ExplorationPlan
+from hw.rig import SafetyAbort, SafetyLimits, SweepCommand, check_command
+from hw.runlog import RunLogWarning, decode_record, encode_record, read_log
+from hw.runner import replay_state, resume, run_session
+from hw.simrig import SimRig
+from jaxpalp import Controller
+from jaxpalp.io import load_synthetic_tables
+from jaxpalp.recording import SweepRecording
+
+
+@pytest.fixture(scope="module")
+def setup():
+    grid, tables, _ = load_synthetic_tables()
+    return grid, tables, Controller(grid, tables["lateral"], tables["longitudinal"])
+
+
+def _run(ctrl, tmp_path, name, depth=2.0, seed=3, **kw):
+    rig = SimRig(depth, (20.0, 60.0), seed=seed, safety=kw.pop("rig_safety", SafetyLimits()))
+    return run_session(rig, ctrl, tmp_path / name, process=scipy_features, progress=False,
+                       seed=seed, **kw)
+
+
+def test_session_completes_and_log_holds_every_sweep(setup, tmp_path):
+    grid, tables, ctrl = setup
+    res = _run(ctrl, tmp_path, "a", depth=2.0)
+    assert res.status == "completed"
+    header, records, _ = read_log(res.log_path)
+    sweeps = [r for r in records if r["type"] == "sweep"]
+    assert len(sweeps) == res.result["sweeps"] == len(res.rows) >= 1
+    assert records[-1]["type"] == "result"
+    # every raw recording is on disk, its hash verified, and its features re-derive
+    from hw.runlog import load_recording
+
+    for r in sweeps:
+        rec = load_recording(res.log_path, r["recording"])
+        assert isinstance(rec, SweepRecording)
+        f = scipy_features(rec)
+        assert r["observation"]["prominence_n"] == float(np.float32(f.prominence))
+    # the logged observations replay to the same final state, bit for bit
+    state = replay_state(ctrl, records, header["seed"])[0]
+    np.testing.assert_array_equal(np.asarray(state.belief.log_p_depth),
+                                  np.asarray(res.state.belief.log_p_depth))
+    assert float(state.belief.logit_nodule) == float(res.state.belief.logit_nodule)
+
+
+def test_resume_after_truncated_record_matches_uninterrupted(setup, tmp_path):
+    grid, tables, ctrl = setup
+    full = _run(ctrl, tmp_path, "full", depth=4.0, seed=5)
+    assert full.result["sweeps"] >= 3
+    # simulate a crash after the second sweep: keep its records, then half a line
+    src = tmp_path / "full"
+    crashed = tmp_path / "crashed"
+    crashed.mkdir()
+    (crashed / "sweeps").mkdir()
+    (crashed / "session.json").write_bytes((src / "session.json").read_bytes())
+    lines = (src / "records.jsonl").read_bytes().splitlines(keepends=True)
+    keep = [ln for ln in lines if json.loads(ln)["sequence" if b'"sequence"' in ln else "type"]
+            in (0, 1)]
+    for ln in keep:
+        rec = json.loads(ln)
+        if rec["type"] == "sweep":
+            f = rec["recording"]["file"]
+            (crashed / f).write_bytes((src / f).read_bytes())
+    (crashed / "records.jsonl").write_bytes(b"".join(keep) + lines[len(keep)][:40])
+    with pytest.warns(RunLogWarning, match="truncated or corrupt last record"):
+        res = resume(crashed, SimRig(4.0, (20.0, 60.0), seed=5), ctrl,
+                     process=scipy_features, progress=False)
+    assert res.result == full.result
+    np.testing.assert_array_equal(np.asarray(res.state.belief.log_p_depth),
+                                  np.asarray(full.state.belief.log_p_depth))
+    # the log is valid JSONL again, with the resume marked
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _, records, _ = read_log(crashed)
+    assert [r["type"] for r in records].count("resume") == 1
+    # resuming a finished session returns it unchanged
+    again = resume(crashed, SimRig(4.0, (20.0, 60.0), seed=5), ctrl,
+                   process=scipy_features, progress=False)
+    assert again.result == full.result
+
+
+def test_resume_refuses_another_controller(setup, tmp_path):
+    grid, tables, ctrl = setup
+    res = _run(ctrl, tmp_path, "a", depth=None)
+    other = Controller(grid, tables["lateral"], tables["longitudinal"], rule="eig")
+    with pytest.raises(ValueError, match="controller.rule: expected 'min_variance'"):
+        resume(res.log_path, SimRig(None), other, process=scipy_features, progress=False)
+
+
+def test_force_limit_trips_in_simulated_overload(setup, tmp_path):
+    grid, tables, ctrl = setup
+    # the lateral baseline is ~4.6 N at 25 mm: a 3 N limit is an overload
+    res = _run(ctrl, tmp_path, "over", rig_safety=SafetyLimits(max_force_n=3.0))
+    assert res.status == "aborted" and res.abort["cause"] == "force_limit"
+    assert "expected <= 3.0 N" in res.abort["detail"]
+    _, records, _ = read_log(res.log_path)
+    assert [r["type"] for r in records] == ["abort", "result"]
+    assert records[-1]["status"] == "aborted" and records[-1]["sweeps"] == 0
+    # the partial recording up to the abort is kept, ending at the first sample over 3 N
+    from hw.runlog import load_recording
+
+    part = load_recording(res.log_path, records[0]["recording"])
+    assert float(part.force[-1]) > 3.0 and np.all(part.force[:-1] <= 3.0)
+
+
+def test_runner_checks_the_force_limit_itself(setup, tmp_path):
+    grid, tables, ctrl = setup
+    # the rig allows 15 N but the runner's limit is 3 N: the recording is refused
+    res = _run(ctrl, tmp_path, "over2", safety=SafetyLimits(max_force_n=3.0))
+    assert res.status == "aborted" and res.abort["cause"] == "force_limit"
+
+
+def test_workspace_and_stiffness_limits(setup, tmp_path):
+    grid, tables, ctrl = setup
+    res = _run(ctrl, tmp_path, "ws", safety=SafetyLimits(y_range_mm=(-10.0, 100.0)))
+    assert res.abort["cause"] == "workspace" and "end y" in res.abort["detail"]
+    cmd = SweepCommand(0, "lateral", 0.99, (0.0, 0.0), 120.0, 30.0, 25.0)
+    with pytest.raises(SafetyAbort, match=r"stiffness_nm_per_rad: expected a value in \[0.65"):
+        check_command(cmd, SafetyLimits())
+    with pytest.raises(SafetyAbort, match="indentation_mm: expected <= 30.0"):
+        check_command(SweepCommand(0, "lateral", 0.7, (0.0, 0.0), 120.0, 30.0, 40.0),
+                      SafetyLimits())
+
+
+def test_bad_commands_and_limits_name_the_field():
+    with pytest.raises(ValueError, match="direction: expected one of"):
+        SweepCommand(0, "diagonal", 0.7, (0.0, 0.0), 120.0, 30.0, 25.0)
+    with pytest.raises(ValueError, match="start_mm: expected 2 finite"):
+        SweepCommand(0, "lateral", 0.7, (0.0, math.nan), 120.0, 30.0, 25.0)
+    with pytest.raises(ValueError, match="speed_mm_per_s: expected a finite number > 0"):
+        SweepCommand(0, "lateral", 0.7, (0.0, 0.0), 120.0, -1.0, 25.0)
+    with pytest.raises(ValueError, match="SafetyLimits.max_force_n"):
+        SafetyLimits(max_force_n=0.0)
+    with pytest.raises(ValueError, match="command: expected keys"):
+        SweepCommand.from_dict({"sequence": 0})
+    with pytest.raises(ValueError, match="depth_mm: expected a depth in the grid"):
+        SimRig(12.0)
+    with pytest.raises(ValueError, match="ExplorationPlan.n_shifts"):
+        ExplorationPlan(n_shifts=0)
+
+
+def test_plan_pattern():
+    plan = ExplorationPlan(region_x_mm=10.0, lateral_shift_mm=5.0, n_shifts=5)
+    shifts = [plan.lateral_shift(k) for k in range(6)]
+    assert shifts == [0.0, 5.0, -5.0, 10.0, -10.0, 0.0]
+    c = plan.command(3, "longitudinal", 0.8, 0, (12.5, 61.0))
+    assert c.start_mm == (72.5, 61.0) and c.end_mm == (-47.5, 61.0)
+    c = plan.command(0, "longitudinal", 0.8, 0, (math.nan, math.nan))
+    assert c.start_mm == (70.0, 60.0)
+
+
+def test_record_crc_detects_corruption():
+    line = encode_record({"type": "belief", "sequence": 1, "p_nodule": 0.25})
+    assert decode_record(line)["p_nodule"] == 0.25
+    with pytest.raises(ValueError, match="record.crc32: expected"):
+        decode_record(line.replace(b"0.25", b"0.26"))
+    with pytest.raises(ValueError, match="truncated"):
+        decode_record(line[:-1])
+
+
+def test_corrupt_middle_record_raises(setup, tmp_path):
+    grid, tables, ctrl = setup
+    res = _run(ctrl, tmp_path, "a", depth=None)
+    p = tmp_path / "a" / "records.jsonl"
+    lines = p.read_bytes().splitlines(keepends=True)
+    lines[0] = lines[0].replace(b'"type":"sweep"', b'"type":"swoop"')
+    p.write_bytes(b"".join(lines))
+    with pytest.raises(ValueError, match="line 1: .*corrupt before its last record"):
+        read_log(res.log_path)
+
+
+def test_log_of_another_schema_version_is_refused(setup, tmp_path):
+    grid, tables, ctrl = setup
+    res = _run(ctrl, tmp_path, "a", depth=None)
+    p = tmp_path / "a" / "session.json"
+    h = json.loads(p.read_text())
+    h["schema_version"] = 99
+    p.write_text(json.dumps(h))
+    with pytest.raises(ValueError, match="session.json.schema_version: expected 1, got 99"):
+        resume(res.log_path, SimRig(None), ctrl, process=scipy_features, progress=False)
+    with pytest.raises(ValueError, match="already holds a run log"):
+        _run(ctrl, tmp_path, "a")
