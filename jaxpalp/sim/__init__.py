@@ -7,6 +7,14 @@ array core, ``simulate_sweep`` returns a ``jaxpalp.recording.SweepRecording``, a
 trials x 2 directions) into an xarray Dataset.
 """
 
+from .campaign import (
+    CONDITIONS,
+    CampaignResult,
+    campaign,
+    check_campaign,
+    load_campaign,
+    save_campaign,
+)
 from .phantom import Phantom, Surface, ecoflex_phantom, flat_surface, random_surface
 from .probe import PRESETS, Probe, vlm_probe
 from .sweep import (
@@ -21,6 +29,12 @@ from .sweep import (
 )
 
 __all__ = [
+    "CONDITIONS",
+    "CampaignResult",
+    "campaign",
+    "check_campaign",
+    "load_campaign",
+    "save_campaign",
     "PRESETS",
     "Phantom",
     "Probe",
