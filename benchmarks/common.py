@@ -2,34 +2,16 @@
 
 from __future__ import annotations
 
-import os
-import platform
 import statistics
 import time
 from collections.abc import Callable
 
+from jaxpalp.io import machine_description
+
 
 def machine() -> str:
-    """A one-line description of this machine (CPU model, cores, memory, JAX backend)."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    mem = ""
-    try:
-        pages, size = os.sysconf("SC_PHYS_PAGES"), os.sysconf("SC_PAGE_SIZE")
-        mem = f", {pages * size / 2**30:.0f} GiB"
-    except (ValueError, OSError):
-        pass
-    import jax
-
-    dev = jax.devices()[0]
-    return f"{cpu}, {os.cpu_count()} cores{mem}, jax {jax.__version__} on {dev.platform}"
+    """A one-line description of this machine (see jaxpalp.io.machine_description)."""
+    return machine_description()
 
 
 def median_time(fn: Callable[[], object], *, repeats: int = 200, warmup: int = 5,

@@ -425,6 +425,8 @@ def run_episode(
     sense: Sense,
     key: PRNGKeyArray,
     state: ControllerState | None = None,
+    *,
+    sense_sees_state: bool = False,
 ) -> ControllerState:
     """Run Algorithm 1 to its stop inside ``lax.while_loop``.
 
@@ -437,6 +439,9 @@ def run_episode(
         sense: pure sensing function, (key, action) -> (prominence, x, y).
         key: PRNG key of the episode (split between the controller and the sensing).
         state: start state (default: ``controller.init``).
+        sense_sees_state: call ``sense(key, action, state)`` instead, for sensing that
+            needs the controller's state (a simulated rig placing a longitudinal sweep
+            through the estimated nodule position, say).
 
     Returns:
         The final controller state; ``controller.result(state)`` gives the estimate.
@@ -451,7 +456,7 @@ def run_episode(
         st, k = carry
         k, k_sense = jax.random.split(k)
         action = _next_action(controller, st)
-        f, x, y = sense(k_sense, action)
+        f, x, y = sense(k_sense, action, st) if sense_sees_state else sense(k_sense, action)
         return _observe(controller, st, action, f, x, y), k
 
     final, _ = jax.lax.while_loop(cond, body, (state, k_loop))

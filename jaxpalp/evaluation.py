@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
-from jaxtyping import Array, Int
+from jaxtyping import Array, Float, Int
 
 from .controller import Controller, ControllerState, Sense, run_episode, table_sense
 from .sensor import MixtureTable
@@ -165,6 +165,37 @@ def prominence_level(
 
     out, _ = run_batched(ctrl, make_sense, cells, key, **kwargs)
     return out
+
+
+def campaign_sense(
+    prominence: Float[Array, "2 n_stiffness n_condition n_trial"],
+    condition: Int[Array, ""],
+    x: float = jnp.nan,
+    y: float = jnp.nan,
+) -> Sense:
+    """Sensing by resampling measured (or simulated) prominences of a campaign.
+
+    Each sweep draws one trial of ``prominence[direction, stiffness, condition, :]``
+    uniformly: the empirical distribution of a held-out campaign, with no model in
+    between. A NaN entry (an invalid trial) is drawn like any other and the controller
+    rejects it, as it would on the rig.
+
+    Args:
+        prominence: campaign prominences (N), (direction, stiffness, condition, trial);
+            the stiffness axis must be the controller grid's levels.
+        condition: the hidden truth, an index along the condition axis.
+        x, y: the nodule's position (mm) reported with every sweep over a nodule
+            (NaN: not simulated at this level).
+    """
+    prominence = jnp.asarray(prominence)
+    n_trial = prominence.shape[-1]
+
+    def sense(key, action):
+        t = jax.random.randint(key, (), 0, n_trial)
+        f = prominence[action.direction, action.stiffness_index, condition, t]
+        return f, jnp.asarray(x, f.dtype), jnp.asarray(y, f.dtype)
+
+    return sense
 
 
 def protocol_cells(grid, depths_mm=(2.0, 4.0, 6.0, 8.0), n_per_case: int = 1000) -> np.ndarray:

@@ -122,3 +122,27 @@ def load_synthetic_tables() -> tuple[Grid, dict[str, MixtureTable], dict]:
     ref = resources.files("jaxpalp") / "data" / SYNTHETIC_TABLES
     with resources.as_file(ref) as p:
         return load_tables(p)
+
+
+def machine_description() -> str:
+    """One line on this machine: CPU model, cores, memory, JAX version and backend."""
+    import platform
+
+    import jax
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    mem = ""
+    try:
+        mem = f", {os.sysconf('SC_PHYS_PAGES') * os.sysconf('SC_PAGE_SIZE') / 2**30:.0f} GiB"
+    except (ValueError, OSError, AttributeError):
+        pass
+    dev = jax.devices()[0]
+    return f"{cpu}, {os.cpu_count()} cores{mem}, jax {jax.__version__} on {dev.platform}"

@@ -79,3 +79,32 @@ def test_shards_over_two_host_devices():
                        timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "OK 30" in r.stdout
+
+
+def test_campaign_sense_draws_the_held_out_trials():
+    from jaxpalp.controller import Action
+    from jaxpalp.evaluation import campaign_sense
+
+    rng = np.random.default_rng(0)
+    arr = rng.uniform(0, 1, (2, 15, 5, 7)).astype(np.float32)
+    sense = campaign_sense(arr, 3)
+    draws = jax.vmap(lambda k: sense(k, Action(np.int32(1), np.int32(4)))[0])(
+        jax.random.split(jax.random.key(0), 500))
+    assert set(np.unique(np.asarray(draws))) == set(arr[1, 4, 3])
+
+
+def test_sense_may_see_the_controller_state():
+    import jax.numpy as jnp
+
+    from jaxpalp import run_episode
+
+    grid, t, _ = load_synthetic_tables()
+    ctrl = Controller(grid, t["lateral"], t["longitudinal"], max_sweeps=6)
+
+    def sense(key, action, state):  # a prominence that depends on the sweep count
+        return jnp.where(state.sweeps == 0, 1.0, 0.2), jnp.nan, jnp.nan
+
+    final = jax.jit(lambda k: run_episode(ctrl, sense, k, sense_sees_state=True))(
+        jax.random.key(0))
+    h = np.asarray(final.history.prominence[: int(final.sweeps)])
+    assert h[0] == 1.0 and np.all(h[1:] == np.float32(0.2))

@@ -1,0 +1,89 @@
+"""``jaxpalp evaluate``: the paper's evaluation in simulation, written as a report."""
+
+from __future__ import annotations
+
+import sys
+
+
+def _run(args) -> int:
+    import jax
+
+    import models
+    from jaxpalp import Thresholds
+    from jaxpalp.io import machine_description
+    from jaxpalp.sim.campaign import campaign, load_campaign
+
+    from .data import from_campaign, load_calibration
+    from .evaluation import RULES, EvalConfig, evaluate
+
+    host = machine_description()
+    rules = tuple(args.rules.split(",")) if args.rules else RULES
+    for r in rules:
+        if r not in RULES:
+            raise ValueError(f"--rules: expected names from {RULES}, got {r!r}")
+    n_trials = 8 if args.reduced else 25
+    progress = sys.stderr.isatty()
+    if args.model:
+        from .persist import load
+
+        model, model_name = load(args.model), args.model
+    else:
+        model, model_name = models.load_default(), f"shipped {models.DEFAULT_MODEL} (synthetic)"
+    kde = None
+    if not args.no_kde:
+        if args.calibration:
+            calib = load_calibration(args.calibration)
+        else:
+            print(f"simulating the training campaign (seed {args.train_seed}) for the KDE route",
+                  file=sys.stderr)
+            calib = from_campaign(campaign(jax.random.key(args.train_seed), n_trials=n_trials,
+                                           progress=progress).dataset)
+        kde = models.fit_kde(calib)
+    if args.test_campaign:
+        test_ds = load_campaign(args.test_campaign)
+    else:
+        print(f"simulating the held-out campaign (seed {args.test_seed})", file=sys.stderr)
+        test_ds = campaign(jax.random.key(args.test_seed), n_trials=n_trials,
+                           progress=progress).dataset
+    cfg = EvalConfig(
+        episodes_per_case=args.episodes_per_case or (100 if args.reduced else 2000),
+        rules=rules,
+        likelihoods=("mixture",) if args.no_kde else ("mixture", "kde"),
+        thresholds=Thresholds(args.p_nodule_th, args.p_depth_th, args.info_gain_th),
+        seed=args.seed,
+        threshold_sweep=not args.no_tradeoff,
+        progress=progress,
+    )
+    results = evaluate(model, kde, args.train_seed, test_ds, args.test_seed, args.out, cfg,
+                       machine=host, model_name=model_name)
+    for k, s in results["prominence"].items():
+        o = s["overall"]
+        print(f"{k:<22} detection {o.get('detection_rate', float('nan')):.4f}  "
+              f"false pos. {o.get('false_positive_rate', float('nan')):.4f}  depth RMSE "
+              f"{o.get('depth_rmse_mm', float('nan')):.3f} mm  median sweeps "
+              f"{o.get('sweeps_median', float('nan')):.1f}")
+    print(f"report written to {args.out}/report.md")
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add the ``evaluate`` subcommand."""
+    p = subparsers.add_parser("evaluate", help="the paper's evaluation in simulation (report)")
+    p.add_argument("--model", help="fitted model .nc (default: the shipped synthetic model)")
+    p.add_argument("--calibration", help="training campaign .nc or CSV for the KDE route "
+                   "(default: simulate it with --train-seed)")
+    p.add_argument("--test-campaign", help="held-out campaign .nc (default: simulate it)")
+    p.add_argument("--train-seed", type=int, default=0, help="training campaign seed (0)")
+    p.add_argument("--test-seed", type=int, default=1, help="held-out campaign seed (1)")
+    p.add_argument("--episodes-per-case", type=int, default=0,
+                   help="episodes per case (default 2000; 100 with --reduced)")
+    p.add_argument("--rules", help="comma-separated rules (default: all four)")
+    p.add_argument("--no-kde", action="store_true", help="skip the KDE route")
+    p.add_argument("--no-tradeoff", action="store_true", help="skip the threshold sweep")
+    p.add_argument("--reduced", action="store_true", help="small campaigns and episode counts")
+    p.add_argument("--seed", type=int, default=0, help="episode PRNG seed (0)")
+    p.add_argument("--p-nodule-th", type=float, default=0.8)
+    p.add_argument("--p-depth-th", type=float, default=0.7)
+    p.add_argument("--info-gain-th", type=float, default=0.02)
+    p.add_argument("--out", default="evaluation", help="output folder (default ./evaluation)")
+    p.set_defaults(func=_run)
