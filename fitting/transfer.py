@@ -14,7 +14,8 @@ several source tissues' calibrations (the hierarchical model with T tissues); wi
 the prior is :func:`models.hierarchical.default_population`.
 
 Evaluation helpers (closed loop, resampling held-out simulated prominences):
-:func:`split_trials`, :func:`few_shot`, :func:`campaign_sense`, :func:`closed_loop`.
+:func:`split_trials`, :func:`few_shot`, :func:`controller_grid`, :func:`closed_loop`
+(on ``jaxpalp.evaluation``'s batched episodes).
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ import xarray as xr
 from numpyro.infer import MCMC, NUTS, SVI, Predictive, Trace_ELBO, init_to_value
 from numpyro.infer.autoguide import AutoNormal
 
-from jaxpalp.controller import LATERAL, Controller, Thresholds, run_episode
+from jaxpalp.controller import Controller, Thresholds
 from jaxpalp.grid import Grid
 from models.calibration import DIRECTIONS, Calibration, validate
 from models.fitted import DirectionFit, FittedModel
@@ -598,32 +599,6 @@ def few_shot(ds: xr.Dataset, n: int, key: jax.Array) -> Calibration:
                     tissue=str(ds.attrs.get("tissue", "")))
 
 
-def campaign_sense(prominence_n, valid, condition):
-    """A pure sensing function that resamples held-out prominences of a campaign.
-
-    Args:
-        prominence_n: (direction, stiffness, condition, trial) F (N) array, the
-            directions in ``models.DIRECTIONS`` order and the stiffnesses those of the
-            controller's grid.
-        valid: bool mask of the same shape (NaN prominences must be False).
-        condition: the hidden truth, a condition index (traced; vmappable).
-
-    Returns:
-        ``sense(key, action) -> (F, nan, nan)``: a uniformly drawn valid trial of the
-        action's (direction, stiffness) in that condition.
-    """
-    p = jnp.asarray(np.where(valid, prominence_n, 0.0), jnp.float32)
-    logw = jnp.asarray(np.where(valid, 0.0, -np.inf), jnp.float32)
-
-    def sense(key, action):
-        a = jnp.where(action.direction == LATERAL, 0, 1)
-        t = jax.random.categorical(key, logw[a, action.stiffness_index, condition])
-        f = p[a, action.stiffness_index, condition, t]
-        return f, jnp.float32(jnp.nan), jnp.float32(jnp.nan)
-
-    return sense
-
-
 def controller_grid(ds: xr.Dataset, k_detect: float | None = None) -> Grid:
     """The paper's depth grid on the campaign's stiffness levels (K_detect: the level
     nearest the paper's 0.68 Nm/rad unless given)."""
@@ -645,52 +620,46 @@ def closed_loop(
     thresholds: Thresholds = Thresholds(),
     grid: Grid | None = None,
 ) -> dict:
-    """Closed-loop palpation of a campaign's conditions with ``model``'s tables.
+    """Closed-loop palpation of a held-out campaign with ``model``'s predictive tables.
 
-    ``n_episodes`` episodes per condition (nodule at each calibrated depth, and none),
-    sensing by :func:`campaign_sense` on ``held_out``; the tables are
-    ``models.predictive_table(model, grid, direction, n_draws)`` (parameter uncertainty
-    integrated). Depth RMSE (mm) is over every nodule episode; detection = P(N) >
-    ``thresholds.p_nodule`` at the end.
+    ``n_episodes`` episodes per case (a nodule at 2, 4, 6, 8 mm, and none), each sweep
+    resampling a held-out trial (``jaxpalp.evaluation.campaign_sense``, batched by
+    ``run_batched``, scored by ``summarise``: the depth RMSE is over the detected
+    episodes, detection is P(N) >= ``thresholds.p_nodule``). The tables are
+    ``models.predictive_table(model, grid, direction, n_draws)``, so the remaining
+    parameter uncertainty of a transfer is integrated.
 
     Returns:
         dict: rmse_mm, max_abs_error_mm, detection_rate, false_positive_rate,
-        median_sweeps, rmse_by_depth_mm {depth: rmse}.
+        median_sweeps, and ``summary`` (``summarise``'s per-case dict).
     """
+    from jaxpalp.evaluation import campaign_sense, protocol_cells, run_batched, summarise
+
+    from .evaluation import CASE_DEPTHS_MM, held_out_prominences
+
     grid = controller_grid(held_out) if grid is None else grid
-    ds = held_out.transpose("direction", "stiffness", "condition", "trial")
-    if list(ds["direction"].values.astype(str)) != list(DIRECTIONS):
-        raise ValueError(f"held_out.direction: expected {DIRECTIONS}, got "
-                         f"{list(ds['direction'].values)}")
-    p = ds["prominence"].values
-    valid = np.isfinite(p)
-    if "valid" in ds:
-        valid &= ds["valid"].values.astype(bool)
+    prom = jnp.asarray(held_out_prominences(held_out, grid))
     tables = {d: predictive_table(model, grid, d, n_draws) for d in DIRECTIONS}
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"], thresholds=thresholds,
                       rule=rule)
-    depth = ds["depth_mm"].values.astype(float)
-    conds = np.repeat(np.arange(depth.size), int(n_episodes))
+    look = np.full(grid.n_depth + 1, -1, np.int32)
+    for c, d in enumerate(CASE_DEPTHS_MM):
+        look[int(np.argmin(np.abs(grid.depths - d)))] = c
+    look[grid.n_depth] = len(CASE_DEPTHS_MM)
+    look = jnp.asarray(look)
 
-    def episode(k, c):
-        st = run_episode(ctrl, campaign_sense(p, valid, c), k)
-        r = ctrl.result(st)
-        return r.p_nodule, r.depth_estimate, r.sweeps
+    def make_sense(cell):
+        return campaign_sense(prom, look[cell])
 
-    keys = jax.random.split(key, conds.size)
-    pn, est, sweeps = (np.asarray(a, np.float64) for a in
-                       jax.jit(jax.vmap(episode))(keys, jnp.asarray(conds)))
-    truth = depth[conds]
-    nod = np.isfinite(truth)
-    err = est[nod] - truth[nod]
-    by_depth = {float(d): float(np.sqrt(np.mean((est[truth == d] - d) ** 2)))
-                for d in depth[np.isfinite(depth)]}
-    det = pn > thresholds.p_nodule
+    cells = protocol_cells(grid, CASE_DEPTHS_MM, int(n_episodes))
+    out, _ = run_batched(ctrl, make_sense, cells, key, chunk=4096)
+    summary = summarise(out, grid.depths, thresholds.p_nodule)
+    o = summary["overall"]
     return {
-        "rmse_mm": float(np.sqrt(np.mean(err**2))),
-        "max_abs_error_mm": float(np.max(np.abs(err))),
-        "detection_rate": float(np.mean(det[nod])),
-        "false_positive_rate": float(np.mean(det[~nod])) if np.any(~nod) else float("nan"),
-        "median_sweeps": float(np.median(sweeps)),
-        "rmse_by_depth_mm": by_depth,
+        "rmse_mm": o["depth_rmse_mm"],
+        "max_abs_error_mm": o["depth_max_abs_error_mm"],
+        "detection_rate": o["detection_rate"],
+        "false_positive_rate": o["false_positive_rate"],
+        "median_sweeps": o["sweeps_median_all"],
+        "summary": summary,
     }
