@@ -1,0 +1,164 @@
+"""The ZeroMQ rig end to end on loopback: reference server, client, faults, the log."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import numpy as np
+import pytest
+import zmq
+from hw_reference import scipy_features
+
+from hw.rig import RigError, RigProtocolError, RigTimeout, SafetyAbort, SafetyLimits, SweepCommand
+from hw.runlog import read_log
+from hw.runner import run_session
+from hw.simrig import SimRig
+from hw.zmq_client import ZmqRig
+from hw.zmq_protocol import WireError, decode, encode, recording_payload
+from hw.zmq_server import RigServer
+from jaxpalp import Controller
+from jaxpalp.io import load_synthetic_tables
+
+LOOPBACK = "tcp://127.0.0.1:*"
+
+
+@pytest.fixture(scope="module")
+def ctrl():
+    grid, tables, _ = load_synthetic_tables()
+    return Controller(grid, tables["lateral"], tables["longitudinal"])
+
+
+@pytest.fixture
+def server():
+    servers = []
+
+    def make(rig, **kw):
+        s = RigServer(rig, LOOPBACK, idle_timeout_s=30.0, heartbeat_s=0.05, **kw).start()
+        servers.append(s)
+        return s
+
+    yield make
+    for s in servers:
+        s.stop()
+
+
+def test_session_over_loopback_matches_the_direct_rig(ctrl, server, tmp_path):
+    srv = server(SimRig(2.0, (20.0, 60.0), seed=7))
+    with ZmqRig(srv.endpoint, timeout_s=5.0) as rig:
+        assert rig.remote["kind"] == "sim" and rig.heartbeat() < 5.0
+        net = run_session(rig, ctrl, tmp_path / "net", process=scipy_features, progress=False)
+        assert rig.status().sweeps == net.result["sweeps"]
+    direct = run_session(SimRig(2.0, (20.0, 60.0), seed=7), ctrl, tmp_path / "direct",
+                         process=scipy_features, progress=False)
+    assert net.status == "completed" and net.result == direct.result
+    _, records, _ = read_log(tmp_path / "net")
+    assert records[0]["type"] == "sweep" and records[-1]["type"] == "result"
+
+
+def test_recording_survives_the_wire_exactly():
+    rig = SimRig(4.0, seed=1)
+    rig.set_stiffness(0.68)
+    rec = rig.sweep(SweepCommand(0, "lateral", 0.68, (31.9, 0.0), 120.0, 30.0, 25.0))
+    meta, arrays = recording_payload(rec)
+    header, back = decode(encode("sweep_data", 3, arrays, recording=meta))
+    from hw.zmq_protocol import recording_from_payload
+
+    assert recording_from_payload(header["recording"], back) == rec
+
+
+def test_wire_rejects_garbage_and_other_versions():
+    with pytest.raises(WireError, match="header: expected a UTF-8 JSON object"):
+        decode([b"\xff\x00garbage"])
+    bad = json.loads(encode("status", 1)[0])
+    bad["version"] = 2
+    with pytest.raises(WireError, match="header.version: expected 1, got 2"):
+        decode([json.dumps(bad).encode()])
+    frames = encode("sweep_data", 1, {"force": np.zeros(4)})
+    with pytest.raises(WireError, match=r"arrays\['force'\]: expected 32 bytes"):
+        decode([frames[0], frames[1][:-8]])
+    with pytest.raises(WireError, match="expected 1 array frames"):
+        decode(frames[:1])
+
+
+def _fake_server(behaviour, stop):
+    """A ROUTER that answers hello properly, then misbehaves on the next request."""
+    ctx = zmq.Context.instance()
+    sock = ctx.socket(zmq.ROUTER)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.bind(LOOPBACK)
+    endpoint = sock.getsockopt_string(zmq.LAST_ENDPOINT)
+
+    def run():
+        try:
+            while not stop.is_set():
+                if not sock.poll(20):
+                    continue
+                peer, *frames = sock.recv_multipart()
+                h, _ = decode(frames)
+                if h["type"] == "hello":
+                    sock.send_multipart([peer, *encode("welcome", h["id"], rig={"kind": "fake"})])
+                elif h["type"] in ("set_stiffness", "find_zero"):
+                    reply = ("ack", {"stiffness_nm_per_rad": 0.68}) if h["type"] == \
+                        "set_stiffness" else ("zero", {"zero_mm": 0.0})
+                    sock.send_multipart([peer, *encode(reply[0], h["id"], **reply[1])])
+                elif behaviour == "garbage":
+                    sock.send_multipart([peer, b"\x00\x01not json"])
+                elif behaviour == "version":
+                    v2 = json.loads(encode("sweep_data", h["id"])[0])
+                    v2["version"] = 2
+                    sock.send_multipart([peer, json.dumps(v2).encode()])
+                elif behaviour == "ack_then_vanish":
+                    sock.send_multipart([peer, *encode("ack", h["id"], expected_s=4.0)])
+                # "silent": never answers
+        finally:
+            sock.close(0)
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return endpoint, t
+
+
+@pytest.mark.parametrize("behaviour,error,match", [
+    ("garbage", RigProtocolError, "header: expected a UTF-8 JSON object"),
+    ("version", RigProtocolError, "header.version: expected 1, got 2"),
+    ("silent", RigTimeout, "no reply to 'sweep' within 0.3 s"),
+    ("ack_then_vanish", RigTimeout, "stopped answering"),
+])
+def test_faulty_rig_gives_a_clear_error_and_an_intact_log(ctrl, tmp_path, behaviour, error,
+                                                          match):
+    stop = threading.Event()
+    endpoint, thread = _fake_server(behaviour, stop)
+    try:
+        with ZmqRig(endpoint, timeout_s=0.3, retries=1) as rig:
+            with pytest.raises(error, match=match):
+                run_session(rig, ctrl, tmp_path / "log", process=scipy_features,
+                            progress=False)
+    finally:
+        stop.set()
+        thread.join(5)
+    _, records, good = read_log(tmp_path / "log")  # parses without a warning
+    assert [r["type"] for r in records] == ["abort"]
+    assert records[0]["cause"] == ("rig_timeout" if error is RigTimeout else "rig_protocol")
+    assert good == (tmp_path / "log" / "records.jsonl").stat().st_size
+
+
+def test_server_reports_bad_requests_and_safety_aborts(server):
+    srv = server(SimRig(2.0, safety=SafetyLimits(max_force_n=3.0)))
+    with ZmqRig(srv.endpoint, timeout_s=5.0) as rig:
+        with pytest.raises(RigError, match=r"stiffness_nm_per_rad: expected a value in \[0.65"):
+            rig.set_stiffness(2.0)
+        rig.set_stiffness(0.68)
+        with pytest.raises(SafetyAbort, match="force: expected <= 3.0 N") as e:
+            rig.sweep(SweepCommand(0, "lateral", 0.68, (31.9, 0.0), 120.0, 30.0, 25.0))
+        assert e.value.cause == "force_limit" and e.value.recording is not None
+        assert rig.status().last_abort == "force_limit"
+
+
+def test_curve_encrypted_link(server):
+    public, secret = zmq.curve_keypair()
+    srv = server(SimRig(None), curve_secret_key=secret, curve_public_key=public)
+    with ZmqRig(srv.endpoint, timeout_s=5.0, curve_server_key=public) as rig:
+        assert rig.find_zero(10.0, 10.0) == 0.0
+    with pytest.raises(RigTimeout):  # a client without the key gets no answer
+        ZmqRig(srv.endpoint, timeout_s=0.3, retries=0)
