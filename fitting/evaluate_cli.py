@@ -52,6 +52,8 @@ def _run(args) -> int:
         thresholds=Thresholds(args.p_nodule_th, args.p_depth_th, args.info_gain_th),
         seed=args.seed,
         threshold_sweep=not args.no_tradeoff,
+        trace_episodes_per_case=args.trace_episodes_per_case if args.trace_episodes_per_case
+        is not None else (2 if args.reduced else 20),
         progress=progress,
     )
     results = evaluate(model, kde, args.train_seed, test_ds, args.test_seed, args.out, cfg,
@@ -78,6 +80,8 @@ def register(subparsers) -> None:
     p.add_argument("--episodes-per-case", type=int, default=0,
                    help="episodes per case (default 2000; 100 with --reduced)")
     p.add_argument("--rules", help="comma-separated rules (default: all four)")
+    p.add_argument("--trace-episodes-per-case", type=int, default=None,
+                   help="trace-level episodes per case (default 20; 2 with --reduced; 0: none)")
     p.add_argument("--no-kde", action="store_true", help="skip the KDE route")
     p.add_argument("--no-tradeoff", action="store_true", help="skip the threshold sweep")
     p.add_argument("--reduced", action="store_true", help="small campaigns and episode counts")

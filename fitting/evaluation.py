@@ -48,6 +48,8 @@ class EvalConfig:
     thresholds: Thresholds = Thresholds()
     seed: int = 0
     threshold_sweep: bool = True
+    trace_episodes_per_case: int = 20
+    trace_rules: tuple[str, ...] = ("min_variance", "eig")
     progress: bool = False
     extra: dict = field(default_factory=dict)
 
@@ -134,6 +136,44 @@ def tradeoff(grid, tables, prominence, cfg: EvalConfig, key, rule="eig") -> list
             s = summarise(out, grid.depths, ctrl.thresholds.p_nodule)["overall"]
             rows.append({"p_depth": p_d, "info_gain": ig, **s})
     return rows
+
+
+def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict:
+    """Trace-level episodes (raw simulated sweeps through the signal pipeline).
+
+    The phantom's surface is the held-out campaign's (``random_surface`` of the test
+    seed); every episode places its nodule and lateral line at random
+    (``jaxpalp.evaluation.trace_geometry``).
+    """
+    from jaxpalp import sim
+    from jaxpalp.evaluation import trace_level
+
+    surface = sim.random_surface(jax.random.key(test_seed))
+    phantom = sim.ecoflex_phantom(surface=surface, nodule_depth_mm=[5.0], nodule_x_mm=[0.0],
+                                  nodule_y_mm=[0.0])
+    probe = sim.vlm_probe(grid.k_detect)
+    cells = episode_cells(grid, cfg.trace_episodes_per_case)
+    out = {"episodes_per_case": cfg.trace_episodes_per_case, "summaries": {}}
+    rows = ["| policy | detection | false pos. | depth RMSE mm | worst mm | (x, y) RMSE mm | "
+            "localised | sweeps med (min-max) |", "|" + " --- |" * 8]
+    for rule in cfg.trace_rules:
+        ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
+                          thresholds=cfg.thresholds, rule=rule, max_sweeps=15)
+        o, xy = trace_level(ctrl, phantom, probe, cells, key, chunk=len(cells),
+                            progress=cfg.progress, desc=f"trace {rule}")
+        summ = summarise(o, grid.depths, ctrl.thresholds.p_nodule,
+                         true_xy_mm=(xy[:, 0], xy[:, 1]))
+        out["summaries"][rule] = summ
+        v = summ["overall"]
+        rows.append(
+            f"| {rule} | {_fmt(v.get('detection_rate'))} | {_fmt(v.get('false_positive_rate'))} | "
+            f"{_fmt(v.get('depth_rmse_mm'))} | {_fmt(v.get('depth_max_abs_error_mm'))} | "
+            f"{_fmt(v.get('xy_rmse_mm'))} | {_fmt(v.get('localised_rate'))} | "
+            f"{_fmt(v.get('sweeps_median'), 1)} ({v.get('sweeps_min')}-{v.get('sweeps_max')}) |"
+        )
+    out["markdown"] = (f"{cfg.trace_episodes_per_case} episodes per case, mixture likelihoods.\n\n"
+                       + "\n".join(rows))
+    return out
 
 
 def _fmt(v, digits=3):
@@ -275,6 +315,9 @@ def evaluate(model, kde, train_seed: int, test_ds, test_seed: int, out_dir, cfg:
                 plot_palpations(pal, grid.depths, str(out_dir / name),
                                 f"{like} likelihoods, {rule} rule: P(d) after each sweep, IG, K")
                 results["figures"].append(name)
+    if cfg.trace_episodes_per_case > 0 and "mixture" in likes:
+        results["trace"] = trace_evaluation(grid, likes["mixture"], test_seed, cfg,
+                                            jax.random.fold_in(key, 2))
     if cfg.threshold_sweep and "mixture" in likes:
         results["tradeoff"] = tradeoff(grid, likes["mixture"], prominence, cfg, key)
         plot_tradeoff(results["tradeoff"], str(out_dir / "tradeoff.png"))

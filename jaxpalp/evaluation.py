@@ -92,6 +92,7 @@ def run_batched(
     progress: bool = False,
     mesh: Mesh | None = None,
     desc: str = "episodes",
+    episode_fn: Callable | None = None,
 ) -> tuple[Outcome, ControllerState]:
     """Run one episode per entry of ``cells``, sharded over ``mesh``, in chunks.
 
@@ -105,6 +106,8 @@ def run_batched(
         progress: show a tqdm progress bar.
         mesh: device mesh (default: every local device).
         desc: progress-bar label.
+        episode_fn: ``(key, cell) -> final ControllerState`` replacing the default
+            ``run_episode(ctrl, make_sense(cell), key)`` (``make_sense`` is then unused).
 
     Returns:
         (outcome of every episode, the final states of the last chunk).
@@ -117,6 +120,8 @@ def run_batched(
     sharding = NamedSharding(mesh, PartitionSpec("episodes"))
 
     def one(k, cell):
+        if episode_fn is not None:
+            return episode_fn(k, cell)
         return run_episode(ctrl, make_sense(cell), k)
 
     batched = jax.jit(jax.vmap(one), in_shardings=(sharding, sharding), out_shardings=sharding)
@@ -295,3 +300,83 @@ def threshold_sweep(
         s = summarise(out, depths, ctrl.thresholds.p_nodule)["overall"]
         rows.append({"p_nodule": th[0], "p_depth": th[1], "info_gain": th[2], **s})
     return rows
+
+
+class TraceGeometry(NamedTuple):
+    """Where one trace-level episode's nodule and lateral line are (mm)."""
+
+    nodule_xy: Float[Array, "2"]
+    lateral_start: Float[Array, "2"]
+
+
+def trace_geometry(key, length_mm: float, area_mm: float = 100.0, shift_mm=(0.0, 20.0),
+                   y_offset_mm: float = 20.0) -> TraceGeometry:
+    """A random episode layout: the nodule anywhere in a ``area_mm`` square around the
+    origin, the lateral line 0–20 mm to its +x side (the calibrated shifts) and starting
+    ``length/2 +- y_offset`` before it along y (the random starting offset)."""
+    u = jax.random.uniform(key, (4,))
+    xy = (u[:2] - 0.5) * area_mm
+    shift = shift_mm[0] + (shift_mm[1] - shift_mm[0]) * u[2]
+    y0 = xy[1] - 0.5 * length_mm + (2.0 * u[3] - 1.0) * y_offset_mm
+    return TraceGeometry(xy, jnp.stack([xy[0] + shift, y0]))
+
+
+def trace_level(
+    ctrl: Controller,
+    phantom,
+    probe,
+    cells,
+    key,
+    *,
+    lateral_protocol=None,
+    longitudinal_protocol=None,
+    signal_params=None,
+    **kwargs,
+) -> tuple[Outcome, np.ndarray]:
+    """Episodes on raw simulated sweeps (``jaxpalp.trace_sense``), batched and sharded.
+
+    Each episode places one nodule (its cell's depth; none for the no-nodule cell) at a
+    random position of ``phantom`` (whose surface is shared) with a random lateral line
+    (:func:`trace_geometry`).
+
+    Args:
+        ctrl: the controller.
+        phantom: a ``jaxpalp.sim.Phantom`` with one nodule slot (its depth / position /
+            presence are replaced per episode).
+        probe: a ``jaxpalp.sim.Probe`` (its stiffness follows the actions).
+        cells: (n_episodes,) hidden truths.
+        key: PRNG key.
+        lateral_protocol, longitudinal_protocol: sweep protocols (paper defaults).
+        signal_params: ``jaxpalp.signal.SignalParams``.
+        **kwargs: for :func:`run_batched` (chunk, progress, mesh, desc).
+
+    Returns:
+        (outcomes, true nodule (x, y) per episode in mm, shape (n_episodes, 2)).
+    """
+    from . import sim
+    from .trace_sense import trace_sense
+
+    lat_p = sim.lateral_protocol() if lateral_protocol is None else lateral_protocol
+    lon_p = sim.longitudinal_protocol() if longitudinal_protocol is None else longitudinal_protocol
+    n_depth = ctrl.grid.n_depth
+    depth_of_cell = jnp.asarray(list(ctrl.grid.depths) + [float(np.mean(ctrl.grid.depths))],
+                                jnp.float32)
+
+    def episode(k, cell):
+        k_geo, k_run = jax.random.split(k)
+        geo = trace_geometry(k_geo, lat_p.length_mm)
+        ph = phantom._replace(
+            nodule_depth_mm=depth_of_cell[cell][None],
+            nodule_x_mm=geo.nodule_xy[0][None],
+            nodule_y_mm=geo.nodule_xy[1][None],
+            nodule_present=(cell < n_depth).astype(jnp.float32)[None],
+        )
+        sense = trace_sense(ctrl.grid, ph, probe, lat_p, lon_p, geo.lateral_start,
+                            signal_params)
+        return run_episode(ctrl, sense, k_run, sense_sees_state=True)
+
+    out, _ = run_batched(ctrl, None, cells, key, episode_fn=episode, **kwargs)
+    n = len(np.asarray(cells))
+    keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(key, i))[0])(jnp.arange(n))
+    xy = np.asarray(jax.vmap(lambda k: trace_geometry(k, lat_p.length_mm).nodule_xy)(keys))
+    return out, xy
