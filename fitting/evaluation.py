@@ -159,7 +159,7 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
     for rule in cfg.trace_rules:
         ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
                           thresholds=cfg.thresholds, rule=rule, max_sweeps=15)
-        o, xy = trace_level(ctrl, phantom, probe, cells, key, chunk=len(cells),
+        o, xy, _ = trace_level(ctrl, phantom, probe, cells, key, chunk=len(cells),
                             progress=cfg.progress, desc=f"trace {rule}")
         summ = summarise(o, grid.depths, ctrl.thresholds.p_nodule,
                          true_xy_mm=(xy[:, 0], xy[:, 1]))

@@ -332,7 +332,7 @@ def trace_level(
     longitudinal_protocol=None,
     signal_params=None,
     **kwargs,
-) -> tuple[Outcome, np.ndarray]:
+) -> tuple[Outcome, np.ndarray, ControllerState]:
     """Episodes on raw simulated sweeps (``jaxpalp.trace_sense``), batched and sharded.
 
     Each episode places one nodule (its cell's depth; none for the no-nodule cell) at a
@@ -351,7 +351,8 @@ def trace_level(
         **kwargs: for :func:`run_batched` (chunk, progress, mesh, desc).
 
     Returns:
-        (outcomes, true nodule (x, y) per episode in mm, shape (n_episodes, 2)).
+        (outcomes, true nodule (x, y) per episode in mm, shape (n_episodes, 2), the final
+        states of the last chunk: all episodes when ``chunk`` >= their number).
     """
     from . import sim
     from .trace_sense import trace_sense
@@ -375,8 +376,8 @@ def trace_level(
                             signal_params)
         return run_episode(ctrl, sense, k_run, sense_sees_state=True)
 
-    out, _ = run_batched(ctrl, None, cells, key, episode_fn=episode, **kwargs)
+    out, states = run_batched(ctrl, None, cells, key, episode_fn=episode, **kwargs)
     n = len(np.asarray(cells))
     keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(key, i))[0])(jnp.arange(n))
     xy = np.asarray(jax.vmap(lambda k: trace_geometry(k, lat_p.length_mm).nodule_xy)(keys))
-    return out, xy
+    return out, xy, states

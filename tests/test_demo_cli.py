@@ -13,9 +13,10 @@ from jaxpalp.synthetic import synthetic_table
 
 def test_demo_json_and_plot(tmp_path, capsys):
     png = tmp_path / "fig14.png"
-    assert main(["demo", "--json", "--plot", str(png)]) == 0
+    args = ["demo", "--tables", "synthetic", "--sensing", "table", "--json", "--plot", str(png)]
+    assert main(args) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert doc["sensor"] == "synthetic" and doc["rule"] == "min_variance"
+    assert doc["tables"] == "synthetic" and doc["rule"] == "min_variance"
     eps = doc["episodes"]
     assert [e["true_depth_mm"] for e in eps] == [2.0, 4.0, 6.0, 8.0, None]
     for e in eps:
@@ -33,15 +34,18 @@ def test_demo_json_and_plot(tmp_path, capsys):
 
 
 def test_demo_table_output(capsys):
-    assert main(["demo", "--rule", "eig", "--seed", "3"]) == 0
+    assert main(["demo", "--rule", "eig", "--seed", "3", "--tables", "synthetic",
+                 "--sensing", "table"]) == 0
     out = capsys.readouterr().out
     assert "SYNTHETIC" in out and out.count("== nodule at") == 4 and "== no nodule ==" in out
     assert "-> nodule detected" in out and "-> no nodule" in out
 
 
-def test_cli_rejects_unknown_rule():
+def test_cli_rejects_unknown_rule_and_sensing():
     with pytest.raises(SystemExit):
         main(["demo", "--rule", "greedy"])
+    with pytest.raises(SystemExit):
+        main(["demo", "--sensing", "dream"])
 
 
 def test_shipped_synthetic_tables_are_the_generator_output(tmp_path):
