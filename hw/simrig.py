@@ -30,6 +30,7 @@ The rig enforces the force limit itself: a sweep whose force exceeds
 from __future__ import annotations
 
 import math
+import time
 
 import jax
 import numpy as np
@@ -62,7 +63,7 @@ NODULE_RADIUS_MM = 8.0
 _BASE_FORCE_N = {"lateral": 4.6, "longitudinal": 0.35}
 _RELAX_FRACTION = 0.08  # drift of the baseline over the sweep (SLS relaxation)
 _RELAX_TIME_S = 2.3
-_PEAK_WIDTH_MM = 6.0  # sd of the force peak along the sweep
+_PEAK_WIDTH_MM = 3.0  # sd of the force peak along the sweep (mm)
 _FORCE_NOISE_N = 0.006
 _FORCE_RESOLUTION_N = 1.0 / 160.0
 _TACTILE_WIDTH_MM = 7.0
@@ -90,6 +91,8 @@ class SimRig:
             "table" model samples from (default: the shipped synthetic tables).
         safety: limits the rig enforces itself (the force limit).
         surface_rms_mm: RMS height of the phantom's uneven surface ("physics"), mm.
+        pace: wall-clock pacing: each sweep takes at least ``pace`` times its simulated
+            duration (0: as fast as the computer allows; 1: real time).
         tissue_id: the recordings' tissue id.
 
     Raises:
@@ -110,6 +113,7 @@ class SimRig:
         safety: SafetyLimits = DEFAULT_SAFETY,
         surface_rms_mm: float = 0.25,
         tissue_id: str = "sim-ecoflex-00-10",
+        pace: float = 0.0,
     ):
         if model not in SIM_MODELS:
             raise ValueError(f"model: expected one of {SIM_MODELS}, got {model!r}")
@@ -127,6 +131,9 @@ class SimRig:
         self.safety = safety
         self.tissue_id = tissue_id
         self.surface_rms_mm = float(surface_rms_mm)
+        if not (math.isfinite(float(pace)) and pace >= 0):
+            raise ValueError(f"pace: expected a finite factor >= 0, got {pace!r}")
+        self.pace = float(pace)
         self._key = jax.random.key(self.seed)
         self._stiffness = float("nan")
         self._position = (float("nan"), float("nan"))
@@ -176,7 +183,8 @@ class SimRig:
             "depth_mm": self.depth_mm, "x_mm": self.nodule_xy_mm[0],
             "y_mm": self.nodule_xy_mm[1]}
         return {"kind": self.kind, "model": self.model, "seed": self.seed, "nodule": nodule,
-                "tissue_id": self.tissue_id, "safety": self.safety.to_dict()}
+                "tissue_id": self.tissue_id, "pace": self.pace,
+                "safety": self.safety.to_dict()}
 
     # -- the Rig protocol ----------------------------------------------------------------
 
@@ -223,9 +231,13 @@ class SimRig:
             raise ValueError(f"command.stiffness_nm_per_rad: expected the stiffness set, "
                              f"{self._stiffness}, got {command.stiffness_nm_per_rad}")
         self._state = "sweeping"
+        t_start = time.monotonic()
         key = jax.random.fold_in(self._key, command.sequence)
         rec = self._physics(key, command) if self.model == "physics" else self._table(key, command)
         self._sweeps += 1
+        if self.pace > 0:
+            span = float(rec.force_time[-1] - rec.force_time[0])
+            time.sleep(max(0.0, self.pace * span - (time.monotonic() - t_start)))
         i = force_exceedance(rec, self.safety)
         if i is not None:
             self._state, self._last_abort = "aborted", "force_limit"
@@ -296,7 +308,7 @@ class SimRig:
         travel = lambda t: sign * command.speed_mm_per_s * np.clip(t - t3, 0.0, t_sw)  # noqa: E731
         ta = proto.approach_s
         ramp = np.clip((t_f - ta) / proto.indent_s, 0.0, 1.0) ** 1.5
-        since = np.clip(t_f - t3, 0.0, None)
+        since = np.clip(t_f - ta, 0.0, None)  # relaxing from first contact on
         relax = 1.0 - _RELAX_FRACTION * (1.0 - np.exp(-since / _RELAX_TIME_S))
         base = _BASE_FORCE_N[command.direction] * (command.stiffness_nm_per_rad / 0.68) ** 0.9
         base *= command.indentation_mm / (25.0 if command.direction == "lateral" else 4.0)
