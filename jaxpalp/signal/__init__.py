@@ -1,0 +1,32 @@
+"""Signal processing of sweep recordings (paper Figs. 4, 5, 7; Algorithm 1 lines 11-13, 21).
+
+``process(recording, params=None) -> SweepFeatures`` is the entry point; the pieces
+(Savitzky–Golay, ALS baseline, sweeping-period segmentation, tactile localisation) are
+public for notebooks and tests.
+"""
+
+from .als import asls_baseline, solve_pentadiagonal_spd, whittaker_solve_qr
+from .process import SignalParams, SweepFeatures, process, process_arrays, process_batch
+from .resample import block_mean, fill_nans
+from .savgol import savgol_filter
+from .segment import sweep_period
+from .tactile import baseline_corrected, normalised_map, prominence_map, subtaxel_position
+
+__all__ = [
+    "SignalParams",
+    "SweepFeatures",
+    "asls_baseline",
+    "baseline_corrected",
+    "block_mean",
+    "fill_nans",
+    "normalised_map",
+    "process",
+    "process_arrays",
+    "process_batch",
+    "prominence_map",
+    "savgol_filter",
+    "solve_pentadiagonal_spd",
+    "subtaxel_position",
+    "sweep_period",
+    "whittaker_solve_qr",
+]

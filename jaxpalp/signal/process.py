@@ -1,0 +1,359 @@
+"""From one sweep recording to its features: ``process(recording) -> SweepFeatures``.
+
+Algorithm 1, lines 11-13 and 21, and paper Figs. 4, 5, 7:
+
+1. isolated missing samples (NaN) are interpolated linearly in each stream (flagged);
+2. the normal force (10 kHz) is smoothed by Savitzky–Golay (window 1501, cubic);
+3. the sweeping period P3 comes from the velocity along the sweep axis (50 Hz position),
+   and guard intervals cut off its acceleration ramps and the force drop at its start;
+4. the smoothed force is decimated to 100 Hz by block means, and its ALS baseline is
+   fitted within P3 (lambda 1e7, p = 0.01, 5 reweightings: constant, as in the paper);
+5. the peak is the maximum of the smoothed 10 kHz force within P3; its instant t_peak is
+   refined by a quadratic fit over +-0.1 s around it (the ripple left on a flat peak top
+   moves the bare argmax by tens of ms, i.e. ~1 mm); prominence = peak force - baseline
+   at t_peak (linear interpolation of the 100 Hz baseline);
+6. the probe (x, y) at the peak instant (interpolated at 50 Hz); lateral sweeps: y_n is
+   the probe y and x_n the probe x plus the tactile sub-taxel offset (Fig. 7B); longitudinal
+   sweeps: x_n and y_n are the probe position at the peak.
+
+``process`` validates on the host what jit cannot raise: a sweep with no motion along its
+axis or a sweeping period too short is a ``ValueError`` naming the field. Timestamps are
+shifted to start at 0 (on the host, float64) before the float32 computation, so epoch
+clocks lose no resolution; ``t_peak`` and the period bounds are returned on the
+recording's clock.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from ..recording import SweepRecording, stack_recordings
+from .als import asls_baseline
+from .resample import block_mean, fill_nans
+from .savgol import FORCE_ORDER, FORCE_WINDOW, savgol_filter
+from .segment import sweep_period
+from .tactile import baseline_corrected, normalised_map, prominence_map, subtaxel_position
+
+
+class SignalParams(NamedTuple):
+    """Constants of the signal pipeline; defaults suit the VLM rig (10 kHz / 50 / 20 Hz).
+
+    Kept constant across sweeps, as the paper keeps its ALS parameters. Hashable, so it is
+    a static argument of the jitted core.
+
+    Attributes:
+        savgol_window: Savitzky–Golay window (samples of the force stream), odd.
+        savgol_order: Savitzky–Golay polynomial order.
+        als_decimation: block-mean factor before the ALS fit (10 kHz -> 100 Hz).
+        als_lam: ALS lambda at the decimated rate (per sample; time scale
+            lam^(1/4) / rate ~ 0.56 s at 100 Hz, (lam / p)^(1/4) / rate ~ 1.8 s under a
+            peak, so the baseline bridges a nodule peak but follows the 2.3 s relaxation).
+            The paper's author used lam = 100 on an unstated rate; 1e7 is chosen on the
+            synthetic sweeps (1e6: -1.5 % prominence bias, 1e7: within +-1.1 %).
+            The tactile fit uses lam x (tactile rate / ALS rate)^4, the same scale.
+        als_p: ALS asymmetry (weight above the baseline).
+        als_n_iter: ALS reweightings (pybaselines' max_iter).
+        motion_fraction: moving when |velocity| >= this x commanded speed.
+        guard_start_s: skipped after the start of P3 (ramp and force drop), s.
+        guard_end_s: skipped before the end of P3 (deceleration), s.
+        min_sweep_s: shortest P3 after the guards, s; shorter is an error.
+        min_travel_mm: least travel along the sweep axis in P3, mm; less is "no motion".
+        tactile_threshold: tau of the thresholded centroid on the normalised map.
+        saturation_margin: a taxel reading >= full scale x (1 - margin) is saturated.
+        edge_margin_s: a peak this close to the P3 window's edge is flagged, s.
+        peak_fit_s: half-width of the quadratic fit that locates t_peak, s (0: argmax).
+    """
+
+    savgol_window: int = FORCE_WINDOW
+    savgol_order: int = FORCE_ORDER
+    als_decimation: int = 100
+    als_lam: float = 1e7
+    als_p: float = 0.01
+    als_n_iter: int = 5
+    motion_fraction: float = 0.5
+    guard_start_s: float = 0.25
+    guard_end_s: float = 0.1
+    min_sweep_s: float = 0.5
+    min_travel_mm: float = 5.0
+    tactile_threshold: float = 0.5
+    saturation_margin: float = 1e-3
+    edge_margin_s: float = 0.05
+    peak_fit_s: float = 0.1
+
+
+class SweepFeatures(NamedTuple):
+    """What one sweep tells the controller (leading batch axes when batched).
+
+    Attributes:
+        prominence: force peak prominence F (N): peak minus ALS baseline at the peak.
+        t_peak: peak instant (s, on the recording's clock).
+        x_n: nodule x estimate (mm).
+        y_n: nodule y estimate (mm).
+        peak_force: smoothed force at the peak (N).
+        baseline_at_peak: ALS baseline at the peak (N).
+        probe_x: probe x at the peak (mm).
+        probe_y: probe y at the peak (mm).
+        sweep_start: start of the detected P3 (s), before the guard.
+        sweep_end: end of the detected P3 (s), before the guard.
+        travel_mm: travel along the sweep axis within P3 (mm).
+        tactile_map: baseline-corrected taxel pressures at the peak, shape (n_taxel,).
+        tactile_map_normalised: the normalised map (Fig. 7B), shape (n_taxel,).
+        saturated: taxels saturated during the sweep, shape (n_taxel,).
+        nan_interpolated: whether missing samples were interpolated.
+        n_saturated: number of saturated taxels.
+        tactile_used: whether x_n includes a tactile offset (lateral, usable taxels).
+        peak_at_edge: whether the peak lies within edge_margin_s of the search window.
+    """
+
+    prominence: Float[Array, "..."]
+    t_peak: Float[Array, "..."]
+    x_n: Float[Array, "..."]
+    y_n: Float[Array, "..."]
+    peak_force: Float[Array, "..."]
+    baseline_at_peak: Float[Array, "..."]
+    probe_x: Float[Array, "..."]
+    probe_y: Float[Array, "..."]
+    sweep_start: Float[Array, "..."]
+    sweep_end: Float[Array, "..."]
+    travel_mm: Float[Array, "..."]
+    tactile_map: Float[Array, "... n_taxel"]
+    tactile_map_normalised: Float[Array, "... n_taxel"]
+    saturated: Bool[Array, "... n_taxel"]
+    nan_interpolated: Bool[Array, "..."]
+    n_saturated: Int[Array, "..."]
+    tactile_used: Bool[Array, "..."]
+    peak_at_edge: Bool[Array, "..."]
+
+
+_DEFAULT_PARAMS = SignalParams()
+
+
+@functools.partial(jax.jit, static_argnames=("direction", "params", "force_rate_hz",
+                                             "tactile_rate_hz"))
+def process_arrays(
+    force_time: Float[Array, " n_force"],
+    force: Float[Array, " n_force"],
+    position_time: Float[Array, " n_pos"],
+    x: Float[Array, " n_pos"],
+    y: Float[Array, " n_pos"],
+    speed_mm_per_s: Float[Array, ""],
+    tactile_time: Float[Array, " n_frames"] | None = None,
+    tactile: Float[Array, "n_frames n_taxel"] | None = None,
+    taxel_positions: Float[Array, "n_taxel 2"] | None = None,
+    tactile_full_scale: Float[Array, ""] | float = 1.0,
+    *,
+    direction: str,
+    params: SignalParams = _DEFAULT_PARAMS,
+    force_rate_hz: float = 10_000.0,
+    tactile_rate_hz: float = 20.0,
+) -> SweepFeatures:
+    """The jitted, vmap-able core of :func:`process` on validated arrays.
+
+    Times (s) should start near 0 (``process`` shifts them). No errors are raised here:
+    check ``travel_mm`` and the period bounds, as :func:`process` does.
+    """
+    dtype = force.dtype
+    ft, pt = force_time.astype(dtype), position_time.astype(dtype)
+    f, nan_f = fill_nans(ft, force)
+    xs, nan_x = fill_nans(pt, x)
+    ys, nan_y = fill_nans(pt, y)
+    axis_pos = ys if direction == "lateral" else xs
+    t0, t1, travel = sweep_period(pt, axis_pos, speed_mm_per_s, params.motion_fraction)
+    w0, w1 = t0 + params.guard_start_s, t1 - params.guard_end_s
+
+    fs = savgol_filter(f, params.savgol_window, params.savgol_order)
+    in_win = (ft >= w0) & (ft <= w1)
+    i_peak = jnp.argmax(jnp.where(in_win, fs, -jnp.inf))
+    peak = fs[i_peak]
+
+    q = params.als_decimation
+    fd, td = block_mean(fs, q), block_mean(ft, q)
+    als_rate = force_rate_hz / q
+    t_peak = _peak_vertex(td, fd, ft[i_peak], w0, w1, int(round(params.peak_fit_s * als_rate)))
+    base, _ = asls_baseline(fd, params.als_lam, params.als_p, params.als_n_iter,
+                            mask=(td >= w0) & (td <= w1))
+    base_at_peak = jnp.interp(t_peak, td, base)
+    px, py = jnp.interp(t_peak, pt, xs), jnp.interp(t_peak, pt, ys)
+    at_edge = (t_peak - w0 < params.edge_margin_s) | (w1 - t_peak < params.edge_margin_s)
+
+    nan_any = nan_f | nan_x | nan_y
+    if tactile is None:
+        empty = jnp.zeros((0,), dtype)
+        tmap = norm = empty
+        sat = jnp.zeros((0,), bool)
+        used = jnp.asarray(False)
+        offset = jnp.zeros((2,), dtype)
+    else:
+        tt = tactile_time.astype(dtype)
+        cols = jax.vmap(lambda v: fill_nans(tt, v), in_axes=1, out_axes=(1, 0))(tactile)
+        frames, nan_t = cols
+        nan_any = nan_any | jnp.any(nan_t)
+        t_win = (tt >= w0) & (tt <= w1)
+        full = jnp.asarray(tactile_full_scale, dtype)
+        sat = jnp.any(t_win[:, None] & (frames >= full * (1.0 - params.saturation_margin)),
+                      axis=0)
+        lam_t = params.als_lam * (tactile_rate_hz / als_rate) ** 4
+        corrected = baseline_corrected(frames, t_win, lam_t, params.als_p, params.als_n_iter)
+        tmap = prominence_map(tt, corrected, t_peak)
+        norm, ok = normalised_map(tmap, ~sat)
+        used = ok & (direction == "lateral")
+        offset = jnp.where(used, subtaxel_position(norm, taxel_positions.astype(dtype),
+                                                   params.tactile_threshold), 0.0)
+
+    x_n = px + (offset[0] if direction == "lateral" else 0.0)
+    return SweepFeatures(
+        prominence=peak - base_at_peak,
+        t_peak=t_peak,
+        x_n=x_n,
+        y_n=py,
+        peak_force=peak,
+        baseline_at_peak=base_at_peak,
+        probe_x=px,
+        probe_y=py,
+        sweep_start=t0,
+        sweep_end=t1,
+        travel_mm=travel,
+        tactile_map=tmap,
+        tactile_map_normalised=norm,
+        saturated=sat,
+        nan_interpolated=nan_any,
+        n_saturated=jnp.sum(sat).astype(jnp.int32),
+        tactile_used=used,
+        peak_at_edge=at_edge,
+    )
+
+
+def _peak_vertex(td, fd, t_max, w0, w1, half: int):
+    """Vertex (s) of a least-squares quadratic through fd(td) within +-half samples of t_max.
+
+    The maximum of a flat peak top moves with the residual ripple; the vertex of a fit over
+    +-peak_fit_s (0.1 s, about half the peak's standard deviation at 30 mm/s) averages it
+    out. Falls back to t_max when the fit is not concave; stays within [w0, w1] and the fit.
+    """
+    if half < 1:
+        return t_max
+    n = td.shape[0]
+    k = jnp.clip(jnp.searchsorted(td, t_max), half, n - 1 - half)
+    tk = jax.lax.dynamic_slice(td, (k - half,), (2 * half + 1,))
+    fk = jax.lax.dynamic_slice(fd, (k - half,), (2 * half + 1,))
+    u = tk - td[k]
+    scale = jnp.maximum(jnp.max(jnp.abs(u)), 1e-6)
+    v = u / scale
+    basis = jnp.stack([jnp.ones_like(v), v, v * v], axis=1)
+    c = jnp.linalg.solve(basis.T @ basis, basis.T @ (fk - jnp.mean(fk)))
+    concave = c[2] < 0
+    vertex = td[k] + scale * jnp.clip(-c[1] / jnp.where(concave, 2 * c[2], -1.0), -1.0, 1.0)
+    return jnp.clip(jnp.where(concave, vertex, t_max), w0, w1)
+
+
+def _check_params(params: SignalParams, n_force: int) -> None:
+    if not isinstance(params, SignalParams):
+        raise ValueError(f"params: expected a SignalParams, got {type(params).__name__}")
+    if params.savgol_window > n_force:
+        raise ValueError(f"params.savgol_window: expected at most the {n_force} force "
+                         f"samples, got {params.savgol_window}")
+    if not 0 < params.als_p < 1:
+        raise ValueError(f"params.als_p: expected 0 < p < 1, got {params.als_p}")
+    if not params.als_lam > 0:
+        raise ValueError(f"params.als_lam: expected a positive lambda, got {params.als_lam}")
+    if not (isinstance(params.als_decimation, int) and params.als_decimation >= 1):
+        raise ValueError(f"params.als_decimation: expected an int >= 1, got "
+                         f"{params.als_decimation}")
+
+
+def _inputs(rec: SweepRecording, dtype) -> tuple[tuple, np.ndarray]:
+    """Arrays for process_arrays with each sweep's clock shifted to its first force time."""
+    t_ref = np.asarray(rec.force_time)[..., :1]
+    args = [np.asarray(rec.force_time) - t_ref, np.asarray(rec.force, dtype),
+            np.asarray(rec.position_time) - t_ref, np.asarray(rec.x, dtype),
+            np.asarray(rec.y, dtype), np.asarray(rec.commanded_speed_mm_per_s, dtype)]
+    if rec.tactile is None:
+        args += [None, None, None]
+    else:
+        args += [np.asarray(rec.tactile_time) - t_ref, np.asarray(rec.tactile, dtype),
+                 np.asarray(rec.taxel_positions, dtype)]
+    args.append(np.full(np.shape(rec.stiffness), rec.tactile_full_scale, dtype))
+    args[0], args[2] = args[0].astype(dtype), args[2].astype(dtype)
+    if args[6] is not None:
+        args[6] = args[6].astype(dtype)
+    return tuple(args), t_ref[..., 0]
+
+
+def _finish(rec: SweepRecording, feats: SweepFeatures, t_ref: np.ndarray,
+            params: SignalParams, batched: bool) -> SweepFeatures:
+    feats = jax.tree_util.tree_map(np.asarray, feats)
+    axis = "y" if rec.direction == "lateral" else "x"
+    travel = np.atleast_1d(feats.travel_mm)
+    length = np.atleast_1d(feats.sweep_end - feats.sweep_start) - params.guard_start_s \
+        - params.guard_end_s
+    for i in range(travel.shape[0]):
+        where = f"recordings[{i}]." if batched else ""
+        if travel[i] < params.min_travel_mm:
+            raise ValueError(
+                f"{where}{axis}: expected the probe to move along {axis} during a "
+                f"{rec.direction} sweep (>= {params.min_travel_mm} mm at >= "
+                f"{params.motion_fraction:.0%} of the commanded speed), moved "
+                f"{travel[i]:.3g} mm (no motion)"
+            )
+        if length[i] < params.min_sweep_s:
+            raise ValueError(
+                f"{where}position_time: expected a sweeping period of at least "
+                f"{params.min_sweep_s} s after the guards, found {max(length[i], 0.0):.3g} s "
+                f"(sweep too short)"
+            )
+    t_ref = t_ref.astype(np.float64)
+    return feats._replace(
+        t_peak=feats.t_peak.astype(np.float64) + t_ref,
+        sweep_start=feats.sweep_start.astype(np.float64) + t_ref,
+        sweep_end=feats.sweep_end.astype(np.float64) + t_ref,
+    )
+
+
+def process(recording: SweepRecording, params: SignalParams | None = None) -> SweepFeatures:
+    """Features of one sweep (Algorithm 1 lines 11-13, 21).
+
+    Args:
+        recording: a validated single recording (:meth:`SweepRecording.from_arrays`), or a
+            stacked batch from :func:`jaxpalp.recording.stack_recordings`.
+        params: pipeline constants; ``SignalParams()`` when None.
+
+    Returns:
+        SweepFeatures as numpy values (leading batch axis for a stacked batch).
+
+    Raises:
+        ValueError: naming the field, for a sweep with no motion along its axis or a
+            sweeping period shorter than ``params.min_sweep_s``.
+    """
+    if not isinstance(recording, SweepRecording):
+        raise ValueError(f"recording: expected a SweepRecording, got "
+                         f"{type(recording).__name__}")
+    params = SignalParams() if params is None else params
+    _check_params(params, int(np.shape(recording.force)[-1]))
+    dtype = jnp.zeros(()).dtype
+    args, t_ref = _inputs(recording, dtype)
+    core = functools.partial(
+        process_arrays, direction=recording.direction, params=params,
+        force_rate_hz=recording.force_rate_hz, tactile_rate_hz=recording.tactile_rate_hz)
+    batched = np.ndim(recording.force) == 2
+    if batched:
+        core = jax.vmap(core, in_axes=(0,) * 6 + ((0,) * 3 if args[6] is not None
+                                                 else (None,) * 3) + (0,))
+    return _finish(recording, core(*args), t_ref, params, batched)
+
+
+def process_batch(
+    recordings: Sequence[SweepRecording], params: SignalParams | None = None
+) -> SweepFeatures:
+    """Features of equal-length sweeps at once: stack, then vmap the jitted core.
+
+    Returns:
+        SweepFeatures with a leading axis (n_sweeps,).
+    """
+    return process(stack_recordings(recordings), params)
