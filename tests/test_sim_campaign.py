@@ -41,7 +41,7 @@ def small():
     return campaign(
         jax.random.PRNGKey(7), stiffnesses=[0.68, 0.87], conditions=["d2", "none"],
         n_trials=2, protocol_overrides=SHORT, features_fn=provisional_features,
-        batch_size=8, keep_raw=1, progress=False,
+        batch_size=5, keep_raw=1, progress=False,  # 2 batches, one padded
     )
 
 
@@ -68,7 +68,7 @@ def test_deterministic_for_a_key(small):
     again = campaign(
         jax.random.PRNGKey(7), stiffnesses=[0.68, 0.87], conditions=["d2", "none"],
         n_trials=2, protocol_overrides=SHORT, features_fn=provisional_features,
-        batch_size=8, progress=False, directions=["longitudinal"],
+        batch_size=5, progress=False, directions=["longitudinal"],
     ).dataset
     np.testing.assert_array_equal(
         again.prominence.sel(direction="longitudinal").values,

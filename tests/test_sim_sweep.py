@@ -199,6 +199,9 @@ def test_simulate_sweep_returns_a_valid_recording():
     np.testing.assert_array_equal(rec.force, rec2.force)
     rec3 = simulate_sweep(jax.random.PRNGKey(3), ph, vlm_probe(0.76), LONG, (24.0, 0.0))
     assert not np.array_equal(rec.force, rec3.force)
+    # The range ends survive float32 (0.65 is 0.64999998 in float32).
+    low = simulate_sweep(jax.random.PRNGKey(2), ph, vlm_probe(0.65), LONG, (24.0, 0.0))
+    assert float(low.stiffness) == pytest.approx(0.65)
 
 
 def test_bad_inputs_name_the_field():

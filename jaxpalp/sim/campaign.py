@@ -289,12 +289,12 @@ def campaign(
             pr = probe0._replace(stiffness=jnp.asarray(k_levels[ki[idx_p]], jnp.float32))
             raw = _batched(keys, ph, pr, protocol, jnp.asarray(start[idx_p], jnp.float32))
             raw = jax.tree.map(np.asarray, raw)
-            template = to_recording(
+            rec_template = to_recording(
                 RawSweep(*(a[0] for a in raw)), probe0.with_stiffness(float(k_levels[ki[idx[0]]])),
                 protocol, start[idx[0]], tissue_id=tissue,
             )
             m = idx.size
-            stacked = stack_raw(RawSweep(*(a[:m] for a in raw)), template,
+            stacked = stack_raw(RawSweep(*(a[:m] for a in raw)), rec_template,
                                 k_levels[ki[idx]], start[idx])
             for j, i in enumerate(idx):
                 if ti[i] < keep_raw:

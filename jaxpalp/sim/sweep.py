@@ -694,7 +694,7 @@ def to_recording(raw: RawSweep, probe: Probe, protocol: Protocol, start_mm,
     raw = jax.tree.map(np.asarray, raw)
     return SweepRecording.from_arrays(
         direction=protocol.direction,
-        stiffness=float(probe.stiffness),
+        stiffness=round(float(probe.stiffness), 6),  # float32 0.65 is 0.64999998
         force_time=protocol.force_time(),
         force=raw.force_n.astype(np.float64),
         indentation=raw.indentation_mm.astype(np.float64),
