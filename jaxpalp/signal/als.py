@@ -122,7 +122,7 @@ def solve_pentadiagonal_spd(
 
 def _givens(a, b, j: int):
     """Rotate rows a (pivot) and b so that b[j] becomes 0; identity if both are 0."""
-    r = jnp.hypot(a[j], b[j])
+    r = jnp.sqrt(a[j] * a[j] + b[j] * b[j])  # plain sqrt: hypot compiles to many ops
     nz = r > 0
     safe = jnp.where(nz, r, 1.0)
     c = jnp.where(nz, a[j] / safe, 1.0)

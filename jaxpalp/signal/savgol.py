@@ -9,7 +9,8 @@ Mode "interp", as scipy defines it: samples at least ``window // 2`` from both e
 central least-squares polynomial value (a correlation with the central coefficients); the
 first and last ``window // 2`` samples are the values, at their positions, of the order-
 ``polyorder`` polynomial fitted to the first / last ``window`` samples. Both are linear in
-the data, so the edges are two small matrix products.
+the data: the edges are a least-squares fit (pseudo-inverse of the window's Vandermonde
+matrix) and an evaluation, two thin matrix products.
 
 Default for 10 kHz force (:data:`FORCE_WINDOW`, :data:`FORCE_ORDER`): a 1501-sample
 (150 ms) cubic. Its -3 dB frequency is about (order + 1) / (3.2 window - 4.6) x Nyquist
@@ -36,26 +37,28 @@ FORCE_ORDER = 3
 
 @functools.lru_cache(maxsize=64)
 def savgol_matrices(window_length: int, polyorder: int) -> tuple[np.ndarray, ...]:
-    """Centre coefficients and the two edge-fit matrices, float64, cached.
+    """Centre coefficients and the edge-fit factors, float64, cached.
 
     Returns:
-        (centre, left, right): centre shape (window,), applied as a dot product with
-        each window; left shape (window // 2, window) maps the first window to the first
-        window // 2 outputs; right the same for the last window and outputs.
+        (centre, fit, left_eval, right_eval): centre shape (window,), dotted with each
+        window (``scipy.signal.savgol_coeffs(..., use="dot")``); fit shape
+        (polyorder + 1, window) maps a window to its least-squares polynomial coefficients
+        (in u = (i - centre) / half); left_eval / right_eval shape (window // 2,
+        polyorder + 1) evaluate that polynomial at the first / last window // 2 positions.
+        Factored this way the edge constants are O(window x order), not O(window^2).
     """
     from scipy.signal import savgol_coeffs
 
     _check_window(window_length, polyorder)
     half = window_length // 2
     centre = savgol_coeffs(window_length, polyorder, use="dot")
-    left = np.array([savgol_coeffs(window_length, polyorder, pos=k, use="dot")
-                     for k in range(half)]).reshape(half, window_length)
-    right = np.array([savgol_coeffs(window_length, polyorder, pos=k, use="dot")
-                      for k in range(window_length - half, window_length)]
-                     ).reshape(half, window_length)
-    for a in (centre, left, right):
+    u = (np.arange(window_length) - half) / max(half, 1)
+    vander = np.vander(u, polyorder + 1, increasing=True)
+    fit = np.linalg.pinv(vander)
+    left_eval, right_eval = vander[:half], vander[window_length - half:]
+    for a in (centre, fit, left_eval, right_eval):
         a.flags.writeable = False
-    return centre, left, right
+    return centre, fit, left_eval, right_eval
 
 
 def _check_window(window_length: int, polyorder: int) -> None:
@@ -97,7 +100,7 @@ def savgol_filter(
         )
     if method not in ("auto", "direct", "fft"):
         raise ValueError(f"savgol method: expected 'auto', 'direct' or 'fft', got {method!r}")
-    centre, left, right = savgol_matrices(window_length, polyorder)
+    centre, fit, left_eval, right_eval = savgol_matrices(window_length, polyorder)
     half = window_length // 2
     dtype = y.dtype
     c = jnp.asarray(centre, dtype)
@@ -108,10 +111,12 @@ def savgol_filter(
             inner = jax.scipy.signal.fftconvolve(v, c[::-1], mode="valid")
         else:
             inner = jnp.correlate(v, c, mode="valid", precision=jax.lax.Precision.HIGHEST)
-        lo = jnp.matmul(jnp.asarray(left, dtype), v[:window_length],
-                        precision=jax.lax.Precision.HIGHEST)
-        hi = jnp.matmul(jnp.asarray(right, dtype), v[n - window_length:],
-                        precision=jax.lax.Precision.HIGHEST)
+        hp = jax.lax.Precision.HIGHEST
+        fit_c = jnp.asarray(fit, dtype)
+        lo = jnp.matmul(jnp.asarray(left_eval, dtype),
+                        jnp.matmul(fit_c, v[:window_length], precision=hp), precision=hp)
+        hi = jnp.matmul(jnp.asarray(right_eval, dtype),
+                        jnp.matmul(fit_c, v[n - window_length:], precision=hp), precision=hp)
         return jnp.concatenate([lo, inner, hi]) if half else inner
 
     flat = y.reshape((-1, n))
