@@ -4,7 +4,7 @@ The core: pure JAX functions on PyTree states (no NumPyro, no I/O outside ``jaxp
 See README.md and DESIGN.md.
 """
 
-from . import belief, policy
+from . import belief, policy, recording, signal
 from .controller import (
     Action,
     Controller,
@@ -16,6 +16,7 @@ from .controller import (
     table_sense,
 )
 from .grid import Grid
+from .recording import SweepRecording
 from .sensor import MixtureTable
 
 __all__ = [
@@ -26,9 +27,12 @@ __all__ = [
     "History",
     "MixtureTable",
     "Result",
+    "SweepRecording",
     "Thresholds",
     "belief",
     "policy",
+    "recording",
+    "signal",
     "run_episode",
     "table_sense",
 ]
