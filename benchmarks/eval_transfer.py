@@ -26,6 +26,7 @@ prominence at the filtered force's maximum). The table says which was used.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
@@ -111,15 +112,22 @@ def reference_features(recordings) -> dict[str, np.ndarray]:
     return out
 
 
+@functools.lru_cache(maxsize=1)
 def _features_fn():
-    try:
-        from jaxpalp import signal as sig
+    """(features_fn, description): the signal pipeline if it runs on a one-sweep campaign
+    in this tree, else :func:`reference_features`."""
+    import jax
 
-        if hasattr(sig, "process"):
-            return None, "jaxpalp.signal.process"
-    except ImportError:
-        pass
-    return reference_features, "scipy savgol_filter + pybaselines asls (reference_features)"
+    from jaxpalp.sim.campaign import campaign
+
+    try:
+        campaign(jax.random.PRNGKey(0), stiffnesses=(0.68,), conditions=("d4",), n_trials=1,
+                 directions=("longitudinal",), progress=False)
+        return None, "jaxpalp.signal (the campaign's default features)"
+    except Exception as e:  # noqa: BLE001 - any failure of the pipeline: use the reference
+        return reference_features, (f"scipy savgol_filter + pybaselines asls "
+                                    f"(reference_features; the pipeline failed: "
+                                    f"{type(e).__name__})")
 
 
 def simulate(name: str, key_seed: int, size: dict, cache: Path):
@@ -142,7 +150,9 @@ def simulate(name: str, key_seed: int, size: dict, cache: Path):
     feats, _ = _features_fn()
     res = campaign(jax.random.PRNGKey(key_seed), stiffnesses=ks, n_trials=size["n_trials"],
                    phantom_overrides=ph, protocol_overrides=proto, features_fn=feats,
-                   tissue=f"sim-{name}", progress=False)
+                   tissue=f"sim-{name}", progress=False,
+                   # one batch per direction: the campaign must not depend on batching
+                   batch_size=len(ks) * 5 * size["n_trials"])
     cache.mkdir(parents=True, exist_ok=True)
     save_campaign(res.dataset, path)
     return res.dataset

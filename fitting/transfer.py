@@ -308,8 +308,13 @@ def _init_values(structure: MixtureSpec, n_theta: int, n_tissues: int, learn: bo
 
 @functools.lru_cache(maxsize=16)
 def _svi_runner(structure: MixtureSpec, n_theta: int, n_tissues: int, learn: bool,
-                learning_rate: float, chunk: int, num_draws: int):
-    """Jitted SVI init / chunk / draw functions for one model structure (data-free key)."""
+                learning_rate: float, chunk: int, num_draws: int, shapes: tuple):
+    """Jitted SVI init / chunk / draw functions for one model structure (data-free key).
+
+    Keyed on the data's array shapes too: the autoguide keeps the prototype trace of its
+    first (jitted) initialisation, so each runner may only ever be traced for one set of
+    shapes (rows are padded to :data:`PAD_SIZES` to keep those few).
+    """
     model = _model(structure, n_tissues, learn)
     guide = AutoNormal(model, init_loc_fn=init_to_value(
         values=_init_values(structure, n_theta, n_tissues, learn)), init_scale=0.1)
@@ -334,7 +339,8 @@ def _fit(structure, args, n_obs_rows, *, n_tissues, learn, method, key, steps, l
     n_theta = int(args[4].shape[0])
     if method == "svi":
         init, run_chunk, draw, svi = _svi_runner(
-            structure, n_theta, n_tissues, learn, float(lr), int(chunk), int(num_draws))
+            structure, n_theta, n_tissues, learn, float(lr), int(chunk), int(num_draws),
+            tuple(tuple(a.shape) for a in jax.tree.leaves(args)))
         k_init, k_draw = jax.random.split(key)
         state = init(k_init, *args)
         means, done, converged = [], 0, False

@@ -190,10 +190,15 @@ def tissue_distribution(
 
     The mixture parameters are computed once per tissue (T is small) and each row picks
     its tissue's: no Python control flow, so it traces once for any number of rows.
+    The family's component distribution is ``models.mixture``'s; the truncated normal's
+    mixture is built by its own class (``TruncatedNormalMixture``).
     """
     per = jax.vmap(lambda p: mixture_params(
         unpack(apply_tissue_theta(theta, p, spec), spec), x, spec))(phi)
-    rows = jnp.arange(tissue.shape[0])
+    # mixture_params is per design point, or per distinct cell with ``x.cell`` mapping
+    # rows to cells (both layouts of models.mixture.Design are accepted)
+    cell = getattr(x, "cell", None)
+    rows = jnp.arange(tissue.shape[0]) if cell is None else jnp.asarray(cell)
     logits, loc, scale = (a[tissue, rows] for a in per)
     if spec.family == "truncnormal":
         return TruncatedNormalMixture(logits, loc, scale)

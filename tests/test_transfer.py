@@ -1,0 +1,374 @@
+"""Few-shot transfer (issue 6): the tissue moves, the hierarchical density, the fit, the
+evaluation helpers, the CLI and bad inputs.
+
+References: numpy / scipy re-derivations on random inputs with fixed seeds; the
+transfer's recovery of a known prominence scale on data drawn from the synthetic tables.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.stats as st
+from numpyro.infer.util import log_density
+
+from fitting import transfer as T
+from fitting.data import from_campaign, synthetic_campaign, write_csv
+from fitting.svi import fit_svi
+from models.calibration import validate
+from models.fitted import FittedModel, read_netcdf, write_netcdf
+from models.hierarchical import (
+    N_TISSUE,
+    TISSUE_PARAMS,
+    PopulationPrior,
+    apply_tissue,
+    default_population,
+    hierarchical_model,
+)
+from models.mixture import Design, MixtureSpec, design, mixture_params, n_params, unpack
+from models.table import predictive_table
+
+SCALE = 0.6  # the target tissue's prominences are the source's x 0.6
+
+
+@pytest.fixture(scope="module")
+def source_ds():
+    return synthetic_campaign(jax.random.PRNGKey(0), n_trials=8)
+
+
+@pytest.fixture(scope="module")
+def source(source_ds):
+    return fit_svi(from_campaign(source_ds), max_steps=1000, seed=0, name="src")
+
+
+@pytest.fixture(scope="module")
+def target_ds():
+    ds = synthetic_campaign(jax.random.PRNGKey(1), n_trials=8)
+    ds["prominence"] = ds["prominence"] * SCALE
+    return ds
+
+
+@pytest.fixture(scope="module")
+def transferred(source, target_ds):
+    train, _ = T.split_trials(target_ds)
+    cal = T.few_shot(train, 50, jax.random.PRNGKey(5))
+    return T.transfer(source, cal, seed=0, max_steps=2000), cal
+
+
+def _spec(**kw):
+    base = dict(family="lognormal", n_components=2, depth_degree=2, stiffness_degree=3,
+                center=-1.0, spread=0.7, nn_center=-3.0, nn_spread=0.4)
+    return MixtureSpec(**(base | kw))
+
+
+def _row_params(params, x, spec):
+    """mixture_params at the design's points (per point, or per cell gathered by x.cell)."""
+    out = mixture_params(params, x, spec)
+    cell = getattr(x, "cell", None)
+    return tuple(np.asarray(a if cell is None else a[np.asarray(cell)], np.float64) for a in out)
+
+
+def _points(rng, n=40):
+    d = rng.uniform(2, 8, n)
+    d[rng.random(n) < 0.3] = np.nan
+    return d, rng.uniform(0.65, 0.94, n)
+
+
+# -- the tissue moves --------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("which", range(N_TISSUE))
+def test_each_tissue_parameter_moves_what_it_names(which):
+    """One parameter at a time, against the closed form of its effect (numpy)."""
+    rng = np.random.default_rng(which)
+    spec = _spec()
+    theta = unpack(jnp.asarray(rng.normal(0, 0.5, n_params(spec))), spec)
+    d, k = _points(rng)
+    x = Design(*(jnp.asarray(a) for a in design(d, k, spec)))
+    phi = np.zeros(N_TISSUE)
+    phi[which] = 0.37
+    lg0, loc0, s0 = _row_params(theta, x, spec)
+    lg1, loc1, s1 = _row_params(apply_tissue(theta, phi, spec), x, spec)
+    nod = np.isfinite(d)[:, None]
+    v = (2 * (k - 0.65) / (0.94 - 0.65) - 1)[:, None]
+    name = TISSUE_PARAMS[which]
+    want_loc, want_scale = loc0.copy(), s0.copy()
+    if name == "offset":
+        want_loc = np.where(nod, loc0 + spec.spread * 0.37, loc0)
+    elif name == "stiffness_slope":
+        want_loc = np.where(nod, loc0 + spec.spread * 0.37 * v, loc0)
+    elif name == "log_noise":
+        want_scale = np.where(nod, s0 * np.exp(0.37), s0)
+    elif name == "nn_offset":
+        want_loc = np.where(nod, loc0, loc0 + spec.nn_spread * 0.37)
+    elif name == "nn_stiffness_slope":
+        want_loc = np.where(nod, loc0, loc0 + spec.nn_spread * 0.37 * v)
+    elif name == "nn_log_noise":
+        want_scale = np.where(nod, s0, s0 * np.exp(0.37))
+    elif name == "log_gain":
+        # the depth-dependent part of the main location, re-derived with numpy's Legendre
+        u = 2 * (np.where(np.isfinite(d), d, 2.0) - 2) / 6 - 1
+        pu = np.polynomial.legendre.legvander(u, 2)
+        pv = np.polynomial.legendre.legvander(v[:, 0], 3)
+        coef = np.asarray(theta["loc_coef"]).reshape(3, 4)
+        depth_part = np.einsum("ni,nj,ij->n", pu[:, 1:], pv, coef[1:])
+        want_loc = np.where(nod, loc0 + spec.spread * (np.exp(0.37) - 1) * depth_part[:, None],
+                            loc0)
+    np.testing.assert_allclose(loc1, want_loc, atol=2e-5)
+    np.testing.assert_allclose(s1, want_scale, rtol=2e-5)
+    np.testing.assert_allclose(lg1, lg0, atol=1e-6)  # weights never move
+
+
+def test_zero_tissue_parameters_are_the_source():
+    rng = np.random.default_rng(3)
+    spec = _spec()
+    theta = unpack(jnp.asarray(rng.normal(size=n_params(spec))), spec)
+    moved = apply_tissue(theta, np.zeros(N_TISSUE), spec)
+    for k in theta:
+        np.testing.assert_array_equal(np.asarray(moved[k]), np.asarray(theta[k]))
+
+
+def test_hierarchical_density_matches_scipy():
+    """The model's log density at fixed latents = priors + a masked sum of scipy mixtures."""
+    rng = np.random.default_rng(7)
+    spec = _spec()
+    n, n_t = 30, 2
+    d, k = _points(rng, n)
+    x = Design(*(jnp.asarray(a) for a in design(d, k, spec)))
+    tissue = rng.integers(0, n_t, n)
+    weight = (rng.random(n) < 0.8).astype(float)
+    f = rng.lognormal(-1.0, 0.5, n)
+    p = n_params(spec)
+    shape_loc, shape_scale = rng.normal(0, 0.3, p), rng.uniform(0.05, 0.2, p)
+    pop = default_population()
+    e, z = rng.normal(size=p), rng.normal(size=(n_t, N_TISSUE))
+    kw = dict(spec=spec, n_tissues=n_t, shape_loc=jnp.asarray(shape_loc),
+              shape_scale=jnp.asarray(shape_scale), pop_loc=jnp.asarray(pop.loc),
+              pop_scale=jnp.asarray(pop.scale))
+    lp, _ = log_density(hierarchical_model, (x, jnp.asarray(tissue), jnp.asarray(weight),
+                                             jnp.asarray(f)), kw,
+                        {"shape_z": jnp.asarray(e), "z": jnp.asarray(z)})
+    theta = shape_loc + shape_scale * e
+    phi = np.asarray(pop.loc) + np.asarray(pop.scale) * z
+    want = st.norm.logpdf(e).sum() + st.norm.logpdf(z).sum()
+    for r in range(n):
+        lg, loc, sc = (a[r] for a in _row_params(
+            apply_tissue(unpack(jnp.asarray(theta), spec), phi[tissue[r]], spec), x, spec))
+        w = np.exp(lg - lg.max())
+        w /= w.sum()
+        dens = np.sum(w * st.lognorm.pdf(f[r], s=sc, scale=np.exp(loc)))
+        want += weight[r] * np.log(dens)
+    np.testing.assert_allclose(float(lp), want, rtol=1e-4)
+
+
+def test_population_prior_round_trip_and_bad_fields():
+    pop = PopulationPrior(tuple(np.arange(N_TISSUE) * 0.1), (0.5,) * N_TISSUE, 3)
+    assert PopulationPrior.from_dict(pop.to_dict()) == pop
+    with pytest.raises(ValueError, match="population.scale"):
+        PopulationPrior((0.0,) * N_TISSUE, (0.0,) * N_TISSUE)
+    with pytest.raises(ValueError, match="population.loc"):
+        PopulationPrior((0.0,) * 3, (1.0,) * N_TISSUE)
+    bad = pop.to_dict() | {"names": ["a"]}
+    with pytest.raises(ValueError, match="population.names"):
+        PopulationPrior.from_dict(bad)
+
+
+def test_spec_without_stiffness_slope_is_refused():
+    spec = _spec(stiffness_degree=0)
+    theta = unpack(jnp.zeros(n_params(spec)), spec)
+    with pytest.raises(ValueError, match="spec.stiffness_degree"):
+        apply_tissue(theta, np.zeros(N_TISSUE), spec)
+
+
+# -- the transfer ------------------------------------------------------------------------
+
+
+def test_transfer_recovers_the_prominence_scale(source, transferred):
+    """The target's F is the source's x 0.6: the offset must be log(0.6) / spread."""
+    model, cal = transferred
+    for d in ("lateral", "longitudinal"):
+        spec = source.fits[d].spec
+        info = model.meta["fit_info"]["transfer"][d]
+        want = np.log(SCALE) / spec.spread
+        # the offset and the stiffness/noise terms trade off a little on 25 sweeps
+        assert abs(info["phi_mean"][0] - want) < 0.35 * abs(want), (d, info["phi_mean"], want)
+        want_nn = np.log(SCALE) / spec.nn_spread
+        # 5 no-nodule sweeps per direction: the offset trades with the stiffness slope
+        assert abs(info["phi_mean"][4] - want_nn) < 0.6 * abs(want_nn), (d, info["phi_mean"])
+    assert model.method == "transfer-svi"
+    assert model.fits["lateral"].spec == source.fits["lateral"].spec
+
+
+def test_transfer_beats_the_source_on_held_out_target_sweeps(source, transferred, target_ds):
+    model, _ = transferred
+    _, test = T.split_trials(target_ds)
+    rows = from_campaign(test)
+    for d in ("lateral", "longitudinal"):
+        sub = rows.where_direction(d)
+        args = (d, sub.prominence_n, sub.depth_mm, sub.stiffness_nm_per_rad)
+        new = model.predictive_log_prob(*args, n_draws=50).mean()
+        old = source.predictive_log_prob(*args, n_draws=50).mean()
+        assert new > old + 0.2, (d, new, old)
+
+
+def test_predictive_table_carries_the_posterior_spread(transferred):
+    model, _ = transferred
+    from jaxpalp.grid import Grid
+
+    grid = Grid.paper()
+    tab = predictive_table(model, grid, "longitudinal", n_draws=8)
+    assert tab.weights.shape == (grid.n_stiffness, grid.n_depth + 1, 8 * 2)
+    np.testing.assert_allclose(np.asarray(tab.weights).sum(-1), 1.0, atol=1e-5)
+    loc = np.asarray(tab.means).reshape(grid.n_stiffness, grid.n_depth + 1, 8, 2)[..., 0]
+    assert np.all(loc.std(axis=-1) > 0)  # the draws differ: uncertainty is carried
+
+
+def test_transferred_model_round_trips_with_its_population(tmp_path, transferred):
+    model, _ = transferred
+    path = tmp_path / "new.nc"
+    write_netcdf(model, path)
+    back = read_netcdf(path)
+    assert back.method == model.method
+    pop = T.population_of(back, "lateral")
+    assert pop == default_population()
+    np.testing.assert_allclose(back.fits["lateral"].draws["loc_coef"],
+                               model.fits["lateral"].draws["loc_coef"])
+
+
+def test_learn_population_puts_the_mean_between_the_tissues(source, source_ds):
+    cals = []
+    for s in (0.5, 1.5):
+        ds = source_ds.copy()
+        ds["prominence"] = source_ds["prominence"] * s
+        cals.append(T.few_shot(ds, 40, jax.random.PRNGKey(int(10 * s))))
+    pops = T.learn_population(source, cals, max_steps=1500)
+    for d, pop in pops.items():
+        spread = source.fits[d].spec.spread
+        lo, hi = np.log(0.5) / spread, np.log(1.5) / spread
+        assert lo < pop.loc[0] < hi, (d, pop.loc, lo, hi)
+        assert pop.n_tissues == 2
+    stored = T.with_population(source, pops)
+    assert T.population_of(stored, "lateral") == pops["lateral"]
+    with pytest.raises(ValueError, match="at least 2 source tissues"):
+        T.learn_population(source, cals[:1])
+
+
+def test_nuts_agrees_with_svi_on_the_offset(source, transferred):
+    _, cal = transferred
+    sub = cal.select(cal.direction == "longitudinal")
+    sub = dataclasses.replace(sub)  # a longitudinal-only calibration
+    one = FittedModel({"longitudinal": source.fits["longitudinal"]}, source.method,
+                      source.grid, source.meta)
+    nuts = T.transfer(one, sub, method="nuts", num_warmup=150, num_samples=150, seed=1)
+    svi = T.transfer(one, sub, method="svi", max_steps=2000, seed=1)
+    a = nuts.meta["fit_info"]["transfer"]["longitudinal"]
+    b = svi.meta["fit_info"]["transfer"]["longitudinal"]
+    assert a["divergences"] < 15
+    assert abs(a["phi_mean"][0] - b["phi_mean"][0]) < 2 * max(a["phi_sd"][0], 0.05)
+    assert nuts.fits["longitudinal"].draws["loc_coef"].shape[:2] == (1, 150)
+
+
+# -- bad input ---------------------------------------------------------------------------
+
+
+def _cal(n=10, direction=None, k=0.7, depth=4.0, f=0.5):
+    dirs = direction or ["lateral", "longitudinal"] * (n // 2)
+    return validate(np.asarray(dirs), np.full(n, k), np.full(n, depth), np.full(n, f),
+                    min_trials=1)
+
+
+def test_bad_inputs_name_the_field(source):
+    with pytest.raises(ValueError, match="at least 5 labelled sweeps, got 4"):
+        T.transfer(source, _cal(4))
+    with pytest.raises(ValueError, match="at least 2 labelled longitudinal"):
+        T.transfer(source, _cal(6, direction=["lateral"] * 5 + ["longitudinal"]))
+    with pytest.raises(ValueError, match="depth_mm.*within the source's depth range"):
+        T.transfer(source, _cal(depth=9.0))
+    with pytest.raises(ValueError, match="log-normal.*F > 0 N"):
+        T.transfer(source, _cal(f=0.0))
+    with pytest.raises(ValueError, match="method: expected one of"):
+        T.transfer(source, _cal(), method="mcmc")
+    with pytest.raises(TypeError, match="source: expected a models.FittedModel"):
+        T.transfer("src.nc", _cal())
+    one = FittedModel({"longitudinal": source.fits["longitudinal"]}, "svi", source.grid, {})
+    with pytest.raises(ValueError, match="direction: the source model has fits for"):
+        T.transfer(one, _cal())
+    # a source calibrated on 0.65..0.80 Nm/rad only: 0.94 is another stiffness range
+    fits = {}
+    for d, fit in source.fits.items():
+        fits[d] = dataclasses.replace(fit, n_obs=fit.n_obs.sel(
+            stiffness=fit.n_obs["stiffness"] <= 0.8))
+    narrow = FittedModel(fits, "svi", source.grid, {})
+    with pytest.raises(ValueError, match=r"stiffness_nm_per_rad.*\[0.65, 0.8\] Nm/rad, got 0.94"):
+        T.transfer(narrow, _cal(k=0.94))
+
+
+def test_few_shot_sampling_is_stratified(source_ds):
+    cal = T.few_shot(source_ds, 10, jax.random.PRNGKey(0))
+    assert len(cal) == 10
+    for d in ("lateral", "longitudinal"):
+        sub = cal.where_direction(d)
+        assert len(sub) == 5
+        # five sweeps of a direction: every condition once (d2..d8 and none)
+        assert sorted(np.where(sub.nodule, sub.depth_mm, 0.0).tolist()) == [0, 2, 4, 6, 8]
+    with pytest.raises(ValueError, match="n: expected >= 1"):
+        T.few_shot(source_ds, 0, jax.random.PRNGKey(0))
+
+
+def test_split_trials_by_parity(source_ds):
+    a, b = T.split_trials(source_ds)
+    assert a["trial"].values.tolist() == [0, 2, 4, 6]
+    assert b["trial"].values.tolist() == [1, 3, 5, 7]
+    with pytest.raises(ValueError, match="campaign.trial"):
+        T.split_trials(source_ds.isel(trial=[0]))
+
+
+def test_closed_loop_scores_a_model(source, source_ds):
+    _, test = T.split_trials(source_ds)
+    r = T.closed_loop(source, test, jax.random.PRNGKey(0), n_episodes=20)
+    for k in ("rmse_mm", "detection_rate", "false_positive_rate", "median_sweeps"):
+        assert np.isfinite(r[k])
+    assert 0 <= r["detection_rate"] <= 1 and r["rmse_mm"] < 3.0
+
+
+# -- files and the CLI -------------------------------------------------------------------
+
+
+def test_cli_transfer_end_to_end(tmp_path, source, target_ds, capsys):
+    from jaxpalp.cli import main
+
+    src = tmp_path / "src.nc"
+    write_netcdf(source, src)
+    cal = T.few_shot(target_ds, 12, jax.random.PRNGKey(2))
+    csv = tmp_path / "new.csv"
+    write_csv(cal, csv)
+    assert T.load_new_calibration(csv).prominence_n.size == 12
+    out = tmp_path / "new.nc"
+    assert main(["transfer", str(src), str(csv), "--out", str(out), "--max-steps", "500"]) == 0
+    model = read_netcdf(out)
+    assert model.method == "transfer-svi"
+    assert "offset" in capsys.readouterr().out
+    # a mismatched schema: the source is not a model file, the CSV has the wrong columns
+    assert main(["transfer", str(csv), str(csv), "--out", str(out)]) == 2
+    assert "not a jaxpalp likelihood-model" in capsys.readouterr().err
+    bad = tmp_path / "bad.csv"
+    bad.write_text("direction,stiffness,depth_mm,prominence_n\nlateral,0.7,4,0.5\n")
+    assert main(["transfer", str(src), str(bad), "--out", str(out)]) == 2
+    assert "columns: expected exactly" in capsys.readouterr().err
+    camp = tmp_path / "camp.nc"
+    ds = target_ds.isel(trial=[0]).copy(deep=True)
+    ds.attrs = dict(ds.attrs, schema="something.else")  # never touch the shared fixture
+    ds.to_netcdf(camp, engine="h5netcdf")
+    assert main(["transfer", str(src), str(camp), "--out", str(out)]) == 2
+    assert "schema: expected 'jaxpalp.campaign'" in capsys.readouterr().err
+
+
+def test_campaign_file_with_single_trials_is_accepted(tmp_path, target_ds):
+    camp = tmp_path / "few.nc"
+    target_ds.isel(trial=[0]).to_netcdf(camp, engine="h5netcdf")
+    cal = T.load_new_calibration(camp)
+    assert len(cal) == target_ds.sizes["direction"] * target_ds.sizes["stiffness"] * 5
