@@ -10,6 +10,10 @@ shows progress when interactive.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -20,40 +24,69 @@ from numpyro.infer.autoguide import AutoDelta, AutoMultivariateNormal, AutoNorma
 from jaxpalp.grid import Grid
 from models.calibration import Calibration
 from models.fitted import DirectionFit, FittedModel
-from models.mixture import DEFAULT_FAMILY, likelihood_model, prior, unpack
+from models.mixture import DEFAULT_FAMILY, MixtureSpec, likelihood_model, prior, unpack
 
 from ._prepare import Problem, interactive, problems, provenance
 
 GUIDES = {"normal": AutoNormal, "mvn": AutoMultivariateNormal, "delta": AutoDelta}
 
 
+@functools.lru_cache(maxsize=8)
 def default_optimizer(learning_rate: float = 0.02) -> optax.GradientTransformation:
-    """Adam with global-norm clipping (10): robust on the first, steep steps."""
+    """Adam with global-norm clipping (10): robust on the first, steep steps.
+
+    Cached, so that equal learning rates give the same object and share compiled runners.
+    """
     return optax.chain(optax.clip_by_global_norm(10.0), optax.adam(learning_rate))
+
+
+class _Runner(NamedTuple):
+    guide: object
+    init: object
+    run_chunk: object
+    sample: object
+
+
+@functools.lru_cache(maxsize=16)
+def _runner(structure: MixtureSpec, guide: str, optimizer, chunk: int, num_draws: int):
+    """Jitted init / chunk / posterior-sampling functions of one model structure.
+
+    Keyed on the spec's *structure* (family, components, degrees; the data scaling is in
+    the design), so both directions and repeated fits reuse one compiled program.
+    """
+
+    def model(x, f=None):
+        likelihood_model(x, f, spec=structure)
+
+    # start at the prior mean (deterministic; sampling a median costs a compile)
+    start = {"theta": jnp.asarray(prior(structure)[0])}
+    g = GUIDES[guide](model, init_loc_fn=init_to_value(values=start))
+    svi = SVI(model, g, optimizer, Trace_ELBO())
+
+    @jax.jit
+    def run_chunk(state, x, f):
+        return jax.lax.scan(lambda s, _: svi.update(s, x, f), state, None, length=chunk)
+
+    if guide == "delta":
+        def sample(key, params):
+            return g.median(params)["theta"][None]
+    else:
+        def sample(key, params):
+            return g.sample_posterior(key, params, sample_shape=(num_draws,))["theta"]
+
+    # jitted: run eagerly, NumPyro's initialisation dispatches hundreds of small ops
+    return _Runner(g, jax.jit(svi.init), run_chunk, jax.jit(sample)), svi
 
 
 def _fit_one(
     prob: Problem, key, *, guide: str, optimizer, max_steps: int, chunk: int, tol: float,
     num_draws: int, progress: bool,
 ):
-    def model(x, f=None):
-        likelihood_model(x, f, spec=prob.spec)
-
-    # start at the prior mean (deterministic; sampling a median costs a compile)
-    start = {"theta": jnp.asarray(prior(prob.spec)[0])}
-    g = GUIDES[guide](model, init_loc_fn=init_to_value(values=start))
-    svi = SVI(model, g, optimizer, Trace_ELBO())
+    structure = dataclasses.replace(prob.spec, center=0.0, spread=1.0, nn_center=0.0,
+                                    nn_spread=1.0)
+    runner, svi = _runner(structure, guide, optimizer, chunk, num_draws)
     k_init, k_draw = jax.random.split(key)
-    # jitted: run eagerly, NumPyro's initialisation dispatches hundreds of small ops
-    state = jax.jit(svi.init)(k_init, prob.x, prob.f)
-
-    @jax.jit
-    def run_chunk(state, x, f):
-        def body(s, _):
-            return svi.update(s, x, f)
-
-        return jax.lax.scan(body, state, None, length=chunk)
-
+    state = runner.init(k_init, prob.x, prob.f)
     n = int(prob.f.shape[0])
     means, steps, converged = [], 0, False
     bar = None
@@ -62,9 +95,9 @@ def _fit_one(
 
         bar = tqdm(total=max_steps, desc=f"SVI {prob.direction}", leave=False)
     while steps < max_steps:
-        state, losses = run_chunk(state, prob.x, prob.f)
+        state, losses = runner.run_chunk(state, prob.x, prob.f)
         steps += chunk
-        m = float(jnp.mean(losses))
+        m = float(np.mean(np.asarray(losses)))
         if not np.isfinite(m):
             raise FloatingPointError(
                 f"SVI {prob.direction}: the loss became {m} after {steps} steps; lower "
@@ -79,21 +112,12 @@ def _fit_one(
             break
     if bar is not None:
         bar.close()
-    params = svi.get_params(state)
-    if guide == "delta":
-        theta = np.asarray(jax.jit(g.median)(params)["theta"])[None, None]
-        draws = unpack(theta, prob.spec)
-    else:
-        post = jax.jit(lambda k, p: g.sample_posterior(k, p, sample_shape=(num_draws,)))(
-            k_draw, params
-        )
-        theta = np.asarray(post["theta"])[None]
-        draws = unpack(theta, prob.spec)
+    theta = np.asarray(runner.sample(k_draw, svi.get_params(state)), np.float64)[None]
     info = {
         "steps": steps, "converged": converged, "guide": guide,
         "loss_per_obs_by_chunk": [float(v / n) for v in means], "chunk": chunk, "n_obs": n,
     }
-    return DirectionFit(prob.spec, draws, prob.n_obs), info
+    return DirectionFit(prob.spec, unpack(theta, prob.spec), prob.n_obs), info
 
 
 def fit_svi(

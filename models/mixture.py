@@ -48,6 +48,7 @@ hierarchical model can sample tissue-level offsets and call it.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass
 from typing import NamedTuple
 
@@ -56,7 +57,7 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro
 import numpyro.distributions as dist
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, Bool, Float, Int
 
 from jaxpalp.grid import PROBE_STIFFNESS_RANGE
 from jaxpalp.sensor import FAMILIES
@@ -202,24 +203,29 @@ def spec_for_data(
 
 
 class Design(NamedTuple):
-    """Basis functions evaluated at n (depth, stiffness) points.
+    """Basis functions at the m distinct (depth, stiffness) cells of n points.
+
+    Calibration rows repeat a few cells (4 depths + none x 15 stiffnesses), so the
+    mixture parameters are computed once per cell and gathered to the rows by ``cell``.
 
     Attributes:
-        nodule: True where the point has a nodule, shape (n,).
-        basis: tensor Legendre basis B(d, K), shape (n, n_basis); zero rows for no nodule.
-        weight_basis: [1, u, v], shape (n, 3).
-        nn_basis: Legendre basis in K, shape (n, stiffness_degree + 1).
-        nn_weight_basis: [1, v], shape (n, 2).
+        cell: the cell of each point, shape (n,), values in [0, m).
+        nodule: True where the cell has a nodule, shape (m,).
+        basis: tensor Legendre basis B(d, K), shape (m, n_basis); zero rows for no nodule.
+        weight_basis: [1, u, v], shape (m, 3).
+        nn_basis: Legendre basis in K, shape (m, stiffness_degree + 1).
+        nn_weight_basis: [1, v], shape (m, 2).
         scaling: (center, spread, nn_center, nn_spread) of the spec, shape (4,). Carried
             as data rather than as compile-time constants, so that both directions (and
             any refit) share one compiled program.
     """
 
-    nodule: Bool[Array, " n"]
-    basis: Float[Array, "n n_basis"]
-    weight_basis: Float[Array, "n 3"]
-    nn_basis: Float[Array, "n n_kbasis"]
-    nn_weight_basis: Float[Array, "n 2"]
+    cell: Int[Array, " n"]
+    nodule: Bool[Array, " m"]
+    basis: Float[Array, "m n_basis"]
+    weight_basis: Float[Array, "m 3"]
+    nn_basis: Float[Array, "m n_kbasis"]
+    nn_weight_basis: Float[Array, "m 2"]
     scaling: Float[Array, "4"]
 
 
@@ -241,6 +247,12 @@ def design(depth_mm, stiffness_nm_per_rad, spec: MixtureSpec) -> Design:
     d = np.atleast_1d(np.asarray(depth_mm, np.float64))
     k = np.atleast_1d(np.asarray(stiffness_nm_per_rad, np.float64))
     d, k = np.broadcast_arrays(d, k)
+    if d.ndim != 1:
+        raise ValueError(f"depth_mm: expected a 1-D array, got shape {d.shape}")
+    key = np.stack([np.where(np.isfinite(d), d, -1.0), k], axis=1)
+    cells, cell = np.unique(key, axis=0, return_inverse=True)
+    d = np.where(cells[:, 0] < 0, np.nan, cells[:, 0])
+    k = cells[:, 1]
     nodule = np.isfinite(d)
     u = np.where(nodule, _scaled(np.where(nodule, d, 0.0), *spec.depth_range_mm), 0.0)
     v = _scaled(k, *spec.stiffness_range_nm_per_rad)
@@ -250,6 +262,7 @@ def design(depth_mm, stiffness_nm_per_rad, spec: MixtureSpec) -> Design:
     basis = np.where(nodule[:, None], basis, 0.0)
     ones = np.ones_like(u)
     return Design(
+        cell=cell.reshape(-1),
         nodule=nodule,
         basis=basis,
         weight_basis=np.stack([ones, u, v], axis=-1),
@@ -362,8 +375,9 @@ def mixture_params(
         spec: the mixture's spec.
 
     Returns:
-        (logits, loc, scale), each of shape (n, n_components); loc / scale are those of
-        the family's working variable (see the module docstring).
+        (logits, loc, scale) per *cell*, each of shape (m, n_components); loc / scale are
+        those of the family's working variable (see the module docstring). Index with
+        ``x.cell`` for the points (:func:`row_params`).
     """
     nod = _head_params(params, "", x.basis, x.weight_basis, x.scaling, spec)
     nn = _head_params(params, "nn_", x.nn_basis, x.nn_weight_basis, x.scaling, spec)
@@ -382,13 +396,20 @@ def component_distribution(family: str, loc, scale) -> dist.Distribution:
     raise ValueError(f"family: expected one of {FAMILIES}, got {family!r}")
 
 
+def row_params(params: dict, x: Design, spec: MixtureSpec):
+    """:func:`mixture_params` gathered to the n points, each of shape (n, n_components)."""
+    return tuple(a[x.cell] for a in mixture_params(params, x, spec))
+
+
 class TruncatedNormalMixture(dist.Distribution):
     """A finite mixture of normals each truncated to F >= 0 (batch shape of ``logits[..., 0]``).
 
     NumPyro's ``MixtureSameFamily`` refuses components whose support is a parametrised
     constraint (a truncated normal's ``GreaterThanEq(0)``), although here all components
     share the support [0, inf). This class is that mixture, written out:
-    log p(F) = logsumexp_c(log w_c + log TruncNormal(F; loc_c, scale_c, low=0)).
+    log p(F) = logsumexp_c(log w_c + log N(F; loc_c, scale_c) - log Phi(loc_c / scale_c)),
+    with ``log_mass = log Phi(loc / scale)`` passed in when the caller computed it once per
+    cell (the expensive part).
     """
 
     arg_constraints = {
@@ -399,22 +420,27 @@ class TruncatedNormalMixture(dist.Distribution):
     support = dist.constraints.nonnegative
     reparametrized_params = []
 
-    def __init__(self, logits, loc, scale, *, validate_args=None):
+    def __init__(self, logits, loc, scale, log_mass=None, *, validate_args=None):
         self.logits, self.loc, self.scale = jnp.broadcast_arrays(logits, loc, scale)
-        self._components = dist.TruncatedNormal(self.loc, self.scale, low=0.0)
+        if log_mass is None:
+            log_mass = jax.scipy.special.log_ndtr(self.loc / self.scale)
+        self.log_mass = jnp.broadcast_to(log_mass, self.loc.shape)
         super().__init__(batch_shape=self.logits.shape[:-1], validate_args=validate_args)
 
     def log_prob(self, value):
+        f = jnp.asarray(value)[..., None]
+        z = (f - self.loc) / self.scale
+        lp = -0.5 * z * z - jnp.log(self.scale) - 0.5 * np.log(2 * np.pi) - self.log_mass
+        lp = jnp.where(f >= 0, lp, -jnp.inf)
         lw = jax.nn.log_softmax(self.logits, axis=-1)
-        return jax.scipy.special.logsumexp(
-            lw + self._components.log_prob(jnp.asarray(value)[..., None]), axis=-1
-        )
+        return jax.scipy.special.logsumexp(lw + lp, axis=-1)
 
     def sample(self, key, sample_shape=()):
         k_c, k_x = jax.random.split(key)
         shape = sample_shape + self.batch_shape
         c = jax.random.categorical(k_c, self.logits, shape=shape)
-        x = self._components.sample(k_x, sample_shape)
+        comps = dist.TruncatedNormal(self.loc, self.scale, low=0.0)
+        x = comps.sample(k_x, sample_shape)
         return jnp.take_along_axis(x, c[..., None], axis=-1)[..., 0]
 
 
@@ -422,10 +448,12 @@ def mixture_distribution(params: dict, x: Design, spec: MixtureSpec) -> dist.Dis
     """p(F | d, K) at every design point, batch shape (n,): a ``MixtureSameFamily`` of
     log-normals or normals, or a :class:`TruncatedNormalMixture`."""
     logits, loc, scale = mixture_params(params, x, spec)
+    c = x.cell
     if spec.family == "truncnormal":
-        return TruncatedNormalMixture(logits, loc, scale)
+        log_mass = jax.scipy.special.log_ndtr(loc / scale)
+        return TruncatedNormalMixture(logits[c], loc[c], scale[c], log_mass[c])
     return dist.MixtureSameFamily(
-        dist.Categorical(logits=logits), component_distribution(spec.family, loc, scale)
+        dist.Categorical(logits=logits[c]), component_distribution(spec.family, loc[c], scale[c])
     )
 
 
@@ -440,25 +468,33 @@ def likelihood_model(x: Design, prominence_n=None, *, spec: MixtureSpec) -> None
     """
     params = sample_params(spec)
     mix = mixture_distribution(params, x, spec)
-    with numpyro.plate("obs", x.basis.shape[0]):
+    with numpyro.plate("obs", x.cell.shape[0]):
         numpyro.sample("F", mix, obs=prominence_n)
+
+
+@functools.partial(jax.jit, static_argnames="spec")
+def _log_prob(params: dict, x: Design, f, spec: MixtureSpec):
+    return mixture_distribution(params, x, spec).log_prob(f)
+
+
+@functools.partial(jax.jit, static_argnames="spec")
+def _batched_log_prob(draws: dict, x: Design, f, spec: MixtureSpec):
+    return jax.lax.map(lambda p: mixture_distribution(p, x, spec).log_prob(f), draws)
+
+
+def _jnp_design(depth_mm, stiffness_nm_per_rad, spec: MixtureSpec) -> Design:
+    return Design(*(jnp.asarray(a) for a in design(depth_mm, stiffness_nm_per_rad, spec)))
 
 
 def log_prob(params: dict, spec: MixtureSpec, f, depth_mm, stiffness_nm_per_rad) -> jax.Array:
     """log p(F | d, K) at rows (d NaN: no nodule) for one parameter draw, shape (n,)."""
-    x = design(depth_mm, stiffness_nm_per_rad, spec)
-    x = Design(*(jnp.asarray(a) for a in x))
-    return mixture_distribution(params, x, spec).log_prob(jnp.asarray(f))
+    x = _jnp_design(depth_mm, stiffness_nm_per_rad, spec)
+    p = {k: jnp.asarray(v) for k, v in params.items()}
+    return _log_prob(p, x, jnp.atleast_1d(jnp.asarray(f)), spec)
 
 
 def batched_log_prob(draws: dict, spec: MixtureSpec, f, depth_mm, stiffness_nm_per_rad):
-    """log p(F | d, K, theta_s) for each of S draws (leading dim S of every site), (S, n)."""
-    x = design(depth_mm, stiffness_nm_per_rad, spec)
-    x = Design(*(jnp.asarray(a) for a in x))
-    f = jnp.asarray(f)
-
-    @jax.jit
-    def one(p):
-        return mixture_distribution(p, x, spec).log_prob(f)
-
-    return jax.lax.map(one, {k: jnp.asarray(v) for k, v in draws.items()})
+    """log p(F | d, K, theta_s) for each of S draws (leading dim S of every block), (S, n)."""
+    x = _jnp_design(depth_mm, stiffness_nm_per_rad, spec)
+    p = {k: jnp.asarray(v) for k, v in draws.items()}
+    return _batched_log_prob(p, x, jnp.atleast_1d(jnp.asarray(f)), spec)

@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -22,7 +23,7 @@ from jaxpalp.sensor import MixtureTable
 from .calibration import DIRECTIONS
 from .fitted import DirectionFit, FittedModel
 from .kde import KDEModel
-from .mixture import Design, design, mixture_params
+from .mixture import Design, design, row_params
 
 
 def _grid_points(fit: DirectionFit, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
@@ -46,11 +47,14 @@ def _grid_points(fit: DirectionFit, grid: Grid) -> tuple[np.ndarray, np.ndarray]
     return dd, kk
 
 
+_row_params = jax.jit(row_params, static_argnames="spec")
+
+
 def _params_on_grid(params: dict, fit: DirectionFit, grid: Grid):
     dd, kk = _grid_points(fit, grid)
     x = Design(*(jnp.asarray(a) for a in design(dd, kk, fit.spec)))
-    logits, loc, scale = mixture_params({k: jnp.asarray(v) for k, v in params.items()}, x,
-                                        fit.spec)
+    logits, loc, scale = _row_params({k: jnp.asarray(v) for k, v in params.items()}, x,
+                                     spec=fit.spec)
     shape = (grid.n_stiffness, grid.n_depth + 1, fit.spec.n_components)
     w = np.asarray(jnp.exp(logits - jnp.max(logits, axis=-1, keepdims=True)), np.float64)
     w = w / w.sum(axis=-1, keepdims=True)

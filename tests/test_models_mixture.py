@@ -1,0 +1,144 @@
+"""The smooth mixture likelihood (models.mixture) and its tables (models.table) against
+numpy / scipy re-derivations of the parametrisation and the component densities."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+from scipy.special import logsumexp, softmax
+
+from jaxpalp.grid import Grid
+from models import FittedModel, MixtureSpec, predictive_table, spec_for_data, to_table
+from models.fitted import DirectionFit
+from models.mixture import n_params, site_shapes, unpack
+
+RNG = np.random.default_rng(20240611)
+
+
+def _spec(family: str, c: int = 2) -> MixtureSpec:
+    center = {"lognormal": -1.2, "truncnormal": 0.3, "normal": 0.3}[family]
+    return MixtureSpec(family=family, n_components=c, center=center, spread=0.4,
+                       nn_center=center - 0.5, nn_spread=0.2)
+
+
+def _theta(spec: MixtureSpec, rng, shape=()) -> np.ndarray:
+    return 0.4 * rng.standard_normal((*shape, n_params(spec)))
+
+
+def _reference_params(p: dict, spec: MixtureSpec, d: float, k: float):
+    """numpy re-derivation of the documented parametrisation at one (d, K)."""
+    u = 2 * (d - spec.depth_range_mm[0]) / np.ptp(spec.depth_range_mm) - 1
+    v = 2 * (k - spec.stiffness_range_nm_per_rad[0]) / np.ptp(spec.stiffness_range_nm_per_rad) - 1
+    leg = np.polynomial.legendre.Legendre.basis
+    pv = np.array([leg(j)(v) for j in range(spec.stiffness_degree + 1)])
+    if np.isnan(d):
+        pre, b, wb, c0, s0 = "nn_", pv, np.array([1, v]), spec.nn_center, spec.nn_spread
+    else:
+        pu = np.array([leg(i)(u) for i in range(spec.depth_degree + 1)])
+        pre, b, wb, c0, s0 = "", np.outer(pu, pv).ravel(), np.array([1, u, v]), spec.center, \
+            spec.spread
+    loc = [c0 + s0 * b @ p[pre + "loc_coef"]]
+    logs = [np.log(s0) + b @ p[pre + "log_scale_coef"]]
+    logits = [0.0]
+    for c in range(spec.n_components - 1):
+        loc.append(loc[0] + s0 * p[pre + "loc_shift"][c])
+        logs.append(logs[-1] + np.log1p(np.exp(p[pre + "scale_gap_raw"][c])))
+        logits.append(wb @ p[pre + "logit_coef"][c])
+    return softmax(np.array(logits)), np.array(loc), np.exp(np.array(logs))
+
+
+def _reference_logpdf(family, f, w, loc, scale):
+    if family == "lognormal":
+        comp = stats.lognorm.logpdf(f, s=scale, scale=np.exp(loc))
+    elif family == "truncnormal":
+        a = (0 - loc) / scale
+        comp = stats.truncnorm.logpdf(f, a, np.inf, loc=loc, scale=scale)
+    else:
+        comp = stats.norm.logpdf(f, loc, scale)
+    return logsumexp(np.log(w) + comp)
+
+
+def _model(spec: MixtureSpec, theta: np.ndarray, grid: Grid | None = None) -> FittedModel:
+    """A FittedModel with given draws (chain, draw, n_params), both directions alike."""
+    draws = unpack(theta, spec)
+    fits = {d: DirectionFit(spec, draws) for d in ("lateral", "longitudinal")}
+    return FittedModel(fits, "test", grid or Grid.paper())
+
+
+@pytest.mark.parametrize("family", ["lognormal", "truncnormal", "normal"])
+def test_log_prob_matches_scipy_rederivation(family):
+    spec = _spec(family, c=3)
+    theta = _theta(spec, RNG)
+    model = _model(spec, theta[None, None])
+    n = 40
+    d = RNG.uniform(2, 8, n)
+    d[::5] = np.nan  # no-nodule rows
+    k = RNG.uniform(0.65, 0.94, n)
+    f = RNG.uniform(0.01, 2.0, n)
+    got = model.log_prob("lateral", f, d, k)
+    p = unpack(theta, spec)
+    want = [_reference_logpdf(family, f[i], *_reference_params(p, spec, d[i], k[i]))
+            for i in range(n)]
+    np.testing.assert_allclose(got, want, rtol=2e-4, atol=2e-4)  # float32 vs float64
+
+
+@pytest.mark.parametrize("family", ["lognormal", "truncnormal", "normal"])
+def test_to_table_agrees_with_the_model_on_any_grid(family):
+    spec = _spec(family)
+    theta = _theta(spec, RNG)
+    model = _model(spec, theta[None, None])
+    grid = Grid(depths=[2.0, 3.3, 5.1, 8.0], stiffnesses=[0.65, 0.7123, 0.94], k_detect=0.65)
+    table = to_table(model, grid, "longitudinal")
+    assert table.family == family
+    assert table.weights.shape == (3, 5, 2)
+    f = 0.37
+    lp_table = np.asarray(table.log_prob(f))  # (n_k, n_cell)
+    cells = np.append(grid.depths, np.nan)
+    dd = np.tile(cells, grid.n_stiffness)
+    kk = np.repeat(grid.stiffnesses, cells.size)
+    lp_model = model.log_prob("longitudinal", np.full(dd.size, f), dd, kk)
+    np.testing.assert_allclose(lp_table.ravel(), lp_model, rtol=1e-4, atol=1e-4)
+
+
+def test_predictive_table_is_the_mixture_over_draws():
+    spec = _spec("lognormal")
+    theta = _theta(spec, RNG, (2, 3))  # 2 chains x 3 draws
+    model = _model(spec, theta)
+    grid = Grid(depths=[2.0, 5.0, 8.0], stiffnesses=[0.68, 0.8], k_detect=0.68)
+    table = predictive_table(model, grid, "lateral", n_draws=6)
+    assert table.n_components == 6 * 2
+    f = np.array([0.05, 0.3, 1.1])
+    per_draw = []
+    for c in range(2):
+        for s in range(3):
+            per_draw.append(np.asarray(to_table(_model(spec, theta[c, s][None, None]), grid,
+                                                "lateral").log_prob(f)))
+    want = logsumexp(np.stack(per_draw), axis=0) - np.log(6)
+    np.testing.assert_allclose(np.asarray(table.log_prob(f)), want, rtol=1e-4, atol=1e-4)
+
+
+def test_parameter_blocks_round_trip():
+    spec = _spec("normal", c=3)
+    theta = _theta(spec, RNG, (4,))
+    blocks = unpack(theta, spec)
+    assert {k: v.shape[1:] for k, v in blocks.items()} == site_shapes(spec)
+    from models.mixture import pack
+
+    np.testing.assert_array_equal(pack(blocks, spec), theta)
+
+
+def test_bad_specs_and_grids_raise_naming_the_field():
+    with pytest.raises(ValueError, match="family"):
+        MixtureSpec(family="gamma")
+    with pytest.raises(ValueError, match="n_components"):
+        MixtureSpec(n_components=0)
+    with pytest.raises(ValueError, match="prominence_n.*lognormal"):
+        spec_for_data([0.0, 0.2, 0.3], [2.0, 4.0, np.nan], family="lognormal")
+    model = _model(_spec("normal"), _theta(_spec("normal"), RNG)[None, None])
+    with pytest.raises(ValueError, match="grid.depths"):
+        to_table(model, Grid(depths=[1.0, 4.0], stiffnesses=[0.7], k_detect=0.7), "lateral")
+    with pytest.raises(ValueError, match="direction"):
+        to_table(model, Grid.paper(), "diagonal")
+    with pytest.raises(ValueError, match="draws"):
+        DirectionFit(_spec("normal"), {"loc_coef": np.zeros((1, 1, 12))})
