@@ -4,8 +4,8 @@ Times, in one process: (a) the simulator alone (all raw sweeps, compile included
 excluded), and (b) the whole campaign with features. Reference figure for scale: the
 paper's 2D FE simulation of its longitudinal configurations took about 27 h on 16 cores.
 
-Features: the signal pipeline (``jaxpalp.signal``) when it offers ``process`` /
-``process_batch``; otherwise the provisional scipy / pybaselines prominence of
+Features: the signal pipeline (``jaxpalp.signal.process``, batched) when it is present;
+otherwise the provisional scipy / pybaselines prominence of
 ``benchmarks/check_calibration.py`` (flagged in the output).
 
 Usage: ``.venv/bin/python benchmarks/bench_campaign.py [--out campaign.nc] [--trials N]``
@@ -27,7 +27,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 def _features():
     from jaxpalp import signal as sig
 
-    if hasattr(sig, "process") or hasattr(sig, "process_batch"):
+    if hasattr(sig, "process"):
         return None, "jaxpalp.signal"
     from check_calibration import provisional_features
 
@@ -48,9 +48,11 @@ def run(n_trials: int = 25, out: str | None = None, seed: int = 0) -> dict:
     t0 = time.perf_counter()
     campaign(key, n_trials=n_trials, features_fn=sim_only, progress=False, batch_size=375)
     t_sim_cold = time.perf_counter() - t0
+    print(f"simulate, compile included: {t_sim_cold:.1f} s", flush=True)
     t0 = time.perf_counter()
     campaign(key, n_trials=n_trials, features_fn=sim_only, progress=False, batch_size=375)
     t_sim_warm = time.perf_counter() - t0
+    print(f"simulate, warm: {t_sim_warm:.1f} s", flush=True)
     t0 = time.perf_counter()
     res = campaign(key, n_trials=n_trials, features_fn=features_fn, progress=False,
                    batch_size=375)

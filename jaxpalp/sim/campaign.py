@@ -64,47 +64,28 @@ class CampaignResult(NamedTuple):
 
 
 def signal_features(stacked: SweepRecording) -> dict[str, np.ndarray]:
-    """Features of a stack of sweeps through the signal pipeline (``jaxpalp.signal``).
+    """Features of a stack of sweeps through the signal pipeline, ``jaxpalp.signal.process``
+    (jitted and vmapped over the stack's leading axis).
 
-    Uses ``jaxpalp.signal.process_batch(stacked)`` where the pipeline offers it, else
-    ``jaxpalp.signal.process`` on each sweep.
+    ``valid`` is True where the pipeline returned a finite prominence.
 
     Args:
         stacked: a ``SweepRecording`` whose leaves carry a leading batch axis.
 
     Returns:
         {name: (n,) array} for name in ``DATA_VARS``.
-
-    Raises:
-        ImportError: if ``jaxpalp.signal`` offers neither function.
     """
-    from .. import signal as sig
+    from ..signal import process
 
-    n = int(np.shape(stacked.force)[0])
-    if hasattr(sig, "process_batch"):
-        feats = [sig.process_batch(stacked)]
-        many = True
-    elif hasattr(sig, "process"):
-        feats = [sig.process(unstack(stacked, i)) for i in range(n)]
-        many = False
-    else:
-        raise ImportError(
-            "jaxpalp.signal offers neither process nor process_batch: pass features_fn= "
-            "to campaign()"
-        )
-    names = {"prominence": "prominence", "t_peak_s": "t_peak", "x_n_mm": "x_n",
-             "y_n_mm": "y_n", "valid": "valid"}
-    out = {}
-    for v, attr in names.items():
-        if many:
-            val = getattr(feats[0], attr, None)
-            out[v] = np.full(n, np.nan) if val is None else np.asarray(val, float).reshape(n)
-        else:
-            out[v] = np.asarray([np.nan if getattr(f, attr, None) is None
-                                 else float(np.asarray(getattr(f, attr))) for f in feats])
-    if np.all(np.isnan(out["valid"])):
-        out["valid"] = np.isfinite(out["prominence"]).astype(float)
-    return out
+    f = process(stacked)
+    prom = np.asarray(f.prominence, float)
+    return {
+        "prominence": prom,
+        "t_peak_s": np.asarray(f.t_peak, float),
+        "x_n_mm": np.asarray(f.x_n, float),
+        "y_n_mm": np.asarray(f.y_n, float),
+        "valid": np.isfinite(prom).astype(float),
+    }
 
 
 def unstack(stacked: SweepRecording, i: int) -> SweepRecording:
