@@ -183,15 +183,16 @@ def ppc(
 def mean_log_predictive_density(
     model: FittedModel | KDEModel, calibration: Calibration, n_draws: int = 200
 ) -> dict[str, float]:
-    """Mean log predictive density per observation (nats), per direction present.
+    """Mean log predictive density per observation (nats), per direction fitted and present.
 
     A fitted mixture scores with its posterior predictive (``n_draws`` draws); the KDE
     route with its interpolated KDE. Rows outside a model's domain raise.
     """
     out = {}
+    fitted_dirs = model.fits if isinstance(model, FittedModel) else model.kdes
     for d in DIRECTIONS:
         sub = calibration.where_direction(d)
-        if len(sub) == 0:
+        if len(sub) == 0 or d not in fitted_dirs:
             continue
         if isinstance(model, FittedModel):
             lp = model.predictive_log_prob(d, sub.prominence_n, sub.depth_mm,

@@ -191,6 +191,8 @@ class FittedModel:
         if a.get("schema") != SCHEMA:
             raise ValueError(f"{where}: schema: expected {SCHEMA!r}, got {a.get('schema')!r}")
         version = a.get("schema_version")
+        if isinstance(version, np.generic):
+            version = version.item()
         if version is None or int(version) != SCHEMA_VERSION:
             raise ValueError(
                 f"{where}: schema_version: expected {SCHEMA_VERSION}, got {version!r}"
