@@ -44,6 +44,8 @@ LATERAL_SHIFT_STEP_MM = 5.0
 LATERAL_REPEATS = 5
 #: Distance between the conditions' regions along x (mm), as between the paper's nodules.
 REGION_SPACING_MM = 40.0
+#: Trials sit at sites drawn in +-SITE_RANGE_MM along y (see ``campaign``).
+SITE_RANGE_MM = 120.0
 DATA_VARS = ("prominence", "t_peak_s", "x_n_mm", "y_n_mm", "valid")
 
 #: ``features_fn(stacked_recording) -> {name: (n,) array}`` for name in DATA_VARS.
@@ -170,6 +172,7 @@ def campaign(
     batch_size: int = 125,
     progress: bool | None = None,
     tissue: str = "sim-ecoflex-00-10",
+    site_range_mm: float = SITE_RANGE_MM,
 ) -> CampaignResult:
     """Run the paper's calibration protocol in simulation (deterministic for a key).
 
@@ -191,6 +194,11 @@ def campaign(
         batch_size: sweeps per vmapped simulator call.
         progress: show a tqdm bar; default when stderr is a terminal.
         tissue: the tissue id stored in the Dataset and the recordings.
+        site_range_mm: each (condition, trial) sits at its own site along y, drawn
+            uniformly in +-site_range_mm from the key (both directions share it), so the
+            trials sample the surface's unevenness over the nodule instead of repeating one
+            patch; 0 puts every trial of a condition at y = 0 (one nodule, as on the
+            paper's phantom).
 
     Returns:
         A ``CampaignResult`` (Dataset, kept recordings).
@@ -209,6 +217,7 @@ def campaign(
     seed = int(np.asarray(jax.random.key_data(key)).ravel()[-1]) if key is not None else 0
     k_surf, k_sweeps = jax.random.split(key)
     surface = random_surface(k_surf, **(surface_overrides or {}))
+    k_site = jax.random.fold_in(k_surf, 1)
     po = dict(phantom_overrides or {})
     proto_over = protocol_overrides or {}
 
@@ -228,6 +237,11 @@ def campaign(
 
         bar = tqdm(total=total, desc="campaign", unit="sweep")
 
+    # per (condition, trial) site along y, indexed by the condition's name so that a
+    # reduced campaign puts a condition's trials where the full one does
+    site_all = np.asarray(jax.random.uniform(
+        k_site, (len(CONDITIONS), n_t), minval=-1.0, maxval=1.0)) * float(site_range_mm)
+    site_y = site_all[[CONDITIONS.index(c) for c in conds]]
     for direction in directions:
         di = DIRECTIONS.index(direction)
         over = proto_over.get(direction, proto_over) if any(
@@ -239,11 +253,12 @@ def campaign(
         region_x = REGION_SPACING_MM * (np.asarray(
             [CONDITIONS.index(c) for c in conds], float) - 2.0)
         x_c = region_x[ci]
+        y_c = site_y[ci, ti]
         if direction == "lateral":
-            start = np.stack([x_c + shift[0, ti], np.full(ti.shape, -protocol.length_mm / 2)], 1)
+            start = np.stack([x_c + shift[0, ti], y_c - protocol.length_mm / 2], 1)
         else:
             s = protocol.sweep_sign
-            start = np.stack([x_c - s * protocol.length_mm / 2, np.zeros(ti.shape)], 1)
+            start = np.stack([x_c - s * protocol.length_mm / 2, y_c], 1)
         depth = np.asarray([CONDITION_DEPTHS_MM[CONDITIONS.index(c)] for c in conds])[ci]
         present = np.isfinite(depth).astype(np.float32)
         depth = np.where(np.isfinite(depth), depth, 5.0)
@@ -263,7 +278,7 @@ def campaign(
             ph = template._replace(
                 nodule_depth_mm=jnp.asarray(depth[idx_p, None], jnp.float32),
                 nodule_x_mm=jnp.asarray(x_c[idx_p, None], jnp.float32),
-                nodule_y_mm=jnp.zeros((idx_p.size, 1), jnp.float32),
+                nodule_y_mm=jnp.asarray(y_c[idx_p, None], jnp.float32),
                 nodule_radius_mm=jnp.broadcast_to(template.nodule_radius_mm, (idx_p.size, 1)),
                 nodule_present=jnp.asarray(present[idx_p, None]),
             )
@@ -306,6 +321,7 @@ def campaign(
             "y_n_mm": (dims, data["y_n_mm"], {"units": "mm"}),
             "valid": (dims, data["valid"]),
             "shift_mm": (("direction", "trial"), shift, {"units": "mm"}),
+            "site_y_mm": (("condition", "trial"), site_y, {"units": "mm"}),
         },
         coords={
             "direction": list(DIRECTIONS),

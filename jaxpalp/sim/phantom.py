@@ -100,7 +100,7 @@ def random_surface(
     size_mm: tuple[float, float] = (400.0, 400.0),
     origin_mm: tuple[float, float] = (-200.0, -200.0),
     spacing_mm: float = 2.0,
-    rms_mm: float = 0.25,
+    rms_mm: float = 0.12,
     correlation_mm: float = 15.0,
 ) -> Surface:
     """A smooth Gaussian random surface: white noise filtered by a Gaussian kernel (FFT).
