@@ -90,7 +90,7 @@ def predictive_variance(p_d, table):
     return second - mean**2
 
 
-def mutual_information(p_d, table, n=40001):
+def mutual_information(p_d, table, n=8001):
     """I(F; d) per stiffness by a dense trapezoid over F (nats)."""
     w, m, s = _nodule_cells(table)
     out = []

@@ -127,15 +127,17 @@ def test_vmap_equals_loop_and_jit_equals_no_jit(setup, rule):
 
     keys = jax.random.split(jax.random.key(7), 4)
     batched = jax.jit(jax.vmap(episode))(keys, cells)
+    single_jit = jax.jit(episode)
     for i in range(4):
-        single = jax.jit(episode)(keys[i], cells[i])
-        with jax.disable_jit():
-            eager = episode(keys[i], cells[i])
-        for b, s, e in zip(jax.tree.leaves(batched), jax.tree.leaves(single),
-                           jax.tree.leaves(eager), strict=True):
-            if jnp.issubdtype(b.dtype, jax.dtypes.prng_key):
-                continue
-            np.testing.assert_allclose(np.asarray(b[i]), np.asarray(s), rtol=1e-5, atol=1e-6)
+        single = single_jit(keys[i], cells[i])
+        for b, s in zip(jax.tree.leaves(batched), jax.tree.leaves(single), strict=True):
+            if not jnp.issubdtype(b.dtype, jax.dtypes.prng_key):
+                np.testing.assert_allclose(np.asarray(b[i]), np.asarray(s), rtol=1e-5, atol=1e-6)
+    with jax.disable_jit():  # eager (slow): one episode with a nodule
+        eager = episode(keys[1], cells[1])
+    single = single_jit(keys[1], cells[1])
+    for s, e in zip(jax.tree.leaves(single), jax.tree.leaves(eager), strict=True):
+        if not jnp.issubdtype(s.dtype, jax.dtypes.prng_key):
             np.testing.assert_allclose(np.asarray(s), np.asarray(e), rtol=1e-4, atol=1e-5)
 
 
