@@ -61,7 +61,7 @@ def register(subparsers) -> None:
     p.add_argument("--method", choices=("svi", "nuts"), default="svi")
     p.add_argument("--family", choices=FAMILIES, default="lognormal")
     p.add_argument("--components", type=int, default=2, help="mixture components (2)")
-    p.add_argument("--depth-degree", type=int, default=2)
+    p.add_argument("--depth-degree", type=int, default=3)
     p.add_argument("--stiffness-degree", type=int, default=3)
     p.add_argument("--steps", type=int, default=6000, help="SVI step budget")
     p.add_argument("--warmup", type=int, default=500, help="NUTS warm-up per chain")

@@ -65,7 +65,8 @@ def from_campaign(
     if "depth_mm" not in ds.coords or ds["depth_mm"].dims != ("condition",):
         raise ValueError("campaign: expected a coordinate depth_mm (mm) on dim 'condition'")
     p = p.transpose(*dims)
-    valid = ds["valid"].transpose(*dims).values if "valid" in ds else np.ones(p.shape, bool)
+    valid = (ds["valid"].transpose(*dims).values.astype(bool) if "valid" in ds
+             else np.ones(p.shape, bool))
     shape = p.shape
     direction = np.broadcast_to(ds["direction"].values.astype(str)[:, None, None, None], shape)
     stiff = np.broadcast_to(ds["stiffness"].values.astype(float)[None, :, None, None], shape)

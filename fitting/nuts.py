@@ -53,7 +53,7 @@ def fit_nuts(
     *,
     family: str | dict[str, str] = DEFAULT_FAMILY,
     n_components: int = 2,
-    depth_degree: int = 2,
+    depth_degree: int = 3,
     stiffness_degree: int = 3,
     num_warmup: int = 500,
     num_samples: int = 500,

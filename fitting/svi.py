@@ -74,8 +74,9 @@ def _runner(structure: MixtureSpec, guide: str, optimizer, chunk: int, num_draws
         def sample(key, params):
             return g.sample_posterior(key, params, sample_shape=(num_draws,))["theta"]
 
-    # jitted: run eagerly, NumPyro's initialisation dispatches hundreds of small ops
-    return _Runner(g, jax.jit(svi.init), run_chunk, jax.jit(sample)), svi
+    # init stays eager: the guide keeps its prototype (shapes, initial values) as state,
+    # which must be concrete, not tracers of one jit trace reused by the next data shape
+    return _Runner(g, svi.init, run_chunk, jax.jit(sample)), svi
 
 
 def _fit_one(
@@ -125,7 +126,7 @@ def fit_svi(
     *,
     family: str | dict[str, str] = DEFAULT_FAMILY,
     n_components: int = 2,
-    depth_degree: int = 2,
+    depth_degree: int = 3,
     stiffness_degree: int = 3,
     guide: str = "normal",
     optimizer: optax.GradientTransformation | None = None,

@@ -199,7 +199,8 @@ class FittedModel:
             )
         try:
             grid = Grid(
-                np.asarray(dt.ds["grid_depth_mm"]), np.asarray(dt.ds["grid_stiffness_nm_per_rad"]),
+                np.asarray(dt.dataset["grid_depth_mm"]),
+                np.asarray(dt.dataset["grid_stiffness_nm_per_rad"]),
                 k_detect=float(a["grid_k_detect_nm_per_rad"]),
                 stiffness_range=tuple(np.ravel(a["grid_stiffness_range_nm_per_rad"])),
             )

@@ -85,7 +85,7 @@ class MixtureSpec:
 
     family: str = DEFAULT_FAMILY
     n_components: int = 2
-    depth_degree: int = 2
+    depth_degree: int = 3
     stiffness_degree: int = 3
     depth_range_mm: tuple[float, float] = (2.0, 8.0)
     stiffness_range_nm_per_rad: tuple[float, float] = PROBE_STIFFNESS_RANGE
@@ -161,7 +161,7 @@ def spec_for_data(
     *,
     family: str = DEFAULT_FAMILY,
     n_components: int = 2,
-    depth_degree: int = 2,
+    depth_degree: int = 3,
     stiffness_degree: int = 3,
     stiffness_range_nm_per_rad: tuple[float, float] = PROBE_STIFFNESS_RANGE,
 ) -> MixtureSpec:

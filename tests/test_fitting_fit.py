@@ -57,7 +57,7 @@ _, TEST = _truth_and_rows(jax.random.PRNGKey(1), 10)
 
 @pytest.fixture(scope="module")
 def svi_model():
-    return fit_svi(TRAIN, max_steps=3000, progress=False, num_draws=100)
+    return fit_svi(TRAIN, max_steps=8000, progress=False, num_draws=100)
 
 
 @pytest.fixture(scope="module")
@@ -78,7 +78,7 @@ def test_svi_recovers_the_generating_density(svi_model):
 
 def test_nuts_draws_converge_and_agree_with_svi(nuts_model, svi_model):
     fit = nuts_model.fit("longitudinal")
-    assert fit.draws["loc_coef"].shape == (2, 100, 12)
+    assert fit.draws["loc_coef"].shape == (2, 100, 16)
     conv = diagnostics.convergence(nuts_model)["longitudinal"]
     # short chains (100 draws): a loose bound here; the 1.01 bar is benchmarks/bench_fit.py
     assert 0.99 < conv["rhat_max"] < 1.15 and conv["ess_bulk_min"] > 20
