@@ -39,9 +39,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("campaign", help="campaign netCDF (jaxpalp.sim.campaign)")
     ap.add_argument("--out", default=None, help="default: the package's models/data file")
     ap.add_argument("--method", choices=("svi", "nuts"), default="svi")
+    ap.add_argument("--family", choices=("truncnormal", "lognormal", "normal"),
+                    default="truncnormal",
+                    help="component family (default truncnormal: prominences are >= 0 N and "
+                         "the pipeline's no-peak sweeps are exactly 0 N)")
     args = ap.parse_args(argv)
     cal = data.load_calibration(args.campaign)
     kw = dict(
+        family=args.family,
         name="synthetic-vlm-ecoflex-v1",
         description=f"SYNTHETIC: fitted by {args.method.upper()} on the simulated VLM / "
                     "Ecoflex 00-10 calibration campaign (jaxpalp.sim.campaign, PRNGKey(0), "

@@ -9,10 +9,10 @@
 
 Sensor tables: ``--model MODEL.nc`` reads a fitted model (``models.read_netcdf``, the
 file ``fitting.save`` writes) and converts it with ``models.to_table``; without it, the
-shipped synthetic tables (``jaxpalp.io.load_synthetic_tables``), or, for
-``--sim-model physics``, the shipped model fitted on the simulator
-(``models.default_tables``). A simulated rig in the "table" model samples from the same
-tables the controller uses.
+shipped model fitted on the simulator (``models.default_tables``) for the default
+``--sim-model physics``, or the shipped synthetic tables
+(``jaxpalp.io.load_synthetic_tables``) for ``--sim-model table``, whose simulated rig
+samples from the same tables the controller uses.
 
 ``--resume`` continues the session of ``--log DIR`` after a crash, with the options it
 was started with (stored in the log header).
@@ -37,9 +37,10 @@ def _phantom_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--nodule-y", type=float, default=60.0, metavar="MM",
                    help="simulated rig: nodule centre y (mm, default 60)")
     p.add_argument("--seed", type=int, default=0, help="seed of the rig and the controller")
-    p.add_argument("--sim-model", choices=("table", "physics"), default="table",
-                   help="simulated rig: sample prominences from the sensor tables and render "
-                        "the recording (fast, default), or run jaxpalp.sim's physics")
+    p.add_argument("--sim-model", choices=("table", "physics"), default="physics",
+                   help="simulated rig: run jaxpalp.sim's physics (default; the controller "
+                        "uses the shipped model fitted on the simulator), or sample "
+                        "prominences from the synthetic tables and render the recording (fast)")
     p.add_argument("--model", metavar="MODEL.nc", default=None,
                    help="fitted likelihood model (netCDF) for the sensor tables")
     p.add_argument("--max-force", type=float, default=None, metavar="N",

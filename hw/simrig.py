@@ -14,8 +14,8 @@ Two sensing models, one rig:
   recording is rendered around it: the paper's timeline (approach, indentation, sweep,
   hold), a relaxing contact force, a peak of that prominence where the probe passes the
   nodule, sensor noise and quantisation, and a tactile bump under the taxels near it.
-  No compilation, so it is the fast default of tests, the notebook's reduced mode and
-  the demo with the shipped synthetic tables.
+  No compilation: the fast mode of tests and the notebook's reduced mode. The default
+  is "physics".
 
 Coordinates are the stage's (mm). The nodule's reported position is its centre; the
 rendered (table) recordings place the force peak where the probe's reported point passes
@@ -107,7 +107,7 @@ class SimRig:
         nodule_xy_mm: tuple[float, float] = DEFAULT_NODULE_XY_MM,
         *,
         seed: int = 0,
-        model: str = "table",
+        model: str = "physics",
         grid: Grid | None = None,
         tables: dict[str, MixtureTable] | None = None,
         safety: SafetyLimits = DEFAULT_SAFETY,

@@ -21,7 +21,7 @@ def main() -> None:
     log, seed, pace = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
     grid, tables, _ = load_synthetic_tables()
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"])
-    rig = SimRig(4.0, (22.0, 58.0), seed=seed, pace=pace)
+    rig = SimRig(4.0, (22.0, 58.0), seed=seed, pace=pace, model="table")
     if "--resume" in sys.argv:
         res = resume(log, rig, ctrl, process=scipy_features, progress=False)
     else:

@@ -23,16 +23,24 @@ ROOT = Path(__file__).parent.parent
 def test_replay_reruns_a_session_and_checks_another_policy(tmp_path):
     grid, tables, _ = load_synthetic_tables()
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"])
-    first = run_session(SimRig(6.0, seed=2), ctrl, tmp_path / "a", process=scipy_features,
-                        progress=False)
-    again = run_session(ReplayRig(tmp_path / "a"), ctrl, tmp_path / "b",
-                        process=scipy_features, progress=False)
+    first = run_session(
+        SimRig(6.0, seed=2, model="table"),
+        ctrl,
+        tmp_path / "a",
+        process=scipy_features,
+        progress=False,
+    )
+    again = run_session(
+        ReplayRig(tmp_path / "a"), ctrl, tmp_path / "b", process=scipy_features, progress=False
+    )
     assert again.result == first.result and first.result["sweeps"] >= 2
-    fixed = Controller(grid, tables["lateral"], tables["longitudinal"], rule="fixed",
-                       fixed_stiffness=0.94)
+    fixed = Controller(
+        grid, tables["lateral"], tables["longitudinal"], rule="fixed", fixed_stiffness=0.94
+    )
     with pytest.raises(ValueError, match="command.stiffness_nm_per_rad: expected .* as logged"):
-        run_session(ReplayRig(tmp_path / "a"), fixed, tmp_path / "c", process=scipy_features,
-                    progress=False)
+        run_session(
+            ReplayRig(tmp_path / "a"), fixed, tmp_path / "c", process=scipy_features, progress=False
+        )
     loose = ReplayRig(tmp_path / "a", strict=False)
     run_session(loose, fixed, tmp_path / "d", process=scipy_features, progress=False)
     assert loose.divergences and "stiffness_nm_per_rad" in loose.divergences[0]
@@ -42,23 +50,66 @@ def test_palpate_sim_and_zmq_against_rig_server(tmp_path, capsys):
     pytest.importorskip("jaxpalp.signal")
     from jaxpalp.cli import main
 
-    rc = main(["palpate", "--rig", "sim", "--depth", "2", "--seed", "1", "--log",
-               str(tmp_path / "sim")])
+    rc = main(
+        [
+            "palpate",
+            "--rig",
+            "sim",
+            "--sim-model",
+            "table",
+            "--depth",
+            "2",
+            "--seed",
+            "1",
+            "--log",
+            str(tmp_path / "sim"),
+        ]
+    )
     assert rc == 0
     _, records, _ = read_log(tmp_path / "sim")
     assert records[-1]["type"] == "result" and records[-1]["sweeps"] >= 1
 
     server = subprocess.Popen(
-        [sys.executable, "-m", "jaxpalp.cli", "rig-server", "--endpoint", "tcp://127.0.0.1:*",
-         "--depth", "2", "--seed", "1", "--idle-timeout", "60"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-m",
+            "jaxpalp.cli",
+            "rig-server",
+            "--sim-model",
+            "table",
+            "--endpoint",
+            "tcp://127.0.0.1:*",
+            "--depth",
+            "2",
+            "--seed",
+            "1",
+            "--idle-timeout",
+            "60",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         line = server.stdout.readline()
         assert "serving" in line, server.stderr.read()
         endpoint = line.split(" on ")[1].split()[0]
         capsys.readouterr()
-        rc = main(["palpate", "--rig", f"zmq:{endpoint}", "--seed", "1", "--log",
-                   str(tmp_path / "zmq"), "--json"])
+        rc = main(
+            [
+                "palpate",
+                "--rig",
+                f"zmq:{endpoint}",
+                "--sim-model",
+                "table",
+                "--seed",
+                "1",
+                "--log",
+                str(tmp_path / "zmq"),
+                "--json",
+            ]
+        )
     finally:
         server.terminate()
         server.wait(10)

@@ -27,22 +27,34 @@ def _sweeps_on_disk(log: Path) -> int:
     p = log / "records.jsonl"
     if not p.exists():
         return 0
-    return sum(b'"type":"sweep"' in ln for ln in p.read_bytes().splitlines(keepends=True)
-               if ln.endswith(b"\n"))
+    return sum(
+        b'"type":"sweep"' in ln
+        for ln in p.read_bytes().splitlines(keepends=True)
+        if ln.endswith(b"\n")
+    )
 
 
 def test_kill_mid_session_then_resume_gives_the_uninterrupted_result(tmp_path):
     grid, tables, _ = load_synthetic_tables()
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"])
-    full = run_session(SimRig(4.0, (22.0, 58.0), seed=SEED), ctrl, tmp_path / "full",
-                       seed=SEED, process=scipy_features, progress=False)
+    full = run_session(
+        SimRig(4.0, (22.0, 58.0), seed=SEED, model="table"),
+        ctrl,
+        tmp_path / "full",
+        seed=SEED,
+        process=scipy_features,
+        progress=False,
+    )
     assert full.result["sweeps"] >= 4, "the session must outlive the kill"
 
     log = tmp_path / "crashed"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(HERE), str(HERE.parent)]))
     proc = subprocess.Popen(
         [sys.executable, str(HERE / "hw_crash_driver.py"), str(log), str(SEED), "0.1"],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     try:
         deadline = time.monotonic() + 120.0
         while _sweeps_on_disk(log) < 2:
@@ -60,11 +72,17 @@ def test_kill_mid_session_then_resume_gives_the_uninterrupted_result(tmp_path):
     assert 2 <= n_logged < full.result["sweeps"]
     assert not any(r["type"] == "result" for r in records)
 
-    res = resume(log, SimRig(4.0, (22.0, 58.0), seed=SEED), ctrl, process=scipy_features,
-                 progress=False)
+    res = resume(
+        log,
+        SimRig(4.0, (22.0, 58.0), seed=SEED, model="table"),
+        ctrl,
+        process=scipy_features,
+        progress=False,
+    )
     assert res.result == full.result
-    np.testing.assert_array_equal(np.asarray(res.state.belief.log_p_depth),
-                                  np.asarray(full.state.belief.log_p_depth))
+    np.testing.assert_array_equal(
+        np.asarray(res.state.belief.log_p_depth), np.asarray(full.state.belief.log_p_depth)
+    )
     # every sweep of the resumed log equals the uninterrupted one's observation
     _, a, _ = read_log(log)
     _, b, _ = read_log(tmp_path / "full")

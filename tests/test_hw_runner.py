@@ -27,9 +27,12 @@ def setup():
 
 
 def _run(ctrl, tmp_path, name, depth=2.0, seed=3, **kw):
-    rig = SimRig(depth, (20.0, 60.0), seed=seed, safety=kw.pop("rig_safety", SafetyLimits()))
-    return run_session(rig, ctrl, tmp_path / name, process=scipy_features, progress=False,
-                       seed=seed, **kw)
+    rig = SimRig(
+        depth, (20.0, 60.0), seed=seed, model="table", safety=kw.pop("rig_safety", SafetyLimits())
+    )
+    return run_session(
+        rig, ctrl, tmp_path / name, process=scipy_features, progress=False, seed=seed, **kw
+    )
 
 
 def test_session_completes_and_log_holds_every_sweep(setup, tmp_path):
@@ -50,8 +53,9 @@ def test_session_completes_and_log_holds_every_sweep(setup, tmp_path):
         assert r["observation"]["prominence_n"] == float(np.float32(f.prominence))
     # the logged observations replay to the same final state, bit for bit
     state = replay_state(ctrl, records, header["seed"])[0]
-    np.testing.assert_array_equal(np.asarray(state.belief.log_p_depth),
-                                  np.asarray(res.state.belief.log_p_depth))
+    np.testing.assert_array_equal(
+        np.asarray(state.belief.log_p_depth), np.asarray(res.state.belief.log_p_depth)
+    )
     assert float(state.belief.logit_nodule) == float(res.state.belief.logit_nodule)
 
 
@@ -66,8 +70,11 @@ def test_resume_after_truncated_record_matches_uninterrupted(setup, tmp_path):
     (crashed / "sweeps").mkdir()
     (crashed / "session.json").write_bytes((src / "session.json").read_bytes())
     lines = (src / "records.jsonl").read_bytes().splitlines(keepends=True)
-    keep = [ln for ln in lines if json.loads(ln)["sequence" if b'"sequence"' in ln else "type"]
-            in (0, 1)]
+    keep = [
+        ln
+        for ln in lines
+        if json.loads(ln)["sequence" if b'"sequence"' in ln else "type"] in (0, 1)
+    ]
     for ln in keep:
         rec = json.loads(ln)
         if rec["type"] == "sweep":
@@ -75,19 +82,30 @@ def test_resume_after_truncated_record_matches_uninterrupted(setup, tmp_path):
             (crashed / f).write_bytes((src / f).read_bytes())
     (crashed / "records.jsonl").write_bytes(b"".join(keep) + lines[len(keep)][:40])
     with pytest.warns(RunLogWarning, match="truncated or corrupt last record"):
-        res = resume(crashed, SimRig(4.0, (20.0, 60.0), seed=5), ctrl,
-                     process=scipy_features, progress=False)
+        res = resume(
+            crashed,
+            SimRig(4.0, (20.0, 60.0), seed=5, model="table"),
+            ctrl,
+            process=scipy_features,
+            progress=False,
+        )
     assert res.result == full.result
-    np.testing.assert_array_equal(np.asarray(res.state.belief.log_p_depth),
-                                  np.asarray(full.state.belief.log_p_depth))
+    np.testing.assert_array_equal(
+        np.asarray(res.state.belief.log_p_depth), np.asarray(full.state.belief.log_p_depth)
+    )
     # the log is valid JSONL again, with the resume marked
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         _, records, _ = read_log(crashed)
     assert [r["type"] for r in records].count("resume") == 1
     # resuming a finished session returns it unchanged
-    again = resume(crashed, SimRig(4.0, (20.0, 60.0), seed=5), ctrl,
-                   process=scipy_features, progress=False)
+    again = resume(
+        crashed,
+        SimRig(4.0, (20.0, 60.0), seed=5, model="table"),
+        ctrl,
+        process=scipy_features,
+        progress=False,
+    )
     assert again.result == full.result
 
 
@@ -96,7 +114,9 @@ def test_resume_refuses_another_controller(setup, tmp_path):
     res = _run(ctrl, tmp_path, "a", depth=None)
     other = Controller(grid, tables["lateral"], tables["longitudinal"], rule="eig")
     with pytest.raises(ValueError, match="controller.rule: expected 'min_variance'"):
-        resume(res.log_path, SimRig(None), other, process=scipy_features, progress=False)
+        resume(
+            res.log_path, SimRig(None, model="table"), other, process=scipy_features, progress=False
+        )
 
 
 def test_force_limit_trips_in_simulated_overload(setup, tmp_path):
@@ -130,8 +150,9 @@ def test_workspace_and_stiffness_limits(setup, tmp_path):
     with pytest.raises(SafetyAbort, match=r"stiffness_nm_per_rad: expected a value in \[0.65"):
         check_command(cmd, SafetyLimits())
     with pytest.raises(SafetyAbort, match="indentation_mm: expected <= 30.0"):
-        check_command(SweepCommand(0, "lateral", 0.7, (0.0, 0.0), 120.0, 30.0, 40.0),
-                      SafetyLimits())
+        check_command(
+            SweepCommand(0, "lateral", 0.7, (0.0, 0.0), 120.0, 30.0, 40.0), SafetyLimits()
+        )
 
 
 def test_bad_commands_and_limits_name_the_field():
@@ -146,7 +167,7 @@ def test_bad_commands_and_limits_name_the_field():
     with pytest.raises(ValueError, match="command: expected keys"):
         SweepCommand.from_dict({"sequence": 0})
     with pytest.raises(ValueError, match="depth_mm: expected a depth in the grid"):
-        SimRig(12.0)
+        SimRig(12.0, model="table")
     with pytest.raises(ValueError, match="ExplorationPlan.n_shifts"):
         ExplorationPlan(n_shifts=0)
 
@@ -189,6 +210,8 @@ def test_log_of_another_schema_version_is_refused(setup, tmp_path):
     h["schema_version"] = 99
     p.write_text(json.dumps(h))
     with pytest.raises(ValueError, match="session.json.schema_version: expected 1, got 99"):
-        resume(res.log_path, SimRig(None), ctrl, process=scipy_features, progress=False)
+        resume(
+            res.log_path, SimRig(None, model="table"), ctrl, process=scipy_features, progress=False
+        )
     with pytest.raises(ValueError, match="already holds a run log"):
         _run(ctrl, tmp_path, "a")

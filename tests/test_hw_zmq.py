@@ -44,20 +44,20 @@ def server():
 
 
 def test_session_over_loopback_matches_the_direct_rig(ctrl, server, tmp_path):
-    srv = server(SimRig(2.0, (20.0, 60.0), seed=7))
+    srv = server(SimRig(2.0, (20.0, 60.0), seed=7, model="table"))
     with ZmqRig(srv.endpoint, timeout_s=5.0) as rig:
         assert rig.remote["kind"] == "sim" and rig.heartbeat() < 5.0
         net = run_session(rig, ctrl, tmp_path / "net", process=scipy_features, progress=False)
         assert rig.status().sweeps == net.result["sweeps"]
-    direct = run_session(SimRig(2.0, (20.0, 60.0), seed=7), ctrl, tmp_path / "direct",
-                         process=scipy_features, progress=False)
+    direct = run_session(SimRig(2.0, (20.0, 60.0), seed=7, model="table"), ctrl,
+                         tmp_path / "direct", process=scipy_features, progress=False)
     assert net.status == "completed" and net.result == direct.result
     _, records, _ = read_log(tmp_path / "net")
     assert records[0]["type"] == "sweep" and records[-1]["type"] == "result"
 
 
 def test_recording_survives_the_wire_exactly():
-    rig = SimRig(4.0, seed=1)
+    rig = SimRig(4.0, seed=1, model="table")
     rig.set_stiffness(0.68)
     rec = rig.sweep(SweepCommand(0, "lateral", 0.68, (31.9, 0.0), 120.0, 30.0, 25.0))
     meta, arrays = recording_payload(rec)
@@ -144,7 +144,7 @@ def test_faulty_rig_gives_a_clear_error_and_an_intact_log(ctrl, tmp_path, behavi
 
 
 def test_server_reports_bad_requests_and_safety_aborts(server):
-    srv = server(SimRig(2.0, safety=SafetyLimits(max_force_n=3.0)))
+    srv = server(SimRig(2.0, safety=SafetyLimits(max_force_n=3.0), model="table"))
     with ZmqRig(srv.endpoint, timeout_s=5.0) as rig:
         with pytest.raises(RigError, match=r"stiffness_nm_per_rad: expected a value in \[0.65"):
             rig.set_stiffness(2.0)
@@ -157,7 +157,7 @@ def test_server_reports_bad_requests_and_safety_aborts(server):
 
 def test_curve_encrypted_link(server):
     public, secret = zmq.curve_keypair()
-    srv = server(SimRig(None), curve_secret_key=secret, curve_public_key=public)
+    srv = server(SimRig(None, model="table"), curve_secret_key=secret, curve_public_key=public)
     with ZmqRig(srv.endpoint, timeout_s=5.0, curve_server_key=public) as rig:
         assert rig.find_zero(10.0, 10.0) == 0.0
     with pytest.raises(RigTimeout):  # a client without the key gets no answer

@@ -139,3 +139,11 @@ def test_bad_params_are_errors():
         sig.process(rec, {"als_p": 0.1})
     with pytest.raises(ValueError, match=r"recording: expected a SweepRecording"):
         sig.process(rec.arrays())
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_prominence_of_a_sweep_without_a_peak_is_never_negative(seed):
+    """No nodule: noise and stick-slip alone; the clipped prominence stays >= 0 N and small."""
+    rec, _ = recording(seed, direction="longitudinal", height_n=0.0, tactile=False)
+    f = sig.process(rec)
+    assert 0.0 <= float(f.prominence) < 0.1

@@ -11,7 +11,9 @@ Algorithm 1, lines 11-13 and 21, and paper Figs. 4, 5, 7:
 5. the peak is the maximum of the smoothed 10 kHz force within P3; its instant t_peak is
    refined by a quadratic fit over +-0.1 s around it (the ripple left on a flat peak top
    moves the bare argmax by tens of ms, i.e. ~1 mm); prominence = peak force - baseline
-   at t_peak (linear interpolation of the 100 Hz baseline);
+   at t_peak (linear interpolation of the 100 Hz baseline), clipped at 0 N: a smoothed
+   maximum below the baseline means there is no peak, and the likelihoods' support is
+   F >= 0;
 6. the probe (x, y) at the peak instant (interpolated at 50 Hz); lateral sweeps: y_n is
    the probe y and x_n the probe x plus the tactile sub-taxel offset (Fig. 7B); longitudinal
    sweeps: x_n and y_n are the probe position at the peak.
@@ -92,7 +94,8 @@ class SweepFeatures(NamedTuple):
     """What one sweep tells the controller (leading batch axes when batched).
 
     Attributes:
-        prominence: force peak prominence F (N): peak minus ALS baseline at the peak.
+        prominence: force peak prominence F (N): peak minus ALS baseline at the peak,
+            clipped at 0 N.
         t_peak: peak instant (s, on the recording's clock).
         x_n: nodule x estimate (mm).
         y_n: nodule y estimate (mm).
@@ -209,7 +212,7 @@ def process_arrays(
 
     x_n = px + (offset[0] if direction == "lateral" else 0.0)
     return SweepFeatures(
-        prominence=peak - base_at_peak,
+        prominence=jnp.maximum(peak - base_at_peak, 0.0),
         t_peak=t_peak,
         x_n=x_n,
         y_n=py,
