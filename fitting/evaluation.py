@@ -99,8 +99,12 @@ def run_configuration(
         return campaign_sense(arr, look[cell])
 
     cells = episode_cells(grid, cfg.episodes_per_case)
+    chunk = 4096
+    if ctrl.eig is not None:  # the batched I(F; d) products hold (S, n_F, chunk) floats
+        per_episode = 12 * ctrl.eig.pdf_log_pdf.shape[0] * ctrl.eig.pdf_log_pdf.shape[1]
+        chunk = int(max(64, min(chunk, 2e9 // per_episode)))
     out, _ = run_batched(ctrl, make_sense, cells, key, progress=cfg.progress,
-                         desc=f"{rule}", chunk=4096)
+                         desc=f"{rule}", chunk=chunk)
     return ctrl, out
 
 
@@ -232,6 +236,10 @@ def markdown_report(results: dict) -> str:
                 f"{_fmt(c.get('sweeps_median'), 1)} ({c.get('sweeps_min')}-"
                 f"{c.get('sweeps_max')}) | {_fmt(c.get('final_max_p_depth_median'))} |"
             )
+    if results.get("skipped"):
+        lines += ["", f"Not run: {', '.join(results['skipped'])} (the KDE route has one "
+                  "component per calibration sample, which makes the I(F; d) quadrature grid "
+                  "about 25 times the mixture's)."]
     if results.get("trace"):
         lines += ["", "## Trace level (raw simulated sweeps through the signal pipeline)", ""]
         lines.append(results["trace"].get("markdown", ""))
@@ -304,8 +312,11 @@ def evaluate(model, kde, train_seed: int, test_ds, test_seed: int, out_dir, cfg:
     }, "prominence": {}, "figures": []}
     for like, tables in likes.items():
         for rule in cfg.rules:
-            if like == "kde" and rule == "eig" and tables["longitudinal"].n_components > 64:
-                continue  # the KDE's per-sample components make the I(F; d) grid huge
+            if like == "kde" and rule == "eig" and tables["longitudinal"].n_components > 8:
+                # one component per calibration sample makes the I(F; d) grid ~25x larger
+                # than the mixture's: not run (documented in the report)
+                results.setdefault("skipped", []).append(f"{like}/{rule}")
+                continue
             ctrl, out = run_configuration(grid, tables, rule, prominence, cfg, key)
             results["prominence"][f"{like}/{rule}"] = summarise(out, grid.depths,
                                                                 ctrl.thresholds.p_nodule)
