@@ -19,6 +19,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+from common import row  # noqa: E402
+
 MODULES = (
     "bench_decision",
     "bench_episodes",
@@ -27,6 +29,22 @@ MODULES = (
     "bench_fit",
     "bench_rig_latency",
 )
+
+
+def _as_rows(module: str, r: dict) -> dict:
+    """Result rows of the modules that return their own figure dicts."""
+    if "name" in r:
+        return r
+    if module == "bench_signal":
+        return row("40k-sample sweep -> prominence", r["jaxpalp_s"], r["reference_s"],
+                   "scipy savgol_filter + pybaselines asls", target=">= 10x, <= 5 ms",
+                   **{k: v for k, v in r.items() if not k.endswith("_s")})
+    if module == "bench_campaign":
+        return row(f"campaign, {r['n_sweeps']} sweeps with features",
+                   r["campaign_warm_with_features_s"], r["paper_fe_reference_s"],
+                   "the paper's 2D FE, 27 h on 16 cores (not run)", target="<= 60 s",
+                   simulate_warm_s=r["simulate_warm_s"], simulate_cold_s=r["simulate_cold_s"])
+    raise ValueError(f"{module}: run() returned no 'name': {sorted(r)}")
 
 
 def _fmt(v: float, unit: str) -> str:
@@ -44,16 +62,20 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     recorded_path = HERE / "recorded.json"
     recorded = json.loads(recorded_path.read_text()) if recorded_path.exists() else {}
-    rows = []
+    rows, errors = [], []
     for name in MODULES:
         if args.only and name != args.only:
             continue
         if not (HERE / f"{name}.py").exists():
             print(f"[skip] {name}: not present")
             continue
-        mod = importlib.import_module(name)
-        out = mod.run()
-        rows.extend(out if isinstance(out, list) else [out])
+        try:
+            mod = importlib.import_module(name)
+            out = mod.run()
+            rows.extend(_as_rows(name, r) for r in (out if isinstance(out, list) else [out]))
+        except Exception as e:  # report, and go on with the other benchmarks
+            print(f"[error] {name}: {type(e).__name__}: {e}")
+            errors.append(name)
     failed = []
     print(f"\nmachine: {machine()}\n")
     print("| benchmark | jaxpalp | reference | ratio | recorded | target |")
@@ -80,8 +102,9 @@ def main(argv=None) -> int:
         print(f"\nrecorded to {recorded_path.name}")
     if failed:
         print(f"\nFAILED: ratio below half of the recorded one: {', '.join(failed)}")
-        return 1
-    return 0
+    if errors:
+        print(f"\nFAILED: benchmarks that raised: {', '.join(errors)}")
+    return 1 if failed or errors else 0
 
 
 if __name__ == "__main__":

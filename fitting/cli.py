@@ -14,6 +14,8 @@ from jaxpalp.sensor import FAMILIES
 
 
 def _fit(args: argparse.Namespace) -> int:
+    from models.mixture import DEFAULT_FAMILY
+
     from . import data, diagnostics, persist
     from .nuts import fit_nuts
     from .svi import fit_svi
@@ -22,7 +24,8 @@ def _fit(args: argparse.Namespace) -> int:
     for note in cal.exclusions:
         print(f"jaxpalp fit: {note}")
     common = dict(
-        family=args.family, n_components=args.components, depth_degree=args.depth_degree,
+        family=args.family or DEFAULT_FAMILY, n_components=args.components,
+        depth_degree=args.depth_degree,
         stiffness_degree=args.stiffness_degree, seed=args.seed, name=args.name or "",
         description=f"fitted by jaxpalp fit --method {args.method} on {args.calibration}",
     )
@@ -59,7 +62,9 @@ def register(subparsers) -> None:
                         "or campaign netCDF")
     p.add_argument("--out", required=True, metavar="MODEL.nc", help="where to save the model")
     p.add_argument("--method", choices=("svi", "nuts"), default="svi")
-    p.add_argument("--family", choices=FAMILIES, default="lognormal")
+    p.add_argument("--family", choices=FAMILIES, default=None,
+                   help="component family (default: models.mixture.DEFAULT_FAMILY, the "
+                        "truncated normal)")
     p.add_argument("--components", type=int, default=2, help="mixture components (2)")
     p.add_argument("--depth-degree", type=int, default=3)
     p.add_argument("--stiffness-degree", type=int, default=3)

@@ -30,7 +30,13 @@ import xarray as xr
 
 from jaxpalp.grid import PROBE_STIFFNESS_RANGE, Grid
 from jaxpalp.sensor import MixtureTable
-from models.calibration import DIRECTIONS, Calibration, condition_label, validate
+from models.calibration import (
+    DIRECTIONS,
+    MIN_TRIALS_PER_CELL,
+    Calibration,
+    condition_label,
+    validate,
+)
 
 CAMPAIGN_SCHEMA = "jaxpalp.campaign"
 CAMPAIGN_SCHEMA_VERSION = 1
@@ -40,9 +46,14 @@ PAPER_DEPTHS_MM = (2.0, 4.0, 6.0, 8.0)
 
 
 def from_campaign(
-    ds: xr.Dataset, *, stiffness_range: tuple[float, float] = PROBE_STIFFNESS_RANGE
+    ds: xr.Dataset, *, stiffness_range: tuple[float, float] = PROBE_STIFFNESS_RANGE,
+    min_trials: int = MIN_TRIALS_PER_CELL, source: str = "campaign",
 ) -> Calibration:
     """The long-form calibration of a campaign Dataset (schema in the module docstring).
+
+    Trials marked invalid, and NaN prominences, are excluded and reported; cells with
+    fewer than ``min_trials`` trials are excluded and reported (1 keeps single sweeps, as
+    a few-shot transfer takes them).
 
     Raises:
         ValueError: naming the attribute, variable or dimension that is wrong.
@@ -71,22 +82,26 @@ def from_campaign(
     direction = np.broadcast_to(ds["direction"].values.astype(str)[:, None, None, None], shape)
     stiff = np.broadcast_to(ds["stiffness"].values.astype(float)[None, :, None, None], shape)
     depth = np.broadcast_to(ds["depth_mm"].values.astype(float)[None, None, :, None], shape)
-    notes = ()
+    notes = []
     n_invalid = int((~valid).sum())
     if n_invalid:
-        notes = (f"excluded {n_invalid} trial(s) marked invalid in the campaign",)
-    keep = valid.ravel()
+        notes.append(f"excluded {n_invalid} trial(s) marked invalid in the campaign")
+    finite = np.isfinite(p.values)
+    n_nan = int((valid & ~finite).sum())
+    if n_nan:
+        notes.append(f"excluded {n_nan} trial(s) with a NaN prominence (not measured)")
+    keep = (valid & finite).ravel()
     return validate(
         direction.ravel()[keep], stiff.ravel()[keep], depth.ravel()[keep],
-        p.values.ravel()[keep], source="campaign",
+        p.values.ravel()[keep], source=source,
         synthetic=bool(int(ds.attrs.get("synthetic", 0))), tissue=str(ds.attrs.get("tissue", "")),
-        stiffness_range=stiffness_range, exclusions=notes,
+        stiffness_range=stiffness_range, exclusions=tuple(notes), min_trials=min_trials,
     )
 
 
 def read_csv(
     path: str | os.PathLike, *, stiffness_range: tuple[float, float] = PROBE_STIFFNESS_RANGE,
-    synthetic: bool = False, tissue: str = "",
+    synthetic: bool = False, tissue: str = "", min_trials: int = MIN_TRIALS_PER_CELL,
 ) -> Calibration:
     """Read a tidy calibration CSV (columns :data:`CSV_COLUMNS`; empty depth = no nodule).
 
@@ -125,7 +140,7 @@ def read_csv(
         raise ValueError(f"{path}: expected calibration rows after the header, found none")
     return validate(
         *(np.asarray(cols[c]) for c in CSV_COLUMNS), source=str(path), synthetic=synthetic,
-        tissue=tissue, stiffness_range=stiffness_range,
+        tissue=tissue, stiffness_range=stiffness_range, min_trials=min_trials,
     )
 
 
@@ -142,17 +157,22 @@ def write_csv(calibration: Calibration, path: str | os.PathLike) -> None:
             w.writerow([row[0], repr(float(row[1])), d, repr(float(row[3]))])
 
 
-def load_calibration(path: str | os.PathLike) -> Calibration:
-    """A calibration from a ``.csv`` (tidy CSV) or ``.nc`` (campaign Dataset) file."""
+def load_calibration(
+    path: str | os.PathLike, *, min_trials: int = MIN_TRIALS_PER_CELL
+) -> Calibration:
+    """A calibration from a ``.csv`` (tidy CSV) or ``.nc`` (campaign Dataset) file.
+
+    ``min_trials``: cells with fewer trials are excluded and reported (1 keeps them all).
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such calibration file")
     if path.suffix.lower() == ".csv":
-        return read_csv(path)
+        return read_csv(path, min_trials=min_trials)
     if path.suffix.lower() in (".nc", ".nc4", ".h5"):
         try:
             with xr.open_dataset(path, engine="h5netcdf") as ds:
-                return from_campaign(ds.load())
+                return from_campaign(ds.load(), min_trials=min_trials, source=str(path))
         except OSError as e:
             raise ValueError(f"{path}: not a netCDF campaign file ({e})") from e
     raise ValueError(

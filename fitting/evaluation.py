@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpalp import Controller, Grid, Thresholds
-from jaxpalp.evaluation import campaign_sense, run_batched, summarise
+from jaxpalp.evaluation import campaign_episode, campaign_sense, run_batched, summarise
 from jaxpalp.report import plot_palpations, result_dict, sweep_rows
 
 RULES = ("min_variance", "eig", "fixed", "random")
@@ -94,17 +94,13 @@ def run_configuration(
                       thresholds=cfg.thresholds, rule=rule)
     look = jnp.asarray(_condition_lookup(grid, CASE_DEPTHS_MM))
     arr = jnp.asarray(prominence)
-
-    def make_sense(cell):
-        return campaign_sense(arr, look[cell])
-
     cells = episode_cells(grid, cfg.episodes_per_case)
     chunk = 4096
     if ctrl.eig is not None:  # the batched I(F; d) products hold (S, n_F, chunk) floats
         per_episode = 12 * ctrl.eig.pdf_log_pdf.shape[0] * ctrl.eig.pdf_log_pdf.shape[1]
         chunk = int(max(64, min(chunk, 2e9 // per_episode)))
-    out, _ = run_batched(ctrl, make_sense, cells, key, progress=cfg.progress,
-                         desc=f"{rule}", chunk=chunk)
+    out, _ = run_batched(ctrl, None, cells, key, progress=cfg.progress, desc=f"{rule}",
+                         chunk=chunk, episode=(campaign_episode, (arr, look)))
     return ctrl, out
 
 

@@ -20,12 +20,10 @@ Evaluation helpers (closed loop, resampling held-out simulated prominences):
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import functools
 import os
 from collections.abc import Sequence
-from pathlib import Path
 from typing import NamedTuple
 
 import jax
@@ -52,7 +50,7 @@ from models.mixture import Design, MixtureSpec, design, pack, unpack
 from models.table import predictive_table
 
 from ._prepare import cell_counts, interactive, provenance
-from .data import CSV_COLUMNS, from_campaign
+from .data import from_campaign, load_calibration
 
 METHODS = ("svi", "nuts")
 #: Fewest labelled sweeps a transfer accepts, in all and per fitted direction.
@@ -71,87 +69,19 @@ PAD_SIZES = (16, 64, 256, 1024, 4096)
 def load_new_calibration(path: str | os.PathLike) -> Calibration:
     """A few-shot calibration from a tidy CSV or a campaign ``.nc`` file.
 
-    Unlike ``fitting.data.load_calibration``, cells with fewer than 3 trials are kept
-    (``min_trials=1``): a transfer takes single labelled sweeps, it estimates no
-    per-cell density. Same columns / schema and the same checks otherwise.
+    ``fitting.data.load_calibration`` with ``min_trials=1``: a transfer takes single
+    labelled sweeps (it estimates no per-cell density). Same columns / schema and checks.
 
     Raises:
         FileNotFoundError: no such file.
         ValueError: naming the column, line or schema field that is wrong.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such calibration file")
-    suffix = path.suffix.lower()
-    if suffix == ".csv":
-        with path.open(newline="") as fh:
-            reader = csv.DictReader(fh)
-            header = [c.strip() for c in (reader.fieldnames or [])]
-            if sorted(header) != sorted(CSV_COLUMNS):
-                raise ValueError(
-                    f"{path}: columns: expected exactly {list(CSV_COLUMNS)}, got {header}"
-                )
-            rows = [{k.strip(): (v or "").strip() for k, v in r.items()} for r in reader]
-        if not rows:
-            raise ValueError(f"{path}: expected calibration rows after the header, found none")
-        cols = {}
-        for c in CSV_COLUMNS[1:]:
-            vals = []
-            for line, r in enumerate(rows, start=2):
-                text = r[c]
-                try:
-                    vals.append(np.nan if (c == "depth_mm" and text == "") else float(text))
-                except ValueError:
-                    raise ValueError(
-                        f"{path}: line {line}: {c}: expected a number, got {text!r}"
-                    ) from None
-            cols[c] = np.asarray(vals)
-        return validate(
-            np.asarray([r["direction"] for r in rows]), cols["stiffness_nm_per_rad"],
-            cols["depth_mm"], cols["prominence_n"], source=str(path), min_trials=1,
-        )
-    if suffix in (".nc", ".nc4", ".h5"):
-        try:
-            with xr.open_dataset(path, engine="h5netcdf") as f:
-                ds = f.load()
-        except OSError as e:
-            raise ValueError(f"{path}: not a netCDF campaign file ({e})") from e
-        return campaign_rows(ds, source=str(path))
-    raise ValueError(f"{path}: expected a .csv (columns {','.join(CSV_COLUMNS)}) or a .nc file")
+    return load_calibration(path, min_trials=1)
 
 
 def campaign_rows(ds: xr.Dataset, *, source: str = "campaign") -> Calibration:
-    """Every valid (non-NaN) sweep of a campaign Dataset as rows, thin cells kept.
-
-    The schema is checked by ``fitting.data.from_campaign`` on the dataset's first trial
-    broadcast (so the same messages name the same fields); the rows then come from all
-    trials with ``min_trials=1``.
-    """
-    if "trial" in ds.dims and "prominence" in ds:
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)
-            try:
-                from_campaign(ds)  # schema and field checks
-            except ValueError as e:
-                if "fewer than" not in str(e):
-                    raise
-    else:
-        from_campaign(ds)  # raises, naming the missing field
-    p = ds["prominence"].transpose("direction", "stiffness", "condition", "trial")
-    valid = np.isfinite(p.values)
-    if "valid" in ds:
-        valid &= ds["valid"].transpose(*p.dims).values.astype(bool)
-    shape = p.shape
-    direction = np.broadcast_to(ds["direction"].values.astype(str)[:, None, None, None], shape)
-    stiff = np.broadcast_to(ds["stiffness"].values.astype(float)[None, :, None, None], shape)
-    depth = np.broadcast_to(ds["depth_mm"].values.astype(float)[None, None, :, None], shape)
-    return validate(
-        direction[valid], stiff[valid], depth[valid], p.values[valid], source=source,
-        synthetic=bool(int(ds.attrs.get("synthetic", 0))), tissue=str(ds.attrs.get("tissue", "")),
-        min_trials=1,
-    )
+    """Every valid (non-NaN) sweep of a campaign Dataset as rows, thin cells kept."""
+    return from_campaign(ds, min_trials=1, source=source)
 
 
 def check_compatible(source: FittedModel, cal: Calibration, *, min_sweeps: int = MIN_SWEEPS):

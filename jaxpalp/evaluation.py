@@ -93,6 +93,7 @@ def run_batched(
     mesh: Mesh | None = None,
     desc: str = "episodes",
     episode_fn: Callable | None = None,
+    episode: tuple[Callable, object] | None = None,
 ) -> tuple[Outcome, ControllerState]:
     """Run one episode per entry of ``cells``, sharded over ``mesh``, in chunks.
 
@@ -108,6 +109,11 @@ def run_batched(
         desc: progress-bar label.
         episode_fn: ``(key, cell) -> final ControllerState`` replacing the default
             ``run_episode(ctrl, make_sense(cell), key)`` (``make_sense`` is then unused).
+        episode: ``(builder, params)``, the form that compiles once: a module-level
+            ``builder(ctrl, params, key, cell) -> final ControllerState`` and its PyTree
+            ``params`` (tables, campaign arrays) are arguments of one cached, jitted
+            program, so later calls with the same shapes reuse it. ``make_sense`` and
+            ``episode_fn`` build a new program per call.
 
     Returns:
         (outcome of every episode, the final states of the last chunk).
@@ -119,12 +125,20 @@ def run_batched(
     chunk = max(n_dev, -(-min(chunk, n) // n_dev) * n_dev)
     sharding = NamedSharding(mesh, PartitionSpec("episodes"))
 
-    def one(k, cell):
-        if episode_fn is not None:
-            return episode_fn(k, cell)
-        return run_episode(ctrl, make_sense(cell), k)
+    if episode is not None:
+        builder, params = episode
+        compiled = _compiled_episodes(builder, sharding)
 
-    batched = jax.jit(jax.vmap(one), in_shardings=(sharding, sharding), out_shardings=sharding)
+        def batched(keys, c):
+            return compiled(ctrl, params, keys, c)
+    else:
+        def one(k, cell):
+            if episode_fn is not None:
+                return episode_fn(k, cell)
+            return run_episode(ctrl, make_sense(cell), k)
+
+        batched = jax.jit(jax.vmap(one), in_shardings=(sharding, sharding),
+                          out_shardings=sharding)
     index = np.arange(n)
     parts = []
     states = None
@@ -152,6 +166,30 @@ def run_batched(
     return merged, states
 
 
+_COMPILED: dict = {}
+
+
+def _compiled_episodes(builder: Callable, sharding: NamedSharding):
+    """One jitted, vmapped, sharded program per (builder, sharding), cached."""
+    key = (builder, sharding)
+    if key not in _COMPILED:
+        batched = jax.vmap(builder, in_axes=(None, None, 0, 0))
+        _COMPILED[key] = jax.jit(batched, in_shardings=(None, None, sharding, sharding),
+                                 out_shardings=sharding)
+    return _COMPILED[key]
+
+
+def table_episode(ctrl: Controller, tables, key, cell) -> ControllerState:
+    """An episode whose sweeps sample the ``(lateral, longitudinal)`` truth tables."""
+    return run_episode(ctrl, table_sense(tables[0], tables[1], cell), key)
+
+
+def campaign_episode(ctrl: Controller, params, key, cell) -> ControllerState:
+    """An episode resampling a campaign: ``params = (prominence, cell -> condition)``."""
+    prominence, condition_of_cell = params
+    return run_episode(ctrl, campaign_sense(prominence, condition_of_cell[cell]), key)
+
+
 def prominence_level(
     ctrl: Controller,
     truth_lateral: MixtureTable,
@@ -165,10 +203,8 @@ def prominence_level(
     Coordinates are not simulated at this level (x, y of the outcome are NaN).
     """
 
-    def make_sense(cell):
-        return table_sense(truth_lateral, truth_longitudinal, cell)
-
-    out, _ = run_batched(ctrl, make_sense, cells, key, **kwargs)
+    out, _ = run_batched(ctrl, None, cells, key,
+                         episode=(table_episode, (truth_lateral, truth_longitudinal)), **kwargs)
     return out
 
 
