@@ -57,12 +57,13 @@ _, TEST = _truth_and_rows(jax.random.PRNGKey(1), 10)
 
 @pytest.fixture(scope="module")
 def svi_model():
-    return fit_svi(TRAIN, max_steps=8000, progress=False, num_draws=100)
+    return fit_svi(TRAIN, family="lognormal", max_steps=8000, progress=False, num_draws=100)
 
 
 @pytest.fixture(scope="module")
 def nuts_model():
-    return fit_nuts(TRAIN, directions=("longitudinal",), num_warmup=100, num_samples=100,
+    return fit_nuts(TRAIN, family="lognormal", directions=("longitudinal",), num_warmup=100,
+                    num_samples=100,
                     num_chains=2, max_tree_depth=6, progress=False)
 
 

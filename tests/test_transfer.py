@@ -42,7 +42,9 @@ def source_ds():
 
 @pytest.fixture(scope="module")
 def source(source_ds):
-    return fit_svi(from_campaign(source_ds), max_steps=1000, seed=0, name="src")
+    # log-normal components: the transfer tests include its F > 0 N refusal
+    return fit_svi(from_campaign(source_ds), family="lognormal", max_steps=1000, seed=0,
+                   name="src")
 
 
 @pytest.fixture(scope="module")
