@@ -90,7 +90,9 @@ class SimRig:
         grid, tables: the grid and the {"lateral", "longitudinal"} sensor tables the
             "table" model samples from (default: the shipped synthetic tables).
         safety: limits the rig enforces itself (the force limit).
-        surface_rms_mm: RMS height of the phantom's uneven surface ("physics"), mm.
+        surface_rms_mm: RMS height of the phantom's uneven surface ("physics"), mm;
+            None: the simulator's default (``jaxpalp.sim.random_surface``), the surface
+            the shipped model was fitted on.
         pace: wall-clock pacing: each sweep takes at least ``pace`` times its simulated
             duration (0: as fast as the computer allows; 1: real time).
         tissue_id: the recordings' tissue id.
@@ -111,7 +113,7 @@ class SimRig:
         grid: Grid | None = None,
         tables: dict[str, MixtureTable] | None = None,
         safety: SafetyLimits = DEFAULT_SAFETY,
-        surface_rms_mm: float = 0.25,
+        surface_rms_mm: float | None = None,
         tissue_id: str = "sim-ecoflex-00-10",
         pace: float = 0.0,
     ):
@@ -130,7 +132,7 @@ class SimRig:
         self.model = model
         self.safety = safety
         self.tissue_id = tissue_id
-        self.surface_rms_mm = float(surface_rms_mm)
+        self.surface_rms_mm = None if surface_rms_mm is None else float(surface_rms_mm)
         if not (math.isfinite(float(pace)) and pace >= 0):
             raise ValueError(f"pace: expected a finite factor >= 0, got {pace!r}")
         self.pace = float(pace)
@@ -168,8 +170,8 @@ class SimRig:
     def _build_physics(self) -> None:
         from jaxpalp.sim import ecoflex_phantom, random_surface, vlm_probe
 
-        surface = random_surface(jax.random.fold_in(self._key, 2**20),
-                                 rms_mm=self.surface_rms_mm)
+        rms = {} if self.surface_rms_mm is None else {"rms_mm": self.surface_rms_mm}
+        surface = random_surface(jax.random.fold_in(self._key, 2**20), **rms)
         if self.depth_mm is None:
             self._phantom = ecoflex_phantom(surface=surface)
         else:
