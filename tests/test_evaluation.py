@@ -108,3 +108,26 @@ def test_sense_may_see_the_controller_state():
         jax.random.key(0))
     h = np.asarray(final.history.prominence[: int(final.sweeps)])
     assert h[0] == 1.0 and np.all(h[1:] == np.float32(0.2))
+
+
+def test_trace_level_episodes_on_raw_simulated_sweeps():
+    """The demo's path: sim -> signal pipeline -> fitted tables -> controller, batched."""
+    import models
+    from jaxpalp import Grid, sim
+    from jaxpalp.evaluation import trace_level
+
+    grid = Grid.paper()
+    tables = models.default_tables(grid)
+    ctrl = Controller(grid, tables["lateral"], tables["longitudinal"], max_sweeps=4)
+    phantom = sim.ecoflex_phantom(surface=sim.random_surface(jax.random.key(3)),
+                                  nodule_depth_mm=[5.0], nodule_x_mm=[0.0], nodule_y_mm=[0.0])
+    cells = np.asarray([0, grid.n_depth], np.int32)  # a nodule 2 mm deep, and none
+    out, xy, states = trace_level(ctrl, phantom, sim.vlm_probe(grid.k_detect), cells,
+                                  jax.random.key(0), chunk=2)
+    # detected; not detected (an uneven surface can leave P(N) undecided, never above P_N^th)
+    assert out.p_nodule[0] > 0.99 and out.p_nodule[1] < 0.8
+    assert out.sweeps[1] <= 2 and 2 <= out.sweeps[0] <= 4
+    assert abs(out.depth_mm[0] - 2.0) < 1.0
+    assert np.hypot(out.x_mm[0] - xy[0, 0], out.y_mm[0] - xy[0, 1]) < 3.0
+    assert np.isnan(out.x_mm[1])
+    assert int(states.n_rejected.sum()) == 0
