@@ -22,8 +22,7 @@ from __future__ import annotations
 
 import datetime
 import json
-import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import jax
@@ -51,10 +50,9 @@ class EvalConfig:
     trace_episodes_per_case: int = 20
     trace_rules: tuple[str, ...] = ("min_variance", "eig")
     progress: bool = False
-    extra: dict = field(default_factory=dict)
 
 
-def _condition_lookup(grid: Grid, depths_mm) -> np.ndarray:
+def condition_lookup(grid: Grid, depths_mm) -> np.ndarray:
     """cell -> campaign condition index (depth cells of the cases, then no nodule)."""
     look = np.full(grid.n_depth + 1, -1, np.int32)
     for c, d in enumerate(depths_mm):
@@ -92,7 +90,7 @@ def run_configuration(
     """Episodes of one (likelihood tables, rule) configuration against the held-out data."""
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
                       thresholds=cfg.thresholds, rule=rule)
-    look = jnp.asarray(_condition_lookup(grid, CASE_DEPTHS_MM))
+    look = jnp.asarray(condition_lookup(grid, CASE_DEPTHS_MM))
     arr = jnp.asarray(prominence)
     cells = episode_cells(grid, cfg.episodes_per_case)
     chunk = 4096
@@ -109,7 +107,7 @@ def representative_palpations(ctrl: Controller, prominence, key) -> list:
     from jaxpalp.controller import run_episode
 
     grid = ctrl.grid
-    look = jnp.asarray(_condition_lookup(grid, CASE_DEPTHS_MM))
+    look = jnp.asarray(condition_lookup(grid, CASE_DEPTHS_MM))
     arr = jnp.asarray(prominence)
     cells = episode_cells(grid, 1)[:-1]
 
@@ -331,7 +329,3 @@ def evaluate(model, kde, train_seed: int, test_ds, test_seed: int, out_dir, cfg:
     (out_dir / "summary.json").write_text(json.dumps(results, indent=1, default=float))
     (out_dir / "report.md").write_text(markdown_report(results))
     return results
-
-
-def _env_reduced() -> bool:
-    return os.environ.get("CI", "").lower() in ("1", "true", "yes")

@@ -569,26 +569,19 @@ def closed_loop(
         dict: rmse_mm, max_abs_error_mm, detection_rate, false_positive_rate,
         median_sweeps, and ``summary`` (``summarise``'s per-case dict).
     """
-    from jaxpalp.evaluation import campaign_sense, protocol_cells, run_batched, summarise
+    from jaxpalp.evaluation import campaign_episode, protocol_cells, run_batched, summarise
 
-    from .evaluation import CASE_DEPTHS_MM, held_out_prominences
+    from .evaluation import CASE_DEPTHS_MM, condition_lookup, held_out_prominences
 
     grid = controller_grid(held_out) if grid is None else grid
     prom = jnp.asarray(held_out_prominences(held_out, grid))
     tables = {d: predictive_table(model, grid, d, n_draws) for d in DIRECTIONS}
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"], thresholds=thresholds,
                       rule=rule)
-    look = np.full(grid.n_depth + 1, -1, np.int32)
-    for c, d in enumerate(CASE_DEPTHS_MM):
-        look[int(np.argmin(np.abs(grid.depths - d)))] = c
-    look[grid.n_depth] = len(CASE_DEPTHS_MM)
-    look = jnp.asarray(look)
-
-    def make_sense(cell):
-        return campaign_sense(prom, look[cell])
-
+    look = jnp.asarray(condition_lookup(grid, CASE_DEPTHS_MM))
     cells = protocol_cells(grid, CASE_DEPTHS_MM, int(n_episodes))
-    out, _ = run_batched(ctrl, make_sense, cells, key, chunk=4096)
+    out, _ = run_batched(ctrl, None, cells, key, chunk=4096,
+                         episode=(campaign_episode, (prom, look)))
     summary = summarise(out, grid.depths, thresholds.p_nodule)
     o = summary["overall"]
     return {

@@ -221,18 +221,6 @@ class Controller:
         obj.grid, obj.rule, obj.fixed_index, obj.max_sweeps, obj.p_nodule = aux
         return obj
 
-    def replace(self, **changes) -> Controller:
-        """A copy with some of thresholds / tables replaced (no re-validation of rule)."""
-        children, aux = self.tree_flatten()
-        obj = Controller.tree_unflatten(aux, children)
-        for k, v in changes.items():
-            if k not in ("lateral", "longitudinal", "thresholds"):
-                raise ValueError(f"replace: cannot replace {k!r}")
-            setattr(obj, k, Thresholds(*v) if k == "thresholds" else v)
-        if "longitudinal" in changes and obj.rule == "eig":
-            obj.eig = policy.eig_nodes(obj.longitudinal)
-        return obj
-
     # -- Algorithm 1 -------------------------------------------------------------------
 
     def init(self, key: PRNGKeyArray | None = None) -> ControllerState:

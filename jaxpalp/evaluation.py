@@ -314,30 +314,6 @@ def summarise(
     return {"cases": cases, "overall": overall}
 
 
-def threshold_sweep(
-    make_ctrl: Callable[..., Controller],
-    thresholds: list,
-    truth_lateral: MixtureTable,
-    truth_longitudinal: MixtureTable,
-    cells,
-    key,
-    **kwargs,
-) -> list[dict]:
-    """Depth RMSE, detection, false positives and sweeps for each threshold triple.
-
-    Thresholds are leaves of the controller's PyTree, so every triple reuses one
-    compiled episode function.
-    """
-    rows = []
-    for th in thresholds:
-        ctrl = make_ctrl(th)
-        out = prominence_level(ctrl, truth_lateral, truth_longitudinal, cells, key, **kwargs)
-        depths = np.asarray(ctrl.grid.depths)
-        s = summarise(out, depths, ctrl.thresholds.p_nodule)["overall"]
-        rows.append({"p_nodule": th[0], "p_depth": th[1], "info_gain": th[2], **s})
-    return rows
-
-
 class TraceGeometry(NamedTuple):
     """Where one trace-level episode's nodule and lateral line are (mm)."""
 

@@ -143,7 +143,7 @@ def test_bad_params_are_errors():
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_prominence_of_a_sweep_without_a_peak_is_never_negative(seed):
-    """No nodule: noise and stick-slip alone; the clipped prominence stays >= 0 N and small."""
+    """No nodule: noise and stick-slip alone give a small, non-negative prominence."""
     rec, _ = recording(seed, direction="longitudinal", height_n=0.0, tactile=False)
     f = sig.process(rec)
     assert 0.0 <= float(f.prominence) < 0.1
