@@ -20,7 +20,7 @@ from jaxpalp.sim import (
 )
 from jaxpalp.sim.campaign import _batched
 from jaxpalp.sim.phantom import layer_thickness_mm, surface_height_mm
-from jaxpalp.sim.sweep import WINKLER_FACTOR, contact_force, ogden_hardening
+from jaxpalp.sim.sweep import WINKLER_FACTOR, _simulate_jit, contact_force, ogden_hardening
 
 # Short protocols keep compile and run time small; shared with test_sim_campaign.
 LONG = longitudinal_protocol(length_mm=48.0, approach_s=0.1, hold_s=0.1)
@@ -225,3 +225,27 @@ def test_bad_inputs_name_the_field():
         simulate_sweep(jax.random.PRNGKey(0), ecoflex_phantom(), vlm_probe(), LONG,
                        (float("nan"), 0.0))
     assert isinstance(ecoflex_phantom(), Phantom)
+
+
+def test_strong_stick_slip_stays_finite_and_larger():
+    # A film with a large static-kinetic gap on a lightly damped joint: the Stribeck
+    # slope then drives a stronger stick-slip. The bristle state is integrated exactly
+    # over each step, so the sweep stays finite where an explicit step diverged (NaN).
+    start = (24.0, 0.0)
+    key = jax.random.PRNGKey(4)
+    ph = ecoflex_phantom(surface=flat_surface(), nodule_depth_mm=[4.0], nodule_x_mm=[0.0],
+                         nodule_y_mm=[0.0])
+    sticky = ecoflex_phantom(surface=flat_surface(), nodule_depth_mm=[4.0],
+                             nodule_x_mm=[0.0], nodule_y_mm=[0.0], friction_kinetic_ratio=0.3)
+    light = vlm_probe(0.76, damping_nms_per_rad=2e-4)
+
+    def ripple(raw):
+        f = np.asarray(raw.clean_force_n, np.float64)
+        n3 = int(round(LONG.t_sweep_start_s * 1e4))
+        p3 = f[n3:n3 + LONG.n_sweep]
+        return (p3 - np.convolve(p3, np.ones(200) / 200, mode="same"))[1000:-1000].std()
+
+    base = _simulate_jit(key, ph, vlm_probe(0.76), LONG, jnp.asarray(start))
+    strong = _simulate_jit(key, sticky, light, LONG, jnp.asarray(start))
+    assert np.all(np.isfinite(np.asarray(strong.force_n)))
+    assert ripple(strong) > 3 * ripple(base)

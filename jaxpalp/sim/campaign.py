@@ -22,6 +22,7 @@ import dataclasses
 import os
 import sys
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, NamedTuple
 
 import jax
@@ -156,6 +157,45 @@ _batched = jax.jit(
 )
 
 
+class _Cells(NamedTuple):
+    """What ``_simulate_batch`` needs of one direction's campaign (flattened cells)."""
+
+    key: Any
+    ki: np.ndarray
+    ci: np.ndarray
+    ti: np.ndarray
+    depth: np.ndarray
+    present: np.ndarray
+    x_c: np.ndarray
+    y_c: np.ndarray
+    start: np.ndarray
+    phantom: Phantom
+    probe: Probe
+    k_levels: np.ndarray
+    protocol: Any
+    n_c: int
+    n_t: int
+    batch_size: int
+
+
+def _simulate_batch(idx: np.ndarray, c: _Cells) -> RawSweep:
+    """Raw sweeps of the cells ``idx`` (padded to the batch size: one compiled shape)."""
+    pad = c.batch_size - idx.size
+    idx_p = np.concatenate([idx, np.full(pad, idx[-1])]) if pad else idx
+    flat = (c.ki[idx_p] * c.n_c + c.ci[idx_p]) * c.n_t + c.ti[idx_p]
+    keys = _fold_keys(c.key, jnp.asarray(flat))
+    ph = c.phantom._replace(
+        nodule_depth_mm=jnp.asarray(c.depth[idx_p, None], jnp.float32),
+        nodule_x_mm=jnp.asarray(c.x_c[idx_p, None], jnp.float32),
+        nodule_y_mm=jnp.asarray(c.y_c[idx_p, None], jnp.float32),
+        nodule_radius_mm=jnp.broadcast_to(c.phantom.nodule_radius_mm, (idx_p.size, 1)),
+        nodule_present=jnp.asarray(c.present[idx_p, None]),
+    )
+    pr = c.probe._replace(stiffness=jnp.asarray(c.k_levels[c.ki[idx_p]], jnp.float32))
+    raw = _batched(keys, ph, pr, c.protocol, jnp.asarray(c.start[idx_p], jnp.float32))
+    return jax.tree.map(np.asarray, raw)
+
+
 def campaign(
     key,
     *,
@@ -269,46 +309,45 @@ def campaign(
             vlm_probe(float(k), **(probe_overrides or {}))
         dkey = jax.random.fold_in(k_sweeps, di)
         n = ki.size
-        for lo in range(0, n, batch_size):
-            idx = np.arange(lo, min(lo + batch_size, n))
-            pad = batch_size - idx.size
-            idx_p = np.concatenate([idx, np.full(pad, idx[-1])]) if pad else idx
-            flat = (ki[idx_p] * n_c + ci[idx_p]) * n_t + ti[idx_p]
-            keys = _fold_keys(dkey, jnp.asarray(flat))
-            ph = template._replace(
-                nodule_depth_mm=jnp.asarray(depth[idx_p, None], jnp.float32),
-                nodule_x_mm=jnp.asarray(x_c[idx_p, None], jnp.float32),
-                nodule_y_mm=jnp.asarray(y_c[idx_p, None], jnp.float32),
-                nodule_radius_mm=jnp.broadcast_to(template.nodule_radius_mm, (idx_p.size, 1)),
-                nodule_present=jnp.asarray(present[idx_p, None]),
-            )
-            pr = probe0._replace(stiffness=jnp.asarray(k_levels[ki[idx_p]], jnp.float32))
-            raw = _batched(keys, ph, pr, protocol, jnp.asarray(start[idx_p], jnp.float32))
-            raw = jax.tree.map(np.asarray, raw)
-            rec_template = to_recording(
-                RawSweep(*(a[0] for a in raw)), probe0.with_stiffness(float(k_levels[ki[idx[0]]])),
-                protocol, start[idx[0]], tissue_id=tissue,
-            )
-            m = idx.size
-            stacked = stack_raw(RawSweep(*(a[:m] for a in raw)), rec_template,
-                                k_levels[ki[idx]], start[idx])
-            for j, i in enumerate(idx):
-                if ti[i] < keep_raw:
-                    kept[(direction, float(k_levels[ki[i]]), conds[ci[i]], int(ti[i]))] = (
-                        to_recording(
-                            RawSweep(*(a[j] for a in raw)),
-                            probe0.with_stiffness(float(k_levels[ki[i]])), protocol, start[i],
-                            tissue_id=tissue, condition=conds[ci[i]], trial=int(ti[i]),
+
+        # Simulate ahead: a worker thread runs the simulator on batch j + 1 while this
+        # thread extracts the features of batch j (XLA releases the GIL, so the two use
+        # both cores of a small machine). The result does not depend on the overlap.
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            batches = [np.arange(lo, min(lo + batch_size, n)) for lo in range(0, n, batch_size)]
+            cells = _Cells(dkey, ki, ci, ti, depth, present, x_c, y_c, start, template,
+                           probe0, k_levels, protocol, n_c, n_t, batch_size)
+            ahead = pool.submit(_simulate_batch, batches[0], cells)
+            for j, idx in enumerate(batches):
+                raw = ahead.result()
+                if j + 1 < len(batches):
+                    ahead = pool.submit(_simulate_batch, batches[j + 1], cells)
+                rec_template = to_recording(
+                    RawSweep(*(a[0] for a in raw)),
+                    probe0.with_stiffness(float(k_levels[ki[idx[0]]])),
+                    protocol, start[idx[0]], tissue_id=tissue,
+                )
+                m = idx.size
+                stacked = stack_raw(RawSweep(*(a[:m] for a in raw)), rec_template,
+                                    k_levels[ki[idx]], start[idx])
+                for jj, i in enumerate(idx):
+                    if ti[i] < keep_raw:
+                        kept[(direction, float(k_levels[ki[i]]), conds[ci[i]], int(ti[i]))] = (
+                            to_recording(
+                                RawSweep(*(a[jj] for a in raw)),
+                                probe0.with_stiffness(float(k_levels[ki[i]])), protocol,
+                                start[i], tissue_id=tissue, condition=conds[ci[i]],
+                                trial=int(ti[i]),
+                            )
                         )
-                    )
-            feats = features_fn(stacked)
-            for v in DATA_VARS:
-                vals = np.asarray(feats[v])
-                if v == "valid":
-                    vals = vals.astype(bool)
-                data[v][di, ki[idx], ci[idx], ti[idx]] = vals
-            if bar is not None:
-                bar.update(idx.size)
+                feats = features_fn(stacked)
+                for v in DATA_VARS:
+                    vals = np.asarray(feats[v])
+                    if v == "valid":
+                        vals = vals.astype(bool)
+                    data[v][di, ki[idx], ci[idx], ti[idx]] = vals
+                if bar is not None:
+                    bar.update(idx.size)
     if bar is not None:
         bar.close()
 

@@ -547,8 +547,12 @@ def simulate_raw(
         u = speed - eta * b_arm * omega  # sliding speed along the sweep (mm/s)
         g = tex * (mu_k + (mu_s - mu_k) * jnp.exp(-((u / vs) ** 2)))
         absu = jnp.sqrt(u * u + 1e-4)
-        zdot = u - sigma0 * absu * z / g
-        z = z + dt_dyn * zdot
+        # Bristle state: dz/dt = u - sigma0 |u| z / g, integrated exactly over the step
+        # (u frozen): unconditionally stable when a slip makes sigma0 |u| / g large.
+        z_ss = g * u / (sigma0 * absu)
+        z_new = z_ss + (z - z_ss) * jnp.exp(-dt_dyn * sigma0 * absu / g)
+        zdot = (z_new - z) / dt_dyn
+        z = z_new
         mu_f = sigma0 * z + sigma1 * zdot
         torque = 1e-3 * (mom * ratio + eta * b_arm * mu_f * n_tot)  # Nm
         acc = (torque - stiff * theta - damp * omega - _stop_torque_nm(theta, probe)) / inertia
