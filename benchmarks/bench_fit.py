@@ -59,6 +59,8 @@ def run(campaign: str | None = None, nuts: bool = True) -> dict:
     svi = fit_svi(cal, progress=False)
     out["svi_fit_s"] = time.perf_counter() - t0
     out["svi_steps"] = {d: v["steps"] for d, v in svi.meta["fit_info"].items()}
+    out["svi_converged"] = {d: v["converged"] for d, v in svi.meta["fit_info"].items()}
+    out["n_components"] = {d: f.spec.n_components for d, f in svi.fits.items()}
     t0 = time.perf_counter()
     fit_kde(cal)
     out["kde_fit_s"] = time.perf_counter() - t0
@@ -70,6 +72,9 @@ def run(campaign: str | None = None, nuts: bool = True) -> dict:
         out["nuts_rhat_max"] = {d: c["rhat_max"] for d, c in conv.items()}
         out["nuts_ess_bulk_min"] = {d: c["ess_bulk_min"] for d, c in conv.items()}
         out["nuts_divergences"] = {d: v["divergences"] for d, v in mc.meta["fit_info"].items()}
+        out["nuts_mean_leapfrog"] = {
+            d: v["mean_leapfrog_steps"] for d, v in mc.meta["fit_info"].items()
+        }
 
     trial = _trial_index(cal)
     test = trial % 5 == 4

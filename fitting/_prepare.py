@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from typing import NamedTuple
 
@@ -85,6 +86,13 @@ def problems(
         x = Design(*(jnp.asarray(a) for a in design(sub.depth_mm, sub.stiffness_nm_per_rad, spec)))
         out.append(Problem(d, spec, x, jnp.asarray(sub.prominence_n), cell_counts(calibration, d)))
     return out
+
+
+def structure_of(spec: MixtureSpec) -> MixtureSpec:
+    """The spec less its data scaling (carried by the design as data), the key of compiled
+    SVI / NUTS programs: both directions and every refit of one structure share them."""
+    return dataclasses.replace(spec, center=0.0, spread=1.0, nn_center=0.0, nn_spread=1.0,
+                               zero_bin_n=0.0)
 
 
 def interactive(progress: bool | None) -> bool:

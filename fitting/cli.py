@@ -65,7 +65,7 @@ def register(subparsers) -> None:
     p.add_argument("--family", choices=FAMILIES, default=None,
                    help="component family (default: models.mixture.DEFAULT_FAMILY, the "
                         "truncated normal)")
-    p.add_argument("--components", type=int, default=2, help="mixture components (2)")
+    p.add_argument("--components", type=int, default=3, help="mixture components (3)")
     p.add_argument("--depth-degree", type=int, default=3)
     p.add_argument("--stiffness-degree", type=int, default=3)
     p.add_argument("--steps", type=int, default=6000, help="SVI step budget")

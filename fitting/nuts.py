@@ -10,7 +10,6 @@ second direction and later fits reuse the compiled kernel.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 
 import jax
@@ -23,7 +22,7 @@ from models.calibration import Calibration
 from models.fitted import DirectionFit, FittedModel
 from models.mixture import DEFAULT_FAMILY, MixtureSpec, likelihood_model, pack, prior, unpack
 
-from ._prepare import interactive, problems, provenance
+from ._prepare import interactive, problems, provenance, structure_of
 from .svi import _fit_one, default_optimizer
 
 CHAIN_METHODS = ("sequential", "vectorized", "parallel")
@@ -52,7 +51,7 @@ def fit_nuts(
     calibration: Calibration,
     *,
     family: str | dict[str, str] = DEFAULT_FAMILY,
-    n_components: int = 2,
+    n_components: int = 3,
     depth_degree: int = 3,
     stiffness_degree: int = 3,
     num_warmup: int = 500,
@@ -114,9 +113,7 @@ def fit_nuts(
     key = jax.random.PRNGKey(seed)
     fits, info = {}, {}
     for i, prob in enumerate(probs):
-        structure = dataclasses.replace(
-            prob.spec, center=0.0, spread=1.0, nn_center=0.0, nn_spread=1.0
-        )
+        structure = structure_of(prob.spec)
         mcmc = _sampler(
             structure, int(num_warmup), int(num_samples), int(num_chains), chain_method,
             float(target_accept), int(max_tree_depth), bool(dense_mass), interactive(progress),

@@ -3,14 +3,16 @@
 One fit per direction (the two directions share no parameter). The optimiser runs in
 jitted ``lax.scan`` chunks of ``chunk`` steps; between chunks (in Python, outside the
 trace) the mean loss of the chunk is compared with the previous one, and the fit stops
-when it changed by less than ``tol`` nats per observation: a chunk mean averages out the
-Monte Carlo noise of the ELBO estimate, so the criterion tracks the trend. A tqdm bar
-shows progress when interactive.
+when it decreased by less than ``tol`` nats per observation *or* by less than twice the
+standard error of that difference (from the spread of the chunk's per-step losses): the
+trend is then below the Monte Carlo noise of the ELBO estimate. A fixed tolerance alone
+sits at that noise on the whole campaign (chunk-to-chunk differences of +-5e-4 nats per
+observation once converged, against ``tol`` = 2e-4), so whether it fired was chance, and
+the fit often ran to its step budget. A tqdm bar shows progress when interactive.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from typing import NamedTuple
 
@@ -26,7 +28,7 @@ from models.calibration import Calibration
 from models.fitted import DirectionFit, FittedModel
 from models.mixture import DEFAULT_FAMILY, MixtureSpec, likelihood_model, prior, unpack
 
-from ._prepare import Problem, interactive, problems, provenance
+from ._prepare import Problem, interactive, problems, provenance, structure_of
 
 GUIDES = {"normal": AutoNormal, "mvn": AutoMultivariateNormal, "delta": AutoDelta}
 
@@ -83,13 +85,12 @@ def _fit_one(
     prob: Problem, key, *, guide: str, optimizer, max_steps: int, chunk: int, tol: float,
     num_draws: int, progress: bool,
 ):
-    structure = dataclasses.replace(prob.spec, center=0.0, spread=1.0, nn_center=0.0,
-                                    nn_spread=1.0)
+    structure = structure_of(prob.spec)
     runner, svi = _runner(structure, guide, optimizer, chunk, num_draws)
     k_init, k_draw = jax.random.split(key)
     state = runner.init(k_init, prob.x, prob.f)
     n = int(prob.f.shape[0])
-    means, steps, converged = [], 0, False
+    means, ses, steps, converged = [], [], 0, False
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -105,12 +106,18 @@ def _fit_one(
                 f"learning_rate"
             )
         means.append(m)
+        # standard error of the chunk mean: the ELBO estimates of successive steps are
+        # (nearly) independent Monte Carlo draws around the trend
+        ses.append(float(np.std(np.asarray(losses))) / np.sqrt(chunk))
         if bar is not None:
             bar.update(chunk)
             bar.set_postfix(loss_per_obs=f"{m / n:.4f}")
-        if len(means) >= 2 and abs(means[-1] - means[-2]) / n < tol:
-            converged = True
-            break
+        if len(means) >= 2:
+            decrease = means[-2] - means[-1]
+            noise = 2.0 * np.hypot(ses[-1], ses[-2])
+            if decrease < max(tol * n, noise):
+                converged = True
+                break
     if bar is not None:
         bar.close()
     theta = np.asarray(runner.sample(k_draw, svi.get_params(state)), np.float64)[None]
@@ -125,7 +132,7 @@ def fit_svi(
     calibration: Calibration,
     *,
     family: str | dict[str, str] = DEFAULT_FAMILY,
-    n_components: int = 2,
+    n_components: int = 3,
     depth_degree: int = 3,
     stiffness_degree: int = 3,
     guide: str = "normal",
@@ -155,7 +162,8 @@ def fit_svi(
             :func:`default_optimizer` (``learning_rate``).
         max_steps: step budget per direction.
         chunk: steps per jitted chunk (the convergence check's window).
-        tol: convergence: change of the chunk-mean loss below ``tol`` nats / observation.
+        tol: convergence: decrease of the chunk-mean loss below ``tol`` nats / observation
+            or below twice its standard error (module docstring).
         num_draws: guide draws kept as the posterior sample.
         seed: PRNG seed.
         progress: tqdm bars (default: when stderr is a terminal).

@@ -21,13 +21,51 @@ at fit time so that the priors below are on a unit scale)::
 
     u = 2 (d - d_lo) / (d_hi - d_lo) - 1,   v = 2 (K - K_lo) / (K_hi - K_lo) - 1   in [-1, 1]
     B(d, K)  = P_i(u) P_j(v),  i <= depth_degree, j <= stiffness_degree   (Legendre, tensor)
-    W(d, K)  = [1, u, v]                                                  (weight basis)
+    W(d, K)  = [P_0(u), ..., P_S(u), v],  S = shape_depth_degree           (shape basis)
 
     loc_0   = center + spread * B . loc_coef                 location of the main component
-    loc_c   = loc_0 + spread * loc_shift[c-1]                c = 1 .. C-1
     log s_0 = log(spread) + B . log_scale_coef               scale of the main component
-    log s_c = log s_{c-1} + softplus(scale_gap_raw[c-1])     gaps > 0: scales are ordered
     logit_0 = 0,  logit_c = W . logit_coef[c-1]              mixture weights = softmax
+
+and the extra components c = 1 .. C-1 (``component_form``)::
+
+    "smooth" (default):  loc_c   = loc_0 + s_0 * (W . loc_shift[c-1])
+                         log s_c = log s_{c-1} + softplus(W . scale_gap_raw[c-1])
+    "shared" (files written before it existed; S = 1, W = [1, u, v]):
+                         loc_c   = loc_0 + spread * loc_shift[c-1]
+                         log s_c = log s_{c-1} + softplus(scale_gap_raw[c-1])
+
+Why "smooth": the shape of a cell's density is not the same in every cell. In the simulated
+campaign a lateral cell is five tight clusters (one per shift of the sweep toward the
+joint) whose spacing scales with the cell's spread (0.07 N at 8 mm, 0.21 N at 2 mm, K =
+0.94), and the longitudinal skew changes sign from depth to depth (+1 at 2 mm, -0.8 at
+4 mm, +0.7 at 6 mm). A shift in units of the pooled ``spread`` and one constant shape
+make the extra components too far apart in narrow cells and too close in wide ones;
+shifts in units of the cell's own s_0 and weights, shifts and scale gaps smooth in depth
+follow both (held-out trials of the key-0 campaign, mean log predictive density, nats
+per observation, 2 components: lateral 1.14 -> 1.18, longitudinal 3.00 -> 3.01; with 3
+components, the fitting default, 1.19 / 3.05; the KDE route 1.18 / 3.01).
+
+Depth degree: :func:`spec_for_data` lowers ``depth_degree`` to (number of distinct
+calibrated depths - 1). n depths fix a polynomial of degree n - 1 in depth; a higher
+degree's extra coefficient is set by its prior alone and swings the density between the
+calibrated depths. Measured on the key-0 campaign, fitting without the 6 mm rows and
+scoring them (mean log predictive density, nats per observation; KDE route 0.82 lateral,
+1.47 longitudinal): degree 3 on the three remaining depths gave 0.37 / -0.22, degree 2
+gave 1.00 / 1.85 (2 components, "shared" form); the defaults (3 components, "smooth",
+capped degree) 1.08 / 2.06. ``shape_depth_degree`` defaults to the same degree.
+
+Zeros: the signal pipeline clips a sweep without a peak above its baseline to exactly
+0 N (15 % of the simulated lateral no-nodule sweeps). A point mass under a continuous
+density is an unbounded likelihood: the fit shrinks one component onto F = 0 (its scale
+fell to ~1e-6 N and SVI never converged), and the density at 0 becomes e^200, which is
+what a held-out score then rewards. The fit therefore reads F = 0 as "F within the zero
+bin [0, delta]" and scores it by the mixture's mean density over the bin,
+log(P(F <= delta) / delta) (:class:`ZeroBinned`; for the normal family the mass below 0
+counts too, as the clip put it there), with delta = ``zero_bin_n`` =
+:data:`ZERO_BIN_FRACTION` x the spread of the no-nodule prominences (0.01 N laterally on
+the key-0 campaign). A spike narrower than the bin gains nothing, and the table the
+controller uses (the density itself) is the one the fit scored, up to the bin average.
 
 The no-nodule density has the same structure with its own parameters (block names
 prefixed ``nn_``, scaled by ``nn_center`` / ``nn_spread``) on bases in K only (``P_j(v)``
@@ -37,12 +75,14 @@ label-switch.
 
 All blocks form one parameter vector ``theta`` (:func:`pack` / :func:`unpack`), with
 independent normal priors (on the unit scale above; stated once here, built by
-:func:`prior`, identical for the ``nn_`` blocks)::
+:func:`prior`, identical for the ``nn_`` blocks; "intercept" is the first column)::
 
     loc_coef, log_scale_coef:  Normal(0, 1); the intercepts Normal(0, 2) and Normal(-1, 1.5)
                                (a component is narrower than the spread over cells)
-    loc_shift:                 Normal(0, 0.5)
-    scale_gap_raw:             Normal(0, 1.5)  (a median scale ratio of e^0.69 = 2)
+    loc_shift:                 "smooth": intercept Normal(0, 1.5) (in units of s_0), the
+                               rest Normal(0, 0.5); "shared": Normal(0, 0.5)
+    scale_gap_raw:             intercept Normal(0, 1.5) (a median scale ratio of
+                               e^0.69 = 2), the rest Normal(0, 0.5)
     logit_coef:                Normal(0, 1); intercept Normal(-2, 1.5) (extra modes are
                                minor a priori, which shrinks towards fewer components)
 
@@ -71,6 +111,10 @@ from jaxpalp.sensor import FAMILIES
 #: Default component family: the prominence is a non-negative, right-skewed peak height
 #: (see ``fitting.diagnostics.compare_families`` for the PSIS-LOO comparison on data).
 DEFAULT_FAMILY = "truncnormal"
+#: How the extra components relate to the main one (module docstring, "Components").
+COMPONENT_FORMS = ("shared", "smooth")
+#: Default width of the zero bin, as a fraction of the no-nodule rows' spread (see "Zeros").
+ZERO_BIN_FRACTION = 0.5
 
 
 @dataclass(frozen=True)
@@ -99,11 +143,14 @@ class MixtureSpec:
     spread: float = 1.0
     nn_center: float = 0.0
     nn_spread: float = 1.0
+    zero_bin_n: float = 0.0
+    component_form: str = "shared"
+    shape_depth_degree: int = 1
 
     def __post_init__(self):
         if self.family not in FAMILIES:
             raise ValueError(f"family: expected one of {FAMILIES}, got {self.family!r}")
-        for name in ("n_components", "depth_degree", "stiffness_degree"):
+        for name in ("n_components", "depth_degree", "stiffness_degree", "shape_depth_degree"):
             v = getattr(self, name)
             lo = 1 if name == "n_components" else 0
             if not isinstance(v, (int, np.integer)) or v < lo or v > 8:
@@ -119,6 +166,13 @@ class MixtureSpec:
                     f"{sp}: expected a finite scale > 0 and a finite {c}, got {c}={cv}, "
                     f"{sp}={sv}"
                 )
+        if self.component_form not in COMPONENT_FORMS:
+            raise ValueError(
+                f"component_form: expected one of {COMPONENT_FORMS}, got "
+                f"{self.component_form!r}"
+            )
+        if not (np.isfinite(self.zero_bin_n) and self.zero_bin_n >= 0):
+            raise ValueError(f"zero_bin_n: expected a finite width >= 0 N, got {self.zero_bin_n}")
 
     @property
     def n_basis(self) -> int:
@@ -148,6 +202,11 @@ class MixtureSpec:
                 spread=float(attrs["spread"]),
                 nn_center=float(attrs["nn_center"]),
                 nn_spread=float(attrs["nn_spread"]),
+                # files written before the zero bin existed fitted zeros by their density
+                zero_bin_n=float(attrs.get("zero_bin_n", 0.0)),
+                # ... and had the shared component form with logits on [1, u, v]
+                component_form=str(attrs.get("component_form", "shared")),
+                shape_depth_degree=int(attrs.get("shape_depth_degree", 1)),
             )
         except KeyError as e:
             raise ValueError(f"mixture spec: missing attribute {e}") from e
@@ -166,12 +225,19 @@ def spec_for_data(
     depth_mm,
     *,
     family: str = DEFAULT_FAMILY,
-    n_components: int = 2,
+    n_components: int = 3,
     depth_degree: int = 3,
     stiffness_degree: int = 3,
     stiffness_range_nm_per_rad: tuple[float, float] = PROBE_STIFFNESS_RANGE,
+    zero_bin_n: float | None = None,
+    component_form: str = "smooth",
+    shape_depth_degree: int | None = None,
 ) -> MixtureSpec:
     """A :class:`MixtureSpec` scaled to one direction's calibration rows.
+
+    ``zero_bin_n`` (N): the width of the bin a prominence of exactly 0 N stands for in the
+    fit (module docstring, "Zeros"); default :data:`ZERO_BIN_FRACTION` times the spread of
+    the no-nodule rows.
 
     Raises:
         ValueError: if the family is the log-normal and some prominence is 0 N (outside
@@ -188,6 +254,9 @@ def spec_for_data(
     if depths.size == 0:
         raise ValueError("depth_mm: expected some rows with a nodule depth, got none")
     lo, hi = float(depths.min()), float(depths.max())
+    # n distinct depths determine a polynomial of degree n - 1 in depth; a higher degree's
+    # extra coefficients are set by their prior alone (module docstring, "Depth degree")
+    depth_degree = min(int(depth_degree), np.unique(depths).size - 1)
     if hi - lo < 1e-9:
         lo, hi = lo - 1.0, hi + 1.0
     y = working_variable(family, f)
@@ -200,11 +269,15 @@ def spec_for_data(
         return float(np.mean(v)), sd if v.size > 1 and sd > 0 else 1.0
 
     (c, s), (nc, ns) = moments(y[nod]), moments(y[~nod])
+    if zero_bin_n is None:
+        zero_bin_n = ZERO_BIN_FRACTION * float(np.std(f[~nod]) if np.sum(~nod) > 1 else np.std(f))
     return MixtureSpec(
         family=family, n_components=n_components, depth_degree=depth_degree,
         stiffness_degree=stiffness_degree, depth_range_mm=(lo, hi),
         stiffness_range_nm_per_rad=tuple(float(v) for v in stiffness_range_nm_per_rad),
-        center=c, spread=s, nn_center=nc, nn_spread=ns,
+        center=c, spread=s, nn_center=nc, nn_spread=ns, zero_bin_n=float(zero_bin_n),
+        component_form=component_form,
+        shape_depth_degree=depth_degree if shape_depth_degree is None else shape_depth_degree,
     )
 
 
@@ -218,21 +291,23 @@ class Design(NamedTuple):
         cell: the cell of each point, shape (n,), values in [0, m).
         nodule: True where the cell has a nodule, shape (m,).
         basis: tensor Legendre basis B(d, K), shape (m, n_basis); zero rows for no nodule.
-        weight_basis: [1, u, v], shape (m, 3).
+        weight_basis: the shape basis W = [P_0(u) .. P_S(u), v], shape (m, S + 2).
         nn_basis: Legendre basis in K, shape (m, stiffness_degree + 1).
         nn_weight_basis: [1, v], shape (m, 2).
         scaling: (center, spread, nn_center, nn_spread) of the spec, shape (4,). Carried
             as data rather than as compile-time constants, so that both directions (and
             any refit) share one compiled program.
+        zero_bin: the spec's ``zero_bin_n`` (N), shape (); data for the same reason.
     """
 
     cell: Int[Array, " n"]
     nodule: Bool[Array, " m"]
     basis: Float[Array, "m n_basis"]
-    weight_basis: Float[Array, "m 3"]
+    weight_basis: Float[Array, "m n_shape"]
     nn_basis: Float[Array, "m n_kbasis"]
     nn_weight_basis: Float[Array, "m 2"]
     scaling: Float[Array, "4"]
+    zero_bin: Float[Array, ""]
 
 
 def _scaled(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
@@ -267,14 +342,16 @@ def design(depth_mm, stiffness_nm_per_rad, spec: MixtureSpec) -> Design:
     basis = (pu[:, :, None] * pv[:, None, :]).reshape(d.shape[0], -1)
     basis = np.where(nodule[:, None], basis, 0.0)
     ones = np.ones_like(u)
+    pw = np.polynomial.legendre.legvander(u, spec.shape_depth_degree)
     return Design(
         cell=cell.reshape(-1),
         nodule=nodule,
         basis=basis,
-        weight_basis=np.stack([ones, u, v], axis=-1),
+        weight_basis=np.concatenate([pw, v[:, None]], axis=-1),
         nn_basis=pv,
         nn_weight_basis=np.stack([ones, v], axis=-1),
         scaling=np.array([spec.center, spec.spread, spec.nn_center, spec.nn_spread]),
+        zero_bin=np.asarray(spec.zero_bin_n, np.float64),
     )
 
 
@@ -286,10 +363,17 @@ def site_shapes(spec: MixtureSpec) -> dict[str, tuple[int, ...]]:
         "loc_coef": (spec.n_basis,), "log_scale_coef": (spec.n_basis,),
         "nn_loc_coef": (nk,), "nn_log_scale_coef": (nk,),
     }
-    if extra:
+    nw = spec.shape_depth_degree + 2
+    if extra and spec.component_form == "shared":
         shapes |= {
-            "loc_shift": (extra,), "scale_gap_raw": (extra,), "logit_coef": (extra, 3),
+            "loc_shift": (extra,), "scale_gap_raw": (extra,), "logit_coef": (extra, nw),
             "nn_loc_shift": (extra,), "nn_scale_gap_raw": (extra,),
+            "nn_logit_coef": (extra, 2),
+        }
+    elif extra:
+        shapes |= {
+            "loc_shift": (extra, nw), "scale_gap_raw": (extra, nw), "logit_coef": (extra, nw),
+            "nn_loc_shift": (extra, 2), "nn_scale_gap_raw": (extra, 2),
             "nn_logit_coef": (extra, 2),
         }
     return shapes
@@ -310,10 +394,14 @@ def prior(spec: MixtureSpec) -> tuple[np.ndarray, np.ndarray]:
             sd[0] = 2.0
         elif base == "log_scale_coef":
             m[0], sd[0] = -1.0, 1.5
-        elif base == "loc_shift":
+        elif base == "loc_shift" and m.ndim == 1:
             sd[:] = 0.5
-        elif base == "scale_gap_raw":
+        elif base == "loc_shift":
+            sd[:, 0], sd[:, 1:] = 1.5, 0.5
+        elif base == "scale_gap_raw" and m.ndim == 1:
             sd[:] = 1.5
+        elif base == "scale_gap_raw":
+            sd[:, 0], sd[:, 1:] = 1.5, 0.5
         elif base == "logit_coef":
             m[:, 0], sd[:, 0] = -2.0, 1.5
         loc[name], scale[name] = m, sd
@@ -362,10 +450,16 @@ def _head_params(p: dict, prefix: str, basis, wbasis, scaling, spec: MixtureSpec
     n = basis.shape[0]
     if spec.n_components == 1:
         return jnp.zeros((n, 1)), loc0[:, None], jnp.exp(log_s0)[:, None]
-    shift = spread * p[prefix + "loc_shift"]
-    loc = jnp.concatenate([loc0[:, None], loc0[:, None] + shift[None, :]], axis=1)
-    gaps = jax.nn.softplus(p[prefix + "scale_gap_raw"])
-    log_s = log_s0[:, None] + jnp.concatenate([jnp.zeros(1), jnp.cumsum(gaps)])[None, :]
+    if spec.component_form == "shared":
+        shift = spread * p[prefix + "loc_shift"][None, :]
+        gaps = jnp.broadcast_to(jax.nn.softplus(p[prefix + "scale_gap_raw"]),
+                                (n, shift.shape[1]))
+    else:
+        shift = jnp.exp(log_s0)[:, None] * (wbasis @ p[prefix + "loc_shift"].T)
+        gaps = jax.nn.softplus(wbasis @ p[prefix + "scale_gap_raw"].T)
+    loc = jnp.concatenate([loc0[:, None], loc0[:, None] + shift], axis=1)
+    log_s = log_s0[:, None] + jnp.concatenate(
+        [jnp.zeros((n, 1)), jnp.cumsum(gaps, axis=1)], axis=1)
     logits = jnp.concatenate([jnp.zeros((n, 1)), wbasis @ p[prefix + "logit_coef"].T], axis=1)
     return logits, loc, jnp.exp(log_s)
 
@@ -463,6 +557,105 @@ def mixture_distribution(params: dict, x: Design, spec: MixtureSpec) -> dist.Dis
     )
 
 
+def log_mass_below(family: str, loc, scale, upper):
+    """log P(F <= upper) of each component (F >= 0 for the truncated normal; the normal's
+    mass below 0 counts: a clipped prominence of 0 N was a latent value <= 0)."""
+    log_ndtr = jax.scipy.special.log_ndtr
+    if family == "lognormal":
+        return log_ndtr((jnp.log(upper) - loc) / scale)
+    if family == "normal":
+        return log_ndtr((upper - loc) / scale)
+    if family != "truncnormal":
+        raise ValueError(f"family: expected one of {FAMILIES}, got {family!r}")
+    # P(0 <= X <= b) / P(X >= 0) for X ~ N(loc, scale), from the tail that does not cancel:
+    # lower tails when loc >= 0, upper tails when loc < 0 (log(e^a - e^b), b < a, written
+    # a + log(-expm1(b - a)), clamped away from b = a where float32 cannot tell them apart)
+    z0, z1 = -loc / scale, (upper - loc) / scale
+    a, b = log_ndtr(z1), log_ndtr(z0)
+    top, bot = log_ndtr(-z0), log_ndtr(-z1)
+    lower_form = a + jnp.log(-jnp.expm1(jnp.minimum(b - a, -1e-6))) - top
+    upper_form = jnp.log(-jnp.expm1(jnp.minimum(bot - top, -1e-6)))
+    return jnp.where(loc >= 0, lower_form, upper_form)
+
+
+class ZeroBinned(dist.Distribution):
+    """p(F | d, K) at calibration rows as the fit scores them (batch shape (n,)).
+
+    For F > 0 the mixture's log density, for F = 0 the mean density over the zero bin
+    (module docstring, "Zeros"). Everything but the rows' own F is computed once per
+    cell and reaches the rows in one gather (one scatter-add in the gradient, instead of
+    one per quantity): per row r in cell k, with y the working variable,
+
+        log p(F_r) = logsumexp_c(a_kc - (y_r - mu_kc)^2 / (2 s_kc^2)) - [log F_r, lognormal]
+        a_kc       = log w_kc - log s_kc - log sqrt(2 pi) - [log Phi(mu_kc / s_kc), truncnormal]
+
+    Sampling is the mixture's (:func:`mixture_distribution`).
+    """
+
+    arg_constraints = {}
+    reparametrized_params = []
+
+    def __init__(self, params: dict, x: Design, spec: MixtureSpec, *, validate_args=None):
+        self._sampler = functools.partial(mixture_distribution, params, x, spec)
+        self.family = spec.family
+        logits, loc, scale = mixture_params(params, x, spec)
+        lw = jax.nn.log_softmax(logits, axis=-1)
+        a = lw - jnp.log(scale) - 0.5 * np.log(2.0 * np.pi)
+        if spec.family == "truncnormal":
+            a = a - jax.scipy.special.log_ndtr(loc / scale)
+        at_zero = jax.scipy.special.logsumexp(
+            a - 0.5 * jnp.square(loc / scale), axis=-1) if spec.family != "lognormal" \
+            else jnp.full(loc.shape[:1], -jnp.inf)
+        binned = zero_bin_log_density(logits, loc, scale, x.zero_bin, spec.family)
+        log_zero = jnp.where(x.zero_bin > 0, binned, at_zero)
+        table = jnp.concatenate([a, loc, 1.0 / scale, log_zero[:, None]], axis=1)
+        rows = table[x.cell]  # one gather of every per-cell quantity
+        c = loc.shape[1]
+        self.a, self.mu, self.inv_s = rows[:, :c], rows[:, c:2 * c], rows[:, 2 * c:3 * c]
+        self.log_zero = rows[:, 3 * c]
+        super().__init__(batch_shape=self.log_zero.shape, validate_args=validate_args)
+
+    @property
+    def support(self):
+        return dist.constraints.positive if self.family == "lognormal" else \
+            dist.constraints.real if self.family == "normal" else dist.constraints.nonnegative
+
+    def log_prob(self, value):
+        f = jnp.asarray(value)
+        zero = f <= 0
+        if self.family == "lognormal":
+            y = jnp.log(jnp.where(zero, 1.0, f))
+        else:
+            y = f
+        z = (y[:, None] - self.mu) * self.inv_s
+        lp = jax.scipy.special.logsumexp(self.a - 0.5 * z * z, axis=-1)
+        if self.family == "lognormal":
+            lp = lp - y
+        return jnp.where(zero, self.log_zero, lp)
+
+    def sample(self, key, sample_shape=()):
+        return self._sampler().sample(key, sample_shape)
+
+
+def zero_bin_log_density(logits, loc, scale, zero_bin, family: str):
+    """log(P(F <= delta) / delta) under the mixture (logits, loc, scale), shape (..., ).
+
+    ``zero_bin`` (delta, N) <= 0 gives the density at 0 instead (no bin).
+    """
+    width = jnp.where(zero_bin > 0, zero_bin, 1.0)
+    lw = jax.nn.log_softmax(logits, axis=-1)
+    binned = jax.scipy.special.logsumexp(
+        lw + log_mass_below(family, loc, scale, width), axis=-1) - jnp.log(width)
+    return binned
+
+
+def calibration_distribution(params: dict, x: Design, spec: MixtureSpec) -> dist.Distribution:
+    """The distribution the *fit* scores calibration rows with (a :class:`ZeroBinned`):
+    :func:`mixture_distribution` with a prominence of 0 N read as the zero bin
+    ``x.zero_bin`` (the mixture's density at 0 when ``zero_bin`` is 0)."""
+    return ZeroBinned(params, x, spec)
+
+
 def likelihood_model(x: Design, prominence_n=None, *, spec: MixtureSpec) -> None:
     """The NumPyro model of one direction's calibration rows.
 
@@ -473,7 +666,7 @@ def likelihood_model(x: Design, prominence_n=None, *, spec: MixtureSpec) -> None
         spec: the mixture's spec (static).
     """
     params = sample_params(spec)
-    mix = mixture_distribution(params, x, spec)
+    mix = calibration_distribution(params, x, spec)
     with numpyro.plate("obs", x.cell.shape[0]):
         numpyro.sample("F", mix, obs=prominence_n)
 

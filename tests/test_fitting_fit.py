@@ -26,7 +26,7 @@ def _truth_and_rows(key, n_trials, family="lognormal"):
     """Rows drawn from a known smooth mixture, for both directions."""
     d = np.tile(np.repeat([2.0, 4.0, 6.0, 8.0, np.nan], n_trials), KS.size)
     k = np.repeat(KS, 5 * n_trials)
-    spec = spec_for_data(np.full(d.size, 0.3), d, family=family)
+    spec = spec_for_data(np.full(d.size, 0.3), d, family=family, n_components=2)
     spec = type(spec)(**{**spec.__dict__, "center": -1.0, "spread": 0.6, "nn_center": -3.0,
                          "nn_spread": 0.3})
     rng = np.random.default_rng(11)
@@ -37,8 +37,8 @@ def _truth_and_rows(key, n_trials, family="lognormal"):
     blocks["nn_log_scale_coef"][0] = -0.5
     blocks["logit_coef"][0, 0] = -2.0
     blocks["nn_logit_coef"][0, 0] = -2.0
-    blocks["scale_gap_raw"][:] = 0.8
-    blocks["nn_scale_gap_raw"][:] = 0.8
+    blocks["scale_gap_raw"][:, 0] = 0.8  # intercepts of the shape basis
+    blocks["nn_scale_gap_raw"][:, 0] = 0.8
     x = Design(*(jnp.asarray(a) for a in design(d, k, spec)))
     p = {kk: jnp.asarray(v) for kk, v in blocks.items()}
     direction, f = [], []
@@ -57,12 +57,14 @@ _, TEST = _truth_and_rows(jax.random.PRNGKey(1), 10)
 
 @pytest.fixture(scope="module")
 def svi_model():
-    return fit_svi(TRAIN, family="lognormal", max_steps=8000, progress=False, num_draws=100)
+    return fit_svi(TRAIN, family="lognormal", n_components=2, max_steps=8000, progress=False,
+                   num_draws=100)
 
 
 @pytest.fixture(scope="module")
 def nuts_model():
-    return fit_nuts(TRAIN, family="lognormal", directions=("longitudinal",), num_warmup=100,
+    return fit_nuts(TRAIN, family="lognormal", n_components=2, directions=("longitudinal",),
+                    num_warmup=100,
                     num_samples=100,
                     num_chains=2, max_tree_depth=6, progress=False)
 

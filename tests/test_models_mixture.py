@@ -3,6 +3,8 @@ numpy / scipy re-derivations of the parametrisation and the component densities.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -16,10 +18,11 @@ from models.mixture import n_params, site_shapes, unpack
 RNG = np.random.default_rng(20240611)
 
 
-def _spec(family: str, c: int = 2) -> MixtureSpec:
+def _spec(family: str, c: int = 2, form: str = "shared") -> MixtureSpec:
     center = {"lognormal": -1.2, "truncnormal": 0.3, "normal": 0.3}[family]
     return MixtureSpec(family=family, n_components=c, center=center, spread=0.4,
-                       nn_center=center - 0.5, nn_spread=0.2)
+                       nn_center=center - 0.5, nn_spread=0.2, component_form=form,
+                       shape_depth_degree=1 if form == "shared" else 2)
 
 
 def _theta(spec: MixtureSpec, rng, shape=()) -> np.ndarray:
@@ -36,14 +39,20 @@ def _reference_params(p: dict, spec: MixtureSpec, d: float, k: float):
         pre, b, wb, c0, s0 = "nn_", pv, np.array([1, v]), spec.nn_center, spec.nn_spread
     else:
         pu = np.array([leg(i)(u) for i in range(spec.depth_degree + 1)])
-        pre, b, wb, c0, s0 = "", np.outer(pu, pv).ravel(), np.array([1, u, v]), spec.center, \
+        pw = [leg(i)(u) for i in range(spec.shape_depth_degree + 1)]
+        pre, b, wb, c0, s0 = "", np.outer(pu, pv).ravel(), np.array([*pw, v]), spec.center, \
             spec.spread
     loc = [c0 + s0 * b @ p[pre + "loc_coef"]]
     logs = [np.log(s0) + b @ p[pre + "log_scale_coef"]]
     logits = [0.0]
     for c in range(spec.n_components - 1):
-        loc.append(loc[0] + s0 * p[pre + "loc_shift"][c])
-        logs.append(logs[-1] + np.log1p(np.exp(p[pre + "scale_gap_raw"][c])))
+        if spec.component_form == "shared":
+            loc.append(loc[0] + s0 * p[pre + "loc_shift"][c])
+            gap = p[pre + "scale_gap_raw"][c]
+        else:  # shifts in units of the main component's scale, everything on W
+            loc.append(loc[0] + np.exp(logs[0]) * (wb @ p[pre + "loc_shift"][c]))
+            gap = wb @ p[pre + "scale_gap_raw"][c]
+        logs.append(logs[-1] + np.log1p(np.exp(gap)))
         logits.append(wb @ p[pre + "logit_coef"][c])
     return softmax(np.array(logits)), np.array(loc), np.exp(np.array(logs))
 
@@ -66,9 +75,10 @@ def _model(spec: MixtureSpec, theta: np.ndarray, grid: Grid | None = None) -> Fi
     return FittedModel(fits, "test", grid or Grid.paper())
 
 
+@pytest.mark.parametrize("form", ["shared", "smooth"])
 @pytest.mark.parametrize("family", ["lognormal", "truncnormal", "normal"])
-def test_log_prob_matches_scipy_rederivation(family):
-    spec = _spec(family, c=3)
+def test_log_prob_matches_scipy_rederivation(family, form):
+    spec = _spec(family, c=3, form=form)
     theta = _theta(spec, RNG)
     model = _model(spec, theta[None, None])
     n = 40
@@ -142,3 +152,60 @@ def test_bad_specs_and_grids_raise_naming_the_field():
         to_table(model, Grid.paper(), "diagonal")
     with pytest.raises(ValueError, match="draws"):
         DirectionFit(_spec("normal"), {"loc_coef": np.zeros((1, 1, 12))})
+
+
+@pytest.mark.parametrize("family", ["truncnormal", "normal"])
+def test_fit_scores_zeros_by_the_zero_bin_and_other_rows_by_the_density(family):
+    """ZeroBinned (what the fit scores): log P(F <= delta) / delta at F = 0 (scipy cdf), the
+    mixture's density elsewhere."""
+    import jax.numpy as jnp
+
+    from models.mixture import Design, calibration_distribution, design, mixture_distribution
+
+    spec = dataclasses.replace(_spec(family, c=3, form="smooth"), zero_bin_n=0.03)
+    p = unpack(_theta(spec, RNG), spec)
+    n = 30
+    d = RNG.uniform(2, 8, n)
+    d[::4] = np.nan
+    k = RNG.uniform(0.65, 0.94, n)
+    f = RNG.uniform(0.01, 1.0, n)
+    f[::3] = 0.0
+    x = Design(*(jnp.asarray(a) for a in design(d, k, spec)))
+    pj = {kk: jnp.asarray(v) for kk, v in p.items()}
+    got = np.asarray(calibration_distribution(pj, x, spec).log_prob(jnp.asarray(f)))
+    dens = np.asarray(mixture_distribution(pj, x, spec).log_prob(jnp.asarray(f)))
+    for i in range(n):
+        w, loc, scale = _reference_params(p, spec, d[i], k[i])
+        if f[i] > 0:
+            assert abs(got[i] - dens[i]) < 1e-4
+            continue
+        if family == "truncnormal":
+            cdf = stats.truncnorm.cdf(0.03, -loc / scale, np.inf, loc=loc, scale=scale)
+        else:
+            cdf = stats.norm.cdf(0.03, loc, scale)
+        want = np.log(np.sum(w * cdf)) - np.log(0.03)
+        assert abs(got[i] - want) < 2e-4 * max(1.0, abs(want)), (i, got[i], want)
+
+
+def test_spec_for_data_caps_the_depth_degree_and_sets_the_zero_bin():
+    f = RNG.uniform(0.1, 1.0, 40)
+    d = np.repeat([2.0, 4.0, 8.0, np.nan], 10)
+    f[30:] = np.abs(RNG.normal(0.02, 0.01, 10))
+    spec = spec_for_data(f, d, depth_degree=3)
+    assert spec.depth_degree == 2 and spec.shape_depth_degree == 2  # 3 distinct depths
+    assert spec.component_form == "smooth"
+    assert spec.zero_bin_n == pytest.approx(0.5 * np.std(f[30:]))
+    assert spec_for_data(f, np.where(np.isnan(d), np.nan, 5.0)).depth_degree == 0
+
+
+def test_specs_of_older_files_read_as_the_shared_form_without_a_zero_bin():
+    attrs = _spec("normal").to_attrs()
+    for new in ("component_form", "shape_depth_degree", "zero_bin_n"):
+        attrs.pop(new)
+    spec = MixtureSpec.from_attrs(attrs)
+    assert (spec.component_form, spec.shape_depth_degree, spec.zero_bin_n) == ("shared", 1, 0.0)
+    assert site_shapes(spec)["logit_coef"] == (1, 3)
+    with pytest.raises(ValueError, match="component_form"):
+        MixtureSpec(component_form="free")
+    with pytest.raises(ValueError, match="zero_bin_n"):
+        MixtureSpec(zero_bin_n=-1.0)
