@@ -3,13 +3,27 @@
 For a source phantom (the paper's Ecoflex 00-10, 25 mm, 16 mm nodules, 30 mm/s) and
 target phantoms that differ from it, all simulated by ``jaxpalp.sim.campaign``:
 
-(a) the source model as it is, (b) ``fitting.transfer.transfer`` from n = 5, 10, 25, 50
-labelled sweeps of the target (``few_shot``: directions alternate, conditions cycle in a
-random order, stiffness and trial uniform), (c) a full refit (``fitting.svi.fit_svi``) on
-the target's whole training half. Each model then palpates the target in closed loop
-(``closed_loop``: Algorithm 1 with the predictive tables, sensing by resampling the
-*held-out* half of the target's simulated prominences; trials split by parity). The
-transferred rows are the median over ``n_repeats`` independent few-shot draws.
+(a) the source model as it is (fitted on a campaign of the source phantom), (b)
+``fitting.transfer.transfer`` from n = 5, 10, 25, 50 labelled sweeps of the target
+(``few_shot``: directions alternate, conditions cycle in a random order, stiffness levels
+stratified over the range, trial uniform), (c) a full refit (``fitting.svi.fit_svi``) on
+a whole campaign of the target. Each model then palpates the target in closed loop
+(``closed_loop``: Algorithm 1 with the predictive tables, sensing by resampling simulated
+prominences of a *held-out* campaign).
+
+Noise of the ratio (the issue's target is a ratio of two noisy RMSEs):
+
+- held out = another phantom of the target material: each target is simulated with two
+  keys (other surface, other nodule sites). Within one campaign every trial of a
+  condition sits over the same nodule and patch of surface, which biases that condition's
+  prominences by as much as the material changes them (d4 - d6 gap 0.016 to 0.074 N
+  longitudinally across campaigns); a parity split of one campaign lets a full refit
+  learn those per-nodule biases and scores it on the same nodules. Two folds (fit on
+  campaign f, palpate campaign 1 - f) average the two phantoms;
+- common random numbers: in a fold, every model runs on the same episode key;
+- ``n_repeats`` few-shot draws per fold and n (their sd is reported, and a bootstrap
+  interval of the n = 25 ratio over them);
+- ``n_episodes`` episodes per condition (200: sd over episode keys ~0.01 mm).
 
 Writes benchmarks/results/transfer.md (and .json) and prints the table. Target of the
 issue: from 25 sweeps, depth RMSE within 20 % of the full refit's.
@@ -51,10 +65,12 @@ TARGETS = {
     "speed20": ({}, {"speed_mm_s": 20.0}, "20 mm/s sweeps"),
 }
 SIZES = {
-    False: {"n_trials": 10, "stiffness_stride": 1, "n_episodes": 100, "n_repeats": 3,
-            "shots": (5, 10, 25, 50), "targets": tuple(TARGETS)},
-    True: {"n_trials": 4, "stiffness_stride": 3, "n_episodes": 40, "n_repeats": 1,
-           "shots": (5, 25), "targets": ("softer30", "nodule10")},
+    False: {"n_trials": 6, "source_trials": 10, "stiffness_stride": 1, "n_episodes": 200,
+            "n_repeats": 6, "shots": (5, 10, 25, 50), "lateral_share": 0.5, "n_draws": 32,
+            "targets": tuple(TARGETS)},
+    True: {"n_trials": 3, "source_trials": 4, "stiffness_stride": 3, "n_episodes": 40,
+           "n_repeats": 2, "shots": (5, 25), "lateral_share": 0.5, "n_draws": 32,
+           "targets": ("softer30", "nodule10")},
 }
 
 
@@ -132,42 +148,100 @@ def _features_fn():
                                     f"{type(e).__name__})")
 
 
-def simulate(name: str, key_seed: int, size: dict, cache: Path):
-    """The campaign of one phantom (cached as netCDF under ``cache``)."""
+def simulator_fingerprint() -> str:
+    """A short hash of the simulator's and the signal pipeline's source files: a cached
+    campaign is only reused by the code that made it."""
+    import hashlib
+
+    import jaxpalp
+
+    root = Path(jaxpalp.__file__).resolve().parent
+    h = hashlib.sha256()
+    for sub in ("sim", "signal"):
+        for f in sorted((root / sub).rglob("*.py")):
+            h.update(f.relative_to(root).as_posix().encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:12]
+
+
+def simulate(name: str, key_seed: int, size: dict, cache: Path, n_trials: int | None = None):
+    """The campaign of one phantom (cached as netCDF under ``cache``, keyed by the
+    phantom, the key, the size and :func:`simulator_fingerprint`)."""
     import jax
 
     from jaxpalp.grid import PAPER_STIFFNESSES
     from jaxpalp.sim.campaign import campaign, load_campaign, save_campaign
 
+    n_trials = int(size["n_trials"] if n_trials is None else n_trials)
     ks = PAPER_STIFFNESSES[:: size["stiffness_stride"]]
     if 0.68 not in ks:
         ks = tuple(sorted({*ks, 0.68}))
     # the simulator carries K in float32: nudge the range's ends inwards by 1e-6 Nm/rad so
     # that float32(0.65) = 0.6499999... does not fall outside the probe's range
     ks = tuple(float(np.clip(k, 0.65 + 1e-6, 0.94 - 1e-6)) for k in ks)
-    path = cache / f"{name}_t{size['n_trials']}_k{len(ks)}.nc"
+    feats, _ = _features_fn()
+    tag = f"{simulator_fingerprint()}{'' if feats is None else '_ref'}"
+    path = cache / f"{name}_s{key_seed}_t{n_trials}_k{len(ks)}_{tag}.nc"
     if path.is_file():
         return load_campaign(path)
     ph, proto = ({}, {}) if name == "source" else TARGETS[name][:2]
-    feats, _ = _features_fn()
-    res = campaign(jax.random.PRNGKey(key_seed), stiffnesses=ks, n_trials=size["n_trials"],
+    res = campaign(jax.random.PRNGKey(key_seed), stiffnesses=ks, n_trials=n_trials,
                    phantom_overrides=ph, protocol_overrides=proto, features_fn=feats,
                    tissue=f"sim-{name}", progress=False,
                    # one batch per direction: the campaign must not depend on batching
-                   batch_size=len(ks) * 5 * size["n_trials"])
+                   batch_size=len(ks) * 5 * n_trials)
     cache.mkdir(parents=True, exist_ok=True)
     save_campaign(res.dataset, path)
     return res.dataset
 
 
+def _summary(runs: list[dict]) -> dict:
+    """Mean of closed-loop results (one per fold, or per fold x draw)."""
+    out = {k: float(np.mean([r[k] for r in runs])) for k in
+           ("rmse_mm", "detection_rate", "false_positive_rate", "median_sweeps")}
+    return out
+
+
+def ratio_interval(n_rmse: list[list[float]], refit_rmse: list[float], *, n_boot: int = 4000,
+                   level: float = 0.9, seed: int = 0) -> tuple[float, float, float]:
+    """Ratio mean(transferred) / mean(refit) and a bootstrap interval.
+
+    The few-shot draws are resampled within each fold (with replacement); the folds'
+    refits are fixed (their spread is reported by fold beside it).
+
+    Args:
+        n_rmse: per fold, the RMSE of each few-shot draw (mm).
+        refit_rmse: per fold, the full refit's RMSE (mm).
+
+    Returns:
+        (ratio, low, high).
+    """
+    rng = np.random.default_rng(seed)
+    draws = [np.asarray(d, float) for d in n_rmse]
+    den = float(np.mean(refit_rmse))
+    ratio = float(np.mean([d.mean() for d in draws])) / den
+    boot = np.mean([d[rng.integers(0, d.size, (n_boot, d.size))].mean(axis=1)
+                    for d in draws], axis=0) / den
+    a = (1 - level) / 2
+    return ratio, float(np.quantile(boot, a)), float(np.quantile(boot, 1 - a))
+
+
 def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: int = 0,
         log=print) -> dict:
-    """Run the evaluation; write the markdown / JSON results; return them as a dict."""
+    """Run the evaluation; write the markdown / JSON results; return them as a dict.
+
+    Design (the noise of the ratio kept small): each target is simulated twice, with two
+    keys (two phantoms of the same material: other surfaces, other nodule sites); fold f
+    trains on campaign f (the few-shot draws and the full refit) and palpates campaign
+    1 - f, as fitting.evaluation tests on "nodules not used for fitting". Within a fold
+    every model is scored on the same episode key (common random numbers); the
+    transferred rows average ``n_repeats`` few-shot draws per fold.
+    """
     import jax
 
     from fitting.data import from_campaign
     from fitting.svi import fit_svi
-    from fitting.transfer import closed_loop, few_shot, split_trials, transfer
+    from fitting.transfer import closed_loop, few_shot, transfer
 
     size = SIZES[bool(reduced)]
     cache = Path(cache) if cache else Path(tempfile.gettempdir()) / "jaxpalp_transfer_cache"
@@ -181,42 +255,59 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
         timings[label] = timings.get(label, 0.0) + time.perf_counter() - t0
         return out
 
-    src_ds = timed("simulate", lambda: simulate("source", 1000, size, cache))
-    src_train, _ = split_trials(src_ds)
-    source = timed("full fit", lambda: fit_svi(from_campaign(src_train), seed=seed,
+    src_ds = timed("simulate", lambda: simulate("source", 1000, size, cache,
+                                                size["source_trials"]))
+    source = timed("full fit", lambda: fit_svi(from_campaign(src_ds), seed=seed,
                                                name="sim-source"))
-    log(f"source fitted ({len(from_campaign(src_train))} rows)")
+    log(f"source fitted ({len(from_campaign(src_ds))} rows)")
     rows = []
     for ti, name in enumerate(size["targets"]):
-        ds = timed("simulate", lambda name=name, ti=ti: simulate(name, 2000 + ti, size, cache))
-        train, test = split_trials(ds)
-        key = jax.random.PRNGKey(seed + 17 * ti)
-        ev = {}
+        idx = list(TARGETS).index(name)
+        camps = [timed("simulate", lambda f=f, idx=idx, name=name: simulate(
+            name, 2000 + idx + 100 * f, size, cache)) for f in range(2)]
+        runs = {"source": [], "refit": []} | {f"n{n}": [] for n in size["shots"]}
+        draws = {f"n{n}": [] for n in size["shots"]}
+        for f in range(2):
+            train, test = camps[f], camps[1 - f]
+            key = jax.random.PRNGKey(seed + 17 * ti + f)  # the same for every model (CRN)
 
-        def evaluate(model, label, k, test=test, key=key):
-            return timed("closed loop", lambda: closed_loop(
-                model, test, jax.random.fold_in(key, k), n_episodes=size["n_episodes"]))
+            def evaluate(model, test=test, key=key):
+                return timed("closed loop", lambda: closed_loop(
+                    model, test, key, n_episodes=size["n_episodes"],
+                    n_draws=size["n_draws"]))
 
-        ev["source"] = evaluate(source, "source", 0)
-        refit = timed("full fit", lambda train=train: fit_svi(from_campaign(train), seed=seed))
-        ev["refit"] = evaluate(refit, "refit", 1)
-        for n in size["shots"]:
-            reps = []
-            for r in range(size["n_repeats"]):
-                kk = jax.random.fold_in(key, 1000 * n + r)
-                cal = few_shot(train, n, kk)
-                m = timed("transfer", lambda cal=cal, r=r: transfer(source, cal, seed=seed + r))
-                reps.append(evaluate(m, f"n{n}", 10_000 + 100 * n + r))
-            ev[f"n{n}"] = {k: float(np.median([x[k] for x in reps])) for k in
-                           ("rmse_mm", "detection_rate", "false_positive_rate",
-                            "median_sweeps")}
-            ev[f"n{n}"]["rmse_all_mm"] = [x["rmse_mm"] for x in reps]
+            runs["source"].append(evaluate(source))
+            refit = timed("full fit", lambda train=train: fit_svi(from_campaign(train),
+                                                                  seed=seed))
+            runs["refit"].append(evaluate(refit))
+            for n in size["shots"]:
+                fold = []
+                for r in range(size["n_repeats"]):
+                    kk = jax.random.fold_in(jax.random.PRNGKey(seed + 1000 * f + 17 * ti),
+                                            1000 * n + r)
+                    cal = few_shot(train, n, kk, lateral_share=size["lateral_share"])
+                    m = timed("transfer", lambda cal=cal, r=r: transfer(source, cal,
+                                                                         seed=seed + r))
+                    fold.append(evaluate(m))
+                runs[f"n{n}"] += fold
+                draws[f"n{n}"].append([x["rmse_mm"] for x in fold])
+        ev = {k: _summary(v) for k, v in runs.items()}
+        for k in ("source", "refit"):
+            ev[k]["rmse_folds_mm"] = [x["rmse_mm"] for x in runs[k]]
+        for k, d in draws.items():
+            ev[k]["rmse_draws_mm"] = d
+            ev[k]["rmse_sd_over_draws_mm"] = float(np.std(np.concatenate(d), ddof=1)) \
+                if np.size(d) > 1 else float("nan")
+            ratio, lo, hi = ratio_interval(d, ev["refit"]["rmse_folds_mm"], seed=seed)
+            ev[k] |= {"ratio_to_refit": ratio, "ratio_interval_90": [lo, hi],
+                      "ratio_by_fold": [float(np.mean(a)) / b for a, b in
+                                        zip(d, ev["refit"]["rmse_folds_mm"], strict=True)]}
         rows.append({"target": name, "description": TARGETS[name][2], "results": ev})
         log(format_row(rows[-1], size["shots"]))
     out = {"reduced": bool(reduced), "sizes": {k: list(v) if isinstance(v, tuple) else v
                                                for k, v in size.items()},
-           "features": feature_impl, "rows": rows, "timings_s": timings,
-           "total_s": time.perf_counter() - t_start}
+           "features": feature_impl, "simulator": simulator_fingerprint(), "rows": rows,
+           "timings_s": timings, "total_s": time.perf_counter() - t_start}
     md = to_markdown(out)
     RESULTS.mkdir(parents=True, exist_ok=True)
     suffix = "_reduced" if reduced else ""
@@ -231,6 +322,8 @@ def format_row(row: dict, shots) -> str:
     cells = [f"{row['target']}: source {ev['source']['rmse_mm']:.2f}"]
     cells += [f"n{n} {ev[f'n{n}']['rmse_mm']:.2f}" for n in shots]
     cells.append(f"refit {ev['refit']['rmse_mm']:.2f} mm")
+    if "n25" in ev:
+        cells.append(f"n25/refit {ev['n25']['ratio_to_refit']:.2f}")
     return ", ".join(cells)
 
 
@@ -238,29 +331,46 @@ def to_markdown(out: dict) -> str:
     shots = out["sizes"]["shots"]
     s = out["sizes"]
     head = ["target", "source"] + [f"n = {n}" for n in shots] + ["full refit",
-                                                                 "n=25 / refit"]
+                                                                 "n=25 / refit [90 %]"]
     lines = [
         f"Depth RMSE (mm) / detection rate / false-positive rate, closed loop "
-        f"({s['n_episodes']} episodes per condition: nodule at 2, 4, 6, 8 mm and none; "
-        f"simulated campaigns of {s['n_trials']} trials per cell, half held out for "
-        f"sensing; transferred: median of {s['n_repeats']} few-shot draws; prominences "
-        f"by {out['features']}).",
+        f"({s['n_episodes']} episodes per condition: nodule at 2, 4, 6, 8 mm and none). "
+        f"Each target is simulated twice (two keys: other surface, other nodule sites; "
+        f"{s['n_trials']} trials per cell each); fold f fits on campaign f and palpates "
+        f"the other, every model of a fold on the same episode key; the figures are means "
+        f"over the 2 folds (transferred: and over {s['n_repeats']} few-shot draws per "
+        f"fold, +- the sd over draws). Source model: fitted on a {s['source_trials']}-"
+        f"trial campaign of the source phantom. Few-shot sweeps: "
+        f"{100 * s['lateral_share']:.0f} % lateral, conditions cycling, stiffness levels "
+        f"stratified; SVI with the full-covariance guide; predictive tables of "
+        f"{s['n_draws']} posterior draws for every model. Interval: bootstrap over the "
+        f"draws. Prominences by "
+        f"{out['features']}; simulator {out.get('simulator', '?')}.",
         "",
         "| " + " | ".join(head) + " |",
         "|" + "---|" * len(head),
     ]
 
     def cell(r):
-        return (f"{r['rmse_mm']:.2f} / {100 * r['detection_rate']:.0f} % / "
+        sd = r.get("rmse_sd_over_draws_mm")
+        spread = f" +- {sd:.2f}" if sd is not None and np.isfinite(sd) else ""
+        return (f"{r['rmse_mm']:.2f}{spread} / {100 * r['detection_rate']:.0f} % / "
                 f"{100 * r['false_positive_rate']:.0f} %")
 
     for row in out["rows"]:
         ev = row["results"]
-        ratio = (ev["n25"]["rmse_mm"] / ev["refit"]["rmse_mm"]) if "n25" in ev else float("nan")
-        verdict = "met" if ratio <= 1.2 else "missed"
+        if "n25" in ev:
+            r = ev["n25"]
+            lo, hi = r["ratio_interval_90"]
+            verdict = "met" if r["ratio_to_refit"] <= 1.2 else "missed"
+            ratio = f"{r['ratio_to_refit']:.2f} [{lo:.2f}, {hi:.2f}] ({verdict})"
+        else:
+            ratio = "-"
+        refit = cell(ev["refit"]) + " (folds " + ", ".join(
+            f"{v:.2f}" for v in ev["refit"]["rmse_folds_mm"]) + ")"
         lines.append("| " + " | ".join(
             [row["description"], cell(ev["source"])] + [cell(ev[f"n{n}"]) for n in shots]
-            + [cell(ev["refit"]), f"{ratio:.2f} ({verdict})"]) + " |")
+            + [refit, ratio]) + " |")
     t = out["timings_s"]
     lines += ["", "Wall time (s): " + ", ".join(f"{k} {v:.0f}" for k, v in t.items())
               + f", total {out['total_s']:.0f}."]

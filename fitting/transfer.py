@@ -32,7 +32,7 @@ import numpy as np
 import optax
 import xarray as xr
 from numpyro.infer import MCMC, NUTS, SVI, Predictive, Trace_ELBO, init_to_value
-from numpyro.infer.autoguide import AutoNormal
+from numpyro.infer.autoguide import AutoMultivariateNormal, AutoNormal
 
 from jaxpalp.controller import Controller, Thresholds
 from jaxpalp.grid import Grid
@@ -53,6 +53,16 @@ from ._prepare import cell_counts, interactive, provenance
 from .data import from_campaign, load_calibration
 
 METHODS = ("svi", "nuts")
+#: SVI guides: a full-covariance normal over every latent (the default: the tissue
+#: parameters trade off with each other on a few sweeps, offset against stiffness slope
+#: and depth contrast, and a mean-field guide under-states that spread), or mean-field.
+#: Integrate the wider posterior with enough draws (``predictive_table(..., n_draws)``;
+#: :data:`PREDICTIVE_DRAWS`).
+GUIDES = {"normal": AutoNormal, "mvn": AutoMultivariateNormal}
+#: Posterior draws the evaluation's predictive tables integrate for a transferred model
+#: (8 draws represent a few-shot posterior coarsely: 32 lowered the closed-loop depth RMSE
+#: by 3-7 % on four simulated targets).
+PREDICTIVE_DRAWS = 32
 #: Fewest labelled sweeps a transfer accepts, in all and per fitted direction.
 MIN_SWEEPS = 5
 MIN_SWEEPS_PER_DIRECTION = 2
@@ -238,7 +248,8 @@ def _init_values(structure: MixtureSpec, n_theta: int, n_tissues: int, learn: bo
 
 @functools.lru_cache(maxsize=16)
 def _svi_runner(structure: MixtureSpec, n_theta: int, n_tissues: int, learn: bool,
-                learning_rate: float, chunk: int, num_draws: int, shapes: tuple):
+                learning_rate: float, chunk: int, num_draws: int, shapes: tuple,
+                guide_name: str = "normal"):
     """Jitted SVI init / chunk / draw functions for one model structure (data-free key).
 
     Keyed on the data's array shapes too: the autoguide keeps the prototype trace of its
@@ -246,7 +257,7 @@ def _svi_runner(structure: MixtureSpec, n_theta: int, n_tissues: int, learn: boo
     shapes (rows are padded to :data:`PAD_SIZES` to keep those few).
     """
     model = _model(structure, n_tissues, learn)
-    guide = AutoNormal(model, init_loc_fn=init_to_value(
+    guide = GUIDES[guide_name](model, init_loc_fn=init_to_value(
         values=_init_values(structure, n_theta, n_tissues, learn)), init_scale=0.1)
     opt = optax.chain(optax.clip_by_global_norm(10.0), optax.adam(learning_rate))
     svi = SVI(model, guide, opt, Trace_ELBO())
@@ -265,12 +276,13 @@ def _svi_runner(structure: MixtureSpec, n_theta: int, n_tissues: int, learn: boo
 
 
 def _fit(structure, args, n_obs_rows, *, n_tissues, learn, method, key, steps, lr, chunk,
-         tol, num_draws, num_warmup, num_samples, num_chains, progress, label):
+         tol, num_draws, num_warmup, num_samples, num_chains, progress, label,
+         guide="normal"):
     n_theta = int(args[4].shape[0])
     if method == "svi":
         init, run_chunk, draw, svi = _svi_runner(
             structure, n_theta, n_tissues, learn, float(lr), int(chunk), int(num_draws),
-            tuple(tuple(a.shape) for a in jax.tree.leaves(args)))
+            tuple(tuple(a.shape) for a in jax.tree.leaves(args)), guide)
         k_init, k_draw = jax.random.split(key)
         state = init(k_init, *args)
         means, done, converged = [], 0, False
@@ -298,7 +310,7 @@ def _fit(structure, args, n_obs_rows, *, n_tissues, learn, method, key, steps, l
             bar.close()
         out = draw(k_draw, svi.get_params(state), *args)
         out = {k: np.asarray(v, np.float64)[None] for k, v in out.items()}
-        info = {"method": "svi", "steps": done, "converged": converged,
+        info = {"method": "svi", "guide": guide, "steps": done, "converged": converged,
                 "loss_per_obs_by_chunk": [float(v / n_obs_rows) for v in means]}
         return out, info
     model = _model(structure, n_tissues, learn)
@@ -316,9 +328,11 @@ def _fit(structure, args, n_obs_rows, *, n_tissues, learn, method, key, steps, l
     return out, info
 
 
-def _check_method(method: str) -> None:
+def _check_method(method: str, guide: str = "normal") -> None:
     if method not in METHODS:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+    if guide not in GUIDES:
+        raise ValueError(f"guide: expected one of {tuple(GUIDES)}, got {guide!r}")
 
 
 def transfer(
@@ -326,6 +340,7 @@ def transfer(
     new_calibration: Calibration,
     *,
     method: str = "svi",
+    guide: str = "mvn",
     population: dict[str, PopulationPrior] | None = None,
     min_sweeps: int = MIN_SWEEPS,
     shape_inflation: float = 1.0,
@@ -347,7 +362,8 @@ def transfer(
     Per direction of the source: the shared shape's prior is the source posterior
     (:func:`shape_prior`), the tissue parameters' prior is ``population[direction]`` (or
     the one stored in the source, :func:`population_of`), and the posterior over both is
-    found by SVI (mean-field normal guide, optax Adam) or NUTS. The draws of
+    found by SVI (``guide``: mean-field or full-covariance normal; optax Adam) or NUTS.
+    The draws of
     ``apply_tissue(theta, phi)`` form the returned model, so ``models.predictive_table``
     integrates the remaining uncertainty (source shape and new-tissue parameters).
 
@@ -356,6 +372,11 @@ def transfer(
         new_calibration: labelled sweeps on the new tissue (known depth or no nodule);
             single sweeps per cell are fine (:func:`load_new_calibration`).
         method: "svi" or "nuts".
+        guide: SVI guide, "mvn" (full covariance, the default) or "normal" (mean-field)
+            (:data:`GUIDES`). On 25 sweeps of simulated targets the full covariance,
+            with 32-draw predictive tables, gave a lower closed-loop depth RMSE than the
+            mean field on 3 of 4 targets and a smaller spread between few-shot draws
+            (benchmarks/eval_transfer.py).
         population: population prior by direction (default: stored / default prior).
         min_sweeps: fewest sweeps accepted in all (>= :data:`MIN_SWEEPS` recommended).
         shape_inflation: factor on the source posterior's sd for the shared shape.
@@ -373,9 +394,9 @@ def transfer(
         parameters' posterior mean and sd ("transfer") and the population prior used.
 
     Raises:
-        ValueError: see :func:`check_compatible`; an unknown ``method``.
+        ValueError: see :func:`check_compatible`; an unknown ``method`` or ``guide``.
     """
-    _check_method(method)
+    _check_method(method, guide)
     check_compatible(source, new_calibration, min_sweeps=min_sweeps)
     key = jax.random.PRNGKey(seed)
     fits, info, pops = {}, {}, {}
@@ -392,7 +413,7 @@ def transfer(
             key=jax.random.fold_in(key, i), steps=int(max_steps), lr=learning_rate,
             chunk=int(chunk), tol=float(tol), num_draws=num_draws, num_warmup=num_warmup,
             num_samples=num_samples, num_chains=num_chains, progress=interactive(progress),
-            label=direction,
+            label=direction, guide=guide,
         )
         theta, phi = out["theta"], out["phi"][..., 0, :]
         moved = np.asarray(apply_tissue_theta(theta, phi, fit.spec), np.float64)
@@ -493,16 +514,31 @@ def split_trials(ds: xr.Dataset) -> tuple[xr.Dataset, xr.Dataset]:
     return ds.isel(trial=np.flatnonzero(t % 2 == 0)), ds.isel(trial=np.flatnonzero(t % 2 == 1))
 
 
-def few_shot(ds: xr.Dataset, n: int, key: jax.Array) -> Calibration:
+#: How :func:`few_shot` picks each sweep's stiffness level.
+FEW_SHOT_DESIGNS = ("stratified", "random")
+
+
+def few_shot(ds: xr.Dataset, n: int, key: jax.Array, *, design: str = "stratified",
+             lateral_share: float = 0.5) -> Calibration:
     """``n`` labelled sweeps drawn from a campaign, as an experimenter would take them.
 
-    Sampling: directions alternate (lateral first, so n = 5 gives 3 lateral and 2
-    longitudinal); within a direction the conditions (d2, d4, d6, d8, none) are taken in
-    a random order, cycling, so every condition appears before any repeats; each sweep's
-    stiffness level and trial are uniform among the campaign's levels and valid trials.
+    Directions: ``ceil(n * lateral_share)`` lateral sweeps spread evenly through the
+    sequence, the rest longitudinal (0.5: they alternate, lateral first, so n = 5 gives 3
+    lateral and 2 longitudinal; at least one of each when the campaign has both). Within
+    a direction the conditions (d2, d4, d6, d8, none) are taken in a random order,
+    cycling, so every condition appears before any repeats. Stiffness: ``"stratified"``
+    (default) spreads a direction's m sweeps evenly over the campaign's levels (m evenly
+    spaced levels, lowest and highest included, in a random order), so that a few sweeps
+    still span the stiffness response; ``"random"`` draws each level uniformly. The trial
+    is uniform among the valid ones.
     """
     if int(n) < 1:
         raise ValueError(f"n: expected >= 1 labelled sweeps, got {n}")
+    if design not in FEW_SHOT_DESIGNS:
+        raise ValueError(f"design: expected one of {FEW_SHOT_DESIGNS}, got {design!r}")
+    if not 0.0 < float(lateral_share) < 1.0:
+        raise ValueError(f"lateral_share: expected a fraction in (0, 1), got {lateral_share}")
+    n = int(n)
     rng = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel())
     p = ds["prominence"].transpose("direction", "stiffness", "condition", "trial").values
     valid = np.isfinite(p)
@@ -513,15 +549,29 @@ def few_shot(ds: xr.Dataset, n: int, key: jax.Array) -> Calibration:
     ks = ds["stiffness"].values.astype(float)
     depth = ds["depth_mm"].values.astype(float)
     n_c = depth.size
+    if len(dirs) == 1:
+        seq = np.zeros(n, int)
+    else:
+        lat = dirs.index("lateral") if "lateral" in dirs else 0
+        lon = 1 - lat
+        n_lat = int(np.clip(np.ceil(n * float(lateral_share) - 1e-9), 1, max(n - 1, 1)))
+        seq = np.full(n, lon)
+        seq[np.round(np.linspace(0, n - 1, n_lat)).astype(int)] = lat
+    per_dir = [int(np.sum(seq == a)) for a in range(len(dirs))]
     orders = {a: [] for a in range(len(dirs))}
+    levels = {a: list(rng.permutation(np.round(np.linspace(0, ks.size - 1, m)).astype(int)))
+              for a, m in enumerate(per_dir)}
     rows = []
-    for j in range(int(n)):
-        a = j % len(dirs)
+    for j in range(n):
+        a = int(seq[j])
         if not orders[a]:
             orders[a] = list(rng.permutation(n_c))
         c = orders[a].pop()
-        for _ in range(100):
-            k = int(rng.integers(ks.size))
+        k_planned = int(levels[a].pop()) if design == "stratified" else None
+        for attempt in range(100):
+            # the planned level first; a cell without a valid trial falls back to random
+            k = k_planned if (k_planned is not None and attempt == 0) else int(
+                rng.integers(ks.size))
             ok = np.flatnonzero(valid[a, k, c])
             if ok.size:
                 t = int(rng.choice(ok))
@@ -552,7 +602,7 @@ def closed_loop(
     *,
     n_episodes: int = 200,
     rule: str = "min_variance",
-    n_draws: int = 8,
+    n_draws: int = PREDICTIVE_DRAWS,
     thresholds: Thresholds = Thresholds(),
     grid: Grid | None = None,
 ) -> dict:

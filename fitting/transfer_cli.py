@@ -17,7 +17,8 @@ def _run(args) -> int:
     source = read_netcdf(args.source)
     cal = load_new_calibration(args.new_calibration)
     model = transfer(
-        source, cal, method=args.method, seed=args.seed, max_steps=args.max_steps,
+        source, cal, method=args.method, guide=args.guide, seed=args.seed,
+        max_steps=args.max_steps,
         num_warmup=args.num_warmup, num_samples=args.num_samples,
         num_chains=args.num_chains, progress=None, name=args.name,
     )
@@ -45,6 +46,8 @@ def register(subparsers) -> None:
                    help="labelled sweeps on the new tissue (.csv or campaign .nc)")
     p.add_argument("--out", required=True, metavar="NEW.nc", help="the new model's file")
     p.add_argument("--method", choices=("svi", "nuts"), default="svi")
+    p.add_argument("--guide", choices=("mvn", "normal"), default="mvn",
+                   help="SVI guide: full-covariance (default) or mean-field normal")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-steps", type=int, default=4000, help="SVI steps per direction")
     p.add_argument("--num-warmup", type=int, default=500, help="NUTS warm-up draws")

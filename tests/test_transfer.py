@@ -222,10 +222,11 @@ def test_predictive_table_carries_the_posterior_spread(transferred):
     from jaxpalp.grid import Grid
 
     grid = Grid.paper()
+    c = model.fits["longitudinal"].spec.n_components  # the mixture's, whatever its default
     tab = predictive_table(model, grid, "longitudinal", n_draws=8)
-    assert tab.weights.shape == (grid.n_stiffness, grid.n_depth + 1, 8 * 2)
+    assert tab.weights.shape == (grid.n_stiffness, grid.n_depth + 1, 8 * c)
     np.testing.assert_allclose(np.asarray(tab.weights).sum(-1), 1.0, atol=1e-5)
-    loc = np.asarray(tab.means).reshape(grid.n_stiffness, grid.n_depth + 1, 8, 2)[..., 0]
+    loc = np.asarray(tab.means).reshape(grid.n_stiffness, grid.n_depth + 1, 8, c)[..., 0]
     assert np.all(loc.std(axis=-1) > 0)  # the draws differ: uncertainty is carried
 
 
@@ -374,3 +375,85 @@ def test_campaign_file_with_single_trials_is_accepted(tmp_path, target_ds):
     target_ds.isel(trial=[0]).to_netcdf(camp, engine="h5netcdf")
     cal = T.load_new_calibration(camp)
     assert len(cal) == target_ds.sizes["direction"] * target_ds.sizes["stiffness"] * 5
+
+
+# -- few-shot design, guides, the evaluation's ratio ------------------------------------
+
+
+@pytest.mark.parametrize("n, share, want_lateral", [(5, 0.5, 3), (25, 0.5, 13), (25, 1 / 3, 9),
+                                                     (6, 0.2, 2), (4, 0.9, 3)])
+def test_few_shot_direction_share(source_ds, n, share, want_lateral):
+    cal = T.few_shot(source_ds, n, jax.random.PRNGKey(3), lateral_share=share)
+    lat = int(np.sum(cal.direction == "lateral"))
+    assert lat == want_lateral and len(cal) == n
+    if share == 0.5:  # the default alternates, lateral first
+        assert list(cal.direction[:4]) == ["lateral", "longitudinal"] * 2
+
+
+def test_few_shot_stratified_stiffness_spans_the_levels(source_ds):
+    ks = np.sort(source_ds["stiffness"].values.astype(float))
+    for seed in range(5):
+        cal = T.few_shot(source_ds, 20, jax.random.PRNGKey(seed))
+        for d in ("lateral", "longitudinal"):
+            k = np.sort(cal.where_direction(d).stiffness_nm_per_rad)
+            # 10 sweeps: the 10 evenly spaced levels (round(linspace)), ends included
+            want = ks[np.round(np.linspace(0, ks.size - 1, k.size)).astype(int)]
+            np.testing.assert_allclose(k, want)
+    rnd = [T.few_shot(source_ds, 20, jax.random.PRNGKey(s), design="random")
+           for s in range(5)]
+    assert any(len(np.unique(c.stiffness_nm_per_rad)) < 20 for c in rnd)  # repeats happen
+
+
+def test_few_shot_bad_design_and_share(source_ds):
+    with pytest.raises(ValueError, match="design: expected one of"):
+        T.few_shot(source_ds, 10, jax.random.PRNGKey(0), design="latin")
+    with pytest.raises(ValueError, match="lateral_share: expected a fraction"):
+        T.few_shot(source_ds, 10, jax.random.PRNGKey(0), lateral_share=1.0)
+
+
+def test_mean_field_guide_transfer_and_bad_guide(source, target_ds, transferred):
+    assert transferred[0].meta["fit_info"]["transfer"]["lateral"]["guide"] == "mvn"
+    train, _ = T.split_trials(target_ds)
+    cal = T.few_shot(train, 30, jax.random.PRNGKey(4))
+    m = T.transfer(source, cal, guide="normal", max_steps=1500, seed=0)
+    info = m.meta["fit_info"]["transfer"]["longitudinal"]
+    assert info["guide"] == "normal"
+    want = np.log(SCALE) / source.fits["longitudinal"].spec.spread
+    assert abs(info["phi_mean"][0] - want) < 0.35 * abs(want), info["phi_mean"]
+    with pytest.raises(ValueError, match="guide: expected one of"):
+        T.transfer(source, cal, guide="laplace")
+
+
+def _eval_module():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "eval_transfer.py"
+    spec = importlib.util.spec_from_file_location("eval_transfer", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_eval_ratio_interval_against_a_numpy_bootstrap():
+    et = _eval_module()
+    rng = np.random.default_rng(11)
+    draws = [rng.uniform(0.3, 0.6, 6).tolist(), rng.uniform(0.3, 0.6, 6).tolist()]
+    refit = [0.4, 0.5]
+    ratio, lo, hi = et.ratio_interval(draws, refit, n_boot=20_000, seed=1)
+    assert ratio == pytest.approx(np.mean([np.mean(d) for d in draws]) / 0.45)
+    # an independent bootstrap (other generator): the 90 % interval agrees to ~0.01
+    r2 = np.random.default_rng(99)
+    boot = [np.mean([r2.choice(d, len(d)).mean() for d in draws]) / 0.45
+            for _ in range(20_000)]
+    np.testing.assert_allclose([lo, hi], np.quantile(boot, [0.05, 0.95]), atol=0.01)
+    assert lo < ratio < hi
+    # identical draws: no spread, the interval collapses on the ratio
+    flat = et.ratio_interval([[0.5] * 4, [0.5] * 4], refit)
+    assert flat == pytest.approx((0.5 / 0.45,) * 3)
+
+
+def test_eval_simulator_fingerprint_is_stable():
+    et = _eval_module()
+    a, b = et.simulator_fingerprint(), et.simulator_fingerprint()
+    assert a == b and len(a) == 12
