@@ -3,8 +3,9 @@ side by side with the paper's KDE route, in one process.
 
 Figures (printed, and returned by ``run()``):
 
-- fit time of SVI and of NUTS (4 chains) on all 3,750 rows (compile included), and of the
-  KDE route on the same rows; NUTS worst R-hat and smallest bulk ESS;
+- fit time of SVI and of NUTS (``fit_nuts`` defaults: Laplace start, 4 chains x 200 warm-up
+  + 500 draws, 2 components) on all 3,750 rows (compile included), and of the KDE route on
+  the same rows; NUTS worst R-hat, smallest bulk ESS, seconds per direction;
 - held-out score: mean log predictive density per observation (nats) on the held-out
   trials (trial % 5 == 4: one repeat of every lateral shift), mixture (SVI) vs KDE;
 - depth interpolation: fit without the 6 mm rows, score the 6 mm rows: mixture vs the
@@ -72,6 +73,8 @@ def run(campaign: str | None = None, nuts: bool = True) -> dict:
         out["nuts_rhat_max"] = {d: c["rhat_max"] for d, c in conv.items()}
         out["nuts_ess_bulk_min"] = {d: c["ess_bulk_min"] for d, c in conv.items()}
         out["nuts_divergences"] = {d: v["divergences"] for d, v in mc.meta["fit_info"].items()}
+        out["nuts_seconds"] = {d: v["seconds"] for d, v in mc.meta["fit_info"].items()}
+        out["nuts_n_components"] = {d: f.spec.n_components for d, f in mc.fits.items()}
         out["nuts_mean_leapfrog"] = {
             d: v["mean_leapfrog_steps"] for d, v in mc.meta["fit_info"].items()
         }

@@ -1,45 +1,147 @@
 """NUTS (NumPyro HMC) of the likelihood mixtures: full posterior draws, several chains.
 
-One run per direction on the same model as :mod:`fitting.svi`. Chains start at
-independent draws of a quick mean-field SVI fit (dispersed starts near the posterior, so
-that warm-up is short and R-hat can still see a chain that did not mix), and run ``num_warmup``
-adaptation steps (step size and a dense mass matrix) before ``num_samples`` draws.
-The sampler object is cached per model structure with ``jit_model_args=True``, so the
-second direction and later fits reuse the compiled kernel.
+One run per direction on the same model as :mod:`fitting.svi`.
+
+Default start (``init="laplace"``): the posterior mode theta* by Newton's method (exact
+Hessian, trust region, from the prior mean; ~50 iterations) and the Laplace covariance
+Sigma = H(theta*)^-1. NUTS then samples the *whitened* coordinates z, with
+theta = theta* + L z (L L^T = Sigma), so the metric is fixed before warm-up and warm-up
+only tunes the step size (``adapt_mass=False``); chains start at independent z ~ N(0, I),
+dispersed like the posterior, so that R-hat can still see a chain that did not mix. The
+posterior's scales span four decades (Laplace sds 0.01 .. 2.2 on the key-0 campaign) and a
+mass matrix adapted from a few hundred warm-up draws was worse than the Laplace one
+(longitudinal, 3 components, 4 chains x 300 warm-up: 175-220 leapfrog steps per draw and
+R-hat 1.73, against 31 steps with the fixed Laplace metric). theta* and L enter as data, so
+the sampler is compiled once per model structure (``jit_model_args=True``) and shared by
+both directions and later fits.
+
+Components: NUTS defaults to 2 (SVI: 3). With 3, the extra components' weights, scale
+gaps and shifts trade off along curved ridges (a third no-nodule component, weight
+between e^-2.4 and e^-0.3, whose location is set by its prior alone laterally; the
+longitudinal main scale against the first extra weight): 4 chains x 150 + 250 gave R-hat
+1.26 / 1.24 and a bulk ESS of 13 / 14, where 2 components gave 1.04 / 1.02 and 164 / 747
+at 31 / 14 leapfrog steps per draw (key-0 campaign).
+
+``init="svi"`` (independent draws of a mean-field SVI fit) and ``init="prior"`` (prior mean
+plus jitter) keep the plain parametrisation and adapt a mass matrix in warm-up.
 """
 
 from __future__ import annotations
 
 import functools
+import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import numpyro
+import numpyro.distributions as dist
+import scipy.optimize
 from numpyro.infer import MCMC, NUTS
 
 from jaxpalp.grid import Grid
 from models.calibration import Calibration
 from models.fitted import DirectionFit, FittedModel
-from models.mixture import DEFAULT_FAMILY, MixtureSpec, likelihood_model, pack, prior, unpack
+from models.mixture import (
+    DEFAULT_FAMILY,
+    MixtureSpec,
+    calibration_distribution,
+    likelihood_model,
+    n_params,
+    pack,
+    prior,
+    unpack,
+)
 
-from ._prepare import interactive, problems, provenance, structure_of
+from ._prepare import Problem, interactive, problems, provenance, structure_of
 from .svi import _fit_one, default_optimizer
 
 CHAIN_METHODS = ("sequential", "vectorized", "parallel")
+
+
+INITS = ("laplace", "svi", "prior")
+
+
+def _log_joint(theta, x, f, structure: MixtureSpec):
+    """log p(theta) + log p(F | theta) of one direction (up to a constant), pure JAX."""
+    m, sd = (jnp.asarray(a, theta.dtype) for a in prior(structure))
+    lp = dist.Normal(m, sd).log_prob(theta).sum()
+    return lp + calibration_distribution(unpack(theta, structure), x, structure).log_prob(f).sum()
+
+
+def whitened_model(x, f, shift, chol, *, spec: MixtureSpec) -> None:
+    """:func:`models.mixture.likelihood_model` in whitened coordinates z,
+    theta = shift + chol @ z (a constant Jacobian), with site ``z`` (flat prior; the
+    model's prior on theta enters as a factor)."""
+    z = numpyro.sample(
+        "z", dist.ImproperUniform(dist.constraints.real_vector, (), (shift.shape[0],))
+    )
+    numpyro.factor("log_joint", _log_joint(shift + chol @ z, x, f, spec))
+
+
+@functools.lru_cache(maxsize=8)
+def _newton_fns(structure: MixtureSpec):
+    def neg(theta, x, f):
+        return -_log_joint(theta, x, f, structure)
+
+    return jax.jit(jax.value_and_grad(neg)), jax.jit(jax.hessian(neg))
+
+
+def laplace(prob: Problem, *, max_iter: int = 300) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Posterior mode and Laplace covariance of one direction's problem.
+
+    Newton's method with the exact Hessian (SciPy's ``trust-exact``) from the prior mean;
+    the gradient is evaluated in the model's dtype (float32), so the last iterations stop
+    at its precision ("bad approximation"), with the gradient norm ~1e-3 at the mode.
+
+    Returns:
+        (mode, covariance, info): theta*, shape (p,); H(theta*)^-1, shape (p, p) (the
+        Hessian's eigenvalues floored at 1e-6 of the largest, should the mode be flat in
+        some direction); info with ``iterations``, ``grad_norm``, ``min_eigenvalue``.
+    """
+    structure = structure_of(prob.spec)
+    vg, hess = _newton_fns(structure)
+    dtype = jnp.asarray(prob.f).dtype
+
+    def fun(t):
+        v, g = vg(jnp.asarray(t, dtype), prob.x, prob.f)
+        return float(v), np.asarray(g, np.float64)
+
+    def hes(t):
+        return np.asarray(hess(jnp.asarray(t, dtype), prob.x, prob.f), np.float64)
+
+    start = np.asarray(prior(structure)[0], np.float64)
+    res = scipy.optimize.minimize(fun, start, jac=True, hess=hes, method="trust-exact",
+                                  options={"maxiter": int(max_iter), "gtol": 1e-3})
+    if not np.all(np.isfinite(res.x)) or not np.isfinite(res.fun):
+        raise FloatingPointError(
+            f"{prob.direction}: the posterior mode search diverged (log density {-res.fun}); "
+            f"try init='svi'"
+        )
+    h = hes(res.x)
+    w, v = np.linalg.eigh(0.5 * (h + h.T))
+    w_floor = np.maximum(w, 1e-6 * w[-1])
+    cov = (v / w_floor) @ v.T
+    info = {"iterations": int(res.nit), "grad_norm": float(np.linalg.norm(res.jac)),
+            "min_eigenvalue": float(w[0])}
+    return res.x, 0.5 * (cov + cov.T), info
 
 
 @functools.lru_cache(maxsize=8)
 def _sampler(
     structure: MixtureSpec, num_warmup: int, num_samples: int, num_chains: int,
     chain_method: str, target_accept: float, max_tree_depth: int, dense_mass: bool,
-    progress: bool,
+    progress: bool, whitened: bool = False, adapt_mass: bool = True,
 ) -> MCMC:
-    def model(x, f=None):
-        likelihood_model(x, f, spec=structure)
+    if whitened:
+        model = functools.partial(whitened_model, spec=structure)
+    else:
+        def model(x, f=None):
+            likelihood_model(x, f, spec=structure)
 
     kernel = NUTS(
         model, target_accept_prob=target_accept, max_tree_depth=max_tree_depth,
-        dense_mass=dense_mass,
+        dense_mass=dense_mass, adapt_mass_matrix=adapt_mass,
     )
     return MCMC(
         kernel, num_warmup=num_warmup, num_samples=num_samples, num_chains=num_chains,
@@ -51,17 +153,18 @@ def fit_nuts(
     calibration: Calibration,
     *,
     family: str | dict[str, str] = DEFAULT_FAMILY,
-    n_components: int = 3,
+    n_components: int = 2,
     depth_degree: int = 3,
     stiffness_degree: int = 3,
-    num_warmup: int = 500,
+    num_warmup: int = 200,
     num_samples: int = 500,
     num_chains: int = 4,
     chain_method: str = "sequential",
     target_accept: float = 0.85,
     max_tree_depth: int = 8,
-    dense_mass: bool = True,
-    init: str = "svi",
+    dense_mass: bool | None = None,
+    adapt_mass: bool | None = None,
+    init: str = "laplace",
     init_jitter: float = 0.1,
     seed: int = 0,
     progress: bool | None = None,
@@ -75,20 +178,23 @@ def fit_nuts(
     Args:
         calibration: validated calibration rows (``fitting.data``).
         family, n_components, depth_degree, stiffness_degree: the model (see
-            :func:`fitting.fit_svi`).
-        num_warmup: adaptation steps per chain.
+            :func:`fitting.fit_svi`; 2 components by default here, module docstring).
+        num_warmup: adaptation steps per chain (step size only with the Laplace start).
         num_samples: kept draws per chain.
         num_chains: chains (>= 2 for R-hat).
         chain_method: NumPyro's "sequential" (default: one CPU device), "vectorized" or
             "parallel" (needs as many devices).
         target_accept: NUTS target acceptance probability.
         max_tree_depth: NUTS tree-depth cap (2^depth leapfrog steps).
-        dense_mass: adapt a dense mass matrix (default): the Legendre coefficients and
-            the mixture parameters are correlated a posteriori, and a dense metric cuts
-            the leapfrog steps per draw several-fold on this ~40-parameter model.
-        init: chain starts: "svi" (default): independent draws of a mean-field SVI fit
-            (:func:`fitting.fit_svi`), close to the posterior and dispersed like it, which
-            shortens warm-up; "prior": the prior mean plus N(0, init_jitter^2).
+        dense_mass: a dense mass matrix (default with ``init`` "svi" / "prior": the
+            Legendre coefficients and the mixture parameters are correlated a posteriori);
+            default False with "laplace", whose whitening already holds the correlations.
+        adapt_mass: adapt the mass matrix in warm-up (default: not with "laplace", yes
+            otherwise).
+        init: chain starts: "laplace" (default): whitened sampling about the posterior
+            mode (module docstring), chains at independent Laplace draws; "svi":
+            independent draws of a mean-field SVI fit (:func:`fitting.fit_svi`); "prior":
+            the prior mean plus N(0, init_jitter^2).
         init_jitter: sd of the start perturbation for ``init="prior"``.
         seed: PRNG seed.
         progress: progress bars (default: when stderr is a terminal).
@@ -96,10 +202,11 @@ def fit_nuts(
 
     Returns:
         A :class:`models.FittedModel` (method "nuts") with draws (chain, draw, ...);
-        ``meta["fit_info"]`` has the divergence count per direction.
+        ``meta["fit_info"]`` has the divergence count, mean leapfrog steps per draw and
+        the seconds spent per direction (and the mode search's, with "laplace").
     """
-    if init not in ("svi", "prior"):
-        raise ValueError(f"init: expected 'svi' or 'prior', got {init!r}")
+    if init not in INITS:
+        raise ValueError(f"init: expected one of {INITS}, got {init!r}")
     if chain_method not in CHAIN_METHODS:
         raise ValueError(f"chain_method: expected one of {CHAIN_METHODS}, got {chain_method!r}")
     for name_, v in (("num_warmup", num_warmup), ("num_samples", num_samples),
@@ -112,37 +219,59 @@ def fit_nuts(
     )
     key = jax.random.PRNGKey(seed)
     fits, info = {}, {}
+    whitened = init == "laplace"
+    dense = (not whitened) if dense_mass is None else bool(dense_mass)
+    adapt = (not whitened) if adapt_mass is None else bool(adapt_mass)
     for i, prob in enumerate(probs):
+        t_start = time.perf_counter()
         structure = structure_of(prob.spec)
         mcmc = _sampler(
             structure, int(num_warmup), int(num_samples), int(num_chains), chain_method,
-            float(target_accept), int(max_tree_depth), bool(dense_mass), interactive(progress),
+            float(target_accept), int(max_tree_depth), dense, interactive(progress),
+            whitened, adapt,
         )
         k_init, k_run = jax.random.split(jax.random.fold_in(key, i))
-        if init == "svi":
-            svi_fit, _ = _fit_one(
-                prob, k_init, guide="normal", optimizer=default_optimizer(0.02),
-                max_steps=6000, chunk=250, tol=2e-4, num_draws=int(num_chains),
-                progress=False,
-            )
-            start = jnp.asarray(pack(svi_fit.flat_draws(), prob.spec))
+        extra = {}
+        if whitened:
+            mode, cov, extra = laplace(prob)
+            dtype = jnp.asarray(prob.f).dtype
+            shift = jnp.asarray(mode, dtype)
+            chol = jnp.asarray(np.linalg.cholesky(cov), dtype)
+            start = jax.random.normal(k_init, (int(num_chains), n_params(structure)), dtype)
+            args = (prob.x, prob.f, shift, chol)
+            site = "z"
+            extra["mode_search_s"] = time.perf_counter() - t_start
         else:
-            m0 = jnp.asarray(prior(prob.spec)[0])
-            start = m0 + init_jitter * jax.random.normal(k_init, (int(num_chains), m0.shape[0]))
+            if init == "svi":
+                svi_fit, _ = _fit_one(
+                    prob, k_init, guide="normal", optimizer=default_optimizer(0.02),
+                    max_steps=6000, chunk=250, tol=2e-4, num_draws=int(num_chains),
+                    progress=False,
+                )
+                start = jnp.asarray(pack(svi_fit.flat_draws(), prob.spec))
+            else:
+                m0 = jnp.asarray(prior(prob.spec)[0])
+                start = m0 + init_jitter * jax.random.normal(
+                    k_init, (int(num_chains), m0.shape[0]))
+            args = (prob.x, prob.f)
+            site = "theta"
         if int(num_chains) == 1:
             start = start[0]
-        mcmc.run(k_run, prob.x, prob.f, init_params={"theta": start},
+        mcmc.run(k_run, *args, init_params={site: start},
                  extra_fields=("diverging", "num_steps"))
-        theta = np.asarray(mcmc.get_samples(group_by_chain=True)["theta"], np.float64)
-        diverging = np.asarray(mcmc.get_extra_fields(group_by_chain=True)["diverging"])
+        draws = np.asarray(mcmc.get_samples(group_by_chain=True)[site], np.float64)
+        if whitened:
+            theta = np.asarray(mode, np.float64) + draws @ np.asarray(chol, np.float64).T
+        else:
+            theta = draws
+        ef = mcmc.get_extra_fields(group_by_chain=True)
         fits[prob.direction] = DirectionFit(prob.spec, unpack(theta, prob.spec), prob.n_obs)
         info[prob.direction] = {
-            "num_warmup": int(num_warmup), "num_samples": int(num_samples),
-            "num_chains": int(num_chains), "divergences": int(diverging.sum()),
-            "mean_leapfrog_steps": float(
-                np.mean(mcmc.get_extra_fields(group_by_chain=True)["num_steps"])
-            ),
-            "n_obs": int(prob.f.shape[0]),
+            "init": init, "num_warmup": int(num_warmup), "num_samples": int(num_samples),
+            "num_chains": int(num_chains), "divergences": int(np.asarray(ef["diverging"]).sum()),
+            "mean_leapfrog_steps": float(np.mean(ef["num_steps"])),
+            "n_obs": int(prob.f.shape[0]), "seconds": time.perf_counter() - t_start,
+            **extra,
         }
     meta = provenance(calibration, name=name, description=description, fit_info=info)
     return FittedModel(fits, "nuts", grid or Grid.paper(), meta)

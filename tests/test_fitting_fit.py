@@ -90,6 +90,39 @@ def test_nuts_draws_converge_and_agree_with_svi(nuts_model, svi_model):
     assert abs(a - b) < 0.05
 
 
+def test_laplace_start_is_the_mode_and_curvature_of_numpyros_posterior():
+    """The mode search against NumPyro's own log density of the model (an independent
+    evaluation): no direction from the mode goes up, and the second difference along
+    whitened directions L z matches the Laplace curvature |z|^2."""
+    from numpyro.infer.util import log_density
+
+    from fitting._prepare import problems, structure_of
+    from fitting.nuts import laplace
+    from models.mixture import likelihood_model
+
+    prob = problems(TRAIN, family="lognormal", n_components=2, depth_degree=3,
+                    stiffness_degree=3, directions=("longitudinal",))[0]
+    mode, cov, info = laplace(prob)
+    structure = structure_of(prob.spec)
+
+    @jax.jit
+    def logp(theta):
+        return log_density(likelihood_model, (prob.x, prob.f), {"spec": structure},
+                           {"theta": theta})[0]
+
+    chol = np.linalg.cholesky(cov)
+    z = np.random.default_rng(3).standard_normal((8, mode.size))
+    at = float(logp(jnp.asarray(mode, jnp.float32)))
+    for zi in z:
+        step = 0.3 * chol @ zi
+        up = float(logp(jnp.asarray(mode + step, jnp.float32)))
+        down = float(logp(jnp.asarray(mode - step, jnp.float32)))
+        assert up < at and down < at
+        curvature = (2 * at - up - down) / 0.3**2
+        assert abs(curvature / np.sum(zi**2) - 1) < 0.15, (curvature, np.sum(zi**2))
+    assert info["min_eigenvalue"] > 0 and info["iterations"] > 0
+
+
 def test_loo_compare_and_ppc(svi_model, nuts_model):
     res = diagnostics.loo(nuts_model, TRAIN, "longitudinal", n_draws=30)
     lpd = diagnostics.mean_log_predictive_density(nuts_model, TRAIN)["longitudinal"]
@@ -153,5 +186,7 @@ def test_bad_fit_arguments_raise():
         fit_svi(TRAIN, guide="flow")
     with pytest.raises(ValueError, match="chain_method"):
         fit_nuts(TRAIN, chain_method="threads")
+    with pytest.raises(ValueError, match="init: expected one of"):
+        fit_nuts(TRAIN, init="map")
     with pytest.raises(TypeError, match="calibration"):
         fit_svi({"prominence_n": [0.1]})
