@@ -24,11 +24,14 @@ def _fit(args: argparse.Namespace) -> int:
     for note in cal.exclusions:
         print(f"jaxpalp fit: {note}")
     common = dict(
-        family=args.family or DEFAULT_FAMILY, n_components=args.components,
-        depth_degree=args.depth_degree,
+        family=args.family or DEFAULT_FAMILY, depth_degree=args.depth_degree,
         stiffness_degree=args.stiffness_degree, seed=args.seed, name=args.name or "",
         description=f"fitted by jaxpalp fit --method {args.method} on {args.calibration}",
     )
+    # each method keeps its own default where the flag is not given (SVI 3 components,
+    # NUTS 2: a third component is weakly identified and leaves NUTS chains on ridges)
+    if args.components is not None:
+        common["n_components"] = args.components
     if args.method == "svi":
         model = fit_svi(cal, max_steps=args.steps, **common)
     else:
@@ -65,11 +68,12 @@ def register(subparsers) -> None:
     p.add_argument("--family", choices=FAMILIES, default=None,
                    help="component family (default: models.mixture.DEFAULT_FAMILY, the "
                         "truncated normal)")
-    p.add_argument("--components", type=int, default=3, help="mixture components (3)")
+    p.add_argument("--components", type=int, default=None,
+                   help="mixture components (default: 3 for SVI, 2 for NUTS)")
     p.add_argument("--depth-degree", type=int, default=3)
     p.add_argument("--stiffness-degree", type=int, default=3)
     p.add_argument("--steps", type=int, default=6000, help="SVI step budget")
-    p.add_argument("--warmup", type=int, default=500, help="NUTS warm-up per chain")
+    p.add_argument("--warmup", type=int, default=200, help="NUTS warm-up per chain")
     p.add_argument("--samples", type=int, default=500, help="NUTS draws per chain")
     p.add_argument("--chains", type=int, default=4, help="NUTS chains")
     p.add_argument("--seed", type=int, default=0)

@@ -1,7 +1,7 @@
 """Regenerate the shipped model ``models/data/synthetic_vlm_ecoflex_v1.nc``.
 
 ``python -m fitting.make_default CAMPAIGN.nc [--method svi|nuts]`` fits the default
-mixture (log-normal x 2, Legendre degrees 3 in depth and 3 in stiffness) on a campaign
+mixture (``fitting.fit_svi``'s defaults: truncated-normal components) on a campaign
 file and saves it as the package's default model: by SVI (mean-field guide, 400 draws;
 the shipped file) or by NUTS (4 chains x 500 draws after 500 warm-up, every 5th draw
 kept; the file stays well under 2 MB). The shipped file
