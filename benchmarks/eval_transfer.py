@@ -227,7 +227,7 @@ def ratio_interval(n_rmse: list[list[float]], refit_rmse: list[float], *, n_boot
 
 
 def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: int = 0,
-        log=print) -> dict:
+        log=print, repeats: int | None = None) -> dict:
     """Run the evaluation; write the markdown / JSON results; return them as a dict.
 
     Design (the noise of the ratio kept small): each target is simulated twice, with two
@@ -243,7 +243,11 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
     from fitting.svi import fit_svi
     from fitting.transfer import closed_loop, few_shot, transfer
 
-    size = SIZES[bool(reduced)]
+    size = dict(SIZES[bool(reduced)])
+    if repeats is not None:
+        if int(repeats) < 1:
+            raise ValueError(f"repeats: expected >= 1 few-shot draws per fold, got {repeats}")
+        size["n_repeats"] = int(repeats)
     cache = Path(cache) if cache else Path(tempfile.gettempdir()) / "jaxpalp_transfer_cache"
     _, feature_impl = _features_fn()
     t_start = time.perf_counter()
@@ -382,8 +386,12 @@ def main(argv=None) -> int:
     ap.add_argument("--reduced", action="store_true", help="small campaigns, two targets")
     ap.add_argument("--cache", default=None, help="campaign cache folder")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeats", type=int, default=None,
+                    help="few-shot draws per fold and n (default: SIZES; fewer is faster "
+                         "and noisier)")
     a = ap.parse_args(argv)
-    run(a.reduced, cache=a.cache, seed=a.seed, log=lambda m: print(m, file=sys.stderr))
+    run(a.reduced, cache=a.cache, seed=a.seed, log=lambda m: print(m, file=sys.stderr),
+        repeats=a.repeats)
     return 0
 
 
