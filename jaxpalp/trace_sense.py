@@ -74,6 +74,7 @@ def trace_sense(
         return process_arrays(
             t_f, raw.force_n, t_p, raw.x_mm, raw.y_mm, jnp.float32(protocol.speed_mm_s),
             t_t, raw.tactile, taxels, 1.0, direction=name, params=params,
+            nan_free=True,  # the simulator's streams have no gaps
         )
 
     def sense(key, action: Action, state: ControllerState):

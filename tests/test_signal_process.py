@@ -76,6 +76,24 @@ def test_batched_process_equals_one_by_one():
         np.testing.assert_allclose(stacked.t_peak[i], one.t_peak, atol=1e-6)
 
 
+def test_nan_free_core_equals_the_gap_filling_core():
+    # process() skips the gap filling when the host check finds no NaN; on NaN-free data
+    # the two compiled variants must agree exactly.
+    import jax.numpy as jnp
+
+    from jaxpalp.signal.process import _inputs, process_arrays
+
+    rec, _ = recording(3, direction="lateral", height_n=0.4, nodule_offset_mm=1.0)
+    args, _ = _inputs(rec, jnp.float32)
+    kw = dict(direction="lateral", force_rate_hz=rec.force_rate_hz,
+              tactile_rate_hz=rec.tactile_rate_hz)
+    a = process_arrays(*args, nan_free=True, **kw)
+    b = process_arrays(*args, nan_free=False, **kw)
+    for name in ("prominence", "t_peak", "x_n", "y_n", "tactile_map"):
+        np.testing.assert_array_equal(np.asarray(getattr(a, name)),
+                                      np.asarray(getattr(b, name)), err_msg=name)
+
+
 def test_isolated_nans_are_interpolated_and_flagged():
     arrays, truth = make_sweep(5, height_n=0.5)
     clean = sig.process(SweepRecording.from_arrays(**arrays))

@@ -139,7 +139,7 @@ _DEFAULT_PARAMS = SignalParams()
 
 
 @functools.partial(jax.jit, static_argnames=("direction", "params", "force_rate_hz",
-                                             "tactile_rate_hz"))
+                                             "tactile_rate_hz", "nan_free"))
 def process_arrays(
     force_time: Float[Array, " n_force"],
     force: Float[Array, " n_force"],
@@ -156,17 +156,23 @@ def process_arrays(
     params: SignalParams = _DEFAULT_PARAMS,
     force_rate_hz: float = 10_000.0,
     tactile_rate_hz: float = 20.0,
+    nan_free: bool = False,
 ) -> SweepFeatures:
     """The jitted, vmap-able core of :func:`process` on validated arrays.
 
     Times (s) should start near 0 (``process`` shifts them). No errors are raised here:
     check ``travel_mm`` and the period bounds, as :func:`process` does.
+
+    ``nan_free=True`` (static) promises that no sample is NaN and skips the gap filling:
+    at 10 kHz its gathers cost about as much as the rest of the pipeline on a CPU.
+    ``process`` checks on the host and sets it; a NaN under the promise propagates.
     """
     dtype = force.dtype
     ft, pt = force_time.astype(dtype), position_time.astype(dtype)
-    f, nan_f = fill_nans(ft, force)
-    xs, nan_x = fill_nans(pt, x)
-    ys, nan_y = fill_nans(pt, y)
+    fill = (lambda t, v: (v, jnp.asarray(False))) if nan_free else fill_nans
+    f, nan_f = fill(ft, force)
+    xs, nan_x = fill(pt, x)
+    ys, nan_y = fill(pt, y)
     axis_pos = ys if direction == "lateral" else xs
     t0, t1, travel = sweep_period(pt, axis_pos, speed_mm_per_s, params.motion_fraction)
     w0, w1 = t0 + params.guard_start_s, t1 - params.guard_end_s
@@ -195,7 +201,7 @@ def process_arrays(
         offset = jnp.zeros((2,), dtype)
     else:
         tt = tactile_time.astype(dtype)
-        cols = jax.vmap(lambda v: fill_nans(tt, v), in_axes=1, out_axes=(1, 0))(tactile)
+        cols = jax.vmap(lambda v: fill(tt, v), in_axes=1, out_axes=(1, 0))(tactile)
         frames, nan_t = cols
         nan_any = nan_any | jnp.any(nan_t)
         t_win = (tt >= w0) & (tt <= w1)
@@ -341,9 +347,12 @@ def process(recording: SweepRecording, params: SignalParams | None = None) -> Sw
     _check_params(params, int(np.shape(recording.force)[-1]))
     dtype = jnp.zeros(()).dtype
     args, t_ref = _inputs(recording, dtype)
+    nan_free = not any(np.isnan(a).any() for a in (args[1], args[3], args[4], args[7])
+                       if a is not None)
     core = functools.partial(
         process_arrays, direction=recording.direction, params=params,
-        force_rate_hz=recording.force_rate_hz, tactile_rate_hz=recording.tactile_rate_hz)
+        force_rate_hz=recording.force_rate_hz, tactile_rate_hz=recording.tactile_rate_hz,
+        nan_free=nan_free)
     batched = np.ndim(recording.force) == 2
     if batched:
         core = jax.vmap(core, in_axes=(0,) * 6 + ((0,) * 3 if args[6] is not None
