@@ -75,6 +75,9 @@ def run(campaign: str | None = None, nuts: bool = True) -> dict:
         out["nuts_divergences"] = {d: v["divergences"] for d, v in mc.meta["fit_info"].items()}
         out["nuts_seconds"] = {d: v["seconds"] for d, v in mc.meta["fit_info"].items()}
         out["nuts_n_components"] = {d: f.spec.n_components for d, f in mc.fits.items()}
+        out["nuts_mode_rounds"] = {  # pilot runs that moved the Laplace centre
+            d: v.get("mode_rounds", 0) for d, v in mc.meta["fit_info"].items()
+        }
         out["nuts_mean_leapfrog"] = {
             d: v["mean_leapfrog_steps"] for d, v in mc.meta["fit_info"].items()
         }

@@ -22,6 +22,21 @@ longitudinal main scale against the first extra weight): 4 chains x 150 + 250 ga
 1.26 / 1.24 and a bulk ESS of 13 / 14, where 2 components gave 1.04 / 1.02 and 164 / 747
 at 31 / 14 leapfrog steps per draw (key-0 campaign).
 
+Mode search: the Newton search from the prior mean can stop at a local mode. On the
+key-0 lateral rows it stopped at a log joint of 2552 while the posterior's mass sits about
+a mode at 2589; chains whitened about the lower mode drifted toward the higher one with
+the wrong metric (R-hat 1.8, 866 divergences of 4000 draws). So up to ``mode_rounds``
+pilot runs (whitened NUTS about the current mode, 100 warm-up + 50 draws per chain) follow
+the first search, each with Newton from every chain's best draw; the highest mode found
+replaces the current one when it is higher by more than 1 nat, else the search stops.
+There the same runs gave R-hat 1.005 and no divergence (``meta["fit_info"]`` reports
+``mode_rounds``, the number of pilots that moved the mode, and ``log_joint``).
+
+Draws: 1000 per chain by default. With 500, the largest R-hat over the ~70 coordinates
+was 1.015 at a bulk ESS of 1400 (key-0 lateral), which is sampling noise of R-hat at that
+size rather than a chain that did not mix; 1000 gave 1.005 for little more time (compiling
+and the mode search dominate).
+
 ``init="svi"`` (independent draws of a mean-field SVI fit) and ``init="prior"`` (prior mean
 plus jitter) keep the plain parametrisation and adapt a mass matrix in warm-up.
 """
@@ -87,17 +102,25 @@ def _newton_fns(structure: MixtureSpec):
     return jax.jit(jax.value_and_grad(neg)), jax.jit(jax.hessian(neg))
 
 
-def laplace(prob: Problem, *, max_iter: int = 300) -> tuple[np.ndarray, np.ndarray, dict]:
+def laplace(
+    prob: Problem, *, max_iter: int = 300, start: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, dict]:
     """Posterior mode and Laplace covariance of one direction's problem.
 
     Newton's method with the exact Hessian (SciPy's ``trust-exact``) from the prior mean;
     the gradient is evaluated in the model's dtype (float32), so the last iterations stop
     at its precision ("bad approximation"), with the gradient norm ~1e-3 at the mode.
 
+    Args:
+        prob: one direction's problem.
+        max_iter: Newton iterations at most.
+        start: where the search starts (default: the prior mean).
+
     Returns:
         (mode, covariance, info): theta*, shape (p,); H(theta*)^-1, shape (p, p) (the
         Hessian's eigenvalues floored at 1e-6 of the largest, should the mode be flat in
-        some direction); info with ``iterations``, ``grad_norm``, ``min_eigenvalue``.
+        some direction); info with ``iterations``, ``grad_norm``, ``min_eigenvalue``,
+        ``log_joint`` (at theta*, up to a constant).
     """
     structure = structure_of(prob.spec)
     vg, hess = _newton_fns(structure)
@@ -110,7 +133,7 @@ def laplace(prob: Problem, *, max_iter: int = 300) -> tuple[np.ndarray, np.ndarr
     def hes(t):
         return np.asarray(hess(jnp.asarray(t, dtype), prob.x, prob.f), np.float64)
 
-    start = np.asarray(prior(structure)[0], np.float64)
+    start = np.asarray(prior(structure)[0] if start is None else start, np.float64)
     res = scipy.optimize.minimize(fun, start, jac=True, hess=hes, method="trust-exact",
                                   options={"maxiter": int(max_iter), "gtol": 1e-3})
     if not np.all(np.isfinite(res.x)) or not np.isfinite(res.fun):
@@ -123,8 +146,38 @@ def laplace(prob: Problem, *, max_iter: int = 300) -> tuple[np.ndarray, np.ndarr
     w_floor = np.maximum(w, 1e-6 * w[-1])
     cov = (v / w_floor) @ v.T
     info = {"iterations": int(res.nit), "grad_norm": float(np.linalg.norm(res.jac)),
-            "min_eigenvalue": float(w[0])}
+            "min_eigenvalue": float(w[0]), "log_joint": float(-res.fun)}
     return res.x, 0.5 * (cov + cov.T), info
+
+
+def _explored_mode(prob: Problem, structure: MixtureSpec, num_chains: int, chain_method: str,
+                   target_accept: float, max_tree_depth: int, key, rounds: int):
+    """Newton's mode from the prior mean, then up to ``rounds`` pilot runs (short whitened
+    NUTS about the current mode, 100 + 50 draws per chain) each followed by Newton from
+    the pilot's best draw; keeps the highest mode (module docstring, "Mode search")."""
+    mode, cov, info = laplace(prob)
+    info["mode_rounds"] = 0
+    dtype = jnp.asarray(prob.f).dtype
+    for r in range(rounds):
+        pilot = _sampler(structure, 100, 50, num_chains, chain_method, target_accept,
+                         max_tree_depth, False, False, True, False)
+        chol = np.linalg.cholesky(cov)
+        k_z, k_run = jax.random.split(jax.random.fold_in(key, 100 + r))
+        z0 = jax.random.normal(k_z, (num_chains, mode.shape[0]), dtype)
+        pilot.run(k_run, prob.x, prob.f, jnp.asarray(mode, dtype), jnp.asarray(chol, dtype),
+                  init_params={"z": z0 if num_chains > 1 else z0[0]},
+                  extra_fields=("potential_energy",))
+        z = np.asarray(pilot.get_samples(group_by_chain=True)["z"], np.float64)
+        pe = np.asarray(pilot.get_extra_fields(group_by_chain=True)["potential_energy"])
+        z, pe = z.reshape(-1, *z.shape[-2:]), pe.reshape(-1, pe.shape[-1])
+        found = [laplace(prob, start=mode + chol @ zc[int(np.nanargmin(ec))])
+                 for zc, ec in zip(z, pe, strict=True)]  # Newton from each chain's best draw
+        new_mode, new_cov, new_info = max(found, key=lambda m: m[2]["log_joint"])
+        if not new_info["log_joint"] > info["log_joint"] + 1.0:
+            break  # the pilot found no higher mode
+        mode, cov = new_mode, new_cov
+        info = new_info | {"mode_rounds": r + 1}
+    return mode, cov, info
 
 
 @functools.lru_cache(maxsize=8)
@@ -157,7 +210,7 @@ def fit_nuts(
     depth_degree: int = 3,
     stiffness_degree: int = 3,
     num_warmup: int = 200,
-    num_samples: int = 500,
+    num_samples: int = 1000,
     num_chains: int = 4,
     chain_method: str = "sequential",
     target_accept: float = 0.85,
@@ -166,6 +219,7 @@ def fit_nuts(
     adapt_mass: bool | None = None,
     init: str = "laplace",
     init_jitter: float = 0.1,
+    mode_rounds: int = 2,
     seed: int = 0,
     progress: bool | None = None,
     directions: tuple[str, ...] | None = None,
@@ -196,6 +250,8 @@ def fit_nuts(
             independent draws of a mean-field SVI fit (:func:`fitting.fit_svi`); "prior":
             the prior mean plus N(0, init_jitter^2).
         init_jitter: sd of the start perturbation for ``init="prior"``.
+        mode_rounds: with "laplace", pilot runs that look for a higher mode than the
+            first Newton search found (module docstring, "Mode search"); 0: none.
         seed: PRNG seed.
         progress: progress bars (default: when stderr is a terminal).
         directions, grid, name, description: as for :func:`fitting.fit_svi`.
@@ -233,7 +289,10 @@ def fit_nuts(
         k_init, k_run = jax.random.split(jax.random.fold_in(key, i))
         extra = {}
         if whitened:
-            mode, cov, extra = laplace(prob)
+            mode, cov, extra = _explored_mode(prob, structure, int(num_chains), chain_method,
+                                              float(target_accept), int(max_tree_depth),
+                                              k_init, int(mode_rounds))
+            k_init = jax.random.fold_in(k_init, 1)
             dtype = jnp.asarray(prob.f).dtype
             shift = jnp.asarray(mode, dtype)
             chol = jnp.asarray(np.linalg.cholesky(cov), dtype)

@@ -30,10 +30,13 @@ at fit time so that the priors below are on a unit scale)::
 and the extra components c = 1 .. C-1 (``component_form``)::
 
     "smooth" (default):  loc_c   = loc_0 + s_0 * (W . loc_shift[c-1])
-                         log s_c = log s_{c-1} + softplus(W . scale_gap_raw[c-1])
+                         log s_c = log s_{c-1} + g + softplus(W . scale_gap_raw[c-1])
     "shared" (files written before it existed; S = 1, W = [1, u, v]):
                          loc_c   = loc_0 + spread * loc_shift[c-1]
-                         log s_c = log s_{c-1} + softplus(scale_gap_raw[c-1])
+                         log s_c = log s_{c-1} + g + softplus(scale_gap_raw[c-1])
+
+with g = ``scale_gap_floor`` (:data:`SCALE_GAP_FLOOR` = 0.2 from :func:`spec_for_data`;
+0 in files written before it existed).
 
 Why "smooth": the shape of a cell's density is not the same in every cell. In the simulated
 campaign a lateral cell is five tight clusters (one per shift of the sweep toward the
@@ -72,6 +75,16 @@ prefixed ``nn_``, scaled by ``nn_center`` / ``nn_spread``) on bases in K only (`
 and ``[1, v]``). Ordering the scales identifies the components (component 0 is the
 sharpest, the others are wider "disturbed sweep" modes), so NUTS chains do not
 label-switch.
+
+Identifiability (the floor g): with g = 0 the ordering is not strict; a gap can tend to
+0 (softplus of a large negative argument), where two components of nearly one scale
+trade locations and weights along a flat ridge that the sampler cannot cross in finite
+time. A least gap g makes every component at least e^g times wider than the previous one
+in every cell, so no two components can coincide and the labels are fixed by
+construction. Measured on the key-0 campaign (lateral, 2 components, NUTS from the
+Laplace mode with a pilot mode search, 4 chains x 200 + 1000 draws): g = 0 gave R-hat 1.32
+and 322 divergences with chains stuck 30 nats below one another, g = 0.2 gave R-hat 1.005
+and no divergence; the SVI held-out score stayed above the KDE route's (README).
 
 All blocks form one parameter vector ``theta`` (:func:`pack` / :func:`unpack`), with
 independent normal priors (on the unit scale above; stated once here, built by
@@ -115,6 +128,9 @@ DEFAULT_FAMILY = "truncnormal"
 COMPONENT_FORMS = ("shared", "smooth")
 #: Default width of the zero bin, as a fraction of the no-nodule rows' spread (see "Zeros").
 ZERO_BIN_FRACTION = 0.5
+#: Default least log-scale gap between successive components (module docstring,
+#: "Identifiability"): component c is at least e^0.2 = 1.22 times wider than c - 1.
+SCALE_GAP_FLOOR = 0.2
 
 
 @dataclass(frozen=True)
@@ -146,6 +162,7 @@ class MixtureSpec:
     zero_bin_n: float = 0.0
     component_form: str = "shared"
     shape_depth_degree: int = 1
+    scale_gap_floor: float = 0.0
 
     def __post_init__(self):
         if self.family not in FAMILIES:
@@ -170,6 +187,11 @@ class MixtureSpec:
             raise ValueError(
                 f"component_form: expected one of {COMPONENT_FORMS}, got "
                 f"{self.component_form!r}"
+            )
+        if not (np.isfinite(self.scale_gap_floor) and 0 <= self.scale_gap_floor <= 2):
+            raise ValueError(
+                f"scale_gap_floor: expected a finite log-scale gap in [0, 2], got "
+                f"{self.scale_gap_floor}"
             )
         if not (np.isfinite(self.zero_bin_n) and self.zero_bin_n >= 0):
             raise ValueError(f"zero_bin_n: expected a finite width >= 0 N, got {self.zero_bin_n}")
@@ -207,6 +229,8 @@ class MixtureSpec:
                 # ... and had the shared component form with logits on [1, u, v]
                 component_form=str(attrs.get("component_form", "shared")),
                 shape_depth_degree=int(attrs.get("shape_depth_degree", 1)),
+                # ... and scale gaps without a floor
+                scale_gap_floor=float(attrs.get("scale_gap_floor", 0.0)),
             )
         except KeyError as e:
             raise ValueError(f"mixture spec: missing attribute {e}") from e
@@ -232,6 +256,7 @@ def spec_for_data(
     zero_bin_n: float | None = None,
     component_form: str = "smooth",
     shape_depth_degree: int | None = None,
+    scale_gap_floor: float = SCALE_GAP_FLOOR,
 ) -> MixtureSpec:
     """A :class:`MixtureSpec` scaled to one direction's calibration rows.
 
@@ -278,6 +303,7 @@ def spec_for_data(
         center=c, spread=s, nn_center=nc, nn_spread=ns, zero_bin_n=float(zero_bin_n),
         component_form=component_form,
         shape_depth_degree=depth_degree if shape_depth_degree is None else shape_depth_degree,
+        scale_gap_floor=float(scale_gap_floor),
     )
 
 
@@ -452,11 +478,12 @@ def _head_params(p: dict, prefix: str, basis, wbasis, scaling, spec: MixtureSpec
         return jnp.zeros((n, 1)), loc0[:, None], jnp.exp(log_s0)[:, None]
     if spec.component_form == "shared":
         shift = spread * p[prefix + "loc_shift"][None, :]
-        gaps = jnp.broadcast_to(jax.nn.softplus(p[prefix + "scale_gap_raw"]),
-                                (n, shift.shape[1]))
+        gaps = jnp.broadcast_to(
+            spec.scale_gap_floor + jax.nn.softplus(p[prefix + "scale_gap_raw"]),
+            (n, shift.shape[1]))
     else:
         shift = jnp.exp(log_s0)[:, None] * (wbasis @ p[prefix + "loc_shift"].T)
-        gaps = jax.nn.softplus(wbasis @ p[prefix + "scale_gap_raw"].T)
+        gaps = spec.scale_gap_floor + jax.nn.softplus(wbasis @ p[prefix + "scale_gap_raw"].T)
     loc = jnp.concatenate([loc0[:, None], loc0[:, None] + shift], axis=1)
     log_s = log_s0[:, None] + jnp.concatenate(
         [jnp.zeros((n, 1)), jnp.cumsum(gaps, axis=1)], axis=1)

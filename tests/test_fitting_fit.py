@@ -88,6 +88,7 @@ def test_nuts_draws_converge_and_agree_with_svi(nuts_model, svi_model):
     a = diagnostics.mean_log_predictive_density(nuts_model, TEST)["longitudinal"]
     b = diagnostics.mean_log_predictive_density(svi_model, TEST)["longitudinal"]
     assert abs(a - b) < 0.05
+    assert nuts_model.meta["fit_info"]["longitudinal"]["mode_rounds"] in (0, 1, 2)
 
 
 def test_laplace_start_is_the_mode_and_curvature_of_numpyros_posterior():
@@ -121,6 +122,37 @@ def test_laplace_start_is_the_mode_and_curvature_of_numpyros_posterior():
         curvature = (2 * at - up - down) / 0.3**2
         assert abs(curvature / np.sum(zi**2) - 1) < 0.15, (curvature, np.sum(zi**2))
     assert info["min_eigenvalue"] > 0 and info["iterations"] > 0
+    assert info["log_joint"] == pytest.approx(at, rel=1e-5, abs=1e-2)
+
+
+def test_mode_search_keeps_the_highest_mode_it_finds():
+    """The pilot mode search against NumPyro's own log density: Newton from a start far
+    from the mode comes back to a point no lower than that start, and the pilot-refined
+    mode is never below the first Newton search's."""
+    from numpyro.infer.util import log_density
+
+    from fitting._prepare import problems, structure_of
+    from fitting.nuts import _explored_mode, laplace
+    from models.mixture import likelihood_model, prior
+
+    prob = problems(TRAIN, family="lognormal", n_components=2, depth_degree=3,
+                    stiffness_degree=3, directions=("longitudinal",))[0]
+    structure = structure_of(prob.spec)
+
+    def logp(theta):
+        return float(log_density(likelihood_model, (prob.x, prob.f), {"spec": structure},
+                                 {"theta": jnp.asarray(theta, jnp.float32)})[0])
+
+    m, sd = prior(structure)
+    start = m + sd * np.random.default_rng(5).standard_normal(m.shape)
+    mode, _, info = laplace(prob, start=start)
+    assert logp(mode) >= logp(start) and info["log_joint"] == pytest.approx(logp(mode), abs=0.05)
+    first = laplace(prob)[2]["log_joint"]
+    best, cov, info = _explored_mode(prob, structure, 2, "sequential", 0.85, 6,
+                                     jax.random.PRNGKey(0), 1)
+    assert info["log_joint"] >= first - 1e-3 and info["mode_rounds"] in (0, 1)
+    assert logp(best) == pytest.approx(info["log_joint"], abs=0.05)
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
 
 
 def test_loo_compare_and_ppc(svi_model, nuts_model):

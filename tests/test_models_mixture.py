@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy import stats
@@ -18,11 +19,12 @@ from models.mixture import n_params, site_shapes, unpack
 RNG = np.random.default_rng(20240611)
 
 
-def _spec(family: str, c: int = 2, form: str = "shared") -> MixtureSpec:
+def _spec(family: str, c: int = 2, form: str = "shared", floor: float = 0.0) -> MixtureSpec:
     center = {"lognormal": -1.2, "truncnormal": 0.3, "normal": 0.3}[family]
     return MixtureSpec(family=family, n_components=c, center=center, spread=0.4,
                        nn_center=center - 0.5, nn_spread=0.2, component_form=form,
-                       shape_depth_degree=1 if form == "shared" else 2)
+                       shape_depth_degree=1 if form == "shared" else 2,
+                       scale_gap_floor=floor)
 
 
 def _theta(spec: MixtureSpec, rng, shape=()) -> np.ndarray:
@@ -52,7 +54,7 @@ def _reference_params(p: dict, spec: MixtureSpec, d: float, k: float):
         else:  # shifts in units of the main component's scale, everything on W
             loc.append(loc[0] + np.exp(logs[0]) * (wb @ p[pre + "loc_shift"][c]))
             gap = wb @ p[pre + "scale_gap_raw"][c]
-        logs.append(logs[-1] + np.log1p(np.exp(gap)))
+        logs.append(logs[-1] + spec.scale_gap_floor + np.log1p(np.exp(gap)))
         logits.append(wb @ p[pre + "logit_coef"][c])
     return softmax(np.array(logits)), np.array(loc), np.exp(np.array(logs))
 
@@ -75,10 +77,10 @@ def _model(spec: MixtureSpec, theta: np.ndarray, grid: Grid | None = None) -> Fi
     return FittedModel(fits, "test", grid or Grid.paper())
 
 
-@pytest.mark.parametrize("form", ["shared", "smooth"])
+@pytest.mark.parametrize("form,floor", [("shared", 0.0), ("smooth", 0.0), ("smooth", 0.2)])
 @pytest.mark.parametrize("family", ["lognormal", "truncnormal", "normal"])
-def test_log_prob_matches_scipy_rederivation(family, form):
-    spec = _spec(family, c=3, form=form)
+def test_log_prob_matches_scipy_rederivation(family, form, floor):
+    spec = _spec(family, c=3, form=form, floor=floor)
     theta = _theta(spec, RNG)
     model = _model(spec, theta[None, None])
     n = 40
@@ -200,12 +202,41 @@ def test_spec_for_data_caps_the_depth_degree_and_sets_the_zero_bin():
 
 def test_specs_of_older_files_read_as_the_shared_form_without_a_zero_bin():
     attrs = _spec("normal").to_attrs()
-    for new in ("component_form", "shape_depth_degree", "zero_bin_n"):
+    for new in ("component_form", "shape_depth_degree", "zero_bin_n", "scale_gap_floor"):
         attrs.pop(new)
     spec = MixtureSpec.from_attrs(attrs)
-    assert (spec.component_form, spec.shape_depth_degree, spec.zero_bin_n) == ("shared", 1, 0.0)
+    assert (spec.component_form, spec.shape_depth_degree, spec.zero_bin_n,
+            spec.scale_gap_floor) == ("shared", 1, 0.0, 0.0)
     assert site_shapes(spec)["logit_coef"] == (1, 3)
     with pytest.raises(ValueError, match="component_form"):
         MixtureSpec(component_form="free")
     with pytest.raises(ValueError, match="zero_bin_n"):
         MixtureSpec(zero_bin_n=-1.0)
+    for bad in (-0.1, np.nan, 5.0):
+        with pytest.raises(ValueError, match="scale_gap_floor"):
+            MixtureSpec(scale_gap_floor=bad)
+
+
+@pytest.mark.parametrize("form", ["shared", "smooth"])
+def test_scale_gap_floor_orders_the_components_strictly(form):
+    """Every component is at least e^floor times wider than the previous one in every
+    cell, whatever the raw gaps (here pushed far negative, where softplus -> 0)."""
+    from models.mixture import _jnp_design, mixture_params
+
+    spec = _spec("truncnormal", c=3, form=form, floor=0.2)
+    p = unpack(_theta(spec, RNG), spec)
+    # raw gaps far negative in every cell: the intercept at -30, the other shape
+    # coefficients 0 (the smooth form's gap is W . coef, and W has signed columns)
+    for name in ("scale_gap_raw", "nn_scale_gap_raw"):
+        g = np.zeros(np.shape(p[name]))
+        if g.ndim == 1:  # shared: one raw gap per extra component
+            g[:] = -30.0
+        else:  # smooth: (extra, shape basis)
+            g[:, 0] = -30.0
+        p[name] = jnp.asarray(g)
+    d = np.array([2.0, 3.3, 5.0, 8.0, np.nan, np.nan])
+    k = np.array([0.65, 0.7, 0.8, 0.94, 0.65, 0.94])
+    _, _, scale = mixture_params(p, _jnp_design(d, k, spec), spec)
+    ratio = np.log(np.asarray(scale)[:, 1:] / np.asarray(scale)[:, :-1])
+    np.testing.assert_allclose(ratio, 0.2, atol=1e-5)
+    assert spec_for_data([0.2, 0.3, 0.01], [2.0, 4.0, np.nan]).scale_gap_floor == 0.2
