@@ -30,7 +30,10 @@ pilot runs (whitened NUTS about the current mode, 100 warm-up + 50 draws per cha
 the first search, each with Newton from every chain's best draw; the highest mode found
 replaces the current one when it is higher by more than 1 nat, else the search stops.
 There the same runs gave R-hat 1.005 and no divergence (``meta["fit_info"]`` reports
-``mode_rounds``, the number of pilots that moved the mode, and ``log_joint``).
+``mode_rounds``, the number of pilots that moved the mode, and ``log_joint``). The default
+allows 4 rounds: on a second campaign (key 1) the longitudinal search needed more than 2
+(R-hat 1.58 after 2 rounds, 1.007 after 4, 221 s in all); the search stops at the first
+round that finds nothing higher, so on key 0 it costs what 2 rounds did.
 
 Draws: 1000 per chain by default. With 500, the largest R-hat over the ~70 coordinates
 was 1.015 at a bulk ESS of 1400 (key-0 lateral), which is sampling noise of R-hat at that
@@ -219,7 +222,7 @@ def fit_nuts(
     adapt_mass: bool | None = None,
     init: str = "laplace",
     init_jitter: float = 0.1,
-    mode_rounds: int = 2,
+    mode_rounds: int = 4,
     seed: int = 0,
     progress: bool | None = None,
     directions: tuple[str, ...] | None = None,

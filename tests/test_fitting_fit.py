@@ -66,7 +66,7 @@ def nuts_model():
     return fit_nuts(TRAIN, family="lognormal", n_components=2, directions=("longitudinal",),
                     num_warmup=100,
                     num_samples=100,
-                    num_chains=2, max_tree_depth=6, progress=False)
+                    num_chains=2, max_tree_depth=6, mode_rounds=2, progress=False)
 
 
 def test_svi_recovers_the_generating_density(svi_model):
