@@ -129,5 +129,12 @@ def test_trace_level_episodes_on_raw_simulated_sweeps():
     assert out.sweeps[1] <= 2 and 2 <= out.sweeps[0] <= 4
     assert abs(out.depth_mm[0] - 2.0) < 1.0
     assert np.hypot(out.x_mm[0] - xy[0, 0], out.y_mm[0] - xy[0, 1]) < 3.0
-    assert np.isnan(out.x_mm[1])
+    # Without a nodule the first lateral sweep may still cross a raised patch of this
+    # surface (0.12 N here, above every no-nodule prominence of the training campaign,
+    # max 0.09 N): then the controller localises and its longitudinal sweep refutes it.
+    if np.isfinite(out.x_mm[1]):
+        from jaxpalp.controller import LATERAL, LONGITUDINAL
+
+        dirs = np.asarray(states.history.direction)[1, : int(out.sweeps[1])]
+        assert dirs[0] == LATERAL and LONGITUDINAL in dirs and out.p_nodule[1] < 1e-3
     assert int(states.n_rejected.sum()) == 0
