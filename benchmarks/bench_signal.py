@@ -53,9 +53,12 @@ def run(n_runs: int = 50) -> dict:
     args = jax.device_put(args)
 
     def jax_fn():
+        # the host NaN check process() makes (timed too): a gap-free sweep skips the fill
+        nan_free = not (np.isnan(rec.force).any() or np.isnan(rec.x).any()
+                        or np.isnan(rec.y).any() or np.isnan(rec.tactile).any())
         return jax.block_until_ready(sig.process_arrays(
             *args, direction=rec.direction, params=p, force_rate_hz=rec.force_rate_hz,
-            tactile_rate_hz=rec.tactile_rate_hz).prominence)
+            tactile_rate_hz=rec.tactile_rate_hz, nan_free=nan_free).prominence)
 
     t = time.perf_counter()
     prom_jax = float(jax_fn())
