@@ -81,14 +81,12 @@ def test_resume_after_truncated_record_matches_uninterrupted(setup, tmp_path):
             f = rec["recording"]["file"]
             (crashed / f).write_bytes((src / f).read_bytes())
     (crashed / "records.jsonl").write_bytes(b"".join(keep) + lines[len(keep)][:40])
+    def resume_crashed():
+        return resume(crashed, SimRig(4.0, (20.0, 60.0), seed=5, model="table"), ctrl,
+                      process=scipy_features, progress=False)
+
     with pytest.warns(RunLogWarning, match="truncated or corrupt last record"):
-        res = resume(
-            crashed,
-            SimRig(4.0, (20.0, 60.0), seed=5, model="table"),
-            ctrl,
-            process=scipy_features,
-            progress=False,
-        )
+        res = resume_crashed()
     assert res.result == full.result
     np.testing.assert_array_equal(
         np.asarray(res.state.belief.log_p_depth), np.asarray(full.state.belief.log_p_depth)
@@ -99,13 +97,7 @@ def test_resume_after_truncated_record_matches_uninterrupted(setup, tmp_path):
         _, records, _ = read_log(crashed)
     assert [r["type"] for r in records].count("resume") == 1
     # resuming a finished session returns it unchanged
-    again = resume(
-        crashed,
-        SimRig(4.0, (20.0, 60.0), seed=5, model="table"),
-        ctrl,
-        process=scipy_features,
-        progress=False,
-    )
+    again = resume_crashed()
     assert again.result == full.result
 
 
