@@ -11,6 +11,12 @@ made with it can be passed with --dataset): Savitzky-Golay (scipy) of the sweepi
 period, decimated to 1 kHz, minus the pybaselines ASLS baseline at the peak.
 
 Usage: ``.venv/bin/python benchmarks/check_calibration.py [--dataset campaign.nc]``
+
+``--sources`` instead re-simulates reduced campaigns (2 and 8 mm, none; three stiffnesses)
+with one source of trial-to-trial randomness switched off at a time (the surface's
+unevenness; zero-detection error and start jitter; the film's friction texture; the F/T
+noise and quantisation) and prints the spread and the SED of each, to show which source
+drives the spread the SED is made of.
 """
 
 from __future__ import annotations
@@ -99,12 +105,53 @@ def report(ds) -> dict:
     return out
 
 
+#: name -> campaign keyword arguments: one source of randomness switched off.
+SOURCES = {
+    "all sources": {},
+    "flat surface": {"surface_overrides": {"rms_mm": 1e-4}},
+    "no zero error / start jitter": {
+        "protocol_overrides": {"zero_error_mm": 0.0, "start_jitter_mm": 0.0}},
+    "no friction texture": {"phantom_overrides": {"friction_texture": 0.0}},
+    "no F/T noise / quantisation": {
+        "probe_overrides": {"force_noise_n": 0.0, "force_resolution_n": 1e-6}},
+}
+
+
+def sources(seed: int, n_trials: int, stiffnesses=(0.65, 0.76, 0.94)) -> dict:
+    """Spread and SED (none against 8 mm) per stiffness with each source switched off."""
+    import jax
+
+    from jaxpalp.sim import campaign
+
+    out = {}
+    for name, kw in SOURCES.items():
+        ds = campaign(jax.random.key(seed), stiffnesses=stiffnesses, n_trials=n_trials,
+                      conditions=("d2", "d8", "none"), progress=False, **kw).dataset
+        print(f"\n== {name}")
+        out[name] = {}
+        for direction in ds.direction.values.tolist():
+            p = ds.prominence.sel(direction=direction)
+            for k in ds.stiffness.values:
+                row = p.sel(stiffness=k)
+                d8, nn = row.sel(condition="d8").values, row.sel(condition="none").values
+                s = min(sed(row.sel(condition=c).values, nn) for c in ("d2", "d8"))
+                out[name][(direction, float(k))] = s
+                print(f"{direction:12s} K={k:.2f}  8 mm {d8.mean():.3f} +- {d8.std(ddof=1):.3f}"
+                      f"  none {nn.mean():.3f} +- {nn.std(ddof=1):.3f}  min SED {s:6.1f}")
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dataset", default=None, help="a saved campaign (netCDF)")
     ap.add_argument("--trials", type=int, default=25)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--sources", action="store_true",
+                    help="re-simulate with one source of randomness off at a time")
     args = ap.parse_args()
+    if args.sources:
+        sources(args.seed, args.trials)
+        return
     if args.dataset:
         from jaxpalp.sim import load_campaign
 
