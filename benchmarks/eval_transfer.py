@@ -64,14 +64,32 @@ TARGETS = {
     "nodule10": ({"nodule_diameter_mm": 10.0}, {}, "10 mm nodules"),
     "speed20": ({}, {"speed_mm_s": 20.0}, "20 mm/s sweeps"),
 }
+#: Source phantoms the population prior is learnt from (with the source itself), as a lab
+#: would keep a small library of calibrated phantoms: one step along each axis the targets
+#: vary on (shear modulus, thickness, nodule size, sweep speed), about halfway between the
+#: source and a target and never a target's own value, so that the population's spread
+#: says how far the tissue parameters move per change of that size, not where a target is.
+SOURCES = {
+    "softer15": ({"shear_modulus_kpa": 0.85 * ECOFLEX_MU_KPA}, {}, "silicone 15 % softer"),
+    "stiffer15": ({"shear_modulus_kpa": 1.15 * ECOFLEX_MU_KPA}, {}, "silicone 15 % stiffer"),
+    "thick27": ({"thickness_mm": 27.5}, {}, "27.5 mm thick"),
+    "nodule13": ({"nodule_diameter_mm": 13.0}, {}, "13 mm nodules"),
+    "speed25": ({}, {"speed_mm_s": 25.0}, "25 mm/s sweeps"),
+}
 SIZES = {
     False: {"n_trials": 6, "source_trials": 10, "stiffness_stride": 1, "n_episodes": 200,
             "n_repeats": 6, "shots": (5, 10, 25, 50), "lateral_share": 0.5, "n_draws": 32,
-            "targets": tuple(TARGETS)},
+            "targets": tuple(TARGETS), "sources": tuple(SOURCES)},
     True: {"n_trials": 3, "source_trials": 4, "stiffness_stride": 3, "n_episodes": 40,
            "n_repeats": 2, "shots": (5, 25), "lateral_share": 0.5, "n_draws": 32,
-           "targets": ("softer30", "nodule10")},
+           "targets": ("softer30", "nodule10"), "sources": ("softer15", "nodule13")},
 }
+
+
+#: Population priors :func:`run` can use: learnt from :data:`SOURCES` and the source
+#: phantom by ``fitting.transfer.learn_population`` (the joint hierarchical fit by SVI,
+#: "learnt", or per-tissue transfers summarised by moments), or ``default_population()``.
+POPULATIONS = ("learnt", "moments", "default")
 
 
 def reference_features(recordings) -> dict[str, np.ndarray]:
@@ -184,7 +202,7 @@ def simulate(name: str, key_seed: int, size: dict, cache: Path, n_trials: int | 
     path = cache / f"{name}_s{key_seed}_t{n_trials}_k{len(ks)}_{tag}.nc"
     if path.is_file():
         return load_campaign(path)
-    ph, proto = ({}, {}) if name == "source" else TARGETS[name][:2]
+    ph, proto = ({}, {}) if name == "source" else (TARGETS | SOURCES)[name][:2]
     res = campaign(jax.random.PRNGKey(key_seed), stiffnesses=ks, n_trials=n_trials,
                    phantom_overrides=ph, protocol_overrides=proto, features_fn=feats,
                    tissue=f"sim-{name}", progress=False,
@@ -193,6 +211,13 @@ def simulate(name: str, key_seed: int, size: dict, cache: Path, n_trials: int | 
     cache.mkdir(parents=True, exist_ok=True)
     save_campaign(res.dataset, path)
     return res.dataset
+
+
+def population_campaigns(size: dict, cache: Path) -> dict:
+    """The campaigns of the population's source phantoms (:data:`SOURCES`), one each
+    (keys 3000 + index: no target campaign shares one)."""
+    return {name: simulate(name, 3000 + list(SOURCES).index(name), size, cache)
+            for name in size["sources"]}
 
 
 def _summary(runs: list[dict]) -> dict:
@@ -227,7 +252,7 @@ def ratio_interval(n_rmse: list[list[float]], refit_rmse: list[float], *, n_boot
 
 
 def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: int = 0,
-        log=print, repeats: int | None = None) -> dict:
+        log=print, repeats: int | None = None, population: str = "learnt") -> dict:
     """Run the evaluation; write the markdown / JSON results; return them as a dict.
 
     Design (the noise of the ratio kept small): each target is simulated twice, with two
@@ -241,8 +266,10 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
 
     from fitting.data import from_campaign
     from fitting.svi import fit_svi
-    from fitting.transfer import closed_loop, few_shot, transfer
+    from fitting.transfer import closed_loop, few_shot, learn_population, transfer
 
+    if population not in POPULATIONS:
+        raise ValueError(f"population: expected one of {POPULATIONS}, got {population!r}")
     size = dict(SIZES[bool(reduced)])
     if repeats is not None:
         if int(repeats) < 1:
@@ -264,6 +291,15 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
     source = timed("full fit", lambda: fit_svi(from_campaign(src_ds), seed=seed,
                                                name="sim-source"))
     log(f"source fitted ({len(from_campaign(src_ds))} rows)")
+    pops = None
+    if population != "default":
+        src_camps = timed("simulate", lambda: population_campaigns(size, cache))
+        pops = timed("population", lambda: learn_population(
+            source, [from_campaign(src_ds)] + [from_campaign(d) for d in src_camps.values()],
+            seed=seed, method="svi" if population == "learnt" else population))
+        for d, p in pops.items():
+            log(f"population {d}: loc {np.round(p.loc, 3).tolist()}, "
+                f"scale {np.round(p.scale, 3).tolist()}")
     rows = []
     for ti, name in enumerate(size["targets"]):
         idx = list(TARGETS).index(name)
@@ -290,8 +326,8 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
                     kk = jax.random.fold_in(jax.random.PRNGKey(seed + 1000 * f + 17 * ti),
                                             1000 * n + r)
                     cal = few_shot(train, n, kk, lateral_share=size["lateral_share"])
-                    m = timed("transfer", lambda cal=cal, r=r: transfer(source, cal,
-                                                                         seed=seed + r))
+                    m = timed("transfer", lambda cal=cal, r=r: transfer(
+                        source, cal, seed=seed + r, population=pops))
                     fold.append(evaluate(m))
                 runs[f"n{n}"] += fold
                 draws[f"n{n}"].append([x["rmse_mm"] for x in fold])
@@ -311,10 +347,14 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
     out = {"reduced": bool(reduced), "sizes": {k: list(v) if isinstance(v, tuple) else v
                                                for k, v in size.items()},
            "features": feature_impl, "simulator": simulator_fingerprint(), "rows": rows,
+           "population": {"kind": population, "sources": list(size["sources"]) if pops
+                          else [], "by_direction": {d: p.to_dict() for d, p in
+                                                    (pops or {}).items()}},
            "timings_s": timings, "total_s": time.perf_counter() - t_start}
     md = to_markdown(out)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    suffix = "_reduced" if reduced else ""
+    suffix = ("_reduced" if reduced else "") + ("" if population == "learnt" else
+                                                 f"_{population}_population")
     (RESULTS / f"transfer{suffix}.md").write_text(md)
     (RESULTS / f"transfer{suffix}.json").write_text(json.dumps(out, indent=1))
     log(md)
@@ -329,6 +369,20 @@ def format_row(row: dict, shots) -> str:
     if "n25" in ev:
         cells.append(f"n25/refit {ev['n25']['ratio_to_refit']:.2f}")
     return ", ".join(cells)
+
+
+def _population_text(out: dict) -> str:
+    pop = out.get("population") or {}
+    if pop.get("kind", "default") == "default":
+        return "Population prior of the tissue parameters: the hand-set default."
+    names = [SOURCES[n][2] for n in pop["sources"]]
+    how = ("the joint hierarchical fit, SVI" if pop["kind"] == "learnt" else
+           "per-tissue transfers summarised by moments")
+    return (f"Population prior of the tissue parameters: learnt (learn_population, "
+            f"{how}) from "
+            f"the source phantom and {len(names)} other source phantoms ("
+            f"{', '.join(names)}; one campaign each, none a target's value), the same "
+            f"for every target.")
 
 
 def to_markdown(out: dict) -> str:
@@ -347,7 +401,8 @@ def to_markdown(out: dict) -> str:
         f"trial campaign of the source phantom. Few-shot sweeps: "
         f"{100 * s['lateral_share']:.0f} % lateral, conditions cycling, stiffness levels "
         f"stratified; SVI with the full-covariance guide; predictive tables of "
-        f"{s['n_draws']} posterior draws for every model. Interval: bootstrap over the "
+        f"{s['n_draws']} posterior draws for every model. {_population_text(out)} "
+        f"Interval: bootstrap over the "
         f"draws. Prominences by "
         f"{out['features']}; simulator {out.get('simulator', '?')}.",
         "",
@@ -389,9 +444,12 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=None,
                     help="few-shot draws per fold and n (default: SIZES; fewer is faster "
                          "and noisier)")
+    ap.add_argument("--population", choices=POPULATIONS, default="learnt",
+                    help="population prior of the tissue parameters: learnt from the "
+                         "source phantoms (SOURCES, the default) or the hand-set default")
     a = ap.parse_args(argv)
     run(a.reduced, cache=a.cache, seed=a.seed, log=lambda m: print(m, file=sys.stderr),
-        repeats=a.repeats)
+        repeats=a.repeats, population=a.population)
     return 0
 
 

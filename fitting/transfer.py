@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import os
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -53,6 +54,9 @@ from ._prepare import cell_counts, interactive, provenance
 from .data import from_campaign, load_calibration
 
 METHODS = ("svi", "nuts")
+#: How :func:`learn_population` learns a population prior: the joint hierarchical fit
+#: (SVI or NUTS) or per-tissue transfers summarised by moments.
+POPULATION_METHODS = (*METHODS, "moments")
 #: SVI guides: a full-covariance normal over every latent (the default: the tissue
 #: parameters trade off with each other on a few sweeps, offset against stiffness slope
 #: and depth contrast, and a mean-field guide under-states that spread), or mean-field.
@@ -178,6 +182,62 @@ def with_population(model: FittedModel, populations: dict[str, PopulationPrior])
     info["population"] = {d: p.to_dict() for d, p in populations.items()}
     meta["fit_info"] = info
     return dataclasses.replace(model, meta=meta)
+
+
+def check_populations(populations) -> dict[str, PopulationPrior]:
+    """Validate a population prior by direction (``None``: an empty dict).
+
+    Raises:
+        TypeError: not a dict of :class:`models.hierarchical.PopulationPrior`.
+        ValueError: a direction outside ``models.calibration.DIRECTIONS``.
+    """
+    if populations is None:
+        return {}
+    if not isinstance(populations, dict):
+        raise TypeError(
+            f"population: expected a dict of PopulationPrior by direction, got "
+            f"{type(populations).__name__}"
+        )
+    for d, p in populations.items():
+        if d not in DIRECTIONS:
+            raise ValueError(f"population: expected directions in {DIRECTIONS}, got {d!r}")
+        if not isinstance(p, PopulationPrior):
+            raise TypeError(
+                f"population[{d!r}]: expected a PopulationPrior, got {type(p).__name__}"
+            )
+    return dict(populations)
+
+
+def save_population(populations: dict[str, PopulationPrior], path: str | os.PathLike):
+    """Write a population prior by direction as JSON (``jaxpalp transfer --population``)."""
+    pops = check_populations(populations)
+    with open(path, "w") as fh:
+        json.dump({d: p.to_dict() for d, p in pops.items()}, fh, indent=1)
+
+
+def load_population(path: str | os.PathLike) -> dict[str, PopulationPrior]:
+    """Read a population prior written by :func:`save_population`.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: not JSON, not an object by direction, or a wrong field (named).
+    """
+    try:
+        with open(path) as fh:
+            raw = json.load(fh)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"population file {os.fspath(path)!r}: not JSON ({e})") from e
+    if not isinstance(raw, dict) or not raw:
+        raise ValueError(
+            f"population file {os.fspath(path)!r}: expected an object by direction "
+            f"{DIRECTIONS}, got {type(raw).__name__}"
+        )
+    out = {}
+    for d, v in raw.items():
+        if not isinstance(v, dict):
+            raise ValueError(f"population.{d}: expected an object, got {type(v).__name__}")
+        out[d] = PopulationPrior.from_dict(v)
+    return check_populations(out)
 
 
 def shape_prior(fit: DirectionFit, inflation: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -397,12 +457,13 @@ def transfer(
         ValueError: see :func:`check_compatible`; an unknown ``method`` or ``guide``.
     """
     _check_method(method, guide)
+    population = check_populations(population)
     check_compatible(source, new_calibration, min_sweeps=min_sweeps)
     key = jax.random.PRNGKey(seed)
     fits, info, pops = {}, {}, {}
     for i, (direction, fit) in enumerate(source.fits.items()):
         check_spec(fit.spec)
-        pop = (population or {}).get(direction) or population_of(source, direction)
+        pop = population.get(direction) or population_of(source, direction)
         pops[direction] = pop
         loc, sd = shape_prior(fit, shape_inflation)
         rows = _rows([new_calibration], direction, fit.spec)
@@ -454,10 +515,18 @@ def learn_population(
 ) -> dict[str, PopulationPrior]:
     """Learn the population prior of the tissue-level parameters from source tissues.
 
-    The hierarchical model with T = ``len(calibrations)`` tissues sharing the source's
-    shape; (mu, tau) get hyperpriors centred on ``hyper`` (default: the default
-    population). The prior of a *new* tissue is the posterior predictive of phi:
-    mean E[mu], sd sqrt(E[tau^2] + Var[mu]) (per parameter).
+    ``method`` "svi" / "nuts": the hierarchical model with T = ``len(calibrations)``
+    tissues sharing the source's shape; (mu, tau) get hyperpriors centred on ``hyper``
+    (default: the default population). The prior of a *new* tissue is the posterior
+    predictive of phi: mean E[mu], sd sqrt(E[tau^2] + Var[mu]) (per parameter).
+
+    ``method`` "moments" (empirical Bayes by moments): each tissue is transferred on its
+    own under ``hyper`` (:func:`transfer`, full-covariance SVI), and the population is
+    the mean of the T posterior means and their spread, sd = sqrt(s^2 (1 + 1/T) +
+    mean posterior variance) with s the sd over tissues (ddof 1): a new tissue's
+    predictive under a normal population with the mean estimated from T tissues. Unlike
+    the joint fit it cannot shrink tau to zero on a parameter the tissues barely inform
+    (a mean-field guide on the scale of a funnel tends to).
 
     Args:
         source: the model whose shape is shared (fitted on one of the tissues, or on
@@ -467,7 +536,8 @@ def learn_population(
     Returns:
         Population prior by direction; store it with :func:`with_population`.
     """
-    _check_method(method)
+    if method not in POPULATION_METHODS:
+        raise ValueError(f"method: expected one of {POPULATION_METHODS}, got {method!r}")
     if len(calibrations) < 2:
         raise ValueError(
             f"calibrations: expected at least 2 source tissues to learn a population "
@@ -476,6 +546,10 @@ def learn_population(
     for c in calibrations:
         check_compatible(source, c)
     hyper = hyper or default_population()
+    if method == "moments":
+        return _population_by_moments(
+            source, calibrations, hyper, max_steps=max_steps, chunk=chunk, tol=tol,
+            learning_rate=learning_rate, num_draws=num_draws, seed=seed, progress=progress)
     key = jax.random.PRNGKey(seed)
     out_pops = {}
     for i, (direction, fit) in enumerate(source.fits.items()):
@@ -497,6 +571,25 @@ def learn_population(
             tuple(mu.mean(0)), tuple(np.maximum(scale, 1e-3)), len(calibrations)
         )
     return out_pops
+
+
+def _population_by_moments(source, calibrations, hyper, *, seed, **kw):
+    """:func:`learn_population` with ``method="moments"`` (its docstring)."""
+    hypers = {d: hyper for d in source.fits}
+    means, variances = {d: [] for d in source.fits}, {d: [] for d in source.fits}
+    for t, cal in enumerate(calibrations):
+        m = transfer(source, cal, population=hypers, seed=seed + t, **kw)
+        for d, info in m.meta["fit_info"]["transfer"].items():
+            means[d].append(info["phi_mean"])
+            variances[d].append(np.square(info["phi_sd"]))
+    n_t = len(calibrations)
+    out = {}
+    for d in source.fits:
+        mu = np.asarray(means[d], np.float64)
+        var = np.var(mu, axis=0, ddof=1) * (1.0 + 1.0 / n_t) + np.mean(variances[d], axis=0)
+        out[d] = PopulationPrior(tuple(mu.mean(0)), tuple(np.maximum(np.sqrt(var), 1e-3)),
+                                 n_t)
+    return out
 
 
 # -- evaluation helpers -----------------------------------------------------------------

@@ -12,12 +12,13 @@ def _run(args) -> int:
     from models.fitted import read_netcdf, write_netcdf
     from models.hierarchical import TISSUE_PARAMS
 
-    from .transfer import load_new_calibration, transfer
+    from .transfer import load_new_calibration, load_population, transfer
 
     source = read_netcdf(args.source)
     cal = load_new_calibration(args.new_calibration)
+    pops = load_population(args.population) if args.population else None
     model = transfer(
-        source, cal, method=args.method, guide=args.guide, seed=args.seed,
+        source, cal, method=args.method, guide=args.guide, seed=args.seed, population=pops,
         max_steps=args.max_steps,
         num_warmup=args.num_warmup, num_samples=args.num_samples,
         num_chains=args.num_chains, progress=None, name=args.name,
@@ -48,6 +49,10 @@ def register(subparsers) -> None:
     p.add_argument("--method", choices=("svi", "nuts"), default="svi")
     p.add_argument("--guide", choices=("mvn", "normal"), default="mvn",
                    help="SVI guide: full-covariance (default) or mean-field normal")
+    p.add_argument("--population", default=None, metavar="POP.json",
+                   help="population prior of the tissue parameters by direction "
+                        "(fitting.transfer.save_population; default: the one stored in "
+                        "SOURCE.nc, else the hand-set default)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-steps", type=int, default=4000, help="SVI steps per direction")
     p.add_argument("--num-warmup", type=int, default=500, help="NUTS warm-up draws")

@@ -242,13 +242,14 @@ def test_transferred_model_round_trips_with_its_population(tmp_path, transferred
                                model.fits["lateral"].draws["loc_coef"])
 
 
-def test_learn_population_puts_the_mean_between_the_tissues(source, source_ds):
+@pytest.mark.parametrize("method", ["svi", "moments"])
+def test_learn_population_puts_the_mean_between_the_tissues(source, source_ds, method):
     cals = []
     for s in (0.5, 1.5):
         ds = source_ds.copy()
         ds["prominence"] = source_ds["prominence"] * s
         cals.append(T.few_shot(ds, 40, jax.random.PRNGKey(int(10 * s))))
-    pops = T.learn_population(source, cals, max_steps=1500)
+    pops = T.learn_population(source, cals, max_steps=1500, method=method)
     for d, pop in pops.items():
         spread = source.fits[d].spec.spread
         lo, hi = np.log(0.5) / spread, np.log(1.5) / spread
@@ -257,7 +258,15 @@ def test_learn_population_puts_the_mean_between_the_tissues(source, source_ds):
     stored = T.with_population(source, pops)
     assert T.population_of(stored, "lateral") == pops["lateral"]
     with pytest.raises(ValueError, match="at least 2 source tissues"):
-        T.learn_population(source, cals[:1])
+        T.learn_population(source, cals[:1], method=method)
+    if method == "moments":
+        # two tissues x 0.5 and x 1.5: the spread of their offsets is the population's
+        for d, pop in pops.items():
+            spread = source.fits[d].spec.spread
+            gap = (np.log(1.5) - np.log(0.5)) / spread
+            assert 0.5 * gap < pop.scale[0] < 2.0 * gap, (d, pop.scale, gap)
+        with pytest.raises(ValueError, match="method: expected one of"):
+            T.learn_population(source, cals, method="em")
 
 
 def test_nuts_agrees_with_svi_on_the_offset(source, transferred):
@@ -457,3 +466,84 @@ def test_eval_simulator_fingerprint_is_stable():
     et = _eval_module()
     a, b = et.simulator_fingerprint(), et.simulator_fingerprint()
     assert a == b and len(a) == 12
+
+
+def test_eval_population_sources_are_never_a_target():
+    et = _eval_module()
+    assert len(et.SOURCES) >= 3 and not set(et.SOURCES) & set(et.TARGETS)
+    for name, (ph, proto, _) in et.SOURCES.items():
+        for key, v in (ph | proto).items():
+            taken = [(t[0] | t[1])[key] for t in et.TARGETS.values() if key in (t[0] | t[1])]
+            assert taken, (name, key)  # a source moves along an axis some target varies
+            assert all(abs(v - w) > 1e-6 for w in taken), (name, key, v, taken)
+    for reduced in (False, True):
+        assert set(et.SIZES[reduced]["sources"]) <= set(et.SOURCES)
+    with pytest.raises(ValueError, match="population: expected one of"):
+        et.run(True, population="hand-set")
+
+
+# -- population files -------------------------------------------------------------------
+
+
+def test_population_file_round_trip_and_bad_files(tmp_path):
+    rng = np.random.default_rng(3)
+    pops = {d: PopulationPrior(tuple(rng.normal(size=N_TISSUE)),
+                               tuple(rng.uniform(0.1, 1.0, N_TISSUE)), 4)
+            for d in ("lateral", "longitudinal")}
+    path = tmp_path / "pop.json"
+    T.save_population(pops, path)
+    assert T.load_population(path) == pops
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(ValueError, match="not JSON"):
+        T.load_population(bad)
+    bad.write_text("[1, 2]")
+    with pytest.raises(ValueError, match="expected an object by direction"):
+        T.load_population(bad)
+    bad.write_text('{"diagonal": ' + path.read_text().split('"lateral": ')[1].split("},")[0]
+                   + "}}")
+    with pytest.raises(ValueError, match="population: expected directions in"):
+        T.load_population(bad)
+    d = pops["lateral"].to_dict()
+    del d["scale"]
+    bad.write_text('{"lateral": ' + __import__("json").dumps(d) + "}")
+    with pytest.raises(ValueError, match="population: missing field 'scale'"):
+        T.load_population(bad)
+    with pytest.raises(FileNotFoundError):
+        T.load_population(tmp_path / "none.json")
+    with pytest.raises(TypeError, match=r"population\['lateral'\]: expected a PopulationPrior"):
+        T.save_population({"lateral": pops["lateral"].to_dict()}, path)
+    with pytest.raises(TypeError, match="population: expected a dict"):
+        T.check_populations([pops["lateral"]])
+
+
+def test_a_tight_population_pins_the_transfer_and_the_cli_reads_it(tmp_path, source,
+                                                                  target_ds, capsys):
+    """A population with a tiny scale fixes phi at its mean whatever the few sweeps say
+    (the prior dominates), and ``jaxpalp transfer --population`` uses the file."""
+    from jaxpalp.cli import main
+
+    loc = np.linspace(-0.2, 0.2, N_TISSUE)
+    tight = PopulationPrior(tuple(loc), (1e-3,) * N_TISSUE, 3)
+    pops = {d: tight for d in ("lateral", "longitudinal")}
+    cal = T.few_shot(target_ds, 12, jax.random.PRNGKey(6))
+    m = T.transfer(source, cal, population=pops, max_steps=500, seed=0)
+    for info in m.meta["fit_info"]["transfer"].values():
+        np.testing.assert_allclose(info["phi_mean"], loc, atol=5e-3)
+    assert T.population_of(m, "lateral") == tight
+    with pytest.raises(ValueError, match="population: expected directions in"):
+        T.transfer(source, cal, population={"up": tight})
+    src, csv, pop, out = (tmp_path / n for n in ("src.nc", "new.csv", "pop.json", "new.nc"))
+    write_netcdf(source, src)
+    write_csv(cal, csv)
+    T.save_population(pops, pop)
+    assert main(["transfer", str(src), str(csv), "--out", str(out), "--max-steps", "500",
+                 "--population", str(pop)]) == 0
+    capsys.readouterr()
+    back = read_netcdf(out)
+    np.testing.assert_allclose(back.meta["fit_info"]["transfer"]["lateral"]["phi_mean"],
+                               loc, atol=5e-3)
+    pop.write_text("{}")
+    assert main(["transfer", str(src), str(csv), "--out", str(out), "--population",
+                 str(pop)]) == 2
+    assert "expected an object by direction" in capsys.readouterr().err
