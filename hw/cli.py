@@ -66,6 +66,9 @@ def register(subparsers) -> None:
                    help="continue the crashed session of --log with its stored options")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
                    help="zmq rig: reply / heartbeat timeout (s, default 5)")
+    p.add_argument("--watchdog", type=float, default=None, metavar="S",
+                   help="zmq rig: abort a sweep not finished S s after the duration the rig "
+                        "announced, heartbeats or not (default 10)")
     p.add_argument("--curve-server-key", default=None, metavar="Z85",
                    help="zmq rig: the server's CurveZMQ public key (encrypts the link)")
     p.set_defaults(func=_palpate)
@@ -110,7 +113,8 @@ def _tables(model_path: str | None, sim_model: str):
 def _safety(args):
     from .rig import SafetyLimits
 
-    return SafetyLimits() if args.max_force is None else SafetyLimits(max_force_n=args.max_force)
+    over = {"max_force_n": args.max_force, "watchdog_s": getattr(args, "watchdog", None)}
+    return SafetyLimits(**{k: v for k, v in over.items() if v is not None})
 
 
 def _sim_rig(args, grid, tables):
@@ -133,12 +137,13 @@ def _rig(args, grid, tables):
         from .zmq_client import ZmqRig
 
         key = None if args.curve_server_key is None else args.curve_server_key.encode()
-        return ZmqRig(spec[len("zmq:"):], timeout_s=args.timeout, curve_server_key=key)
+        return ZmqRig(spec[len("zmq:"):], timeout_s=args.timeout,
+                      watchdog_s=_safety(args).watchdog_s, curve_server_key=key)
     raise ValueError(f"--rig: expected sim, replay:PATH or zmq:ENDPOINT, got {spec!r}")
 
 
 _STORED = ("rig", "depth", "no_nodule", "nodule_x", "nodule_y", "seed", "sim_model", "model",
-           "max_force", "sim_pace", "rule", "timeout", "curve_server_key")
+           "max_force", "sim_pace", "rule", "timeout", "watchdog", "curve_server_key")
 
 
 def _palpate(args) -> int:

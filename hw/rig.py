@@ -165,8 +165,9 @@ class SafetyLimits:
         max_indentation_mm: largest commanded indentation (mm).
         max_speed_mm_per_s: largest commanded sweep speed (mm/s).
         stiffness_range_nm_per_rad: the probe's stiffness range (Nm/rad).
-        watchdog_s: the rig must answer (a reply or a heartbeat) within this time (s),
-            beyond the expected duration of what it was asked to do.
+        watchdog_s: a sweep must end within the duration the rig announced for it plus
+            this (s), whether or not it keeps sending heartbeats; enforced by
+            ``hw.zmq_client.ZmqRig`` (an in-process rig returns or raises by itself).
     """
 
     max_force_n: float = 15.0

@@ -1,16 +1,21 @@
 """ZmqRig: a rig on the other end of a ZeroMQ connection (protocol :mod:`hw.zmq_protocol`).
 
-Implements :class:`hw.rig.Rig` with timeouts, retries and a heartbeat watchdog: each
-request waits ``timeout_s`` for its reply, a sweep's heartbeats keep it alive, and an
-unanswered request is re-sent (same id) up to ``retries`` times before
-:class:`hw.rig.RigTimeout`. A reply that is not protocol version 1 (garbage frames, another
-schema or version) raises :class:`hw.rig.RigProtocolError`; a rig-side ``error`` raises
-:class:`hw.rig.RigError`; an ``abort`` raises :class:`hw.rig.SafetyAbort` with its cause.
+Implements :class:`hw.rig.Rig` with timeouts, retries and a watchdog: each request waits
+``timeout_s`` for its reply, a sweep's heartbeats keep it alive, and an unanswered request
+is re-sent (same id) up to ``retries`` times before :class:`hw.rig.RigTimeout`. Heartbeats
+alone cannot keep a sweep alive for ever: a sweep not finished ``watchdog_s`` after the
+duration the rig announced in its ``ack`` (``expected_s``) raises
+:class:`hw.rig.SafetyAbort` with cause "watchdog" (a rig that beats but never finishes
+may be stuck pressing into the tissue). A reply that is not protocol version 1 (garbage
+frames, another schema or version) raises :class:`hw.rig.RigProtocolError`; a rig-side
+``error`` raises :class:`hw.rig.RigError`; an ``abort`` raises :class:`hw.rig.SafetyAbort`
+with its cause.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 import time
 
 import zmq
@@ -19,6 +24,7 @@ from jaxpalp.recording import SweepRecording
 
 from .rig import (
     ABORT_CAUSES,
+    DEFAULT_SAFETY,
     RigError,
     RigProtocolError,
     RigStatus,
@@ -43,6 +49,9 @@ class ZmqRig:
         endpoint: the rig server's endpoint (default ``tcp://127.0.0.1:5555``).
         timeout_s: reply / heartbeat timeout (s) of each request.
         retries: re-sends of an unanswered request before RigTimeout.
+        watchdog_s: a sweep must end within the rig's announced ``expected_s`` plus this
+            (s), heartbeats or not (``hw.rig.SafetyLimits.watchdog_s``, 10 s by default);
+            None: no bound beyond the heartbeats.
         curve_server_key: the server's CurveZMQ public key (Z85) to encrypt the link;
             with it, ``curve_keypair`` (public, secret) of this client (default: a fresh
             ``zmq.curve_keypair()``).
@@ -55,16 +64,22 @@ class ZmqRig:
     kind = "zmq"
 
     def __init__(self, endpoint: str = DEFAULT_ENDPOINT, *, timeout_s: float = 5.0,
-                 retries: int = 2, curve_server_key: bytes | None = None,
+                 retries: int = 2, watchdog_s: float | None = DEFAULT_SAFETY.watchdog_s,
+                 curve_server_key: bytes | None = None,
                  curve_keypair: tuple[bytes, bytes] | None = None,
                  context: zmq.Context | None = None):
         if not timeout_s > 0:
             raise ValueError(f"timeout_s: expected > 0 s, got {timeout_s!r}")
         if int(retries) < 0:
             raise ValueError(f"retries: expected >= 0, got {retries!r}")
+        if watchdog_s is not None and not (isinstance(watchdog_s, int | float)
+                                           and math.isfinite(watchdog_s) and watchdog_s > 0):
+            raise ValueError(f"watchdog_s: expected a finite number > 0 s or None, got "
+                             f"{watchdog_s!r}")
         self.endpoint = endpoint
         self.timeout_s = float(timeout_s)
         self.retries = int(retries)
+        self.watchdog_s = None if watchdog_s is None else float(watchdog_s)
         self._ids = itertools.count(1)
         self._sock = (context or zmq.Context.instance()).socket(zmq.DEALER)
         self._sock.setsockopt(zmq.LINGER, 0)
@@ -88,12 +103,23 @@ class ZmqRig:
             raise RigError(f"rig {self.endpoint}: closed")
         mid = next(self._ids)
         frames = encode(kind, mid, **fields)
+        must_end, expected = None, 0.0  # the watchdog's deadline, set by a sweep's ack
         for _attempt in range(self.retries + 1):
             self._sock.send_multipart(frames)
             deadline = time.monotonic() + self.timeout_s
-            while (remaining := deadline - time.monotonic()) > 0:
-                if not self._sock.poll(int(remaining * 1000) + 1):
+            while True:
+                now = time.monotonic()
+                if must_end is not None and now >= must_end:
+                    raise SafetyAbort(
+                        "watchdog", f"rig {self.endpoint}: sweep "
+                        f"{fields['command']['sequence']} not finished within its announced "
+                        f"{expected:.1f} s + watchdog {self.watchdog_s} s (the rig answers "
+                        "but does not end the sweep)")
+                if now >= deadline:
                     break
+                wait = deadline - now if must_end is None else min(deadline, must_end) - now
+                if not self._sock.poll(int(wait * 1000) + 1):
+                    continue
                 raw = self._sock.recv_multipart()
                 try:
                     header, arrays = decode(raw)
@@ -105,12 +131,27 @@ class ZmqRig:
                     continue
                 if kind == "sweep" and header["type"] in ("ack", "heartbeat"):
                     deadline = time.monotonic() + self.timeout_s
+                    if (header["type"] == "ack" and must_end is None
+                            and self.watchdog_s is not None):
+                        expected = self._expected_s(header, fields)
+                        must_end = time.monotonic() + expected + self.watchdog_s
                     continue
                 if header["type"] == "error":
                     raise RigError(f"rig {self.endpoint}: {header.get('message')}")
                 return header, arrays
         raise RigTimeout(f"rig {self.endpoint}: no reply to {kind!r} within {self.timeout_s} s "
                          f"({self.retries + 1} attempts); the rig stopped answering")
+
+    @staticmethod
+    def _expected_s(ack: dict, fields: dict) -> float:
+        """The sweep's duration announced by the rig's ack (s); without a usable one, the
+        sweeping period of the command alone."""
+        v = ack.get("expected_s")
+        if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) \
+                and v >= 0:
+            return float(v)
+        c = fields["command"]
+        return float(c["length_mm"]) / float(c["speed_mm_per_s"])
 
     def _expect(self, header: dict, *types: str) -> dict:
         if header["type"] not in types:

@@ -41,7 +41,8 @@ when there is one (``recording`` null otherwise). Any request can be answered by
 ``error``: ``message`` (a malformed request, a bad field, a rig fault).
 
 Timing: the client waits ``timeout_s`` for each reply (heartbeats count as replies during a
-sweep, so a sweep may take as long as it needs while the rig keeps beating) and retries an
+sweep) but ends a sweep with an ``abort`` of cause "watchdog" when it is not finished
+``watchdog_s`` after the ``expected_s`` of its ``ack``, beating or not; it retries an
 unanswered request ``retries`` times with the same id; the rig answers a repeated
 ``sweep`` id (or an already performed command ``sequence``) from its cache instead of
 moving again, so a retry never sweeps twice.

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -90,9 +91,12 @@ def _fake_server(behaviour, stop):
     endpoint = sock.getsockopt_string(zmq.LAST_ENDPOINT)
 
     def run():
+        beating = None  # (peer, id) of a sweep the "beat_forever" rig never ends
         try:
             while not stop.is_set():
                 if not sock.poll(20):
+                    if beating is not None:
+                        sock.send_multipart([beating[0], *encode("heartbeat", beating[1])])
                     continue
                 peer, *frames = sock.recv_multipart()
                 h, _ = decode(frames)
@@ -110,6 +114,9 @@ def _fake_server(behaviour, stop):
                     sock.send_multipart([peer, json.dumps(v2).encode()])
                 elif behaviour == "ack_then_vanish":
                     sock.send_multipart([peer, *encode("ack", h["id"], expected_s=4.0)])
+                elif behaviour == "beat_forever":
+                    sock.send_multipart([peer, *encode("ack", h["id"], expected_s=0.2)])
+                    beating = (peer, h["id"])
                 # "silent": never answers
         finally:
             sock.close(0)
@@ -141,6 +148,33 @@ def test_faulty_rig_gives_a_clear_error_and_an_intact_log(ctrl, tmp_path, behavi
     assert [r["type"] for r in records] == ["abort"]
     assert records[0]["cause"] == ("rig_timeout" if error is RigTimeout else "rig_protocol")
     assert good == (tmp_path / "log" / "records.jsonl").stat().st_size
+
+
+def test_watchdog_aborts_a_sweep_that_beats_but_never_ends(ctrl, tmp_path):
+    """Heartbeats alone do not keep a sweep alive past expected_s + watchdog_s."""
+    stop = threading.Event()
+    endpoint, thread = _fake_server("beat_forever", stop)
+    try:
+        with ZmqRig(endpoint, timeout_s=0.3, retries=1, watchdog_s=0.4) as rig:
+            t0 = time.monotonic()
+            res = run_session(rig, ctrl, tmp_path / "log", process=scipy_features,
+                              progress=False)
+            waited = time.monotonic() - t0
+    finally:
+        stop.set()
+        thread.join(5)
+    assert res.status == "aborted" and res.abort["cause"] == "watchdog"
+    assert "0.2 s + watchdog 0.4 s" in res.abort["detail"]
+    assert 0.6 <= waited < 5.0  # 0.2 + 0.4 s after the ack, not the heartbeats' "for ever"
+    _, records, _ = read_log(tmp_path / "log")
+    assert [r["type"] for r in records] == ["abort", "result"]
+    assert records[0]["cause"] == "watchdog" and records[1]["status"] == "aborted"
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), "10"])
+def test_zmq_rig_rejects_a_bad_watchdog(bad):
+    with pytest.raises(ValueError, match="watchdog_s: expected a finite number > 0 s or None"):
+        ZmqRig("tcp://127.0.0.1:1", watchdog_s=bad)
 
 
 def test_server_reports_bad_requests_and_safety_aborts(server):
