@@ -1,4 +1,5 @@
-"""Kill the runner (a subprocess) mid-session, resume, and get the uninterrupted result."""
+"""Kill ``jaxpalp palpate`` (a subprocess) mid-session, ``--resume`` it, and get the
+uninterrupted result."""
 
 from __future__ import annotations
 
@@ -10,17 +11,15 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-from hw_reference import scipy_features
-
 from hw.runlog import read_log
-from hw.runner import resume, run_session
+from hw.runner import run_session
 from hw.simrig import SimRig
 from jaxpalp import Controller
 from jaxpalp.io import load_synthetic_tables
 
 HERE = Path(__file__).parent
 SEED = 11
+NODULE = ("--depth", "4", "--nodule-x", "22", "--nodule-y", "58")
 
 
 def _sweeps_on_disk(log: Path) -> int:
@@ -34,32 +33,31 @@ def _sweeps_on_disk(log: Path) -> int:
     )
 
 
+def _palpate(*args: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "jaxpalp.cli", "palpate", *args]
+    env = dict(os.environ, PYTHONPATH=str(HERE.parent))
+    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
 def test_kill_mid_session_then_resume_gives_the_uninterrupted_result(tmp_path):
-    grid, tables, _ = load_synthetic_tables()
+    """The CLI path a rig user takes: the options stored in the log bring the same rig,
+    tables and rule back, and the resumed session ends where the uninterrupted one did."""
+    grid, tables, _ = load_synthetic_tables()  # what --sim-model table composes
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"])
     full = run_session(
-        SimRig(4.0, (22.0, 58.0), seed=SEED, model="table"),
-        ctrl,
-        tmp_path / "full",
-        seed=SEED,
-        process=scipy_features,
-        progress=False,
+        SimRig(4.0, (22.0, 58.0), seed=SEED, model="table", grid=grid, tables=tables),
+        ctrl, tmp_path / "full", seed=SEED, progress=False,
     )
     assert full.result["sweeps"] >= 4, "the session must outlive the kill"
 
     log = tmp_path / "crashed"
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(HERE), str(HERE.parent)]))
-    proc = subprocess.Popen(
-        [sys.executable, str(HERE / "hw_crash_driver.py"), str(log), str(SEED), "0.1"],
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-    )
+    proc = _palpate("--rig", "sim", "--sim-model", "table", *NODULE, "--seed", str(SEED),
+                    "--sim-pace", "0.1", "--log", str(log))
     try:
         deadline = time.monotonic() + 120.0
         while _sweeps_on_disk(log) < 2:
             assert proc.poll() is None, proc.communicate()[1].decode()[-2000:]
-            assert time.monotonic() < deadline, "the runner did not log two sweeps in 120 s"
+            assert time.monotonic() < deadline, "palpate did not log two sweeps in 120 s"
             time.sleep(0.02)
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
@@ -72,20 +70,17 @@ def test_kill_mid_session_then_resume_gives_the_uninterrupted_result(tmp_path):
     assert 2 <= n_logged < full.result["sweeps"]
     assert not any(r["type"] == "result" for r in records)
 
-    res = resume(
-        log,
-        SimRig(4.0, (22.0, 58.0), seed=SEED, model="table"),
-        ctrl,
-        process=scipy_features,
-        progress=False,
-    )
-    assert res.result == full.result
-    np.testing.assert_array_equal(
-        np.asarray(res.state.belief.log_p_depth), np.asarray(full.state.belief.log_p_depth)
-    )
+    resumed = _palpate("--resume", "--log", str(log), "--json")
+    out, err = resumed.communicate(timeout=180)
+    assert resumed.returncode == 0, err.decode()[-2000:]
+    res = json.loads(out)
+    assert res["status"] == "completed"
+    want = full.to_json()
+    for k in ("detected", "p_nodule", "depth_mm", "max_p_depth", "x_mm", "y_mm", "sweeps",
+              "p_depth"):
+        assert res[k] == want[k], k
     # every sweep of the resumed log equals the uninterrupted one's observation
     _, a, _ = read_log(log)
     _, b, _ = read_log(tmp_path / "full")
     obs = [[r["observation"] for r in x if r["type"] == "sweep"] for x in (a, b)]
     assert obs[0] == obs[1]
-    assert json.dumps(res.result)  # JSON-able
