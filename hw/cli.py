@@ -71,6 +71,10 @@ def register(subparsers) -> None:
                         "announced, heartbeats or not (default 10)")
     p.add_argument("--curve-server-key", default=None, metavar="Z85",
                    help="zmq rig: the server's CurveZMQ public key (encrypts the link)")
+    p.add_argument("--curve-keyfile", default=None, metavar="FILE",
+                   help="zmq rig: this client's CurveZMQ key pair (JSON {public, secret}, "
+                        "Z85; created if missing), the key a rig-server --curve-clients "
+                        "list admits")
     p.set_defaults(func=_palpate)
 
     s = subparsers.add_parser("rig-server",
@@ -82,6 +86,9 @@ def register(subparsers) -> None:
                    help="stop after S seconds without a request (default: never)")
     s.add_argument("--curve-keyfile", default=None, metavar="FILE",
                    help="CurveZMQ key pair (JSON {public, secret}, Z85); created if missing")
+    s.add_argument("--curve-clients", default=None, metavar="FILE",
+                   help="with --curve-keyfile: admit only the clients whose CurveZMQ public "
+                        "keys (Z85, one per line, # comments) are in FILE")
     s.set_defaults(func=_serve)
 
 
@@ -137,13 +144,23 @@ def _rig(args, grid, tables):
         from .zmq_client import ZmqRig
 
         key = None if args.curve_server_key is None else args.curve_server_key.encode()
+        pair = None
+        if args.curve_keyfile is not None:
+            if key is None:
+                raise ValueError("--curve-keyfile: expected --curve-server-key too (the "
+                                 "client's key pair is only used on a CurveZMQ link)")
+            pair = _curve_keys(args.curve_keyfile)
+            print(f"jaxpalp palpate: CurveZMQ client key {pair[0].decode()}",
+                  file=sys.stderr, flush=True)
         return ZmqRig(spec[len("zmq:"):], timeout_s=args.timeout,
-                      watchdog_s=_safety(args).watchdog_s, curve_server_key=key)
+                      watchdog_s=_safety(args).watchdog_s, curve_server_key=key,
+                      curve_keypair=pair)
     raise ValueError(f"--rig: expected sim, replay:PATH or zmq:ENDPOINT, got {spec!r}")
 
 
 _STORED = ("rig", "depth", "no_nodule", "nodule_x", "nodule_y", "seed", "sim_model", "model",
-           "max_force", "sim_pace", "rule", "timeout", "watchdog", "curve_server_key")
+           "max_force", "sim_pace", "rule", "timeout", "watchdog", "curve_server_key",
+           "curve_keyfile")
 
 
 def _palpate(args) -> int:
@@ -188,6 +205,17 @@ def _palpate(args) -> int:
     return 0 if res.status == "completed" else 3
 
 
+def _client_keys(path: str) -> list[bytes]:
+    """The admitted clients' public keys: one Z85 key per line, blank lines and # comments
+    ignored (``ValueError`` for an empty list; each key is checked by RigServer)."""
+    with open(path) as fh:
+        keys = [ln.split("#", 1)[0].strip() for ln in fh]
+    keys = [k.encode() for k in keys if k]
+    if not keys:
+        raise ValueError(f"--curve-clients: expected at least one Z85 public key in {path}")
+    return keys
+
+
 def _curve_keys(path: str) -> tuple[bytes, bytes]:
     import os
 
@@ -211,16 +239,23 @@ def _curve_keys(path: str) -> tuple[bytes, bytes]:
 def _serve(args) -> int:
     from .zmq_server import RigServer
 
-    grid, tables, source = _tables(args.model, args.sim_model)
-    rig = _sim_rig(args, grid, tables)
+    if args.curve_clients is not None and not args.curve_keyfile:
+        raise ValueError("--curve-clients: expected --curve-keyfile too (clients are "
+                         "authenticated on a CurveZMQ link only)")
     keys = {}
     if args.curve_keyfile:
         public, secret = _curve_keys(args.curve_keyfile)
         keys = {"curve_public_key": public, "curve_secret_key": secret}
+    if args.curve_clients is not None:
+        keys["curve_allowed_clients"] = _client_keys(args.curve_clients)
+    grid, tables, source = _tables(args.model, args.sim_model)
+    rig = _sim_rig(args, grid, tables)
     server = RigServer(rig, args.endpoint, idle_timeout_s=args.idle_timeout, **keys)
+    auth = (f", {len(keys['curve_allowed_clients'])} client key(s) admitted"
+            if "curve_allowed_clients" in keys else ", any client")
     print(f"jaxpalp rig-server: serving a {rig.model} SimRig on {server.endpoint}"
-          + (f" (CurveZMQ, server key {keys['curve_public_key'].decode()})" if keys else ""),
-          flush=True)
+          + (f" (CurveZMQ, server key {keys['curve_public_key'].decode()}{auth})"
+             if keys else ""), flush=True)
     try:
         server.serve()
     except KeyboardInterrupt:

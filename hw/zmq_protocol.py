@@ -49,8 +49,10 @@ moving again, so a retry never sweeps twice.
 
 Security: the rig binds 127.0.0.1 by default. For a rig on another host use CurveZMQ:
 the rig holds a secret key (``zmq.curve_keypair()``, Z85 text), the client the rig's public
-key and its own pair; all traffic is then encrypted (clients are not authenticated
-unless the rig adds a ZAP handler).
+key and its own pair; all traffic is then encrypted. Clients are authenticated when the rig
+runs a ZAP handler with the public keys it accepts (``RigServer(curve_allowed_clients=...)``,
+``jaxpalp rig-server --curve-clients FILE``); without one, any client that holds the rig's
+public key may connect.
 """
 
 from __future__ import annotations

@@ -15,8 +15,11 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections.abc import Iterable
 
 import zmq
+from zmq.auth.thread import ThreadAuthenticator
+from zmq.utils import z85
 
 from .rig import Rig, SafetyAbort, SweepCommand
 from .zmq_protocol import DEFAULT_ENDPOINT, WireError, decode, encode, recording_payload
@@ -33,14 +36,31 @@ class RigServer:
         idle_timeout_s: stop after this long without a request (s); None: never.
         curve_secret_key, curve_public_key: the server's CurveZMQ key pair (Z85 bytes,
             from ``zmq.curve_keypair()``); both or neither.
+        curve_allowed_clients: with CurveZMQ, the public keys (Z85) of the only clients
+            allowed to connect, checked by a ZAP handler (``zmq.auth``) on the server's
+            context; any other key's handshake is refused, so it gets no answer. None:
+            any client holding the server's public key may connect (encryption only).
         context: a zmq.Context (default: a new one, terminated on stop).
+
+    Raises:
+        ValueError: half a key pair, allowed clients without CurveZMQ, a key that is not
+            40 Z85 characters, or a bad ``heartbeat_s``.
     """
 
     def __init__(self, rig: Rig, endpoint: str = DEFAULT_ENDPOINT, *, heartbeat_s: float = 0.5,
                  idle_timeout_s: float | None = None, curve_secret_key: bytes | None = None,
-                 curve_public_key: bytes | None = None, context: zmq.Context | None = None):
+                 curve_public_key: bytes | None = None,
+                 curve_allowed_clients: Iterable[bytes | str] | None = None,
+                 context: zmq.Context | None = None):
         if (curve_secret_key is None) != (curve_public_key is None):
             raise ValueError("curve_secret_key/curve_public_key: expected both or neither")
+        allowed = None
+        if curve_allowed_clients is not None:
+            if curve_secret_key is None:
+                raise ValueError("curve_allowed_clients: expected a CurveZMQ server (give "
+                                 "curve_secret_key / curve_public_key)")
+            allowed = frozenset(_z85_key(k, "curve_allowed_clients") for k in
+                                curve_allowed_clients)
         if not heartbeat_s > 0:
             raise ValueError(f"heartbeat_s: expected > 0 s, got {heartbeat_s!r}")
         self.rig = rig
@@ -48,13 +68,24 @@ class RigServer:
         self.idle_timeout_s = idle_timeout_s
         self._own_ctx = context is None
         self._ctx = context or zmq.Context()
+        self._auth = None
+        if allowed is not None:
+            self._auth = ThreadAuthenticator(self._ctx)
+            self._auth.start()
+            self._auth.configure_curve_callback("*", _AllowedKeys(allowed))
         self._sock = self._ctx.socket(zmq.ROUTER)
         self._sock.setsockopt(zmq.LINGER, 0)
         if curve_secret_key is not None:
             self._sock.curve_secretkey = curve_secret_key
             self._sock.curve_publickey = curve_public_key
             self._sock.curve_server = True
-        self._sock.bind(endpoint)
+        try:
+            self._sock.bind(endpoint)
+        except BaseException:
+            self._sock.close(0)
+            if self._auth is not None:
+                self._auth.stop()
+            raise
         self.endpoint = self._sock.getsockopt_string(zmq.LAST_ENDPOINT)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -100,6 +131,8 @@ class RigServer:
                     break
         finally:
             self._sock.close(0)
+            if self._auth is not None:
+                self._auth.stop()
             if self._own_ctx:
                 self._ctx.term()
 
@@ -186,6 +219,29 @@ class RigServer:
         elif time.monotonic() - job["beat"] >= self.heartbeat_s:
             job["beat"] = time.monotonic()
             self._send(job["peer"], encode("heartbeat", job["id"], sweeping=job["sequence"]))
+
+
+def _z85_key(key: bytes | str, name: str) -> bytes:
+    """A CurveZMQ public key as 40 Z85 bytes (``ValueError`` naming ``name`` otherwise)."""
+    k = key.encode() if isinstance(key, str) else key
+    if not isinstance(k, bytes) or len(k) != 40:
+        raise ValueError(f"{name}: expected CurveZMQ public keys of 40 Z85 characters, got "
+                         f"{key!r}")
+    try:
+        z85.decode(k)
+    except (ValueError, KeyError, IndexError):
+        raise ValueError(f"{name}: {key!r} is not Z85 text") from None
+    return k
+
+
+class _AllowedKeys:
+    """ZAP credentials provider: a CURVE client is allowed when its key is in the set."""
+
+    def __init__(self, keys: frozenset[bytes]):
+        self.keys = keys
+
+    def callback(self, domain: str, key: bytes) -> bool:
+        return key in self.keys
 
 
 def _reply_with_id(frames: list[bytes], mid: int) -> list[bytes]:

@@ -171,6 +171,45 @@ def test_watchdog_aborts_a_sweep_that_beats_but_never_ends(ctrl, tmp_path):
     assert records[0]["cause"] == "watchdog" and records[1]["status"] == "aborted"
 
 
+def test_curve_server_admits_only_listed_client_keys(server):
+    public, secret = zmq.curve_keypair()
+    admitted, other = zmq.curve_keypair(), zmq.curve_keypair()
+    srv = server(SimRig(None, model="table"), curve_secret_key=secret, curve_public_key=public,
+                 curve_allowed_clients=[admitted[0].decode()])
+    with ZmqRig(srv.endpoint, timeout_s=5.0, curve_server_key=public,
+                curve_keypair=admitted) as rig:
+        assert rig.find_zero(10.0, 10.0) == 0.0
+    with pytest.raises(RigTimeout):  # the ZAP handler refuses the handshake: no answer
+        ZmqRig(srv.endpoint, timeout_s=0.3, retries=0, curve_server_key=public,
+               curve_keypair=other)
+
+
+@pytest.mark.parametrize("kw,match", [
+    ({"curve_allowed_clients": [b"x" * 40]}, "expected a CurveZMQ server"),
+    ({"curve": True, "curve_allowed_clients": [b"short"]}, "40 Z85 characters"),
+    ({"curve": True, "curve_allowed_clients": ["~" * 40]}, "is not Z85 text"),
+])
+def test_curve_allowed_clients_bad_input(kw, match):
+    kw = dict(kw)
+    if kw.pop("curve", False):
+        public, secret = zmq.curve_keypair()
+        kw.update(curve_secret_key=secret, curve_public_key=public)
+    with pytest.raises(ValueError, match=match):
+        RigServer(SimRig(None, model="table"), LOOPBACK, **kw)
+
+
+def test_rig_server_cli_refuses_client_keys_without_curve(tmp_path, capsys):
+    from jaxpalp.cli import main
+
+    keys = tmp_path / "clients.txt"
+    keys.write_text("# nobody\n")
+    assert main(["rig-server", "--curve-clients", str(keys)]) == 2
+    assert "--curve-clients: expected --curve-keyfile too" in capsys.readouterr().err
+    assert main(["rig-server", "--curve-keyfile", str(tmp_path / "k.json"),
+                 "--curve-clients", str(keys)]) == 2
+    assert "expected at least one Z85 public key" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), "10"])
 def test_zmq_rig_rejects_a_bad_watchdog(bad):
     with pytest.raises(ValueError, match="watchdog_s: expected a finite number > 0 s or None"):
