@@ -88,7 +88,7 @@ def register(subparsers) -> None:
                    help="CurveZMQ key pair (JSON {public, secret}, Z85); created if missing")
     s.add_argument("--curve-clients", default=None, metavar="FILE",
                    help="with --curve-keyfile: admit only the clients whose CurveZMQ public "
-                        "keys (Z85, one per line, # comments) are in FILE")
+                        "keys (Z85, one per line; lines starting with # ignored) are in FILE")
     s.set_defaults(func=_serve)
 
 
@@ -183,7 +183,11 @@ def _palpate(args) -> int:
                 setattr(args, k, stored[k])
     grid, tables, source = _tables(args.model, args.sim_model)
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"], rule=args.rule)
-    rig = _rig(args, grid, tables)
+    try:
+        rig = _rig(args, grid, tables)
+    except RigError as e:  # e.g. a ZeroMQ rig that does not answer the handshake
+        print(f"jaxpalp palpate: rig error: {e}", file=sys.stderr)
+        return 1
     try:
         if args.resume:
             res = resume(args.log, rig, ctrl, progress=emit)
@@ -206,11 +210,12 @@ def _palpate(args) -> int:
 
 
 def _client_keys(path: str) -> list[bytes]:
-    """The admitted clients' public keys: one Z85 key per line, blank lines and # comments
-    ignored (``ValueError`` for an empty list; each key is checked by RigServer)."""
+    """The admitted clients' public keys: one Z85 key per line; blank lines and lines
+    starting with # are ignored (# is a Z85 character, so there are no trailing comments).
+    ``ValueError`` for an empty list; each key is checked by RigServer."""
     with open(path) as fh:
-        keys = [ln.split("#", 1)[0].strip() for ln in fh]
-    keys = [k.encode() for k in keys if k]
+        keys = [ln.strip() for ln in fh]
+    keys = [k.encode() for k in keys if k and not k.startswith("#")]
     if not keys:
         raise ValueError(f"--curve-clients: expected at least one Z85 public key in {path}")
     return keys

@@ -83,6 +83,9 @@ class ZmqRig:
         self._ids = itertools.count(1)
         self._sock = (context or zmq.Context.instance()).socket(zmq.DEALER)
         self._sock.setsockopt(zmq.LINGER, 0)
+        # A DEALER with no live peer (a refused CurveZMQ handshake tears the pipe down)
+        # blocks in send: bound it, so a refused client times out like a silent rig.
+        self._sock.setsockopt(zmq.SNDTIMEO, max(1, int(self.timeout_s * 1000)))
         if curve_server_key is not None:
             public, secret = curve_keypair or zmq.curve_keypair()
             self._sock.curve_serverkey = curve_server_key
@@ -105,7 +108,10 @@ class ZmqRig:
         frames = encode(kind, mid, **fields)
         must_end, expected = None, 0.0  # the watchdog's deadline, set by a sweep's ack
         for _attempt in range(self.retries + 1):
-            self._sock.send_multipart(frames)
+            try:
+                self._sock.send_multipart(frames)
+            except zmq.Again:  # no rig to hand it to within timeout_s: the next attempt
+                continue
             deadline = time.monotonic() + self.timeout_s
             while True:
                 now = time.monotonic()

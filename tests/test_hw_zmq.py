@@ -179,9 +179,12 @@ def test_curve_server_admits_only_listed_client_keys(server):
     with ZmqRig(srv.endpoint, timeout_s=5.0, curve_server_key=public,
                 curve_keypair=admitted) as rig:
         assert rig.find_zero(10.0, 10.0) == 0.0
-    with pytest.raises(RigTimeout):  # the ZAP handler refuses the handshake: no answer
-        ZmqRig(srv.endpoint, timeout_s=0.3, retries=0, curve_server_key=public,
+    t0 = time.monotonic()
+    with pytest.raises(RigTimeout, match="3 attempts"):  # refused handshake: no answer
+        ZmqRig(srv.endpoint, timeout_s=0.3, retries=2, curve_server_key=public,
                curve_keypair=other)
+    # the retries must not block in send once the refused pipe is gone
+    assert time.monotonic() - t0 < 3.0
 
 
 @pytest.mark.parametrize("kw,match", [
