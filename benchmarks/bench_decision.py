@@ -78,7 +78,10 @@ def run(repeats: int = 300) -> list[dict]:
     prominences = rng.uniform(0.1, 0.4, repeats + 50).astype(np.float32)
     rows = []
     for rule in ("min_variance", "eig"):
-        ctrl = Controller(grid, lat, lon, rule=rule, max_sweeps=10_000)
+        # the controller a rig session runs (max_sweeps 30, the default): the step writes
+        # its history out of place, so its cost grows with max_sweeps (10,000 rows of
+        # P(d) are a 1.2 MB copy, ~0.2 ms, per step)
+        ctrl = Controller(grid, lat, lon, rule=rule)
         s0 = ctrl.init()
         a_lat = ctrl.next_action(s0)
         s_long = ctrl.observe(s0, a_lat, 1.0, x=1.0, y=2.0)  # now in the longitudinal phase

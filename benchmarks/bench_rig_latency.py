@@ -45,7 +45,7 @@ def run(repeats: int = 30) -> dict:
 
     grid, tables, _ = load_synthetic_tables()
     lat, lon = tables["lateral"], tables["longitudinal"]
-    ctrl = Controller(grid, lat, lon, max_sweeps=10_000)
+    ctrl = Controller(grid, lat, lon)  # max_sweeps 30, as in a rig session
     recs = _recordings()
     s0 = ctrl.init()
     a0 = ctrl.next_action(s0)
