@@ -11,6 +11,16 @@ a whole campaign of the target. Each model then palpates the target in closed lo
 (``closed_loop``: Algorithm 1 with the predictive tables, sensing by resampling simulated
 prominences of a *held-out* campaign).
 
+What the transfer starts from, as a lab with a small library of calibrated phantoms
+would: the source phantom and the :data:`SOURCES` phantoms (one campaign each, one step
+along each axis the targets vary on, never a target's value). By default the shared
+shape is a model fitted on their pooled rows (``--shape pooled``; one campaign's
+per-nodule biases are averaged out, and its closed loop as it is is reported as "pooled
+library") and the population prior of the tissue parameters is learnt from them by
+``fitting.transfer.learn_population`` (``--population learnt``: the joint hierarchical
+fit by SVI; ``moments``; ``default``: the hand-set prior). The same shape and
+population serve every target; nothing of a target is used before its few sweeps.
+
 Noise of the ratio (the issue's target is a ratio of two noisy RMSEs):
 
 - held out = another phantom of the target material: each target is simulated with two
@@ -30,6 +40,9 @@ issue: from 25 sweeps, depth RMSE within 20 % of the full refit's.
 
     .venv/bin/python benchmarks/eval_transfer.py            # full (see SIZES)
     .venv/bin/python benchmarks/eval_transfer.py --reduced  # quick check
+    .venv/bin/python benchmarks/eval_transfer.py --shape source --population default
+                                                            # the earlier design
+    .venv/bin/python benchmarks/eval_transfer.py --targets thick30 stiffer30 --repeats 3
 
 Prominences: ``jaxpalp.signal.process`` when this tree has it (the one pipeline);
 otherwise :func:`reference_features`, the paper's recipe with scipy and pybaselines
@@ -90,6 +103,20 @@ SIZES = {
 #: phantom by ``fitting.transfer.learn_population`` (the joint hierarchical fit by SVI,
 #: "learnt", or per-tissue transfers summarised by moments), or ``default_population()``.
 POPULATIONS = ("learnt", "moments", "default")
+#: The shared shape the transfer keeps: the source phantom's model, or a model fitted on
+#: the pool of the source and the :data:`SOURCES` phantoms (their nodule sites and
+#: surfaces averaged: one campaign's per-nodule biases are not carried to every target).
+SHAPES = ("source", "pooled")
+
+
+def pooled(cals):
+    """One calibration of the rows of several (a pool of phantoms)."""
+    from models.calibration import validate
+
+    cat = [np.concatenate([getattr(c, f) for c in cals]) for f in
+           ("direction", "stiffness_nm_per_rad", "depth_mm", "prominence_n")]
+    return validate(*cat, source="pool", synthetic=all(c.synthetic for c in cals),
+                    tissue="pool of " + ", ".join(c.tissue for c in cals))
 
 
 def reference_features(recordings) -> dict[str, np.ndarray]:
@@ -252,7 +279,9 @@ def ratio_interval(n_rmse: list[list[float]], refit_rmse: list[float], *, n_boot
 
 
 def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: int = 0,
-        log=print, repeats: int | None = None, population: str = "learnt") -> dict:
+        log=print, repeats: int | None = None, population: str = "learnt", df=None,
+        shape: str = "pooled",
+        targets: tuple[str, ...] | None = None) -> dict:
     """Run the evaluation; write the markdown / JSON results; return them as a dict.
 
     Design (the noise of the ratio kept small): each target is simulated twice, with two
@@ -270,11 +299,18 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
 
     if population not in POPULATIONS:
         raise ValueError(f"population: expected one of {POPULATIONS}, got {population!r}")
+    if shape not in SHAPES:
+        raise ValueError(f"shape: expected one of {SHAPES}, got {shape!r}")
     size = dict(SIZES[bool(reduced)])
     if repeats is not None:
         if int(repeats) < 1:
             raise ValueError(f"repeats: expected >= 1 few-shot draws per fold, got {repeats}")
         size["n_repeats"] = int(repeats)
+    if targets:
+        bad = [t for t in targets if t not in TARGETS]
+        if bad:
+            raise ValueError(f"targets: expected names in {tuple(TARGETS)}, got {bad}")
+        size["targets"] = tuple(targets)
     cache = Path(cache) if cache else Path(tempfile.gettempdir()) / "jaxpalp_transfer_cache"
     _, feature_impl = _features_fn()
     t_start = time.perf_counter()
@@ -291,17 +327,23 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
     source = timed("full fit", lambda: fit_svi(from_campaign(src_ds), seed=seed,
                                                name="sim-source"))
     log(f"source fitted ({len(from_campaign(src_ds))} rows)")
-    pops = None
-    if population != "default":
+    pops, base = None, source  # base: the model whose shape the transfer keeps
+    if population != "default" or shape == "pooled":
         src_camps = timed("simulate", lambda: population_campaigns(size, cache))
+        library = [from_campaign(src_ds)] + [from_campaign(d) for d in src_camps.values()]
+    if shape == "pooled":
+        base = timed("full fit", lambda: fit_svi(pooled(library), seed=seed,
+                                                 name="sim-library"))
+        log(f"shape fitted on the pooled library ({sum(map(len, library))} rows)")
+    if population != "default":
         pops = timed("population", lambda: learn_population(
-            source, [from_campaign(src_ds)] + [from_campaign(d) for d in src_camps.values()],
-            seed=seed, method="svi" if population == "learnt" else population))
+            base, library, seed=seed,
+            method="svi" if population == "learnt" else population, df=df))
         for d, p in pops.items():
             log(f"population {d}: loc {np.round(p.loc, 3).tolist()}, "
                 f"scale {np.round(p.scale, 3).tolist()}")
     rows = []
-    for ti, name in enumerate(size["targets"]):
+    for name in size["targets"]:
         idx = list(TARGETS).index(name)
         camps = [timed("simulate", lambda f=f, idx=idx, name=name: simulate(
             name, 2000 + idx + 100 * f, size, cache)) for f in range(2)]
@@ -309,7 +351,7 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
         draws = {f"n{n}": [] for n in size["shots"]}
         for f in range(2):
             train, test = camps[f], camps[1 - f]
-            key = jax.random.PRNGKey(seed + 17 * ti + f)  # the same for every model (CRN)
+            key = jax.random.PRNGKey(seed + 17 * idx + f)  # the same for every model (CRN)
 
             def evaluate(model, test=test, key=key):
                 return timed("closed loop", lambda: closed_loop(
@@ -317,22 +359,26 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
                     n_draws=size["n_draws"]))
 
             runs["source"].append(evaluate(source))
+            if shape == "pooled":
+                runs.setdefault("library", []).append(evaluate(base))
             refit = timed("full fit", lambda train=train: fit_svi(from_campaign(train),
                                                                   seed=seed))
             runs["refit"].append(evaluate(refit))
             for n in size["shots"]:
                 fold = []
                 for r in range(size["n_repeats"]):
-                    kk = jax.random.fold_in(jax.random.PRNGKey(seed + 1000 * f + 17 * ti),
+                    kk = jax.random.fold_in(jax.random.PRNGKey(seed + 1000 * f + 17 * idx),
                                             1000 * n + r)
                     cal = few_shot(train, n, kk, lateral_share=size["lateral_share"])
                     m = timed("transfer", lambda cal=cal, r=r: transfer(
-                        source, cal, seed=seed + r, population=pops))
+                        base, cal, seed=seed + r, population=pops))
                     fold.append(evaluate(m))
                 runs[f"n{n}"] += fold
                 draws[f"n{n}"].append([x["rmse_mm"] for x in fold])
         ev = {k: _summary(v) for k, v in runs.items()}
-        for k in ("source", "refit"):
+        for k in ("source", "refit", "library"):
+            if k not in runs:
+                continue
             ev[k]["rmse_folds_mm"] = [x["rmse_mm"] for x in runs[k]]
         for k, d in draws.items():
             ev[k]["rmse_draws_mm"] = d
@@ -350,11 +396,14 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
            "population": {"kind": population, "sources": list(size["sources"]) if pops
                           else [], "by_direction": {d: p.to_dict() for d, p in
                                                     (pops or {}).items()}},
+           "shape": shape,
            "timings_s": timings, "total_s": time.perf_counter() - t_start}
     md = to_markdown(out)
     RESULTS.mkdir(parents=True, exist_ok=True)
     suffix = ("_reduced" if reduced else "") + ("" if population == "learnt" else
                                                  f"_{population}_population")
+    if targets:
+        suffix += "_" + "_".join(size["targets"])
     (RESULTS / f"transfer{suffix}.md").write_text(md)
     (RESULTS / f"transfer{suffix}.json").write_text(json.dumps(out, indent=1))
     log(md)
@@ -382,14 +431,29 @@ def _population_text(out: dict) -> str:
             f"{how}) from "
             f"the source phantom and {len(names)} other source phantoms ("
             f"{', '.join(names)}; one campaign each, none a target's value), the same "
-            f"for every target.")
+            f"for every target{_tails(pop)}.")
+
+
+def _shape_text(out: dict) -> str:
+    if out.get("shape", "source") == "source":
+        return "Shared shape of the transfer: the source model's. "
+    return ("Shared shape of the transfer: a model fitted on the pooled source phantoms "
+            "(the population's library; its closed loop as it is: 'pooled library'). ")
+
+
+def _tails(pop: dict) -> str:
+    dfs = {v.get("df") for v in pop.get("by_direction", {}).values()}
+    if dfs in (set(), {None}):
+        return ""
+    return ", with Student-t tails (df " + ", ".join(f"{v:g}" for v in sorted(dfs)) + ")"
 
 
 def to_markdown(out: dict) -> str:
     shots = out["sizes"]["shots"]
     s = out["sizes"]
-    head = ["target", "source"] + [f"n = {n}" for n in shots] + ["full refit",
-                                                                 "n=25 / refit [90 %]"]
+    lib = any("library" in r["results"] for r in out["rows"])
+    head = (["target", "source"] + (["pooled library"] if lib else [])
+            + [f"n = {n}" for n in shots] + ["full refit", "n=25 / refit [90 %]"])
     lines = [
         f"Depth RMSE (mm) / detection rate / false-positive rate, closed loop "
         f"({s['n_episodes']} episodes per condition: nodule at 2, 4, 6, 8 mm and none). "
@@ -402,6 +466,7 @@ def to_markdown(out: dict) -> str:
         f"{100 * s['lateral_share']:.0f} % lateral, conditions cycling, stiffness levels "
         f"stratified; SVI with the full-covariance guide; predictive tables of "
         f"{s['n_draws']} posterior draws for every model. {_population_text(out)} "
+        f"{_shape_text(out)}"
         f"Interval: bootstrap over the "
         f"draws. Prominences by "
         f"{out['features']}; simulator {out.get('simulator', '?')}.",
@@ -428,7 +493,8 @@ def to_markdown(out: dict) -> str:
         refit = cell(ev["refit"]) + " (folds " + ", ".join(
             f"{v:.2f}" for v in ev["refit"]["rmse_folds_mm"]) + ")"
         lines.append("| " + " | ".join(
-            [row["description"], cell(ev["source"])] + [cell(ev[f"n{n}"]) for n in shots]
+            [row["description"], cell(ev["source"])]
+            + ([cell(ev["library"])] if lib else []) + [cell(ev[f"n{n}"]) for n in shots]
             + [refit, ratio]) + " |")
     t = out["timings_s"]
     lines += ["", "Wall time (s): " + ", ".join(f"{k} {v:.0f}" for k, v in t.items())
@@ -447,9 +513,18 @@ def main(argv=None) -> int:
     ap.add_argument("--population", choices=POPULATIONS, default="learnt",
                     help="population prior of the tissue parameters: learnt from the "
                          "source phantoms (SOURCES, the default) or the hand-set default")
+    ap.add_argument("--df", default=None,
+                    help="Student-t tails of the learnt population: a number or 'auto' "
+                         "(sources - 1); default normal")
+    ap.add_argument("--shape", choices=SHAPES, default="pooled",
+                    help="shared shape of the transfer: the source model or a fit on the "
+                         "pooled source phantoms")
+    ap.add_argument("--targets", nargs="+", default=None, choices=tuple(TARGETS),
+                    help="only these targets (results written with their names appended)")
     a = ap.parse_args(argv)
     run(a.reduced, cache=a.cache, seed=a.seed, log=lambda m: print(m, file=sys.stderr),
-        repeats=a.repeats, population=a.population)
+        repeats=a.repeats, population=a.population, targets=a.targets,
+        df=a.df if a.df in (None, "auto") else float(a.df), shape=a.shape)
     return 0
 
 

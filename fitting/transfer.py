@@ -10,8 +10,12 @@ nodule), by SVI or NUTS. The posterior draws of the moved shape are an ordinary
 uncertainty into the controller's tables.
 
 :func:`learn_population` learns the population prior of the tissue-level parameters from
-several source tissues' calibrations (the hierarchical model with T tissues); without it
-the prior is :func:`models.hierarchical.default_population`.
+several source tissues' calibrations (the hierarchical model with T tissues, or per-tissue
+transfers summarised by moments; optionally Student-t tails); without it the prior is
+:func:`models.hierarchical.default_population`. :func:`save_population` /
+:func:`load_population` keep one in a JSON file (``jaxpalp transfer --population``).
+benchmarks/eval_transfer.py learns it from simulated source phantoms that are none of
+its targets and uses it for every target.
 
 Evaluation helpers (closed loop, resampling held-out simulated prominences):
 :func:`split_trials`, :func:`few_shot`, :func:`controller_grid`, :func:`closed_loop`
@@ -288,12 +292,12 @@ def _structure(spec: MixtureSpec) -> MixtureSpec:
     return dataclasses.replace(spec, center=0.0, spread=1.0, nn_center=0.0, nn_spread=1.0)
 
 
-def _model(structure: MixtureSpec, n_tissues: int, learn: bool):
+def _model(structure: MixtureSpec, n_tissues: int, learn: bool, df: float | None = None):
     def model(x, tissue, weight, f, shape_loc, shape_scale, pop_loc, pop_scale):
         hierarchical_model(
             x, tissue, weight, f, spec=structure, n_tissues=n_tissues, shape_loc=shape_loc,
             shape_scale=shape_scale, pop_loc=pop_loc, pop_scale=pop_scale,
-            learn_population=learn,
+            learn_population=learn, pop_df=df,
         )
 
     return model
@@ -309,14 +313,14 @@ def _init_values(structure: MixtureSpec, n_theta: int, n_tissues: int, learn: bo
 @functools.lru_cache(maxsize=16)
 def _svi_runner(structure: MixtureSpec, n_theta: int, n_tissues: int, learn: bool,
                 learning_rate: float, chunk: int, num_draws: int, shapes: tuple,
-                guide_name: str = "normal"):
+                guide_name: str = "normal", df: float | None = None):
     """Jitted SVI init / chunk / draw functions for one model structure (data-free key).
 
     Keyed on the data's array shapes too: the autoguide keeps the prototype trace of its
     first (jitted) initialisation, so each runner may only ever be traced for one set of
     shapes (rows are padded to :data:`PAD_SIZES` to keep those few).
     """
-    model = _model(structure, n_tissues, learn)
+    model = _model(structure, n_tissues, learn, df)
     guide = GUIDES[guide_name](model, init_loc_fn=init_to_value(
         values=_init_values(structure, n_theta, n_tissues, learn)), init_scale=0.1)
     opt = optax.chain(optax.clip_by_global_norm(10.0), optax.adam(learning_rate))
@@ -337,12 +341,12 @@ def _svi_runner(structure: MixtureSpec, n_theta: int, n_tissues: int, learn: boo
 
 def _fit(structure, args, n_obs_rows, *, n_tissues, learn, method, key, steps, lr, chunk,
          tol, num_draws, num_warmup, num_samples, num_chains, progress, label,
-         guide="normal"):
+         guide="normal", df=None):
     n_theta = int(args[4].shape[0])
     if method == "svi":
         init, run_chunk, draw, svi = _svi_runner(
             structure, n_theta, n_tissues, learn, float(lr), int(chunk), int(num_draws),
-            tuple(tuple(a.shape) for a in jax.tree.leaves(args)), guide)
+            tuple(tuple(a.shape) for a in jax.tree.leaves(args)), guide, df)
         k_init, k_draw = jax.random.split(key)
         state = init(k_init, *args)
         means, done, converged = [], 0, False
@@ -373,7 +377,7 @@ def _fit(structure, args, n_obs_rows, *, n_tissues, learn, method, key, steps, l
         info = {"method": "svi", "guide": guide, "steps": done, "converged": converged,
                 "loss_per_obs_by_chunk": [float(v / n_obs_rows) for v in means]}
         return out, info
-    model = _model(structure, n_tissues, learn)
+    model = _model(structure, n_tissues, learn, df)
     kernel = NUTS(model, init_strategy=init_to_value(
         values=_init_values(structure, n_theta, n_tissues, learn)), target_accept_prob=0.9)
     mcmc = MCMC(kernel, num_warmup=int(num_warmup), num_samples=int(num_samples),
@@ -474,7 +478,7 @@ def transfer(
             key=jax.random.fold_in(key, i), steps=int(max_steps), lr=learning_rate,
             chunk=int(chunk), tol=float(tol), num_draws=num_draws, num_warmup=num_warmup,
             num_samples=num_samples, num_chains=num_chains, progress=interactive(progress),
-            label=direction, guide=guide,
+            label=direction, guide=guide, df=pop.df,
         )
         theta, phi = out["theta"], out["phi"][..., 0, :]
         moved = np.asarray(apply_tissue_theta(theta, phi, fit.spec), np.float64)
@@ -503,6 +507,7 @@ def learn_population(
     *,
     hyper: PopulationPrior | None = None,
     method: str = "svi",
+    df: float | str | None = None,
     max_steps: int = 4000,
     chunk: int = 250,
     tol: float = 1e-3,
@@ -532,6 +537,12 @@ def learn_population(
         source: the model whose shape is shared (fitted on one of the tissues, or on
             their pool).
         calibrations: one calibration per source tissue (>= 2 to learn a spread).
+        hyper: centre and scale of the hyperpriors ("svi" / "nuts") or the prior of each
+            tissue's own transfer ("moments"); default :func:`default_population`.
+        method: "svi", "nuts" (the joint fit) or "moments" (:data:`POPULATION_METHODS`).
+        df: the returned population's tails: None (normal), a number (Student-t degrees
+            of freedom), or "auto": T - 1, the predictive of one more tissue when the
+            spread itself is estimated from T tissues.
 
     Returns:
         Population prior by direction; store it with :func:`with_population`.
@@ -546,10 +557,15 @@ def learn_population(
     for c in calibrations:
         check_compatible(source, c)
     hyper = hyper or default_population()
+    if isinstance(df, str):
+        if df != "auto":
+            raise ValueError(f"df: expected None, a number > 0 or 'auto', got {df!r}")
+        df = float(len(calibrations) - 1)
     if method == "moments":
-        return _population_by_moments(
+        pops = _population_by_moments(
             source, calibrations, hyper, max_steps=max_steps, chunk=chunk, tol=tol,
             learning_rate=learning_rate, num_draws=num_draws, seed=seed, progress=progress)
+        return {d: dataclasses.replace(p, df=df) for d, p in pops.items()}
     key = jax.random.PRNGKey(seed)
     out_pops = {}
     for i, (direction, fit) in enumerate(source.fits.items()):
@@ -568,7 +584,7 @@ def learn_population(
         tau = out["pop_scale"].reshape(-1, N_TISSUE)
         scale = np.sqrt(np.mean(tau**2, axis=0) + np.var(mu, axis=0))
         out_pops[direction] = PopulationPrior(
-            tuple(mu.mean(0)), tuple(np.maximum(scale, 1e-3)), len(calibrations)
+            tuple(mu.mean(0)), tuple(np.maximum(scale, 1e-3)), len(calibrations), df
         )
     return out_pops
 

@@ -29,7 +29,9 @@ The generative model (:func:`hierarchical_model`; T tissues, rows tagged by tiss
                                                               posterior as its prior
     mu    = pop_loc + pop_scale m,      m ~ Normal(0, 1)      (learn_population only)
     tau   = pop_scale h,                h ~ HalfNormal(1)     (learn_population only)
-    phi_t = mu + tau z_t,               z_t ~ Normal(0, 1)    tissue t
+    phi_t = mu + tau z_t,               z_t ~ Normal(0, 1)    tissue t (or Student-t(df):
+                                                              a population with heavier
+                                                              tails, PopulationPrior.df)
     F_r   ~ p(F | d_r, K_r; apply_tissue(theta, phi_{t_r}))
 
 Every latent is non-centred (unit scale whatever the source's posterior width), so one
@@ -89,11 +91,15 @@ class PopulationPrior:
         loc: mean of phi, shape (:data:`N_TISSUE`,), order :data:`TISSUE_PARAMS`.
         scale: sd of phi (> 0), same shape.
         n_tissues: how many source tissues it was learnt from (1: the default prior).
+        df: degrees of freedom of a Student-t population (heavier tails than the normal,
+            for a spread estimated from few tissues: a new tissue far from them is not
+            pinned to them), or None for the normal.
     """
 
     loc: tuple[float, ...]
     scale: tuple[float, ...]
     n_tissues: int = 1
+    df: float | None = None
 
     def __post_init__(self):
         loc = np.asarray(self.loc, np.float64)
@@ -111,22 +117,27 @@ class PopulationPrior:
         object.__setattr__(self, "loc", tuple(float(v) for v in loc))
         object.__setattr__(self, "scale", tuple(float(v) for v in scale))
         object.__setattr__(self, "n_tissues", int(self.n_tissues))
+        if self.df is not None:
+            if not (np.isfinite(self.df) and float(self.df) > 0):
+                raise ValueError(f"population.df: expected a value > 0 or None, got {self.df}")
+            object.__setattr__(self, "df", float(self.df))
 
     def to_dict(self) -> dict:
         """JSON-ready form (stored in a model's ``meta["fit_info"]["population"]``)."""
         return {"names": list(TISSUE_PARAMS), "loc": list(self.loc),
-                "scale": list(self.scale), "n_tissues": self.n_tissues}
+                "scale": list(self.scale), "n_tissues": self.n_tissues, "df": self.df}
 
     @classmethod
     def from_dict(cls, d: dict) -> PopulationPrior:
         """Inverse of :meth:`to_dict` (``ValueError`` naming a missing or wrong field)."""
         try:
             names = tuple(d["names"])
+            loc, scale = tuple(d["loc"]), tuple(d["scale"])
             if names != TISSUE_PARAMS:
                 raise ValueError(
                     f"population.names: expected {list(TISSUE_PARAMS)}, got {list(names)}"
                 )
-            return cls(tuple(d["loc"]), tuple(d["scale"]), int(d.get("n_tissues", 1)))
+            return cls(loc, scale, int(d.get("n_tissues", 1)), d.get("df"))
         except KeyError as e:
             raise ValueError(f"population: missing field {e}") from e
 
@@ -220,6 +231,7 @@ def hierarchical_model(
     pop_loc: Float[Array, " 7"],
     pop_scale: Float[Array, " 7"],
     learn_population: bool = False,
+    pop_df: float | None = None,
 ) -> None:
     """The NumPyro model of the module docstring (one direction).
 
@@ -236,6 +248,8 @@ def hierarchical_model(
         pop_loc, pop_scale: the population prior (fixed), or the centre and scale of the
             hyperpriors on (mu, tau) when ``learn_population``.
         learn_population: sample the population mean mu and sd tau (several tissues).
+        pop_df: z_t ~ Student-t(pop_df) instead of Normal(0, 1) (static; a population
+            with heavier tails, :class:`PopulationPrior`'s ``df``).
     """
     n_theta = shape_loc.shape[-1]
     e = numpyro.sample("shape_z", dist.Normal(0.0, 1.0).expand([n_theta]).to_event(1))
@@ -248,7 +262,9 @@ def hierarchical_model(
     else:
         mu, tau = jnp.asarray(pop_loc), jnp.asarray(pop_scale)
     with numpyro.plate("tissue", n_tissues):
-        z = numpyro.sample("z", dist.Normal(0.0, 1.0).expand([N_TISSUE]).to_event(1))
+        base = (dist.Normal(0.0, 1.0) if pop_df is None else
+                dist.StudentT(float(pop_df), 0.0, 1.0))
+        z = numpyro.sample("z", base.expand([N_TISSUE]).to_event(1))
     phi = numpyro.deterministic("phi", mu + tau * z)
     mix = tissue_distribution(theta, phi, tissue, x, spec)
     if prominence_n is None:

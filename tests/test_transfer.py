@@ -134,8 +134,10 @@ def test_zero_tissue_parameters_are_the_source():
         np.testing.assert_array_equal(np.asarray(moved[k]), np.asarray(theta[k]))
 
 
-def test_hierarchical_density_matches_scipy():
-    """The model's log density at fixed latents = priors + a masked sum of scipy mixtures."""
+@pytest.mark.parametrize("df", [None, 4.0])
+def test_hierarchical_density_matches_scipy(df):
+    """The model's log density at fixed latents = priors + a masked sum of scipy mixtures
+    (the tissue latents normal, or Student-t for a heavy-tailed population)."""
     rng = np.random.default_rng(7)
     spec = _spec()
     n, n_t = 30, 2
@@ -150,13 +152,14 @@ def test_hierarchical_density_matches_scipy():
     e, z = rng.normal(size=p), rng.normal(size=(n_t, N_TISSUE))
     kw = dict(spec=spec, n_tissues=n_t, shape_loc=jnp.asarray(shape_loc),
               shape_scale=jnp.asarray(shape_scale), pop_loc=jnp.asarray(pop.loc),
-              pop_scale=jnp.asarray(pop.scale))
+              pop_scale=jnp.asarray(pop.scale), pop_df=df)
     lp, _ = log_density(hierarchical_model, (x, jnp.asarray(tissue), jnp.asarray(weight),
                                              jnp.asarray(f)), kw,
                         {"shape_z": jnp.asarray(e), "z": jnp.asarray(z)})
     theta = shape_loc + shape_scale * e
     phi = np.asarray(pop.loc) + np.asarray(pop.scale) * z
-    want = st.norm.logpdf(e).sum() + st.norm.logpdf(z).sum()
+    want = st.norm.logpdf(e).sum() + (st.norm.logpdf(z) if df is None else
+                                      st.t.logpdf(z, df)).sum()
     for r in range(n):
         lg, loc, sc = (a[r] for a in _row_params(
             apply_tissue(unpack(jnp.asarray(theta), spec), phi[tissue[r]], spec), x, spec))
@@ -177,6 +180,14 @@ def test_population_prior_round_trip_and_bad_fields():
     bad = pop.to_dict() | {"names": ["a"]}
     with pytest.raises(ValueError, match="population.names"):
         PopulationPrior.from_dict(bad)
+    heavy = PopulationPrior(pop.loc, pop.scale, 6, df=5)
+    assert PopulationPrior.from_dict(heavy.to_dict()) == heavy and heavy.df == 5.0
+    old = pop.to_dict()
+    del old["df"]  # stored before the tails existed: a normal population
+    assert PopulationPrior.from_dict(old).df is None
+    for df in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="population.df"):
+            PopulationPrior(pop.loc, pop.scale, 3, df=df)
 
 
 def test_spec_without_stiffness_slope_is_refused():
@@ -259,7 +270,12 @@ def test_learn_population_puts_the_mean_between_the_tissues(source, source_ds, m
     assert T.population_of(stored, "lateral") == pops["lateral"]
     with pytest.raises(ValueError, match="at least 2 source tissues"):
         T.learn_population(source, cals[:1], method=method)
+    assert all(p.df is None for p in pops.values())
+    with pytest.raises(ValueError, match="df: expected None, a number"):
+        T.learn_population(source, cals, method=method, df="t")
     if method == "moments":
+        heavy = T.learn_population(source, cals, method=method, df="auto", max_steps=1500)
+        assert all(p.df == 1.0 for p in heavy.values())  # T - 1 = 1
         # two tissues x 0.5 and x 1.5: the spread of their offsets is the population's
         for d, pop in pops.items():
             spread = source.fits[d].spec.spread
@@ -480,6 +496,20 @@ def test_eval_population_sources_are_never_a_target():
         assert set(et.SIZES[reduced]["sources"]) <= set(et.SOURCES)
     with pytest.raises(ValueError, match="population: expected one of"):
         et.run(True, population="hand-set")
+    with pytest.raises(ValueError, match="shape: expected one of"):
+        et.run(True, shape="target")
+    with pytest.raises(ValueError, match="targets: expected names in"):
+        et.run(True, targets=("thin20",))
+
+
+def test_eval_pooled_library_keeps_every_row(source_ds, target_ds):
+    et = _eval_module()
+    a, b = from_campaign(source_ds), from_campaign(target_ds)
+    pool = et.pooled([a, b])
+    assert len(pool) == len(a) + len(b)
+    np.testing.assert_array_equal(pool.prominence_n,
+                                  np.concatenate([a.prominence_n, b.prominence_n]))
+    np.testing.assert_array_equal(pool.direction, np.concatenate([a.direction, b.direction]))
 
 
 # -- population files -------------------------------------------------------------------
@@ -547,3 +577,20 @@ def test_a_tight_population_pins_the_transfer_and_the_cli_reads_it(tmp_path, sou
     assert main(["transfer", str(src), str(csv), "--out", str(out), "--population",
                  str(pop)]) == 2
     assert "expected an object by direction" in capsys.readouterr().err
+
+
+def test_heavy_tailed_population_lets_the_sweeps_move_a_far_tissue(source, target_ds):
+    """The target's offset is ~15 population scales from the mean: a normal population
+    pins it near the mean, a Student-t one (df 2) lets the sweeps move it most of the way."""
+    train, _ = T.split_trials(target_ds)
+    cal = T.few_shot(train, 30, jax.random.PRNGKey(8))
+    scale = (0.05,) + default_population().scale[1:]
+    got = {}
+    for df in (None, 2.0):
+        pop = PopulationPrior((0.0,) * N_TISSUE, scale, 6, df=df)
+        m = T.transfer(source, cal, population={d: pop for d in source.fits}, seed=0,
+                       max_steps=1500)
+        got[df] = m.meta["fit_info"]["transfer"]["longitudinal"]["phi_mean"][0]
+    want = np.log(SCALE) / source.fits["longitudinal"].spec.spread
+    assert abs(got[None]) < 0.4 * abs(want), (got, want)
+    assert abs(got[2.0] - want) < 0.35 * abs(want), (got, want)
