@@ -212,11 +212,19 @@ def check_populations(populations) -> dict[str, PopulationPrior]:
     return dict(populations)
 
 
+#: Schema of a population file (:func:`save_population`).
+POPULATION_SCHEMA, POPULATION_SCHEMA_VERSION = "jaxpalp.population", 1
+
+
 def save_population(populations: dict[str, PopulationPrior], path: str | os.PathLike):
-    """Write a population prior by direction as JSON (``jaxpalp transfer --population``)."""
+    """Write a population prior by direction as JSON (``jaxpalp transfer --population``):
+    ``{"schema": "jaxpalp.population", "schema_version": 1, "populations": {direction:
+    {names, loc, scale, n_tissues, df}}}``."""
     pops = check_populations(populations)
+    doc = {"schema": POPULATION_SCHEMA, "schema_version": POPULATION_SCHEMA_VERSION,
+           "populations": {d: p.to_dict() for d, p in pops.items()}}
     with open(path, "w") as fh:
-        json.dump({d: p.to_dict() for d, p in pops.items()}, fh, indent=1)
+        json.dump(doc, fh, indent=1)
 
 
 def load_population(path: str | os.PathLike) -> dict[str, PopulationPrior]:
@@ -224,20 +232,29 @@ def load_population(path: str | os.PathLike) -> dict[str, PopulationPrior]:
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: not JSON, not an object by direction, or a wrong field (named).
+        ValueError: not JSON, another schema or version, not an object by direction, or a
+            wrong field (named).
     """
+    where = f"population file {os.fspath(path)!r}"
     try:
         with open(path) as fh:
             raw = json.load(fh)
     except json.JSONDecodeError as e:
-        raise ValueError(f"population file {os.fspath(path)!r}: not JSON ({e})") from e
-    if not isinstance(raw, dict) or not raw:
-        raise ValueError(
-            f"population file {os.fspath(path)!r}: expected an object by direction "
-            f"{DIRECTIONS}, got {type(raw).__name__}"
-        )
+        raise ValueError(f"{where}: not JSON ({e})") from e
+    if not isinstance(raw, dict):
+        raise ValueError(f"{where}: expected a JSON object, got {type(raw).__name__}")
+    if raw.get("schema") != POPULATION_SCHEMA:
+        raise ValueError(f"{where}: schema: expected {POPULATION_SCHEMA!r}, got "
+                         f"{raw.get('schema')!r}")
+    if raw.get("schema_version") != POPULATION_SCHEMA_VERSION:
+        raise ValueError(f"{where}: schema_version: expected {POPULATION_SCHEMA_VERSION}, "
+                         f"got {raw.get('schema_version')!r}")
+    pops = raw.get("populations")
+    if not isinstance(pops, dict) or not pops:
+        raise ValueError(f"{where}: populations: expected an object by direction "
+                         f"{DIRECTIONS}, got {type(pops).__name__}")
     out = {}
-    for d, v in raw.items():
+    for d, v in pops.items():
         if not isinstance(v, dict):
             raise ValueError(f"population.{d}: expected an object, got {type(v).__name__}")
         out[d] = PopulationPrior.from_dict(v)

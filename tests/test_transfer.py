@@ -8,6 +8,7 @@ transfer's recovery of a known prominence scale on data drawn from the synthetic
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
@@ -528,17 +529,26 @@ def test_population_file_round_trip_and_bad_files(tmp_path):
     with pytest.raises(ValueError, match="not JSON"):
         T.load_population(bad)
     bad.write_text("[1, 2]")
-    with pytest.raises(ValueError, match="expected an object by direction"):
+    with pytest.raises(ValueError, match="expected a JSON object"):
         T.load_population(bad)
-    bad.write_text('{"diagonal": ' + path.read_text().split('"lateral": ')[1].split("},")[0]
-                   + "}}")
+    doc = json.loads(path.read_text())
+
+    def write(**change):
+        bad.write_text(json.dumps({**doc, **change}))
+        return bad
+
+    with pytest.raises(ValueError, match="schema: expected 'jaxpalp.population'"):
+        T.load_population(write(schema="jaxpalp.sensor_tables"))
+    with pytest.raises(ValueError, match="schema_version: expected 1, got 2"):
+        T.load_population(write(schema_version=2))
+    with pytest.raises(ValueError, match="populations: expected an object by direction"):
+        T.load_population(write(populations=[]))
     with pytest.raises(ValueError, match="population: expected directions in"):
-        T.load_population(bad)
+        T.load_population(write(populations={"diagonal": doc["populations"]["lateral"]}))
     d = pops["lateral"].to_dict()
     del d["scale"]
-    bad.write_text('{"lateral": ' + __import__("json").dumps(d) + "}")
     with pytest.raises(ValueError, match="population: missing field 'scale'"):
-        T.load_population(bad)
+        T.load_population(write(populations={"lateral": d}))
     with pytest.raises(FileNotFoundError):
         T.load_population(tmp_path / "none.json")
     with pytest.raises(TypeError, match=r"population\['lateral'\]: expected a PopulationPrior"):
@@ -576,7 +586,7 @@ def test_a_tight_population_pins_the_transfer_and_the_cli_reads_it(tmp_path, sou
     pop.write_text("{}")
     assert main(["transfer", str(src), str(csv), "--out", str(out), "--population",
                  str(pop)]) == 2
-    assert "expected an object by direction" in capsys.readouterr().err
+    assert "schema: expected 'jaxpalp.population', got None" in capsys.readouterr().err
 
 
 def test_heavy_tailed_population_lets_the_sweeps_move_a_far_tissue(source, target_ds):
