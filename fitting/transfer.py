@@ -55,7 +55,7 @@ from models.mixture import Design, MixtureSpec, design, pack, unpack
 from models.table import predictive_table
 
 from ._prepare import cell_counts, interactive, provenance
-from .data import from_campaign, load_calibration
+from .data import load_calibration
 
 METHODS = ("svi", "nuts")
 #: How :func:`learn_population` learns a population prior: the joint hierarchical fit
@@ -95,11 +95,6 @@ def load_new_calibration(path: str | os.PathLike) -> Calibration:
         ValueError: naming the column, line or schema field that is wrong.
     """
     return load_calibration(path, min_trials=1)
-
-
-def campaign_rows(ds: xr.Dataset, *, source: str = "campaign") -> Calibration:
-    """Every valid (non-NaN) sweep of a campaign Dataset as rows, thin cells kept."""
-    return from_campaign(ds, min_trials=1, source=source)
 
 
 def check_compatible(source: FittedModel, cal: Calibration, *, min_sweeps: int = MIN_SWEEPS):
