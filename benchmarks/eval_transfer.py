@@ -109,16 +109,6 @@ POPULATIONS = ("learnt", "moments", "default")
 SHAPES = ("source", "pooled")
 
 
-def pooled(cals):
-    """One calibration of the rows of several (a pool of phantoms)."""
-    from models.calibration import validate
-
-    cat = [np.concatenate([getattr(c, f) for c in cals]) for f in
-           ("direction", "stiffness_nm_per_rad", "depth_mm", "prominence_n")]
-    return validate(*cat, source="pool", synthetic=all(c.synthetic for c in cals),
-                    tissue="pool of " + ", ".join(c.tissue for c in cals))
-
-
 def reference_features(recordings) -> dict[str, np.ndarray]:
     """Prominence per sweep with scipy / pybaselines (the paper's recipe).
 
@@ -296,6 +286,7 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
     from fitting.data import from_campaign
     from fitting.svi import fit_svi
     from fitting.transfer import closed_loop, few_shot, learn_population, transfer
+    from models.calibration import concat
 
     if population not in POPULATIONS:
         raise ValueError(f"population: expected one of {POPULATIONS}, got {population!r}")
@@ -332,7 +323,7 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
         src_camps = timed("simulate", lambda: population_campaigns(size, cache))
         library = [from_campaign(src_ds)] + [from_campaign(d) for d in src_camps.values()]
     if shape == "pooled":
-        base = timed("full fit", lambda: fit_svi(pooled(library), seed=seed,
+        base = timed("full fit", lambda: fit_svi(concat(library), seed=seed,
                                                  name="sim-library"))
         log(f"shape fitted on the pooled library ({sum(map(len, library))} rows)")
     if population != "default":

@@ -219,3 +219,34 @@ def validate(
         arrays["direction"][keep], k[keep], d[keep], f[keep], str(source), bool(synthetic),
         str(tissue), tuple(notes),
     )
+
+
+def concat(calibrations, *, source: str = "pool", tissue: str | None = None) -> Calibration:
+    """The rows of several calibrations as one (a pooled library of phantoms).
+
+    Every row is kept (each input was validated already and pooled cells only grow);
+    ``synthetic`` holds when every input is synthetic, and the inputs' exclusion notes are
+    carried over.
+
+    Args:
+        calibrations: one or more :class:`Calibration`.
+        source: the pooled calibration's source label.
+        tissue: its tissue name (default: "pool of " and the inputs' tissues).
+
+    Raises:
+        ValueError: no calibration, or an item that is not a :class:`Calibration`.
+    """
+    cals = list(calibrations)
+    if not cals:
+        raise ValueError("calibrations: expected at least one Calibration to pool, got none")
+    for i, c in enumerate(cals):
+        if not isinstance(c, Calibration):
+            raise ValueError(f"calibrations[{i}]: expected a Calibration, got "
+                             f"{type(c).__name__}")
+    cat = [np.concatenate([getattr(c, f) for c in cals]) for f in
+           ("direction", "stiffness_nm_per_rad", "depth_mm", "prominence_n")]
+    name = tissue if tissue is not None else "pool of " + ", ".join(c.tissue for c in cals)
+    return validate(*cat, source=source, synthetic=all(c.synthetic for c in cals),
+                    tissue=name, min_trials=1,
+                    exclusions=tuple(n for c in cals for n in c.exclusions))
+

@@ -20,7 +20,7 @@ from numpyro.infer.util import log_density
 from fitting import transfer as T
 from fitting.data import from_campaign, synthetic_campaign, write_csv
 from fitting.svi import fit_svi
-from models.calibration import validate
+from models.calibration import concat, validate
 from models.fitted import FittedModel, read_netcdf, write_netcdf
 from models.hierarchical import (
     N_TISSUE,
@@ -503,14 +503,18 @@ def test_eval_population_sources_are_never_a_target():
         et.run(True, targets=("thin20",))
 
 
-def test_eval_pooled_library_keeps_every_row(source_ds, target_ds):
-    et = _eval_module()
+def test_pooled_library_keeps_every_row(source_ds, target_ds):
     a, b = from_campaign(source_ds), from_campaign(target_ds)
-    pool = et.pooled([a, b])
+    pool = concat([a, b])
     assert len(pool) == len(a) + len(b)
-    np.testing.assert_array_equal(pool.prominence_n,
-                                  np.concatenate([a.prominence_n, b.prominence_n]))
-    np.testing.assert_array_equal(pool.direction, np.concatenate([a.direction, b.direction]))
+    for f in ("prominence_n", "direction", "stiffness_nm_per_rad", "depth_mm"):
+        np.testing.assert_array_equal(getattr(pool, f),
+                                      np.concatenate([getattr(a, f), getattr(b, f)]))
+    assert pool.synthetic and pool.tissue == f"pool of {a.tissue}, {b.tissue}"
+    with pytest.raises(ValueError, match="expected at least one Calibration"):
+        concat([])
+    with pytest.raises(ValueError, match=r"calibrations\[1\]: expected a Calibration"):
+        concat([a, source_ds])
 
 
 # -- population files -------------------------------------------------------------------
