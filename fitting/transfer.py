@@ -41,6 +41,7 @@ from numpyro.infer.autoguide import AutoMultivariateNormal, AutoNormal
 
 from jaxpalp.controller import Controller, Thresholds
 from jaxpalp.grid import Grid
+from jaxpalp.io import check_schema
 from models.calibration import DIRECTIONS, Calibration, validate
 from models.fitted import DirectionFit, FittedModel
 from models.hierarchical import (
@@ -236,14 +237,7 @@ def load_population(path: str | os.PathLike) -> dict[str, PopulationPrior]:
             raw = json.load(fh)
     except json.JSONDecodeError as e:
         raise ValueError(f"{where}: not JSON ({e})") from e
-    if not isinstance(raw, dict):
-        raise ValueError(f"{where}: expected a JSON object, got {type(raw).__name__}")
-    if raw.get("schema") != POPULATION_SCHEMA:
-        raise ValueError(f"{where}: schema: expected {POPULATION_SCHEMA!r}, got "
-                         f"{raw.get('schema')!r}")
-    if raw.get("schema_version") != POPULATION_SCHEMA_VERSION:
-        raise ValueError(f"{where}: schema_version: expected {POPULATION_SCHEMA_VERSION}, "
-                         f"got {raw.get('schema_version')!r}")
+    check_schema(raw, POPULATION_SCHEMA, POPULATION_SCHEMA_VERSION, where)
     pops = raw.get("populations")
     if not isinstance(pops, dict) or not pops:
         raise ValueError(f"{where}: populations: expected an object by direction "

@@ -48,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from jaxpalp.io import check_schema
 from jaxpalp.recording import SweepRecording, from_xarray, to_xarray
 
 LOG_SCHEMA = "jaxpalp.run_log"
@@ -126,15 +127,7 @@ def decode_record(line: bytes) -> dict:
 
 def check_header(header: dict) -> dict:
     """Validate a run log header's schema and version."""
-    if not isinstance(header, dict):
-        raise ValueError(f"{HEADER_FILE}: expected a JSON object")
-    if header.get("schema") != LOG_SCHEMA:
-        raise ValueError(f"{HEADER_FILE}.schema: expected {LOG_SCHEMA!r}, got "
-                         f"{header.get('schema')!r}")
-    if header.get("schema_version") != LOG_SCHEMA_VERSION:
-        raise ValueError(f"{HEADER_FILE}.schema_version: expected {LOG_SCHEMA_VERSION}, got "
-                         f"{header.get('schema_version')!r}")
-    return header
+    return check_schema(header, LOG_SCHEMA, LOG_SCHEMA_VERSION, HEADER_FILE, sep=".")
 
 
 def _fsync_dir(path: Path) -> None:

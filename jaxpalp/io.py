@@ -28,6 +28,34 @@ from .sensor import MixtureTable
 
 TABLES_SCHEMA = "jaxpalp.sensor_tables"
 TABLES_SCHEMA_VERSION = 1
+
+
+def check_schema(doc, schema: str, version: int, where: str = "", *, sep: str = ": "):
+    """Refuse a JSON header of another schema or version (the one check every JSON file
+    of the project makes: sensor tables, run-log headers, population priors).
+
+    Args:
+        doc: the parsed JSON document (or header).
+        schema, version: what its ``schema`` and ``schema_version`` must be.
+        where: what to name in the error (a path, a file name); ``sep`` joins it to the
+            field ("session.json" + "." gives "session.json.schema").
+
+    Returns:
+        ``doc``, checked.
+
+    Raises:
+        ValueError: not a JSON object, or another schema or version (named).
+    """
+    prefix = f"{where}{sep}" if where else ""
+    if not isinstance(doc, dict):
+        raise ValueError(f"{where or 'document'}: expected a JSON object, got "
+                         f"{type(doc).__name__}")
+    if doc.get("schema") != schema:
+        raise ValueError(f"{prefix}schema: expected {schema!r}, got {doc.get('schema')!r}")
+    if doc.get("schema_version") != version:
+        raise ValueError(f"{prefix}schema_version: expected {version}, got "
+                         f"{doc.get('schema_version')!r}")
+    return doc
 DIRECTIONS = ("lateral", "longitudinal")
 #: The shipped synthetic tables (see jaxpalp.synthetic).
 SYNTHETIC_TABLES = "synthetic_table_v1.json"
@@ -87,13 +115,7 @@ def load_tables(path: str | os.PathLike) -> tuple[Grid, dict[str, MixtureTable],
         doc = json.loads(Path(path).read_text())
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: not a jaxpalp sensor-table file (invalid JSON: {e})") from e
-    if not isinstance(doc, dict) or doc.get("schema") != TABLES_SCHEMA:
-        raise ValueError(f"{path}: schema: expected {TABLES_SCHEMA!r}, got {doc.get('schema')!r}")
-    if doc.get("schema_version") != TABLES_SCHEMA_VERSION:
-        raise ValueError(
-            f"{path}: schema_version: expected {TABLES_SCHEMA_VERSION}, "
-            f"got {doc.get('schema_version')!r}"
-        )
+    check_schema(doc, TABLES_SCHEMA, TABLES_SCHEMA_VERSION, str(path))
     try:
         g = doc["grid"]
         grid = Grid(

@@ -65,7 +65,14 @@ def test_shipped_synthetic_tables_are_the_generator_output(tmp_path):
     doc = json.loads(path.read_text())
     doc["schema_version"] = 99
     path.write_text(json.dumps(doc))
-    with pytest.raises(ValueError, match="schema_version"):
+    with pytest.raises(ValueError, match="schema_version: expected 1, got 99"):
+        load_tables(path)
+    path.write_text(json.dumps({**doc, "schema": "jaxpalp.population"}))
+    with pytest.raises(ValueError, match="schema: expected 'jaxpalp.sensor_tables', got "
+                                         "'jaxpalp.population'"):
+        load_tables(path)
+    path.write_text("[1, 2]")
+    with pytest.raises(ValueError, match="expected a JSON object, got list"):
         load_tables(path)
     path.write_text("{not json")
     with pytest.raises(ValueError, match="invalid JSON"):
