@@ -167,7 +167,9 @@ class SafetyLimits:
         stiffness_range_nm_per_rad: the probe's stiffness range (Nm/rad).
         watchdog_s: a sweep must end within the duration the rig announced for it plus
             this (s), whether or not it keeps sending heartbeats; enforced by
-            ``hw.zmq_client.ZmqRig`` (an in-process rig returns or raises by itself).
+            ``hw.zmq_client.ZmqRig`` from its own ``watchdog_s`` (pass it this value;
+            ``jaxpalp palpate --watchdog`` sets both), since the rig protocol's ``sweep``
+            takes only the command. An in-process rig returns or raises by itself.
     """
 
     max_force_n: float = 15.0

@@ -28,6 +28,9 @@ from .sensor import MixtureTable
 
 TABLES_SCHEMA = "jaxpalp.sensor_tables"
 TABLES_SCHEMA_VERSION = 1
+DIRECTIONS = ("lateral", "longitudinal")
+#: The shipped synthetic tables (see jaxpalp.synthetic).
+SYNTHETIC_TABLES = "synthetic_table_v1.json"
 
 
 def check_schema(doc, schema: str, version: int, where: str = "", *, sep: str = ": "):
@@ -56,9 +59,6 @@ def check_schema(doc, schema: str, version: int, where: str = "", *, sep: str = 
         raise ValueError(f"{prefix}schema_version: expected {version}, got "
                          f"{doc.get('schema_version')!r}")
     return doc
-DIRECTIONS = ("lateral", "longitudinal")
-#: The shipped synthetic tables (see jaxpalp.synthetic).
-SYNTHETIC_TABLES = "synthetic_table_v1.json"
 
 
 def save_tables(
