@@ -213,10 +213,7 @@ def synthetic_campaign(
         grid, tables, _ = load_synthetic_tables()
     cells = []
     for d in depths_mm:
-        i = int(np.argmin(np.abs(grid.depths - d)))
-        if abs(grid.depths[i] - d) > 1e-9:
-            raise ValueError(f"depths_mm: expected depths of the grid, got {d}")
-        cells.append(i)
+        cells.append(grid.depth_index(d, exact=True))
     cells.append(grid.n_depth)
     n_k, n_c, n_try = grid.n_stiffness, len(cells), 16
     out = np.zeros((len(DIRECTIONS), n_k, n_c, n_trials))

@@ -30,10 +30,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpalp import Controller, Grid, Thresholds
-from jaxpalp.evaluation import campaign_episode, campaign_sense, run_batched, summarise
+from jaxpalp.controller import RULES
+from jaxpalp.evaluation import (
+    campaign_episode,
+    campaign_sense,
+    protocol_cells,
+    run_batched,
+    summarise,
+)
 from jaxpalp.report import plot_palpations, result_dict, sweep_rows
 
-RULES = ("min_variance", "eig", "fixed", "random")
 CASE_DEPTHS_MM = (2.0, 4.0, 6.0, 8.0)
 
 
@@ -56,15 +62,9 @@ def condition_lookup(grid: Grid, depths_mm) -> np.ndarray:
     """cell -> campaign condition index (depth cells of the cases, then no nodule)."""
     look = np.full(grid.n_depth + 1, -1, np.int32)
     for c, d in enumerate(depths_mm):
-        look[int(np.argmin(np.abs(grid.depths - d)))] = c
+        look[grid.depth_index(d)] = c
     look[grid.n_depth] = len(depths_mm)
     return look
-
-
-def episode_cells(grid: Grid, n_per_case: int, depths_mm=CASE_DEPTHS_MM) -> np.ndarray:
-    """n_per_case episodes per case: the depth cells of ``depths_mm``, then no nodule."""
-    idx = [int(np.argmin(np.abs(grid.depths - d))) for d in depths_mm] + [grid.n_depth]
-    return np.repeat(np.asarray(idx, np.int32), int(n_per_case))
 
 
 def held_out_prominences(test_ds, grid: Grid) -> np.ndarray:
@@ -92,7 +92,7 @@ def run_configuration(
                       thresholds=cfg.thresholds, rule=rule)
     look = jnp.asarray(condition_lookup(grid, CASE_DEPTHS_MM))
     arr = jnp.asarray(prominence)
-    cells = episode_cells(grid, cfg.episodes_per_case)
+    cells = protocol_cells(grid, CASE_DEPTHS_MM, cfg.episodes_per_case)
     chunk = 4096
     if ctrl.eig is not None:  # the batched I(F; d) products hold (S, n_F, chunk) floats
         per_episode = 12 * ctrl.eig.pdf_log_pdf.shape[0] * ctrl.eig.pdf_log_pdf.shape[1]
@@ -109,7 +109,7 @@ def representative_palpations(ctrl: Controller, prominence, key) -> list:
     grid = ctrl.grid
     look = jnp.asarray(condition_lookup(grid, CASE_DEPTHS_MM))
     arr = jnp.asarray(prominence)
-    cells = episode_cells(grid, 1)[:-1]
+    cells = protocol_cells(grid, CASE_DEPTHS_MM, 1)[:-1]
 
     def one(k, cell):
         return run_episode(ctrl, campaign_sense(arr, look[cell]), k)
@@ -150,7 +150,7 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
     phantom = sim.ecoflex_phantom(surface=surface, nodule_depth_mm=[5.0], nodule_x_mm=[0.0],
                                   nodule_y_mm=[0.0])
     probe = sim.vlm_probe(grid.k_detect)
-    cells = episode_cells(grid, cfg.trace_episodes_per_case)
+    cells = protocol_cells(grid, CASE_DEPTHS_MM, cfg.trace_episodes_per_case)
     out = {"episodes_per_case": cfg.trace_episodes_per_case, "summaries": {}}
     rows = ["| policy | detection | false pos. | depth RMSE mm | worst mm | (x, y) RMSE mm | "
             "localised | sweeps med (min-max) |", "|" + " --- |" * 8]

@@ -24,7 +24,7 @@ import argparse
 import json
 import sys
 
-RULES = ("min_variance", "eig", "fixed", "random")
+from jaxpalp.controller import RULES
 
 
 def _phantom_args(p: argparse.ArgumentParser) -> None:

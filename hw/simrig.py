@@ -161,7 +161,7 @@ class SimRig:
                 if not lo - 1e-9 <= self.depth_mm <= hi + 1e-9:
                     raise ValueError(f"depth_mm: expected a depth in the grid's [{lo}, {hi}] "
                                      f"mm for the 'table' model, got {self.depth_mm}")
-                self._cell = int(np.argmin(np.abs(grid.depths - self.depth_mm)))
+                self._cell = grid.depth_index(self.depth_mm)
         else:
             self._build_physics()
 

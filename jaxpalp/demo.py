@@ -62,7 +62,7 @@ def run_demo(
     lat, lon = tables["lateral"], tables["longitudinal"]
     ctrl = Controller(grid, lat, lon, thresholds=thresholds, rule=rule, max_sweeps=15)
     cells = np.asarray(
-        [grid.n_depth if d is None else int(np.argmin(np.abs(grid.depths - d))) for d in CASES],
+        [grid.n_depth if d is None else grid.depth_index(d) for d in CASES],
         np.int32,
     )
     key = jax.random.key(seed)

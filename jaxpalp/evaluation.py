@@ -241,7 +241,7 @@ def campaign_sense(
 
 def protocol_cells(grid, depths_mm=(2.0, 4.0, 6.0, 8.0), n_per_case: int = 1000) -> np.ndarray:
     """The paper's cases: ``n_per_case`` episodes per depth and as many without a nodule."""
-    idx = [int(np.argmin(np.abs(grid.depths - d))) for d in depths_mm] + [grid.n_depth]
+    idx = [grid.depth_index(d) for d in depths_mm] + [grid.n_depth]
     return np.repeat(np.asarray(idx, np.int32), int(n_per_case))
 
 

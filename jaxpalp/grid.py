@@ -16,6 +16,15 @@ PAPER_STIFFNESSES: tuple[float, ...] = (
 PAPER_K_DETECT: float = 0.68
 #: The range of stiffness the VLM probe reaches with its 1.5 mm carbon rod (Nm/rad).
 PROBE_STIFFNESS_RANGE: tuple[float, float] = (0.65, 0.94)
+#: The two sweep kinds, in the order of the controller's direction codes (0, 1).
+DIRECTIONS: tuple[str, str] = ("lateral", "longitudinal")
+
+
+def check_direction(direction, name: str = "direction") -> str:
+    """Return ``direction`` if it is one of :data:`DIRECTIONS`, else raise naming ``name``."""
+    if not isinstance(direction, str) or direction not in DIRECTIONS:
+        raise ValueError(f"{name}: expected one of {DIRECTIONS}, got {direction!r}")
+    return direction
 
 
 def _as_sorted_finite(name: str, values) -> tuple[float, ...]:
@@ -141,6 +150,27 @@ class Grid:
             raise ValueError(
                 f"stiffness: expected one of the grid's levels {list(self.stiffnesses)}, "
                 f"got {stiffness}"
+            )
+        return i
+
+    def depth_index(self, depth_mm: float, *, exact: bool = False) -> int:
+        """Index of the grid depth nearest ``depth_mm`` (mm).
+
+        Args:
+            depth_mm: a finite depth (mm).
+            exact: if True, raise unless ``depth_mm`` is a grid depth (within 1e-9 mm).
+
+        Raises:
+            ValueError: naming ``depth_mm``, if it is not finite or (``exact``) not on the grid.
+        """
+        d = float(depth_mm)
+        if not np.isfinite(d):
+            raise ValueError(f"depth_mm: expected a finite depth (mm), got {depth_mm}")
+        i = int(np.argmin(np.abs(np.asarray(self._depths) - d)))
+        if exact and abs(self._depths[i] - d) > 1e-9:
+            raise ValueError(
+                f"depth_mm: expected one of the grid's depths "
+                f"{self._depths[0]}..{self._depths[-1]} mm, got {d}"
             )
         return i
 

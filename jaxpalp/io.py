@@ -23,12 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .grid import Grid
+from .grid import DIRECTIONS, Grid
 from .sensor import MixtureTable
 
 TABLES_SCHEMA = "jaxpalp.sensor_tables"
 TABLES_SCHEMA_VERSION = 1
-DIRECTIONS = ("lateral", "longitudinal")
 #: The shipped synthetic tables (see jaxpalp.synthetic).
 SYNTHETIC_TABLES = "synthetic_table_v1.json"
 

@@ -50,11 +50,10 @@ from typing import Any
 import jax
 import numpy as np
 
-from .grid import PROBE_STIFFNESS_RANGE
+from .grid import DIRECTIONS, PROBE_STIFFNESS_RANGE
 
 RECORDING_SCHEMA = "jaxpalp.sweep_recording"
 RECORDING_SCHEMA_VERSION = 1
-DIRECTIONS = ("lateral", "longitudinal")
 
 #: Declared sampling rates of the VLM rig (Hz), paper "VLM probe" section.
 FORCE_RATE_HZ = 10_000.0

@@ -17,9 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from jaxpalp.grid import PROBE_STIFFNESS_RANGE
+from jaxpalp.grid import DIRECTIONS, PROBE_STIFFNESS_RANGE
 
-DIRECTIONS = ("lateral", "longitudinal")
 #: A (direction, stiffness, condition) cell with fewer trials than this is excluded.
 MIN_TRIALS_PER_CELL = 3
 #: Stiffness levels closer than this (Nm/rad) are the same level.

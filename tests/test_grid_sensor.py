@@ -8,7 +8,7 @@ from reference import random_table, table_log_prob
 from scipy import stats
 
 from jaxpalp import Grid, MixtureTable
-from jaxpalp.grid import PAPER_STIFFNESSES
+from jaxpalp.grid import DIRECTIONS, PAPER_STIFFNESSES, check_direction
 
 
 def test_paper_grid():
@@ -38,6 +38,26 @@ def test_paper_grid():
 def test_grid_rejects_bad_input(kwargs, field):
     with pytest.raises(ValueError, match=f"Grid.{field}"):
         Grid(**kwargs)
+
+
+def test_depth_index_matches_a_brute_force_nearest_search():
+    grid = Grid.paper()
+    rng = np.random.default_rng(3)
+    for d in rng.uniform(0.0, 10.0, 200):
+        assert grid.depth_index(d) == int(np.argmin([abs(g - d) for g in grid.depths.tolist()]))
+    assert grid.depth_index(4.6, exact=True) == 13
+    with pytest.raises(ValueError, match="depth_mm: expected one of the grid's depths"):
+        grid.depth_index(4.65, exact=True)
+    with pytest.raises(ValueError, match="depth_mm: expected a finite depth"):
+        grid.depth_index(float("nan"))
+
+
+def test_check_direction_names_the_field():
+    assert [check_direction(d) for d in DIRECTIONS] == ["lateral", "longitudinal"]
+    with pytest.raises(ValueError, match=r"sweep\.direction: expected one of"):
+        check_direction("diagonal", "sweep.direction")
+    with pytest.raises(ValueError, match="direction: expected one of"):
+        check_direction(["lateral"])
 
 
 def test_grid_can_be_widened_explicitly():

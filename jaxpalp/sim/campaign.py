@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..grid import PAPER_STIFFNESSES
+from ..grid import DIRECTIONS, PAPER_STIFFNESSES
 from ..recording import SweepRecording
 from .phantom import Phantom, ecoflex_phantom, random_surface
 from .probe import Probe, vlm_probe
@@ -39,7 +39,6 @@ CAMPAIGN_SCHEMA = "jaxpalp.campaign"
 CAMPAIGN_SCHEMA_VERSION = 1
 CONDITIONS = ("d2", "d4", "d6", "d8", "none")
 CONDITION_DEPTHS_MM = (2.0, 4.0, 6.0, 8.0, float("nan"))
-DIRECTIONS = ("lateral", "longitudinal")
 #: Lateral trials: shift index = trial // 5, shift = 5 mm x index (0 .. 20 mm).
 LATERAL_SHIFT_STEP_MM = 5.0
 LATERAL_REPEATS = 5

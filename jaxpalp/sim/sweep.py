@@ -43,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
+from ..grid import DIRECTIONS
 from ..recording import (
     DEFAULT_TACTILE_FULL_SCALE,
     FORCE_RATE_HZ,
@@ -72,7 +73,6 @@ QUASI_STATIC_RATE_HZ = 100.0
 INNER_UNROLL = 1
 #: Newton steps per quasi-static sample (warm-started from the previous sample).
 NEWTON_STEPS = 5
-DIRECTIONS = ("lateral", "longitudinal")
 
 
 @dataclasses.dataclass(frozen=True)
