@@ -7,7 +7,7 @@ The belief is carried in log space:
   their digits in float32; log-odds keep both ends exact.
 - P(d) on the depth grid as normalised log-probabilities ``log_p_depth``.
 
-The update implements Eq. 3 as Bayes intends (DESIGN.md)::
+The update implements Eq. 3 as Bayes intends (docs/equations.md)::
 
     p_K(F | N)  = sum_d P(d) p_K(F | d)                              (Eq. 2)
     P(N | F)    = P(N) p_K(F|N) / (P(N) p_K(F|N) + (1 - P(N)) p_K(F|no nodule))
