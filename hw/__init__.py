@@ -1,25 +1,34 @@
-"""hw: the rig side of jaxpalp.
+"""hw: the rig side of jaxpalp (a library; its commands live in the CLI package).
 
-The :class:`~hw.rig.Rig` protocol and its implementations (:class:`~hw.simrig.SimRig`,
-:class:`~hw.replay.ReplayRig`, :class:`~hw.zmq_client.ZmqRig` with the reference server
-:mod:`hw.zmq_server`), the online runner :func:`~hw.runner.run_session` /
-:func:`~hw.runner.resume`, crash-safe run logs (:mod:`hw.runlog`) and safety limits.
-Imports only :mod:`jaxpalp` (and, from the CLI, :mod:`models`).
+Modules:
+
+* :mod:`hw.rig`: the :class:`Rig` protocol, :class:`SweepCommand`, :class:`RigStatus`.
+* :mod:`hw.errors`: :class:`RigError` and its subclasses :class:`RigTimeout`,
+  :class:`RigProtocolError` (and :class:`SafetyAbort`, defined in :mod:`hw.safety`).
+* :mod:`hw.safety`: :class:`SafetyLimits`, :class:`SafetyAbort`, ``check_command`` (before
+  a sweep) and the force checks (on what comes back).
+* :mod:`hw.plan`: :class:`ExplorationPlan`, where each sweep goes.
+* Rigs: :class:`hw.simrig.SimRig` (the simulator), :class:`hw.replay.ReplayRig` (a past
+  run log) and, in the package :mod:`hw.zmq` (``protocol``, ``server``, ``client``), the
+  networked :class:`hw.zmq.ZmqRig` with the reference server :class:`hw.zmq.RigServer`.
+* :mod:`hw.runner`: the online runner :func:`run_session` / :func:`resume` (Algorithm 1
+  on a rig, through the same jitted controller step as the batched simulation).
+* :mod:`hw.runlog`: crash-safe, schema-versioned run logs (:class:`RunLog`,
+  :func:`read_log`).
+
+``import hw`` does not import pyzmq, an optional dependency (``pip install
+'jaxpalp[rig]'``) needed only by :mod:`hw.zmq.server` and :mod:`hw.zmq.client`. The old
+module paths ``hw.zmq_protocol``, ``hw.zmq_server`` and ``hw.zmq_client`` re-export their
+names, and :mod:`hw.rig` the error and safety names it used to define. Imports only
+:mod:`jaxpalp`.
 """
 
+from .errors import RigError, RigProtocolError, RigTimeout
 from .plan import ExplorationPlan
-from .rig import (
-    Rig,
-    RigError,
-    RigProtocolError,
-    RigStatus,
-    RigTimeout,
-    SafetyAbort,
-    SafetyLimits,
-    SweepCommand,
-)
+from .rig import Rig, RigStatus, SweepCommand
 from .runlog import RunLog, RunLogWarning, read_log
 from .runner import SessionResult, resume, run_session
+from .safety import SafetyAbort, SafetyLimits, check_command
 from .simrig import SimRig
 
 __all__ = [
@@ -36,6 +45,7 @@ __all__ = [
     "SessionResult",
     "SimRig",
     "SweepCommand",
+    "check_command",
     "read_log",
     "resume",
     "run_session",

@@ -17,7 +17,8 @@ import os
 
 from jaxpalp.recording import SweepRecording
 
-from .rig import RigError, RigStatus, SweepCommand
+from .errors import RigError
+from .rig import RigStatus, SweepCommand
 from .runlog import load_recording, read_log
 
 

@@ -24,7 +24,7 @@ probe position at the force peak.
 
 The rig enforces the force limit itself: a sweep whose force exceeds
 ``safety.max_force_n`` is cut at that sample, the probe retracted, the rig left in state
-"aborted", and :class:`hw.rig.SafetyAbort` raised with the partial recording.
+"aborted", and :class:`hw.safety.SafetyAbort` raised with the partial recording.
 """
 
 from __future__ import annotations
@@ -42,13 +42,16 @@ from jaxpalp.recording import (
 )
 from jaxpalp.sensor import MixtureTable
 
-from .rig import (
+from .errors import RigError
+from .rig import RigStatus, SweepCommand
+from .safety import (
     DEFAULT_SAFETY,
-    RigStatus,
     SafetyAbort,
     SafetyLimits,
-    SweepCommand,
     force_exceedance,
+    force_limit_detail,
+    in_stiffness_range,
+    stiffness_range_text,
 )
 
 SIM_MODELS = ("physics", "table")
@@ -196,8 +199,6 @@ class SimRig:
 
     def _check_open(self) -> None:
         if self._state == "closed":
-            from .rig import RigError
-
             raise RigError("rig: closed")
 
     def find_zero(self, x_mm: float, y_mm: float) -> float:
@@ -215,13 +216,11 @@ class SimRig:
 
     def set_stiffness(self, stiffness_nm_per_rad: float) -> float:
         self._check_open()
-        lo, hi = self.safety.stiffness_range_nm_per_rad
-        k = float(stiffness_nm_per_rad)
-        if not (math.isfinite(k) and lo - 1e-9 <= k <= hi + 1e-9):
-            raise ValueError(f"stiffness_nm_per_rad: expected a value in [{lo}, {hi}] Nm/rad, "
-                             f"got {stiffness_nm_per_rad!r}")
-        self._stiffness = k
-        return k
+        if not in_stiffness_range(stiffness_nm_per_rad, self.safety):
+            raise ValueError(f"{stiffness_range_text(self.safety)}, got "
+                             f"{stiffness_nm_per_rad!r}")
+        self._stiffness = float(stiffness_nm_per_rad)
+        return self._stiffness
 
     def sweep(self, command: SweepCommand) -> SweepRecording:
         self._check_open()
@@ -246,8 +245,7 @@ class SimRig:
             self._position = command.start_mm
             raise SafetyAbort(
                 "force_limit",
-                f"force: expected <= {self.safety.max_force_n} N, measured "
-                f"{float(rec.force[i]):.3f} N at t = {float(rec.force_time[i]):.4f} s "
+                f"{force_limit_detail(rec, self.safety, i)} "
                 f"(sweep {command.sequence} aborted, probe retracted)",
                 _truncate(rec, float(rec.force_time[i])),
             )

@@ -1,183 +1,35 @@
-"""The rig wire protocol over ZeroMQ: message schema ``jaxpalp.rig``, version 1.
+"""Old path of :mod:`hw.zmq.protocol` (the rig wire protocol); re-exports its names."""
 
-Transport: the rig's acquisition program binds a ROUTER socket (default
-``tcp://127.0.0.1:5555``); jaxpalp connects a DEALER. Every message, either way, is a
-multipart message::
+from .zmq.protocol import (
+    DEFAULT_ENDPOINT,
+    MAX_ARRAYS,
+    MAX_HEADER_BYTES,
+    REPLY_TYPES,
+    REQUEST_TYPES,
+    STREAMS,
+    WIRE_DTYPES,
+    WIRE_SCHEMA,
+    WIRE_VERSION,
+    WireError,
+    decode,
+    encode,
+    recording_from_payload,
+    recording_payload,
+)
 
-    frame 0      JSON header (UTF-8 object): {"schema": "jaxpalp.rig", "version": 1,
-                 "id": <int request id>, "type": <message type>, ...fields}
-    frames 1..n  raw numeric arrays, C order, little-endian, described in order by the
-                 header's "arrays": [{"name": str, "dtype": "<f8" | "<f4" | "<i4" | ...,
-                 "shape": [int, ...]}, ...] (absent: no array frames)
-
-Requests (client -> rig) and their replies (rig -> client, same "id"):
-
-=================  ========================================  ===========================
-request "type"     fields                                    reply "type" and fields
-=================  ========================================  ===========================
-``hello``          ``client`` (str)                          ``welcome``: ``rig`` (the
-                                                             rig's description)
-``status``         -                                         ``status``: ``status``
-                                                             (RigStatus as a dict)
-``heartbeat``      -                                         ``heartbeat``
-``find_zero``      ``x_mm``, ``y_mm``                        ``zero``: ``zero_mm``
-``set_stiffness``  ``stiffness_nm_per_rad``                  ``ack``: ``stiffness_nm_
-                                                             per_rad`` (as set)
-``sweep``          ``command`` (SweepCommand as a dict)      ``ack`` at once
-                                                             (``expected_s``), then
-                                                             ``heartbeat`` every
-                                                             ``heartbeat_s`` while
-                                                             sweeping, then ``sweep_data``
-                                                             or ``abort``
-=================  ========================================  ===========================
-
-``sweep_data`` carries ``recording``: the SweepRecording's metadata (``direction``,
-``stiffness_nm_per_rad`` and the keys of :meth:`SweepRecording.metadata`), and its streams
-as array frames named like :meth:`SweepRecording.arrays` (``force_time``, ``force``,
-``indentation``, ``position_time``, ``x``, ``y``, ``tactile_time``, ``tactile``,
-``taxel_positions``; absent optional streams are omitted). ``abort`` carries ``cause``
-(one of :data:`hw.rig.ABORT_CAUSES`) and ``detail``, and the partial recording the same way
-when there is one (``recording`` null otherwise). Any request can be answered by
-``error``: ``message`` (a malformed request, a bad field, a rig fault).
-
-Timing: the client waits ``timeout_s`` for each reply (heartbeats count as replies during a
-sweep) but ends a sweep with an ``abort`` of cause "watchdog" when it is not finished
-``watchdog_s`` after the ``expected_s`` of its ``ack``, beating or not; it retries an
-unanswered request ``retries`` times with the same id; the rig answers a repeated
-``sweep`` id (or an already performed command ``sequence``) from its cache instead of
-moving again, so a retry never sweeps twice.
-
-Security: the rig binds 127.0.0.1 by default. For a rig on another host use CurveZMQ:
-the rig holds a secret key (``zmq.curve_keypair()``, Z85 text), the client the rig's public
-key and its own pair; all traffic is then encrypted. Clients are authenticated when the rig
-runs a ZAP handler with the public keys it accepts (``RigServer(curve_allowed_clients=...)``,
-``jaxpalp rig-server --curve-clients FILE``); without one, any client that holds the rig's
-public key may connect.
-"""
-
-from __future__ import annotations
-
-import json
-
-import numpy as np
-
-from jaxpalp.recording import SweepRecording
-
-WIRE_SCHEMA = "jaxpalp.rig"
-WIRE_VERSION = 1
-REQUEST_TYPES = ("hello", "status", "heartbeat", "find_zero", "set_stiffness", "sweep")
-REPLY_TYPES = ("welcome", "status", "heartbeat", "zero", "ack", "sweep_data", "abort", "error")
-#: Array dtypes allowed on the wire.
-WIRE_DTYPES = ("<f8", "<f4", "<i8", "<i4", "|u1", "|b1")
-#: Largest accepted header (bytes) and array frame count.
-MAX_HEADER_BYTES = 1 << 20
-MAX_ARRAYS = 32
-DEFAULT_ENDPOINT = "tcp://127.0.0.1:5555"
-#: Stream names of a recording on the wire (those of SweepRecording.arrays()).
-STREAMS = ("force_time", "force", "indentation", "position_time", "x", "y", "tactile_time",
-           "tactile", "taxel_positions")
-
-
-class WireError(ValueError):
-    """A message that is not protocol version 1 (the text names what is wrong)."""
-
-
-def encode(msg_type: str, msg_id: int, arrays: dict[str, np.ndarray] | None = None,
-           **fields) -> list[bytes]:
-    """The frames of one message (header + array frames)."""
-    header = {"schema": WIRE_SCHEMA, "version": WIRE_VERSION, "id": int(msg_id),
-              "type": msg_type, **fields}
-    frames: list[bytes] = []
-    if arrays:
-        specs = []
-        for name, a in arrays.items():
-            a = np.asarray(a)
-            a = a.astype(a.dtype.newbyteorder("<")) if a.dtype.byteorder == ">" else a
-            dt = a.dtype.str
-            if dt not in WIRE_DTYPES:
-                raise WireError(f"arrays[{name!r}].dtype: expected one of {WIRE_DTYPES}, got {dt}")
-            specs.append({"name": name, "dtype": dt, "shape": list(a.shape)})
-            frames.append(np.ascontiguousarray(a).tobytes())
-        header["arrays"] = specs
-    return [json.dumps(header, allow_nan=False).encode()] + frames
-
-
-def decode(frames: list[bytes]) -> tuple[dict, dict[str, np.ndarray]]:
-    """Parse and validate one message: (header, arrays by name).
-
-    Raises:
-        WireError: naming the field, for garbage, another schema or version, or array
-            frames that do not match their description.
-    """
-    if not frames:
-        raise WireError("message: expected at least a header frame, got none")
-    raw = bytes(frames[0])
-    if len(raw) > MAX_HEADER_BYTES:
-        raise WireError(f"header: expected at most {MAX_HEADER_BYTES} bytes, got {len(raw)}")
-    try:
-        header = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError):
-        raise WireError(f"header: expected a UTF-8 JSON object, got {raw[:40]!r}") from None
-    if not isinstance(header, dict):
-        raise WireError(f"header: expected a JSON object, got {type(header).__name__}")
-    if header.get("schema") != WIRE_SCHEMA:
-        raise WireError(f"header.schema: expected {WIRE_SCHEMA!r}, got {header.get('schema')!r}")
-    if header.get("version") != WIRE_VERSION:
-        raise WireError(f"header.version: expected {WIRE_VERSION}, got {header.get('version')!r}")
-    if not isinstance(header.get("id"), int):
-        raise WireError(f"header.id: expected an int, got {header.get('id')!r}")
-    if header.get("type") not in REQUEST_TYPES + REPLY_TYPES:
-        raise WireError(f"header.type: expected one of {REQUEST_TYPES + REPLY_TYPES}, got "
-                        f"{header.get('type')!r}")
-    specs = header.get("arrays", [])
-    if not isinstance(specs, list) or len(specs) > MAX_ARRAYS:
-        raise WireError(f"header.arrays: expected a list of at most {MAX_ARRAYS} specs")
-    if len(specs) != len(frames) - 1:
-        raise WireError(f"header.arrays: expected {len(specs)} array frames as described, got "
-                        f"{len(frames) - 1}")
-    arrays = {}
-    for spec, frame in zip(specs, frames[1:], strict=True):
-        try:
-            name, dt, shape = spec["name"], spec["dtype"], tuple(int(s) for s in spec["shape"])
-        except (KeyError, TypeError, ValueError):
-            raise WireError(f"header.arrays: expected name/dtype/shape, got {spec!r}") from None
-        if dt not in WIRE_DTYPES:
-            raise WireError(f"arrays[{name!r}].dtype: expected one of {WIRE_DTYPES}, got {dt!r}")
-        n = int(np.prod(shape)) * np.dtype(dt).itemsize
-        if any(s < 0 for s in shape) or len(frame) != n:
-            raise WireError(f"arrays[{name!r}]: expected {n} bytes for shape {list(shape)} "
-                            f"{dt}, got {len(frame)}")
-        arrays[name] = np.frombuffer(bytes(frame), dtype=dt).reshape(shape)
-    return header, arrays
-
-
-def recording_payload(rec: SweepRecording) -> tuple[dict, dict[str, np.ndarray]]:
-    """(metadata, arrays) of a recording for a ``sweep_data`` / ``abort`` message."""
-    meta = {"direction": rec.direction, "stiffness_nm_per_rad": float(rec.stiffness),
-            **rec.metadata()}
-    arrays = {k: np.asarray(v) for k, v in rec.arrays().items() if v is not None}
-    return meta, arrays
-
-
-def recording_from_payload(meta: dict, arrays: dict[str, np.ndarray]) -> SweepRecording:
-    """Rebuild (and validate) a recording received on the wire."""
-    if not isinstance(meta, dict):
-        raise WireError("recording: expected a JSON object of metadata")
-    meta = dict(meta)
-    try:
-        direction = meta.pop("direction")
-        stiffness = meta.pop("stiffness_nm_per_rad")
-    except KeyError as e:
-        raise WireError(f"recording.{e.args[0]}: expected in the metadata, missing") from None
-    unknown = set(arrays) - set(STREAMS)
-    if unknown:
-        raise WireError(f"arrays: unknown streams {sorted(unknown)}; expected {list(STREAMS)}")
-    for k in ("force_time", "force", "position_time", "x", "y"):
-        if k not in arrays:
-            raise WireError(f"arrays[{k!r}]: expected in sweep data, missing")
-    try:
-        return SweepRecording.from_arrays(
-            direction=direction, stiffness=stiffness,
-            **{k: np.array(v, np.float64) for k, v in arrays.items()}, **meta)
-    except (TypeError, ValueError) as e:
-        raise WireError(f"recording: {e}") from None
+__all__ = [
+    "DEFAULT_ENDPOINT",
+    "MAX_ARRAYS",
+    "MAX_HEADER_BYTES",
+    "REPLY_TYPES",
+    "REQUEST_TYPES",
+    "STREAMS",
+    "WIRE_DTYPES",
+    "WIRE_SCHEMA",
+    "WIRE_VERSION",
+    "WireError",
+    "decode",
+    "encode",
+    "recording_from_payload",
+    "recording_payload",
+]
