@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from jaxpalp.grid import check_direction
 from jaxpalp.recording import SWEEP_DEFAULTS
 
 from .rig import SweepCommand
@@ -88,13 +89,11 @@ class ExplorationPlan:
             n_lateral_done: lateral sweeps already performed in the session.
             estimate_xy_mm: the current nodule position estimate (NaN where unknown).
         """
-        if direction == "lateral":
+        if check_direction(direction, "direction") == "lateral":
             x = self.region_x_mm + self.lateral_shift(n_lateral_done) + self.tactile_offset_mm
             return SweepCommand(sequence, "lateral", stiffness_nm_per_rad, (x, self.region_y_mm),
                                 self.lateral_length_mm, self.lateral_speed_mm_per_s,
                                 self.lateral_indentation_mm)
-        if direction != "longitudinal":
-            raise ValueError(f"direction: expected 'lateral' or 'longitudinal', got {direction!r}")
         ex, ey = (float(v) for v in estimate_xy_mm)
         xn = ex if math.isfinite(ex) else self.region_x_mm
         yn = ey if math.isfinite(ey) else self.region_y_mm + 0.5 * self.lateral_length_mm

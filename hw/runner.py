@@ -1,33 +1,33 @@
 """The online runner: measured sweeps in, the jitted controller's next sweep out.
 
-:func:`run_session` is Algorithm 1 on a rig. Per sweep:
+:func:`run_session` is Algorithm 1 on a rig. Per sweep (each phase one method of the
+session loop):
 
 1. the controller's action (direction, stiffness index) becomes a :class:`SweepCommand`
    through the :class:`hw.plan.ExplorationPlan` (where the sweep goes);
-2. the command is checked against the :class:`hw.rig.SafetyLimits`; the rig sets the
-   stiffness, finds the 0 mm indentation where the region changed, and sweeps;
-3. the recording is checked (force limit) and processed by the signal pipeline
+2. *perform*: the command is checked against the :class:`hw.safety.SafetyLimits`; the
+   rig sets the stiffness, finds the 0 mm indentation where the region changed, and
+   sweeps; the recording is checked (force limit);
+3. *measure*: the recording is processed by the signal pipeline
    (``jaxpalp.signal.process``: Savitzky-Golay, ALS baseline, force peak prominence,
-   x_n / y_n at the peak);
-4. the raw recording, its features, the decision and the exact float32 observation are
-   appended to the run log, flushed and fsynced;
-5. only then the belief is updated, by :meth:`jaxpalp.Controller.step` (observe, next
-   action and the stopping rule in one jitted call: the same functions the batched
-   simulation runs inside ``lax.while_loop``; nothing of Algorithm 1 is written here).
+   x_n / y_n at the peak) into the exact float32 observation
+   (:func:`hw.session_state.observation`);
+4. the raw recording, its features, the decision and the observation are appended to
+   the run log, flushed and fsynced;
+5. *update*: only then the belief is updated, by :meth:`jaxpalp.Controller.step`
+   (observe, next action and the stopping rule in one jitted call: the same functions
+   the batched simulation runs inside ``lax.while_loop``; nothing of Algorithm 1 is
+   written here), and the belief is logged.
 
 A safety abort (force limit, workspace, stiffness range) ends the session with status
 "aborted", logged with its cause; a rig failure (timeout, disconnection, protocol error)
 is logged and re-raised. :func:`resume` replays a log's sweeps through the same jitted
-``step`` to the bit-identical belief, then continues the session.
-
-Observation model (paper, Algorithm 1 line 21): a lateral sweep reports y_n (probe y at
-the force peak) and x_n (tactile prominence map at that instant); a longitudinal sweep
-reports x_n only.
+``step`` to the bit-identical belief (:func:`hw.session_state.replay_state`, re-exported
+here with ``observation`` and ``controller_fingerprint``), then continues the session.
 """
 
 from __future__ import annotations
 
-import hashlib
 import math
 import sys
 import time
@@ -36,26 +36,39 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
-import numpy as np
 
 from jaxpalp import report
-from jaxpalp.controller import DIRECTION_NAMES, Action, Controller, ControllerState
+from jaxpalp.controller import Action, Controller, ControllerState
+from jaxpalp.grid import DIRECTIONS
 from jaxpalp.recording import SweepRecording
 
+from .errors import RigError, RigProtocolError, RigTimeout
 from .plan import DEFAULT_PLAN, ExplorationPlan
-from .rig import (
-    DEFAULT_SAFETY,
-    Rig,
-    RigError,
-    RigProtocolError,
-    RigTimeout,
-    SafetyAbort,
-    SafetyLimits,
-    SweepCommand,
-    check_command,
-    check_recording,
-)
+from .rig import Rig, SweepCommand
 from .runlog import RunLog, jsonable
+from .safety import DEFAULT_SAFETY, SafetyAbort, SafetyLimits, check_command, check_recording
+from .session_state import (
+    action_dict,
+    check_fingerprint,
+    controller_fingerprint,
+    observation,
+    replay_state,
+    sweep_row,
+)
+
+__all__ = [
+    "HEADER_LINE",
+    "ZERO_REDETECT_MM",
+    "Process",
+    "SessionResult",
+    "controller_fingerprint",
+    "default_process",
+    "format_row",
+    "observation",
+    "replay_state",
+    "resume",
+    "run_session",
+]
 
 #: A feature extractor: recording -> features with ``prominence`` (N), ``x_n``, ``y_n``
 #: (mm) and optionally a boolean ``valid``.
@@ -103,50 +116,6 @@ def default_process() -> Process:
     return process
 
 
-def observation(features, direction: str) -> tuple[float, float, float]:
-    """The (prominence N, x mm, y mm) fed to the controller, as exact float32 values.
-
-    NaN marks what the sweep did not measure (y of a longitudinal sweep) or a sweep the
-    pipeline flagged invalid (its prominence; the controller then rejects it).
-    """
-    def f32(v) -> float:
-        v = np.asarray(v, np.float32)
-        if v.shape != ():
-            raise ValueError(f"features: expected scalar fields, got shape {v.shape}")
-        return float(v)
-
-    f = f32(features.prominence)
-    valid = getattr(features, "valid", True)
-    if not bool(np.all(np.asarray(valid))):
-        f = math.nan
-    x = f32(features.x_n)
-    y = f32(features.y_n) if direction == "lateral" else math.nan
-    return f, x, y
-
-
-def controller_fingerprint(ctrl: Controller) -> dict:
-    """What identifies a controller configuration (checked by :func:`resume`)."""
-    h = hashlib.sha256()
-    for t in (ctrl.lateral, ctrl.longitudinal):
-        h.update(t.family.encode())
-        for a in (t.weights, t.means, t.scales):
-            a = np.asarray(a)
-            h.update(str((a.dtype, a.shape)).encode())
-            h.update(a.tobytes())
-    return {
-        "rule": ctrl.rule,
-        "thresholds": list(ctrl.thresholds),
-        "max_sweeps": ctrl.max_sweeps,
-        "p_nodule": ctrl.p_nodule,
-        "fixed_index": ctrl.fixed_index,
-        "depths_mm": ctrl.grid.depths.tolist(),
-        "stiffnesses_nm_per_rad": ctrl.grid.stiffnesses.tolist(),
-        "k_detect_nm_per_rad": ctrl.grid.k_detect,
-        "eig_points": None if ctrl.eig is None else int(np.shape(ctrl.eig[0])[-1]),
-        "tables_sha256": h.hexdigest(),
-    }
-
-
 def _printer(stream) -> Callable[[str], None]:
     def emit(line: str) -> None:
         print(line, file=stream, flush=True)
@@ -179,24 +148,20 @@ def format_row(row: dict) -> str:
             f"{1e3 * row['compute_s']:>6.1f}" + ("" if row["valid"] else "  (rejected)"))
 
 
-def _row(ctrl, state, cmd: SweepCommand, obs, compute_s: float) -> dict:
-    row = report.sweep_rows(ctrl, state)[-1]
-    row.update(start_mm=list(cmd.start_mm), x_n_mm=obs[1], y_n_mm=obs[2],
-               compute_s=compute_s)
-    return row
-
-
-def _action_dict(action: Action) -> dict:
-    return {"direction": int(action.direction), "stiffness_index": int(action.stiffness_index)}
-
-
 def _estimate(ctrl: Controller, state: ControllerState) -> tuple[float, float]:
     r = ctrl.result(state)
     return float(r.x), float(r.y)
 
 
 class _Session:
-    """The loop's mutable bookkeeping (one place for run_session and resume)."""
+    """The loop's mutable bookkeeping (one place for run_session and resume).
+
+    One sweep of :meth:`loop` runs the phases of the module docstring in order:
+    :meth:`_perform` (safety check, stiffness, 0 mm detection, the sweep and the check of
+    what came back), :meth:`_measure` (features and the durable sweep record, before
+    anything else uses them) and :meth:`_update` (the jitted step and the belief record);
+    :meth:`_finish` writes the result.
+    """
 
     def __init__(self, rig: Rig, ctrl: Controller, log: RunLog, plan: ExplorationPlan,
                  safety: SafetyLimits, process: Process, emit):
@@ -204,73 +169,132 @@ class _Session:
         self.safety, self.process, self.emit = safety, process, emit
         self.rows: list[dict] = []
         self.zero_xy: tuple[float, float] | None = None
+        self.zero_mm: float | None = None
 
     def loop(self, state, action, go, sequence: int, n_lateral: int) -> SessionResult:
-        ctrl, log = self.ctrl, self.log
+        """Sweep until Algorithm 1 stops or a safety abort; returns the session's outcome."""
         abort = None
         while bool(go):
-            direction = DIRECTION_NAMES[int(action.direction)]
-            cmd = self.plan.command(sequence, direction, ctrl.stiffness(action), n_lateral,
-                                    _estimate(ctrl, state))
-            try:
-                check_command(cmd, self.safety)
-                self.rig.set_stiffness(cmd.stiffness_nm_per_rad)
-                zero = self._zero(cmd)
-                rec = self.rig.sweep(cmd)
-                check_recording(rec, self.safety)
-            except SafetyAbort as e:
-                ref = None if e.recording is None else log.save_recording(
-                    sequence, e.recording, suffix="_aborted")
-                abort = log.append({"type": "abort", "sequence": sequence, "cause": e.cause,
-                                    "detail": e.detail, "command": cmd.to_dict(),
-                                    "recording": ref, "time_unix_s": time.time()})
-                self.emit(f"sweep {sequence + 1} ABORTED ({e.cause}): {e.detail}")
+            direction = DIRECTIONS[int(action.direction)]
+            cmd = self.plan.command(sequence, direction, self.ctrl.stiffness(action),
+                                    n_lateral, _estimate(self.ctrl, state))
+            zero, rec, abort = self._perform(cmd)
+            if abort is not None:
                 break
-            except RigError as e:
-                cause = ("rig_timeout" if isinstance(e, RigTimeout) else
-                         "rig_protocol" if isinstance(e, RigProtocolError) else "rig_error")
-                log.append({"type": "abort", "sequence": sequence, "cause": cause,
-                            "detail": str(e), "command": cmd.to_dict(), "recording": None,
-                            "time_unix_s": time.time()})
-                self.emit(f"sweep {sequence + 1} FAILED ({cause}): {e}")
-                raise
-            t0 = time.perf_counter()
-            features = self.process(rec)
-            obs = observation(features, direction)
-            t_process = time.perf_counter() - t0
-            ref = log.save_recording(sequence, rec)
-            log.append({
-                "type": "sweep", "sequence": sequence, "time_unix_s": time.time(),
-                "command": cmd.to_dict(), "zero_mm": zero, "action": _action_dict(action),
-                "recording": ref, "features": jsonable(features),
-                "observation": {"prominence_n": obs[0], "x_mm": obs[1], "y_mm": obs[2]},
-            })
-            t1 = time.perf_counter()
-            state, action, go = jax.block_until_ready(ctrl.step(state, action, *obs))
-            compute_s = t_process + time.perf_counter() - t1
-            row = _row(ctrl, state, cmd, obs, compute_s)
-            log.append({"type": "belief", "sequence": sequence,
-                        **{k: row[k] for k in ("p_nodule", "max_p_depth", "info_gain_nats",
-                                               "valid", "p_depth", "compute_s")},
-                        "next_action": _action_dict(action), "continue": bool(go)})
-            self.rows.append(row)
-            self.emit(format_row(row))
+            obs, t_process = self._measure(cmd, action, zero, rec)
+            state, action, go = self._update(state, action, cmd, obs, t_process)
             n_lateral += direction == "lateral"
             sequence += 1
-        status = "aborted" if abort is not None else "completed"
-        result = report.result_dict(ctrl, state)
-        log.append({"type": "result", "status": status, **result})
-        title = "aborted" if abort else "estimate"
-        self.emit(report.format_sweeps([], result, title).splitlines()[-1])
-        return SessionResult(status, result, self.rows, abort, state, str(log.path))
+        return self._finish(state, abort)
+
+    def _perform(self, cmd: SweepCommand):
+        """Phase 2 (and 3's force check): (0 mm height, recording, None), or
+        (None, None, the logged abort record) after a safety abort.
+
+        Raises:
+            RigError: the rig failed (logged first).
+        """
+        try:
+            check_command(cmd, self.safety)
+            self.rig.set_stiffness(cmd.stiffness_nm_per_rad)
+            zero = self._zero(cmd)
+            rec = self.rig.sweep(cmd)
+            check_recording(rec, self.safety)
+        except SafetyAbort as e:
+            return None, None, self._log_abort(cmd, e)
+        except RigError as e:
+            self._log_failure(cmd, e)
+            raise
+        return zero, rec, None
 
     def _zero(self, cmd: SweepCommand) -> float | None:
+        """The 0 mm height (mm), re-detected when the sweep starts elsewhere."""
         x, y = cmd.start_mm
         if self.zero_xy is None or math.hypot(x - self.zero_xy[0],
                                               y - self.zero_xy[1]) > ZERO_REDETECT_MM:
             self.zero_mm = float(self.rig.find_zero(x, y))
             self.zero_xy = (x, y)
         return self.zero_mm
+
+    def _log_abort(self, cmd: SweepCommand, e: SafetyAbort) -> dict:
+        """Log a safety abort (and its partial recording); returns the abort record."""
+        seq = cmd.sequence
+        ref = None if e.recording is None else self.log.save_recording(
+            seq, e.recording, suffix="_aborted")
+        abort = self.log.append({"type": "abort", "sequence": seq, "cause": e.cause,
+                                 "detail": e.detail, "command": cmd.to_dict(),
+                                 "recording": ref, "time_unix_s": time.time()})
+        self.emit(f"sweep {seq + 1} ABORTED ({e.cause}): {e.detail}")
+        return abort
+
+    def _log_failure(self, cmd: SweepCommand, e: RigError) -> None:
+        """Log a rig failure (timeout, protocol error, other) before it is re-raised."""
+        cause = ("rig_timeout" if isinstance(e, RigTimeout) else
+                 "rig_protocol" if isinstance(e, RigProtocolError) else "rig_error")
+        self.log.append({"type": "abort", "sequence": cmd.sequence, "cause": cause,
+                         "detail": str(e), "command": cmd.to_dict(), "recording": None,
+                         "time_unix_s": time.time()})
+        self.emit(f"sweep {cmd.sequence + 1} FAILED ({cause}): {e}")
+
+    def _measure(self, cmd: SweepCommand, action: Action, zero, rec: SweepRecording):
+        """Phases 3-4: features and observation, then the recording and its sweep record
+        written durably. Returns (observation, processing time s)."""
+        t0 = time.perf_counter()
+        features = self.process(rec)
+        obs = observation(features, cmd.direction)
+        t_process = time.perf_counter() - t0
+        ref = self.log.save_recording(cmd.sequence, rec)
+        self.log.append({
+            "type": "sweep", "sequence": cmd.sequence, "time_unix_s": time.time(),
+            "command": cmd.to_dict(), "zero_mm": zero, "action": action_dict(action),
+            "recording": ref, "features": jsonable(features),
+            "observation": {"prominence_n": obs[0], "x_mm": obs[1], "y_mm": obs[2]},
+        })
+        return obs, t_process
+
+    def _update(self, state, action: Action, cmd: SweepCommand, obs, t_process: float):
+        """Phase 5: the jitted step, then the belief record and the live table's row.
+        Returns (state, next action, continue flag)."""
+        t1 = time.perf_counter()
+        state, action, go = jax.block_until_ready(self.ctrl.step(state, action, *obs))
+        compute_s = t_process + time.perf_counter() - t1
+        row = sweep_row(self.ctrl, state, cmd, obs, compute_s)
+        self.log.append({"type": "belief", "sequence": cmd.sequence,
+                         **{k: row[k] for k in ("p_nodule", "max_p_depth", "info_gain_nats",
+                                                "valid", "p_depth", "compute_s")},
+                         "next_action": action_dict(action), "continue": bool(go)})
+        self.rows.append(row)
+        self.emit(format_row(row))
+        return state, action, go
+
+    def _finish(self, state, abort: dict | None) -> SessionResult:
+        """Log the result record and print the estimate line."""
+        status = "aborted" if abort is not None else "completed"
+        result = report.result_dict(self.ctrl, state)
+        self.log.append({"type": "result", "status": status, **result})
+        title = "aborted" if abort else "estimate"
+        self.emit(report.format_sweeps([], result, title).splitlines()[-1])
+        return SessionResult(status, result, self.rows, abort, state, str(self.log.path))
+
+    def ended(self, state) -> SessionResult:
+        """The outcome of a session whose log already holds its result record."""
+        r = self.log.of_type("result")[-1]
+        result = {k: r[k] for k in report.result_dict(self.ctrl, state)}
+        aborts = self.log.of_type("abort")
+        return SessionResult(r["status"], result, self.rows,
+                             aborts[-1] if r["status"] == "aborted" else None, state,
+                             str(self.log.path))
+
+    def mark_resumed(self) -> int:
+        """Log and print the resumption (and the replayed rows); returns the logged sweeps."""
+        n = len(self.log.of_type("sweep"))
+        self.log.append({"type": "resume", "time_unix_s": time.time(), "sweeps": n,
+                         "rig": self.rig.describe()})
+        self.emit(f"resumed {self.log.path}: {n} logged sweeps replayed")
+        self.emit(HEADER_LINE)
+        for row in self.rows:
+            self.emit(format_row(row))
+        return n
 
 
 def run_session(
@@ -289,7 +313,7 @@ def run_session(
 
     Args:
         rig: the rig (:class:`hw.simrig.SimRig`, :class:`hw.replay.ReplayRig`,
-            :class:`hw.zmq_client.ZmqRig`, ...).
+            :class:`hw.zmq.ZmqRig`, ...).
         controller: the jitted Algorithm 1 (:class:`jaxpalp.Controller`).
         log: directory of the new run log (must not hold one).
         seed: seed of the controller's key (the "random" rule).
@@ -324,46 +348,6 @@ def run_session(
         return session.loop(state, action, True, 0, 0)
 
 
-def replay_state(controller: Controller, records: list[dict], seed: int):
-    """The controller state after a log's sweep records, through the same jitted step.
-
-    Each logged decision is checked against the controller's, and each logged belief
-    (P(N), max P(d), IG) against the replayed one, exactly.
-
-    Returns:
-        (state, next action, continue flag, number of lateral sweeps, per-sweep rows).
-
-    Raises:
-        ValueError: a logged action or belief differs from the replay (another
-            controller, or a corrupt log).
-    """
-    state = controller.init(jax.random.key(int(seed)))
-    action, go = controller.next_action(state), True
-    beliefs = {r["sequence"]: r for r in records if r["type"] == "belief"}
-    n_lateral, rows = 0, []
-    for i, rec in enumerate(r for r in records if r["type"] == "sweep"):
-        if rec["sequence"] != i:
-            raise ValueError(f"records: expected sweep sequence {i}, got {rec['sequence']}")
-        logged = rec["action"]
-        if logged != _action_dict(action) or not bool(go):
-            raise ValueError(f"records[sweep {i}].action: expected {_action_dict(action)} "
-                             f"(continue={bool(go)}) from the controller, logged {logged}")
-        o = rec["observation"]
-        obs = tuple(math.nan if o[k] is None else float(o[k])
-                    for k in ("prominence_n", "x_mm", "y_mm"))
-        state, action, go = controller.step(state, action, *obs)
-        row = _row(controller, state, SweepCommand.from_dict(rec["command"]), obs,
-                   beliefs[i]["compute_s"] if i in beliefs else math.nan)
-        if i in beliefs:
-            for k in ("p_nodule", "max_p_depth", "info_gain_nats"):
-                if jsonable(row[k]) != beliefs[i][k]:
-                    raise ValueError(f"records[belief {i}].{k}: expected {beliefs[i][k]!r} "
-                                     f"as logged, replayed {row[k]!r}")
-        rows.append(row)
-        n_lateral += logged["direction"] == 0
-    return state, action, go, n_lateral, rows
-
-
 def resume(
     log: str | Path,
     rig: Rig,
@@ -393,32 +377,14 @@ def resume(
     emit = _progress_fn(progress)
     with RunLog.open(log) as runlog:
         header = runlog.header
-        want = header["controller"]
-        have = jsonable(controller_fingerprint(controller))
-        for k in want:
-            if want[k] != have.get(k):
-                raise ValueError(f"controller.{k}: expected {want[k]!r} as logged, got "
-                                 f"{have.get(k)!r}")
-        plan = ExplorationPlan.from_dict(header["plan"])
-        safety = SafetyLimits.from_dict(header["safety"])
+        check_fingerprint(header["controller"], controller)
         state, action, go, n_lateral, rows = replay_state(controller, runlog.records,
                                                           header["seed"])
-        session = _Session(rig, controller, runlog, plan, safety,
+        session = _Session(rig, controller, runlog, ExplorationPlan.from_dict(header["plan"]),
+                           SafetyLimits.from_dict(header["safety"]),
                            process or default_process(), emit)
         session.rows = rows
-        sweeps = runlog.of_type("sweep")
-        done = runlog.of_type("result")
-        if done:
-            r = done[-1]
-            result = {k: r[k] for k in report.result_dict(controller, state)}
-            aborts = runlog.of_type("abort")
-            return SessionResult(r["status"], result, session.rows,
-                                 aborts[-1] if r["status"] == "aborted" else None, state,
-                                 str(runlog.path))
-        runlog.append({"type": "resume", "time_unix_s": time.time(), "sweeps": len(sweeps),
-                       "rig": rig.describe()})
-        emit(f"resumed {runlog.path}: {len(sweeps)} logged sweeps replayed")
-        emit(HEADER_LINE)
-        for row in session.rows:
-            emit(format_row(row))
-        return session.loop(state, action, go, len(sweeps), n_lateral)
+        if runlog.of_type("result"):
+            return session.ended(state)
+        n_sweeps = session.mark_resumed()
+        return session.loop(state, action, go, n_sweeps, n_lateral)
