@@ -11,9 +11,10 @@ Two sensing models, one rig:
 * ``model="table"``: the prominence is drawn from the sensor table the controller uses
   (:meth:`jaxpalp.MixtureTable.sample` at the commanded stiffness and the hidden nodule's
   depth cell; the "no nodule" cell when the nodule is out of the probe's reach), and a
-  recording is rendered around it: the paper's timeline (approach, indentation, sweep,
-  hold), a relaxing contact force, a peak of that prominence where the probe passes the
-  nodule, sensor noise and quantisation, and a tactile bump under the taxels near it.
+  recording is rendered around it (:mod:`hw.sim_render`): the paper's timeline
+  (approach, indentation, sweep, hold), a relaxing contact force, a peak of that
+  prominence where the probe passes the nodule, sensor noise and quantisation, and a
+  tactile bump under the taxels near it.
   No compilation: the fast mode of tests and the notebook's reduced mode. The default
   is "physics".
 
@@ -35,11 +36,8 @@ import time
 import jax
 import numpy as np
 
-from jaxpalp.grid import Grid
-from jaxpalp.recording import (
-    DEFAULT_TACTILE_FULL_SCALE,
-    SweepRecording,
-)
+from jaxpalp.grid import DIRECTIONS, Grid
+from jaxpalp.recording import SweepRecording
 from jaxpalp.sensor import MixtureTable
 
 from .errors import RigError
@@ -53,6 +51,7 @@ from .safety import (
     in_stiffness_range,
     stiffness_range_text,
 )
+from .sim_render import render_recording
 
 SIM_MODELS = ("physics", "table")
 #: The default hidden nodule position (mm): the demo's.
@@ -60,18 +59,6 @@ DEFAULT_NODULE_XY_MM = (20.0, 60.0)
 #: Nodule radius (mm) of the paper's 16 mm acrylic spheres.
 NODULE_RADIUS_MM = 8.0
 
-# Rendering constants of the "table" model (chosen to resemble jaxpalp.sim's sweeps;
-# measured there: lateral baseline ~4.6 N at 0.68 Nm/rad, ~6.1 N at 0.94; longitudinal
-# ~0.35 N / 0.40 N).
-_BASE_FORCE_N = {"lateral": 4.6, "longitudinal": 0.35}
-_RELAX_FRACTION = 0.08  # drift of the baseline over the sweep (SLS relaxation)
-_RELAX_TIME_S = 2.3
-_PEAK_WIDTH_MM = 3.0  # sd of the force peak along the sweep (mm)
-_FORCE_NOISE_N = 0.006
-_FORCE_RESOLUTION_N = 1.0 / 160.0
-_TACTILE_WIDTH_MM = 7.0
-_TACTILE_CONTACT = {"lateral": 0.15, "longitudinal": 0.0}
-_TACTILE_NOISE = 0.004
 #: Palm footprint behind the tip edge (mm along -x), ~40 mm palm at 32 degrees, and
 #: half its width (mm): a nodule farther than its radius from the footprint is out of
 #: reach of a sweep.
@@ -147,28 +134,32 @@ class SimRig:
         self._state = "idle"
         self._last_abort: str | None = None
         if model == "table":
-            if tables is None or grid is None:
-                from jaxpalp.io import load_synthetic_tables
-
-                g, t, _ = load_synthetic_tables()
-                grid = g if grid is None else grid
-                tables = t if tables is None else tables
-            for d in ("lateral", "longitudinal"):
-                if d not in tables or not isinstance(tables[d], MixtureTable):
-                    raise ValueError(f"tables[{d!r}]: expected a jaxpalp.MixtureTable")
-            self.grid, self.tables = grid, tables
-            if self.depth_mm is None:
-                self._cell = grid.n_depth
-            else:
-                lo, hi = float(grid.depths[0]), float(grid.depths[-1])
-                if not lo - 1e-9 <= self.depth_mm <= hi + 1e-9:
-                    raise ValueError(f"depth_mm: expected a depth in the grid's [{lo}, {hi}] "
-                                     f"mm for the 'table' model, got {self.depth_mm}")
-                self._cell = grid.depth_index(self.depth_mm)
+            self._build_table(grid, tables)
         else:
             self._build_physics()
 
     # -- configuration -------------------------------------------------------------------
+
+    def _build_table(self, grid: Grid | None, tables: dict[str, MixtureTable] | None) -> None:
+        """The "table" model: the tables to sample and the hidden nodule's depth cell."""
+        if tables is None or grid is None:
+            from jaxpalp.io import load_synthetic_tables
+
+            g, t, _ = load_synthetic_tables()
+            grid = g if grid is None else grid
+            tables = t if tables is None else tables
+        for d in DIRECTIONS:
+            if d not in tables or not isinstance(tables[d], MixtureTable):
+                raise ValueError(f"tables[{d!r}]: expected a jaxpalp.MixtureTable")
+        self.grid, self.tables = grid, tables
+        if self.depth_mm is None:
+            self._cell = grid.n_depth
+            return
+        lo, hi = float(grid.depths[0]), float(grid.depths[-1])
+        if not lo - 1e-9 <= self.depth_mm <= hi + 1e-9:
+            raise ValueError(f"depth_mm: expected a depth in the grid's [{lo}, {hi}] "
+                             f"mm for the 'table' model, got {self.depth_mm}")
+        self._cell = grid.depth_index(self.depth_mm)
 
     def _build_physics(self) -> None:
         from jaxpalp.sim import ecoflex_phantom, random_surface, vlm_probe
@@ -223,14 +214,7 @@ class SimRig:
         return self._stiffness
 
     def sweep(self, command: SweepCommand) -> SweepRecording:
-        self._check_open()
-        if not isinstance(command, SweepCommand):
-            raise ValueError(f"command: expected a SweepCommand, got {type(command).__name__}")
-        if not math.isfinite(self._stiffness):
-            raise ValueError("stiffness: expected set_stiffness before the first sweep")
-        if abs(command.stiffness_nm_per_rad - self._stiffness) > 1e-9:
-            raise ValueError(f"command.stiffness_nm_per_rad: expected the stiffness set, "
-                             f"{self._stiffness}, got {command.stiffness_nm_per_rad}")
+        self._check_sweepable(command)
         self._state = "sweeping"
         t_start = time.monotonic()
         key = jax.random.fold_in(self._key, command.sequence)
@@ -239,18 +223,34 @@ class SimRig:
         if self.pace > 0:
             span = float(rec.force_time[-1] - rec.force_time[0])
             time.sleep(max(0.0, self.pace * span - (time.monotonic() - t_start)))
-        i = force_exceedance(rec, self.safety)
-        if i is not None:
-            self._state, self._last_abort = "aborted", "force_limit"
-            self._position = command.start_mm
-            raise SafetyAbort(
-                "force_limit",
-                f"{force_limit_detail(rec, self.safety, i)} "
-                f"(sweep {command.sequence} aborted, probe retracted)",
-                _truncate(rec, float(rec.force_time[i])),
-            )
+        self._abort_over_force_limit(command, rec)
         self._state, self._position = "idle", command.end_mm
         return rec
+
+    def _check_sweepable(self, command: SweepCommand) -> None:
+        """Refuse a sweep on a closed rig, of another type, or at another stiffness."""
+        self._check_open()
+        if not isinstance(command, SweepCommand):
+            raise ValueError(f"command: expected a SweepCommand, got {type(command).__name__}")
+        if not math.isfinite(self._stiffness):
+            raise ValueError("stiffness: expected set_stiffness before the first sweep")
+        if abs(command.stiffness_nm_per_rad - self._stiffness) > 1e-9:
+            raise ValueError(f"command.stiffness_nm_per_rad: expected the stiffness set, "
+                             f"{self._stiffness}, got {command.stiffness_nm_per_rad}")
+
+    def _abort_over_force_limit(self, command: SweepCommand, rec: SweepRecording) -> None:
+        """The rig's own force limit: cut the recording, retract, raise SafetyAbort."""
+        i = force_exceedance(rec, self.safety)
+        if i is None:
+            return
+        self._state, self._last_abort = "aborted", "force_limit"
+        self._position = command.start_mm
+        raise SafetyAbort(
+            "force_limit",
+            f"{force_limit_detail(rec, self.safety, i)} "
+            f"(sweep {command.sequence} aborted, probe retracted)",
+            _truncate(rec, float(rec.force_time[i])),
+        )
 
     def close(self) -> None:
         self._state = "closed"
@@ -286,70 +286,18 @@ class SimRig:
                 and x0 - command.length_mm - r <= nx <= x0 + r)
 
     def _table(self, key, command: SweepCommand) -> SweepRecording:
-        from jaxpalp.sim import vlm_probe
-
+        """The "table" model: a prominence drawn from the table at the commanded stiffness
+        and the nodule's depth cell (the "no nodule" cell out of reach), clipped at 0 N,
+        rendered into a recording by :func:`hw.sim_render.render_recording`."""
         k_f, k_noise = jax.random.split(key)
         rng = np.random.default_rng(np.asarray(jax.random.key_data(k_noise)).astype(np.uint32))
         grid, table = self.grid, self.tables[command.direction]
-        k_index = grid.stiffness_index(command.stiffness_nm_per_rad)
         reach = self.in_reach(command)
         cell = self._cell if reach else grid.n_depth
+        k_index = grid.stiffness_index(command.stiffness_nm_per_rad)
         prominence = max(float(table.sample(k_f, k_index, cell)), 0.0)
-        proto = self._protocol(command)
-        t_f = proto.force_time()
-        t3, t_sw = proto.t_sweep_start_s, proto.sweep_s
-        axis = 1 if command.direction == "lateral" else 0
-        sign = 1.0 if command.direction == "lateral" else -1.0
-        s0 = command.start_mm[axis]
-        if reach:
-            target = self.nodule_xy_mm[axis]
-        else:  # a surface irregularity somewhere along the middle of the path
-            target = s0 + sign * command.length_mm * rng.uniform(0.2, 0.8)
-        travel = lambda t: sign * command.speed_mm_per_s * np.clip(t - t3, 0.0, t_sw)  # noqa: E731
-        ta = proto.approach_s
-        ramp = np.clip((t_f - ta) / proto.indent_s, 0.0, 1.0) ** 1.5
-        since = np.clip(t_f - ta, 0.0, None)  # relaxing from first contact on
-        relax = 1.0 - _RELAX_FRACTION * (1.0 - np.exp(-since / _RELAX_TIME_S))
-        base = _BASE_FORCE_N[command.direction] * (command.stiffness_nm_per_rad / 0.68) ** 0.9
-        base *= command.indentation_mm / (25.0 if command.direction == "lateral" else 4.0)
-        s_f = s0 + travel(t_f)
-        sweeping = (t_f >= t3) & (t_f <= t3 + t_sw)
-        bump = np.exp(-0.5 * ((s_f - target) / _PEAK_WIDTH_MM) ** 2)
-        peak = np.where(sweeping, prominence * bump, 0.0)
-        clean = base * ramp * relax + peak
-        noisy = clean + _FORCE_NOISE_N * rng.standard_normal(t_f.shape)
-        force = np.round(noisy / _FORCE_RESOLUTION_N) * _FORCE_RESOLUTION_N
-        above = proto.approach_mm * np.clip(1.0 - t_f / ta, 0.0, 1.0)
-        indentation = command.indentation_mm * ramp - above
-        t_p = proto.position_time()
-        x = np.full(t_p.shape, command.start_mm[0]) + 0.005 * rng.standard_normal(t_p.shape)
-        y = np.full(t_p.shape, command.start_mm[1]) + 0.005 * rng.standard_normal(t_p.shape)
-        (y if axis == 1 else x)[:] += travel(t_p)
-        t_t = proto.tactile_time()
-        taxels = vlm_probe().taxel_positions_mm
-        px = command.start_mm[0] + (travel(t_t) if axis == 0 else np.zeros_like(t_t))
-        py = command.start_mm[1] + (travel(t_t) if axis == 1 else np.zeros_like(t_t))
-        contact = np.clip((t_t - ta) / proto.indent_s, 0.0, 1.0)
-        contact = contact * _TACTILE_CONTACT[command.direction]
-        tactile = np.repeat(contact[:, None], len(taxels), axis=1)
-        if reach:
-            dx = px[:, None] + taxels[None, :, 0] - self.nodule_xy_mm[0]
-            dy = py[:, None] + taxels[None, :, 1] - self.nodule_xy_mm[1]
-            amp = np.tanh(prominence) * 0.7
-            moving = ((t_t >= t3) & (t_t <= t3 + t_sw))[:, None]
-            tactile = tactile + moving * amp * np.exp(-0.5 * (dx**2 + dy**2) / _TACTILE_WIDTH_MM**2)
-        tactile = np.clip(tactile + _TACTILE_NOISE * rng.standard_normal(tactile.shape), 0.0, 1.0)
-        return SweepRecording.from_arrays(
-            direction=command.direction, stiffness=command.stiffness_nm_per_rad,
-            force_time=t_f, force=force, indentation=indentation, position_time=t_p, x=x, y=y,
-            tactile_time=t_t, tactile=tactile, taxel_positions=taxels,
-            commanded_start_mm=command.start_mm, commanded_length_mm=command.length_mm,
-            commanded_speed_mm_per_s=command.speed_mm_per_s,
-            commanded_indentation_mm=command.indentation_mm, tissue_id=self.tissue_id,
-            tactile_full_scale=DEFAULT_TACTILE_FULL_SCALE,
-            extra={"simulated": 1, "sim_model": "table", "sequence": command.sequence,
-                   "t_sweep_start_s": t3, "t_sweep_end_s": t3 + t_sw},
-        )
+        return render_recording(self._protocol(command), command, prominence,
+                                self.nodule_xy_mm if reach else None, rng, self.tissue_id)
 
 
 def _truncate(rec: SweepRecording, t_abort_s: float) -> SweepRecording | None:
