@@ -1,19 +1,27 @@
-"""The online runner on the SimRig: sessions, the run log, resume, safety aborts."""
+"""The online runner on the SimRig: sessions, the run log, resume, safety aborts; and
+``hw``'s imports without pyzmq (an optional extra)."""
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import subprocess
+import sys
+import textwrap
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
 from hw_reference import scipy_features
 
 from hw.plan import ExplorationPlan
-from hw.rig import SafetyAbort, SafetyLimits, SweepCommand, check_command
-from hw.runlog import RunLogWarning, decode_record, encode_record, read_log
-from hw.runner import replay_state, resume, run_session
+from hw.rig import SweepCommand
+from hw.runlog import RunLogWarning, decode_record, encode_record, load_recording, read_log
+from hw.runner import resume, run_session
+from hw.safety import SafetyAbort, SafetyLimits, check_command
+from hw.session_state import replay_state
 from hw.simrig import SimRig
 from jaxpalp import Controller
 from jaxpalp.io import load_synthetic_tables
@@ -44,8 +52,6 @@ def test_session_completes_and_log_holds_every_sweep(setup, tmp_path):
     assert len(sweeps) == res.result["sweeps"] == len(res.rows) >= 1
     assert records[-1]["type"] == "result"
     # every raw recording is on disk, its hash verified, and its features re-derive
-    from hw.runlog import load_recording
-
     for r in sweeps:
         rec = load_recording(res.log_path, r["recording"])
         assert isinstance(rec, SweepRecording)
@@ -104,7 +110,8 @@ def test_resume_after_truncated_record_matches_uninterrupted(setup, tmp_path):
 def test_resume_refuses_another_controller(setup, tmp_path):
     grid, tables, ctrl = setup
     res = _run(ctrl, tmp_path, "a", depth=None)
-    other = Controller(grid, tables["lateral"], tables["longitudinal"], rule="eig")
+    # only the rule differs ("random" builds no EIG quadrature: cheap to construct)
+    other = Controller(grid, tables["lateral"], tables["longitudinal"], rule="random")
     with pytest.raises(ValueError, match="controller.rule: expected 'min_variance'"):
         resume(
             res.log_path, SimRig(None, model="table"), other, process=scipy_features, progress=False
@@ -121,8 +128,6 @@ def test_force_limit_trips_in_simulated_overload(setup, tmp_path):
     assert [r["type"] for r in records] == ["abort", "result"]
     assert records[-1]["status"] == "aborted" and records[-1]["sweeps"] == 0
     # the partial recording up to the abort is kept, ending at the first sample over 3 N
-    from hw.runlog import load_recording
-
     part = load_recording(res.log_path, records[0]["recording"])
     assert float(part.force[-1]) > 3.0 and np.all(part.force[:-1] <= 3.0)
 
@@ -207,3 +212,70 @@ def test_log_of_another_schema_version_is_refused(setup, tmp_path):
         )
     with pytest.raises(ValueError, match="already holds a run log"):
         _run(ctrl, tmp_path, "a")
+
+
+def test_old_import_paths_still_work():
+    """hw.rig re-exports what moved to hw.errors / hw.safety; hw.runner what moved to
+    hw.session_state."""
+    import hw.errors
+    import hw.rig
+    import hw.runner
+    import hw.safety
+    import hw.session_state
+
+    for name in ("SafetyLimits", "SafetyAbort", "ABORT_CAUSES", "DEFAULT_SAFETY",
+                 "check_command", "check_recording", "force_exceedance"):
+        assert getattr(hw.rig, name) is getattr(hw.safety, name), name
+    for name in ("RigError", "RigTimeout", "RigProtocolError"):
+        assert getattr(hw.rig, name) is getattr(hw.errors, name) is getattr(hw, name), name
+    assert hw.SafetyLimits is hw.safety.SafetyLimits and hw.SafetyAbort is hw.safety.SafetyAbort
+    for name in ("observation", "controller_fingerprint", "replay_state"):
+        assert getattr(hw.runner, name) is getattr(hw.session_state, name), name
+    assert issubclass(hw.safety.SafetyAbort, hw.errors.RigError)
+
+
+def _python(code: str) -> subprocess.CompletedProcess:
+    root = Path(__file__).resolve().parent.parent
+    env = dict(os.environ, PYTHONPATH=str(root))
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=env,
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_import_hw_does_not_import_pyzmq():
+    r = _python("""
+        import sys
+        import hw, hw.plan, hw.replay, hw.rig, hw.runlog, hw.runner, hw.safety, hw.simrig
+        import hw.zmq, hw.zmq.protocol, hw.zmq_protocol
+        loaded = sorted(m for m in sys.modules if m == "zmq" or m.startswith("zmq."))
+        print(loaded)
+    """)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() == "[]"
+
+
+def test_without_pyzmq_the_zmq_link_says_how_to_install_it():
+    r = _python("""
+        import sys
+
+        class NoPyzmq:  # what an environment without pyzmq looks like to an import
+            def find_spec(self, name, path=None, target=None):
+                if name == "zmq" or name.startswith("zmq."):
+                    raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+                return None
+
+        sys.meta_path.insert(0, NoPyzmq())
+        import hw
+        from hw.zmq.protocol import decode, encode
+        assert decode(encode("status", 1))[0]["type"] == "status"
+        for stmt in ("from hw.zmq_client import ZmqRig", "from hw.zmq_server import RigServer",
+                     "from hw.zmq import ZmqRig", "import hw.zmq.server"):
+            try:
+                exec(stmt)
+            except ImportError as e:
+                print(type(e).__name__, e, sep=": ")
+            else:
+                print("imported:", stmt)
+    """)
+    assert r.returncode == 0, r.stderr[-2000:]
+    msg = "ImportError: pyzmq is needed for the ZeroMQ rig link: pip install 'jaxpalp[rig]'"
+    assert r.stdout.splitlines() == [msg] * 4

@@ -8,18 +8,26 @@ import time
 
 import numpy as np
 import pytest
-import zmq
 from hw_reference import scipy_features
 
-from hw.rig import RigError, RigProtocolError, RigTimeout, SafetyAbort, SafetyLimits, SweepCommand
+from hw.errors import RigError, RigProtocolError, RigTimeout
+from hw.rig import SweepCommand
 from hw.runlog import read_log
 from hw.runner import run_session
+from hw.safety import SafetyAbort, SafetyLimits
 from hw.simrig import SimRig
-from hw.zmq_client import ZmqRig
-from hw.zmq_protocol import WireError, decode, encode, recording_payload
-from hw.zmq_server import RigServer
+from hw.zmq.protocol import (
+    WireError,
+    decode,
+    encode,
+    recording_from_payload,
+    recording_payload,
+)
 from jaxpalp import Controller
 from jaxpalp.io import load_synthetic_tables
+
+zmq = pytest.importorskip("zmq", reason="pyzmq (the 'rig' extra) is not installed")
+from hw.zmq import RigServer, ZmqRig  # noqa: E402 - needs pyzmq
 
 LOOPBACK = "tcp://127.0.0.1:*"
 
@@ -63,9 +71,21 @@ def test_recording_survives_the_wire_exactly():
     rec = rig.sweep(SweepCommand(0, "lateral", 0.68, (31.9, 0.0), 120.0, 30.0, 25.0))
     meta, arrays = recording_payload(rec)
     header, back = decode(encode("sweep_data", 3, arrays, recording=meta))
-    from hw.zmq_protocol import recording_from_payload
-
     assert recording_from_payload(header["recording"], back) == rec
+
+
+def test_old_module_paths_re_export_the_zmq_package():
+    import hw.zmq.client
+    import hw.zmq.protocol
+    import hw.zmq.server
+    import hw.zmq_client
+    import hw.zmq_protocol
+    import hw.zmq_server
+
+    assert hw.zmq_client.ZmqRig is hw.zmq.client.ZmqRig is ZmqRig
+    assert hw.zmq_server.RigServer is hw.zmq.server.RigServer is RigServer
+    for name in hw.zmq_protocol.__all__:
+        assert getattr(hw.zmq_protocol, name) is getattr(hw.zmq.protocol, name), name
 
 
 def test_wire_rejects_garbage_and_other_versions():
