@@ -2,7 +2,8 @@
 
 jaxpalp: ``jaxpalp.signal.process`` (Savitzky-Golay, ALS baseline, prominence, tactile
 x_n) then ``Controller.step`` (observe + next action + stopping rule, one jitted call), as
-:func:`hw.runner.run_session` runs them per sweep. Reference: the same step as a lab
+:func:`hw.runner.run_session` runs them per sweep (the observation through
+:func:`hw.session_state.observation`). Reference: the same step as a lab
 would write it in plain numpy / scipy / pybaselines (``tests/hw_reference.scipy_features``:
 ``scipy.signal.savgol_filter`` + ``pybaselines.whittaker.asls`` on the sweeping period,
 then the float64 numpy belief update and min-variance rule of ``bench_decision``).
@@ -26,10 +27,11 @@ sys.path.insert(0, str(HERE.parent / "tests"))
 def _recordings():
     from hw.plan import ExplorationPlan
     from hw.simrig import SimRig
+    from jaxpalp.grid import DIRECTIONS
 
     rig, plan = SimRig(4.0, seed=0), ExplorationPlan()
     out = {}
-    for i, d in enumerate(("lateral", "longitudinal")):
+    for i, d in enumerate(DIRECTIONS):
         rig.set_stiffness(0.68)
         out[d] = rig.sweep(plan.command(i, d, 0.68, 0, (20.0, 60.0)))
     return out
@@ -38,7 +40,7 @@ def _recordings():
 def run(repeats: int = 30) -> dict:
     from hw_reference import scipy_features
 
-    from hw.runner import observation
+    from hw.session_state import observation
     from jaxpalp import Controller
     from jaxpalp.io import load_synthetic_tables
     from jaxpalp.signal import process
