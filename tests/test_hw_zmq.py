@@ -233,6 +233,16 @@ def test_rig_server_cli_refuses_client_keys_without_curve(tmp_path, capsys):
     assert "expected at least one Z85 public key" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("ack", [{}, {"expected_s": None}, {"expected_s": -1.0},
+                                 {"expected_s": True}, {"expected_s": 7.5}])
+def test_watchdog_deadline_from_the_ack_or_the_sweeping_period(ack):
+    """Without a usable expected_s the watchdog counts from the command's sweeping period
+    (120 mm at 30 mm/s: 4 s)."""
+    cmd = SweepCommand(0, "lateral", 0.7, (0.0, 0.0), 120.0, 30.0, 25.0)
+    want = 7.5 if ack.get("expected_s") == 7.5 else 4.0
+    assert ZmqRig._expected_s(ack, {"command": cmd.to_dict()}) == want
+
+
 @pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), "10"])
 def test_zmq_rig_rejects_a_bad_watchdog(bad):
     with pytest.raises(ValueError, match="watchdog_s: expected a finite number > 0 s or None"):

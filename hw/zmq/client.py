@@ -151,8 +151,7 @@ class ZmqRig:
         if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) \
                 and v >= 0:
             return float(v)
-        c = fields["command"]
-        return float(c["length_mm"]) / float(c["speed_mm_per_s"])
+        return SweepCommand.from_dict(fields["command"]).duration_s
 
     def _expect(self, header: dict, *types: str) -> dict:
         if header["type"] not in types:
