@@ -85,12 +85,12 @@ def test_netcdf_round_trip_and_schema_errors(small, tmp_path):
     assert list(back.direction.values) == ["lateral", "longitudinal"]
     bad = small.dataset.copy()
     bad.attrs["schema_version"] = 2
-    with pytest.raises(ValueError, match=r"schema_version'\]: expected 1"):
+    with pytest.raises(ValueError, match=r"campaign.attrs.schema_version: expected 1, got 2"):
         save_campaign(bad, tmp_path / "bad.nc")
     bad.attrs["schema_version"] = 1
     bad.attrs["schema"] = "other"
     bad.to_netcdf(tmp_path / "bad.nc", engine="h5netcdf")
-    with pytest.raises(ValueError, match=r"schema'\]: expected 'jaxpalp.campaign'"):
+    with pytest.raises(ValueError, match=r"campaign.attrs.schema: expected 'jaxpalp.campaign'"):
         load_campaign(tmp_path / "bad.nc")
     with pytest.raises(ValueError, match="campaign.prominence"):
         check_campaign(small.dataset.drop_vars("prominence"))

@@ -18,18 +18,22 @@ from .constants import RECORDING_SCHEMA, RECORDING_SCHEMA_VERSION
 from .sweep_recording import SweepRecording
 
 
+def netcdf_header(attrs: Mapping[str, Any]) -> dict[str, Any]:
+    """The ``schema`` / ``schema_version`` of a netCDF file's global attributes, numpy
+    scalars as the Python values they hold (for ``jaxpalp.io.check_schema``)."""
+    return {k: (v.item() if isinstance(v, np.generic) else v) for k, v in attrs.items()
+            if k in ("schema", "schema_version")}
+
+
 def check_header(attrs: Mapping[str, Any]) -> None:
     """Refuse a file whose ``schema`` / ``schema_version`` is not this module's.
 
-    ``attrs`` is a file's header: the JSON metadata, or a netCDF file's global attributes
-    (numpy scalars there are compared as the Python numbers they hold).
+    ``attrs`` is a file's header: the JSON metadata, or a netCDF file's global attributes.
 
     Raises:
         ValueError: naming ``schema`` or ``schema_version`` and the expected value.
     """
-    header = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in attrs.items()
-              if k in ("schema", "schema_version")}
-    check_schema(header, RECORDING_SCHEMA, RECORDING_SCHEMA_VERSION)
+    check_schema(netcdf_header(attrs), RECORDING_SCHEMA, RECORDING_SCHEMA_VERSION)
 
 
 def single(rec: SweepRecording) -> SweepRecording:

@@ -7,19 +7,13 @@ and longitudinal (25 repeats), 3,750 sweeps. Each condition sits on its own regi
 phantom (one uneven surface), 40 mm apart along x, as on the paper's phantom; each region
 holds only its own nodule.
 
-Dataset schema (``schema = "jaxpalp.campaign"``, ``schema_version = 1``): dims
-``direction`` ("lateral", "longitudinal"), ``stiffness`` (Nm/rad), ``condition``
-("d2", "d4", "d6", "d8", "none"), ``trial`` (int); coordinate ``depth_mm`` on
-``condition`` (NaN for "none"); data variables ``prominence`` (N), ``t_peak_s``,
-``x_n_mm``, ``y_n_mm`` (direction, stiffness, condition, trial; NaN where undefined),
-``valid`` (bool, same dims) and ``shift_mm`` (direction, trial); attributes ``schema``,
-``schema_version``, ``tissue``, ``synthetic`` (1), ``seed``, ``n_raw_kept``.
+The Dataset's schema and its netCDF file (``save_campaign``, ``load_campaign``,
+``check_campaign``) are in :mod:`jaxpalp.sim.campaign_io`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import os
 import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -29,16 +23,23 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..grid import DIRECTIONS, PAPER_STIFFNESSES
+from ..grid import DIRECTIONS, PAPER_STIFFNESSES, check_direction
 from ..recording import SweepRecording
+from .campaign_io import (  # noqa: F401  (the schema and the file, re-exported)
+    CAMPAIGN_SCHEMA,
+    CAMPAIGN_SCHEMA_VERSION,
+    CELL_DIMS,
+    CONDITION_DEPTHS_MM,
+    CONDITIONS,
+    DATA_VARS,
+    check_campaign,
+    load_campaign,
+    save_campaign,
+)
 from .phantom import Phantom, ecoflex_phantom, random_surface
 from .probe import Probe, vlm_probe
 from .sweep import RawSweep, default_protocol, simulate_raw, to_recording
 
-CAMPAIGN_SCHEMA = "jaxpalp.campaign"
-CAMPAIGN_SCHEMA_VERSION = 1
-CONDITIONS = ("d2", "d4", "d6", "d8", "none")
-CONDITION_DEPTHS_MM = (2.0, 4.0, 6.0, 8.0, float("nan"))
 #: Lateral trials: shift index = trial // 5, shift = 5 mm x index (0 .. 20 mm).
 LATERAL_SHIFT_STEP_MM = 5.0
 LATERAL_REPEATS = 5
@@ -46,7 +47,6 @@ LATERAL_REPEATS = 5
 REGION_SPACING_MM = 40.0
 #: Trials sit at sites drawn in +-SITE_RANGE_MM along y (see ``campaign``).
 SITE_RANGE_MM = 120.0
-DATA_VARS = ("prominence", "t_peak_s", "x_n_mm", "y_n_mm", "valid")
 
 #: ``features_fn(stacked_recording) -> {name: (n,) array}`` for name in DATA_VARS.
 FeaturesFn = Callable[[SweepRecording], dict[str, np.ndarray]]
@@ -125,7 +125,8 @@ def stack_raw(raw: RawSweep, template: SweepRecording, stiffness, starts) -> Swe
     )
 
 
-def _check_levels(stiffnesses, conditions, n_trials):
+def _check_arguments(stiffnesses, conditions, n_trials, directions, batch_size):
+    """The stiffness levels (Nm/rad) of a campaign, its other arguments checked."""
     k = np.asarray(stiffnesses, np.float64)
     if k.ndim != 1 or k.size == 0 or not np.all(np.isfinite(k)):
         raise ValueError(f"campaign.stiffnesses: expected a non-empty 1-D sequence, got {k}")
@@ -137,6 +138,10 @@ def _check_levels(stiffnesses, conditions, n_trials):
         )
     if not (isinstance(n_trials, int | np.integer) and n_trials >= 1):
         raise ValueError(f"campaign.n_trials: expected an int >= 1, got {n_trials!r}")
+    for d in directions:
+        check_direction(d, "campaign.directions")
+    if not (isinstance(batch_size, int) and batch_size >= 1):
+        raise ValueError(f"campaign.batch_size: expected an int >= 1, got {batch_size!r}")
     return k
 
 
@@ -242,122 +247,178 @@ def campaign(
     Returns:
         A ``CampaignResult`` (Dataset, kept recordings).
     """
-    import xarray as xr
-
-    k_levels = _check_levels(stiffnesses, tuple(conditions), n_trials)
-    for d in directions:
-        if d not in DIRECTIONS:
-            raise ValueError(f"campaign.directions: expected names from {DIRECTIONS}, got {d!r}")
-    if not (isinstance(batch_size, int) and batch_size >= 1):
-        raise ValueError(f"campaign.batch_size: expected an int >= 1, got {batch_size!r}")
+    conds = tuple(conditions)
+    k_levels = _check_arguments(stiffnesses, conds, n_trials, directions, batch_size)
     features_fn = signal_features if features_fn is None else features_fn
-    if progress is None:
-        progress = sys.stderr.isatty()
     seed = int(np.asarray(jax.random.key_data(key)).ravel()[-1]) if key is not None else 0
     k_surf, k_sweeps = jax.random.split(key)
     surface = random_surface(k_surf, **(surface_overrides or {}))
-    k_site = jax.random.fold_in(k_surf, 1)
-    po = dict(phantom_overrides or {})
-    proto_over = protocol_overrides or {}
-
-    conds = tuple(conditions)
-    n_k, n_c, n_t = len(k_levels), len(conds), n_trials
-    shape = (len(DIRECTIONS), n_k, n_c, n_t)
-    data = {v: np.full(shape, np.nan) for v in DATA_VARS}
-    data["valid"] = np.zeros(shape, bool)
-    shift = np.zeros((len(DIRECTIONS), n_t))
-    shift[0] = LATERAL_SHIFT_STEP_MM * (np.arange(n_t) // LATERAL_REPEATS)
-    kept: dict = {}
-
-    total = len(directions) * n_k * n_c * n_t
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=total, desc="campaign", unit="sweep")
-
-    # per (condition, trial) site along y, indexed by the condition's name so that a
-    # reduced campaign puts a condition's trials where the full one does
-    site_all = np.asarray(jax.random.uniform(
-        k_site, (len(CONDITIONS), n_t), minval=-1.0, maxval=1.0)) * float(site_range_mm)
-    site_y = site_all[[CONDITIONS.index(c) for c in conds]]
+    site_y = _site_y(jax.random.fold_in(k_surf, 1), conds, n_trials, site_range_mm)
+    shift = np.zeros((len(DIRECTIONS), n_trials))
+    shift[0] = LATERAL_SHIFT_STEP_MM * (np.arange(n_trials) // LATERAL_REPEATS)
+    out = _Outputs.empty((len(DIRECTIONS), len(k_levels), len(conds), n_trials))
+    bar = _progress_bar(sys.stderr.isatty() if progress is None else progress,
+                        len(directions) * out.data["valid"][0].size)
     for direction in directions:
-        di = DIRECTIONS.index(direction)
-        over = proto_over.get(direction, proto_over) if any(
-            k in proto_over for k in DIRECTIONS) else proto_over
-        protocol = default_protocol(direction, **over)
-        # Cell index grids, flattened in (stiffness, condition, trial) order.
-        ki, ci, ti = (a.ravel() for a in np.meshgrid(
-            np.arange(n_k), np.arange(n_c), np.arange(n_t), indexing="ij"))
-        region_x = REGION_SPACING_MM * (np.asarray(
-            [CONDITIONS.index(c) for c in conds], float) - 2.0)
-        x_c = region_x[ci]
-        y_c = site_y[ci, ti]
-        if direction == "lateral":
-            start = np.stack([x_c + shift[0, ti], y_c - protocol.length_mm / 2], 1)
-        else:
-            s = protocol.sweep_sign
-            start = np.stack([x_c - s * protocol.length_mm / 2, y_c], 1)
-        depth = np.asarray([CONDITION_DEPTHS_MM[CONDITIONS.index(c)] for c in conds])[ci]
-        present = np.isfinite(depth).astype(np.float32)
-        depth = np.where(np.isfinite(depth), depth, 5.0)
-        template = ecoflex_phantom(surface=surface, nodule_depth_mm=[5.0], nodule_x_mm=[0.0],
-                                   nodule_y_mm=[0.0], **po)
-        probe0 = vlm_probe(float(k_levels[0]), **(probe_overrides or {}))
-        for k in k_levels:  # validate every level up front
-            vlm_probe(float(k), **(probe_overrides or {}))
-        dkey = jax.random.fold_in(k_sweeps, di)
-        n = ki.size
-
-        # Simulate ahead: a worker thread runs the simulator on batch j + 1 while this
-        # thread extracts the features of batch j (XLA releases the GIL, so the two use
-        # both cores of a small machine). The result does not depend on the overlap.
-        with ThreadPoolExecutor(max_workers=1) as pool:
-            batches = [np.arange(lo, min(lo + batch_size, n)) for lo in range(0, n, batch_size)]
-            cells = _Cells(dkey, ki, ci, ti, depth, present, x_c, y_c, start, template,
-                           probe0, k_levels, protocol, n_c, n_t, batch_size)
-            ahead = pool.submit(_simulate_batch, batches[0], cells)
-            for j, idx in enumerate(batches):
-                raw = ahead.result()
-                if j + 1 < len(batches):
-                    ahead = pool.submit(_simulate_batch, batches[j + 1], cells)
-                rec_template = to_recording(
-                    RawSweep(*(a[0] for a in raw)),
-                    probe0.with_stiffness(float(k_levels[ki[idx[0]]])),
-                    protocol, start[idx[0]], tissue_id=tissue,
-                )
-                m = idx.size
-                stacked = stack_raw(RawSweep(*(a[:m] for a in raw)), rec_template,
-                                    k_levels[ki[idx]], start[idx])
-                for jj, i in enumerate(idx):
-                    if ti[i] < keep_raw:
-                        kept[(direction, float(k_levels[ki[i]]), conds[ci[i]], int(ti[i]))] = (
-                            to_recording(
-                                RawSweep(*(a[jj] for a in raw)),
-                                probe0.with_stiffness(float(k_levels[ki[i]])), protocol,
-                                start[i], tissue_id=tissue, condition=conds[ci[i]],
-                                trial=int(ti[i]),
-                            )
-                        )
-                feats = features_fn(stacked)
-                for v in DATA_VARS:
-                    vals = np.asarray(feats[v])
-                    if v == "valid":
-                        vals = vals.astype(bool)
-                    data[v][di, ki[idx], ci[idx], ti[idx]] = vals
-                if bar is not None:
-                    bar.update(idx.size)
+        protocol = default_protocol(direction, **_overrides_for(protocol_overrides, direction))
+        cells = _direction_cells(
+            jax.random.fold_in(k_sweeps, DIRECTIONS.index(direction)), protocol, k_levels,
+            conds, site_y, shift[0], surface, phantom_overrides or {}, probe_overrides or {},
+            batch_size,
+        )
+        _run_direction(cells, conds, features_fn, keep_raw, tissue, out, bar)
     if bar is not None:
         bar.close()
+    attrs = {"tissue": tissue, "synthetic": 1, "seed": seed, "n_raw_kept": len(out.kept)}
+    ds = _dataset(out.data, shift, site_y, k_levels, conds, attrs)
+    if any(d not in directions for d in DIRECTIONS):
+        ds = ds.sel(direction=[d for d in DIRECTIONS if d in directions])
+    return CampaignResult(ds, out.kept)
 
-    dims = ("direction", "stiffness", "condition", "trial")
-    ds = xr.Dataset(
+
+# ---------------------------------------------------------------------------------------
+# The phases of campaign
+# ---------------------------------------------------------------------------------------
+
+
+def _site_y(key, conds: tuple[str, ...], n_t: int, site_range_mm: float) -> np.ndarray:
+    """(n_conditions, n_trials) site of every (condition, trial) along y (mm), indexed by
+    the condition's name so that a reduced campaign puts a condition's trials where the
+    full one does."""
+    site_all = np.asarray(jax.random.uniform(
+        key, (len(CONDITIONS), n_t), minval=-1.0, maxval=1.0)) * float(site_range_mm)
+    return site_all[[CONDITIONS.index(c) for c in conds]]
+
+
+def _overrides_for(protocol_overrides: dict | None, direction: str) -> dict:
+    """The protocol overrides of one direction (shared, or given per direction)."""
+    over = protocol_overrides or {}
+    return over.get(direction, over) if any(k in over for k in DIRECTIONS) else over
+
+
+def _progress_bar(progress: bool, total: int):
+    if not progress:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc="campaign", unit="sweep")
+
+
+def _direction_cells(key, protocol, k_levels, conds, site_y, lateral_shift_mm, surface,
+                     phantom_overrides: dict, probe_overrides: dict, batch_size: int) -> _Cells:
+    """Every (stiffness, condition, trial) cell of one direction, flattened in that order:
+    its nodule, its commanded start (mm), and the shared phantom, probe and protocol.
+
+    Each condition has its region along x (``REGION_SPACING_MM`` apart); a trial sweeps
+    through its site (``site_y``): lateral sweeps start half a length before it along y,
+    shifted along x by the trial's shift; longitudinal ones half a length before it along
+    their sweep direction.
+    """
+    n_k, n_c, n_t = len(k_levels), len(conds), site_y.shape[1]
+    ki, ci, ti = (a.ravel() for a in np.meshgrid(
+        np.arange(n_k), np.arange(n_c), np.arange(n_t), indexing="ij"))
+    region_x = REGION_SPACING_MM * (np.asarray(
+        [CONDITIONS.index(c) for c in conds], float) - 2.0)
+    x_c = region_x[ci]
+    y_c = site_y[ci, ti]
+    if protocol.direction == "lateral":
+        start = np.stack([x_c + lateral_shift_mm[ti], y_c - protocol.length_mm / 2], 1)
+    else:
+        s = protocol.sweep_sign
+        start = np.stack([x_c - s * protocol.length_mm / 2, y_c], 1)
+    depth = np.asarray([CONDITION_DEPTHS_MM[CONDITIONS.index(c)] for c in conds])[ci]
+    present = np.isfinite(depth).astype(np.float32)
+    depth = np.where(np.isfinite(depth), depth, 5.0)
+    template = ecoflex_phantom(surface=surface, nodule_depth_mm=[5.0], nodule_x_mm=[0.0],
+                               nodule_y_mm=[0.0], **phantom_overrides)
+    probe0 = vlm_probe(float(k_levels[0]), **probe_overrides)
+    for k in k_levels:  # validate every level up front
+        vlm_probe(float(k), **probe_overrides)
+    return _Cells(key, ki, ci, ti, depth, present, x_c, y_c, start, template, probe0,
+                  k_levels, protocol, n_c, n_t, batch_size)
+
+
+class _Outputs(NamedTuple):
+    """What the batches fill: the DATA_VARS arrays (direction, stiffness, condition,
+    trial) and the kept recordings."""
+
+    data: dict
+    kept: dict
+
+    @classmethod
+    def empty(cls, shape) -> _Outputs:
+        data = {v: np.full(shape, np.nan) for v in DATA_VARS}
+        data["valid"] = np.zeros(shape, bool)
+        return cls(data, {})
+
+
+def _run_direction(c: _Cells, conds, features_fn: FeaturesFn, keep_raw: int, tissue: str,
+                   out: _Outputs, bar) -> None:
+    """Simulate and process every cell of one direction, batch by batch, into ``out``.
+
+    Simulate ahead: a worker thread runs the simulator on batch j + 1 while this thread
+    extracts the features of batch j (XLA releases the GIL, so the two use both cores of a
+    small machine). The result does not depend on the overlap.
+    """
+    n = c.ki.size
+    batches = [np.arange(lo, min(lo + c.batch_size, n)) for lo in range(0, n, c.batch_size)]
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        ahead = pool.submit(_simulate_batch, batches[0], c)
+        for j, idx in enumerate(batches):
+            raw = ahead.result()
+            if j + 1 < len(batches):
+                ahead = pool.submit(_simulate_batch, batches[j + 1], c)
+            _keep_recordings(raw, idx, c, conds, keep_raw, tissue, out.kept)
+            _store_features(raw, idx, c, features_fn, tissue, out.data)
+            if bar is not None:
+                bar.update(idx.size)
+
+
+def _recording(raw: RawSweep, jj: int, i: int, c: _Cells, tissue: str, **extra):
+    """Sweep ``jj`` of a simulated batch, cell ``i``, as a validated ``SweepRecording``."""
+    return to_recording(
+        RawSweep(*(a[jj] for a in raw)), c.probe.with_stiffness(float(c.k_levels[c.ki[i]])),
+        c.protocol, c.start[i], tissue_id=tissue, **extra,
+    )
+
+
+def _keep_recordings(raw: RawSweep, idx, c: _Cells, conds, keep_raw: int, tissue: str,
+                     kept: dict) -> None:
+    """Keep the batch's sweeps of the first ``keep_raw`` trials of every cell."""
+    direction = c.protocol.direction
+    for jj, i in enumerate(idx):
+        if c.ti[i] < keep_raw:
+            key = (direction, float(c.k_levels[c.ki[i]]), conds[c.ci[i]], int(c.ti[i]))
+            kept[key] = _recording(raw, jj, i, c, tissue, condition=conds[c.ci[i]],
+                                   trial=int(c.ti[i]))
+
+
+def _store_features(raw: RawSweep, idx, c: _Cells, features_fn: FeaturesFn, tissue: str,
+                    data: dict) -> None:
+    """The batch's features (``features_fn`` on the stacked recordings) into ``data``."""
+    m = idx.size
+    stacked = stack_raw(RawSweep(*(a[:m] for a in raw)), _recording(raw, 0, idx[0], c, tissue),
+                        c.k_levels[c.ki[idx]], c.start[idx])
+    feats = features_fn(stacked)
+    di = DIRECTIONS.index(c.protocol.direction)
+    for v in DATA_VARS:
+        vals = np.asarray(feats[v])
+        if v == "valid":
+            vals = vals.astype(bool)
+        data[v][di, c.ki[idx], c.ci[idx], c.ti[idx]] = vals
+
+
+def _dataset(data: dict, shift, site_y, k_levels, conds, attrs: dict):
+    """The campaign Dataset (both directions; the schema of ``campaign_io``)."""
+    import xarray as xr
+
+    return xr.Dataset(
         {
-            "prominence": (dims, data["prominence"], {"units": "N"}),
-            "t_peak_s": (dims, data["t_peak_s"], {"units": "s"}),
-            "x_n_mm": (dims, data["x_n_mm"], {"units": "mm"}),
-            "y_n_mm": (dims, data["y_n_mm"], {"units": "mm"}),
-            "valid": (dims, data["valid"]),
+            "prominence": (CELL_DIMS, data["prominence"], {"units": "N"}),
+            "t_peak_s": (CELL_DIMS, data["t_peak_s"], {"units": "s"}),
+            "x_n_mm": (CELL_DIMS, data["x_n_mm"], {"units": "mm"}),
+            "y_n_mm": (CELL_DIMS, data["y_n_mm"], {"units": "mm"}),
+            "valid": (CELL_DIMS, data["valid"]),
             "shift_mm": (("direction", "trial"), shift, {"units": "mm"}),
             "site_y_mm": (("condition", "trial"), site_y, {"units": "mm"}),
         },
@@ -365,78 +426,9 @@ def campaign(
             "direction": list(DIRECTIONS),
             "stiffness": ("stiffness", k_levels, {"units": "Nm/rad"}),
             "condition": list(conds),
-            "trial": np.arange(n_t),
+            "trial": np.arange(shift.shape[1]),
             "depth_mm": ("condition", np.asarray(
                 [CONDITION_DEPTHS_MM[CONDITIONS.index(c)] for c in conds]), {"units": "mm"}),
         },
-        attrs={
-            "schema": CAMPAIGN_SCHEMA,
-            "schema_version": CAMPAIGN_SCHEMA_VERSION,
-            "tissue": tissue,
-            "synthetic": 1,
-            "seed": seed,
-            "n_raw_kept": len(kept),
-        },
+        attrs={"schema": CAMPAIGN_SCHEMA, "schema_version": CAMPAIGN_SCHEMA_VERSION, **attrs},
     )
-    missing = [d for d in DIRECTIONS if d not in directions]
-    if missing:
-        ds = ds.sel(direction=[d for d in DIRECTIONS if d in directions])
-    return CampaignResult(ds, kept)
-
-
-def save_campaign(ds, path: str | os.PathLike) -> None:
-    """Write a campaign Dataset to netCDF (h5netcdf), checking its schema first."""
-    check_campaign(ds)
-    out = ds.copy()
-    out["valid"] = out["valid"].astype(np.int8)
-    out.to_netcdf(path, engine="h5netcdf")
-
-
-def load_campaign(path: str | os.PathLike):
-    """Read a campaign Dataset from netCDF and check its schema.
-
-    Raises:
-        ValueError: naming the field, if the file is not a version-1 campaign.
-    """
-    import xarray as xr
-
-    with xr.open_dataset(path, engine="h5netcdf") as f:
-        ds = f.load()
-    if "valid" in ds:
-        ds["valid"] = ds["valid"].astype(bool)
-    check_campaign(ds)
-    return ds
-
-
-def check_campaign(ds) -> None:
-    """Check a Dataset against the campaign schema; raise ``ValueError`` naming the field."""
-    if ds.attrs.get("schema") != CAMPAIGN_SCHEMA:
-        raise ValueError(
-            f"campaign.attrs['schema']: expected {CAMPAIGN_SCHEMA!r}, "
-            f"got {ds.attrs.get('schema')!r}"
-        )
-    if int(ds.attrs.get("schema_version", -1)) != CAMPAIGN_SCHEMA_VERSION:
-        raise ValueError(
-            f"campaign.attrs['schema_version']: expected {CAMPAIGN_SCHEMA_VERSION}, "
-            f"got {ds.attrs.get('schema_version')!r}"
-        )
-    for a in ("tissue", "synthetic", "seed", "n_raw_kept"):
-        if a not in ds.attrs:
-            raise ValueError(f"campaign.attrs[{a!r}]: expected it to be present")
-    dims = ("direction", "stiffness", "condition", "trial")
-    for v in DATA_VARS:
-        if v not in ds:
-            raise ValueError(f"campaign.{v}: expected a data variable with dims {dims}")
-        if tuple(ds[v].dims) != dims:
-            raise ValueError(f"campaign.{v}: expected dims {dims}, got {tuple(ds[v].dims)}")
-    if "shift_mm" not in ds or tuple(ds["shift_mm"].dims) != ("direction", "trial"):
-        raise ValueError("campaign.shift_mm: expected a data variable with dims "
-                         "('direction', 'trial')")
-    if "depth_mm" not in ds.coords or tuple(ds["depth_mm"].dims) != ("condition",):
-        raise ValueError("campaign.depth_mm: expected a coordinate on 'condition'")
-    bad = [c for c in ds["condition"].values.tolist() if c not in CONDITIONS]
-    if bad:
-        raise ValueError(f"campaign.condition: expected names from {CONDITIONS}, got {bad}")
-    bad = [d for d in ds["direction"].values.tolist() if d not in DIRECTIONS]
-    if bad:
-        raise ValueError(f"campaign.direction: expected names from {DIRECTIONS}, got {bad}")
