@@ -10,7 +10,8 @@ mode standing for the occasional stick-slip-disturbed sweep.
 
 They exist so that the controller, the demo and the tests have a sensor model before a
 fitted one is available; ``jaxpalp/data/synthetic_table_v1.json`` is this module's
-output on ``Grid.paper()`` (``tests/test_synthetic.py`` checks that they agree).
+output on ``Grid.paper()`` (``test_shipped_synthetic_tables_are_the_generator_output`` in
+``tests/test_demo_cli.py`` checks that they agree).
 """
 
 from __future__ import annotations

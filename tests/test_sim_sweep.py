@@ -19,8 +19,9 @@ from jaxpalp.sim import (
     vlm_probe,
 )
 from jaxpalp.sim.campaign import _batched
+from jaxpalp.sim.contact import WINKLER_FACTOR, contact_force, ogden_hardening
 from jaxpalp.sim.phantom import layer_thickness_mm, surface_height_mm
-from jaxpalp.sim.sweep import WINKLER_FACTOR, _simulate_jit, contact_force, ogden_hardening
+from jaxpalp.sim.sweep import _simulate_jit
 
 # Short protocols keep compile and run time small; shared with test_sim_campaign.
 LONG = longitudinal_protocol(length_mm=48.0, approach_s=0.1, hold_s=0.1)
@@ -123,14 +124,20 @@ def test_layer_thickness_over_and_away_from_a_nodule():
 
 @pytest.fixture(scope="module")
 def longitudinal_batch():
+    """Ten longitudinal sweeps (2 stiffnesses x 4 depths and none), stacked. They run one
+    by one through the unbatched ``_simulate_jit``, the program ``simulate_sweep`` and the
+    stick-slip test use too: the file compiles the longitudinal simulator once."""
     depths = [2.0, 4.0, 6.0, 8.0, 5.0, 2.0, 4.0, 6.0, 8.0, 5.0]
     present = [1, 1, 1, 1, 0] * 2
-    n = len(depths)
-    ph = batch_phantom(depths, present)
-    pr = vlm_probe(0.68)._replace(stiffness=jnp.asarray([0.68] * 5 + [0.87] * 5))
-    start = jnp.tile(jnp.asarray([[24.0, 0.0]]), (n, 1))
-    keys = jax.random.split(jax.random.PRNGKey(0), n)
-    return _batched(keys, ph, pr, LONG, start)
+    stiffness = [0.68] * 5 + [0.87] * 5
+    keys = jax.random.split(jax.random.PRNGKey(0), len(depths))
+    start = jnp.asarray([24.0, 0.0])
+    raws = []
+    for key, d, p, k in zip(keys, depths, present, stiffness, strict=True):
+        ph = ecoflex_phantom(nodule_depth_mm=[d], nodule_x_mm=[0.0], nodule_y_mm=[0.0],
+                             nodule_present=[p])
+        raws.append(_simulate_jit(key, ph, vlm_probe(k), LONG, start))
+    return jax.tree.map(lambda *a: np.stack(a), *raws)
 
 
 def test_longitudinal_prominence_falls_with_depth(longitudinal_batch):

@@ -5,6 +5,13 @@ joint stiffness), ``Protocol`` is static. ``simulate_raw`` is the jit / vmap / g
 array core, ``simulate_sweep`` returns a ``jaxpalp.recording.SweepRecording``, and
 ``campaign`` runs the paper's calibration protocol (15 stiffnesses x 5 conditions x 25
 trials x 2 directions) into an xarray Dataset.
+
+Modules: ``phantom`` and ``probe`` (the PyTrees), ``protocol`` (the static sweep
+protocol, the z actuator, the robot's path), ``contact`` (Winkler / Ogden contact in
+closed form), ``dynamics`` (quasi-static Newton for P1, P2, P4; the dynamic scan for P3),
+``sensors`` (F/T force, positions, taxels), ``sweep`` (``simulate_raw`` composing them,
+``simulate_sweep``, ``to_recording``), ``campaign`` (the calibration campaign) and
+``campaign_io`` (its Dataset schema and netCDF file).
 """
 
 from .campaign import (
