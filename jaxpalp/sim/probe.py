@@ -154,6 +154,36 @@ def vlm_probe(
             f"Probe.palmar_length_mm: expected < link_length_mm = {link_length_mm}, "
             f"got {palmar_length_mm}"
         )
+    s, w = _taxels_on_palm(taxel_positions_mm, angle_deg, palmar_length_mm, width_mm)
+    f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
+    return Probe(
+        stiffness=f32(stiffness),
+        link_length_mm=f32(link_length_mm),
+        palmar_length_mm=f32(palmar_length_mm),
+        width_mm=f32(width_mm),
+        angle_deg=f32(angle_deg),
+        inertia_kg_m2=f32(inertia_kg_m2),
+        damping_nms_per_rad=f32(damping_nms_per_rad),
+        link_mass_kg=f32(link_mass_kg),
+        stop_angle_deg=f32(stop_angle_deg),
+        axis_misalignment_deg=f32(axis_misalignment_deg),
+        force_noise_n=f32(force_noise_n),
+        force_resolution_n=f32(force_resolution_n),
+        taxel_s_mm=f32(s),
+        taxel_w_mm=f32(w),
+        taxel_noise=f32(taxel_noise),
+        taxel_saturation_kpa=f32(taxel_saturation_kpa),
+    )
+
+
+#: The 15 calibrated stiffness levels (Nm/rad) usable as presets: vlm_probe(PRESETS[i]).
+PRESETS: tuple[float, ...] = PAPER_STIFFNESSES
+
+
+def _taxels_on_palm(taxel_positions_mm, angle_deg, palmar_length_mm, width_mm):
+    """Palmar distance s (mm) from the tip edge and offset w (mm) across the palm of each
+    taxel, from its (x, y) in the probe frame (the default layout if None); refuses taxels
+    off the palm."""
     ca = np.cos(np.deg2rad(angle_deg))
     if taxel_positions_mm is None:
         xy = np.asarray(DEFAULT_TAXEL_POSITIONS_MM, np.float64) + [-TAXEL_CENTRE_S_MM * ca, 0]
@@ -170,26 +200,4 @@ def vlm_probe(
             "Probe.taxel_positions_mm: expected taxels on the palm: x in "
             f"[{-palmar_length_mm * ca:.1f}, 0] mm, |y| <= {width_mm / 2} mm"
         )
-    f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
-    return Probe(
-        stiffness=f32(stiffness),
-        link_length_mm=f32(link_length_mm),
-        palmar_length_mm=f32(palmar_length_mm),
-        width_mm=f32(width_mm),
-        angle_deg=f32(angle_deg),
-        inertia_kg_m2=f32(inertia_kg_m2),
-        damping_nms_per_rad=f32(damping_nms_per_rad),
-        link_mass_kg=f32(link_mass_kg),
-        stop_angle_deg=f32(stop_angle_deg),
-        axis_misalignment_deg=f32(axis_misalignment_deg),
-        force_noise_n=f32(force_noise_n),
-        force_resolution_n=f32(force_resolution_n),
-        taxel_s_mm=f32(s),
-        taxel_w_mm=f32(xy[:, 1]),
-        taxel_noise=f32(taxel_noise),
-        taxel_saturation_kpa=f32(taxel_saturation_kpa),
-    )
-
-
-#: The 15 calibrated stiffness levels (Nm/rad) usable as presets: vlm_probe(PRESETS[i]).
-PRESETS: tuple[float, ...] = PAPER_STIFFNESSES
+    return s, xy[:, 1]
