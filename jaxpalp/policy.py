@@ -16,8 +16,9 @@ p_K(F) = sum_d P(d) p_K(F|d). The components of one stiffness level have very
 different widths (a few hundredths of a newton deep, tenths shallow), so no single
 component's Gauss rule resolves the others' peaks. The integral is therefore taken by
 the trapezoid rule on the union of every nodule component's own points
-loc + scale z, z in linspace(-6, 6, ``n_points``) (``jaxpalp.sensor.quadrature_points``;
-mapped through exp for lognormal components, clipped at 0 for truncated normals).
+loc + scale z, z in linspace(-6, 6, ``n_points``) (the family's ``quadrature_points`` in
+:mod:`jaxpalp.families`: mapped through exp for lognormal components, clipped at 0, with
+0 itself, for truncated normals).
 With the default 25 points per component it agrees with a dense 400,001-point
 trapezoid reference to 5e-4 nats on random three-component tables whose widths differ
 fifteen-fold, and to 3e-5 on the synthetic tables (``tests/test_policy.py`` asserts 1e-3).
@@ -39,7 +40,7 @@ from jax.scipy.special import logsumexp
 from jaxtyping import Array, Float, Int, PRNGKeyArray
 
 from .belief import Belief
-from .sensor import MixtureTable, component_log_prob, quadrature_points
+from .sensor import MixtureTable
 
 #: Default number of grid points per nodule component for the I(F; d) quadrature.
 EIG_POINTS = 25
@@ -108,12 +109,11 @@ def eig_nodes(table: MixtureTable, n_points: int = EIG_POINTS) -> EIGNodes:
     s, _, c = table.weights.shape
     means = table.means[:, :-1]
     scales = table.scales[:, :-1]
+    family = table.component_family
     z = jnp.linspace(-6.0, 6.0, n_points)
-    grid = quadrature_points(table.family, means.reshape(s, -1), scales.reshape(s, -1), z)
+    grid = family.quadrature_points(means.reshape(s, -1), scales.reshape(s, -1), z)
     # log p_K(F_i | d) for every level, grid point and depth cell: (S, n_F, D)
-    lp = component_log_prob(
-        table.family, grid[:, :, None, None], means[:, None], scales[:, None]
-    )
+    lp = family.log_prob(grid[:, :, None, None], means[:, None], scales[:, None])
     log_pdf = logsumexp(jnp.log(table.weights[:, None, :-1]) + lp, axis=-1)
     row_max = jnp.max(log_pdf, axis=-1)
     row_max = jnp.where(jnp.isfinite(row_max), row_max, 0.0)

@@ -3,14 +3,13 @@
 One ``MixtureTable`` holds, for one sweep direction, the density of the force peak
 prominence F (N) for every stiffness level K and every cell: the ``n_depth`` depths of
 the grid and, last, "no nodule". Each density is a finite mixture of one component
-family (selected by the static field ``family``):
+family (the static field ``family``, one of :data:`FAMILIES`): ``"normal"``,
+``"lognormal"`` (log F normal, F > 0) or ``"truncnormal"`` (normal truncated to F >= 0).
+The families' densities, moments, draws and quadrature points are defined once, in
+:mod:`jaxpalp.families`, and the fit's NumPyro distributions use the same functions.
 
-- ``"normal"``: N(F; loc, scale).
-- ``"lognormal"``: log F ~ N(loc, scale); support F > 0.
-- ``"truncnormal"``: N(loc, scale) truncated to F >= 0.
-
-Everything here is pure JAX and runs inside jit / vmap. The per-family quadrature
-nodes (``expectation_nodes``) are what the information-gain policy integrates with.
+Everything here is pure JAX and runs inside jit / vmap. The information-gain policy
+integrates on each family's ``quadrature_points`` (:func:`jaxpalp.policy.eig_nodes`).
 """
 
 from __future__ import annotations
@@ -20,98 +19,13 @@ from dataclasses import dataclass, field
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.special import log_ndtr, logsumexp, ndtr, ndtri
+from jax.scipy.special import logsumexp
 from jaxtyping import Array, Float, Int, PRNGKeyArray
 
-FAMILIES = ("normal", "lognormal", "truncnormal")
-_LOG_SQRT_2PI = 0.5 * np.log(2.0 * np.pi)
+from . import families
+from .families import FAMILIES
 
-
-# ---------------------------------------------------------------------------------------
-# Component families: log-density, moments, sampling, expectation nodes.
-# ---------------------------------------------------------------------------------------
-
-
-def component_log_prob(family: str, f, loc, scale):
-    """Log-density of one component family at F (broadcasting)."""
-    if family == "normal":
-        z = (f - loc) / scale
-        return -0.5 * z * z - jnp.log(scale) - _LOG_SQRT_2PI
-    if family == "lognormal":
-        pos = f > 0
-        logf = jnp.log(jnp.where(pos, f, 1.0))
-        z = (logf - loc) / scale
-        lp = -0.5 * z * z - jnp.log(scale) - _LOG_SQRT_2PI - logf
-        return jnp.where(pos, lp, -jnp.inf)
-    if family == "truncnormal":
-        z = (f - loc) / scale
-        lp = -0.5 * z * z - jnp.log(scale) - _LOG_SQRT_2PI - log_ndtr(loc / scale)
-        return jnp.where(f >= 0, lp, -jnp.inf)
-    raise ValueError(f"MixtureTable.family: expected one of {FAMILIES}, got {family!r}")
-
-
-def component_moments(family: str, loc, scale):
-    """Mean and variance of one component family (elementwise)."""
-    if family == "normal":
-        return loc, scale * scale
-    if family == "lognormal":
-        s2 = scale * scale
-        mean = jnp.exp(loc + 0.5 * s2)
-        var = jnp.expm1(s2) * jnp.exp(2.0 * loc + s2)
-        return mean, var
-    if family == "truncnormal":
-        alpha = -loc / scale
-        # inverse Mills ratio lambda = phi(alpha) / (1 - Phi(alpha)), computed in log space
-        log_phi = -0.5 * alpha * alpha - _LOG_SQRT_2PI
-        lam = jnp.exp(log_phi - log_ndtr(-alpha))
-        mean = loc + scale * lam
-        var = scale * scale * (1.0 + alpha * lam - lam * lam)
-        return mean, jnp.maximum(var, 0.0)
-    raise ValueError(f"MixtureTable.family: expected one of {FAMILIES}, got {family!r}")
-
-
-def component_sample(family: str, key, loc, scale):
-    """One draw from a component (loc, scale scalars or broadcastable arrays)."""
-    if family == "normal":
-        return loc + scale * jax.random.normal(key, jnp.shape(loc))
-    if family == "lognormal":
-        return jnp.exp(loc + scale * jax.random.normal(key, jnp.shape(loc)))
-    if family == "truncnormal":
-        # inverse-CDF draw on the kept tail [Phi(-loc/scale), 1)
-        lo = ndtr(-loc / scale)
-        u = jax.random.uniform(key, jnp.shape(loc), minval=0.0, maxval=1.0)
-        p = lo + u * (1.0 - lo)
-        p = jnp.clip(p, jnp.finfo(jnp.result_type(p)).tiny, 1.0 - 1e-7)
-        return jnp.maximum(loc + scale * ndtri(p), 0.0)
-    raise ValueError(f"MixtureTable.family: expected one of {FAMILIES}, got {family!r}")
-
-
-def quadrature_points(family: str, loc, scale, z):
-    """Points on the F axis placed by a component's own scale (for integrals over F).
-
-    Each component (loc, scale) contributes the points "loc + scale z" mapped into its
-    family (exp(.) for lognormal; clipped at 0, with 0 itself, for truncnormal, whose
-    density jumps there). The union of all components' points, sorted, is a grid on
-    which the trapezoid rule resolves every component, narrow or wide.
-
-    Args:
-        family: component family.
-        loc, scale: component parameters, shape ``(..., m)`` over m components.
-        z: standardised offsets, shape (n_z,).
-
-    Returns:
-        Sorted points, shape ``(..., m * n_z)`` (plus one point at 0 for truncnormal).
-    """
-    z = jnp.asarray(z, jnp.result_type(loc))
-    pts = loc[..., None] + scale[..., None] * z
-    pts = pts.reshape(pts.shape[:-2] + (-1,))
-    if family == "lognormal":
-        pts = jnp.exp(pts)
-    elif family == "truncnormal":
-        pts = jnp.concatenate([jnp.maximum(pts, 0.0), jnp.zeros(pts.shape[:-1] + (1,))], -1)
-    elif family != "normal":
-        raise ValueError(f"MixtureTable.family: expected one of {FAMILIES}, got {family!r}")
-    return jnp.sort(pts, axis=-1)
+__all__ = ["FAMILIES", "MixtureTable"]
 
 
 # ---------------------------------------------------------------------------------------
@@ -154,13 +68,10 @@ class MixtureTable:
     family: str = field(default="normal")
 
     def __post_init__(self):
+        families.check(self.family, "MixtureTable.family")  # static: checked even when traced
         leaves = (self.weights, self.means, self.scales)
         if not all(_is_concrete(x) for x in leaves):
             return  # inside a transformation: validated when built
-        if self.family not in FAMILIES:
-            raise ValueError(
-                f"MixtureTable.family: expected one of {FAMILIES}, got {self.family!r}"
-            )
         arrays = {}
         for name, value in zip(("weights", "means", "scales"), leaves, strict=True):
             a = np.asarray(value, dtype=np.float64)
@@ -218,12 +129,17 @@ class MixtureTable:
 
     # -- densities -----------------------------------------------------------------------
 
+    @property
+    def component_family(self) -> families.Family:
+        """The component family's functions (:func:`jaxpalp.families.get`)."""
+        return families.get(self.family, "MixtureTable.family")
+
     def component_log_prob(
         self, f: Float[Array, "*batch"]
     ) -> Float[Array, "*batch n_stiffness n_cell n_components"]:
         """log w_c + log p_c(F) for every component of every cell."""
         f = jnp.asarray(f, self.means.dtype)[..., None, None, None]
-        lp = component_log_prob(self.family, f, self.means, self.scales)
+        lp = self.component_family.log_prob(f, self.means, self.scales)
         return jnp.log(self.weights) + lp
 
     def log_prob(self, f: Float[Array, "*batch"]) -> Float[Array, "*batch n_stiffness n_cell"]:
@@ -243,20 +159,20 @@ class MixtureTable:
     ) -> Float[Array, " n_cell"]:
         """log p_K(F | cell) for one stiffness index, shape (n_depth + 1,)."""
         w = self.weights[stiffness_index]
-        lp = component_log_prob(
-            self.family, jnp.asarray(f, self.means.dtype), self.means[stiffness_index],
+        lp = self.component_family.log_prob(
+            jnp.asarray(f, self.means.dtype), self.means[stiffness_index],
             self.scales[stiffness_index],
         )
         return logsumexp(jnp.log(w) + lp, axis=-1)
 
     def mean(self) -> Float[Array, "n_stiffness n_cell"]:
         """Per-cell mean E[F | K, cell] (N)."""
-        m, _ = component_moments(self.family, self.means, self.scales)
+        m, _ = self.component_family.moments(self.means, self.scales)
         return jnp.sum(self.weights * m, axis=-1)
 
     def variance(self) -> Float[Array, "n_stiffness n_cell"]:
         """Per-cell variance Var[F | K, cell] (N^2), by the law of total variance."""
-        m, v = component_moments(self.family, self.means, self.scales)
+        m, v = self.component_family.moments(self.means, self.scales)
         mu = jnp.sum(self.weights * m, axis=-1, keepdims=True)
         return jnp.sum(self.weights * (v + (m - mu) ** 2), axis=-1)
 
@@ -275,7 +191,7 @@ class MixtureTable:
         c = jax.random.categorical(k_comp, jnp.log(w))
         loc = self.means[stiffness_index, cell, c]
         scale = self.scales[stiffness_index, cell, c]
-        return component_sample(self.family, k_draw, loc, scale)
+        return self.component_family.sample(k_draw, loc, scale)
 
     def astype(self, dtype) -> MixtureTable:
         """The same table with its arrays cast to ``dtype`` (for float64 references)."""
