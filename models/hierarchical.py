@@ -58,15 +58,7 @@ import numpyro
 import numpyro.distributions as dist
 from jaxtyping import Array, Float, Int
 
-from .mixture import (
-    Design,
-    MixtureSpec,
-    TruncatedNormalMixture,
-    component_distribution,
-    mixture_params,
-    pack,
-    unpack,
-)
+from .mixture import Design, MixtureSpec, family_mixture, mixture_params, pack, unpack
 
 #: Names of the tissue-level parameters phi, in order (module docstring).
 TISSUE_PARAMS = (
@@ -201,8 +193,7 @@ def tissue_distribution(
 
     The mixture parameters are computed once per tissue (T is small) and each row picks
     its tissue's: no Python control flow, so it traces once for any number of rows.
-    The family's component distribution is ``models.mixture``'s; the truncated normal's
-    mixture is built by its own class (``TruncatedNormalMixture``).
+    The mixture is ``models.mixture.family_mixture`` of the spec's family.
     """
     per = jax.vmap(lambda p: mixture_params(
         unpack(apply_tissue_theta(theta, p, spec), spec), x, spec))(phi)
@@ -211,11 +202,7 @@ def tissue_distribution(
     cell = getattr(x, "cell", None)
     rows = jnp.arange(tissue.shape[0]) if cell is None else jnp.asarray(cell)
     logits, loc, scale = (a[tissue, rows] for a in per)
-    if spec.family == "truncnormal":
-        return TruncatedNormalMixture(logits, loc, scale)
-    return dist.MixtureSameFamily(
-        dist.Categorical(logits=logits), component_distribution(spec.family, loc, scale)
-    )
+    return family_mixture(spec.family, logits, loc, scale)
 
 
 def hierarchical_model(

@@ -28,16 +28,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 from scipy.special import logsumexp
 
+from jaxpalp import families
 from jaxpalp.grid import Grid
 from jaxpalp.sensor import MixtureTable
 
 from .calibration import DIRECTIONS, STIFFNESS_ATOL, Calibration, condition_label
 
 BANDWIDTH_RULES = ("matlab", "scott", "silverman")
-_LOG_SQRT_2PI = 0.5 * np.log(2.0 * np.pi)
+#: The kernel: a Gaussian KDE is a mixture of this family (``jaxpalp.families``).
+KERNEL_FAMILY = "normal"
 
 
 def bandwidth(samples, rule: str = "matlab") -> float:
@@ -129,8 +133,9 @@ class DirectionKDE:
         x = self.samples[k_index, cell]  # (n, n_max)
         m = self.mask[k_index, cell]
         h = self.bandwidths[k_index, cell][:, None]
-        z = (f[:, None] - x) / h
-        lp = -0.5 * z * z - np.log(h) - _LOG_SQRT_2PI
+        with jax.enable_x64(True):  # the reference route stays float64
+            lp = np.asarray(families.get(KERNEL_FAMILY).log_prob(
+                jnp.asarray(f[:, None]), jnp.asarray(x), jnp.asarray(h)))
         lp = np.where(m, lp, -np.inf)
         return logsumexp(lp, axis=1) - np.log(m.sum(axis=1))
 
@@ -167,7 +172,7 @@ class DirectionKDE:
             h = np.broadcast_to(self.bandwidths[ki[:, None], cell[None, :]][..., None], x.shape)
             parts.append((w, np.where(m, x, 0.0), np.where(m, h, 1.0)))
         w, mu, s = (np.concatenate(p, axis=-1) for p in zip(*parts, strict=True))
-        return MixtureTable(w, mu, s, family="normal")
+        return MixtureTable(w, mu, s, family=KERNEL_FAMILY)
 
 
 @dataclass(frozen=True)

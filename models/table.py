@@ -23,7 +23,7 @@ from jaxpalp.sensor import MixtureTable
 from .calibration import DIRECTIONS
 from .fitted import DirectionFit, FittedModel
 from .kde import KDEModel
-from .mixture import Design, design, row_params
+from .mixture import _jnp_design, row_params
 
 
 def _grid_points(fit: DirectionFit, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
@@ -52,7 +52,7 @@ _row_params = jax.jit(row_params, static_argnames="spec")
 
 def _params_on_grid(params: dict, fit: DirectionFit, grid: Grid):
     dd, kk = _grid_points(fit, grid)
-    x = Design(*(jnp.asarray(a) for a in design(dd, kk, fit.spec)))
+    x = _jnp_design(dd, kk, fit.spec)
     logits, loc, scale = _row_params({k: jnp.asarray(v) for k, v in params.items()}, x,
                                      spec=fit.spec)
     shape = (grid.n_stiffness, grid.n_depth + 1, fit.spec.n_components)

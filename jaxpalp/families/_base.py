@@ -28,7 +28,11 @@ class Family(NamedTuple):
         name: the family's name, as stored in tables and model files.
         support: where F lives: ``"real"``, ``"positive"`` (F > 0) or ``"nonnegative"``
             (F >= 0); one of :data:`SUPPORTS`.
-        log_prob: ``(f, loc, scale) -> log p(F)`` (1/N); ``-inf`` outside the support.
+        log_prob: ``(f, loc, scale, log_mass=None) -> log p(F)`` (1/N); ``-inf`` outside
+            the support. ``log_mass``: the family's ``log_mass(loc, scale)`` when the
+            caller computed it already (once per cell rather than once per row).
+        log_mass: ``(loc, scale) -> log Z``, the log of the mass of the working variable's
+            normal N(loc, scale) that the support keeps (0 unless truncated).
         log_cdf: ``(upper, loc, scale) -> log P(F <= upper)``, the log mass below an upper
             bound in N (what the zero bin of the fit scores).
         moments: ``(loc, scale) -> (mean, variance)`` of F, in N and N^2.
@@ -46,6 +50,7 @@ class Family(NamedTuple):
     name: str
     support: str
     log_prob: Callable
+    log_mass: Callable
     log_cdf: Callable
     moments: Callable
     sample: Callable
@@ -74,6 +79,11 @@ def standard_points(loc, scale, z):
     z = jnp.asarray(z, jnp.result_type(loc))
     pts = jnp.asarray(loc)[..., None] + jnp.asarray(scale)[..., None] * z
     return pts.reshape(pts.shape[:-2] + (-1,))
+
+
+def no_mass_lost(loc, scale):
+    """log Z = 0: the support keeps all of N(loc, scale)."""
+    return 0.0
 
 
 def zeros_like_f(f):

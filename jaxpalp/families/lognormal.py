@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.special import log_ndtr
 
-from ._base import Family, normal_log_pdf, standard_points
+from ._base import Family, no_mass_lost, normal_log_pdf, standard_points
 
 
 def _safe_log(f):
@@ -15,10 +15,12 @@ def _safe_log(f):
     return jnp.log(jnp.where(pos, f, 1.0)), pos
 
 
-def log_prob(f, loc, scale):
-    """log N(log F; loc, scale) - log F (1/N); -inf for F <= 0."""
+def log_prob(f, loc, scale, log_mass=None):
+    """log N(log F; loc, scale) - log F (1/N); -inf for F <= 0 (``log_mass`` is 0 for
+    this family, see ``Family``)."""
+    lm = no_mass_lost(loc, scale) if log_mass is None else log_mass
     logf, pos = _safe_log(f)
-    return jnp.where(pos, normal_log_pdf(logf, loc, scale) - logf, -jnp.inf)
+    return jnp.where(pos, normal_log_pdf(logf, loc, scale) - lm - logf, -jnp.inf)
 
 
 def log_cdf(upper, loc, scale):
@@ -65,6 +67,7 @@ FAMILY = Family(
     name="lognormal",
     support="positive",
     log_prob=log_prob,
+    log_mass=no_mass_lost,
     log_cdf=log_cdf,
     moments=moments,
     sample=sample,

@@ -6,12 +6,13 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.special import log_ndtr
 
-from ._base import Family, normal_log_pdf, standard_points, zeros_like_f
+from ._base import Family, no_mass_lost, normal_log_pdf, standard_points, zeros_like_f
 
 
-def log_prob(f, loc, scale):
-    """log N(F; loc, scale) (1/N)."""
-    return normal_log_pdf(f, loc, scale)
+def log_prob(f, loc, scale, log_mass=None):
+    """log N(F; loc, scale) (1/N); ``log_mass`` is 0 for this family (``Family``)."""
+    lm = no_mass_lost(loc, scale) if log_mass is None else log_mass
+    return normal_log_pdf(f, loc, scale) - lm
 
 
 def log_cdf(upper, loc, scale):
@@ -51,6 +52,7 @@ FAMILY = Family(
     name="normal",
     support="real",
     log_prob=log_prob,
+    log_mass=no_mass_lost,
     log_cdf=log_cdf,
     moments=moments,
     sample=sample,

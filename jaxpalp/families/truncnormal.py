@@ -18,9 +18,16 @@ def log_mass(loc, scale):
     return log_ndtr(loc / scale)
 
 
-def log_prob(f, loc, scale):
-    """log N(F; loc, scale) - log Phi(loc / scale) (1/N); -inf for F < 0."""
-    lp = normal_log_pdf(f, loc, scale) - log_mass(loc, scale)
+_log_mass = log_mass  # log_prob's argument of the same name shadows it
+
+
+def log_prob(f, loc, scale, log_mass=None):
+    """log N(F; loc, scale) - log Phi(loc / scale) (1/N); -inf for F < 0.
+
+    ``log_mass``: :func:`log_mass` of (loc, scale) if the caller computed it already.
+    """
+    lm = _log_mass(loc, scale) if log_mass is None else log_mass
+    lp = normal_log_pdf(f, loc, scale) - lm
     return jnp.where(f >= 0, lp, -jnp.inf)
 
 
@@ -85,6 +92,7 @@ FAMILY = Family(
     name="truncnormal",
     support="nonnegative",
     log_prob=log_prob,
+    log_mass=log_mass,
     log_cdf=log_cdf,
     moments=moments,
     sample=sample,
