@@ -6,19 +6,29 @@ import numpy as np
 from scipy import special, stats
 
 
+def scipy_component(family, loc, scale):
+    """The frozen scipy.stats distribution of a family's components (broadcasting):
+    norm, lognorm (log F normal) or truncnorm (the normal truncated to F >= 0)."""
+    loc, scale = np.asarray(loc, np.float64), np.asarray(scale, np.float64)
+    if family == "normal":
+        return stats.norm(loc, scale)
+    if family == "lognormal":
+        return stats.lognorm(scale, scale=np.exp(loc))
+    if family == "truncnormal":
+        return stats.truncnorm(-loc / scale, np.inf, loc=loc, scale=scale)
+    raise ValueError(family)
+
+
 def mixture_pdf(family, f, w, m, s):
     """p(F) of one cell's mixture, f any shape, (w, m, s) shape (C,)."""
     f = np.asarray(f, np.float64)[..., None]
-    if family == "normal":
-        comp = stats.norm.pdf(f, m, s)
-    elif family == "lognormal":
-        comp = np.where(f > 0, stats.lognorm.pdf(np.maximum(f, 1e-300), s, scale=np.exp(m)), 0)
-    elif family == "truncnormal":
-        a = (0 - m) / s
-        comp = stats.truncnorm.pdf(f, a, np.inf, loc=m, scale=s)
-    else:
-        raise ValueError(family)
-    return (w * comp).sum(-1)
+    return (w * scipy_component(family, m, s).pdf(f)).sum(-1)
+
+
+def mixture_logpdf(family, f, w, m, s):
+    """log p(F) of one mixture, f any shape, (w, m, s) shape (C,), in log space."""
+    f = np.asarray(f, np.float64)[..., None]
+    return special.logsumexp(np.log(w) + scipy_component(family, m, s).logpdf(f), axis=-1)
 
 
 def table_log_prob(table, f):
@@ -73,11 +83,7 @@ def _nodule_cells(table):
 
 def component_moments(family, m, s):
     """Per-component mean and variance from scipy.stats."""
-    if family == "normal":
-        return m, s**2
-    if family == "lognormal":
-        return stats.lognorm.stats(s, scale=np.exp(m), moments="mv")
-    return stats.truncnorm.stats(-m / s, np.inf, loc=m, scale=s, moments="mv")
+    return scipy_component(family, m, s).stats(moments="mv")
 
 
 def predictive_variance(p_d, table):

@@ -4,8 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from reference import random_table, table_log_prob
-from scipy import stats
+from reference import component_moments, random_table, table_log_prob
 
 from jaxpalp import Grid, MixtureTable
 from jaxpalp.grid import DIRECTIONS, PAPER_STIFFNESSES, check_direction
@@ -89,12 +88,7 @@ def test_moments_and_sampling(family):
     w, m, s = random_table(rng, n_stiffness=2, n_depth=2, family=family)
     t = MixtureTable(w, m, s, family=family)
     # moments against scipy's per-component moments
-    if family == "normal":
-        cm, cv = m, s**2
-    elif family == "lognormal":
-        cm, cv = stats.lognorm.stats(s, scale=np.exp(m), moments="mv")
-    else:
-        cm, cv = stats.truncnorm.stats(-m / s, np.inf, loc=m, scale=s, moments="mv")
+    cm, cv = component_moments(family, m, s)
     mean = (w * cm).sum(-1)
     var = (w * (cv + (cm - mean[..., None]) ** 2)).sum(-1)
     np.testing.assert_allclose(np.asarray(t.mean()), mean, rtol=1e-4)

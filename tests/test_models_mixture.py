@@ -8,9 +8,10 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from scipy import stats
+from reference import mixture_logpdf, scipy_component
 from scipy.special import logsumexp, softmax
 
+from jaxpalp import families
 from jaxpalp.grid import Grid
 from models import FittedModel, MixtureSpec, predictive_table, spec_for_data, to_table
 from models.fitted import DirectionFit
@@ -59,17 +60,6 @@ def _reference_params(p: dict, spec: MixtureSpec, d: float, k: float):
     return softmax(np.array(logits)), np.array(loc), np.exp(np.array(logs))
 
 
-def _reference_logpdf(family, f, w, loc, scale):
-    if family == "lognormal":
-        comp = stats.lognorm.logpdf(f, s=scale, scale=np.exp(loc))
-    elif family == "truncnormal":
-        a = (0 - loc) / scale
-        comp = stats.truncnorm.logpdf(f, a, np.inf, loc=loc, scale=scale)
-    else:
-        comp = stats.norm.logpdf(f, loc, scale)
-    return logsumexp(np.log(w) + comp)
-
-
 def _model(spec: MixtureSpec, theta: np.ndarray, grid: Grid | None = None) -> FittedModel:
     """A FittedModel with given draws (chain, draw, n_params), both directions alike."""
     draws = unpack(theta, spec)
@@ -90,7 +80,7 @@ def test_log_prob_matches_scipy_rederivation(family, form, floor):
     f = RNG.uniform(0.01, 2.0, n)
     got = model.log_prob("lateral", f, d, k)
     p = unpack(theta, spec)
-    want = [_reference_logpdf(family, f[i], *_reference_params(p, spec, d[i], k[i]))
+    want = [mixture_logpdf(family, f[i], *_reference_params(p, spec, d[i], k[i]))
             for i in range(n)]
     np.testing.assert_allclose(got, want, rtol=2e-4, atol=2e-4)  # float32 vs float64
 
@@ -111,6 +101,46 @@ def test_to_table_agrees_with_the_model_on_any_grid(family):
     kk = np.repeat(grid.stiffnesses, cells.size)
     lp_model = model.log_prob("longitudinal", np.full(dd.size, f), dd, kk)
     np.testing.assert_allclose(lp_table.ravel(), lp_model, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("family", ["lognormal", "truncnormal", "normal"])
+def test_the_table_and_the_numpyro_distributions_are_one_density(family, monkeypatch):
+    """The drift guard: the controller's MixtureTable and every NumPyro distribution of the
+    fit (the mixture, the zero-binned one for F > 0, the hierarchical one at phi = 0) give
+    the same log density for the same parameters, and all of them read it from
+    ``jaxpalp.families``: moving the family's log_prob by 1 nat moves each by 1 nat."""
+    from models.hierarchical import N_TISSUE, tissue_distribution
+    from models.mixture import _jnp_design, calibration_distribution, mixture_distribution
+
+    spec = _spec(family, c=3, form="smooth", floor=0.2)
+    theta = _theta(spec, RNG)
+    grid = Grid(depths=[2.0, 3.3, 5.1, 8.0], stiffnesses=[0.65, 0.7123, 0.94], k_detect=0.65)
+    table = to_table(_model(spec, theta[None, None]), grid, "lateral")
+    cells = np.append(grid.depths, np.nan)
+    x = _jnp_design(np.tile(cells, grid.n_stiffness), np.repeat(grid.stiffnesses, cells.size),
+                    spec)
+    n = x.cell.shape[0]
+    p = {k: jnp.asarray(v) for k, v in unpack(theta, spec).items()}
+    fs = np.append(RNG.uniform(0.005, 2.5, 5), 4.0)  # in every family's support, one tail
+
+    def densities():  # evaluated eagerly: every call reads the registry as it is now
+        f_rows = jnp.broadcast_to(jnp.asarray(fs)[:, None], (fs.size, n))
+        dists = (mixture_distribution(p, x, spec), calibration_distribution(p, x, spec),
+                 tissue_distribution(jnp.asarray(theta), jnp.zeros((1, N_TISSUE)),
+                                     jnp.zeros(n, int), x, spec))
+        tab = np.asarray(table.log_prob(jnp.asarray(fs))).reshape(fs.size, n)
+        return tab, [np.asarray(d.log_prob(f_rows)) for d in dists]
+
+    tab, others = densities()
+    assert np.all(np.isfinite(tab))
+    for got in others:
+        np.testing.assert_allclose(got, tab, rtol=1e-5, atol=1e-5)
+    fam = families.get(family)
+    monkeypatch.setitem(families._REGISTRY, family, fam._replace(
+        log_prob=lambda f, loc, scale, log_mass=None: fam.log_prob(f, loc, scale, log_mass) + 1))
+    tab1, others1 = densities()
+    for before, after in zip([tab, *others], [tab1, *others1], strict=True):
+        np.testing.assert_allclose(after - before, 1.0, atol=1e-4)
 
 
 def test_predictive_table_is_the_mixture_over_draws():
@@ -156,7 +186,7 @@ def test_bad_specs_and_grids_raise_naming_the_field():
         DirectionFit(_spec("normal"), {"loc_coef": np.zeros((1, 1, 12))})
 
 
-@pytest.mark.parametrize("family", ["truncnormal", "normal"])
+@pytest.mark.parametrize("family", ["truncnormal", "normal", "lognormal"])
 def test_fit_scores_zeros_by_the_zero_bin_and_other_rows_by_the_density(family):
     """ZeroBinned (what the fit scores): log P(F <= delta) / delta at F = 0 (scipy cdf), the
     mixture's density elsewhere."""
@@ -181,10 +211,7 @@ def test_fit_scores_zeros_by_the_zero_bin_and_other_rows_by_the_density(family):
         if f[i] > 0:
             assert abs(got[i] - dens[i]) < 1e-4
             continue
-        if family == "truncnormal":
-            cdf = stats.truncnorm.cdf(0.03, -loc / scale, np.inf, loc=loc, scale=scale)
-        else:
-            cdf = stats.norm.cdf(0.03, loc, scale)
+        cdf = scipy_component(family, loc, scale).cdf(0.03)
         want = np.log(np.sum(w * cdf)) - np.log(0.03)
         assert abs(got[i] - want) < 2e-4 * max(1.0, abs(want)), (i, got[i], want)
 

@@ -189,7 +189,7 @@ class ZeroBinned(dist.Distribution):
         f = jnp.asarray(value)
         zero = f <= 0
         safe = jnp.where(zero, _INSIDE_EVERY_SUPPORT, f)
-        lp = families.get(self.family).log_prob(safe[:, None], self.loc, self.scale,
+        lp = families.get(self.family).log_prob(safe[..., None], self.loc, self.scale,
                                                 self.log_mass)
         return jnp.where(zero, self.log_zero, logsumexp(self.lw + lp, axis=-1))
 
