@@ -50,7 +50,7 @@ from __future__ import annotations
 
 from jaxpalp.families import FAMILIES
 
-from .bases import Design, _jnp_design, _scaled, design
+from .bases import Design, design
 from .distributions import (
     SUPPORT_CONSTRAINTS,
     Component,
@@ -63,9 +63,9 @@ from .distributions import (
     mixture_distribution,
     zero_bin_log_density,
 )
-from .model import _batched_log_prob, _log_prob, batched_log_prob, likelihood_model, log_prob
+from .model import batched_log_prob, likelihood_model, log_prob
 from .packing import n_params, pack, site_shapes, unpack
-from .params import _head_params, mixture_params, row_params
+from .params import mixture_params, row_params
 from .priors import prior, sample_params
 from .spec import (
     COMPONENT_FORMS,
@@ -110,5 +110,10 @@ __all__ = [
     "working_variable",
     "zero_bin_log_density",
 ]
-# private names some callers (tests, models.table) import from here
-_PRIVATE = (_batched_log_prob, _head_params, _jnp_design, _log_prob, _scaled)
+
+# private names of the old single module, which callers (tests, models.table) import
+from .bases import _jnp_design as _jnp_design  # noqa: E402
+from .bases import _scaled as _scaled  # noqa: E402
+from .model import _batched_log_prob as _batched_log_prob  # noqa: E402
+from .model import _log_prob as _log_prob  # noqa: E402
+from .params import _head_params as _head_params  # noqa: E402
