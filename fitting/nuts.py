@@ -1,6 +1,7 @@
 """NUTS (NumPyro HMC) of the likelihood mixtures: full posterior draws, several chains.
 
-One run per direction on the same model as :mod:`fitting.svi`.
+One run per direction on the same model as :mod:`fitting.svi`, by the one inference
+runner's NUTS (:mod:`fitting.inference`).
 
 Default start (``init="laplace"``): the posterior mode theta* by Newton's method (exact
 Hessian, trust region, from the prior mean; ~50 iterations) and the Laplace covariance
@@ -48,6 +49,7 @@ from __future__ import annotations
 
 import functools
 import time
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -55,7 +57,6 @@ import numpy as np
 import numpyro
 import numpyro.distributions as dist
 import scipy.optimize
-from numpyro.infer import MCMC, NUTS
 
 from jaxpalp.grid import Grid
 from models.calibration import Calibration
@@ -72,7 +73,8 @@ from models.mixture import (
 )
 
 from ._prepare import Problem, interactive, problems, provenance, structure_of
-from .svi import _fit_one, default_optimizer
+from .inference import default_optimizer, nuts_sampler, run_nuts
+from .svi import fit_direction
 
 CHAIN_METHODS = ("sequential", "vectorized", "parallel")
 
@@ -167,11 +169,11 @@ def _explored_mode(prob: Problem, structure: MixtureSpec, num_chains: int, chain
         chol = np.linalg.cholesky(cov)
         k_z, k_run = jax.random.split(jax.random.fold_in(key, 100 + r))
         z0 = jax.random.normal(k_z, (num_chains, mode.shape[0]), dtype)
-        pilot.run(k_run, prob.x, prob.f, jnp.asarray(mode, dtype), jnp.asarray(chol, dtype),
-                  init_params={"z": z0 if num_chains > 1 else z0[0]},
-                  extra_fields=("potential_energy",))
-        z = np.asarray(pilot.get_samples(group_by_chain=True)["z"], np.float64)
-        pe = np.asarray(pilot.get_extra_fields(group_by_chain=True)["potential_energy"])
+        res = run_nuts(pilot, (prob.x, prob.f, jnp.asarray(mode, dtype),
+                               jnp.asarray(chol, dtype)), k_run, sites=("z",),
+                       init_params={"z": z0 if num_chains > 1 else z0[0]},
+                       extra_fields=("potential_energy",))
+        z, pe = res.draws["z"], res.extra["potential_energy"]
         z, pe = z.reshape(-1, *z.shape[-2:]), pe.reshape(-1, pe.shape[-1])
         found = [laplace(prob, start=mode + chol @ zc[int(np.nanargmin(ec))])
                  for zc, ec in zip(z, pe, strict=True)]  # Newton from each chain's best draw
@@ -188,21 +190,84 @@ def _sampler(
     structure: MixtureSpec, num_warmup: int, num_samples: int, num_chains: int,
     chain_method: str, target_accept: float, max_tree_depth: int, dense_mass: bool,
     progress: bool, whitened: bool = False, adapt_mass: bool = True,
-) -> MCMC:
+):
+    """The cached sampler (:func:`fitting.inference.nuts_sampler`) of one structure."""
     if whitened:
         model = functools.partial(whitened_model, spec=structure)
     else:
         def model(x, f=None):
             likelihood_model(x, f, spec=structure)
 
-    kernel = NUTS(
-        model, target_accept_prob=target_accept, max_tree_depth=max_tree_depth,
-        dense_mass=dense_mass, adapt_mass_matrix=adapt_mass,
+    return nuts_sampler(
+        model, num_warmup=num_warmup, num_samples=num_samples, num_chains=num_chains,
+        chain_method=chain_method, target_accept=target_accept,
+        max_tree_depth=max_tree_depth, dense_mass=dense_mass, adapt_mass=adapt_mass,
+        progress=progress,
     )
-    return MCMC(
-        kernel, num_warmup=num_warmup, num_samples=num_samples, num_chains=num_chains,
-        chain_method=chain_method, progress_bar=progress, jit_model_args=True,
+
+
+class _Start(NamedTuple):
+    """Where one direction's chains start: the model's arguments, the sampled site, the
+    chains' starting values, and how to map the site's draws back to theta."""
+
+    args: tuple
+    site: str
+    start: jax.Array
+    to_theta: object
+    info: dict
+
+
+def _laplace_start(prob: Problem, structure: MixtureSpec, key, cfg: dict) -> _Start:
+    """Whitened sampling about the explored mode: z ~ N(0, I) starts, theta = mode + L z."""
+    t0 = time.perf_counter()
+    mode, cov, info = _explored_mode(prob, structure, cfg["num_chains"], cfg["chain_method"],
+                                     cfg["target_accept"], cfg["max_tree_depth"], key,
+                                     cfg["mode_rounds"])
+    dtype = jnp.asarray(prob.f).dtype
+    chol = np.linalg.cholesky(cov)
+    start = jax.random.normal(jax.random.fold_in(key, 1),
+                              (cfg["num_chains"], n_params(structure)), dtype)
+    args = (prob.x, prob.f, jnp.asarray(mode, dtype), jnp.asarray(chol, dtype))
+    mode64, chol64 = np.asarray(mode, np.float64), np.asarray(args[3], np.float64)
+    info["mode_search_s"] = time.perf_counter() - t0
+    return _Start(args, "z", start, lambda z: mode64 + z @ chol64.T, info)
+
+
+def _plain_start(prob: Problem, key, cfg: dict) -> _Start:
+    """Plain theta: starts at independent draws of a mean-field SVI fit ("svi") or at the
+    prior mean plus N(0, init_jitter^2) ("prior")."""
+    n_chains = cfg["num_chains"]
+    if cfg["init"] == "svi":
+        svi_fit, _ = fit_direction(
+            prob, key, guide="normal", optimizer=default_optimizer(0.02), max_steps=6000,
+            chunk=250, tol=2e-4, num_draws=n_chains, progress=False,
+        )
+        start = jnp.asarray(pack(svi_fit.flat_draws(), prob.spec))
+    else:
+        m0 = jnp.asarray(prior(prob.spec)[0])
+        start = m0 + cfg["init_jitter"] * jax.random.normal(key, (n_chains, m0.shape[0]))
+    return _Start((prob.x, prob.f), "theta", start, lambda t: t, {})
+
+
+def _sample_direction(prob: Problem, key, cfg: dict) -> tuple[DirectionFit, dict]:
+    """One direction: its chains' starts, the NUTS run, the draws as a DirectionFit."""
+    t0 = time.perf_counter()
+    structure = structure_of(prob.spec)
+    whitened = cfg["init"] == "laplace"
+    mcmc = _sampler(
+        structure, cfg["num_warmup"], cfg["num_samples"], cfg["num_chains"],
+        cfg["chain_method"], cfg["target_accept"], cfg["max_tree_depth"], cfg["dense"],
+        cfg["progress"], whitened, cfg["adapt"],
     )
+    k_init, k_run = jax.random.split(key)
+    st = (_laplace_start(prob, structure, k_init, cfg) if whitened
+          else _plain_start(prob, k_init, cfg))
+    start = st.start[0] if cfg["num_chains"] == 1 else st.start
+    res = run_nuts(mcmc, st.args, k_run, sites=(st.site,), init_params={st.site: start})
+    theta = st.to_theta(res.draws[st.site])
+    info = {"init": cfg["init"], **res.info, "n_obs": int(prob.f.shape[0]),
+            "seconds": time.perf_counter() - t0, **st.info}
+    return DirectionFit(prob.spec, unpack(theta, prob.spec), prob.n_obs), info
 
 
 def fit_nuts(
@@ -276,64 +341,20 @@ def fit_nuts(
         calibration, family=family, n_components=n_components, depth_degree=depth_degree,
         stiffness_degree=stiffness_degree, directions=directions,
     )
+    whitened = init == "laplace"
+    cfg = {
+        "init": init, "num_warmup": int(num_warmup), "num_samples": int(num_samples),
+        "num_chains": int(num_chains), "chain_method": chain_method,
+        "target_accept": float(target_accept), "max_tree_depth": int(max_tree_depth),
+        "dense": (not whitened) if dense_mass is None else bool(dense_mass),
+        "adapt": (not whitened) if adapt_mass is None else bool(adapt_mass),
+        "init_jitter": float(init_jitter), "mode_rounds": int(mode_rounds),
+        "progress": interactive(progress),
+    }
     key = jax.random.PRNGKey(seed)
     fits, info = {}, {}
-    whitened = init == "laplace"
-    dense = (not whitened) if dense_mass is None else bool(dense_mass)
-    adapt = (not whitened) if adapt_mass is None else bool(adapt_mass)
     for i, prob in enumerate(probs):
-        t_start = time.perf_counter()
-        structure = structure_of(prob.spec)
-        mcmc = _sampler(
-            structure, int(num_warmup), int(num_samples), int(num_chains), chain_method,
-            float(target_accept), int(max_tree_depth), dense, interactive(progress),
-            whitened, adapt,
-        )
-        k_init, k_run = jax.random.split(jax.random.fold_in(key, i))
-        extra = {}
-        if whitened:
-            mode, cov, extra = _explored_mode(prob, structure, int(num_chains), chain_method,
-                                              float(target_accept), int(max_tree_depth),
-                                              k_init, int(mode_rounds))
-            k_init = jax.random.fold_in(k_init, 1)
-            dtype = jnp.asarray(prob.f).dtype
-            shift = jnp.asarray(mode, dtype)
-            chol = jnp.asarray(np.linalg.cholesky(cov), dtype)
-            start = jax.random.normal(k_init, (int(num_chains), n_params(structure)), dtype)
-            args = (prob.x, prob.f, shift, chol)
-            site = "z"
-            extra["mode_search_s"] = time.perf_counter() - t_start
-        else:
-            if init == "svi":
-                svi_fit, _ = _fit_one(
-                    prob, k_init, guide="normal", optimizer=default_optimizer(0.02),
-                    max_steps=6000, chunk=250, tol=2e-4, num_draws=int(num_chains),
-                    progress=False,
-                )
-                start = jnp.asarray(pack(svi_fit.flat_draws(), prob.spec))
-            else:
-                m0 = jnp.asarray(prior(prob.spec)[0])
-                start = m0 + init_jitter * jax.random.normal(
-                    k_init, (int(num_chains), m0.shape[0]))
-            args = (prob.x, prob.f)
-            site = "theta"
-        if int(num_chains) == 1:
-            start = start[0]
-        mcmc.run(k_run, *args, init_params={site: start},
-                 extra_fields=("diverging", "num_steps"))
-        draws = np.asarray(mcmc.get_samples(group_by_chain=True)[site], np.float64)
-        if whitened:
-            theta = np.asarray(mode, np.float64) + draws @ np.asarray(chol, np.float64).T
-        else:
-            theta = draws
-        ef = mcmc.get_extra_fields(group_by_chain=True)
-        fits[prob.direction] = DirectionFit(prob.spec, unpack(theta, prob.spec), prob.n_obs)
-        info[prob.direction] = {
-            "init": init, "num_warmup": int(num_warmup), "num_samples": int(num_samples),
-            "num_chains": int(num_chains), "divergences": int(np.asarray(ef["diverging"]).sum()),
-            "mean_leapfrog_steps": float(np.mean(ef["num_steps"])),
-            "n_obs": int(prob.f.shape[0]), "seconds": time.perf_counter() - t_start,
-            **extra,
-        }
+        fits[prob.direction], info[prob.direction] = _sample_direction(
+            prob, jax.random.fold_in(key, i), cfg)
     meta = provenance(calibration, name=name, description=description, fit_info=info)
     return FittedModel(fits, "nuts", grid or Grid.paper(), meta)

@@ -1,27 +1,19 @@
 """Stochastic variational inference of the likelihood mixtures (NumPyro SVI with optax).
 
-One fit per direction (the two directions share no parameter). The optimiser runs in
-jitted ``lax.scan`` chunks of ``chunk`` steps; between chunks (in Python, outside the
-trace) the mean loss of the chunk is compared with the previous one, and the fit stops
-when it decreased by less than ``tol`` nats per observation *or* by less than twice the
-standard error of that difference (from the spread of the chunk's per-step losses): the
-trend is then below the Monte Carlo noise of the ELBO estimate. A fixed tolerance alone
-sits at that noise on the whole campaign (chunk-to-chunk differences of +-5e-4 nats per
-observation once converged, against ``tol`` = 2e-4), so whether it fired was chance, and
-the fit often ran to its step budget. A tqdm bar shows progress when interactive.
+One fit per direction (the two directions share no parameter), each a run of the one
+inference runner (:mod:`fitting.inference`: jitted ``lax.scan`` chunks of ``chunk`` steps,
+stopped when a chunk's decrease of the loss is below ``tol`` nats per observation or
+below the Monte Carlo noise of the ELBO estimate). A tqdm bar shows progress when
+interactive.
 """
 
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optax
-from numpyro.infer import SVI, Trace_ELBO, init_to_value
-from numpyro.infer.autoguide import AutoDelta, AutoMultivariateNormal, AutoNormal
 
 from jaxpalp.grid import Grid
 from models.calibration import Calibration
@@ -29,29 +21,15 @@ from models.fitted import DirectionFit, FittedModel
 from models.mixture import DEFAULT_FAMILY, MixtureSpec, likelihood_model, prior, unpack
 
 from ._prepare import Problem, interactive, problems, provenance, structure_of
+from .inference import GUIDES, SVIProgram, check_guide, default_optimizer, run_svi, svi_program
 
-GUIDES = {"normal": AutoNormal, "mvn": AutoMultivariateNormal, "delta": AutoDelta}
-
-
-@functools.lru_cache(maxsize=8)
-def default_optimizer(learning_rate: float = 0.02) -> optax.GradientTransformation:
-    """Adam with global-norm clipping (10): robust on the first, steep steps.
-
-    Cached, so that equal learning rates give the same object and share compiled runners.
-    """
-    return optax.chain(optax.clip_by_global_norm(10.0), optax.adam(learning_rate))
-
-
-class _Runner(NamedTuple):
-    guide: object
-    init: object
-    run_chunk: object
-    sample: object
+__all__ = ["GUIDES", "default_optimizer", "fit_direction", "fit_svi"]
 
 
 @functools.lru_cache(maxsize=16)
-def _runner(structure: MixtureSpec, guide: str, optimizer, chunk: int, num_draws: int):
-    """Jitted init / chunk / posterior-sampling functions of one model structure.
+def _program(structure: MixtureSpec, guide: str, optimizer, chunk: int,
+             num_draws: int) -> SVIProgram:
+    """The SVI program of one model structure (:func:`fitting.inference.svi_program`).
 
     Keyed on the spec's *structure* (family, components, degrees; the data scaling is in
     the design), so both directions and repeated fits reuse one compiled program.
@@ -62,69 +40,21 @@ def _runner(structure: MixtureSpec, guide: str, optimizer, chunk: int, num_draws
 
     # start at the prior mean (deterministic; sampling a median costs a compile)
     start = {"theta": jnp.asarray(prior(structure)[0])}
-    g = GUIDES[guide](model, init_loc_fn=init_to_value(values=start))
-    svi = SVI(model, g, optimizer, Trace_ELBO())
-
-    @jax.jit
-    def run_chunk(state, x, f):
-        return jax.lax.scan(lambda s, _: svi.update(s, x, f), state, None, length=chunk)
-
-    if guide == "delta":
-        def sample(key, params):
-            return g.median(params)["theta"][None]
-    else:
-        def sample(key, params):
-            return g.sample_posterior(key, params, sample_shape=(num_draws,))["theta"]
-
-    # init stays eager: the guide keeps its prototype (shapes, initial values) as state,
-    # which must be concrete, not tracers of one jit trace reused by the next data shape
-    return _Runner(g, svi.init, run_chunk, jax.jit(sample)), svi
+    return svi_program(model, guide=guide, init_values=start, optimizer=optimizer,
+                       chunk=chunk, num_draws=num_draws, sites=("theta",))
 
 
-def _fit_one(
+def fit_direction(
     prob: Problem, key, *, guide: str, optimizer, max_steps: int, chunk: int, tol: float,
     num_draws: int, progress: bool,
-):
-    structure = structure_of(prob.spec)
-    runner, svi = _runner(structure, guide, optimizer, chunk, num_draws)
-    k_init, k_draw = jax.random.split(key)
-    state = runner.init(k_init, prob.x, prob.f)
-    n = int(prob.f.shape[0])
-    means, ses, steps, converged = [], [], 0, False
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=max_steps, desc=f"SVI {prob.direction}", leave=False)
-    while steps < max_steps:
-        state, losses = runner.run_chunk(state, prob.x, prob.f)
-        steps += chunk
-        m = float(np.mean(np.asarray(losses)))
-        if not np.isfinite(m):
-            raise FloatingPointError(
-                f"SVI {prob.direction}: the loss became {m} after {steps} steps; lower "
-                f"learning_rate"
-            )
-        means.append(m)
-        # standard error of the chunk mean: the ELBO estimates of successive steps are
-        # (nearly) independent Monte Carlo draws around the trend
-        ses.append(float(np.std(np.asarray(losses))) / np.sqrt(chunk))
-        if bar is not None:
-            bar.update(chunk)
-            bar.set_postfix(loss_per_obs=f"{m / n:.4f}")
-        if len(means) >= 2:
-            decrease = means[-2] - means[-1]
-            noise = 2.0 * np.hypot(ses[-1], ses[-2])
-            if decrease < max(tol * n, noise):
-                converged = True
-                break
-    if bar is not None:
-        bar.close()
-    theta = np.asarray(runner.sample(k_draw, svi.get_params(state)), np.float64)[None]
-    info = {
-        "steps": steps, "converged": converged, "guide": guide,
-        "loss_per_obs_by_chunk": [float(v / n) for v in means], "chunk": chunk, "n_obs": n,
-    }
+) -> tuple[DirectionFit, dict]:
+    """SVI of one direction's problem: its :class:`models.DirectionFit` and fit info."""
+    program = _program(structure_of(prob.spec), guide, optimizer, chunk, num_draws)
+    draws, info = run_svi(
+        program, (prob.x, prob.f), key, n_obs=int(prob.f.shape[0]), max_steps=max_steps,
+        tol=tol, progress=progress, label=f"SVI {prob.direction}",
+    )
+    theta = draws["theta"][None]  # (chain 1, draw, p)
     return DirectionFit(prob.spec, unpack(theta, prob.spec), prob.n_obs), info
 
 
@@ -163,7 +93,7 @@ def fit_svi(
         max_steps: step budget per direction.
         chunk: steps per jitted chunk (the convergence check's window).
         tol: convergence: decrease of the chunk-mean loss below ``tol`` nats / observation
-            or below twice its standard error (module docstring).
+            or below twice its standard error (:func:`fitting.inference.chunk_converged`).
         num_draws: guide draws kept as the posterior sample.
         seed: PRNG seed.
         progress: tqdm bars (default: when stderr is a terminal).
@@ -175,8 +105,7 @@ def fit_svi(
         A :class:`models.FittedModel` (method "svi"); ``meta["fit_info"]`` has the steps,
         convergence flag and chunk losses per direction.
     """
-    if guide not in GUIDES:
-        raise ValueError(f"guide: expected one of {tuple(GUIDES)}, got {guide!r}")
+    check_guide(guide)
     for name_, v, lo in (("max_steps", max_steps, 1), ("chunk", chunk, 1), ("num_draws",
                                                                              num_draws, 1)):
         if int(v) < lo:
@@ -189,7 +118,7 @@ def fit_svi(
     key = jax.random.PRNGKey(seed)
     fits, info = {}, {}
     for i, prob in enumerate(probs):
-        fits[prob.direction], info[prob.direction] = _fit_one(
+        fits[prob.direction], info[prob.direction] = fit_direction(
             prob, jax.random.fold_in(key, i), guide=guide, optimizer=opt,
             max_steps=int(max_steps), chunk=int(chunk), tol=float(tol),
             num_draws=int(num_draws), progress=interactive(progress),

@@ -1,0 +1,265 @@
+"""Transfer a fitted likelihood model to a new tissue, and learn the population prior of the
+tissue-level parameters from several source tissues (the package docstring has the tour).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import jax
+import numpy as np
+
+from models.calibration import Calibration
+from models.fitted import DirectionFit, FittedModel
+from models.hierarchical import (
+    N_TISSUE,
+    PopulationPrior,
+    apply_tissue_theta,
+    check_spec,
+    default_population,
+)
+from models.mixture import unpack
+
+from .._prepare import cell_counts, interactive, provenance
+from ..inference import GUIDES, check_guide
+from .hierarchy import fit_tissues
+from .inputs import MIN_SWEEPS, check_compatible
+from .population import check_populations, population_of
+
+__all__ = ["GUIDES", "METHODS", "POPULATION_METHODS", "learn_population", "transfer"]
+
+METHODS = ("svi", "nuts")
+#: How :func:`learn_population` learns a population prior: the joint hierarchical fit
+#: (SVI or NUTS) or per-tissue transfers summarised by moments.
+POPULATION_METHODS = (*METHODS, "moments")
+#: A transfer's SVI guide (``guide``) is one of the runner's :data:`GUIDES`; its default is
+#: the full-covariance normal over every latent ("mvn": the tissue parameters trade off
+#: with each other on a few sweeps, offset against stiffness slope and depth contrast, and
+#: a mean-field guide under-states that spread). Integrate the wider posterior with enough
+#: draws (``predictive_table(..., n_draws)``; ``PREDICTIVE_DRAWS``).
+DEFAULT_GUIDE = "mvn"
+
+
+def _check_method(method: str, guide: str = "normal") -> None:
+    if method not in METHODS:
+        raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+    check_guide(guide)
+
+
+def transfer(
+    source: FittedModel,
+    new_calibration: Calibration,
+    *,
+    method: str = "svi",
+    guide: str = DEFAULT_GUIDE,
+    population: dict[str, PopulationPrior] | None = None,
+    min_sweeps: int = MIN_SWEEPS,
+    shape_inflation: float = 1.0,
+    max_steps: int = 4000,
+    chunk: int = 250,
+    tol: float = 1e-3,
+    learning_rate: float = 0.02,
+    num_draws: int = 400,
+    num_warmup: int = 500,
+    num_samples: int = 500,
+    num_chains: int = 1,
+    seed: int = 0,
+    progress: bool | None = None,
+    name: str = "",
+    description: str = "",
+) -> FittedModel:
+    """Fit the tissue-level parameters of a new tissue; return its likelihood model.
+
+    Per direction of the source: the shared shape's prior is the source posterior
+    (:func:`shape_prior`), the tissue parameters' prior is ``population[direction]`` (or
+    the one stored in the source, :func:`population_of`), and the posterior over both is
+    found by SVI (``guide``: mean-field or full-covariance normal; optax Adam) or NUTS.
+    The draws of
+    ``apply_tissue(theta, phi)`` form the returned model, so ``models.predictive_table``
+    integrates the remaining uncertainty (source shape and new-tissue parameters).
+
+    Args:
+        source: the source tissue's fitted model.
+        new_calibration: labelled sweeps on the new tissue (known depth or no nodule);
+            single sweeps per cell are fine (:func:`load_new_calibration`).
+        method: "svi" or "nuts".
+        guide: SVI guide, "mvn" (full covariance, the default), "normal" (mean-field) or
+            "delta" (MAP: one point, no posterior spread) (:data:`GUIDES`). On 25 sweeps
+            of simulated targets the full covariance, with 32-draw predictive tables,
+            gave a lower closed-loop depth RMSE than the mean field on 3 of 4 targets
+            and a smaller spread between few-shot draws (benchmarks/eval_transfer.py).
+        population: population prior by direction (default: stored / default prior).
+        min_sweeps: fewest sweeps accepted in all (>= :data:`MIN_SWEEPS` recommended).
+        shape_inflation: factor on the source posterior's sd for the shared shape.
+        max_steps, chunk, tol, learning_rate: SVI budget, chunk length, convergence
+            (decrease of the chunk-mean loss below ``tol`` nats per sweep or below its
+            Monte Carlo noise, :func:`fitting.inference.chunk_converged`), Adam step.
+        num_draws: SVI draws kept.
+        num_warmup, num_samples, num_chains: NUTS settings.
+        seed: PRNG seed.
+        progress: progress bars (default: when stderr is a terminal).
+        name, description: provenance of the new model.
+
+    Returns:
+        A :class:`models.FittedModel` for the new tissue (method "transfer-svi" /
+        "transfer-nuts"); ``meta["fit_info"]`` holds, per direction, the tissue
+        parameters' posterior mean and sd ("transfer") and the population prior used.
+
+    Raises:
+        ValueError: see :func:`check_compatible`; an unknown ``method`` or ``guide``.
+    """
+    _check_method(method, guide)
+    population = check_populations(population)
+    check_compatible(source, new_calibration, min_sweeps=min_sweeps)
+    key = jax.random.PRNGKey(seed)
+    fits, info, pops = {}, {}, {}
+    for i, (direction, fit) in enumerate(source.fits.items()):
+        pops[direction] = population.get(direction) or population_of(source, direction)
+        fits[direction], info[direction] = _transfer_direction(
+            fit, new_calibration, direction, pops[direction], method=method, guide=guide,
+            key=jax.random.fold_in(key, i), shape_inflation=shape_inflation,
+            max_steps=max_steps, chunk=chunk, tol=tol, learning_rate=learning_rate,
+            num_draws=num_draws, num_warmup=num_warmup, num_samples=num_samples,
+            num_chains=num_chains, progress=interactive(progress),
+        )
+    meta = _transfer_meta(source, new_calibration, info, pops, method, name, description)
+    return FittedModel(fits, f"transfer-{method}", source.grid, meta)
+
+
+def _transfer_direction(fit: DirectionFit, cal: Calibration, direction: str,
+                        pop: PopulationPrior, **kw) -> tuple[DirectionFit, dict]:
+    """One direction of :func:`transfer`: the fit, and the moved shape as a DirectionFit."""
+    check_spec(fit.spec)
+    out, fi = fit_tissues(fit, [cal], direction, pop.loc, pop.scale, learn=False,
+                          df=pop.df, label=direction, **kw)
+    theta, phi = out["theta"], out["phi"][..., 0, :]
+    moved = np.asarray(apply_tissue_theta(theta, phi, fit.spec), np.float64)
+    flat = phi.reshape(-1, N_TISSUE)
+    info = fi | {"phi_mean": flat.mean(0).tolist(), "phi_sd": flat.std(0).tolist()}
+    return DirectionFit(fit.spec, unpack(moved, fit.spec), cell_counts(cal, direction)), info
+
+
+def _transfer_meta(source: FittedModel, cal: Calibration, info: dict, pops: dict,
+                   method: str, name: str, description: str) -> dict:
+    """The transferred model's provenance: its sweeps, the source, the population used."""
+    src_meta = {"name": source.meta.get("name", ""), "method": source.method,
+                "tissue": source.meta.get("tissue", ""), "source": source.meta.get("source", "")}
+    return provenance(
+        cal, name=name, description=description or (
+            f"transferred from {src_meta['name'] or 'a source model'} with "
+            f"{len(cal)} labelled sweeps ({method})"),
+        fit_info={"transfer": info, "transferred_from": src_meta,
+                  "population": {d: p.to_dict() for d, p in pops.items()}},
+    )
+
+
+def learn_population(
+    source: FittedModel,
+    calibrations: Sequence[Calibration],
+    *,
+    hyper: PopulationPrior | None = None,
+    method: str = "svi",
+    df: float | str | None = None,
+    max_steps: int = 4000,
+    chunk: int = 250,
+    tol: float = 1e-3,
+    learning_rate: float = 0.02,
+    num_draws: int = 400,
+    num_warmup: int = 500,
+    num_samples: int = 500,
+    seed: int = 0,
+    progress: bool | None = None,
+) -> dict[str, PopulationPrior]:
+    """Learn the population prior of the tissue-level parameters from source tissues.
+
+    ``method`` "svi" / "nuts": the hierarchical model with T = ``len(calibrations)``
+    tissues sharing the source's shape; (mu, tau) get hyperpriors centred on ``hyper``
+    (default: the default population). The prior of a *new* tissue is the posterior
+    predictive of phi: mean E[mu], sd sqrt(E[tau^2] + Var[mu]) (per parameter).
+
+    ``method`` "moments" (empirical Bayes by moments): each tissue is transferred on its
+    own under ``hyper`` (:func:`transfer`, full-covariance SVI), and the population is
+    the mean of the T posterior means and their spread, sd = sqrt(s^2 (1 + 1/T) +
+    mean posterior variance) with s the sd over tissues (ddof 1): a new tissue's
+    predictive under a normal population with the mean estimated from T tissues. Unlike
+    the joint fit it cannot shrink tau to zero on a parameter the tissues barely inform
+    (a mean-field guide on the scale of a funnel tends to).
+
+    Args:
+        source: the model whose shape is shared (fitted on one of the tissues, or on
+            their pool).
+        calibrations: one calibration per source tissue (>= 2 to learn a spread).
+        hyper: centre and scale of the hyperpriors ("svi" / "nuts") or the prior of each
+            tissue's own transfer ("moments"); default :func:`default_population`.
+        method: "svi", "nuts" (the joint fit) or "moments" (:data:`POPULATION_METHODS`).
+        df: the returned population's tails: None (normal), a number (Student-t degrees
+            of freedom), or "auto": T - 1, the predictive of one more tissue when the
+            spread itself is estimated from T tissues.
+
+    Returns:
+        Population prior by direction; store it with :func:`with_population`.
+    """
+    if method not in POPULATION_METHODS:
+        raise ValueError(f"method: expected one of {POPULATION_METHODS}, got {method!r}")
+    if len(calibrations) < 2:
+        raise ValueError(
+            f"calibrations: expected at least 2 source tissues to learn a population "
+            f"spread, got {len(calibrations)} (one tissue: use default_population())"
+        )
+    for c in calibrations:
+        check_compatible(source, c)
+    hyper = hyper or default_population()
+    if isinstance(df, str):
+        if df != "auto":
+            raise ValueError(f"df: expected None, a number > 0 or 'auto', got {df!r}")
+        df = float(len(calibrations) - 1)
+    if method == "moments":
+        pops = _population_by_moments(
+            source, calibrations, hyper, max_steps=max_steps, chunk=chunk, tol=tol,
+            learning_rate=learning_rate, num_draws=num_draws, seed=seed, progress=progress)
+        return {d: dataclasses.replace(p, df=df) for d, p in pops.items()}
+    key = jax.random.PRNGKey(seed)
+    return {
+        direction: _joint_population(
+            fit, calibrations, direction, hyper, df, method=method,
+            key=jax.random.fold_in(key, i), max_steps=max_steps, chunk=chunk, tol=tol,
+            learning_rate=learning_rate, num_draws=num_draws, num_warmup=num_warmup,
+            num_samples=num_samples, progress=interactive(progress),
+        )
+        for i, (direction, fit) in enumerate(source.fits.items())
+    }
+
+
+def _joint_population(fit: DirectionFit, calibrations: Sequence[Calibration], direction: str,
+                      hyper: PopulationPrior, df: float | None, **kw) -> PopulationPrior:
+    """One direction of :func:`learn_population` by the joint fit: the posterior predictive
+    of a new tissue's phi, mean E[mu] and sd sqrt(E[tau^2] + Var[mu])."""
+    out, _ = fit_tissues(fit, calibrations, direction, hyper.loc, hyper.scale, learn=True,
+                         label=f"population {direction}", **kw)
+    mu = out["pop_loc"].reshape(-1, N_TISSUE)
+    tau = out["pop_scale"].reshape(-1, N_TISSUE)
+    scale = np.sqrt(np.mean(tau**2, axis=0) + np.var(mu, axis=0))
+    return PopulationPrior(tuple(mu.mean(0)), tuple(np.maximum(scale, 1e-3)),
+                           len(calibrations), df)
+
+
+def _population_by_moments(source, calibrations, hyper, *, seed, **kw):
+    """:func:`learn_population` with ``method="moments"`` (its docstring)."""
+    hypers = {d: hyper for d in source.fits}
+    means, variances = {d: [] for d in source.fits}, {d: [] for d in source.fits}
+    for t, cal in enumerate(calibrations):
+        m = transfer(source, cal, population=hypers, seed=seed + t, **kw)
+        for d, info in m.meta["fit_info"]["transfer"].items():
+            means[d].append(info["phi_mean"])
+            variances[d].append(np.square(info["phi_sd"]))
+    n_t = len(calibrations)
+    out = {}
+    for d in source.fits:
+        mu = np.asarray(means[d], np.float64)
+        var = np.var(mu, axis=0, ddof=1) * (1.0 + 1.0 / n_t) + np.mean(variances[d], axis=0)
+        out[d] = PopulationPrior(tuple(mu.mean(0)), tuple(np.maximum(np.sqrt(var), 1e-3)),
+                                 n_t)
+    return out
+
+

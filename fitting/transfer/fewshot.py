@@ -1,0 +1,96 @@
+"""Few-shot labelled sweeps drawn from a simulated campaign, as an experimenter would take
+them, and the trial split that holds sweeps out for evaluation."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import xarray as xr
+
+from models.calibration import Calibration, validate
+
+__all__ = ["FEW_SHOT_DESIGNS", "few_shot", "split_trials"]
+
+
+def split_trials(ds: xr.Dataset) -> tuple[xr.Dataset, xr.Dataset]:
+    """Split a campaign by trial parity: even trials to fit on, odd trials held out.
+
+    Parity, not a block split: lateral trial t sweeps at shift 5 mm x (t // 5), so both
+    halves cover the same shifts.
+    """
+    t = np.asarray(ds["trial"].values)
+    if t.size < 2:
+        raise ValueError(f"campaign.trial: expected at least 2 trials to split, got {t.size}")
+    return ds.isel(trial=np.flatnonzero(t % 2 == 0)), ds.isel(trial=np.flatnonzero(t % 2 == 1))
+
+
+#: How :func:`few_shot` picks each sweep's stiffness level.
+FEW_SHOT_DESIGNS = ("stratified", "random")
+
+
+def few_shot(ds: xr.Dataset, n: int, key: jax.Array, *, design: str = "stratified",
+             lateral_share: float = 0.5) -> Calibration:
+    """``n`` labelled sweeps drawn from a campaign, as an experimenter would take them.
+
+    Directions: ``ceil(n * lateral_share)`` lateral sweeps spread evenly through the
+    sequence, the rest longitudinal (0.5: they alternate, lateral first, so n = 5 gives 3
+    lateral and 2 longitudinal; at least one of each when the campaign has both). Within
+    a direction the conditions (d2, d4, d6, d8, none) are taken in a random order,
+    cycling, so every condition appears before any repeats. Stiffness: ``"stratified"``
+    (default) spreads a direction's m sweeps evenly over the campaign's levels (m evenly
+    spaced levels, lowest and highest included, in a random order), so that a few sweeps
+    still span the stiffness response; ``"random"`` draws each level uniformly. The trial
+    is uniform among the valid ones.
+    """
+    if int(n) < 1:
+        raise ValueError(f"n: expected >= 1 labelled sweeps, got {n}")
+    if design not in FEW_SHOT_DESIGNS:
+        raise ValueError(f"design: expected one of {FEW_SHOT_DESIGNS}, got {design!r}")
+    if not 0.0 < float(lateral_share) < 1.0:
+        raise ValueError(f"lateral_share: expected a fraction in (0, 1), got {lateral_share}")
+    n = int(n)
+    rng = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel())
+    p = ds["prominence"].transpose("direction", "stiffness", "condition", "trial").values
+    valid = np.isfinite(p)
+    if "valid" in ds:
+        valid &= ds["valid"].transpose("direction", "stiffness", "condition",
+                                       "trial").values.astype(bool)
+    dirs = list(ds["direction"].values.astype(str))
+    ks = ds["stiffness"].values.astype(float)
+    depth = ds["depth_mm"].values.astype(float)
+    n_c = depth.size
+    if len(dirs) == 1:
+        seq = np.zeros(n, int)
+    else:
+        lat = dirs.index("lateral") if "lateral" in dirs else 0
+        lon = 1 - lat
+        n_lat = int(np.clip(np.ceil(n * float(lateral_share) - 1e-9), 1, max(n - 1, 1)))
+        seq = np.full(n, lon)
+        seq[np.round(np.linspace(0, n - 1, n_lat)).astype(int)] = lat
+    per_dir = [int(np.sum(seq == a)) for a in range(len(dirs))]
+    orders = {a: [] for a in range(len(dirs))}
+    levels = {a: list(rng.permutation(np.round(np.linspace(0, ks.size - 1, m)).astype(int)))
+              for a, m in enumerate(per_dir)}
+    rows = []
+    for j in range(n):
+        a = int(seq[j])
+        if not orders[a]:
+            orders[a] = list(rng.permutation(n_c))
+        c = orders[a].pop()
+        k_planned = int(levels[a].pop()) if design == "stratified" else None
+        for attempt in range(100):
+            # the planned level first; a cell without a valid trial falls back to random
+            k = k_planned if (k_planned is not None and attempt == 0) else int(
+                rng.integers(ks.size))
+            ok = np.flatnonzero(valid[a, k, c])
+            if ok.size:
+                t = int(rng.choice(ok))
+                break
+        else:
+            raise ValueError(f"campaign.valid: no valid trial in {dirs[a]} condition {c}")
+        rows.append((dirs[a], ks[k], depth[c], p[a, k, c, t]))
+    d, k, dd, f = (np.asarray(v) for v in zip(*rows, strict=True))
+    return validate(d, k, dd, f, source=f"few-shot ({n} sweeps)", min_trials=1,
+                    synthetic=bool(int(ds.attrs.get("synthetic", 0))),
+                    tissue=str(ds.attrs.get("tissue", "")))
+

@@ -1,0 +1,201 @@
+"""The hierarchical fit of one direction on the one inference runner (:mod:`fitting.inference`).
+
+Builds what :func:`models.hierarchical.hierarchical_model` needs from a source fit and the
+tissues' calibrations (the shared shape's prior, the rows padded to a few fixed sizes, the
+data-free starting values) and runs SVI or NUTS on it. :func:`fitting.transfer.transfer`
+(one new tissue, population fixed) and :func:`fitting.transfer.learn_population` (T
+tissues, population learnt) are its two uses.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from models.calibration import Calibration
+from models.fitted import DirectionFit
+from models.hierarchical import N_TISSUE, hierarchical_model
+from models.mixture import Design, MixtureSpec, design, pack
+
+from .._prepare import structure_of
+from ..inference import (
+    SVIProgram,
+    default_optimizer,
+    nuts_sampler,
+    run_nuts,
+    run_svi,
+    svi_program,
+)
+
+__all__ = ["PAD_SIZES", "SHAPE_SD_FLOOR", "fit_tissues", "shape_prior"]
+
+#: Floor on the sd of the shared shape's prior (unit scale): a MAP source fit has none.
+SHAPE_SD_FLOOR = 1e-3
+#: Rows are zero-padded (weight 0) to the next of these sizes, so that one compiled
+#: program serves calibrations of many sizes; beyond the last, to a multiple of it.
+PAD_SIZES = (16, 64, 256, 1024, 4096)
+#: The sites a fit returns: the shared shape, the tissues' parameters, the population.
+SITES = ("theta", "phi", "pop_loc", "pop_scale")
+#: NUTS target acceptance of the hierarchical fits (the funnel of a learnt population).
+NUTS_TARGET_ACCEPT = 0.9
+
+
+def shape_prior(fit: DirectionFit, inflation: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and sd of the source's packed ``theta`` draws: the shared shape's prior."""
+    theta = pack({k: np.asarray(v, np.float64) for k, v in fit.flat_draws().items()}, fit.spec)
+    sd = np.maximum(theta.std(axis=0) * float(inflation), SHAPE_SD_FLOOR)
+    return theta.mean(axis=0), sd
+
+
+
+
+class _Rows(NamedTuple):
+    x: Design
+    tissue: jax.Array
+    weight: jax.Array
+    f: jax.Array
+    n: int
+
+
+def _pad_size(n: int) -> int:
+    for s in PAD_SIZES:
+        if n <= s:
+            return s
+    top = PAD_SIZES[-1]
+    return -(-n // top) * top
+
+def _rows(cals: Sequence[Calibration], direction: str, spec: MixtureSpec) -> _Rows:
+    """Every tissue's rows of ``direction``, tissue index and weight 1, then padding rows
+    of weight 0 up to :func:`_pad_size` (no nodule, the first stiffness, the median F)."""
+    subs = [c.where_direction(direction) for c in cals]
+    d = np.concatenate([s.depth_mm for s in subs])
+    k = np.concatenate([s.stiffness_nm_per_rad for s in subs])
+    f = np.concatenate([s.prominence_n for s in subs])
+    t = np.concatenate([np.full(len(s), i) for i, s in enumerate(subs)])
+    n = f.size
+    pad = _pad_size(n) - n
+    d = np.concatenate([d, np.full(pad, np.nan)])
+    k = np.concatenate([k, np.full(pad, k[0])])
+    fill = float(np.median(f))  # in every family's support; its weight is 0
+    f = np.concatenate([f, np.full(pad, fill)])
+    t = np.concatenate([t, np.zeros(pad, int)])
+    w = np.concatenate([np.ones(n), np.zeros(pad)])
+    x = Design(*(jnp.asarray(a) for a in design(d, k, spec)))
+    return _Rows(x, jnp.asarray(t), jnp.asarray(w), jnp.asarray(f), n)
+
+
+def _model(structure: MixtureSpec, n_tissues: int, learn: bool, df: float | None):
+    def model(x, tissue, weight, f, shape_loc, shape_scale, pop_loc, pop_scale):
+        hierarchical_model(
+            x, tissue, weight, f, spec=structure, n_tissues=n_tissues, shape_loc=shape_loc,
+            shape_scale=shape_scale, pop_loc=pop_loc, pop_scale=pop_scale,
+            learn_population=learn, pop_df=df,
+        )
+
+    return model
+
+
+def _init_values(n_theta: int, n_tissues: int, learn: bool) -> dict:
+    """Data-free starting values: the source shape, every tissue at the population mean."""
+    v = {"shape_z": jnp.zeros(n_theta), "z": jnp.zeros((n_tissues, N_TISSUE))}
+    if learn:
+        v |= {"pop_z": jnp.zeros(N_TISSUE), "pop_h": jnp.ones(N_TISSUE)}
+    return v
+
+
+@functools.lru_cache(maxsize=16)
+def _svi_program(structure: MixtureSpec, n_theta: int, n_tissues: int, learn: bool,
+                 df: float | None, guide: str, learning_rate: float, chunk: int,
+                 num_draws: int) -> SVIProgram:
+    """The SVI program of one model structure (data-free key: the rows enter as data)."""
+    return svi_program(
+        _model(structure, n_tissues, learn, df), guide=guide,
+        init_values=_init_values(n_theta, n_tissues, learn),
+        optimizer=default_optimizer(learning_rate), chunk=chunk, num_draws=num_draws,
+        sites=SITES,
+    )
+
+
+@functools.lru_cache(maxsize=8)
+def _nuts_sampler(structure: MixtureSpec, n_theta: int, n_tissues: int, learn: bool,
+                  df: float | None, num_warmup: int, num_samples: int, num_chains: int,
+                  progress: bool):
+    """The NUTS sampler of one model structure (the rows enter as data)."""
+    return nuts_sampler(
+        _model(structure, n_tissues, learn, df), num_warmup=num_warmup,
+        num_samples=num_samples, num_chains=num_chains, target_accept=NUTS_TARGET_ACCEPT,
+        init_values=_init_values(n_theta, n_tissues, learn), progress=progress,
+    )
+
+
+def fit_tissues(
+    fit: DirectionFit,
+    calibrations: Sequence[Calibration],
+    direction: str,
+    pop_loc,
+    pop_scale,
+    *,
+    learn: bool,
+    method: str,
+    key: jax.Array,
+    guide: str = "normal",
+    df: float | None = None,
+    shape_inflation: float = 1.0,
+    max_steps: int,
+    chunk: int,
+    tol: float,
+    learning_rate: float,
+    num_draws: int,
+    num_warmup: int,
+    num_samples: int,
+    num_chains: int = 1,
+    progress: bool = False,
+    label: str = "",
+) -> tuple[dict[str, np.ndarray], dict]:
+    """The hierarchical model of ``direction`` on T = ``len(calibrations)`` tissues, by SVI
+    or NUTS.
+
+    Args:
+        fit: the source's fit of the direction (its shape's prior, :func:`shape_prior`).
+        calibrations: one calibration per tissue.
+        direction: "lateral" or "longitudinal".
+        pop_loc, pop_scale: the population prior (fixed), or the centre and scale of the
+            hyperpriors on it with ``learn``; shape (7,).
+        learn: learn the population mean and sd (several tissues).
+        method: "svi" or "nuts".
+        key: PRNG key.
+        guide: SVI guide (:data:`fitting.inference.GUIDES`).
+        df: Student-t degrees of freedom of the tissue latents (None: normal).
+        shape_inflation: factor on the source posterior's sd for the shared shape.
+        max_steps, chunk, tol, learning_rate, num_draws: SVI settings
+            (:func:`fitting.inference.run_svi`).
+        num_warmup, num_samples, num_chains: NUTS settings.
+        progress: progress bars.
+        label: names the fit in bars and errors.
+
+    Returns:
+        (draws, info): :data:`SITES` present in the model, float64 arrays (chain, draw,
+        ...) (one chain for SVI); info with ``method``, ``n_obs`` (rows, padding
+        excluded) and the runner's report.
+    """
+    loc, sd = shape_prior(fit, shape_inflation)
+    rows = _rows(calibrations, direction, fit.spec)
+    args = (rows.x, rows.tissue, rows.weight, rows.f, jnp.asarray(loc), jnp.asarray(sd),
+            jnp.asarray(pop_loc), jnp.asarray(pop_scale))
+    structure, n_t = structure_of(fit.spec), len(calibrations)
+    if method == "svi":
+        program = _svi_program(structure, loc.size, n_t, learn, df, guide,
+                               float(learning_rate), int(chunk), int(num_draws))
+        draws, info = run_svi(program, args, key, n_obs=rows.n, max_steps=int(max_steps),
+                              tol=float(tol), progress=progress,
+                              label=f"transfer SVI {label}")
+        return {k: v[None] for k, v in draws.items()}, {"method": "svi", **info}
+    mcmc = _nuts_sampler(structure, loc.size, n_t, learn, df, int(num_warmup),
+                         int(num_samples), int(num_chains), bool(progress))
+    res = run_nuts(mcmc, args, key, sites=SITES)
+    return res.draws, {"method": "nuts", **res.info, "n_obs": rows.n}
