@@ -71,7 +71,8 @@ class SVIProgram(NamedTuple):
             trace of its first call, which must hold concrete values, not the tracers of
             one jit trace that a later data shape would reuse).
         run_chunk: jitted ``run_chunk(state, *args) -> (state, losses)``, ``chunk`` steps.
-        draw: jitted ``draw(key, params, *args) -> {site: (num_draws, ...)}``.
+        draw: jitted ``draw(num_draws, key, params, *args) -> {site: (num_draws, ...)}``
+            (``num_draws`` static: one compiled draw per count, the optimiser shared).
         get_params: the guide's parameters of a state.
         chunk: steps per chunk.
         guide: the guide's name (:data:`GUIDES`).
@@ -92,7 +93,6 @@ def svi_program(
     init_values: dict,
     optimizer: optax.GradientTransformation,
     chunk: int,
-    num_draws: int,
     sites: Sequence[str],
 ) -> SVIProgram:
     """Build the SVI program of ``model``: guide at ``init_values``, Trace_ELBO, optax.
@@ -102,25 +102,23 @@ def svi_program(
 
     Args:
         model: the NumPyro model, called with the positional ``args`` of :func:`run_svi`.
-        guide: a key of :data:`GUIDES`; "delta" keeps one draw (the MAP point).
+        guide: a key of :data:`GUIDES`; "delta" draws one point (the MAP).
         init_values: the latent sites' starting values (``init_to_value``).
         optimizer: an optax ``GradientTransformation``.
         chunk: optimiser steps per jitted chunk (the stop rule's window).
-        num_draws: posterior draws returned by ``draw``.
         sites: the sites ``draw`` returns (latent or deterministic).
     """
     check_guide(guide)
     g = GUIDES[guide](model, init_loc_fn=init_to_value(values=init_values))
     svi = SVI(model, g, optimizer, Trace_ELBO())
-    n_keep = 1 if guide == "delta" else int(num_draws)
 
     @jax.jit
     def run_chunk(state, *args):
         return jax.lax.scan(lambda s, _: svi.update(s, *args), state, None, length=chunk)
 
-    @jax.jit
-    def draw(key, params, *args):
-        pred = Predictive(model, guide=g, params=params, num_samples=n_keep,
+    @functools.partial(jax.jit, static_argnums=0)
+    def draw(num_draws, key, params, *args):
+        pred = Predictive(model, guide=g, params=params, num_samples=num_draws,
                           return_sites=list(sites))
         return pred(key, *args)
 
@@ -177,6 +175,7 @@ def run_svi(
     n_obs: int,
     max_steps: int,
     tol: float,
+    num_draws: int,
     progress: bool = False,
     label: str = "SVI",
 ) -> tuple[dict[str, np.ndarray], dict]:
@@ -189,6 +188,7 @@ def run_svi(
         n_obs: observations the loss sums over (padding excluded).
         max_steps: step budget (whole chunks: it runs ``ceil(max_steps / chunk)``).
         tol: fixed part of the stop rule, nats per observation.
+        num_draws: posterior draws returned (one with the "delta" guide: its point).
         progress: show a tqdm bar.
         label: names the fit in the bar and in errors.
 
@@ -221,7 +221,8 @@ def run_svi(
                 break
     finally:
         bar.close()
-    out = program.draw(k_draw, program.get_params(state), *args)
+    n_keep = 1 if program.guide == "delta" else int(num_draws)
+    out = program.draw(n_keep, k_draw, program.get_params(state), *args)
     draws = {k: np.asarray(v, np.float64) for k, v in out.items()}
     info = {"guide": program.guide, "steps": steps, "converged": converged,
             "loss_per_obs_by_chunk": [float(v / n_obs) for v in means],

@@ -27,8 +27,7 @@ __all__ = ["GUIDES", "default_optimizer", "fit_direction", "fit_svi"]
 
 
 @functools.lru_cache(maxsize=16)
-def _program(structure: MixtureSpec, guide: str, optimizer, chunk: int,
-             num_draws: int) -> SVIProgram:
+def _program(structure: MixtureSpec, guide: str, optimizer, chunk: int) -> SVIProgram:
     """The SVI program of one model structure (:func:`fitting.inference.svi_program`).
 
     Keyed on the spec's *structure* (family, components, degrees; the data scaling is in
@@ -41,7 +40,7 @@ def _program(structure: MixtureSpec, guide: str, optimizer, chunk: int,
     # start at the prior mean (deterministic; sampling a median costs a compile)
     start = {"theta": jnp.asarray(prior(structure)[0])}
     return svi_program(model, guide=guide, init_values=start, optimizer=optimizer,
-                       chunk=chunk, num_draws=num_draws, sites=("theta",))
+                       chunk=chunk, sites=("theta",))
 
 
 def fit_direction(
@@ -49,10 +48,10 @@ def fit_direction(
     num_draws: int, progress: bool,
 ) -> tuple[DirectionFit, dict]:
     """SVI of one direction's problem: its :class:`models.DirectionFit` and fit info."""
-    program = _program(structure_of(prob.spec), guide, optimizer, chunk, num_draws)
+    program = _program(structure_of(prob.spec), guide, optimizer, chunk)
     draws, info = run_svi(
         program, (prob.x, prob.f), key, n_obs=int(prob.f.shape[0]), max_steps=max_steps,
-        tol=tol, progress=progress, label=f"SVI {prob.direction}",
+        tol=tol, num_draws=num_draws, progress=progress, label=f"SVI {prob.direction}",
     )
     theta = draws["theta"][None]  # (chain 1, draw, p)
     return DirectionFit(prob.spec, unpack(theta, prob.spec), prob.n_obs), info

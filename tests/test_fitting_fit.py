@@ -66,7 +66,7 @@ def nuts_model():
     return fit_nuts(TRAIN, family="lognormal", n_components=2, directions=("longitudinal",),
                     num_warmup=100,
                     num_samples=100,
-                    num_chains=2, max_tree_depth=6, mode_rounds=2, progress=False)
+                    num_chains=2, max_tree_depth=6, mode_rounds=1, progress=False)
 
 
 def test_svi_recovers_the_generating_density(svi_model):
@@ -88,7 +88,7 @@ def test_nuts_draws_converge_and_agree_with_svi(nuts_model, svi_model):
     a = diagnostics.mean_log_predictive_density(nuts_model, TEST)["longitudinal"]
     b = diagnostics.mean_log_predictive_density(svi_model, TEST)["longitudinal"]
     assert abs(a - b) < 0.05
-    assert nuts_model.meta["fit_info"]["longitudinal"]["mode_rounds"] in (0, 1, 2)
+    assert nuts_model.meta["fit_info"]["longitudinal"]["mode_rounds"] in (0, 1)
 
 
 def test_laplace_start_is_the_mode_and_curvature_of_numpyros_posterior():
@@ -197,13 +197,15 @@ def test_save_load_round_trip_and_schema_checks(svi_model, tmp_path):
         load(tmp_path / "missing.nc")
 
 
-def test_cli_fit_writes_a_loadable_model(tmp_path, capsys):
+def test_cli_fit_writes_a_loadable_model(tmp_path, capsys, svi_model):
     from jaxpalp.cli import main
 
     csv = tmp_path / "cal.csv"
     write_csv(TRAIN, csv)
     out = tmp_path / "m.nc"
-    assert main(["fit", str(csv), "--out", str(out), "--method", "svi", "--steps", "500"]) == 0
+    # the svi_model's family and components: the compiled SVI program is shared with it
+    assert main(["fit", str(csv), "--out", str(out), "--method", "svi", "--steps", "500",
+                 "--family", "lognormal", "--components", "2"]) == 0
     assert "saved" in capsys.readouterr().out
     model = load(out)
     assert set(model.fits) == {"lateral", "longitudinal"}

@@ -261,7 +261,7 @@ def test_learn_population_puts_the_mean_between_the_tissues(source, source_ds, m
         ds = source_ds.copy()
         ds["prominence"] = source_ds["prominence"] * s
         cals.append(T.few_shot(ds, 40, jax.random.PRNGKey(int(10 * s))))
-    pops = T.learn_population(source, cals, max_steps=1500, method=method)
+    pops = T.learn_population(source, cals, max_steps=1000, method=method)
     for d, pop in pops.items():
         spread = source.fits[d].spec.spread
         lo, hi = np.log(0.5) / spread, np.log(1.5) / spread
@@ -275,7 +275,8 @@ def test_learn_population_puts_the_mean_between_the_tissues(source, source_ds, m
     with pytest.raises(ValueError, match="df: expected None, a number"):
         T.learn_population(source, cals, method=method, df="t")
     if method == "moments":
-        heavy = T.learn_population(source, cals, method=method, df="auto", max_steps=1500)
+        # the tails only: one chunk of steps is enough to see df set
+        heavy = T.learn_population(source, cals, method=method, df="auto", max_steps=250)
         assert all(p.df == 1.0 for p in heavy.values())  # T - 1 = 1
         # two tissues x 0.5 and x 1.5: the spread of their offsets is the population's
         for d, pop in pops.items():

@@ -110,14 +110,13 @@ def _init_values(n_theta: int, n_tissues: int, learn: bool) -> dict:
 
 @functools.lru_cache(maxsize=16)
 def _svi_program(structure: MixtureSpec, n_theta: int, n_tissues: int, learn: bool,
-                 df: float | None, guide: str, learning_rate: float, chunk: int,
-                 num_draws: int) -> SVIProgram:
+                 df: float | None, guide: str, learning_rate: float,
+                 chunk: int) -> SVIProgram:
     """The SVI program of one model structure (data-free key: the rows enter as data)."""
     return svi_program(
         _model(structure, n_tissues, learn, df), guide=guide,
         init_values=_init_values(n_theta, n_tissues, learn),
-        optimizer=default_optimizer(learning_rate), chunk=chunk, num_draws=num_draws,
-        sites=SITES,
+        optimizer=default_optimizer(learning_rate), chunk=chunk, sites=SITES,
     )
 
 
@@ -190,9 +189,9 @@ def fit_tissues(
     structure, n_t = structure_of(fit.spec), len(calibrations)
     if method == "svi":
         program = _svi_program(structure, loc.size, n_t, learn, df, guide,
-                               float(learning_rate), int(chunk), int(num_draws))
+                               float(learning_rate), int(chunk))
         draws, info = run_svi(program, args, key, n_obs=rows.n, max_steps=int(max_steps),
-                              tol=float(tol), progress=progress,
+                              tol=float(tol), num_draws=int(num_draws), progress=progress,
                               label=f"transfer SVI {label}")
         return {k: v[None] for k, v in draws.items()}, {"method": "svi", **info}
     mcmc = _nuts_sampler(structure, loc.size, n_t, learn, df, int(num_warmup),
