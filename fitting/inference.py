@@ -5,7 +5,7 @@ hierarchical model of a new tissue, the population prior) build their model, its
 starting values and its arguments, and hand them here. Nothing of the optimisation loop,
 its stop rule, the guides or the NUTS set-up is written anywhere else.
 
-SVI: :func:`svi_program` compiles, for one model, an init function, a jitted chunk of
+SVI: :func:`svi_program` compiles, for one model, a jitted init, a jitted chunk of
 ``chunk`` optimiser steps (``lax.scan``) and a jitted posterior draw (``Predictive``, so
 deterministic sites such as a transfer's ``theta`` / ``phi`` come back too).
 :func:`run_svi` runs chunks until :func:`chunk_converged` says the trend is spent, or the
@@ -63,27 +63,46 @@ def default_optimizer(learning_rate: float = 0.02) -> optax.GradientTransformati
     return optax.chain(optax.clip_by_global_norm(10.0), optax.adam(learning_rate))
 
 
-class SVIProgram(NamedTuple):
-    """The compiled pieces of one model's SVI (:func:`svi_program`).
+class SVIParts(NamedTuple):
+    """The compiled pieces of one model's SVI for one set of argument shapes.
 
     Attributes:
-        init: ``init(key, *args) -> state`` (eager: the autoguide keeps the prototype
-            trace of its first call, which must hold concrete values, not the tracers of
-            one jit trace that a later data shape would reuse).
+        init: jitted ``init(key, *args) -> state``.
         run_chunk: jitted ``run_chunk(state, *args) -> (state, losses)``, ``chunk`` steps.
         draw: jitted ``draw(num_draws, key, params, *args) -> {site: (num_draws, ...)}``
             (``num_draws`` static: one compiled draw per count, the optimiser shared).
         get_params: the guide's parameters of a state.
-        chunk: steps per chunk.
-        guide: the guide's name (:data:`GUIDES`).
     """
 
     init: Callable
     run_chunk: Callable
     draw: Callable
     get_params: Callable
+
+
+class SVIProgram(NamedTuple):
+    """One model's SVI (:func:`svi_program`).
+
+    Attributes:
+        parts: ``parts(args) -> SVIParts`` for the shapes of ``args``. An autoguide keeps
+            the prototype trace of its first initialisation, traced inside the jitted
+            init, so one guide may only ever see one set of shapes: each set gets its own
+            guide and compiled pieces (cached). Eager initialisation, the alternative,
+            runs the model op by op: on a loaded 2-core machine it took 29 s of the 51 s
+            of a first two-tissue ``learn_population`` call, which took 22 s in all with
+            the jitted init.
+        chunk: steps per chunk.
+        guide: the guide's name (:data:`GUIDES`).
+    """
+
+    parts: Callable
     chunk: int
     guide: str
+
+
+def _shapes(args) -> tuple:
+    return tuple((tuple(np.shape(a)), str(jax.numpy.result_type(a)))
+                 for a in jax.tree.leaves(args))
 
 
 def svi_program(
@@ -109,20 +128,25 @@ def svi_program(
         sites: the sites ``draw`` returns (latent or deterministic).
     """
     check_guide(guide)
-    g = GUIDES[guide](model, init_loc_fn=init_to_value(values=init_values))
-    svi = SVI(model, g, optimizer, Trace_ELBO())
 
-    @jax.jit
-    def run_chunk(state, *args):
-        return jax.lax.scan(lambda s, _: svi.update(s, *args), state, None, length=chunk)
+    @functools.lru_cache(maxsize=8)
+    def compiled(shapes: tuple) -> SVIParts:
+        g = GUIDES[guide](model, init_loc_fn=init_to_value(values=init_values))
+        svi = SVI(model, g, optimizer, Trace_ELBO())
 
-    @functools.partial(jax.jit, static_argnums=0)
-    def draw(num_draws, key, params, *args):
-        pred = Predictive(model, guide=g, params=params, num_samples=num_draws,
-                          return_sites=list(sites))
-        return pred(key, *args)
+        @jax.jit
+        def run_chunk(state, *args):
+            return jax.lax.scan(lambda s, _: svi.update(s, *args), state, None, length=chunk)
 
-    return SVIProgram(svi.init, run_chunk, draw, svi.get_params, int(chunk), guide)
+        @functools.partial(jax.jit, static_argnums=0)
+        def draw(num_draws, key, params, *args):
+            pred = Predictive(model, guide=g, params=params, num_samples=num_draws,
+                              return_sites=list(sites))
+            return pred(key, *args)
+
+        return SVIParts(jax.jit(svi.init), run_chunk, draw, svi.get_params)
+
+    return SVIProgram(lambda args: compiled(_shapes(args)), int(chunk), guide)
 
 
 def chunk_converged(means: Sequence[float], ses: Sequence[float], n_obs: int,
@@ -200,12 +224,13 @@ def run_svi(
         FloatingPointError: the loss became NaN or infinite.
     """
     k_init, k_draw = jax.random.split(key)
-    state = program.init(k_init, *args)
+    parts = program.parts(args)
+    state = parts.init(k_init, *args)
     means, ses, steps, converged = [], [], 0, False
     bar = _Progress(progress, max_steps, label)
     try:
         while steps < max_steps:
-            state, losses = program.run_chunk(state, *args)
+            state, losses = parts.run_chunk(state, *args)
             steps += program.chunk
             losses = np.asarray(losses, np.float64)
             m = float(np.mean(losses))
@@ -222,7 +247,7 @@ def run_svi(
     finally:
         bar.close()
     n_keep = 1 if program.guide == "delta" else int(num_draws)
-    out = program.draw(n_keep, k_draw, program.get_params(state), *args)
+    out = parts.draw(n_keep, k_draw, parts.get_params(state), *args)
     draws = {k: np.asarray(v, np.float64) for k, v in out.items()}
     info = {"guide": program.guide, "steps": steps, "converged": converged,
             "loss_per_obs_by_chunk": [float(v / n_obs) for v in means],
