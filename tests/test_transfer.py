@@ -318,7 +318,7 @@ def test_bad_inputs_name_the_field(source):
         T.transfer(source, _cal(6, direction=["lateral"] * 5 + ["longitudinal"]))
     with pytest.raises(ValueError, match="depth_mm.*within the source's depth range"):
         T.transfer(source, _cal(depth=9.0))
-    with pytest.raises(ValueError, match="log-normal.*F > 0 N"):
+    with pytest.raises(ValueError, match=r"\(lognormal\) needs F in its support \(positive\)"):
         T.transfer(source, _cal(f=0.0))
     with pytest.raises(ValueError, match="method: expected one of"):
         T.transfer(source, _cal(), method="mcmc")

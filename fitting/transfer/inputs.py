@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import os
 
+import jax.numpy as jnp
 import numpy as np
 
+from jaxpalp import families
 from models.calibration import Calibration
 from models.fitted import DirectionFit, FittedModel
 
@@ -81,10 +83,13 @@ def check_compatible(source: FittedModel, cal: Calibration, *, min_sweeps: int =
                 f"new_calibration.depth_mm: expected {d} depths within the source's depth "
                 f"range [{dlo:g}, {dhi:g}] mm (no extrapolation), got {dd[bad][0]:g}"
             )
-        if fit.spec.family == "lognormal" and np.any(sub.prominence_n <= 0):
+        fam = families.get(fit.spec.family)
+        outside = ~np.asarray(fam.in_support(jnp.asarray(sub.prominence_n)))
+        if np.any(outside):
             raise ValueError(
-                f"new_calibration.prominence_n: the source's {d} family is log-normal and "
-                f"needs F > 0 N; {int(np.sum(sub.prominence_n <= 0))} rows are 0 N"
+                f"new_calibration.prominence_n: the source's {d} family ({fam.name}) needs "
+                f"F in its support ({fam.support}); {int(np.sum(outside))} rows are outside "
+                f"it, e.g. {float(sub.prominence_n[outside][0]):g} N"
             )
 
 
