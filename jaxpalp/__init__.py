@@ -1,39 +1,67 @@
 """jaxpalp: JAX-differentiable probabilistic palpation with a variable-stiffness probe.
 
-The core: pure JAX functions on PyTree states (no NumPyro, no I/O outside ``jaxpalp.io``).
-See README.md and DESIGN.md.
+The core: pure JAX functions on PyTree states (no NumPyro; it imports none of ``models``,
+``fitting``, ``hw``). Files are read and written only by :mod:`jaxpalp.io` (sensor-table
+JSON, the schema check), :mod:`jaxpalp.recording` (sweep recordings: netCDF, npz, CSV)
+and :mod:`jaxpalp.sim.campaign` (campaign netCDF); the command line
+(:mod:`jaxpalp.cli`, the composition root of every package) writes its reports and
+figures. The rest computes on arrays. See README.md and docs/design.md.
+
+The names below are loaded on first use, so that ``import jaxpalp.cli`` (``jaxpalp
+--help``) does not pay for JAX.
 """
 
-from . import belief, policy, recording, signal
-from .controller import (
-    Action,
-    Controller,
-    ControllerState,
-    History,
-    Result,
-    Thresholds,
-    run_episode,
-    table_sense,
-)
-from .grid import Grid
-from .recording import SweepRecording
-from .sensor import MixtureTable
+from __future__ import annotations
 
-__all__ = [
-    "Action",
-    "Controller",
-    "ControllerState",
-    "Grid",
-    "History",
-    "MixtureTable",
-    "Result",
-    "SweepRecording",
-    "Thresholds",
-    "belief",
-    "policy",
-    "recording",
-    "signal",
-    "run_episode",
-    "table_sense",
-]
+import importlib
+from typing import TYPE_CHECKING
+
+#: public name -> the module that defines it (relative to this package).
+_EXPORTS = {
+    "Action": ".controller",
+    "Controller": ".controller",
+    "ControllerState": ".controller",
+    "History": ".controller",
+    "Result": ".controller",
+    "Thresholds": ".controller",
+    "run_episode": ".controller",
+    "table_sense": ".controller",
+    "Grid": ".grid",
+    "SweepRecording": ".recording",
+    "MixtureTable": ".sensor",
+}
+_SUBMODULES = ("belief", "policy", "recording", "signal")
+
+__all__ = sorted([*_EXPORTS, *_SUBMODULES])
 __version__ = "0.1.0"
+
+if TYPE_CHECKING:  # what the lazy loading below provides, for type checkers
+    from . import belief, policy, recording, signal  # noqa: F401
+    from .controller import (  # noqa: F401
+        Action,
+        Controller,
+        ControllerState,
+        History,
+        Result,
+        Thresholds,
+        run_episode,
+        table_sense,
+    )
+    from .grid import Grid  # noqa: F401
+    from .recording import SweepRecording  # noqa: F401
+    from .sensor import MixtureTable  # noqa: F401
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(_EXPORTS[name], __name__), name)
+    elif name in _SUBMODULES:
+        value = importlib.import_module(f".{name}", __name__)
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

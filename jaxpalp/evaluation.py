@@ -2,16 +2,19 @@
 
 Episodes run through :func:`jaxpalp.controller.run_episode`, vmapped over episodes and
 sharded over every local device with ``jax.sharding`` (one mesh axis, "episodes"), in
-chunks so that a progress bar can follow them. The same command therefore scales from
-this laptop-class CPU to a multi-GPU host.
+chunks so that a progress bar can follow them: the same call scales from a laptop-class
+CPU to a multi-GPU host.
 
 Two fidelities share the metrics:
 
 - **prominence level** (:func:`prominence_level`): the sensing samples prominences from
   "truth" sensor tables (a fitted model), the controller decides with its own tables
   (the same fitted model, or the KDE route): fast, tens of thousands of episodes.
-- **trace level**: raw simulated sweeps through the signal pipeline; the episodes are
-  produced elsewhere (``fitting.evaluation``) and summarised with :func:`summarise`.
+- **trace level** (:func:`trace_level`): raw simulated sweeps through the signal
+  pipeline inside the episode loop: honest, slower (hundreds of episodes).
+
+Every batch goes through :func:`run_batched` with one episode form, ``(builder, params)``
+(:func:`table_episode`, :func:`campaign_episode`, :func:`trace_episode`).
 
 Metrics per case (true depth, or no nodule) and overall: detection rate, false-positive
 rate, P(N) after the first lateral sweep (lowest with a nodule, highest without), depth
@@ -21,6 +24,7 @@ final max P(d), and (x, y) localisation RMSE where the sensing reports coordinat
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -32,6 +36,10 @@ from jaxtyping import Array, Float, Int
 
 from .controller import Controller, ControllerState, Sense, run_episode, table_sense
 from .sensor import MixtureTable
+
+#: ``builder(ctrl, params, key, cell) -> final ControllerState``: one episode, for
+#: :func:`run_batched`.
+EpisodeBuilder = Callable[[Controller, object, Array, Int[Array, ""]], ControllerState]
 
 
 class Outcome(NamedTuple):
@@ -84,61 +92,51 @@ def episode_mesh(devices=None) -> Mesh:
 
 def run_batched(
     ctrl: Controller,
-    make_sense: Callable[[Int[Array, ""]], Sense],
     cells,
     key,
     *,
+    episode: tuple[EpisodeBuilder, object],
     chunk: int = 8192,
     progress: bool = False,
     mesh: Mesh | None = None,
     desc: str = "episodes",
-    episode_fn: Callable | None = None,
-    episode: tuple[Callable, object] | None = None,
 ) -> tuple[Outcome, ControllerState]:
     """Run one episode per entry of ``cells``, sharded over ``mesh``, in chunks.
 
     Args:
         ctrl: the controller.
-        make_sense: builds the episode's pure sensing function from its hidden cell.
         cells: (n_episodes,) hidden truths (depth index, or n_depth for no nodule).
         key: PRNG key; episode i uses fold_in(key, i), so results do not depend on the
             chunk size or the number of devices.
+        episode: ``(builder, params)``: ``builder(ctrl, params, key, cell) -> final
+            ControllerState`` runs one episode (e.g. :func:`table_episode`,
+            :func:`campaign_episode`); ``ctrl`` and the PyTree ``params`` (tables,
+            campaign arrays, a phantom) are arguments of one jitted, vmapped, sharded
+            program cached per (builder, sharding), so a module-level builder compiles
+            once for every later call with the same shapes.
         chunk: episodes per compiled call (rounded up to a multiple of the devices).
         progress: show a tqdm progress bar.
         mesh: device mesh (default: every local device).
         desc: progress-bar label.
-        episode_fn: ``(key, cell) -> final ControllerState`` replacing the default
-            ``run_episode(ctrl, make_sense(cell), key)`` (``make_sense`` is then unused).
-        episode: ``(builder, params)``, the form that compiles once: a module-level
-            ``builder(ctrl, params, key, cell) -> final ControllerState`` and its PyTree
-            ``params`` (tables, campaign arrays) are arguments of one cached, jitted
-            program, so later calls with the same shapes reuse it. ``make_sense`` and
-            ``episode_fn`` build a new program per call.
 
     Returns:
         (outcome of every episode, the final states of the last chunk).
     """
+    try:
+        builder, params = episode
+    except (TypeError, ValueError):
+        raise ValueError(f"episode: expected (builder, params), got {episode!r}") from None
     mesh = episode_mesh() if mesh is None else mesh
     n_dev = mesh.devices.size
     cells = np.asarray(cells, np.int32)
     n = cells.shape[0]
     chunk = max(n_dev, -(-min(chunk, n) // n_dev) * n_dev)
     sharding = NamedSharding(mesh, PartitionSpec("episodes"))
+    compiled = _compiled_episodes(builder, sharding)
 
-    if episode is not None:
-        builder, params = episode
-        compiled = _compiled_episodes(builder, sharding)
+    def batched(keys, c):
+        return compiled(ctrl, params, keys, c)
 
-        def batched(keys, c):
-            return compiled(ctrl, params, keys, c)
-    else:
-        def one(k, cell):
-            if episode_fn is not None:
-                return episode_fn(k, cell)
-            return run_episode(ctrl, make_sense(cell), k)
-
-        batched = jax.jit(jax.vmap(one), in_shardings=(sharding, sharding),
-                          out_shardings=sharding)
     index = np.arange(n)
     parts = []
     states = None
@@ -166,17 +164,13 @@ def run_batched(
     return merged, states
 
 
-_COMPILED: dict = {}
-
-
-def _compiled_episodes(builder: Callable, sharding: NamedSharding):
-    """One jitted, vmapped, sharded program per (builder, sharding), cached."""
-    key = (builder, sharding)
-    if key not in _COMPILED:
-        batched = jax.vmap(builder, in_axes=(None, None, 0, 0))
-        _COMPILED[key] = jax.jit(batched, in_shardings=(None, None, sharding, sharding),
-                                 out_shardings=sharding)
-    return _COMPILED[key]
+@functools.lru_cache(maxsize=64)
+def _compiled_episodes(builder: EpisodeBuilder, sharding: NamedSharding):
+    """One jitted, vmapped, sharded program per (builder, sharding), cached (a builder
+    made per call, a ``functools.partial``, compiles per call and ages out)."""
+    batched = jax.vmap(builder, in_axes=(None, None, 0, 0))
+    return jax.jit(batched, in_shardings=(None, None, sharding, sharding),
+                   out_shardings=sharding)
 
 
 def table_episode(ctrl: Controller, tables, key, cell) -> ControllerState:
@@ -203,7 +197,7 @@ def prominence_level(
     Coordinates are not simulated at this level (x, y of the outcome are NaN).
     """
 
-    out, _ = run_batched(ctrl, None, cells, key,
+    out, _ = run_batched(ctrl, cells, key,
                          episode=(table_episode, (truth_lateral, truth_longitudinal)), **kwargs)
     return out
 
@@ -333,6 +327,31 @@ def trace_geometry(key, length_mm: float, area_mm: float = 100.0, shift_mm=(0.0,
     return TraceGeometry(xy, jnp.stack([xy[0] + shift, y0]))
 
 
+def trace_episode(ctrl: Controller, params, key, cell, *, probe, lateral_protocol,
+                  longitudinal_protocol, signal_params=None) -> ControllerState:
+    """A trace-level episode: ``params = (phantom, depth of each cell in mm)``.
+
+    The phantom's one nodule slot gets the cell's depth (absent for the no-nodule cell)
+    and a random position with a random lateral line (:func:`trace_geometry`); the
+    sweeps are simulated raw and processed by the signal pipeline
+    (:func:`jaxpalp.trace_sense.trace_sense`).
+    """
+    from .trace_sense import trace_sense
+
+    phantom, depth_of_cell = params
+    k_geo, k_run = jax.random.split(key)
+    geo = trace_geometry(k_geo, lateral_protocol.length_mm)
+    ph = phantom._replace(
+        nodule_depth_mm=depth_of_cell[cell][None],
+        nodule_x_mm=geo.nodule_xy[0][None],
+        nodule_y_mm=geo.nodule_xy[1][None],
+        nodule_present=(cell < ctrl.grid.n_depth).astype(jnp.float32)[None],
+    )
+    sense = trace_sense(ctrl.grid, ph, probe, lateral_protocol, longitudinal_protocol,
+                        geo.lateral_start, signal_params)
+    return run_episode(ctrl, sense, k_run, sense_sees_state=True)
+
+
 def trace_level(
     ctrl: Controller,
     phantom,
@@ -367,28 +386,16 @@ def trace_level(
         states of the last chunk: all episodes when ``chunk`` >= their number).
     """
     from . import sim
-    from .trace_sense import trace_sense
 
     lat_p = sim.lateral_protocol() if lateral_protocol is None else lateral_protocol
     lon_p = sim.longitudinal_protocol() if longitudinal_protocol is None else longitudinal_protocol
-    n_depth = ctrl.grid.n_depth
     depth_of_cell = jnp.asarray(list(ctrl.grid.depths) + [float(np.mean(ctrl.grid.depths))],
                                 jnp.float32)
-
-    def episode(k, cell):
-        k_geo, k_run = jax.random.split(k)
-        geo = trace_geometry(k_geo, lat_p.length_mm)
-        ph = phantom._replace(
-            nodule_depth_mm=depth_of_cell[cell][None],
-            nodule_x_mm=geo.nodule_xy[0][None],
-            nodule_y_mm=geo.nodule_xy[1][None],
-            nodule_present=(cell < n_depth).astype(jnp.float32)[None],
-        )
-        sense = trace_sense(ctrl.grid, ph, probe, lat_p, lon_p, geo.lateral_start,
-                            signal_params)
-        return run_episode(ctrl, sense, k_run, sense_sees_state=True)
-
-    out, states = run_batched(ctrl, None, cells, key, episode_fn=episode, **kwargs)
+    # the probe and the protocols fix shapes (static); the phantom is a traced argument
+    builder = functools.partial(trace_episode, probe=probe, lateral_protocol=lat_p,
+                                longitudinal_protocol=lon_p, signal_params=signal_params)
+    out, states = run_batched(ctrl, cells, key, episode=(builder, (phantom, depth_of_cell)),
+                              **kwargs)
     n = len(np.asarray(cells))
     keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(key, i))[0])(jnp.arange(n))
     xy = np.asarray(jax.vmap(lambda k: trace_geometry(k, lat_p.length_mm).nodule_xy)(keys))

@@ -2,23 +2,21 @@
 
 ``jaxpalp fit CALIBRATION --out MODEL.nc [--method svi|nuts]`` where CALIBRATION is a
 tidy CSV (``direction,stiffness_nm_per_rad,depth_mm,prominence_n``, empty depth = no
-nodule) or a campaign netCDF. ``register`` adds the parser; more subcommands of the
-fitting package (``transfer``) register next to it in :func:`register`.
+nodule) or a campaign netCDF; the fitting itself is :func:`fitting.fit_svi` /
+:func:`fitting.fit_nuts`.
 """
 
 from __future__ import annotations
 
-import argparse
-
-from jaxpalp.sensor import FAMILIES
+HELP = "fit likelihood models on a calibration (CSV or campaign .nc)"
 
 
-def _fit(args: argparse.Namespace) -> int:
+def run(args) -> int:
+    """``jaxpalp fit``: fit, save, and print one line per direction."""
+    from fitting import data, diagnostics, persist
+    from fitting.nuts import fit_nuts
+    from fitting.svi import fit_svi
     from models.mixture import DEFAULT_FAMILY
-
-    from . import data, diagnostics, persist
-    from .nuts import fit_nuts
-    from .svi import fit_svi
 
     cal = data.load_calibration(args.calibration)
     for note in cal.exclusions:
@@ -54,12 +52,11 @@ def _fit(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(subparsers) -> None:
-    """Add the fitting package's subcommands (``fit``) to the ``jaxpalp`` parser."""
-    p = subparsers.add_parser(
-        "fit", help="fit likelihood models on a calibration (CSV or campaign .nc)",
-        description=__doc__.splitlines()[0],
-    )
+def add_arguments(p) -> None:
+    """The ``fit`` options."""
+    from jaxpalp.sensor import FAMILIES
+
+    p.description = __doc__.splitlines()[0]
     p.add_argument("calibration", metavar="CALIBRATION",
                    help="tidy CSV (direction,stiffness_nm_per_rad,depth_mm,prominence_n) "
                         "or campaign netCDF")
@@ -78,4 +75,3 @@ def register(subparsers) -> None:
     p.add_argument("--chains", type=int, default=4, help="NUTS chains")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--name", default=None, help="model name recorded in the file")
-    p.set_defaults(func=_fit)

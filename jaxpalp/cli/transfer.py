@@ -7,12 +7,14 @@ empty depth = no nodule) or a campaign ``.nc``; single sweeps per cell are accep
 
 from __future__ import annotations
 
+HELP = "transfer a fitted likelihood model to a new tissue from a few sweeps"
 
-def _run(args) -> int:
+
+def run(args) -> int:
+    """``jaxpalp transfer``: transfer, save, and print the tissue parameters per direction."""
+    from fitting.transfer import load_new_calibration, load_population, transfer
     from models.fitted import read_netcdf, write_netcdf
     from models.hierarchical import TISSUE_PARAMS
-
-    from .transfer import load_new_calibration, load_population, transfer
 
     source = read_netcdf(args.source)
     cal = load_new_calibration(args.new_calibration)
@@ -35,13 +37,9 @@ def _run(args) -> int:
     return 0
 
 
-def register(subparsers) -> None:
-    """Add the ``transfer`` subcommand."""
-    p = subparsers.add_parser(
-        "transfer",
-        help="transfer a fitted likelihood model to a new tissue from a few sweeps",
-        description=__doc__.splitlines()[0],
-    )
+def add_arguments(p) -> None:
+    """The ``transfer`` options."""
+    p.description = __doc__.splitlines()[0]
     p.add_argument("source", metavar="SOURCE.nc", help="the source tissue's fitted model")
     p.add_argument("new_calibration", metavar="NEW_CALIBRATION",
                    help="labelled sweeps on the new tissue (.csv or campaign .nc)")
@@ -59,4 +57,3 @@ def register(subparsers) -> None:
     p.add_argument("--num-samples", type=int, default=500, help="NUTS draws per chain")
     p.add_argument("--num-chains", type=int, default=1, help="NUTS chains")
     p.add_argument("--name", default="", help="name recorded in the model file")
-    p.set_defaults(func=_run)

@@ -1,20 +1,63 @@
-"""``jaxpalp evaluate``: the paper's evaluation in simulation, written as a report."""
+"""``jaxpalp evaluate``: the paper's evaluation in simulation, written as a report.
+
+The study is :func:`fitting.evaluation.run_study`; this module chooses its inputs (the
+model, the KDE route's training campaign, the held-out campaign) from the options and
+writes ``report.md``, ``summary.json`` and the figures (:func:`write_report`; the figures
+need the ``plot`` extra).
+"""
 
 from __future__ import annotations
 
 import sys
 
+HELP = "the paper's evaluation in simulation (report)"
 
-def _run(args) -> int:
+
+def write_report(study, out_dir) -> dict:
+    """Write ``summary.json``, ``report.md`` and the figures of a study into ``out_dir``.
+
+    Args:
+        study: a :class:`fitting.evaluation.Study`.
+        out_dir: the output folder (created).
+
+    Returns:
+        The results as written to summary.json (with "figures" and the trace-level
+        markdown).
+    """
+    import json
+    from pathlib import Path
+
+    from .report import markdown_report, plot_palpations, plot_tradeoff, trace_markdown
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results = dict(study.results)
+    figures = []
+    for rule, palpations in study.palpations.items():
+        name = f"fig14_{rule}.png"
+        plot_palpations(palpations, study.depths_mm, str(out_dir / name),
+                        f"mixture likelihoods, {rule} rule: P(d) after each sweep, IG, K")
+        figures.append(name)
+    results["figures"] = figures
+    if results.get("trace"):
+        results["trace"] = {**results["trace"], "markdown": trace_markdown(results["trace"])}
+    if results.get("tradeoff"):
+        plot_tradeoff(results["tradeoff"], str(out_dir / "tradeoff.png"))
+    (out_dir / "summary.json").write_text(json.dumps(results, indent=1, default=float))
+    (out_dir / "report.md").write_text(markdown_report(results))
+    return results
+
+
+def run(args) -> int:
+    """``jaxpalp evaluate``: run the study, write the report, print the overall lines."""
     import jax
 
     import models
-    from jaxpalp import Thresholds
+    from fitting.data import from_campaign, load_calibration
+    from fitting.evaluation import EvalConfig, run_study
+    from jaxpalp.controller import RULES, Thresholds
     from jaxpalp.io import machine_description
     from jaxpalp.sim.campaign import campaign, load_campaign
-
-    from .data import from_campaign, load_calibration
-    from .evaluation import RULES, EvalConfig, evaluate
 
     host = machine_description()
     rules = tuple(args.rules.split(",")) if args.rules else RULES
@@ -24,7 +67,7 @@ def _run(args) -> int:
     n_trials = 8 if args.reduced else 25
     progress = sys.stderr.isatty()
     if args.model:
-        from .persist import load
+        from fitting.persist import load
 
         model, model_name = load(args.model), args.model
     else:
@@ -56,8 +99,9 @@ def _run(args) -> int:
         is not None else (2 if args.reduced else 20),
         progress=progress,
     )
-    results = evaluate(model, kde, args.train_seed, test_ds, args.test_seed, args.out, cfg,
-                       machine=host, model_name=model_name)
+    study = run_study(model, kde, args.train_seed, test_ds, args.test_seed, cfg,
+                      machine=host, model_name=model_name)
+    results = write_report(study, args.out)
     for k, s in results["prominence"].items():
         o = s["overall"]
         print(f"{k:<22} detection {o.get('detection_rate', float('nan')):.4f}  "
@@ -68,9 +112,8 @@ def _run(args) -> int:
     return 0
 
 
-def register(subparsers) -> None:
-    """Add the ``evaluate`` subcommand."""
-    p = subparsers.add_parser("evaluate", help="the paper's evaluation in simulation (report)")
+def add_arguments(p) -> None:
+    """The ``evaluate`` options."""
     p.add_argument("--model", help="fitted model .nc (default: the shipped synthetic model)")
     p.add_argument("--calibration", help="training campaign .nc or CSV for the KDE route "
                    "(default: simulate it with --train-seed)")
@@ -90,4 +133,3 @@ def register(subparsers) -> None:
     p.add_argument("--p-depth-th", type=float, default=0.7)
     p.add_argument("--info-gain-th", type=float, default=0.02)
     p.add_argument("--out", default="evaluation", help="output folder (default ./evaluation)")
-    p.set_defaults(func=_run)

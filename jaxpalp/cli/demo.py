@@ -8,23 +8,18 @@ episodes vmapped over ``lax.while_loop``):
   the probe on a simulated Ecoflex phantom with a hidden nodule;
 - ``table``: prominences sampled from the sensor tables themselves (fast).
 
-The controller's sensor tables come from the caller: the CLI (the composition root) gives
-the shipped fitted model's tables (``models.default_tables``), or the shipped synthetic
-tables of :mod:`jaxpalp.synthetic` when asked (``--tables synthetic``).
+The controller's sensor tables come from :func:`jaxpalp.cli.tables.load_tables`: the
+shipped fitted model's tables (``models.default_tables``, the default), or the shipped
+synthetic tables of :mod:`jaxpalp.synthetic` (``--tables synthetic``).
 """
 
 from __future__ import annotations
 
-import json
-import sys
 from typing import NamedTuple
 
-import jax
-import jax.numpy as jnp
-import numpy as np
+from .tables import TABLE_SOURCES
 
-from .controller import Controller, Thresholds, run_episode, table_sense
-from .report import format_sweeps, plot_palpations, result_dict, sweep_rows
+HELP = "one autonomous palpation per case (2, 4, 6, 8 mm, no nodule)"
 
 #: The demo's cases: depths (mm) and None for no nodule.
 CASES: tuple[float | None, ...] = (2.0, 4.0, 6.0, 8.0, None)
@@ -40,15 +35,40 @@ class Episode(NamedTuple):
     result: dict
 
 
-def run_demo(
-    grid,
-    tables: dict,
-    *,
-    sensing: str = "trace",
-    seed: int = 0,
-    rule: str = "min_variance",
-    thresholds: Thresholds = Thresholds(),
-) -> list[Episode]:
+def _table_states(ctrl, cells, key):
+    """The five episodes, sensing prominences sampled from the controller's tables."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxpalp.controller import run_episode, table_sense
+
+    def episode(k, cell):
+        return run_episode(ctrl, table_sense(ctrl.lateral, ctrl.longitudinal, cell,
+                                             *NODULE_XY_MM), k)
+
+    states = jax.jit(jax.vmap(episode))(jax.random.split(key, len(cells)), jnp.asarray(cells))
+    return np.tile(np.asarray(NODULE_XY_MM), (len(cells), 1)), states
+
+
+def _trace_states(ctrl, cells, key):
+    """The five episodes on raw simulated sweeps through the signal pipeline."""
+    import jax
+
+    from jaxpalp import sim
+    from jaxpalp.evaluation import trace_level
+
+    phantom = sim.ecoflex_phantom(
+        surface=sim.random_surface(jax.random.fold_in(key, 99)),
+        nodule_depth_mm=[5.0], nodule_x_mm=[0.0], nodule_y_mm=[0.0],
+    )
+    _, xy, states = trace_level(ctrl, phantom, sim.vlm_probe(ctrl.grid.k_detect), cells, key,
+                                chunk=len(cells))
+    return xy, states
+
+
+def run_demo(grid, tables: dict, *, sensing: str = "trace", seed: int = 0,
+             rule: str = "min_variance", thresholds=None) -> list[Episode]:
     """Run the five demo palpations and return them as plain data.
 
     Args:
@@ -56,35 +76,24 @@ def run_demo(
         tables: {"lateral": MixtureTable, "longitudinal": MixtureTable} on ``grid``.
         sensing: "trace" (raw simulated sweeps) or "table" (sampled prominences).
         seed: PRNG seed.
-        rule: longitudinal stiffness rule ("min_variance", "eig", "fixed", "random").
-        thresholds: Algorithm 1's thresholds.
+        rule: longitudinal stiffness rule (one of ``jaxpalp.controller.RULES``).
+        thresholds: Algorithm 1's ``Thresholds`` (default: the paper's).
     """
-    lat, lon = tables["lateral"], tables["longitudinal"]
-    ctrl = Controller(grid, lat, lon, thresholds=thresholds, rule=rule, max_sweeps=15)
-    cells = np.asarray(
-        [grid.n_depth if d is None else grid.depth_index(d) for d in CASES],
-        np.int32,
-    )
-    key = jax.random.key(seed)
-    if sensing == "trace":
-        from . import sim
-        from .evaluation import trace_level
+    import jax
+    import numpy as np
 
-        phantom = sim.ecoflex_phantom(
-            surface=sim.random_surface(jax.random.fold_in(key, 99)),
-            nodule_depth_mm=[5.0], nodule_x_mm=[0.0], nodule_y_mm=[0.0],
-        )
-        _, xy, states = trace_level(ctrl, phantom, sim.vlm_probe(grid.k_detect), cells, key,
-                                    chunk=len(cells))
-    elif sensing == "table":
-        def episode(k, cell):
-            return run_episode(ctrl, table_sense(lat, lon, cell, *NODULE_XY_MM), k)
+    from jaxpalp.controller import Controller, Thresholds
+    from jaxpalp.summary import result_dict, sweep_rows
 
-        states = jax.jit(jax.vmap(episode))(jax.random.split(key, len(CASES)),
-                                            jnp.asarray(cells))
-        xy = np.tile(np.asarray(NODULE_XY_MM), (len(CASES), 1))
-    else:
+    states_of = {"trace": _trace_states, "table": _table_states}
+    if sensing not in states_of:
         raise ValueError(f"sensing: expected 'trace' or 'table', got {sensing!r}")
+    ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
+                      thresholds=Thresholds() if thresholds is None else thresholds,
+                      rule=rule, max_sweeps=15)
+    cells = np.asarray([grid.n_depth if d is None else grid.depth_index(d) for d in CASES],
+                       np.int32)
+    xy, states = states_of[sensing](ctrl, cells, jax.random.key(seed))
     out = []
     for i, depth in enumerate(CASES):
         state = jax.tree.map(lambda a, i=i: a[i], states)
@@ -97,6 +106,8 @@ def run_demo(
 
 def format_episode(ep: Episode) -> str:
     """A readable per-sweep table and the final estimate."""
+    from jaxpalp.summary import format_sweeps
+
     r = ep.result
     if ep.true_depth_mm is None:
         truth = "no nodule"
@@ -106,36 +117,25 @@ def format_episode(ep: Episode) -> str:
     return format_sweeps(ep.sweeps, r, truth)
 
 
-def plot_episodes(episodes: list[Episode], depths: np.ndarray, path: str) -> None:
-    """A Fig. 14-style figure of the nodule cases."""
+def plot_episodes(episodes: list[Episode], depths, path: str) -> None:
+    """A Fig. 14-style figure of the nodule cases (needs the ``plot`` extra)."""
+    from .report import plot_palpations
+
     cols = [(e.true_depth_mm, e.sweeps, e.result) for e in episodes if e.true_depth_mm is not None]
     plot_palpations(cols, depths, path, "jaxpalp demo: P(d) after each sweep, IG, K")
 
 
-def load_tables(which: str):
-    """(grid, tables, label) for the demo: the shipped fitted model or the synthetic tables.
+def run(args) -> int:
+    """``jaxpalp demo``: print (or ``--json``) the five palpations, ``--plot`` a figure."""
+    import json
+    import sys
 
-    Part of the CLI's composition root: the only place in ``jaxpalp`` that reaches into
-    ``models`` (lazily), which ``jaxpalp``'s library code never imports.
-    """
-    from .grid import Grid
-    from .io import load_synthetic_tables
+    from jaxpalp.controller import Thresholds
 
-    if which == "fitted":
-        import models  # composition root: the CLI wires the packages together
+    from .tables import load_tables
 
-        grid = Grid.paper()
-        return grid, models.default_tables(grid), (
-            f"the shipped fitted model {models.DEFAULT_MODEL} (fitted on a SIMULATED campaign)")
-    if which == "synthetic":
-        grid, tables, _ = load_synthetic_tables()
-        return grid, tables, "the shipped SYNTHETIC closed-form tables (not measured data)"
-    raise ValueError(f"--tables: expected 'fitted' or 'synthetic', got {which!r}")
-
-
-def _run(args) -> int:
     th = Thresholds(args.p_nodule_th, args.p_depth_th, args.info_gain_th)
-    grid, tables, label = load_tables(args.tables)
+    grid, tables, label, _ = load_tables(args.tables)
     episodes = run_demo(grid, tables, sensing=args.sensing, seed=args.seed, rule=args.rule,
                         thresholds=th)
     sensing = ("raw simulated sweeps through the signal pipeline" if args.sensing == "trace"
@@ -160,20 +160,17 @@ def _run(args) -> int:
     return 0
 
 
-def register(subparsers) -> None:
-    """Add the ``demo`` subcommand."""
-    p = subparsers.add_parser(
-        "demo", help="one autonomous palpation per case (2, 4, 6, 8 mm, no nodule)"
-    )
+def add_arguments(p) -> None:
+    """The ``demo`` options."""
+    from jaxpalp.controller import RULES
+
     p.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
-    p.add_argument(
-        "--rule", default="min_variance", choices=["min_variance", "eig", "fixed", "random"],
-        help="longitudinal stiffness rule (default: the paper's min_variance)",
-    )
+    p.add_argument("--rule", default="min_variance", choices=RULES,
+                   help="longitudinal stiffness rule (default: the paper's min_variance)")
     p.add_argument("--sensing", default="trace", choices=["trace", "table"],
                    help="trace: raw simulated sweeps through the signal pipeline (default); "
                    "table: prominences sampled from the sensor tables")
-    p.add_argument("--tables", default="fitted", choices=["fitted", "synthetic"],
+    p.add_argument("--tables", default="fitted", choices=TABLE_SOURCES,
                    help="the controller's likelihoods: the shipped fitted model (default) or "
                    "the synthetic closed-form tables")
     p.add_argument("--json", action="store_true", help="print the palpations as JSON")
@@ -181,4 +178,3 @@ def register(subparsers) -> None:
     p.add_argument("--p-nodule-th", type=float, default=0.8, help="P_N^th (default 0.8)")
     p.add_argument("--p-depth-th", type=float, default=0.7, help="P_d^th (default 0.7)")
     p.add_argument("--info-gain-th", type=float, default=0.02, help="IG^th nats (0.02)")
-    p.set_defaults(func=_run)

@@ -1,0 +1,7 @@
+"""``python -m jaxpalp.cli``: the ``jaxpalp`` command."""
+
+import sys
+
+from . import main
+
+sys.exit(main())

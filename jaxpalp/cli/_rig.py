@@ -1,0 +1,84 @@
+"""What ``jaxpalp palpate`` and ``jaxpalp rig-server`` share: the simulated phantom's
+options, the safety limits, the SimRig they build, CurveZMQ key files."""
+
+from __future__ import annotations
+
+import json
+import os
+
+
+def add_phantom_arguments(p) -> None:
+    """The simulated rig's options (nodule, seed, simulator, tables, safety, pace)."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--depth", type=float, default=4.0, metavar="MM",
+                   help="simulated rig: depth of the hidden nodule (mm, default 4)")
+    g.add_argument("--no-nodule", action="store_true", help="simulated rig: no nodule")
+    p.add_argument("--nodule-x", type=float, default=20.0, metavar="MM",
+                   help="simulated rig: nodule centre x (mm, default 20)")
+    p.add_argument("--nodule-y", type=float, default=60.0, metavar="MM",
+                   help="simulated rig: nodule centre y (mm, default 60)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the rig and the controller")
+    p.add_argument("--sim-model", choices=("table", "physics"), default="physics",
+                   help="simulated rig: run jaxpalp.sim's physics (default; the controller "
+                        "uses the shipped model fitted on the simulator), or sample "
+                        "prominences from the synthetic tables and render the recording (fast)")
+    p.add_argument("--model", metavar="MODEL.nc", default=None,
+                   help="fitted likelihood model (netCDF) for the sensor tables")
+    p.add_argument("--max-force", type=float, default=None, metavar="N",
+                   help="force limit (N) that aborts a sweep (default 15)")
+    p.add_argument("--sim-pace", type=float, default=0.0, metavar="FACTOR",
+                   help="simulated rig: a sweep takes FACTOR x its duration in wall-clock "
+                        "time (0: as fast as possible, default; 1: real time)")
+
+
+def rig_tables(args):
+    """The controller's :class:`~jaxpalp.cli.tables.Tables` for the rig options.
+
+    ``--model MODEL.nc`` if given; else the shipped fitted model for the physics
+    simulator (``--sim-model physics``), the synthetic tables for ``--sim-model table``
+    (whose simulated rig samples from the same tables the controller uses).
+    """
+    from .tables import load_tables
+
+    return load_tables("fitted" if args.sim_model == "physics" else "synthetic", args.model)
+
+
+def safety(args):
+    """``hw.rig.SafetyLimits`` with the options given (``--max-force``, ``--watchdog``)."""
+    from hw.rig import SafetyLimits
+
+    over = {"max_force_n": args.max_force, "watchdog_s": getattr(args, "watchdog", None)}
+    return SafetyLimits(**{k: v for k, v in over.items() if v is not None})
+
+
+def sim_rig(args, grid, tables):
+    """The ``hw.simrig.SimRig`` of the phantom options."""
+    from hw.simrig import SimRig
+
+    depth = None if args.no_nodule else args.depth
+    return SimRig(depth, (args.nodule_x, args.nodule_y), seed=args.seed, model=args.sim_model,
+                  grid=grid, tables=tables, safety=safety(args), pace=args.sim_pace)
+
+
+def curve_keys(path: str) -> tuple[bytes, bytes]:
+    """The CurveZMQ (public, secret) key pair of a JSON key file (Z85), created if missing.
+
+    Raises:
+        ValueError: the file holds no 'public' and 'secret' keys.
+        MissingExtraError: pyzmq (the ``rig`` extra) is not installed.
+    """
+    from jaxpalp.extras import import_extra
+
+    if os.path.exists(path):
+        with open(path) as fh:
+            doc = json.load(fh)
+        try:
+            return doc["public"].encode(), doc["secret"].encode()
+        except (KeyError, AttributeError):
+            raise ValueError(f"--curve-keyfile: expected JSON with 'public' and 'secret' Z85 "
+                             f"keys in {path}") from None
+    public, secret = import_extra("zmq", "rig").curve_keypair()
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        json.dump({"public": public.decode(), "secret": secret.decode()}, fh)
+    return public, secret

@@ -1,0 +1,146 @@
+"""``jaxpalp palpate``: one autonomous palpation session on a rig.
+
+::
+
+    jaxpalp palpate --rig sim|replay:PATH|zmq:ENDPOINT [--depth MM | --no-nodule]
+                    [--nodule-x MM --nodule-y MM] [--seed N] [--model MODEL.nc]
+                    [--rule min_variance|eig|fixed|random] --log DIR [--json] [--resume]
+
+Sensor tables: ``--model MODEL.nc`` reads a fitted model (``models.read_netcdf``, the
+file ``fitting.save`` writes) and converts it with ``models.to_table``; without it, the
+shipped model fitted on the simulator (``models.default_tables``) for the default
+``--sim-model physics``, or the shipped synthetic tables
+(``jaxpalp.io.load_synthetic_tables``) for ``--sim-model table``, whose simulated rig
+samples from the same tables the controller uses (:func:`jaxpalp.cli.tables.load_tables`).
+
+``--resume`` continues the session of ``--log DIR`` after a crash, with the options it
+was started with (stored in the log header). A ZeroMQ rig needs the ``rig`` extra.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from ._rig import add_phantom_arguments, curve_keys, rig_tables, safety, sim_rig
+
+HELP = "one autonomous palpation session on a rig"
+
+#: The options stored in the run log's header and restored by ``--resume``.
+STORED_OPTIONS = ("rig", "depth", "no_nodule", "nodule_x", "nodule_y", "seed", "sim_model",
+                  "model", "max_force", "sim_pace", "rule", "timeout", "watchdog",
+                  "curve_server_key", "curve_keyfile")
+
+
+def _zmq_rig(args, endpoint: str):
+    from jaxpalp.extras import import_extra
+
+    import_extra("zmq", "rig")  # names the extra before hw.zmq_client needs pyzmq
+    from hw.zmq_client import ZmqRig
+
+    key = None if args.curve_server_key is None else args.curve_server_key.encode()
+    pair = None
+    if args.curve_keyfile is not None:
+        if key is None:
+            raise ValueError("--curve-keyfile: expected --curve-server-key too (the "
+                             "client's key pair is only used on a CurveZMQ link)")
+        pair = curve_keys(args.curve_keyfile)
+        print(f"jaxpalp palpate: CurveZMQ client key {pair[0].decode()}",
+              file=sys.stderr, flush=True)
+    return ZmqRig(endpoint, timeout_s=args.timeout, watchdog_s=safety(args).watchdog_s,
+                  curve_server_key=key, curve_keypair=pair)
+
+
+def make_rig(args, grid, tables):
+    """The rig of ``--rig``: sim, replay:PATH or zmq:ENDPOINT."""
+    spec = args.rig
+    if spec == "sim":
+        return sim_rig(args, grid, tables)
+    if spec.startswith("replay:"):
+        from hw.replay import ReplayRig
+
+        return ReplayRig(spec[len("replay:"):])
+    if spec.startswith("zmq:"):
+        return _zmq_rig(args, spec[len("zmq:"):])
+    raise ValueError(f"--rig: expected sim, replay:PATH or zmq:ENDPOINT, got {spec!r}")
+
+
+def _restore_options(args) -> None:
+    """``--resume``: the options the session of ``--log`` was started with."""
+    from hw.runlog import read_log
+
+    header, _, _ = read_log(args.log)
+    stored = header.get("options", {})
+    for k in STORED_OPTIONS:
+        if k in stored:
+            setattr(args, k, stored[k])
+
+
+def run(args) -> int:
+    """Run (or ``--resume``) the session; exit 0 completed, 3 aborted, 1 rig error."""
+    import json
+
+    from hw.rig import RigError
+    from hw.runner import resume, run_session
+    from jaxpalp.controller import Controller
+
+    out = sys.stderr if args.json else sys.stdout
+
+    def emit(line: str) -> None:
+        print(line, file=out, flush=True)
+
+    if args.resume:
+        _restore_options(args)
+    grid, tables, _, source = rig_tables(args)
+    ctrl = Controller(grid, tables["lateral"], tables["longitudinal"], rule=args.rule)
+    try:
+        rig = make_rig(args, grid, tables)
+    except RigError as e:  # e.g. a ZeroMQ rig that does not answer the handshake
+        print(f"jaxpalp palpate: rig error: {e}", file=sys.stderr)
+        return 1
+    try:
+        if args.resume:
+            res = resume(args.log, rig, ctrl, progress=emit)
+        else:
+            options = {k: getattr(args, k) for k in STORED_OPTIONS}
+            options["tables"] = source
+            emit(f"jaxpalp palpate: rig {rig.describe()['kind']}, rule {args.rule}, tables "
+                 f"{source['source']}, log {args.log}")
+            res = run_session(rig, ctrl, args.log, seed=args.seed, safety=safety(args),
+                              progress=emit, options=options)
+    except RigError as e:
+        print(f"jaxpalp palpate: rig error: {e} (log kept in {args.log})", file=sys.stderr)
+        return 1
+    finally:
+        rig.close()
+    if args.json:
+        json.dump(res.to_json(), sys.stdout)
+        sys.stdout.write("\n")
+    return 0 if res.status == "completed" else 3
+
+
+def add_arguments(p) -> None:
+    """The ``palpate`` options."""
+    from jaxpalp.controller import RULES
+
+    p.add_argument("--rig", default="sim", metavar="sim|replay:PATH|zmq:ENDPOINT",
+                   help="the rig: the simulator (default), a run log to replay, or a rig "
+                        "server's ZeroMQ endpoint")
+    add_phantom_arguments(p)
+    p.add_argument("--rule", choices=RULES, default="min_variance",
+                   help="longitudinal stiffness rule (default: the paper's min_variance)")
+    p.add_argument("--log", required=True, metavar="DIR", help="run log directory")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object at the end (per-sweep lines go to stderr)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the crashed session of --log with its stored options")
+    p.add_argument("--timeout", type=float, default=5.0, metavar="S",
+                   help="zmq rig: reply / heartbeat timeout (s, default 5)")
+    p.add_argument("--watchdog", type=float, default=None, metavar="S",
+                   help="zmq rig: abort a sweep not finished S s after the duration the rig "
+                        "announced, heartbeats or not (default 10)")
+    p.add_argument("--curve-server-key", default=None, metavar="Z85",
+                   help="zmq rig: the server's CurveZMQ public key (encrypts the link)")
+    p.add_argument("--curve-keyfile", default=None, metavar="FILE",
+                   help="zmq rig: this client's CurveZMQ key pair (JSON {public, secret}, "
+                        "Z85; created if missing), the key a rig-server --curve-clients "
+                        "list admits")

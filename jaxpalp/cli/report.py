@@ -1,0 +1,197 @@
+"""Reports of the command line: Fig. 14-style palpation plots, the evaluation report's
+markdown and its trade-off plot.
+
+Plotting needs matplotlib, the ``plot`` extra (``pip install 'jaxpalp[plot]'``); it is
+imported only when a figure is drawn. The markdown is plain text from the results of
+:func:`fitting.evaluation.run_study`.
+"""
+
+from __future__ import annotations
+
+import math
+
+
+def _pyplot():
+    """matplotlib.pyplot on the file-only Agg backend, or a MissingExtraError."""
+    from jaxpalp.extras import import_extra
+
+    import_extra("matplotlib", "plot").use("Agg")
+    return import_extra("matplotlib.pyplot", "plot")
+
+
+def plot_palpations(
+    palpations: list[tuple[float, list[dict], dict]],
+    depths,
+    path: str,
+    title: str,
+) -> None:
+    """A Fig. 14-style figure: P(d) after each sweep (top); IG and stiffness (bottom).
+
+    Args:
+        palpations: (true depth mm, sweep rows, result) per column (rows and result as
+            :func:`jaxpalp.summary.sweep_rows` / :func:`jaxpalp.summary.result_dict`).
+        depths: the depth grid (mm).
+        path: PNG path.
+        title: the figure's title.
+    """
+    plt = _pyplot()
+    n_col = len(palpations)
+    fig, axes = plt.subplots(2, n_col, figsize=(3.2 * n_col, 5.6), squeeze=False)
+    cmap = plt.get_cmap("viridis")
+    for col, (depth, rows, result) in enumerate(palpations):
+        ax = axes[0, col]
+        n = len(rows)
+        for j, s in enumerate(rows):
+            ax.plot(depths, s["p_depth"], color=cmap(j / max(n - 1, 1)), label=f"sweep {j + 1}")
+        ax.axvline(depth, color="k", ls="--", lw=0.8)
+        ax.set_title(f"nodule {depth:g} mm: est. {result['depth_mm']:.2f} mm", fontsize=9)
+        ax.set_xlabel("depth d (mm)")
+        if col == 0:
+            ax.set_ylabel("P(d)")
+        ax.legend(fontsize=6)
+        ax2 = axes[1, col]
+        sweeps = [s["sweep"] for s in rows]
+        ax2.bar(sweeps, [s["info_gain_nats"] for s in rows], color="tab:blue", alpha=0.6)
+        ax2.set_xlabel("sweep")
+        if col == 0:
+            ax2.set_ylabel("IG = KL (nats)")
+        ax3 = ax2.twinx()
+        ax3.plot(sweeps, [s["stiffness_nm_per_rad"] for s in rows], "o-", color="tab:red")
+        ax3.set_ylim(0.64, 0.95)
+        if col == n_col - 1:
+            ax3.set_ylabel("stiffness K (Nm/rad)", color="tab:red")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_tradeoff(rows: list[dict], path: str) -> None:
+    """Depth RMSE (mm) against median sweeps over (P_d^th, IG^th) (:func:`tradeoff` rows)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    for ig in sorted({r["info_gain"] for r in rows}):
+        rs = [r for r in rows if r["info_gain"] == ig]
+        ax.plot([r["sweeps_median"] for r in rs], [r["depth_rmse_mm"] for r in rs], "o-",
+                label=f"IG^th = {ig}")
+        for r in rs:
+            ax.annotate(f"{r['p_depth']}", (r["sweeps_median"], r["depth_rmse_mm"]), fontsize=7)
+    ax.set_xlabel("median sweeps")
+    ax.set_ylabel("depth RMSE (mm)")
+    ax.set_title("trade-off over P_d^th (labels) and IG^th")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _fmt(v, digits=3):
+    """A table cell: "–" for None / NaN, floats to ``digits`` places."""
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def _sweeps_cell(m: dict) -> str:
+    return f"{_fmt(m.get('sweeps_median'), 1)} ({m.get('sweeps_min')}-{m.get('sweeps_max')})"
+
+
+def trace_markdown(trace: dict) -> str:
+    """The trace-level table of ``results["trace"]`` (episodes_per_case, summaries)."""
+    rows = ["| policy | detection | false pos. | depth RMSE mm | worst mm | (x, y) RMSE mm | "
+            "localised | sweeps med (min-max) |", "|" + " --- |" * 8]
+    for rule, summ in trace["summaries"].items():
+        v = summ["overall"]
+        rows.append(
+            f"| {rule} | {_fmt(v.get('detection_rate'))} | {_fmt(v.get('false_positive_rate'))} | "
+            f"{_fmt(v.get('depth_rmse_mm'))} | {_fmt(v.get('depth_max_abs_error_mm'))} | "
+            f"{_fmt(v.get('xy_rmse_mm'))} | {_fmt(v.get('localised_rate'))} | "
+            f"{_sweeps_cell(v)} |"
+        )
+    return (f"{trace['episodes_per_case']} episodes per case, mixture likelihoods.\n\n"
+            + "\n".join(rows))
+
+
+def _overall_section(results: dict) -> list[str]:
+    lines = [
+        "## Overall, per likelihood and policy",
+        "",
+        "| likelihood | policy | detection | false pos. | min P(N) 1st (nodule) | "
+        "max P(N) 1st (none) | depth RMSE mm | worst mm | sweeps med (min-max) | "
+        "final max P(d) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for key, s in results["prominence"].items():
+        like, rule = key.split("/")
+        o = s["overall"]
+        lines.append(
+            f"| {like} | {rule} | {_fmt(o.get('detection_rate'))} | "
+            f"{_fmt(o.get('false_positive_rate'), 4)} | {_fmt(o.get('p_nodule_first_min'), 4)} | "
+            f"{_fmt(o.get('p_nodule_first_max'), 4)} | {_fmt(o.get('depth_rmse_mm'))} | "
+            f"{_fmt(o.get('depth_max_abs_error_mm'))} | {_sweeps_cell(o)} | "
+            f"{_fmt(o.get('final_max_p_depth_median'))} |"
+        )
+    return lines
+
+
+def _case_sections(results: dict) -> list[str]:
+    lines = []
+    for key, s in results["prominence"].items():
+        if not key.startswith("mixture/"):
+            continue
+        lines += ["", f"## Per case: {key}", "",
+                  "| case | episodes | detection / false pos. | depth RMSE mm | worst mm | "
+                  "sweeps med (min-max) | final max P(d) |",
+                  "| --- | --- | --- | --- | --- | --- | --- |"]
+        for c in s["cases"]:
+            rate = c.get("detection_rate", c.get("false_positive_rate"))
+            lines.append(
+                f"| {c['case']} | {c['episodes']} | {_fmt(rate, 4)} | "
+                f"{_fmt(c.get('depth_rmse_mm'))} | {_fmt(c.get('depth_max_abs_error_mm'))} | "
+                f"{_sweeps_cell(c)} | {_fmt(c.get('final_max_p_depth_median'))} |"
+            )
+    return lines
+
+
+def _tradeoff_section(rows: list[dict]) -> list[str]:
+    lines = ["", "## Threshold trade-off (mixture / eig)", "",
+             "| P_d^th | IG^th | depth RMSE mm | sweeps median | detection |",
+             "| --- | --- | --- | --- | --- |"]
+    for r in rows:
+        lines.append(f"| {r['p_depth']} | {r['info_gain']} | {_fmt(r['depth_rmse_mm'])} | "
+                     f"{_fmt(r['sweeps_median'], 1)} | {_fmt(r['detection_rate'])} |")
+    return lines + ["", "![trade-off](tradeoff.png)"]
+
+
+def markdown_report(results: dict) -> str:
+    """The evaluation report's markdown from the results (with their "figures" names)."""
+    meta = results["meta"]
+    lines = [
+        "# jaxpalp evaluation: Algorithm 1 in simulation",
+        "",
+        f"Date {meta['date']}; machine: {meta['machine']}.",
+        f"Episodes per case: {meta['episodes_per_case']} (prominence level: resampled "
+        f"held-out simulated campaign, seed {meta['test_seed']}; likelihoods fitted on the "
+        f"training campaign, seed {meta['train_seed']}). Thresholds P_N^th, P_d^th, IG^th = "
+        f"{tuple(meta['thresholds'])}. Model: {meta['model']}.",
+        "",
+        "Depth RMSE and worst error are over the detected episodes. The paper (experimental "
+        "likelihoods): 100 % detection, depth RMSE 0.27 mm (max 0.53), median 5 sweeps (3-10).",
+        "",
+    ]
+    lines += _overall_section(results) + _case_sections(results)
+    if results.get("skipped"):
+        lines += ["", f"Not run: {', '.join(results['skipped'])} (the KDE route has one "
+                  "component per calibration sample, which makes the I(F; d) quadrature grid "
+                  "about 25 times the mixture's)."]
+    if results.get("trace"):
+        lines += ["", "## Trace level (raw simulated sweeps through the signal pipeline)", ""]
+        lines.append(results["trace"].get("markdown") or trace_markdown(results["trace"]))
+    if results.get("tradeoff"):
+        lines += _tradeoff_section(results["tradeoff"])
+    lines += ["", "## Representative palpations (Fig. 14 style)", ""]
+    for name in results.get("figures", []):
+        lines.append(f"![{name}]({name})")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,80 @@
+"""``jaxpalp rig-server``: serve a simulated rig over ZeroMQ (the reference server).
+
+::
+
+    jaxpalp rig-server [--endpoint tcp://127.0.0.1:5555] [--depth MM | --no-nodule]
+                       [--nodule-x MM --nodule-y MM] [--seed N] [--sim-model physics|table]
+                       [--curve-keyfile FILE [--curve-clients FILE]] [--idle-timeout S]
+
+The phantom options are ``jaxpalp palpate``'s; ``hw.zmq_server.RigServer`` answers the
+requests. Needs the ``rig`` extra (pyzmq).
+"""
+
+from __future__ import annotations
+
+from ._rig import add_phantom_arguments, curve_keys, rig_tables, sim_rig
+
+HELP = "serve a simulated rig over ZeroMQ (the reference server)"
+
+
+def client_keys(path: str) -> list[bytes]:
+    """The admitted clients' public keys: one Z85 key per line; blank lines and lines
+    starting with # are ignored (# is a Z85 character, so there are no trailing comments).
+    ``ValueError`` for an empty list; each key is checked by RigServer."""
+    with open(path) as fh:
+        keys = [ln.strip() for ln in fh]
+    keys = [k.encode() for k in keys if k and not k.startswith("#")]
+    if not keys:
+        raise ValueError(f"--curve-clients: expected at least one Z85 public key in {path}")
+    return keys
+
+
+def _curve_options(args) -> dict:
+    """RigServer's CurveZMQ keyword arguments for the options (empty: a plain link)."""
+    if args.curve_clients is not None and not args.curve_keyfile:
+        raise ValueError("--curve-clients: expected --curve-keyfile too (clients are "
+                         "authenticated on a CurveZMQ link only)")
+    keys = {}
+    if args.curve_keyfile:
+        public, secret = curve_keys(args.curve_keyfile)
+        keys = {"curve_public_key": public, "curve_secret_key": secret}
+    if args.curve_clients is not None:
+        keys["curve_allowed_clients"] = client_keys(args.curve_clients)
+    return keys
+
+
+def run(args) -> int:
+    """Serve until ``--idle-timeout`` or Ctrl-C; exit 0."""
+    from jaxpalp.extras import import_extra
+
+    keys = _curve_options(args)
+    import_extra("zmq", "rig")  # names the extra before hw.zmq_server needs pyzmq
+    from hw.zmq_server import RigServer
+
+    grid, tables, _, _ = rig_tables(args)
+    rig = sim_rig(args, grid, tables)
+    server = RigServer(rig, args.endpoint, idle_timeout_s=args.idle_timeout, **keys)
+    auth = (f", {len(keys['curve_allowed_clients'])} client key(s) admitted"
+            if "curve_allowed_clients" in keys else ", any client")
+    print(f"jaxpalp rig-server: serving a {rig.model} SimRig on {server.endpoint}"
+          + (f" (CurveZMQ, server key {keys['curve_public_key'].decode()}{auth})"
+             if keys else ""), flush=True)
+    try:
+        server.serve()
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+def add_arguments(s) -> None:
+    """The ``rig-server`` options."""
+    s.add_argument("--endpoint", default="tcp://127.0.0.1:5555",
+                   help="bind endpoint (default tcp://127.0.0.1:5555; port * picks one)")
+    add_phantom_arguments(s)
+    s.add_argument("--idle-timeout", type=float, default=None, metavar="S",
+                   help="stop after S seconds without a request (default: never)")
+    s.add_argument("--curve-keyfile", default=None, metavar="FILE",
+                   help="CurveZMQ key pair (JSON {public, secret}, Z85); created if missing")
+    s.add_argument("--curve-clients", default=None, metavar="FILE",
+                   help="with --curve-keyfile: admit only the clients whose CurveZMQ public "
+                        "keys (Z85, one per line; lines starting with # ignored) are in FILE")

@@ -1,0 +1,68 @@
+"""The controller's sensor tables for a subcommand: the one place the CLI loads them.
+
+``demo``, ``palpate`` and ``rig-server`` all call :func:`load_tables`: the shipped fitted
+model (``models.default_tables``), the shipped synthetic closed-form tables
+(``jaxpalp.io.load_synthetic_tables``), or a fitted model file (``--model MODEL.nc``).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+#: ``--tables`` choices.
+TABLE_SOURCES = ("fitted", "synthetic")
+
+
+class Tables(NamedTuple):
+    """The controller's grid and likelihood tables, and where they came from.
+
+    Attributes:
+        grid: a ``jaxpalp.Grid``.
+        tables: {"lateral": MixtureTable, "longitudinal": MixtureTable} on ``grid``.
+        label: a sentence for the user ("the shipped SYNTHETIC closed-form tables ...").
+        source: the run-log record of the choice: {"source": "models.default_tables"},
+            {"source": "synthetic"} or {"source": "model", "path": MODEL.nc}.
+    """
+
+    grid: object
+    tables: dict
+    label: str
+    source: dict
+
+
+def load_tables(which: str = "fitted", model_path: str | None = None) -> Tables:
+    """The sensor tables of ``which`` ("fitted" or "synthetic"), or of ``model_path``.
+
+    Args:
+        which: "fitted", the shipped model fitted on the simulator, or "synthetic", the
+            shipped closed-form tables; ignored when ``model_path`` is given.
+        model_path: a fitted likelihood model (netCDF, ``fitting.save``), converted with
+            ``models.to_table`` on its own grid (``Grid.paper()`` if it has none).
+
+    Raises:
+        ValueError: ``which`` is not one of :data:`TABLE_SOURCES`.
+    """
+    from jaxpalp.grid import DIRECTIONS, Grid
+
+    if model_path is not None:
+        import models  # composition root: the CLI wires the packages together
+
+        fitted = models.read_netcdf(model_path)
+        grid = getattr(fitted, "grid", None) or Grid.paper()
+        tables = {d: models.to_table(fitted, grid, d) for d in DIRECTIONS}
+        return Tables(grid, tables, f"the fitted model {model_path}",
+                      {"source": "model", "path": model_path})
+    if which == "fitted":
+        import models
+
+        grid = Grid.paper()
+        return Tables(grid, models.default_tables(grid),
+                      f"the shipped fitted model {models.DEFAULT_MODEL} (fitted on a SIMULATED "
+                      "campaign)", {"source": "models.default_tables"})
+    if which == "synthetic":
+        from jaxpalp.io import load_synthetic_tables
+
+        grid, tables, _ = load_synthetic_tables()
+        return Tables(grid, tables, "the shipped SYNTHETIC closed-form tables (not measured "
+                      "data)", {"source": "synthetic"})
+    raise ValueError(f"--tables: expected 'fitted' or 'synthetic', got {which!r}")
