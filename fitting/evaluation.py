@@ -35,7 +35,7 @@ from jaxpalp import Controller, Grid, Thresholds
 from jaxpalp.controller import RULES
 from jaxpalp.evaluation import (
     campaign_episode,
-    campaign_sense,
+    chunk_size,
     protocol_cells,
     run_batched,
     summarise,
@@ -86,6 +86,15 @@ def held_out_prominences(test_ds, grid: Grid) -> np.ndarray:
     return np.asarray(p.sel(condition=want).values, np.float32)
 
 
+def _chunk(ctrl: Controller) -> int:
+    """Episodes per compiled call for this controller (the EIG rule's memory bound)."""
+    chunk = 4096
+    if ctrl.eig is not None:  # the batched I(F; d) products hold (S, n_F, chunk) floats
+        per_episode = 12 * ctrl.eig.pdf_log_pdf.shape[0] * ctrl.eig.pdf_log_pdf.shape[1]
+        chunk = int(max(64, min(chunk, 2e9 // per_episode)))
+    return chunk
+
+
 def run_configuration(
     grid: Grid, tables: dict, rule: str, prominence: np.ndarray, cfg: EvalConfig, key
 ):
@@ -93,30 +102,30 @@ def run_configuration(
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
                       thresholds=cfg.thresholds, rule=rule)
     look = jnp.asarray(condition_lookup(grid, CASE_DEPTHS_MM))
-    arr = jnp.asarray(prominence)
     cells = protocol_cells(grid, CASE_DEPTHS_MM, cfg.episodes_per_case)
-    chunk = 4096
-    if ctrl.eig is not None:  # the batched I(F; d) products hold (S, n_F, chunk) floats
-        per_episode = 12 * ctrl.eig.pdf_log_pdf.shape[0] * ctrl.eig.pdf_log_pdf.shape[1]
-        chunk = int(max(64, min(chunk, 2e9 // per_episode)))
     out, _ = run_batched(ctrl, cells, key, progress=cfg.progress, desc=f"{rule}",
-                         chunk=chunk, episode=(campaign_episode, (arr, look)))
+                         chunk=_chunk(ctrl),
+                         episode=(campaign_episode, (jnp.asarray(prominence), look)))
     return ctrl, out
 
 
-def representative_palpations(ctrl: Controller, prominence, key) -> list:
-    """One palpation per nodule depth, as (depth, rows, result) for the Fig. 14 plot."""
-    from jaxpalp.controller import run_episode
+def representative_palpations(ctrl: Controller, prominence, key,
+                              like_n_episodes: int | None = None) -> list:
+    """One palpation per nodule depth, as (depth, rows, result) for the Fig. 14 plot.
 
+    Args:
+        ctrl, prominence, key: as for :func:`run_configuration`.
+        like_n_episodes: the episode count of a :func:`run_configuration` run with this
+            controller: the palpations then run in a batch of its chunk size, reusing its
+            compiled program (the four palpations are the batch's first episodes).
+    """
     grid = ctrl.grid
     look = jnp.asarray(condition_lookup(grid, CASE_DEPTHS_MM))
-    arr = jnp.asarray(prominence)
-    cells = protocol_cells(grid, CASE_DEPTHS_MM, 1)[:-1]
-
-    def one(k, cell):
-        return run_episode(ctrl, campaign_sense(arr, look[cell]), k)
-
-    states = jax.jit(jax.vmap(one))(jax.random.split(key, len(cells)), jnp.asarray(cells))
+    cases = protocol_cells(grid, CASE_DEPTHS_MM, 1)[:-1]
+    n = len(cases) if like_n_episodes is None else int(like_n_episodes)
+    chunk = chunk_size(n, _chunk(ctrl), len(jax.local_devices()))
+    _, states = run_batched(ctrl, np.resize(cases, max(chunk, len(cases))), key, chunk=chunk,
+                            episode=(campaign_episode, (jnp.asarray(prominence), look)))
     out = []
     for i, d in enumerate(CASE_DEPTHS_MM):
         st = jax.tree.map(lambda a, i=i: a[i], states)
@@ -229,8 +238,8 @@ def run_study(model, kde, train_seed: int, test_ds, test_seed: int, cfg: EvalCon
             results["prominence"][f"{like}/{rule}"] = summarise(out, grid.depths,
                                                                 ctrl.thresholds.p_nodule)
             if like == "mixture" and rule in ("min_variance", "eig"):
-                palpations[rule] = representative_palpations(ctrl, prominence,
-                                                              jax.random.fold_in(key, 1))
+                palpations[rule] = representative_palpations(
+                    ctrl, prominence, jax.random.fold_in(key, 1), len(out.cell))
     if cfg.trace_episodes_per_case > 0 and "mixture" in likes:
         results["trace"] = trace_evaluation(grid, likes["mixture"], test_seed, cfg,
                                             jax.random.fold_in(key, 2))

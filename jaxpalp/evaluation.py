@@ -127,10 +127,9 @@ def run_batched(
     except (TypeError, ValueError):
         raise ValueError(f"episode: expected (builder, params), got {episode!r}") from None
     mesh = episode_mesh() if mesh is None else mesh
-    n_dev = mesh.devices.size
     cells = np.asarray(cells, np.int32)
     n = cells.shape[0]
-    chunk = max(n_dev, -(-min(chunk, n) // n_dev) * n_dev)
+    chunk = chunk_size(n, chunk, mesh.devices.size)
     sharding = NamedSharding(mesh, PartitionSpec("episodes"))
     compiled = _compiled_episodes(builder, sharding)
 
@@ -162,6 +161,13 @@ def run_batched(
         bar.close()
     merged = Outcome(*(np.concatenate(a) for a in zip(*parts, strict=True)))
     return merged, states
+
+
+def chunk_size(n_episodes: int, chunk: int, n_devices: int) -> int:
+    """Episodes per compiled call of :func:`run_batched`: ``chunk`` (at most
+    ``n_episodes``) rounded up to a multiple of the devices. Two calls with the same
+    chunk size and builder share one compiled program."""
+    return max(n_devices, -(-min(chunk, n_episodes) // n_devices) * n_devices)
 
 
 @functools.lru_cache(maxsize=64)

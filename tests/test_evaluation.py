@@ -9,7 +9,7 @@ import jax
 import numpy as np
 
 from jaxpalp import Controller
-from jaxpalp.evaluation import Outcome, prominence_level, protocol_cells, summarise
+from jaxpalp.evaluation import Outcome, summarise
 from jaxpalp.io import load_synthetic_tables
 
 
@@ -39,26 +39,16 @@ def test_summarise_against_hand_computation():
     assert abs(c2["xy_rmse_mm"] - np.sqrt(2.0)) < 1e-12 and c2["localised_rate"] == 0.5
 
 
-def test_results_do_not_depend_on_chunking():
-    grid, t, _ = load_synthetic_tables()
-    ctrl = Controller(grid, t["lateral"], t["longitudinal"], max_sweeps=12)
-    cells = protocol_cells(grid, n_per_case=12)
-    key = jax.random.key(4)
-    a = prominence_level(ctrl, t["lateral"], t["longitudinal"], cells, key, chunk=60)
-    b = prominence_level(ctrl, t["lateral"], t["longitudinal"], cells, key, chunk=25)
-    for x, y in zip(a, b, strict=True):
-        np.testing.assert_array_equal(x, y)
-    s = summarise(a, grid.depths, 0.8)
-    assert len(s["cases"]) == 5 and s["cases"][-1]["case"] == "no nodule"
-
-
-def test_shards_over_two_host_devices():
-    """Two fake CPU devices: the sharded run equals the one-device run."""
+def test_results_do_not_depend_on_chunking_or_devices():
+    """Two fake CPU devices and chunks of 16 against one device and chunks of 6 (padded
+    last chunk): episode i's key is fold_in(key, i) whatever the split, so the outcomes
+    agree (two compiled programs, one subprocess)."""
     code = textwrap.dedent(
         """
         import jax, numpy as np
         from jaxpalp import Controller
-        from jaxpalp.evaluation import prominence_level, protocol_cells, episode_mesh
+        from jaxpalp.evaluation import (episode_mesh, prominence_level, protocol_cells,
+                                        summarise)
         from jaxpalp.io import load_synthetic_tables
         assert len(jax.devices()) == 2, jax.devices()
         grid, t, _ = load_synthetic_tables()
@@ -66,10 +56,16 @@ def test_shards_over_two_host_devices():
         cells = protocol_cells(grid, n_per_case=6)
         key = jax.random.key(1)
         two = prominence_level(ctrl, t["lateral"], t["longitudinal"], cells, key, chunk=16)
-        one = prominence_level(ctrl, t["lateral"], t["longitudinal"], cells, key, chunk=16,
+        one = prominence_level(ctrl, t["lateral"], t["longitudinal"], cells, key, chunk=6,
                                mesh=episode_mesh(jax.devices()[:1]))
-        for x, y in zip(one, two):
-            np.testing.assert_allclose(x, y, rtol=1e-6)
+        for name, x, y in zip(one._fields, one, two):
+            if x.dtype.kind in "iub":
+                np.testing.assert_array_equal(x, y, err_msg=name)
+            else:
+                np.testing.assert_allclose(x, y, rtol=1e-6, err_msg=name)
+        s = summarise(two, grid.depths, 0.8)
+        assert len(s["cases"]) == 5 and s["cases"][-1]["case"] == "no nodule"
+        assert len(set(np.asarray(two.sweeps).tolist())) > 1  # not one trivial episode
         print("OK", len(cells))
         """
     )

@@ -47,72 +47,42 @@ def test_replay_reruns_a_session_and_checks_another_policy(tmp_path):
 
 
 def test_palpate_sim_and_zmq_against_rig_server(tmp_path, capsys):
-    pytest.importorskip("jaxpalp.signal")
-    from jaxpalp.cli import main
+    """The same phantom and seed in process and through ``rig-server``: the same session.
 
-    rc = main(
-        [
-            "palpate",
-            "--rig",
-            "sim",
-            "--sim-model",
-            "table",
-            "--depth",
-            "2",
-            "--seed",
-            "1",
-            "--log",
-            str(tmp_path / "sim"),
-        ]
+    The server is the CLI's (``jaxpalp.cli.rig_server.make_server`` of the parsed
+    options), served from a thread of this process so that it shares the simulated rig's
+    compiled programs with the in-process session; ``python -m jaxpalp.cli rig-server``
+    is started once as a subprocess to check the command itself announces its endpoint.
+    """
+    pytest.importorskip("jaxpalp.signal")
+    from jaxpalp.cli import build_parser, main
+    from jaxpalp.cli.rig_server import make_server
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "jaxpalp.cli", "rig-server", "--sim-model", "table",
+         "--endpoint", "tcp://127.0.0.1:*", "--idle-timeout", "30"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
-    assert rc == 0
+    try:
+        line = proc.stdout.readline()
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    assert line.startswith("jaxpalp rig-server: serving a table SimRig on tcp://127.0.0.1:"), \
+        proc.stderr.read()
+
+    phantom = ["--sim-model", "table", "--depth", "2", "--seed", "1"]
+    assert main(["palpate", "--rig", "sim", *phantom, "--log", str(tmp_path / "sim")]) == 0
     _, records, _ = read_log(tmp_path / "sim")
     assert records[-1]["type"] == "result" and records[-1]["sweeps"] >= 1
 
-    server = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "jaxpalp.cli",
-            "rig-server",
-            "--sim-model",
-            "table",
-            "--endpoint",
-            "tcp://127.0.0.1:*",
-            "--depth",
-            "2",
-            "--seed",
-            "1",
-            "--idle-timeout",
-            "60",
-        ],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        line = server.stdout.readline()
-        assert "serving" in line, server.stderr.read()
-        endpoint = line.split(" on ")[1].split()[0]
-        capsys.readouterr()
-        rc = main(
-            [
-                "palpate",
-                "--rig",
-                f"zmq:{endpoint}",
-                "--sim-model",
-                "table",
-                "--seed",
-                "1",
-                "--log",
-                str(tmp_path / "zmq"),
-                "--json",
-            ]
-        )
-    finally:
-        server.terminate()
-        server.wait(10)
+    argv = ["rig-server", *phantom, "--endpoint", "tcp://127.0.0.1:*"]
+    server, banner = make_server(build_parser(argv).parse_args(argv))
+    assert banner == f"jaxpalp rig-server: serving a table SimRig on {server.endpoint}"
+    capsys.readouterr()
+    with server:
+        rc = main(["palpate", "--rig", f"zmq:{server.endpoint}", "--sim-model", "table",
+                   "--seed", "1", "--log", str(tmp_path / "zmq"), "--json"])
     out = capsys.readouterr()
     assert rc == 0, out.err[-3000:]
     doc = json.loads(out.out)

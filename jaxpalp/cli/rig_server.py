@@ -43,8 +43,9 @@ def _curve_options(args) -> dict:
     return keys
 
 
-def run(args) -> int:
-    """Serve until ``--idle-timeout`` or Ctrl-C; exit 0."""
+def make_server(args):
+    """The ``hw.zmq_server.RigServer`` of the options (bound, not serving yet) and the
+    line that announces it ("jaxpalp rig-server: serving a ... SimRig on ENDPOINT ...")."""
     from jaxpalp.extras import import_extra
 
     keys = _curve_options(args)
@@ -56,9 +57,16 @@ def run(args) -> int:
     server = RigServer(rig, args.endpoint, idle_timeout_s=args.idle_timeout, **keys)
     auth = (f", {len(keys['curve_allowed_clients'])} client key(s) admitted"
             if "curve_allowed_clients" in keys else ", any client")
-    print(f"jaxpalp rig-server: serving a {rig.model} SimRig on {server.endpoint}"
-          + (f" (CurveZMQ, server key {keys['curve_public_key'].decode()}{auth})"
-             if keys else ""), flush=True)
+    banner = (f"jaxpalp rig-server: serving a {rig.model} SimRig on {server.endpoint}"
+              + (f" (CurveZMQ, server key {keys['curve_public_key'].decode()}{auth})"
+                 if keys else ""))
+    return server, banner
+
+
+def run(args) -> int:
+    """Serve until ``--idle-timeout`` or Ctrl-C; exit 0."""
+    server, banner = make_server(args)
+    print(banner, flush=True)
     try:
         server.serve()
     except KeyboardInterrupt:
