@@ -1,5 +1,6 @@
 # Two entry points: `make demo` (main job on the simulated rig) and `make test`.
-# Both create .venv with Python 3.12 if it is missing and install the project into it.
+# Both create .venv with Python 3.12 if it is missing and install the project into it
+# with the dev extra, which includes the optional plot (matplotlib) and rig (pyzmq) extras.
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed

@@ -1,4 +1,7 @@
-"""Reading and writing the core's sensor tables (JSON with a schema version).
+"""Files of the core: the sensor tables (JSON with a schema version), the one schema /
+version check every JSON file of the project makes (:func:`check_schema`), and the
+machine description reports carry. (Sweep recordings are read and written by
+:mod:`jaxpalp.recording`, campaigns by :mod:`jaxpalp.sim.campaign`.)
 
 The file layout (``schema = "jaxpalp.sensor_tables"``, ``schema_version = 1``)::
 
