@@ -10,8 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from jaxpalp.grid import PROBE_STIFFNESS_RANGE
-from models.calibration import DIRECTIONS, Calibration, condition_label
+from jaxpalp.grid import DIRECTIONS, PROBE_STIFFNESS_RANGE
+from models.calibration import Calibration, condition_label
 from models.mixture import Design, MixtureSpec, design, spec_for_data
 
 

@@ -1,11 +1,14 @@
 """Diagnostics of fitted likelihoods through ArviZ 1.x (``xarray.DataTree``).
 
+It uses ArviZ's computational parts (``arviz_base``, ``arviz_stats``) directly, so that
+``import fitting`` does not load ``arviz_plots`` and with it matplotlib (an optional extra).
+
 - :func:`to_datatree`: a fit and its calibration rows as an ArviZ DataTree (groups
   ``posterior`` with one variable per parameter block, ``log_likelihood`` and
   ``observed_data`` with the site ``F`` over ``obs``).
 - :func:`convergence`: R-hat (rank-normalised) and bulk / tail ESS per direction.
 - :func:`loo` / :func:`compare`: PSIS-LOO and its comparison across families and
-  numbers of components (``arviz.loo`` / ``arviz.compare``). SVI draws are from the
+  numbers of components (``arviz_stats.loo`` / ``compare``). SVI draws are from the
   guide, not the posterior: their PSIS-LOO is an approximation (Pareto k says how good).
 - :func:`ppc`: posterior predictive checks per (condition, stiffness) cell: Bayesian
   p-values P(T(F_rep) >= T(F)) of the cell mean and standard deviation.
@@ -17,12 +20,14 @@ from __future__ import annotations
 
 import warnings
 
-import arviz as az
+import arviz_base
+import arviz_stats
 import jax
 import numpy as np
 import xarray as xr
 
-from models.calibration import DIRECTIONS, Calibration, condition_label
+from jaxpalp.grid import DIRECTIONS
+from models.calibration import Calibration, condition_label
 from models.fitted import FittedModel
 from models.kde import KDEModel
 from models.mixture import Design, batched_log_prob, design, mixture_distribution
@@ -61,7 +66,7 @@ def to_datatree(
     ).reshape(n_chain, n_draw, -1)
     dims = {k: [f"{k}_dim_{i}" for i in range(v.ndim - 2)] for k, v in draws.items()}
     dims["F"] = ["obs"]
-    return az.from_dict(
+    return arviz_base.from_dict(
         {
             "posterior": dict(draws),
             "log_likelihood": {"F": ll},
@@ -84,13 +89,13 @@ def convergence(fitted: FittedModel) -> dict[str, dict[str, float]]:
     """
     out = {}
     for d, fit in fitted.fits.items():
-        post = az.from_dict({"posterior": dict(fit.draws)})
+        post = arviz_base.from_dict({"posterior": dict(fit.draws)})
         n_chain, n_draw = next(iter(fit.draws.values())).shape[:2]
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            rhat = az.rhat(post) if n_chain > 1 else None
-            bulk = az.ess(post, method="bulk")
-            tail = az.ess(post, method="tail")
+            rhat = arviz_stats.rhat(post) if n_chain > 1 else None
+            bulk = arviz_stats.ess(post, method="bulk")
+            tail = arviz_stats.ess(post, method="tail")
 
         def worst(res, fn):
             ds = res.to_dataset() if isinstance(res, xr.DataTree) else res
@@ -110,10 +115,10 @@ def convergence(fitted: FittedModel) -> dict[str, dict[str, float]]:
 
 def loo(fitted: FittedModel, calibration: Calibration, direction: str,
         n_draws: int | None = 250):
-    """PSIS-LOO (``arviz.loo``) of one direction on its rows (``n_draws`` per chain)."""
+    """PSIS-LOO (``arviz_stats.loo``) of one direction on its rows (``n_draws`` per chain)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        return az.loo(to_datatree(fitted, calibration, direction, n_draws))
+        return arviz_stats.loo(to_datatree(fitted, calibration, direction, n_draws))
 
 
 def compare(models: dict[str, FittedModel], calibration: Calibration, direction: str,
@@ -126,7 +131,7 @@ def compare(models: dict[str, FittedModel], calibration: Calibration, direction:
     trees = {name: to_datatree(m, calibration, direction, n_draws) for name, m in models.items()}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        return az.compare(trees)
+        return arviz_stats.compare(trees)
 
 
 def ppc(

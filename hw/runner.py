@@ -37,7 +37,7 @@ from typing import Any, NamedTuple
 
 import jax
 
-from jaxpalp import report
+from jaxpalp import summary
 from jaxpalp.controller import Action, Controller, ControllerState
 from jaxpalp.grid import DIRECTIONS
 from jaxpalp.recording import SweepRecording
@@ -83,9 +83,9 @@ class SessionResult(NamedTuple):
 
     Attributes:
         status: "completed" (Algorithm 1 stopped) or "aborted" (a safety abort).
-        result: the estimate (:func:`jaxpalp.report.result_dict`: p_nodule, detected,
+        result: the estimate (:func:`jaxpalp.summary.result_dict`: p_nodule, detected,
             depth_mm, max_p_depth, x_mm, y_mm, sweeps).
-        rows: one dict per sweep (:func:`jaxpalp.report.sweep_rows` plus the command's
+        rows: one dict per sweep (:func:`jaxpalp.summary.sweep_rows` plus the command's
             start, the measured x_n / y_n and the compute latency).
         abort: the abort record (cause, detail) or None.
         state: the final controller state.
@@ -133,19 +133,13 @@ def _progress_fn(progress) -> Callable[[str], None]:
     raise ValueError(f"progress: expected a bool or a callable(str), got {progress!r}")
 
 
-HEADER_LINE = (f"{'sweep':>5} {'direction':<12} {'K Nm/rad':>8} {'F N':>8} {'P(N)':>9} "
-               f"{'max P(d)':>8} {'IG nats':>8} {'x_n mm':>7} {'y_n mm':>7} {'ms':>6}")
+#: The live table's column titles (the core's sweep table plus the rig's measured columns).
+HEADER_LINE = summary.sweep_header(measured=True)
 
 
 def format_row(row: dict) -> str:
-    """One sweep's line of the live table."""
-    def mm(v):
-        return f"{v:7.1f}" if v is not None and math.isfinite(v) else f"{'-':>7}"
-
-    return (f"{row['sweep']:>5} {row['direction']:<12} {row['stiffness_nm_per_rad']:>8.2f} "
-            f"{row['prominence_n']:>8.3f} {row['p_nodule']:>9.5f} {row['max_p_depth']:>8.3f} "
-            f"{row['info_gain_nats']:>8.3f} {mm(row['x_n_mm'])} {mm(row['y_n_mm'])} "
-            f"{1e3 * row['compute_s']:>6.1f}" + ("" if row["valid"] else "  (rejected)"))
+    """One sweep's line of the live table (:func:`jaxpalp.summary.format_sweep_row`)."""
+    return summary.format_sweep_row(row, measured=True)
 
 
 def _estimate(ctrl: Controller, state: ControllerState) -> tuple[float, float]:
@@ -270,16 +264,15 @@ class _Session:
     def _finish(self, state, abort: dict | None) -> SessionResult:
         """Log the result record and print the estimate line."""
         status = "aborted" if abort is not None else "completed"
-        result = report.result_dict(self.ctrl, state)
+        result = summary.result_dict(self.ctrl, state)
         self.log.append({"type": "result", "status": status, **result})
-        title = "aborted" if abort else "estimate"
-        self.emit(report.format_sweeps([], result, title).splitlines()[-1])
+        self.emit(summary.format_result(result))
         return SessionResult(status, result, self.rows, abort, state, str(self.log.path))
 
     def ended(self, state) -> SessionResult:
         """The outcome of a session whose log already holds its result record."""
         r = self.log.of_type("result")[-1]
-        result = {k: r[k] for k in report.result_dict(self.ctrl, state)}
+        result = {k: r[k] for k in summary.result_dict(self.ctrl, state)}
         aborts = self.log.of_type("abort")
         return SessionResult(r["status"], result, self.rows,
                              aborts[-1] if r["status"] == "aborted" else None, state,

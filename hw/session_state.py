@@ -22,7 +22,7 @@ import math
 import jax
 import numpy as np
 
-from jaxpalp import report
+from jaxpalp import summary
 from jaxpalp.controller import Action, Controller, ControllerState
 
 from .rig import SweepCommand
@@ -93,9 +93,9 @@ def check_fingerprint(logged: dict, ctrl: Controller) -> None:
 
 def sweep_row(ctrl: Controller, state: ControllerState, cmd: SweepCommand, obs,
               compute_s: float) -> dict:
-    """The last sweep's row (:func:`jaxpalp.report.sweep_rows`) plus the command's start,
+    """The last sweep's row (:func:`jaxpalp.summary.sweep_rows`) plus the command's start,
     the measured x_n / y_n (mm) and the compute latency (s)."""
-    row = report.sweep_rows(ctrl, state)[-1]
+    row = summary.sweep_rows(ctrl, state)[-1]
     row.update(start_mm=list(cmd.start_mm), x_n_mm=obs[1], y_n_mm=obs[2],
                compute_s=compute_s)
     return row

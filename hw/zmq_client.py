@@ -1,6 +1,6 @@
 """Old path of :mod:`hw.zmq.client` (the networked rig); re-exports ZmqRig.
 
-Importing it imports pyzmq (ImportError with :data:`hw.zmq.PYZMQ_MISSING` without it).
+Importing it imports pyzmq (an ImportError naming the ``rig`` extra without it).
 """
 
 from .zmq.client import ZmqRig

@@ -1,6 +1,6 @@
 """Old path of :mod:`hw.zmq.server` (the reference rig server); re-exports RigServer.
 
-Importing it imports pyzmq (ImportError with :data:`hw.zmq.PYZMQ_MISSING` without it).
+Importing it imports pyzmq (an ImportError naming the ``rig`` extra without it).
 """
 
 from .zmq.server import RigServer

@@ -45,7 +45,6 @@ from .sensor import MixtureTable
 
 RULES = ("min_variance", "eig", "fixed", "random")
 LATERAL, LONGITUDINAL = 0, 1
-DIRECTION_NAMES = ("lateral", "longitudinal")
 
 
 class Thresholds(NamedTuple):

@@ -31,9 +31,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from jaxpalp.grid import Grid
+from jaxpalp.grid import DIRECTIONS, Grid
 
-from .calibration import DIRECTIONS
 from .mixture import MixtureSpec, batched_log_prob, log_prob, site_shapes
 
 SCHEMA = "jaxpalp.likelihood_model"

@@ -34,10 +34,10 @@ import numpy as np
 from scipy.special import logsumexp
 
 from jaxpalp import families
-from jaxpalp.grid import Grid
+from jaxpalp.grid import DIRECTIONS, Grid
 from jaxpalp.sensor import MixtureTable
 
-from .calibration import DIRECTIONS, STIFFNESS_ATOL, Calibration, condition_label
+from .calibration import STIFFNESS_ATOL, Calibration, condition_label
 
 BANDWIDTH_RULES = ("matlab", "scott", "silverman")
 #: The kernel: a Gaussian KDE is a mixture of this family (``jaxpalp.families``).

@@ -17,10 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxpalp.grid import Grid
+from jaxpalp.grid import DIRECTIONS, Grid
 from jaxpalp.sensor import MixtureTable
 
-from .calibration import DIRECTIONS
 from .fitted import DirectionFit, FittedModel
 from .kde import KDEModel
 from .mixture import _jnp_design, row_params

@@ -71,9 +71,6 @@ def test_libraries_import_without_matplotlib_or_zmq():
     assert "LOADED []" in r.stdout
 
 
-@pytest.mark.xfail(strict=True, reason="fitting.diagnostics imports arviz, whose arviz_plots "
-                   "loads matplotlib; it passes once diagnostics imports arviz_stats / "
-                   "arviz_base (or arviz lazily)")
 def test_fitting_imports_without_matplotlib():
     r = _python(
         """

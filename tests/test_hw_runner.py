@@ -277,5 +277,6 @@ def test_without_pyzmq_the_zmq_link_says_how_to_install_it():
                 print("imported:", stmt)
     """)
     assert r.returncode == 0, r.stderr[-2000:]
-    msg = "ImportError: pyzmq is needed for the ZeroMQ rig link: pip install 'jaxpalp[rig]'"
+    msg = ("MissingExtraError: zmq is not installed: it comes with the 'rig' extra "
+           "(pip install 'jaxpalp[rig]')")
     assert r.stdout.splitlines() == [msg] * 4

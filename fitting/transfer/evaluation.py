@@ -8,8 +8,7 @@ import numpy as np
 import xarray as xr
 
 from jaxpalp.controller import Controller, Thresholds
-from jaxpalp.grid import Grid
-from models.calibration import DIRECTIONS
+from jaxpalp.grid import DIRECTIONS, Grid
 from models.fitted import FittedModel
 from models.table import predictive_table
 
@@ -66,7 +65,7 @@ def closed_loop(
                       rule=rule)
     look = jnp.asarray(condition_lookup(grid, CASE_DEPTHS_MM))
     cells = protocol_cells(grid, CASE_DEPTHS_MM, int(n_episodes))
-    out, _ = run_batched(ctrl, None, cells, key, chunk=4096,
+    out, _ = run_batched(ctrl, cells, key, chunk=4096,
                          episode=(campaign_episode, (prom, look)))
     summary = summarise(out, grid.depths, thresholds.p_nodule)
     o = summary["overall"]

@@ -11,8 +11,8 @@ import dataclasses
 import json
 import os
 
+from jaxpalp.grid import DIRECTIONS
 from jaxpalp.io import check_schema
-from models.calibration import DIRECTIONS
 from models.fitted import FittedModel
 from models.hierarchical import PopulationPrior, default_population
 

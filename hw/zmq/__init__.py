@@ -9,15 +9,17 @@
 
 pyzmq is an optional dependency (``pip install 'jaxpalp[rig]'``): ``import hw`` and
 ``import hw.zmq`` do not import it; :mod:`hw.zmq.server` and :mod:`hw.zmq.client` do, and
-raise ImportError with :data:`PYZMQ_MISSING` without it. ``hw.zmq.ZmqRig`` and
-``hw.zmq.RigServer`` are resolved on first access. The old modules ``hw.zmq_protocol``,
-``hw.zmq_server`` and ``hw.zmq_client`` re-export these names.
+raise :class:`jaxpalp.extras.MissingExtraError` (naming the ``rig`` extra) without it.
+``hw.zmq.ZmqRig`` and ``hw.zmq.RigServer`` are resolved on first access. The old modules
+``hw.zmq_protocol``, ``hw.zmq_server`` and ``hw.zmq_client`` re-export these names.
 """
 
 from __future__ import annotations
 
 import importlib
 from types import ModuleType
+
+from jaxpalp.extras import import_extra
 
 from .protocol import (
     DEFAULT_ENDPOINT,
@@ -28,14 +30,10 @@ from .protocol import (
     WireError,
 )
 
-#: The ImportError message when pyzmq is not installed.
-PYZMQ_MISSING = "pyzmq is needed for the ZeroMQ rig link: pip install 'jaxpalp[rig]'"
-
 _LAZY = {"ZmqRig": ".client", "RigServer": ".server"}
 
 __all__ = [
     "DEFAULT_ENDPOINT",
-    "PYZMQ_MISSING",
     "REPLY_TYPES",
     "REQUEST_TYPES",
     "WIRE_SCHEMA",
@@ -48,11 +46,9 @@ __all__ = [
 
 
 def import_pyzmq() -> ModuleType:
-    """The ``zmq`` module (pyzmq), or ImportError with :data:`PYZMQ_MISSING`."""
-    try:
-        return importlib.import_module("zmq")
-    except ImportError as e:
-        raise ImportError(PYZMQ_MISSING) from e
+    """The ``zmq`` module (pyzmq), or :class:`jaxpalp.extras.MissingExtraError` (an
+    ImportError) naming the ``rig`` extra that installs it."""
+    return import_extra("zmq", "rig")
 
 
 def __getattr__(name: str):

@@ -9,8 +9,8 @@ duration the rig announced in its ``ack`` (``expected_s``) raises
 may be stuck pressing into the tissue). A reply that is not protocol version 1 (garbage
 frames, another schema or version) raises :class:`hw.errors.RigProtocolError`; a rig-side
 ``error`` raises :class:`hw.errors.RigError`; an ``abort`` raises :class:`hw.safety.SafetyAbort`
-with its cause. Importing this module imports pyzmq (ImportError with
-:data:`hw.zmq.PYZMQ_MISSING` without it).
+with its cause. Importing this module imports pyzmq (an ImportError naming
+the ``rig`` extra without it).
 """
 
 from __future__ import annotations

@@ -8,8 +8,8 @@ keeps answering and sends a heartbeat to the sweep's requester every ``heartbeat
 Completed sweeps are cached by command ``sequence`` so a client's retry never sweeps
 twice. The server stops by itself after ``idle_timeout_s`` without any request (if set),
 or on :meth:`RigServer.stop`. Every request is answered by one function,
-:meth:`RigServer._handle`. Importing this module imports pyzmq (ImportError with
-:data:`hw.zmq.PYZMQ_MISSING` without it).
+:meth:`RigServer._handle`. Importing this module imports pyzmq (an ImportError naming
+the ``rig`` extra without it).
 """
 
 from __future__ import annotations

@@ -54,7 +54,7 @@ def run(args) -> int:
 
 def add_arguments(p) -> None:
     """The ``fit`` options."""
-    from jaxpalp.sensor import FAMILIES
+    from jaxpalp.families import FAMILIES
 
     p.description = __doc__.splitlines()[0]
     p.add_argument("calibration", metavar="CALIBRATION",

@@ -57,7 +57,7 @@ def run(args) -> int:
 
 def add_arguments(p) -> None:
     """The ``make-default`` options."""
-    from jaxpalp.sensor import FAMILIES
+    from jaxpalp.families import FAMILIES
 
     p.description = __doc__.splitlines()[0]
     p.add_argument("campaign", help="campaign netCDF (jaxpalp.sim.campaign)")
