@@ -3,7 +3,7 @@
 The core: pure JAX functions on PyTree states (no NumPyro; it imports none of ``models``,
 ``fitting``, ``hw``). Files are read and written only by :mod:`jaxpalp.io` (sensor-table
 JSON, the schema check), :mod:`jaxpalp.recording` (sweep recordings: netCDF, npz, CSV)
-and :mod:`jaxpalp.sim.campaign` (campaign netCDF); the command line
+and :mod:`jaxpalp.sim.campaign_io` (campaign netCDF); the command line
 (:mod:`jaxpalp.cli`, the composition root of every package) writes its reports and
 figures. The rest computes on arrays. See README.md and docs/design.md.
 
