@@ -76,7 +76,7 @@ def to_datatree(
             },
         },
         dims=dims | {"depth_mm": ["obs"], "stiffness_nm_per_rad": ["obs"]},
-        attrs={"method": fitted.method, "direction": direction, "family": fit.spec.family},
+        attrs={"/": {"method": fitted.method, "direction": direction, "family": fit.spec.family}},
     )
 
 

@@ -156,6 +156,9 @@ def test_mode_search_keeps_the_highest_mode_it_finds():
 
 
 def test_loo_compare_and_ppc(svi_model, nuts_model):
+    tree = diagnostics.to_datatree(nuts_model, TRAIN, "longitudinal", n_draws=30)
+    assert tree.attrs == {"method": "nuts", "direction": "longitudinal",
+                          "family": nuts_model.fit("longitudinal").spec.family}
     res = diagnostics.loo(nuts_model, TRAIN, "longitudinal", n_draws=30)
     lpd = diagnostics.mean_log_predictive_density(nuts_model, TRAIN)["longitudinal"]
     n = int(np.sum(TRAIN.direction == "longitudinal"))
