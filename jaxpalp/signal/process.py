@@ -16,7 +16,11 @@ Algorithm 1, lines 11-13 and 21, and paper Figs. 4, 5, 7:
    F >= 0;
 6. the probe (x, y) at the peak instant (interpolated at 50 Hz); lateral sweeps: y_n is
    the probe y and x_n the probe x plus the tactile sub-taxel offset (Fig. 7B); longitudinal
-   sweeps: x_n and y_n are the probe position at the peak.
+   sweeps: x_n and y_n are the probe position at the peak. The sub-taxel offset is, by
+   default, the centre of a Gaussian bump fitted to the prominence map (issue 14: the
+   thresholded centroid is pulled toward the array's centre), the centroid where the fit is
+   ill-posed (``tactile_fit_ok`` says which); ``SignalParams.tactile_method = "centroid"``
+   restores the old estimate.
 
 ``process`` validates on the host what jit cannot raise: a sweep with no motion along its
 axis or a sweeping period too short is a ``ValueError`` naming the field. Timestamps are
@@ -41,7 +45,16 @@ from .als import asls_baseline
 from .resample import block_mean, fill_nans
 from .savgol import FORCE_ORDER, FORCE_WINDOW, savgol_filter
 from .segment import sweep_period
-from .tactile import baseline_corrected, normalised_map, prominence_map, subtaxel_position
+from .tactile import (
+    baseline_corrected,
+    fit_bump,
+    normalised_map,
+    prominence_map,
+    subtaxel_position,
+)
+
+#: The tactile x estimates ``SignalParams.tactile_method`` selects.
+TACTILE_METHODS = ("fit", "centroid")
 
 
 class SignalParams(NamedTuple):
@@ -68,6 +81,15 @@ class SignalParams(NamedTuple):
         min_sweep_s: shortest P3 after the guards, s; shorter is an error.
         min_travel_mm: least travel along the sweep axis in P3, mm; less is "no motion".
         tactile_threshold: tau of the thresholded centroid on the normalised map.
+        tactile_method: the tactile x estimate: "fit" (a Gaussian bump fitted to the
+            prominence map, :func:`jaxpalp.signal.tactile.fit_bump`; falls back to the
+            centroid where ill-posed) or "centroid" (the thresholded centroid, the
+            estimate before issue 14; biased toward the array's centre).
+        tactile_fit_width_mm: prior and starting width (sd, mm) of the fitted bump.
+        tactile_fit_width_prior: weight of the width prior (residual on log width).
+        tactile_fit_steps: Levenberg-Marquardt steps of the fit.
+        tactile_fit_min_taxels: fewest responding taxels for a fit (else the centroid).
+        tactile_fit_min_level: a taxel responds at this fraction of the map's maximum.
         saturation_margin: a taxel reading >= full scale x (1 - margin) is saturated.
         edge_margin_s: a peak this close to the P3 window's edge is flagged, s.
         peak_fit_s: half-width of the quadratic fit that locates t_peak, s (0: argmax).
@@ -85,6 +107,12 @@ class SignalParams(NamedTuple):
     min_sweep_s: float = 0.5
     min_travel_mm: float = 5.0
     tactile_threshold: float = 0.5
+    tactile_method: str = "fit"
+    tactile_fit_width_mm: float = 4.5
+    tactile_fit_width_prior: float = 1.0
+    tactile_fit_steps: int = 12
+    tactile_fit_min_taxels: int = 3
+    tactile_fit_min_level: float = 0.1
     saturation_margin: float = 1e-3
     edge_margin_s: float = 0.05
     peak_fit_s: float = 0.1
@@ -112,6 +140,9 @@ class SweepFeatures(NamedTuple):
         nan_interpolated: whether missing samples were interpolated.
         n_saturated: number of saturated taxels.
         tactile_used: whether x_n includes a tactile offset (lateral, usable taxels).
+        tactile_fit_ok: whether the tactile offset comes from the bump fit; False where
+            the fit fell back to the centroid (ill-posed map), where
+            ``params.tactile_method`` is "centroid", or where no tactile offset is used.
         peak_at_edge: whether the peak lies within edge_margin_s of the search window.
     """
 
@@ -133,6 +164,7 @@ class SweepFeatures(NamedTuple):
     n_saturated: Int[Array, "..."]
     tactile_used: Bool[Array, "..."]
     peak_at_edge: Bool[Array, "..."]
+    tactile_fit_ok: Bool[Array, "..."]
 
 
 _DEFAULT_PARAMS = SignalParams()
@@ -197,7 +229,7 @@ def process_arrays(
         empty = jnp.zeros((0,), dtype)
         tmap = norm = empty
         sat = jnp.zeros((0,), bool)
-        used = jnp.asarray(False)
+        used = fit_ok = jnp.asarray(False)
         offset = jnp.zeros((2,), dtype)
     else:
         tt = tactile_time.astype(dtype)
@@ -213,8 +245,9 @@ def process_arrays(
         tmap = prominence_map(tt, corrected, t_peak)
         norm, ok = normalised_map(tmap, ~sat)
         used = ok & (direction == "lateral")
-        offset = jnp.where(used, subtaxel_position(norm, taxel_positions.astype(dtype),
-                                                   params.tactile_threshold), 0.0)
+        xy, fit_ok = _tactile_offset(tmap, norm, ~sat, taxel_positions.astype(dtype), params)
+        offset = jnp.where(used, xy, 0.0)
+        fit_ok = fit_ok & used
 
     x_n = px + (offset[0] if direction == "lateral" else 0.0)
     return SweepFeatures(
@@ -236,7 +269,22 @@ def process_arrays(
         n_saturated=jnp.sum(sat).astype(jnp.int32),
         tactile_used=used,
         peak_at_edge=at_edge,
+        tactile_fit_ok=fit_ok,
     )
+
+
+def _tactile_offset(tmap, norm, usable, positions, params: SignalParams):
+    """Nodule (x, y) in the probe frame (mm) by ``params.tactile_method``, and whether it
+    is the bump fit's (False: the centroid, by choice or as the fit's fallback)."""
+    if params.tactile_method == "centroid":
+        return subtaxel_position(norm, positions, params.tactile_threshold), jnp.asarray(False)
+    fit = fit_bump(tmap, usable, positions, threshold=params.tactile_threshold,
+                   width_mm=params.tactile_fit_width_mm,
+                   width_prior=params.tactile_fit_width_prior,
+                   n_steps=params.tactile_fit_steps,
+                   min_taxels=params.tactile_fit_min_taxels,
+                   min_level=params.tactile_fit_min_level)
+    return fit.position_mm, fit.ok
 
 
 def _peak_vertex(td, fd, t_max, w0, w1, half: int):
@@ -272,6 +320,15 @@ def _check_params(params: SignalParams, n_force: int) -> None:
         raise ValueError(f"params.als_p: expected 0 < p < 1, got {params.als_p}")
     if not params.als_lam > 0:
         raise ValueError(f"params.als_lam: expected a positive lambda, got {params.als_lam}")
+    if params.tactile_method not in TACTILE_METHODS:
+        raise ValueError(f"params.tactile_method: expected one of {TACTILE_METHODS}, got "
+                         f"{params.tactile_method!r}")
+    if not (params.tactile_fit_width_mm > 0 and np.isfinite(params.tactile_fit_width_mm)):
+        raise ValueError(f"params.tactile_fit_width_mm: expected a finite width > 0 mm, got "
+                         f"{params.tactile_fit_width_mm}")
+    if not (isinstance(params.tactile_fit_steps, int) and params.tactile_fit_steps >= 1):
+        raise ValueError(f"params.tactile_fit_steps: expected an int >= 1, got "
+                         f"{params.tactile_fit_steps}")
     if not (isinstance(params.als_decimation, int) and params.als_decimation >= 1):
         raise ValueError(f"params.als_decimation: expected an int >= 1, got "
                          f"{params.als_decimation}")

@@ -21,9 +21,11 @@ Steps, all on fixed shapes:
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, Bool, Float, Int
 
 from .als import asls_baseline
 
@@ -76,3 +78,134 @@ def subtaxel_position(
     safe = jnp.where(total > 0, total, 1.0)
     centroid = jnp.sum(w[:, None] * positions_mm, axis=0) / safe
     return jnp.where(total > 0, centroid, positions_mm[jnp.argmax(m)])
+
+
+class TactileFit(NamedTuple):
+    """A bump fitted to the prominence map (:func:`fit_bump`).
+
+    Attributes:
+        position_mm: (x, y) of the nodule in the probe frame (mm): the fitted centre, or the
+            thresholded centroid where the fit fell back.
+        ok: True where the fit was used, False where it fell back to the centroid.
+        width_mm: fitted standard deviation of the bump (mm); NaN-free but meaningless
+            where ``ok`` is False.
+        n_responding: usable taxels at or above ``min_level`` of the map's maximum.
+    """
+
+    position_mm: Float[Array, " 2"]
+    ok: Bool[Array, ""]
+    width_mm: Float[Array, ""]
+    n_responding: Int[Array, ""]
+
+
+def array_geometry(positions_mm: Float[Array, "n_taxel 2"]) -> tuple[Array, Array, Array]:
+    """Centre (mean taxel position, mm), radius (farthest taxel from it, mm) and pitch
+    (smallest distance between two taxels, mm) of a taxel layout."""
+    centre = jnp.mean(positions_mm, axis=0)
+    radius = jnp.max(jnp.linalg.norm(positions_mm - centre, axis=1))
+    d = jnp.linalg.norm(positions_mm[:, None, :] - positions_mm[None, :, :], axis=-1)
+    n = positions_mm.shape[0]
+    pitch = jnp.min(jnp.where(jnp.eye(n, dtype=bool), jnp.inf, d))
+    return centre, radius, jnp.where(n > 1, pitch, 0.0)
+
+
+def fit_bump(
+    pmap: Float[Array, " n_taxel"],
+    usable: Bool[Array, " n_taxel"],
+    positions_mm: Float[Array, "n_taxel 2"],
+    *,
+    threshold: float = 0.5,
+    width_mm: float = 4.5,
+    width_prior: float = 1.0,
+    n_steps: int = 12,
+    min_taxels: int = 3,
+    min_level: float = 0.1,
+) -> TactileFit:
+    """Nodule position from a least-squares Gaussian bump fitted to the prominence map.
+
+    Model of the baseline-corrected prominence of taxel i at p_i (probe frame, mm):
+
+        m_i = A exp(-|p_i - c|^2 / (2 s^2)),
+
+    with centre c (mm), amplitude A and width s (mm) unknown. Unlike the centroid
+    (:func:`subtaxel_position`), the centre may lie outside the responding taxels' hull:
+    the decay of the map across the array tells how far the bump's top lies beyond them.
+    The map is scaled by its usable maximum; unusable taxels (saturated, or NaN) take no
+    part. Fitted by ``n_steps`` Levenberg-Marquardt steps on (c, log A, log s), started
+    from the thresholded centroid with s = ``width_mm``, with a weak Gaussian prior of
+    ``width_prior`` (residual weight, on log s) that holds s near ``width_mm`` when the
+    map alone cannot fix it (a nodule beyond the array's edge, few taxels responding).
+    Fixed shapes and no Python control flow on traced values: jit and vmap safe.
+
+    Falls back to the centroid (``ok`` False) when fewer than ``min_taxels`` usable taxels
+    reach ``min_level`` of the maximum, when no taxel is positive, when the result is not
+    finite, or when it lies farther than 1.5 x the array radius + the pitch from the
+    array's centre (:func:`array_geometry`).
+
+    Args:
+        pmap: baseline-corrected taxel prominences at the peak (tactile units), (n_taxel,).
+        usable: taxels that may take part (not saturated), (n_taxel,).
+        positions_mm: taxel (x, y) in the probe frame (mm), (n_taxel, 2).
+        threshold: tau of the fallback centroid on the normalised map.
+        width_mm: prior (and starting) bump width s (mm).
+        width_prior: weight of the prior residual log(s / width_mm) (0: none).
+        n_steps: Levenberg-Marquardt steps (static).
+        min_taxels: fewest responding taxels for a fit.
+        min_level: a taxel responds at or above this fraction of the maximum.
+
+    Returns:
+        TactileFit (position in mm, ok flag, width in mm, number of responding taxels).
+    """
+    dtype = positions_mm.dtype
+    finite = jnp.isfinite(pmap)
+    use = usable & finite
+    y_raw = jnp.where(use, pmap, 0.0)
+    top = jnp.max(jnp.where(use, y_raw, 0.0))
+    positive = top > 0
+    y = y_raw / jnp.where(positive, top, 1.0)
+    w = use.astype(dtype)
+    n_resp = jnp.sum(use & (y >= min_level)).astype(jnp.int32)
+    centroid = subtaxel_position(jnp.where(use, jnp.maximum(y, 0.0), 0.0), positions_mm,
+                                 threshold)
+    log_w0 = jnp.log(jnp.asarray(width_mm, dtype))
+    lam_prior = jnp.asarray(width_prior, dtype)
+
+    def residuals(theta):
+        c, log_a, log_s = theta[:2], theta[2], theta[3]
+        d2 = jnp.sum((positions_mm - c) ** 2, axis=1)
+        model = jnp.exp(log_a - 0.5 * d2 * jnp.exp(-2.0 * log_s))
+        return jnp.concatenate([w * (model - y), lam_prior[None] * (log_s - log_w0)[None]])
+
+    def cost(theta):
+        r = residuals(theta)
+        return jnp.sum(r * r)
+
+    d2_0 = jnp.sum((positions_mm - centroid) ** 2, axis=1)
+    # amplitude that makes the bump at the centroid meet the map's maximum at its taxel
+    log_a0 = 0.5 * d2_0[jnp.argmax(jnp.where(use, y, -jnp.inf))] / width_mm**2
+    theta0 = jnp.concatenate([centroid, jnp.stack([log_a0, log_w0])]).astype(dtype)
+
+    def step(carry, _):
+        theta, mu, c0 = carry
+        r = residuals(theta)
+        jac = jax.jacfwd(residuals)(theta)
+        g = jac.T @ r
+        h = jac.T @ jac
+        h_damped = h + mu * (jnp.diag(jnp.diag(h)) + 1e-9 * jnp.eye(4, dtype=dtype))
+        delta = jnp.linalg.solve(h_damped, -g)
+        trial = theta + delta
+        c1 = cost(trial)
+        better = jnp.isfinite(c1) & (c1 < c0)
+        theta = jnp.where(better, trial, theta)
+        mu = jnp.where(better, mu * 0.3, mu * 10.0)
+        return (theta, jnp.clip(mu, 1e-8, 1e8), jnp.where(better, c1, c0)), None
+
+    init = (theta0, jnp.asarray(1e-2, dtype), cost(theta0))
+    (theta, _, _), _ = jax.lax.scan(step, init, None, length=n_steps)
+
+    centre, radius, pitch = array_geometry(positions_mm)
+    c_fit = theta[:2]
+    near = jnp.linalg.norm(c_fit - centre) <= 1.5 * radius + pitch
+    ok = positive & (n_resp >= min_taxels) & jnp.all(jnp.isfinite(theta)) & near
+    position = jnp.where(ok, c_fit, centroid)
+    return TactileFit(position, ok, jnp.where(ok, jnp.exp(theta[3]), width_mm), n_resp)
