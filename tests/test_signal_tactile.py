@@ -73,7 +73,7 @@ def test_fit_is_unbiased_on_an_analytical_pressure_profile(depth_mm, bound_mm):
     assert err_fit.max() <= bound_mm, err_fit.max()
     # what was fixed: past the ring the centroid sticks to the outer taxels
     far = np.abs(offsets) >= 6.5
-    assert err_cen.max() >= 1.9 and err_cen[far].mean() >= 1.2
+    assert err_cen.max() >= 4.0 and err_cen[far].mean() >= 1.2
     assert err_fit[far].mean() <= 0.6 * err_cen[far].mean()
     assert np.all(np.sign(x_cen - truth[:, 0])[far] == -np.sign(offsets[far]))
 

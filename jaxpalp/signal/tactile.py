@@ -16,7 +16,12 @@ Steps, all on fixed shapes:
    threshold tau (default 0.5). Only taxels near the maximum count, so a far taxel's noise
    does not drag the estimate; the estimate moves continuously between taxels as the
    pressure shifts from one to the next. It cannot leave the convex hull of the taxels
-   that respond.
+   that respond, so a nodule off the array's centre is pulled inward (issue 14);
+5. the default estimate since issue 14 (:func:`fit_bump`): a Gaussian bump (centre,
+   amplitude, width) fitted by least squares to the baseline-corrected map, by a fixed
+   number of Levenberg-Marquardt steps from the centroid; its centre may lie beyond the
+   responding taxels. Ill-posed maps fall back to the centroid, flagged. Figures and
+   limits: docs/tactile.md.
 """
 
 from __future__ import annotations
