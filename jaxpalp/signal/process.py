@@ -46,15 +46,12 @@ from .resample import block_mean, fill_nans
 from .savgol import FORCE_ORDER, FORCE_WINDOW, savgol_filter
 from .segment import sweep_period
 from .tactile import (
+    TACTILE_METHODS,
     baseline_corrected,
-    fit_bump,
     normalised_map,
     prominence_map,
-    subtaxel_position,
+    tactile_position,
 )
-
-#: The tactile x estimates ``SignalParams.tactile_method`` selects.
-TACTILE_METHODS = ("fit", "centroid")
 
 
 class SignalParams(NamedTuple):
@@ -245,7 +242,7 @@ def process_arrays(
         tmap = prominence_map(tt, corrected, t_peak)
         norm, ok = normalised_map(tmap, ~sat)
         used = ok & (direction == "lateral")
-        xy, fit_ok = _tactile_offset(tmap, norm, ~sat, taxel_positions.astype(dtype), params)
+        xy, fit_ok = tactile_position(tmap, norm, ~sat, taxel_positions.astype(dtype), params)
         offset = jnp.where(used, xy, 0.0)
         fit_ok = fit_ok & used
 
@@ -271,20 +268,6 @@ def process_arrays(
         peak_at_edge=at_edge,
         tactile_fit_ok=fit_ok,
     )
-
-
-def _tactile_offset(tmap, norm, usable, positions, params: SignalParams):
-    """Nodule (x, y) in the probe frame (mm) by ``params.tactile_method``, and whether it
-    is the bump fit's (False: the centroid, by choice or as the fit's fallback)."""
-    if params.tactile_method == "centroid":
-        return subtaxel_position(norm, positions, params.tactile_threshold), jnp.asarray(False)
-    fit = fit_bump(tmap, usable, positions, threshold=params.tactile_threshold,
-                   width_mm=params.tactile_fit_width_mm,
-                   width_prior=params.tactile_fit_width_prior,
-                   n_steps=params.tactile_fit_steps,
-                   min_taxels=params.tactile_fit_min_taxels,
-                   min_level=params.tactile_fit_min_level)
-    return fit.position_mm, fit.ok
 
 
 def _peak_vertex(td, fd, t_max, w0, w1, half: int):

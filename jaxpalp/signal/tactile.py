@@ -34,6 +34,9 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .als import asls_baseline
 
+#: The tactile x estimates ``SignalParams.tactile_method`` selects.
+TACTILE_METHODS = ("fit", "centroid")
+
 
 def baseline_corrected(
     frames: Float[Array, "n_frames n_taxel"],
@@ -214,3 +217,33 @@ def fit_bump(
     ok = positive & (n_resp >= min_taxels) & jnp.all(jnp.isfinite(theta)) & near
     position = jnp.where(ok, c_fit, centroid)
     return TactileFit(position, ok, jnp.where(ok, jnp.exp(theta[3]), width_mm), n_resp)
+
+
+def tactile_position(
+    pmap: Float[Array, " n_taxel"],
+    norm: Float[Array, " n_taxel"],
+    usable: Bool[Array, " n_taxel"],
+    positions_mm: Float[Array, "n_taxel 2"],
+    params,
+) -> tuple[Float[Array, " 2"], Bool[Array, ""]]:
+    """Nodule (x, y) in the probe frame (mm) by ``params.tactile_method`` (a
+    ``jaxpalp.signal.SignalParams``), and whether it is the bump fit's (False: the centroid,
+    chosen or as the fit's fallback).
+
+    Args:
+        pmap: baseline-corrected prominences at the peak, (n_taxel,).
+        norm: the normalised map (:func:`normalised_map`), (n_taxel,).
+        usable: taxels that may take part (not saturated), (n_taxel,).
+        positions_mm: taxel (x, y) in the probe frame (mm), (n_taxel, 2).
+        params: the pipeline's constants (static).
+    """
+    if params.tactile_method == "centroid":
+        return (subtaxel_position(norm, positions_mm, params.tactile_threshold),
+                jnp.asarray(False))
+    fit = fit_bump(pmap, usable, positions_mm, threshold=params.tactile_threshold,
+                   width_mm=params.tactile_fit_width_mm,
+                   width_prior=params.tactile_fit_width_prior,
+                   n_steps=params.tactile_fit_steps,
+                   min_taxels=params.tactile_fit_min_taxels,
+                   min_level=params.tactile_fit_min_level)
+    return fit.position_mm, fit.ok
