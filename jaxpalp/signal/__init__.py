@@ -10,9 +10,24 @@ from .process import SignalParams, SweepFeatures, process, process_arrays, proce
 from .resample import block_mean, fill_nans
 from .savgol import savgol_filter
 from .segment import sweep_period
-from .tactile import baseline_corrected, normalised_map, prominence_map, subtaxel_position
+from .tactile import (
+    TACTILE_METHODS,
+    TactileFit,
+    array_geometry,
+    baseline_corrected,
+    fit_bump,
+    normalised_map,
+    prominence_map,
+    subtaxel_position,
+    tactile_position,
+)
 
 __all__ = [
+    "TACTILE_METHODS",
+    "TactileFit",
+    "array_geometry",
+    "fit_bump",
+    "tactile_position",
     "SignalParams",
     "SweepFeatures",
     "asls_baseline",
