@@ -54,6 +54,10 @@ class Outcome(NamedTuple):
         x_mm, y_mm: final position estimate (NaN if never localised).
         sweeps: sweeps taken.
         n_rejected: rejected observations.
+        p_depth: final P(d) on the grid, (n_episodes, n_depth).
+        true_depth_mm: the hidden true depth (mm), NaN without a nodule: the cell's grid
+            depth, or a continuous depth drawn per episode (:func:`trace_level` with
+            ``depth_range_mm``).
     """
 
     cell: np.ndarray
@@ -65,14 +69,18 @@ class Outcome(NamedTuple):
     y_mm: np.ndarray
     sweeps: np.ndarray
     n_rejected: np.ndarray
+    p_depth: np.ndarray | None = None
+    true_depth_mm: np.ndarray | None = None
 
 
 def outcome(ctrl: Controller, states: ControllerState, cells) -> Outcome:
     """Summarise a batch of final controller states."""
     res = jax.vmap(ctrl.result)(states)
     first = jax.nn.sigmoid(states.history.logit_nodule[:, 0])
+    cells = np.asarray(cells)
+    depths = np.asarray(ctrl.grid.depths, np.float64)
     return Outcome(
-        cell=np.asarray(cells),
+        cell=cells,
         p_nodule=np.asarray(res.p_nodule),
         p_nodule_first=np.asarray(first),
         depth_mm=np.asarray(res.depth_estimate),
@@ -81,6 +89,9 @@ def outcome(ctrl: Controller, states: ControllerState, cells) -> Outcome:
         y_mm=np.asarray(res.y),
         sweeps=np.asarray(res.sweeps),
         n_rejected=np.asarray(states.n_rejected),
+        p_depth=np.asarray(res.p_depth),
+        true_depth_mm=np.where(cells < len(depths),
+                               depths[np.minimum(cells, len(depths) - 1)], np.nan),
     )
 
 
@@ -245,28 +256,140 @@ def protocol_cells(grid, depths_mm=(2.0, 4.0, 6.0, 8.0), n_per_case: int = 1000)
     return np.repeat(np.asarray(idx, np.int32), int(n_per_case))
 
 
+DEPTH_BINS_MM = (2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0)
+"""Edges (mm) of the per-bin depth metrics: [2, 3), [3, 4), ..., [7, 8]."""
+
+P_NODULE_BINS = tuple(np.linspace(0.0, 1.0, 11).tolist())
+"""Edges of the P(N) reliability table: [0, 0.1), ..., [0.9, 1]."""
+
+
+def cell_edges(depths_mm) -> np.ndarray:
+    """(n_depth + 1,) edges (mm) of the grid depths' cells: each depth's mass spreads
+    uniformly over its cell, from the midpoints to its neighbours (half a step past
+    the ends)."""
+    d = np.asarray(depths_mm, np.float64)
+    mid = 0.5 * (d[1:] + d[:-1])
+    return np.concatenate([[d[0] - (mid[0] - d[0])], mid, [d[-1] + (d[-1] - mid[-1])]])
+
+
+def depth_quantile(p_depth, depths_mm, q) -> np.ndarray:
+    """Quantiles (mm) of the piecewise-uniform depth distribution of P(d).
+
+    Each grid depth's mass is spread uniformly over its cell (:func:`cell_edges`), so
+    the cumulative distribution is continuous and piecewise linear between the edges.
+
+    Args:
+        p_depth: (n, n_depth) P(d) per episode (normalised here).
+        depths_mm: the grid depths (mm).
+        q: the probability level in [0, 1].
+
+    Returns:
+        (n,) the q-quantile of each episode's distribution (mm).
+    """
+    p = np.asarray(p_depth, np.float64)
+    p = p / p.sum(axis=-1, keepdims=True)
+    edges = cell_edges(depths_mm)
+    cdf = np.cumsum(p, axis=-1)
+    # the cell holding the quantile: the first whose cumulative mass reaches q
+    i = np.minimum(np.sum(cdf < q, axis=-1), p.shape[-1] - 1)
+    rows = np.arange(p.shape[0])
+    below = cdf[rows, i] - p[rows, i]
+    frac = np.clip((q - below) / np.maximum(p[rows, i], 1e-300), 0.0, 1.0)
+    return edges[i] + frac * (edges[i + 1] - edges[i])
+
+
+def credible_interval(p_depth, depths_mm, mass: float) -> tuple[np.ndarray, np.ndarray]:
+    """The central ``mass`` credible interval (mm) of each episode's P(d): its
+    (1 - mass) / 2 and (1 + mass) / 2 quantiles (:func:`depth_quantile`)."""
+    return (depth_quantile(p_depth, depths_mm, 0.5 * (1.0 - mass)),
+            depth_quantile(p_depth, depths_mm, 0.5 * (1.0 + mass)))
+
+
+def coverage(p_depth, depths_mm, true_depth_mm, mass: float) -> float:
+    """Fraction of episodes whose true depth (mm) lies in the central ``mass`` credible
+    interval of their P(d) (NaN for no episode)."""
+    if len(true_depth_mm) == 0:
+        return float("nan")
+    lo, hi = credible_interval(p_depth, depths_mm, mass)
+    t = np.asarray(true_depth_mm, np.float64)
+    return float(np.mean((t >= lo) & (t <= hi)))
+
+
+def reliability(p_nodule, has_nodule, edges=P_NODULE_BINS) -> list[dict]:
+    """The reliability table of P(N): per bin of P(N) (the last bin closed), the
+    episodes, their mean P(N) and the observed rate of nodule presence (None if empty)."""
+    p = np.asarray(p_nodule, np.float64)
+    has = np.asarray(has_nodule, bool)
+    e = np.asarray(edges, np.float64)
+    b = np.clip(np.searchsorted(e, p, side="right") - 1, 0, len(e) - 2)
+    rows = []
+    for j in range(len(e) - 1):
+        m = b == j
+        n = int(m.sum())
+        rows.append({"p_lo": float(e[j]), "p_hi": float(e[j + 1]), "episodes": n,
+                     "p_nodule_mean": float(p[m].mean()) if n else None,
+                     "nodule_rate": float(has[m].mean()) if n else None})
+    return rows
+
+
 def summarise(
     out: Outcome,
     depths_mm: np.ndarray,
     threshold: float,
     true_xy_mm: tuple[np.ndarray, np.ndarray] | None = None,
+    true_depth_mm: np.ndarray | None = None,
 ) -> dict:
-    """Metrics per case and overall.
+    """Metrics per case, per 1 mm depth bin and overall, with the belief's calibration.
 
     Args:
         out: episode outcomes.
         depths_mm: the grid's depths (mm); cell n_depth means no nodule.
         threshold: P_N^th (detection is P(N) >= threshold).
         true_xy_mm: per-episode true (x, y) in mm, for the localisation RMSE.
+        true_depth_mm: per-episode true depth (mm; ignored without a nodule). Default:
+            ``out.true_depth_mm``, else the grid depth of each episode's cell.
 
     Returns:
-        {"cases": [ {case metrics} ...], "overall": {...}}.
+        {"cases": [...], "bins": [...], "overall": {...}, "reliability": [...]}: cases
+        by cell (grid depths only; by bin when the true depths are continuous), bins of
+        :data:`DEPTH_BINS_MM`, and the P(N) reliability table (:func:`reliability`). A
+        nodule block reports detection, P(N) after the first sweep, depth RMSE / worst
+        error (detected episodes), the coverage of the central 50 % and 90 % credible
+        intervals of the final P(d) (detected episodes, :func:`coverage`) and (x, y)
+        RMSE.
     """
+    depths_mm = np.asarray(depths_mm, np.float64)
     n_depth = len(depths_mm)
     has = out.cell < n_depth
     detected = out.p_nodule >= threshold
-    true_depth = np.where(has, np.asarray(depths_mm)[np.minimum(out.cell, n_depth - 1)], np.nan)
+    grid_depth = np.where(has, depths_mm[np.minimum(out.cell, n_depth - 1)], np.nan)
+    given = true_depth_mm if true_depth_mm is not None else out.true_depth_mm
+    true_depth = grid_depth if given is None else np.where(has, np.asarray(given), np.nan)
+    continuous = not np.allclose(true_depth[has], grid_depth[has])
     err = out.depth_mm - true_depth
+
+    def nodule_metrics(mask):
+        ok = mask & detected
+        e = err[ok] if ok.any() else np.full(1, np.nan)
+        m = dict(
+            detection_rate=float(detected[mask].mean()),
+            p_nodule_first_min=float(out.p_nodule_first[mask].min()),
+            depth_rmse_mm=float(np.sqrt(np.mean(e**2))),
+            depth_max_abs_error_mm=float(np.max(np.abs(e))),
+            final_max_p_depth_median=float(np.median(out.max_p_depth[mask])),
+        )
+        if out.p_depth is not None:
+            for mass in (0.5, 0.9):
+                m[f"coverage_{int(mass * 100)}"] = coverage(
+                    out.p_depth[ok], depths_mm, true_depth[ok], mass)
+        if true_xy_mm is not None:
+            tx, ty = (np.asarray(a)[mask] for a in true_xy_mm)
+            dx, dy = out.x_mm[mask] - tx, out.y_mm[mask] - ty
+            fin = np.isfinite(dx) & np.isfinite(dy)
+            m["xy_rmse_mm"] = float(np.sqrt(np.mean(dx[fin] ** 2 + dy[fin] ** 2))) \
+                if fin.any() else float("nan")
+            m["localised_rate"] = float(fin.mean())
+        return m
 
     def block(mask, label, nodule):
         m = {"case": label, "episodes": int(mask.sum())}
@@ -276,23 +399,8 @@ def summarise(
         m.update(
             sweeps_median=float(np.median(sw)), sweeps_min=int(sw.min()), sweeps_max=int(sw.max()),
         )
-        if nodule:
-            # depth errors of the detected episodes (a missed nodule has no depth estimate)
-            e = err[mask & detected] if (mask & detected).any() else np.full(1, np.nan)
-            m.update(
-                detection_rate=float(detected[mask].mean()),
-                p_nodule_first_min=float(out.p_nodule_first[mask].min()),
-                depth_rmse_mm=float(np.sqrt(np.mean(e**2))),
-                depth_max_abs_error_mm=float(np.max(np.abs(e))),
-                final_max_p_depth_median=float(np.median(out.max_p_depth[mask])),
-            )
-            if true_xy_mm is not None:
-                tx, ty = (np.asarray(a)[mask] for a in true_xy_mm)
-                dx, dy = out.x_mm[mask] - tx, out.y_mm[mask] - ty
-                ok = np.isfinite(dx) & np.isfinite(dy)
-                m["xy_rmse_mm"] = float(np.sqrt(np.mean(dx[ok] ** 2 + dy[ok] ** 2))) if ok.any() \
-                    else float("nan")
-                m["localised_rate"] = float(ok.mean())
+        if nodule:  # depth errors of the detected episodes (a miss has no depth estimate)
+            m.update(nodule_metrics(mask))
         else:
             m.update(
                 false_positive_rate=float(detected[mask].mean()),
@@ -300,18 +408,25 @@ def summarise(
             )
         return m
 
-    cases = []
-    for c in np.unique(out.cell):
-        mask = out.cell == c
-        if c < n_depth:
-            cases.append(block(mask, f"{depths_mm[c]:g} mm", True))
-        else:
-            cases.append(block(mask, "no nodule", False))
+    e = DEPTH_BINS_MM
+    bins = []
+    for j in range(len(e) - 1):
+        top = true_depth <= e[j + 1] if j == len(e) - 2 else true_depth < e[j + 1]
+        bins.append(block(has & (true_depth >= e[j]) & top,
+                          f"[{e[j]:g}, {e[j + 1]:g}{']' if j == len(e) - 2 else ')'} mm", True))
+    if continuous:
+        cases = [b for b in bins if b["episodes"]]
+    else:
+        cases = [block(out.cell == c, f"{depths_mm[c]:g} mm", True)
+                 for c in np.unique(out.cell[has])]
+    if (~has).any():
+        cases.append(block(~has, "no nodule", False))
     overall = block(has, "all nodules", True)
     overall.update({k: v for k, v in block(~has, "none", False).items()
                     if k in ("false_positive_rate", "p_nodule_first_max")})
     overall["sweeps_median_all"] = float(np.median(out.sweeps))
-    return {"cases": cases, "overall": overall}
+    return {"cases": cases, "bins": bins, "overall": overall,
+            "reliability": reliability(out.p_nodule, has)}
 
 
 class TraceGeometry(NamedTuple):
@@ -333,22 +448,32 @@ def trace_geometry(key, length_mm: float, area_mm: float = 100.0, shift_mm=(0.0,
     return TraceGeometry(xy, jnp.stack([xy[0] + shift, y0]))
 
 
+def trace_depth(key, depth_range_mm) -> Float[Array, ""]:
+    """A continuous nodule depth (mm), uniform in ``depth_range_mm = (lo, hi)``, drawn
+    from an episode's geometry key (independent of :func:`trace_geometry`'s draws)."""
+    lo, hi = depth_range_mm[0], depth_range_mm[1]
+    return lo + (hi - lo) * jax.random.uniform(jax.random.fold_in(key, 1), ())
+
+
 def trace_episode(ctrl: Controller, params, key, cell, *, probe, lateral_protocol,
                   longitudinal_protocol, signal_params=None) -> ControllerState:
-    """A trace-level episode: ``params = (phantom, depth of each cell in mm)``.
+    """A trace-level episode: ``params = (phantom, depth of each cell in mm, depth range)``.
 
-    The phantom's one nodule slot gets the cell's depth (absent for the no-nodule cell)
-    and a random position with a random lateral line (:func:`trace_geometry`); the
-    sweeps are simulated raw and processed by the signal pipeline
-    (:func:`jaxpalp.trace_sense.trace_sense`).
+    The phantom's one nodule slot gets the cell's depth (absent for the no-nodule cell),
+    or, where the depth range ``(lo, hi)`` (mm) has ``hi > lo``, a depth drawn uniformly
+    in it (:func:`trace_depth`), and a random position with a random lateral line
+    (:func:`trace_geometry`); the sweeps are simulated raw and processed by the signal
+    pipeline (:func:`jaxpalp.trace_sense.trace_sense`).
     """
     from .trace_sense import trace_sense
 
-    phantom, depth_of_cell = params
+    phantom, depth_of_cell, depth_range = params
     k_geo, k_run = jax.random.split(key)
     geo = trace_geometry(k_geo, lateral_protocol.length_mm)
+    depth = jnp.where(depth_range[1] > depth_range[0], trace_depth(k_geo, depth_range),
+                      depth_of_cell[cell])
     ph = phantom._replace(
-        nodule_depth_mm=depth_of_cell[cell][None],
+        nodule_depth_mm=depth[None],
         nodule_x_mm=geo.nodule_xy[0][None],
         nodule_y_mm=geo.nodule_xy[1][None],
         nodule_present=(cell < ctrl.grid.n_depth).astype(jnp.float32)[None],
@@ -356,6 +481,31 @@ def trace_episode(ctrl: Controller, params, key, cell, *, probe, lateral_protoco
     sense = trace_sense(ctrl.grid, ph, probe, lateral_protocol, longitudinal_protocol,
                         geo.lateral_start, signal_params)
     return run_episode(ctrl, sense, k_run, sense_sees_state=True)
+
+
+#: Trace-level builders by the identity of (probe, protocols, signal parameters), with
+#: those objects kept alive: calls with the same objects share one compiled program.
+_TRACE_BUILDERS: dict = {}
+
+
+@functools.lru_cache(maxsize=1)
+def _default_protocols():
+    """The paper's (lateral, longitudinal) protocols, made once (one builder for them)."""
+    from . import sim
+
+    return sim.lateral_protocol(), sim.longitudinal_protocol()
+
+
+def _trace_builder(probe, lat_p, lon_p, signal_params):
+    k = (id(probe), id(lat_p), id(lon_p), id(signal_params))
+    if k not in _TRACE_BUILDERS:
+        if len(_TRACE_BUILDERS) >= 8:
+            _TRACE_BUILDERS.pop(next(iter(_TRACE_BUILDERS)))
+        # the probe and the protocols fix shapes (static); the phantom is a traced argument
+        _TRACE_BUILDERS[k] = ((probe, lat_p, lon_p, signal_params), functools.partial(
+            trace_episode, probe=probe, lateral_protocol=lat_p, longitudinal_protocol=lon_p,
+            signal_params=signal_params))
+    return _TRACE_BUILDERS[k][1]
 
 
 def trace_level(
@@ -368,12 +518,14 @@ def trace_level(
     lateral_protocol=None,
     longitudinal_protocol=None,
     signal_params=None,
+    depth_range_mm: tuple[float, float] | None = None,
     **kwargs,
 ) -> tuple[Outcome, np.ndarray, ControllerState]:
     """Episodes on raw simulated sweeps (``jaxpalp.trace_sense``), batched and sharded.
 
-    Each episode places one nodule (its cell's depth; none for the no-nodule cell) at a
-    random position of ``phantom`` (whose surface is shared) with a random lateral line
+    Each episode places one nodule (its cell's depth, or a continuous depth drawn
+    uniformly in ``depth_range_mm``; none for the no-nodule cell) at a random position
+    of ``phantom`` (whose surface is shared) with a random lateral line
     (:func:`trace_geometry`).
 
     Args:
@@ -381,28 +533,38 @@ def trace_level(
         phantom: a ``jaxpalp.sim.Phantom`` with one nodule slot (its depth / position /
             presence are replaced per episode).
         probe: a ``jaxpalp.sim.Probe`` (its stiffness follows the actions).
-        cells: (n_episodes,) hidden truths.
+        cells: (n_episodes,) hidden truths (with ``depth_range_mm``, any cell below
+            n_depth means "a nodule").
         key: PRNG key.
         lateral_protocol, longitudinal_protocol: sweep protocols (paper defaults).
         signal_params: ``jaxpalp.signal.SignalParams``.
+        depth_range_mm: ``(lo, hi)`` in mm, e.g. ``(2.0, 8.0)``: continuous true depths
+            (default: the cells' grid depths). Both designs share one compiled program
+            when called with the same probe and protocol objects.
         **kwargs: for :func:`run_batched` (chunk, progress, mesh, desc).
 
     Returns:
-        (outcomes, true nodule (x, y) per episode in mm, shape (n_episodes, 2), the final
-        states of the last chunk: all episodes when ``chunk`` >= their number).
+        (outcomes, whose ``true_depth_mm`` holds each episode's true depth (mm, NaN
+        without a nodule), true nodule (x, y) per episode in mm, shape (n_episodes, 2),
+        the final states of the last chunk: all episodes when ``chunk`` >= their number).
     """
-    from . import sim
-
-    lat_p = sim.lateral_protocol() if lateral_protocol is None else lateral_protocol
-    lon_p = sim.longitudinal_protocol() if longitudinal_protocol is None else longitudinal_protocol
+    default_lat, default_lon = _default_protocols()
+    lat_p = default_lat if lateral_protocol is None else lateral_protocol
+    lon_p = default_lon if longitudinal_protocol is None else longitudinal_protocol
+    if depth_range_mm is not None and not (len(depth_range_mm) == 2
+                                           and 0.0 < depth_range_mm[0] < depth_range_mm[1]):
+        raise ValueError(f"depth_range_mm: expected (lo, hi) with 0 < lo < hi (mm), got "
+                         f"{depth_range_mm!r}")
     depth_of_cell = jnp.asarray(list(ctrl.grid.depths) + [float(np.mean(ctrl.grid.depths))],
                                 jnp.float32)
-    # the probe and the protocols fix shapes (static); the phantom is a traced argument
-    builder = functools.partial(trace_episode, probe=probe, lateral_protocol=lat_p,
-                                longitudinal_protocol=lon_p, signal_params=signal_params)
-    out, states = run_batched(ctrl, cells, key, episode=(builder, (phantom, depth_of_cell)),
-                              **kwargs)
+    span = jnp.asarray(depth_range_mm or (0.0, 0.0), jnp.float32)
+    builder = _trace_builder(probe, lat_p, lon_p, signal_params)
+    out, states = run_batched(ctrl, cells, key,
+                              episode=(builder, (phantom, depth_of_cell, span)), **kwargs)
     n = len(np.asarray(cells))
     keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(key, i))[0])(jnp.arange(n))
     xy = np.asarray(jax.vmap(lambda k: trace_geometry(k, lat_p.length_mm).nodule_xy)(keys))
+    if depth_range_mm is not None:
+        depth = np.asarray(jax.vmap(lambda k: trace_depth(k, span))(keys), np.float64)
+        out = out._replace(true_depth_mm=np.where(out.cell < ctrl.grid.n_depth, depth, np.nan))
     return out, xy, states

@@ -9,7 +9,14 @@ import jax
 import numpy as np
 
 from jaxpalp import Controller
-from jaxpalp.evaluation import Outcome, summarise
+from jaxpalp.evaluation import (
+    Outcome,
+    cell_edges,
+    coverage,
+    credible_interval,
+    reliability,
+    summarise,
+)
 from jaxpalp.io import load_synthetic_tables
 
 
@@ -37,6 +44,80 @@ def test_summarise_against_hand_computation():
     assert abs(o["depth_max_abs_error_mm"] - 0.4) < 1e-12
     assert o["detection_rate"] == 2 / 3 and o["sweeps_median"] == 3
     assert abs(c2["xy_rmse_mm"] - np.sqrt(2.0)) < 1e-12 and c2["localised_rate"] == 0.5
+
+
+def _piecewise_uniform_draws(rng, p, edges, n):
+    """Monte Carlo draws from P(d) with each cell's mass uniform over the cell."""
+    cell = rng.choice(len(p), n, p=p)
+    return edges[cell] + rng.uniform(0, 1, n) * (edges[cell + 1] - edges[cell])
+
+
+def test_credible_intervals_against_monte_carlo():
+    rng = np.random.default_rng(4)
+    depths = np.round(np.arange(2.0, 8.01, 0.2), 1)
+    edges = cell_edges(depths)
+    np.testing.assert_allclose(edges[[0, 1, -1]], [1.9, 2.1, 8.1])
+    # peaked, broad and two-mode beliefs, some cells with no mass at all
+    logits = rng.normal(0, 3, (6, depths.size))
+    logits[2, :20] = -np.inf
+    p = np.exp(logits - logits.max(1, keepdims=True))
+    p /= p.sum(1, keepdims=True)
+    for mass in (0.5, 0.9):
+        lo, hi = credible_interval(p, depths, mass)
+        for i in range(len(p)):
+            x = _piecewise_uniform_draws(rng, p[i], edges, 200_000)
+            ref = np.quantile(x, [0.5 - mass / 2, 0.5 + mass / 2])
+            np.testing.assert_allclose([lo[i], hi[i]], ref, atol=0.01)
+    # coverage: true depths drawn from the beliefs themselves are covered at the nominal
+    # rate; a brute-force count of the same intervals gives the same figure
+    m = 4000
+    idx = rng.integers(0, len(p), m)
+    truth = np.array([_piecewise_uniform_draws(rng, p[i], edges, 1)[0] for i in idx])
+    c90 = coverage(p[idx], depths, truth, 0.9)
+    assert abs(c90 - 0.9) < 0.02 and abs(coverage(p[idx], depths, truth, 0.5) - 0.5) < 0.03
+    lo, hi = credible_interval(p, depths, 0.9)
+    assert c90 == np.mean([(lo[i] <= t <= hi[i]) for i, t in zip(idx, truth, strict=True)])
+
+
+def test_reliability_table_against_brute_force():
+    rng = np.random.default_rng(5)
+    p = np.concatenate([rng.uniform(0, 1, 500), [0.0, 1.0, 0.1]])
+    has = rng.uniform(0, 1, p.size) < p
+    rows = reliability(p, has)
+    assert len(rows) == 10 and sum(r["episodes"] for r in rows) == p.size
+    for j, r in enumerate(rows):
+        m = (p >= j / 10) & ((p < (j + 1) / 10) if j < 9 else (p <= 1.0))
+        assert r["episodes"] == m.sum() and abs(r["nodule_rate"] - has[m].mean()) < 1e-12
+        assert abs(r["p_nodule_mean"] - p[m].mean()) < 1e-12
+
+
+def test_summarise_with_continuous_true_depths():
+    rng = np.random.default_rng(6)
+    depths = np.round(np.arange(2.0, 8.01, 0.2), 1)
+    n = 300
+    truth = rng.uniform(2, 8, n)
+    cell = np.where(np.arange(n) < 250, 0, depths.size)  # the nodule cell does not matter
+    est = truth + rng.normal(0, 0.3, n)
+    p = np.exp(-0.5 * ((depths[None] - est[:, None]) / 0.3) ** 2)
+    p /= p.sum(1, keepdims=True)
+    pn = np.where(cell == 0, rng.uniform(0.7, 1, n), rng.uniform(0, 0.3, n))
+    out = Outcome(cell=cell, p_nodule=pn, p_nodule_first=pn, depth_mm=est,
+                  max_p_depth=p.max(1), x_mm=np.zeros(n), y_mm=np.zeros(n),
+                  sweeps=np.full(n, 4), n_rejected=np.zeros(n, int), p_depth=p)
+    s = summarise(out, depths, 0.8, true_depth_mm=truth)
+    has, det = cell == 0, pn >= 0.8
+    ok = has & det
+    o = s["overall"]
+    assert abs(o["depth_rmse_mm"] - np.sqrt(np.mean((est - truth)[ok] ** 2))) < 1e-12
+    lo, hi = credible_interval(p[ok], depths, 0.5)
+    assert o["coverage_50"] == np.mean((truth[ok] >= lo) & (truth[ok] <= hi))
+    assert [b["case"] for b in s["bins"]][::5] == ["[2, 3) mm", "[7, 8] mm"]
+    assert sum(b["episodes"] for b in s["bins"]) == 250
+    for j, b in enumerate(s["bins"]):
+        m = ok & (truth >= 2 + j) & (truth < 3 + j)
+        assert abs(b["depth_rmse_mm"] - np.sqrt(np.mean((est - truth)[m] ** 2))) < 1e-12
+    assert s["cases"][:6] == s["bins"] and s["cases"][-1]["case"] == "no nodule"
+    assert sum(r["episodes"] for r in s["reliability"]) == n
 
 
 def test_results_do_not_depend_on_chunking_or_devices():
@@ -118,8 +199,11 @@ def test_trace_level_episodes_on_raw_simulated_sweeps():
     phantom = sim.ecoflex_phantom(surface=sim.random_surface(jax.random.key(3)),
                                   nodule_depth_mm=[5.0], nodule_x_mm=[0.0], nodule_y_mm=[0.0])
     cells = np.asarray([0, grid.n_depth], np.int32)  # a nodule 2 mm deep, and none
-    out, xy, states = trace_level(ctrl, phantom, sim.vlm_probe(grid.k_detect), cells,
-                                  jax.random.key(0), chunk=2)
+    probe = sim.vlm_probe(grid.k_detect)
+    out, xy, states = trace_level(ctrl, phantom, probe, cells, jax.random.key(0), chunk=2)
+    np.testing.assert_array_equal(out.true_depth_mm, [2.0, np.nan])
+    assert out.p_depth.shape == (2, grid.n_depth)
+    np.testing.assert_allclose(out.p_depth @ grid.depths, out.depth_mm, rtol=1e-5)
     # detected; not detected (an uneven surface can leave P(N) undecided, never above P_N^th)
     assert out.p_nodule[0] > 0.99 and out.p_nodule[1] < 0.8
     assert out.sweeps[1] <= 2 and 2 <= out.sweeps[0] <= 4
@@ -134,3 +218,20 @@ def test_trace_level_episodes_on_raw_simulated_sweeps():
         dirs = np.asarray(states.history.direction)[1, : int(out.sweeps[1])]
         assert dirs[0] == LATERAL and LONGITUDINAL in dirs and out.p_nodule[1] < 1e-3
     assert int(states.n_rejected.sum()) == 0
+
+    # the same episodes at continuous depths: one more compiled program is not needed
+    # (same probe and protocols: the depth range is a traced argument)
+    from jaxpalp.evaluation import _compiled_episodes, trace_depth
+
+    before = _compiled_episodes.cache_info()
+    u, xy_u, _ = trace_level(ctrl, phantom, probe, cells, jax.random.key(0), chunk=2,
+                             depth_range_mm=(2.0, 8.0))
+    after = _compiled_episodes.cache_info()
+    assert after.misses == before.misses and after.hits == before.hits + 1
+    np.testing.assert_array_equal(xy_u, xy)  # the depth draw leaves the layout alone
+    d = float(u.true_depth_mm[0])
+    k_geo = jax.random.split(jax.random.fold_in(jax.random.key(0), 0))[0]
+    assert d == float(trace_depth(k_geo, np.float32([2.0, 8.0])))
+    assert 2.0 < d < 8.0 and min(abs(d - grid.depths)) > 1e-3 and np.isnan(u.true_depth_mm[1])
+    assert u.p_nodule[0] > 0.99 and u.p_nodule[1] < 0.8
+    assert abs(u.depth_mm[0] - d) < 1.0
