@@ -10,7 +10,10 @@ noise: "nodules not used for fitting"). Two fidelities:
   the empirical distribution of simulated sweeps, no model in between; thousands of
   episodes per configuration, batched and sharded.
 - **trace level** (:func:`trace_evaluation`): raw simulated sweeps through the signal
-  pipeline inside the episode loop (:func:`jaxpalp.evaluation.trace_level`).
+  pipeline inside the episode loop (:func:`jaxpalp.evaluation.trace_level`), in two
+  designs: the nodule at the calibrated depths, and at depths drawn uniformly in
+  [2, 8] mm (between the calibrated ones). The prominence level stays at the calibrated
+  depths: a campaign exists only there.
 
 Policies: min-variance (the paper's), expected information gain, fixed 0.68, random.
 Likelihoods: the fitted mixtures (``models.to_table`` of a fitted model, or its
@@ -58,6 +61,7 @@ class EvalConfig:
     trace_episodes_per_case: int = 20
     trace_rules: tuple[str, ...] = ("min_variance", "eig")
     progress: bool = False
+    prominence: bool = True  # False: the trace level only (no campaign needed)
 
 
 def condition_lookup(grid: Grid, depths_mm) -> np.ndarray:
@@ -147,12 +151,24 @@ def tradeoff(grid, tables, prominence, cfg: EvalConfig, key, rule="eig") -> list
     return rows
 
 
+TRACE_DESIGNS = {"calibrated": None, "uniform": (2.0, 8.0)}
+"""Trace-level designs: the nodule at the calibrated depths (the paper's cases), or at a
+depth drawn uniformly in [2, 8] mm (between the calibrated ones, as in a patient)."""
+
+
 def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict:
     """Trace-level episodes (raw simulated sweeps through the signal pipeline).
 
     The phantom's surface is the held-out campaign's (``random_surface`` of the test
     seed); every episode places its nodule and lateral line at random
-    (``jaxpalp.evaluation.trace_geometry``).
+    (``jaxpalp.evaluation.trace_geometry``). Each rule runs both :data:`TRACE_DESIGNS`
+    on the same episode keys (one compiled program per rule): the calibrated depths,
+    and uniform depths in [2, 8] mm (as many nodule episodes, each case's count times
+    four).
+
+    Returns:
+        {"episodes_per_case", "designs": {design: {rule: summarise dict}}, "summaries":
+        the calibrated design's (as before)}.
     """
     from jaxpalp import sim
     from jaxpalp.evaluation import trace_level
@@ -162,15 +178,18 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
                                   nodule_y_mm=[0.0])
     probe = sim.vlm_probe(grid.k_detect)
     cells = protocol_cells(grid, CASE_DEPTHS_MM, cfg.trace_episodes_per_case)
-    out = {"episodes_per_case": cfg.trace_episodes_per_case, "summaries": {}}
+    designs = {name: {} for name in TRACE_DESIGNS}
     for rule in cfg.trace_rules:
         ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
                           thresholds=cfg.thresholds, rule=rule, max_sweeps=15)
-        o, xy, _ = trace_level(ctrl, phantom, probe, cells, key, chunk=len(cells),
-                               progress=cfg.progress, desc=f"trace {rule}")
-        out["summaries"][rule] = summarise(o, grid.depths, ctrl.thresholds.p_nodule,
-                                           true_xy_mm=(xy[:, 0], xy[:, 1]))
-    return out
+        for name, depth_range in TRACE_DESIGNS.items():
+            o, xy, _ = trace_level(ctrl, phantom, probe, cells, key, chunk=len(cells),
+                                   depth_range_mm=depth_range, progress=cfg.progress,
+                                   desc=f"trace {rule} {name}")
+            designs[name][rule] = summarise(o, grid.depths, ctrl.thresholds.p_nodule,
+                                            true_xy_mm=(xy[:, 0], xy[:, 1]))
+    return {"episodes_per_case": cfg.trace_episodes_per_case, "designs": designs,
+            "summaries": designs["calibrated"]}
 
 
 class Study(NamedTuple):
@@ -211,13 +230,12 @@ def run_study(model, kde, train_seed: int, test_ds, test_seed: int, cfg: EvalCon
         model: a fitted mixture model (``fitting.load`` / ``models.load_default``).
         kde: the KDE route fitted on the same training campaign (or None to skip it).
         train_seed: the training campaign's seed (reported).
-        test_ds: the held-out campaign Dataset.
+        test_ds: the held-out campaign Dataset (None with ``cfg.prominence`` False).
         test_seed: its seed (reported).
         cfg: what to run.
         machine, model_name: reported in the results' meta.
     """
     grid = Grid.paper()
-    prominence = held_out_prominences(test_ds, grid)
     likes = likelihood_tables(model, kde, grid, cfg.likelihoods)
     key = jax.random.key(cfg.seed)
     results = {"meta": {
@@ -225,8 +243,22 @@ def run_study(model, kde, train_seed: int, test_ds, test_seed: int, cfg: EvalCon
         "episodes_per_case": cfg.episodes_per_case, "train_seed": train_seed,
         "test_seed": test_seed, "thresholds": list(cfg.thresholds), "model": model_name,
         "devices": [str(d) for d in jax.local_devices()],
+        "trace_only": not cfg.prominence,
     }, "prominence": {}}
     palpations = {}
+    if cfg.prominence:
+        prominence = held_out_prominences(test_ds, grid)
+        _prominence_level(grid, likes, prominence, cfg, key, results, palpations)
+    if cfg.trace_episodes_per_case > 0 and "mixture" in likes:
+        results["trace"] = trace_evaluation(grid, likes["mixture"], test_seed, cfg,
+                                            jax.random.fold_in(key, 2))
+    if cfg.prominence and cfg.threshold_sweep and "mixture" in likes:
+        results["tradeoff"] = tradeoff(grid, likes["mixture"], prominence, cfg, key)
+    return Study(results, palpations, np.asarray(grid.depths))
+
+
+def _prominence_level(grid, likes, prominence, cfg, key, results, palpations) -> None:
+    """The prominence-level configurations (likelihood x rule), into ``results``."""
     for like, tables in likes.items():
         for rule in cfg.rules:
             if like == "kde" and rule == "eig" and tables["longitudinal"].n_components > 8:
@@ -240,9 +272,3 @@ def run_study(model, kde, train_seed: int, test_ds, test_seed: int, cfg: EvalCon
             if like == "mixture" and rule in ("min_variance", "eig"):
                 palpations[rule] = representative_palpations(
                     ctrl, prominence, jax.random.fold_in(key, 1), len(out.cell))
-    if cfg.trace_episodes_per_case > 0 and "mixture" in likes:
-        results["trace"] = trace_evaluation(grid, likes["mixture"], test_seed, cfg,
-                                            jax.random.fold_in(key, 2))
-    if cfg.threshold_sweep and "mixture" in likes:
-        results["tradeoff"] = tradeoff(grid, likes["mixture"], prominence, cfg, key)
-    return Study(results, palpations, np.asarray(grid.depths))

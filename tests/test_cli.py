@@ -253,9 +253,19 @@ def test_report_markdown_of_trace_and_tradeoff_sections():
                      "depth_max_abs_error_mm": float("nan"), "xy_rmse_mm": 1.5,
                      "localised_rate": 1.0, "sweeps_median": 5.0, "sweeps_min": 3,
                      "sweeps_max": 9}}
-    trace = {"episodes_per_case": 2, "summaries": {"eig": s}}
+    trace = {"episodes_per_case": 2, "summaries": {"eig": s}}  # older results: no designs
     assert trace_markdown(trace).splitlines()[-1] == (
-        "| eig | 1.000 | 0.000 | 0.250 | – | 1.500 | 1.000 | 5.0 (3-9) |")
+        "| calibrated | eig | 1.000 | 0.000 | 0.250 | – | – | – | 1.500 | 1.000 | 5.0 (3-9) |")
+    u = {"overall": {**s["overall"], "coverage_50": 0.5, "coverage_90": 0.875},
+         "bins": [{"case": "[3, 4) mm", "episodes": 4, "detection_rate": 1.0,
+                   "depth_rmse_mm": 0.4, "depth_max_abs_error_mm": 0.7, "coverage_50": 0.25,
+                   "coverage_90": 0.75}, {"case": "[4, 5) mm", "episodes": 0}],
+         "reliability": [{"p_lo": 0.9, "p_hi": 1.0, "episodes": 5, "p_nodule_mean": 0.99,
+                          "nodule_rate": 0.8}]}
+    md_u = trace_markdown({"episodes_per_case": 2, "designs": {"uniform": {"eig": u}}})
+    assert "| uniform | eig | 1.000 | 0.000 | 0.250 | – | 0.500 | 0.875 | 1.500 |" in md_u
+    assert "| [3, 4) mm | eig | 4 | 1.000 | 0.400 | 0.700 | 0.250 | 0.750 |" in md_u
+    assert "[4, 5)" not in md_u and "| [0.9, 1.0] | eig | 5 | 0.990 | 0.800 |" in md_u
     results = {"meta": {"date": "2020-01-01", "machine": "m", "episodes_per_case": 2,
                         "test_seed": 1, "train_seed": 0, "thresholds": [0.8, 0.7, 0.02],
                         "model": "x"},
@@ -265,5 +275,10 @@ def test_report_markdown_of_trace_and_tradeoff_sections():
     md = markdown_report(results)
     assert "| kde | eig | 1.000 | 0.0000 | – | – | 0.250 | – | 5.0 (3-9) | – |" in md
     assert "Per case" not in md and "Not run: kde/fixed" in md
-    assert "2 episodes per case, mixture likelihoods." in md
+    assert "2 episodes per case (the uniform design" in md
+    assert "which exists only there" in md
     assert "| 0.5 | 0.02 | 0.300 | 4.0 | 1.000 |" in md and "![trade-off](tradeoff.png)" in md
+    only = markdown_report({**results, "meta": {**results["meta"], "trace_only": True},
+                            "prominence": {}, "tradeoff": None, "skipped": None})
+    assert "Trace level only" in only and "## Overall" not in only and "Episodes per" not in only
+    assert "Representative palpations" not in only  # no figures without the prominence level

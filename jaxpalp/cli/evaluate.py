@@ -72,8 +72,10 @@ def run(args) -> int:
         model, model_name = load(args.model), args.model
     else:
         model, model_name = models.load_default(), f"shipped {models.DEFAULT_MODEL} (synthetic)"
-    kde = None
-    if not args.no_kde:
+    kde, test_ds = None, None
+    if args.trace_only:
+        pass  # the trace level simulates its own sweeps: no campaign, no KDE route
+    elif not args.no_kde:
         if args.calibration:
             calib = load_calibration(args.calibration)
         else:
@@ -82,7 +84,9 @@ def run(args) -> int:
             calib = from_campaign(campaign(jax.random.key(args.train_seed), n_trials=n_trials,
                                            progress=progress).dataset)
         kde = models.fit_kde(calib)
-    if args.test_campaign:
+    if args.trace_only:
+        pass
+    elif args.test_campaign:
         test_ds = load_campaign(args.test_campaign)
     else:
         print(f"simulating the held-out campaign (seed {args.test_seed})", file=sys.stderr)
@@ -91,13 +95,14 @@ def run(args) -> int:
     cfg = EvalConfig(
         episodes_per_case=args.episodes_per_case or (100 if args.reduced else 2000),
         rules=rules,
-        likelihoods=("mixture",) if args.no_kde else ("mixture", "kde"),
+        likelihoods=("mixture",) if args.no_kde or args.trace_only else ("mixture", "kde"),
         thresholds=Thresholds(args.p_nodule_th, args.p_depth_th, args.info_gain_th),
         seed=args.seed,
         threshold_sweep=not args.no_tradeoff,
         trace_episodes_per_case=args.trace_episodes_per_case if args.trace_episodes_per_case
         is not None else (2 if args.reduced else 20),
         progress=progress,
+        prominence=not args.trace_only,
     )
     study = run_study(model, kde, args.train_seed, test_ds, args.test_seed, cfg,
                       machine=host, model_name=model_name)
@@ -108,6 +113,14 @@ def run(args) -> int:
               f"false pos. {o.get('false_positive_rate', float('nan')):.4f}  depth RMSE "
               f"{o.get('depth_rmse_mm', float('nan')):.3f} mm  median sweeps "
               f"{o.get('sweeps_median', float('nan')):.1f}")
+    for design, by_rule in results.get("trace", {}).get("designs", {}).items():
+        for rule, s in by_rule.items():
+            o = s["overall"]
+            print(f"trace {design:<10} {rule:<12} detection "
+                  f"{o.get('detection_rate', float('nan')):.3f}  depth RMSE "
+                  f"{o.get('depth_rmse_mm', float('nan')):.3f} mm  90 % coverage "
+                  f"{o.get('coverage_90', float('nan')):.3f}  median sweeps "
+                  f"{o.get('sweeps_median', float('nan')):.1f}")
     print(f"report written to {args.out}/report.md")
     return 0
 
@@ -125,6 +138,9 @@ def add_arguments(p) -> None:
     p.add_argument("--rules", help="comma-separated rules (default: all four)")
     p.add_argument("--trace-episodes-per-case", type=int, default=None,
                    help="trace-level episodes per case (default 20; 2 with --reduced; 0: none)")
+    p.add_argument("--trace-only", action="store_true",
+                   help="only the trace level (calibrated and uniform depths): no campaign, "
+                   "no prominence level, no threshold sweep")
     p.add_argument("--no-kde", action="store_true", help="skip the KDE route")
     p.add_argument("--no-tradeoff", action="store_true", help="skip the threshold sweep")
     p.add_argument("--reduced", action="store_true", help="small campaigns and episode counts")

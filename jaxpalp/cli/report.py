@@ -98,20 +98,70 @@ def _sweeps_cell(m: dict) -> str:
     return f"{_fmt(m.get('sweeps_median'), 1)} ({m.get('sweeps_min')}-{m.get('sweeps_max')})"
 
 
+TRACE_DESIGN_TEXT = {
+    "calibrated": "the calibrated depths 2, 4, 6, 8 mm",
+    "uniform": "depths drawn uniformly in [2, 8] mm",
+}
+
+
+def _trace_overall(designs: dict) -> list[str]:
+    rows = ["| design | policy | detection | false pos. | depth RMSE mm | worst mm | "
+            "50 % cov. | 90 % cov. | (x, y) RMSE mm | localised | sweeps med (min-max) |",
+            "|" + " --- |" * 11]
+    for design, by_rule in designs.items():
+        for rule, summ in by_rule.items():
+            v = summ["overall"]
+            rows.append(
+                f"| {design} | {rule} | {_fmt(v.get('detection_rate'))} | "
+                f"{_fmt(v.get('false_positive_rate'))} | {_fmt(v.get('depth_rmse_mm'))} | "
+                f"{_fmt(v.get('depth_max_abs_error_mm'))} | {_fmt(v.get('coverage_50'))} | "
+                f"{_fmt(v.get('coverage_90'))} | {_fmt(v.get('xy_rmse_mm'))} | "
+                f"{_fmt(v.get('localised_rate'))} | {_sweeps_cell(v)} |")
+    return rows
+
+
+def _trace_bins(design: str, by_rule: dict) -> list[str]:
+    rows = ["", f"Per 1 mm depth bin, {TRACE_DESIGN_TEXT.get(design, design)} ({design}):", "",
+            "| depth bin | policy | episodes | detection | depth RMSE mm | worst mm | "
+            "50 % cov. | 90 % cov. |", "|" + " --- |" * 8]
+    for rule, summ in by_rule.items():
+        for b in summ.get("bins", []):
+            if b["episodes"]:
+                rows.append(
+                    f"| {b['case']} | {rule} | {b['episodes']} | "
+                    f"{_fmt(b.get('detection_rate'))} | {_fmt(b.get('depth_rmse_mm'))} | "
+                    f"{_fmt(b.get('depth_max_abs_error_mm'))} | {_fmt(b.get('coverage_50'))} | "
+                    f"{_fmt(b.get('coverage_90'))} |")
+    return rows
+
+
+def _trace_reliability(design: str, by_rule: dict) -> list[str]:
+    rows = ["", f"Reliability of the final P(N), {design} (all episodes; empty bins left out):",
+            "", "| P(N) bin | policy | episodes | mean P(N) | nodule rate |", "|" + " --- |" * 5]
+    for rule, summ in by_rule.items():
+        for r in summ.get("reliability", []):
+            if r["episodes"]:
+                rows.append(f"| [{r['p_lo']:.1f}, {r['p_hi']:.1f}{']' if r['p_hi'] >= 1 else ')'}"
+                            f" | {rule} | {r['episodes']} | {_fmt(r['p_nodule_mean'])} | "
+                            f"{_fmt(r['nodule_rate'])} |")
+    return rows
+
+
 def trace_markdown(trace: dict) -> str:
-    """The trace-level table of ``results["trace"]`` (episodes_per_case, summaries)."""
-    rows = ["| policy | detection | false pos. | depth RMSE mm | worst mm | (x, y) RMSE mm | "
-            "localised | sweeps med (min-max) |", "|" + " --- |" * 8]
-    for rule, summ in trace["summaries"].items():
-        v = summ["overall"]
-        rows.append(
-            f"| {rule} | {_fmt(v.get('detection_rate'))} | {_fmt(v.get('false_positive_rate'))} | "
-            f"{_fmt(v.get('depth_rmse_mm'))} | {_fmt(v.get('depth_max_abs_error_mm'))} | "
-            f"{_fmt(v.get('xy_rmse_mm'))} | {_fmt(v.get('localised_rate'))} | "
-            f"{_sweeps_cell(v)} |"
-        )
-    return (f"{trace['episodes_per_case']} episodes per case, mixture likelihoods.\n\n"
-            + "\n".join(rows))
+    """The trace-level tables of ``results["trace"]``: overall per (design, policy), the
+    per-bin depth metrics and the P(N) reliability table per design (older results with
+    only "summaries": the calibrated design, overall)."""
+    designs = trace.get("designs") or {"calibrated": trace["summaries"]}
+    lines = [f"{trace['episodes_per_case']} episodes per case (the uniform design: as many "
+             "nodule episodes as the calibrated one), mixture likelihoods; depth RMSE, worst "
+             "error and the coverage of the central 50 % / 90 % credible intervals of the "
+             "final P(d) (each grid depth's mass uniform over its +-0.1 mm cell) are over the "
+             "detected episodes.", ""]
+    lines += _trace_overall(designs)
+    for design, by_rule in designs.items():
+        if any("bins" in s for s in by_rule.values()):
+            lines += _trace_bins(design, by_rule) + _trace_reliability(design, by_rule)
+    return "\n".join(lines)
 
 
 def _overall_section(results: dict) -> list[str]:
@@ -172,26 +222,37 @@ def markdown_report(results: dict) -> str:
         "# jaxpalp evaluation: Algorithm 1 in simulation",
         "",
         f"Date {meta['date']}; machine: {meta['machine']}.",
-        f"Episodes per case: {meta['episodes_per_case']} (prominence level: resampled "
-        f"held-out simulated campaign, seed {meta['test_seed']}; likelihoods fitted on the "
-        f"training campaign, seed {meta['train_seed']}). Thresholds P_N^th, P_d^th, IG^th = "
-        f"{tuple(meta['thresholds'])}. Model: {meta['model']}.",
+        (f"Trace level only: the phantom's surface is the held-out seed {meta['test_seed']}'s."
+         if meta.get("trace_only") else
+         f"Episodes per case: {meta['episodes_per_case']} (prominence level: resampled "
+         f"held-out simulated campaign, seed {meta['test_seed']}; likelihoods fitted on the "
+         f"training campaign, seed {meta['train_seed']}).")
+        + f" Thresholds P_N^th, P_d^th, IG^th = {tuple(meta['thresholds'])}. "
+        f"Model: {meta['model']}.",
         "",
         "Depth RMSE and worst error are over the detected episodes. The paper (experimental "
         "likelihoods): 100 % detection, depth RMSE 0.27 mm (max 0.53), median 5 sweeps (3-10).",
         "",
     ]
-    lines += _overall_section(results) + _case_sections(results)
+    if meta.get("trace_only"):
+        lines += ["Trace level only (`--trace-only`): no prominence level, no threshold sweep."]
+    else:
+        lines += _overall_section(results) + _case_sections(results)
     if results.get("skipped"):
         lines += ["", f"Not run: {', '.join(results['skipped'])} (the KDE route has one "
                   "component per calibration sample, which makes the I(F; d) quadrature grid "
                   "about 25 times the mixture's)."]
     if results.get("trace"):
-        lines += ["", "## Trace level (raw simulated sweeps through the signal pipeline)", ""]
+        lines += ["", "## Trace level (raw simulated sweeps through the signal pipeline)", "",
+                  "Two designs: nodules at the calibrated depths (the paper's cases) and at "
+                  "depths drawn uniformly in [2, 8] mm, between the calibrated ones. The "
+                  "prominence level stays at the calibrated depths: it resamples a campaign, "
+                  "which exists only there.", ""]
         lines.append(results["trace"].get("markdown") or trace_markdown(results["trace"]))
     if results.get("tradeoff"):
         lines += _tradeoff_section(results["tradeoff"])
-    lines += ["", "## Representative palpations (Fig. 14 style)", ""]
-    for name in results.get("figures", []):
-        lines.append(f"![{name}]({name})")
+    if results.get("figures"):
+        lines += ["", "## Representative palpations (Fig. 14 style)", ""]
+        for name in results["figures"]:
+            lines.append(f"![{name}]({name})")
     return "\n".join(lines) + "\n"
