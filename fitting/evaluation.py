@@ -240,7 +240,8 @@ def run_study(model, kde, train_seed: int, test_ds, test_seed: int, cfg: EvalCon
     key = jax.random.key(cfg.seed)
     results = {"meta": {
         "date": datetime.date.today().isoformat(), "machine": machine,
-        "episodes_per_case": cfg.episodes_per_case, "train_seed": train_seed,
+        "episodes_per_case": cfg.episodes_per_case if cfg.prominence else 0,
+        "train_seed": train_seed,
         "test_seed": test_seed, "thresholds": list(cfg.thresholds), "model": model_name,
         "devices": [str(d) for d in jax.local_devices()],
         "trace_only": not cfg.prominence,

@@ -11,7 +11,8 @@ Two fidelities share the metrics:
   "truth" sensor tables (a fitted model), the controller decides with its own tables
   (the same fitted model, or the KDE route): fast, tens of thousands of episodes.
 - **trace level** (:func:`trace_level`): raw simulated sweeps through the signal
-  pipeline inside the episode loop: honest, slower (hundreds of episodes).
+  pipeline inside the episode loop: honest, slower (hundreds of episodes); the nodule at
+  the cells' grid depths or at continuous depths drawn per episode (``depth_range_mm``).
 
 Every batch goes through :func:`run_batched` with one episode form, ``(builder, params)``
 (:func:`table_episode`, :func:`campaign_episode`, :func:`trace_episode`).
@@ -19,7 +20,10 @@ Every batch goes through :func:`run_batched` with one episode form, ``(builder, 
 Metrics per case (true depth, or no nodule) and overall: detection rate, false-positive
 rate, P(N) after the first lateral sweep (lowest with a nodule, highest without), depth
 RMSE and worst absolute error (over the detected episodes), sweeps (median, min, max),
-final max P(d), and (x, y) localisation RMSE where the sensing reports coordinates.
+final max P(d), and (x, y) localisation RMSE where the sensing reports coordinates; per
+1 mm bin of the true depth (:data:`DEPTH_BINS_MM`); the calibration of the belief: the
+coverage of the central 50 % / 90 % credible intervals of the final P(d)
+(:func:`coverage`) and the reliability table of the final P(N) (:func:`reliability`).
 """
 
 from __future__ import annotations
