@@ -461,7 +461,7 @@ def trace_depth(key, depth_range_mm) -> Float[Array, ""]:
 
 def trace_episode(ctrl: Controller, params, key, cell, *, probe, lateral_protocol,
                   longitudinal_protocol, signal_params=None) -> ControllerState:
-    """A trace-level episode: ``params = (phantom, depth of each cell in mm, depth range)``.
+    """A trace-level episode: ``params = (phantom, depth of each cell in mm[, depth range])``.
 
     The phantom's one nodule slot gets the cell's depth (absent for the no-nodule cell),
     or, where the depth range ``(lo, hi)`` (mm) has ``hi > lo``, a depth drawn uniformly
@@ -471,11 +471,13 @@ def trace_episode(ctrl: Controller, params, key, cell, *, probe, lateral_protoco
     """
     from .trace_sense import trace_sense
 
-    phantom, depth_of_cell, depth_range = params
+    phantom, depth_of_cell, *depth_range = params  # (phantom, depths): the grid depths
     k_geo, k_run = jax.random.split(key)
     geo = trace_geometry(k_geo, lateral_protocol.length_mm)
-    depth = jnp.where(depth_range[1] > depth_range[0], trace_depth(k_geo, depth_range),
-                      depth_of_cell[cell])
+    depth = depth_of_cell[cell]
+    if depth_range:
+        span = depth_range[0]
+        depth = jnp.where(span[1] > span[0], trace_depth(k_geo, span), depth)
     ph = phantom._replace(
         nodule_depth_mm=depth[None],
         nodule_x_mm=geo.nodule_xy[0][None],
