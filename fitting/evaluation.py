@@ -41,8 +41,8 @@ from jaxpalp.evaluation import (
     chunk_size,
     protocol_cells,
     run_batched,
-    summarise,
 )
+from jaxpalp.metrics import summarise
 from jaxpalp.summary import result_dict, sweep_rows
 
 CASE_DEPTHS_MM = (2.0, 4.0, 6.0, 8.0)

@@ -9,15 +9,9 @@ import jax
 import numpy as np
 
 from jaxpalp import Controller
-from jaxpalp.evaluation import (
-    Outcome,
-    cell_edges,
-    coverage,
-    credible_interval,
-    reliability,
-    summarise,
-)
+from jaxpalp.evaluation import Outcome
 from jaxpalp.io import load_synthetic_tables
+from jaxpalp.metrics import cell_edges, coverage, credible_interval, reliability, summarise
 
 
 def test_summarise_against_hand_computation():

@@ -54,7 +54,8 @@ def closed_loop(
         dict: rmse_mm, max_abs_error_mm, detection_rate, false_positive_rate,
         median_sweeps, and ``summary`` (``summarise``'s per-case dict).
     """
-    from jaxpalp.evaluation import campaign_episode, protocol_cells, run_batched, summarise
+    from jaxpalp.evaluation import campaign_episode, protocol_cells, run_batched
+    from jaxpalp.metrics import summarise
 
     from ..evaluation import CASE_DEPTHS_MM, condition_lookup, held_out_prominences
 
