@@ -54,8 +54,12 @@ def check_guide(guide: str) -> None:
         raise ValueError(f"guide: expected one of {tuple(GUIDES)}, got {guide!r}")
 
 
+#: The default optax learning rate of every SVI fit (fit_svi, transfer, learn_population).
+LEARNING_RATE = 0.02
+
+
 @functools.lru_cache(maxsize=8)
-def default_optimizer(learning_rate: float = 0.02) -> optax.GradientTransformation:
+def default_optimizer(learning_rate: float = LEARNING_RATE) -> optax.GradientTransformation:
     """Adam with global-norm clipping (10): robust on the first, steep steps.
 
     Cached, so that equal learning rates give the same object and share compiled programs.

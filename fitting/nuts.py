@@ -73,7 +73,7 @@ from models.mixture import (
 )
 
 from ._prepare import Problem, interactive, problems, provenance, structure_of
-from .inference import default_optimizer, nuts_sampler, run_nuts
+from .inference import nuts_sampler, run_nuts
 from .svi import fit_direction
 
 CHAIN_METHODS = ("sequential", "vectorized", "parallel")
@@ -238,10 +238,8 @@ def _plain_start(prob: Problem, key, cfg: dict) -> _Start:
     prior mean plus N(0, init_jitter^2) ("prior")."""
     n_chains = cfg["num_chains"]
     if cfg["init"] == "svi":
-        svi_fit, _ = fit_direction(
-            prob, key, guide="normal", optimizer=default_optimizer(0.02), max_steps=6000,
-            chunk=250, tol=2e-4, num_draws=n_chains, progress=False,
-        )
+        svi_fit, _ = fit_direction(prob, key, guide="normal", num_draws=n_chains,
+                                   progress=False)  # fit_svi's defaults
         start = jnp.asarray(pack(svi_fit.flat_draws(), prob.spec))
     else:
         m0 = jnp.asarray(prior(prob.spec)[0])

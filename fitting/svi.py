@@ -21,9 +21,23 @@ from models.fitted import DirectionFit, FittedModel
 from models.mixture import DEFAULT_FAMILY, MixtureSpec, likelihood_model, prior, unpack
 
 from ._prepare import Problem, interactive, problems, provenance, structure_of
-from .inference import GUIDES, SVIProgram, check_guide, default_optimizer, run_svi, svi_program
+from .inference import (
+    GUIDES,
+    LEARNING_RATE,
+    SVIProgram,
+    check_guide,
+    default_optimizer,
+    run_svi,
+    svi_program,
+)
 
 __all__ = ["GUIDES", "default_optimizer", "fit_direction", "fit_svi"]
+
+#: The SVI defaults of the mixture fits (``fit_svi``'s, and ``fit_nuts(init="svi")``'s):
+#: step budget, chunk, tolerance (the learning rate is ``fitting.inference.LEARNING_RATE``).
+MAX_STEPS = 6000
+CHUNK = 250
+TOL = 2e-4
 
 
 @functools.lru_cache(maxsize=16)
@@ -44,10 +58,12 @@ def _program(structure: MixtureSpec, guide: str, optimizer, chunk: int) -> SVIPr
 
 
 def fit_direction(
-    prob: Problem, key, *, guide: str, optimizer, max_steps: int, chunk: int, tol: float,
-    num_draws: int, progress: bool,
+    prob: Problem, key, *, guide: str, num_draws: int, progress: bool, optimizer=None,
+    max_steps: int = MAX_STEPS, chunk: int = CHUNK, tol: float = TOL,
 ) -> tuple[DirectionFit, dict]:
-    """SVI of one direction's problem: its :class:`models.DirectionFit` and fit info."""
+    """SVI of one direction's problem: its :class:`models.DirectionFit` and fit info
+    (``optimizer`` default: :func:`default_optimizer` at :data:`LEARNING_RATE`)."""
+    optimizer = default_optimizer(LEARNING_RATE) if optimizer is None else optimizer
     program = _program(structure_of(prob.spec), guide, optimizer, chunk)
     draws, info = run_svi(
         program, (prob.x, prob.f), key, n_obs=int(prob.f.shape[0]), max_steps=max_steps,
@@ -66,10 +82,10 @@ def fit_svi(
     stiffness_degree: int = 3,
     guide: str = "normal",
     optimizer: optax.GradientTransformation | None = None,
-    learning_rate: float = 0.02,
-    max_steps: int = 6000,
-    chunk: int = 250,
-    tol: float = 2e-4,
+    learning_rate: float = LEARNING_RATE,
+    max_steps: int = MAX_STEPS,
+    chunk: int = CHUNK,
+    tol: float = TOL,
     num_draws: int = 400,
     seed: int = 0,
     progress: bool | None = None,

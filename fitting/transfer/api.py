@@ -22,7 +22,7 @@ from models.hierarchical import (
 from models.mixture import unpack
 
 from .._prepare import cell_counts, interactive, provenance
-from ..inference import GUIDES, check_guide
+from ..inference import GUIDES, LEARNING_RATE, check_guide
 from .hierarchy import fit_tissues
 from .inputs import MIN_SWEEPS, check_compatible
 from .population import check_populations, population_of
@@ -59,7 +59,7 @@ def transfer(
     max_steps: int = 4000,
     chunk: int = 250,
     tol: float = 1e-3,
-    learning_rate: float = 0.02,
+    learning_rate: float = LEARNING_RATE,
     num_draws: int = 400,
     num_warmup: int = 500,
     num_samples: int = 500,
@@ -164,7 +164,7 @@ def learn_population(
     max_steps: int = 4000,
     chunk: int = 250,
     tol: float = 1e-3,
-    learning_rate: float = 0.02,
+    learning_rate: float = LEARNING_RATE,
     num_draws: int = 400,
     num_warmup: int = 500,
     num_samples: int = 500,
