@@ -6,6 +6,9 @@ The belief is carried in log space:
   After one lateral sweep P(N) is typically 0.99999, where P(N) and 1 - P(N) lose
   their digits in float32; log-odds keep both ends exact.
 - P(d) on the depth grid as normalised log-probabilities ``log_p_depth``.
+- P(z | cell), the site effect of repeated sweeps (:mod:`jaxpalp.site`) given each cell
+  (the depths, then no nodule), as normalised log-probabilities ``log_p_site`` on the
+  site nodes; one node (log-probability 0) when the belief has no site effect.
 
 The update implements Eq. 3 as Bayes intends (docs/equations.md)::
 
@@ -47,10 +50,14 @@ class Belief(NamedTuple):
     Attributes:
         logit_nodule: log(P(N) / (1 - P(N))), scalar.
         log_p_depth: log P(d) on the depth grid, shape (n_depth,), logsumexp = 0.
+        log_p_site: log P(z | cell) on the site nodes, shape (n_depth + 1, n_site),
+            logsumexp over the last axis = 0; None (a belief built by hand with two
+            fields) is a belief without site effect.
     """
 
     logit_nodule: Float[Array, ""]
     log_p_depth: Float[Array, " n_depth"]
+    log_p_site: Float[Array, "n_cell n_site"] | None = None
 
 
 class UpdateInfo(NamedTuple):
@@ -75,13 +82,16 @@ class UpdateInfo(NamedTuple):
     depth_updated: Bool[Array, ""]
 
 
-def init(n_depth: int, p_nodule: float = 0.5, dtype=None) -> Belief:
+def init(n_depth: int, p_nodule: float = 0.5, dtype=None, site_log_prior=None) -> Belief:
     """The paper's initial belief (Algorithm 1, line 1): P(N) = p_nodule, flat P(d).
 
     Args:
         n_depth: number of depth cells.
         p_nodule: prior probability of a nodule, in (0, 1).
         dtype: float dtype (default: JAX's default float).
+        site_log_prior: normalised log prior weights of the site nodes, (n_site,)
+            (``jaxpalp.site.SiteEffect.log_prior``), the same given every cell; None: no
+            site effect (one node).
 
     Raises:
         ValueError: if ``n_depth`` < 1 or ``p_nodule`` is not in (0, 1).
@@ -93,9 +103,11 @@ def init(n_depth: int, p_nodule: float = 0.5, dtype=None) -> Belief:
         raise ValueError(f"p_nodule: expected a probability in (0, 1), got {p_nodule}")
     dtype = dtype or jnp.result_type(float)
     logit = jnp.log(p) - jnp.log1p(-p)
+    lw = jnp.zeros((1,), dtype) if site_log_prior is None else jnp.asarray(site_log_prior, dtype)
     return Belief(
         logit_nodule=jnp.asarray(logit, dtype),
         log_p_depth=jnp.full((int(n_depth),), -jnp.log(n_depth), dtype),
+        log_p_site=jnp.broadcast_to(lw, (int(n_depth) + 1, lw.shape[0])),
     )
 
 
@@ -167,7 +179,7 @@ def update(
 
     new_logit = jnp.where(valid, logit_post, belief.logit_nodule)
     new_log_p_depth = jnp.where(depth_ok, log_p_depth_post, belief.log_p_depth)
-    posterior = Belief(new_logit, new_log_p_depth)
+    posterior = Belief(new_logit, new_log_p_depth, belief.log_p_site)
     info = UpdateInfo(
         kl_nodule=jnp.where(valid, _kl_bernoulli_logits(new_logit, belief.logit_nodule), 0.0),
         kl_depth=jnp.where(depth_ok, kl_categorical(new_log_p_depth, belief.log_p_depth), 0.0),
@@ -177,6 +189,37 @@ def update(
         depth_updated=depth_ok,
     )
     return posterior, info
+
+
+def update_site(
+    belief: Belief, log_lik: Float[Array, "n_cell n_site"]
+) -> tuple[Belief, UpdateInfo]:
+    """Bayes update on the joint (cell, site effect) grid (Eq. 3 on the joint).
+
+    The likelihood of each cell is the site effect integrated over its current posterior,
+    p(F | cell) = sum_j P(z_j | cell) p(F | cell, z_j), which :func:`update` applies to
+    P(N) and P(d) (so rejection, KL terms and evidence are as there); each cell's
+    P(z | cell) then becomes its posterior P(z | cell, F) where p(F | cell) > 0 (kept
+    elsewhere, and everywhere when the update is rejected).
+
+    Args:
+        belief: the prior belief, with ``log_p_site`` of shape (n_depth + 1, n_site).
+        log_lik: log p_K(F | cell, z_j), shape (n_depth + 1, n_site)
+            (:func:`jaxpalp.site.log_lik`).
+
+    Returns:
+        (posterior, info) as :func:`update`.
+    """
+    log_lik = jnp.asarray(log_lik, belief.log_p_depth.dtype)
+    joint = belief.log_p_site + log_lik
+    marg = logsumexp(joint, axis=-1)
+    post, info = update(belief, marg)
+    row_ok = info.valid & jnp.isfinite(marg)
+    site_post = joint - jnp.where(row_ok, marg, 0.0)[:, None]
+    site_post = site_post - logsumexp(jnp.where(row_ok[:, None], site_post, 0.0), axis=-1,
+                                      keepdims=True)
+    log_p_site = jnp.where(row_ok[:, None], site_post, belief.log_p_site)
+    return Belief(post.logit_nodule, post.log_p_depth, log_p_site), info
 
 
 def probabilities(belief: Belief) -> tuple[Float[Array, ""], Float[Array, " n_depth"]]:

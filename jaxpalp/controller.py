@@ -39,9 +39,11 @@ from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
 from . import belief as belief_lib
 from . import policy
+from . import site as site_lib
 from .belief import Belief
 from .grid import Grid
 from .sensor import MixtureTable
+from .site import SiteEffect
 
 RULES = ("min_variance", "eig", "fixed", "random")
 LATERAL, LONGITUDINAL = 0, 1
@@ -145,6 +147,11 @@ class Controller:
         max_sweeps: bound on the number of sweeps (and the history's length).
         p_nodule: prior P(N).
         eig_points: quadrature points per component of the "eig" rule.
+        site: the site effect of longitudinal sweeps (:mod:`jaxpalp.site`): their
+            likelihoods are marginalised over the error shared by every longitudinal sweep
+            of the session on the joint (depth x site effect) grid; None: each sweep's
+            likelihood is the calibrated one, independent of the others (the paper's).
+            The stiffness rules use the marginal tables either way.
 
     Raises:
         ValueError: naming the field, for an unknown rule, tables that do not match the
@@ -163,6 +170,7 @@ class Controller:
         max_sweeps: int = 30,
         p_nodule: float = 0.5,
         eig_points: int = policy.EIG_POINTS,
+        site: SiteEffect | None = None,
     ):
         if not isinstance(grid, Grid):
             raise ValueError(f"grid: expected a jaxpalp.Grid, got {type(grid).__name__}")
@@ -192,6 +200,18 @@ class Controller:
             raise ValueError(f"max_sweeps: expected >= 1, got {max_sweeps}")
         if not 0.0 < float(p_nodule) < 1.0:
             raise ValueError(f"p_nodule: expected a probability in (0, 1), got {p_nodule}")
+        if site is not None:
+            if not isinstance(site, SiteEffect):
+                raise ValueError(
+                    f"site: expected a jaxpalp.site.SiteEffect or None, got "
+                    f"{type(site).__name__}"
+                )
+            if tuple(site.within.weights.shape[:2]) != (grid.n_stiffness, grid.n_depth + 1):
+                raise ValueError(
+                    f"site.within: expected a table of shape "
+                    f"{(grid.n_stiffness, grid.n_depth + 1)} + (n_components,) for the grid, "
+                    f"got {tuple(site.within.weights.shape)}"
+                )
         if fixed_stiffness is None:
             fixed_index = grid.k_detect_index
         else:
@@ -205,18 +225,19 @@ class Controller:
         self.max_sweeps = int(max_sweeps)
         self.p_nodule = float(p_nodule)
         self.eig = policy.eig_nodes(longitudinal, int(eig_points)) if rule == "eig" else None
+        self.site = site
 
     # -- PyTree ------------------------------------------------------------------------
 
     def tree_flatten(self):
-        children = (self.lateral, self.longitudinal, self.thresholds, self.eig)
+        children = (self.lateral, self.longitudinal, self.thresholds, self.eig, self.site)
         aux = (self.grid, self.rule, self.fixed_index, self.max_sweeps, self.p_nodule)
         return children, aux
 
     @classmethod
     def tree_unflatten(cls, aux, children):
         obj = object.__new__(cls)
-        obj.lateral, obj.longitudinal, obj.thresholds, obj.eig = children
+        obj.lateral, obj.longitudinal, obj.thresholds, obj.eig, obj.site = children
         obj.grid, obj.rule, obj.fixed_index, obj.max_sweeps, obj.p_nodule = aux
         return obj
 
@@ -290,7 +311,8 @@ class Controller:
 
 def _init(ctrl: Controller, key: PRNGKeyArray) -> ControllerState:
     dtype = ctrl.lateral.means.dtype
-    b = belief_lib.init(ctrl.grid.n_depth, ctrl.p_nodule, dtype)
+    b = belief_lib.init(ctrl.grid.n_depth, ctrl.p_nodule, dtype,
+                        None if ctrl.site is None else ctrl.site.log_prior)
     h = ctrl.max_sweeps
     history = History(
         logit_nodule=jnp.zeros((h,), dtype),
@@ -336,10 +358,15 @@ def _observe(ctrl, state: ControllerState, action: Action, prominence, x, y) -> 
     f = jnp.asarray(prominence, dtype)
     k = action.stiffness_index
     lateral = action.direction == LATERAL
-    log_lik = jnp.where(
-        lateral, ctrl.lateral.log_prob_at(f, k), ctrl.longitudinal.log_prob_at(f, k)
-    )
-    post, info = belief_lib.update(state.belief, log_lik)
+    # Eq. 3 on the joint (cell, site effect): a lateral sweep's likelihood does not depend
+    # on the longitudinal line's site effect (constant over the nodes, which it leaves as
+    # they were); without a site model there is one node and this is Eq. 3 as printed.
+    if ctrl.site is None:
+        long_lik = ctrl.longitudinal.log_prob_at(f, k)[:, None]
+    else:
+        long_lik = site_lib.log_lik(ctrl.site, f, k)
+    log_lik = jnp.where(lateral, ctrl.lateral.log_prob_at(f, k)[:, None], long_lik)
+    post, info = belief_lib.update_site(state.belief, log_lik)
     ig = jnp.where(lateral, info.kl_nodule, info.kl_depth)
     # lines 20-21: position from this sweep when the posterior P(N|F) exceeds P_N^th
     confident = info.valid & (belief_lib.p_nodule(post) > ctrl.thresholds.p_nodule)

@@ -1,0 +1,223 @@
+"""The site effect of repeated sweeps: the within-site table, the joint (cell x site) Bayes
+update and the controller with a site model, against float64 numpy / scipy references;
+the NumPyro fit of the site model against data simulated with a known sigma."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from reference import mixture_logpdf, mixture_pdf, random_table, scipy_component
+
+from jaxpalp import MixtureTable
+from jaxpalp import belief as B
+from jaxpalp import site as S
+
+
+def _table(rng, family, n_depth=5):
+    w, m, s = random_table(rng, n_stiffness=3, n_depth=n_depth, n_components=2, family=family)
+    if family != "lognormal":
+        m = m + 0.3  # prominences well away from 0, as measured
+        s = np.minimum(s, 0.3 * m)
+    return MixtureTable(w, m, s, family=family)
+
+
+@pytest.mark.parametrize("family", ["normal", "truncnormal", "lognormal"])
+def test_within_table_mixed_over_sites_gives_the_marginal_moments(family):
+    rng = np.random.default_rng(1)
+    marg = _table(rng, family)
+    # a site sd below each cell's narrowest component's relative width (as measured: the
+    # site part is 91-96 % of the variance, not more), so that no floor applies
+    rel = np.asarray(marg.scales) / (1.0 if family == "lognormal" else np.asarray(marg.means))
+    sigma = rng.uniform(0.5, 0.9, marg.n_depth + 1) * rel.min(axis=(0, 2))
+    site = S.site_effect(marg, sigma, n_site=61)
+    w_nodes = np.exp(np.asarray(site.log_prior, np.float64))
+    z = np.asarray(site.nodes, np.float64)
+    wt, mu, sc = (np.asarray(a, np.float64) for a in (site.within.weights, site.within.means,
+                                                      site.within.scales))
+    for k in (0, marg.n_stiffness - 1):
+        for c in range(marg.n_depth + 1):
+            # numpy / scipy: the density of F = e^s G, s = sigma z, mixed over the nodes
+            f = np.linspace(1e-4, 4.0, 8001)
+            p = np.zeros_like(f)
+            for zj, wj in zip(z, w_nodes, strict=True):
+                s = sigma[c] * zj
+                p += wj * np.exp(-s) * mixture_pdf(family, f * np.exp(-s), wt[k, c], mu[k, c],
+                                                   sc[k, c])
+            mean = np.trapezoid(f * p, f) / np.trapezoid(p, f)
+            var = np.trapezoid((f - mean) ** 2 * p, f) / np.trapezoid(p, f)
+            want_m = float(marg.mean()[k, c])
+            want_v = float(marg.variance()[k, c])
+            assert mean == pytest.approx(want_m, rel=0.02), (k, c)
+            assert var == pytest.approx(want_v, rel=0.08), (k, c)
+
+
+def test_log_lik_matches_scipy_change_of_variables():
+    rng = np.random.default_rng(2)
+    marg = _table(rng, "truncnormal")
+    sigma = rng.uniform(0.02, 0.1, marg.n_depth + 1)
+    site = S.site_effect(marg, sigma, n_site=9)
+    wt, mu, sc = (np.asarray(a, np.float64) for a in (site.within.weights, site.within.means,
+                                                      site.within.scales))
+    z = np.asarray(site.nodes, np.float64)
+    for f in rng.uniform(0.1, 1.5, 5):
+        k = int(rng.integers(marg.n_stiffness))
+        got = np.asarray(S.log_lik(site, f, k), np.float64)
+        for c in range(marg.n_depth + 1):
+            s = sigma[c] * z
+            want = mixture_logpdf("truncnormal", f * np.exp(-s), wt[k, c], mu[k, c],
+                                  sc[k, c]) - s
+            np.testing.assert_allclose(got[c], want, rtol=2e-4, atol=2e-4)
+
+
+def _joint_reference(p_n, p_d, p_z, lik):
+    """Bayes on the full joint {(d, z)} u {(none, z)}: (P(N|F), P(d|F), P(z|cell, F))."""
+    joint = np.concatenate([p_n * p_d[:, None] * p_z[:-1], (1 - p_n) * p_z[-1:]], 0) * lik
+    ev = joint.sum()
+    p_n_post = joint[:-1].sum() / ev
+    p_d_post = joint[:-1].sum(1) / joint[:-1].sum()
+    p_z_post = joint / joint.sum(1, keepdims=True)
+    return p_n_post, p_d_post, p_z_post
+
+
+def test_update_site_matches_the_joint_bayes_reference():
+    rng = np.random.default_rng(3)
+    n_d, n_z = 7, 5
+    upd = jax.jit(B.update_site)
+    for _ in range(30):
+        p_n = rng.uniform(0.05, 0.95)
+        p_d = rng.dirichlet(np.ones(n_d))
+        p_z = rng.dirichlet(np.ones(n_z), size=n_d + 1)
+        lik = np.exp(rng.normal(0, 1.5, (n_d + 1, n_z)))
+        b = B.Belief(jnp.asarray(np.log(p_n / (1 - p_n)), jnp.float32),
+                     jnp.asarray(np.log(p_d), jnp.float32), jnp.asarray(np.log(p_z), jnp.float32))
+        post, info = upd(b, jnp.asarray(np.log(lik), jnp.float32))
+        want = _joint_reference(p_n, p_d, p_z, lik)
+        assert float(B.p_nodule(post)) == pytest.approx(want[0], rel=1e-4, abs=1e-6)
+        np.testing.assert_allclose(np.exp(post.log_p_depth), want[1], rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(np.exp(post.log_p_site), want[2], rtol=1e-4, atol=1e-6)
+        assert bool(info.valid)
+
+
+def test_update_site_rejects_nan_and_keeps_the_site_posterior():
+    b = B.init(4, site_log_prior=np.log(np.full(3, 1 / 3)))
+    bad = jnp.zeros((5, 3)).at[2, 1].set(jnp.nan)
+    post, info = B.update_site(b, bad)
+    assert not bool(info.valid)
+    np.testing.assert_array_equal(np.asarray(post.log_p_site), np.asarray(b.log_p_site))
+    # a likelihood constant over the nodes (a lateral sweep) leaves P(z | cell) as it was
+    lik = jnp.asarray(np.random.default_rng(4).normal(0, 1, (5, 1))) + jnp.zeros((5, 3))
+    post, info = B.update_site(b, lik)
+    np.testing.assert_allclose(np.asarray(post.log_p_site), np.asarray(b.log_p_site), atol=1e-6)
+
+
+PROFILE = [0.44, 0.4, 0.365, 0.335]
+
+
+def _controller(site):
+    from jaxpalp import Controller, Grid
+
+    rng = np.random.default_rng(5)
+    grid = Grid(np.linspace(2.0, 8.0, 4), np.asarray([0.65, 0.8, 0.94]), 0.65)
+    w, m, s = random_table(rng, n_stiffness=3, n_depth=4, n_components=1)
+    # a monotone depth profile: F falls 9 % per depth step, 8 % spread
+    m = np.broadcast_to(np.asarray(PROFILE + [0.05])[None, :, None], m.shape)
+    tab = MixtureTable(w, m, 0.08 * m, family="truncnormal")
+    sg = None if site is None else S.site_effect(tab, np.full(5, site), n_site=41)
+    return Controller(grid, tab, tab, rule="fixed", site=sg, max_sweeps=30,
+                      thresholds=(0.8, 1.0, 0.0))
+
+
+def test_controller_with_a_site_model_does_not_count_one_site_error_many_times():
+    """Twenty longitudinal sweeps reading the same 0.4 N: independent likelihoods put
+    P(4 mm) at ~1; with a site sd of 7 % (most of the 8 % spread), the neighbours keep
+    the probability the site's unknown offset leaves them (numpy reference on the joint)."""
+    from jaxpalp.controller import Action
+
+    act_lat, act_long = Action(jnp.int32(0), jnp.int32(0)), Action(jnp.int32(1), jnp.int32(0))
+    out = {}
+    for sig in (None, 0.07):
+        ctrl = _controller(sig)
+        st = ctrl.init()
+        st = ctrl.observe(st, act_lat, 0.4)
+        for _ in range(20):
+            st = ctrl.observe(st, act_long, 0.4)
+        out[sig] = np.asarray(ctrl.result(st).p_depth, np.float64)
+    assert out[None][1] > 0.999
+    # reference: per depth, the site-marginal likelihood of 20 equal readings + 1 lateral
+    site = _controller(0.07).site
+    z, lw = np.asarray(site.nodes, np.float64), np.exp(np.asarray(site.log_prior, np.float64))
+    wt, mu, sc = (np.asarray(a, np.float64)[0] for a in (site.within.weights, site.within.means,
+                                                         site.within.scales))
+    tab_m = np.asarray(PROFILE)
+    lat = scipy_component("truncnormal", tab_m, 0.08 * tab_m).pdf(0.4)
+    post = np.zeros(4)
+    for d in range(4):
+        s = 0.07 * z
+        comp = scipy_component("truncnormal", mu[d, 0], sc[d, 0])
+        per = comp.pdf(0.4 * np.exp(-s)) * np.exp(-s)
+        post[d] = lat[d] * np.sum(lw * per**20)
+    post /= post.sum()
+    np.testing.assert_allclose(out[0.07], post, rtol=2e-3, atol=1e-5)
+    assert out[0.07][1] < 0.9
+
+
+def test_bad_inputs_are_named():
+    from jaxpalp import Controller
+
+    rng = np.random.default_rng(6)
+    marg = _table(rng, "normal")
+    with pytest.raises(ValueError, match="sigma"):
+        S.within_table(marg, np.full(3, 0.05))
+    with pytest.raises(ValueError, match="sigma"):
+        S.within_table(marg, np.full(marg.n_depth + 1, -0.1))
+    with pytest.raises(ValueError, match="n_site"):
+        S.site_nodes(4)
+    with pytest.raises(ValueError, match="sigma_none"):
+        S.sigma_on_grid([2.0, 3.0], {2.0: 0.05}, np.nan)
+    ctrl = _controller(0.05)
+    with pytest.raises(ValueError, match="site"):
+        Controller(ctrl.grid, ctrl.lateral, ctrl.longitudinal, site="not a site")
+    small = S.site_effect(_table(rng, "normal", n_depth=2), np.full(3, 0.05))
+    with pytest.raises(ValueError, match="site.within"):
+        Controller(ctrl.grid, ctrl.lateral, ctrl.longitudinal, site=small)
+
+
+def test_site_fit_recovers_a_known_sigma_and_round_trips(tmp_path):
+    """NUTS on log prominences simulated from the model with known sigma, against the
+    truth and the method-of-moments reference (one-way ANOVA)."""
+    from fitting.site import anova_site_sd, fit_site_effect
+    from models.site import load_site_fit, save_site_fit
+
+    rng = np.random.default_rng(7)
+    n_s, n_k, n_r = 14, 3, 4
+    depths = np.asarray([2.0, 5.0, np.nan])
+    sigma = np.asarray([0.05, 0.09, 0.3])
+    mean = np.log(np.asarray([[0.3, 0.35, 0.4], [0.2, 0.24, 0.28], [0.03, 0.035, 0.04]]))
+    z = rng.normal(size=(n_s, 3))
+    log_f = (mean.T[None, :, :, None] + (sigma * z)[:, None, :, None]
+             + 0.02 * rng.normal(size=(n_s, n_k, 3, n_r)))
+    f = np.exp(log_f)
+    f[0, 0, 0, 0] = np.nan  # a sweep without a peak is left out, not fatal
+    fit = fit_site_effect(f, depths, [0.65, 0.8, 0.94], num_warmup=300, num_samples=300)
+    between, within = anova_site_sd(f)
+    np.testing.assert_allclose(fit.sigma, sigma, rtol=0.4)
+    np.testing.assert_allclose(fit.sigma, between, rtol=0.25)
+    np.testing.assert_allclose(fit.omega.mean(1), 0.02, rtol=0.25)
+    assert fit.meta["sweeps_left_out"] == 1
+    p = tmp_path / "site.json"
+    save_site_fit(fit, p)
+    back = load_site_fit(p)
+    np.testing.assert_allclose(back.sigma, fit.sigma)
+    assert np.isnan(back.depths_mm[-1])
+    grid_sigma = back.sigma_on(np.linspace(2.0, 5.0, 4))
+    assert grid_sigma.shape == (5,) and grid_sigma[-1] == pytest.approx(fit.sigma[-1])
+    doc = json.loads(p.read_text())
+    for bad, match in ((dict(doc, schema="x"), "schema"), ({k: v for k, v in doc.items()
+                                                           if k != "sigma"}, "sigma")):
+        p.write_text(json.dumps(bad))
+        with pytest.raises(ValueError, match=match):
+            load_site_fit(p)
+    with pytest.raises(ValueError, match="prominence"):
+        fit_site_effect(f[:, :, :, :1], depths, [0.65, 0.8, 0.94])
