@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 
-def measure(n_sites: int, repeats: int, stiffnesses) -> dict:
+def measure(n_sites: int, repeats: int, stiffnesses, zero_along_mm: float = 0.0) -> dict:
     import jax
 
     from jaxpalp.sim import campaign
@@ -35,7 +35,8 @@ def measure(n_sites: int, repeats: int, stiffnesses) -> dict:
     proms = []
     for s in range(n_sites):
         res = campaign(jax.random.key(1000 + s), stiffnesses=stiffnesses, n_trials=repeats,
-                       directions=("longitudinal",), site_range_mm=0.0, progress=False)
+                       directions=("longitudinal",), site_range_mm=0.0, progress=False,
+                       protocol_overrides={"longitudinal": {"zero_along_mm": zero_along_mm}})
         ds = res.dataset.sel(direction="longitudinal")
         p = ds["prominence"].where(ds["valid"]) if "valid" in ds else ds["prominence"]
         proms.append(np.asarray(p.transpose("stiffness", "condition", "trial").values))
@@ -61,10 +62,14 @@ def main(argv=None) -> int:
     ap.add_argument("--sites", type=int, default=6)
     ap.add_argument("--repeats", type=int, default=8)
     ap.add_argument("--stiffnesses", type=float, nargs="+", default=[0.65, 0.76, 0.94])
+    ap.add_argument("--zero-along-mm", type=float, default=0.0,
+                    help="detect the zero indentation this far along the sweep (mm): 0 at "
+                         "its start (the paper's), 60 at its middle, over the nodule")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    r = measure(args.sites, args.repeats, args.stiffnesses)
-    print(f"{args.sites} sites x {args.repeats} repeats, longitudinal, "
+    r = measure(args.sites, args.repeats, args.stiffnesses, args.zero_along_mm)
+    print(f"{args.sites} sites x {args.repeats} repeats, longitudinal, zero at "
+          f"{args.zero_along_mm:g} mm along the sweep, "
           f"{time.perf_counter() - t0:.0f} s")
     depths = r["depths"]
     names = [f"{d:g} mm" if np.isfinite(d) else "none" for d in depths]

@@ -62,6 +62,9 @@ class EvalConfig:
     trace_rules: tuple[str, ...] = ("min_variance", "eig")
     progress: bool = False
     prominence: bool = True  # False: the trace level only (no campaign needed)
+    #: the site effect of the longitudinal sweeps (``models.SiteFit``): the trace level
+    #: runs every rule with it too ("rule+site"); None: the independent likelihoods only
+    site_fit: object = None
 
 
 def condition_lookup(grid: Grid, depths_mm) -> np.ndarray:
@@ -164,7 +167,8 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
     (``jaxpalp.evaluation.trace_geometry``). Each rule runs both :data:`TRACE_DESIGNS`
     on the same episode keys (one compiled program per rule): the calibrated depths,
     and uniform depths in [2, 8] mm (as many nodule episodes, each case's count times
-    four).
+    four); with ``cfg.site_fit``, each rule again with the site effect of the
+    longitudinal sweeps (``"<rule>+site"``, :mod:`jaxpalp.site`), on the same keys.
 
     Returns:
         {"episodes_per_case", "designs": {design: {rule: summarise dict}}, "summaries":
@@ -179,15 +183,20 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
     probe = sim.vlm_probe(grid.k_detect)
     cells = protocol_cells(grid, CASE_DEPTHS_MM, cfg.trace_episodes_per_case)
     designs = {name: {} for name in TRACE_DESIGNS}
+    sites = {"": None}
+    if cfg.site_fit is not None:
+        sites["+site"] = cfg.site_fit.site_effect(tables["longitudinal"], grid.depths,
+                                                  grid.stiffnesses)
     for rule in cfg.trace_rules:
-        ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
-                          thresholds=cfg.thresholds, rule=rule, max_sweeps=15)
-        for name, depth_range in TRACE_DESIGNS.items():
-            o, xy, _ = trace_level(ctrl, phantom, probe, cells, key, chunk=len(cells),
-                                   depth_range_mm=depth_range, progress=cfg.progress,
-                                   desc=f"trace {rule} {name}")
-            designs[name][rule] = summarise(o, grid.depths, ctrl.thresholds.p_nodule,
-                                            true_xy_mm=(xy[:, 0], xy[:, 1]))
+        for suffix, site in sites.items():
+            ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
+                              thresholds=cfg.thresholds, rule=rule, max_sweeps=15, site=site)
+            for name, depth_range in TRACE_DESIGNS.items():
+                o, xy, _ = trace_level(ctrl, phantom, probe, cells, key, chunk=len(cells),
+                                       depth_range_mm=depth_range, progress=cfg.progress,
+                                       desc=f"trace {rule}{suffix} {name}")
+                designs[name][rule + suffix] = summarise(
+                    o, grid.depths, ctrl.thresholds.p_nodule, true_xy_mm=(xy[:, 0], xy[:, 1]))
     return {"episodes_per_case": cfg.trace_episodes_per_case, "designs": designs,
             "summaries": designs["calibrated"]}
 

@@ -9,21 +9,25 @@ stiffness is the same factor at every other (correlation 0.91-0.99 between 0.65 
 0.94 Nm/rad). The calibrated density p_K(F | cell) is the *marginal* over sites; the belief
 that multiplies it over repeats counts one site's error once per repeat.
 
-The model (docs/equations.md, "Site effect")::
+The model (docs/equations.md, "Site effect"), for each cell (depth or no nodule) and
+stiffness K::
 
-    F = exp(sigma_cell z) G,   z ~ N(0, 1) shared by every longitudinal sweep of a session,
-    G ~ p_K^w(F | cell)        the within-site density (sweep-to-sweep part),
+    log F = mu_K(cell) + sigma_cell z + omega_K(cell) e,   z, e ~ N(0, 1),
 
-so p_K(F | cell, z) = exp(-s) p_K^w(F exp(-s) | cell) with s = sigma_cell z (an exact change
-of variables for every family), and marginalising z gives back the calibrated density.
-``z`` lives on a fixed grid of ``n_site`` nodes with normal prior weights; the belief carries
-P(z | cell) per cell next to P(d) (:mod:`jaxpalp.belief`), so Eq. 3 on the joint (cell, z) is
-exact on the grid, and P(N), P(d) and the stiffness rules see the marginals.
+z shared by every longitudinal sweep of a session (the site), e new at every sweep:
+p_K(F | cell, z) is log-normal with log-location mu + sigma z and log-scale omega (the
+within-site density). sigma and omega are the site fit's (``models.site``: NumPyro on a
+sites x repeats campaign); mu is set so that the mean of F over sites and sweeps,
+exp(mu + (sigma^2 + omega^2) / 2), is the calibrated table's mean E_K[F | cell], so the
+model follows the calibrated depth curve between the fitted depths. ``z`` lives on a
+fixed grid of ``n_site`` nodes with normal prior weights; the belief carries P(z | cell)
+per cell next to P(d) (:mod:`jaxpalp.belief`), so Eq. 3 on the joint (cell, z) is exact on
+the grid, and P(N), P(d) and the stiffness rules see the marginals.
 
-:func:`within_table` derives p^w from the marginal table and sigma by matching each
-component's first two moments (exact in log space for lognormal components; for
-(truncated) normal components the moments of the untruncated normal are matched, accurate
-where the site factor's sd is a few per cent, as measured).
+Why log-normal rather than the calibrated mixture shrunk: the calibrated mixtures carry
+the between-site spread in the spacing of their components, not in their widths (on the
+shipped model 71 % of the components are narrower than the site factor alone), so no
+per-component deconvolution recovers a within-site density from them.
 """
 
 from __future__ import annotations
@@ -40,15 +44,12 @@ from .sensor import MixtureTable
 #: Default number of site-effect nodes and their half-width (standard deviations).
 N_SITE_NODES = 41
 SITE_NODE_RANGE = 4.0
-#: Least within-site scale, as a fraction of the marginal component's scale.
-WITHIN_SCALE_FLOOR = 0.1
-
-
 class SiteEffect(NamedTuple):
     """The site effect of one sweep direction on the controller's grid.
 
     Attributes:
-        within: the within-site table p_K^w(F | cell), the marginal's shape.
+        within: the within-site table p_K(F | cell, z = 0) (log-normal, one component),
+            (n_stiffness, n_depth + 1, 1).
         sigma: sd of the log site factor per cell, (n_depth + 1,), last: no nodule.
         nodes: standard-normal nodes z_j of the site effect, (n_site,).
         log_prior: log prior weights of the nodes (normal, normalised), (n_site,).
@@ -77,47 +78,48 @@ def site_nodes(n: int = N_SITE_NODES, half_width: float = SITE_NODE_RANGE):
     return z, lw
 
 
-def within_table(marginal: MixtureTable, sigma) -> MixtureTable:
-    """The within-site table whose mixture over the site factor has the marginal's
-    component moments (module docstring).
+def within_table(marginal: MixtureTable, sigma, omega) -> MixtureTable:
+    """The within-site table at z = 0 (module docstring): log-normal, log-scale omega, and
+    the log-location that gives the calibrated mean once mixed over sites and sweeps.
 
     Args:
-        marginal: the calibrated (marginal over sites) table.
+        marginal: the calibrated (marginal over sites) table; only its means are used.
         sigma: sd of the log site factor per cell, (n_depth + 1,), >= 0.
+        omega: within-site sd of log F, (n_stiffness, n_depth + 1), > 0.
 
     Returns:
-        A ``MixtureTable`` of the marginal's shape and family.
+        A one-component log-normal ``MixtureTable`` of the marginal's leading shape.
 
     Raises:
-        ValueError: if ``sigma`` has the wrong shape or is negative / not finite.
+        ValueError: naming the argument, for a wrong shape or a value out of range.
     """
+    n_cell = marginal.n_depth + 1
     s = np.asarray(sigma, np.float64)
-    if s.shape != (marginal.n_depth + 1,):
-        raise ValueError(
-            f"sigma: expected shape ({marginal.n_depth + 1},) (one per cell), got {s.shape}"
-        )
+    om = np.asarray(omega, np.float64)
+    if s.shape != (n_cell,):
+        raise ValueError(f"sigma: expected shape ({n_cell},) (one per cell), got {s.shape}")
     if not np.all(np.isfinite(s) & (s >= 0)):
         raise ValueError("sigma: expected finite values >= 0")
-    mu = np.asarray(marginal.means, np.float64)
-    tau = np.asarray(marginal.scales, np.float64)
-    s2 = (s**2)[None, :, None]
-    if marginal.family == "lognormal":  # log F = log G + s: shift-free, variances add
-        loc_w = mu
-        var_w = tau**2 - s2
-    else:  # E[G e^s] = E[G] e^{s2/2}, E[(G e^s)^2] = E[G^2] e^{2 s2}
-        loc_w = mu * np.exp(-s2 / 2)
-        var_w = (tau**2 + mu**2) * np.exp(-2 * s2) - loc_w**2
-    scale_w = np.sqrt(np.maximum(var_w, (WITHIN_SCALE_FLOOR * tau) ** 2))
-    return MixtureTable(np.asarray(marginal.weights), loc_w, scale_w, family=marginal.family)
+    if om.shape != (marginal.n_stiffness, n_cell):
+        raise ValueError(
+            f"omega: expected shape {(marginal.n_stiffness, n_cell)} (stiffness, cell), "
+            f"got {om.shape}"
+        )
+    if not np.all(np.isfinite(om) & (om > 0)):
+        raise ValueError("omega: expected finite values > 0")
+    mean = np.maximum(np.asarray(marginal.mean(), np.float64), 1e-9)
+    loc = np.log(mean) - 0.5 * (s[None, :] ** 2 + om**2)
+    ones = np.ones_like(loc)[..., None]
+    return MixtureTable(ones, loc[..., None], om[..., None], family="lognormal")
 
 
-def site_effect(marginal: MixtureTable, sigma, n_site: int = N_SITE_NODES) -> SiteEffect:
-    """The :class:`SiteEffect` of a marginal table and per-cell sigma (see
-    :func:`within_table`, :func:`site_nodes`)."""
+def site_effect(marginal: MixtureTable, sigma, omega, n_site: int = N_SITE_NODES) -> SiteEffect:
+    """The :class:`SiteEffect` of a calibrated table, per-cell sigma and per-(stiffness,
+    cell) omega (see :func:`within_table`, :func:`site_nodes`)."""
     z, lw = site_nodes(n_site)
     dtype = marginal.means.dtype
     return SiteEffect(
-        within=within_table(marginal, sigma),
+        within=within_table(marginal, sigma, omega),
         sigma=jnp.asarray(np.asarray(sigma, np.float64), dtype),
         nodes=jnp.asarray(z, dtype),
         log_prior=jnp.asarray(lw, dtype),
@@ -146,19 +148,28 @@ def marginal_log_lik(site: SiteEffect, f, stiffness_index) -> Float[Array, " n_c
     return logsumexp(log_lik(site, f, stiffness_index) + site.log_prior[None, :], axis=-1)
 
 
-def sigma_on_grid(depths_mm, sigma_at_mm: dict[float, float], sigma_none: float) -> np.ndarray:
-    """Per-cell sigma on a depth grid from values at calibrated depths: log sigma linear
-    in depth between them, constant beyond; the no-nodule value last.
+def on_grid(depths_mm, at_depths_mm, values, value_none) -> np.ndarray:
+    """Per-cell values on a depth grid from values at calibrated depths (sigma, or omega at
+    one stiffness): log-linear in depth between them, constant beyond; the no-nodule value
+    last.
+
+    Args:
+        depths_mm: the grid's depths (mm).
+        at_depths_mm: the calibrated depths (mm), increasing.
+        values: the values there, finite and > 0.
+        value_none: the no-nodule value, finite and > 0.
 
     Raises:
-        ValueError: if no depth is given or a sigma is not finite and > 0.
+        ValueError: naming the argument, if no depth is given or a value is not > 0.
     """
-    if not sigma_at_mm:
-        raise ValueError("sigma_at_mm: expected at least one (depth, sigma) pair")
-    d = np.asarray(sorted(sigma_at_mm), float)
-    s = np.asarray([sigma_at_mm[k] for k in sorted(sigma_at_mm)], float)
-    for name, v in (("sigma_at_mm", s), ("sigma_none", np.asarray([sigma_none], float))):
-        if not np.all(np.isfinite(v) & (v > 0)):
-            raise ValueError(f"{name}: expected finite values > 0, got {v.tolist()}")
-    out = np.exp(np.interp(np.asarray(depths_mm, float), d, np.log(s)))
-    return np.append(out, float(sigma_none))
+    d = np.asarray(at_depths_mm, float)
+    v = np.asarray(values, float)
+    if d.size == 0 or d.shape != v.shape or np.any(np.diff(d) <= 0):
+        raise ValueError(
+            f"at_depths_mm: expected increasing depths, one per value, got {d.tolist()}"
+        )
+    for name, x in (("values", v), ("value_none", np.asarray([value_none], float))):
+        if not np.all(np.isfinite(x) & (x > 0)):
+            raise ValueError(f"{name}: expected finite values > 0, got {x.tolist()}")
+    out = np.exp(np.interp(np.asarray(depths_mm, float), d, np.log(v)))
+    return np.append(out, float(value_none))

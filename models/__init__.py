@@ -23,13 +23,18 @@ from .calibration import DIRECTIONS, Calibration, validate
 from .fitted import SCHEMA, SCHEMA_VERSION, DirectionFit, FittedModel, read_netcdf
 from .kde import KDEModel, bandwidth, fit_kde
 from .mixture import MixtureSpec, likelihood_model, mixture_distribution, spec_for_data
+from .site import SiteFit, load_site_fit, save_site_fit
 from .table import predictive_table, to_table
 
 #: The shipped model: fitted on a SIMULATED (synthetic) VLM / Ecoflex 00-10 campaign.
 DEFAULT_MODEL = "synthetic_vlm_ecoflex_v1.nc"
+#: The shipped site effect of its longitudinal sweeps (a simulated sites x repeats
+#: campaign, ``fitting.site``).
+DEFAULT_SITE_EFFECT = "site_effect_v1.json"
 
 __all__ = [
     "DEFAULT_MODEL",
+    "DEFAULT_SITE_EFFECT",
     "DIRECTIONS",
     "SCHEMA",
     "SCHEMA_VERSION",
@@ -38,14 +43,19 @@ __all__ = [
     "FittedModel",
     "KDEModel",
     "MixtureSpec",
+    "SiteFit",
     "bandwidth",
+    "default_site_effect",
     "default_tables",
     "fit_kde",
     "likelihood_model",
     "load_default",
+    "load_default_site_fit",
+    "load_site_fit",
     "mixture_distribution",
     "predictive_table",
     "read_netcdf",
+    "save_site_fit",
     "spec_for_data",
     "to_table",
     "validate",
@@ -65,3 +75,19 @@ def default_tables(grid: Grid | None = None) -> dict[str, MixtureTable]:
     model = load_default()
     grid = model.grid if grid is None else grid
     return {d: to_table(model, grid, d) for d in DIRECTIONS}
+
+
+def load_default_site_fit() -> SiteFit:
+    """The shipped site effect of the longitudinal sweeps (synthetic, like the model)."""
+    ref = resources.files("models") / "data" / DEFAULT_SITE_EFFECT
+    with resources.as_file(ref) as p:
+        return load_site_fit(p)
+
+
+def default_site_effect(grid: Grid | None = None, table: MixtureTable | None = None):
+    """The shipped site effect on ``grid`` (default ``Grid.paper()``) as the controller's
+    ``site`` (``jaxpalp.site.SiteEffect``), for the longitudinal ``table`` (default: the
+    shipped model's)."""
+    grid = load_default().grid if grid is None else grid
+    table = default_tables(grid)["longitudinal"] if table is None else table
+    return load_default_site_fit().site_effect(table, grid.depths, grid.stiffnesses)

@@ -31,7 +31,7 @@ import numpyro.distributions as dist
 
 from jaxpalp.io import check_schema
 from jaxpalp.sensor import MixtureTable
-from jaxpalp.site import N_SITE_NODES, SiteEffect, sigma_on_grid, site_effect
+from jaxpalp.site import N_SITE_NODES, SiteEffect, on_grid, site_effect
 
 SCHEMA = "jaxpalp.site_effect"
 SCHEMA_VERSION = 1
@@ -105,19 +105,34 @@ class SiteFit:
         if not np.any(np.isfinite(np.asarray(self.depths_mm, float))):
             raise ValueError("SiteFit.depths_mm: expected at least one nodule depth")
 
+    def _on(self, depths_mm, values) -> np.ndarray:
+        d = np.asarray(self.depths_mm, float)
+        nod = np.isfinite(d)
+        order = np.argsort(d[nod])
+        v = np.asarray(values, float)
+        return on_grid(depths_mm, d[nod][order], v[nod][order], float(v[~nod][0]))
+
     def sigma_on(self, depths_mm) -> np.ndarray:
         """sigma per cell of a depth grid, the no-nodule value last (log-linear in depth
-        between the conditions, :func:`jaxpalp.site.sigma_on_grid`)."""
-        d = np.asarray(self.depths_mm, float)
-        at = {float(dd): float(s) for dd, s in zip(d, self.sigma, strict=True) if np.isfinite(dd)}
-        none = float(np.asarray(self.sigma)[np.isnan(d)][0])
-        return sigma_on_grid(depths_mm, at, none)
+        between the conditions, :func:`jaxpalp.site.on_grid`)."""
+        return self._on(depths_mm, self.sigma)
 
-    def site_effect(self, marginal: MixtureTable, depths_mm,
+    def omega_on(self, depths_mm, stiffnesses) -> np.ndarray:
+        """omega per (stiffness, cell) of a grid: log-linear in depth as sigma, linear in
+        stiffness between the fitted levels (constant beyond), shape (n_K, n_depth + 1)."""
+        per_k = np.stack([self._on(depths_mm, self.omega[:, j])
+                          for j in range(len(self.stiffnesses))], 1)  # (cell, fitted K)
+        ks = np.asarray(self.stiffnesses, float)
+        order = np.argsort(ks)
+        out = [np.interp(np.asarray(stiffnesses, float), ks[order], row[order]) for row in per_k]
+        return np.stack(out, 1)
+
+    def site_effect(self, marginal: MixtureTable, depths_mm, stiffnesses,
                     n_site: int = N_SITE_NODES) -> SiteEffect:
-        """The controller's :class:`jaxpalp.site.SiteEffect` for a marginal table on a grid
-        of ``depths_mm``."""
-        return site_effect(marginal, self.sigma_on(depths_mm), n_site)
+        """The controller's :class:`jaxpalp.site.SiteEffect` for a calibrated table on a
+        grid of ``depths_mm`` x ``stiffnesses``."""
+        return site_effect(marginal, self.sigma_on(depths_mm),
+                           self.omega_on(depths_mm, stiffnesses), n_site)
 
 
 def save_site_fit(fit: SiteFit, path: str | os.PathLike) -> None:

@@ -256,3 +256,28 @@ def test_strong_stick_slip_stays_finite_and_larger():
     strong = _simulate_jit(key, sticky, light, LONG, jnp.asarray(start))
     assert np.all(np.isfinite(np.asarray(strong.force_n)))
     assert ripple(strong) > 3 * ripple(base)
+
+
+def test_zero_indentation_detected_where_the_protocol_says():
+    """zero_along_mm moves the zero detection along the sweep: the detected joint height
+    follows the surface height there (numpy bilinear reference, no detection noise)."""
+    from jaxpalp.sim import longitudinal_protocol, random_surface, vlm_probe
+    from jaxpalp.sim.phantom import ecoflex_phantom
+    from jaxpalp.sim.sweep import _place_probe
+
+    surf = random_surface(jax.random.key(3), rms_mm=0.5)
+    ph = ecoflex_phantom(surface=surf)
+    probe = vlm_probe(0.8)
+    start = jnp.asarray([40.0, -7.0])
+    h = {}
+    for along in (0.0, 60.0):
+        proto = longitudinal_protocol(zero_along_mm=along, zero_error_mm=0.0,
+                                      start_jitter_mm=0.0)
+        place = _place_probe(jax.random.key(0), jax.random.key(1), ph, probe, proto, start)
+        x = 40.0 + proto.sweep_sign * along
+        h[along] = float(place.z_zero) - float(surface_height_mm(surf, x, -7.0))
+    assert h[0.0] == pytest.approx(h[60.0], abs=1e-4)  # the same offset above the surface
+    with pytest.raises(ValueError, match="zero_along_mm"):
+        longitudinal_protocol(zero_along_mm=-1.0)
+    with pytest.raises(ValueError, match="zero_along_mm"):
+        longitudinal_protocol(zero_along_mm=500.0)

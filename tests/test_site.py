@@ -8,7 +8,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from reference import mixture_logpdf, mixture_pdf, random_table, scipy_component
+from reference import mixture_pdf, random_table, scipy_component
+from scipy import stats
 
 from jaxpalp import MixtureTable
 from jaxpalp import belief as B
@@ -23,51 +24,50 @@ def _table(rng, family, n_depth=5):
     return MixtureTable(w, m, s, family=family)
 
 
-@pytest.mark.parametrize("family", ["normal", "truncnormal", "lognormal"])
-def test_within_table_mixed_over_sites_gives_the_marginal_moments(family):
-    rng = np.random.default_rng(1)
+def _site(rng, family="truncnormal", n_site=41):
     marg = _table(rng, family)
-    # a site sd below each cell's narrowest component's relative width (as measured: the
-    # site part is 91-96 % of the variance, not more), so that no floor applies
-    rel = np.asarray(marg.scales) / (1.0 if family == "lognormal" else np.asarray(marg.means))
-    sigma = rng.uniform(0.5, 0.9, marg.n_depth + 1) * rel.min(axis=(0, 2))
-    site = S.site_effect(marg, sigma, n_site=61)
+    sigma = rng.uniform(0.03, 0.12, marg.n_depth + 1)
+    omega = rng.uniform(0.01, 0.04, (marg.n_stiffness, marg.n_depth + 1))
+    return marg, sigma, omega, S.site_effect(marg, sigma, omega, n_site=n_site)
+
+
+@pytest.mark.parametrize("family", ["normal", "truncnormal", "lognormal"])
+def test_site_model_mixed_over_sites_has_the_calibrated_mean(family):
+    """F = e^{sigma z} G mixed over the nodes (numpy / scipy, on an F grid): its mean is the
+    calibrated table's, its log-variance sigma^2 + omega^2."""
+    rng = np.random.default_rng(1)
+    marg, sigma, omega, site = _site(rng, family, n_site=81)
     w_nodes = np.exp(np.asarray(site.log_prior, np.float64))
     z = np.asarray(site.nodes, np.float64)
     wt, mu, sc = (np.asarray(a, np.float64) for a in (site.within.weights, site.within.means,
                                                       site.within.scales))
+    f = np.linspace(1e-4, 5.0, 20001)
     for k in (0, marg.n_stiffness - 1):
         for c in range(marg.n_depth + 1):
-            # numpy / scipy: the density of F = e^s G, s = sigma z, mixed over the nodes
-            f = np.linspace(1e-4, 4.0, 8001)
             p = np.zeros_like(f)
             for zj, wj in zip(z, w_nodes, strict=True):
                 s = sigma[c] * zj
-                p += wj * np.exp(-s) * mixture_pdf(family, f * np.exp(-s), wt[k, c], mu[k, c],
-                                                   sc[k, c])
-            mean = np.trapezoid(f * p, f) / np.trapezoid(p, f)
-            var = np.trapezoid((f - mean) ** 2 * p, f) / np.trapezoid(p, f)
-            want_m = float(marg.mean()[k, c])
-            want_v = float(marg.variance()[k, c])
-            assert mean == pytest.approx(want_m, rel=0.02), (k, c)
-            assert var == pytest.approx(want_v, rel=0.08), (k, c)
+                p += wj * np.exp(-s) * mixture_pdf("lognormal", f * np.exp(-s), wt[k, c],
+                                                   mu[k, c], sc[k, c])
+            norm = np.trapezoid(p, f)
+            mean = np.trapezoid(f * p, f) / norm
+            lm = np.trapezoid(np.log(f) * p, f) / norm
+            lv = np.trapezoid((np.log(f) - lm) ** 2 * p, f) / norm
+            assert mean == pytest.approx(float(marg.mean()[k, c]), rel=5e-3), (k, c)
+            assert lv == pytest.approx(sigma[c] ** 2 + omega[k, c] ** 2, rel=0.03), (k, c)
 
 
 def test_log_lik_matches_scipy_change_of_variables():
     rng = np.random.default_rng(2)
-    marg = _table(rng, "truncnormal")
-    sigma = rng.uniform(0.02, 0.1, marg.n_depth + 1)
-    site = S.site_effect(marg, sigma, n_site=9)
-    wt, mu, sc = (np.asarray(a, np.float64) for a in (site.within.weights, site.within.means,
-                                                      site.within.scales))
+    marg, sigma, omega, site = _site(rng, n_site=9)
+    mu = np.asarray(site.within.means, np.float64)[..., 0]
     z = np.asarray(site.nodes, np.float64)
     for f in rng.uniform(0.1, 1.5, 5):
         k = int(rng.integers(marg.n_stiffness))
         got = np.asarray(S.log_lik(site, f, k), np.float64)
         for c in range(marg.n_depth + 1):
-            s = sigma[c] * z
-            want = mixture_logpdf("truncnormal", f * np.exp(-s), wt[k, c], mu[k, c],
-                                  sc[k, c]) - s
+            # log F ~ N(mu + sigma z, omega): scipy's lognorm at F
+            want = stats.lognorm(omega[k, c], scale=np.exp(mu[k, c] + sigma[c] * z)).logpdf(f)
             np.testing.assert_allclose(got[c], want, rtol=2e-4, atol=2e-4)
 
 
@@ -124,15 +124,16 @@ def _controller(site):
     # a monotone depth profile: F falls 9 % per depth step, 8 % spread
     m = np.broadcast_to(np.asarray(PROFILE + [0.05])[None, :, None], m.shape)
     tab = MixtureTable(w, m, 0.08 * m, family="truncnormal")
-    sg = None if site is None else S.site_effect(tab, np.full(5, site), n_site=41)
+    sg = None if site is None else S.site_effect(tab, np.full(5, site), np.full((3, 5), 0.03),
+                                                 n_site=41)
     return Controller(grid, tab, tab, rule="fixed", site=sg, max_sweeps=30,
                       thresholds=(0.8, 1.0, 0.0))
 
 
 def test_controller_with_a_site_model_does_not_count_one_site_error_many_times():
     """Twenty longitudinal sweeps reading the same 0.4 N: independent likelihoods put
-    P(4 mm) at ~1; with a site sd of 7 % (most of the 8 % spread), the neighbours keep
-    the probability the site's unknown offset leaves them (numpy reference on the joint)."""
+    P(4 mm) at ~1; with a site sd of 7 % and 3 % within, the neighbours keep the
+    probability the site's unknown offset leaves them (numpy reference on the joint)."""
     from jaxpalp.controller import Action
 
     act_lat, act_long = Action(jnp.int32(0), jnp.int32(0)), Action(jnp.int32(1), jnp.int32(0))
@@ -148,15 +149,13 @@ def test_controller_with_a_site_model_does_not_count_one_site_error_many_times()
     # reference: per depth, the site-marginal likelihood of 20 equal readings + 1 lateral
     site = _controller(0.07).site
     z, lw = np.asarray(site.nodes, np.float64), np.exp(np.asarray(site.log_prior, np.float64))
-    wt, mu, sc = (np.asarray(a, np.float64)[0] for a in (site.within.weights, site.within.means,
-                                                         site.within.scales))
+    mu = np.asarray(site.within.means, np.float64)[0, :, 0]
     tab_m = np.asarray(PROFILE)
     lat = scipy_component("truncnormal", tab_m, 0.08 * tab_m).pdf(0.4)
     post = np.zeros(4)
     for d in range(4):
         s = 0.07 * z
-        comp = scipy_component("truncnormal", mu[d, 0], sc[d, 0])
-        per = comp.pdf(0.4 * np.exp(-s)) * np.exp(-s)
+        per = stats.lognorm(0.03, scale=np.exp(mu[d] + s)).pdf(0.4)
         post[d] = lat[d] * np.sum(lw * per**20)
     post /= post.sum()
     np.testing.assert_allclose(out[0.07], post, rtol=2e-3, atol=1e-5)
@@ -168,18 +167,26 @@ def test_bad_inputs_are_named():
 
     rng = np.random.default_rng(6)
     marg = _table(rng, "normal")
+    om = np.full((marg.n_stiffness, marg.n_depth + 1), 0.02)
     with pytest.raises(ValueError, match="sigma"):
-        S.within_table(marg, np.full(3, 0.05))
+        S.within_table(marg, np.full(3, 0.05), om)
     with pytest.raises(ValueError, match="sigma"):
-        S.within_table(marg, np.full(marg.n_depth + 1, -0.1))
+        S.within_table(marg, np.full(marg.n_depth + 1, -0.1), om)
+    with pytest.raises(ValueError, match="omega"):
+        S.within_table(marg, np.full(marg.n_depth + 1, 0.1), om[:1])
+    with pytest.raises(ValueError, match="omega"):
+        S.within_table(marg, np.full(marg.n_depth + 1, 0.1), 0 * om)
     with pytest.raises(ValueError, match="n_site"):
         S.site_nodes(4)
-    with pytest.raises(ValueError, match="sigma_none"):
-        S.sigma_on_grid([2.0, 3.0], {2.0: 0.05}, np.nan)
+    with pytest.raises(ValueError, match="value_none"):
+        S.on_grid([2.0, 3.0], [2.0], [0.05], np.nan)
+    with pytest.raises(ValueError, match="at_depths_mm"):
+        S.on_grid([2.0, 3.0], [4.0, 2.0], [0.05, 0.06], 0.3)
     ctrl = _controller(0.05)
     with pytest.raises(ValueError, match="site"):
         Controller(ctrl.grid, ctrl.lateral, ctrl.longitudinal, site="not a site")
-    small = S.site_effect(_table(rng, "normal", n_depth=2), np.full(3, 0.05))
+    small = S.site_effect(_table(rng, "normal", n_depth=2), np.full(3, 0.05),
+                          np.full((3, 3), 0.02))
     with pytest.raises(ValueError, match="site.within"):
         Controller(ctrl.grid, ctrl.lateral, ctrl.longitudinal, site=small)
 
@@ -213,6 +220,14 @@ def test_site_fit_recovers_a_known_sigma_and_round_trips(tmp_path):
     assert np.isnan(back.depths_mm[-1])
     grid_sigma = back.sigma_on(np.linspace(2.0, 5.0, 4))
     assert grid_sigma.shape == (5,) and grid_sigma[-1] == pytest.approx(fit.sigma[-1])
+    assert grid_sigma[0] == pytest.approx(fit.sigma[0]) and grid_sigma[3] == pytest.approx(
+        fit.sigma[1])
+    # 3 mm: log-linear between 2 and 5 mm
+    want = np.exp(np.log(fit.sigma[0]) + (np.log(fit.sigma[1]) - np.log(fit.sigma[0])) / 3)
+    assert grid_sigma[1] == pytest.approx(want, rel=1e-6)
+    om = back.omega_on(np.linspace(2.0, 5.0, 4), [0.65, 0.7, 0.94])
+    assert om.shape == (3, 5)
+    np.testing.assert_allclose(om[2, [0, 3, 4]], fit.omega[[0, 1, 2], 2], rtol=1e-6)
     doc = json.loads(p.read_text())
     for bad, match in ((dict(doc, schema="x"), "schema"), ({k: v for k, v in doc.items()
                                                            if k != "sigma"}, "sigma")):

@@ -48,6 +48,28 @@ def write_report(study, out_dir) -> dict:
     return results
 
 
+def site_fit(choice: str, model_path: str | None):
+    """The ``--site-effect`` choice: "default" (the shipped fit, with the shipped model
+    only), "none", or a site-effect file (``models.load_site_fit``)."""
+    import models
+
+    if choice == "none":
+        return None
+    if choice == "default":
+        if model_path:  # the shipped fit belongs to the shipped model's campaign
+            return None
+        return models.load_default_site_fit()
+    return models.load_site_fit(choice)
+
+
+def add_site_argument(p, what: str) -> None:
+    """The ``--site-effect`` option (evaluate, palpate, demo)."""
+    p.add_argument("--site-effect", default="default", metavar="default|none|FILE",
+                   help="the site effect of repeated longitudinal sweeps (jaxpalp.site): the "
+                        "shipped fit (default; with the shipped model only), none, or a "
+                        f"site-effect JSON file; {what}")
+
+
 def run(args) -> int:
     """``jaxpalp evaluate``: run the study, write the report, print the overall lines."""
     import jax
@@ -93,6 +115,7 @@ def run(args) -> int:
         test_ds = campaign(jax.random.key(args.test_seed), n_trials=n_trials,
                            progress=progress).dataset
     cfg = EvalConfig(
+        site_fit=site_fit(args.site_effect, args.model),
         episodes_per_case=args.episodes_per_case or (100 if args.reduced else 2000),
         rules=rules,
         likelihoods=("mixture",) if args.no_kde or args.trace_only else ("mixture", "kde"),
@@ -149,3 +172,4 @@ def add_arguments(p) -> None:
     p.add_argument("--p-depth-th", type=float, default=0.7)
     p.add_argument("--info-gain-th", type=float, default=0.02)
     p.add_argument("--out", default="evaluation", help="output folder (default ./evaluation)")
+    add_site_argument(p, "the trace level runs each rule with it too ('<rule>+site')")

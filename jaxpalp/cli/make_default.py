@@ -7,6 +7,11 @@ model: by SVI (mean-field guide, 400 draws; the shipped file) or by NUTS (4 chai
 draws after 500 warm-up, every 5th draw kept; the file stays well under 2 MB). The
 shipped file was fitted on the simulated VLM / Ecoflex 00-10 campaign
 (``jaxpalp.sim.campaign`` with ``PRNGKey(0)``): it is SYNTHETIC, not measured.
+
+``jaxpalp make-default --site-effect`` regenerates the shipped site effect of the
+longitudinal sweeps instead (``models/data/site_effect_v1.json``): a simulated sites x
+repeats campaign (``fitting.site.sites_campaign``, 8 sites x 5 repeats x 15 stiffnesses x
+5 conditions, key 7) fitted with NUTS (``fitting.site.fit_site_effect``).
 """
 
 from __future__ import annotations
@@ -29,9 +34,41 @@ def thin(model, every: int = THIN):
     return FittedModel(fits, model.method, model.grid, model.meta)
 
 
+def run_site_effect(args) -> int:
+    """Simulate the sites x repeats campaign, fit the site effect, save it."""
+    from importlib import resources
+
+    import jax
+
+    from fitting.site import anova_site_sd, fit_site_effect, sites_campaign
+    from jaxpalp.grid import PAPER_STIFFNESSES
+    from models import DEFAULT_SITE_EFFECT, save_site_fit
+
+    prom, depths = sites_campaign(jax.random.key(args.seed), n_sites=args.sites,
+                                  n_repeats=args.repeats, progress=True)
+    fit = fit_site_effect(prom, depths, PAPER_STIFFNESSES)
+    between, _ = anova_site_sd(prom)
+    fit.meta["source"] = (
+        f"fitting.site.sites_campaign(jax.random.key({args.seed}), n_sites={args.sites}, "
+        f"n_repeats={args.repeats}): the simulator's Ecoflex 00-10 phantom, 15 stiffnesses x "
+        "5 conditions, longitudinal, through jaxpalp.signal (SYNTHETIC)")
+    fit.meta["anova_between_sd"] = [float(v) for v in between]
+    print("sigma by condition", [round(float(v), 4) for v in fit.sigma],
+          "(ANOVA reference", [round(float(v), 4) for v in between], ")")
+    out = args.out or str(resources.files("models") / "data" / DEFAULT_SITE_EFFECT)
+    save_site_fit(fit, out)
+    print(f"saved {out}")
+    return 0
+
+
 def run(args) -> int:
     """Fit the default mixture on ``args.campaign`` and save it (default: into ``models``)."""
     from importlib import resources
+
+    if args.site_effect:
+        return run_site_effect(args)
+    if not args.campaign:
+        raise ValueError("campaign: expected a campaign netCDF (or --site-effect)")
 
     from fitting import data, diagnostics
     from fitting.nuts import fit_nuts
@@ -60,7 +97,13 @@ def add_arguments(p) -> None:
     from jaxpalp.families import FAMILIES
 
     p.description = __doc__.splitlines()[0]
-    p.add_argument("campaign", help="campaign netCDF (jaxpalp.sim.campaign)")
+    p.add_argument("campaign", nargs="?", help="campaign netCDF (jaxpalp.sim.campaign)")
+    p.add_argument("--site-effect", action="store_true",
+                   help="regenerate the shipped site effect instead (simulated sites x "
+                        "repeats campaign, NUTS)")
+    p.add_argument("--sites", type=int, default=8, help="--site-effect: sites (8)")
+    p.add_argument("--repeats", type=int, default=5, help="--site-effect: repeats (5)")
+    p.add_argument("--seed", type=int, default=7, help="--site-effect: PRNG seed (7)")
     p.add_argument("--out", default=None, help="default: the package's models/data file")
     p.add_argument("--method", choices=("svi", "nuts"), default="svi")
     p.add_argument("--family", choices=FAMILIES, default="truncnormal",

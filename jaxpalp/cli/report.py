@@ -156,7 +156,9 @@ def trace_markdown(trace: dict) -> str:
              "nodule episodes as the calibrated one), mixture likelihoods; depth RMSE, worst "
              "error and the coverage of the central 50 % / 90 % credible intervals of the "
              "final P(d) (each grid depth's mass uniform over its +-0.1 mm cell) are over the "
-             "detected episodes.", ""]
+             "detected episodes. A policy named '<rule>+site' marginalises the site effect of "
+             "the longitudinal sweeps (jaxpalp.site); the others treat every sweep's "
+             "likelihood as independent (the paper's).", ""]
     lines += _trace_overall(designs)
     for design, by_rule in designs.items():
         if any("bins" in s for s in by_rule.values()):

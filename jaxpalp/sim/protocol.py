@@ -51,6 +51,12 @@ class Protocol:
         start_jitter_mm: sd of the start position relative to the command (mm).
         actuator_lag_s: time constant of the z actuator's position loop (s).
         position_noise_mm: sd of the reported x / y (mm).
+        zero_along_mm: where the zero indentation is detected, as the distance (mm) along
+            the sweep from its start point: 0 (the paper's: at the start), or e.g.
+            ``length_mm / 2`` for a touch-down at the sweep's middle (over the nodule
+            estimate, for a longitudinal line centred on it) before the probe moves to the
+            start; the surface relief between that point and the nodule is what repeated
+            sweeps of one line share (docs/evaluation.md).
     """
 
     direction: str
@@ -69,6 +75,7 @@ class Protocol:
     start_jitter_mm: float = 0.3
     actuator_lag_s: float = 0.12
     position_noise_mm: float = 0.005
+    zero_along_mm: float = 0.0
 
     def __post_init__(self):
         check_direction(self.direction, "Protocol.direction")
@@ -77,6 +84,12 @@ class Protocol:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"Protocol.{name}: expected a finite number > 0, got {v!r}")
+        if not (isinstance(self.zero_along_mm, int | float)
+                and 0.0 <= self.zero_along_mm <= self.length_mm):
+            raise ValueError(
+                f"Protocol.zero_along_mm: expected a distance in [0, length_mm = "
+                f"{self.length_mm}] mm, got {self.zero_along_mm!r}"
+            )
         for name in ("zero_error_mm", "start_jitter_mm", "position_noise_mm"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):

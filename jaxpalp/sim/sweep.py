@@ -121,7 +121,7 @@ def _place_probe(k_zero, k_jit, phantom: Phantom, probe: Probe, protocol: Protoc
 
     The joint sits L cos(alpha0) behind the undeflected tip edge along -x; at zero
     indentation the undeflected tip touches the surface, found with an error of sd
-    ``zero_error_mm``.
+    ``zero_error_mm``, at the start or ``protocol.zero_along_mm`` along the sweep.
     """
     length = probe.link_length_mm
     alpha0 = jnp.deg2rad(probe.angle_deg)
@@ -129,7 +129,9 @@ def _place_probe(k_zero, k_jit, phantom: Phantom, probe: Probe, protocol: Protoc
         k_jit, (2,)
     )
     xj0 = start[0] - length * jnp.cos(alpha0)
-    tip_surface = surface_height_mm(phantom.surface, start[0], start[1])
+    zx, zy = along_path(start[0], start[1], protocol.sweep_sign * protocol.zero_along_mm,
+                        protocol.sweep_axis)
+    tip_surface = surface_height_mm(phantom.surface, zx, zy)
     z_zero = length * jnp.sin(alpha0) + tip_surface
     z_zero = z_zero - protocol.zero_error_mm * jax.random.normal(k_zero, ())
     return _Placement(start, xj0, start[1], z_zero)
