@@ -65,6 +65,10 @@ class EvalConfig:
     #: the site effect of the longitudinal sweeps (``models.SiteFit``): the trace level
     #: runs every rule with it too ("rule+site"); None: the independent likelihoods only
     site_fit: object = None
+    #: where the trace level's longitudinal sweeps detect their zero indentation, mm along
+    #: the sweep (``jaxpalp.sim.Protocol.zero_along_mm``): 0 at the start (the paper's),
+    #: 60 over the nodule estimate (the line's middle); the model must be calibrated so
+    longitudinal_zero_along_mm: float = 0.0
 
 
 def condition_lookup(grid: Grid, depths_mm) -> np.ndarray:
@@ -181,6 +185,9 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
     phantom = sim.ecoflex_phantom(surface=surface, nodule_depth_mm=[5.0], nodule_x_mm=[0.0],
                                   nodule_y_mm=[0.0])
     probe = sim.vlm_probe(grid.k_detect)
+    lon_p = None
+    if cfg.longitudinal_zero_along_mm:
+        lon_p = sim.longitudinal_protocol(zero_along_mm=float(cfg.longitudinal_zero_along_mm))
     cells = protocol_cells(grid, CASE_DEPTHS_MM, cfg.trace_episodes_per_case)
     designs = {name: {} for name in TRACE_DESIGNS}
     sites = {"": None}
@@ -193,12 +200,14 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
                               thresholds=cfg.thresholds, rule=rule, max_sweeps=15, site=site)
             for name, depth_range in TRACE_DESIGNS.items():
                 o, xy, _ = trace_level(ctrl, phantom, probe, cells, key, chunk=len(cells),
+                                       longitudinal_protocol=lon_p,
                                        depth_range_mm=depth_range, progress=cfg.progress,
                                        desc=f"trace {rule}{suffix} {name}")
                 designs[name][rule + suffix] = summarise(
                     o, grid.depths, ctrl.thresholds.p_nodule, true_xy_mm=(xy[:, 0], xy[:, 1]))
     return {"episodes_per_case": cfg.trace_episodes_per_case, "designs": designs,
-            "summaries": designs["calibrated"]}
+            "summaries": designs["calibrated"],
+            "longitudinal_zero_along_mm": float(cfg.longitudinal_zero_along_mm)}
 
 
 class Study(NamedTuple):

@@ -25,6 +25,7 @@ def sites_campaign(
     key, *, n_sites: int = 8, n_repeats: int = 5,
     stiffnesses: Sequence[float] = PAPER_STIFFNESSES,
     conditions: Sequence[str] = CONDITIONS, progress: bool = False,
+    zero_along_mm: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Simulate a sites x repeats longitudinal campaign through the signal pipeline.
 
@@ -35,6 +36,8 @@ def sites_campaign(
         stiffnesses: stiffness levels (Nm/rad).
         conditions: condition names of ``jaxpalp.sim.campaign.CONDITIONS``.
         progress: a tqdm bar over the sites.
+        zero_along_mm: where the sweeps detect their zero indentation, mm along the sweep
+            (``jaxpalp.sim.Protocol.zero_along_mm``; 60: over the nodule).
 
     Returns:
         (prominence, depths_mm): F (N, NaN where the pipeline found no peak) of shape
@@ -56,7 +59,8 @@ def sites_campaign(
     for s in sites:
         res = campaign(jax.random.fold_in(key, s), stiffnesses=stiffnesses,
                        conditions=conditions, n_trials=int(n_repeats),
-                       directions=("longitudinal",), site_range_mm=0.0, progress=False)
+                       directions=("longitudinal",), site_range_mm=0.0, progress=False,
+                       protocol_overrides={"zero_along_mm": float(zero_along_mm)})
         ds = res.dataset.sel(direction="longitudinal")
         p = ds["prominence"].where(ds["valid"] > 0)
         out.append(np.asarray(p.transpose("stiffness", "condition", "trial").values, float))

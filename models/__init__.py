@@ -31,10 +31,21 @@ DEFAULT_MODEL = "synthetic_vlm_ecoflex_v1.nc"
 #: The shipped site effect of its longitudinal sweeps (a simulated sites x repeats
 #: campaign, ``fitting.site``).
 DEFAULT_SITE_EFFECT = "site_effect_v1.json"
+#: Where the longitudinal sweeps detect their zero indentation: at the sweep's start (the
+#: paper's protocol) or over the nodule estimate, the sweep's middle
+#: (``jaxpalp.sim.Protocol.zero_along_mm``); each has its shipped model and site effect
+#: (same lateral fit), by :func:`load_default` / :func:`load_default_site_fit`.
+ZERO_REFERENCES = ("start", "nodule")
+SHIPPED = {
+    "start": (DEFAULT_MODEL, DEFAULT_SITE_EFFECT),
+    "nodule": ("synthetic_vlm_ecoflex_zero_nodule_v1.nc", "site_effect_zero_nodule_v1.json"),
+}
 
 __all__ = [
     "DEFAULT_MODEL",
     "DEFAULT_SITE_EFFECT",
+    "SHIPPED",
+    "ZERO_REFERENCES",
     "DIRECTIONS",
     "SCHEMA",
     "SCHEMA_VERSION",
@@ -62,32 +73,42 @@ __all__ = [
 ]
 
 
-def load_default() -> FittedModel:
-    """The shipped fitted model (synthetic: fitted on simulated sweeps, not measured)."""
-    ref = resources.files("models") / "data" / DEFAULT_MODEL
+def _shipped(zero: str, which: int) -> str:
+    if zero not in ZERO_REFERENCES:
+        raise ValueError(f"zero: expected one of {ZERO_REFERENCES}, got {zero!r}")
+    return SHIPPED[zero][which]
+
+
+def load_default(zero: str = "start") -> FittedModel:
+    """The shipped fitted model (synthetic: fitted on simulated sweeps, not measured) of
+    the longitudinal zero reference ``zero`` (:data:`ZERO_REFERENCES`)."""
+    ref = resources.files("models") / "data" / _shipped(zero, 0)
     with resources.as_file(ref) as p:
         return read_netcdf(p)
 
 
-def default_tables(grid: Grid | None = None) -> dict[str, MixtureTable]:
+def default_tables(grid: Grid | None = None, zero: str = "start") -> dict[str, MixtureTable]:
     """The shipped model's sensor tables by direction on ``grid`` (default: its own grid,
-    ``Grid.paper()``), ready for ``jaxpalp.Controller``."""
-    model = load_default()
+    ``Grid.paper()``), ready for ``jaxpalp.Controller``; ``zero``: the longitudinal zero
+    reference (:data:`ZERO_REFERENCES`)."""
+    model = load_default(zero)
     grid = model.grid if grid is None else grid
     return {d: to_table(model, grid, d) for d in DIRECTIONS}
 
 
-def load_default_site_fit() -> SiteFit:
-    """The shipped site effect of the longitudinal sweeps (synthetic, like the model)."""
-    ref = resources.files("models") / "data" / DEFAULT_SITE_EFFECT
+def load_default_site_fit(zero: str = "start") -> SiteFit:
+    """The shipped site effect of the longitudinal sweeps (synthetic, like the model) of the
+    zero reference ``zero``."""
+    ref = resources.files("models") / "data" / _shipped(zero, 1)
     with resources.as_file(ref) as p:
         return load_site_fit(p)
 
 
-def default_site_effect(grid: Grid | None = None, table: MixtureTable | None = None):
+def default_site_effect(grid: Grid | None = None, table: MixtureTable | None = None,
+                        zero: str = "start"):
     """The shipped site effect on ``grid`` (default ``Grid.paper()``) as the controller's
     ``site`` (``jaxpalp.site.SiteEffect``), for the longitudinal ``table`` (default: the
-    shipped model's)."""
-    grid = load_default().grid if grid is None else grid
-    table = default_tables(grid)["longitudinal"] if table is None else table
-    return load_default_site_fit().site_effect(table, grid.depths, grid.stiffnesses)
+    shipped model's of the same zero reference)."""
+    grid = load_default(zero).grid if grid is None else grid
+    table = default_tables(grid, zero)["longitudinal"] if table is None else table
+    return load_default_site_fit(zero).site_effect(table, grid.depths, grid.stiffnesses)

@@ -236,3 +236,27 @@ def test_site_fit_recovers_a_known_sigma_and_round_trips(tmp_path):
             load_site_fit(p)
     with pytest.raises(ValueError, match="prominence"):
         fit_site_effect(f[:, :, :, :1], depths, [0.65, 0.8, 0.94])
+
+
+def test_shipped_site_effects_and_zero_references():
+    """Each zero reference has its shipped model and site fit; the zero-over-the-nodule
+    model shares the default's lateral fit; the site effect builds on the paper's grid."""
+    import models
+    from jaxpalp import Grid
+    from jaxpalp.cli.tables import ZERO_ALONG_MM
+
+    assert tuple(ZERO_ALONG_MM) == models.ZERO_REFERENCES
+    grid = Grid.paper()
+    base = models.load_default()
+    nod = models.load_default("nodule")
+    for k, v in base.fits["lateral"].draws.items():
+        np.testing.assert_array_equal(nod.fits["lateral"].draws[k], v)
+    for zero in models.ZERO_REFERENCES:
+        fit = models.load_default_site_fit(zero)
+        assert np.all((fit.sigma[np.isfinite(fit.depths_mm)] > 0.01)
+                      & (fit.sigma[np.isfinite(fit.depths_mm)] < 0.2))
+        site = models.default_site_effect(grid, zero=zero)
+        assert site.within.weights.shape[:2] == (grid.n_stiffness, grid.n_depth + 1)
+        assert site.sigma.shape == (grid.n_depth + 1,)
+    with pytest.raises(ValueError, match="zero"):
+        models.load_default("middle")

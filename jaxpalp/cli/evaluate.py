@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import sys
 
+from .tables import ZERO_ALONG_MM
+
 HELP = "the paper's evaluation in simulation (report)"
 
 
@@ -48,9 +50,9 @@ def write_report(study, out_dir) -> dict:
     return results
 
 
-def site_fit(choice: str, model_path: str | None):
-    """The ``--site-effect`` choice: "default" (the shipped fit, with the shipped model
-    only), "none", or a site-effect file (``models.load_site_fit``)."""
+def site_fit(choice: str, model_path: str | None, zero: str = "start"):
+    """The ``--site-effect`` choice: "default" (the shipped fit of the zero reference, with
+    the shipped model only), "none", or a site-effect file (``models.load_site_fit``)."""
     import models
 
     if choice == "none":
@@ -58,8 +60,17 @@ def site_fit(choice: str, model_path: str | None):
     if choice == "default":
         if model_path:  # the shipped fit belongs to the shipped model's campaign
             return None
-        return models.load_default_site_fit()
+        return models.load_default_site_fit(zero)
     return models.load_site_fit(choice)
+
+
+def add_zero_argument(p) -> None:
+    """The ``--longitudinal-zero`` option."""
+    p.add_argument("--longitudinal-zero", choices=("start", "nodule"), default="start",
+                   help="where longitudinal sweeps detect their zero indentation: at the "
+                        "sweep's start (the paper's, default) or over the nodule estimate "
+                        "(the line's middle); picks the shipped model and site effect "
+                        "calibrated so")
 
 
 def add_site_argument(p, what: str) -> None:
@@ -86,6 +97,9 @@ def run(args) -> int:
     for r in rules:
         if r not in RULES:
             raise ValueError(f"--rules: expected names from {RULES}, got {r!r}")
+    if args.longitudinal_zero != "start" and not args.trace_only:
+        raise ValueError("--longitudinal-zero nodule: only with --trace-only (the prominence "
+                         "level's campaigns use the paper's zero at the start)")
     n_trials = 8 if args.reduced else 25
     progress = sys.stderr.isatty()
     if args.model:
@@ -93,7 +107,9 @@ def run(args) -> int:
 
         model, model_name = load(args.model), args.model
     else:
-        model, model_name = models.load_default(), f"shipped {models.DEFAULT_MODEL} (synthetic)"
+        zero = args.longitudinal_zero
+        model = models.load_default(zero)
+        model_name = f"shipped {models.SHIPPED[zero][0]} (synthetic)"
     kde, test_ds = None, None
     if args.trace_only:
         pass  # the trace level simulates its own sweeps: no campaign, no KDE route
@@ -115,7 +131,8 @@ def run(args) -> int:
         test_ds = campaign(jax.random.key(args.test_seed), n_trials=n_trials,
                            progress=progress).dataset
     cfg = EvalConfig(
-        site_fit=site_fit(args.site_effect, args.model),
+        site_fit=site_fit(args.site_effect, args.model, args.longitudinal_zero),
+        longitudinal_zero_along_mm=ZERO_ALONG_MM[args.longitudinal_zero],
         episodes_per_case=args.episodes_per_case or (100 if args.reduced else 2000),
         rules=rules,
         likelihoods=("mixture",) if args.no_kde or args.trace_only else ("mixture", "kde"),
@@ -173,3 +190,4 @@ def add_arguments(p) -> None:
     p.add_argument("--info-gain-th", type=float, default=0.02)
     p.add_argument("--out", default="evaluation", help="output folder (default ./evaluation)")
     add_site_argument(p, "the trace level runs each rule with it too ('<rule>+site')")
+    add_zero_argument(p)

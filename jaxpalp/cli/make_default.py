@@ -16,6 +16,8 @@ repeats campaign (``fitting.site.sites_campaign``, 8 sites x 5 repeats x 15 stif
 
 from __future__ import annotations
 
+from .tables import ZERO_ALONG_MM
+
 HELP = "regenerate the shipped default model from a campaign netCDF"
 
 #: Keep every THIN-th NUTS draw of each chain.
@@ -42,21 +44,56 @@ def run_site_effect(args) -> int:
 
     from fitting.site import anova_site_sd, fit_site_effect, sites_campaign
     from jaxpalp.grid import PAPER_STIFFNESSES
-    from models import DEFAULT_SITE_EFFECT, save_site_fit
+    from models import SHIPPED, save_site_fit
 
+    zero_mm = ZERO_ALONG_MM[args.longitudinal_zero]
     prom, depths = sites_campaign(jax.random.key(args.seed), n_sites=args.sites,
-                                  n_repeats=args.repeats, progress=True)
+                                  n_repeats=args.repeats, progress=True, zero_along_mm=zero_mm)
     fit = fit_site_effect(prom, depths, PAPER_STIFFNESSES)
     between, _ = anova_site_sd(prom)
     fit.meta["source"] = (
         f"fitting.site.sites_campaign(jax.random.key({args.seed}), n_sites={args.sites}, "
-        f"n_repeats={args.repeats}): the simulator's Ecoflex 00-10 phantom, 15 stiffnesses x "
-        "5 conditions, longitudinal, through jaxpalp.signal (SYNTHETIC)")
+        f"n_repeats={args.repeats}, zero_along_mm={zero_mm:g}): the simulator's Ecoflex 00-10 "
+        "phantom, 15 stiffnesses x 5 conditions, longitudinal, through jaxpalp.signal "
+        "(SYNTHETIC)")
     fit.meta["anova_between_sd"] = [float(v) for v in between]
     print("sigma by condition", [round(float(v), 4) for v in fit.sigma],
           "(ANOVA reference", [round(float(v), 4) for v in between], ")")
-    out = args.out or str(resources.files("models") / "data" / DEFAULT_SITE_EFFECT)
+    out = args.out or str(resources.files("models") / "data" / SHIPPED[args.longitudinal_zero][1])
     save_site_fit(fit, out)
+    print(f"saved {out}")
+    return 0
+
+
+def run_zero_nodule(args) -> int:
+    """The shipped model of the zero-over-the-nodule protocol: the longitudinal direction
+    refitted (SVI) on the simulated campaign with that protocol (key 0, 1,875 sweeps), the
+    lateral fit the default model's (its sweeps are the same)."""
+    from importlib import resources
+
+    import jax
+
+    from fitting.data import from_campaign
+    from fitting.persist import save
+    from fitting.svi import fit_svi
+    from jaxpalp.sim import campaign
+    from models import SHIPPED, FittedModel, load_default
+
+    zero_mm = ZERO_ALONG_MM[args.longitudinal_zero]
+    ds = campaign(jax.random.key(0), directions=("longitudinal",), progress=True,
+                  protocol_overrides={"longitudinal": {"zero_along_mm": zero_mm}}).dataset
+    lon = fit_svi(from_campaign(ds), family=args.family, directions=("longitudinal",))
+    base = load_default()
+    desc = ("SYNTHETIC: the default model's lateral fit; longitudinal refitted by SVI on the "
+            "simulated VLM / Ecoflex 00-10 campaign (jaxpalp.sim.campaign, PRNGKey(0), 1,875 "
+            f"longitudinal sweeps) with the zero indentation found {zero_mm:g} mm along the "
+            "sweep, over the nodule; not measured data")
+    meta = {**base.meta, "name": "synthetic-vlm-ecoflex-zero-nodule-v1", "description": desc,
+            "fit_info": {**base.meta.get("fit_info", {}), **lon.meta.get("fit_info", {})}}
+    model = FittedModel({**base.fits, "longitudinal": lon.fits["longitudinal"]}, "svi",
+                        base.grid, meta)
+    out = args.out or str(resources.files("models") / "data" / SHIPPED[args.longitudinal_zero][0])
+    save(model, out)
     print(f"saved {out}")
     return 0
 
@@ -67,6 +104,8 @@ def run(args) -> int:
 
     if args.site_effect:
         return run_site_effect(args)
+    if args.longitudinal_zero != "start":
+        return run_zero_nodule(args)
     if not args.campaign:
         raise ValueError("campaign: expected a campaign netCDF (or --site-effect)")
 
@@ -104,6 +143,10 @@ def add_arguments(p) -> None:
     p.add_argument("--sites", type=int, default=8, help="--site-effect: sites (8)")
     p.add_argument("--repeats", type=int, default=5, help="--site-effect: repeats (5)")
     p.add_argument("--seed", type=int, default=7, help="--site-effect: PRNG seed (7)")
+    p.add_argument("--longitudinal-zero", choices=tuple(ZERO_ALONG_MM), default="start",
+                   help="nodule: the model (simulated campaign, no CAMPAIGN argument) or "
+                        "with --site-effect the site effect of the protocol whose "
+                        "longitudinal sweeps find their zero over the nodule")
     p.add_argument("--out", default=None, help="default: the package's models/data file")
     p.add_argument("--method", choices=("svi", "nuts"), default="svi")
     p.add_argument("--family", choices=FAMILIES, default="truncnormal",

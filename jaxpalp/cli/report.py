@@ -159,6 +159,11 @@ def trace_markdown(trace: dict) -> str:
              "detected episodes. A policy named '<rule>+site' marginalises the site effect of "
              "the longitudinal sweeps (jaxpalp.site); the others treat every sweep's "
              "likelihood as independent (the paper's).", ""]
+    zero = trace.get("longitudinal_zero_along_mm", 0.0)
+    if zero:
+        lines[-1:-1] = [f"Longitudinal sweeps detect their zero indentation {zero:g} mm along "
+                        "the sweep (over the nodule estimate), with the model and site effect "
+                        "calibrated so.", ""]
     lines += _trace_overall(designs)
     for design, by_rule in designs.items():
         if any("bins" in s for s in by_rule.values()):

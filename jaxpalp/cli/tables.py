@@ -11,6 +11,10 @@ from typing import NamedTuple
 
 #: ``--tables`` choices.
 TABLE_SOURCES = ("fitted", "synthetic")
+#: ``--longitudinal-zero``: where a longitudinal sweep finds its zero indentation, mm along
+#: the paper's 120 mm sweep (its start, or its middle: over the nodule estimate); the names
+#: are ``models.ZERO_REFERENCES``, each with its shipped model and site effect.
+ZERO_ALONG_MM = {"start": 0.0, "nodule": 60.0}
 
 
 class Tables(NamedTuple):
