@@ -35,6 +35,12 @@ class ReplayRig:
 
     kind = "replay"
 
+    @property
+    def answers_commands(self) -> bool:
+        """Whether each recording answers its command (strict); the runner checks a
+        recording against its command (:func:`hw.safety.check_returned`) only then."""
+        return self.strict
+
     def __init__(self, log: str | os.PathLike, *, strict: bool = True):
         self.path = os.fspath(log)
         header, records, _ = read_log(log)
@@ -89,6 +95,9 @@ class ReplayRig:
                                                                       diffs.items()}})
         self._done += 1
         return load_recording(self.path, rec["recording"])
+
+    def stop(self) -> None:
+        """Nothing moves in a replay: nothing to stop."""
 
     def close(self) -> None:
         self._closed = True

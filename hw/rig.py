@@ -203,6 +203,12 @@ class Rig(Protocol):
         """State and health."""
         ...
 
+    def stop(self) -> None:
+        """Abort the running sweep and retract the probe to a safe height (the runner and
+        the ZeroMQ link call it on a watchdog, a timeout, a force abort and Ctrl-C; a rig
+        with nothing running only retracts). Safe to call at any time, more than once."""
+        ...
+
     def close(self) -> None:
         """Release the rig (idempotent)."""
         ...

@@ -6,24 +6,34 @@ session loop):
 1. the controller's action (direction, stiffness index) becomes a :class:`SweepCommand`
    through the :class:`hw.plan.ExplorationPlan` (where the sweep goes);
 2. *perform*: the command is checked against the :class:`hw.safety.SafetyLimits`; the
-   rig sets the stiffness, finds the 0 mm indentation where the region changed, and
-   sweeps; the recording is checked (force limit);
-3. *measure*: the recording is processed by the signal pipeline
-   (``jaxpalp.signal.process``: Savitzky-Golay, ALS baseline, force peak prominence,
-   x_n / y_n at the peak) into the exact float32 observation
-   (:func:`hw.session_state.observation`);
-4. the raw recording, its features, the decision and the observation are appended to
-   the run log, flushed and fsynced;
+   rig sets the stiffness (the stiffness it reports must be the commanded one), finds the
+   0 mm indentation where the region changed, and sweeps; the recording is checked
+   against its command and the limits (:func:`hw.safety.check_returned`: direction,
+   stiffness, commanded metadata, position and indentation streams, the force limit with
+   a NaN force sample counted as over it);
+3. *measure*: the raw recording is written and its "raw" record appended, fsynced,
+   *before* it is processed by the signal pipeline (``jaxpalp.signal.process``:
+   Savitzky-Golay, ALS baseline, force peak prominence, x_n / y_n at the peak) into the
+   exact float32 observation (:func:`hw.session_state.observation`);
+4. its features, the decision and the observation are appended to the run log, flushed
+   and fsynced;
 5. *update*: only then the belief is updated, by :meth:`jaxpalp.Controller.step`
    (observe, next action and the stopping rule in one jitted call: the same functions
    the batched simulation runs inside ``lax.while_loop``; nothing of Algorithm 1 is
    written here), and the belief is logged.
 
-A safety abort (force limit, workspace, stiffness range) ends the session with status
-"aborted", logged with its cause; a rig failure (timeout, disconnection, protocol error)
-is logged and re-raised. :func:`resume` replays a log's sweeps through the same jitted
-``step`` to the bit-identical belief (:func:`hw.session_state.replay_state`, re-exported
-here with ``observation`` and ``controller_fingerprint``), then continues the session.
+A safety abort (force limit, workspace, stiffness range, watchdog, stop) asks the rig to
+stop (retract) and ends the session with status "aborted": the abort record and the
+result record are one append, and an abort is terminal (a resume after a crash between
+them only writes the result). A rig failure (timeout, disconnection, protocol error) or a
+Ctrl-C is logged and re-raised; the session can be resumed.
+
+:func:`resume` takes the log's lock, verifies every recording the log names (name under
+``sweeps/`` and SHA-256), replays its sweeps through the same jitted ``step`` to the
+bit-identical belief (:func:`hw.session_state.replay_state`, re-exported here with
+``observation`` and ``controller_fingerprint``), processes a raw recording the crash left
+without its sweep record instead of sweeping again, and continues the session under the
+logged limits or stricter ones.
 """
 
 from __future__ import annotations
@@ -45,8 +55,16 @@ from jaxpalp.recording import SweepRecording
 from .errors import RigError, RigProtocolError, RigTimeout
 from .plan import DEFAULT_PLAN, ExplorationPlan
 from .rig import Rig, SweepCommand
-from .runlog import RunLog, jsonable
-from .safety import DEFAULT_SAFETY, SafetyAbort, SafetyLimits, check_command, check_recording
+from .runlog import RunLog, jsonable, verify_recording
+from .safety import (
+    ABORT_CAUSES,
+    DEFAULT_SAFETY,
+    SafetyAbort,
+    SafetyLimits,
+    check_command,
+    check_recording,
+    check_returned,
+)
 from .session_state import (
     action_dict,
     check_fingerprint,
@@ -64,6 +82,7 @@ __all__ = [
     "controller_fingerprint",
     "default_process",
     "format_row",
+    "logged_safety",
     "observation",
     "replay_state",
     "resume",
@@ -164,6 +183,7 @@ class _Session:
         self.rows: list[dict] = []
         self.zero_xy: tuple[float, float] | None = None
         self.zero_mm: float | None = None
+        self.pending: dict | None = None  # a "raw" record a crash left without its sweep
 
     def loop(self, state, action, go, sequence: int, n_lateral: int) -> SessionResult:
         """Sweep until Algorithm 1 stops or a safety abort; returns the session's outcome."""
@@ -172,10 +192,14 @@ class _Session:
             direction = DIRECTIONS[int(action.direction)]
             cmd = self.plan.command(sequence, direction, self.ctrl.stiffness(action),
                                     n_lateral, _estimate(self.ctrl, state))
-            zero, rec, abort = self._perform(cmd)
-            if abort is not None:
-                break
-            obs, t_process = self._measure(cmd, action, zero, rec)
+            if self.pending is not None and self.pending["sequence"] == sequence:
+                zero, rec, raw = self._pending(cmd)
+            else:
+                zero, rec, abort = self._perform(cmd)
+                if abort is not None:
+                    break
+                raw = None
+            obs, t_process = self._measure(cmd, action, zero, rec, raw)
             state, action, go = self._update(state, action, cmd, obs, t_process)
             n_lateral += direction == "lateral"
             sequence += 1
@@ -190,16 +214,49 @@ class _Session:
         """
         try:
             check_command(cmd, self.safety)
-            self.rig.set_stiffness(cmd.stiffness_nm_per_rad)
+            k = self.rig.set_stiffness(cmd.stiffness_nm_per_rad)
+            if not isinstance(k, int | float) or abs(float(k) - cmd.stiffness_nm_per_rad) > \
+                    1e-6 * max(1.0, abs(cmd.stiffness_nm_per_rad)):
+                raise RigProtocolError(f"set_stiffness: expected the rig to set "
+                                       f"{cmd.stiffness_nm_per_rad} Nm/rad, it reports {k!r}")
             zero = self._zero(cmd)
             rec = self.rig.sweep(cmd)
-            check_recording(rec, self.safety)
+            if getattr(self.rig, "answers_commands", True):
+                check_returned(rec, cmd, self.safety)
+            else:  # a non-strict replay answers another command by design
+                check_recording(rec, self.safety)
         except SafetyAbort as e:
-            return None, None, self._log_abort(cmd, e)
+            self._stop_rig()
+            return None, None, self._abort_record(cmd, e)
         except RigError as e:
             self._log_failure(cmd, e)
             raise
+        except KeyboardInterrupt:
+            self._stop_rig()
+            self._log_failure(cmd, None)
+            raise
         return zero, rec, None
+
+    def _stop_rig(self) -> None:
+        """Ask the rig to stop and retract (best effort: the session is ending anyway)."""
+        stop = getattr(self.rig, "stop", None)
+        if callable(stop):
+            try:
+                stop()
+            except Exception:  # noqa: BLE001, S110 - a dead rig cannot be stopped further
+                pass
+
+    def _pending(self, cmd: SweepCommand):
+        """The raw recording of the pending "raw" record (after a crash before its sweep
+        record): (0 mm height, recording, raw record), the rig not asked again."""
+        raw, self.pending = self.pending, None
+        if raw["command"] != cmd.to_dict():
+            raise ValueError(f"records[raw {cmd.sequence}].command: expected {cmd.to_dict()} "
+                             f"as the controller commands it now, logged {raw['command']}")
+        self.emit(f"sweep {cmd.sequence + 1}: its raw recording was logged before the crash; "
+                  "processed now, not swept again")
+        self.zero_xy, self.zero_mm = cmd.start_mm, raw["zero_mm"]
+        return raw["zero_mm"], self.log.load_recording(raw["recording"]), raw
 
     def _zero(self, cmd: SweepCommand) -> float | None:
         """The 0 mm height (mm), re-detected when the sweep starts elsewhere."""
@@ -210,34 +267,43 @@ class _Session:
             self.zero_xy = (x, y)
         return self.zero_mm
 
-    def _log_abort(self, cmd: SweepCommand, e: SafetyAbort) -> dict:
-        """Log a safety abort (and its partial recording); returns the abort record."""
+    def _abort_record(self, cmd: SweepCommand, e: SafetyAbort) -> dict:
+        """A safety abort's record (its partial recording written first); it is appended
+        with the result by :meth:`_finish`."""
         seq = cmd.sequence
         ref = None if e.recording is None else self.log.save_recording(
             seq, e.recording, suffix="_aborted")
-        abort = self.log.append({"type": "abort", "sequence": seq, "cause": e.cause,
-                                 "detail": e.detail, "command": cmd.to_dict(),
-                                 "recording": ref, "time_unix_s": time.time()})
         self.emit(f"sweep {seq + 1} ABORTED ({e.cause}): {e.detail}")
-        return abort
-
-    def _log_failure(self, cmd: SweepCommand, e: RigError) -> None:
-        """Log a rig failure (timeout, protocol error, other) before it is re-raised."""
-        cause = ("rig_timeout" if isinstance(e, RigTimeout) else
-                 "rig_protocol" if isinstance(e, RigProtocolError) else "rig_error")
-        self.log.append({"type": "abort", "sequence": cmd.sequence, "cause": cause,
-                         "detail": str(e), "command": cmd.to_dict(), "recording": None,
+        return jsonable({"type": "abort", "sequence": seq, "cause": e.cause,
+                         "detail": e.detail, "command": cmd.to_dict(), "recording": ref,
                          "time_unix_s": time.time()})
-        self.emit(f"sweep {cmd.sequence + 1} FAILED ({cause}): {e}")
 
-    def _measure(self, cmd: SweepCommand, action: Action, zero, rec: SweepRecording):
-        """Phases 3-4: features and observation, then the recording and its sweep record
-        written durably. Returns (observation, processing time s)."""
+    def _log_failure(self, cmd: SweepCommand, e: RigError | None) -> None:
+        """Log a rig failure (timeout, protocol error, other; None: Ctrl-C) before it is
+        re-raised. Not terminal: the session can be resumed."""
+        cause = ("interrupted" if e is None else "rig_timeout" if isinstance(e, RigTimeout)
+                 else "rig_protocol" if isinstance(e, RigProtocolError) else "rig_error")
+        detail = "interrupted (KeyboardInterrupt)" if e is None else str(e)
+        self.log.append({"type": "abort", "sequence": cmd.sequence, "cause": cause,
+                         "detail": detail, "command": cmd.to_dict(), "recording": None,
+                         "time_unix_s": time.time()})
+        self.emit(f"sweep {cmd.sequence + 1} FAILED ({cause}): {detail}")
+
+    def _measure(self, cmd: SweepCommand, action: Action, zero, rec: SweepRecording,
+                 raw: dict | None = None):
+        """Phases 3-4: the recording and its "raw" record written durably (unless
+        ``raw``, the record a crash left), then features and observation, then the sweep
+        record. Returns (observation, processing time s)."""
+        if raw is None:
+            ref = self.log.save_recording(cmd.sequence, rec)
+            raw = self.log.append({"type": "raw", "sequence": cmd.sequence,
+                                   "time_unix_s": time.time(), "command": cmd.to_dict(),
+                                   "zero_mm": zero, "recording": ref})
+        ref = raw["recording"]
         t0 = time.perf_counter()
         features = self.process(rec)
         obs = observation(features, cmd.direction)
         t_process = time.perf_counter() - t0
-        ref = self.log.save_recording(cmd.sequence, rec)
         self.log.append({
             "type": "sweep", "sequence": cmd.sequence, "time_unix_s": time.time(),
             "command": cmd.to_dict(), "zero_mm": zero, "action": action_dict(action),
@@ -261,11 +327,13 @@ class _Session:
         self.emit(format_row(row))
         return state, action, go
 
-    def _finish(self, state, abort: dict | None) -> SessionResult:
-        """Log the result record and print the estimate line."""
+    def _finish(self, state, abort: dict | None, logged: bool = False) -> SessionResult:
+        """Log the result record (in one append with the abort record, unless ``logged``)
+        and print the estimate line."""
         status = "aborted" if abort is not None else "completed"
         result = summary.result_dict(self.ctrl, state)
-        self.log.append({"type": "result", "status": status, **result})
+        records = [] if abort is None or logged else [abort]
+        self.log.append_all([*records, {"type": "result", "status": status, **result}])
         self.emit(summary.format_result(result))
         return SessionResult(status, result, self.rows, abort, state, str(self.log.path))
 
@@ -282,7 +350,7 @@ class _Session:
         """Log and print the resumption (and the replayed rows); returns the logged sweeps."""
         n = len(self.log.of_type("sweep"))
         self.log.append({"type": "resume", "time_unix_s": time.time(), "sweeps": n,
-                         "rig": self.rig.describe()})
+                         "rig": self.rig.describe(), "safety": self.safety.to_dict()})
         self.emit(f"resumed {self.log.path}: {n} logged sweeps replayed")
         self.emit(HEADER_LINE)
         for row in self.rows:
@@ -341,11 +409,54 @@ def run_session(
         return session.loop(state, action, True, 0, 0)
 
 
+def logged_safety(header: dict, records: list[dict]) -> SafetyLimits:
+    """The limits a log's session last ran under: its header's, or those of its latest
+    "resume" record (each resume may only have made them stricter)."""
+    limits = SafetyLimits.from_dict(header["safety"])
+    for r in records:
+        if r["type"] == "resume" and r.get("safety") is not None:
+            limits = SafetyLimits.from_dict(r["safety"])
+    return limits
+
+
+def _terminal_abort(records: list[dict]) -> dict | None:
+    """The safety abort that ended a session whose result a crash did not write."""
+    last = next((r for r in reversed(records) if r["type"] != "resume"), None)
+    if last is not None and last["type"] == "abort" and last["cause"] in ABORT_CAUSES:
+        return last
+    return None
+
+
+def _pending_raw(records: list[dict]) -> dict | None:
+    """The "raw" record of a sweep whose sweep record a crash did not write."""
+    swept = {r["sequence"] for r in records if r["type"] == "sweep"}
+    raws = [r for r in records if r["type"] == "raw" and r["sequence"] not in swept]
+    if not raws:
+        return None
+    n = len(swept)
+    if len(raws) > 1 or raws[0]["sequence"] != n:
+        raise ValueError(f"records: expected at most one raw recording without its sweep "
+                         f"record, of sweep {n}; found those of "
+                         f"{[r['sequence'] for r in raws]}")
+    return raws[0]
+
+
+def _verify_recordings(log: RunLog) -> None:
+    """Every recording the log names: its name under sweeps/ and its SHA-256."""
+    for r in log.records:
+        if r["type"] in ("raw", "sweep", "abort") and r.get("recording") is not None:
+            try:
+                verify_recording(log.path, r["recording"])
+            except (ValueError, OSError) as e:
+                raise ValueError(f"records[{r['type']} {r.get('sequence')}]: {e}") from None
+
+
 def resume(
     log: str | Path,
     rig: Rig,
     controller: Controller,
     *,
+    safety: SafetyLimits | None = None,
     process: Process | None = None,
     progress: bool | Callable[[str], None] = True,
 ) -> SessionResult:
@@ -355,29 +466,49 @@ def resume(
     :meth:`Controller.step` in the same order, so the belief is bit-for-bit the one the
     interrupted session held; each logged decision is checked against the controller's.
     A truncated last record is discarded with a warning. A session that already ended
-    (a "result" record) is returned as it ended.
+    (a "result" record, or a safety abort whose result a crash did not write) is
+    returned as it ended. A raw recording logged without its sweep record is processed,
+    not swept again.
 
     Args:
         log: the run log directory.
         rig: the rig to continue on.
         controller: the same controller configuration (checked by fingerprint).
+        safety: limits to continue under; each must be as strict as the logged one or
+            stricter (default: the logged limits).
         process, progress: as in :func:`run_session`.
 
     Raises:
-        ValueError: naming the field, for another controller or a corrupt log.
+        ValueError: naming the field, for another controller, a corrupt log, a recording
+            that is missing, renamed out of ``sweeps/`` or changed (SHA-256), or limits
+            looser than the logged ones.
         FileNotFoundError: no run log there.
+        hw.runlog.RunLogBusy: another process has the log open.
     """
     emit = _progress_fn(progress)
     with RunLog.open(log) as runlog:
         header = runlog.header
         check_fingerprint(header["controller"], controller)
+        _verify_recordings(runlog)
+        limits = logged_safety(header, runlog.records)
+        if safety is not None:
+            if not isinstance(safety, SafetyLimits):
+                raise ValueError(f"safety: expected a SafetyLimits, got "
+                                 f"{type(safety).__name__}")
+            safety.check_within(limits, "safety")
+            limits = safety
         state, action, go, n_lateral, rows = replay_state(controller, runlog.records,
                                                           header["seed"])
         session = _Session(rig, controller, runlog, ExplorationPlan.from_dict(header["plan"]),
-                           SafetyLimits.from_dict(header["safety"]),
-                           process or default_process(), emit)
+                           limits, process or default_process(), emit)
         session.rows = rows
         if runlog.of_type("result"):
             return session.ended(state)
+        abort = _terminal_abort(runlog.records)
+        if abort is not None:
+            emit(f"resumed {runlog.path}: the session ended with an abort "
+                 f"({abort['cause']}); its result is written now")
+            return session._finish(state, abort, logged=True)
+        session.pending = _pending_raw(runlog.records)
         n_sweeps = session.mark_resumed()
         return session.loop(state, action, go, n_sweeps, n_lateral)

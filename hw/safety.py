@@ -21,13 +21,22 @@ import numpy as np
 from jaxpalp.grid import PROBE_STIFFNESS_RANGE
 from jaxpalp.recording import SweepRecording
 
-from .errors import RigError, finite_number
+from .errors import RigError, RigProtocolError, finite_number
 
 if TYPE_CHECKING:
     from .rig import SweepCommand
 
 #: Causes of a :class:`SafetyAbort`.
-ABORT_CAUSES = ("force_limit", "workspace", "stiffness", "indentation", "speed", "watchdog")
+ABORT_CAUSES = ("force_limit", "workspace", "stiffness", "indentation", "speed", "watchdog",
+                "stop")
+#: How far (mm) a recording's position stream may stray from its commanded path (the
+#: bounding box of start and end) and its indentation stream beyond the commanded
+#: indentation before :func:`check_returned` refuses it.
+POSITION_TOLERANCE_MM = 5.0
+INDENTATION_TOLERANCE_MM = 1.0
+#: Relative tolerance of the commanded metadata a recording repeats (stiffness, start,
+#: length, speed, indentation).
+METADATA_RTOL = 1e-6
 
 
 class SafetyAbort(RigError):
@@ -98,11 +107,59 @@ class SafetyLimits:
     @classmethod
     def from_dict(cls, d: dict) -> SafetyLimits:
         """Inverse of :meth:`to_dict` (validated; unknown keys raise)."""
+        if not isinstance(d, dict):
+            raise ValueError(f"safety: expected a JSON object of limits, got "
+                             f"{type(d).__name__}")
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = set(d) - names
         if unknown:
             raise ValueError(f"safety: unknown keys {sorted(unknown)}; expected {sorted(names)}")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+        out = {}
+        for k, v in d.items():
+            if isinstance(v, list):
+                if len(v) != 2:
+                    raise ValueError(f"SafetyLimits.{k}: expected (min, max), got {v!r}")
+                v = tuple(v)
+            if isinstance(v, bool) or not isinstance(v, int | float | tuple):
+                raise ValueError(f"SafetyLimits.{k}: expected a number or (min, max), got "
+                                 f"{v!r}")
+            out[k] = v
+        return cls(**out)
+
+    def stricter(self, other: SafetyLimits) -> SafetyLimits:
+        """The limits that respect both: the smaller maximum, the intersection of ranges.
+
+        Raises:
+            ValueError: two ranges that do not overlap (named).
+        """
+        out = {}
+        for f in dataclasses.fields(self):
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if isinstance(a, tuple):
+                lo, hi = max(a[0], b[0]), min(a[1], b[1])
+                if not lo < hi:
+                    raise ValueError(f"SafetyLimits.{f.name}: {list(a)} and {list(b)} do not "
+                                     "overlap; expected limits with a common range")
+                out[f.name] = (lo, hi)
+            else:
+                out[f.name] = min(a, b)
+        return SafetyLimits(**out)
+
+    def check_within(self, bound: SafetyLimits, what: str = "safety") -> None:
+        """Refuse limits looser than ``bound`` in any field.
+
+        Raises:
+            ValueError: ``<what>.<field>: expected <= / within <bound's>, got <this>``.
+        """
+        for f in dataclasses.fields(self):
+            a, b = getattr(self, f.name), getattr(bound, f.name)
+            if isinstance(a, tuple):
+                if a[0] < b[0] or a[1] > b[1]:
+                    raise ValueError(f"{what}.{f.name}: expected within {list(b)}, got "
+                                     f"{list(a)} (limits may be made stricter, never looser)")
+            elif a > b:
+                raise ValueError(f"{what}.{f.name}: expected <= {b}, got {a} (limits may be "
+                                 "made stricter, never looser)")
 
 
 #: The default limits.
@@ -147,16 +204,19 @@ def check_command(command: SweepCommand, limits: SafetyLimits) -> None:
 
 
 def force_exceedance(recording: SweepRecording, limits: SafetyLimits) -> int | None:
-    """Index of the first force sample above the limit, or None."""
+    """Index of the first force sample above the limit, or None. A missing (NaN) sample
+    counts as over the limit: while the sensor does not answer nothing bounds the force."""
     f = np.asarray(recording.force, np.float64)
-    over = np.flatnonzero(np.nan_to_num(f, nan=-np.inf) > limits.max_force_n)
+    over = np.flatnonzero(np.nan_to_num(f, nan=np.inf) > limits.max_force_n)
     return int(over[0]) if over.size else None
 
 
 def force_limit_detail(recording: SweepRecording, limits: SafetyLimits, index: int) -> str:
     """The detail of a "force_limit" abort at force sample ``index``: limit, value, time."""
-    return (f"force: expected <= {limits.max_force_n} N, measured "
-            f"{float(recording.force[index]):.3f} N at "
+    v = float(recording.force[index])
+    measured = (f"{v:.3f} N" if math.isfinite(v) else
+                "no value (a NaN sample: the sensor dropped out, counted as over the limit)")
+    return (f"force: expected <= {limits.max_force_n} N, measured {measured} at "
             f"t = {float(recording.force_time[index]):.4f} s")
 
 
@@ -169,3 +229,64 @@ def check_recording(recording: SweepRecording, limits: SafetyLimits) -> None:
     i = force_exceedance(recording, limits)
     if i is not None:
         raise SafetyAbort("force_limit", force_limit_detail(recording, limits, i), recording)
+
+
+def _close(a: float, b: float) -> bool:
+    return abs(float(a) - float(b)) <= METADATA_RTOL * max(1.0, abs(float(b)))
+
+
+def check_returned(recording, command: SweepCommand, limits: SafetyLimits) -> None:
+    """Refuse a recording that does not answer its command (a rig that reports another
+    sweep than the one it was asked for), then check its force (:func:`check_recording`).
+
+    Checked: the type, the direction, the stiffness, the commanded metadata it repeats
+    (start, length, speed, indentation), the position streams (within
+    :data:`POSITION_TOLERANCE_MM` of the commanded path and inside the workspace), the
+    indentation stream (at most :data:`INDENTATION_TOLERANCE_MM` beyond the commanded
+    indentation and the limit).
+
+    Raises:
+        RigProtocolError: naming the field, what the command expected and what came back.
+        SafetyAbort: cause "force_limit" (a NaN force sample counts as over the limit).
+    """
+    if not isinstance(recording, SweepRecording):
+        raise RigProtocolError(f"recording: expected a SweepRecording, got "
+                               f"{type(recording).__name__}")
+    seq = command.sequence
+    if recording.direction != command.direction:
+        raise RigProtocolError(f"recording.direction of sweep {seq}: expected "
+                               f"{command.direction!r} as commanded, got "
+                               f"{recording.direction!r}")
+    pairs = [("stiffness", recording.stiffness, command.stiffness_nm_per_rad),
+             ("commanded_length_mm", recording.commanded_length_mm, command.length_mm),
+             ("commanded_speed_mm_per_s", recording.commanded_speed_mm_per_s,
+              command.speed_mm_per_s),
+             ("commanded_indentation_mm", recording.commanded_indentation_mm,
+              command.indentation_mm)]
+    start = np.asarray(recording.commanded_start_mm, np.float64).reshape(-1)
+    pairs += [(f"commanded_start_mm[{i}]", start[i], command.start_mm[i]) for i in range(2)]
+    for name, got, want in pairs:
+        if not _close(got, want):
+            raise RigProtocolError(f"recording.{name} of sweep {seq}: expected {want} as "
+                                   f"commanded, got {float(got)}")
+    (x0, y0), (x1, y1) = command.start_mm, command.end_mm
+    tol = POSITION_TOLERANCE_MM
+    for axis, v, lo, hi, (wa, wb) in (
+            ("x", recording.x, min(x0, x1), max(x0, x1), limits.x_range_mm),
+            ("y", recording.y, min(y0, y1), max(y0, y1), limits.y_range_mm)):
+        v = np.asarray(v, np.float64)
+        v = v[np.isfinite(v)]
+        a, b = max(lo - tol, wa - tol), min(hi + tol, wb + tol)
+        if v.size and (v.min() < a or v.max() > b):
+            raise RigProtocolError(f"recording.{axis} of sweep {seq}: expected within "
+                                   f"[{a:.3f}, {b:.3f}] mm (the commanded path and the "
+                                   f"workspace), got [{v.min():.3f}, {v.max():.3f}] mm")
+    if recording.indentation is not None:
+        d = np.asarray(recording.indentation, np.float64)
+        d = d[np.isfinite(d)]
+        cap = min(command.indentation_mm, limits.max_indentation_mm) + INDENTATION_TOLERANCE_MM
+        if d.size and d.max() > cap:
+            raise RigProtocolError(f"recording.indentation of sweep {seq}: expected <= "
+                                   f"{cap:.3f} mm (commanded {command.indentation_mm} mm), "
+                                   f"got {d.max():.3f} mm")
+    check_recording(recording, limits)

@@ -31,6 +31,7 @@ The rig enforces the force limit itself: a sweep whose force exceeds
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import jax
@@ -133,6 +134,7 @@ class SimRig:
         self._sweeps = 0
         self._state = "idle"
         self._last_abort: str | None = None
+        self._stopping = threading.Event()
         if model == "table":
             self._build_table(grid, tables)
         else:
@@ -215,6 +217,7 @@ class SimRig:
 
     def sweep(self, command: SweepCommand) -> SweepRecording:
         self._check_sweepable(command)
+        self._stopping.clear()
         self._state = "sweeping"
         t_start = time.monotonic()
         key = jax.random.fold_in(self._key, command.sequence)
@@ -222,7 +225,9 @@ class SimRig:
         self._sweeps += 1
         if self.pace > 0:
             span = float(rec.force_time[-1] - rec.force_time[0])
-            time.sleep(max(0.0, self.pace * span - (time.monotonic() - t_start)))
+            self._stopping.wait(max(0.0, self.pace * span - (time.monotonic() - t_start)))
+        if self._stopping.is_set():
+            self._abort_stopped(command, rec, t_start)
         self._abort_over_force_limit(command, rec)
         self._state, self._position = "idle", command.end_mm
         return rec
@@ -251,6 +256,20 @@ class SimRig:
             f"(sweep {command.sequence} aborted, probe retracted)",
             _truncate(rec, float(rec.force_time[i])),
         )
+
+    def stop(self) -> None:
+        """Abort the running sweep (it raises SafetyAbort "stop") and retract; between
+        sweeps, retract only. Safe to call from another thread."""
+        self._stopping.set()
+
+    def _abort_stopped(self, command: SweepCommand, rec: SweepRecording, t_start: float):
+        """A stopped sweep: the recording up to the stop (in simulated time), retracted."""
+        elapsed = (time.monotonic() - t_start) / self.pace if self.pace > 0 else 0.0
+        self._state, self._last_abort = "aborted", "stop"
+        self._position = command.start_mm
+        raise SafetyAbort("stop", f"sweep {command.sequence} stopped on request after "
+                                  f"{elapsed:.2f} s, probe retracted",
+                          _truncate(rec, float(rec.force_time[0]) + elapsed))
 
     def close(self) -> None:
         self._state = "closed"

@@ -58,6 +58,7 @@ public key may connect.
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 
@@ -65,17 +66,30 @@ from jaxpalp.recording import SweepRecording
 
 WIRE_SCHEMA = "jaxpalp.rig"
 WIRE_VERSION = 1
-REQUEST_TYPES = ("hello", "status", "heartbeat", "find_zero", "set_stiffness", "sweep")
-REPLY_TYPES = ("welcome", "status", "heartbeat", "zero", "ack", "sweep_data", "abort", "error")
+REQUEST_TYPES = ("hello", "status", "heartbeat", "find_zero", "set_stiffness", "sweep", "stop")
+REPLY_TYPES = ("welcome", "status", "heartbeat", "zero", "ack", "sweep_data", "abort", "error",
+               "stopped")
 #: Array dtypes allowed on the wire.
 WIRE_DTYPES = ("<f8", "<f4", "<i8", "<i4", "|u1", "|b1")
 #: Largest accepted header (bytes) and array frame count.
 MAX_HEADER_BYTES = 1 << 20
 MAX_ARRAYS = 32
+#: Largest accepted array: dimensions, and bytes of one array frame.
+MAX_DIMS = 8
+MAX_ARRAY_BYTES = 64 << 20
+#: The sockets' ZMQ_MAXMSGSIZE (bytes): libzmq drops the connection of a peer that sends
+#: a larger frame before it is read into memory.
+MAX_FRAME_BYTES = max(MAX_HEADER_BYTES, MAX_ARRAY_BYTES)
+#: Deepest accepted nesting of the JSON header, longest integer literal (digits) and
+#: longest array name (characters).
+MAX_JSON_DEPTH = 16
+MAX_INT_DIGITS = 20
+MAX_NAME_CHARS = 64
 DEFAULT_ENDPOINT = "tcp://127.0.0.1:5555"
 #: Stream names of a recording on the wire (those of SweepRecording.arrays()).
 STREAMS = ("force_time", "force", "indentation", "position_time", "x", "y", "tactile_time",
            "tactile", "taxel_positions")
+_INT64 = 1 << 63
 
 
 class WireError(ValueError):
@@ -84,7 +98,12 @@ class WireError(ValueError):
 
 def encode(msg_type: str, msg_id: int, arrays: dict[str, np.ndarray] | None = None,
            **fields) -> list[bytes]:
-    """The frames of one message (header + array frames)."""
+    """The frames of one message (header + array frames).
+
+    Raises:
+        WireError: an array of a dtype not on the wire.
+        ValueError: a field that is not JSON (NaN and infinities included).
+    """
     header = {"schema": WIRE_SCHEMA, "version": WIRE_VERSION, "id": int(msg_id),
               "type": msg_type, **fields}
     frames: list[bytes] = []
@@ -102,33 +121,113 @@ def encode(msg_type: str, msg_id: int, arrays: dict[str, np.ndarray] | None = No
     return [json.dumps(header, allow_nan=False).encode()] + frames
 
 
+def _refuse_constant(name: str):
+    raise WireError(f"header: expected finite numbers, got {name}")
+
+
+def _bounded_int(text: str) -> int:
+    if len(text.lstrip("-")) > MAX_INT_DIGITS:
+        raise WireError(f"header: expected integers of at most {MAX_INT_DIGITS} digits, got "
+                        f"one of {len(text)} characters")
+    return int(text)
+
+
+def _finite_float(text: str) -> float:
+    v = float(text)
+    if not math.isfinite(v):
+        raise WireError(f"header: expected finite numbers, got {text[:40]!r}")
+    return v
+
+
+def _check_depth(doc) -> None:
+    """Refuse JSON nested deeper than MAX_JSON_DEPTH (iteratively: no recursion)."""
+    stack = [(doc, 1)]
+    while stack:
+        node, depth = stack.pop()
+        if isinstance(node, dict | list):
+            if depth > MAX_JSON_DEPTH:
+                raise WireError(f"header: expected JSON nested at most {MAX_JSON_DEPTH} deep")
+            stack.extend((v, depth + 1) for v in (node.values() if isinstance(node, dict)
+                                                  else node))
+
+
+def parse_header(raw: bytes) -> dict:
+    """The JSON object of a header frame, under the wire's bounds (size, nesting, integer
+    length, finite numbers); :class:`WireError` naming what is wrong otherwise."""
+    if len(raw) > MAX_HEADER_BYTES:
+        raise WireError(f"header: expected at most {MAX_HEADER_BYTES} bytes, got {len(raw)}")
+    try:
+        header = json.loads(bytes(raw).decode("utf-8"), parse_constant=_refuse_constant,
+                            parse_int=_bounded_int, parse_float=_finite_float)
+    except WireError:
+        raise
+    except RecursionError:
+        raise WireError(f"header: expected JSON nested at most {MAX_JSON_DEPTH} deep") from None
+    except ValueError:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
+        raise WireError(f"header: expected a UTF-8 JSON object, got {bytes(raw[:40])!r}") \
+            from None
+    if not isinstance(header, dict):
+        raise WireError(f"header: expected a JSON object, got {type(header).__name__}")
+    _check_depth(header)
+    return header
+
+
+def _array_spec(spec) -> tuple[str, str, tuple[int, ...], int]:
+    """(name, dtype, shape, bytes) of one array description, strictly typed."""
+    if not isinstance(spec, dict) or set(spec) != {"name", "dtype", "shape"}:
+        raise WireError(f"header.arrays: expected objects of exactly name/dtype/shape, got "
+                        f"{str(spec)[:80]}")
+    name, dt, shape = spec["name"], spec["dtype"], spec["shape"]
+    if not isinstance(name, str) or not 0 < len(name) <= MAX_NAME_CHARS:
+        raise WireError(f"header.arrays.name: expected a string of 1 to {MAX_NAME_CHARS} "
+                        f"characters, got {str(name)[:80]!r}")
+    if not isinstance(dt, str) or dt not in WIRE_DTYPES:
+        raise WireError(f"arrays[{name!r}].dtype: expected one of {WIRE_DTYPES}, got "
+                        f"{str(dt)[:40]!r}")
+    if (not isinstance(shape, list) or len(shape) > MAX_DIMS
+            or not all(type(s) is int and s >= 0 for s in shape)):
+        raise WireError(f"arrays[{name!r}].shape: expected at most {MAX_DIMS} integers >= 0, "
+                        f"got {str(shape)[:80]}")
+    n = np.dtype(dt).itemsize
+    for s in shape:  # Python integers: no wrap-around; stop as soon as past the cap
+        n *= s
+        if n > MAX_ARRAY_BYTES:
+            raise WireError(f"arrays[{name!r}].shape: expected at most {MAX_ARRAY_BYTES} "
+                            f"bytes, {shape} {dt} is more")
+    return name, dt, tuple(shape), n
+
+
 def decode(frames: list[bytes]) -> tuple[dict, dict[str, np.ndarray]]:
     """Parse and validate one message: (header, arrays by name).
+
+    Every bound is checked before the part it bounds is read: the frame count, the
+    header's size, its nesting, integer length and numbers (NaN / Infinity refused), the
+    id (an integer, not a boolean, within int64), the type, and each array's description
+    (a name string, a wire dtype, at most :data:`MAX_DIMS` integer dimensions, at most
+    :data:`MAX_ARRAY_BYTES`) against its frame.
 
     Raises:
         WireError: naming the field, for garbage, another schema or version, or array
             frames that do not match their description.
     """
-    if not frames:
+    if not isinstance(frames, list | tuple) or not frames:
         raise WireError("message: expected at least a header frame, got none")
-    raw = bytes(frames[0])
-    if len(raw) > MAX_HEADER_BYTES:
-        raise WireError(f"header: expected at most {MAX_HEADER_BYTES} bytes, got {len(raw)}")
-    try:
-        header = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError):
-        raise WireError(f"header: expected a UTF-8 JSON object, got {raw[:40]!r}") from None
-    if not isinstance(header, dict):
-        raise WireError(f"header: expected a JSON object, got {type(header).__name__}")
+    if len(frames) > MAX_ARRAYS + 1:
+        raise WireError(f"message: expected at most {MAX_ARRAYS + 1} frames, got {len(frames)}")
+    header = parse_header(frames[0])
     if header.get("schema") != WIRE_SCHEMA:
-        raise WireError(f"header.schema: expected {WIRE_SCHEMA!r}, got {header.get('schema')!r}")
-    if header.get("version") != WIRE_VERSION:
-        raise WireError(f"header.version: expected {WIRE_VERSION}, got {header.get('version')!r}")
-    if not isinstance(header.get("id"), int):
-        raise WireError(f"header.id: expected an int, got {header.get('id')!r}")
-    if header.get("type") not in REQUEST_TYPES + REPLY_TYPES:
+        raise WireError(f"header.schema: expected {WIRE_SCHEMA!r}, got "
+                        f"{str(header.get('schema'))[:40]!r}")
+    v = header.get("version")
+    if type(v) is not int or v != WIRE_VERSION:
+        raise WireError(f"header.version: expected {WIRE_VERSION}, got {str(v)[:40]}")
+    mid = header.get("id")
+    if type(mid) is not int or not -_INT64 <= mid < _INT64:
+        raise WireError(f"header.id: expected an int64, got {str(mid)[:40]}")
+    kind = header.get("type")
+    if not isinstance(kind, str) or kind not in REQUEST_TYPES + REPLY_TYPES:
         raise WireError(f"header.type: expected one of {REQUEST_TYPES + REPLY_TYPES}, got "
-                        f"{header.get('type')!r}")
+                        f"{str(kind)[:40]!r}")
     specs = header.get("arrays", [])
     if not isinstance(specs, list) or len(specs) > MAX_ARRAYS:
         raise WireError(f"header.arrays: expected a list of at most {MAX_ARRAYS} specs")
@@ -137,18 +236,23 @@ def decode(frames: list[bytes]) -> tuple[dict, dict[str, np.ndarray]]:
                         f"{len(frames) - 1}")
     arrays = {}
     for spec, frame in zip(specs, frames[1:], strict=True):
-        try:
-            name, dt, shape = spec["name"], spec["dtype"], tuple(int(s) for s in spec["shape"])
-        except (KeyError, TypeError, ValueError):
-            raise WireError(f"header.arrays: expected name/dtype/shape, got {spec!r}") from None
-        if dt not in WIRE_DTYPES:
-            raise WireError(f"arrays[{name!r}].dtype: expected one of {WIRE_DTYPES}, got {dt!r}")
-        n = int(np.prod(shape)) * np.dtype(dt).itemsize
-        if any(s < 0 for s in shape) or len(frame) != n:
+        name, dt, shape, n = _array_spec(spec)
+        if name in arrays:
+            raise WireError(f"arrays[{name!r}]: expected once, described twice")
+        if len(frame) != n:
             raise WireError(f"arrays[{name!r}]: expected {n} bytes for shape {list(shape)} "
                             f"{dt}, got {len(frame)}")
         arrays[name] = np.frombuffer(bytes(frame), dtype=dt).reshape(shape)
     return header, arrays
+
+
+def number(header: dict, name: str) -> float:
+    """A header field that must be a finite JSON number (not a boolean), as a float."""
+    v = header.get(name)
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise WireError(f"{header.get('type')}.{name}: expected a finite number, got "
+                        f"{str(v)[:40]}")
+    return float(v)
 
 
 def recording_payload(rec: SweepRecording) -> tuple[dict, dict[str, np.ndarray]]:
@@ -179,5 +283,5 @@ def recording_from_payload(meta: dict, arrays: dict[str, np.ndarray]) -> SweepRe
         return SweepRecording.from_arrays(
             direction=direction, stiffness=stiffness,
             **{k: np.array(v, np.float64) for k, v in arrays.items()}, **meta)
-    except (TypeError, ValueError) as e:
-        raise WireError(f"recording: {e}") from None
+    except Exception as e:  # noqa: BLE001 - whatever the peer sent: a protocol error
+        raise WireError(f"recording: {type(e).__name__}: {e}") from None
