@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 
 class RigError(RuntimeError):
     """A rig failed (base class of the rig errors)."""
@@ -25,7 +27,10 @@ class RigProtocolError(RigError):
 
 
 def finite_number(name: str, value, *, positive: bool = False) -> float:
-    """``value`` as a finite float (``> 0`` with ``positive``), else ValueError naming ``name``."""
+    """``value`` as a finite float (``> 0`` with ``positive``), else ValueError naming ``name``
+    (neither a boolean nor a string is a number here)."""
+    if isinstance(value, bool | np.bool_ | str | bytes):
+        raise ValueError(f"{name}: expected a finite number, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError):

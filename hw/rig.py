@@ -56,6 +56,10 @@ __all__ = [
 ]
 
 
+#: The largest sweep sequence number (a run log names its files with it).
+MAX_SEQUENCE = 10**9 - 1
+
+
 @dataclasses.dataclass(frozen=True)
 class SweepCommand:
     """One commanded sweep (validated on construction).
@@ -81,11 +85,21 @@ class SweepCommand:
     indentation_mm: float
 
     def __post_init__(self):
-        if not isinstance(self.sequence, int | np.integer) or int(self.sequence) < 0:
-            raise ValueError(f"sequence: expected an int >= 0, got {self.sequence!r}")
+        if (isinstance(self.sequence, bool | np.bool_)
+                or not isinstance(self.sequence, int | np.integer)
+                or not 0 <= int(self.sequence) <= MAX_SEQUENCE):
+            raise ValueError(f"sequence: expected an int in [0, {MAX_SEQUENCE}], got "
+                             f"{self.sequence!r}")
+        if not isinstance(self.direction, str):
+            raise ValueError(f"direction: expected a string, got {self.direction!r}")
         check_direction(self.direction, "direction")
-        start = tuple(float(v) for v in np.asarray(self.start_mm, np.float64).reshape(-1))
-        if len(start) != 2 or not all(math.isfinite(v) for v in start):
+        try:
+            raw = np.asarray(self.start_mm, object)
+            start = tuple(float(v) for v in raw.reshape(-1)
+                          if not isinstance(v, bool | np.bool_ | str | bytes))
+        except (TypeError, ValueError):
+            start = ()
+        if len(start) != 2 or raw.shape != (2,) or not all(math.isfinite(v) for v in start):
             raise ValueError(f"start_mm: expected 2 finite numbers (x, y) in mm, got "
                              f"{self.start_mm!r}")
         object.__setattr__(self, "sequence", int(self.sequence))

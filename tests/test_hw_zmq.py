@@ -103,8 +103,10 @@ def test_wire_rejects_garbage_and_other_versions():
         decode(frames[:1])
 
 
-def _fake_server(behaviour, stop):
-    """A ROUTER that answers hello properly, then misbehaves on the next request."""
+def _fake_server(behaviour, stop, stops=None):
+    """A ROUTER that answers hello, heartbeats and stop properly (the reasons of the stops
+    it gets go to ``stops``), then misbehaves on the next request."""
+    stops = [] if stops is None else stops
     ctx = zmq.Context.instance()
     sock = ctx.socket(zmq.ROUTER)
     sock.setsockopt(zmq.LINGER, 0)
@@ -123,6 +125,11 @@ def _fake_server(behaviour, stop):
                 h, _ = decode(frames)
                 if h["type"] == "hello":
                     sock.send_multipart([peer, *encode("welcome", h["id"], rig={"kind": "fake"})])
+                elif h["type"] == "heartbeat" and behaviour != "silent":
+                    sock.send_multipart([peer, *encode("heartbeat", h["id"])])
+                elif h["type"] == "stop":
+                    stops.append(h.get("reason"))
+                    sock.send_multipart([peer, *encode("stopped", h["id"], sweeping=None)])
                 elif h["type"] in ("set_stiffness", "find_zero"):
                     reply = ("ack", {"stiffness_nm_per_rad": 0.68}) if h["type"] == \
                         "set_stiffness" else ("zero", {"zero_mm": 0.0})
@@ -173,8 +180,8 @@ def test_faulty_rig_gives_a_clear_error_and_an_intact_log(ctrl, tmp_path, behavi
 
 def test_watchdog_aborts_a_sweep_that_beats_but_never_ends(ctrl, tmp_path):
     """Heartbeats alone do not keep a sweep alive past expected_s + watchdog_s."""
-    stop = threading.Event()
-    endpoint, thread = _fake_server("beat_forever", stop)
+    stop, stops = threading.Event(), []
+    endpoint, thread = _fake_server("beat_forever", stop, stops)
     try:
         with ZmqRig(endpoint, timeout_s=0.3, retries=1, watchdog_s=0.4) as rig:
             t0 = time.monotonic()
@@ -186,6 +193,7 @@ def test_watchdog_aborts_a_sweep_that_beats_but_never_ends(ctrl, tmp_path):
         thread.join(5)
     assert res.status == "aborted" and res.abort["cause"] == "watchdog"
     assert "0.2 s + watchdog 0.4 s" in res.abort["detail"]
+    assert stops and stops[0].startswith("watchdog")  # the client told the rig to stop
     assert 0.6 <= waited < 5.0  # 0.2 + 0.4 s after the ack, not the heartbeats' "for ever"
     _, records, _ = read_log(tmp_path / "log")
     assert [r["type"] for r in records] == ["abort", "result"]

@@ -382,10 +382,12 @@ class RigServer:
         now = time.monotonic()
         if job["done"].is_set():
             kind, arrays, fields = job["reply"]
-            if job["stopped"] is not None and kind == "sweep_data":
+            if job["stopped"] is not None and kind == "sweep_data":  # a rig without stop
                 kind, arrays, fields = "abort", None, {
                     "cause": "stop", "detail": f"sweep {job['sequence']} stopped: "
                     f"{job['stopped']}", "recording": None}
+            elif job["stopped"] is not None and kind == "abort" and fields["cause"] == "stop":
+                fields = {**fields, "detail": f"{fields['detail']} ({job['stopped']})"}
             try:
                 frames = encode(kind, job["id"], arrays, **fields)
             except ValueError as e:
