@@ -146,3 +146,75 @@ def hostile_messages(seed: int, n: int) -> Iterator[list[bytes]]:
             yield _bad_fields(rng, mid)
         else:
             yield _bad_arrays(rng, mid)
+
+
+# -- run-log kill points ------------------------------------------------------------------
+
+#: Where :func:`write_faults` strikes an append: "torn" (half its bytes written: a kill
+#: or power loss mid-write), "line" (its first record written, the rest not: the point
+#: between an abort and its result), "after" (all written and fsynced, the process killed
+#: before it goes on), "enospc" (the write fails: a full disk).
+KILL_MODES = ("torn", "line", "after", "enospc")
+
+
+class Crash(BaseException):
+    """The simulated kill (a BaseException: nothing in the runner catches it)."""
+
+
+class write_faults:  # noqa: N801 - a context manager used like a function
+    """Within the ``with`` block, the ``at``-th append of any :class:`hw.runlog.RunLog`
+    (counted from 0) fails as ``mode`` says (:data:`KILL_MODES`): :class:`Crash` is
+    raised, or ``OSError(ENOSPC)`` for "enospc". :attr:`appends` counts the appends seen
+    (with ``at=None`` nothing fails: count a session's appends)."""
+
+    def __init__(self, at: int | None, mode: str = "after"):
+        if mode not in KILL_MODES:
+            raise ValueError(f"mode: expected one of {KILL_MODES}, got {mode!r}")
+        self.at, self.mode, self.appends = at, mode, 0
+
+    def __enter__(self) -> write_faults:
+        import errno
+
+        from .runlog import RunLog
+
+        self._real = real = RunLog._write
+        fault = self
+
+        def write(log, data: bytes) -> None:
+            k = fault.appends
+            fault.appends += 1
+            if k != fault.at:
+                return real(log, data)
+            if fault.mode == "enospc":
+                raise OSError(errno.ENOSPC, "No space left on device (injected)")
+            if fault.mode == "torn":
+                log._fh.write(data[:max(1, len(data) // 2)])
+                log._fh.flush()
+            elif fault.mode == "line":
+                real(log, data[:data.index(b"\n") + 1])
+            else:
+                real(log, data)
+            raise Crash(f"killed at append {k} ({fault.mode})")
+
+        RunLog._write = write
+        return self
+
+    def __exit__(self, *exc) -> None:
+        from .runlog import RunLog
+
+        RunLog._write = self._real
+
+
+class CountingRig:
+    """A rig wrapper that records the sequence of every sweep it is asked for."""
+
+    def __init__(self, rig):
+        self.rig = rig
+        self.swept: list[int] = []
+
+    def sweep(self, command):
+        self.swept.append(command.sequence)
+        return self.rig.sweep(command)
+
+    def __getattr__(self, name):
+        return getattr(self.rig, name)
