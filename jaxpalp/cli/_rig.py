@@ -25,7 +25,8 @@ def add_phantom_arguments(p) -> None:
     p.add_argument("--model", metavar="MODEL.nc", default=None,
                    help="fitted likelihood model (netCDF) for the sensor tables")
     p.add_argument("--max-force", type=float, default=None, metavar="N",
-                   help="force limit (N) that aborts a sweep (default 15)")
+                   help="force limit (N) that aborts a sweep (default 15; with --resume: at "
+                        "most the logged one)")
     p.add_argument("--sim-pace", type=float, default=0.0, metavar="FACTOR",
                    help="simulated rig: a sweep takes FACTOR x its duration in wall-clock "
                         "time (0: as fast as possible, default; 1: real time)")
@@ -63,13 +64,21 @@ def sim_rig(args, grid, tables):
 def curve_keys(path: str) -> tuple[bytes, bytes]:
     """The CurveZMQ (public, secret) key pair of a JSON key file (Z85), created if missing.
 
+    The file holds a secret key: an existing one must be readable by its owner only (mode
+    0600); a created one is.
+
     Raises:
-        ValueError: the file holds no 'public' and 'secret' keys.
+        ValueError: the file holds no 'public' and 'secret' keys, or others than its
+            owner may read or write it.
         MissingExtraError: pyzmq (the ``rig`` extra) is not installed.
     """
     from jaxpalp.extras import import_extra
 
     if os.path.exists(path):
+        mode = os.stat(path).st_mode & 0o777
+        if os.name == "posix" and mode & 0o077:
+            raise ValueError(f"--curve-keyfile: expected mode 0600 (owner only) for the "
+                             f"secret key in {path}, got {mode:04o}; chmod 600 it")
         with open(path) as fh:
             doc = json.load(fh)
         try:

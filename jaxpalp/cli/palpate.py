@@ -14,7 +14,10 @@ shipped model fitted on the simulator (``models.default_tables``) for the defaul
 samples from the same tables the controller uses (:func:`jaxpalp.cli.tables.load_tables`).
 
 ``--resume`` continues the session of ``--log DIR`` after a crash, with the options it
-was started with (stored in the log header). A ZeroMQ rig needs the ``rig`` extra.
+was started with (stored in the log header); ``--max-force`` and ``--watchdog`` given
+with it make the logged limits stricter (looser ones are refused). The limits are sent
+to a ZeroMQ rig in its handshake (the rig applies the stricter of its own and these). A
+ZeroMQ rig needs the ``rig`` extra.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ STORED_OPTIONS = ("rig", "depth", "no_nodule", "nodule_x", "nodule_y", "seed", "
                   "curve_server_key", "curve_keyfile")
 
 
-def _zmq_rig(args, endpoint: str):
+def _zmq_rig(args, endpoint: str, limits):
     from jaxpalp.extras import import_extra
 
     import_extra("zmq", "rig")  # names the extra before hw.zmq_client needs pyzmq
@@ -46,12 +49,14 @@ def _zmq_rig(args, endpoint: str):
         pair = curve_keys(args.curve_keyfile)
         print(f"jaxpalp palpate: CurveZMQ client key {pair[0].decode()}",
               file=sys.stderr, flush=True)
-    return ZmqRig(endpoint, timeout_s=args.timeout, watchdog_s=safety(args).watchdog_s,
-                  curve_server_key=key, curve_keypair=pair)
+    return ZmqRig(endpoint, timeout_s=args.timeout, watchdog_s=limits.watchdog_s,
+                  safety=limits, curve_server_key=key, curve_keypair=pair)
 
 
-def make_rig(args, grid, tables):
-    """The rig of ``--rig``: sim, replay:PATH or zmq:ENDPOINT."""
+def make_rig(args, grid, tables, limits=None):
+    """The rig of ``--rig``: sim, replay:PATH or zmq:ENDPOINT (sent ``limits``, default
+    those of the options)."""
+    limits = safety(args) if limits is None else limits
     spec = args.rig
     if spec == "sim":
         return sim_rig(args, grid, tables)
@@ -60,19 +65,33 @@ def make_rig(args, grid, tables):
 
         return ReplayRig(spec[len("replay:"):])
     if spec.startswith("zmq:"):
-        return _zmq_rig(args, spec[len("zmq:"):])
+        return _zmq_rig(args, spec[len("zmq:"):], limits)
     raise ValueError(f"--rig: expected sim, replay:PATH or zmq:ENDPOINT, got {spec!r}")
 
 
-def _restore_options(args) -> None:
-    """``--resume``: the options the session of ``--log`` was started with."""
-    from hw.runlog import read_log
+#: The limit options ``--resume`` may make stricter, and their SafetyLimits fields.
+RESUME_LIMITS = {"max_force": "max_force_n", "watchdog": "watchdog_s"}
 
-    header, _, _ = read_log(args.log)
+
+def _restore_options(args):
+    """``--resume``: the options the session of ``--log`` was started with, but the limit
+    options given now; returns the limits to resume under (the logged ones, made stricter
+    by those given; ``resume`` refuses looser ones)."""
+    import dataclasses
+
+    from hw.runlog import read_log
+    from hw.runner import logged_safety
+
+    given = {k: getattr(args, k) for k in RESUME_LIMITS if getattr(args, k) is not None}
+    header, records, _ = read_log(args.log)
     stored = header.get("options", {})
     for k in STORED_OPTIONS:
         if k in stored:
             setattr(args, k, stored[k])
+    for k, v in given.items():
+        setattr(args, k, v)
+    return dataclasses.replace(logged_safety(header, records),
+                               **{RESUME_LIMITS[k]: v for k, v in given.items()})
 
 
 def run(args) -> int:
@@ -80,6 +99,7 @@ def run(args) -> int:
     import json
 
     from hw.rig import RigError
+    from hw.runlog import RunLogBusy
     from hw.runner import resume, run_session
     from jaxpalp.controller import Controller
 
@@ -88,28 +108,34 @@ def run(args) -> int:
     def emit(line: str) -> None:
         print(line, file=out, flush=True)
 
-    if args.resume:
-        _restore_options(args)
+    limits = _restore_options(args) if args.resume else safety(args)
     grid, tables, _, source = rig_tables(args)
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"], rule=args.rule)
     try:
-        rig = make_rig(args, grid, tables)
+        rig = make_rig(args, grid, tables, limits)
     except RigError as e:  # e.g. a ZeroMQ rig that does not answer the handshake
         print(f"jaxpalp palpate: rig error: {e}", file=sys.stderr)
         return 1
     try:
         if args.resume:
-            res = resume(args.log, rig, ctrl, progress=emit)
+            res = resume(args.log, rig, ctrl, safety=limits, progress=emit)
         else:
             options = {k: getattr(args, k) for k in STORED_OPTIONS}
             options["tables"] = source
             emit(f"jaxpalp palpate: rig {rig.describe()['kind']}, rule {args.rule}, tables "
                  f"{source['source']}, log {args.log}")
-            res = run_session(rig, ctrl, args.log, seed=args.seed, safety=safety(args),
+            res = run_session(rig, ctrl, args.log, seed=args.seed, safety=limits,
                               progress=emit, options=options)
     except RigError as e:
         print(f"jaxpalp palpate: rig error: {e} (log kept in {args.log})", file=sys.stderr)
         return 1
+    except RunLogBusy as e:
+        print(f"jaxpalp palpate: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"jaxpalp palpate: interrupted; the rig was told to stop, log kept in "
+              f"{args.log} (--resume continues it)", file=sys.stderr)
+        return 130
     finally:
         rig.close()
     if args.json:
@@ -137,7 +163,8 @@ def add_arguments(p) -> None:
                    help="zmq rig: reply / heartbeat timeout (s, default 5)")
     p.add_argument("--watchdog", type=float, default=None, metavar="S",
                    help="zmq rig: abort a sweep not finished S s after the duration the rig "
-                        "announced, heartbeats or not (default 10)")
+                        "announced, heartbeats or not (default 10; with --resume: at most "
+                        "the logged one)")
     p.add_argument("--curve-server-key", default=None, metavar="Z85",
                    help="zmq rig: the server's CurveZMQ public key (encrypts the link)")
     p.add_argument("--curve-keyfile", default=None, metavar="FILE",

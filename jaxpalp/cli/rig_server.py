@@ -5,12 +5,21 @@
     jaxpalp rig-server [--endpoint tcp://127.0.0.1:5555] [--depth MM | --no-nodule]
                        [--nodule-x MM --nodule-y MM] [--seed N] [--sim-model physics|table]
                        [--curve-keyfile FILE [--curve-clients FILE]] [--idle-timeout S]
+                       [--insecure]
 
 The phantom options are ``jaxpalp palpate``'s; ``hw.zmq_server.RigServer`` answers the
-requests. Needs the ``rig`` extra (pyzmq).
+requests, under the limits of ``--max-force`` / ``--watchdog`` (a client may only make
+them stricter). An endpoint that is not loopback (``127.0.0.0/8``, ``::1``,
+``localhost``, ``ipc://``, ``inproc://``) is refused without CurveZMQ and a client
+allow-list (``--curve-keyfile`` and ``--curve-clients``) unless ``--insecure``. Needs the
+``rig`` extra (pyzmq).
 """
 
 from __future__ import annotations
+
+import ipaddress
+import re
+import sys
 
 from ._rig import add_phantom_arguments, curve_keys, rig_tables, sim_rig
 
@@ -27,6 +36,41 @@ def client_keys(path: str) -> list[bytes]:
     if not keys:
         raise ValueError(f"--curve-clients: expected at least one Z85 public key in {path}")
     return keys
+
+
+def is_loopback(endpoint: str) -> bool:
+    """Whether a ZeroMQ bind endpoint is reachable from this host only (a host name other
+    than ``localhost``, an interface name or ``*`` is not)."""
+    if endpoint.startswith(("ipc://", "inproc://")):
+        return True
+    m = re.fullmatch(r"tcp://(.+):(\d+|\*)", endpoint)
+    if m is None:
+        return False
+    host = m.group(1).strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_exposure(args) -> None:
+    """Refuse a non-loopback endpoint without CurveZMQ and a client allow-list, unless
+    ``--insecure`` (then warn on stderr).
+
+    Raises:
+        ValueError: naming ``--endpoint`` and what it needs.
+    """
+    if is_loopback(args.endpoint) or (args.curve_keyfile and args.curve_clients):
+        return
+    if not args.insecure:
+        raise ValueError(f"--endpoint: {args.endpoint} is reachable from other hosts; "
+                         "expected --curve-keyfile and --curve-clients (encryption and a "
+                         "client allow-list) to serve it, or --insecure to serve it anyway")
+    print(f"jaxpalp rig-server: WARNING: serving {args.endpoint} without "
+          f"{'a client allow-list' if args.curve_keyfile else 'CurveZMQ'} (--insecure): "
+          "any host that reaches it may move the probe", file=sys.stderr, flush=True)
 
 
 def _curve_options(args) -> dict:
@@ -48,6 +92,7 @@ def make_server(args):
     line that announces it ("jaxpalp rig-server: serving a ... SimRig on ENDPOINT ...")."""
     from jaxpalp.extras import import_extra
 
+    check_exposure(args)
     keys = _curve_options(args)
     import_extra("zmq", "rig")  # names the extra before hw.zmq_server needs pyzmq
     from hw.zmq_server import RigServer
@@ -86,3 +131,9 @@ def add_arguments(s) -> None:
     s.add_argument("--curve-clients", default=None, metavar="FILE",
                    help="with --curve-keyfile: admit only the clients whose CurveZMQ public "
                         "keys (Z85, one per line; lines starting with # ignored) are in FILE")
+    s.add_argument("--watchdog", type=float, default=None, metavar="S",
+                   help="stop a sweep whose client sent nothing for S s, or that runs S s "
+                        "past its announced duration (default 10)")
+    s.add_argument("--insecure", action="store_true",
+                   help="serve a non-loopback endpoint without CurveZMQ and a client "
+                        "allow-list (refused otherwise)")
