@@ -2,10 +2,12 @@
 
 :class:`SafetyLimits` is checked twice by the online runner: before a command is sent
 (:func:`check_command`: stiffness range, workspace, indentation, speed) and on every
-recording that comes back (:func:`check_recording`: the force limit), in addition to what
-the rig enforces itself (a :class:`hw.simrig.SimRig` and the reference server abort and
-retract the moment the force limit is exceeded, with :func:`force_exceedance` and the same
-:func:`force_limit_detail`). A violation raises :class:`SafetyAbort` carrying its cause
+recording that comes back (:func:`check_returned`: the recording answers its command, and
+:func:`check_recording`: the force limit, a NaN force sample counted as over it), in
+addition to what the rig enforces itself (a :class:`hw.simrig.SimRig` aborts and retracts
+the moment the force limit is exceeded, with :func:`force_exceedance` and the same
+:func:`force_limit_detail`; the reference server ``hw.zmq.RigServer`` checks every command
+and recording against its own limits combined with its client's). A violation raises :class:`SafetyAbort` carrying its cause
 (one of :data:`ABORT_CAUSES`). All names are also importable from :mod:`hw.rig` and
 :mod:`hw`.
 """
@@ -76,8 +78,12 @@ class SafetyLimits:
         watchdog_s: a sweep must end within the duration the rig announced for it plus
             this (s), whether or not it keeps sending heartbeats; enforced by
             ``hw.zmq.ZmqRig`` from its own ``watchdog_s`` (pass it this value;
-            ``jaxpalp palpate --watchdog`` sets both), since the rig protocol's ``sweep``
-            takes only the command. An in-process rig returns or raises by itself.
+            ``jaxpalp palpate --watchdog`` sets both), and by ``hw.zmq.RigServer`` with
+            the session's limits, which also stops a sweep whose client has sent
+            nothing for this long. An in-process rig returns or raises by itself.
+
+    Two sets of limits combine with :meth:`stricter` (the rig's and its client's, in the
+    ZeroMQ handshake); :meth:`check_within` refuses looser ones (a resumed session's).
     """
 
     max_force_n: float = 15.0

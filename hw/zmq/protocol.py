@@ -15,8 +15,12 @@ Requests (client -> rig) and their replies (rig -> client, same "id"):
 =================  ========================================  ===========================
 request "type"     fields                                    reply "type" and fields
 =================  ========================================  ===========================
-``hello``          ``client`` (str)                          ``welcome``: ``rig`` (the
-                                                             rig's description)
+``hello``          ``client`` (str), ``limits`` (optional:   ``welcome``: ``rig`` (the
+                   SafetyLimits as a dict)                   rig's description),
+                                                             ``session`` (str),
+                                                             ``limits`` (those applied:
+                                                             the stricter of the rig's
+                                                             and the client's)
 ``status``         -                                         ``status``: ``status``
                                                              (RigStatus as a dict)
 ``heartbeat``      -                                         ``heartbeat``
@@ -29,6 +33,9 @@ request "type"     fields                                    reply "type" and fi
                                                              ``heartbeat_s`` while
                                                              sweeping, then ``sweep_data``
                                                              or ``abort``
+``stop``           ``reason`` (str)                          ``stopped``: ``sweeping``
+                                                             (the sequence stopped, or
+                                                             null), ``detail``
 =================  ========================================  ===========================
 
 ``sweep_data`` carries ``recording``: the SweepRecording's metadata (``direction``,
@@ -37,22 +44,46 @@ as array frames named like :meth:`SweepRecording.arrays` (``force_time``, ``forc
 ``indentation``, ``position_time``, ``x``, ``y``, ``tactile_time``, ``tactile``,
 ``taxel_positions``; absent optional streams are omitted). ``abort`` carries ``cause``
 (one of :data:`hw.safety.ABORT_CAUSES`) and ``detail``, and the partial recording the same way
-when there is one (``recording`` null otherwise). Any request can be answered by
-``error``: ``message`` (a malformed request, a bad field, a rig fault).
+when there is one (``recording`` null otherwise); it also answers a ``find_zero``,
+``set_stiffness`` or ``sweep`` outside the session's limits. Any request can be answered
+by ``error``: ``message`` (a malformed request, a bad field, a rig fault; ``id`` -1 when
+the request's id could not be read). A session begins with ``hello``: the other motion
+requests of a client without one are refused.
+
+Bounds (:func:`decode`, checked before the part they bound is read): at most
+:data:`MAX_ARRAYS` + 1 frames; a header of at most :data:`MAX_HEADER_BYTES` (the sockets
+set ``ZMQ_MAXMSGSIZE`` = :data:`MAX_FRAME_BYTES`, so libzmq drops a peer that sends a
+larger frame before it is in memory), JSON nested at most :data:`MAX_JSON_DEPTH` deep,
+integers of at most :data:`MAX_INT_DIGITS` digits, no NaN / Infinity (nor a literal that
+overflows to one); ``id`` an int64 (not a boolean); each array a name string of at most
+:data:`MAX_NAME_CHARS` characters, a wire dtype, at most :data:`MAX_DIMS` non-negative
+integer dimensions whose product (in Python integers) stays within
+:data:`MAX_ARRAY_BYTES`, and exactly that many bytes.
 
 Timing: the client waits ``timeout_s`` for each reply (heartbeats count as replies during a
 sweep) but ends a sweep with an ``abort`` of cause "watchdog" when it is not finished
-``watchdog_s`` after the ``expected_s`` of its ``ack``, beating or not; it retries an
-unanswered request ``retries`` times with the same id; the rig answers a repeated
-``sweep`` id (or an already performed command ``sequence``) from its cache instead of
-moving again, so a retry never sweeps twice.
+``watchdog_s`` after the ``expected_s`` of its ``ack`` (an ``expected_s`` is believed up to
+the command's sweeping period plus a bound; before the ack the watchdog counts from that
+bound), beating or not, and then sends ``stop``; it also sends ``stop`` on a reply timeout
+during a sweep and on Ctrl-C. While it waits for a sweep it sends ``heartbeat`` requests;
+the rig stops a sweep by itself when its client has sent nothing for ``watchdog_s``, or when
+the sweep runs past its ``expected_s`` plus ``watchdog_s``. The client retries an
+unanswered request ``retries`` times with the same id; the rig answers a repeated ``sweep``
+of the same session (same sequence and command) from that session's cache instead of
+moving again, so a retry never sweeps twice; ``hello`` starts a new session with an empty
+cache, and a cached or running sweep is answered only to the client that asked for it.
 
 Security: the rig binds 127.0.0.1 by default. For a rig on another host use CurveZMQ:
 the rig holds a secret key (``zmq.curve_keypair()``, Z85 text), the client the rig's public
 key and its own pair; all traffic is then encrypted. Clients are authenticated when the rig
 runs a ZAP handler with the public keys it accepts (``RigServer(curve_allowed_clients=...)``,
 ``jaxpalp rig-server --curve-clients FILE``); without one, any client that holds the rig's
-public key may connect.
+public key may connect. ``jaxpalp rig-server`` refuses an endpoint that is not loopback
+without both (``--insecure`` overrides), and a key file that others may read.
+
+The message set grew (``stop`` / ``stopped``, ``hello.limits``, ``welcome.session`` /
+``limits``) without a version change: each addition is optional for the other side (a
+rig that does not know ``stop`` answers it with an ``error``, which the client tolerates).
 """
 
 from __future__ import annotations
