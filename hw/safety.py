@@ -7,9 +7,10 @@ recording that comes back (:func:`check_returned`: the recording answers its com
 addition to what the rig enforces itself (a :class:`hw.simrig.SimRig` aborts and retracts
 the moment the force limit is exceeded, with :func:`force_exceedance` and the same
 :func:`force_limit_detail`; the reference server ``hw.zmq.RigServer`` checks every command
-and recording against its own limits combined with its client's). A violation raises :class:`SafetyAbort` carrying its cause
-(one of :data:`ABORT_CAUSES`). All names are also importable from :mod:`hw.rig` and
-:mod:`hw`.
+and recording against its own limits combined with its client's). A violation raises
+:class:`SafetyAbort` carrying its cause (one of :data:`ABORT_CAUSES`); a recording that
+does not answer its command raises :class:`hw.errors.RigProtocolError`. All names are
+also importable from :mod:`hw.rig` and :mod:`hw`.
 """
 
 from __future__ import annotations
