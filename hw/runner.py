@@ -346,6 +346,21 @@ class _Session:
                              aborts[-1] if r["status"] == "aborted" else None, state,
                              str(self.log.path))
 
+    def restore_belief(self, action, go) -> None:
+        """Append the belief record of the last logged sweep when a crash left it out
+        (the replayed belief, bit for bit; its compute time unknown)."""
+        sweeps = self.log.of_type("sweep")
+        if not sweeps or not self.rows:
+            return
+        seq = sweeps[-1]["sequence"]
+        if any(r["type"] == "belief" and r["sequence"] == seq for r in self.log.records):
+            return
+        row = self.rows[-1]
+        self.log.append({"type": "belief", "sequence": seq,
+                         **{k: row[k] for k in ("p_nodule", "max_p_depth", "info_gain_nats",
+                                                "valid", "p_depth", "compute_s")},
+                         "next_action": action_dict(action), "continue": bool(go)})
+
     def mark_resumed(self) -> int:
         """Log and print the resumption (and the replayed rows); returns the logged sweeps."""
         n = len(self.log.of_type("sweep"))
@@ -468,7 +483,7 @@ def resume(
     A truncated last record is discarded with a warning. A session that already ended
     (a "result" record, or a safety abort whose result a crash did not write) is
     returned as it ended. A raw recording logged without its sweep record is processed,
-    not swept again.
+    not swept again; a sweep record logged without its belief record gets it (replayed).
 
     Args:
         log: the run log directory.
@@ -509,6 +524,7 @@ def resume(
             emit(f"resumed {runlog.path}: the session ended with an abort "
                  f"({abort['cause']}); its result is written now")
             return session._finish(state, abort, logged=True)
+        session.restore_belief(action, go)
         session.pending = _pending_raw(runlog.records)
         n_sweeps = session.mark_resumed()
         return session.loop(state, action, go, n_sweeps, n_lateral)

@@ -147,8 +147,9 @@ def replay_state(controller: Controller, records: list[dict], seed: int):
         _check_decision(i, rec["action"], action, go)
         obs = _logged_observation(rec)
         state, action, go = controller.step(state, action, *obs)
+        compute_s = beliefs[i].get("compute_s") if i in beliefs else None
         row = sweep_row(controller, state, SweepCommand.from_dict(rec["command"]), obs,
-                        beliefs[i]["compute_s"] if i in beliefs else math.nan)
+                        math.nan if compute_s is None else compute_s)
         if i in beliefs:
             _check_belief(i, row, beliefs[i])
         rows.append(row)

@@ -426,34 +426,46 @@ def test_rig_timeout_during_a_sweep_sends_stop():
     assert stops == ["reply timeout during the sweep"]
 
 
-def test_ctrl_c_during_a_sweep_sends_stop_and_is_logged(ctrl, tmp_path):
-    import _thread
+class _CtrlCSocket:
+    """A client socket whose next poll raises KeyboardInterrupt once ``armed`` is set (a
+    Ctrl-C that lands while the client waits for a sweep)."""
 
-    stop = threading.Event()
+    def __init__(self, sock, armed):
+        self._sock, self._armed = sock, armed
+
+    def poll(self, *a, **kw):
+        if self._armed.is_set():
+            self._armed.clear()
+            raise KeyboardInterrupt
+        return self._sock.poll(*a, **kw)
+
+    def __getattr__(self, name):
+        return getattr(self._sock, name)
+
+
+def test_ctrl_c_during_a_sweep_sends_stop_and_is_logged(ctrl, tmp_path):
+    stop, armed = threading.Event(), threading.Event()
 
     def answer(sock, peer, h):
-        if h["type"] == "sweep":  # acks, never ends; Ctrl-C 0.2 s later, mid-sweep
+        if h["type"] == "sweep":  # acks and never ends; Ctrl-C while the client waits
             sock.send_multipart([peer, *encode("ack", h["id"], expected_s=60.0)])
-            beating.append((peer, h["id"]))
-            timer.start()
+            armed.set()
         elif h["type"] == "set_stiffness":
             sock.send_multipart([peer, *encode("ack", h["id"], stiffness_nm_per_rad=h[
                 "stiffness_nm_per_rad"])])
         elif h["type"] == "find_zero":
             sock.send_multipart([peer, *encode("zero", h["id"], zero_mm=0.0)])
 
-    beating = []
     endpoint, thread, stops = _rig_server_fake(stop, answer)
-    timer = threading.Timer(0.2, _thread.interrupt_main)
     try:
         with ZmqRig(endpoint, timeout_s=5.0, retries=0) as rig:
+            rig._sock = _CtrlCSocket(rig._sock, armed)
             with pytest.raises(KeyboardInterrupt):
                 run_session(rig, ctrl, tmp_path / "log", process=scipy_features,
                             progress=False)
     finally:
-        timer.cancel()
         stop.set()
         thread.join(5)
-    assert beating and stops[0] == "interrupted (Ctrl-C)"
+    assert stops[0] == "interrupted (Ctrl-C)"
     _, records, _ = read_log(tmp_path / "log")
     assert [(r["type"], r["cause"]) for r in records] == [("abort", "interrupted")]

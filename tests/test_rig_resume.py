@@ -57,6 +57,12 @@ def _durable(log):
     return {r["sequence"] for r in records if r["type"] in ("raw", "abort")}
 
 
+def _types(log):
+    """(type, sequence) of a log's records but its "resume" ones."""
+    _, records, _ = read_log(log)
+    return [(r["type"], r.get("sequence")) for r in records if r["type"] != "resume"]
+
+
 def _sweeps(log):
     _, records, _ = read_log(log)
     return [(r["sequence"], r["observation"], r["recording"]["sha256"])
@@ -70,43 +76,60 @@ def references(ctrl, tmp_path_factory):
         log = tmp_path_factory.mktemp("ref") / scenario
         with write_faults(None) as count:
             res = _run(ctrl, scenario, log)
-        out[scenario] = (res, _sweeps(log), count.appends)
+        out[scenario] = (res, _sweeps(log), count.appends, log)
     return out
 
 
-@pytest.mark.parametrize("scenario,mode", [
-    ("completed", "torn"), ("completed", "after"),  # "line" is "after" for one record
-    ("aborted", "torn"), ("aborted", "line"), ("aborted", "after"),
-])
-def test_kill_at_every_append_then_resume(ctrl, references, tmp_path, scenario, mode):
-    ref, ref_sweeps, appends = references[scenario]
-    assert appends >= (10 if scenario == "completed" else 1)
-    for at in range(appends):
-        log = tmp_path / f"{at}"
-        with write_faults(at, mode), pytest.raises(Crash):
-            _run(ctrl, scenario, log)
-        durable = _durable(log)
-        rig = _rig(scenario)
-        res = _resume(ctrl, scenario, log, rig)
-        assert (res.status, res.result) == (ref.status, ref.result), (at, mode)
-        assert _sweeps(log) == ref_sweeps, (at, mode)  # none lost, none twice
-        assert not durable & set(rig.swept), (at, mode, durable, rig.swept)  # none repeated
-        _, records, _ = read_log(log)
-        assert [r["type"] for r in records].count("result") == 1
+def _resume_checked(ctrl, scenario, log, at, mode):
+    """Resume with a fault at append ``at`` of the resumed process; returns the result or
+    None (killed again). The rig must not be asked for a sweep the log already holds."""
+    durable, rig = _durable(log), _rig(scenario)
+    try:
+        with write_faults(at, mode):
+            res = _resume(ctrl, scenario, log, rig)
+    except (Crash, OSError):
+        res = None
+    assert not durable & set(rig.swept), (at, mode, durable, rig.swept)  # none repeated
+    return res
 
 
-def test_a_full_disk_fails_the_session_and_resume_completes_it(ctrl, references, tmp_path):
-    ref, ref_sweeps, appends = references["completed"]
-    for at in (0, appends // 2, appends - 1):
-        log = tmp_path / f"{at}"
-        with write_faults(at, "enospc"), pytest.raises(OSError, match="No space left"):
-            _run(ctrl, "completed", log)
-        res = _resume(ctrl, "completed", log)
-        assert res.result == ref.result and _sweeps(log) == ref_sweeps
+@pytest.mark.parametrize("mode", ["torn", "after", "enospc"])
+def test_kill_at_every_append_in_a_chain_of_resumes(ctrl, references, tmp_path, mode):
+    """Killed at the first append, then each resume killed one append further (the resume
+    record itself too), until a resume completes: every append of the session is a kill
+    point once ("enospc": a full disk), and the end is the uninterrupted session's."""
+    ref, ref_sweeps, appends, _ = references["completed"]
+    log = tmp_path / "log"
+    with write_faults(0, mode), pytest.raises((Crash, OSError)):
+        _run(ctrl, "completed", log)
+    assert _resume_checked(ctrl, "completed", log, 0, mode) is None  # at the resume record
+    # a torn or failed append is redone by the next resume (its append 1): strike after it
+    at, kills, res = (1 if mode == "after" else 2), 2, None
+    while res is None:
+        res = _resume_checked(ctrl, "completed", log, at, mode)
+        kills += res is None
+        assert kills <= 2 * appends, "the resumes make no progress"
+    assert kills == appends + 1  # each append of the session once, and a resume record
+    assert (res.status, res.result) == (ref.status, ref.result)
+    assert _sweeps(log) == ref_sweeps  # none lost, none twice
+    assert _types(log) == _types(references["completed"][3])  # every record, once
+
+
+@pytest.mark.parametrize("mode", ["torn", "line", "after", "enospc"])
+def test_kill_an_aborting_session_at_its_append(ctrl, references, tmp_path, mode):
+    ref, _, appends, _ = references["aborted"]
+    assert appends == 1  # the abort and the result: one write
+    log = tmp_path / "log"
+    with write_faults(0, mode), pytest.raises((Crash, OSError)):
+        _run(ctrl, "aborted", log)
+    res = _resume_checked(ctrl, "aborted", log, None, mode)
+    assert (res.status, res.result, res.abort["cause"]) == (ref.status, ref.result,
+                                                            "force_limit")
+    assert _types(log) == [("abort", 0), ("result", None)]
 
 
 def test_abort_and_result_are_one_append_and_the_abort_is_terminal(ctrl, references, tmp_path):
-    ref, _, appends = references["aborted"]
+    ref, _, appends, _ = references["aborted"]
     assert ref.status == "aborted" and appends == 1  # abort + result: one write
     log = tmp_path / "a"
     with write_faults(0, "line"), pytest.raises(Crash):  # the abort durable, not the result
@@ -121,7 +144,7 @@ def test_abort_and_result_are_one_append_and_the_abort_is_terminal(ctrl, referen
 
 def test_a_sweep_whose_processing_raises_is_processed_on_resume_not_swept_again(
         ctrl, references, tmp_path):
-    ref, ref_sweeps, _ = references["completed"]
+    ref, ref_sweeps, _, _ = references["completed"]
     calls = {"n": 0}
 
     def flaky(rec):
