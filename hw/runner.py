@@ -161,6 +161,17 @@ def format_row(row: dict) -> str:
     return summary.format_sweep_row(row, measured=True)
 
 
+def _same_stiffness(reported, commanded: float) -> bool:
+    """Whether a stiffness a rig reports (Nm/rad) is the commanded one (1e-6 relative)."""
+    if isinstance(reported, bool):
+        return False
+    try:
+        k = float(reported)
+    except (TypeError, ValueError):
+        return False
+    return abs(k - commanded) <= 1e-6 * max(1.0, abs(commanded))
+
+
 def _estimate(ctrl: Controller, state: ControllerState) -> tuple[float, float]:
     r = ctrl.result(state)
     return float(r.x), float(r.y)
@@ -215,8 +226,7 @@ class _Session:
         try:
             check_command(cmd, self.safety)
             k = self.rig.set_stiffness(cmd.stiffness_nm_per_rad)
-            if not isinstance(k, int | float) or abs(float(k) - cmd.stiffness_nm_per_rad) > \
-                    1e-6 * max(1.0, abs(cmd.stiffness_nm_per_rad)):
+            if not _same_stiffness(k, cmd.stiffness_nm_per_rad):
                 raise RigProtocolError(f"set_stiffness: expected the rig to set "
                                        f"{cmd.stiffness_nm_per_rad} Nm/rad, it reports {k!r}")
             zero = self._zero(cmd)
@@ -231,9 +241,8 @@ class _Session:
         except RigError as e:
             self._log_failure(cmd, e)
             raise
-        except KeyboardInterrupt:
-            self._stop_rig()
-            self._log_failure(cmd, None)
+        except KeyboardInterrupt:  # a ZmqRig has sent its stop; an in-process rig is
+            self._log_failure(cmd, None)  # interrupted in this process
             raise
         return zero, rec, None
 
@@ -406,7 +415,9 @@ def run_session(
 
     Raises:
         RigError: the rig failed (logged first).
+        KeyboardInterrupt: Ctrl-C (logged first, as an "interrupted" abort: resumable).
         ValueError: the log directory already holds a session.
+        hw.runlog.RunLogBusy: another process is creating a log there.
     """
     if not isinstance(controller, Controller):
         raise ValueError(f"controller: expected a jaxpalp.Controller, got "
