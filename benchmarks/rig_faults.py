@@ -13,7 +13,7 @@
   on a fresh rig, and compared with the uninterrupted session: a sweep is *lost* when the
   resumed log lacks one of the uninterrupted log's sweeps or differs from it, *repeated*
   when it is logged twice or the rig is asked again for a sequence whose raw recording
-  or abort was durable before the kill.
+  (a sweep record or ``pending.json``) or abort was durable before the kill.
 
 Run: ``python benchmarks/rig_faults.py [--messages 20000] [--json OUT]``
 """
@@ -137,8 +137,11 @@ def kill_points() -> dict:
                                         progress=False)
                     except (Crash, OSError):
                         pass
+                    pending = log / "pending.json"
                     durable = {r["sequence"] for r in records(log)
-                               if r["type"] in ("raw", "abort")}
+                               if r["type"] in ("sweep", "abort")}
+                    if pending.exists():
+                        durable.add(json.loads(pending.read_text())["sequence"])
                     again = rig(s)
                     with warnings.catch_warnings():
                         warnings.simplefilter("ignore", RunLogWarning)

@@ -1,8 +1,8 @@
 """The run log's record store: the hand-written CRC-32 journal (``hw.runlog``) against
 SQLite (the standard library's ``sqlite3``, WAL), for append latency and crash behaviour.
 
-Both stores get the same records (a session's real sweep / belief records, a few KB of
-JSON each) and make each append durable before it returns: the journal writes one line
+Both stores get the same records (shaped like a session's sweep / belief records, about
+1 KB of JSON each) and make each append durable before it returns: the journal writes one line
 and fsyncs; SQLite commits one transaction in WAL mode with ``synchronous=FULL`` (the
 setting that survives a power loss; ``NORMAL`` is measured too, durable only against a
 process kill). Latency: median and 99th percentile of one append, and of the two-record
@@ -41,7 +41,7 @@ sys.path.insert(0, str(ROOT))
 
 
 def _records(n: int) -> list[dict]:
-    """``n`` records shaped like a session's (sweep, belief, raw, in turn)."""
+    """``n`` records shaped like a session's (sweep and belief in turn)."""
     base = {
         "sweep": {"type": "sweep", "sequence": 0, "time_unix_s": 1.7e9,
                   "command": {"sequence": 0, "direction": "lateral",
@@ -57,12 +57,9 @@ def _records(n: int) -> list[dict]:
                    "info_gain_nats": 0.8, "valid": True,
                    "p_depth": [1.0 / 32] * 32, "compute_s": 0.004,
                    "next_action": {"direction": 1, "stiffness_index": 7}, "continue": True},
-        "raw": {"type": "raw", "sequence": 0, "time_unix_s": 1.7e9, "zero_mm": 0.0,
-                "command": {"sequence": 0}, "recording": {"file": "sweeps/sweep_0000.nc",
-                                                          "sha256": "0" * 64}},
     }
-    kinds = ("raw", "sweep", "belief")
-    return [{**base[kinds[i % 3]], "sequence": i // 3} for i in range(n)]
+    kinds = ("sweep", "belief")
+    return [{**base[kinds[i % 2]], "sequence": i // 2} for i in range(n)]
 
 
 class Journal:

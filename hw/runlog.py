@@ -2,13 +2,10 @@
 
 Layout of a run log directory::
 
-    session.json        header: schema "jaxpalp.run_log", schema_version 2, creation time,
+    session.json        header: schema "jaxpalp.run_log", schema_version 1, creation time,
                         the controller's fingerprint, the exploration plan, the rig's
                         description, the seed and free-form options (e.g. the CLI's)
     records.jsonl       one JSON object per line, appended in order:
-                          {"type": "raw", ...}     a sweep's raw recording (file, SHA-256),
-                                                   command and 0 mm height, logged before
-                                                   its features are computed
                           {"type": "sweep", ...}   a sweep: command, 0 mm height, action
                                                    (the decision), features, the exact
                                                    float32 observation fed to the
@@ -27,11 +24,13 @@ Layout of a run log directory::
     sweeps/sweep_NNNN.nc  the raw SweepRecording of sweep NNNN (netCDF-4, the layout of
                         :mod:`jaxpalp.recording`); ``sweep_NNNN_aborted.nc`` the partial
                         recording of an aborted sweep
+    pending.json        the last raw recording written (file, SHA-256), with its command
+                        and 0 mm height, before its features are computed: a recording
+                        whose sweep record a crash (or a failed feature extraction) left
+                        out is processed on resume instead of being swept again; stale
+                        once its sequence has a sweep record
     lock                held with an exclusive ``flock`` by the one process that has the
                         log open for appending (:class:`RunLogBusy` for a second one)
-
-Schema version 2 added the "raw" record; version 1 logs are read, and resuming one
-rewrites its header to version 2.
 
 Durability: a recording is written to a temporary file, fsynced, renamed into place and
 the directory fsynced *before* its record line is appended; every append (one line, or
@@ -72,14 +71,13 @@ from jaxpalp.io import check_schema
 from jaxpalp.recording import SweepRecording, from_xarray, to_xarray
 
 LOG_SCHEMA = "jaxpalp.run_log"
-LOG_SCHEMA_VERSION = 2
-#: Schema versions :func:`read_log` reads (1: before the "raw" record).
-READ_VERSIONS = (1, 2)
+LOG_SCHEMA_VERSION = 1
 HEADER_FILE = "session.json"
+PENDING_FILE = "pending.json"
 RECORDS_FILE = "records.jsonl"
 SWEEPS_DIR = "sweeps"
 LOCK_FILE = "lock"
-RECORD_TYPES = ("raw", "sweep", "belief", "abort", "resume", "result")
+RECORD_TYPES = ("sweep", "belief", "abort", "resume", "result")
 #: What a record's recording file may be called (relative to the log directory).
 RECORDING_NAME = re.compile(r"sweeps/sweep_[0-9]{4,9}(_aborted)?\.nc")
 _SHA256 = re.compile(r"[0-9a-f]{64}")
@@ -156,10 +154,7 @@ def decode_record(line: bytes) -> dict:
 
 
 def check_header(header: dict) -> dict:
-    """Validate a run log header's schema and version (one of :data:`READ_VERSIONS`)."""
-    version = header.get("schema_version") if isinstance(header, dict) else None
-    if version in READ_VERSIONS and type(version) is int:
-        return check_schema(header, LOG_SCHEMA, version, HEADER_FILE, sep=".")
+    """Validate a run log header's schema and version."""
     return check_schema(header, LOG_SCHEMA, LOG_SCHEMA_VERSION, HEADER_FILE, sep=".")
 
 
@@ -310,9 +305,6 @@ class RunLog:
                     fh.truncate(good)
                     fh.flush()
                     os.fsync(fh.fileno())
-            if header["schema_version"] != LOG_SCHEMA_VERSION:  # appends may add v2 records
-                header = {**header, "schema_version": LOG_SCHEMA_VERSION}
-                _write_durable(d / HEADER_FILE, (json.dumps(header, indent=1) + "\n").encode())
             (d / SWEEPS_DIR).mkdir(exist_ok=True)
             return cls(d, header, records, fd)
         except BaseException:
@@ -346,6 +338,32 @@ class RunLog:
         data = bytes(data) if not isinstance(data, bytes) else data
         _write_durable(self.path / rel, data)
         return {"file": rel, "sha256": hashlib.sha256(data).hexdigest()}
+
+    def save_pending(self, pending: dict) -> dict:
+        """Write :data:`PENDING_FILE` durably: the raw recording about to be processed
+        ({"sequence", "command", "zero_mm", "recording": {"file", "sha256"}})."""
+        pending = jsonable(pending)
+        _write_durable(self.path / PENDING_FILE, _canonical(pending).encode() + b"\n")
+        return pending
+
+    def pending(self) -> dict | None:
+        """The pending raw recording (see :meth:`save_pending`), or None.
+
+        Raises:
+            ValueError: a pending file that is not such a JSON object.
+        """
+        p = self.path / PENDING_FILE
+        if not p.exists():
+            return None
+        try:
+            doc = json.loads(p.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise ValueError(f"{PENDING_FILE}: expected JSON ({e})") from None
+        if not isinstance(doc, dict) or not {"sequence", "command", "zero_mm",
+                                             "recording"} <= set(doc):
+            raise ValueError(f"{PENDING_FILE}: expected sequence, command, zero_mm and "
+                             "recording")
+        return doc
 
     def load_recording(self, ref: dict) -> SweepRecording:
         """Read a recording referenced by a record, verifying its SHA-256."""

@@ -11,8 +11,8 @@ session loop):
    against its command and the limits (:func:`hw.safety.check_returned`: direction,
    stiffness, commanded metadata, position and indentation streams, the force limit with
    a NaN force sample counted as over it);
-3. *measure*: the raw recording is written and its "raw" record appended, fsynced,
-   *before* it is processed by the signal pipeline (``jaxpalp.signal.process``:
+3. *measure*: the raw recording is written and named in the log's ``pending.json``,
+   both fsynced, *before* it is processed by the signal pipeline (``jaxpalp.signal.process``:
    Savitzky-Golay, ALS baseline, force peak prominence, x_n / y_n at the peak) into the
    exact float32 observation (:func:`hw.session_state.observation`);
 4. its features, the decision and the observation are appended to the run log, flushed
@@ -194,7 +194,7 @@ class _Session:
         self.rows: list[dict] = []
         self.zero_xy: tuple[float, float] | None = None
         self.zero_mm: float | None = None
-        self.pending: dict | None = None  # a "raw" record a crash left without its sweep
+        self.pending: dict | None = None  # a raw recording a crash left without its sweep
 
     def loop(self, state, action, go, sequence: int, n_lateral: int) -> SessionResult:
         """Sweep until Algorithm 1 stops or a safety abort; returns the session's outcome."""
@@ -256,11 +256,11 @@ class _Session:
                 pass
 
     def _pending(self, cmd: SweepCommand):
-        """The raw recording of the pending "raw" record (after a crash before its sweep
-        record): (0 mm height, recording, raw record), the rig not asked again."""
+        """The pending raw recording (after a crash before its sweep record):
+        (0 mm height, recording, pending entry), the rig not asked again."""
         raw, self.pending = self.pending, None
         if raw["command"] != cmd.to_dict():
-            raise ValueError(f"records[raw {cmd.sequence}].command: expected {cmd.to_dict()} "
+            raise ValueError(f"pending.command: expected {cmd.to_dict()} "
                              f"as the controller commands it now, logged {raw['command']}")
         self.emit(f"sweep {cmd.sequence + 1}: its raw recording was logged before the crash; "
                   "processed now, not swept again")
@@ -300,14 +300,13 @@ class _Session:
 
     def _measure(self, cmd: SweepCommand, action: Action, zero, rec: SweepRecording,
                  raw: dict | None = None):
-        """Phases 3-4: the recording and its "raw" record written durably (unless
-        ``raw``, the record a crash left), then features and observation, then the sweep
-        record. Returns (observation, processing time s)."""
+        """Phases 3-4: the recording and the pending entry naming it written durably
+        (unless ``raw``, the entry a crash left), then features and observation, then the
+        sweep record. Returns (observation, processing time s)."""
         if raw is None:
             ref = self.log.save_recording(cmd.sequence, rec)
-            raw = self.log.append({"type": "raw", "sequence": cmd.sequence,
-                                   "time_unix_s": time.time(), "command": cmd.to_dict(),
-                                   "zero_mm": zero, "recording": ref})
+            raw = self.log.save_pending({"sequence": cmd.sequence, "command": cmd.to_dict(),
+                                         "zero_mm": zero, "recording": ref})
         ref = raw["recording"]
         t0 = time.perf_counter()
         features = self.process(rec)
@@ -453,24 +452,24 @@ def _terminal_abort(records: list[dict]) -> dict | None:
     return None
 
 
-def _pending_raw(records: list[dict]) -> dict | None:
-    """The "raw" record of a sweep whose sweep record a crash did not write."""
-    swept = {r["sequence"] for r in records if r["type"] == "sweep"}
-    raws = [r for r in records if r["type"] == "raw" and r["sequence"] not in swept]
-    if not raws:
+def _pending_raw(log: RunLog) -> dict | None:
+    """The pending raw recording of the next sweep, whose sweep record a crash did not
+    write (None: none, or a stale one of a logged sweep); its name and SHA-256 checked."""
+    pending = log.pending()
+    n = len(log.of_type("sweep"))
+    if pending is None or pending["sequence"] != n:
         return None
-    n = len(swept)
-    if len(raws) > 1 or raws[0]["sequence"] != n:
-        raise ValueError(f"records: expected at most one raw recording without its sweep "
-                         f"record, of sweep {n}; found those of "
-                         f"{[r['sequence'] for r in raws]}")
-    return raws[0]
+    try:
+        verify_recording(log.path, pending["recording"])
+    except (ValueError, OSError) as e:
+        raise ValueError(f"pending.json (sweep {n}): {e}") from None
+    return pending
 
 
 def _verify_recordings(log: RunLog) -> None:
     """Every recording the log names: its name under sweeps/ and its SHA-256."""
     for r in log.records:
-        if r["type"] in ("raw", "sweep", "abort") and r.get("recording") is not None:
+        if r["type"] in ("sweep", "abort") and r.get("recording") is not None:
             try:
                 verify_recording(log.path, r["recording"])
             except (ValueError, OSError) as e:
@@ -536,6 +535,6 @@ def resume(
                  f"({abort['cause']}); its result is written now")
             return session._finish(state, abort, logged=True)
         session.restore_belief(action, go)
-        session.pending = _pending_raw(runlog.records)
+        session.pending = _pending_raw(runlog)
         n_sweeps = session.mark_resumed()
         return session.loop(state, action, go, n_sweeps, n_lateral)

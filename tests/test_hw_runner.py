@@ -193,7 +193,7 @@ def test_corrupt_middle_record_raises(setup, tmp_path):
     res = _run(ctrl, tmp_path, "a", depth=None)
     p = tmp_path / "a" / "records.jsonl"
     lines = p.read_bytes().splitlines(keepends=True)
-    lines[0] = lines[0].replace(b'"type":"raw"', b'"type":"swoop"')
+    lines[0] = lines[0].replace(b'"type":"sweep"', b'"type":"swoop"')
     p.write_bytes(b"".join(lines))
     with pytest.raises(ValueError, match="line 1: .*corrupt before its last record"):
         read_log(res.log_path)
@@ -206,7 +206,7 @@ def test_log_of_another_schema_version_is_refused(setup, tmp_path):
     h = json.loads(p.read_text())
     h["schema_version"] = 99
     p.write_text(json.dumps(h))
-    with pytest.raises(ValueError, match="session.json.schema_version: expected 2, got 99"):
+    with pytest.raises(ValueError, match="session.json.schema_version: expected 1, got 99"):
         resume(
             res.log_path, SimRig(None, model="table"), ctrl, process=scipy_features, progress=False
         )

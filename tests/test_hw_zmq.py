@@ -62,8 +62,7 @@ def test_session_over_loopback_matches_the_direct_rig(ctrl, server, tmp_path):
                          tmp_path / "direct", process=scipy_features, progress=False)
     assert net.status == "completed" and net.result == direct.result
     _, records, _ = read_log(tmp_path / "net")
-    assert [r["type"] for r in records[:2]] == ["raw", "sweep"]
-    assert records[-1]["type"] == "result"
+    assert records[0]["type"] == "sweep" and records[-1]["type"] == "result"
 
 
 def test_recording_survives_the_wire_exactly():

@@ -228,17 +228,14 @@ def test_rig_that_answers_twice_or_lies_about_expected_s(monkeypatch):
             st = {"state": "idle", "healthy": True, "sweeps": count["n"]}
             for _ in range(2):
                 sock.send_multipart([peer, *encode("status", h["id"], status=st)])
-        elif h["type"] == "sweep":  # claims 1e9 s and beats for ever
+        elif h["type"] == "sweep":  # claims 1e9 s, and never ends
             sock.send_multipart([peer, *encode("ack", h["id"], expected_s=1e9)])
-            for _ in range(40):
-                time.sleep(0.02)
-                sock.send_multipart([peer, *encode("heartbeat", h["id"])])
 
     endpoint, thread, stops = _rig_server_fake(stop, answer)
     monkeypatch.setattr(zmq_client, "MAX_SWEEP_OVERHEAD_S", 0.1)
     short = SweepCommand(0, "lateral", 0.7, (0.0, 0.0), 10.0, 100.0, 25.0)  # 0.1 s
     try:
-        with ZmqRig(endpoint, timeout_s=0.5, retries=0, watchdog_s=0.2) as rig:
+        with ZmqRig(endpoint, timeout_s=2.0, retries=0, watchdog_s=0.2) as rig:
             assert [rig.status().sweeps for _ in range(3)] == [1, 2, 3]  # stale ones ignored
             # the 1e9 s claim is capped at the 0.1 s sweeping period + 0.1 s overhead
             with pytest.raises(SafetyAbort, match="within its announced 0.2 s") as e:

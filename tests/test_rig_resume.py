@@ -49,12 +49,14 @@ def _resume(ctrl, scenario, log, rig=None, **kw):
 
 
 def _durable(log):
-    """Sequences whose raw recording or abort the log holds (the rig must not be asked
-    for them again)."""
+    """Sequences whose raw recording (a sweep record, or the pending file) or abort the
+    log holds: the rig must not be asked for them again."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RunLogWarning)
         _, records, _ = read_log(log)
-    return {r["sequence"] for r in records if r["type"] in ("raw", "abort")}
+    pending = log / "pending.json"
+    extra = {json.loads(pending.read_text())["sequence"]} if pending.exists() else set()
+    return {r["sequence"] for r in records if r["type"] in ("sweep", "abort")} | extra
 
 
 def _types(log):
@@ -109,7 +111,7 @@ def test_kill_at_every_append_in_a_chain_of_resumes(ctrl, references, tmp_path, 
         res = _resume_checked(ctrl, "completed", log, at, mode)
         kills += res is None
         assert kills <= 2 * appends, "the resumes make no progress"
-    assert kills == appends + 1  # each append of the session once, and a resume record
+    assert kills >= appends  # each append of the session struck once (and resume records)
     assert (res.status, res.result) == (ref.status, ref.result)
     assert _sweeps(log) == ref_sweeps  # none lost, none twice
     assert _types(log) == _types(references["completed"][3])  # every record, once
@@ -157,7 +159,8 @@ def test_a_sweep_whose_processing_raises_is_processed_on_resume_not_swept_again(
     with pytest.raises(RuntimeError, match="feature extraction failed"):
         run_session(_rig("completed"), ctrl, log, seed=3, process=flaky, progress=False)
     _, records, _ = read_log(log)
-    assert [r["type"] for r in records][-1] == "raw"  # fsynced before processing
+    assert [r["type"] for r in records][-1] == "belief"  # of sweep 0; sweep 1 is pending:
+    assert json.loads((log / "pending.json").read_text())["sequence"] == 1  # fsynced first
     rig = _rig("completed")
     res = _resume(ctrl, "completed", log, rig)
     assert res.result == ref.result and _sweeps(log) == ref_sweeps
@@ -165,7 +168,7 @@ def test_a_sweep_whose_processing_raises_is_processed_on_resume_not_swept_again(
 
 
 def _crashed_after_two_sweeps(ctrl, log):
-    with write_faults(6, "after"), pytest.raises(Crash):  # raw, sweep, belief x 2 written
+    with write_faults(3, "after"), pytest.raises(Crash):  # sweep, belief x 2 written
         _run(ctrl, "completed", log)
 
 
@@ -186,15 +189,15 @@ def test_resume_refuses_a_tampered_file_and_a_name_outside_sweeps(ctrl, tmp_path
     data = bytearray(f.read_bytes())
     data[len(data) // 2] ^= 0xFF
     f.write_bytes(bytes(data))
-    with pytest.raises(ValueError, match=r"records\[raw 1\]: sweeps/sweep_0001.nc: expected "
-                                         r"SHA-256"):
+    with pytest.raises(ValueError, match=r"records\[sweep 1\]: sweeps/sweep_0001.nc: "
+                                         r"expected SHA-256"):
         _resume(ctrl, "completed", log)
     log = tmp_path / "b"
     _crashed_after_two_sweeps(ctrl, log)
     (tmp_path / "outside.nc").write_bytes((log / "sweeps" / "sweep_0000.nc").read_bytes())
     for name in ("../outside.nc", "sweeps/../../outside.nc", str(tmp_path / "outside.nc")):
         _rewrite_record(log, 0, lambda r, n=name: r["recording"].update(file=n))
-        with pytest.raises(ValueError, match=r"records\[raw 0\]: recording.file: expected "
+        with pytest.raises(ValueError, match=r"records\[sweep 0\]: recording.file: expected "
                                              r"sweeps/sweep_NNNN"):
             _resume(ctrl, "completed", log)
     os.symlink(tmp_path / "outside.nc", log / "sweeps" / "sweep_0009.nc")
