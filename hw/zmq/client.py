@@ -147,8 +147,7 @@ class ZmqRig:
                     limits.check_within(safety, "welcome.limits")
                 except ValueError as e:
                     raise RigProtocolError(f"rig {self.endpoint}: {e}") from None
-        elif safety is not None:
-            limits = None  # a rig that does not take limits: the runner's checks remain
+        # limits None: a rig that does not say (an older server); the runner's checks remain
         session = header.get("session")
         return rig, (session if isinstance(session, str) else None), limits
 
