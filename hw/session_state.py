@@ -75,7 +75,22 @@ def controller_fingerprint(ctrl: Controller) -> dict:
         "k_detect_nm_per_rad": ctrl.grid.k_detect,
         "eig_points": None if ctrl.eig is None else int(np.shape(ctrl.eig[0])[-1]),
         "tables_sha256": h.hexdigest(),
+        "site_sha256": _site_digest(ctrl),
     }
+
+
+def _site_digest(ctrl: Controller) -> str | None:
+    """SHA-256 of the controller's site effect (``jaxpalp.site``), None without one."""
+    if ctrl.site is None:
+        return None
+    h = hashlib.sha256()
+    w = ctrl.site.within
+    for a in (w.weights, w.means, w.scales, ctrl.site.sigma, ctrl.site.nodes,
+              ctrl.site.log_prior):
+        a = np.asarray(a)
+        h.update(str((a.dtype, a.shape)).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
 
 
 def check_fingerprint(logged: dict, ctrl: Controller) -> None:

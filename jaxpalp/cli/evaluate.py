@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import sys
 
-from .tables import ZERO_ALONG_MM
+from .tables import ZERO_ALONG_MM, add_site_argument, add_zero_argument, site_fit
 
 HELP = "the paper's evaluation in simulation (report)"
 
@@ -48,37 +48,6 @@ def write_report(study, out_dir) -> dict:
     (out_dir / "summary.json").write_text(json.dumps(results, indent=1, default=float))
     (out_dir / "report.md").write_text(markdown_report(results))
     return results
-
-
-def site_fit(choice: str, model_path: str | None, zero: str = "start"):
-    """The ``--site-effect`` choice: "default" (the shipped fit of the zero reference, with
-    the shipped model only), "none", or a site-effect file (``models.load_site_fit``)."""
-    import models
-
-    if choice == "none":
-        return None
-    if choice == "default":
-        if model_path:  # the shipped fit belongs to the shipped model's campaign
-            return None
-        return models.load_default_site_fit(zero)
-    return models.load_site_fit(choice)
-
-
-def add_zero_argument(p) -> None:
-    """The ``--longitudinal-zero`` option."""
-    p.add_argument("--longitudinal-zero", choices=("start", "nodule"), default="start",
-                   help="where longitudinal sweeps detect their zero indentation: at the "
-                        "sweep's start (the paper's, default) or over the nodule estimate "
-                        "(the line's middle); picks the shipped model and site effect "
-                        "calibrated so")
-
-
-def add_site_argument(p, what: str) -> None:
-    """The ``--site-effect`` option (evaluate, palpate, demo)."""
-    p.add_argument("--site-effect", default="default", metavar="default|none|FILE",
-                   help="the site effect of repeated longitudinal sweeps (jaxpalp.site): the "
-                        "shipped fit (default; with the shipped model only), none, or a "
-                        f"site-effect JSON file; {what}")
 
 
 def run(args) -> int:
@@ -131,7 +100,7 @@ def run(args) -> int:
         test_ds = campaign(jax.random.key(args.test_seed), n_trials=n_trials,
                            progress=progress).dataset
     cfg = EvalConfig(
-        site_fit=site_fit(args.site_effect, args.model, args.longitudinal_zero),
+        site_fit=site_fit(args.site_effect, not args.model, args.longitudinal_zero),
         longitudinal_zero_along_mm=ZERO_ALONG_MM[args.longitudinal_zero],
         episodes_per_case=args.episodes_per_case or (100 if args.reduced else 2000),
         rules=rules,

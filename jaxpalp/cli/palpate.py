@@ -25,13 +25,14 @@ from __future__ import annotations
 import sys
 
 from ._rig import add_phantom_arguments, curve_keys, rig_tables, safety, sim_rig
+from .tables import add_site_argument, controller_site
 
 HELP = "one autonomous palpation session on a rig"
 
 #: The options stored in the run log's header and restored by ``--resume``.
 STORED_OPTIONS = ("rig", "depth", "no_nodule", "nodule_x", "nodule_y", "seed", "sim_model",
                   "model", "max_force", "sim_pace", "rule", "timeout", "watchdog",
-                  "curve_server_key", "curve_keyfile")
+                  "curve_server_key", "curve_keyfile", "site_effect")
 
 
 def _zmq_rig(args, endpoint: str, limits):
@@ -88,6 +89,8 @@ def _restore_options(args):
     for k in STORED_OPTIONS:
         if k in stored:
             setattr(args, k, stored[k])
+    if stored.get("site_effect") is None:  # a log from before the site effect: none used
+        args.site_effect = "none"
     for k, v in given.items():
         setattr(args, k, v)
     return dataclasses.replace(logged_safety(header, records),
@@ -109,8 +112,10 @@ def run(args) -> int:
         print(line, file=out, flush=True)
 
     limits = _restore_options(args) if args.resume else safety(args)
-    grid, tables, _, source = rig_tables(args)
-    ctrl = Controller(grid, tables["lateral"], tables["longitudinal"], rule=args.rule)
+    loaded = rig_tables(args)
+    grid, tables, _, source = loaded
+    ctrl = Controller(grid, tables["lateral"], tables["longitudinal"], rule=args.rule,
+                      site=controller_site(args.site_effect, loaded))
     try:
         rig = make_rig(args, grid, tables, limits)
     except RigError as e:  # e.g. a ZeroMQ rig that does not answer the handshake
@@ -148,6 +153,8 @@ def add_arguments(p) -> None:
     """The ``palpate`` options."""
     from jaxpalp.controller import RULES
 
+    add_site_argument(p, "none: every longitudinal sweep's likelihood independent (the "
+                         "paper's)")
     p.add_argument("--rig", default="sim", metavar="sim|replay:PATH|zmq:ENDPOINT",
                    help="the rig: the simulator (default), a run log to replay, or a rig "
                         "server's ZeroMQ endpoint")

@@ -70,3 +70,43 @@ def load_tables(which: str = "fitted", model_path: str | None = None) -> Tables:
         return Tables(grid, tables, "the shipped SYNTHETIC closed-form tables (not measured "
                       "data)", {"source": "synthetic"})
     raise ValueError(f"--tables: expected 'fitted' or 'synthetic', got {which!r}")
+
+
+def site_fit(choice: str, shipped_model: bool, zero: str = "start"):
+    """The ``--site-effect`` choice as a ``models.SiteFit`` or None: "default" (the shipped
+    fit of the zero reference, with the shipped model only: it belongs to that model's
+    campaign), "none", or a site-effect file (``models.load_site_fit``)."""
+    import models
+
+    if choice == "none" or (choice == "default" and not shipped_model):
+        return None
+    if choice == "default":
+        return models.load_default_site_fit(zero)
+    return models.load_site_fit(choice)
+
+
+def controller_site(choice: str, tables: Tables, zero: str = "start"):
+    """The controller's ``site`` (``jaxpalp.site.SiteEffect`` or None) of a ``--site-effect``
+    choice for the loaded tables (the shipped fit only with the shipped fitted model)."""
+    fit = site_fit(choice, tables.source.get("source") == "models.default_tables", zero)
+    if fit is None:
+        return None
+    return fit.site_effect(tables.tables["longitudinal"], tables.grid.depths,
+                           tables.grid.stiffnesses)
+
+
+def add_zero_argument(p) -> None:
+    """The ``--longitudinal-zero`` option."""
+    p.add_argument("--longitudinal-zero", choices=("start", "nodule"), default="start",
+                   help="where longitudinal sweeps detect their zero indentation: at the "
+                        "sweep's start (the paper's, default) or over the nodule estimate "
+                        "(the line's middle); picks the shipped model and site effect "
+                        "calibrated so")
+
+
+def add_site_argument(p, what: str) -> None:
+    """The ``--site-effect`` option (evaluate, palpate, demo)."""
+    p.add_argument("--site-effect", default="default", metavar="default|none|FILE",
+                   help="the site effect of repeated longitudinal sweeps (jaxpalp.site): the "
+                        "shipped fit (default; with the shipped model only), none, or a "
+                        f"site-effect JSON file; {what}")
