@@ -189,13 +189,148 @@ def test_process_selects_the_estimate():
     ref = subtaxel_position(jnp.asarray(old.tactile_map_normalised),
                             jnp.asarray(rec.taxel_positions, jnp.float32))
     np.testing.assert_allclose(float(old.x_n), float(old.probe_x) + float(ref[0]), atol=1e-4)
-    assert abs(float(fit.x_n) - truth["x_n"]) < abs(float(old.x_n) - truth["x_n"])
+    plain = sig.process(rec, sig.SignalParams(tactile_gain_normalise=False))
+    assert abs(float(plain.x_n) - truth["x_n"]) < abs(float(old.x_n) - truth["x_n"])
+    # this synthetic map adds a bump independent of each taxel's baseline (0.2 +- 0.02):
+    # dividing by the baseline costs a little there (no deflection: its layout is centred)
+    assert abs(float(fit.x_n) - truth["x_n"]) < 0.6
     long_rec, _ = recording(0, direction="longitudinal")
     assert not bool(sig.process(long_rec).tactile_fit_ok)
     with pytest.raises(ValueError, match="params.tactile_method"):
         sig.process(rec, sig.SignalParams(tactile_method="mean"))
     with pytest.raises(ValueError, match="params.tactile_fit_width_mm"):
         sig.process(rec, sig.SignalParams(tactile_fit_width_mm=0.0))
+    bad = {"tactile_contact_centroid_mm": 60.0, "tactile_link_length_mm": -1.0,
+           "tactile_probe_angle_deg": 95.0, "tactile_min_baseline": 1.0}
+    for name, value in bad.items():
+        with pytest.raises(ValueError, match=f"params.{name}"):
+            sig.process(rec, sig.SignalParams(**{name: value}))
+
+
+# ---------------------------------------------------------------------------------------
+# The two corrections of a lateral sweep: the palm's tilt (gain) and its deflection
+# ---------------------------------------------------------------------------------------
+
+#: A VLM-like probe for the analytical palm: taxel layout relative to the undeflected tip
+#: edge (the simulator's convention), link length and angle.
+L_MM, A0_DEG = 60.0, 32.0
+PALM_POS = POS + [-14.0 * np.cos(np.deg2rad(A0_DEG)), 0.0]
+
+
+def test_probe_geometry_defaults_are_the_simulated_probe():
+    from jaxpalp.signal.tactile import VLM_LINK_LENGTH_MM, VLM_PROBE_ANGLE_DEG
+    from jaxpalp.sim import vlm_probe
+    from jaxpalp.sim.probe import PROBE_ANGLE_DEG
+
+    probe = vlm_probe()
+    assert VLM_LINK_LENGTH_MM == pytest.approx(float(probe.link_length_mm))
+    assert VLM_PROBE_ANGLE_DEG == pytest.approx(PROBE_ANGLE_DEG)
+    np.testing.assert_allclose(probe.taxel_positions_mm, PALM_POS, atol=1e-5)
+
+
+def _palm_points(theta):
+    """Taxels of the analytical palm rotated by theta about the joint, by vectors: (x of
+    each taxel relative to the undeflected tip edge (mm), palmar distance s (mm))."""
+    a0, a = np.deg2rad(A0_DEG), np.deg2rad(A0_DEG) - theta
+    joint = np.array([-L_MM * np.cos(a0), L_MM * np.sin(a0)])  # tip edge at the origin
+    s = -PALM_POS[:, 0] / np.cos(a0)
+    along = np.array([np.cos(a), -np.sin(a)])  # from the joint toward the tip
+    pts = joint[None] + (L_MM - s)[:, None] * along[None]
+    return pts[:, 0], s
+
+
+def test_deflected_positions_rotate_the_palm_about_the_joint():
+    from jaxpalp.signal.tactile import deflected_positions
+
+    pos = jnp.asarray(PALM_POS, jnp.float32)
+    np.testing.assert_allclose(np.asarray(deflected_positions(pos, 0.0)), PALM_POS, atol=1e-5)
+    for deg in (5.0, 21.0, 29.0):
+        got = np.asarray(deflected_positions(pos, jnp.deg2rad(deg)))
+        x_ref, _ = _palm_points(np.deg2rad(deg))
+        np.testing.assert_allclose(got[:, 0], x_ref, atol=1e-4)
+        np.testing.assert_allclose(got[:, 1], PALM_POS[:, 1], atol=1e-6)
+    # at the ~21 deg of a lateral sweep the array moves about 6 mm toward the tip
+    shift = np.asarray(deflected_positions(pos, jnp.deg2rad(21.0)))[0, 0] - PALM_POS[0, 0]
+    assert 5.5 < shift < 6.5
+    # a layout centred on the reported point is not a palm behind the tip edge: unchanged
+    np.testing.assert_allclose(
+        np.asarray(deflected_positions(jnp.asarray(POS, jnp.float32), 0.3)), POS, atol=1e-6)
+
+
+def test_joint_deflection_solves_the_torque_balance():
+    from jaxpalp.signal.tactile import joint_deflection
+
+    a0 = np.deg2rad(A0_DEG)
+    for force, k in ((5.0, 0.68), (6.8, 0.94), (0.5, 0.65)):
+        th = float(joint_deflection(jnp.float32(force), jnp.float32(k)))
+        torque = force * (L_MM - 8.0) * 1e-3 * np.cos(a0 - th)
+        assert k * th == pytest.approx(torque, rel=1e-4)
+    assert float(joint_deflection(jnp.float32(0.0), jnp.float32(0.68))) == 0.0
+    for k in (0.0, -1.0, np.nan):  # no stiffness: no correction
+        assert float(joint_deflection(jnp.float32(5.0), jnp.float32(k))) == 0.0
+    # far past the stop: held below the link's angle
+    assert float(joint_deflection(jnp.float32(500.0), jnp.float32(0.65))) < a0
+
+
+def tilted_palm_maps(offsets_mm, theta, depth_mm=8.0, seed=0, noise=0.005):
+    """Prominences and baselines of a deflected, tilted palm on a linear Winkler bed.
+
+    A forward model of its own (not the simulator's): the palm rotated by theta about the
+    joint; the bed's pressure is proportional to the local indentation, which falls
+    linearly from the tip (4.6 mm) along the palm; a nodule thins the layer so that the
+    pressure rises by the factor 1 + 1.5 (1 + (r / d)^2)^(-5/2) (the Boussinesq profile of
+    the first test) at distance r from it. Nodule centres at (x of the deflected array's
+    centre + offset, y uniform in +-2 mm).
+
+    Returns:
+        (prominences (n, 7), baselines (n, 7), truth (n, 2) mm in the probe frame).
+    """
+    rng = np.random.default_rng(seed)
+    x, s = _palm_points(theta)
+    taxels = np.stack([x, PALM_POS[:, 1]], 1)
+    truth = np.stack([x[0] + offsets_mm, rng.uniform(-2.0, 2.0, len(offsets_mm))], 1)
+    delta = 4.6 - s * np.sin(np.deg2rad(A0_DEG) - theta)
+    base = 0.1 * delta[None, :] * np.ones((len(offsets_mm), 1))
+    r = np.linalg.norm(taxels[None] - truth[:, None], axis=-1)
+    prom = base * 1.5 * (1.0 + (r / depth_mm) ** 2) ** -2.5
+    prom = prom + noise * rng.standard_normal(prom.shape)
+    return prom, base + noise * rng.standard_normal(base.shape), truth
+
+
+def test_both_corrections_unbias_an_analytical_tilted_deflected_palm():
+    """The deflection from the force and stiffness that balance it, the gain from each
+    taxel's baseline: together within 1 mm over offsets of +-5 mm, 1.7 mm at the ring's
+    -x taxel (6 mm, where the palm barely touches: its baseline is a tenth of the tip
+    side's, and its noise is divided by it); the plain fit
+    at the recording's positions is off by the deflection, and the deflected fit without
+    the gain is pulled toward the tip (+x), where the taxels are pressed deeper."""
+    from jaxpalp.signal.tactile import normalised_map, tactile_position
+
+    theta, k = np.deg2rad(21.0), 0.68
+    force = k * theta / ((L_MM - 8.0) * 1e-3 * np.cos(np.deg2rad(A0_DEG) - theta))
+    offsets = np.linspace(-6.0, 6.0, 13)
+    prom, base, truth = tilted_palm_maps(offsets, theta)
+    pos = jnp.asarray(PALM_POS, jnp.float32)
+    usable = jnp.ones(7, bool)
+
+    def estimate(params):
+        def one(p, b):
+            norm, _ = normalised_map(p, usable)
+            return tactile_position(p, norm, usable, pos, params, baseline=b,
+                                    force_n=jnp.float32(force), stiffness=jnp.float32(k))
+        xy, ok = jax.jit(jax.vmap(one))(jnp.asarray(prom, jnp.float32),
+                                        jnp.asarray(base, jnp.float32))
+        assert np.asarray(ok).all()
+        return np.asarray(xy[:, 0]) - truth[:, 0]
+
+    both = estimate(sig.SignalParams())
+    no_gain = estimate(sig.SignalParams(tactile_gain_normalise=False))
+    plain = estimate(sig.SignalParams(tactile_gain_normalise=False, tactile_deflection=False))
+    assert np.abs(both[np.abs(offsets) <= 5.0]).max() <= 1.0, both
+    assert np.abs(both).max() <= 1.7, both
+    assert abs(both.mean()) <= 0.3
+    assert no_gain.mean() >= 1.0  # toward the tip
+    assert plain.mean() <= -4.0  # the recording's positions: ~6 mm behind the taxels
 
 
 def test_simulated_lateral_sweeps_at_the_campaign_shifts():

@@ -46,7 +46,10 @@ from .resample import block_mean, fill_nans
 from .savgol import FORCE_ORDER, FORCE_WINDOW, savgol_filter
 from .segment import sweep_period
 from .tactile import (
+    LATERAL_CONTACT_CENTROID_MM,
     TACTILE_METHODS,
+    VLM_LINK_LENGTH_MM,
+    VLM_PROBE_ANGLE_DEG,
     baseline_corrected,
     normalised_map,
     prominence_map,
@@ -87,6 +90,18 @@ class SignalParams(NamedTuple):
         tactile_fit_steps: Levenberg-Marquardt steps of the fit.
         tactile_fit_min_taxels: fewest responding taxels for a fit (else the centroid).
         tactile_fit_min_level: a taxel responds at this fraction of the map's maximum.
+        tactile_gain_normalise: the fit divides each taxel's prominence by its own
+            baseline reading at the peak (:func:`jaxpalp.signal.tactile.gain_normalised_map`).
+        tactile_min_baseline: a taxel whose baseline at the peak is below this fraction of
+            full scale takes no part in the normalised fit (out of contact).
+        tactile_deflection: the fit moves the taxels to where the joint's deflection at the
+            peak puts them (:func:`jaxpalp.signal.tactile.joint_deflection`, from the peak
+            force and the recording's stiffness).
+        tactile_link_length_mm: the probe's joint-to-tip-edge length (mm), for the
+            deflection.
+        tactile_probe_angle_deg: the link's angle to the surface at zero deflection (deg).
+        tactile_contact_centroid_mm: palmar distance of the contact's resultant from the
+            tip edge (mm), the lever of the joint torque.
         saturation_margin: a taxel reading >= full scale x (1 - margin) is saturated.
         edge_margin_s: a peak this close to the P3 window's edge is flagged, s.
         peak_fit_s: half-width of the quadratic fit that locates t_peak, s (0: argmax).
@@ -110,6 +125,12 @@ class SignalParams(NamedTuple):
     tactile_fit_steps: int = 12
     tactile_fit_min_taxels: int = 3
     tactile_fit_min_level: float = 0.1
+    tactile_gain_normalise: bool = True
+    tactile_min_baseline: float = 0.02
+    tactile_deflection: bool = True
+    tactile_link_length_mm: float = VLM_LINK_LENGTH_MM
+    tactile_probe_angle_deg: float = VLM_PROBE_ANGLE_DEG
+    tactile_contact_centroid_mm: float = LATERAL_CONTACT_CENTROID_MM
     saturation_margin: float = 1e-3
     edge_margin_s: float = 0.05
     peak_fit_s: float = 0.1
@@ -180,6 +201,7 @@ def process_arrays(
     tactile: Float[Array, "n_frames n_taxel"] | None = None,
     taxel_positions: Float[Array, "n_taxel 2"] | None = None,
     tactile_full_scale: Float[Array, ""] | float = 1.0,
+    stiffness: Float[Array, ""] | None = None,
     *,
     direction: str,
     params: SignalParams = _DEFAULT_PARAMS,
@@ -195,6 +217,10 @@ def process_arrays(
     ``nan_free=True`` (static) promises that no sample is NaN and skips the gap filling:
     at 10 kHz its gathers cost about as much as the rest of the pipeline on a CPU.
     ``process`` checks on the host and sets it; a NaN under the promise propagates.
+
+    ``stiffness`` (Nm/rad) is the sweep's joint stiffness, for the tactile fit's deflection
+    correction (``SignalParams.tactile_deflection``); None leaves the taxels where the
+    recording puts them.
     """
     dtype = force.dtype
     ft, pt = force_time.astype(dtype), position_time.astype(dtype)
@@ -242,7 +268,10 @@ def process_arrays(
         tmap = prominence_map(tt, corrected, t_peak)
         norm, ok = normalised_map(tmap, ~sat)
         used = ok & (direction == "lateral")
-        xy, fit_ok = tactile_position(tmap, norm, ~sat, taxel_positions.astype(dtype), params)
+        base_at = prominence_map(tt, frames, t_peak) - tmap
+        xy, fit_ok = tactile_position(tmap, norm, ~sat, taxel_positions.astype(dtype), params,
+                                      baseline=base_at, full_scale=full, force_n=peak,
+                                      stiffness=stiffness)
         offset = jnp.where(used, xy, 0.0)
         fit_ok = fit_ok & used
 
@@ -309,6 +338,20 @@ def _check_params(params: SignalParams, n_force: int) -> None:
     if not (params.tactile_fit_width_mm > 0 and np.isfinite(params.tactile_fit_width_mm)):
         raise ValueError(f"params.tactile_fit_width_mm: expected a finite width > 0 mm, got "
                          f"{params.tactile_fit_width_mm}")
+    for name in ("tactile_link_length_mm", "tactile_probe_angle_deg"):
+        v = getattr(params, name)
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"params.{name}: expected a finite value > 0, got {v}")
+    if not (0 <= params.tactile_contact_centroid_mm < params.tactile_link_length_mm):
+        raise ValueError(f"params.tactile_contact_centroid_mm: expected a palmar distance in "
+                         f"[0, tactile_link_length_mm = {params.tactile_link_length_mm}) mm, "
+                         f"got {params.tactile_contact_centroid_mm}")
+    if not params.tactile_probe_angle_deg < 90:
+        raise ValueError(f"params.tactile_probe_angle_deg: expected an angle < 90 deg, got "
+                         f"{params.tactile_probe_angle_deg}")
+    if not (0 <= params.tactile_min_baseline < 1):
+        raise ValueError(f"params.tactile_min_baseline: expected a fraction of full scale in "
+                         f"[0, 1), got {params.tactile_min_baseline}")
     if not (isinstance(params.tactile_fit_steps, int) and params.tactile_fit_steps >= 1):
         raise ValueError(f"params.tactile_fit_steps: expected an int >= 1, got "
                          f"{params.tactile_fit_steps}")
@@ -329,6 +372,7 @@ def _inputs(rec: SweepRecording, dtype) -> tuple[tuple, np.ndarray]:
         args += [np.asarray(rec.tactile_time) - t_ref, np.asarray(rec.tactile, dtype),
                  np.asarray(rec.taxel_positions, dtype)]
     args.append(np.full(np.shape(rec.stiffness), rec.tactile_full_scale, dtype))
+    args.append(np.asarray(rec.stiffness, dtype))
     args[0], args[2] = args[0].astype(dtype), args[2].astype(dtype)
     if args[6] is not None:
         args[6] = args[6].astype(dtype)
@@ -396,7 +440,7 @@ def process(recording: SweepRecording, params: SignalParams | None = None) -> Sw
     batched = np.ndim(recording.force) == 2
     if batched:
         core = jax.vmap(core, in_axes=(0,) * 6 + ((0,) * 3 if args[6] is not None
-                                                 else (None,) * 3) + (0,))
+                                                 else (None,) * 3) + (0, 0))
     return _finish(recording, core(*args), t_ref, params, batched)
 
 

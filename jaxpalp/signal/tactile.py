@@ -21,7 +21,14 @@ Steps, all on fixed shapes:
    amplitude, width) fitted by least squares to the baseline-corrected map, by a fixed
    number of Levenberg-Marquardt steps from the centroid; its centre may lie beyond the
    responding taxels. Ill-posed maps fall back to the centroid, flagged. Figures and
-   limits: docs/tactile.md.
+   limits: docs/tactile.md;
+6. before the fit (the default ``SignalParams``), two corrections of what the lateral
+   sweep does to the map: each taxel's prominence is divided by its own baseline reading
+   at the peak (:func:`gain_normalised_map`: on a palm tilted against the surface the taxels
+   nearer the tip are pressed deeper and respond more to the same nodule), and the taxel
+   positions are moved to where the deflected palm puts them (:func:`joint_deflection`,
+   :func:`deflected_positions`: the joint's deflection at the peak, from the measured force
+   and the commanded stiffness).
 """
 
 from __future__ import annotations
@@ -36,6 +43,15 @@ from .als import asls_baseline
 
 #: The tactile x estimates ``SignalParams.tactile_method`` selects.
 TACTILE_METHODS = ("fit", "centroid")
+#: The VLM probe's joint-to-tip-edge link length (mm) and link angle to the surface at zero
+#: deflection (deg): the probe description ``jaxpalp.sim.vlm_probe`` builds (the tests check
+#: that the two agree); the defaults of the tactile deflection correction.
+VLM_LINK_LENGTH_MM = 60.0
+VLM_PROBE_ANGLE_DEG = 32.0
+#: Palmar distance (mm) from the tip edge to the resultant of the contact pressure in a
+#: lateral sweep: a triangular pressure over the ~24 mm of palm in contact under the 25 mm
+#: indentation (its resultant at a third of the contact); the lever of the joint torque.
+LATERAL_CONTACT_CENTROID_MM = 8.0
 
 
 def baseline_corrected(
@@ -219,27 +235,142 @@ def fit_bump(
     return TactileFit(position, ok, jnp.where(ok, jnp.exp(theta[3]), width_mm), n_resp)
 
 
+def joint_deflection(
+    force_n: Float[Array, ""],
+    stiffness: Float[Array, ""],
+    *,
+    link_length_mm: float = VLM_LINK_LENGTH_MM,
+    angle_deg: float = VLM_PROBE_ANGLE_DEG,
+    centroid_mm: float = LATERAL_CONTACT_CENTROID_MM,
+    n_iter: int = 12,
+) -> Float[Array, ""]:
+    """The joint's deflection theta (rad) from the torque balance of the palm's contact.
+
+    K theta = F (L - s_c) cos(alpha_0 - theta): the normal force F (N) acts at palmar
+    distance s_c from the tip edge (``centroid_mm``), at the horizontal lever of the
+    deflected link; solved by ``n_iter`` fixed-point steps from theta = 0 (a contraction:
+    the right-hand side changes by F (L - s_c) sin(alpha) / K ~ 0.1 per rad here), and
+    clipped to [0, alpha_0). A stiffness that is not positive and finite gives 0 (no
+    correction). Friction torques and the link's inertia are left out.
+
+    Args:
+        force_n: contact normal force (N), e.g. the smoothed force at the peak.
+        stiffness: joint stiffness K (Nm/rad), the recording's commanded stiffness.
+        link_length_mm: joint axis to tip edge along the link, L (mm).
+        angle_deg: link angle to the surface at zero deflection, alpha_0 (deg).
+        centroid_mm: palmar distance of the contact's resultant from the tip edge (mm).
+        n_iter: fixed-point steps (static).
+    """
+    a0 = jnp.deg2rad(jnp.asarray(angle_deg, jnp.result_type(force_n, float)))
+    k = jnp.asarray(stiffness, a0.dtype)
+    valid = jnp.isfinite(k) & (k > 0) & jnp.isfinite(force_n)
+    lever_m = (link_length_mm - centroid_mm) * 1e-3
+    per_k = jnp.where(valid, jnp.maximum(force_n, 0.0) * lever_m / jnp.where(valid, k, 1.0),
+                      0.0)
+
+    def step(theta, _):
+        return jnp.clip(per_k * jnp.cos(a0 - theta), 0.0, 0.999 * a0), None
+
+    theta, _ = jax.lax.scan(step, jnp.zeros((), a0.dtype), None, length=n_iter)
+    return theta
+
+
+def deflected_positions(
+    positions_mm: Float[Array, "n_taxel 2"],
+    theta: Float[Array, ""],
+    *,
+    link_length_mm: float = VLM_LINK_LENGTH_MM,
+    angle_deg: float = VLM_PROBE_ANGLE_DEG,
+) -> Float[Array, "n_taxel 2"]:
+    """Taxel (x, y) (mm, probe frame) on the palm deflected by theta (rad).
+
+    The recording's positions are the zero-deflection projections relative to the
+    undeflected tip edge (the reported probe x, y): x_i = -s_i cos(alpha_0) for a taxel at
+    palmar distance s_i. Rotated about the joint, L cos(alpha_0) behind the tip edge, the
+    taxel projects at x_i' = (L - s_i) cos(alpha_0 - theta) - L cos(alpha_0); y is across
+    the palm and does not move. theta = 0 returns the positions unchanged, and so does a
+    layout with a taxel ahead of the tip edge (x > 0): its reported point is not the tip
+    edge (the recording format's default layout is centred on the reported point), so
+    the rotation about the joint is not known.
+    """
+    a0 = jnp.deg2rad(jnp.asarray(angle_deg, positions_mm.dtype))
+    s = -positions_mm[:, 0] / jnp.cos(a0)
+    x = (link_length_mm - s) * jnp.cos(a0 - theta) - link_length_mm * jnp.cos(a0)
+    on_palm = jnp.all((s >= 0) & (s <= link_length_mm))
+    return jnp.where(on_palm, jnp.stack([x, positions_mm[:, 1]], axis=1), positions_mm)
+
+
+def gain_normalised_map(
+    pmap: Float[Array, " n_taxel"],
+    baseline: Float[Array, " n_taxel"],
+    usable: Bool[Array, " n_taxel"],
+    min_baseline: float,
+) -> tuple[Float[Array, " n_taxel"], Bool[Array, " n_taxel"]]:
+    """Each taxel's prominence divided by its own baseline reading at the peak.
+
+    On a foundation whose pressure is proportional to the local indentation, a nodule that
+    thins the layer to h under a taxel raises that taxel's pressure by the factor H / h
+    whatever the taxel's indentation: the relative rise (prominence / baseline) is a
+    function of the distance to the nodule alone, while the plain prominence also carries
+    the indentation, which grows toward the tip on a tilted palm. Taxels whose baseline is
+    below ``min_baseline`` (out of contact, or no baseline) take no part.
+
+    Returns:
+        (relative prominences (0 where not usable), the taxels still usable).
+    """
+    ok = usable & jnp.isfinite(baseline) & (baseline >= min_baseline)
+    return jnp.where(ok, pmap / jnp.where(ok, baseline, 1.0), 0.0), ok
+
+
 def tactile_position(
     pmap: Float[Array, " n_taxel"],
     norm: Float[Array, " n_taxel"],
     usable: Bool[Array, " n_taxel"],
     positions_mm: Float[Array, "n_taxel 2"],
     params,
+    *,
+    baseline: Float[Array, " n_taxel"] | None = None,
+    full_scale: Float[Array, ""] | float = 1.0,
+    force_n: Float[Array, ""] | None = None,
+    stiffness: Float[Array, ""] | None = None,
 ) -> tuple[Float[Array, " 2"], Bool[Array, ""]]:
     """Nodule (x, y) in the probe frame (mm) by ``params.tactile_method`` (a
     ``jaxpalp.signal.SignalParams``), and whether it is the bump fit's (False: the centroid,
     chosen or as the fit's fallback).
 
+    With ``"fit"``, the map is first divided by the taxels' baselines
+    (:func:`gain_normalised_map`, where ``params.tactile_gain_normalise`` and a baseline is
+    given) and the positions are deflected by the joint's deflection
+    (:func:`joint_deflection` from ``force_n`` and ``stiffness``, where
+    ``params.tactile_deflection`` and both are given); the fallback centroid then uses the
+    same corrected map and positions. ``"centroid"`` is the estimate before issue 14,
+    without either correction.
+
     Args:
         pmap: baseline-corrected prominences at the peak, (n_taxel,).
         norm: the normalised map (:func:`normalised_map`), (n_taxel,).
         usable: taxels that may take part (not saturated), (n_taxel,).
-        positions_mm: taxel (x, y) in the probe frame (mm), (n_taxel, 2).
+        positions_mm: taxel (x, y) in the probe frame (mm), (n_taxel, 2), at zero
+            deflection (the recording's).
         params: the pipeline's constants (static).
+        baseline: each taxel's baseline reading at the peak (tactile units), (n_taxel,).
+        full_scale: the tactile full scale (``params.tactile_min_baseline`` is a fraction
+            of it).
+        force_n: the normal force at the peak (N).
+        stiffness: the joint stiffness of the sweep (Nm/rad).
     """
     if params.tactile_method == "centroid":
         return (subtaxel_position(norm, positions_mm, params.tactile_threshold),
                 jnp.asarray(False))
+    if params.tactile_gain_normalise and baseline is not None:
+        pmap, usable = gain_normalised_map(pmap, baseline, usable,
+                                           params.tactile_min_baseline * full_scale)
+    if params.tactile_deflection and force_n is not None and stiffness is not None:
+        geometry = dict(link_length_mm=params.tactile_link_length_mm,
+                        angle_deg=params.tactile_probe_angle_deg)
+        theta = joint_deflection(force_n, stiffness,
+                                 centroid_mm=params.tactile_contact_centroid_mm, **geometry)
+        positions_mm = deflected_positions(positions_mm, theta, **geometry)
     fit = fit_bump(pmap, usable, positions_mm, threshold=params.tactile_threshold,
                    width_mm=params.tactile_fit_width_mm,
                    width_prior=params.tactile_fit_width_prior,
