@@ -10,22 +10,40 @@ few sites (nodule depth and joint stiffness) with a few noise seeds each, throug
   (``tactile_gain_normalise=False, tactile_deflection=False``, the first fit of issue 14);
 * ``fit+gain``: the fit on the map divided by each taxel's baseline;
 * ``fit+deflection``: the fit at the taxel positions of the deflected palm;
-* ``fit+both``: both corrections (the default ``SignalParams()``).
+* ``fit+both``: both corrections;
+* ``sweep``: the bump fitted to the frames around the peak, both corrections (the default
+  ``SignalParams()``).
 
 The error is x_n minus the nodule's x (mm); y_n minus its y for the (x, y) RMSE. Prints,
 per shift, the mean and the worst |error| of each estimate, and returns them.
 
-Run: ``.venv/bin/python benchmarks/tactile_bias.py`` (about a minute on a CPU, mostly
-simulation and compilation); ``run() -> dict`` returns the figures. Figures in
+``--limits`` measures what is left of the sweep fit's error by giving it, one at a time,
+what a rig cannot know, from the simulator's own state (its joint angle and its noise-free
+taxel pressures with and without the nodule, recomputed from the same phases as
+``jaxpalp.sim.simulate_raw``; ``limits() -> dict``):
+
+* ``no-nodule baseline``: the recorded frames over the simulator's no-nodule readings under
+  the same joint angle (instead of each taxel's ALS baseline), the deflection estimated;
+* ``clean pressure``: noise-free relative pressure rises (no taxel response curve, no noise)
+  at the simulator's taxel positions;
+* ``clean strain``: the relative rise of the strain, i.e. the layer's thinning H / h - 1
+  alone (the bed's strain hardening taken out too): the fit's own limit.
+
+Run: ``.venv/bin/python benchmarks/tactile_bias.py [--limits]`` (a minute or two on a CPU,
+mostly simulation and compilation); ``run() -> dict`` returns the figures. Figures in
 docs/tactile.md.
 """
 
 from __future__ import annotations
 
+import sys
+
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 import jaxpalp.signal as sig
+from jaxpalp.signal import tactile
 from jaxpalp.sim import ecoflex_phantom, lateral_protocol, simulate_sweep, vlm_probe
 
 SHIFTS_MM = (0.0, 5.0, 10.0, 15.0, 20.0)
@@ -35,10 +53,11 @@ SEEDS = 3
 PLAIN = dict(tactile_gain_normalise=False, tactile_deflection=False)
 ESTIMATES = {
     "centroid": sig.SignalParams(tactile_method="centroid"),
-    "fit": sig.SignalParams(**PLAIN),
-    "fit+gain": sig.SignalParams(tactile_deflection=False),
-    "fit+deflection": sig.SignalParams(tactile_gain_normalise=False),
-    "fit+both": sig.SignalParams(),
+    "fit": sig.SignalParams(tactile_method="fit", **PLAIN),
+    "fit+gain": sig.SignalParams(tactile_method="fit", tactile_deflection=False),
+    "fit+deflection": sig.SignalParams(tactile_method="fit", tactile_gain_normalise=False),
+    "fit+both": sig.SignalParams(tactile_method="fit"),
+    "sweep": sig.SignalParams(),
 }
 
 
@@ -71,23 +90,150 @@ def run(seeds: int = SEEDS) -> dict:
             "worst_abs_mm": [float(np.abs(err[shift_of == s]).max()) for s in SHIFTS_MM],
             "worst_mm": float(np.abs(err).max()),
             "x_rmse_mm": float(np.sqrt(np.mean(err**2))),
+            "y_rmse_mm": float(np.sqrt(np.mean(err_y**2))),
             "xy_rmse_mm": float(np.sqrt(np.mean(err**2 + err_y**2))),
             "fallbacks": int((~np.asarray(f.tactile_fit_ok)).sum()),
         }
     return out
 
 
+def _simulator_state(key, phantom, probe, protocol, start, indentation):
+    """Joint angle (rad) at the tactile frames, the taxels' world (x, y) (mm), and their
+    noise-free strains and pressures / p_sat with and without the nodule: the phases of
+    ``jaxpalp.sim.simulate_raw`` (same key), ``indentation`` the recorded 10 kHz stream."""
+    from jaxpalp.sim import sweep as S
+    from jaxpalp.sim.contact import winkler_pressure_kpa
+    from jaxpalp.sim.phantom import layer_thickness_mm, surface_height_mm
+    from jaxpalp.sim.protocol import along_path, travel_mm
+
+    k_zero, k_jit, k_tex, _, _, _ = jax.random.split(key, 6)
+    place = S._place_probe(k_zero, k_jit, phantom, probe, protocol, start)
+    ind_pre, pre = S._approach_and_indent(place, phantom, probe, protocol)
+    th_a, r_a, ne_a = pre.final
+    tables = S.sweep_tables(k_tex, phantom, probe, protocol, place.xj0, place.yj0,
+                            place.z_zero, ind_pre[-1], th_a)
+    _, th_rows, state_b = S.dynamic_sweep(tables, th_a, r_a, ne_a, phantom, probe, protocol)
+    hold = S._hold(place, tables, ind_pre[-1], state_b, phantom, probe, protocol)
+    t_tac, t3 = jnp.asarray(protocol.tactile_time()), protocol.t_sweep_start_s
+    th_all = jnp.concatenate([pre.theta, th_rows, hold.theta])
+    t_all = np.concatenate([pre.t_s, t3 + tables.t_s[:-1], t3 + hold.t_s])
+    theta = jnp.interp(t_tac, jnp.asarray(t_all), th_all)
+    zj = place.z_zero - jnp.interp(t_tac, jnp.asarray(protocol.force_time()), indentation)
+    xj, yj = along_path(place.xj0, place.yj0, travel_mm(protocol, t_tac), protocol.sweep_axis)
+    alpha = jnp.deg2rad(probe.angle_deg) - theta[:, None]
+    arm = probe.link_length_mm - probe.taxel_s_mm[None, :]
+    x = xj[:, None] + arm * jnp.cos(alpha)
+    y = yj[:, None] + probe.taxel_w_mm[None, :]
+    delta = jnp.maximum(surface_height_mm(phantom.surface, x, y)
+                        - (zj[:, None] - arm * jnp.sin(alpha)), 0.0)
+    bare = phantom._replace(nodule_present=jnp.zeros_like(phantom.nodule_present))
+    e1 = delta / layer_thickness_mm(phantom, x, y)
+    e0 = delta / layer_thickness_mm(bare, x, y)
+    psat = probe.taxel_saturation_kpa
+    return dict(theta=theta, x=x, y=y, strain=e1, strain0=e0,
+                p=winkler_pressure_kpa(phantom, e1) / psat,
+                p0=winkler_pressure_kpa(bare, e0) / psat)
+
+
+def limits(seeds: int = SEEDS) -> dict:
+    """The sweep fit's x error given, one at a time, what a rig cannot know (module doc)."""
+    protocol = lateral_protocol()
+    recs, shift_of = simulated_sweeps(seeds)
+    feats = sig.process_batch(recs)
+    state = jax.jit(_simulator_state, static_argnums=(3,))
+    p = sig.SignalParams()
+    fit = jax.jit(jax.vmap(lambda v, m, pos, sh, c0: tactile.fit_sweep_bump(
+        v, m, pos, sh, c0, width_mm=p.tactile_fit_width_mm, shape_q=p.tactile_sweep_shape_q,
+        prior=p.tactile_sweep_prior, n_steps=p.tactile_sweep_steps).position_mm[0]))
+    cases = {"no-nodule baseline": [], "clean pressure": [], "clean strain": []}
+    geo = []
+    i = 0
+    for site, (depth, k) in enumerate(SITES):
+        phantom = ecoflex_phantom(nodule_depth_mm=[depth], nodule_x_mm=[0.0],
+                                  nodule_y_mm=[0.0])
+        probe = vlm_probe(k)
+        for j, shift in enumerate(SHIFTS_MM):
+            for seed in range(seeds):
+                rec = recs[i]
+                key = jax.random.PRNGKey(1000 * site + 10 * j + seed)
+                st = jax.tree.map(np.asarray, state(
+                    key, phantom, probe, protocol, jnp.asarray([shift, -60.0], jnp.float32),
+                    jnp.asarray(rec.indentation, jnp.float32)))
+                t = rec.tactile_time - rec.force_time[0]
+                t_pk = float(feats.t_peak[i]) - rec.force_time[0]
+                near = (np.abs(t - t_pk) <= p.tactile_sweep_half_s)[:, None]
+                px, py = float(feats.probe_x[i]), float(feats.probe_y[i])
+                d_y = np.interp(t, rec.position_time - rec.force_time[0], rec.y) - py
+                shift_est = np.stack([np.zeros_like(d_y), d_y], 1)
+                theta = tactile.joint_deflection(jnp.float32(feats.peak_force[i]),
+                                                 jnp.float32(k))
+                pos_est = np.asarray(tactile.deflected_positions(
+                    jnp.asarray(rec.taxel_positions, jnp.float32), theta))
+                k_pk = int(np.argmin(np.abs(t - t_pk)))
+                pos_true = np.stack([st["x"][k_pk] - px, st["y"][k_pk] - py], 1)
+                shift_true = np.stack([st["x"][:, 0] - st["x"][k_pk, 0],
+                                       st["y"][:, 0] - st["y"][k_pk, 0]], 1)
+                b0 = np.tanh(st["p0"])
+                ok = b0 >= p.tactile_min_baseline
+                cases["no-nodule baseline"].append(
+                    (np.where(ok, (rec.tactile - b0) / np.where(ok, b0, 1.0), 0.0),
+                     near & ok, pos_est, shift_est, px))
+                ok = st["p0"] > 1e-3
+                cases["clean pressure"].append(
+                    (np.where(ok, st["p"] / np.where(ok, st["p0"], 1.0) - 1.0, 0.0), near & ok,
+                     pos_true, shift_true, px))
+                ok = st["strain0"] > 1e-4
+                cases["clean strain"].append(
+                    (np.where(ok, st["strain"] / np.where(ok, st["strain0"], 1.0) - 1.0, 0.0),
+                     near & ok, pos_true, shift_true, px))
+                geo.append(np.rad2deg(float(theta) - st["theta"][k_pk]))
+                i += 1
+    start = np.stack([np.asarray(feats.x_n) - np.asarray(feats.probe_x),
+                      np.zeros(len(recs))], 1)
+    out = {"shifts_mm": list(SHIFTS_MM), "theta_error_deg": [float(np.mean(geo)),
+                                                             float(np.abs(geo).max())]}
+    for name, rows in cases.items():
+        v, m, pos, sh, px = (np.array(a) for a in zip(*rows, strict=True))
+        x = np.asarray(fit(jnp.asarray(v, jnp.float32), jnp.asarray(m), jnp.asarray(
+            pos, jnp.float32), jnp.asarray(sh, jnp.float32), jnp.asarray(start, jnp.float32)))
+        err = px + x
+        out[name] = {
+            "mean_mm": [float(err[shift_of == s].mean()) for s in SHIFTS_MM],
+            "worst_abs_mm": [float(np.abs(err[shift_of == s]).max()) for s in SHIFTS_MM],
+            "worst_mm": float(np.abs(err).max()),
+            "x_rmse_mm": float(np.sqrt(np.mean(err**2))),
+        }
+    return out
+
+
+def print_limits(res: dict) -> None:
+    lo, hi = res["theta_error_deg"]
+    print(f"estimated minus simulated joint angle at the peak: mean {lo:+.2f}, worst "
+          f"{hi:.2f} deg")
+    print("sweep fit given  | per shift " + " ".join(f"{s:>11.0f}" for s in res["shifts_mm"])
+          + " | worst  x RMSE")
+    for name in ("no-nodule baseline", "clean pressure", "clean strain"):
+        r = res[name]
+        pairs = zip(r["mean_mm"], r["worst_abs_mm"], strict=True)
+        cells = " ".join(f"{m:+5.2f}/{w:4.2f}" for m, w in pairs)
+        print(f"{name:18s} | mean/worst {cells} | {r['worst_mm']:5.2f}  {r['x_rmse_mm']:5.2f}")
+
+
 def main() -> None:
+    if "--limits" in sys.argv[1:]:
+        print_limits(limits())
+        return
     res = run()
     print(f"{len(res['sites'])} sites x {res['seeds']} seeds per shift; error = x_n - x (mm)")
     print("estimate        | per shift " + " ".join(f"{s:>11.0f}" for s in res["shifts_mm"])
-          + " | worst  x RMSE  (x,y) RMSE  fallbacks")
+          + " | worst  x RMSE  y RMSE  (x,y) RMSE  fallbacks")
     for name in ESTIMATES:
         r = res[name]
         pairs = zip(r["mean_mm"], r["worst_abs_mm"], strict=True)
         cells = " ".join(f"{m:+5.2f}/{w:4.2f}" for m, w in pairs)
         print(f"{name:15s} | mean/worst {cells} | {r['worst_mm']:5.2f}  {r['x_rmse_mm']:5.2f}"
-              f"   {r['xy_rmse_mm']:5.2f}       {r['fallbacks'] if name != 'centroid' else '-'}")
+              f"   {r['y_rmse_mm']:5.2f}   {r['xy_rmse_mm']:5.2f}       "
+              f"{r['fallbacks'] if name != 'centroid' else '-'}")
 
 
 if __name__ == "__main__":

@@ -1,12 +1,16 @@
-"""The tactile x estimate (issue 14): the bump fit against the centroid it replaces.
+"""The tactile x estimate (issue 14): the bump fits against the centroid they replace.
 
-Two forward models the estimator is not built on: a Boussinesq point load under the skin
-(an analytical pressure profile, with noise and saturation) and the project's simulator
-(lateral sweeps through ``jaxpalp.signal.process`` at the campaign's module shifts). The
-fit's own objective is checked against scipy's least squares.
+Forward models the estimators are not built on: a Boussinesq point load under the skin
+(an analytical pressure profile, with noise and saturation), the same load under a
+deflected palm tilted against a linear Winkler bed, at one instant and swept past the
+array, and the project's simulator (lateral sweeps through ``jaxpalp.signal.process`` at
+the campaign's module shifts). The fits' own objectives are checked against scipy's least
+squares.
 """
 
 from __future__ import annotations
+
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -17,7 +21,15 @@ from test_signal_traces import recording
 
 import jaxpalp.signal as sig
 from jaxpalp.recording import DEFAULT_TAXEL_POSITIONS_MM
-from jaxpalp.signal.tactile import array_geometry, fit_bump, subtaxel_position
+from jaxpalp.signal.tactile import (
+    TactileSeries,
+    array_geometry,
+    fit_bump,
+    fit_sweep_bump,
+    normalised_map,
+    subtaxel_position,
+    tactile_position,
+)
 
 POS = np.asarray(DEFAULT_TAXEL_POSITIONS_MM, np.float64)
 
@@ -189,11 +201,14 @@ def test_process_selects_the_estimate():
     ref = subtaxel_position(jnp.asarray(old.tactile_map_normalised),
                             jnp.asarray(rec.taxel_positions, jnp.float32))
     np.testing.assert_allclose(float(old.x_n), float(old.probe_x) + float(ref[0]), atol=1e-4)
-    plain = sig.process(rec, sig.SignalParams(tactile_gain_normalise=False))
-    assert abs(float(plain.x_n) - truth["x_n"]) < abs(float(old.x_n) - truth["x_n"])
-    # this synthetic map adds a bump independent of each taxel's baseline (0.2 +- 0.02):
-    # dividing by the baseline costs a little there (no deflection: its layout is centred)
-    assert abs(float(fit.x_n) - truth["x_n"]) < 0.6
+    # the map fit on the plain map (no gain: this synthetic bump is added independently
+    # of each taxel's baseline, 0.2 +- 0.02; no deflection: its layout is centred)
+    plain = fit_bump(jnp.asarray(fit.tactile_map), jnp.asarray(~fit.saturated),
+                     jnp.asarray(rec.taxel_positions, jnp.float32))
+    x_plain = float(fit.probe_x) + float(plain.position_mm[0])
+    assert abs(x_plain - truth["x_n"]) < abs(float(old.x_n) - truth["x_n"])
+    # the default sweep fit, on the map divided by the baselines: within a third of a mm
+    assert abs(float(fit.x_n) - truth["x_n"]) < 0.35
     long_rec, _ = recording(0, direction="longitudinal")
     assert not bool(sig.process(long_rec).tactile_fit_ok)
     with pytest.raises(ValueError, match="params.tactile_method"):
@@ -297,40 +312,164 @@ def tilted_palm_maps(offsets_mm, theta, depth_mm=8.0, seed=0, noise=0.005):
     return prom, base + noise * rng.standard_normal(base.shape), truth
 
 
+@functools.partial(jax.jit, static_argnames="params")
+def _palm_estimates(prom, base, shift, force, k, *, params):
+    """tactile_position on the analytical palm's maps (n, 7) or frames (n, 81, 7) (then
+    the map is frame 40 and the sweep's frames are those within 0.5 s of it)."""
+    pos = jnp.asarray(PALM_POS, jnp.float32)
+    usable = jnp.ones(7, bool)
+
+    def one(p, b):
+        series = None
+        if shift is not None:
+            near = (jnp.abs(jnp.arange(-40, 41) / 20.0) <= 0.5)[:, None] & usable[None]
+            series = TactileSeries(p, b, near, shift)
+            p, b = p[40], b[40]
+        norm, _ = normalised_map(p, usable)
+        return tactile_position(p, norm, usable, pos, params, baseline=b, force_n=force,
+                                stiffness=k, series=series)
+
+    return jax.vmap(one)(prom, base)
+
+
 def test_both_corrections_unbias_an_analytical_tilted_deflected_palm():
     """The deflection from the force and stiffness that balance it, the gain from each
     taxel's baseline: together within 1 mm over offsets of +-5 mm, 1.7 mm at the ring's
     -x taxel (6 mm, where the palm barely touches: its baseline is a tenth of the tip
-    side's, and its noise is divided by it); the plain fit
-    at the recording's positions is off by the deflection, and the deflected fit without
-    the gain is pulled toward the tip (+x), where the taxels are pressed deeper."""
-    from jaxpalp.signal.tactile import normalised_map, tactile_position
-
+    side's, and its noise is divided by it); the deflected fit without the gain is pulled
+    toward the tip (+x), where the taxels are pressed deeper."""
     theta, k = np.deg2rad(21.0), 0.68
     force = k * theta / ((L_MM - 8.0) * 1e-3 * np.cos(np.deg2rad(A0_DEG) - theta))
     offsets = np.linspace(-6.0, 6.0, 13)
     prom, base, truth = tilted_palm_maps(offsets, theta)
-    pos = jnp.asarray(PALM_POS, jnp.float32)
-    usable = jnp.ones(7, bool)
 
     def estimate(params):
-        def one(p, b):
-            norm, _ = normalised_map(p, usable)
-            return tactile_position(p, norm, usable, pos, params, baseline=b,
-                                    force_n=jnp.float32(force), stiffness=jnp.float32(k))
-        xy, ok = jax.jit(jax.vmap(one))(jnp.asarray(prom, jnp.float32),
-                                        jnp.asarray(base, jnp.float32))
+        xy, ok = _palm_estimates(jnp.asarray(prom, jnp.float32), jnp.asarray(base, jnp.float32),
+                                 None, jnp.float32(force), jnp.float32(k), params=params)
         assert np.asarray(ok).all()
         return np.asarray(xy[:, 0]) - truth[:, 0]
 
-    both = estimate(sig.SignalParams())
-    no_gain = estimate(sig.SignalParams(tactile_gain_normalise=False))
-    plain = estimate(sig.SignalParams(tactile_gain_normalise=False, tactile_deflection=False))
+    both = estimate(sig.SignalParams(tactile_method="fit"))
+    no_gain = estimate(sig.SignalParams(tactile_method="fit", tactile_gain_normalise=False))
     assert np.abs(both[np.abs(offsets) <= 5.0]).max() <= 1.0, both
     assert np.abs(both).max() <= 1.7, both
     assert abs(both.mean()) <= 0.3
     assert no_gain.mean() >= 1.0  # toward the tip
-    assert plain.mean() <= -4.0  # the recording's positions: ~6 mm behind the taxels
+
+
+def swept_palm_series(offsets_mm, theta, depth_mm, seed, tilt=True, noise=0.005):
+    """Frames of the analytical palm (``tilted_palm_maps``) swept along +y at 30 mm/s past
+    the nodule, 20 Hz, +-2 s around the frame (index 40) where the array's centre passes
+    the nodule's y; ``tilt=False``: every taxel indented alike.
+
+    Returns:
+        (prominences (n, 81, 7), baselines (n, 81, 7), shift (81, 2) mm, truth (n, 2) mm).
+    """
+    rng = np.random.default_rng(seed)
+    x, s = _palm_points(theta)
+    taxels = np.stack([x, PALM_POS[:, 1]], 1)
+    dy = 30.0 * np.arange(-40, 41) / 20.0
+    shift = np.stack([np.zeros_like(dy), dy], 1)
+    delta = 4.6 - s * np.sin(np.deg2rad(A0_DEG) - theta) if tilt else np.full(7, 2.0)
+    truth = np.stack([x[0] + offsets_mm, rng.uniform(-2.0, 2.0, len(offsets_mm))], 1)
+    pts = taxels[None, None] + shift[None, :, None]
+    r = np.linalg.norm(pts - truth[:, None, None], axis=-1)
+    base = 0.1 * delta
+    prom = base * 1.5 * (1.0 + (r / depth_mm) ** 2) ** -2.5
+    prom = prom + noise * rng.standard_normal(prom.shape)
+    return prom, base + noise * rng.standard_normal(prom.shape), shift, truth
+
+
+@pytest.mark.parametrize("depth_mm, tilt", [(8.0, True), (10.0, True), (9.0, False)])
+def test_sweep_fit_is_unbiased_on_an_analytical_swept_palm(depth_mm, tilt):
+    """Offsets of -12 .. 12 mm from the deflected array's centre (twice the ring's
+    radius): the bump fitted to the frames within 0.5 s of the peak learns the profile's
+    tail from the taxels' time courses: within 0.5 mm out to 8 mm, 1 mm out to 10 mm,
+    1.7 mm at 12 mm on the -x side (where the palm barely touches and its taxels' relative
+    rises are noisiest); the map fit at the peak, whose Gaussian must guess the tail, is
+    off by 1.4 to 4.6 mm out there."""
+    theta, k = np.deg2rad(21.0), 0.68
+    force = k * theta / ((L_MM - 8.0) * 1e-3 * np.cos(np.deg2rad(A0_DEG) - theta))
+    offsets = np.linspace(-12.0, 12.0, 25)
+    prom, base, shift, truth = swept_palm_series(offsets, theta, depth_mm, int(depth_mm),
+                                                 tilt=tilt)
+
+    def estimate(params):
+        xy, ok = _palm_estimates(jnp.asarray(prom, jnp.float32), jnp.asarray(base, jnp.float32),
+                                 jnp.asarray(shift, jnp.float32), jnp.float32(force),
+                                 jnp.float32(k), params=params)
+        assert np.asarray(ok).all()
+        return np.asarray(xy) - truth
+
+    err = estimate(sig.SignalParams())
+    err_map = estimate(sig.SignalParams(tactile_method="fit"))
+    inner = np.abs(offsets) <= 8.0
+    assert np.abs(err[:, 0]).max() <= 1.8, err[:, 0]
+    assert np.abs(err[np.abs(offsets) <= 10.0, 0]).max() <= 1.0, err[:, 0]
+    assert np.abs(err[inner, 0]).max() <= 0.5, err[:, 0]
+    assert np.abs(err[:, 1]).max() <= 0.75
+    assert np.abs(err_map[~inner, 0]).mean() >= 2.0 * np.abs(err[~inner, 0]).mean()
+
+
+def _sweep_residuals(th, y, pts):
+    """fit_sweep_bump's residuals in float64 (weights 1): model minus series, priors."""
+    d2 = ((pts - th[:2]) ** 2).sum(-1)
+    q = np.exp(th[4])
+    model = np.exp(th[2] - q * np.log1p(0.5 * d2 * np.exp(-2 * th[3]) / q))
+    return np.r_[(model - y).ravel(), 0.1 * (th[3] - np.log(4.5)), 0.1 * (th[4] - np.log(2.0))]
+
+
+_sweep_fit_60 = jax.jit(functools.partial(fit_sweep_bump, n_steps=60))
+
+
+def test_sweep_fit_minimises_its_objective_like_scipy():
+    rng = np.random.default_rng(4)
+    dy = 1.5 * np.arange(-10, 11)
+    shift = np.stack([np.zeros_like(dy), dy], 1)
+    pts = POS[None] + shift[:, None]
+    for _ in range(3):
+        c = rng.uniform(-8.0, 8.0, 2)
+        r2 = ((pts - c) ** 2).sum(-1)
+        y = 0.6 * (1 + r2 / 50.0) ** -1.5 + 0.005 * rng.standard_normal(r2.shape)
+        fit = _sweep_fit_60(jnp.asarray(y, jnp.float32), jnp.ones(y.shape, bool),
+                            jnp.asarray(POS, jnp.float32), jnp.asarray(shift, jnp.float32),
+                            jnp.asarray(c + 1.0, jnp.float32))
+        ref = least_squares(_sweep_residuals, np.r_[c + 1.0, 0.0, np.log(4.5), np.log(2.0)],
+                            xtol=1e-12, ftol=1e-12, args=(y / y.max(), pts))
+        assert bool(fit.ok)
+        np.testing.assert_allclose(np.asarray(fit.position_mm), ref.x[:2], atol=0.05)
+        np.testing.assert_allclose(float(fit.width_mm), np.exp(ref.x[3]), rtol=0.02)
+
+
+def test_ill_posed_sweeps_and_no_stiffness_keep_the_map_fit():
+    pos = jnp.asarray(POS, jnp.float32)
+    shift = jnp.zeros((5, 2), jnp.float32)
+    start = jnp.asarray([1.0, -2.0], jnp.float32)
+    for name, series in {"zero": np.zeros((5, 7)), "nan": np.full((5, 7), np.nan),
+                         "one taxel": np.where(np.arange(7) == 2, 0.3, 0.0)[None] * np.ones(
+                             (5, 1))}.items():
+        fit = jax.jit(fit_sweep_bump)(jnp.asarray(series, jnp.float32),
+                                      jnp.ones((5, 7), bool), pos, shift, start)
+        assert not bool(fit.ok), name
+        np.testing.assert_allclose(np.asarray(fit.position_mm), [1.0, -2.0], err_msg=name)
+    # through tactile_position: a sweep with no usable frame gives the map fit's answer
+    good = 0.5 * np.exp(-0.5 * ((POS - [2.0, 1.0]) ** 2).sum(1) / 4.5**2)
+    m = jnp.asarray(good, jnp.float32)
+    norm, _ = normalised_map(m, jnp.ones(7, bool))
+    series = TactileSeries(jnp.ones((5, 7)), jnp.ones((5, 7)), jnp.zeros((5, 7), bool), shift)
+    params = sig.SignalParams(tactile_gain_normalise=False)
+    xy, ok = tactile_position(m, norm, jnp.ones(7, bool), pos, params, series=series)
+    ref = fit_bump(m, jnp.ones(7, bool), pos)
+    assert bool(ok)
+    np.testing.assert_allclose(np.asarray(xy), np.asarray(ref.position_mm), atol=1e-5)
+    # without the stiffness (no deflection known): the map fit without the corrections,
+    # though a baseline and usable frames are given
+    series = series._replace(usable=jnp.ones((5, 7), bool))
+    base = jnp.asarray(0.1 + 0.05 * np.arange(7), jnp.float32)
+    xy, ok = tactile_position(m, norm, jnp.ones(7, bool), pos, sig.SignalParams(),
+                              baseline=base, series=series)
+    assert bool(ok)
+    np.testing.assert_allclose(np.asarray(xy), np.asarray(ref.position_mm), atol=1e-5)
 
 
 def test_simulated_lateral_sweeps_at_the_campaign_shifts():
@@ -344,10 +483,11 @@ def test_simulated_lateral_sweeps_at_the_campaign_shifts():
                            (float(shift), -60.0)) for i, shift in enumerate(range(0, 25, 5))]
     batch = sig.process_batch(recs)
     old = sig.process_batch(recs, sig.SignalParams(tactile_method="centroid"))
-    err_fit, err_cen = np.abs(batch.x_n), np.abs(old.x_n)
+    err, err_cen = np.abs(batch.x_n), np.abs(old.x_n)
     assert batch.tactile_fit_ok.all()
-    # the centroid's worst (the shift that puts the nodule farthest off the array's centre)
-    # is roughly halved; what is left is not the estimator's (see docs/tactile.md)
+    # measured: centroid worst 6.6 mm, mean 3.5; the sweep fit's worst 2.3, mean 1.9 (what
+    # is left is the palm's lift under the nodule and the bed's hardening: docs/tactile.md)
     assert err_cen.max() >= 5.0
-    assert err_fit.max() <= 0.75 * err_cen.max()
-    assert err_fit.mean() <= 0.8 * err_cen.mean()
+    assert err.max() <= 3.0
+    assert err.max() <= 0.5 * err_cen.max()
+    assert err.mean() <= 0.6 * err_cen.mean()

@@ -17,10 +17,13 @@ Algorithm 1, lines 11-13 and 21, and paper Figs. 4, 5, 7:
 6. the probe (x, y) at the peak instant (interpolated at 50 Hz); lateral sweeps: y_n is
    the probe y and x_n the probe x plus the tactile sub-taxel offset (Fig. 7B); longitudinal
    sweeps: x_n and y_n are the probe position at the peak. The sub-taxel offset is, by
-   default, the centre of a Gaussian bump fitted to the prominence map (issue 14: the
-   thresholded centroid is pulled toward the array's centre), the centroid where the fit is
-   ill-posed (``tactile_fit_ok`` says which); ``SignalParams.tactile_method = "centroid"``
-   restores the old estimate.
+   default, the centre of one radial bump fitted to the taxels' frames around the peak
+   (issue 14: the thresholded centroid is pulled toward the array's centre), on the
+   prominences divided by each taxel's baseline and at the taxel positions of the palm
+   deflected by the peak force against the recording's stiffness; the Gaussian fit to the
+   map at the peak where that is ill-posed, the centroid where both are
+   (``tactile_fit_ok`` says whether a fit was used); ``SignalParams.tactile_method``
+   "fit" or "centroid" selects the others (docs/tactile.md).
 
 ``process`` validates on the host what jit cannot raise: a sweep with no motion along its
 axis or a sweeping period too short is a ``ValueError`` naming the field. Timestamps are
@@ -50,6 +53,7 @@ from .tactile import (
     TACTILE_METHODS,
     VLM_LINK_LENGTH_MM,
     VLM_PROBE_ANGLE_DEG,
+    TactileSeries,
     baseline_corrected,
     normalised_map,
     prominence_map,
@@ -81,7 +85,9 @@ class SignalParams(NamedTuple):
         min_sweep_s: shortest P3 after the guards, s; shorter is an error.
         min_travel_mm: least travel along the sweep axis in P3, mm; less is "no motion".
         tactile_threshold: tau of the thresholded centroid on the normalised map.
-        tactile_method: the tactile x estimate: "fit" (a Gaussian bump fitted to the
+        tactile_method: the tactile x estimate: "sweep" (one radial bump fitted to the
+            taxels' frames around the peak, :func:`jaxpalp.signal.tactile.fit_sweep_bump`,
+            started from and falling back to "fit"), "fit" (a Gaussian bump fitted to the
             prominence map, :func:`jaxpalp.signal.tactile.fit_bump`; falls back to the
             centroid where ill-posed) or "centroid" (the thresholded centroid, the
             estimate before issue 14; biased toward the array's centre).
@@ -102,6 +108,11 @@ class SignalParams(NamedTuple):
         tactile_probe_angle_deg: the link's angle to the surface at zero deflection (deg).
         tactile_contact_centroid_mm: palmar distance of the contact's resultant from the
             tip edge (mm), the lever of the joint torque.
+        tactile_sweep_half_s: the sweep fit uses the frames within this many seconds of
+            the peak (0.5 s: 15 mm of travel at 30 mm/s either side).
+        tactile_sweep_shape_q: prior (and starting) shape q of the sweep fit's profile.
+        tactile_sweep_prior: weight of the sweep fit's priors on log width and log q.
+        tactile_sweep_steps: Levenberg-Marquardt steps of the sweep fit.
         saturation_margin: a taxel reading >= full scale x (1 - margin) is saturated.
         edge_margin_s: a peak this close to the P3 window's edge is flagged, s.
         peak_fit_s: half-width of the quadratic fit that locates t_peak, s (0: argmax).
@@ -119,7 +130,7 @@ class SignalParams(NamedTuple):
     min_sweep_s: float = 0.5
     min_travel_mm: float = 5.0
     tactile_threshold: float = 0.5
-    tactile_method: str = "fit"
+    tactile_method: str = "sweep"
     tactile_fit_width_mm: float = 4.5
     tactile_fit_width_prior: float = 1.0
     tactile_fit_steps: int = 12
@@ -131,6 +142,10 @@ class SignalParams(NamedTuple):
     tactile_link_length_mm: float = VLM_LINK_LENGTH_MM
     tactile_probe_angle_deg: float = VLM_PROBE_ANGLE_DEG
     tactile_contact_centroid_mm: float = LATERAL_CONTACT_CENTROID_MM
+    tactile_sweep_half_s: float = 0.5
+    tactile_sweep_shape_q: float = 2.0
+    tactile_sweep_prior: float = 0.1
+    tactile_sweep_steps: int = 40
     saturation_margin: float = 1e-3
     edge_margin_s: float = 0.05
     peak_fit_s: float = 0.1
@@ -219,8 +234,9 @@ def process_arrays(
     ``process`` checks on the host and sets it; a NaN under the promise propagates.
 
     ``stiffness`` (Nm/rad) is the sweep's joint stiffness, for the tactile fit's deflection
-    correction (``SignalParams.tactile_deflection``); None leaves the taxels where the
-    recording puts them.
+    correction (``SignalParams.tactile_deflection``); without it the tactile offset is the
+    Gaussian map fit without the corrections (the estimate before them, see
+    :func:`jaxpalp.signal.tactile.tactile_position`).
     """
     dtype = force.dtype
     ft, pt = force_time.astype(dtype), position_time.astype(dtype)
@@ -269,9 +285,15 @@ def process_arrays(
         norm, ok = normalised_map(tmap, ~sat)
         used = ok & (direction == "lateral")
         base_at = prominence_map(tt, frames, t_peak) - tmap
+        near = t_win & (jnp.abs(tt - t_peak) <= params.tactile_sweep_half_s)
+        shift = jnp.stack([jnp.interp(tt, pt, xs) - px, jnp.interp(tt, pt, ys) - py], axis=1)
+        series = TactileSeries(
+            corrected=corrected, baseline=frames - corrected,
+            usable=near[:, None] & (frames < full * (1.0 - params.saturation_margin)),
+            shift_mm=shift)
         xy, fit_ok = tactile_position(tmap, norm, ~sat, taxel_positions.astype(dtype), params,
                                       baseline=base_at, full_scale=full, force_n=peak,
-                                      stiffness=stiffness)
+                                      stiffness=stiffness, series=series)
         offset = jnp.where(used, xy, 0.0)
         fit_ok = fit_ok & used
 
@@ -352,6 +374,13 @@ def _check_params(params: SignalParams, n_force: int) -> None:
     if not (0 <= params.tactile_min_baseline < 1):
         raise ValueError(f"params.tactile_min_baseline: expected a fraction of full scale in "
                          f"[0, 1), got {params.tactile_min_baseline}")
+    if not (isinstance(params.tactile_sweep_steps, int) and params.tactile_sweep_steps >= 1):
+        raise ValueError(f"params.tactile_sweep_steps: expected an int >= 1, got "
+                         f"{params.tactile_sweep_steps}")
+    for name in ("tactile_sweep_half_s", "tactile_sweep_shape_q"):
+        v = getattr(params, name)
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"params.{name}: expected a finite value > 0, got {v}")
     if not (isinstance(params.tactile_fit_steps, int) and params.tactile_fit_steps >= 1):
         raise ValueError(f"params.tactile_fit_steps: expected an int >= 1, got "
                          f"{params.tactile_fit_steps}")

@@ -17,12 +17,16 @@ Steps, all on fixed shapes:
    does not drag the estimate; the estimate moves continuously between taxels as the
    pressure shifts from one to the next. It cannot leave the convex hull of the taxels
    that respond, so a nodule off the array's centre is pulled inward (issue 14);
-5. the default estimate since issue 14 (:func:`fit_bump`): a Gaussian bump (centre,
-   amplitude, width) fitted by least squares to the baseline-corrected map, by a fixed
-   number of Levenberg-Marquardt steps from the centroid; its centre may lie beyond the
-   responding taxels. Ill-posed maps fall back to the centroid, flagged. Figures and
-   limits: docs/tactile.md;
-6. before the fit (the default ``SignalParams``), two corrections of what the lateral
+5. the map fit of issue 14 (:func:`fit_bump`): a Gaussian bump (centre, amplitude,
+   width) fitted by least squares to the baseline-corrected map, by a fixed number of
+   Levenberg-Marquardt steps from the centroid; its centre may lie beyond the responding
+   taxels. Ill-posed maps fall back to the centroid, flagged;
+6. the default estimate (:func:`fit_sweep_bump`): one radial bump of a Student-t family
+   fitted to every taxel's frames within ``SignalParams.tactile_sweep_half_s`` of the peak,
+   as the array slides past the nodule, started from the map fit and falling back to it;
+   the taxels' time courses tell the profile's tail, which the map at one instant cannot.
+   Figures and limits: docs/tactile.md;
+7. before both fits (the default ``SignalParams``), two corrections of what the lateral
    sweep does to the map: each taxel's prominence is divided by its own baseline reading
    at the peak (:func:`gain_normalised_map`: on a palm tilted against the surface the taxels
    nearer the tip are pressed deeper and respond more to the same nodule), and the taxel
@@ -42,7 +46,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .als import asls_baseline
 
 #: The tactile x estimates ``SignalParams.tactile_method`` selects.
-TACTILE_METHODS = ("fit", "centroid")
+TACTILE_METHODS = ("sweep", "fit", "centroid")
 #: The VLM probe's joint-to-tip-edge link length (mm) and link angle to the surface at zero
 #: deflection (deg): the probe description ``jaxpalp.sim.vlm_probe`` builds (the tests check
 #: that the two agree); the defaults of the tactile deflection correction.
@@ -200,32 +204,11 @@ def fit_bump(
         model = jnp.exp(log_a - 0.5 * d2 * jnp.exp(-2.0 * log_s))
         return jnp.concatenate([w * (model - y), lam_prior[None] * (log_s - log_w0)[None]])
 
-    def cost(theta):
-        r = residuals(theta)
-        return jnp.sum(r * r)
-
     d2_0 = jnp.sum((positions_mm - centroid) ** 2, axis=1)
     # amplitude that makes the bump at the centroid meet the map's maximum at its taxel
     log_a0 = 0.5 * d2_0[jnp.argmax(jnp.where(use, y, -jnp.inf))] / width_mm**2
     theta0 = jnp.concatenate([centroid, jnp.stack([log_a0, log_w0])]).astype(dtype)
-
-    def step(carry, _):
-        theta, mu, c0 = carry
-        r = residuals(theta)
-        jac = jax.jacfwd(residuals)(theta)
-        g = jac.T @ r
-        h = jac.T @ jac
-        h_damped = h + mu * (jnp.diag(jnp.diag(h)) + 1e-9 * jnp.eye(4, dtype=dtype))
-        delta = jnp.linalg.solve(h_damped, -g)
-        trial = theta + delta
-        c1 = cost(trial)
-        better = jnp.isfinite(c1) & (c1 < c0)
-        theta = jnp.where(better, trial, theta)
-        mu = jnp.where(better, mu * 0.3, mu * 10.0)
-        return (theta, jnp.clip(mu, 1e-8, 1e8), jnp.where(better, c1, c0)), None
-
-    init = (theta0, jnp.asarray(1e-2, dtype), cost(theta0))
-    (theta, _, _), _ = jax.lax.scan(step, init, None, length=n_steps)
+    theta = _levenberg_marquardt(residuals, theta0, n_steps)
 
     centre, radius, pitch = array_geometry(positions_mm)
     c_fit = theta[:2]
@@ -322,6 +305,138 @@ def gain_normalised_map(
     return jnp.where(ok, pmap / jnp.where(ok, baseline, 1.0), 0.0), ok
 
 
+class TactileSeries(NamedTuple):
+    """The taxels' frames around the peak, for :func:`fit_sweep_bump` (process's inputs).
+
+    Attributes:
+        corrected: baseline-corrected readings, (n_frames, n_taxel).
+        baseline: each taxel's baseline (the reading minus ``corrected``), same shape.
+        usable: frames and taxels that may take part (near the peak, within the sweeping
+            period, not saturated), same shape.
+        shift_mm: the probe's (x, y) at each frame minus its (x, y) at the peak (mm),
+            (n_frames, 2): how far the array has moved past the nodule.
+    """
+
+    corrected: Float[Array, "n_frames n_taxel"]
+    baseline: Float[Array, "n_frames n_taxel"]
+    usable: Bool[Array, "n_frames n_taxel"]
+    shift_mm: Float[Array, "n_frames 2"]
+
+
+def fit_sweep_bump(
+    series: Float[Array, "n_frames n_taxel"],
+    weight: Bool[Array, "n_frames n_taxel"],
+    positions_mm: Float[Array, "n_taxel 2"],
+    shift_mm: Float[Array, "n_frames 2"],
+    start_mm: Float[Array, " 2"],
+    *,
+    width_mm: float = 4.5,
+    shape_q: float = 2.0,
+    prior: float = 0.1,
+    n_steps: int = 40,
+    min_taxels: int = 3,
+    min_level: float = 0.1,
+) -> TactileFit:
+    """Nodule position from one radial bump fitted to the taxels' frames across the sweep.
+
+    As the array slides past the nodule, taxel i at p_i (probe frame at the peak instant)
+    passes it along its own line: at frame t it lies at p_i + d_t (``shift_mm``) from the
+    peak's frame. A radially symmetric bump seen along lines at different distances from
+    its centre tells its radial profile (from the taxels' time courses) as well as where
+    its centre lies (from how the lines compare), without assuming the profile's shape
+    beyond a family:
+
+        m_it = A (1 + |p_i + d_t - c|^2 / (2 q s^2))^(-q),
+
+    a Pearson-VII / Student-t profile: q = 2.5 is the Boussinesq point load's, large q a
+    Gaussian, small q a heavy tail. Unknown c (mm), A, s (mm) and q, fitted by
+    ``n_steps`` Levenberg-Marquardt steps on (c, log A, log s, log q) from ``start_mm``,
+    with weak priors (residual weight ``prior``) holding log s near log ``width_mm`` and
+    log q near log ``shape_q`` where the data cannot tell. The series is scaled by its
+    usable maximum. The map at one instant (:func:`fit_bump`) must take the profile's
+    shape as given; its extrapolation past the ring is only as good as that guess.
+
+    ``ok`` is False where fewer than ``min_taxels`` taxels reach ``min_level`` of the
+    maximum within the usable frames, where no frame is positive, where the result is not
+    finite, or where the centre lies farther than 1.5 x the array radius + the pitch from
+    the array's centre (:func:`array_geometry`). Fixed shapes: jit and vmap safe.
+
+    Args:
+        series: each taxel's bump series (relative rises or prominences), (n_frames,
+            n_taxel).
+        weight: frames and taxels that take part, same shape.
+        positions_mm: taxel (x, y) in the probe frame at the peak (mm), (n_taxel, 2).
+        shift_mm: the probe's displacement at each frame from the peak's (mm), (n_frames,
+            2).
+        start_mm: starting centre (mm), e.g. :func:`fit_bump`'s.
+        width_mm, shape_q: prior (and starting) width s (mm) and shape q.
+        prior: weight of the priors on log s and log q.
+        n_steps: Levenberg-Marquardt steps (static).
+        min_taxels, min_level: as in :func:`fit_bump`, over the usable frames.
+
+    Returns:
+        TactileFit (position in mm, ok flag, width s in mm, number of responding taxels).
+    """
+    dtype = positions_mm.dtype
+    use = weight & jnp.isfinite(series)
+    y_raw = jnp.where(use, series, 0.0)
+    top = jnp.max(y_raw)
+    positive = top > 0
+    y = y_raw / jnp.where(positive, top, 1.0)
+    w = use.astype(dtype)
+    n_resp = jnp.sum(jnp.any(use & (y >= min_level), axis=0)).astype(jnp.int32)
+    pts = positions_mm[None, :, :] + shift_mm[:, None, :]  # (n_frames, n_taxel, 2)
+    log_s0 = jnp.log(jnp.asarray(width_mm, dtype))
+    log_q0 = jnp.log(jnp.asarray(shape_q, dtype))
+    lam = jnp.asarray(prior, dtype)
+
+    def residuals(theta):
+        c, log_a, log_s, log_q = theta[:2], theta[2], theta[3], theta[4]
+        q = jnp.exp(log_q)
+        d2 = jnp.sum((pts - c) ** 2, axis=-1)
+        model = jnp.exp(log_a - q * jnp.log1p(0.5 * d2 * jnp.exp(-2.0 * log_s) / q))
+        return jnp.concatenate([(w * (model - y)).ravel(),
+                                lam[None] * (log_s - log_s0)[None],
+                                lam[None] * (log_q - log_q0)[None]])
+
+    theta0 = jnp.concatenate([jnp.asarray(start_mm, dtype),
+                              jnp.stack([jnp.zeros((), dtype), log_s0, log_q0])])
+    theta = _levenberg_marquardt(residuals, theta0, n_steps)
+    centre, radius, pitch = array_geometry(positions_mm)
+    near = jnp.linalg.norm(theta[:2] - centre) <= 1.5 * radius + pitch
+    ok = positive & (n_resp >= min_taxels) & jnp.all(jnp.isfinite(theta)) & near
+    position = jnp.where(ok, theta[:2], jnp.asarray(start_mm, dtype))
+    return TactileFit(position, ok, jnp.where(ok, jnp.exp(theta[3]), width_mm), n_resp)
+
+
+def _levenberg_marquardt(residuals, theta0, n_steps: int):
+    """``n_steps`` damped Gauss-Newton steps on sum(residuals(theta)^2) (fixed shapes)."""
+    n = theta0.shape[0]
+    dtype = theta0.dtype
+
+    def cost(theta):
+        r = residuals(theta)
+        return jnp.sum(r * r)
+
+    def step(carry, _):
+        theta, mu, c0 = carry
+        r = residuals(theta)
+        jac = jax.jacfwd(residuals)(theta)
+        g = jac.T @ r
+        h = jac.T @ jac
+        h_damped = h + mu * (jnp.diag(jnp.diag(h)) + 1e-9 * jnp.eye(n, dtype=dtype))
+        trial = theta + jnp.linalg.solve(h_damped, -g)
+        c1 = cost(trial)
+        better = jnp.isfinite(c1) & (c1 < c0)
+        theta = jnp.where(better, trial, theta)
+        mu = jnp.where(better, mu * 0.3, mu * 10.0)
+        return (theta, jnp.clip(mu, 1e-8, 1e8), jnp.where(better, c1, c0)), None
+
+    init = (theta0, jnp.asarray(1e-2, dtype), cost(theta0))
+    (theta, _, _), _ = jax.lax.scan(step, init, None, length=n_steps)
+    return theta
+
+
 def tactile_position(
     pmap: Float[Array, " n_taxel"],
     norm: Float[Array, " n_taxel"],
@@ -333,6 +448,7 @@ def tactile_position(
     full_scale: Float[Array, ""] | float = 1.0,
     force_n: Float[Array, ""] | None = None,
     stiffness: Float[Array, ""] | None = None,
+    series: TactileSeries | None = None,
 ) -> tuple[Float[Array, " 2"], Bool[Array, ""]]:
     """Nodule (x, y) in the probe frame (mm) by ``params.tactile_method`` (a
     ``jaxpalp.signal.SignalParams``), and whether it is the bump fit's (False: the centroid,
@@ -343,8 +459,13 @@ def tactile_position(
     given) and the positions are deflected by the joint's deflection
     (:func:`joint_deflection` from ``force_n`` and ``stiffness``, where
     ``params.tactile_deflection`` and both are given); the fallback centroid then uses the
-    same corrected map and positions. ``"centroid"`` is the estimate before issue 14,
-    without either correction.
+    same corrected map and positions. ``"sweep"`` (the default) starts from that fit and
+    fits one bump to the frames around the peak (:func:`fit_sweep_bump`, the frames
+    divided by their baselines likewise) where ``series`` is given; where that fit is
+    ill-posed it keeps the map's. ``"centroid"`` is the estimate before issue 14, without
+    either correction. With ``params.tactile_deflection`` but no ``force_n`` or
+    ``stiffness``, the result is the map fit without the corrections (the estimate before
+    them): the gain correction alone moves the fit the wrong way (docs/tactile.md).
 
     Args:
         pmap: baseline-corrected prominences at the peak, (n_taxel,).
@@ -358,10 +479,17 @@ def tactile_position(
             of it).
         force_n: the normal force at the peak (N).
         stiffness: the joint stiffness of the sweep (Nm/rad).
+        series: the taxels' frames around the peak (:class:`TactileSeries`), for
+            ``"sweep"``.
     """
     if params.tactile_method == "centroid":
         return (subtaxel_position(norm, positions_mm, params.tactile_threshold),
                 jnp.asarray(False))
+    if params.tactile_deflection and (force_n is None or stiffness is None):
+        # the corrections belong together (the gain alone makes the map fit worse); a
+        # caller without the stiffness keeps the map fit it had before them
+        params = params._replace(tactile_method="fit", tactile_gain_normalise=False,
+                                 tactile_deflection=False)
     if params.tactile_gain_normalise and baseline is not None:
         pmap, usable = gain_normalised_map(pmap, baseline, usable,
                                            params.tactile_min_baseline * full_scale)
@@ -377,4 +505,18 @@ def tactile_position(
                    n_steps=params.tactile_fit_steps,
                    min_taxels=params.tactile_fit_min_taxels,
                    min_level=params.tactile_fit_min_level)
-    return fit.position_mm, fit.ok
+    if params.tactile_method != "sweep" or series is None:
+        return fit.position_mm, fit.ok
+    values, use = series.corrected, series.usable
+    if params.tactile_gain_normalise:
+        min_base = params.tactile_min_baseline * full_scale
+        use = use & jnp.isfinite(series.baseline) & (series.baseline >= min_base)
+        values = values / jnp.where(use, series.baseline, 1.0)
+    sweep = fit_sweep_bump(values, use, positions_mm, series.shift_mm, fit.position_mm,
+                           width_mm=params.tactile_fit_width_mm,
+                           shape_q=params.tactile_sweep_shape_q,
+                           prior=params.tactile_sweep_prior,
+                           n_steps=params.tactile_sweep_steps,
+                           min_taxels=params.tactile_fit_min_taxels,
+                           min_level=params.tactile_fit_min_level)
+    return jnp.where(sweep.ok, sweep.position_mm, fit.position_mm), fit.ok | sweep.ok
