@@ -69,12 +69,13 @@ def trace_sense(
         )
     taxels = jnp.asarray(np.asarray(probe.taxel_positions_mm), jnp.float32)
 
-    def features(raw, name, protocol):
+    def features(raw, name, protocol, stiffness):
         t_f, t_p, t_t = streams[name]
         return process_arrays(
             t_f, raw.force_n, t_p, raw.x_mm, raw.y_mm, jnp.float32(protocol.speed_mm_s),
             t_t, raw.tactile, taxels, 1.0, direction=name, params=params,
             nan_free=True,  # the simulator's streams have no gaps
+            stiffness=stiffness,  # the tactile fit's joint deflection, as on the rig
         )
 
     def sense(key, action: Action, state: ControllerState):
@@ -86,9 +87,10 @@ def trace_sense(
         ])
         s = lon_p.sweep_sign
         start_lon = jnp.stack([centre[0] - s * 0.5 * lon_p.length_mm, centre[1]])
-        f_lat = features(simulate_raw(key, phantom, pr, lat_p, start_lat), "lateral", lat_p)
+        k = pr.stiffness
+        f_lat = features(simulate_raw(key, phantom, pr, lat_p, start_lat), "lateral", lat_p, k)
         f_lon = features(simulate_raw(key, phantom, pr, lon_p, start_lon), "longitudinal",
-                         lon_p)
+                         lon_p, k)
         lateral = action.direction == LATERAL
         prom = jnp.where(lateral, f_lat.prominence, f_lon.prominence)
         x = jnp.where(lateral, f_lat.x_n, f_lon.x_n)
