@@ -86,6 +86,10 @@ class SimRig:
         pace: wall-clock pacing: each sweep takes at least ``pace`` times its simulated
             duration (0: as fast as the computer allows; 1: real time).
         tissue_id: the recordings' tissue id.
+        phantom: a :class:`jaxpalp.sim.Phantom` with any number of nodules (e.g.
+            :func:`jaxpalp.phantom_map.to_sim_phantom` of a phantom map) instead of the
+            one hidden nodule (``depth_mm`` and ``nodule_xy_mm`` are then ignored); the
+            "table" model samples the depth cell of the first nodule in reach.
 
     Raises:
         ValueError: naming the field, for a bad depth, position, model or table.
@@ -106,6 +110,7 @@ class SimRig:
         surface_rms_mm: float | None = None,
         tissue_id: str = "sim-ecoflex-00-10",
         pace: float = 0.0,
+        phantom=None,
     ):
         if model not in SIM_MODELS:
             raise ValueError(f"model: expected one of {SIM_MODELS}, got {model!r}")
@@ -133,6 +138,9 @@ class SimRig:
         self._sweeps = 0
         self._state = "idle"
         self._last_abort: str | None = None
+        self._given = phantom
+        if phantom is not None:
+            self.depth_mm = None
         if model == "table":
             self._build_table(grid, tables)
         else:
@@ -152,6 +160,9 @@ class SimRig:
             if d not in tables or not isinstance(tables[d], MixtureTable):
                 raise ValueError(f"tables[{d!r}]: expected a jaxpalp.MixtureTable")
         self.grid, self.tables = grid, tables
+        if self._given is not None:
+            self._map_nodules = self._phantom_cells(grid)
+            return
         if self.depth_mm is None:
             self._cell = grid.n_depth
             return
@@ -164,6 +175,9 @@ class SimRig:
     def _build_physics(self) -> None:
         from jaxpalp.sim import ecoflex_phantom, random_surface, vlm_probe
 
+        if self._given is not None:
+            self._phantom, self._probe = self._given, vlm_probe()
+            return
         rms = {} if self.surface_rms_mm is None else {"rms_mm": self.surface_rms_mm}
         surface = random_surface(jax.random.fold_in(self._key, 2**20), **rms)
         if self.depth_mm is None:
@@ -180,6 +194,7 @@ class SimRig:
             "y_mm": self.nodule_xy_mm[1]}
         return {"kind": self.kind, "model": self.model, "seed": self.seed, "nodule": nodule,
                 "tissue_id": self.tissue_id, "pace": self.pace,
+                **({} if self._given is None else {"phantom": self._phantom_nodules()}),
                 "safety": self.safety.to_dict()}
 
     # -- the Rig protocol ----------------------------------------------------------------
@@ -272,18 +287,52 @@ class SimRig:
                               command.start_mm, tissue_id=self.tissue_id, sim_model="physics",
                               sequence=command.sequence)
 
-    def in_reach(self, command: SweepCommand) -> bool:
-        """Whether the hidden nodule lies under the probe's path during the sweep."""
-        if self.depth_mm is None:
-            return False
-        nx, ny = self.nodule_xy_mm
+    def _phantom_nodules(self) -> list[dict]:
+        """The given phantom's present nodules: depth, x, y (mm)."""
+        p = self._given
+        keep = np.asarray(p.nodule_present) > 0.5
+        return [{"depth_mm": float(d), "x_mm": float(x), "y_mm": float(y)} for d, x, y in zip(
+            np.asarray(p.nodule_depth_mm)[keep], np.asarray(p.nodule_x_mm)[keep],
+            np.asarray(p.nodule_y_mm)[keep], strict=True)]
+
+    def _phantom_cells(self, grid: Grid) -> list[tuple[int, tuple[float, float]]]:
+        """The "table" model of a given phantom: (depth cell, (x, y)) of each nodule."""
+        lo, hi = float(grid.depths[0]), float(grid.depths[-1])
+        out = []
+        for i, n in enumerate(self._phantom_nodules()):
+            if not lo - 1e-9 <= n["depth_mm"] <= hi + 1e-9:
+                raise ValueError(f"phantom.nodule_depth_mm[{i}]: expected a depth in the "
+                                 f"grid's [{lo}, {hi}] mm for the 'table' model, got "
+                                 f"{n['depth_mm']}")
+            out.append((grid.depth_index(n["depth_mm"]), (n["x_mm"], n["y_mm"])))
+        return out
+
+    def _reached(self, command: SweepCommand):
+        """(depth cell or None, (x, y)) of the first nodule under the probe's path during
+        the sweep, or None."""
+        if self._given is not None:
+            nodules = (self._map_nodules if self.model == "table" else
+                       [(None, (n["x_mm"], n["y_mm"])) for n in self._phantom_nodules()])
+        elif self.depth_mm is None:
+            return None
+        else:
+            nodules = [(getattr(self, "_cell", None), self.nodule_xy_mm)]
         x0, y0 = command.start_mm
         r = NODULE_RADIUS_MM
-        if command.direction == "lateral":
-            return (x0 - _PALM_X_MM - r <= nx <= x0 + r
-                    and y0 - r <= ny <= y0 + command.length_mm + r)
-        return (abs(ny - y0) <= _PALM_HALF_WIDTH_MM + r
-                and x0 - command.length_mm - r <= nx <= x0 + r)
+        for cell, (nx, ny) in nodules:
+            if command.direction == "lateral":
+                hit = (x0 - _PALM_X_MM - r <= nx <= x0 + r
+                       and y0 - r <= ny <= y0 + command.length_mm + r)
+            else:
+                hit = (abs(ny - y0) <= _PALM_HALF_WIDTH_MM + r
+                       and x0 - command.length_mm - r <= nx <= x0 + r)
+            if hit:
+                return cell, (nx, ny)
+        return None
+
+    def in_reach(self, command: SweepCommand) -> bool:
+        """Whether a nodule lies under the probe's path during the sweep."""
+        return self._reached(command) is not None
 
     def _table(self, key, command: SweepCommand) -> SweepRecording:
         """The "table" model: a prominence drawn from the table at the commanded stiffness
@@ -292,12 +341,12 @@ class SimRig:
         k_f, k_noise = jax.random.split(key)
         rng = np.random.default_rng(np.asarray(jax.random.key_data(k_noise)).astype(np.uint32))
         grid, table = self.grid, self.tables[command.direction]
-        reach = self.in_reach(command)
-        cell = self._cell if reach else grid.n_depth
+        reach = self._reached(command)
+        cell = reach[0] if reach else grid.n_depth
         k_index = grid.stiffness_index(command.stiffness_nm_per_rad)
         prominence = max(float(table.sample(k_f, k_index, cell)), 0.0)
         return render_recording(self._protocol(command), command, prominence,
-                                self.nodule_xy_mm if reach else None, rng, self.tissue_id)
+                                reach[1] if reach else None, rng, self.tissue_id)
 
 
 def _truncate(rec: SweepRecording, t_abort_s: float) -> SweepRecording | None:

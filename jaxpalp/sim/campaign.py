@@ -32,6 +32,7 @@ from .campaign_io import (  # noqa: F401  (the schema and the file, re-exported)
     CONDITION_DEPTHS_MM,
     CONDITIONS,
     DATA_VARS,
+    build_campaign,
     check_campaign,
     load_campaign,
     save_campaign,
@@ -270,7 +271,7 @@ def campaign(
     if bar is not None:
         bar.close()
     attrs = {"tissue": tissue, "synthetic": 1, "seed": seed, "n_raw_kept": len(out.kept)}
-    ds = _dataset(out.data, shift, site_y, k_levels, conds, attrs)
+    ds = _dataset(out.data, shift, site_y, k_levels, conds, attrs, float(site_range_mm))
     if any(d not in directions for d in DIRECTIONS):
         ds = ds.sel(direction=[d for d in DIRECTIONS if d in directions])
     return CampaignResult(ds, out.kept)
@@ -408,27 +409,23 @@ def _store_features(raw: RawSweep, idx, c: _Cells, features_fn: FeaturesFn, tiss
         data[v][di, c.ki[idx], c.ci[idx], c.ti[idx]] = vals
 
 
-def _dataset(data: dict, shift, site_y, k_levels, conds, attrs: dict):
-    """The campaign Dataset (both directions; the schema of ``campaign_io``)."""
-    import xarray as xr
+def site_repeat(n_trials: int, site_range_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """(direction, trial) site and repeat indices of the simulated campaign's trials.
 
-    return xr.Dataset(
-        {
-            "prominence": (CELL_DIMS, data["prominence"], {"units": "N"}),
-            "t_peak_s": (CELL_DIMS, data["t_peak_s"], {"units": "s"}),
-            "x_n_mm": (CELL_DIMS, data["x_n_mm"], {"units": "mm"}),
-            "y_n_mm": (CELL_DIMS, data["y_n_mm"], {"units": "mm"}),
-            "valid": (CELL_DIMS, data["valid"]),
-            "shift_mm": (("direction", "trial"), shift, {"units": "mm"}),
-            "site_y_mm": (("condition", "trial"), site_y, {"units": "mm"}),
-        },
-        coords={
-            "direction": list(DIRECTIONS),
-            "stiffness": ("stiffness", k_levels, {"units": "Nm/rad"}),
-            "condition": list(conds),
-            "trial": np.arange(shift.shape[1]),
-            "depth_mm": ("condition", np.asarray(
-                [CONDITION_DEPTHS_MM[CONDITIONS.index(c)] for c in conds]), {"units": "mm"}),
-        },
-        attrs={"schema": CAMPAIGN_SCHEMA, "schema_version": CAMPAIGN_SCHEMA_VERSION, **attrs},
-    )
+    With ``site_range_mm > 0`` every trial sits at its own site along y (site = trial,
+    repeat 0); with 0, lateral trials repeat each of the 5 shifts 5 times (site = trial // 5)
+    and longitudinal ones repeat one site (repeat = trial), as on the paper's phantom.
+    """
+    t = np.arange(n_trials)
+    if site_range_mm > 0:
+        return np.stack([t, t]), np.zeros((len(DIRECTIONS), n_trials), np.int64)
+    site = np.stack([t // LATERAL_REPEATS, np.zeros_like(t)])
+    repeat = np.stack([t % LATERAL_REPEATS, t])
+    return site, repeat
+
+
+def _dataset(data: dict, shift, site_y, k_levels, conds, attrs: dict, site_range_mm: float):
+    """The campaign Dataset (both directions; ``campaign_io.build_campaign``)."""
+    site, repeat = site_repeat(shift.shape[1], site_range_mm)
+    return build_campaign(data, stiffnesses=k_levels, conditions=conds, shift_mm=shift,
+                          site_y_mm=site_y, attrs=attrs, site=site, repeat=repeat)

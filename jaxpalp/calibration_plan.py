@@ -1,0 +1,422 @@
+"""Calibration protocols as data: every sweep of a campaign, placed on a phantom map,
+in a seeded random order, countable and timed before anything moves.
+
+Designs (``design`` strings, as ``jaxpalp calibrate --protocol`` takes them):
+
+* ``"paper"``: the paper's calibration ("Sweeping directions"): per stiffness and
+  condition, lateral sweeps at 5 shifts of 5 mm along x x 5 repeats, longitudinal sweeps
+  25 repeats over the nodule: 15 x 5 x 25 x 2 = 3,750 sweeps with the paper's levels.
+* ``"few-shot:N"``: N sweeps for a transfer to a new tissue, split between the
+  directions, the stiffness levels stratified over the whole range and the conditions
+  cycled (one sweep per visited cell, repeats where N exceeds the cells).
+* ``"sites:S,R"``: S sweep lines per condition and direction, R repeats on each: what
+  lets a model separate the error shared by repeated sweeps of one site from the
+  sweep-to-sweep error (trial = site x R + repeat).
+
+A condition's targets are the map's nodules of its depth ("d2" .. "d8") or its empty
+sites ("none"); its sites cycle over the targets. A site's line is the map's
+``sweep_lines`` over that target in that direction, in file order, where the map lists
+them; otherwise a lateral site j sits ``LATERAL_SHIFT_STEP_MM`` x j along x from the
+nodule (the paper's shifts: the nodule 0-20 mm behind the tip edge) and a longitudinal
+one crosses it at a y offset spread over ``LONGITUDINAL_SITE_SPREAD_MM``. Sweeps are
+centred on their line's point: lateral ones start half a length before it along y,
+longitudinal ones half a length before it along their -x direction.
+
+The order is a permutation drawn from ``seed`` (blocked by stiffness if asked: the
+levels in random order, each level's sweeps shuffled within its block), so that a slow
+drift of the phantom over hours does not line up with stiffness or depth; a sweep's
+``sequence`` is its place in that order. :meth:`CalibrationPlan.estimate_s` is the rig
+time: each sweep's periods (approach, indentation, sweep, hold: ``jaxpalp.sim.protocol``)
+plus a per-sweep overhead (moving to the start, zero detection, stiffness change).
+
+The plan is independent of the rig (``hw.calibrate`` turns its sweeps into
+``hw.rig.SweepCommand`` s); its JSON (schema ``jaxpalp.calibration_plan`` v1) is what
+``--dry-run`` saves, and its SHA-256 fingerprint is what a run log is checked against
+on ``--resume``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import re
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from .grid import DIRECTIONS, PAPER_STIFFNESSES, PROBE_STIFFNESS_RANGE, check_direction
+from .phantom_map import PhantomMap
+from .sim.campaign_io import CONDITION_DEPTHS_MM, CONDITIONS
+
+PLAN_SCHEMA = "jaxpalp.calibration_plan"
+PLAN_SCHEMA_VERSION = 1
+#: The paper's lateral shift between sites (mm) and its (sites, repeats) per direction.
+LATERAL_SHIFT_STEP_MM = 5.0
+PAPER_SITES = {"lateral": (5, 5), "longitudinal": (1, 25)}
+#: Longitudinal sites of one nodule cross it at y offsets spread over this (mm).
+LONGITUDINAL_SITE_SPREAD_MM = 6.0
+#: Lateral sites per nodule at most: a shift beyond 30 mm leaves the nodule off the palm.
+MAX_LATERAL_SITES_PER_TARGET = 7
+#: The paper's sweep: length (mm), speed (mm/s), indentation (mm) per direction.
+SWEEP_LENGTH_MM = 120.0
+SWEEP_SPEED_MM_S = 30.0
+INDENTATION_MM = {"lateral": 25.0, "longitudinal": 4.0}
+#: Assumed rig time per sweep besides its own periods (s): moving to the start,
+#: retracting, the 0 mm detection and the stiffness change. Measure your rig's.
+DEFAULT_OVERHEAD_S = 8.0
+
+
+class PlannedSweep(NamedTuple):
+    """One sweep of a plan.
+
+    Attributes:
+        sequence: its place in the plan's order (0-based); the rig command's sequence.
+        direction: "lateral" or "longitudinal".
+        stiffness: joint stiffness (Nm/rad).
+        condition: "d2", "d4", "d6", "d8" or "none".
+        trial: index along the campaign's trial axis (site x repeats + repeat).
+        site, repeat: the sweep line (per condition and direction) and the repeat on it.
+        target: the map label of the nodule or empty site swept.
+        start_mm: commanded start (x, y) (mm).
+        length_mm, speed_mm_per_s, indentation_mm: the sweep.
+    """
+
+    sequence: int
+    direction: str
+    stiffness: float
+    condition: str
+    trial: int
+    site: int
+    repeat: int
+    target: str
+    start_mm: tuple[float, float]
+    length_mm: float
+    speed_mm_per_s: float
+    indentation_mm: float
+
+    def command_dict(self) -> dict:
+        """The fields of ``hw.rig.SweepCommand`` (``SweepCommand.from_dict`` takes it)."""
+        return {"sequence": self.sequence, "direction": self.direction,
+                "stiffness_nm_per_rad": self.stiffness, "start_mm": list(self.start_mm),
+                "length_mm": self.length_mm, "speed_mm_per_s": self.speed_mm_per_s,
+                "indentation_mm": self.indentation_mm}
+
+    def cell(self) -> tuple[str, float, str, int]:
+        """(direction, stiffness, condition, trial): its cell of the campaign."""
+        return (self.direction, self.stiffness, self.condition, self.trial)
+
+
+class CalibrationPlan(NamedTuple):
+    """A calibration protocol placed on a phantom (build it with :func:`make_plan`).
+
+    Attributes:
+        design: "paper", "few-shot:N" or "sites:S,R".
+        seed, block_by_stiffness: the order's randomisation.
+        stiffnesses, conditions, directions: the campaign's axes.
+        n_trials: length of the campaign's trial axis.
+        phantom: the map's name.
+        sweeps: the sweeps, in order (``sweeps[i].sequence == i``).
+    """
+
+    design: str
+    seed: int
+    block_by_stiffness: bool
+    stiffnesses: tuple[float, ...]
+    conditions: tuple[str, ...]
+    directions: tuple[str, ...]
+    n_trials: int
+    phantom: str
+    sweeps: tuple[PlannedSweep, ...]
+
+    def __len__(self) -> int:
+        return len(self.sweeps)
+
+    def to_dict(self) -> dict:
+        """The plan's JSON document (schema header first)."""
+        return {"schema": PLAN_SCHEMA, "schema_version": PLAN_SCHEMA_VERSION,
+                "design": self.design, "seed": self.seed,
+                "block_by_stiffness": self.block_by_stiffness,
+                "stiffnesses": list(self.stiffnesses), "conditions": list(self.conditions),
+                "directions": list(self.directions), "n_trials": self.n_trials,
+                "phantom": self.phantom,
+                "sweeps": [{**s._asdict(), "start_mm": list(s.start_mm)} for s in self.sweeps]}
+
+    def fingerprint(self) -> str:
+        """SHA-256 of the plan's canonical JSON: equal exactly for the same sweeps."""
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def save(self, path) -> None:
+        """Write the plan as JSON."""
+        with open(path, "w") as fh:
+            json.dump(self.to_dict(), fh, indent=None, separators=(",", ":"))
+            fh.write("\n")
+
+    def counts(self) -> dict[str, int]:
+        """Sweeps per direction."""
+        return {d: sum(s.direction == d for s in self.sweeps) for d in self.directions}
+
+    def sweep_s(self, i: int, overhead_s: float = DEFAULT_OVERHEAD_S) -> float:
+        """Estimated rig time (s) of sweep ``i``."""
+        return sweep_duration_s(self.sweeps[i]) + overhead_s
+
+    def estimate_s(self, overhead_s: float = DEFAULT_OVERHEAD_S, start: int = 0) -> float:
+        """Estimated rig time (s) of the sweeps from ``start`` on."""
+        return sum(sweep_duration_s(s) + overhead_s for s in self.sweeps[start:])
+
+    def describe(self, overhead_s: float = DEFAULT_OVERHEAD_S) -> str:
+        """A few lines for a person: design, axes, counts and the rig-time estimate."""
+        c = self.counts()
+        t = self.estimate_s(overhead_s)
+        ks = ", ".join(f"{k:g}" for k in self.stiffnesses)
+        lines = [
+            f"plan {self.design} on phantom {self.phantom!r}: {len(self)} sweeps ("
+            + ", ".join(f"{n} {d}" for d, n in c.items()) + ")",
+            f"  stiffnesses (Nm/rad): {ks}",
+            f"  conditions: {', '.join(self.conditions)}; trials per cell: up to "
+            f"{self.n_trials}",
+            f"  order: seed {self.seed}"
+            + (", blocked by stiffness" if self.block_by_stiffness else ", fully random"),
+            f"  estimated rig time: {format_duration(t)} ({overhead_s:g} s overhead per "
+            "sweep assumed)",
+        ]
+        return "\n".join(lines)
+
+
+def format_duration(seconds: float) -> str:
+    """``1 h 02 min`` / ``3 min 20 s``."""
+    s = int(round(seconds))
+    h, m = divmod(s // 60, 60)
+    if h:
+        return f"{h} h {m:02d} min"
+    return f"{m} min {s % 60:02d} s"
+
+
+def sweep_duration_s(sweep: PlannedSweep) -> float:
+    """The periods of one sweep (s): approach P1, indentation P2 and hold P4 of the
+    direction's protocol (``jaxpalp.sim.protocol``) and the sweep P3 at its length and
+    speed."""
+    from .sim.protocol import default_protocol
+
+    p = default_protocol(sweep.direction)
+    return p.approach_s + p.indent_s + p.hold_s + sweep.length_mm / sweep.speed_mm_per_s
+
+
+def parse_design(design: str) -> tuple[str, tuple[int, ...]]:
+    """("paper", ()), ("few-shot", (N,)) or ("sites", (S, R)) from a design string.
+
+    Raises:
+        ValueError: naming ``protocol``, for anything else.
+    """
+    if design == "paper":
+        return "paper", ()
+    m = re.fullmatch(r"few-shot:(\d+)", str(design))
+    if m and int(m.group(1)) >= 1:
+        return "few-shot", (int(m.group(1)),)
+    m = re.fullmatch(r"sites:(\d+),(\d+)", str(design))
+    if m and int(m.group(1)) >= 1 and int(m.group(2)) >= 1:
+        return "sites", (int(m.group(1)), int(m.group(2)))
+    raise ValueError(f"protocol: expected 'paper', 'few-shot:N' (N >= 1) or 'sites:S,R' "
+                     f"(S, R >= 1), got {design!r}")
+
+
+def condition_of_depth(depth_mm: float) -> str | None:
+    """The campaign condition of a nodule depth (mm), or None if it is not one."""
+    for c, d in zip(CONDITIONS, CONDITION_DEPTHS_MM, strict=True):
+        if math.isfinite(d) and abs(d - depth_mm) < 1e-9:
+            return c
+    return None
+
+
+def condition_targets(m: PhantomMap) -> dict[str, list[str]]:
+    """{condition: [target labels]} the map offers (in CONDITIONS order)."""
+    out: dict[str, list[str]] = {}
+    for n in m.nodules:
+        c = condition_of_depth(n.depth_mm)
+        if c is not None and n.label:
+            out.setdefault(c, []).append(n.label)
+    if m.empty_sites:
+        out["none"] = [s.label for s in m.empty_sites]
+    return {c: out[c] for c in CONDITIONS if c in out}
+
+
+def _check_axes(m: PhantomMap, stiffnesses, conditions, directions, stiffness_range):
+    k = tuple(float(v) for v in np.atleast_1d(np.asarray(stiffnesses, np.float64)))
+    lo, hi = stiffness_range
+    if not k or len(set(k)) != len(k) or not all(math.isfinite(v) for v in k):
+        raise ValueError(f"protocol.stiffness: expected distinct finite levels, got {k}")
+    bad = [v for v in k if not lo - 1e-9 <= v <= hi + 1e-9]
+    if bad:
+        raise ValueError(f"protocol.stiffness: expected levels in the probe's range [{lo}, "
+                         f"{hi}] Nm/rad, got {bad}")
+    targets = condition_targets(m)
+    if conditions is None:
+        conditions = tuple(targets)
+    conditions = tuple(conditions)
+    if not conditions:
+        raise ValueError("phantom: expected nodules 2, 4, 6 or 8 mm deep (labelled) or empty "
+                         "sites; the map offers no campaign condition")
+    for c in conditions:
+        if c not in CONDITIONS:
+            raise ValueError(f"protocol.conditions: expected names from {CONDITIONS}, got "
+                             f"{c!r}")
+        if c not in targets:
+            what = ("an empty site" if c == "none" else
+                    f"a labelled nodule {CONDITION_DEPTHS_MM[CONDITIONS.index(c)]:g} mm deep")
+            raise ValueError(f"protocol.conditions: {c!r} needs {what} on the phantom map "
+                             f"{m.name!r}; it offers {list(targets)}")
+    if len(set(conditions)) != len(conditions):
+        raise ValueError(f"protocol.conditions: expected distinct names, got {conditions}")
+    directions = tuple(check_direction(d, "protocol.directions") for d in directions)
+    if not directions or len(set(directions)) != len(directions):
+        raise ValueError(f"protocol.directions: expected distinct directions, got {directions}")
+    return sorted(k), conditions, directions, targets
+
+
+def _line_point(m: PhantomMap, target: str, direction: str, j: int, n_per_target: int):
+    """The point (x, y) (mm) line ``j`` of ``target`` passes through."""
+    lines = m.lines_for(target, direction)
+    if lines:
+        if j >= len(lines):
+            raise ValueError(f"phantom.sweep_lines: expected at least {j + 1} {direction} "
+                             f"lines over {target!r} for this protocol, the map has "
+                             f"{len(lines)}")
+        return lines[j].through_mm
+    x, y, _ = m.targets()[target]
+    if direction == "lateral":
+        if n_per_target > MAX_LATERAL_SITES_PER_TARGET:
+            raise ValueError(f"protocol.sites: expected at most {MAX_LATERAL_SITES_PER_TARGET}"
+                             f" lateral sites per target (shifts of {LATERAL_SHIFT_STEP_MM:g}"
+                             f" mm), got {n_per_target} over {target!r}; list sweep_lines "
+                             "in the map or add targets")
+        return (x + LATERAL_SHIFT_STEP_MM * j, y)
+    off = (0.0 if n_per_target == 1 else
+           LONGITUDINAL_SITE_SPREAD_MM * (j / (n_per_target - 1) - 0.5))
+    return (x, y + off)
+
+
+def _start(direction: str, point, length_mm: float) -> tuple[float, float]:
+    x, y = point
+    if direction == "lateral":
+        return (float(x), float(y - length_mm / 2))
+    return (float(x + length_mm / 2), float(y))
+
+
+def make_plan(
+    phantom: PhantomMap,
+    design: str = "paper",
+    *,
+    stiffnesses: Sequence[float] = PAPER_STIFFNESSES,
+    conditions: Sequence[str] | None = None,
+    directions: Sequence[str] = DIRECTIONS,
+    seed: int = 0,
+    block_by_stiffness: bool = False,
+    stiffness_range: tuple[float, float] = PROBE_STIFFNESS_RANGE,
+    length_mm: float = SWEEP_LENGTH_MM,
+    speed_mm_per_s: float = SWEEP_SPEED_MM_S,
+    indentation_mm: dict[str, float] | None = None,
+) -> CalibrationPlan:
+    """The plan of a design on a phantom map (deterministic for its arguments).
+
+    Args:
+        phantom: the phantom map.
+        design: "paper", "few-shot:N" or "sites:S,R" (module docstring).
+        stiffnesses: the levels (Nm/rad), within ``stiffness_range``; sorted.
+        conditions: campaign conditions (default: every one the map offers).
+        directions: which directions to sweep.
+        seed: the order's seed.
+        block_by_stiffness: keep each level's sweeps together (levels in random order).
+        stiffness_range: the probe's range (Nm/rad).
+        length_mm, speed_mm_per_s: the sweep (mm, mm/s).
+        indentation_mm: per direction (default: the paper's 25 / 4 mm).
+
+    Raises:
+        ValueError: naming ``protocol.*`` or ``phantom.*``, for a bad design, a level off
+            the range, a condition the map does not offer, or lines the map lacks.
+    """
+    kind, nums = parse_design(design)
+    ks, conds, dirs, targets = _check_axes(phantom, stiffnesses, conditions, directions,
+                                           stiffness_range)
+    for name, v in (("length_mm", length_mm), ("speed_mm_per_s", speed_mm_per_s)):
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"protocol.{name}: expected a finite number > 0, got {v!r}")
+    ind = dict(INDENTATION_MM, **(indentation_mm or {}))
+    if not (isinstance(seed, int | np.integer) and not isinstance(seed, bool)):
+        raise ValueError(f"protocol.seed: expected an int, got {seed!r}")
+    cells = _design_cells(kind, nums, ks, conds, dirs)
+    n_trials = 1 + max(t for *_, t, _s, _r in cells)
+    geo: dict = {}
+    rows = []
+    for d, k, c, t, site, rep in cells:
+        if (d, c, site) not in geo:
+            tg = targets[c]
+            per = -(-_n_sites(kind, nums, d) // len(tg))
+            target = tg[site % len(tg)]
+            point = _line_point(phantom, target, d, site // len(tg), per)
+            start = _start(d, point, length_mm)
+            end = (start[0], start[1] + length_mm) if d == "lateral" else (
+                start[0] - length_mm, start[1])
+            for label, (x, y) in (("start", start), ("end", end)):
+                if not phantom.contains(x, y):
+                    raise ValueError(
+                        f"phantom: the {d} sweep over {target!r} (site {site}) would "
+                        f"{label} at ({x:.1f}, {y:.1f}) mm, outside the phantom; expected "
+                        "sweep_lines or a target farther from the edge")
+            geo[(d, c, site)] = (target, start)
+        target, start = geo[(d, c, site)]
+        rows.append((d, k, c, t, site, rep, target, start))
+    order = _order(len(rows), [r[1] for r in rows], ks, int(seed), bool(block_by_stiffness))
+    sweeps = tuple(
+        PlannedSweep(i, d, k, c, t, site, rep, target, start, float(length_mm),
+                     float(speed_mm_per_s), float(ind[d]))
+        for i, (d, k, c, t, site, rep, target, start) in enumerate(rows[j] for j in order))
+    return CalibrationPlan(str(design), int(seed), bool(block_by_stiffness), tuple(ks), conds,
+                           dirs, int(n_trials), phantom.name, sweeps)
+
+
+def _n_sites(kind: str, nums, direction: str) -> int:
+    if kind == "paper":
+        return PAPER_SITES[direction][0]
+    if kind == "sites":
+        return nums[0]
+    return 1
+
+
+def _design_cells(kind, nums, ks, conds, dirs) -> list[tuple]:
+    """(direction, stiffness, condition, trial, site, repeat) of every sweep, unordered."""
+    out = []
+    if kind in ("paper", "sites"):
+        for d in dirs:
+            n_s, n_r = PAPER_SITES[d] if kind == "paper" else nums
+            for k in ks:
+                for c in conds:
+                    for s in range(n_s):
+                        for r in range(n_r):
+                            out.append((d, k, c, s * n_r + r, s, r))
+        return out
+    (n,) = nums
+    nk, nc = len(ks), len(conds)
+    visits: dict = {}
+    for di, d in enumerate(dirs):
+        n_d = n // len(dirs) + (di < n % len(dirs))
+        for j in range(n_d):
+            k = ks[min(int((j + 0.5) * nk / n_d), nk - 1)]
+            c = conds[j % nc]
+            t = visits.get((d, k, c), 0)
+            visits[(d, k, c)] = t + 1
+            out.append((d, k, c, t, 0, t))
+    return out
+
+
+def _order(n: int, levels: list[float], ks: list[float], seed: int, blocked: bool) -> list[int]:
+    """The permutation of the sweeps (indices into the unordered list)."""
+    rng = np.random.default_rng(seed)
+    if not blocked:
+        return rng.permutation(n).tolist()
+    out: list[int] = []
+    for kj in rng.permutation(len(ks)).tolist():
+        idx = np.flatnonzero(np.asarray(levels) == ks[kj])
+        out.extend(idx[rng.permutation(idx.size)].tolist())
+    return out
