@@ -6,10 +6,10 @@ modules import nothing heavy at their top: ``jaxpalp --help`` loads no JAX, and 
 command's parser is filled in only for the command being run (its choices may come from
 the core, e.g. :data:`jaxpalp.controller.RULES`).
 
-Subcommands: ``demo``, ``fit``, ``palpate``, ``rig-server``, ``transfer``, ``evaluate``,
-``make-default`` (the tool that regenerates the shipped model). Errors of the user's
-input (``ValueError``, a missing file, a missing optional extra) print
-``jaxpalp COMMAND: error: ...`` and exit with 2.
+Subcommands: ``demo``, ``fit``, ``palpate``, ``calibrate``, ``process``, ``rig-server``,
+``transfer``, ``evaluate``, ``make-default`` (the tool that regenerates the shipped
+model). Errors of the user's input (``ValueError``, a missing file, a missing optional
+extra) print ``jaxpalp COMMAND: error: ...`` and exit with 2.
 """
 
 from __future__ import annotations
@@ -25,6 +25,8 @@ COMMANDS: tuple[tuple[str, str], ...] = (
     ("demo", "jaxpalp.cli.demo"),
     ("fit", "jaxpalp.cli.fit"),
     ("palpate", "jaxpalp.cli.palpate"),
+    ("calibrate", "jaxpalp.cli.calibrate"),
+    ("process", "jaxpalp.cli.process"),
     ("rig-server", "jaxpalp.cli.rig_server"),
     ("transfer", "jaxpalp.cli.transfer"),
     ("evaluate", "jaxpalp.cli.evaluate"),

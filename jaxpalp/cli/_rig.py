@@ -1,5 +1,6 @@
-"""What ``jaxpalp palpate`` and ``jaxpalp rig-server`` share: the simulated phantom's
-options, the safety limits, the SimRig they build, CurveZMQ key files."""
+"""What ``jaxpalp palpate``, ``jaxpalp rig-server`` and ``jaxpalp calibrate`` share: the
+simulated phantom's options (a hidden nodule, or a phantom map), the safety limits, the
+SimRig they build, CurveZMQ key files."""
 
 from __future__ import annotations
 
@@ -29,6 +30,15 @@ def add_phantom_arguments(p) -> None:
     p.add_argument("--sim-pace", type=float, default=0.0, metavar="FACTOR",
                    help="simulated rig: a sweep takes FACTOR x its duration in wall-clock "
                         "time (0: as fast as possible, default; 1: real time)")
+    add_map_argument(p)
+
+
+def add_map_argument(p, help_text: str | None = None) -> None:
+    """``--phantom MAP.json``: a phantom map (``jaxpalp.phantom_map``) for the simulated rig."""
+    p.add_argument("--phantom", default=None, metavar="MAP.json",
+                   help=help_text or "simulated rig: a phantom map (schema jaxpalp.phantom) "
+                                     "whose nodules and surface the simulator uses, instead "
+                                     "of --depth / --no-nodule / --nodule-x / --nodule-y")
 
 
 def rig_tables(args):
@@ -51,11 +61,28 @@ def safety(args):
     return SafetyLimits(**{k: v for k, v in over.items() if v is not None})
 
 
+def map_sim_rig(args, phantom_map, grid, tables):
+    """The ``hw.simrig.SimRig`` of a :class:`jaxpalp.phantom_map.PhantomMap` (its nodules,
+    thickness, material and surface) with the rig options (seed, model, safety, pace)."""
+    from hw.simrig import SimRig
+    from jaxpalp.phantom_map import to_sim_phantom
+
+    return SimRig(seed=args.seed, model=args.sim_model, grid=grid, tables=tables,
+                  safety=safety(args), pace=args.sim_pace,
+                  tissue_id=phantom_map.tissue_id or "sim-ecoflex-00-10",
+                  phantom=to_sim_phantom(phantom_map))
+
+
 def sim_rig(args, grid, tables):
-    """The ``hw.simrig.SimRig`` of the phantom options."""
+    """The ``hw.simrig.SimRig`` of the phantom options (``--phantom`` if given)."""
     from hw.simrig import SimRig
 
+    if getattr(args, "phantom", None):
+        from jaxpalp.phantom_map import load_map
+
+        return map_sim_rig(args, load_map(args.phantom), grid, tables)
     depth = None if args.no_nodule else args.depth
+
     return SimRig(depth, (args.nodule_x, args.nodule_y), seed=args.seed, model=args.sim_model,
                   grid=grid, tables=tables, safety=safety(args), pace=args.sim_pace)
 

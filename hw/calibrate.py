@@ -1,0 +1,410 @@
+"""A calibration campaign on any rig: a :class:`jaxpalp.calibration_plan.CalibrationPlan`
+run through the run log, resumable, ending in the ``jaxpalp.campaign`` netCDF.
+
+:func:`run_calibration` performs the plan's sweeps in order on a :class:`hw.rig.Rig`
+(simulated, replayed or over ZeroMQ), with the same machinery as a palpation session
+(:mod:`hw.runner`): every command is checked against the :class:`hw.safety.SafetyLimits`
+(the whole plan before anything moves, then each command again), the 0 mm indentation
+is re-detected where the start changes, each recording is checked for the force limit,
+processed by the signal pipeline (``jaxpalp.signal.process``) as it arrives, written
+durably (:meth:`hw.runlog.RunLog.save_recording`) and only then logged as a ``sweep``
+record with its cell, features, quality flags and recording reference.
+
+The log's header holds the plan (its sweeps and SHA-256 fingerprint), the phantom map,
+the safety limits and the rig's description. ``resume=True`` reopens the log (a
+truncated last record is cut off), refuses a log of another plan or of a palpation
+session (naming the field), checks that each logged sweep is the plan's, and performs
+only the sweeps without a record: nothing is repeated and nothing lost, and with a rig
+whose sweeps depend only on their command (the simulator keys its noise on the
+``sequence``) the campaign is the uninterrupted run's, sweep for sweep.
+
+A safety abort stops the campaign (status "aborted", the abort and its partial recording
+logged); the aborted sweep has no ``sweep`` record, so a resume performs it again. A rig
+failure is logged and re-raised. :func:`campaign_from_log` builds the campaign Dataset
+(:func:`jaxpalp.sim.campaign_io.build_campaign`) from a log, complete or partial
+(unmeasured cells NaN, ``valid`` False, ``sequence`` -1).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from jaxpalp.calibration_plan import DEFAULT_OVERHEAD_S, CalibrationPlan, format_duration
+from jaxpalp.grid import DIRECTIONS
+from jaxpalp.phantom_map import PhantomMap
+from jaxpalp.recording import SweepRecording
+from jaxpalp.sim.campaign_io import (
+    CONDITIONS,
+    DATA_VARS,
+    OPTIONAL_CELL_VARS,
+    QUALITY_FLAGS,
+    build_campaign,
+    quality_bits,
+)
+
+from .errors import RigError, RigProtocolError, RigTimeout
+from .rig import Rig, SweepCommand
+from .runlog import RunLog, jsonable
+from .safety import DEFAULT_SAFETY, SafetyAbort, SafetyLimits, check_command, check_recording
+
+#: The run log header's ``kind`` of a calibration campaign.
+LOG_KIND = "calibration"
+#: Re-detect the 0 mm indentation when a sweep starts farther than this (mm), as a
+#: palpation session does (``hw.runner.ZERO_REDETECT_MM``).
+ZERO_REDETECT_MM = 1.0
+#: The features a sweep record keeps (campaign variable -> SweepFeatures field).
+FEATURES = {"prominence": "prominence", "t_peak_s": "t_peak", "x_n_mm": "x_n",
+            "y_n_mm": "y_n"}
+
+
+class CalibrationRun(NamedTuple):
+    """The outcome of :func:`run_calibration`.
+
+    Attributes:
+        status: "completed", "aborted" (a safety abort stopped it) or "stopped" (it
+            reached ``stop_after``).
+        done: sweeps logged; total: sweeps in the plan.
+        abort: the abort record, or None.
+        log_path: the run log directory.
+    """
+
+    status: str
+    done: int
+    total: int
+    abort: dict | None
+    log_path: str
+
+
+def sweep_features(recording: SweepRecording, process: Callable | None = None) -> dict:
+    """The campaign's features of one recording, its quality mask and NaN fraction.
+
+    Returns:
+        {"features": {prominence, t_peak_s, x_n_mm, y_n_mm} (float32 values as floats,
+        None where NaN), "quality": int mask (``QUALITY_FLAGS``), "nan_fraction": float,
+        "error": the pipeline's refusal or None}.
+    """
+    if process is None:
+        from jaxpalp.signal import process
+    streams = [recording.force, recording.x, recording.y]
+    if recording.tactile is not None:
+        streams.append(recording.tactile)
+    nan_fraction = max(float(np.mean(np.isnan(np.asarray(a, float)))) for a in streams)
+    try:
+        f = process(recording)
+    except ValueError as e:
+        return {"features": dict.fromkeys(FEATURES), "quality": quality_bits(failed=True),
+                "nan_fraction": nan_fraction, "error": str(e)}
+    feats = {k: float(np.float32(getattr(f, v))) for k, v in FEATURES.items()}
+    prom = feats["prominence"]
+    bits = quality_bits(no_peak=bool(f.peak_at_edge), clipped=math.isfinite(prom) and prom == 0,
+                        tactile_saturated=int(f.n_saturated) > 0,
+                        nan_interpolated=bool(f.nan_interpolated),
+                        failed=not math.isfinite(prom))
+    return {"features": jsonable(feats), "quality": bits, "nan_fraction": nan_fraction,
+            "error": None}
+
+
+def check_plan_safety(plan: CalibrationPlan, safety: SafetyLimits) -> None:
+    """Refuse a plan any of whose commands would leave the limits (before anything moves).
+
+    Raises:
+        ValueError: naming the sweep and the limit.
+    """
+    for s in plan.sweeps:
+        try:
+            check_command(SweepCommand.from_dict(s.command_dict()), safety)
+        except SafetyAbort as e:
+            raise ValueError(f"protocol: sweep {s.sequence} ({s.direction} over {s.target!r} "
+                             f"at {s.stiffness} Nm/rad) would leave the safety limits "
+                             f"({e.cause}): {e.detail}") from None
+
+
+def _header(plan: CalibrationPlan, phantom: PhantomMap, rig: Rig, safety: SafetyLimits,
+            options: dict | None, overhead_s: float) -> dict:
+    return {"kind": LOG_KIND, "plan": plan.to_dict(), "plan_fingerprint": plan.fingerprint(),
+            "phantom": phantom.to_dict(), "safety": safety.to_dict(), "rig": rig.describe(),
+            "overhead_s": float(overhead_s), "options": options or {}}
+
+
+def check_log_header(header: dict, plan: CalibrationPlan | None = None) -> None:
+    """Refuse a log that is not a calibration, or one of another plan.
+
+    Raises:
+        ValueError: naming ``log.kind`` or ``log.plan_fingerprint``.
+    """
+    if header.get("kind") != LOG_KIND:
+        raise ValueError(f"log.kind: expected a {LOG_KIND!r} run log, got "
+                         f"{header.get('kind', 'a palpation session')!r}")
+    if plan is not None and header.get("plan_fingerprint") != plan.fingerprint():
+        logged = header.get("plan", {})
+        raise ValueError(
+            f"log.plan_fingerprint: the log holds another plan ({logged.get('design')!r}, "
+            f"seed {logged.get('seed')}, {len(logged.get('sweeps', []))} sweeps) than the "
+            f"one asked ({plan.design!r}, seed {plan.seed}, {len(plan)} sweeps); expected "
+            f"{plan.fingerprint()[:12]}..., got {str(header.get('plan_fingerprint'))[:12]}...")
+
+
+class _Campaign:
+    """The sweep loop of one campaign (one method per phase, as ``hw.runner``'s)."""
+
+    def __init__(self, rig: Rig, plan: CalibrationPlan, log: RunLog, safety: SafetyLimits,
+                 process, overhead_s: float, bar):
+        self.rig, self.plan, self.log, self.safety = rig, plan, log, safety
+        self.process, self.overhead_s, self.bar = process, overhead_s, bar
+        self.zero_xy: tuple[float, float] | None = None
+        self.zero_mm: float | None = None
+
+    def loop(self, todo: list[int], stop_after: int | None) -> tuple[str, dict | None]:
+        remaining = sum(self.plan.sweep_s(i, self.overhead_s) for i in todo)
+        for n, i in enumerate(todo):
+            if stop_after is not None and n >= stop_after:
+                return "stopped", None
+            s = self.plan.sweeps[i]
+            cmd = SweepCommand.from_dict(s.command_dict())
+            zero, rec, abort = self._perform(cmd)
+            if abort is not None:
+                return "aborted", abort
+            self._record(s, cmd, zero, rec)
+            remaining -= self.plan.sweep_s(i, self.overhead_s)
+            if self.bar is not None:
+                self.bar.set_postfix_str(f"rig time left {format_duration(remaining)}",
+                                         refresh=False)
+                self.bar.update(1)
+        return "completed", None
+
+    def _perform(self, cmd: SweepCommand):
+        try:
+            check_command(cmd, self.safety)
+            self.rig.set_stiffness(cmd.stiffness_nm_per_rad)
+            zero = self._zero(cmd)
+            rec = self.rig.sweep(cmd)
+            check_recording(rec, self.safety)
+        except SafetyAbort as e:
+            ref = None if e.recording is None else self.log.save_recording(
+                cmd.sequence, e.recording, suffix="_aborted")
+            abort = self.log.append({"type": "abort", "sequence": cmd.sequence,
+                                     "cause": e.cause, "detail": e.detail,
+                                     "command": cmd.to_dict(), "recording": ref,
+                                     "time_unix_s": time.time()})
+            return None, None, abort
+        except RigError as e:
+            cause = ("rig_timeout" if isinstance(e, RigTimeout) else
+                     "rig_protocol" if isinstance(e, RigProtocolError) else "rig_error")
+            self.log.append({"type": "abort", "sequence": cmd.sequence, "cause": cause,
+                             "detail": str(e), "command": cmd.to_dict(), "recording": None,
+                             "time_unix_s": time.time()})
+            raise
+        return zero, rec, None
+
+    def _zero(self, cmd: SweepCommand) -> float:
+        x, y = cmd.start_mm
+        if self.zero_xy is None or math.hypot(x - self.zero_xy[0],
+                                              y - self.zero_xy[1]) > ZERO_REDETECT_MM:
+            self.zero_mm = float(self.rig.find_zero(x, y))
+            self.zero_xy = (x, y)
+        return self.zero_mm
+
+    def _record(self, s, cmd: SweepCommand, zero: float, rec: SweepRecording) -> None:
+        """Features first, then the recording durably, then its record."""
+        out = sweep_features(rec, self.process)
+        ref = self.log.save_recording(cmd.sequence, rec)
+        self.log.append({
+            "type": "sweep", "sequence": cmd.sequence, "time_unix_s": time.time(),
+            "command": cmd.to_dict(), "zero_mm": zero,
+            "cell": {"direction": s.direction, "stiffness": s.stiffness,
+                     "condition": s.condition, "trial": s.trial, "site": s.site,
+                     "repeat": s.repeat, "target": s.target},
+            "recording": ref, **out,
+        })
+
+
+def _progress_bar(progress: bool | None, total: int, initial: int):
+    show = sys.stderr.isatty() if progress is None else bool(progress)
+    if not show:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, initial=initial, desc="calibrate", unit="sweep")
+
+
+def run_calibration(
+    rig: Rig,
+    plan: CalibrationPlan,
+    log: str | Path,
+    *,
+    phantom: PhantomMap,
+    safety: SafetyLimits = DEFAULT_SAFETY,
+    resume: bool = False,
+    process: Callable | None = None,
+    progress: bool | None = None,
+    overhead_s: float = DEFAULT_OVERHEAD_S,
+    options: dict | None = None,
+    stop_after: int | None = None,
+) -> CalibrationRun:
+    """Run (or resume) a calibration plan on a rig with a run log.
+
+    Args:
+        rig: the rig.
+        plan: the plan (:func:`jaxpalp.calibration_plan.make_plan`).
+        log: the run log directory (new, or the one to resume).
+        phantom: the phantom map the plan was made on (stored in the header).
+        safety: limits checked for the whole plan first, then per command and recording.
+        resume: continue the campaign of ``log`` (same plan, checked by fingerprint).
+        process: feature extractor (default ``jaxpalp.signal.process``).
+        progress: tqdm bar with sweeps done / left and the rig time left (default: when
+            stderr is a terminal).
+        overhead_s: per-sweep rig time besides the sweep's periods, for the estimate (s).
+        options: free-form JSON-able data for the header (e.g. the CLI's).
+        stop_after: perform at most this many sweeps in this call (status "stopped").
+
+    Returns:
+        A :class:`CalibrationRun`.
+
+    Raises:
+        ValueError: naming the field: a plan outside the safety limits (nothing moved), a
+            log that exists (without ``resume``), is not a calibration or holds another
+            plan, or whose sweeps differ from the plan's.
+        FileNotFoundError: ``resume`` without a log there.
+        RigError: the rig failed (logged first).
+    """
+    check_plan_safety(plan, safety)
+    if resume:
+        runlog = RunLog.open(log)
+        try:
+            check_log_header(runlog.header, plan)
+            done = _logged_sequences(runlog, plan)
+        except Exception:
+            runlog.close()
+            raise
+        runlog.append({"type": "resume", "time_unix_s": time.time(), "sweeps": len(done),
+                       "rig": rig.describe()})
+    else:
+        runlog = RunLog.create(log, _header(plan, phantom, rig, safety, options, overhead_s))
+        done = set()
+    with runlog:
+        if runlog.of_type("result"):
+            return CalibrationRun("completed", len(done), len(plan), None, str(runlog.path))
+        todo = [i for i in range(len(plan)) if i not in done]
+        bar = _progress_bar(progress, len(plan), len(done))
+        try:
+            status, abort = _Campaign(rig, plan, runlog, safety, process, overhead_s,
+                                      bar).loop(todo, stop_after)
+        finally:
+            if bar is not None:
+                bar.close()
+        n = len(runlog.of_type("sweep"))
+        if status == "completed":
+            runlog.append({"type": "result", "status": "completed", "sweeps": n})
+        return CalibrationRun(status, n, len(plan), abort, str(runlog.path))
+
+
+def _logged_sequences(runlog: RunLog, plan: CalibrationPlan) -> set[int]:
+    """The sequences of the logged sweeps, each checked against the plan's command."""
+    done = set()
+    for r in runlog.of_type("sweep"):
+        i = int(r["sequence"])
+        if not 0 <= i < len(plan):
+            raise ValueError(f"log: sweep record {i} lies outside the plan's {len(plan)} sweeps")
+        want = plan.sweeps[i].command_dict()
+        got = SweepCommand.from_dict(r["command"]).to_dict()
+        if SweepCommand.from_dict(want).to_dict() != got:
+            raise ValueError(f"log: sweep {i}'s logged command {got} differs from the plan's "
+                             f"{want}")
+        if i in done:
+            raise ValueError(f"log: sweep {i} is logged twice")
+        done.add(i)
+    return done
+
+
+def campaign_from_log(log: str | Path):
+    """The campaign Dataset of a calibration run log (complete or partial).
+
+    Raises:
+        ValueError: not a calibration log (``log.kind``), or a corrupt one.
+        FileNotFoundError: no run log there.
+    """
+    from .runlog import read_log
+
+    header, records, _ = read_log(log)
+    check_log_header(header)
+    return campaign_from_records(header, records, str(log))
+
+
+def _geometry(plan: dict, phantom: dict):
+    """shift_mm (direction, trial), site_y_mm (condition, trial), site, repeat
+    (direction, trial) of a plan's sweeps."""
+    n_t, conds = plan["n_trials"], plan["conditions"]
+    targets = {n["label"]: (n["x_mm"], n["y_mm"]) for n in phantom["nodules"] if n["label"]}
+    targets.update({s["label"]: (s["x_mm"], s["y_mm"]) for s in phantom["empty_sites"]})
+    shift = np.zeros((len(DIRECTIONS), n_t))
+    site_y = np.full((len(conds), n_t), np.nan)
+    site = np.zeros((len(DIRECTIONS), n_t), np.int64)
+    repeat = np.zeros((len(DIRECTIONS), n_t), np.int64)
+    for s in sorted(plan["sweeps"], key=lambda s: s["direction"] != "longitudinal"):
+        di, t = DIRECTIONS.index(s["direction"]), s["trial"]
+        x, y = s["start_mm"]
+        site[di, t], repeat[di, t] = s["site"], s["repeat"]
+        ci = conds.index(s["condition"])
+        if s["direction"] == "lateral":
+            shift[di, t] = x - targets[s["target"]][0]
+            y_line = y + s["length_mm"] / 2
+        else:
+            y_line = y
+        if np.isnan(site_y[ci, t]):
+            site_y[ci, t] = y_line
+    return shift, site_y, site, repeat
+
+
+def campaign_from_records(header: dict, records: list[dict], log_path: str = ""):
+    """The campaign Dataset of a calibration log's header and records."""
+    plan, phantom = header["plan"], header["phantom"]
+    ks, conds, n_t = plan["stiffnesses"], plan["conditions"], plan["n_trials"]
+    for c in conds:
+        if c not in CONDITIONS:
+            raise ValueError(f"log.plan.conditions: expected names from {CONDITIONS}, got {c!r}")
+    shape = (len(DIRECTIONS), len(ks), len(conds), n_t)
+    data: dict[str, Any] = {v: np.full(shape, np.nan) for v in DATA_VARS}
+    data["valid"] = np.zeros(shape, bool)
+    extra = {v: np.full(shape, fill, dtype=object if v == "recording" else None)
+             for v, fill in OPTIONAL_CELL_VARS.items()}
+    extra["quality"] = np.zeros(shape, np.int16)
+    extra["sequence"] = np.full(shape, -1, np.int64)
+    for r in records:
+        if r["type"] != "sweep":
+            continue
+        c = r["cell"]
+        idx = (DIRECTIONS.index(c["direction"]), ks.index(c["stiffness"]),
+               conds.index(c["condition"]), int(c["trial"]))
+        for v in FEATURES:
+            val = r["features"][v]
+            data[v][idx] = np.nan if val is None else float(val)
+        bad = r["quality"] & ((1 << QUALITY_FLAGS.index("failed"))
+                              | (1 << QUALITY_FLAGS.index("aborted")))
+        data["valid"][idx] = bool(np.isfinite(data["prominence"][idx]) and not bad)
+        extra["quality"][idx] = r["quality"]
+        extra["nan_fraction"][idx] = r["nan_fraction"]
+        extra["sequence"][idx] = r["sequence"]
+        extra["recording"][idx] = r["recording"]["file"]
+    extra["recording"] = extra["recording"].astype(str)
+    extra["nan_fraction"] = extra["nan_fraction"].astype(float)
+    shift, site_y, site, repeat = _geometry(plan, phantom)
+    rig = header.get("rig", {})
+    source = rig.get("source_rig") or {}
+    synthetic = int(rig.get("kind") == "sim" or source.get("kind") == "sim")
+    n_kept = int((extra["sequence"] >= 0).sum())
+    attrs = {"tissue": str(phantom.get("tissue", {}).get("id", "")), "synthetic": synthetic,
+             "seed": int(plan["seed"]), "n_raw_kept": n_kept, "design": plan["design"],
+             "phantom": str(phantom.get("name", "")), "rig": str(rig.get("kind", "")),
+             "plan_fingerprint": header["plan_fingerprint"], "run_log": log_path,
+             "n_planned": len(plan["sweeps"])}
+    ds = build_campaign(data, stiffnesses=ks, conditions=conds, shift_mm=shift,
+                        site_y_mm=site_y, attrs=attrs, site=site, repeat=repeat, extra=extra)
+    return ds.sel(direction=list(plan["directions"])) if len(plan["directions"]) < len(
+        DIRECTIONS) else ds
