@@ -220,6 +220,16 @@ def _write_csv(rows, out: Path) -> Path:
     return side
 
 
+def _check_campaign_depths(pairs) -> None:
+    """Refuse, before processing anything, labels a campaign cannot hold."""
+    from jaxpalp.calibration_plan import condition_of_depth
+
+    for path, d in pairs:
+        if not math.isnan(d) and condition_of_depth(d) is None:
+            raise ValueError(f"labels: depth {d} mm of {path} is not a campaign condition "
+                             "(2, 4, 6, 8 mm or none); write a .csv instead")
+
+
 def _campaign(rows):
     """The campaign Dataset of the processed sweeps (depths 2/4/6/8 mm or none)."""
     import numpy as np
@@ -332,6 +342,8 @@ def run(args) -> int:
         raise ValueError(f"--out: expected a .csv or .nc file, got {args.out!r}")
     recordings = find_recordings(args.recordings)
     pairs = _match(recordings, read_labels(args.labels), args.labels)
+    if out.suffix.lower() == ".nc":
+        _check_campaign_depths(pairs)
     rows, bad = _process_all(pairs, args.on_bad)
     ds = _campaign(rows) if out.suffix.lower() == ".nc" else None
     if args.plot:
