@@ -20,8 +20,9 @@ from jaxpalp.phantom_map import default_map, to_sim_phantom
 from jaxpalp.sim.campaign_io import load_campaign, quality_names, save_campaign
 
 MAP = default_map()
-# 2 stiffnesses x 5 conditions x 2 sites x 2 directions = 40 sweeps of 48 mm
-PLAN = make_plan(MAP, "sites:2,1", stiffnesses=[0.68, 0.87], seed=3, length_mm=48.0)
+# 2 stiffnesses x 5 conditions x 2 sites x 2 directions = 40 sweeps (the paper's 120 mm
+# sweeps: the signal pipeline's programs are the ones other test files compile)
+PLAN = make_plan(MAP, "sites:2,1", stiffnesses=[0.68, 0.87], seed=3)
 PHANTOM = to_sim_phantom(MAP)
 
 
@@ -141,7 +142,7 @@ def test_over_zeromq_equals_the_direct_rig(tmp_path):
     pytest.importorskip("zmq", reason="pyzmq (the 'rig' extra) is not installed")
     from hw.zmq import RigServer, ZmqRig
 
-    plan = make_plan(MAP, "few-shot:6", stiffnesses=[0.68, 0.87], seed=3, length_mm=48.0)
+    plan = make_plan(MAP, "few-shot:6", stiffnesses=[0.68, 0.87], seed=3)
     srv = RigServer(sim_rig(), "tcp://127.0.0.1:*", idle_timeout_s=30.0,
                     heartbeat_s=0.05).start()
     try:
@@ -156,7 +157,7 @@ def test_over_zeromq_equals_the_direct_rig(tmp_path):
 
 
 def test_safety_abort_stops_logs_and_is_retried_on_resume(tmp_path):
-    plan = make_plan(MAP, "few-shot:2", stiffnesses=[0.68], seed=0, length_mm=48.0)
+    plan = make_plan(MAP, "few-shot:2", stiffnesses=[0.68], seed=0)
     log = tmp_path / "abort"
     low = SafetyLimits(max_force_n=0.05)
     res = run_calibration(sim_rig(safety=low), plan, log, phantom=MAP, safety=low,
@@ -191,7 +192,7 @@ def test_refusals_name_the_field_and_move_nothing(reference, tmp_path):
     with pytest.raises(ValueError, match=r"protocol: sweep .* would leave the safety limits "
                                          r"\(workspace\): start y"):
         run_calibration(rig, PLAN, tmp_path / "x", phantom=MAP, safety=tight, progress=False)
-    other = make_plan(MAP, "sites:2,1", stiffnesses=[0.68, 0.87], seed=4, length_mm=48.0)
+    other = make_plan(MAP, "sites:2,1", stiffnesses=[0.68, 0.87], seed=4)
     before = (log / RECORDS_FILE).read_bytes()
     with pytest.raises(ValueError, match=r"log\.plan_fingerprint: the log holds another plan"):
         run_calibration(rig, other, log, phantom=MAP, progress=False, resume=True)
@@ -210,8 +211,8 @@ def test_refusals_name_the_field_and_move_nothing(reference, tmp_path):
 
 
 def test_cli_dry_run_run_collect_and_bad_input(tmp_path, capsys):
-    common = ["--protocol", "few-shot:4", "--stiffness", "0.68,0.87", "--length", "48",
-              "--sim-model", "table", "--seed", "3"]
+    common = ["--protocol", "few-shot:4", "--stiffness", "0.68,0.87", "--sim-model", "table",
+              "--seed", "3"]
     assert main(["calibrate", *common, "--dry-run", "--list", "--save-plan",
                  str(tmp_path / "p.json")]) == 0
     out = capsys.readouterr().out
@@ -259,4 +260,4 @@ def test_replayed_campaign_is_the_logged_one(reference, tmp_path):
     rig.set_stiffness(0.68)
     with pytest.raises(ValueError, match="command.start_mm"):
         rig.sweep(SweepCommand(0, PLAN.sweeps[0].direction, PLAN.sweeps[0].stiffness,
-                               (0.0, 0.0), 48.0, 30.0, PLAN.sweeps[0].indentation_mm))
+                               (0.0, 0.0), 120.0, 30.0, PLAN.sweeps[0].indentation_mm))

@@ -3,7 +3,9 @@ campaign, the features against the signal pipeline run directly, the plot, and e
 refusal (exit 2, nothing written)."""
 
 import csv
+import fcntl
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,24 +18,42 @@ from jaxpalp.signal import process
 from jaxpalp.sim.campaign_io import load_campaign
 
 # lateral sweeps (the longitudinal pipeline runs in test_calibrate) x 2 stiffnesses x
-# (2 mm, none) x 2 trials, 48 mm sweeps, nodule at (20, 60)
+# (2 mm, none) x 2 trials, the paper's 120 mm sweeps, nodule at (20, 60)
 K = (0.68, 0.87)
 
 
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory):
-    """A lab's folder: 8 recordings (.nc, 2 .npz, 2 CSV directories) and their labels."""
-    root = tmp_path_factory.mktemp("lab")
+    """A lab's folder: 8 recordings (.nc, 2 .npz, 2 CSV directories) and their labels,
+    written once for all xdist workers (a file lock in their shared temporary directory)."""
+    shared = tmp_path_factory.getbasetemp().parent
+    with open(shared / "process-lab.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            return _lab(shared / "process-lab")
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _lab(root):
+    from jaxpalp.recording import load_csv_dir, load_netcdf, load_npz
+
+    if (root / "labels.csv").exists():
+        load = {".nc": load_netcdf, ".npz": load_npz}
+        with open(root / "labels.csv") as fh:
+            names = [r["recording"] for r in csv.DictReader(fh)]
+        return root, {n: load.get(Path(n).suffix, load_csv_dir)(root / n) for n in names}
+    root.mkdir()
     rig = SimRig(2.0, (20.0, 60.0), seed=5, model="table")
     rows, recs, seq = [], {}, 0
     for d in ("lateral",):
         for k in K:
             for over in (True, False):
                 for t in range(2):
-                    start = ((20.0, 36.0) if over else (20.0, -150.0 + 10 * t)) \
+                    start = ((20.0, 0.0) if over else (20.0, -150.0 + 10 * t)) \
                         if d == "lateral" else ((44.0, 60.0) if over else (44.0, -40.0))
                     rig.set_stiffness(k)
-                    rec = rig.sweep(SweepCommand(seq, d, k, start, 48.0, 30.0,
+                    rec = rig.sweep(SweepCommand(seq, d, k, start, 120.0, 30.0,
                                                  25.0 if d == "lateral" else 4.0))
                     name = f"{d[:3]}_{k}_{'d2' if over else 'none'}_{t}"
                     if seq in (1, 6):
