@@ -261,3 +261,20 @@ def test_replayed_campaign_is_the_logged_one(reference, tmp_path):
     with pytest.raises(ValueError, match="command.start_mm"):
         rig.sweep(SweepCommand(0, PLAN.sweeps[0].direction, PLAN.sweeps[0].stiffness,
                                (0.0, 0.0), 120.0, 30.0, PLAN.sweeps[0].indentation_mm))
+
+
+def test_palpate_and_rig_server_take_the_map_for_their_simulated_rig():
+    from pathlib import Path
+
+    from jaxpalp.cli import build_parser
+    from jaxpalp.cli._rig import sim_rig
+    from jaxpalp.io import load_synthetic_tables
+
+    path = str(Path(__file__).parents[1] / "jaxpalp" / "data" / "phantom_map_v1.json")
+    for cmd in (["rig-server"], ["palpate", "--log", "x"]):
+        args = build_parser(cmd).parse_args([*cmd, "--phantom", path, "--sim-model", "table"])
+        grid, tables, _ = load_synthetic_tables()
+        rig = sim_rig(args, grid, tables)
+        nodules = rig.describe()["phantom"]
+        assert sorted(n["depth_mm"] for n in nodules) == [2.0, 4.0, 6.0, 8.0]
+        assert rig.describe()["nodule"] is None
