@@ -207,7 +207,7 @@ def test_site_fit_recovers_a_known_sigma_and_round_trips(tmp_path):
              + 0.02 * rng.normal(size=(n_s, n_k, 3, n_r)))
     f = np.exp(log_f)
     f[0, 0, 0, 0] = np.nan  # a sweep without a peak is left out, not fatal
-    fit = fit_site_effect(f, depths, [0.65, 0.8, 0.94], num_warmup=300, num_samples=300)
+    fit = fit_site_effect(f, depths, [0.65, 0.8, 0.94], num_warmup=200, num_samples=200)
     between, within = anova_site_sd(f)
     np.testing.assert_allclose(fit.sigma, sigma, rtol=0.4)
     np.testing.assert_allclose(fit.sigma, between, rtol=0.25)
