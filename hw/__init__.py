@@ -15,6 +15,11 @@ Modules:
   on a rig, through the same jitted controller step as the batched simulation).
 * :mod:`hw.runlog`: crash-safe, schema-versioned run logs (:class:`RunLog`,
   :func:`read_log`).
+* :mod:`hw.calibrate`: a calibration plan (``jaxpalp.calibration_plan``) run on any rig
+  through the same run log, resumable, ending in the campaign file
+  (``run_calibration``, ``campaign_from_log``).
+* :mod:`hw.faults`: seeded hostile messages and run-log write faults (fault injection for
+  the tests and ``benchmarks/rig_faults.py``).
 
 ``import hw`` does not import pyzmq, an optional dependency (``pip install
 'jaxpalp[rig]'``) needed only by :mod:`hw.zmq.server` and :mod:`hw.zmq.client`. The old

@@ -32,7 +32,7 @@ HELP = "one autonomous palpation session on a rig"
 #: The options stored in the run log's header and restored by ``--resume``.
 STORED_OPTIONS = ("rig", "depth", "no_nodule", "nodule_x", "nodule_y", "seed", "sim_model",
                   "model", "max_force", "sim_pace", "rule", "timeout", "watchdog",
-                  "curve_server_key", "curve_keyfile", "site_effect")
+                  "curve_server_key", "curve_keyfile", "site_effect", "phantom")
 
 
 def _zmq_rig(args, endpoint: str, limits):
