@@ -50,15 +50,13 @@ from jaxpalp.sim.campaign_io import (
 )
 
 from .errors import RigError, RigProtocolError, RigTimeout
+from .plan import ZeroHeight
 from .rig import Rig, SweepCommand
 from .runlog import RunLog, jsonable
 from .safety import DEFAULT_SAFETY, SafetyAbort, SafetyLimits, check_command, check_recording
 
 #: The run log header's ``kind`` of a calibration campaign.
 LOG_KIND = "calibration"
-#: Re-detect the 0 mm indentation when a sweep starts farther than this (mm), as a
-#: palpation session does (``hw.runner.ZERO_REDETECT_MM``).
-ZERO_REDETECT_MM = 1.0
 #: The features a sweep record keeps (campaign variable -> SweepFeatures field).
 FEATURES = {"prominence": "prominence", "t_peak_s": "t_peak", "x_n_mm": "x_n",
             "y_n_mm": "y_n"}
@@ -158,8 +156,7 @@ class _Campaign:
                  process, overhead_s: float, bar):
         self.rig, self.plan, self.log, self.safety = rig, plan, log, safety
         self.process, self.overhead_s, self.bar = process, overhead_s, bar
-        self.zero_xy: tuple[float, float] | None = None
-        self.zero_mm: float | None = None
+        self.zero = ZeroHeight()
 
     def loop(self, todo: list[int], stop_after: int | None) -> tuple[str, dict | None]:
         remaining = sum(self.plan.sweep_s(i, self.overhead_s) for i in todo)
@@ -204,12 +201,7 @@ class _Campaign:
         return zero, rec, None
 
     def _zero(self, cmd: SweepCommand) -> float:
-        x, y = cmd.start_mm
-        if self.zero_xy is None or math.hypot(x - self.zero_xy[0],
-                                              y - self.zero_xy[1]) > ZERO_REDETECT_MM:
-            self.zero_mm = float(self.rig.find_zero(x, y))
-            self.zero_xy = (x, y)
-        return self.zero_mm
+        return self.zero.at(self.rig, cmd)
 
     def _record(self, s, cmd: SweepCommand, zero: float, rec: SweepRecording) -> None:
         """Features first, then the recording durably, then its record."""

@@ -115,3 +115,30 @@ class ExplorationPlan:
 
 #: The default plan (region centre line x = 20 mm, lateral sweeps from y = 0).
 DEFAULT_PLAN = ExplorationPlan()
+
+
+#: Re-detect the 0 mm indentation when a sweep starts farther than this from the last
+#: detection (mm): "each time the region of exploration is changed" (paper).
+ZERO_REDETECT_MM = 1.0
+
+
+class ZeroHeight:
+    """The 0 mm indentation height of a session or campaign: found at a sweep's start and
+    re-detected when a sweep starts more than :data:`ZERO_REDETECT_MM` from the last
+    detection (the one rule of ``hw.runner`` and ``hw.calibrate``)."""
+
+    def __init__(self):
+        self.xy: tuple[float, float] | None = None
+        self.mm: float | None = None
+
+    def at(self, rig, command: SweepCommand) -> float:
+        """The height (mm) for ``command``, asking ``rig.find_zero`` where needed."""
+        x, y = command.start_mm
+        if self.xy is None or math.hypot(x - self.xy[0], y - self.xy[1]) > ZERO_REDETECT_MM:
+            self.mm = float(rig.find_zero(x, y))
+            self.xy = (x, y)
+        return self.mm
+
+    def known(self, command: SweepCommand, height_mm: float) -> None:
+        """Take a logged detection at ``command``'s start as the last one (resume)."""
+        self.xy, self.mm = tuple(command.start_mm), float(height_mm)

@@ -38,7 +38,6 @@ logged limits or stricter ones.
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from collections.abc import Callable
@@ -53,7 +52,7 @@ from jaxpalp.grid import DIRECTIONS
 from jaxpalp.recording import SweepRecording
 
 from .errors import RigError, RigProtocolError, RigTimeout
-from .plan import DEFAULT_PLAN, ExplorationPlan
+from .plan import DEFAULT_PLAN, ZERO_REDETECT_MM, ExplorationPlan, ZeroHeight
 from .rig import Rig, SweepCommand
 from .runlog import RunLog, jsonable, verify_recording
 from .safety import (
@@ -92,9 +91,6 @@ __all__ = [
 #: A feature extractor: recording -> features with ``prominence`` (N), ``x_n``, ``y_n``
 #: (mm) and optionally a boolean ``valid``.
 Process = Callable[[SweepRecording], Any]
-#: Re-detect the 0 mm indentation when a sweep starts farther than this from the last
-#: detection (mm): "each time the region of exploration is changed" (paper).
-ZERO_REDETECT_MM = 1.0
 
 
 class SessionResult(NamedTuple):
@@ -192,8 +188,7 @@ class _Session:
         self.rig, self.ctrl, self.log, self.plan = rig, ctrl, log, plan
         self.safety, self.process, self.emit = safety, process, emit
         self.rows: list[dict] = []
-        self.zero_xy: tuple[float, float] | None = None
-        self.zero_mm: float | None = None
+        self.zero = ZeroHeight()
         self.pending: dict | None = None  # a raw recording a crash left without its sweep
 
     def loop(self, state, action, go, sequence: int, n_lateral: int) -> SessionResult:
@@ -264,17 +259,12 @@ class _Session:
                              f"as the controller commands it now, logged {raw['command']}")
         self.emit(f"sweep {cmd.sequence + 1}: its raw recording was logged before the crash; "
                   "processed now, not swept again")
-        self.zero_xy, self.zero_mm = cmd.start_mm, raw["zero_mm"]
+        self.zero.known(cmd, raw["zero_mm"])
         return raw["zero_mm"], self.log.load_recording(raw["recording"]), raw
 
     def _zero(self, cmd: SweepCommand) -> float | None:
         """The 0 mm height (mm), re-detected when the sweep starts elsewhere."""
-        x, y = cmd.start_mm
-        if self.zero_xy is None or math.hypot(x - self.zero_xy[0],
-                                              y - self.zero_xy[1]) > ZERO_REDETECT_MM:
-            self.zero_mm = float(self.rig.find_zero(x, y))
-            self.zero_xy = (x, y)
-        return self.zero_mm
+        return self.zero.at(self.rig, cmd)
 
     def _abort_record(self, cmd: SweepCommand, e: SafetyAbort) -> dict:
         """A safety abort's record (its partial recording written first); it is appended
