@@ -27,6 +27,8 @@ from jaxpalp.recording import SWEEP_DEFAULTS
 
 from .rig import SweepCommand
 
+#: ``ExplorationPlan.longitudinal_zero`` choices.
+ZERO_POINTS = ("start", "nodule")
 #: Tactile module centre behind the tip edge (mm, along -x) of the VLM probe: 14 mm up
 #: the palm at 32 degrees (jaxpalp.sim.probe.TAXEL_CENTRE_S_MM * cos 32 deg).
 TACTILE_OFFSET_MM = 14.0 * math.cos(math.radians(32.0))
@@ -45,6 +47,10 @@ class ExplorationPlan:
         lateral_length_mm, lateral_speed_mm_per_s, lateral_indentation_mm: lateral sweep.
         longitudinal_length_mm, longitudinal_speed_mm_per_s,
         longitudinal_indentation_mm: longitudinal sweep.
+        longitudinal_zero: where a longitudinal sweep's 0 mm indentation is found: "start"
+            (at the sweep's start, the paper's) or "nodule" (at the line's middle, over the
+            nodule estimate: halves the error its repeats share; docs/evaluation.md). The
+            likelihoods must be calibrated the same way (``models.SHIPPED``).
     """
 
     region_x_mm: float = 20.0
@@ -60,10 +66,16 @@ class ExplorationPlan:
         "commanded_speed_mm_per_s"]
     longitudinal_indentation_mm: float = SWEEP_DEFAULTS["longitudinal"][
         "commanded_indentation_mm"]
+    longitudinal_zero: str = "start"
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
+            if f.name == "longitudinal_zero":
+                if v not in ZERO_POINTS:
+                    raise ValueError(f"ExplorationPlan.longitudinal_zero: expected one of "
+                                     f"{ZERO_POINTS}, got {v!r}")
+                continue
             if f.name == "n_shifts":
                 if not isinstance(v, int) or v < 1:
                     raise ValueError(f"ExplorationPlan.n_shifts: expected an int >= 1, got {v!r}")
@@ -102,6 +114,14 @@ class ExplorationPlan:
                             self.longitudinal_length_mm, self.longitudinal_speed_mm_per_s,
                             self.longitudinal_indentation_mm)
 
+    def zero_point(self, command: SweepCommand) -> tuple[float, float]:
+        """Where ``command``'s 0 mm indentation is found (mm): its start, or with
+        ``longitudinal_zero="nodule"`` a longitudinal line's middle."""
+        if command.direction == "longitudinal" and self.longitudinal_zero == "nodule":
+            (x0, y0), (x1, y1) = command.start_mm, command.end_mm
+            return (0.5 * (x0 + x1), 0.5 * (y0 + y1))
+        return tuple(command.start_mm)
+
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
@@ -131,14 +151,17 @@ class ZeroHeight:
         self.xy: tuple[float, float] | None = None
         self.mm: float | None = None
 
-    def at(self, rig, command: SweepCommand) -> float:
-        """The height (mm) for ``command``, asking ``rig.find_zero`` where needed."""
-        x, y = command.start_mm
+    def at(self, rig, command: SweepCommand, point=None) -> float:
+        """The height (mm) for ``command``, asking ``rig.find_zero`` where needed, at
+        ``point`` (x, y) in mm (default: the command's start; ``ExplorationPlan.zero_point``)."""
+        x, y = command.start_mm if point is None else point
         if self.xy is None or math.hypot(x - self.xy[0], y - self.xy[1]) > ZERO_REDETECT_MM:
             self.mm = float(rig.find_zero(x, y))
             self.xy = (x, y)
         return self.mm
 
-    def known(self, command: SweepCommand, height_mm: float) -> None:
-        """Take a logged detection at ``command``'s start as the last one (resume)."""
-        self.xy, self.mm = tuple(command.start_mm), float(height_mm)
+    def known(self, command: SweepCommand, height_mm: float, point=None) -> None:
+        """Take a logged detection for ``command`` (at ``point``, default its start) as the
+        last one (resume)."""
+        self.xy = tuple(command.start_mm if point is None else point)
+        self.mm = float(height_mm)

@@ -259,12 +259,12 @@ class _Session:
                              f"as the controller commands it now, logged {raw['command']}")
         self.emit(f"sweep {cmd.sequence + 1}: its raw recording was logged before the crash; "
                   "processed now, not swept again")
-        self.zero.known(cmd, raw["zero_mm"])
+        self.zero.known(cmd, raw["zero_mm"], self.plan.zero_point(cmd))
         return raw["zero_mm"], self.log.load_recording(raw["recording"]), raw
 
     def _zero(self, cmd: SweepCommand) -> float | None:
         """The 0 mm height (mm), re-detected when the sweep starts elsewhere."""
-        return self.zero.at(self.rig, cmd)
+        return self.zero.at(self.rig, cmd, self.plan.zero_point(cmd))
 
     def _abort_record(self, cmd: SweepCommand, e: SafetyAbort) -> dict:
         """A safety abort's record (its partial recording written first); it is appended

@@ -136,6 +136,7 @@ class SimRig:
         self._stiffness = float("nan")
         self._position = (float("nan"), float("nan"))
         self._zero = float("nan")
+        self._zero_xy: tuple[float, float] | None = None
         self._sweeps = 0
         self._state = "idle"
         self._last_abort: str | None = None
@@ -219,7 +220,7 @@ class SimRig:
         else:
             z = 0.0
         self._zero = z
-        self._position = (float(x_mm), float(y_mm))
+        self._position = self._zero_xy = (float(x_mm), float(y_mm))
         return z
 
     def set_stiffness(self, stiffness_nm_per_rad: float) -> float:
@@ -296,7 +297,20 @@ class SimRig:
 
         return default_protocol(command.direction, indentation_mm=command.indentation_mm,
                                 length_mm=command.length_mm,
-                                speed_mm_s=command.speed_mm_per_s)
+                                speed_mm_s=command.speed_mm_per_s,
+                                zero_along_mm=self._zero_along(command))
+
+    def _zero_along(self, command: SweepCommand) -> float:
+        """How far along ``command``'s line (mm) the last ``find_zero`` was: the simulated
+        sweep's zero indentation is found there (0: at its start, or off the line)."""
+        zx, zy = self._zero_xy or command.start_mm
+        (x0, y0), (x1, y1) = command.start_mm, command.end_mm
+        ux, uy = (x1 - x0) / command.length_mm, (y1 - y0) / command.length_mm
+        along = (zx - x0) * ux + (zy - y0) * uy
+        across = abs((zx - x0) * uy - (zy - y0) * ux)
+        if across > 1.0 or not 0.0 <= along <= command.length_mm:
+            return 0.0
+        return float(along)
 
     def _physics(self, key, command: SweepCommand) -> SweepRecording:
         from jaxpalp.sim import simulate_sweep

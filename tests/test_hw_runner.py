@@ -280,3 +280,44 @@ def test_without_pyzmq_the_zmq_link_says_how_to_install_it():
     msg = ("MissingExtraError: zmq is not installed: it comes with the 'rig' extra "
            "(pip install 'jaxpalp[rig]')")
     assert r.stdout.splitlines() == [msg] * 4
+
+
+def test_longitudinal_zero_over_the_nodule(setup, tmp_path):
+    """plan.longitudinal_zero="nodule": the runner finds a longitudinal sweep's zero at the
+    line's middle (over the estimate) and the simulated rig finds its sweep's zero there;
+    the default plan finds it at the start (zero_along 0, the paper's)."""
+    plan = ExplorationPlan(longitudinal_zero="nodule")
+    c = plan.command(3, "longitudinal", 0.8, 0, (12.5, 61.0))
+    assert plan.zero_point(c) == (12.5, 61.0)
+    lat = plan.command(0, "lateral", 0.68, 0, (math.nan, math.nan))
+    assert plan.zero_point(lat) == lat.start_mm == ExplorationPlan().zero_point(lat)
+    assert ExplorationPlan().zero_point(c) == c.start_mm
+    with pytest.raises(ValueError, match="longitudinal_zero"):
+        ExplorationPlan(longitudinal_zero="middle")
+    rig = SimRig(2.0, (20.0, 60.0), seed=3, model="table")
+    rig.find_zero(*plan.zero_point(c))
+    assert rig._zero_along(c) == pytest.approx(0.5 * c.length_mm)
+    rig.find_zero(*c.start_mm)
+    assert rig._zero_along(c) == 0.0
+    rig.find_zero(12.5, 70.0)  # off the line: the sweep's own start
+    assert rig._zero_along(c) == 0.0
+
+    class Spy(SimRig):
+        points: list = []
+
+        def find_zero(self, x_mm, y_mm):
+            Spy.points.append((x_mm, y_mm))
+            return super().find_zero(x_mm, y_mm)
+
+    ctrl = setup[2]
+    run_session(Spy(2.0, (20.0, 60.0), seed=3, model="table"), ctrl, tmp_path / "z",
+                process=scipy_features, progress=False, seed=3, plan=plan)
+    _, records, _ = read_log(tmp_path / "z")
+    sweeps = [r for r in records if r["type"] == "sweep"]
+    longs = [SweepCommand.from_dict(r["command"]) for r in sweeps
+             if r["command"]["direction"] == "longitudinal"]
+    assert longs and plan.zero_point(longs[0]) in Spy.points
+    # each later one re-uses a detection within ZERO_REDETECT_MM of its own zero point
+    for cmd in longs:
+        assert min(math.dist(plan.zero_point(cmd), p) for p in Spy.points) <= 1.0
+        assert min(math.dist(cmd.start_mm, p) for p in Spy.points) > 1.0

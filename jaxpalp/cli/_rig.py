@@ -51,7 +51,8 @@ def rig_tables(args):
     """
     from .tables import load_tables
 
-    return load_tables("fitted" if args.sim_model == "physics" else "synthetic", args.model)
+    return load_tables("fitted" if args.sim_model == "physics" else "synthetic", args.model,
+                       getattr(args, "longitudinal_zero", None) or "start")
 
 
 def safety(args):

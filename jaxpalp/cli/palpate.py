@@ -25,14 +25,15 @@ from __future__ import annotations
 import sys
 
 from ._rig import add_phantom_arguments, curve_keys, rig_tables, safety, sim_rig
-from .tables import add_site_argument, controller_site
+from .tables import ZERO_ALONG_MM, add_site_argument, controller_site
 
 HELP = "one autonomous palpation session on a rig"
 
 #: The options stored in the run log's header and restored by ``--resume``.
 STORED_OPTIONS = ("rig", "depth", "no_nodule", "nodule_x", "nodule_y", "seed", "sim_model",
                   "model", "max_force", "sim_pace", "rule", "timeout", "watchdog",
-                  "curve_server_key", "curve_keyfile", "site_effect", "phantom")
+                  "curve_server_key", "curve_keyfile", "site_effect", "phantom",
+                  "longitudinal_zero")
 
 
 def _zmq_rig(args, endpoint: str, limits):
@@ -91,6 +92,7 @@ def _restore_options(args):
             setattr(args, k, stored[k])
     if stored.get("site_effect") is None:  # a log from before the site effect: none used
         args.site_effect = "none"
+    args.longitudinal_zero = stored.get("longitudinal_zero") or "start"
     for k, v in given.items():
         setattr(args, k, v)
     return dataclasses.replace(logged_safety(header, records),
@@ -101,6 +103,7 @@ def run(args) -> int:
     """Run (or ``--resume``) the session; exit 0 completed, 3 aborted, 1 rig error."""
     import json
 
+    from hw.plan import ExplorationPlan
     from hw.rig import RigError
     from hw.runlog import RunLogBusy
     from hw.runner import resume, run_session
@@ -130,7 +133,8 @@ def run(args) -> int:
             emit(f"jaxpalp palpate: rig {rig.describe()['kind']}, rule {args.rule}, tables "
                  f"{source['source']}, log {args.log}")
             res = run_session(rig, ctrl, args.log, seed=args.seed, safety=limits,
-                              progress=emit, options=options)
+                              progress=emit, options=options,
+                              plan=ExplorationPlan(longitudinal_zero=args.longitudinal_zero))
     except RigError as e:
         print(f"jaxpalp palpate: rig error: {e} (log kept in {args.log})", file=sys.stderr)
         return 1
@@ -155,6 +159,10 @@ def add_arguments(p) -> None:
 
     add_site_argument(p, "none: every longitudinal sweep's likelihood independent (the "
                          "paper's)")
+    p.add_argument("--longitudinal-zero", choices=tuple(ZERO_ALONG_MM), default="start",
+                   help="where longitudinal sweeps find their 0 mm indentation: at the sweep's "
+                        "start (the paper's, default) or over the nodule estimate (the line's "
+                        "middle; with the shipped model and site effect calibrated so)")
     p.add_argument("--rig", default="sim", metavar="sim|replay:PATH|zmq:ENDPOINT",
                    help="the rig: the simulator (default), a run log to replay, or a rig "
                         "server's ZeroMQ endpoint")

@@ -34,8 +34,12 @@ class Tables(NamedTuple):
     source: dict
 
 
-def load_tables(which: str = "fitted", model_path: str | None = None) -> Tables:
+def load_tables(which: str = "fitted", model_path: str | None = None,
+                zero: str = "start") -> Tables:
     """The sensor tables of ``which`` ("fitted" or "synthetic"), or of ``model_path``.
+
+    ``zero``: with the shipped fitted model, the one calibrated with the longitudinal zero
+    found there (``models.ZERO_REFERENCES``).
 
     Args:
         which: "fitted", the shipped model fitted on the simulator, or "synthetic", the
@@ -60,9 +64,12 @@ def load_tables(which: str = "fitted", model_path: str | None = None) -> Tables:
         import models
 
         grid = Grid.paper()
-        return Tables(grid, models.default_tables(grid),
-                      f"the shipped fitted model {models.DEFAULT_MODEL} (fitted on a SIMULATED "
-                      "campaign)", {"source": "models.default_tables"})
+        source = {"source": "models.default_tables"}
+        if zero != "start":
+            source["zero"] = zero
+        return Tables(grid, models.default_tables(grid, zero),
+                      f"the shipped fitted model {models.SHIPPED[zero][0]} (fitted on a "
+                      "SIMULATED campaign)", source)
     if which == "synthetic":
         from jaxpalp.io import load_synthetic_tables
 
@@ -88,7 +95,8 @@ def site_fit(choice: str, shipped_model: bool, zero: str = "start"):
 def controller_site(choice: str, tables: Tables, zero: str = "start"):
     """The controller's ``site`` (``jaxpalp.site.SiteEffect`` or None) of a ``--site-effect``
     choice for the loaded tables (the shipped fit only with the shipped fitted model)."""
-    fit = site_fit(choice, tables.source.get("source") == "models.default_tables", zero)
+    fit = site_fit(choice, tables.source.get("source") == "models.default_tables",
+                   tables.source.get("zero", zero))
     if fit is None:
         return None
     return fit.site_effect(tables.tables["longitudinal"], tables.grid.depths,
