@@ -13,6 +13,11 @@ import os
 import shutil
 import tempfile
 
+import pytest
+
+#: Where the rig tests bind their servers (a free loopback port).
+LOOPBACK = "tcp://127.0.0.1:*"
+
 
 def pytest_configure(config):
     if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the controller process (or no xdist)
@@ -23,3 +28,32 @@ def pytest_configure(config):
 def pytest_unconfigure(config):
     if getattr(config, "_jaxpalp_cache_owner", False):
         shutil.rmtree(os.environ.pop("JAX_COMPILATION_CACHE_DIR"), ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def ctrl():
+    """Algorithm 1 on the shipped synthetic tables (the rig tests' controller)."""
+    from jaxpalp import Controller
+    from jaxpalp.io import load_synthetic_tables
+
+    grid, tables, _ = load_synthetic_tables()
+    return Controller(grid, tables["lateral"], tables["longitudinal"])
+
+
+@pytest.fixture
+def server():
+    """``server(rig, **kw)``: a started reference ``RigServer`` on loopback (heartbeat
+    0.05 s unless given), stopped after the test. Needs pyzmq."""
+    from hw.zmq import RigServer
+
+    servers = []
+
+    def make(rig, **kw):
+        kw.setdefault("heartbeat_s", 0.05)
+        s = RigServer(rig, LOOPBACK, idle_timeout_s=30.0, **kw).start()
+        servers.append(s)
+        return s
+
+    yield make
+    for s in servers:
+        s.stop()

@@ -23,33 +23,11 @@ from hw.zmq.protocol import (
     recording_from_payload,
     recording_payload,
 )
-from jaxpalp import Controller
-from jaxpalp.io import load_synthetic_tables
 
 zmq = pytest.importorskip("zmq", reason="pyzmq (the 'rig' extra) is not installed")
 from hw.zmq import RigServer, ZmqRig  # noqa: E402 - needs pyzmq
 
 LOOPBACK = "tcp://127.0.0.1:*"
-
-
-@pytest.fixture(scope="module")
-def ctrl():
-    grid, tables, _ = load_synthetic_tables()
-    return Controller(grid, tables["lateral"], tables["longitudinal"])
-
-
-@pytest.fixture
-def server():
-    servers = []
-
-    def make(rig, **kw):
-        s = RigServer(rig, LOOPBACK, idle_timeout_s=30.0, heartbeat_s=0.05, **kw).start()
-        servers.append(s)
-        return s
-
-    yield make
-    for s in servers:
-        s.stop()
 
 
 def test_session_over_loopback_matches_the_direct_rig(ctrl, server, tmp_path):

@@ -21,38 +21,15 @@ from hw.runner import run_session
 from hw.safety import SafetyAbort, SafetyLimits
 from hw.simrig import SimRig
 from hw.zmq.protocol import MAX_FRAME_BYTES, WireError, decode, encode, parse_header
-from jaxpalp import Controller
-from jaxpalp.io import load_synthetic_tables
 
 zmq = pytest.importorskip("zmq", reason="pyzmq (the 'rig' extra) is not installed")
-from hw.zmq import RigServer, ZmqRig  # noqa: E402 - needs pyzmq
+from hw.zmq import ZmqRig  # noqa: E402 - needs pyzmq
 from hw.zmq import client as zmq_client  # noqa: E402
 
 LOOPBACK = "tcp://127.0.0.1:*"
 #: Fault-injection size: the figure docs/rig.md quotes.
 N_HOSTILE = 3000
 LATERAL = SweepCommand(0, "lateral", 0.68, (31.9, 0.0), 120.0, 30.0, 25.0)
-
-
-@pytest.fixture(scope="module")
-def ctrl():
-    grid, tables, _ = load_synthetic_tables()
-    return Controller(grid, tables["lateral"], tables["longitudinal"])
-
-
-@pytest.fixture
-def server():
-    servers = []
-
-    def make(rig, **kw):
-        kw.setdefault("heartbeat_s", 0.05)
-        s = RigServer(rig, LOOPBACK, idle_timeout_s=30.0, **kw).start()
-        servers.append(s)
-        return s
-
-    yield make
-    for s in servers:
-        s.stop()
 
 
 def _dealer(endpoint):
@@ -131,35 +108,19 @@ def test_server_survives_thousands_of_hostile_messages(server):
 def _hostile_server(stop, seed):
     """A ROUTER that answers hello, then every request with the next hostile message
     (its id, when it has one, set to the request's)."""
-    sock = zmq.Context.instance().socket(zmq.ROUTER)
-    sock.setsockopt(zmq.LINGER, 0)
-    sock.bind(LOOPBACK)
-    endpoint = sock.getsockopt_string(zmq.LAST_ENDPOINT)
     messages = hostile_messages(seed=seed, n=10**6)
 
-    def run():
+    def answer(sock, peer, h):
+        reply = list(next(messages))
         try:
-            while not stop.is_set():
-                if not sock.poll(20):
-                    continue
-                peer, *frames = sock.recv_multipart()
-                h, _ = decode(frames)
-                if h["type"] == "hello":
-                    sock.send_multipart([peer, *encode("welcome", h["id"], rig={})])
-                    continue
-                reply = list(next(messages))
-                try:
-                    doc = parse_header(reply[0])
-                    if "id" in doc:
-                        reply[0] = json.dumps({**doc, "id": h["id"]}).encode()
-                except WireError:
-                    pass
-                sock.send_multipart([peer, *reply])
-        finally:
-            sock.close(0)
+            doc = parse_header(reply[0])
+            if "id" in doc:
+                reply[0] = json.dumps({**doc, "id": h["id"]}).encode()
+        except WireError:
+            pass
+        sock.send_multipart([peer, *reply])
 
-    t = threading.Thread(target=run, daemon=True)
-    t.start()
+    endpoint, t, _ = _rig_server_fake(stop, answer, own=("hello",))
     return endpoint, t
 
 
@@ -186,9 +147,10 @@ def test_client_turns_any_reply_into_a_rig_error():
     assert raised.get("answered", 0) == 0, raised
 
 
-def _rig_server_fake(stop, answer):
-    """A ROUTER answering hello / heartbeat / stop itself and every other request with
-    ``answer(sock, peer, header)``; returns (endpoint, thread, stop reasons)."""
+def _rig_server_fake(stop, answer, own=("hello", "heartbeat", "stop")):
+    """A ROUTER answering the request types in ``own`` (of hello / heartbeat / stop) itself
+    and every other request with ``answer(sock, peer, header)``; returns (endpoint, thread,
+    stop reasons)."""
     sock = zmq.Context.instance().socket(zmq.ROUTER)
     sock.setsockopt(zmq.LINGER, 0)
     sock.bind(LOOPBACK)
@@ -201,15 +163,15 @@ def _rig_server_fake(stop, answer):
                     continue
                 peer, *frames = sock.recv_multipart()
                 h, _ = decode(frames)
-                if h["type"] == "hello":
+                if h["type"] not in own:
+                    answer(sock, peer, h)
+                elif h["type"] == "hello":
                     sock.send_multipart([peer, *encode("welcome", h["id"], rig={})])
                 elif h["type"] == "heartbeat":
                     sock.send_multipart([peer, *encode("heartbeat", h["id"])])
-                elif h["type"] == "stop":
+                else:  # stop
                     stops.append(h["reason"])
                     sock.send_multipart([peer, *encode("stopped", h["id"], sweeping=None)])
-                else:
-                    answer(sock, peer, h)
         finally:
             sock.close(0)
 

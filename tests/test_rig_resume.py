@@ -17,17 +17,9 @@ from hw.runlog import RunLog, RunLogBusy, RunLogWarning, encode_record, read_log
 from hw.runner import resume, run_session
 from hw.safety import SafetyLimits
 from hw.simrig import SimRig
-from jaxpalp import Controller
-from jaxpalp.io import load_synthetic_tables
 
 #: (depth mm, seed, force limit N): a session of three sweeps; one aborted at its first.
 SCENARIOS = {"completed": (2.0, 3, 15.0), "aborted": (2.0, 3, 3.0)}
-
-
-@pytest.fixture(scope="module")
-def ctrl():
-    grid, tables, _ = load_synthetic_tables()
-    return Controller(grid, tables["lateral"], tables["longitudinal"])
 
 
 def _rig(scenario):
