@@ -42,6 +42,7 @@ from jaxpalp.evaluation import (
     protocol_cells,
     run_batched,
 )
+from jaxpalp.grid import ZERO_POINTS
 from jaxpalp.metrics import summarise
 from jaxpalp.summary import result_dict, sweep_rows
 
@@ -65,10 +66,10 @@ class EvalConfig:
     #: the site effect of the longitudinal sweeps (``models.SiteFit``): the trace level
     #: runs every rule with it too ("rule+site"); None: the independent likelihoods only
     site_fit: object = None
-    #: where the trace level's longitudinal sweeps detect their zero indentation, mm along
-    #: the sweep (``jaxpalp.sim.Protocol.zero_along_mm``): 0 at the start (the paper's),
-    #: 60 over the nodule estimate (the line's middle); the model must be calibrated so
-    longitudinal_zero_along_mm: float = 0.0
+    #: where the trace level's longitudinal sweeps find their zero indentation
+    #: (``jaxpalp.grid.ZERO_POINTS``: "start", the paper's, or "nodule", the line's middle
+    #: over the estimate); the model must be calibrated so
+    longitudinal_zero: str = "start"
 
 
 def condition_lookup(grid: Grid, depths_mm) -> np.ndarray:
@@ -185,9 +186,11 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
     phantom = sim.ecoflex_phantom(surface=surface, nodule_depth_mm=[5.0], nodule_x_mm=[0.0],
                                   nodule_y_mm=[0.0])
     probe = sim.vlm_probe(grid.k_detect)
-    lon_p = None
-    if cfg.longitudinal_zero_along_mm:
-        lon_p = sim.longitudinal_protocol(zero_along_mm=float(cfg.longitudinal_zero_along_mm))
+    lon_p, zero_mm = None, 0.0
+    if cfg.longitudinal_zero != "start":
+        lon_p = sim.longitudinal_protocol()
+        zero_mm = ZERO_POINTS[cfg.longitudinal_zero] * lon_p.length_mm
+        lon_p = lon_p.replace(zero_along_mm=zero_mm)
     cells = protocol_cells(grid, CASE_DEPTHS_MM, cfg.trace_episodes_per_case)
     designs = {name: {} for name in TRACE_DESIGNS}
     sites = {"": None}
@@ -207,7 +210,7 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
                     o, grid.depths, ctrl.thresholds.p_nodule, true_xy_mm=(xy[:, 0], xy[:, 1]))
     return {"episodes_per_case": cfg.trace_episodes_per_case, "designs": designs,
             "summaries": designs["calibrated"],
-            "longitudinal_zero_along_mm": float(cfg.longitudinal_zero_along_mm)}
+            "longitudinal_zero_along_mm": float(zero_mm)}
 
 
 class Study(NamedTuple):

@@ -22,13 +22,11 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from jaxpalp.grid import check_direction
+from jaxpalp.grid import ZERO_POINTS, check_direction
 from jaxpalp.recording import SWEEP_DEFAULTS
 
 from .rig import SweepCommand
 
-#: ``ExplorationPlan.longitudinal_zero`` choices.
-ZERO_POINTS = ("start", "nodule")
 #: Tactile module centre behind the tip edge (mm, along -x) of the VLM probe: 14 mm up
 #: the palm at 32 degrees (jaxpalp.sim.probe.TAXEL_CENTRE_S_MM * cos 32 deg).
 TACTILE_OFFSET_MM = 14.0 * math.cos(math.radians(32.0))
@@ -74,7 +72,7 @@ class ExplorationPlan:
             if f.name == "longitudinal_zero":
                 if v not in ZERO_POINTS:
                     raise ValueError(f"ExplorationPlan.longitudinal_zero: expected one of "
-                                     f"{ZERO_POINTS}, got {v!r}")
+                                     f"{tuple(ZERO_POINTS)}, got {v!r}")
                 continue
             if f.name == "n_shifts":
                 if not isinstance(v, int) or v < 1:
@@ -117,10 +115,11 @@ class ExplorationPlan:
     def zero_point(self, command: SweepCommand) -> tuple[float, float]:
         """Where ``command``'s 0 mm indentation is found (mm): its start, or with
         ``longitudinal_zero="nodule"`` a longitudinal line's middle."""
-        if command.direction == "longitudinal" and self.longitudinal_zero == "nodule":
-            (x0, y0), (x1, y1) = command.start_mm, command.end_mm
-            return (0.5 * (x0 + x1), 0.5 * (y0 + y1))
-        return tuple(command.start_mm)
+        if command.direction != "longitudinal":
+            return tuple(command.start_mm)
+        a = ZERO_POINTS[self.longitudinal_zero]
+        (x0, y0), (x1, y1) = command.start_mm, command.end_mm
+        return (x0 + a * (x1 - x0), y0 + a * (y1 - y0))
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

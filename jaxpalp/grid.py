@@ -18,6 +18,10 @@ PAPER_K_DETECT: float = 0.68
 PROBE_STIFFNESS_RANGE: tuple[float, float] = (0.65, 0.94)
 #: The two sweep kinds, in the order of the controller's direction codes (0, 1).
 DIRECTIONS: tuple[str, str] = ("lateral", "longitudinal")
+#: Where a longitudinal sweep finds its 0 mm indentation, as a fraction of its length along
+#: it: at its start (the paper's) or at its middle, over the nodule estimate (the line is
+#: centred on it); each has its shipped model and site effect (``models.SHIPPED``).
+ZERO_POINTS: dict[str, float] = {"start": 0.0, "nodule": 0.5}
 
 
 def check_direction(direction, name: str = "direction") -> str:

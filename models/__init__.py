@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from importlib import resources
 
-from jaxpalp.grid import Grid
+from jaxpalp.grid import ZERO_POINTS, Grid
 from jaxpalp.sensor import MixtureTable
 
 from .calibration import DIRECTIONS, Calibration, validate
@@ -31,11 +31,9 @@ DEFAULT_MODEL = "synthetic_vlm_ecoflex_v1.nc"
 #: The shipped site effect of its longitudinal sweeps (a simulated sites x repeats
 #: campaign, ``fitting.site``).
 DEFAULT_SITE_EFFECT = "site_effect_v1.json"
-#: Where the longitudinal sweeps detect their zero indentation: at the sweep's start (the
-#: paper's protocol) or over the nodule estimate, the sweep's middle
-#: (``jaxpalp.sim.Protocol.zero_along_mm``); each has its shipped model and site effect
-#: (same lateral fit), by :func:`load_default` / :func:`load_default_site_fit`.
-ZERO_REFERENCES = ("start", "nodule")
+#: The shipped (model, site effect) files of each longitudinal zero point
+#: (``jaxpalp.grid.ZERO_POINTS``; the same lateral fit), by :func:`load_default` /
+#: :func:`load_default_site_fit`.
 SHIPPED = {
     "start": (DEFAULT_MODEL, DEFAULT_SITE_EFFECT),
     "nodule": ("synthetic_vlm_ecoflex_zero_nodule_v1.nc", "site_effect_zero_nodule_v1.json"),
@@ -45,7 +43,6 @@ __all__ = [
     "DEFAULT_MODEL",
     "DEFAULT_SITE_EFFECT",
     "SHIPPED",
-    "ZERO_REFERENCES",
     "DIRECTIONS",
     "SCHEMA",
     "SCHEMA_VERSION",
@@ -74,14 +71,14 @@ __all__ = [
 
 
 def _shipped(zero: str, which: int) -> str:
-    if zero not in ZERO_REFERENCES:
-        raise ValueError(f"zero: expected one of {ZERO_REFERENCES}, got {zero!r}")
+    if zero not in ZERO_POINTS:
+        raise ValueError(f"zero: expected one of {tuple(ZERO_POINTS)}, got {zero!r}")
     return SHIPPED[zero][which]
 
 
 def load_default(zero: str = "start") -> FittedModel:
     """The shipped fitted model (synthetic: fitted on simulated sweeps, not measured) of
-    the longitudinal zero reference ``zero`` (:data:`ZERO_REFERENCES`)."""
+    the longitudinal zero reference ``zero`` (``jaxpalp.grid.ZERO_POINTS``)."""
     ref = resources.files("models") / "data" / _shipped(zero, 0)
     with resources.as_file(ref) as p:
         return read_netcdf(p)
@@ -90,7 +87,7 @@ def load_default(zero: str = "start") -> FittedModel:
 def default_tables(grid: Grid | None = None, zero: str = "start") -> dict[str, MixtureTable]:
     """The shipped model's sensor tables by direction on ``grid`` (default: its own grid,
     ``Grid.paper()``), ready for ``jaxpalp.Controller``; ``zero``: the longitudinal zero
-    reference (:data:`ZERO_REFERENCES`)."""
+    reference (``jaxpalp.grid.ZERO_POINTS``)."""
     model = load_default(zero)
     grid = model.grid if grid is None else grid
     return {d: to_table(model, grid, d) for d in DIRECTIONS}

@@ -243,15 +243,15 @@ def test_shipped_site_effects_and_zero_references():
     model shares the default's lateral fit; the site effect builds on the paper's grid."""
     import models
     from jaxpalp import Grid
-    from jaxpalp.cli.tables import ZERO_ALONG_MM
+    from jaxpalp.grid import ZERO_POINTS
 
-    assert tuple(ZERO_ALONG_MM) == models.ZERO_REFERENCES
+    assert tuple(models.SHIPPED) == tuple(ZERO_POINTS)
     grid = Grid.paper()
     base = models.load_default()
     nod = models.load_default("nodule")
     for k, v in base.fits["lateral"].draws.items():
         np.testing.assert_array_equal(nod.fits["lateral"].draws[k], v)
-    for zero in models.ZERO_REFERENCES:
+    for zero in ZERO_POINTS:
         fit = models.load_default_site_fit(zero)
         assert np.all((fit.sigma[np.isfinite(fit.depths_mm)] > 0.01)
                       & (fit.sigma[np.isfinite(fit.depths_mm)] < 0.2))

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import sys
 
-from .tables import ZERO_ALONG_MM, add_site_argument, add_zero_argument, site_fit
+from .tables import add_site_argument, add_zero_argument, site_fit
 
 HELP = "the paper's evaluation in simulation (report)"
 
@@ -101,7 +101,7 @@ def run(args) -> int:
                            progress=progress).dataset
     cfg = EvalConfig(
         site_fit=site_fit(args.site_effect, not args.model, args.longitudinal_zero),
-        longitudinal_zero_along_mm=ZERO_ALONG_MM[args.longitudinal_zero],
+        longitudinal_zero=args.longitudinal_zero,
         episodes_per_case=args.episodes_per_case or (100 if args.reduced else 2000),
         rules=rules,
         likelihoods=("mixture",) if args.no_kde or args.trace_only else ("mixture", "kde"),

@@ -16,8 +16,6 @@ repeats campaign (``fitting.site.sites_campaign``, 8 sites x 5 repeats x 15 stif
 
 from __future__ import annotations
 
-from .tables import ZERO_ALONG_MM
-
 HELP = "regenerate the shipped default model from a campaign netCDF"
 
 #: Keep every THIN-th NUTS draw of each chain.
@@ -46,7 +44,7 @@ def run_site_effect(args) -> int:
     from jaxpalp.grid import PAPER_STIFFNESSES
     from models import SHIPPED, save_site_fit
 
-    zero_mm = ZERO_ALONG_MM[args.longitudinal_zero]
+    zero_mm = _zero_along_mm(args.longitudinal_zero)
     prom, depths = sites_campaign(jax.random.key(args.seed), n_sites=args.sites,
                                   n_repeats=args.repeats, progress=True, zero_along_mm=zero_mm)
     fit = fit_site_effect(prom, depths, PAPER_STIFFNESSES)
@@ -65,6 +63,14 @@ def run_site_effect(args) -> int:
     return 0
 
 
+def _zero_along_mm(zero: str) -> float:
+    """mm along the paper's longitudinal sweep where its zero is found."""
+    from jaxpalp.grid import ZERO_POINTS
+    from jaxpalp.sim import longitudinal_protocol
+
+    return ZERO_POINTS[zero] * longitudinal_protocol().length_mm
+
+
 def run_zero_nodule(args) -> int:
     """The shipped model of the zero-over-the-nodule protocol: the longitudinal direction
     refitted (SVI) on the simulated campaign with that protocol (key 0, 1,875 sweeps), the
@@ -79,7 +85,7 @@ def run_zero_nodule(args) -> int:
     from jaxpalp.sim import campaign
     from models import SHIPPED, FittedModel, load_default
 
-    zero_mm = ZERO_ALONG_MM[args.longitudinal_zero]
+    zero_mm = _zero_along_mm(args.longitudinal_zero)
     ds = campaign(jax.random.key(0), directions=("longitudinal",), progress=True,
                   protocol_overrides={"longitudinal": {"zero_along_mm": zero_mm}}).dataset
     lon = fit_svi(from_campaign(ds), family=args.family, directions=("longitudinal",))
@@ -143,7 +149,9 @@ def add_arguments(p) -> None:
     p.add_argument("--sites", type=int, default=8, help="--site-effect: sites (8)")
     p.add_argument("--repeats", type=int, default=5, help="--site-effect: repeats (5)")
     p.add_argument("--seed", type=int, default=7, help="--site-effect: PRNG seed (7)")
-    p.add_argument("--longitudinal-zero", choices=tuple(ZERO_ALONG_MM), default="start",
+    from jaxpalp.grid import ZERO_POINTS
+
+    p.add_argument("--longitudinal-zero", choices=tuple(ZERO_POINTS), default="start",
                    help="nodule: the model (simulated campaign, no CAMPAIGN argument) or "
                         "with --site-effect the site effect of the protocol whose "
                         "longitudinal sweeps find their zero over the nodule")

@@ -25,7 +25,7 @@ from __future__ import annotations
 import sys
 
 from ._rig import add_phantom_arguments, curve_keys, rig_tables, safety, sim_rig
-from .tables import ZERO_ALONG_MM, add_site_argument, controller_site
+from .tables import add_site_argument, add_zero_argument, controller_site
 
 HELP = "one autonomous palpation session on a rig"
 
@@ -159,10 +159,7 @@ def add_arguments(p) -> None:
 
     add_site_argument(p, "none: every longitudinal sweep's likelihood independent (the "
                          "paper's)")
-    p.add_argument("--longitudinal-zero", choices=tuple(ZERO_ALONG_MM), default="start",
-                   help="where longitudinal sweeps find their 0 mm indentation: at the sweep's "
-                        "start (the paper's, default) or over the nodule estimate (the line's "
-                        "middle; with the shipped model and site effect calibrated so)")
+    add_zero_argument(p)
     p.add_argument("--rig", default="sim", metavar="sim|replay:PATH|zmq:ENDPOINT",
                    help="the rig: the simulator (default), a run log to replay, or a rig "
                         "server's ZeroMQ endpoint")

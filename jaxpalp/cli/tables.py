@@ -11,10 +11,6 @@ from typing import NamedTuple
 
 #: ``--tables`` choices.
 TABLE_SOURCES = ("fitted", "synthetic")
-#: ``--longitudinal-zero``: where a longitudinal sweep finds its zero indentation, mm along
-#: the paper's 120 mm sweep (its start, or its middle: over the nodule estimate); the names
-#: are ``models.ZERO_REFERENCES``, each with its shipped model and site effect.
-ZERO_ALONG_MM = {"start": 0.0, "nodule": 60.0}
 
 
 class Tables(NamedTuple):
@@ -39,7 +35,7 @@ def load_tables(which: str = "fitted", model_path: str | None = None,
     """The sensor tables of ``which`` ("fitted" or "synthetic"), or of ``model_path``.
 
     ``zero``: with the shipped fitted model, the one calibrated with the longitudinal zero
-    found there (``models.ZERO_REFERENCES``).
+    found there (``jaxpalp.grid.ZERO_POINTS``).
 
     Args:
         which: "fitted", the shipped model fitted on the simulator, or "synthetic", the
@@ -104,8 +100,10 @@ def controller_site(choice: str, tables: Tables, zero: str = "start"):
 
 
 def add_zero_argument(p) -> None:
-    """The ``--longitudinal-zero`` option."""
-    p.add_argument("--longitudinal-zero", choices=("start", "nodule"), default="start",
+    """The ``--longitudinal-zero`` option (``jaxpalp.grid.ZERO_POINTS``)."""
+    from jaxpalp.grid import ZERO_POINTS
+
+    p.add_argument("--longitudinal-zero", choices=tuple(ZERO_POINTS), default="start",
                    help="where longitudinal sweeps detect their zero indentation: at the "
                         "sweep's start (the paper's, default) or over the nodule estimate "
                         "(the line's middle); picks the shipped model and site effect "
