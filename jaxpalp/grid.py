@@ -152,8 +152,8 @@ class Grid:
         i = int(np.argmin(np.abs(s - stiffness)))
         if abs(s[i] - stiffness) > 1e-6:
             raise ValueError(
-                f"stiffness: expected one of the grid's levels {list(self.stiffnesses)}, "
-                f"got {stiffness}"
+                "stiffness: expected one of the grid's levels "
+                f"{', '.join(f'{float(k):g}' for k in s)} Nm/rad, got {float(stiffness):g}"
             )
         return i
 
