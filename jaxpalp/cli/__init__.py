@@ -8,8 +8,9 @@ the core, e.g. :data:`jaxpalp.controller.RULES`).
 
 Subcommands: ``demo``, ``fit``, ``palpate``, ``calibrate``, ``process``, ``rig-server``,
 ``transfer``, ``evaluate``, ``make-default`` (the tool that regenerates the shipped
-model). Errors of the user's input (``ValueError``, a missing file, a missing optional
-extra) print ``jaxpalp COMMAND: error: ...`` and exit with 2.
+model), ``view`` (a live browser page of a run log) and ``export`` (a run log to MCAP).
+Errors of the user's input (``ValueError``, a missing file, a missing optional extra)
+print ``jaxpalp COMMAND: error: ...`` and exit with 2.
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ COMMANDS: tuple[tuple[str, str], ...] = (
     ("transfer", "jaxpalp.cli.transfer"),
     ("evaluate", "jaxpalp.cli.evaluate"),
     ("make-default", "jaxpalp.cli.make_default"),
+    ("view", "jaxpalp.cli.view"),
+    ("export", "jaxpalp.cli.export"),
 )
 
 

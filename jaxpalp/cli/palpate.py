@@ -5,6 +5,7 @@
     jaxpalp palpate --rig sim|replay:PATH|zmq:ENDPOINT [--depth MM | --no-nodule]
                     [--nodule-x MM --nodule-y MM] [--seed N] [--model MODEL.nc]
                     [--rule min_variance|eig|fixed|random] --log DIR [--json] [--resume]
+                    [--view [--view-port N]]
 
 Sensor tables: ``--model MODEL.nc`` reads a fitted model (``models.read_netcdf``, the
 file ``fitting.save`` writes) and converts it with ``models.to_table``; without it, the
@@ -18,6 +19,10 @@ was started with (stored in the log header); ``--max-force`` and ``--watchdog`` 
 with it make the logged limits stricter (looser ones are refused). The limits are sent
 to a ZeroMQ rig in its handshake (the rig applies the stricter of its own and these). A
 ZeroMQ rig needs the ``rig`` extra.
+
+``--view`` serves the live page of the session's log (:class:`hw.view.ViewServer`, in a
+background thread of this process, on 127.0.0.1:``--view-port``) while the session runs
+and prints its URL; ``jaxpalp view DIR`` serves it afterwards.
 """
 
 from __future__ import annotations
@@ -101,6 +106,34 @@ def _restore_options(args):
 
 def run(args) -> int:
     """Run (or ``--resume``) the session; exit 0 completed, 3 aborted, 1 rig error."""
+    out = sys.stderr if args.json else sys.stdout
+
+    def emit(line: str) -> None:
+        print(line, file=out, flush=True)
+
+    limits = _restore_options(args) if args.resume else safety(args)
+    view = _start_view(args)
+    try:
+        return _run(args, limits, out, emit)
+    finally:
+        if view is not None:
+            view.stop()
+
+
+def _start_view(args):
+    """``--view``: the live page of ``--log`` served in a background thread (or None)."""
+    if not args.view:
+        return None
+    from hw.view import ViewServer
+
+    view = ViewServer(args.log, args.view_port, wait=True).start()
+    print(f"jaxpalp palpate: live view {view.url} (served while the session runs; "
+          f"jaxpalp view {args.log} afterwards)", file=sys.stderr, flush=True)
+    return view
+
+
+def _run(args, limits, out, emit) -> int:
+    """The session itself (after the options and the view)."""
     import json
 
     from hw.plan import ExplorationPlan
@@ -109,12 +142,6 @@ def run(args) -> int:
     from hw.runner import resume, run_session
     from jaxpalp.controller import Controller
 
-    out = sys.stderr if args.json else sys.stdout
-
-    def emit(line: str) -> None:
-        print(line, file=out, flush=True)
-
-    limits = _restore_options(args) if args.resume else safety(args)
     loaded = rig_tables(args)
     grid, tables, _, source = loaded
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"], rule=args.rule,
@@ -171,6 +198,10 @@ def add_arguments(p) -> None:
                    help="print one JSON object at the end (per-sweep lines go to stderr)")
     p.add_argument("--resume", action="store_true",
                    help="continue the crashed session of --log with its stored options")
+    p.add_argument("--view", action="store_true",
+                   help="serve the live page of the session (printed URL; see jaxpalp view)")
+    p.add_argument("--view-port", type=int, default=8765, metavar="N",
+                   help="--view: TCP port on 127.0.0.1 (default 8765; 0: any free port)")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
                    help="zmq rig: reply / heartbeat timeout (s, default 5)")
     p.add_argument("--watchdog", type=float, default=None, metavar="S",

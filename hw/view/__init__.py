@@ -1,0 +1,19 @@
+"""A live browser view of a run log (a palpation session or a calibration campaign).
+
+* :mod:`hw.view.state`: :class:`LogFollower` (the log re-read through
+  :func:`hw.runlog.read_log` when its files change) and the page's JSON state;
+* :mod:`hw.view.signal`: the last sweep's force, Savitzky-Golay curve, ALS baseline, P3
+  window, peak and tactile map, from :mod:`jaxpalp.signal`'s pieces;
+* :mod:`hw.view.server`: :class:`ViewServer`, the standard library's HTTP server on
+  127.0.0.1 serving the page (``static/``: HTML, CSS and a script that draws SVG; no
+  remote asset) and its two JSON routes.
+
+``jaxpalp view LOGDIR`` and ``jaxpalp palpate --view`` serve it (docs/view.md). Importing
+this package loads neither JAX nor the signal pipeline; the first signal request does.
+"""
+
+from .server import DEFAULT_PORT, ViewServer
+from .state import LogFollower, Snapshot, calibration_state, session_state, state
+
+__all__ = ["DEFAULT_PORT", "LogFollower", "Snapshot", "ViewServer", "calibration_state",
+           "session_state", "state"]

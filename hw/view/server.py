@@ -1,0 +1,180 @@
+"""The live view's HTTP server: the standard library's ``ThreadingHTTPServer``, polled.
+
+Routes (GET only, bound to 127.0.0.1 by default):
+
+* ``/``: the page (``static/index.html``), its script and style sheet under ``/static/``;
+  the page draws every figure itself as SVG: nothing is fetched from elsewhere.
+* ``/api/state``: the log's state (:func:`hw.view.state.state`) as JSON, re-read only
+  when the log's files changed; the page polls it every 0.25 s, so a record appended is
+  on the page within about half a second.
+* ``/api/signal?file=sweeps/sweep_NNNN.nc``: the curves of a recording the log names
+  (:func:`hw.view.signal.signal_curves`), read through :func:`hw.runlog.load_recording`
+  (name and SHA-256 checked), cached per file and digest.
+
+Why the standard library: the page needs two JSON routes and three files; polling a
+stat() of the log is simpler and as prompt as inotify or server-sent events at this rate,
+and it adds no dependency to a rig's computer.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import threading
+from http import HTTPStatus
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from importlib import resources
+from pathlib import Path
+from urllib.parse import parse_qs, urlparse
+
+from .state import LogFollower, state
+
+#: The page's files (served from the package, nothing else).
+STATIC = {"index.html": "text/html; charset=utf-8", "view.js": "text/javascript; charset=utf-8",
+          "view.css": "text/css; charset=utf-8"}
+DEFAULT_PORT = 8765
+
+
+def _static(name: str) -> bytes:
+    return resources.files("hw.view").joinpath("static", name).read_bytes()
+
+
+class _Handler(BaseHTTPRequestHandler):
+    server: _Server
+
+    def log_message(self, format, *args):  # noqa: A002 - the stdlib's signature
+        pass
+
+    def _send(self, body: bytes, ctype: str, status: int = 200) -> None:
+        self.send_response(status)
+        self.send_header("Content-Type", ctype)
+        self.send_header("Content-Length", str(len(body)))
+        self.send_header("Cache-Control", "no-store")
+        self.end_headers()
+        self.wfile.write(body)
+
+    def _json(self, obj, status: int = 200) -> None:
+        self._send(json.dumps(obj, allow_nan=False).encode(), "application/json", status)
+
+    def do_GET(self):  # noqa: N802 - the stdlib's name
+        url = urlparse(self.path)
+        try:
+            if url.path in ("/", "/index.html"):
+                self._send(_static("index.html"), STATIC["index.html"])
+            elif url.path.startswith("/static/") and url.path[8:] in STATIC:
+                self._send(_static(url.path[8:]), STATIC[url.path[8:]])
+            elif url.path == "/api/state":
+                self._json(self.server.view.state())
+            elif url.path == "/api/signal":
+                name = parse_qs(url.query).get("file", [""])[0]
+                self._json(self.server.view.signal(name))
+            else:
+                self._json({"error": f"no such page: {url.path}"}, HTTPStatus.NOT_FOUND)
+        except (ValueError, OSError) as e:
+            self._json({"error": str(e)}, HTTPStatus.UNPROCESSABLE_ENTITY)
+        except BrokenPipeError:  # pragma: no cover - the browser went away
+            pass
+
+
+class _Server(ThreadingHTTPServer):
+    daemon_threads = True
+    allow_reuse_address = False
+    view: ViewServer
+
+
+class ViewServer:
+    """Serve the live page of one run log.
+
+    Args:
+        log: the run log directory.
+        port: TCP port (0: any free one).
+        host: address to bind (default loopback only).
+        wait: accept a directory that holds no log yet (the page says "waiting").
+
+    Raises:
+        FileNotFoundError: no run log there (unless ``wait``).
+        ValueError: another schema or version, corruption before the last record, or a
+            port in use.
+    """
+
+    def __init__(self, log: str | os.PathLike, port: int = DEFAULT_PORT,
+                 host: str = "127.0.0.1", *, wait: bool = False):
+        self.path = Path(log)
+        self.follower = LogFollower(self.path, wait=wait)
+        if not (isinstance(port, int) and 0 <= port < 65536):
+            raise ValueError(f"port: expected an integer in [0, 65535], got {port!r}")
+        try:
+            self._httpd = _Server((host, port), _Handler)
+        except OSError as e:
+            if e.errno == errno.EADDRINUSE:
+                raise ValueError(f"port: {host}:{port} is in use; expected a free port "
+                                 "(--port N, or 0 for any free one)") from None
+            raise ValueError(f"port: cannot listen on {host}:{port} ({e})") from None
+        self._httpd.view = self
+        self._thread: threading.Thread | None = None
+        self._signal_lock = threading.Lock()
+        self._signals: dict[tuple[str, str], dict] = {}
+
+    @property
+    def url(self) -> str:
+        host, port = self._httpd.server_address[:2]
+        return f"http://{host}:{port}/"
+
+    def state(self) -> dict:
+        """The page's state of the log now."""
+        return state(self.follower.snapshot(), self.path)
+
+    def signal(self, name: str) -> dict:
+        """The curves of the recording ``name`` that a record of the log names.
+
+        Raises:
+            ValueError: a name no record holds, or a recording that fails its check.
+        """
+        from ..runlog import load_recording
+        from .signal import signal_curves
+
+        snap = self.follower.snapshot()
+        found = None
+        for r in snap.records:
+            ref = r.get("recording") if r["type"] in ("sweep", "abort") else None
+            if ref is not None and ref.get("file") == name:
+                found = r
+        if found is None:
+            raise ValueError(f"file: expected a recording named by the log, got {name!r}")
+        ref = found["recording"]
+        key = (ref["file"], ref["sha256"])
+        with self._signal_lock:
+            if key not in self._signals:
+                rec = load_recording(self.path, ref)
+                feats = found.get("features") if found["type"] == "sweep" else None
+                out = signal_curves(rec, feats)
+                out.update(file=ref["file"], sequence=found.get("sequence"),
+                           aborted=found["type"] == "abort")
+                self._signals[key] = out
+            return self._signals[key]
+
+    def start(self) -> ViewServer:
+        """Serve in a daemon thread (returns at once)."""
+        self._thread = threading.Thread(target=self._httpd.serve_forever, daemon=True,
+                                        name="jaxpalp-view")
+        self._thread.start()
+        return self
+
+    def serve_forever(self) -> None:
+        """Serve in this thread until :meth:`stop` (or Ctrl-C)."""
+        self._httpd.serve_forever()
+
+    def stop(self) -> None:
+        """Stop serving and close the socket."""
+        if self._thread is not None:
+            self._httpd.shutdown()
+            self._thread.join()
+            self._thread = None
+        self._httpd.server_close()
+
+    def __enter__(self) -> ViewServer:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

@@ -1,0 +1,36 @@
+"""``jaxpalp export``: a run log to the robotics ecosystem's containers.
+
+::
+
+    jaxpalp export LOGDIR --mcap OUT.mcap [--force-block N]
+
+Writes the log's header, records and the raw streams (force, position, tactile) of every
+recording it names to MCAP (:func:`hw.export_mcap.export_mcap`; topics ``/jaxpalp/...``,
+JSON messages with JSON schemas), which Foxglove and ROS 2 tools open next to a lab's
+other robot data. Needs the ``mcap`` extra. Exit 2 for a directory that is not a run log,
+another schema version, a corrupt log or a recording that fails its check.
+"""
+
+from __future__ import annotations
+
+HELP = "write a run log (records and raw streams) to MCAP"
+
+
+def add_arguments(p) -> None:
+    """The ``export`` options."""
+    p.add_argument("log", metavar="LOGDIR", help="run log directory")
+    p.add_argument("--mcap", required=True, metavar="OUT.mcap", help="the MCAP file to write")
+    p.add_argument("--force-block", type=int, default=1, metavar="N",
+                   help="force samples per /jaxpalp/force message (default 1: one per "
+                        "sample, plottable as is; e.g. 100 for a ten times smaller file)")
+
+
+def run(args) -> int:
+    """Export; prints the messages per topic (exit 0)."""
+    from hw.export_mcap import export_mcap
+
+    counts = export_mcap(args.log, args.mcap, force_block=args.force_block)
+    total = sum(counts.values())
+    print(f"jaxpalp export: {args.mcap}: {total} messages ("
+          + ", ".join(f"{t} {n}" for t, n in counts.items()) + ")")
+    return 0

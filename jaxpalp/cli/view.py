@@ -1,0 +1,46 @@
+"""``jaxpalp view``: a live browser page of a run log (a session or a calibration).
+
+::
+
+    jaxpalp view LOGDIR [--port 8765] [--host 127.0.0.1] [--open]
+
+Serves :class:`hw.view.ViewServer` until Ctrl-C and prints its URL. The page follows the
+log as it is appended (another process's session, a resume) and shows a finished one the
+same way. Exit 2 (``jaxpalp COMMAND: error: ...``) for a directory that is not a run log,
+a log of another schema version or corrupt before its last line, or a port in use.
+"""
+
+from __future__ import annotations
+
+import sys
+
+HELP = "a live browser page of a run log (session or calibration)"
+
+
+def add_arguments(p) -> None:
+    """The ``view`` options."""
+    p.add_argument("log", metavar="LOGDIR", help="run log directory")
+    p.add_argument("--port", type=int, default=8765, metavar="N",
+                   help="TCP port (default 8765; 0: any free port)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default 127.0.0.1: this computer only)")
+    p.add_argument("--open", action="store_true", help="open the page in a browser")
+
+
+def run(args) -> int:
+    """Serve until Ctrl-C (exit 0)."""
+    from hw.view import ViewServer
+
+    server = ViewServer(args.log, args.port, args.host)
+    print(f"jaxpalp view: {server.url} (log {args.log}; Ctrl-C stops)", flush=True)
+    if args.open:
+        import webbrowser
+
+        webbrowser.open(server.url)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        print("jaxpalp view: stopped", file=sys.stderr)
+    finally:
+        server.stop()
+    return 0
