@@ -71,10 +71,12 @@ class _Handler(BaseHTTPRequestHandler):
                 self._json(self.server.view.signal(name))
             else:
                 self._json({"error": f"no such page: {url.path}"}, HTTPStatus.NOT_FOUND)
-        except (ValueError, OSError) as e:
-            self._json({"error": str(e)}, HTTPStatus.UNPROCESSABLE_ENTITY)
         except BrokenPipeError:  # pragma: no cover - the browser went away
             pass
+        except (ValueError, OSError) as e:
+            self._json({"error": str(e)}, HTTPStatus.UNPROCESSABLE_ENTITY)
+        except Exception as e:  # noqa: BLE001 - the page shows it; the server goes on
+            self._json({"error": f"{type(e).__name__}: {e}"}, HTTPStatus.INTERNAL_SERVER_ERROR)
 
 
 class _Server(ThreadingHTTPServer):

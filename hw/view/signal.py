@@ -63,6 +63,10 @@ def _f(v) -> float | None:
     return v if math.isfinite(v) else None
 
 
+def _list(a) -> list:
+    return [_f(v) for v in np.asarray(a, np.float64).tolist()]
+
+
 def signal_curves(rec, features: dict | None = None, params=None) -> dict:
     """The drawn curves of one recording (plain JSON data).
 
@@ -91,7 +95,7 @@ def signal_curves(rec, features: dict | None = None, params=None) -> dict:
     axis = np.asarray(rec.y if rec.direction == "lateral" else rec.x, np.float32)
     s = _thin(ft.size)
     out = {"direction": rec.direction, "stiffness_nm_per_rad": float(rec.stiffness),
-           "raw": {"t_s": ft[s].tolist(), "force_n": [_f(v) for v in force[s]]},
+           "raw": {"t_s": ft[s].tolist(), "force_n": _list(force[s])},
            "smoothed": None, "baseline": None, "p3_s": None, "window_s": None,
            "peak": None, "tactile": None, "note": None}
     if ft.size < max(params.savgol_window, 3 * params.als_decimation) or pt.size < 3:
@@ -102,15 +106,17 @@ def signal_curves(rec, features: dict | None = None, params=None) -> dict:
         np.asarray(v, np.float64) for v in _curves_fn(params)(
             ft.astype(np.float32), force, pt.astype(np.float32), axis,
             np.float32(rec.commanded_speed_mm_per_s)))
-    out["smoothed"] = {"t_s": ft[s].tolist(), "force_n": fs[s].tolist()}
-    out["baseline"] = {"t_s": td.tolist(), "force_n": base.tolist()}
+    out["smoothed"] = {"t_s": ft[s].tolist(), "force_n": _list(fs[s])}
+    out["baseline"] = {"t_s": td.tolist(), "force_n": _list(base)}
     p3 = [float(t0), float(t1)]
     if features.get("sweep_start") is not None and features.get("sweep_end") is not None:
         p3 = [features["sweep_start"] - t_ref, features["sweep_end"] - t_ref]
     out["p3_s"] = p3
     out["window_s"] = [p3[0] + params.guard_start_s, p3[1] - params.guard_end_s]
-    if float(travel) < params.min_travel_mm:
+    if float(travel) < params.min_travel_mm and features.get("t_peak") is None:
         out["note"] = f"no sweeping period found ({float(travel):.1f} mm of travel)"
+        out["p3_s"] = out["window_s"] = None
+        return out
     if features.get("t_peak") is not None:
         tp = features["t_peak"] - t_ref
         peak = {"t_s": tp, "force_n": _f(features.get("peak_force")),

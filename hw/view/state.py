@@ -199,7 +199,7 @@ def session_state(header: dict, records: list[dict]) -> dict:
                "prominence_n": _num(obs.get("prominence_n")),
                "x_n_mm": _num(obs.get("x_mm")), "y_n_mm": _num(obs.get("y_mm")),
                "start_mm": cmd["start_mm"], "length_mm": cmd["length_mm"],
-               "end_mm": list(SweepCommand.from_dict(cmd).end_mm()),
+               "end_mm": list(SweepCommand.from_dict(cmd).end_mm),
                "recording": r.get("recording"), "time_unix_s": r.get("time_unix_s"),
                "p_nodule": None, "max_p_depth": None, "info_gain_nats": None,
                "compute_ms": None, "valid": None, "p_depth": None, "depth_mm": None,
