@@ -103,7 +103,13 @@ class _Out:
 def _streams(out: _Out, rec, sequence: int, anchor_s: float) -> None:
     """The raw streams of one recording (see the module docstring for the times)."""
     ft = np.asarray(rec.force_time, np.float64)
-    shift = 0.0 if ft.size and ft[0] > 1e9 else anchor_s - (float(ft[-1]) if ft.size else 0.0)
+    # integer nanoseconds: a Unix time in float seconds keeps only ~0.2 us
+    epoch = bool(ft.size) and ft[0] > 1e9
+    shift = 0 if epoch else _ns(anchor_s) - int(round((float(ft[-1]) if ft.size else 0.0) * 1e9))
+
+    def ns(t: float) -> int:
+        return max(0, shift + int(round(t * 1e9)))
+
     f = np.asarray(rec.force, np.float64).tolist()
     ind = None if rec.indentation is None else np.asarray(rec.indentation, np.float64).tolist()
     t = ft.tolist()
@@ -111,7 +117,7 @@ def _streams(out: _Out, rec, sequence: int, anchor_s: float) -> None:
         for i, ti in enumerate(t):
             d = (f'{{"sequence":{sequence},"t_s":{ti!r},"force_n":{_num(f[i])},'
                  f'"indentation_mm":{"null" if ind is None else _num(ind[i])}}}')
-            out.put("force", _ns(ti + shift), d.encode())
+            out.put("force", ns(ti), d.encode())
     else:
         b = out.force_block
         for i in range(0, len(t), b):
@@ -119,19 +125,19 @@ def _streams(out: _Out, rec, sequence: int, anchor_s: float) -> None:
                    "force_n": [None if not math.isfinite(v) else v for v in f[i:i + b]],
                    "indentation_mm": None if ind is None else
                    [None if not math.isfinite(v) else v for v in ind[i:i + b]]}
-            out.put("force", _ns(t[i] + shift), json.dumps(doc, allow_nan=False).encode())
+            out.put("force", ns(t[i]), json.dumps(doc, allow_nan=False).encode())
     pt = np.asarray(rec.position_time, np.float64).tolist()
     xs, ys = np.asarray(rec.x, np.float64).tolist(), np.asarray(rec.y, np.float64).tolist()
     for i, ti in enumerate(pt):
         d = f'{{"sequence":{sequence},"t_s":{ti!r},"x_mm":{_num(xs[i])},"y_mm":{_num(ys[i])}}}'
-        out.put("position", _ns(ti + shift), d.encode())
+        out.put("position", ns(ti), d.encode())
     if rec.tactile is not None:
         tt = np.asarray(rec.tactile_time, np.float64).tolist()
         frames = np.asarray(rec.tactile, np.float64).tolist()
         for i, ti in enumerate(tt):
             taxels = ",".join(_num(v) for v in frames[i])
             d = f'{{"sequence":{sequence},"t_s":{ti!r},"taxels":[{taxels}]}}'
-            out.put("tactile", _ns(ti + shift), d.encode())
+            out.put("tactile", ns(ti), d.encode())
 
 
 def export_mcap(log: str | os.PathLike, out_path: str | os.PathLike, *,
