@@ -26,6 +26,8 @@ demo: $(STAMP)
 	$(VENV)/bin/jaxpalp demo
 
 test: $(STAMP)
+	@command -v chromium >/dev/null 2>&1 || (apt-get update -qq && \
+		DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium)
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -n 2 -q
 

@@ -1,8 +1,8 @@
 """``jaxpalp export LOGDIR --mcap OUT.mcap`` (``hw.export_mcap``): read back with the
 ``mcap`` package's reader, the counts and values equal the run log's and its recordings'.
 
-A real session on the SimRig (table model, scipy reference features, at most 2 sweeps)
-and one aborted by the force limit, once for the module."""
+The logs are a real session on the SimRig and one aborted by the force limit
+(``tests/view_logs.py``, made once per test run)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import json
 
 import numpy as np
 import pytest
-from hw_reference import scipy_features
+from view_logs import shared_logs
 
 from hw.runlog import RECORDS_FILE, load_recording, read_log
 from jaxpalp.cli import main
@@ -20,21 +20,8 @@ mcap_reader = pytest.importorskip("mcap.reader", reason="the mcap extra is not i
 
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
-    from hw.runner import run_session
-    from hw.safety import SafetyLimits
-    from hw.simrig import SimRig
-    from jaxpalp import Controller
-    from jaxpalp.io import load_synthetic_tables
-
-    grid, tables, _ = load_synthetic_tables()
-    ctrl = Controller(grid, tables["lateral"], tables["longitudinal"], max_sweeps=2)
-    d = tmp_path_factory.mktemp("mcap")
-    run_session(SimRig(4.0, (20.0, 60.0), seed=5, model="table"), ctrl, d / "done",
-                process=scipy_features, progress=False, seed=5)
-    run_session(SimRig(4.0, (20.0, 60.0), seed=5, model="table",
-                       safety=SafetyLimits(max_force_n=3.0)), ctrl, d / "aborted",
-                process=scipy_features, progress=False, seed=5)
-    return d
+    """The shared logs' directory (``tests/view_logs.py``)."""
+    return shared_logs(tmp_path_factory)["done"].parent
 
 
 def _read(path):
@@ -65,7 +52,7 @@ def test_session_records_and_streams_read_back_equal(logs, tmp_path, capsys):
         want = [r for r in records if r["type"] == kind]
         assert [m for _, m in got[f"/jaxpalp/{kind}"]] == want
     sweeps = [r for r in records if r["type"] == "sweep"]
-    assert len(sweeps) == 2
+    assert len(sweeps) >= 4
     for s in sweeps:
         rec = load_recording(log, s["recording"])
         seq = s["sequence"]

@@ -1,10 +1,10 @@
 """The live view (``hw.view``, ``jaxpalp view``) in a real browser: headless Chromium (the
 distribution's, ``make test`` installs it) driven by playwright, never a downloaded one.
 
-One real session on the SimRig (table model, the scipy reference features: no signal
-pipeline compile) and one aborted by the force limit are run once for the module; the
-"running" session is that session's log written again, record by record, while the page
-is open, then torn, resumed through ``RunLog.open`` and finished."""
+The logs are real (``tests/view_logs.py``: the runner on the SimRig, made once per test
+run); the "running" session is the completed session's log written again, record by
+record, while the page is open, then torn, resumed through ``RunLog.open`` and
+finished."""
 
 from __future__ import annotations
 
@@ -20,9 +20,18 @@ import warnings
 
 import numpy as np
 import pytest
-from hw_reference import scipy_features
+from hw_reference import sweeping_period
+from scipy.signal import savgol_filter
+from view_logs import calibration_plan, shared_logs
 
-from hw.runlog import HEADER_FILE, RECORDS_FILE, RunLog, RunLogWarning, read_log
+from hw.runlog import (
+    HEADER_FILE,
+    RECORDS_FILE,
+    RunLog,
+    RunLogWarning,
+    load_recording,
+    read_log,
+)
 from hw.view import LogFollower, ViewServer, state
 from jaxpalp.cli import main
 
@@ -32,21 +41,9 @@ needs_browser = pytest.mark.skipif(
 
 
 @pytest.fixture(scope="module")
-def logs(tmp_path_factory, ctrl):
-    """A completed and an aborted session's logs (real runner, SimRig)."""
-    from hw.runner import run_session
-    from hw.safety import SafetyLimits
-    from hw.simrig import SimRig
-
-    d = tmp_path_factory.mktemp("view")
-    done = run_session(SimRig(4.0, (20.0, 60.0), seed=5, model="table"), ctrl, d / "done",
-                       process=scipy_features, progress=False, seed=5)
-    assert done.status == "completed" and len(done.rows) >= 4
-    aborted = run_session(SimRig(4.0, (20.0, 60.0), seed=5, model="table",
-                                 safety=SafetyLimits(max_force_n=3.0)),
-                          ctrl, d / "aborted", process=scipy_features, progress=False, seed=5)
-    assert aborted.status == "aborted"
-    return {"done": d / "done", "aborted": d / "aborted"}
+def logs(tmp_path_factory):
+    """A completed and an aborted session's logs, a partial calibration's (shared)."""
+    return shared_logs(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")
@@ -184,7 +181,20 @@ def test_running_session_follows_appends_a_torn_line_and_a_resume(logs, browser,
         prom = float(page.get_attribute("#signal-title", "data-prominence"))
         assert prom == last["features"]["prominence"]
         assert len(page.query_selector_all("#signal path")) >= 3  # raw, smoothed, baseline
-        assert len(page.query_selector_all("#tactile circle")) == 7
+        # the drawn curves against scipy: Savitzky-Golay (float32 pipeline) and P3
+        with urllib.request.urlopen(srv.url + "api/signal?file=" + last["recording"]["file"],
+                                    timeout=30) as r:
+            g = json.loads(r.read())
+        rec = load_recording(src, last["recording"])
+        ref = savgol_filter(np.asarray(rec.force, np.float64), 1501, 3, mode="interp")
+        t = np.asarray(rec.force_time) - rec.force_time[0]
+        i = np.searchsorted(t, g["smoothed"]["t_s"])
+        np.testing.assert_allclose(g["smoothed"]["force_n"], ref[i], atol=2e-4)
+        t0, t1 = sweeping_period(rec)
+        np.testing.assert_allclose(g["p3_s"], [t0 - rec.force_time[0], t1 - rec.force_time[0]],
+                                   atol=0.021)  # one 50 Hz sample
+        page.wait_for_selector('#tactile[data-sequence="0"] circle', timeout=10000)
+        assert len(page.query_selector_all("#tactile circle")) == 7  # the lateral sweep's
         shot = tmp_path / "view.png"
         page.screenshot(path=str(shot), full_page=True)
         assert shot.stat().st_size > 30_000
@@ -239,31 +249,14 @@ def test_aborted_session_shows_its_cause_and_partial_recording(logs, browser):
         page.close()
 
 
-class _Features:
-    """The fields hw.calibrate.sweep_features reads, from the scipy reference."""
-
-    def __init__(self, rec):
-        f = scipy_features(rec)
-        self.prominence, self.t_peak, self.x_n, self.y_n = f.prominence, f.t_peak, f.x_n, f.y_n
-        self.peak_at_edge, self.n_saturated, self.nan_interpolated = False, 0, False
-
-
 @needs_browser
-def test_calibration_progress_eta_and_distributions(browser, tmp_path):
-    from hw.calibrate import run_calibration
-    from hw.simrig import SimRig
-    from jaxpalp.calibration_plan import format_duration, make_plan
-    from jaxpalp.phantom_map import default_map, to_sim_phantom
+def test_calibration_progress_eta_and_distributions(logs, browser):
+    from jaxpalp.calibration_plan import format_duration
 
-    m = default_map()
-    plan = make_plan(m, "sites:1,1", stiffnesses=[0.68, 0.87], seed=3)
-    run = run_calibration(SimRig(seed=1, model="table", phantom=to_sim_phantom(m)), plan,
-                          tmp_path / "cal", phantom=m, process=_Features, progress=False,
-                          stop_after=4)
-    assert run.status == "stopped" and run.done == 4
-    header, records, _ = read_log(tmp_path / "cal")
+    plan = calibration_plan()
+    header, records, _ = read_log(logs["cal"])
     eta = sum(plan.sweep_s(i, header["overhead_s"]) for i in range(4, len(plan)))
-    with ViewServer(tmp_path / "cal", 0) as srv:
+    with ViewServer(logs["cal"], 0) as srv:
         page, errors = _page(browser, srv.url)
         page.wait_for_selector("#calibration:not([hidden])", timeout=10000)
         assert page.inner_text("#progress") == f"4 / {len(plan)}"
@@ -324,3 +317,29 @@ def test_follower_reports_corruption_and_the_server_refuses_unnamed_files(logs, 
         with urllib.request.urlopen(srv.url + "api/state", timeout=5) as r:
             st = json.loads(r.read())
         assert st["status"]["state"] == "completed" and not math.isnan(st["sweeps"][0]["p_nodule"])
+
+
+def test_palpate_view_serves_before_the_log_exists_then_follows_it(logs, tmp_path, capsys):
+    from argparse import Namespace
+
+    from jaxpalp.cli import build_parser
+    from jaxpalp.cli.palpate import _start_view
+
+    args = build_parser(["palpate"]).parse_args(
+        ["palpate", "--log", str(tmp_path / "new"), "--view", "--view-port", "0"])
+    assert (args.view, args.view_port) == (True, 0)
+    assert _start_view(Namespace(view=False)) is None
+    view = _start_view(args)
+    try:
+        url = capsys.readouterr().err.split("live view ")[1].split()[0]
+
+        def get():
+            with urllib.request.urlopen(url + "api/state", timeout=5) as r:
+                return json.loads(r.read())
+
+        assert get()["kind"] == "waiting"
+        shutil.copytree(logs["done"], tmp_path / "new")
+        st = get()
+        assert st["kind"] == "session" and st["status"]["state"] == "completed"
+    finally:
+        view.stop()

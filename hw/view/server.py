@@ -9,7 +9,10 @@ Routes (GET only, bound to 127.0.0.1 by default):
   on the page within about half a second.
 * ``/api/signal?file=sweeps/sweep_NNNN.nc``: the curves of a recording the log names
   (:func:`hw.view.signal.signal_curves`), read through :func:`hw.runlog.load_recording`
-  (name and SHA-256 checked), cached per file and digest.
+  (name and SHA-256 checked), cached per file and digest;
+* ``/api/tactile?file=...``: the tactile map at the logged peak of such a recording
+  (:func:`hw.view.signal.tactile_at_peak`; the page asks for the last lateral sweep's,
+  the sweep whose tactile map gives x_n).
 
 Why the standard library: the page needs two JSON routes and three files; polling a
 stat() of the log is simpler and as prompt as inotify or server-sent events at this rate,
@@ -66,9 +69,9 @@ class _Handler(BaseHTTPRequestHandler):
                 self._send(_static(url.path[8:]), STATIC[url.path[8:]])
             elif url.path == "/api/state":
                 self._json(self.server.view.state())
-            elif url.path == "/api/signal":
+            elif url.path in ("/api/signal", "/api/tactile"):
                 name = parse_qs(url.query).get("file", [""])[0]
-                self._json(self.server.view.signal(name))
+                self._json(self.server.view.signal(name, url.path == "/api/tactile"))
             else:
                 self._json({"error": f"no such page: {url.path}"}, HTTPStatus.NOT_FOUND)
         except BrokenPipeError:  # pragma: no cover - the browser went away
@@ -127,14 +130,15 @@ class ViewServer:
         """The page's state of the log now."""
         return state(self.follower.snapshot(), self.path)
 
-    def signal(self, name: str) -> dict:
-        """The curves of the recording ``name`` that a record of the log names.
+    def signal(self, name: str, tactile_only: bool = False) -> dict:
+        """The curves of the recording ``name`` that a record of the log names (with
+        ``tactile_only``: {file, sequence, direction, tactile} only).
 
         Raises:
             ValueError: a name no record holds, or a recording that fails its check.
         """
         from ..runlog import load_recording
-        from .signal import signal_curves
+        from .signal import signal_curves, tactile_at_peak
 
         snap = self.follower.snapshot()
         found = None
@@ -145,12 +149,15 @@ class ViewServer:
         if found is None:
             raise ValueError(f"file: expected a recording named by the log, got {name!r}")
         ref = found["recording"]
-        key = (ref["file"], ref["sha256"])
+        key = (ref["file"], ref["sha256"], tactile_only)
         with self._signal_lock:
             if key not in self._signals:
                 rec = load_recording(self.path, ref)
                 feats = found.get("features") if found["type"] == "sweep" else None
-                out = signal_curves(rec, feats)
+                if tactile_only:
+                    out = {"direction": rec.direction, "tactile": tactile_at_peak(rec, feats)}
+                else:
+                    out = signal_curves(rec, feats)
                 out.update(file=ref["file"], sequence=found.get("sequence"),
                            aborted=found["type"] == "abort")
                 self._signals[key] = out

@@ -52,6 +52,20 @@ def _curves_fn(params):
     return curves
 
 
+@functools.cache
+def _period_fn(params):
+    import jax
+
+    from jaxpalp.signal import fill_nans, sweep_period
+
+    @jax.jit
+    def period(pt, axis_pos, speed):
+        a, _ = fill_nans(pt, axis_pos)
+        return sweep_period(pt, a, speed, params.motion_fraction)
+
+    return period
+
+
 def _thin(n: int) -> slice:
     return slice(None, None, max(1, math.ceil(n / MAX_POINTS)))
 
@@ -102,10 +116,15 @@ def signal_curves(rec, features: dict | None = None, params=None) -> dict:
         out["note"] = (f"{ft.size} force samples: too short for the pipeline's "
                        f"{params.savgol_window}-sample Savitzky-Golay window")
         return out
+    speed = np.float32(rec.commanded_speed_mm_per_s)
+    travel = float(_period_fn(params)(pt.astype(np.float32), axis, speed)[2])
+    if travel < params.min_travel_mm and features.get("t_peak") is None:
+        # e.g. the partial recording of a sweep aborted before it moved: raw force only
+        out["note"] = f"no sweeping period found ({travel:.1f} mm of travel)"
+        return out
     fs, td, base, t0, t1, w0, w1, travel, t_max, f_max = (
         np.asarray(v, np.float64) for v in _curves_fn(params)(
-            ft.astype(np.float32), force, pt.astype(np.float32), axis,
-            np.float32(rec.commanded_speed_mm_per_s)))
+            ft.astype(np.float32), force, pt.astype(np.float32), axis, speed))
     out["smoothed"] = {"t_s": ft[s].tolist(), "force_n": _list(fs[s])}
     out["baseline"] = {"t_s": td.tolist(), "force_n": _list(base)}
     p3 = [float(t0), float(t1)]
@@ -113,10 +132,6 @@ def signal_curves(rec, features: dict | None = None, params=None) -> dict:
         p3 = [features["sweep_start"] - t_ref, features["sweep_end"] - t_ref]
     out["p3_s"] = p3
     out["window_s"] = [p3[0] + params.guard_start_s, p3[1] - params.guard_end_s]
-    if float(travel) < params.min_travel_mm and features.get("t_peak") is None:
-        out["note"] = f"no sweeping period found ({float(travel):.1f} mm of travel)"
-        out["p3_s"] = out["window_s"] = None
-        return out
     if features.get("t_peak") is not None:
         tp = features["t_peak"] - t_ref
         peak = {"t_s": tp, "force_n": _f(features.get("peak_force")),
@@ -133,6 +148,15 @@ def signal_curves(rec, features: dict | None = None, params=None) -> dict:
     out["peak"] = peak
     out["tactile"] = _tactile(rec, features, peak["t_s"] + t_ref)
     return out
+
+
+def tactile_at_peak(rec, features: dict | None = None) -> dict | None:
+    """The tactile map at the logged peak of a recording (see :func:`signal_curves`'s
+    ``tactile``); the curves are computed only when the log holds no peak instant."""
+    features = features or {}
+    if features.get("t_peak") is None:
+        return signal_curves(rec, features)["tactile"]
+    return _tactile(rec, features, float(features["t_peak"]))
 
 
 def _tactile(rec, features: dict, t_peak: float) -> dict | None:

@@ -262,14 +262,28 @@ async function drawSignal(file) {
   title.dataset.prominence = g.peak ? g.peak.prominence_n : "";
   title.textContent = `sweep ${g.sequence + 1}${g.aborted ? " (aborted, partial)" : ""}: ${g.direction}, K = ${fmt(g.stiffness_nm_per_rad, 2)} Nm/rad` +
     (g.peak ? `, prominence ${fmt(g.peak.prominence_n, 3)} N` : "") + (g.note ? ` (${g.note})` : "");
-  drawTactile(g.tactile);
 }
 
-function drawTactile(t) {
+// the tactile map of the last lateral sweep: the one whose map gives x_n (Fig. 7B)
+let tactileFile = null;
+async function maybeTactile(s) {
+  const lat = s.sweeps.filter((r) => r.direction === "lateral" && r.recording);
+  if (!lat.length) return;
+  const file = lat[lat.length - 1].recording.file;
+  if (file === tactileFile) return;
+  tactileFile = file;
+  const resp = await fetch("/api/tactile?file=" + encodeURIComponent(file));
+  const g = await resp.json();
+  if (g.error) { document.getElementById("tactile-title").textContent = g.error; return; }
+  drawTactile(g.tactile, g.sequence);
+}
+
+function drawTactile(t, seq) {
   const svg = clear(document.getElementById("tactile"));
   const title = document.getElementById("tactile-title");
-  if (!t) { title.textContent = "(no tactile stream)"; return; }
-  title.textContent = t.kind;
+  svg.dataset.sequence = seq;
+  if (!t) { title.textContent = `sweep ${seq + 1}: no tactile stream`; return; }
+  title.textContent = `sweep ${seq + 1} (lateral): ${t.kind}`;
   const box = { l: 50, r: 450, t: 10, b: 215 };
   const xs = t.x_mm.concat(t.x_n_mm !== null ? [t.x_n_mm] : []);
   let [xa, xb] = extent(xs, 0.25), [ya, yb] = extent(t.y_mm, 0.25);
@@ -347,6 +361,7 @@ async function poll() {
         document.getElementById("calibration").hidden = s.kind !== "calibration";
         if (s.kind === "session") {
           drawTable(s); drawHeat(s); drawPd(s); drawKlk(s); drawPlan(s);
+          maybeTactile(s).catch(() => {});
         } else {
           drawCalibration(s);
         }
