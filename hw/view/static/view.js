@@ -291,9 +291,10 @@ function drawTactile(t, seq) {
   const cx = (xa + xb) / 2, cy = (ya + yb) / 2;
   const x = scale(cx - (box.r - box.l) / 2 / k, cx + (box.r - box.l) / 2 / k, box.l, box.r);
   const y = scale(cy - (box.b - box.t) / 2 / k, cy + (box.b - box.t) / 2 / k, box.b, box.t);
-  const vmax = Math.max(1e-12, ...t.value.filter((v) => v !== null));
+  const vals = t.value.filter((v) => v !== null);
+  const vmax = Math.max(...vals), vmin = Math.min(...vals);  // colour: min to max (values printed)
   t.value.forEach((v, i) => {
-    const a = v === null ? 0 : Math.max(0, v) / vmax;
+    const a = v === null || vmax <= vmin ? 0 : 0.1 + 0.9 * (v - vmin) / (vmax - vmin);
     el("circle", { cx: x(t.x_mm[i]), cy: y(t.y_mm[i]), r: 2.4 * k, fill: `rgba(198,40,40,${a.toFixed(3)})`, stroke: "#555" }, svg);
     el("text", { x: x(t.x_mm[i]), y: y(t.y_mm[i]) + 4, "text-anchor": "middle", class: "lbl" }, svg, v === null ? "-" : v.toFixed(3));
   });
