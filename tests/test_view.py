@@ -141,7 +141,11 @@ def test_running_session_follows_appends_a_torn_line_and_a_resume(logs, browser,
         beliefs = {r["sequence"]: r for r in records if r["type"] == "belief"}
         for s in sweeps[:3]:
             _check_row(page, s, beliefs[s["sequence"]])
-        # one more sweep: on the page within a second of its append
+        # the third sweep's curves (the one JAX compilation of a longitudinal sweep's
+        # length), then one more sweep: on the page within a second of its append
+        page.wait_for_function(
+            "document.querySelector('#signal').dataset.file === "
+            f"'{sweeps[2]['recording']['file']}'", timeout=40000)
         nxt = [i for i, r in enumerate(records) if r["type"] == "belief"][3]
         t0 = time.monotonic()
         for i in range(first, nxt + 1):

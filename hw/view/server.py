@@ -83,7 +83,10 @@ class _Handler(BaseHTTPRequestHandler):
 
 
 class _Server(ThreadingHTTPServer):
-    daemon_threads = True
+    # request threads are joined on close: one may be running a JAX computation (the
+    # curves), which must not be left running while the interpreter exits
+    daemon_threads = False
+    block_on_close = True
     allow_reuse_address = False
     view: ViewServer
 
@@ -175,7 +178,7 @@ class ViewServer:
         self._httpd.serve_forever()
 
     def stop(self) -> None:
-        """Stop serving and close the socket."""
+        """Stop serving, wait for the requests in progress, close the socket."""
         if self._thread is not None:
             self._httpd.shutdown()
             self._thread.join()
