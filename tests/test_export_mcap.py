@@ -94,6 +94,19 @@ def test_aborted_partial_recording_one_message_per_sample(logs, tmp_path):
                                   np.asarray(rec.force_time, np.float64))
 
 
+def test_calibration_log_exports_its_sweeps(logs, tmp_path):
+    from hw.export_mcap import export_mcap
+
+    log = logs / "cal"
+    _, records, _ = read_log(log)
+    sweeps = [r for r in records if r["type"] == "sweep"]
+    counts = export_mcap(log, tmp_path / "c.mcap", force_block=1000)
+    got = _read(tmp_path / "c.mcap")
+    assert [m for _, m in got["/jaxpalp/sweep"]] == sweeps
+    n = [len(load_recording(log, r["recording"]).x) for r in sweeps]
+    assert counts["/jaxpalp/position"] == sum(n) == len(got["/jaxpalp/position"])
+
+
 def test_bad_inputs_exit_2(logs, tmp_path, capsys):
     assert main(["export", str(tmp_path), "--mcap", str(tmp_path / "x.mcap")]) == 2
     assert "expected a run log directory" in capsys.readouterr().err

@@ -8,8 +8,10 @@ finished."""
 
 from __future__ import annotations
 
+import fcntl
 import json
 import math
+import os
 import shutil
 import socket
 import threading
@@ -26,6 +28,7 @@ from view_logs import calibration_plan, shared_logs
 
 from hw.runlog import (
     HEADER_FILE,
+    LOCK_FILE,
     RECORDS_FILE,
     RunLog,
     RunLogWarning,
@@ -131,6 +134,9 @@ def test_running_session_follows_appends_a_torn_line_and_a_resume(logs, browser,
             time.sleep(0.05)
         paused.set()
 
+    # the writing process holds the log's lock, as RunLog does
+    lock = os.open(live / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    fcntl.flock(lock, fcntl.LOCK_EX)
     with ViewServer(live, 0) as srv:
         page, errors = _page(browser, srv.url)
         threading.Thread(target=writer, daemon=True).start()
@@ -159,6 +165,9 @@ def test_running_session_follows_appends_a_torn_line_and_a_resume(logs, browser,
         page.wait_for_selector("#corrupt:not([hidden])", timeout=5000)
         assert "truncated" in page.inner_text("#corrupt")
         assert len(page.query_selector_all("#sweeps tbody tr")) == 4
+        # ... and the writer dies: nobody holds the lock, the session is not running
+        os.close(lock)
+        page.wait_for_selector('#status[data-state="stopped"]', timeout=5000)
         # another process resumes: the torn line is cut off, a resume record, the rest
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RunLogWarning)  # the torn line, cut off
@@ -264,6 +273,8 @@ def test_calibration_progress_eta_and_distributions(logs, browser):
         page, errors = _page(browser, srv.url)
         page.wait_for_selector("#calibration:not([hidden])", timeout=10000)
         assert page.inner_text("#progress") == f"4 / {len(plan)}"
+        # stopped after 4 sweeps (stop_after), no process writing it
+        assert page.get_attribute("#status", "data-state") == "stopped"
         assert float(page.get_attribute("#eta", "data-seconds")) == pytest.approx(eta)
         assert page.inner_text("#eta") == format_duration(eta)
         finite = [r for r in records if r["type"] == "sweep"
@@ -347,3 +358,28 @@ def test_palpate_view_serves_before_the_log_exists_then_follows_it(logs, tmp_pat
         assert st["kind"] == "session" and st["status"]["state"] == "completed"
     finally:
         view.stop()
+
+
+def test_status_running_interrupted_resumed_aborted(logs):
+    from hw.view import session_state
+    from hw.view.state import read_snapshot, writer_holds_lock
+
+    header, records, _ = read_log(logs["done"])
+    part = records[:4]  # two sweeps and their beliefs
+    assert session_state(header, part)["status"]["state"] == "running"
+    failure = {"type": "abort", "sequence": 2, "cause": "rig_timeout", "detail": "no reply",
+               "command": records[4]["command"], "recording": None, "time_unix_s": 1.0}
+    st = session_state(header, [*part, failure])["status"]
+    assert (st["state"], st["cause"], st["resumed"]) == ("interrupted", "rig_timeout", 0)
+    resumed = [*part, failure, {"type": "resume", "time_unix_s": 2.0, "sweeps": 2}]
+    st = session_state(header, resumed)["status"]
+    assert (st["state"], st["resumed"]) == ("running", 1)
+    st = session_state(header, [*resumed, *records[4:]])["status"]
+    assert (st["state"], st["cause"], st["resumed"]) == ("completed", None, 1)
+    snap = read_snapshot(logs["done"])._replace(records=resumed)
+    assert state(snap, logs["done"], writing=True)["status"]["state"] == "running"
+    assert state(snap, logs["done"], writing=False)["status"]["state"] == "stopped"
+    assert writer_holds_lock(logs["done"]) is False
+    _, aborted, _ = read_log(logs["aborted"])
+    st = session_state(header, aborted)["status"]
+    assert (st["state"], st["cause"]) == ("aborted", "force_limit")

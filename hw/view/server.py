@@ -31,7 +31,7 @@ from importlib import resources
 from pathlib import Path
 from urllib.parse import parse_qs, urlparse
 
-from .state import LogFollower, state
+from .state import LogFollower, state, writer_holds_lock
 
 #: The page's files (served from the package, nothing else).
 STATIC = {"index.html": "text/html; charset=utf-8", "view.js": "text/javascript; charset=utf-8",
@@ -131,7 +131,7 @@ class ViewServer:
 
     def state(self) -> dict:
         """The page's state of the log now."""
-        return state(self.follower.snapshot(), self.path)
+        return state(self.follower.snapshot(), self.path, writer_holds_lock(self.path))
 
     def signal(self, name: str, tactile_only: bool = False) -> dict:
         """The curves of the recording ``name`` that a record of the log names (with

@@ -5,7 +5,9 @@ schema and version checks) whenever its files change on disk: the records file's
 size or modification time, or the header's. A resume by another process (which may cut
 off a torn last line and then appends a ``resume`` record) changes them like any append,
 so the follower needs no cooperation from the writer, and it never takes the log's lock
-(a viewer must not stop a session from resuming). A truncated or corrupt last line
+(a viewer must not stop a session from resuming): whether a writer holds it is read from
+``/proc/locks`` (:func:`writer_holds_lock`), so that a crashed session reads "stopped",
+not "running". A truncated or corrupt last line
 (``RunLogWarning``) is reported in the state, not raised; corruption before the last
 line, or a header replaced by another schema, is reported as the state's ``error``.
 
@@ -32,7 +34,7 @@ import numpy as np
 
 from ..calibrate import LOG_KIND as CALIBRATION_KIND
 from ..rig import SweepCommand
-from ..runlog import HEADER_FILE, RECORDS_FILE, RunLogWarning, read_log
+from ..runlog import HEADER_FILE, LOCK_FILE, RECORDS_FILE, RunLogWarning, read_log
 from ..safety import ABORT_CAUSES
 
 #: Central mass of the credible interval drawn on the P(d) bar chart (Fig. 14A).
@@ -123,20 +125,47 @@ class LogFollower:
             return snap
 
 
+def writer_holds_lock(path: str | os.PathLike) -> bool | None:
+    """Whether a process holds the log's ``flock`` (it has the log open for appending), read
+    from Linux's ``/proc/locks`` without taking the lock; None where that cannot be told."""
+    try:
+        st = os.stat(Path(path) / LOCK_FILE)
+    except FileNotFoundError:
+        return False
+    except OSError:
+        return None
+    try:
+        with open("/proc/locks") as fh:
+            text = fh.read()
+    except OSError:
+        return None
+    dev = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+    return any("FLOCK" in line.split() and dev in line.split() for line in text.splitlines())
+
+
 def log_kind(header: dict | None) -> str:
     """"calibration" for a ``hw.calibrate`` log, "session" for a palpation session."""
     return "calibration" if header and header.get("kind") == CALIBRATION_KIND else "session"
 
 
-def state(snap: Snapshot, path: str | os.PathLike = "") -> dict:
-    """The page's JSON for a snapshot (a session's or a calibration's)."""
+def state(snap: Snapshot, path: str | os.PathLike = "", writing: bool | None = None) -> dict:
+    """The page's JSON for a snapshot (a session's or a calibration's).
+
+    ``writing``: whether a process has the log open (:func:`writer_holds_lock`); a log
+    that has not ended and that no process writes is "stopped" (crashed, interrupted or
+    stopped: resume it to go on), not "running". None: unknown (taken as running).
+    """
     base = {"version": snap.version, "log": str(path), "read_unix_s": snap.read_unix_s,
-            "corrupt": snap.corrupt, "error": snap.error}
+            "corrupt": snap.corrupt, "error": snap.error, "writing": writing}
     if snap.header is None:
         return {**base, "kind": "waiting", "status": {"state": "waiting"}}
     if log_kind(snap.header) == "calibration":
-        return {**base, **calibration_state(snap.header, snap.records)}
-    return {**base, **session_state(snap.header, snap.records)}
+        out = {**base, **calibration_state(snap.header, snap.records)}
+    else:
+        out = {**base, **session_state(snap.header, snap.records)}
+    if writing is False and out["status"]["state"] == "running":
+        out["status"] = {**out["status"], "state": "stopped"}
+    return out
 
 
 def _num(v) -> float | None:
@@ -154,7 +183,8 @@ def _status(records: list[dict], result_type: str = "result") -> dict:
     last = next((r for r in reversed(records) if r["type"] != "resume"), None)
     if results:
         out["state"] = results[-1].get("status", "completed")
-    if last is not None and last["type"] == "abort" and not results:
+    resumed_since = bool(records) and records[-1]["type"] == "resume"
+    if last is not None and last["type"] == "abort" and not results and not resumed_since:
         # a safety abort ends the session (its result follows in the same append);
         # any other cause (rig failure, Ctrl-C) leaves it resumable
         out["state"] = "aborted" if last["cause"] in ABORT_CAUSES else "interrupted"

@@ -78,6 +78,7 @@ function drawStatus(s) {
   st.dataset.state = k;
   let text = k;
   if (k === "aborted" || k === "interrupted") text += ` (${s.status.cause}: ${s.status.detail})`;
+  if (k === "stopped") text += " (no process is writing the log: resume it to go on)";
   if (s.status.resumed) text += `, resumed ${s.status.resumed}x`;
   st.textContent = text;
   document.getElementById("kind").textContent = s.kind === "calibration" ? "calibration" : "palpation session";
@@ -153,12 +154,13 @@ function drawPd(s) {
   const step = d.length > 1 ? d[1] - d[0] : 1;
   const x = scale(d[0] - step / 2, d[d.length - 1] + step / 2, box.l, box.r);
   const y = scale(0, Math.max(...r.p_depth) * 1.1, box.b, box.t);
-  el("rect", { x: x(r.interval_mm[0]), y: box.t, width: x(r.interval_mm[1]) - x(r.interval_mm[0]), height: box.b - box.t, fill: "#ffe0b2" }, svg);
+  if (r.interval_mm) el("rect", { x: x(r.interval_mm[0]), y: box.t, width: x(r.interval_mm[1]) - x(r.interval_mm[0]), height: box.b - box.t, fill: "#ffe0b2" }, svg);
   r.p_depth.forEach((p, j) => el("rect", { x: x(d[j] - step * 0.4), y: y(p), width: x(d[j] + step * 0.4) - x(d[j] - step * 0.4), height: box.b - y(p), fill: "#1565c0" }, svg));
-  el("line", { x1: x(r.depth_mm), x2: x(r.depth_mm), y1: box.t, y2: box.b, stroke: "#e65100", "stroke-width": 2 }, svg);
+  if (r.depth_mm !== null) el("line", { x1: x(r.depth_mm), x2: x(r.depth_mm), y1: box.t, y2: box.b, stroke: "#e65100", "stroke-width": 2 }, svg);
   axes(svg, x, y, box, "depth (mm); shaded: 90 % interval", "P(d)");
   est.dataset.depth = r.depth_mm;
-  est.textContent = `after sweep ${r.sweep}: ${fmt(r.depth_mm, 2)} mm, 90 % [${fmt(r.interval_mm[0], 2)}, ${fmt(r.interval_mm[1], 2)}] mm`;
+  est.textContent = `after sweep ${r.sweep}: ${fmt(r.depth_mm, 2)} mm` +
+    (r.interval_mm ? `, 90 % [${fmt(r.interval_mm[0], 2)}, ${fmt(r.interval_mm[1], 2)}] mm` : "");
 }
 
 function drawKlk(s) {
@@ -350,8 +352,9 @@ async function poll() {
   try {
     const resp = await fetch("/api/state");
     const s = await resp.json();
-    if (s.version !== version) {
-      version = s.version;
+    const key = s.version + "/" + s.writing;
+    if (key !== version) {
+      version = key;
       latest = s;
       document.body.dataset.version = s.version;
       if (s.kind === "waiting") {
