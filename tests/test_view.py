@@ -239,6 +239,7 @@ def test_finished_session_shows_the_estimate(logs, browser):
         # heat strip: one row of cells per belief; plan view: one line per sweep
         assert len(page.query_selector_all("#heat rect")) == n * len(depths)
         assert len(page.query_selector_all("#plan line[stroke-width='2']")) == n
+        assert len(page.query_selector_all("#plan circle.nodule")) == 1  # the rig's nodule
         assert errors == []
         page.close()
 

@@ -193,8 +193,10 @@ function drawPlan(s) {
     xs.push(x0, x1); ys.push(y0, y1);
     return [x0, y0, x1, y1, r];
   });
-  const nod = s.rig && s.rig.nodule;
-  if (nod && nod.x_mm !== undefined) { xs.push(nod.x_mm); ys.push(nod.y_mm); }
+  // the simulated rig's nodules, where its description (in the log header) names them
+  const rig = s.rig || {};
+  const nods = (rig.nodule ? [rig.nodule] : rig.phantom || []).filter((n) => n && n.x_mm !== undefined);
+  for (const n of nods) { xs.push(n.x_mm); ys.push(n.y_mm); }
   if (!lines.length) { el("text", { x: 230, y: 120, "text-anchor": "middle", class: "lbl" }, svg, "no sweep yet"); return; }
   const box = { l: 50, r: 450, t: 10, b: 215 };
   let [xa, xb] = extent(xs, 0.08), [ya, yb] = extent(ys, 0.08);
@@ -208,7 +210,7 @@ function drawPlan(s) {
     el("line", { x1: x(x0), y1: y(y0), x2: x(x1), y2: y(y1), stroke: DIR_COLOR[r.direction], "stroke-width": 2, opacity: 0.7 }, svg);
     if (r.x_n_mm !== null && r.y_n_mm !== null) el("circle", { cx: x(r.x_n_mm), cy: y(r.y_n_mm), r: 3, fill: DIR_COLOR[r.direction] }, svg);
   }
-  if (nod && nod.x_mm !== undefined) el("circle", { cx: x(nod.x_mm), cy: y(nod.y_mm), r: 8 * k, fill: "none", stroke: "#2e7d32", "stroke-dasharray": "3 2" }, svg);
+  for (const n of nods) el("circle", { cx: x(n.x_mm), cy: y(n.y_mm), r: 8 * k, fill: "none", stroke: "#2e7d32", "stroke-dasharray": "3 2", class: "nodule" }, svg);
   const r = s.result;
   const xy = document.getElementById("xy");
   if (r && r.x_mm !== null && r.y_mm !== null) {
@@ -217,7 +219,7 @@ function drawPlan(s) {
   } else {
     xy.textContent = "dots: measured (x_n, y_n); the estimate when the session ends";
   }
-  axes(svg, x, y, box, "x (mm)" + (nod ? "; dashed: simulated nodule" : ""), "y (mm)");
+  axes(svg, x, y, box, "x (mm)" + (nods.length ? "; dashed: simulated nodule (16 mm)" : ""), "y (mm)");
 }
 
 function lastRecording(s) {
