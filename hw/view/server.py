@@ -4,9 +4,10 @@ Routes (GET only, bound to 127.0.0.1 by default):
 
 * ``/``: the page (``static/index.html``), its script and style sheet under ``/static/``;
   the page draws every figure itself as SVG: nothing is fetched from elsewhere.
-* ``/api/state``: the log's state (:func:`hw.view.state.state`) as JSON, re-read only
-  when the log's files changed; the page polls it every 0.25 s, so a record appended is
-  on the page within about half a second.
+* ``/api/state[?since=KEY]``: the log's state (:func:`hw.view.state.state`) as JSON, with
+  its ``key`` (it changes when the log's files change or its writer comes or goes); with
+  ``since`` equal to the current key only ``{"unchanged": true}``. The page polls it every
+  0.25 s, so a record appended is on the page within about half a second.
 * ``/api/signal?file=sweeps/sweep_NNNN.nc``: the curves of a recording the log names
   (:func:`hw.view.signal.signal_curves`), read through :func:`hw.runlog.load_recording`
   (name and SHA-256 checked), cached per file and digest;
@@ -68,7 +69,9 @@ class _Handler(BaseHTTPRequestHandler):
             elif url.path.startswith("/static/") and url.path[8:] in STATIC:
                 self._send(_static(url.path[8:]), STATIC[url.path[8:]])
             elif url.path == "/api/state":
-                self._json(self.server.view.state())
+                st = self.server.view.state()
+                since = parse_qs(url.query).get("since", [None])[0]
+                self._json({"unchanged": True, "key": st["key"]} if since == st["key"] else st)
             elif url.path in ("/api/signal", "/api/tactile"):
                 name = parse_qs(url.query).get("file", [""])[0]
                 self._json(self.server.view.signal(name, url.path == "/api/tactile"))
@@ -122,6 +125,8 @@ class ViewServer:
         self._httpd.view = self
         self._thread: threading.Thread | None = None
         self._signal_lock = threading.Lock()
+        self._state_lock = threading.Lock()
+        self._state: tuple | None = None
         self._signals: dict[tuple[str, str], dict] = {}
 
     @property
@@ -130,8 +135,15 @@ class ViewServer:
         return f"http://{host}:{port}/"
 
     def state(self) -> dict:
-        """The page's state of the log now."""
-        return state(self.follower.snapshot(), self.path, writer_holds_lock(self.path))
+        """The page's state of the log now (computed again only when the log changed or
+        its writer came or went)."""
+        snap = self.follower.snapshot()
+        key = (snap.version, writer_holds_lock(self.path))
+        with self._state_lock:
+            if self._state is None or self._state[0] != key:
+                self._state = (key, {**state(snap, self.path, key[1]),
+                                     "key": f"{key[0]}/{key[1]}"})
+            return self._state[1]
 
     def signal(self, name: str, tactile_only: bool = False) -> dict:
         """The curves of the recording ``name`` that a record of the log names (with

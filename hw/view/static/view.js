@@ -7,7 +7,7 @@ const NS = "http://www.w3.org/2000/svg";
 const POLL_MS = 250;
 const DIR_COLOR = { lateral: "#1565c0", longitudinal: "#e65100" };
 const COND_COLOR = { d2: "#b71c1c", d4: "#e65100", d6: "#2e7d32", d8: "#1565c0", none: "#616161" };
-let version = -1;
+let version = "";
 let signalFile = null;
 
 function el(tag, attrs, parent, text) {
@@ -352,11 +352,14 @@ function drawCalibration(s) {
 
 async function poll() {
   try {
-    const resp = await fetch("/api/state");
+    const resp = await fetch("/api/state?since=" + encodeURIComponent(version));
     const s = await resp.json();
-    const key = s.version + "/" + s.writing;
-    if (key !== version) {
-      version = key;
+    if (!resp.ok) {
+      const er = document.getElementById("error");
+      er.hidden = false;
+      er.textContent = "the server cannot give the log's state: " + s.error;
+    } else if (!s.unchanged && s.key !== version) {
+      version = s.key;
       latest = s;
       document.body.dataset.version = s.version;
       if (s.kind === "waiting") {
@@ -379,6 +382,7 @@ async function poll() {
     const st = document.getElementById("status");
     st.dataset.state = "offline";
     st.textContent = "server not answering (" + e + ")";
+    version = "";  // draw everything again once it answers
   }
   setTimeout(poll, POLL_MS);
 }
