@@ -26,8 +26,10 @@ demo: $(STAMP)
 	$(VENV)/bin/jaxpalp demo
 
 test: $(STAMP)
+	@# the live view's browser tests (tests/test_view.py) need Debian's chromium
 	@command -v chromium >/dev/null 2>&1 || (apt-get update -qq && \
-		DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium)
+		DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) || \
+		echo "make test: could not install chromium; the browser tests will be skipped" >&2
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -n 2 -q
 
