@@ -336,13 +336,24 @@ function drawCalibration(s) {
       el("text", { x: x(i), y: box.b + 15, "text-anchor": "middle", class: "lbl" }, svg, String(k));
       if (i) el("line", { x1: x(i - 0.5), x2: x(i - 0.5), y1: box.t, y2: box.b, stroke: "#eee" }, svg);
     });
+    const cells = {};
     for (const p of pts) {
       if (p.prominence_n === null) continue;
       const i = s.stiffnesses.indexOf(p.stiffness), c = s.conditions.indexOf(p.condition);
-      const off = ((c + 0.5) / nc - 0.5) * 0.8 + ((p.sequence * 0.618) % 1 - 0.5) * 0.8 / nc * 0.6;
+      const mid = ((c + 0.5) / nc - 0.5) * 0.8;
+      const off = mid + ((p.sequence * 0.618) % 1 - 0.5) * 0.8 / nc * 0.6;
       el("circle", { cx: x(i + off), cy: y(p.prominence_n), r: 3, fill: COND_COLOR[p.condition] || "#000", opacity: 0.75, class: "point" }, svg);
+      (cells[i + mid] = cells[i + mid] || { c: p.condition, v: [] }).v.push(p.prominence_n);
     }
-    axes(svg, null, y, box, "stiffness (Nm/rad); colour: condition", "F (N)");
+    // the median of each cell with 3 or more sweeps
+    for (const [pos, cell] of Object.entries(cells)) {
+      if (cell.v.length < 3) continue;
+      const v = cell.v.slice().sort((a, b) => a - b);
+      const med = v.length % 2 ? v[(v.length - 1) / 2] : (v[v.length / 2 - 1] + v[v.length / 2]) / 2;
+      const w = 0.8 / nc * 0.45;
+      el("line", { x1: x(+pos - w), x2: x(+pos + w), y1: y(med), y2: y(med), stroke: COND_COLOR[cell.c] || "#000", "stroke-width": 2 }, svg);
+    }
+    axes(svg, null, y, box, "stiffness (Nm/rad); colour: condition; bar: median of 3 or more", "F (N)");
     s.conditions.forEach((c, j) => {
       el("circle", { cx: box.r - 60, cy: box.t + 10 + 14 * j, r: 4, fill: COND_COLOR[c] || "#000" }, svg);
       el("text", { x: box.r - 50, y: box.t + 14 + 14 * j, class: "lbl" }, svg, `${c} (${pts.filter((p) => p.condition === c).length})`);
