@@ -122,11 +122,11 @@ def run(args) -> int:
 
 def _start_view(args):
     """``--view``: the live page of ``--log`` served in a background thread (or None)."""
-    if not args.view:
+    if not getattr(args, "view", False):
         return None
     from hw.view import ViewServer
 
-    view = ViewServer(args.log, args.view_port, wait=True).start()
+    view = ViewServer(args.log, getattr(args, "view_port", 8765), wait=True).start()
     print(f"jaxpalp palpate: live view {view.url} (served while the session runs; "
           f"jaxpalp view {args.log} afterwards)", file=sys.stderr, flush=True)
     return view
