@@ -1,4 +1,4 @@
-"""Make the README's screenshot of the live view: ``python -m hw.view.screenshot OUT.png``.
+"""Make the README's screenshot of the live view: ``python tools/view_screenshot.py OUT.png``.
 
 Runs a palpation on the simulated rig (table model, the signal pipeline) into a temporary
 run log, serves it with :class:`hw.view.ViewServer` and saves the page as headless
@@ -28,10 +28,9 @@ def main(argv: list[str] | None = None) -> int:
 
     from hw.runner import run_session
     from hw.simrig import SimRig
+    from hw.view import ViewServer
     from jaxpalp import Controller
     from jaxpalp.io import load_synthetic_tables
-
-    from .server import ViewServer
 
     grid, tables, _ = load_synthetic_tables()
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"])
