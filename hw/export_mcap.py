@@ -52,13 +52,6 @@ _SCHEMAS = {
 }
 
 
-def _missing_mcap(e: ModuleNotFoundError):
-    from jaxpalp.extras import MissingExtraError
-
-    return MissingExtraError("mcap is not installed: it comes with the 'mcap' extra "
-                             "(pip install 'jaxpalp[mcap]')", name=e.name)
-
-
 def _schema(title: str, props: dict | None) -> bytes:
     doc = {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": title,
            "type": "object"}
@@ -160,10 +153,9 @@ def export_mcap(log: str | os.PathLike, out_path: str | os.PathLike, *,
     """
     if isinstance(force_block, bool) or not isinstance(force_block, int) or force_block < 1:
         raise ValueError(f"force_block: expected an integer >= 1, got {force_block!r}")
-    try:
-        from mcap.writer import Writer
-    except ModuleNotFoundError as e:
-        raise _missing_mcap(e) from e
+    from jaxpalp.extras import import_extra
+
+    Writer = import_extra("mcap.writer", "mcap").Writer
     header, records, _ = read_log(log)
     out_path = Path(out_path)
     tmp = out_path.with_name(out_path.name + ".tmp")

@@ -1,9 +1,10 @@
 """Optional dependencies (pyproject extras) and the error that names the one to install.
 
-matplotlib (the ``plot`` extra: figures of the demo and the evaluation report) and pyzmq
+matplotlib (the ``plot`` extra: figures of the demo and the evaluation report), pyzmq
 (the ``rig`` extra: the networked rig, ``jaxpalp palpate --rig zmq:...`` and
-``jaxpalp rig-server``) are imported only where they are used, through
-:func:`import_extra`, so that ``import jaxpalp, models, fitting, hw`` needs neither.
+``jaxpalp rig-server``) and mcap (the ``mcap`` extra: ``jaxpalp export --mcap``) are
+imported only where they are used, through :func:`import_extra`, so that
+``import jaxpalp, models, fitting, hw`` needs none of them.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import importlib
 from types import ModuleType
 
 #: extra name -> the distributions it installs (pyproject.toml's optional-dependencies).
-EXTRAS = {"plot": ("matplotlib",), "rig": ("pyzmq",)}
+EXTRAS = {"plot": ("matplotlib",), "rig": ("pyzmq",), "mcap": ("mcap",)}
 
 
 class MissingExtraError(ModuleNotFoundError):

@@ -40,7 +40,7 @@ def test_help_lists_every_subcommand_without_loading_jax_or_the_packages():
     assert r.returncode == 0, r.stderr[-3000:]
     assert "HEAVY []" in r.stdout
     for name in ("demo", "fit", "palpate", "rig-server", "transfer", "evaluate",
-                 "make-default"):
+                 "make-default", "calibrate", "process", "view", "export"):
         assert f"    {name}" in r.stdout
 
 
@@ -112,7 +112,8 @@ def test_import_extra_refuses_an_unknown_extra():
     from jaxpalp.extras import import_extra
 
     assert import_extra("json", "plot").dumps([1]) == "[1]"
-    with pytest.raises(ValueError, match="extra: expected one of \\('plot', 'rig'\\), got 'gpu'"):
+    msg = "extra: expected one of \\('plot', 'rig', 'mcap'\\), got 'gpu'"
+    with pytest.raises(ValueError, match=msg):
         import_extra("json", "gpu")
 
 
