@@ -5,6 +5,12 @@ xdist workers, in every CLI subprocess and in every notebook kernel. A persisten
 (``JAX_COMPILATION_CACHE_DIR``, read by JAX at import) lets a process read back what another
 one compiled. The directory is made empty for each run (so a run is timed from a cold
 start, as on a fresh clone) and removed at its end; a directory the caller set is kept.
+
+For the same reason the run asks XLA's CPU backend for no LLVM optimisation
+(``--xla_backend_optimization_level=0`` in ``XLA_FLAGS``, unless the caller set a level):
+the tests run small programs a few times, so compiling dominates (measured on the 2-core
+machine: the evaluation, fit, tactile and gradient tests take 27 % less CPU). The programs
+compute the same operations; the benchmarks and the package run with XLA's defaults.
 """
 
 from __future__ import annotations
@@ -20,6 +26,9 @@ LOOPBACK = "tcp://127.0.0.1:*"
 
 
 def pytest_configure(config):
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_backend_optimization_level" not in flags:  # inherited by workers and kernels
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_backend_optimization_level=0".strip()
     if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the controller process (or no xdist)
         os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="jaxpalp-xla-")
         config._jaxpalp_cache_owner = True
