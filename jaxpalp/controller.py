@@ -30,15 +30,17 @@ keeps the last valid sweep's value.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.scipy.special import logsumexp
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
 from . import belief as belief_lib
-from . import policy
+from . import families, policy
 from . import site as site_lib
 from .belief import Belief
 from .grid import Grid
@@ -93,7 +95,8 @@ class Result(NamedTuple):
 class History(NamedTuple):
     """Fixed-size record of every sweep (for Fig. 14-style plots); row i = sweep i.
 
-    Rows past ``sweeps`` hold their initial values (direction -1).
+    Rows past ``sweeps`` hold their initial values (direction -1). A view of the
+    state's two packed record arrays (:attr:`ControllerState.history`).
     """
 
     logit_nodule: Float[Array, " max_sweeps"]
@@ -105,36 +108,152 @@ class History(NamedTuple):
     valid: Bool[Array, " max_sweeps"]
 
 
+#: Columns of ``ControllerState.scalars``, ``counts``, ``record`` and ``record_index``.
+_IG, _X, _Y = 0, 1, 2
+_SWEEPS, _REJECTED, _LOCALISED = 0, 1, slice(2, 4)
+_R_LOGIT, _R_PROMINENCE, _R_IG, _R_DEPTH = 0, 1, 2, 3
+_R_DIRECTION, _R_STIFFNESS, _R_VALID = 0, 1, 2
+
+
 class ControllerState(NamedTuple):
-    """Everything Algorithm 1 carries between sweeps.
+    """Everything Algorithm 1 carries between sweeps, in few arrays.
+
+    A state is the argument and the result of the rig loop's one jitted step, whose cost
+    on the host is per array (leaf); so the scalars and the per-sweep record are packed
+    (eight leaves, a site effect's included). Read them through the properties:
+    ``info_gain``, ``x``, ``y``, ``localised``, ``sweeps``, ``n_rejected`` and
+    ``history`` (a :class:`History`), which work on batched states too.
 
     Attributes:
-        belief: P(N) (log-odds) and P(d) (log).
-        info_gain: IG of the last valid sweep (nats); +inf before the first.
-        x, y: nodule position estimate (mm), meaningful where ``localised``.
-        localised: whether (x, y) have been set (each coordinate separately).
-        sweeps: sweeps taken.
-        n_rejected: sweeps whose observation was rejected.
+        belief: P(N) (log-odds), P(d) (log) and P(z | cell) (log).
+        scalars: (info_gain, x, y): IG of the last valid sweep (nats; +inf before the
+            first), the nodule position estimate (mm), meaningful where ``localised``.
+        counts: (sweeps, n_rejected, localised x, localised y) as int32: sweeps taken,
+            sweeps whose observation was rejected, whether each coordinate was set (0/1).
         key: PRNG key of the ``"random"`` rule.
-        history: per-sweep record.
+        record: per sweep (logit P(N), prominence (N; 0 if not finite), IG (nats),
+            log P(d) over the grid...), (max_sweeps, 3 + n_depth).
+        record_index: per sweep (direction, stiffness index, valid 0/1), (max_sweeps, 3).
     """
 
     belief: Belief
-    info_gain: Float[Array, ""]
-    x: Float[Array, ""]
-    y: Float[Array, ""]
-    localised: Bool[Array, "2"]
-    sweeps: Int[Array, ""]
-    n_rejected: Int[Array, ""]
+    scalars: Float[Array, "3"]
+    counts: Int[Array, "4"]
     key: PRNGKeyArray
-    history: History
+    record: Float[Array, "max_sweeps n_record"]
+    record_index: Int[Array, "max_sweeps 3"]
+
+    @property
+    def info_gain(self) -> Float[Array, ""]:
+        """IG of the last valid sweep (nats); +inf before the first."""
+        return self.scalars[..., _IG]
+
+    @property
+    def x(self) -> Float[Array, ""]:
+        """Nodule x estimate (mm), meaningful where ``localised[0]``."""
+        return self.scalars[..., _X]
+
+    @property
+    def y(self) -> Float[Array, ""]:
+        """Nodule y estimate (mm), meaningful where ``localised[1]``."""
+        return self.scalars[..., _Y]
+
+    @property
+    def localised(self) -> Bool[Array, "2"]:
+        """Whether (x, y) have been set, each coordinate separately."""
+        return self.counts[..., _LOCALISED] > 0
+
+    @property
+    def sweeps(self) -> Int[Array, ""]:
+        """Sweeps taken."""
+        return self.counts[..., _SWEEPS]
+
+    @property
+    def n_rejected(self) -> Int[Array, ""]:
+        """Sweeps whose observation was rejected."""
+        return self.counts[..., _REJECTED]
+
+    @property
+    def history(self) -> History:
+        """The per-sweep record as a :class:`History`."""
+        r, ri = self.record, self.record_index
+        return History(
+            logit_nodule=r[..., _R_LOGIT],
+            log_p_depth=r[..., _R_DEPTH:],
+            direction=ri[..., _R_DIRECTION],
+            stiffness_index=ri[..., _R_STIFFNESS],
+            prominence=r[..., _R_PROMINENCE],
+            info_gain=r[..., _R_IG],
+            valid=ri[..., _R_VALID] > 0,
+        )
+
+
+class SweepLikelihood(NamedTuple):
+    """The sensor tables of both directions, stacked, with each component's log weight
+    and log mass folded into one constant: the per-sweep likelihood as one gather and one
+    family density (:func:`sweep_log_lik`). Computed once per controller.
+
+    Attributes:
+        log_weight: log w - log Z (Z: the family's ``log_mass``), -inf for padding,
+            (2, n_stiffness, n_depth + 1, C): lateral, then longitudinal.
+        loc, scale: the components' parameters, same shape (padding: 0 and 1).
+    """
+
+    log_weight: Float[Array, "2 S n_cell C"]
+    loc: Float[Array, "2 S n_cell C"]
+    scale: Float[Array, "2 S n_cell C"]
+
+
+def sweep_likelihood(lateral: MixtureTable, longitudinal: MixtureTable) -> SweepLikelihood:
+    """Stack two tables of one family into a :class:`SweepLikelihood` (components padded
+    with zero weight to the larger count).
+
+    Raises:
+        ValueError: if the two tables' families or leading shapes differ.
+    """
+    if lateral.family != longitudinal.family:
+        raise ValueError(
+            f"longitudinal.family: expected the lateral table's {lateral.family!r} to stack "
+            f"them, got {longitudinal.family!r}"
+        )
+    if lateral.weights.shape[:2] != longitudinal.weights.shape[:2]:
+        raise ValueError(
+            f"longitudinal: expected the lateral table's leading shape "
+            f"{tuple(lateral.weights.shape[:2])}, got {tuple(longitudinal.weights.shape[:2])}"
+        )
+    c = max(lateral.n_components, longitudinal.n_components)
+    family = lateral.component_family
+    parts = []
+    for t in (lateral, longitudinal):
+        pad = [(0, 0), (0, 0), (0, c - t.n_components)]
+        lw = jnp.log(t.weights) - family.log_mass(t.means, t.scales)
+        parts.append((
+            jnp.pad(lw, pad, constant_values=-jnp.inf),
+            jnp.pad(t.means, pad, constant_values=0.0),
+            jnp.pad(t.scales, pad, constant_values=1.0),
+        ))
+    return SweepLikelihood(*(jnp.stack(p) for p in zip(*parts, strict=True)))
+
+
+def sweep_log_lik(
+    lik: SweepLikelihood, family: str, f: Float[Array, ""], direction: Int[Array, ""],
+    stiffness_index: Int[Array, ""],
+) -> Float[Array, " n_cell"]:
+    """log p_K(F | cell) of one sweep (the direction's table at one stiffness index),
+    every cell: :meth:`jaxpalp.MixtureTable.log_prob_at` of that table."""
+    d = jnp.clip(direction, 0, 1)
+    fam = families.get(family)
+    lp = fam.log_prob(f, lik.loc[d, stiffness_index], lik.scale[d, stiffness_index],
+                      log_mass=0.0)
+    return logsumexp(lik.log_weight[d, stiffness_index] + lp, axis=-1)
 
 
 @jax.tree_util.register_pytree_node_class
 class Controller:
     """Algorithm 1 for one grid and one pair of sensor tables.
 
-    A PyTree: the tables, thresholds and cached quadrature are leaves (so a batch of
+    A PyTree: the tables, thresholds and what is computed once from them (the stacked
+    likelihood constants, the rule's cell moments or quadrature) are leaves (so a batch of
     thresholds can be vmapped); grid, rule and sizes are static.
 
     Args:
@@ -146,7 +265,8 @@ class Controller:
         fixed_stiffness: the stiffness (Nm/rad) of the "fixed" rule; K_detect if None.
         max_sweeps: bound on the number of sweeps (and the history's length).
         p_nodule: prior P(N).
-        eig_points: quadrature points per component of the "eig" rule.
+        eig_points: quadrature nodes per stiffness level of the "eig" rule
+            (:func:`jaxpalp.policy.eig_quadrature`).
         site: the site effect of longitudinal sweeps (:mod:`jaxpalp.site`): their
             likelihoods are marginalised over the error shared by every longitudinal sweep
             of the session on the joint (depth x site effect) grid; None: each sweep's
@@ -169,7 +289,7 @@ class Controller:
         fixed_stiffness: float | None = None,
         max_sweeps: int = 30,
         p_nodule: float = 0.5,
-        eig_points: int = policy.EIG_POINTS,
+        eig_points: int = policy.EIG_NODES,
         site: SiteEffect | None = None,
     ):
         if not isinstance(grid, Grid):
@@ -224,20 +344,25 @@ class Controller:
         self.fixed_index = int(fixed_index)
         self.max_sweeps = int(max_sweeps)
         self.p_nodule = float(p_nodule)
-        self.eig = policy.eig_nodes(longitudinal, int(eig_points)) if rule == "eig" else None
+        self.eig = policy.eig_quadrature(longitudinal, int(eig_points)) if rule == "eig" else None
         self.site = site
+        self.moments = policy.cell_moments(longitudinal) if rule == "min_variance" else None
+        self.lik = (sweep_likelihood(lateral, longitudinal)
+                    if lateral.family == longitudinal.family else None)
 
     # -- PyTree ------------------------------------------------------------------------
 
     def tree_flatten(self):
-        children = (self.lateral, self.longitudinal, self.thresholds, self.eig, self.site)
+        children = (self.lateral, self.longitudinal, self.thresholds, self.eig, self.site,
+                    self.moments, self.lik)
         aux = (self.grid, self.rule, self.fixed_index, self.max_sweeps, self.p_nodule)
         return children, aux
 
     @classmethod
     def tree_unflatten(cls, aux, children):
         obj = object.__new__(cls)
-        obj.lateral, obj.longitudinal, obj.thresholds, obj.eig, obj.site = children
+        (obj.lateral, obj.longitudinal, obj.thresholds, obj.eig, obj.site, obj.moments,
+         obj.lik) = children
         obj.grid, obj.rule, obj.fixed_index, obj.max_sweeps, obj.p_nodule = aux
         return obj
 
@@ -278,16 +403,22 @@ class Controller:
         prominence: float | Float[Array, ""],
         x: float | None = None,
         y: float | None = None,
+        *,
+        donate: bool = False,
     ) -> tuple[ControllerState, Action, Bool[Array, ""]]:
         """``observe``, then ``next_action`` and ``should_continue``, in one jitted call.
 
         The rig loop's per-sweep step (recording's features in, next action out) with a
         single dispatch; the same functions as :meth:`observe` / :meth:`next_action`.
+        ``donate=True`` hands ``state``'s buffers to the new state (the caller must not use
+        ``state`` again; the rig runner does this); the backend may decline them
+        (:func:`_donating_step`).
         """
         nan = jnp.nan
-        return _step_jit(
-            self, state, action, prominence, nan if x is None else x, nan if y is None else y
-        )
+        x, y = nan if x is None else x, nan if y is None else y
+        if donate:
+            return _donating_step(self, state, action, prominence, x, y)
+        return _step_jit(self, state, action, prominence, x, y)
 
     def should_continue(self, state: ControllerState) -> Bool[Array, ""]:
         """Algorithm 1, line 24 (always True before the first sweep)."""
@@ -314,31 +445,19 @@ def _init(ctrl: Controller, key: PRNGKeyArray) -> ControllerState:
     b = belief_lib.init(ctrl.grid.n_depth, ctrl.p_nodule, dtype,
                         None if ctrl.site is None else ctrl.site.log_prior)
     h = ctrl.max_sweeps
-    history = History(
-        logit_nodule=jnp.zeros((h,), dtype),
-        log_p_depth=jnp.zeros((h, ctrl.grid.n_depth), dtype),
-        direction=jnp.full((h,), -1, jnp.int32),
-        stiffness_index=jnp.full((h,), -1, jnp.int32),
-        prominence=jnp.zeros((h,), dtype),
-        info_gain=jnp.zeros((h,), dtype),
-        valid=jnp.zeros((h,), bool),
-    )
     return ControllerState(
         belief=b,
-        info_gain=jnp.asarray(jnp.inf, dtype),
-        x=jnp.zeros((), dtype),
-        y=jnp.zeros((), dtype),
-        localised=jnp.zeros((2,), bool),
-        sweeps=jnp.zeros((), jnp.int32),
-        n_rejected=jnp.zeros((), jnp.int32),
+        scalars=jnp.asarray([jnp.inf, 0.0, 0.0], dtype),
+        counts=jnp.zeros((4,), jnp.int32),
         key=key,
-        history=history,
+        record=jnp.zeros((h, _R_DEPTH + ctrl.grid.n_depth), dtype),
+        record_index=jnp.tile(jnp.asarray([-1, -1, 0], jnp.int32), (h, 1)),
     )
 
 
 def _longitudinal_index(ctrl: Controller, state: ControllerState) -> Array:
     if ctrl.rule == "min_variance":
-        return policy.min_variance(state.belief, ctrl.longitudinal)
+        return policy.min_variance_from_cells(state.belief, *ctrl.moments)
     if ctrl.rule == "eig":
         return policy.max_information_gain(state.belief, ctrl.eig)
     if ctrl.rule == "fixed":
@@ -353,6 +472,14 @@ def _next_action(ctrl: Controller, state: ControllerState) -> Action:
     return Action(direction.astype(jnp.int32), k.astype(jnp.int32))
 
 
+def _sweep_log_lik(ctrl: Controller, f, direction, k) -> Array:
+    """log p_K(F | cell) of the sweep's direction (both tables when their families differ)."""
+    if ctrl.lik is not None:
+        return sweep_log_lik(ctrl.lik, ctrl.lateral.family, f, direction, k)
+    return jnp.where(direction == LATERAL, ctrl.lateral.log_prob_at(f, k),
+                     ctrl.longitudinal.log_prob_at(f, k))
+
+
 def _observe(ctrl, state: ControllerState, action: Action, prominence, x, y) -> ControllerState:
     dtype = state.belief.log_p_depth.dtype
     f = jnp.asarray(prominence, dtype)
@@ -362,38 +489,35 @@ def _observe(ctrl, state: ControllerState, action: Action, prominence, x, y) -> 
     # on the longitudinal line's site effect (constant over the nodes, which it leaves as
     # they were); without a site model there is one node and this is Eq. 3 as printed.
     if ctrl.site is None:
-        long_lik = ctrl.longitudinal.log_prob_at(f, k)[:, None]
+        log_lik = _sweep_log_lik(ctrl, f, action.direction, k)[:, None]
     else:
-        long_lik = site_lib.log_lik(ctrl.site, f, k)
-    log_lik = jnp.where(lateral, ctrl.lateral.log_prob_at(f, k)[:, None], long_lik)
+        log_lik = jnp.where(lateral, _sweep_log_lik(ctrl, f, LATERAL, k)[:, None],
+                            site_lib.log_lik(ctrl.site, f, k))
     post, info = belief_lib.update_site(state.belief, log_lik)
     ig = jnp.where(lateral, info.kl_nodule, info.kl_depth)
     # lines 20-21: position from this sweep when the posterior P(N|F) exceeds P_N^th
     confident = info.valid & (belief_lib.p_nodule(post) > ctrl.thresholds.p_nodule)
     xy_new = jnp.stack([jnp.asarray(x, dtype), jnp.asarray(y, dtype)])
     take = confident & jnp.isfinite(xy_new)
-    xy = jnp.where(take, xy_new, jnp.stack([state.x, state.y]))
+    xy = jnp.where(take, xy_new, state.scalars[_X:_Y + 1])
     i = state.sweeps
-    h = state.history
-    history = History(
-        logit_nodule=h.logit_nodule.at[i].set(post.logit_nodule, mode="drop"),
-        log_p_depth=h.log_p_depth.at[i].set(post.log_p_depth, mode="drop"),
-        direction=h.direction.at[i].set(action.direction, mode="drop"),
-        stiffness_index=h.stiffness_index.at[i].set(k, mode="drop"),
-        prominence=h.prominence.at[i].set(jnp.where(jnp.isfinite(f), f, 0.0), mode="drop"),
-        info_gain=h.info_gain.at[i].set(ig, mode="drop"),
-        valid=h.valid.at[i].set(info.valid, mode="drop"),
-    )
+    row = jnp.concatenate([
+        jnp.stack([post.logit_nodule, jnp.where(jnp.isfinite(f), f, 0.0), ig]).astype(dtype),
+        post.log_p_depth,
+    ])
+    row_index = jnp.stack([action.direction, k, info.valid]).astype(jnp.int32)
+    ig_kept = jnp.where(info.valid, ig, state.info_gain)
+    counts = state.counts + jnp.concatenate([
+        jnp.stack([1, (~info.valid).astype(jnp.int32)]), take.astype(jnp.int32),
+    ]).astype(jnp.int32)
+    counts = counts.at[_LOCALISED].set(jnp.minimum(counts[_LOCALISED], 1))
     return ControllerState(
         belief=post,
-        info_gain=jnp.where(info.valid, ig, state.info_gain),
-        x=xy[0],
-        y=xy[1],
-        localised=state.localised | take,
-        sweeps=state.sweeps + 1,
-        n_rejected=state.n_rejected + (~info.valid).astype(jnp.int32),
+        scalars=jnp.concatenate([ig_kept[None], xy]).astype(dtype),
+        counts=counts,
         key=state.key,
-        history=history,
+        record=state.record.at[i].set(row, mode="drop"),
+        record_index=state.record_index.at[i].set(row_index, mode="drop"),
     )
 
 
@@ -424,6 +548,20 @@ def _step(ctrl, state, action, prominence, x, y):
 
 
 _step_jit = jax.jit(_step)
+_donating_step_jit = jax.jit(_step, donate_argnums=(1,))
+
+
+def _donating_step(ctrl, state, action, prominence, x, y):
+    """:func:`_step` with ``state``'s buffers donated to the new state. A backend that
+    cannot use donated buffers (the CPU, for some of them) says so in one UserWarning per
+    compilation; that warning, and only it, is silenced here."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=_DONATION_WARNING, category=UserWarning)
+        return _donating_step_jit(ctrl, state, action, prominence, x, y)
+
+
+#: The start of JAX's warning for donated buffers a computation could not reuse.
+_DONATION_WARNING = "Some donated buffers were not usable"
 _next_action_jit = jax.jit(_next_action)
 _observe_jit = jax.jit(_observe)
 _should_continue_jit = jax.jit(_should_continue)

@@ -4,46 +4,91 @@ Rules, all pure and jittable:
 
 - :func:`min_variance` — the paper's rule: argmin over K of Var(F_K) under the
   predictive mixture p_K(F) = sum_d P(d) p_K(F | d) (Eq. 2).
-- :func:`expected_information_gain` — the mutual information I(F; d) in nats between
-  the next prominence and the depth under the current belief, for every K; the
-  ``"eig"`` rule takes its argmax.
+- :func:`information_gain` — the mutual information I(F; d) in nats between the next
+  prominence and the depth under the current belief, for every K, on a quadrature of
+  ``EIG_NODES`` nodes per level (:func:`eig_quadrature`); the ``"eig"`` rule takes its
+  argmax. :func:`expected_information_gain` is its dense reference.
 - :func:`fixed` and :func:`random` — baselines for comparison.
 
 Quadrature for I(F; d)
 ----------------------
 I_K(F; d) = integral over F of sum_d P(d) p_K(F|d) [log p_K(F|d) - log p_K(F)], with
 p_K(F) = sum_d P(d) p_K(F|d). The components of one stiffness level have very
-different widths (a few hundredths of a newton deep, tenths shallow), so no single
-component's Gauss rule resolves the others' peaks. The integral is therefore taken by
-the trapezoid rule on the union of every nodule component's own points
-loc + scale z, z in linspace(-6, 6, ``n_points``) (the family's ``quadrature_points`` in
-:mod:`jaxpalp.families`: mapped through exp for lognormal components, clipped at 0, with
-0 itself, for truncated normals).
-With the default 25 points per component it agrees with a dense 400,001-point
-trapezoid reference to 5e-4 nats on random three-component tables whose widths differ
-fifteen-fold, and to 3e-5 on the synthetic tables (``tests/test_policy.py`` asserts 1e-3).
+different widths (0.006-0.04 N on the shipped model, 0.01-0.3 N on random tables), so no single
+component's Gauss rule resolves the others' peaks.
 
-The grid and the densities of every cell on it do not depend on the belief, so
-:func:`eig_nodes` computes them once per table (the controller caches them). Per
-decision two matrix-vector products with P(d) remain (the predictive p_K(F) on the
-grid, shifted so that it cannot underflow, and sum_d P(d) p log p); batched over
-episodes they become matrix products.
+The rule (:func:`eig_quadrature`, :func:`information_gain`) writes the integral against the
+flat-belief predictive r_K(F) = (1/D) sum_d p_K(F|d): with q_d = p_K(F|d) / r_K(F) (at most
+D) and s = sum_d P(d) q_d = p_K(F) / r_K(F),
+
+    I_K = integral r_K(F) [sum_d P(d) q_d log q_d - s log s] dF,
+
+and takes it by the midpoint rule in t = Lambda_K(F), the distribution function of a node
+density lambda_K on [F_lo, F_hi] (8 scales beyond every nodule component): 75 % an
+equal-weight mixture of every nodule component broadened ``NODE_BROADENING``-fold, 25 %
+uniform. The nodes F_i = Lambda_K^{-1}((i + 1/2) / n) sit densest where the narrowest
+components are, the broadening and the uniform share keep F(t) smooth (the integrand
+vanishes, with its derivatives, at both ends), so the rule converges fast: with the default
+n = 64 nodes per level it agrees with a dense trapezoid to 1e-4 nats on the shipped model
+(``tests/test_eig_fast.py``). With the weights m_i = r_K(F_i) / (n lambda_K(F_i)),
+
+    I_K ~ sum_d P(d) B_Kd - sum_i m_i s_i log s_i,   s_i = sum_d P(d) q_d(F_i),
+    B_Kd = sum_i m_i q_d(F_i) log q_d(F_i),
+
+so per decision one (n x D) matrix-vector product per level, n logs, and a (S x D) one;
+batched over episodes they are matrix products. A point-mass belief gives exactly 0.
+
+The dense reference (:func:`expected_information_gain`, :func:`eig_nodes`) keeps the
+trapezoid on the union of every nodule component's own points loc + scale z,
+z in linspace(-6, 6, ``n_points``) (the family's ``quadrature_points``): with 25 points per
+component it agrees with a dense 400,001-point trapezoid to 5e-4 nats on random
+three-component tables whose widths differ fifteen-fold (``tests/test_policy.py``), at
+D C n_points points per level (2,326 on the shipped model).
 """
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax.scipy.special import logsumexp
+import numpy as np
+from jax.scipy.special import logsumexp, xlogy
 from jaxtyping import Array, Float, Int, PRNGKeyArray
 
 from .belief import Belief
 from .sensor import MixtureTable
 
-#: Default number of grid points per nodule component for the I(F; d) quadrature.
+#: Grid points per nodule component of the dense I(F; d) reference (:func:`eig_nodes`).
 EIG_POINTS = 25
+#: Nodes per stiffness level of the information-gain rule's quadrature (:func:`eig_quadrature`).
+EIG_NODES = 64
+#: Broadening of the components in the node density lambda_K, and its uniform share.
+NODE_BROADENING = 2.0
+NODE_UNIFORM = 0.25
+#: Points of the fine grid on which Lambda_K is inverted, and the bracket (scales).
+_FINE_POINTS = 4096
+_SPAN = 8.0
+
+
+def cell_moments(
+    table: MixtureTable,
+) -> tuple[Float[Array, "n_stiffness n_depth"], Float[Array, "n_stiffness n_depth"]]:
+    """Mean (N) and variance (N^2) of F_K given each depth cell: the belief-independent
+    part of :func:`predictive_moments` (the controller computes it once)."""
+    return table.mean()[:, :-1], table.variance()[:, :-1]
+
+
+def moments_from_cells(
+    belief: Belief, cell_mean: Float[Array, "S D"], cell_var: Float[Array, "S D"]
+) -> tuple[Float[Array, " n_stiffness"], Float[Array, " n_stiffness"]]:
+    """Mean and variance of F_K under Eq. 2 from the cells' moments (law of total
+    variance): two matrix-vector products with P(d)."""
+    p_d = jnp.exp(belief.log_p_depth)
+    mean = cell_mean @ p_d
+    var = (cell_var + (cell_mean - mean[:, None]) ** 2) @ p_d
+    return mean, var
 
 
 def predictive_moments(
@@ -58,18 +103,19 @@ def predictive_moments(
     Returns:
         (mean, variance), each (n_stiffness,), in N and N^2.
     """
-    p_d = jnp.exp(belief.log_p_depth)
-    m = table.mean()[:, :-1]
-    v = table.variance()[:, :-1]
-    mean = m @ p_d
-    var = (v + (m - mean[:, None]) ** 2) @ p_d
-    return mean, var
+    return moments_from_cells(belief, *cell_moments(table))
 
 
 def min_variance(belief: Belief, table: MixtureTable) -> Int[Array, ""]:
     """The paper's rule: the stiffness index minimising Var(F_K) under Eq. 2."""
-    _, var = predictive_moments(belief, table)
-    return jnp.argmin(var)
+    return min_variance_from_cells(belief, *cell_moments(table))
+
+
+def min_variance_from_cells(
+    belief: Belief, cell_mean: Float[Array, "S D"], cell_var: Float[Array, "S D"]
+) -> Int[Array, ""]:
+    """:func:`min_variance` from :func:`cell_moments` computed once."""
+    return jnp.argmin(moments_from_cells(belief, cell_mean, cell_var)[1])
 
 
 class EIGNodes(NamedTuple):
@@ -147,11 +193,12 @@ def eig_from_nodes(belief: Belief, nodes: EIGNodes) -> Float[Array, " n_stiffnes
 def expected_information_gain(
     belief: Belief, table: MixtureTable, n_points: int = EIG_POINTS
 ) -> Float[Array, " n_stiffness"]:
-    """Mutual information I(F_K; d) in nats for every stiffness level.
+    """Mutual information I(F_K; d) in nats for every stiffness level: the dense reference.
 
     The expected reduction of the depth entropy by the next sweep at stiffness K, under
     the current P(d) and the nodule cells of ``table`` (see the module docstring for the
-    quadrature). Its argmax is the ``"eig"`` rule.
+    quadrature). The ``"eig"`` rule takes the argmax of :func:`information_gain`, which
+    ranks the levels as this does at a fraction of the cost (``tests/test_eig_fast.py``).
 
     Args:
         belief: current belief.
@@ -164,9 +211,115 @@ def expected_information_gain(
     return eig_from_nodes(belief, eig_nodes(table, n_points))
 
 
-def max_information_gain(belief: Belief, nodes: EIGNodes) -> Int[Array, ""]:
-    """The ``"eig"`` rule: the stiffness index maximising I(F_K; d)."""
-    return jnp.argmax(eig_from_nodes(belief, nodes))
+class EIGQuadrature(NamedTuple):
+    """Belief-independent data of the information-gain rule (:func:`information_gain`).
+
+    Attributes:
+        ratio: q_d(F_i) = p_K(F_i | d) / r_K(F_i), (S, n, D); at most D.
+        mass: the weights m_i = r_K(F_i) / (n lambda_K(F_i)), (S, n); they sum to ~1.
+        self_info: B_Kd = sum_i m_i q_d log q_d, (S, D).
+        nodes: the nodes F_i (N), (S, n).
+    """
+
+    ratio: Float[Array, "S n D"]
+    mass: Float[Array, "S n"]
+    self_info: Float[Array, "S D"]
+    nodes: Float[Array, "S n"]
+
+
+def _bracket(table: MixtureTable, w, loc, scale):
+    """[F_lo, F_hi] per level (N): ``_SPAN`` scales beyond every weighted nodule component,
+    in the family's working variable, within the support."""
+    lo = jnp.min(jnp.where(w > 0, loc - _SPAN * scale, jnp.inf), axis=(1, 2))
+    hi = jnp.max(jnp.where(w > 0, loc + _SPAN * scale, -jnp.inf), axis=(1, 2))
+    if table.family == "lognormal":
+        return jnp.exp(lo), jnp.exp(hi), True
+    if table.family == "truncnormal":
+        lo = jnp.maximum(lo, 0.0)
+    return lo, hi, False
+
+
+@partial(jax.jit, static_argnames="n_nodes")
+def eig_quadrature(table: MixtureTable, n_nodes: int = EIG_NODES) -> EIGQuadrature:
+    """The nodes and weights of the information-gain rule for ``table`` (module docstring).
+
+    Args:
+        table: sensor table, (n_stiffness, n_depth + 1, n_components); its nodule cells
+            are used.
+        n_nodes: nodes per stiffness level (static), >= 2.
+
+    Returns:
+        The :class:`EIGQuadrature`; computed once per table (the controller caches it).
+    """
+    n_nodes = int(n_nodes)
+    if n_nodes < 2:
+        raise ValueError(f"n_nodes: expected >= 2 nodes per stiffness level, got {n_nodes}")
+    family = table.component_family
+    w, loc, scale = table.weights[:, :-1], table.means[:, :-1], table.scales[:, :-1]
+    dtype = loc.dtype
+    n_depth = w.shape[1]
+    log_w = jnp.log(w)
+    # node density: equal weight on every weighted component, broadened, plus a floor
+    log_eq = jnp.where(w > 0, 0.0, -jnp.inf)
+    log_eq = log_eq - logsumexp(log_eq, axis=(1, 2), keepdims=True)
+    f_lo, f_hi, geometric = _bracket(table, w, loc, scale)
+    t = jnp.linspace(0.0, 1.0, _FINE_POINTS, dtype=dtype)
+    if geometric:  # log-normal: fine grid uniform in log F
+        fine = jnp.exp(jnp.log(f_lo)[:, None] + jnp.log(f_hi / f_lo)[:, None] * t)
+    else:
+        fine = f_lo[:, None] + (f_hi - f_lo)[:, None] * t
+
+    def density(f, lq, m, sd, lo, hi):  # lambda_K at points f (1/N), (n,)
+        lp = family.log_prob(f[:, None, None], m, NODE_BROADENING * sd)
+        mix = jnp.exp(logsumexp(lq + lp, axis=(1, 2)))
+        # the floor is uniform in the working variable (log F for the log-normal)
+        floor = 1.0 / (f * jnp.log(hi / lo)) if geometric else 1.0 / (hi - lo)
+        return (1.0 - NODE_UNIFORM) * mix + NODE_UNIFORM * floor
+
+    def per_level(args):
+        g, lq, lw, m, sd, lo, hi = args
+        lam = density(g, lq, m, sd, lo, hi)
+        cum = jnp.concatenate(
+            [jnp.zeros((1,), dtype), jnp.cumsum(0.5 * (lam[1:] + lam[:-1]) * jnp.diff(g))]
+        )
+        u = (jnp.arange(n_nodes, dtype=dtype) + 0.5) / n_nodes
+        nodes = jnp.interp(u * cum[-1], cum, g)
+        lam_nodes = density(nodes, lq, m, sd, lo, hi) / cum[-1]
+        lp = logsumexp(lw + family.log_prob(nodes[:, None, None], m, sd), axis=-1)  # (n, D)
+        log_r = logsumexp(lp, axis=-1) - jnp.log(n_depth)
+        ratio = jnp.where(jnp.isfinite(log_r)[:, None], jnp.exp(lp - log_r[:, None]), 0.0)
+        mass = jnp.exp(log_r) / (n_nodes * lam_nodes)
+        return ratio, mass, nodes
+
+    # levels in batches that keep the fine grid's (points x components) block near 32 MB
+    per_level_block = _FINE_POINTS * int(np.prod(loc.shape[1:]))
+    batch = max(1, min(int(loc.shape[0]), (1 << 23) // per_level_block))
+    ratio, mass, nodes = jax.lax.map(
+        per_level, (fine, log_eq, log_w, loc, scale, f_lo, f_hi), batch_size=batch
+    )
+    self_info = jnp.einsum("sn,snd->sd", mass, xlogy(ratio, ratio))
+    return EIGQuadrature(ratio=ratio, mass=mass, self_info=self_info, nodes=nodes)
+
+
+def information_gain(belief: Belief, quad: EIGQuadrature) -> Float[Array, " n_stiffness"]:
+    """I_K(F; d) in nats for every stiffness, by the rule's quadrature (module docstring).
+
+    Args:
+        belief: current belief (only P(d) is used; the rule sees the calibrated marginal
+            densities, with or without a site effect in the belief).
+        quad: :func:`eig_quadrature` of the longitudinal table.
+
+    Returns:
+        (n_stiffness,) values in nats, >= 0.
+    """
+    p_d = jnp.exp(belief.log_p_depth)
+    s = quad.ratio @ p_d  # (S, n): p_K(F_i) / r_K(F_i)
+    return jnp.maximum(quad.self_info @ p_d - jnp.sum(quad.mass * xlogy(s, s), axis=-1), 0.0)
+
+
+def max_information_gain(belief: Belief, quad: EIGQuadrature) -> Int[Array, ""]:
+    """The ``"eig"`` rule: the stiffness index maximising I(F_K; d) (:func:`information_gain`)."""
+    return jnp.argmax(information_gain(belief, quad))
 
 
 def fixed(index: int | Int[Array, ""]) -> Int[Array, ""]:
