@@ -314,7 +314,9 @@ class _Session:
         """Phase 5: the jitted step, then the belief record and the live table's row.
         Returns (state, next action, continue flag)."""
         t1 = time.perf_counter()
-        state, action, go = jax.block_until_ready(self.ctrl.step(state, action, *obs))
+        # the old state is not kept: its buffers are donated to the new one
+        state, action, go = jax.block_until_ready(
+            self.ctrl.step(state, action, *obs, donate=True))
         compute_s = t_process + time.perf_counter() - t1
         row = sweep_row(self.ctrl, state, cmd, obs, compute_s)
         self.log.append({"type": "belief", "sequence": cmd.sequence,

@@ -73,7 +73,8 @@ def controller_fingerprint(ctrl: Controller) -> dict:
         "depths_mm": ctrl.grid.depths.tolist(),
         "stiffnesses_nm_per_rad": ctrl.grid.stiffnesses.tolist(),
         "k_detect_nm_per_rad": ctrl.grid.k_detect,
-        "eig_points": None if ctrl.eig is None else int(np.shape(ctrl.eig[0])[-1]),
+        # nodes per stiffness level of the information-gain quadrature
+        "eig_points": None if ctrl.eig is None else int(np.shape(ctrl.eig.nodes)[-1]),
         "tables_sha256": h.hexdigest(),
         "site_sha256": _site_digest(ctrl),
     }
@@ -161,7 +162,8 @@ def replay_state(controller: Controller, records: list[dict], seed: int):
             raise ValueError(f"records: expected sweep sequence {i}, got {rec['sequence']}")
         _check_decision(i, rec["action"], action, go)
         obs = _logged_observation(rec)
-        state, action, go = controller.step(state, action, *obs)
+        # the runner's executable (donating), so the replayed belief is bit for bit its own
+        state, action, go = controller.step(state, action, *obs, donate=True)
         compute_s = beliefs[i].get("compute_s") if i in beliefs else None
         row = sweep_row(controller, state, SweepCommand.from_dict(rec["command"]), obs,
                         math.nan if compute_s is None else compute_s)
