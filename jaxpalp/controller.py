@@ -266,7 +266,7 @@ class Controller:
         max_sweeps: bound on the number of sweeps (and the history's length).
         p_nodule: prior P(N).
         eig_points: quadrature nodes per stiffness level of the "eig" rule
-            (:func:`jaxpalp.policy.eig_quadrature`).
+            (:func:`jaxpalp.policy.eig_quadrature`); None: ``policy.default_nodes``.
         site: the site effect of longitudinal sweeps (:mod:`jaxpalp.site`): their
             likelihoods are marginalised over the error shared by every longitudinal sweep
             of the session on the joint (depth x site effect) grid; None: each sweep's
@@ -289,7 +289,7 @@ class Controller:
         fixed_stiffness: float | None = None,
         max_sweeps: int = 30,
         p_nodule: float = 0.5,
-        eig_points: int = policy.EIG_NODES,
+        eig_points: int | None = None,
         site: SiteEffect | None = None,
     ):
         if not isinstance(grid, Grid):
@@ -344,7 +344,7 @@ class Controller:
         self.fixed_index = int(fixed_index)
         self.max_sweeps = int(max_sweeps)
         self.p_nodule = float(p_nodule)
-        self.eig = policy.eig_quadrature(longitudinal, int(eig_points)) if rule == "eig" else None
+        self.eig = policy.eig_quadrature(longitudinal, eig_points) if rule == "eig" else None
         self.site = site
         self.moments = policy.cell_moments(longitudinal) if rule == "min_variance" else None
         self.lik = (sweep_likelihood(lateral, longitudinal)

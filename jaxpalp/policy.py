@@ -62,8 +62,12 @@ from .sensor import MixtureTable
 
 #: Grid points per nodule component of the dense I(F; d) reference (:func:`eig_nodes`).
 EIG_POINTS = 25
-#: Nodes per stiffness level of the information-gain rule's quadrature (:func:`eig_quadrature`).
+#: Nodes per stiffness level of the information-gain rule's quadrature (:func:`eig_quadrature`),
+#: and for tables of many narrow components (the KDE route: one kernel per calibration
+#: trial, more than ``MANY_COMPONENTS`` per cell), whose density has more features.
 EIG_NODES = 64
+EIG_NODES_MANY = 128
+MANY_COMPONENTS = 8
 #: Broadening of the components in the node density lambda_K, and its uniform share.
 NODE_BROADENING = 2.0
 NODE_UNIFORM = 0.25
@@ -239,21 +243,34 @@ def _bracket(table: MixtureTable, w, loc, scale):
     return lo, hi, False
 
 
-@partial(jax.jit, static_argnames="n_nodes")
-def eig_quadrature(table: MixtureTable, n_nodes: int = EIG_NODES) -> EIGQuadrature:
+def default_nodes(table: MixtureTable) -> int:
+    """Nodes per level for ``table``: ``EIG_NODES``, or ``EIG_NODES_MANY`` for more than
+    ``MANY_COMPONENTS`` components per cell."""
+    return EIG_NODES_MANY if table.n_components > MANY_COMPONENTS else EIG_NODES
+
+
+def eig_quadrature(table: MixtureTable, n_nodes: int | None = None) -> EIGQuadrature:
     """The nodes and weights of the information-gain rule for ``table`` (module docstring).
 
     Args:
         table: sensor table, (n_stiffness, n_depth + 1, n_components); its nodule cells
             are used.
-        n_nodes: nodes per stiffness level (static), >= 2.
+        n_nodes: nodes per stiffness level, >= 2; None: :func:`default_nodes`.
 
     Returns:
         The :class:`EIGQuadrature`; computed once per table (the controller caches it).
+
+    Raises:
+        ValueError: for fewer than 2 nodes.
     """
-    n_nodes = int(n_nodes)
+    n_nodes = default_nodes(table) if n_nodes is None else int(n_nodes)
     if n_nodes < 2:
         raise ValueError(f"n_nodes: expected >= 2 nodes per stiffness level, got {n_nodes}")
+    return _eig_quadrature(table, n_nodes)
+
+
+@partial(jax.jit, static_argnames="n_nodes")
+def _eig_quadrature(table: MixtureTable, n_nodes: int) -> EIGQuadrature:
     family = table.component_family
     w, loc, scale = table.weights[:, :-1], table.means[:, :-1], table.scales[:, :-1]
     dtype = loc.dtype
@@ -269,23 +286,28 @@ def eig_quadrature(table: MixtureTable, n_nodes: int = EIG_NODES) -> EIGQuadratu
     else:
         fine = f_lo[:, None] + (f_hi - f_lo)[:, None] * t
 
-    def density(f, lq, m, sd, lo, hi):  # lambda_K at points f (1/N), (n,)
-        lp = family.log_prob(f[:, None, None], m, NODE_BROADENING * sd)
+    # the truncation's log mass once per component (not once per point)
+    log_mass = family.log_mass(loc, scale) + jnp.zeros_like(loc)
+    log_mass_wide = family.log_mass(loc, NODE_BROADENING * scale) + jnp.zeros_like(loc)
+
+    def density(f, lq, m, sd, lmw, lo, hi):  # lambda_K at points f (1/N), (n,)
+        lp = family.log_prob(f[:, None, None], m, NODE_BROADENING * sd, log_mass=lmw)
         mix = jnp.exp(logsumexp(lq + lp, axis=(1, 2)))
         # the floor is uniform in the working variable (log F for the log-normal)
         floor = 1.0 / (f * jnp.log(hi / lo)) if geometric else 1.0 / (hi - lo)
         return (1.0 - NODE_UNIFORM) * mix + NODE_UNIFORM * floor
 
     def per_level(args):
-        g, lq, lw, m, sd, lo, hi = args
-        lam = density(g, lq, m, sd, lo, hi)
+        g, lq, lw, m, sd, lm, lmw, lo, hi = args
+        lam = density(g, lq, m, sd, lmw, lo, hi)
         cum = jnp.concatenate(
             [jnp.zeros((1,), dtype), jnp.cumsum(0.5 * (lam[1:] + lam[:-1]) * jnp.diff(g))]
         )
         u = (jnp.arange(n_nodes, dtype=dtype) + 0.5) / n_nodes
         nodes = jnp.interp(u * cum[-1], cum, g)
-        lam_nodes = density(nodes, lq, m, sd, lo, hi) / cum[-1]
-        lp = logsumexp(lw + family.log_prob(nodes[:, None, None], m, sd), axis=-1)  # (n, D)
+        lam_nodes = density(nodes, lq, m, sd, lmw, lo, hi) / cum[-1]
+        lp = family.log_prob(nodes[:, None, None], m, sd, log_mass=lm)
+        lp = logsumexp(lw + lp, axis=-1)  # (n, D)
         log_r = logsumexp(lp, axis=-1) - jnp.log(n_depth)
         ratio = jnp.where(jnp.isfinite(log_r)[:, None], jnp.exp(lp - log_r[:, None]), 0.0)
         mass = jnp.exp(log_r) / (n_nodes * lam_nodes)
@@ -294,9 +316,11 @@ def eig_quadrature(table: MixtureTable, n_nodes: int = EIG_NODES) -> EIGQuadratu
     # levels in batches that keep the fine grid's (points x components) block near 32 MB
     per_level_block = _FINE_POINTS * int(np.prod(loc.shape[1:]))
     batch = max(1, min(int(loc.shape[0]), (1 << 23) // per_level_block))
-    ratio, mass, nodes = jax.lax.map(
-        per_level, (fine, log_eq, log_w, loc, scale, f_lo, f_hi), batch_size=batch
-    )
+    args = (fine, log_eq, log_w, loc, scale, log_mass, log_mass_wide, f_lo, f_hi)
+    if batch >= loc.shape[0]:
+        ratio, mass, nodes = jax.vmap(lambda *a: per_level(a))(*args)
+    else:
+        ratio, mass, nodes = jax.lax.map(per_level, args, batch_size=batch)
     self_info = jnp.einsum("sn,snd->sd", mass, xlogy(ratio, ratio))
     return EIGQuadrature(ratio=ratio, mass=mass, self_info=self_info, nodes=nodes)
 
