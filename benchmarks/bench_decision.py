@@ -1,10 +1,12 @@
 """Per-sweep decision latency: belief update + stiffness selection, each rule.
 
-jaxpalp: the controller's jitted ``observe`` then ``next_action`` (what the rig loop
-calls per sweep) against a plain float64 numpy implementation of the same step
-(mixture log-density at F, Eq. 3 update, Eq. 4 KL, and the rule: Var(F_K) under Eq. 2,
-or I(F; d) on the same precomputed quadrature grid). Same tables, same prominences.
-Target: >= 20x, and <= 1 ms median.
+jaxpalp: the controller's jitted ``step`` (observe, next action and the stopping rule in
+one dispatch) as the rig runner calls it, the old state's buffers donated
+(``donate=True``), on the shipped model (``models.default_tables``: truncated normal, 3
+components). Reference: a plain float64 numpy implementation of the same step (mixture
+log-density at F, Eq. 3 update, Eq. 4 KL, and the rule: Var(F_K) under Eq. 2, or I(F; d)
+on the same precomputed quadrature). Same tables, same prominences.
+Targets: <= 0.1 ms (min-variance) and <= 0.2 ms (information gain), no slower than numpy.
 """
 
 from __future__ import annotations
@@ -12,34 +14,52 @@ from __future__ import annotations
 import jax
 import numpy as np
 from common import median_time, row
+from scipy.special import log_ndtr, xlogy
 
-from jaxpalp import Controller
-from jaxpalp.io import load_synthetic_tables
-from jaxpalp.policy import eig_nodes
+import models
+from jaxpalp import Controller, Grid
+from jaxpalp.policy import eig_quadrature
+
+TARGETS = {"min_variance": "<= 0.1 ms, >= 1x", "eig": "<= 0.2 ms, >= 1x"}
 
 
 class NumpyController:
     """The same per-sweep step in plain numpy (float64), as a lab would first write it."""
 
     def __init__(self, lat, lon, rule, k_detect_index):
-        self.t = {
-            d: tuple(np.asarray(a, np.float64) for a in (t.weights, t.means, t.scales))
-            for d, t in (("lat", lat), ("lon", lon))
-        }
+        self.t = {}
+        for d, t in (("lat", lat), ("lon", lon)):
+            w, m, s = (np.asarray(a, np.float64) for a in (t.weights, t.means, t.scales))
+            w = w / w.sum(-1, keepdims=True)
+            log_mass = log_ndtr(m / s) if t.family == "truncnormal" else np.zeros_like(m)
+            with np.errstate(divide="ignore"):
+                self.t[d] = (t.family, w, m, s, np.log(w) - np.log(s) - log_mass)
         self.rule = rule
         self.k_detect = k_detect_index
-        n = self.t["lon"][0].shape[1] - 1
+        n = self.t["lon"][1].shape[1] - 1
         self.p_n, self.p_d = 0.5, np.full(n, 1 / n)
+        _, w, m, s, _ = self.t["lon"]
+        fam = lon.component_family
+        cm, cv = (np.asarray(a, np.float64) for a in fam.moments(lon.means, lon.scales))
+        self.cell_mean = (w * cm).sum(-1)[:, :-1]
+        self.cell_var = (w * (cv + cm**2)).sum(-1)[:, :-1] - self.cell_mean**2
         if rule == "eig":
-            nodes = eig_nodes(lon)
-            self.nodes = [np.asarray(a, np.float64) for a in nodes]
+            q = eig_quadrature(lon)
+            self.ratio, self.mass, self.self_info = (np.asarray(a, np.float64) for a in q[:3])
 
     def _log_lik(self, d, f, k):
-        w, m, s = (a[k] for a in self.t[d])
-        z = (f - m) / s
-        comp = np.log(w) - 0.5 * z * z - np.log(s) - 0.5 * np.log(2 * np.pi)
+        family, _, m, s, c = self.t[d]
+        m, s, c = m[k], s[k], c[k]
+        if family == "lognormal":
+            y, jac, ok = np.log(max(f, 1e-300)), -np.log(max(f, 1e-300)), f > 0
+        else:
+            y, jac, ok = f, 0.0, family == "normal" or f >= 0
+        if not ok:
+            return np.full(m.shape[0], -np.inf)
+        z = (y - m) / s
+        comp = c - 0.5 * z * z - 0.5 * np.log(2 * np.pi)
         mx = comp.max(-1, keepdims=True)
-        return (mx + np.log(np.exp(comp - mx).sum(-1, keepdims=True)))[:, 0]
+        return (mx + np.log(np.exp(comp - mx).sum(-1, keepdims=True)))[:, 0] + jac
 
     def observe(self, direction, k, f):
         ll = self._log_lik("lat" if direction == 0 else "lon", f, k)
@@ -48,8 +68,8 @@ class NumpyController:
         post_n = self.p_n * p_fn / (self.p_n * p_fn + (1 - self.p_n) * lik[-1])
         post_d = self.p_d * lik[:-1] / p_fn
         with np.errstate(divide="ignore", invalid="ignore"):
-            kl_n = post_n * np.log(post_n / self.p_n) + (1 - post_n) * np.log(
-                (1 - post_n) / (1 - self.p_n))
+            kl_n = xlogy(post_n, post_n / self.p_n) + xlogy(1 - post_n,
+                                                            (1 - post_n) / (1 - self.p_n))
             kl_d = np.sum(np.where(post_d > 0, post_d * np.log(post_d / self.p_d), 0.0))
         self.p_n, self.p_d = min(max(post_n, 1e-12), 1 - 1e-12), post_d
         return kl_n if direction == 0 else kl_d
@@ -57,46 +77,48 @@ class NumpyController:
     def next_action(self):
         if self.p_n < 0.8:
             return 0, self.k_detect
-        w, m, s = (a[:, :-1] for a in self.t["lon"])
         if self.rule == "min_variance":
-            cm = (w * m).sum(-1)
-            cv = (w * (s**2 + m**2)).sum(-1) - cm**2
-            mean = cm @ self.p_d
-            var = (cv + (cm - mean[:, None]) ** 2) @ self.p_d
+            mean = self.cell_mean @ self.p_d
+            var = (self.cell_var + (self.cell_mean - mean[:, None]) ** 2) @ self.p_d
             return 1, int(np.argmin(var))
-        pdf_log_pdf, scaled, row_max, weights = self.nodes
-        a = pdf_log_pdf @ self.p_d
-        pred = np.log(np.maximum(scaled @ self.p_d, 1e-300)) + row_max
-        mi = np.sum(weights * (a - np.exp(pred) * pred), -1)
+        s = self.ratio @ self.p_d
+        with np.errstate(divide="ignore", invalid="ignore"):
+            slogs = np.where(s > 0, s * np.log(s), 0.0)
+        mi = self.self_info @ self.p_d - (self.mass * slogs).sum(-1)
         return 1, int(np.argmax(mi))
 
 
 def run(repeats: int = 300) -> list[dict]:
-    grid, tables, _ = load_synthetic_tables()
+    grid = Grid.paper()
+    tables = models.default_tables(grid)
     lat, lon = tables["lateral"], tables["longitudinal"]
     rng = np.random.default_rng(0)
-    prominences = rng.uniform(0.1, 0.4, repeats + 50).astype(np.float32)
+    prominences = rng.uniform(0.15, 0.45, repeats + 50).astype(np.float32)
     rows = []
     for rule in ("min_variance", "eig"):
-        # the controller a rig session runs (max_sweeps 30, the default): the step writes
-        # its history out of place, so its cost grows with max_sweeps (10,000 rows of
-        # P(d) are a 1.2 MB copy, ~0.2 ms, per step)
         ctrl = Controller(grid, lat, lon, rule=rule)
         s0 = ctrl.init()
-        a_lat = ctrl.next_action(s0)
-        s_long = ctrl.observe(s0, a_lat, 1.0, x=1.0, y=2.0)  # now in the longitudinal phase
+        s_long = ctrl.observe(s0, ctrl.next_action(s0), 1.0, x=1.0, y=2.0)  # longitudinal now
+        a_long = ctrl.next_action(s_long)
         it = iter(prominences)
 
-        a_long = ctrl.next_action(s_long)
-
-        def step_jax(ctrl=ctrl, s=s_long, a=a_long, it=it):
-            # one sweep's features in, the next action out (a single jitted dispatch)
+        def step_kept(ctrl=ctrl, s=s_long, a=a_long, it=it):
+            # one sweep's features in, the next action out, the old state kept
             return jax.block_until_ready(ctrl.step(s, a, next(it, 0.2)))
+
+        carry = [jax.tree_util.tree_map(lambda x: x.copy(), s_long)]
+        it_d = iter(prominences)
+
+        def step_donated(ctrl=ctrl, a=a_long, it=it_d, carry=carry):
+            # the rig runner's call: the old state's buffers go to the new state (the
+            # step computes both rules' branches whatever the belief: the same work)
+            new, action, go = ctrl.step(carry[0], a, next(it, 0.2), donate=True)
+            carry[0] = jax.block_until_ready(new)
+            return action
 
         ref = NumpyController(lat, lon, rule, grid.k_detect_index)
         ref.observe(0, grid.k_detect_index, 1.0)
         it2 = iter(prominences)
-
         d0, k0 = ref.next_action()
 
         def step_np(ref=ref, it2=it2, d0=d0, k0=k0):
@@ -104,14 +126,18 @@ def run(repeats: int = 300) -> list[dict]:
             ref.observe(d0, k0, float(next(it2, 0.2)))
             return ref.next_action()
 
-        t_jax = median_time(step_jax, repeats=repeats)
+        t_kept = median_time(step_kept, repeats=repeats)
+        t_don = median_time(step_donated, repeats=repeats)
         t_np = median_time(step_np, repeats=repeats)
-        rows.append(row(f"decision latency ({rule})", t_jax, t_np, "numpy float64 step",
-                        target=">= 20x, <= 1 ms"))
+        rows.append(row(f"decision latency ({rule})", t_don, t_np, "numpy float64 step",
+                        target=TARGETS[rule], kept_state_s=t_kept,
+                        state_leaves=len(jax.tree_util.tree_leaves(s_long))))
     return rows
 
 
 if __name__ == "__main__":
     for r in run():
-        print(f"{r['name']:<32} jaxpalp {r['jaxpalp'] * 1e3:8.3f} ms   numpy "
-              f"{r['reference'] * 1e3:8.3f} ms   ratio {r['ratio']:6.1f}x   ({r['target']})")
+        print(f"{r['name']:<32} jaxpalp {r['jaxpalp'] * 1e3:8.3f} ms (donated; "
+              f"{r['kept_state_s'] * 1e3:.3f} ms keeping the state)   numpy "
+              f"{r['reference'] * 1e3:8.3f} ms   ratio {r['ratio']:6.2f}x   ({r['target']}; "
+              f"{r['state_leaves']} state leaves)")

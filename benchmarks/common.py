@@ -6,6 +6,8 @@ import statistics
 import time
 from collections.abc import Callable
 
+import jax
+
 from jaxpalp.io import machine_description
 
 
@@ -44,3 +46,36 @@ def row(name: str, jaxpalp_s: float, reference_s: float, reference: str, unit: s
         "target": target,
         **extra,
     }
+
+
+def shipped_kde_tables(grid, n_trials: int = 25, seed: int = 0) -> dict:
+    """The paper's KDE route next to the shipped model: Gaussian KDEs (``models.fit_kde``,
+    Matlab's bandwidth) of ``n_trials`` prominences per calibrated cell (depths 2, 4, 6,
+    8 mm and no nodule, every stiffness level of ``grid``, both directions) drawn from the
+    shipped model's tables, interpolated in depth on ``grid`` (``models.to_table``).
+
+    Returns:
+        {"lateral", "longitudinal"}: normal-kernel ``MixtureTable``s, 2 n_trials
+        components per cell.
+    """
+    import numpy as np
+
+    import models
+    from jaxpalp import families
+
+    rng = np.random.default_rng(seed)
+    tables = models.default_tables(grid)
+    rows = []
+    for direction, t in tables.items():
+        w, m, s = (np.asarray(a, np.float64) for a in (t.weights, t.means, t.scales))
+        fam = families.get(t.family)
+        for k, stiffness in enumerate(grid.stiffnesses):
+            for depth in (2.0, 4.0, 6.0, 8.0, np.nan):
+                cell = grid.n_depth if np.isnan(depth) else grid.depth_index(depth)
+                c = rng.choice(w.shape[-1], size=n_trials, p=w[k, cell] / w[k, cell].sum())
+                key = jax.random.key(int(rng.integers(2**31)))
+                f = np.asarray(fam.sample(key, m[k, cell, c], s[k, cell, c]), np.float64)
+                rows += [(direction, float(stiffness), depth, float(x)) for x in f]
+    cal = models.validate(*map(np.asarray, zip(*rows, strict=True)), synthetic=True)
+    kde = models.fit_kde(cal)
+    return {d: models.to_table(kde, grid, d) for d in tables}

@@ -493,7 +493,10 @@ def _observe(ctrl, state: ControllerState, action: Action, prominence, x, y) -> 
     else:
         log_lik = jnp.where(lateral, _sweep_log_lik(ctrl, f, LATERAL, k)[:, None],
                             site_lib.log_lik(ctrl.site, f, k))
-    post, info = belief_lib.update_site(state.belief, log_lik)
+    if ctrl.site is None:  # one site node: update_site would return it unchanged
+        post, info = belief_lib.update(state.belief, log_lik[:, 0])
+    else:
+        post, info = belief_lib.update_site(state.belief, log_lik)
     ig = jnp.where(lateral, info.kl_nodule, info.kl_depth)
     # lines 20-21: position from this sweep when the posterior P(N|F) exceeds P_N^th
     confident = info.valid & (belief_lib.p_nodule(post) > ctrl.thresholds.p_nodule)
@@ -633,10 +636,25 @@ def table_sense(
         x, y: the nodule's position (mm) returned with every sweep over a nodule.
     """
 
+    same = (lateral.family == longitudinal.family
+            and lateral.weights.shape == longitudinal.weights.shape)
+
     def sense(key, action):
-        f_lat = lateral.sample(key, action.stiffness_index, cell)
-        f_long = longitudinal.sample(key, action.stiffness_index, cell)
-        f = jnp.where(action.direction == LATERAL, f_lat, f_long)
+        lat = action.direction == LATERAL
+        if same:  # one draw from the direction's table: the same value, half the work
+            k = action.stiffness_index
+            w, loc, scale = (jnp.where(lat, a[k, cell], b[k, cell])
+                             for a, b in ((lateral.weights, longitudinal.weights),
+                                          (lateral.means, longitudinal.means),
+                                          (lateral.scales, longitudinal.scales)))
+            # MixtureTable.sample's draw on the selected cell (the same keys, the same F)
+            k_comp, k_draw = jax.random.split(key)
+            c = jax.random.categorical(k_comp, jnp.log(w))
+            f = lateral.component_family.sample(k_draw, loc[c], scale[c])
+        else:
+            f_lat = lateral.sample(key, action.stiffness_index, cell)
+            f_long = longitudinal.sample(key, action.stiffness_index, cell)
+            f = jnp.where(lat, f_lat, f_long)
         has = cell < lateral.n_depth
         return f, jnp.where(has, x, jnp.nan), jnp.where(has, y, jnp.nan)
 
