@@ -29,7 +29,9 @@ equal-weight mixture of every nodule component broadened ``NODE_BROADENING``-fol
 uniform. The nodes F_i = Lambda_K^{-1}((i + 1/2) / n) sit densest where the narrowest
 components are, the broadening and the uniform share keep F(t) smooth (the integrand
 vanishes, with its derivatives, at both ends), so the rule converges fast: with the default
-n = 64 nodes per level it agrees with a dense trapezoid to 1e-4 nats on the shipped model
+n = 64 nodes per level it agrees with a dense trapezoid to 1e-4 nats on the shipped model,
+and with 128 (the default for more than ``MANY_COMPONENTS`` components per cell) to 3e-4
+on the KDE route, whose 50 kernels per cell are as narrow as 0.0017 N
 (``tests/test_eig_fast.py``). With the weights m_i = r_K(F_i) / (n lambda_K(F_i)),
 
     I_K ~ sum_d P(d) B_Kd - sum_i m_i s_i log s_i,   s_i = sum_d P(d) q_d(F_i),
