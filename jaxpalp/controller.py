@@ -480,7 +480,9 @@ def _sweep_log_lik(ctrl: Controller, f, direction, k) -> Array:
                      ctrl.longitudinal.log_prob_at(f, k))
 
 
-def _observe(ctrl, state: ControllerState, action: Action, prominence, x, y) -> ControllerState:
+def _observe_rows(ctrl, state: ControllerState, action: Action, prominence, x, y):
+    """Algorithm 1, lines 14-23, without the record: (new state with the old record, the
+    sweep's record row, its index row)."""
     dtype = state.belief.log_p_depth.dtype
     f = jnp.asarray(prominence, dtype)
     k = action.stiffness_index
@@ -503,7 +505,6 @@ def _observe(ctrl, state: ControllerState, action: Action, prominence, x, y) -> 
     xy_new = jnp.stack([jnp.asarray(x, dtype), jnp.asarray(y, dtype)])
     take = confident & jnp.isfinite(xy_new)
     xy = jnp.where(take, xy_new, state.scalars[_X:_Y + 1])
-    i = state.sweeps
     row = jnp.concatenate([
         jnp.stack([post.logit_nodule, jnp.where(jnp.isfinite(f), f, 0.0), ig]).astype(dtype),
         post.log_p_depth,
@@ -514,14 +515,22 @@ def _observe(ctrl, state: ControllerState, action: Action, prominence, x, y) -> 
         jnp.stack([1, (~info.valid).astype(jnp.int32)]), take.astype(jnp.int32),
     ]).astype(jnp.int32)
     counts = counts.at[_LOCALISED].set(jnp.minimum(counts[_LOCALISED], 1))
-    return ControllerState(
+    new = ControllerState(
         belief=post,
         scalars=jnp.concatenate([ig_kept[None], xy]).astype(dtype),
         counts=counts,
         key=state.key,
-        record=state.record.at[i].set(row, mode="drop"),
-        record_index=state.record_index.at[i].set(row_index, mode="drop"),
+        record=state.record,
+        record_index=state.record_index,
     )
+    return new, row, row_index
+
+
+def _observe(ctrl, state: ControllerState, action: Action, prominence, x, y) -> ControllerState:
+    new, row, row_index = _observe_rows(ctrl, state, action, prominence, x, y)
+    i = state.sweeps
+    return new._replace(record=state.record.at[i].set(row, mode="drop"),
+                        record_index=state.record_index.at[i].set(row_index, mode="drop"))
 
 
 def _should_continue(ctrl: Controller, state: ControllerState) -> Array:
@@ -570,6 +579,9 @@ _observe_jit = jax.jit(_observe)
 _should_continue_jit = jax.jit(_should_continue)
 _result_jit = jax.jit(_result)
 
+#: Sweeps per iteration of :func:`run_episode`'s loop (each guarded by the stopping rule).
+BLOCK = 5
+
 #: A sensing function: (key, action) -> (prominence (N), x (mm), y (mm)); NaN x / y for
 #: coordinates the sweep does not measure.
 Sense = Callable[[PRNGKeyArray, Action], tuple[Array, Array, Array]]
@@ -585,9 +597,13 @@ def run_episode(
 ) -> ControllerState:
     """Run Algorithm 1 to its stop inside ``lax.while_loop``.
 
-    The loop body is the same ``next_action`` / ``observe`` pair the rig loop calls.
-    Pure, so it jits and vmaps over episodes (keys, and whatever ``sense`` closes over,
-    such as the hidden nodule depth).
+    The loop body is the same ``next_action`` / ``observe`` pair the rig loop calls,
+    ``BLOCK`` sweeps per iteration, each taken only while Algorithm 1 goes on (line 24),
+    so the result is the sweep-by-sweep loop's, bit for bit; the per-sweep record is
+    written once per block (a vmapped loop selects its whole carry at every iteration; the
+    record is most of it). The state is a loop carry that XLA updates in place, so there is
+    no buffer to donate. Pure, so it jits and vmaps over episodes (keys, and whatever
+    ``sense`` closes over, such as the hidden nodule depth).
 
     Args:
         controller: the controller.
@@ -596,7 +612,8 @@ def run_episode(
         state: start state (default: ``controller.init``).
         sense_sees_state: call ``sense(key, action, state)`` instead, for sensing that
             needs the controller's state (a simulated rig placing a longitudinal sweep
-            through the estimated nodule position, say).
+            through the estimated nodule position, say); its ``history`` holds the
+            sweeps before the current block.
 
     Returns:
         The final controller state; ``controller.result(state)`` gives the estimate.
@@ -604,15 +621,36 @@ def run_episode(
     k_ctrl, k_loop = jax.random.split(key)
     state = _init(controller, k_ctrl) if state is None else state
 
-    def cond(carry):
-        return _should_continue(controller, carry[0])
+    n_rows = state.record.shape[0]
 
     def body(carry):
+        # BLOCK sweeps per iteration, the record written once per block: a vmapped loop
+        # selects its whole carry at every iteration, and the record is most of it
         st, k = carry
-        k, k_sense = jax.random.split(k)
-        action = _next_action(controller, st)
-        f, x, y = sense(k_sense, action, st) if sense_sees_state else sense(k_sense, action)
-        return _observe(controller, st, action, f, x, y), k
+        record, record_index = st.record, st.record_index
+
+        def sweep(inner, _):
+            # one sweep if Algorithm 1 goes on (line 24), else nothing; the record row is
+            # handed out (index n_rows, dropped, for no sweep)
+            small, k = inner
+            st = ControllerState(*small, record, record_index)
+            go = _should_continue(controller, st)
+            k_next, k_sense = jax.random.split(k)
+            action = _next_action(controller, st)
+            f, x, y = sense(k_sense, action, st) if sense_sees_state else sense(k_sense, action)
+            new, row, row_index = _observe_rows(controller, st, action, f, x, y)
+            inner = jax.tree_util.tree_map(lambda a, b: jnp.where(go, a, b),
+                                           (tuple(new[:4]), k_next), inner)
+            return inner, (jnp.where(go, st.sweeps, n_rows), row, row_index)
+
+        (small, k), (i, rows, row_index) = jax.lax.scan(sweep, (tuple(st[:4]), k),
+                                                        length=BLOCK)
+        st = ControllerState(*small, record.at[i].set(rows, mode="drop"),
+                             record_index.at[i].set(row_index, mode="drop"))
+        return st, k
+
+    def cond(carry):
+        return _should_continue(controller, carry[0])
 
     final, _ = jax.lax.while_loop(cond, body, (state, k_loop))
     return final
