@@ -107,7 +107,8 @@ def _episode_beliefs(quad, lat, lon, n_episodes, seed):
             ll -= ll.max()
             lik = np.exp(ll)
             p_fn = p_d @ lik[:-1]
-            post_logit = np.clip(logit + np.log(p_fn) - np.log(lik[-1]), -60, 60)
+            with np.errstate(divide="ignore"):  # a KDE's no-nodule density can be 0
+                post_logit = np.clip(logit + np.log(p_fn) - np.log(lik[-1]), -60, 60)
             post_d = p_d * lik[:-1] / p_fn
             if direction:
                 with np.errstate(divide="ignore", invalid="ignore"):
@@ -124,7 +125,8 @@ _batched = jax.jit(jax.vmap(policy.information_gain, (0, None)))
 def _fast_information(quad, p):
     """:func:`policy.information_gain` for beliefs p (n <= BATCH, D), (n, S)."""
     pad = np.full((BATCH - len(p), p.shape[1]), 1.0 / p.shape[1])
-    log_p = np.log(np.concatenate([p, pad]))
+    with np.errstate(divide="ignore"):  # P(d) = 0 where a sweep ruled a depth out
+        log_p = np.log(np.concatenate([p, pad]))
     beliefs = B.Belief(jnp.zeros(BATCH), jnp.asarray(log_p, jnp.float32))
     return np.asarray(_batched(beliefs, quad))[: len(p)]
 
