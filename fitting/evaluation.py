@@ -99,12 +99,10 @@ def held_out_prominences(test_ds, grid: Grid) -> np.ndarray:
 
 
 def _chunk(ctrl: Controller) -> int:
-    """Episodes per compiled call for this controller (the EIG rule's memory bound)."""
-    chunk = 4096
-    if ctrl.eig is not None:  # the batched I(F; d) products hold (S, n_F, chunk) floats
-        per_episode = 12 * ctrl.eig.pdf_log_pdf.shape[0] * ctrl.eig.pdf_log_pdf.shape[1]
-        chunk = int(max(64, min(chunk, 2e9 // per_episode)))
-    return chunk
+    """Episodes per compiled call for this controller: the information-gain rule's
+    quadrature (``jaxpalp.policy.EIGQuadrature``) is shared by the batch and holds only
+    (S, n) floats per episode, so both rules take the same chunk."""
+    return 4096
 
 
 def run_configuration(
@@ -283,11 +281,6 @@ def _prominence_level(grid, likes, prominence, cfg, key, results, palpations) ->
     """The prominence-level configurations (likelihood x rule), into ``results``."""
     for like, tables in likes.items():
         for rule in cfg.rules:
-            if like == "kde" and rule == "eig" and tables["longitudinal"].n_components > 8:
-                # one component per calibration sample makes the I(F; d) grid ~25x larger
-                # than the mixture's: not run (documented in the report)
-                results.setdefault("skipped", []).append(f"{like}/{rule}")
-                continue
             ctrl, out = run_configuration(grid, tables, rule, prominence, cfg, key)
             results["prominence"][f"{like}/{rule}"] = summarise(out, grid.depths,
                                                                 ctrl.thresholds.p_nodule)
