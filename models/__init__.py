@@ -109,3 +109,8 @@ def default_site_effect(grid: Grid | None = None, table: MixtureTable | None = N
     grid = load_default(zero).grid if grid is None else grid
     table = default_tables(grid, zero)["longitudinal"] if table is None else table
     return load_default_site_fit(zero).site_effect(table, grid.depths, grid.stiffnesses)
+
+# the covariate-conditioned likelihood (models.covariate)
+from .covariate import COVARIATES, CovariateSpec, covariate_model  # noqa: E402
+
+__all__ += ["COVARIATES", "CovariateSpec", "covariate_model"]

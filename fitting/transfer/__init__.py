@@ -27,15 +27,36 @@ Modules, one concern each:
 - :mod:`.fewshot`: :func:`split_trials`, :func:`few_shot` (resampling simulated campaigns).
 - :mod:`.evaluation`: :func:`controller_grid`, :func:`closed_loop` (on
   ``jaxpalp.evaluation``'s batched episodes).
+- :mod:`.library`: :func:`library_design`, :func:`simulate_library` (simulated phantoms
+  spanning the covariates).
+- :mod:`.covariate`: the covariate-conditioned likelihood (:mod:`models.covariate`):
+  :func:`fit_covariate_model`, :func:`zero_shot` (a described phantom, no sweeps),
+  :func:`few_shot_transfer` (:func:`transfer` with the covariates' population prior),
+  :func:`covariates_from_map`, :func:`save_covariate_model` / :func:`load_covariate_model`.
 """
 
 from __future__ import annotations
 
 from .api import GUIDES, METHODS, POPULATION_METHODS, learn_population, transfer
+from .covariate import (
+    DEFAULT_COVARIATES,
+    CovariateFit,
+    CovariateModel,
+    covariate_model_of,
+    covariates_from_map,
+    few_shot_transfer,
+    fit_covariate_model,
+    load_covariate_model,
+    phi_draws,
+    population_for,
+    save_covariate_model,
+    zero_shot,
+)
 from .evaluation import PREDICTIVE_DRAWS, closed_loop, controller_grid
 from .fewshot import FEW_SHOT_DESIGNS, few_shot, split_trials
 from .hierarchy import PAD_SIZES, SHAPE_SD_FLOOR, shape_prior
 from .inputs import MIN_SWEEPS, MIN_SWEEPS_PER_DIRECTION, check_compatible, load_new_calibration
+from .library import LIBRARY_SPAN, library_covariates, library_design, simulate_library
 from .population import (
     POPULATION_SCHEMA,
     POPULATION_SCHEMA_VERSION,
@@ -53,4 +74,8 @@ __all__ = [
     "closed_loop", "controller_grid", "few_shot", "learn_population", "load_new_calibration",
     "load_population", "population_of", "save_population", "shape_prior", "split_trials",
     "transfer", "with_population",
+    "DEFAULT_COVARIATES", "LIBRARY_SPAN", "CovariateFit", "CovariateModel",
+    "covariate_model_of", "covariates_from_map", "few_shot_transfer", "fit_covariate_model",
+    "library_covariates", "library_design", "load_covariate_model", "phi_draws",
+    "population_for", "save_covariate_model", "simulate_library", "zero_shot",
 ]
