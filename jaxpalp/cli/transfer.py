@@ -3,20 +3,33 @@ likelihood model to a new tissue (:func:`fitting.transfer.transfer`).
 
 NEW_CALIBRATION is a tidy CSV (``direction,stiffness_nm_per_rad,depth_mm,prominence_n``;
 empty depth = no nodule) or a campaign ``.nc``; single sweeps per cell are accepted.
+
+With a covariate model (``fitting.transfer.fit_covariate_model``) and ``--phantom MAP.json``
+(``jaxpalp.phantom_map``): without NEW_CALIBRATION, the zero-shot model of the described
+phantom (``fitting.transfer.zero_shot``: no sweeps, the latent tissue effect integrated
+over its population spread); with it, the few-shot transfer conditioned on the phantom's
+covariates (``fitting.transfer.few_shot_transfer``).
 """
 
 from __future__ import annotations
 
-HELP = "transfer a fitted likelihood model to a new tissue from a few sweeps"
+HELP = "transfer a fitted likelihood model to a new tissue from a few sweeps or a phantom map"
 
 
 def run(args) -> int:
-    """``jaxpalp transfer``: transfer, save, and print the tissue parameters per direction."""
-    from fitting.transfer import load_new_calibration, load_population, transfer
+    """``jaxpalp transfer``: transfer (or zero-shot), save, and print the tissue parameters
+    per direction."""
+    if args.new_calibration is None and args.phantom is None:
+        raise SystemExit("jaxpalp transfer: expected NEW_CALIBRATION, --phantom MAP.json, "
+                         "or both")
     from models.fitted import read_netcdf, write_netcdf
     from models.hierarchical import TISSUE_PARAMS
 
     source = read_netcdf(args.source)
+    if args.phantom is not None:
+        return _with_covariates(args, source, write_netcdf, TISSUE_PARAMS)
+    from fitting.transfer import load_new_calibration, load_population, transfer
+
     cal = load_new_calibration(args.new_calibration)
     pops = load_population(args.population) if args.population else None
     model = transfer(
@@ -28,22 +41,90 @@ def run(args) -> int:
     write_netcdf(model, args.out)
     print(f"transferred {args.source} with {len(cal)} labelled sweeps ({args.method}) "
           f"-> {args.out}")
-    for d, info in model.meta["fit_info"]["transfer"].items():
+    _print_phi(model.meta["fit_info"]["transfer"], TISSUE_PARAMS, sweeps=True)
+    return 0
+
+
+def _print_phi(by_direction: dict, names, sweeps: bool) -> None:
+    for d, info in by_direction.items():
         cells = ", ".join(
             f"{n} {m:+.3f}+-{s:.3f}"
-            for n, m, s in zip(TISSUE_PARAMS, info["phi_mean"], info["phi_sd"], strict=True)
+            for n, m, s in zip(names, info["phi_mean"], info["phi_sd"], strict=True)
         )
-        print(f"  {d} ({info['n_obs']} sweeps): {cells}")
+        what = f" ({info['n_obs']} sweeps)" if sweeps else ""
+        print(f"  {d}{what}: {cells}")
+
+
+def _with_covariates(args, source, write_netcdf, names) -> int:
+    """The covariate model's zero-shot (no NEW_CALIBRATION) or few-shot transfer."""
+    if args.population:
+        raise SystemExit("jaxpalp transfer: --population and --phantom exclude each other "
+                         "(the covariate model predicts the population prior)")
+    from fitting.transfer import (
+        covariate_model_of,
+        covariates_from_map,
+        few_shot_transfer,
+        zero_shot,
+    )
+
+    cm = covariate_model_of(source, args.source)
+    indent = {d: v for d, v in (("lateral", args.lateral_indentation_mm),
+                                ("longitudinal", args.longitudinal_indentation_mm))
+              if v is not None}
+    covs = covariates_from_map(args.phantom, speed_mm_s=args.speed_mm_s,
+                               indentation_mm=indent, shear_modulus_kpa=args.modulus_kpa)
+    for d, c in covs.items():
+        if d in cm.fits:
+            used = cm.fits[d].covariates.names
+            print(f"  {d} covariates: " + ", ".join(
+                f"{n} {'unknown (integrated over the library span)' if c[n] is None else c[n]}"
+                for n in used))
+    if args.new_calibration is None:
+        model = zero_shot(cm, covs, n_nodes=args.nodes, seed=args.seed, name=args.name)
+        write_netcdf(model, args.out)
+        print(f"zero-shot model of {args.phantom} from {args.source} ({args.nodes} "
+              f"latent-effect nodes, no sweeps) -> {args.out}")
+        _print_phi(model.meta["fit_info"]["zero_shot"]["by_direction"], names, sweeps=False)
+        return 0
+    from fitting.transfer import load_new_calibration
+
+    cal = load_new_calibration(args.new_calibration)
+    model = few_shot_transfer(
+        cm, covs, cal, method=args.method, guide=args.guide, seed=args.seed,
+        max_steps=args.max_steps, num_warmup=args.num_warmup, num_samples=args.num_samples,
+        num_chains=args.num_chains, progress=None, name=args.name)
+    write_netcdf(model, args.out)
+    print(f"transferred {args.source} to {args.phantom} with {len(cal)} labelled sweeps "
+          f"and its covariates ({args.method}) -> {args.out}")
+    _print_phi(model.meta["fit_info"]["transfer"], names, sweeps=True)
     return 0
 
 
 def add_arguments(p) -> None:
     """The ``transfer`` options."""
     p.description = __doc__.splitlines()[0]
-    p.add_argument("source", metavar="SOURCE.nc", help="the source tissue's fitted model")
-    p.add_argument("new_calibration", metavar="NEW_CALIBRATION",
-                   help="labelled sweeps on the new tissue (.csv or campaign .nc)")
+    p.add_argument("source", metavar="SOURCE.nc",
+                   help="the source tissue's fitted model, or a covariate model")
+    p.add_argument("new_calibration", metavar="NEW_CALIBRATION", nargs="?", default=None,
+                   help="labelled sweeps on the new tissue (.csv or campaign .nc); omitted "
+                        "with --phantom: the zero-shot model")
     p.add_argument("--out", required=True, metavar="NEW.nc", help="the new model's file")
+    p.add_argument("--phantom", default=None, metavar="MAP.json",
+                   help="the new phantom's map (jaxpalp.phantom_map): its covariates for a "
+                        "covariate model SOURCE.nc")
+    p.add_argument("--speed-mm-s", type=float, default=None,
+                   help="with --phantom: the sweep speed (default: the protocol's, 30)")
+    p.add_argument("--lateral-indentation-mm", type=float, default=None,
+                   help="with --phantom: the lateral indentation (default: the protocol's)")
+    p.add_argument("--longitudinal-indentation-mm", type=float, default=None,
+                   help="with --phantom: the longitudinal indentation (default: the "
+                        "protocol's)")
+    p.add_argument("--modulus-kpa", type=float, default=None,
+                   help="with --phantom: the silicone's shear modulus where known (default: "
+                        "the map's tissue.shear_modulus_kpa or simulation.shear_modulus_kpa, "
+                        "else unknown)")
+    p.add_argument("--nodes", type=int, default=32,
+                   help="zero-shot: latent-effect nodes (draws of the new model)")
     p.add_argument("--method", choices=("svi", "nuts"), default="svi")
     p.add_argument("--guide", choices=("mvn", "normal"), default="mvn",
                    help="SVI guide: full-covariance (default) or mean-field normal")
