@@ -89,6 +89,13 @@ SOURCES = {
     "nodule13": ({"nodule_diameter_mm": 13.0}, {}, "13 mm nodules"),
     "speed25": ({}, {"speed_mm_s": 25.0}, "25 mm/s sweeps"),
 }
+#: Targets whose covariates lie outside the covariate library's span
+#: (``fitting.transfer.library.LIBRARY_SPAN``), to show what extrapolation costs.
+OUTSIDE = {
+    "stiffer60": ({"shear_modulus_kpa": 1.6 * ECOFLEX_MU_KPA}, {},
+                  "silicone 60 % stiffer (outside the library)"),
+    "speed40": ({}, {"speed_mm_s": 40.0}, "40 mm/s sweeps (outside the library)"),
+}
 SIZES = {
     False: {"n_trials": 6, "source_trials": 10, "stiffness_stride": 1, "n_episodes": 200,
             "n_repeats": 6, "shots": (5, 10, 25, 50), "lateral_share": 0.5, "n_draws": 32,
@@ -219,7 +226,7 @@ def simulate(name: str, key_seed: int, size: dict, cache: Path, n_trials: int | 
     path = cache / f"{name}_s{key_seed}_t{n_trials}_k{len(ks)}_{tag}.nc"
     if path.is_file():
         return load_campaign(path)
-    ph, proto = ({}, {}) if name == "source" else (TARGETS | SOURCES)[name][:2]
+    ph, proto = ({}, {}) if name == "source" else (TARGETS | SOURCES | OUTSIDE)[name][:2]
     res = campaign(jax.random.PRNGKey(key_seed), stiffnesses=ks, n_trials=n_trials,
                    phantom_overrides=ph, protocol_overrides=proto, features_fn=feats,
                    tissue=f"sim-{name}", progress=False,
@@ -493,6 +500,318 @@ def to_markdown(out: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+# ---------------------------------------------------------------------------------------
+# Issue 19: the covariate-conditioned likelihood (zero-shot and few-shot with covariates)
+# ---------------------------------------------------------------------------------------
+
+#: Sizes of the covariate evaluation: the library (phantoms drawn by a Latin hypercube over
+#: ``fitting.transfer.LIBRARY_SPAN``, few trials each: the pool is what informs the
+#: covariates' effect), the targets' campaigns, the few-shot draws.
+COV_SIZES = {
+    False: {"library": 8, "library_trials": 2, "library_stride": 2, "source_trials": 6,
+            "source_stride": 1, "degree": 1, "n_trials": 3, "stiffness_stride": 2,
+            "n_episodes": 100, "n_repeats": 2, "shots": (25,), "lateral_share": 0.5,
+            "n_draws": 32, "nodes": 32, "targets": (*TARGETS, *OUTSIDE)},
+    True: {"library": 6, "library_trials": 1, "library_stride": 3, "source_trials": 2,
+           "source_stride": 3, "degree": 1, "n_trials": 3, "stiffness_stride": 3,
+           "n_episodes": 40, "n_repeats": 1, "shots": (25,), "lateral_share": 0.5,
+           "n_draws": 32, "nodes": 32, "targets": ("softer30", "stiffer60")},
+}
+
+
+def target_covariates(name: str) -> dict:
+    """The known covariates of a target by direction (its overrides, the simulator's
+    defaults elsewhere): what its phantom map and protocol would say."""
+    from fitting.transfer import library_covariates
+
+    ph, proto = (TARGETS | OUTSIDE)[name][:2]
+    return library_covariates({"phantom": ph, "protocol": proto})
+
+
+def _phi_shift(model, zs_prior) -> dict:
+    """How far a few-shot posterior moved each tissue parameter from the covariate
+    prediction, in prior sds (per direction, mean over the draws' posterior means)."""
+    out = {}
+    for d, info in model.meta["fit_info"]["transfer"].items():
+        p = zs_prior[d]
+        out[d] = ((np.asarray(info["phi_mean"]) - np.asarray(p.loc))
+                  / np.asarray(p.scale)).tolist()
+    return out
+
+
+def run_covariate(reduced: bool = False, *, cache: str | os.PathLike | None = None,
+                  seed: int = 0, log=print, repeats: int | None = None,
+                  targets: tuple[str, ...] | None = None, method: str = "svi",
+                  library: int | None = None) -> dict:
+    """Issue 19: zero-shot and few-shot (n = 25) with the covariate model against a full
+    refit, on the five targets and the two :data:`OUTSIDE` the library's span.
+
+    The covariate model (``fitting.transfer.fit_covariate_model``) is fitted once on a
+    simulated library (``library_design`` / ``simulate_library``; none of it a target
+    campaign), on the shape of a model fitted on the library's pooled rows. Per target and
+    fold (the two-campaign design of :func:`run`): the full refit, the pooled library as
+    it is (no covariates), the zero-shot model from the target's covariates alone, the
+    few-shot transfer with covariates (n sweeps) and today's few-shot transfer of the same
+    shape without them (the hand-set population prior), all in closed loop on the other
+    campaign with the same episode key.
+    """
+    import warnings
+
+    import jax
+
+    from fitting.data import from_campaign
+    from fitting.svi import fit_svi
+    from fitting.transfer import (
+        closed_loop,
+        few_shot,
+        few_shot_transfer,
+        fit_covariate_model,
+        library_covariates,
+        library_design,
+        population_for,
+        save_covariate_model,
+        simulate_library,
+        transfer,
+        zero_shot,
+    )
+    from models.calibration import concat
+    from models.covariate import CovariateSpanWarning
+
+    size = dict(COV_SIZES[bool(reduced)])
+    if repeats is not None:
+        size["n_repeats"] = int(repeats)
+    if library is not None:
+        size["library"] = int(library)
+    if targets:
+        bad = [t for t in targets if t not in (TARGETS | OUTSIDE)]
+        if bad:
+            raise ValueError(f"targets: expected names in {(*TARGETS, *OUTSIDE)}, got {bad}")
+        size["targets"] = tuple(targets)
+    cache = Path(cache) if cache else Path(tempfile.gettempdir()) / "jaxpalp_transfer_cache"
+    feats, feature_impl = _features_fn()
+    tag = f"_{simulator_fingerprint()}{'' if feats is None else '_ref'}"
+    t_start = time.perf_counter()
+    timings = {}
+
+    def timed(label, fn):
+        t0 = time.perf_counter()
+        out = fn()
+        timings[label] = timings.get(label, 0.0) + time.perf_counter() - t0
+        return out
+
+    from jaxpalp.grid import PAPER_STIFFNESSES
+
+    # the first n points of one 16-point hypercube (a smaller library keeps its phantoms)
+    design = library_design(max(16, size["library"]), seed)[: size["library"]]
+    lib = timed("simulate", lambda: simulate_library(
+        design, cache, n_trials=size["library_trials"],
+        stiffnesses=PAPER_STIFFNESSES[:: size["library_stride"]], features_fn=feats,
+        tag=tag, log=log))
+    # the lab's reference phantom (the paper's: 25 mm, 16 mm nodules, 30 mm/s) is in the
+    # library too: its calibration is the one a lab has in any case
+    src = timed("simulate", lambda: simulate(
+        "source", 1000, {"stiffness_stride": size["source_stride"]}, cache,
+        size["source_trials"]))
+    cals = [from_campaign(src, min_trials=1)] + [from_campaign(ds, min_trials=1) for ds in lib]
+    covs = [library_covariates({})] + [library_covariates(o) for o in design]
+    shape = timed("library fit", lambda: fit_svi(concat(cals), seed=seed,
+                                                 name="sim-covariate-library"))
+    cm = timed("library fit", lambda: fit_covariate_model(shape, cals, covs, seed=seed,
+                                                          method=method,
+                                                          degree=size["degree"],
+                                                          name="sim-covariate-library"))
+    cache.mkdir(parents=True, exist_ok=True)
+    save_covariate_model(cm, cache / f"covariate_model_{size['library']}{tag}.nc")
+    fit_info = cm.shape.meta["fit_info"]["covariate_fit"]
+    log(f"covariate model fitted on {len(cals)} library phantoms "
+        f"({sum(map(len, cals))} rows); tau " + "; ".join(
+            f"{d} {np.round(v['tau_mean'], 3).tolist()}" for d, v in fit_info.items()))
+    rows = []
+    names = (*TARGETS, *OUTSIDE)
+    for name in size["targets"]:
+        idx = names.index(name)
+        camps = [timed("simulate", lambda f=f, idx=idx, name=name: simulate(
+            name, 2000 + idx + 100 * f, size, cache)) for f in range(2)]
+        c = target_covariates(name)
+        far = name in OUTSIDE  # asked for: show what extrapolation costs
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", CovariateSpanWarning)
+            zs = zero_shot(cm, c, n_nodes=size["nodes"], seed=seed, extrapolate=far)
+            prior = population_for(cm, c, seed=seed, extrapolate=far)
+        span_notes = sorted({str(w.message).split(": outside")[0].split(".")[-1]
+                             for w in caught if issubclass(w.category, CovariateSpanWarning)})
+        runs = {k: [] for k in ("refit", "library", "zero_shot")}
+        draws = {f"{kind}{n}": [] for n in size["shots"] for kind in ("cov_n", "plain_n")}
+        shifts = []
+        for f in range(2):
+            train, test = camps[f], camps[1 - f]
+            key = jax.random.PRNGKey(seed + 17 * idx + f)  # the same for every model (CRN)
+
+            def evaluate(model, test=test, key=key):
+                return timed("closed loop", lambda: closed_loop(
+                    model, test, key, n_episodes=size["n_episodes"],
+                    n_draws=size["n_draws"]))
+
+            refit = timed("full fit", lambda train=train: fit_svi(from_campaign(train),
+                                                                  seed=seed))
+            runs["refit"].append(evaluate(refit))
+            runs["library"].append(evaluate(shape))
+            runs["zero_shot"].append(evaluate(zs))
+            for n in size["shots"]:
+                fold_c, fold_p = [], []
+                for r in range(size["n_repeats"]):
+                    kk = jax.random.fold_in(jax.random.PRNGKey(seed + 1000 * f + 17 * idx),
+                                            1000 * n + r)
+                    cal = few_shot(train, n, kk, lateral_share=size["lateral_share"])
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore", CovariateSpanWarning)
+                        m = timed("transfer", lambda cal=cal, r=r, c=c, far=far:
+                                  few_shot_transfer(cm, c, cal, seed=seed + r,
+                                                    extrapolate=far))
+                    shifts.append(_phi_shift(m, prior))
+                    fold_c.append(evaluate(m))
+                    mp = timed("transfer", lambda cal=cal, r=r: transfer(shape, cal,
+                                                                         seed=seed + r))
+                    fold_p.append(evaluate(mp))
+                runs.setdefault(f"cov_n{n}", []).extend(fold_c)
+                runs.setdefault(f"plain_n{n}", []).extend(fold_p)
+                draws[f"cov_n{n}"].append([x["rmse_mm"] for x in fold_c])
+                draws[f"plain_n{n}"].append([x["rmse_mm"] for x in fold_p])
+        ev = {k: _summary(v) | {"rmse_folds_mm": [x["rmse_mm"] for x in v]}
+              for k, v in runs.items()}
+        den = ev["refit"]["rmse_folds_mm"]
+        ev["zero_shot"]["ratio_to_refit"] = ev["zero_shot"]["rmse_mm"] / float(np.mean(den))
+        ev["library"]["ratio_to_refit"] = ev["library"]["rmse_mm"] / float(np.mean(den))
+        for k, d in draws.items():
+            ratio, lo, hi = ratio_interval(d, den, seed=seed)
+            ev[k] |= {"rmse_draws_mm": d, "ratio_to_refit": ratio,
+                      "ratio_interval_90": [lo, hi]}
+        shift = {d: np.mean([s[d] for s in shifts], axis=0).round(3).tolist()
+                 for d in shifts[0]} if shifts else {}
+        rows.append({"target": name, "description": (TARGETS | OUTSIDE)[name][2],
+                     "outside_span": span_notes, "covariates": c, "results": ev,
+                     "phi_shift_in_prior_sd": shift,
+                     "zero_shot_phi": zs.meta["fit_info"]["zero_shot"]["by_direction"]})
+        log(format_covariate_row(rows[-1], size["shots"]))
+    out = {"reduced": bool(reduced), "sizes": {k: list(v) if isinstance(v, tuple) else v
+                                               for k, v in size.items()},
+           "features": feature_impl, "simulator": simulator_fingerprint(), "method": method,
+           "library": {"design": design, "tau_mean": {d: v["tau_mean"] for d, v in
+                                                       fit_info.items()},
+                       "covariates": {d: cf.covariates.to_dict() for d, cf in
+                                      cm.fits.items()}},
+           "rows": rows, "timings_s": timings, "total_s": time.perf_counter() - t_start}
+    md = covariate_markdown(out)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    suffix = ("_reduced" if reduced else "") + (
+        "_" + "_".join(size["targets"]) if targets else "")
+    (RESULTS / f"transfer_covariate{suffix}.md").write_text(md)
+    (RESULTS / f"transfer_covariate{suffix}.json").write_text(json.dumps(out, indent=1))
+    log(md)
+    return out
+
+
+def format_covariate_row(row: dict, shots) -> str:
+    ev = row["results"]
+    cells = [f"{row['target']}: zero-shot {ev['zero_shot']['rmse_mm']:.2f}"]
+    cells += [f"cov n{n} {ev[f'cov_n{n}']['rmse_mm']:.2f}" for n in shots]
+    cells += [f"plain n{n} {ev[f'plain_n{n}']['rmse_mm']:.2f}" for n in shots]
+    cells.append(f"refit {ev['refit']['rmse_mm']:.2f} mm")
+    cells.append(f"zero/refit {ev['zero_shot']['ratio_to_refit']:.2f}")
+    return ", ".join(cells)
+
+
+_PHI_NAMES = ("offset", "log_gain", "stiffness_slope", "log_noise", "nn_offset",
+              "nn_stiffness_slope", "nn_log_noise")
+
+
+def _lacking(row: dict) -> str:
+    """The tissue parameter the covariates mispredict most (largest few-shot shift from
+    the zero-shot prior, in prior sds), per direction."""
+    parts = []
+    for d, z in row.get("phi_shift_in_prior_sd", {}).items():
+        j = int(np.argmax(np.abs(z)))
+        parts.append(f"{d[:3]}. {_PHI_NAMES[j]} {z[j]:+.1f} sd")
+    return "; ".join(parts) or "-"
+
+
+def covariate_markdown(out: dict) -> str:
+    s = out["sizes"]
+    shots = s["shots"]
+    lib = out["library"]
+    head = (["target", "zero-shot", "zero / refit"]
+            + [f"n = {n} with covariates" for n in shots]
+            + [f"n = {n} / refit [90 %]" for n in shots]
+            + [f"n = {n} without covariates" for n in shots]
+            + ["pooled library, no covariates", "full refit", "largest few-shot shift"])
+    lines = [
+        f"Issue 19: the covariate-conditioned likelihood (degree {s.get('degree', 2)} per "
+        f"covariate). Depth RMSE (mm) / detection rate / "
+        f"false-positive rate, closed loop ({s['n_episodes']} episodes per condition: "
+        f"nodule at 2, 4, 6, 8 mm and none), means over 2 folds (two campaigns per target, "
+        f"{s['n_trials']} trials per cell; fit on one, palpate the other, every model of a "
+        f"fold on the same episode key). Covariate model: fitted by "
+        f"{out.get('method', 'svi').upper()} on a library of {s['library']} simulated "
+        f"phantoms and the source phantom ({s.get('source_trials', '?')} trials per "
+        f"cell; the paper's 25 mm, 16 mm nodules, 30 mm/s) (Latin hypercube over modulus, "
+        f"thickness, nodule diameter, speed, "
+        f"indentation, and the unknown friction and surface roughness; "
+        f"{s['library_trials']} trials per cell at every {s['library_stride']}"
+        f"{'nd' if s['library_stride'] == 2 else 'rd'} stiffness level), on the shape of a "
+        f"model fitted on the library's pooled rows. Zero-shot: the target's covariates "
+        f"alone, the latent tissue effect integrated as a mixture over {s['nodes']} "
+        f"scrambled-Sobol nodes. n = {', '.join(map(str, shots))}: "
+        f"{s['n_repeats']} few-shot draws per fold (+- sd over draws), with covariates "
+        f"(the covariate model's population prior) and without (the same shape, the "
+        f"hand-set prior). Targets of the issue: zero-shot within 1.5x of the refit's RMSE, "
+        f"n = 25 within 1.1x. 'Largest few-shot shift': the tissue parameter the n = 25 "
+        f"posterior moved furthest from the covariates' prediction, in prior sds (what the "
+        f"covariates mispredict for that target). Library span: "
+        + "; ".join(f"{d}: " + ", ".join(f"{n} [{a:g}, {b:g}]" for n, a, b in zip(
+            v["names"], v["lo"], v["hi"], strict=True)) for d, v in
+            list(lib["covariates"].items())[:1])
+        + ". Latent effect sd (tau, mean): "
+        + "; ".join(f"{d} {np.round(v, 2).tolist()}" for d, v in lib["tau_mean"].items())
+        + f". Prominences by {out['features']}; simulator {out['simulator']}.",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
+
+    def cell(r):
+        sd = None
+        if "rmse_draws_mm" in r and np.size(r["rmse_draws_mm"]) > 1:
+            sd = float(np.std(np.concatenate(r["rmse_draws_mm"]), ddof=1))
+        spread = f" +- {sd:.2f}" if sd is not None else ""
+        return (f"{r['rmse_mm']:.2f}{spread} / {100 * r['detection_rate']:.0f} % / "
+                f"{100 * r['false_positive_rate']:.0f} %")
+
+    for row in out["rows"]:
+        ev = row["results"]
+        z = ev["zero_shot"]["ratio_to_refit"]
+        desc = row["description"] + (f" (outside: {', '.join(row['outside_span'])})"
+                                     if row["outside_span"] else "")
+        cells = [desc, cell(ev["zero_shot"]),
+                 f"{z:.2f} ({'met' if z <= 1.5 else 'missed'})"]
+        cells += [cell(ev[f"cov_n{n}"]) for n in shots]
+        for n in shots:
+            r = ev[f"cov_n{n}"]
+            lo, hi = r["ratio_interval_90"]
+            cells.append(f"{r['ratio_to_refit']:.2f} [{lo:.2f}, {hi:.2f}] "
+                         f"({'met' if r['ratio_to_refit'] <= 1.1 else 'missed'})")
+        cells += [cell(ev[f"plain_n{n}"]) + f" ({ev[f'plain_n{n}']['ratio_to_refit']:.2f}x)"
+                  for n in shots]
+        cells += [cell(ev["library"]) + f" ({ev['library']['ratio_to_refit']:.2f}x)",
+                  cell(ev["refit"]) + " (folds " + ", ".join(
+                      f"{v:.2f}" for v in ev["refit"]["rmse_folds_mm"]) + ")",
+                  _lacking(row)]
+        lines.append("| " + " | ".join(cells) + " |")
+    t = out["timings_s"]
+    lines += ["", "Wall time (s): " + ", ".join(f"{k} {v:.0f}" for k, v in t.items())
+              + f", total {out['total_s']:.0f}."]
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reduced", action="store_true", help="small campaigns, two targets")
@@ -510,9 +829,22 @@ def main(argv=None) -> int:
     ap.add_argument("--shape", choices=SHAPES, default="pooled",
                     help="shared shape of the transfer: the source model or a fit on the "
                          "pooled source phantoms")
-    ap.add_argument("--targets", nargs="+", default=None, choices=tuple(TARGETS),
-                    help="only these targets (results written with their names appended)")
+    ap.add_argument("--targets", nargs="+", default=None, choices=(*TARGETS, *OUTSIDE),
+                    help="only these targets (results written with their names appended; "
+                         "the OUTSIDE ones with --covariate only)")
+    ap.add_argument("--covariate", action="store_true",
+                    help="issue 19: zero-shot and few-shot with the covariate model "
+                         "(writes results/transfer_covariate*.md)")
+    ap.add_argument("--method", choices=("svi", "nuts"), default="svi",
+                    help="with --covariate: how the covariate model is fitted")
+    ap.add_argument("--library", type=int, default=None,
+                    help="with --covariate: library phantoms (default: COV_SIZES)")
     a = ap.parse_args(argv)
+    if a.covariate:
+        run_covariate(a.reduced, cache=a.cache, seed=a.seed,
+                      log=lambda m: print(m, file=sys.stderr), repeats=a.repeats,
+                      targets=a.targets, method=a.method, library=a.library)
+        return 0
     run(a.reduced, cache=a.cache, seed=a.seed, log=lambda m: print(m, file=sys.stderr),
         repeats=a.repeats, population=a.population, targets=a.targets,
         df=a.df if a.df in (None, "auto") else float(a.df), shape=a.shape)

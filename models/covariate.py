@@ -169,13 +169,14 @@ class CovariateSpec:
         return p.reshape((*u.shape[:-1], self.n_basis))
 
     def as_array(self, covariates: dict, where: str = "covariates",
-                 check_span: bool = True) -> np.ndarray:
+                 check_span: bool = True, extrapolate: bool = False) -> np.ndarray:
         """The covariates of one tissue as an array in :attr:`names` order.
 
         Args:
             covariates: name -> value; a missing *optional* one (or None) is NaN.
             where: what to name in errors and warnings.
             check_span: warn outside the span, refuse beyond :data:`MAX_EXTRAPOLATION`.
+            extrapolate: warn instead of refusing beyond it (the caller's explicit choice).
 
         Raises:
             ValueError: a required covariate missing, a value not finite.
@@ -196,12 +197,13 @@ class CovariateSpec:
                 raise ValueError(f"{where}.{n}: expected a finite value, got {v}")
             out[j] = v
         if check_span:
-            self.check_span(out, where)
+            self.check_span(out, where, extrapolate)
         return out
 
-    def check_span(self, values, where: str = "covariates") -> None:
+    def check_span(self, values, where: str = "covariates", extrapolate: bool = False) -> None:
         """Warn (:class:`CovariateSpanWarning`) for values outside the span, refuse
-        (``ValueError``) those beyond :data:`MAX_EXTRAPOLATION` of it; NaN is skipped."""
+        (``ValueError``) those beyond :data:`MAX_EXTRAPOLATION` of it unless
+        ``extrapolate``; NaN is skipped."""
         v = np.asarray(values, np.float64)
         for j, n in enumerate(self.names):
             x, lo, hi = v[..., j], self.lo[j], self.hi[j]
@@ -210,12 +212,13 @@ class CovariateSpec:
                 continue
             span = hi - lo
             worst = float(np.max(np.maximum(lo - x, x - hi)))
-            if worst > MAX_EXTRAPOLATION * span + 1e-9:
+            if worst > MAX_EXTRAPOLATION * span + 1e-9 and not extrapolate:
                 raise ValueError(
                     f"{where}.{n}: {x.ravel()[np.argmax(np.maximum(lo - x, x - hi))]:g} is "
                     f"{worst:g} outside the library's span [{lo:g}, {hi:g}], more than "
                     f"{MAX_EXTRAPOLATION:g} of the span: the covariate model does not "
-                    f"extrapolate that far (calibrate a few sweeps and transfer instead)")
+                    f"extrapolate that far (calibrate a few sweeps and transfer instead, "
+                    f"or ask for it: extrapolate=True, jaxpalp transfer --extrapolate)")
             if worst > 1e-9:
                 warnings.warn(
                     f"{where}.{n}: outside the library's span [{lo:g}, {hi:g}] by {worst:g}; "

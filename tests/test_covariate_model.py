@@ -250,6 +250,9 @@ def test_missing_and_out_of_span_covariates(fitted):
     far = 30.0 + (MAX_EXTRAPOLATION + 0.1) * 8.0
     with pytest.raises(ValueError, match="does not extrapolate that far"):
         T.zero_shot(cm, {"thickness_mm": far, "speed_mm_s": 24.0})
+    with pytest.warns(CovariateSpanWarning):  # asked for: extrapolates, with a warning
+        T.population_for(cm, {"thickness_mm": far, "speed_mm_s": 24.0}, n=64,
+                         extrapolate=True)
     with pytest.raises(ValueError, match="finite"):
         T.zero_shot(cm, {"thickness_mm": float("nan"), "speed_mm_s": 24.0})
     with pytest.raises(ValueError, match="expected a span lo < hi"):  # a constant covariate
@@ -299,8 +302,9 @@ def test_map_without_nodules_lacks_the_diameter(tmp_path):
 def _args(tmp_path, **kw):
     base = dict(source=None, new_calibration=None, out=str(tmp_path / "zs.nc"), phantom=None,
                 speed_mm_s=None, lateral_indentation_mm=None, longitudinal_indentation_mm=None,
-                modulus_kpa=None, nodes=8, method="svi", guide="mvn", population=None, seed=0,
-                max_steps=10, num_warmup=5, num_samples=5, num_chains=1, name="")
+                modulus_kpa=None, extrapolate=False, nodes=8, method="svi", guide="mvn",
+                population=None, seed=0, max_steps=10, num_warmup=5, num_samples=5,
+                num_chains=1, name="")
     return argparse.Namespace(**(base | kw))
 
 

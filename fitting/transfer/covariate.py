@@ -348,8 +348,10 @@ def _nodes(n: int, dim: int, seed: int) -> np.ndarray:
 
 
 def phi_draws(model: CovariateModel, covariates: dict, n: int, *, seed: int = 0,
-              where: str = "covariates") -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Draws of a new tissue's phi under the covariate model (module docstring).
+              where: str = "covariates",
+              extrapolate: bool = False) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Draws of a new tissue's phi under the covariate model (module docstring);
+    ``extrapolate``: warn instead of refusing covariates far outside the span.
 
     Returns:
         direction -> (index of the paired shape draw, shape (n,); phi, shape (n, 7)).
@@ -364,7 +366,8 @@ def phi_draws(model: CovariateModel, covariates: dict, n: int, *, seed: int = 0,
     out = {}
     for i, (d, cf) in enumerate(model.fits.items()):
         spec = cf.covariates
-        c = spec.as_array(per[d], f"{where}.{d}" if len(model.fits) > 1 else where)
+        c = spec.as_array(per[d], f"{where}.{d}" if len(model.fits) > 1 else where,
+                          extrapolate=extrapolate)
         unknown = np.flatnonzero(~np.isfinite(c))
         u = _nodes(n, N_TISSUE + unknown.size, seed + 7919 * i)
         z = norm.ppf(u[:, :N_TISSUE])
@@ -381,7 +384,8 @@ def phi_draws(model: CovariateModel, covariates: dict, n: int, *, seed: int = 0,
 
 
 def zero_shot(model: CovariateModel, covariates: dict, *, n_nodes: int = 32, seed: int = 0,
-              name: str = "", description: str = "") -> FittedModel:
+              extrapolate: bool = False, name: str = "",
+              description: str = "") -> FittedModel:
     """A likelihood model for a described phantom with no sweeps (module docstring).
 
     Args:
@@ -391,6 +395,8 @@ def zero_shot(model: CovariateModel, covariates: dict, *, n_nodes: int = 32, see
         n_nodes: latent-effect nodes = draws of the returned model (use
             ``predictive_table(..., n_draws=n_nodes)`` to integrate them all).
         seed: the nodes' scrambling.
+        extrapolate: accept covariates beyond ``models.covariate.MAX_EXTRAPOLATION`` of
+            the library's span (with a warning) instead of refusing them.
         name, description: provenance.
 
     Returns:
@@ -401,7 +407,7 @@ def zero_shot(model: CovariateModel, covariates: dict, *, n_nodes: int = 32, see
     """
     if int(n_nodes) < 1:
         raise ValueError(f"n_nodes: expected >= 1, got {n_nodes}")
-    draws = phi_draws(model, covariates, int(n_nodes), seed=seed)
+    draws = phi_draws(model, covariates, int(n_nodes), seed=seed, extrapolate=extrapolate)
     fits, info = {}, {}
     for d, (idx, phi) in draws.items():
         sf = model.shape.fit(d)
@@ -422,23 +428,25 @@ def zero_shot(model: CovariateModel, covariates: dict, *, n_nodes: int = 32, see
 
 
 def population_for(model: CovariateModel, covariates: dict, *, n: int = 1024,
-                   seed: int = 0) -> dict[str, PopulationPrior]:
+                   seed: int = 0, extrapolate: bool = False) -> dict[str, PopulationPrior]:
     """The population prior of a new tissue with these covariates: the moment-matched
     normal of :func:`phi_draws` (mean, sd over ``n`` node x posterior draws)."""
     out = {}
-    for d, (_, phi) in phi_draws(model, covariates, n, seed=seed).items():
+    for d, (_, phi) in phi_draws(model, covariates, n, seed=seed,
+                                 extrapolate=extrapolate).items():
         out[d] = PopulationPrior(tuple(phi.mean(0)), tuple(np.maximum(phi.std(0), 1e-3)),
                                  model.fits[d].n_tissues)
     return out
 
 
 def few_shot_transfer(model: CovariateModel, covariates: dict, new_calibration: Calibration,
-                      **kw) -> FittedModel:
+                      *, extrapolate: bool = False, **kw) -> FittedModel:
     """Few-shot transfer with covariates: :func:`fitting.transfer.transfer` of the shared
     shape with :func:`population_for`'s prior (keyword arguments go to ``transfer``)."""
     from .api import transfer
 
-    pops = population_for(model, covariates, seed=int(kw.get("seed", 0)))
+    pops = population_for(model, covariates, seed=int(kw.get("seed", 0)),
+                          extrapolate=extrapolate)
     out = transfer(model.shape, new_calibration, population=pops, **kw)
     meta = dict(out.meta)
     fi = dict(meta.get("fit_info") or {})

@@ -80,7 +80,8 @@ def _with_covariates(args, source, write_netcdf, names) -> int:
                 f"{n} {'unknown (integrated over the library span)' if c[n] is None else c[n]}"
                 for n in used))
     if args.new_calibration is None:
-        model = zero_shot(cm, covs, n_nodes=args.nodes, seed=args.seed, name=args.name)
+        model = zero_shot(cm, covs, n_nodes=args.nodes, seed=args.seed, name=args.name,
+                          extrapolate=args.extrapolate)
         write_netcdf(model, args.out)
         print(f"zero-shot model of {args.phantom} from {args.source} ({args.nodes} "
               f"latent-effect nodes, no sweeps) -> {args.out}")
@@ -90,7 +91,8 @@ def _with_covariates(args, source, write_netcdf, names) -> int:
 
     cal = load_new_calibration(args.new_calibration)
     model = few_shot_transfer(
-        cm, covs, cal, method=args.method, guide=args.guide, seed=args.seed,
+        cm, covs, cal, extrapolate=args.extrapolate, method=args.method, guide=args.guide,
+        seed=args.seed,
         max_steps=args.max_steps, num_warmup=args.num_warmup, num_samples=args.num_samples,
         num_chains=args.num_chains, progress=None, name=args.name)
     write_netcdf(model, args.out)
@@ -123,6 +125,9 @@ def add_arguments(p) -> None:
                    help="with --phantom: the silicone's shear modulus where known (default: "
                         "the map's tissue.shear_modulus_kpa or simulation.shear_modulus_kpa, "
                         "else unknown)")
+    p.add_argument("--extrapolate", action="store_true",
+                   help="with --phantom: accept covariates far outside the library's span "
+                        "(warns) instead of refusing them")
     p.add_argument("--nodes", type=int, default=32,
                    help="zero-shot: latent-effect nodes (draws of the new model)")
     p.add_argument("--method", choices=("svi", "nuts"), default="svi")
