@@ -231,6 +231,10 @@ def test_file_round_trip_and_a_plain_model_is_refused(fitted, tmp_path):
         np.testing.assert_allclose(back.fits[d].tau, cf.tau, rtol=1e-5)
     with pytest.raises(ValueError, match="not a covariate model"):
         T.covariate_model_of(cm.shape.__class__(cm.shape.fits, "svi"), "plain")
+    shipped = T.load_default_covariate_model()  # the package data reads back, named
+    assert shipped.shape.meta["synthetic"] and set(shipped.fits) == {"lateral",
+                                                                     "longitudinal"}
+    assert shipped.fits["lateral"].covariates.names == T.DEFAULT_COVARIATES
     bad = read_netcdf(tmp_path / "cov.nc")
     bad.meta["fit_info"]["covariate"]["schema_version"] = 99
     write_netcdf(bad, tmp_path / "bad.nc")

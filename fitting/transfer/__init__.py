@@ -39,6 +39,7 @@ from __future__ import annotations
 
 from .api import GUIDES, METHODS, POPULATION_METHODS, learn_population, transfer
 from .covariate import (
+    DEFAULT_COVARIATE_MODEL,
     DEFAULT_COVARIATES,
     CovariateFit,
     CovariateModel,
@@ -47,6 +48,7 @@ from .covariate import (
     few_shot_transfer,
     fit_covariate_model,
     load_covariate_model,
+    load_default_covariate_model,
     phi_draws,
     population_for,
     save_covariate_model,
@@ -74,8 +76,10 @@ __all__ = [
     "closed_loop", "controller_grid", "few_shot", "learn_population", "load_new_calibration",
     "load_population", "population_of", "save_population", "shape_prior", "split_trials",
     "transfer", "with_population",
-    "DEFAULT_COVARIATES", "LIBRARY_SPAN", "CovariateFit", "CovariateModel",
+    "DEFAULT_COVARIATES", "DEFAULT_COVARIATE_MODEL", "LIBRARY_SPAN", "CovariateFit",
+    "CovariateModel",
     "covariate_model_of", "covariates_from_map", "few_shot_transfer", "fit_covariate_model",
-    "library_covariates", "library_design", "load_covariate_model", "phi_draws",
+    "library_covariates", "library_design", "load_covariate_model",
+    "load_default_covariate_model", "phi_draws",
     "population_for", "save_covariate_model", "simulate_library", "zero_shot",
 ]

@@ -73,9 +73,10 @@ from .hierarchy import _rows, shape_prior
 from .inputs import check_compatible
 
 __all__ = [
-    "DEFAULT_COVARIATES", "STORED_DRAWS", "CovariateFit", "CovariateModel",
-    "covariate_model_of", "covariates_from_map", "few_shot_transfer", "fit_covariate_model",
-    "load_covariate_model", "phi_draws", "population_for", "save_covariate_model", "zero_shot",
+    "DEFAULT_COVARIATES", "DEFAULT_COVARIATE_MODEL", "STORED_DRAWS", "CovariateFit",
+    "CovariateModel", "covariate_model_of", "covariates_from_map", "few_shot_transfer",
+    "fit_covariate_model", "load_covariate_model", "load_default_covariate_model",
+    "phi_draws", "population_for", "save_covariate_model", "zero_shot",
 ]
 
 #: The covariates a library fit uses by default, and those that may be unknown later.
@@ -214,7 +215,7 @@ def fit_covariate_model(
     covariates: Sequence[dict],
     *,
     names: Sequence[str] = DEFAULT_COVARIATES,
-    optional: Sequence[str] = DEFAULT_OPTIONAL,
+    optional: Sequence[str] | None = None,
     degree: int = 2,
     method: str = "svi",
     guide: str = "mvn",
@@ -243,7 +244,8 @@ def fit_covariate_model(
             ``{direction: {name: value}}`` (the indentation differs by direction).
         names: the covariates the model uses (``models.covariate.COVARIATES``); their span
             is the tissues' (each must vary across the tissues).
-        optional: names that may be unknown at prediction time.
+        optional: names that may be unknown at prediction time (default: those of
+            :data:`DEFAULT_OPTIONAL` among ``names``).
         degree: Legendre degree per covariate.
         method, guide: "svi" (guide "mvn", "normal" or "delta") or "nuts".
         shape_inflation: factor on the pooled posterior's sd for the shared shape.
@@ -269,6 +271,8 @@ def fit_covariate_model(
     for c in cals:
         check_compatible(shape, c, min_sweeps=1)
     names = tuple(names)
+    if optional is None:
+        optional = tuple(n for n in DEFAULT_OPTIONAL if n in names)
     key = jax.random.PRNGKey(seed)
     out_fits, out_cov, info = {}, {}, {}
     for i, (direction, fit) in enumerate(shape.fits.items()):
@@ -578,3 +582,18 @@ def save_covariate_model(model: CovariateModel, path: str | os.PathLike) -> None
 def load_covariate_model(path: str | os.PathLike) -> CovariateModel:
     """Read a covariate model written by :func:`save_covariate_model`."""
     return covariate_model_of(read_netcdf(path), os.fspath(path))
+
+
+#: The shipped covariate model (``models`` package data; synthetic): fitted by
+#: ``benchmarks/eval_transfer.py --covariate`` on 8 simulated library phantoms and the
+#: source phantom (degree 1; its span is in its ``CovariateSpec``; docs/transfer.md).
+DEFAULT_COVARIATE_MODEL = "synthetic_covariate_v1.nc"
+
+
+def load_default_covariate_model() -> CovariateModel:
+    """The shipped covariate model (:data:`DEFAULT_COVARIATE_MODEL`)."""
+    from importlib import resources
+
+    ref = resources.files("models") / "data" / DEFAULT_COVARIATE_MODEL
+    with resources.as_file(ref) as p:
+        return load_covariate_model(p)
