@@ -43,6 +43,9 @@ issue: from 25 sweeps, depth RMSE within 20 % of the full refit's.
     .venv/bin/python benchmarks/eval_transfer.py --shape source --population default
                                                             # the earlier design
     .venv/bin/python benchmarks/eval_transfer.py --targets thick30 stiffer30 --repeats 3
+    .venv/bin/python benchmarks/eval_transfer.py --covariate --cache DIR
+                              # issue 19: zero-shot / few-shot with the covariate model
+                              # (run_covariate; results/transfer_covariate.md)
 
 Prominences: ``jaxpalp.signal.process`` when this tree has it (the one pipeline);
 otherwise :func:`reference_features`, the paper's recipe with scipy and pybaselines
@@ -809,6 +812,8 @@ def covariate_markdown(out: dict) -> str:
     t = out["timings_s"]
     lines += ["", "Wall time (s): " + ", ".join(f"{k} {v:.0f}" for k, v in t.items())
               + f", total {out['total_s']:.0f}."]
+    if out.get("note"):
+        lines += ["", out["note"]]
     return "\n".join(lines) + "\n"
 
 
