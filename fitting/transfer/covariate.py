@@ -379,7 +379,9 @@ def phi_draws(model: CovariateModel, covariates: dict, n: int, *, seed: int = 0,
         lo, hi = np.asarray(spec.lo), np.asarray(spec.hi)
         for j, col in enumerate(unknown):  # an unknown optional covariate: uniform on span
             cc[:, col] = lo[col] + u[:, N_TISSUE + j] * (hi[col] - lo[col])
-        idx = np.linspace(0, cf.n_draws - 1, u.shape[0]).round().astype(int)
+        # node j pairs with draw j S // n: equal contiguous blocks of Sobol nodes per draw
+        # (a block of 2^k nodes is itself balanced), or n evenly spaced draws if n <= S
+        idx = (np.arange(u.shape[0]) * cf.n_draws) // u.shape[0]
         basis = spec.basis(cc)
         phi = (cf.intercept[idx] + np.einsum("si,sip->sp", basis, cf.weights[idx])
                + cf.tau[idx] * z)
