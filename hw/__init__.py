@@ -18,6 +18,8 @@ Modules:
 * :mod:`hw.calibrate`: a calibration plan (``jaxpalp.calibration_plan``) run on any rig
   through the same run log, resumable, ending in the campaign file
   (``run_calibration``, ``campaign_from_log``).
+* :mod:`hw.view`: the live page of a run log (:class:`hw.view.ViewServer`, ``jaxpalp
+  view``), and :mod:`hw.export_mcap`: a run log as MCAP (``jaxpalp export --mcap``).
 * :mod:`hw.faults`: seeded hostile messages and run-log write faults (fault injection for
   the tests and ``benchmarks/rig_faults.py``).
 
