@@ -218,6 +218,7 @@ def campaign(
     progress: bool | None = None,
     tissue: str = "sim-ecoflex-00-10",
     site_range_mm: float = SITE_RANGE_MM,
+    share: tuple[int, int] | None = None,
 ) -> CampaignResult:
     """Run the paper's calibration protocol in simulation (deterministic for a key).
 
@@ -244,12 +245,20 @@ def campaign(
             trials sample the surface's unevenness over the nodule instead of repeating one
             patch; 0 puts every trial of a condition at y = 0 (one nodule, as on the
             paper's phantom).
+        share: ``(index, count)``: simulate only share ``index`` of ``count`` of every
+            direction's cells (:func:`share_indices` of the flattened (stiffness,
+            condition, trial) cells); the others stay NaN / invalid. Every sweep's key
+            is folded in from its cell, so the shares of one key merge into the whole
+            campaign (``fitting.distributed.campaign`` runs one share per process).
 
     Returns:
         A ``CampaignResult`` (Dataset, kept recordings).
     """
     conds = tuple(conditions)
     k_levels = _check_arguments(stiffnesses, conds, n_trials, directions, batch_size)
+    if share is not None and not (len(share) == 2 and 0 <= int(share[0]) < int(share[1])):
+        raise ValueError(f"campaign.share: expected (index, count) with 0 <= index < count, "
+                         f"got {share!r}")
     features_fn = signal_features if features_fn is None else features_fn
     seed = int(np.asarray(jax.random.key_data(key)).ravel()[-1]) if key is not None else 0
     k_surf, k_sweeps = jax.random.split(key)
@@ -258,8 +267,10 @@ def campaign(
     shift = np.zeros((len(DIRECTIONS), n_trials))
     shift[0] = LATERAL_SHIFT_STEP_MM * (np.arange(n_trials) // LATERAL_REPEATS)
     out = _Outputs.empty((len(DIRECTIONS), len(k_levels), len(conds), n_trials))
+    n_cells = out.data["valid"][0].size
+    n_share = n_cells if share is None else share_indices(n_cells, *share).size
     bar = _progress_bar(sys.stderr.isatty() if progress is None else progress,
-                        len(directions) * out.data["valid"][0].size)
+                        len(directions) * n_share)
     for direction in directions:
         protocol = default_protocol(direction, **_overrides_for(protocol_overrides, direction))
         cells = _direction_cells(
@@ -267,7 +278,7 @@ def campaign(
             conds, site_y, shift[0], surface, phantom_overrides or {}, probe_overrides or {},
             batch_size,
         )
-        _run_direction(cells, conds, features_fn, keep_raw, tissue, out, bar)
+        _run_direction(cells, conds, features_fn, keep_raw, tissue, out, bar, share)
     if bar is not None:
         bar.close()
     attrs = {"tissue": tissue, "synthetic": 1, "seed": seed, "n_raw_kept": len(out.kept)}
@@ -353,16 +364,29 @@ class _Outputs(NamedTuple):
         return cls(data, {})
 
 
+def share_indices(n: int, index: int, count: int) -> np.ndarray:
+    """Share ``index`` of ``count`` of ``n`` items: a contiguous block of ``range(n)``
+    (``np.array_split``: the first ``n % count`` shares hold one item more). The shares of
+    every index partition ``range(n)`` in order."""
+    if not (isinstance(count, int | np.integer) and count >= 1 and 0 <= index < count):
+        raise ValueError(f"share: expected 0 <= index < count, got index {index!r}, "
+                         f"count {count!r}")
+    return np.array_split(np.arange(int(n)), int(count))[int(index)]
+
+
 def _run_direction(c: _Cells, conds, features_fn: FeaturesFn, keep_raw: int, tissue: str,
-                   out: _Outputs, bar) -> None:
+                   out: _Outputs, bar, share: tuple[int, int] | None = None) -> None:
     """Simulate and process every cell of one direction, batch by batch, into ``out``.
 
     Simulate ahead: a worker thread runs the simulator on batch j + 1 while this thread
     extracts the features of batch j (XLA releases the GIL, so the two use both cores of a
     small machine). The result does not depend on the overlap.
     """
-    n = c.ki.size
-    batches = [np.arange(lo, min(lo + c.batch_size, n)) for lo in range(0, n, c.batch_size)]
+    cells = np.arange(c.ki.size) if share is None else share_indices(c.ki.size, *share)
+    n = cells.size
+    if n == 0:
+        return
+    batches = [cells[lo:lo + c.batch_size] for lo in range(0, n, c.batch_size)]
     with ThreadPoolExecutor(max_workers=1) as pool:
         ahead = pool.submit(_simulate_batch, batches[0], c)
         for j, idx in enumerate(batches):
