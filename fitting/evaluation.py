@@ -46,6 +46,8 @@ from jaxpalp.grid import ZERO_POINTS
 from jaxpalp.metrics import summarise
 from jaxpalp.summary import result_dict, sweep_rows
 
+from . import distributed
+
 CASE_DEPTHS_MM = (2.0, 4.0, 6.0, 8.0)
 
 
@@ -115,9 +117,10 @@ def run_configuration(
                       thresholds=cfg.thresholds, rule=rule)
     look = jnp.asarray(condition_lookup(grid, CASE_DEPTHS_MM))
     cells = protocol_cells(grid, CASE_DEPTHS_MM, cfg.episodes_per_case)
-    out, _ = run_batched(ctrl, cells, key, progress=cfg.progress, desc=f"{rule}",
-                         chunk=_chunk(ctrl),
-                         episode=(campaign_episode, (jnp.asarray(prominence), look)))
+    # in a jax.distributed job each process runs its share of the episodes (gathered)
+    run = distributed.run_batched if jax.process_count() > 1 else run_batched
+    out, _ = run(ctrl, cells, key, progress=cfg.progress, desc=f"{rule}", chunk=_chunk(ctrl),
+                 episode=(campaign_episode, (jnp.asarray(prominence), look)))
     return ctrl, out
 
 

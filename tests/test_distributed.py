@@ -15,6 +15,28 @@ from jaxpalp.sim.campaign import share_indices
 HERE = Path(__file__).resolve().parent
 
 
+def _job(tmp_path, what: str) -> dict:
+    """Run the two-process job of distributed_worker.py; process 0's gathered result."""
+    addr = f"127.0.0.1:{distributed.free_port()}"
+    env = {**os.environ, "JAX_PLATFORMS": "cpu",
+           "PYTHONPATH": os.pathsep.join([str(HERE.parent), os.environ.get("PYTHONPATH", "")])}
+    out = tmp_path / f"{what}.npz"
+    procs = [subprocess.Popen([sys.executable, str(HERE / "distributed_worker.py"), addr, "2",
+                               str(i), str(out), what], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT) for i in range(2)]
+    logs = []
+    for p in procs:
+        try:
+            logs.append(p.communicate(timeout=300)[0])
+        except subprocess.TimeoutExpired:  # the other one failed: stop both, show why
+            for q in procs:
+                q.kill()
+            logs.append(p.communicate()[0])
+    text = "\n".join(b.decode(errors="replace") for b in logs)
+    assert all(p.returncode == 0 for p in procs), text[-4000:]
+    return dict(np.load(out))
+
+
 def test_two_processes_equal_one(tmp_path):
     from distributed_worker import CHUNK, episodes
 
@@ -22,20 +44,25 @@ def test_two_processes_equal_one(tmp_path):
     # from the compilation cache (conftest's JAX_COMPILATION_CACHE_DIR, inherited)
     ctrl, episode, cells, key = episodes()
     ref, _ = distributed.run_batched(ctrl, cells, key, episode=episode, chunk=CHUNK)
-    addr = f"127.0.0.1:{distributed.free_port()}"
-    env = {**os.environ, "JAX_PLATFORMS": "cpu",
-           "PYTHONPATH": os.pathsep.join([str(HERE.parent), os.environ.get("PYTHONPATH", "")])}
-    out = tmp_path / "gathered.npz"
-    procs = [subprocess.Popen([sys.executable, str(HERE / "distributed_worker.py"), addr, "2",
-                               str(i), str(out)], env=env, stdout=subprocess.PIPE,
-                              stderr=subprocess.STDOUT) for i in range(2)]
-    logs = [p.communicate(timeout=120)[0].decode(errors="replace") for p in procs]
-    assert all(p.returncode == 0 for p in procs), "\n".join(logs)[-3000:]
-    got = np.load(out)
+    got = _job(tmp_path, "episodes")
     for name, want in ref._asdict().items():
         if want is not None:
             np.testing.assert_array_equal(got[name], want, err_msg=name)
     assert len(set(got["sweeps"].tolist())) > 1  # the episodes differ from one another
+
+
+@pytest.mark.skipif(os.environ.get("JAXPALP_DISTRIBUTED_CAMPAIGN") != "1",
+                    reason="~1.5 min (the simulator compiles in each process): set "
+                    "JAXPALP_DISTRIBUTED_CAMPAIGN=1")
+def test_campaign_two_processes_equal_one(tmp_path):
+    import jax
+    from distributed_worker import small_campaign
+
+    ref = small_campaign(jax.random.key(7))
+    got = _job(tmp_path, "campaign")
+    assert bool(ref["valid"].all())
+    for name, want in ref.items():
+        np.testing.assert_array_equal(got[name], want, err_msg=name)
 
 
 def test_shares_partition_in_order():
@@ -64,3 +91,21 @@ def test_bad_shares():
         distributed.campaign(None, share=(0, 2))
     with pytest.raises(ValueError, match="processes"):
         distributed.launch_local(["evaluate"], 0)
+
+
+def test_evaluate_job_options():
+    import argparse
+
+    from jaxpalp.cli import evaluate
+
+    p = argparse.ArgumentParser()
+    evaluate.add_arguments(p)
+    args = p.parse_args(["--reduced", "--rules", "eig", "--seed", "3", "--processes", "2"])
+    # what each process of a local job runs: the same options, without the job's own
+    assert evaluate._child_argv(args) == ["evaluate", "--rules", "eig", "--reduced",
+                                          "--seed", "3"]
+    for bad, match in ((["--processes", "0"], "--processes"),
+                       (["--processes", "2", "--coordinator", "h:1"], "--processes"),
+                       (["--coordinator", "h:1"], "give all three")):
+        with pytest.raises(ValueError, match=match):
+            evaluate.run(p.parse_args(bad))

@@ -50,18 +50,66 @@ def write_report(study, out_dir) -> dict:
     return results
 
 
+#: The options that make one process of a job (not passed on by ``--processes``).
+_JOB_OPTIONS = ("processes", "coordinator", "num_processes", "process_id")
+
+
+def _child_argv(args) -> list[str]:
+    """``evaluate`` and the options of ``args`` that differ from their defaults, without
+    the job's own: the command line of each process ``--processes`` starts."""
+    import argparse
+
+    p = argparse.ArgumentParser(add_help=False)
+    add_arguments(p)
+    argv = ["evaluate"]
+    for a in p._actions:
+        v = getattr(args, a.dest, a.default)
+        if not a.option_strings or a.dest in _JOB_OPTIONS or v == a.default:
+            continue
+        argv += [a.option_strings[-1]] if a.nargs == 0 else [a.option_strings[-1], str(v)]
+    return argv
+
+
+def _join_job(args) -> int:
+    """Join the jax.distributed job the options name (before any backend starts); this
+    process's index (0 without a job)."""
+    given = [args.coordinator is not None, args.num_processes is not None,
+             args.process_id is not None]
+    if not any(given):
+        return 0
+    if not all(given):
+        raise ValueError("--coordinator, --num-processes and --process-id: give all three "
+                         "(or --processes N for a local job)")
+    from fitting.distributed import initialize
+
+    return initialize(args.coordinator, args.num_processes, args.process_id)[0]
+
+
 def run(args) -> int:
     """``jaxpalp evaluate``: run the study, write the report, print the overall lines."""
+    if args.processes is not None:
+        if args.processes < 1 or args.coordinator is not None:
+            raise ValueError(f"--processes: expected an int >= 1 and no --coordinator (it "
+                             f"starts its own local job), got {args.processes}")
+        if args.processes > 1:
+            from fitting.distributed import launch_local
+
+            return launch_local(_child_argv(args), args.processes)
+    rank = _join_job(args)
+
     import jax
 
     import models
     from fitting.data import from_campaign, load_calibration
+    from fitting.distributed import campaign
     from fitting.evaluation import EvalConfig, run_study
     from jaxpalp.controller import RULES, Thresholds
     from jaxpalp.io import machine_description
-    from jaxpalp.sim.campaign import campaign, load_campaign
+    from jaxpalp.sim.campaign import load_campaign
 
     host = machine_description()
+    if jax.process_count() > 1:
+        host += f"; {jax.process_count()} processes (jax.distributed)"
     rules = tuple(args.rules.split(",")) if args.rules else RULES
     for r in rules:
         if r not in RULES:
@@ -115,6 +163,11 @@ def run(args) -> int:
     )
     study = run_study(model, kde, args.train_seed, test_ds, args.test_seed, cfg,
                       machine=host, model_name=model_name)
+    if rank != 0:  # every process holds the whole study; process 0 writes it
+        from fitting.distributed import shutdown
+
+        shutdown()
+        return 0
     results = write_report(study, args.out)
     for k, s in results["prominence"].items():
         o = s["overall"]
@@ -131,6 +184,10 @@ def run(args) -> int:
                   f"{o.get('coverage_90', float('nan')):.3f}  median sweeps "
                   f"{o.get('sweeps_median', float('nan')):.1f}")
     print(f"report written to {args.out}/report.md")
+    if jax.process_count() > 1:
+        from fitting.distributed import shutdown
+
+        shutdown()
     return 0
 
 
@@ -160,3 +217,15 @@ def add_arguments(p) -> None:
     p.add_argument("--out", default="evaluation", help="output folder (default ./evaluation)")
     add_site_argument(p, "the trace level runs each rule with it too ('<rule>+site')")
     add_zero_argument(p)
+    job = p.add_argument_group(
+        "processes and hosts (jax.distributed: each process simulates its share of the "
+        "campaigns and runs its share of the prominence-level episodes; process 0 writes "
+        "the report)")
+    job.add_argument("--processes", type=int, default=None, metavar="N",
+                     help="run as N local processes on loopback")
+    job.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                     help="the job's coordinator (process 0's host and a free port)")
+    job.add_argument("--num-processes", type=int, default=None, metavar="N",
+                     help="processes in the job")
+    job.add_argument("--process-id", type=int, default=None, metavar="I",
+                     help="this process's index (0 .. N - 1)")
