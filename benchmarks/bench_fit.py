@@ -47,7 +47,13 @@ def _trial_index(cal) -> np.ndarray:
     return np.tile(np.arange(n_trials), len(cal) // n_trials)
 
 
-def run(campaign: str | None = None, nuts: bool = True) -> dict:
+def run(campaign: str | None = None, nuts: bool = True, scores: bool = True,
+        kde_repeats: int = 5) -> dict:
+    """The figures; ``nuts`` / ``scores`` add NUTS and the held-out / depth-6 scores (not
+    ratios: ``make bench`` leaves them out for its time budget). The KDE route's fit time
+    is the median of ``kde_repeats`` fits (it takes milliseconds)."""
+    import statistics
+
     from common import row
 
     from fitting import diagnostics, fit_nuts, fit_svi
@@ -62,9 +68,12 @@ def run(campaign: str | None = None, nuts: bool = True) -> dict:
     out["svi_steps"] = {d: v["steps"] for d, v in svi.meta["fit_info"].items()}
     out["svi_converged"] = {d: v["converged"] for d, v in svi.meta["fit_info"].items()}
     out["n_components"] = {d: f.spec.n_components for d, f in svi.fits.items()}
-    t0 = time.perf_counter()
-    fit_kde(cal)
-    out["kde_fit_s"] = time.perf_counter() - t0
+    kde_s = []
+    for _ in range(max(1, kde_repeats)):
+        t0 = time.perf_counter()
+        fit_kde(cal)
+        kde_s.append(time.perf_counter() - t0)
+    out["kde_fit_s"] = statistics.median(kde_s)
     if nuts:
         t0 = time.perf_counter()
         mc = fit_nuts(cal, progress=False)
@@ -82,6 +91,18 @@ def run(campaign: str | None = None, nuts: bool = True) -> dict:
             d: v["mean_leapfrog_steps"] for d, v in mc.meta["fit_info"].items()
         }
 
+    if scores:
+        _scores(cal, out)
+    # one row for benchmarks/run_all.py: SVI fit vs the KDE route's fit, all figures attached
+    return row("fit_svi_whole_campaign", out["svi_fit_s"], out["kde_fit_s"],
+               "KDE route (models.kde, numpy)", target="SVI <= 20 s, NUTS <= 180 s", **out)
+
+
+def _scores(cal, out: dict) -> None:
+    """Held-out and depth-6 mean log predictive densities, mixture vs KDE, into ``out``."""
+    from fitting import diagnostics, fit_svi
+    from models import fit_kde
+
     trial = _trial_index(cal)
     test = trial % 5 == 4
     train, held = cal.select(~test), cal.select(test)
@@ -94,9 +115,6 @@ def run(campaign: str | None = None, nuts: bool = True) -> dict:
     m6 = fit_svi(no6, progress=False)
     out["depth6_mlpd_mixture"] = diagnostics.mean_log_predictive_density(m6, only6)
     out["depth6_mlpd_kde_linear"] = diagnostics.mean_log_predictive_density(fit_kde(no6), only6)
-    # one row for benchmarks/run_all.py: SVI fit vs the KDE route's fit, all figures attached
-    return row("fit_svi_whole_campaign", out["svi_fit_s"], out["kde_fit_s"],
-               "KDE route (models.kde, numpy)", target="SVI <= 20 s, NUTS <= 180 s", **out)
 
 
 def main() -> None:

@@ -1,10 +1,17 @@
 """``make bench``: every side-by-side benchmark, its ratio against the recorded one.
 
 Each ``bench_*.py`` module exposes ``run()`` returning result rows (see common.row):
-jaxpalp's figure, the reference's, their ratio (> 1 means jaxpalp is faster). The ratios
-recorded on the reference machine live in ``recorded.json``; a ratio that falls below
-half of its recorded value fails the run (exit 1). ``--record`` rewrites recorded.json
-with this run's figures, the machine and the date; ``--only NAME`` runs one module.
+jaxpalp's figure and its reference's, both measured in this run, in this process, and
+their ratio (> 1 means jaxpalp is faster). Only those ratios can fail the run: one that
+falls below half of the ratio recorded in ``recorded.json`` fails it (exit 1), so a
+slower or busier machine, which slows both sides, does not. Absolute figures (times,
+rates) and constants (the paper's 27 h FE time) are printed beside the table with their
+targets, never asserted. The run's wall time is printed against its budget (10 min on
+the recording machine), also not asserted.
+
+``--record`` rewrites recorded.json with this run's rows, the machine and the date;
+``--only NAME`` runs one module; ``--full`` adds the slow figures that are not ratios
+(NUTS on the whole campaign, the held-out fit scores: ~5 min more).
 """
 
 from __future__ import annotations
@@ -14,6 +21,7 @@ import datetime
 import importlib
 import json
 import sys
+import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -29,6 +37,10 @@ MODULES = (
     "bench_fit",
     "bench_rig_latency",
 )
+#: ``run()`` arguments of ``make bench`` (the modules' own defaults with ``--full``).
+FAST = {"bench_fit": {"nuts": False, "scores": False}}
+#: The wall time ``make bench`` is meant to fit in on the recording machine (s).
+BUDGET_S = 600.0
 
 
 def _as_rows(module: str, r: dict) -> dict:
@@ -39,11 +51,6 @@ def _as_rows(module: str, r: dict) -> dict:
         return row("40k-sample sweep -> prominence", r["jaxpalp_s"], r["reference_s"],
                    "scipy savgol_filter + pybaselines asls", target=">= 10x, <= 5 ms",
                    **{k: v for k, v in r.items() if not k.endswith("_s")})
-    if module == "bench_campaign":
-        return row(f"campaign, {r['n_sweeps']} sweeps with features",
-                   r["campaign_warm_with_features_s"], r["paper_fe_reference_s"],
-                   "the paper's 2D FE, 27 h on 16 cores (not run)", target="<= 60 s",
-                   simulate_warm_s=r["simulate_warm_s"], simulate_cold_s=r["simulate_cold_s"])
     raise ValueError(f"{module}: run() returned no 'name': {sorted(r)}")
 
 
@@ -53,13 +60,31 @@ def _fmt(v: float, unit: str) -> str:
     return f"{v:,.0f} {unit}"
 
 
+def _absolute(rows: list[dict]) -> list[str]:
+    """The absolute figures and constants of the rows (printed, never asserted)."""
+    lines = []
+    for r in rows:
+        lines.append(f"- {r['name']}: jaxpalp {_fmt(r['jaxpalp'], r['unit'])}, reference "
+                     f"{_fmt(r['reference'], r['unit'])}" + (f" (target {r['target']})"
+                                                            if r.get("target") else ""))
+        for k, what in r.get("constants", {}).items():
+            v = r.get(k)
+            lines.append(f"  - {k}: {v:.6g} ({what})" if isinstance(v, float)
+                         else f"  - {k}: {v} ({what})")
+    return lines
+
+
 def main(argv=None) -> int:
     from common import machine
 
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--record", action="store_true", help="write recorded.json")
     ap.add_argument("--only", help="run one benchmark module")
+    ap.add_argument("--full", action="store_true",
+                    help="the modules' own defaults (NUTS and the fit scores too)")
     args = ap.parse_args(argv)
+    t_start = time.perf_counter()
+    wall = {}
     recorded_path = HERE / "recorded.json"
     recorded = json.loads(recorded_path.read_text()) if recorded_path.exists() else {}
     rows, errors = [], []
@@ -69,14 +94,18 @@ def main(argv=None) -> int:
         if not (HERE / f"{name}.py").exists():
             print(f"[skip] {name}: not present")
             continue
+        t0 = time.perf_counter()
         try:
             mod = importlib.import_module(name)
-            out = mod.run()
+            out = mod.run(**({} if args.full else FAST.get(name, {})))
             rows.extend(_as_rows(name, r) for r in (out if isinstance(out, list) else [out]))
         except Exception as e:  # report, and go on with the other benchmarks
             print(f"[error] {name}: {type(e).__name__}: {e}")
             errors.append(name)
+        wall[name] = time.perf_counter() - t0
+        print(f"[done] {name}: {wall[name]:.0f} s", flush=True)
     failed = []
+    total = time.perf_counter() - t_start
     print(f"\nmachine: {machine()}\n")
     print("| benchmark | jaxpalp | reference | ratio | recorded | target |")
     print("| --- | --- | --- | --- | --- | --- |")
@@ -89,10 +118,15 @@ def main(argv=None) -> int:
               f"{_fmt(r['reference'], r['unit'])} ({r['reference_impl']}) | "
               f"{r['ratio']:.1f}x | {'' if rec is None else f'{rec:.1f}x'}"
               f"{'' if ok else ' FELL BELOW HALF'} | {r.get('target', '')} |")
+    print("\nabsolute figures and constants (printed, not asserted: they follow the machine):")
+    print("\n".join(_absolute(rows)))
+    print(f"\nwall time: {total:.0f} s (budget {BUDGET_S:.0f} s on the recording machine; "
+          "not asserted): " + ", ".join(f"{k} {v:.0f} s" for k, v in wall.items()))
     if args.record:
         doc = {
             "machine": machine(),
             "date": datetime.date.today().isoformat(),
+            "wall_s": {**wall, "total": total},
             "rows": {r["name"]: r for r in rows} | {
                 k: v for k, v in recorded.get("rows", {}).items()
                 if k not in {r["name"] for r in rows}
