@@ -10,7 +10,7 @@
    trials per cell (150 to 3,750 sweeps), batches of 375 (a campaign smaller than a
    batch pays for the whole padded batch), warm.
 3. **SVI time against calibration size**: ``fitting.fit_svi`` on synthetic-table
-   campaigns (``fitting.data.synthetic_campaign``) of 2 to 100 trials per cell (300 to
+   campaigns (``fitting.data.synthetic_campaign``) of 3 to 100 trials per cell (450 to
    15,000 prominences), compile included (each size compiles), with its step count
    (the fit stops on an ELBO plateau, so steps vary with the data).
 
@@ -36,7 +36,7 @@ sys.path.insert(0, str(HERE))
 
 BATCHES = (1, 10, 100, 1_000, 10_000, 100_000)
 CAMPAIGN_TRIALS = (1, 2, 5, 10, 25)
-SVI_TRIALS = (2, 5, 25, 100)
+SVI_TRIALS = (3, 5, 25, 100)  # a density needs >= 3 trials a cell
 
 
 def readme_episodes(rule: str):
@@ -78,6 +78,7 @@ def episode_rate(ctrl, batched, cell: int, batch: int, repeats: int,
     sweeps = np.asarray(jax.vmap(ctrl.result)(st).sweeps)
     return {"batch": batch, "episodes_per_s": batch / best, "warm_s": best,
             "first_call_s": first, "median_sweeps": float(np.median(sweeps)),
+            "max_sweeps": int(sweeps.max()),
             "device": str(jax.devices()[0])}
 
 
@@ -169,15 +170,15 @@ def plot(res: dict, path: Path) -> None:
               title="SVI fit, both directions (compile incl.)")
     for a in ax:
         a.grid(True, which="both", alpha=0.3)
-    fig.suptitle(res.get("machine", ""), fontsize=8)
+    fig.suptitle(f"{res.get('machine', '')} (a shared machine: see the load in "
+                 "benchmarks/results/scaling.json)", fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
 
 
 def markdown(res: dict) -> str:
-    lines = ["| batch | min-variance episodes / s | information gain episodes / s |",
-             "| --- | --- | --- |"]
+    lines = []
     by = {(x["rule"], x["batch"]): x for x in res.get("episodes", [])}
 
     def cell(rule, b):
@@ -188,8 +189,10 @@ def markdown(res: dict) -> str:
             return f"not run (~{x['predicted_s']:.0f} s predicted)"
         return f"{x['episodes_per_s']:,.0f}"
 
-    for b in BATCHES:
-        lines.append(f"| {b:,} | {cell('min_variance', b)} | {cell('eig', b)} |")
+    if by:
+        lines += ["| batch | min-variance episodes / s | information gain episodes / s |",
+                  "| --- | --- | --- |"]
+        lines += [f"| {b:,} | {cell('min_variance', b)} | {cell('eig', b)} |" for b in BATCHES]
     if res.get("campaign"):
         lines += ["", "| sweeps | campaign s (warm) | ms a sweep |", "| --- | --- | --- |"]
         lines += [f"| {x['sweeps']:,} | {x['seconds']:.1f} | {x['per_sweep_ms']:.1f} |"
@@ -214,24 +217,28 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from common import machine
 
-    parts = set(args.only.split(","))
-    res = {"machine": machine(), "date": time.strftime("%Y-%m-%d"),
-           "load_average_1min_start": os.getloadavg()[0]}
-    t0 = time.perf_counter()
-    if "episodes" in parts:
-        res["episodes"] = episodes(args.cap_s, args.repeats)
-    if "campaign" in parts:
-        res["campaign"] = campaign_time()
-    if "svi" in parts:
-        res["svi"] = svi_time()
-    res["wall_s"] = time.perf_counter() - t0
-    res["load_average_1min_end"] = os.getloadavg()[0]
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(res, indent=1) + "\n")
+    parts = [p for p in ("episodes", "campaign", "svi") if p in args.only.split(",")]
+    out = Path(args.out)
+    # a part run alone replaces that part of an earlier run's file (each part says when
+    # and under what load it was measured)
+    res = json.loads(out.read_text()) if out.exists() else {}
+    res["machine"] = machine()
+    run = {"episodes": lambda: episodes(args.cap_s, args.repeats), "campaign": campaign_time,
+           "svi": svi_time}
+    for part in parts:
+        load0, t0 = os.getloadavg()[0], time.perf_counter()
+        res[part] = run[part]()
+        res.setdefault("measured", {})[part] = {
+            "date": time.strftime("%Y-%m-%d %H:%M"), "wall_s": time.perf_counter() - t0,
+            "load_average_1min": [load0, os.getloadavg()[0]]}
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(res, indent=1) + "\n")
     plot(res, Path(args.figure))
     print(markdown(res))
-    print(f"\nwall {res['wall_s']:.0f} s; load average {res['load_average_1min_start']:.1f} -> "
-          f"{res['load_average_1min_end']:.1f}; written {args.out}, {args.figure}")
+    for part, m in res.get("measured", {}).items():
+        print(f"{part}: {m['date']}, {m['wall_s']:.0f} s, load average "
+              f"{m['load_average_1min'][0]:.1f} -> {m['load_average_1min'][1]:.1f}")
+    print(f"written {args.out}, {args.figure}")
     return 0
 
 
