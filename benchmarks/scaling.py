@@ -8,7 +8,8 @@
    so: on a 2-core CPU the information-gain rule stops well short of 10^5.
 2. **Campaign time against sweeps**: ``jaxpalp.sim.campaign`` with features on 1 to 25
    trials per cell (150 to 3,750 sweeps), batches of 375 (a campaign smaller than a
-   batch pays for the whole padded batch), warm.
+   batch pays for the whole padded batch), warm: a campaign whose last batch has a new
+   length runs once untimed first (the features compile per batch length).
 3. **SVI time against calibration size**: ``fitting.fit_svi`` on synthetic-table
    campaigns (``fitting.data.synthetic_campaign``) of 3 to 100 trials per cell (450 to
    15,000 prominences), compile included (each size compiles), with its step count
@@ -110,11 +111,17 @@ def campaign_time() -> list[dict]:
     from jaxpalp.sim import campaign
 
     key = jax.random.key(0)
-    t0 = time.perf_counter()
-    campaign(key, n_trials=1, progress=False, batch_size=375)
-    print(f"campaign compile + 150 sweeps: {time.perf_counter() - t0:.1f} s", flush=True)
-    rows = []
+    rows, warm = [], set()
     for n_t in CAMPAIGN_TRIALS:
+        # the features compile per batch length: run a campaign with a new last-batch
+        # length once untimed first (the simulator pads to 375, the features do not)
+        length = (15 * 5 * n_t) % 375 or 375
+        if length not in warm:
+            t0 = time.perf_counter()
+            campaign(key, n_trials=n_t, progress=False, batch_size=375)
+            print(f"campaign {n_t} trials, first run (compile): {time.perf_counter() - t0:.1f} s",
+                  flush=True)
+            warm.add(length)
         t0 = time.perf_counter()
         ds = campaign(key, n_trials=n_t, progress=False, batch_size=375).dataset
         dt = time.perf_counter() - t0
