@@ -19,6 +19,7 @@ Writes ``benchmarks/results/scaling.json`` and the figure (the ``plot`` extra) a
 the markdown table of docs/results.md's "Scaling" section.
 
 Usage: ``.venv/bin/python benchmarks/scaling.py [--cap-s 60] [--only episodes,campaign,svi]``
+(``--only ""``: redraw the figure and the table from the JSON file).
 """
 
 from __future__ import annotations
@@ -177,6 +178,8 @@ def plot(res: dict, path: Path) -> None:
               title="SVI fit, both directions (compile incl.)")
     for a in ax:
         a.grid(True, which="both", alpha=0.3)
+    ax[1].set_ylim(bottom=0)
+    ax[2].set_ylim(bottom=0)
     fig.suptitle(f"{res.get('machine', '')} (a shared machine: see the load in "
                  "benchmarks/results/scaling.json)", fontsize=8)
     fig.tight_layout()
