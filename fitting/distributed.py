@@ -8,11 +8,12 @@ with the whole of it, identical to one process for the same key.
   ``share_indices(n, p, P)`` of the episodes. Episode i draws its key as
   ``fold_in(key, i)`` with i its *global* index, as :func:`jaxpalp.evaluation.run_batched`
   does in one process, so the split changes no episode.
-- **Campaign** (:func:`campaign`): process p simulates its block of every direction's
-  flattened (stiffness, condition, trial) cells (``jaxpalp.sim.campaign(share=...)``);
-  every sweep's key is folded in from its cell, so the shares merge into the campaign of
-  one process. The simulated source-phantom library of the transfer study is made of
-  such campaigns.
+- **Campaign** (:func:`campaign`): process p simulates its block of the batches of every
+  direction's flattened (stiffness, condition, trial) cells
+  (``jaxpalp.sim.campaign(share=...)``, ``share_cells``: the one-process batches, so the
+  features see the same batches); every sweep's key is folded in from its cell, so the
+  shares merge into the campaign of one process. The simulated source-phantom library
+  of the transfer study is made of such campaigns.
 - **Gathering** (:func:`allgather`): the computation itself has no collective; each
   process's result goes to all through
   ``jax.experimental.multihost_utils.process_allgather`` (on CPU over gloo, set by
@@ -26,6 +27,7 @@ joins a cluster (docs/distributed.md has a SLURM example).
 from __future__ import annotations
 
 import functools
+import inspect
 import os
 import pickle
 import socket
@@ -36,7 +38,7 @@ from collections.abc import Sequence
 import jax
 import numpy as np
 
-from jaxpalp.sim.campaign import share_indices
+from jaxpalp.sim.campaign import share_cells, share_indices
 
 #: The ``jax_cpu_collectives_implementation`` :func:`initialize` sets on CPU hosts.
 CPU_COLLECTIVES = "gloo"
@@ -176,8 +178,10 @@ def campaign(key, **kwargs):
     ds = res.dataset
     shape = ds["valid"].transpose("direction", "stiffness", "condition", "trial").shape
     owner = np.empty(int(np.prod(shape[1:])), np.int64)
+    batch_size = kwargs.get("batch_size", inspect.signature(simulate).parameters[
+        "batch_size"].default)
     for p in range(n_proc):
-        owner[share_indices(owner.size, p, n_proc)] = p
+        owner[share_cells(owner.size, batch_size, p, n_proc)] = p
     owner = np.broadcast_to(owner.reshape(shape[1:])[None], shape)
     every = allgather({v: ds[v].transpose(*_DIMS).values for v in DATA_VARS})
     merged = {v: every[0][v].copy() for v in DATA_VARS}

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fitting import distributed
-from jaxpalp.sim.campaign import share_indices
+from jaxpalp.sim.campaign import share_cells, share_indices
 
 HERE = Path(__file__).resolve().parent
 
@@ -71,6 +71,10 @@ def test_shares_partition_in_order():
             parts = [share_indices(n, i, count) for i in range(count)]
             np.testing.assert_array_equal(np.concatenate(parts), np.arange(n))
             assert max(p.size for p in parts) - min(p.size for p in parts) <= 1
+            for batch in (1, 4, 125):  # the campaign's shares: whole one-process batches
+                cells = [share_cells(n, batch, i, count) for i in range(count)]
+                np.testing.assert_array_equal(np.concatenate(cells), np.arange(n))
+                assert all(c.size == 0 or c[0] % batch == 0 for c in cells)
 
 
 @pytest.mark.parametrize("args, match", [

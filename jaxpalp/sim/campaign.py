@@ -246,10 +246,11 @@ def campaign(
             patch; 0 puts every trial of a condition at y = 0 (one nodule, as on the
             paper's phantom).
         share: ``(index, count)``: simulate only share ``index`` of ``count`` of every
-            direction's cells (:func:`share_indices` of the flattened (stiffness,
-            condition, trial) cells); the others stay NaN / invalid. Every sweep's key
-            is folded in from its cell, so the shares of one key merge into the whole
-            campaign (``fitting.distributed.campaign`` runs one share per process).
+            direction's cells (:func:`share_cells`: whole batches of the one-process
+            campaign, so every batch, and its features, is the same); the others stay
+            NaN / invalid. Every sweep's key is folded in from its cell, so the shares of
+            one key merge into the whole campaign (``fitting.distributed.campaign`` runs
+            one share per process).
 
     Returns:
         A ``CampaignResult`` (Dataset, kept recordings).
@@ -268,7 +269,7 @@ def campaign(
     shift[0] = LATERAL_SHIFT_STEP_MM * (np.arange(n_trials) // LATERAL_REPEATS)
     out = _Outputs.empty((len(DIRECTIONS), len(k_levels), len(conds), n_trials))
     n_cells = out.data["valid"][0].size
-    n_share = n_cells if share is None else share_indices(n_cells, *share).size
+    n_share = n_cells if share is None else share_cells(n_cells, batch_size, *share).size
     bar = _progress_bar(sys.stderr.isatty() if progress is None else progress,
                         len(directions) * n_share)
     for direction in directions:
@@ -374,6 +375,18 @@ def share_indices(n: int, index: int, count: int) -> np.ndarray:
     return np.array_split(np.arange(int(n)), int(count))[int(index)]
 
 
+def share_cells(n: int, batch_size: int, index: int, count: int) -> np.ndarray:
+    """The cells of share ``index`` of ``count`` of a direction's ``n`` flattened cells:
+    share ``index`` of the one-process campaign's batches of ``batch_size``
+    (:func:`share_indices` over the batches), so that a share's batches, and the
+    features computed on each, are those of one process."""
+    n_batches = -(-int(n) // int(batch_size))
+    mine = share_indices(n_batches, index, count)
+    if mine.size == 0:
+        return np.arange(0)
+    return np.arange(mine[0] * batch_size, min((mine[-1] + 1) * batch_size, int(n)))
+
+
 def _run_direction(c: _Cells, conds, features_fn: FeaturesFn, keep_raw: int, tissue: str,
                    out: _Outputs, bar, share: tuple[int, int] | None = None) -> None:
     """Simulate and process every cell of one direction, batch by batch, into ``out``.
@@ -382,7 +395,8 @@ def _run_direction(c: _Cells, conds, features_fn: FeaturesFn, keep_raw: int, tis
     extracts the features of batch j (XLA releases the GIL, so the two use both cores of a
     small machine). The result does not depend on the overlap.
     """
-    cells = np.arange(c.ki.size) if share is None else share_indices(c.ki.size, *share)
+    cells = (np.arange(c.ki.size) if share is None
+             else share_cells(c.ki.size, c.batch_size, *share))
     n = cells.size
     if n == 0:
         return
