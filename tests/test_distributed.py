@@ -52,8 +52,8 @@ def test_two_processes_equal_one(tmp_path):
 
 
 @pytest.mark.skipif(os.environ.get("JAXPALP_DISTRIBUTED_CAMPAIGN") != "1",
-                    reason="~1.5 min (the simulator compiles in each process): set "
-                    "JAXPALP_DISTRIBUTED_CAMPAIGN=1")
+                    reason="26 s on a quiet 2-core machine, minutes under load (the "
+                    "simulator compiles): set JAXPALP_DISTRIBUTED_CAMPAIGN=1")
 def test_campaign_two_processes_equal_one(tmp_path):
     import jax
     from distributed_worker import small_campaign
