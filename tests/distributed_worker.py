@@ -28,7 +28,7 @@ def episodes():
 
 
 def small_campaign(key):
-    """The test's small campaign (two batches per direction, the last one padded) with
+    """The test's small campaign (three batches of 4 a direction, split 2 + 1) with
     cheap features (the simulator is what is split): {variable: array}."""
     import numpy as np
 
