@@ -399,14 +399,18 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
                                                     (pops or {}).items()}},
            "shape": shape,
            "timings_s": timings, "total_s": time.perf_counter() - t_start}
-    md = to_markdown(out)
-    RESULTS.mkdir(parents=True, exist_ok=True)
     suffix = ("_reduced" if reduced else "") + ("" if population == "learnt" else
                                                  f"_{population}_population")
     if targets:
         suffix += "_" + "_".join(size["targets"])
-    (RESULTS / f"transfer{suffix}.md").write_text(md)
-    (RESULTS / f"transfer{suffix}.json").write_text(json.dumps(out, indent=1))
+    return write_results(f"transfer{suffix}", out, to_markdown(out), log)
+
+
+def write_results(stem: str, out: dict, md: str, log=print) -> dict:
+    """``results/STEM.md`` and ``results/STEM.json``; the table to ``log``; ``out``."""
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / f"{stem}.md").write_text(md)
+    (RESULTS / f"{stem}.json").write_text(json.dumps(out, indent=1))
     log(md)
     return out
 
@@ -704,14 +708,9 @@ def run_covariate(reduced: bool = False, *, cache: str | os.PathLike | None = No
                        "covariates": {d: cf.covariates.to_dict() for d, cf in
                                       cm.fits.items()}},
            "rows": rows, "timings_s": timings, "total_s": time.perf_counter() - t_start}
-    md = covariate_markdown(out)
-    RESULTS.mkdir(parents=True, exist_ok=True)
     suffix = ("_reduced" if reduced else "") + (
         "_" + "_".join(size["targets"]) if targets else "")
-    (RESULTS / f"transfer_covariate{suffix}.md").write_text(md)
-    (RESULTS / f"transfer_covariate{suffix}.json").write_text(json.dumps(out, indent=1))
-    log(md)
-    return out
+    return write_results(f"transfer_covariate{suffix}", out, covariate_markdown(out), log)
 
 
 def format_covariate_row(row: dict, shots) -> str:
