@@ -315,13 +315,8 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
     cache = Path(cache) if cache else Path(tempfile.gettempdir()) / "jaxpalp_transfer_cache"
     _, feature_impl = _features_fn()
     t_start = time.perf_counter()
-    timings = {}
-
-    def timed(label, fn):
-        t0 = time.perf_counter()
-        out = fn()
-        timings[label] = timings.get(label, 0.0) + time.perf_counter() - t0
-        return out
+    timed = Timer()
+    timings = timed.timings
 
     src_ds = timed("simulate", lambda: simulate("source", 1000, size, cache,
                                                 size["source_trials"]))
@@ -404,6 +399,19 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
     if targets:
         suffix += "_" + "_".join(size["targets"])
     return write_results(f"transfer{suffix}", out, to_markdown(out), log)
+
+
+class Timer:
+    """``timed(label, fn)``: ``fn()``, its wall time added to ``timed.timings[label]`` (s)."""
+
+    def __init__(self):
+        self.timings: dict[str, float] = {}
+
+    def __call__(self, label: str, fn):
+        t0 = time.perf_counter()
+        out = fn()
+        self.timings[label] = self.timings.get(label, 0.0) + time.perf_counter() - t0
+        return out
 
 
 def write_results(stem: str, out: dict, md: str, log=print) -> dict:
@@ -598,13 +606,8 @@ def run_covariate(reduced: bool = False, *, cache: str | os.PathLike | None = No
     feats, feature_impl = _features_fn()
     tag = f"_{simulator_fingerprint()}{'' if feats is None else '_ref'}"
     t_start = time.perf_counter()
-    timings = {}
-
-    def timed(label, fn):
-        t0 = time.perf_counter()
-        out = fn()
-        timings[label] = timings.get(label, 0.0) + time.perf_counter() - t0
-        return out
+    timed = Timer()
+    timings = timed.timings
 
     from jaxpalp.grid import PAPER_STIFFNESSES
 
