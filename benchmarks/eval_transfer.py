@@ -99,6 +99,12 @@ OUTSIDE = {
                   "silicone 60 % stiffer (outside the library)"),
     "speed40": ({}, {"speed_mm_s": 40.0}, "40 mm/s sweeps (outside the library)"),
 }
+#: A target with weak nodules, inside the library's span (its smallest nodules in its
+#: thickest layer): the lateral sweep at K_detect separates nodule from none worst there.
+WEAK = {
+    "weak9": ({"nodule_diameter_mm": 9.0, "thickness_mm": 32.0}, {},
+              "9 mm nodules, 32 mm thick (weak nodules)"),
+}
 SIZES = {
     False: {"n_trials": 6, "source_trials": 10, "stiffness_stride": 1, "n_episodes": 200,
             "n_repeats": 6, "shots": (5, 10, 25, 50), "lateral_share": 0.5, "n_draws": 32,
@@ -229,7 +235,7 @@ def simulate(name: str, key_seed: int, size: dict, cache: Path, n_trials: int | 
     path = cache / f"{name}_s{key_seed}_t{n_trials}_k{len(ks)}_{tag}.nc"
     if path.is_file():
         return load_campaign(path)
-    ph, proto = ({}, {}) if name == "source" else (TARGETS | SOURCES | OUTSIDE)[name][:2]
+    ph, proto = ({}, {}) if name == "source" else (TARGETS | SOURCES | OUTSIDE | WEAK)[name][:2]
     res = campaign(jax.random.PRNGKey(key_seed), stiffnesses=ks, n_trials=n_trials,
                    phantom_overrides=ph, protocol_overrides=proto, features_fn=feats,
                    tissue=f"sim-{name}", progress=False,
@@ -523,10 +529,10 @@ def to_markdown(out: dict) -> str:
 #: ``fitting.transfer.LIBRARY_SPAN``, few trials each: the pool is what informs the
 #: covariates' effect), the targets' campaigns, the few-shot draws.
 COV_SIZES = {
-    False: {"library": 8, "library_trials": 2, "library_stride": 2, "source_trials": 6,
-            "source_stride": 1, "degree": 1, "n_trials": 3, "stiffness_stride": 2,
-            "n_episodes": 100, "n_repeats": 2, "shots": (25,), "lateral_share": 0.5,
-            "n_draws": 32, "nodes": 32, "targets": (*TARGETS, *OUTSIDE)},
+    False: {"library": 16, "library_trials": 2, "library_stride": 2, "source_trials": 6,
+            "source_stride": 1, "degree": 1, "n_trials": 6, "stiffness_stride": 1,
+            "n_episodes": 200, "n_repeats": 4, "shots": (25,), "lateral_share": 0.5,
+            "n_draws": 32, "nodes": 32, "targets": (*TARGETS, *OUTSIDE, *WEAK)},
     True: {"library": 6, "library_trials": 1, "library_stride": 3, "source_trials": 2,
            "source_stride": 3, "degree": 1, "n_trials": 3, "stiffness_stride": 3,
            "n_episodes": 40, "n_repeats": 1, "shots": (25,), "lateral_share": 0.5,
@@ -539,7 +545,7 @@ def target_covariates(name: str) -> dict:
     defaults elsewhere): what its phantom map and protocol would say."""
     from fitting.transfer import library_covariates
 
-    ph, proto = (TARGETS | OUTSIDE)[name][:2]
+    ph, proto = (TARGETS | OUTSIDE | WEAK)[name][:2]
     return library_covariates({"phantom": ph, "protocol": proto})
 
 
@@ -598,9 +604,9 @@ def run_covariate(reduced: bool = False, *, cache: str | os.PathLike | None = No
     if library is not None:
         size["library"] = int(library)
     if targets:
-        bad = [t for t in targets if t not in (TARGETS | OUTSIDE)]
+        bad = [t for t in targets if t not in (TARGETS | OUTSIDE | WEAK)]
         if bad:
-            raise ValueError(f"targets: expected names in {(*TARGETS, *OUTSIDE)}, got {bad}")
+            raise ValueError(f"targets: expected names in {(*TARGETS, *OUTSIDE, *WEAK)}, got {bad}")
         size["targets"] = tuple(targets)
     cache = Path(cache) if cache else Path(tempfile.gettempdir()) / "jaxpalp_transfer_cache"
     feats, feature_impl = _features_fn()
@@ -624,20 +630,37 @@ def run_covariate(reduced: bool = False, *, cache: str | os.PathLike | None = No
         size["source_trials"]))
     cals = [from_campaign(src, min_trials=1)] + [from_campaign(ds, min_trials=1) for ds in lib]
     covs = [library_covariates({})] + [library_covariates(o) for o in design]
-    shape = timed("library fit", lambda: fit_svi(concat(cals), seed=seed,
-                                                 name="sim-covariate-library"))
-    cm = timed("library fit", lambda: fit_covariate_model(shape, cals, covs, seed=seed,
-                                                          method=method,
-                                                          degree=size["degree"],
-                                                          name="sim-covariate-library"))
-    cache.mkdir(parents=True, exist_ok=True)
-    save_covariate_model(cm, cache / f"covariate_model_{size['library']}{tag}.nc")
+    # the pooled shape and the covariate model are cached with everything they depend on
+    # in the name, so that one call per target (in parallel processes) fits them once
+    fit_key = (f"{size['library']}_{size['library_trials']}_{size['library_stride']}_"
+               f"{size['source_trials']}_{size['source_stride']}_d{size['degree']}_"
+               f"{method}_s{seed}{tag}")
+    shape_path = cache / f"covariate_shape_{fit_key}.nc"
+    cm_path = cache / f"covariate_model_{fit_key}.nc"
+    if shape_path.exists() and cm_path.exists():
+        from fitting.persist import load as load_model
+        from fitting.transfer import load_covariate_model
+
+        shape = timed("library fit", lambda: load_model(shape_path))
+        cm = timed("library fit", lambda: load_covariate_model(cm_path))
+        log(f"pooled shape and covariate model loaded from the cache ({cm_path.name})")
+    else:
+        from fitting.persist import save as save_model
+
+        shape = timed("library fit", lambda: fit_svi(concat(cals), seed=seed,
+                                                     name="sim-covariate-library"))
+        cm = timed("library fit", lambda: fit_covariate_model(
+            shape, cals, covs, seed=seed, method=method, degree=size["degree"],
+            name="sim-covariate-library"))
+        cache.mkdir(parents=True, exist_ok=True)
+        save_model(shape, shape_path)
+        save_covariate_model(cm, cm_path)
     fit_info = cm.shape.meta["fit_info"]["covariate_fit"]
     log(f"covariate model fitted on {len(cals)} library phantoms "
         f"({sum(map(len, cals))} rows); tau " + "; ".join(
             f"{d} {np.round(v['tau_mean'], 3).tolist()}" for d, v in fit_info.items()))
     rows = []
-    names = (*TARGETS, *OUTSIDE)
+    names = (*TARGETS, *OUTSIDE, *WEAK)
     for name in size["targets"]:
         idx = names.index(name)
         camps = [timed("simulate", lambda f=f, idx=idx, name=name: simulate(
@@ -698,7 +721,7 @@ def run_covariate(reduced: bool = False, *, cache: str | os.PathLike | None = No
                       "ratio_interval_90": [lo, hi]}
         shift = {d: np.mean([s[d] for s in shifts], axis=0).round(3).tolist()
                  for d in shifts[0]} if shifts else {}
-        rows.append({"target": name, "description": (TARGETS | OUTSIDE)[name][2],
+        rows.append({"target": name, "description": (TARGETS | OUTSIDE | WEAK)[name][2],
                      "outside_span": span_notes, "covariates": c, "results": ev,
                      "phi_shift_in_prior_sd": shift,
                      "zero_shot_phi": zs.meta["fit_info"]["zero_shot"]["by_direction"]})
@@ -836,7 +859,7 @@ def main(argv=None) -> int:
     ap.add_argument("--shape", choices=SHAPES, default="pooled",
                     help="shared shape of the transfer: the source model or a fit on the "
                          "pooled source phantoms")
-    ap.add_argument("--targets", nargs="+", default=None, choices=(*TARGETS, *OUTSIDE),
+    ap.add_argument("--targets", nargs="+", default=None, choices=(*TARGETS, *OUTSIDE, *WEAK),
                     help="only these targets (results written with their names appended; "
                          "the OUTSIDE ones with --covariate only)")
     ap.add_argument("--covariate", action="store_true",
