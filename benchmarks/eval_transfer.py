@@ -99,8 +99,9 @@ OUTSIDE = {
                   "silicone 60 % stiffer (outside the library)"),
     "speed40": ({}, {"speed_mm_s": 40.0}, "40 mm/s sweeps (outside the library)"),
 }
-#: A target with weak nodules, inside the library's span (its smallest nodules in its
-#: thickest layer): the lateral sweep at K_detect separates nodule from none worst there.
+#: A target with weak nodules at the corner of the library's design span (its smallest
+#: nodules in its thickest layer; just outside the range a 16-phantom hypercube draws):
+#: where the lateral sweep at K_detect separates nodule from none worst.
 WEAK = {
     "weak9": ({"nodule_diameter_mm": 9.0, "thickness_mm": 32.0}, {},
               "9 mm nodules, 32 mm thick (weak nodules)"),
