@@ -587,9 +587,10 @@ def load_covariate_model(path: str | os.PathLike) -> CovariateModel:
 
 
 #: The shipped covariate model (``models`` package data; synthetic): fitted by
-#: ``benchmarks/eval_transfer.py --covariate`` on 8 simulated library phantoms and the
-#: source phantom (degree 1; its span is in its ``CovariateSpec``; docs/transfer.md).
-DEFAULT_COVARIATE_MODEL = "synthetic_covariate_v1.nc"
+#: ``benchmarks/eval_transfer.py --covariate`` (full sizes) on 16 simulated library
+#: phantoms and the source phantom (degree 1; its span is in its ``CovariateSpec``;
+#: docs/transfer.md).
+DEFAULT_COVARIATE_MODEL = "synthetic_covariate_v2.nc"
 
 
 def load_default_covariate_model() -> CovariateModel:
