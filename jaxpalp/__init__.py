@@ -26,6 +26,8 @@ _EXPORTS = {
     "Thresholds": ".controller",
     "run_episode": ".controller",
     "table_sense": ".controller",
+    "run_episodes": ".batch",
+    "table_episodes": ".batch",
     "Grid": ".grid",
     "SweepRecording": ".recording",
     "MixtureTable": ".sensor",
@@ -37,6 +39,7 @@ __version__ = "0.1.0"
 
 if TYPE_CHECKING:  # what the lazy loading below provides, for type checkers
     from . import belief, policy, recording, signal  # noqa: F401
+    from .batch import run_episodes, table_episodes  # noqa: F401
     from .controller import (  # noqa: F401
         Action,
         Controller,

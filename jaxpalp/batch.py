@@ -62,6 +62,15 @@ def _n_keys(keys) -> int:
     return int(shape[0])
 
 
+def _lanes(lanes, n: int) -> int:
+    """The lane count: ``lanes``, default ``min(n, DEFAULT_LANES)``; checked."""
+    if lanes is None:
+        return min(n, DEFAULT_LANES)
+    if isinstance(lanes, bool) or int(lanes) != lanes or lanes < 1:
+        raise ValueError(f"lanes: expected an int >= 1, got {lanes!r}")
+    return int(lanes)
+
+
 def run_episodes(
     controller: Controller,
     sense: EpisodeSense,
@@ -102,13 +111,9 @@ def run_episodes(
         if not shape or shape[0] != n:
             raise ValueError(f"params: expected leaves with a leading axis of {n} (one per "
                              f"key), got a leaf of shape {tuple(shape)}")
-    if lanes is None:
-        lanes = min(n, DEFAULT_LANES)
-    if int(lanes) != lanes or lanes < 1:
-        raise ValueError(f"lanes: expected an int >= 1, got {lanes!r}")
-    lanes = int(lanes)
     if n == 0:
         raise ValueError("keys: expected at least one episode, got 0 keys")
+    lanes = _lanes(lanes, n)
 
     def start(key):
         # run_episode's split: the controller's key and the loop's
@@ -222,8 +227,5 @@ def table_episodes(
     xy = jnp.full((n, 2), jnp.nan, dtype) if xy is None else jnp.asarray(xy, dtype)
     if xy.shape != (n, 2):
         raise ValueError(f"xy: expected shape ({n}, 2) (one per key), got {tuple(xy.shape)}")
-    lanes = min(n, DEFAULT_LANES) if lanes is None else lanes
-    if int(lanes) != lanes or lanes < 1:
-        raise ValueError(f"lanes: expected an int >= 1, got {lanes!r}")
     return _table_episodes_jit(controller, lateral, longitudinal, cells, xy, keys,
-                               lanes=int(lanes))
+                               lanes=_lanes(lanes, max(n, 1)))
