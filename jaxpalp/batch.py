@@ -43,7 +43,7 @@ from .sensor import MixtureTable
 #: Lanes of :func:`run_episodes` when not given: ``min(n_episodes, DEFAULT_LANES)``.
 #: Measured on a 2-core CPU (benchmarks/bench_episodes.py, shipped model, 4,096 episodes
 #: over the 32 cells, min-variance): see docs/results.md.
-DEFAULT_LANES = 512
+DEFAULT_LANES = 256
 
 #: A per-episode sensing function: (key, action, params of the episode) -> (prominence
 #: (N), x (mm), y (mm)).

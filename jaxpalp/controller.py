@@ -375,7 +375,8 @@ class Controller:
 
     def next_action(self, state: ControllerState) -> Action:
         """The next sweep's direction and stiffness (Algorithm 1, lines 3-9)."""
-        return _next_action_jit(self, state)
+        own = _own_program(self, "next_action")
+        return _next_action_jit(self, state) if own is None else own(state)
 
     def observe(
         self,
@@ -392,9 +393,11 @@ class Controller:
         sweep did not measure them).
         """
         nan = jnp.nan
-        return _observe_jit(
-            self, state, action, prominence, nan if x is None else x, nan if y is None else y
-        )
+        x, y = nan if x is None else x, nan if y is None else y
+        own = _own_program(self, "observe")
+        if own is None:
+            return _observe_jit(self, state, action, prominence, x, y)
+        return own(state, action, prominence, x, y)
 
     def step(
         self,
@@ -413,12 +416,20 @@ class Controller:
         ``donate=True`` hands ``state``'s buffers to the new state (the caller must not use
         ``state`` again; the rig runner does this); the backend may decline them
         (:func:`_donating_step`).
+
+        Like :meth:`observe` and :meth:`next_action`, the call runs this controller's own
+        compiled program, its tables closed over (:func:`_own_program`): the call passes
+        the state, the action and the features, not the controller's leaves.
         """
         nan = jnp.nan
         x, y = nan if x is None else x, nan if y is None else y
+        own = _own_program(self, "donating_step" if donate else "step")
+        if own is None:
+            step = _donating_step if donate else _step_jit
+            return step(self, state, action, prominence, x, y)
         if donate:
-            return _donating_step(self, state, action, prominence, x, y)
-        return _step_jit(self, state, action, prominence, x, y)
+            return _quiet_donation(own, state, action, prominence, x, y)
+        return own(state, action, prominence, x, y)
 
     def should_continue(self, state: ControllerState) -> Bool[Array, ""]:
         """Algorithm 1, line 24 (always True before the first sweep)."""
@@ -563,13 +574,60 @@ _step_jit = jax.jit(_step)
 _donating_step_jit = jax.jit(_step, donate_argnums=(1,))
 
 
-def _donating_step(ctrl, state, action, prominence, x, y):
-    """:func:`_step` with ``state``'s buffers donated to the new state. A backend that
-    cannot use donated buffers (the CPU, for some of them) says so in one UserWarning per
-    compilation; that warning, and only it, is silenced here."""
+def _quiet_donation(fn, *args):
+    """``fn(*args)`` for a program that donates buffers. A backend that cannot use donated
+    buffers (the CPU, for some of them) says so in one UserWarning per compilation; that
+    warning, and only it, is silenced here."""
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=_DONATION_WARNING, category=UserWarning)
-        return _donating_step_jit(ctrl, state, action, prominence, x, y)
+        return fn(*args)
+
+
+def _donating_step(ctrl, state, action, prominence, x, y):
+    """:func:`_step` with ``state``'s buffers donated to the new state (the donation
+    warning silenced: :func:`_quiet_donation`)."""
+    return _quiet_donation(_donating_step_jit, ctrl, state, action, prominence, x, y)
+
+
+#: The per-controller programs of :func:`_own_program`: name -> (function, donated args).
+_OWN = {"step": (_step, ()), "donating_step": (_step, (0,)),
+        "next_action": (_next_action, ()), "observe": (_observe, ())}
+#: The call of a controller instance from which :func:`_own_program` gives its own
+#: program (the first call for the rig loop's ``step``): a controller called a few times
+#: (a test, a notebook cell) shares its configuration's compilation; one used sweep by
+#: sweep compiles its own once.
+_OWN_AFTER = {"next_action": 8, "observe": 8}
+
+
+def _own_program(ctrl: Controller, name: str):
+    """This controller's own jitted ``name`` (:data:`_OWN`), its leaves closed over, made
+    on first use and kept on the instance (``_programs``, not a PyTree leaf); None for a
+    controller whose leaves are tracers (one inside a jit or vmap), which takes the shared
+    programs (``_step_jit`` ...).
+
+    The shared programs take the controller as an argument, so that every controller of
+    one configuration shares one compilation, but each call then passes the controller's
+    every leaf (tables, quadrature, moments, stacked likelihood: 14-16 leaves, three of
+    them Python floats) besides the state: that is most of a decision's cost on the host.
+    The own program is the same function with those leaves as constants of the program
+    (the same values and operations: the same results); it compiles once per controller
+    instance, from its :data:`_OWN_AFTER`-th call. (Measured on the 2-core CPU:
+    docs/results.md, decision latency.)
+    """
+    programs = ctrl.__dict__.get("_programs")
+    if programs is None:
+        if any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(ctrl)):
+            return None
+        programs = ctrl.__dict__["_programs"] = {}
+    fn = programs.get(name)
+    if fn is None:
+        calls = programs[name, "calls"] = programs.get((name, "calls"), 0) + 1
+        if calls < _OWN_AFTER.get(name, 1):
+            return None
+        body, donate = _OWN[name]
+        fn = programs[name] = jax.jit(lambda *args, f=body: f(ctrl, *args),
+                                      donate_argnums=donate)
+    return fn
 
 
 #: The start of JAX's warning for donated buffers a computation could not reuse.
