@@ -1,18 +1,24 @@
 """Batched closed-loop episodes per second at prominence level, on the shipped model.
 
-jaxpalp: README's batched example, ``jax.jit(jax.vmap(lambda k, c: run_episode(ctrl,
-table_sense(lat, lon, c), k)))``, 4,096 episodes over all 32 cells (31 depths and no
-nodule), best of 3, on the model the demo and the rig use (``models.default_tables``:
-truncated normal, 3 components) and on the paper's KDE route next to it
+jaxpalp, two runners side by side on the same episodes: README's batched example,
+``jax.jit(jax.vmap(lambda k, c: run_episode(ctrl, table_sense(lat, lon, c), k)))``, and
+the lane-refilled runner, ``jaxpalp.table_episodes(ctrl, lat, lon, cells, keys)``
+(:mod:`jaxpalp.batch`: ``DEFAULT_LANES`` lanes, each refilled as its episode stops; the
+same final states, checked), 4,096 episodes over all 32 cells (31 depths and no nodule),
+best of 3, on the model the demo and the rig use (``models.default_tables``: truncated
+normal, 3 components) and on the paper's KDE route next to it
 (``common.shipped_kde_tables``: KDEs of 25 prominences per calibrated cell drawn from the
 shipped model; 50 normal kernels per cell). Reference: the same Algorithm 1 episode in
 plain numpy (bench_decision.NumpyController), one episode after another, on fewer
 episodes. Targets (shipped model): >= 20,000 episodes per second with the min-variance
-rule and >= 5,000 with the information-gain rule.
+rule and >= 5,000 with the information-gain rule. Process CPU time (user + system) of
+the best call is reported beside each wall time: on a loaded machine the wall time
+follows the load.
 """
 
 from __future__ import annotations
 
+import resource
 import time
 
 import jax
@@ -22,7 +28,8 @@ from bench_decision import NumpyController
 from common import row, shipped_kde_tables
 
 import models
-from jaxpalp import Controller, Grid, run_episode, table_sense
+from jaxpalp import Controller, Grid, run_episode, table_episodes, table_sense
+from jaxpalp.batch import DEFAULT_LANES
 
 N_EPISODES = 4096
 TARGETS = {("shipped", "min_variance"): ">= 20,000 /s", ("shipped", "eig"): ">= 5,000 /s"}
@@ -53,53 +60,93 @@ def _numpy_episodes(ref, grid, lat, lon, cells, rng):
     return np.asarray(sweeps)
 
 
-def _episodes_per_second(grid, lat, lon, rule, n_episodes, repeats=3):
+def _cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def _timed(fn, args, repeats):
+    """(best wall time, the CPU time of that call, first call incl. compile, output)."""
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))  # compile and a first run
+    first = time.perf_counter() - t0
+    best, cpu = np.inf, np.inf
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), _cpu_s()
+        out = jax.block_until_ready(fn(*args))
+        dt = time.perf_counter() - t0
+        if dt < best:
+            best, cpu = dt, _cpu_s() - c0
+    return best, cpu, first, out
+
+
+def _episodes_per_second(grid, lat, lon, rule, n_episodes, repeats=3, lanes=None):
+    """{"vmap", "lanes"}: (episodes / s, episodes per CPU second, first call s, states)."""
     ctrl = Controller(grid, lat, lon, rule=rule)
     batched = jax.jit(jax.vmap(lambda k, c: run_episode(ctrl, table_sense(lat, lon, c), k)))
     keys = jax.random.split(jax.random.key(0), n_episodes)
     cells = jnp.arange(n_episodes) % (grid.n_depth + 1)
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(batched(keys, cells))  # compile and a first run
-    first = time.perf_counter() - t0
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(batched(keys, cells))
-        best = min(best, time.perf_counter() - t0)
-    return n_episodes / best, first, out
+    runners = {"vmap": (batched, (keys, cells)),
+               "lanes": (lambda c, k: table_episodes(ctrl, lat, lon, c, k, lanes=lanes),
+                         (cells, keys))}
+    out = {}
+    for name, (fn, args) in runners.items():
+        best, cpu, first, states = _timed(fn, args, repeats)
+        out[name] = (n_episodes / best, n_episodes / cpu, first, states)
+    return out
+
+
+def _same(a, b) -> bool:
+    """Whether two batches of final states are equal, bit for bit (keys as their data)."""
+    def data(x):
+        return jax.random.key_data(x) if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) else x
+    return all(bool(jnp.array_equal(data(x), data(y), equal_nan=True))
+               for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
 
 
 def run(n_episodes: int = N_EPISODES, n_reference: int = 64) -> list[dict]:
     grid = Grid.paper()
     routes = {"shipped": models.default_tables(grid), "kde": shipped_kde_tables(grid)}
+    lanes = min(n_episodes, DEFAULT_LANES)
     rows = []
     for route, tables in routes.items():
         lat, lon = tables["lateral"], tables["longitudinal"]
         for rule in ("min_variance", "eig"):
-            rate, first, out = _episodes_per_second(grid, lat, lon, rule, n_episodes)
+            rates = _episodes_per_second(grid, lat, lon, rule, n_episodes, lanes=lanes)
             ref_cells = np.arange(n_reference) % (grid.n_depth + 1)
             ref = NumpyController(lat, lon, rule, grid.k_detect_index)  # its tables, once
             t0 = time.perf_counter()
             ref_sweeps = _numpy_episodes(ref, grid, lat, lon, ref_cells,
                                          np.random.default_rng(0))
             t_np = (time.perf_counter() - t0) / n_reference
-            name = f"episodes/s ({rule})" if route == "shipped" else f"episodes/s (kde, {rule})"
+            tag = rule if route == "shipped" else f"kde, {rule}"
+            rate, cpu_rate, first, out = rates["vmap"]
+            l_rate, l_cpu_rate, l_first, l_out = rates["lanes"]
+            common = dict(n_episodes=n_episodes, median_sweeps=float(np.median(out.sweeps)),
+                          max_sweeps=int(np.max(out.sweeps)),
+                          reference_median_sweeps=float(np.median(ref_sweeps)))
             rows.append(row(
-                name, rate, 1 / t_np, "numpy episode loop", unit="1/s",
-                target=TARGETS.get((route, rule), ""), n_episodes=n_episodes,
-                compile_and_first_run_s=first,
-                median_sweeps=float(np.median(out.sweeps)),
-                max_sweeps=int(np.max(out.sweeps)),
-                reference_median_sweeps=float(np.median(ref_sweeps)),
-            ))
+                f"episodes/s ({tag})", rate, 1 / t_np, "numpy episode loop", unit="1/s",
+                target=TARGETS.get((route, rule), ""), compile_and_first_run_s=first,
+                episodes_per_cpu_s=cpu_rate, **common))
+            rows.append(row(
+                f"episodes/s (lanes, {tag})", l_rate, 1 / t_np, "numpy episode loop",
+                unit="1/s", target=TARGETS.get((route, rule), ""), lanes=lanes,
+                compile_and_first_run_s=l_first, episodes_per_cpu_s=l_cpu_rate,
+                vmap_episodes_per_s=rate, vmap_episodes_per_cpu_s=cpu_rate,
+                lanes_over_vmap=l_rate / rate, lanes_over_vmap_cpu=l_cpu_rate / cpu_rate,
+                same_states_as_vmap=_same(out, l_out), **common))
     return rows
 
 
 if __name__ == "__main__":
     t_start = time.perf_counter()
     for r in run():
-        print(f"{r['name']:<28} jaxpalp {r['jaxpalp']:9.0f} /s   numpy {r['reference']:7.0f} /s"
-              f"   ratio {r['ratio']:6.1f}x   median sweeps {r['median_sweeps']:.0f} vs "
-              f"{r['reference_median_sweeps']:.0f} (max {r['max_sweeps']})   compile+first "
-              f"{r['compile_and_first_run_s']:.1f} s   ({r['target']})")
+        print(f"{r['name']:<34} jaxpalp {r['jaxpalp']:9.0f} /s ({r['episodes_per_cpu_s']:7.0f} "
+              f"per CPU s)   numpy {r['reference']:7.0f} /s   ratio {r['ratio']:6.1f}x   median "
+              f"sweeps {r['median_sweeps']:.0f} vs {r['reference_median_sweeps']:.0f} (max "
+              f"{r['max_sweeps']})   compile+first {r['compile_and_first_run_s']:.1f} s   "
+              f"({r['target']})" + (f"   lanes/vmap {r['lanes_over_vmap']:.2f}x wall, "
+                                    f"{r['lanes_over_vmap_cpu']:.2f}x CPU, same states "
+                                    f"{r['same_states_as_vmap']}" if "lanes" in r else ""))
     print(f"total {time.perf_counter() - t_start:.0f} s")
