@@ -3,21 +3,29 @@
 jaxpalp: the controller's jitted ``step`` (observe, next action and the stopping rule in
 one dispatch) as the rig runner calls it, the old state's buffers donated
 (``donate=True``), on the shipped model (``models.default_tables``: truncated normal, 3
-components). Reference: a plain float64 numpy implementation of the same step (mixture
-log-density at F, Eq. 3 update, Eq. 4 KL, and the rule: Var(F_K) under Eq. 2, or I(F; d)
-on the same precomputed quadrature). Same tables, same prominences.
-Targets: <= 0.1 ms (min-variance) and <= 0.2 ms (information gain), no slower than numpy.
+components): the controller's own compiled program (its tables closed over, the call
+passing the state and the features). Beside it, in the same process: the shared program
+that takes the controller as an argument (the step before issue 17's change,
+``controller._donating_step``: every leaf of the controller passed per call), and an
+identity jit of the step's own arguments (the floor of one dispatch). Reference: a plain
+float64 numpy implementation of the same step (mixture log-density at F, Eq. 3 update,
+Eq. 4 KL, and the rule: Var(F_K) under Eq. 2, or I(F; d) on the same precomputed
+quadrature). Same tables, same prominences; the two jaxpalp paths' results are checked
+equal. Targets: <= 0.1 ms (min-variance) and <= 0.2 ms (information gain), no slower
+than numpy.
 """
 
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
-from common import median_time, row
+from common import interleaved_medians, row
 from scipy.special import log_ndtr, xlogy
 
 import models
 from jaxpalp import Controller, Grid
+from jaxpalp import controller as controller_lib
 from jaxpalp.policy import eig_quadrature
 
 TARGETS = {"min_variance": "<= 0.1 ms, >= 1x", "eig": "<= 0.2 ms, >= 1x"}
@@ -126,18 +134,50 @@ def run(repeats: int = 300) -> list[dict]:
             ref.observe(d0, k0, float(next(it2, 0.2)))
             return ref.next_action()
 
-        t_kept = median_time(step_kept, repeats=repeats)
-        t_don = median_time(step_donated, repeats=repeats)
-        t_np = median_time(step_np, repeats=repeats)
+        carry_shared = [jax.tree_util.tree_map(lambda x: x.copy(), s_long)]
+        it_s = iter(prominences)
+
+        def step_shared(ctrl=ctrl, a=a_long, it=it_s, carry=carry_shared):
+            # the shared program: the controller's every leaf passed with the state
+            new, action, go = controller_lib._donating_step(ctrl, carry[0], a, next(it, 0.2),
+                                                            jnp.nan, jnp.nan)
+            carry[0] = jax.block_until_ready(new)
+            return action
+
+        identity = jax.jit(lambda *args: args)
+
+        def dispatch_floor(s=s_long, a=a_long, identity=identity):
+            # the step's own arguments in and out (its outputs are a state and an action)
+            return jax.block_until_ready(identity(s, a, 0.2, jnp.nan, jnp.nan))
+
+        # timed in turns: the load of a busy machine weighs on every path alike
+        t = interleaved_medians({"kept": step_kept, "donated": step_donated,
+                                 "shared": step_shared, "floor": dispatch_floor,
+                                 "numpy": step_np}, repeats=repeats)
+        t_kept, t_don, t_shared, t_floor, t_np = (t[k] for k in ("kept", "donated", "shared",
+                                                                 "floor", "numpy"))
+        # the two programs compute the same step: one more of each, from the same state
+        f = np.float32(0.3)
+        own = ctrl.step(s_long, a_long, f)
+        shared = controller_lib._step_jit(ctrl, s_long, a_long, f, jnp.nan, jnp.nan)
+        same = all(bool(jnp.array_equal(x, y, equal_nan=True)) for x, y in zip(
+            jax.tree_util.tree_leaves((own[0].record, own[0].scalars, own[0].belief, own[1:])),
+            jax.tree_util.tree_leaves((shared[0].record, shared[0].scalars, shared[0].belief,
+                                       shared[1:])), strict=True))
         rows.append(row(f"decision latency ({rule})", t_don, t_np, "numpy float64 step",
-                        target=TARGETS[rule], kept_state_s=t_kept,
-                        state_leaves=len(jax.tree_util.tree_leaves(s_long))))
+                        target=TARGETS[rule], kept_state_s=t_kept, shared_program_s=t_shared,
+                        shared_over_own=t_shared / t_don, dispatch_floor_s=t_floor,
+                        same_as_shared=same,
+                        state_leaves=len(jax.tree_util.tree_leaves(s_long)),
+                        controller_leaves=len(jax.tree_util.tree_leaves(ctrl))))
     return rows
 
 
 if __name__ == "__main__":
     for r in run():
         print(f"{r['name']:<32} jaxpalp {r['jaxpalp'] * 1e3:8.3f} ms (donated; "
-              f"{r['kept_state_s'] * 1e3:.3f} ms keeping the state)   numpy "
+              f"{r['kept_state_s'] * 1e3:.3f} ms keeping the state; shared program "
+              f"{r['shared_program_s'] * 1e3:.3f} ms, {r['shared_over_own']:.2f}x; dispatch "
+              f"floor {r['dispatch_floor_s'] * 1e3:.3f} ms; same {r['same_as_shared']})   numpy "
               f"{r['reference'] * 1e3:8.3f} ms   ratio {r['ratio']:6.2f}x   ({r['target']}; "
-              f"{r['state_leaves']} state leaves)")
+              f"{r['state_leaves']} state leaves, {r['controller_leaves']} controller leaves)")

@@ -33,6 +33,25 @@ def median_time(fn: Callable[[], object], *, repeats: int = 200, warmup: int = 5
     return statistics.median(times)
 
 
+def interleaved_medians(fns: dict[str, Callable[[], object]], *, repeats: int = 300,
+                        block: int = 10, warmup: int = 5) -> dict[str, float]:
+    """Median wall time (s) of each ``fn()``, the functions timed in turns (``block``
+    calls of each per round, ``repeats`` calls of each in all), so that a load that
+    changes during the run weighs on all of them alike: side-by-side figures on a busy
+    machine. Each ``fn`` must block until its result is ready."""
+    times = {name: [] for name in fns}
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    for _ in range(-(-repeats // block)):
+        for name, fn in fns.items():
+            for _ in range(block):
+                t0 = time.perf_counter()
+                fn()
+                times[name].append(time.perf_counter() - t0)
+    return {name: statistics.median(t) for name, t in times.items()}
+
+
 def row(name: str, jaxpalp_s: float, reference_s: float, reference: str, unit: str = "s",
         target: str = "", **extra) -> dict:
     """One result row: both timings, their ratio, and what the reference is."""
