@@ -27,6 +27,7 @@ files) is the command line's: ``jaxpalp evaluate`` (:mod:`jaxpalp.cli.evaluate`)
 from __future__ import annotations
 
 import datetime
+import functools
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -35,10 +36,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpalp import Controller, Grid, Thresholds
+from jaxpalp.batch import DEFAULT_LANES, run_episodes
 from jaxpalp.controller import RULES
 from jaxpalp.evaluation import (
+    Outcome,
     campaign_episode,
+    campaign_sense,
     chunk_size,
+    outcome,
     protocol_cells,
     run_batched,
 )
@@ -107,6 +112,70 @@ def _chunk(ctrl: Controller) -> int:
     return 4096
 
 
+@functools.partial(jax.jit, static_argnames=("lanes",))
+def _campaign_lanes(ctrl: Controller, prominence, look, keys, cells, lanes: int):
+    """:func:`jaxpalp.evaluation.campaign_episode` of every (key, cell), on refilled lanes
+    (:func:`jaxpalp.batch.run_episodes`); one program per (controller configuration,
+    shapes, lanes)."""
+
+    def sense(key, action, cell):
+        return campaign_sense(prominence, look[cell])(key, action)
+
+    return run_episodes(ctrl, sense, keys, cells, lanes=lanes)
+
+
+def campaign_lanes(ctrl: Controller, cells, key, prominence, look, *, chunk: int,
+                   progress: bool = False, desc: str = "episodes"):
+    """``run_batched(ctrl, cells, key, chunk=chunk, episode=(campaign_episode,
+    (prominence, look)))`` on one device, the episodes of each chunk on refilled lanes
+    (:func:`jaxpalp.batch.run_episodes`, ``min(chunk, DEFAULT_LANES)`` lanes) instead of
+    one vmapped loop that runs every episode as long as the chunk's longest: the same keys
+    (episode i: ``fold_in(key, i)``) and chunks, the same episodes.
+
+    Returns:
+        (outcome of every episode, the final states of the last chunk), as ``run_batched``.
+    """
+    cells = np.asarray(cells, np.int32)
+    n = cells.shape[0]
+    chunk = chunk_size(n, chunk, 1)
+    lanes = min(chunk, DEFAULT_LANES)
+    parts, states, bar = [], None, None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n, desc=desc, unit="ep")
+    for start in range(0, n, chunk):
+        idx = np.arange(start, min(start + chunk, n))
+        idx_p = np.concatenate([idx, np.zeros(chunk - idx.size, idx.dtype)])  # one program
+        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.asarray(idx_p))
+        states = _campaign_lanes(ctrl, prominence, look, keys, jnp.asarray(cells[idx_p]),
+                                 lanes=lanes)
+        out = outcome(ctrl, states, cells[idx_p])
+        parts.append(Outcome(*(a[: idx.size] for a in out)))
+        if bar is not None:
+            bar.update(idx.size)
+    if bar is not None:
+        bar.close()
+    return Outcome(*(np.concatenate(a) for a in zip(*parts, strict=True))), states
+
+
+def _run_campaign(ctrl: Controller, cells, key, prominence, look, *, chunk: int,
+                  progress: bool = False, desc: str = "episodes"):
+    """The campaign episodes of ``cells``: on refilled lanes (:func:`campaign_lanes`) in a
+    one-device process; sharded over the devices (``jaxpalp.evaluation.run_batched``) or
+    split over the processes of a jax.distributed job (``distributed.run_batched``)
+    otherwise, vmapped. The same episodes either way."""
+    episode = (campaign_episode, (prominence, look))
+    if jax.process_count() > 1:  # each process runs its share of the episodes (gathered)
+        return distributed.run_batched(ctrl, cells, key, progress=progress, desc=desc,
+                                       chunk=chunk, episode=episode)
+    if len(jax.local_devices()) > 1:
+        return run_batched(ctrl, cells, key, progress=progress, desc=desc, chunk=chunk,
+                           episode=episode)
+    return campaign_lanes(ctrl, cells, key, prominence, look, chunk=chunk, progress=progress,
+                          desc=desc)
+
+
 def run_configuration(
     grid: Grid, tables: dict, rule: str, prominence: np.ndarray, cfg: EvalConfig, key
 ):
@@ -115,10 +184,8 @@ def run_configuration(
                       thresholds=cfg.thresholds, rule=rule)
     look = jnp.asarray(condition_lookup(grid, CASE_DEPTHS_MM))
     cells = protocol_cells(grid, CASE_DEPTHS_MM, cfg.episodes_per_case)
-    # in a jax.distributed job each process runs its share of the episodes (gathered)
-    run = distributed.run_batched if jax.process_count() > 1 else run_batched
-    out, _ = run(ctrl, cells, key, progress=cfg.progress, desc=f"{rule}", chunk=_chunk(ctrl),
-                 episode=(campaign_episode, (jnp.asarray(prominence), look)))
+    out, _ = _run_campaign(ctrl, cells, key, jnp.asarray(prominence), look,
+                           chunk=_chunk(ctrl), progress=cfg.progress, desc=f"{rule}")
     return ctrl, out
 
 
@@ -136,9 +203,15 @@ def representative_palpations(ctrl: Controller, prominence, key,
     look = jnp.asarray(condition_lookup(grid, CASE_DEPTHS_MM))
     cases = protocol_cells(grid, CASE_DEPTHS_MM, 1)[:-1]
     n = len(cases) if like_n_episodes is None else int(like_n_episodes)
-    chunk = chunk_size(n, _chunk(ctrl), len(jax.local_devices()))
-    _, states = run_batched(ctrl, np.resize(cases, max(chunk, len(cases))), key, chunk=chunk,
-                            episode=(campaign_episode, (jnp.asarray(prominence), look)))
+    devices = len(jax.local_devices())
+    chunk = chunk_size(n, _chunk(ctrl), devices)
+    batch = np.resize(cases, max(chunk, len(cases)))
+    if devices > 1 or jax.process_count() > 1:
+        _, states = run_batched(ctrl, batch, key, chunk=chunk,
+                                episode=(campaign_episode, (jnp.asarray(prominence), look)))
+    else:
+        _, states = campaign_lanes(ctrl, batch, key, jnp.asarray(prominence), look,
+                                   chunk=chunk)
     out = []
     for i, d in enumerate(CASE_DEPTHS_MM):
         st = jax.tree.map(lambda a, i=i: a[i], states)

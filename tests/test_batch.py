@@ -137,3 +137,25 @@ def test_a_controllers_own_programs_give_the_shared_programs_results(ctrl):
     assert {"step", "donating_step", "observe", "next_action"} <= set(c._programs)
     # a controller whose leaves are tracers takes the shared programs
     _assert_same(jax.jit(lambda cc, st: cc.next_action(st))(c, s), c.next_action(s))
+
+
+def test_evaluation_on_refilled_lanes_gives_the_vmapped_outcomes(ctrl):
+    """fitting.evaluation's prominence level (refilled lanes) against run_batched's vmapped
+    episodes of the same configuration, keys and held-out campaign (NaN trials rejected)."""
+    from fitting import evaluation as E
+    from jaxpalp.evaluation import campaign_episode, run_batched
+
+    rng = np.random.default_rng(11)
+    prominence = rng.uniform(0.02, 0.6, (2, ctrl.grid.n_stiffness, 5, 6)).astype(np.float32)
+    prominence[rng.uniform(size=prominence.shape) < 0.1] = np.nan
+    cfg = E.EvalConfig(episodes_per_case=6)
+    key = jax.random.key(5)
+    tables = {"lateral": ctrl.lateral, "longitudinal": ctrl.longitudinal}
+    c, out = E.run_configuration(ctrl.grid, tables, "min_variance", prominence, cfg, key)
+    look = jnp.asarray(E.condition_lookup(ctrl.grid, E.CASE_DEPTHS_MM))
+    cells = E.protocol_cells(ctrl.grid, E.CASE_DEPTHS_MM, cfg.episodes_per_case)
+    ref, _ = run_batched(c, cells, key, chunk=E._chunk(c),
+                         episode=(campaign_episode, (jnp.asarray(prominence), look)))
+    assert int(ref.n_rejected.sum()) > 0
+    for a, b in zip(out, ref, strict=True):
+        np.testing.assert_array_equal(a, b)
