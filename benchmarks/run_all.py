@@ -9,9 +9,10 @@ rates) and constants (the paper's 27 h FE time) are printed beside the table wit
 targets, never asserted. The run's wall time is printed against its budget (10 min on
 the recording machine), also not asserted.
 
-``--record`` rewrites recorded.json with this run's rows, the machine and the date;
-``--only NAME`` runs one module; ``--full`` adds the slow figures that are not ratios
-(NUTS on the whole campaign, the held-out fit scores: ~5 min more).
+``--record`` rewrites recorded.json with this run's rows (each with the run's date and
+load average), the machine and the date, keeping the recorded rows of modules this run
+left out; ``--only NAME[,NAME...]`` runs those modules; ``--full`` adds the slow figures
+that are not ratios (NUTS on the whole campaign, the held-out fit scores: ~5 min more).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import argparse
 import datetime
 import importlib
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -67,6 +69,16 @@ def _absolute(rows: list[dict]) -> list[str]:
         lines.append(f"- {r['name']}: jaxpalp {_fmt(r['jaxpalp'], r['unit'])}, reference "
                      f"{_fmt(r['reference'], r['unit'])}" + (f" (target {r['target']})"
                                                             if r.get("target") else ""))
+        if "vmap_episodes_per_s" in r:  # bench_episodes: the two runners side by side
+            lines.append(f"  - lanes over README's vmapped example: {r['lanes_over_vmap']:.2f}x "
+                         f"wall, {r['lanes_over_vmap_cpu']:.2f}x CPU time ("
+                         f"{r['lanes']} lanes; same final states: {r['same_states_as_vmap']})")
+        if "shared_program_s" in r:  # bench_decision: own program, shared one, floor
+            lines.append(f"  - shared program (the controller's leaves passed per call) "
+                         f"{_fmt(r['shared_program_s'], 's')}: the own program "
+                         f"{r['shared_over_own']:.2f}x faster; identity jit of the step's "
+                         f"arguments {_fmt(r['dispatch_floor_s'], 's')}; same results: "
+                         f"{r['same_as_shared']}")
         for k, what in r.get("constants", {}).items():
             v = r.get(k)
             lines.append(f"  - {k}: {v:.6g} ({what})" if isinstance(v, float)
@@ -88,8 +100,13 @@ def main(argv=None) -> int:
     recorded_path = HERE / "recorded.json"
     recorded = json.loads(recorded_path.read_text()) if recorded_path.exists() else {}
     rows, errors = [], []
+    only = None if args.only is None else set(args.only.split(","))
+    if only is not None and not only <= set(MODULES):
+        print(f"--only: expected some of {', '.join(MODULES)}, got {args.only!r}")
+        return 2
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     for name in MODULES:
-        if args.only and name != args.only:
+        if only is not None and name not in only:
             continue
         if not (HERE / f"{name}.py").exists():
             print(f"[skip] {name}: not present")
@@ -106,7 +123,7 @@ def main(argv=None) -> int:
         print(f"[done] {name}: {wall[name]:.0f} s", flush=True)
     failed = []
     total = time.perf_counter() - t_start
-    print(f"\nmachine: {machine()}\n")
+    print(f"\nmachine: {machine()}, load average at the start {load:.1f}\n")
     print("| benchmark | jaxpalp | reference | ratio | recorded | target |")
     print("| --- | --- | --- | --- | --- | --- |")
     for r in rows:
@@ -123,12 +140,19 @@ def main(argv=None) -> int:
     print(f"\nwall time: {total:.0f} s (budget {BUDGET_S:.0f} s on the recording machine; "
           "not asserted): " + ", ".join(f"{k} {v:.0f} s" for k, v in wall.items()))
     if args.record:
+        today = datetime.date.today().isoformat()
+        kept_wall = {k: v for k, v in recorded.get("wall_s", {}).items()
+                     if k not in wall and k != "total"}
         doc = {
             "machine": machine(),
-            "date": datetime.date.today().isoformat(),
-            "wall_s": {**wall, "total": total},
-            "rows": {r["name"]: r for r in rows} | {
-                k: v for k, v in recorded.get("rows", {}).items()
+            "date": today,
+            # the modules' wall times, this run's and the kept ones'; total: their sum
+            "wall_s": {**kept_wall, **wall,
+                       "total": sum(kept_wall.values()) + sum(wall.values())},
+            "rows": {r["name"]: {**r, "date": today, "load_average_1min": load}
+                     for r in rows} | {
+                k: {"date": recorded.get("date"), **v}
+                for k, v in recorded.get("rows", {}).items()
                 if k not in {r["name"] for r in rows}
             },
         }
