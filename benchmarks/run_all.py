@@ -9,8 +9,8 @@ rates) and constants (the paper's 27 h FE time) are printed beside the table wit
 targets, never asserted. The run's wall time is printed against its budget (10 min on
 the recording machine), also not asserted.
 
-``--record`` rewrites recorded.json with this run's rows (each with the run's date and
-load average), the machine and the date, keeping the recorded rows of modules this run
+``--record`` rewrites recorded.json with this run's rows (each with the run's date,
+machine and load average), the machine and the date, keeping the recorded rows of modules this run
 left out; ``--only NAME[,NAME...]`` runs those modules; ``--full`` adds the slow figures
 that are not ratios (NUTS on the whole campaign, the held-out fit scores: ~5 min more).
 """
@@ -149,9 +149,9 @@ def main(argv=None) -> int:
             # the modules' wall times, this run's and the kept ones'; total: their sum
             "wall_s": {**kept_wall, **wall,
                        "total": sum(kept_wall.values()) + sum(wall.values())},
-            "rows": {r["name"]: {**r, "date": today, "load_average_1min": load}
-                     for r in rows} | {
-                k: {"date": recorded.get("date"), **v}
+            "rows": {r["name"]: {**r, "date": today, "machine": machine(),
+                                 "load_average_1min": load} for r in rows} | {
+                k: {"date": recorded.get("date"), "machine": recorded.get("machine"), **v}
                 for k, v in recorded.get("rows", {}).items()
                 if k not in {r["name"] for r in rows}
             },
