@@ -5,15 +5,15 @@ jaxpalp, two runners side by side on the same episodes: README's batched example
 the lane-refilled runner, ``jaxpalp.table_episodes(ctrl, lat, lon, cells, keys)``
 (:mod:`jaxpalp.batch`: ``DEFAULT_LANES`` lanes, each refilled as its episode stops; the
 same final states, checked), 4,096 episodes over all 32 cells (31 depths and no nodule),
-best of 3, on the model the demo and the rig use (``models.default_tables``: truncated
-normal, 3 components) and on the paper's KDE route next to it
-(``common.shipped_kde_tables``: KDEs of 25 prominences per calibrated cell drawn from the
-shipped model; 50 normal kernels per cell). Reference: the same Algorithm 1 episode in
-plain numpy (bench_decision.NumpyController), one episode after another, on fewer
-episodes. Targets (shipped model): >= 20,000 episodes per second with the min-variance
-rule and >= 5,000 with the information-gain rule. Process CPU time (user + system) of
-the best call is reported beside each wall time: on a loaded machine the wall time
-follows the load.
+best of 5 (the two runners' calls in turns), on the model the demo and the rig use
+(``models.default_tables``: truncated normal, 3 components) and on the paper's KDE route
+next to it (``common.shipped_kde_tables``: KDEs of 25 prominences per calibrated cell
+drawn from the shipped model; 50 normal kernels per cell). Reference: the same
+Algorithm 1 episode in plain numpy (bench_decision.NumpyController), one episode after
+another, on fewer episodes. Targets (shipped model): >= 20,000 episodes per second with
+the min-variance rule and >= 5,000 with the information-gain rule. Process CPU time
+(user + system) of the best call is reported beside each wall time: on a loaded machine
+the wall time follows the load.
 """
 
 from __future__ import annotations
@@ -65,35 +65,37 @@ def _cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def _timed(fn, args, repeats):
-    """(best wall time, the CPU time of that call, first call incl. compile, output)."""
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(fn(*args))  # compile and a first run
-    first = time.perf_counter() - t0
-    best, cpu = np.inf, np.inf
+def _timed(fns: dict, repeats: int) -> dict:
+    """{name: (best wall time, the CPU time of that call, first call incl. compile, output)}
+    of each ``fn()``, the warm calls in turns (one of each per round) so that a load that
+    changes during the run weighs on each alike."""
+    out = {}
+    for name, fn in fns.items():
+        t0 = time.perf_counter()
+        states = jax.block_until_ready(fn())  # compile and a first run
+        out[name] = [np.inf, np.inf, time.perf_counter() - t0, states]
     for _ in range(repeats):
-        t0, c0 = time.perf_counter(), _cpu_s()
-        out = jax.block_until_ready(fn(*args))
-        dt = time.perf_counter() - t0
-        if dt < best:
-            best, cpu = dt, _cpu_s() - c0
-    return best, cpu, first, out
+        for name, fn in fns.items():
+            t0, c0 = time.perf_counter(), _cpu_s()
+            states = jax.block_until_ready(fn())
+            dt = time.perf_counter() - t0
+            if dt < out[name][0]:
+                out[name][:2] = dt, _cpu_s() - c0
+            out[name][3] = states
+    return out
 
 
-def _episodes_per_second(grid, lat, lon, rule, n_episodes, repeats=3, lanes=None):
+def _episodes_per_second(grid, lat, lon, rule, n_episodes, repeats=5, lanes=None):
     """{"vmap", "lanes"}: (episodes / s, episodes per CPU second, first call s, states)."""
     ctrl = Controller(grid, lat, lon, rule=rule)
     batched = jax.jit(jax.vmap(lambda k, c: run_episode(ctrl, table_sense(lat, lon, c), k)))
     keys = jax.random.split(jax.random.key(0), n_episodes)
     cells = jnp.arange(n_episodes) % (grid.n_depth + 1)
-    runners = {"vmap": (batched, (keys, cells)),
-               "lanes": (lambda c, k: table_episodes(ctrl, lat, lon, c, k, lanes=lanes),
-                         (cells, keys))}
-    out = {}
-    for name, (fn, args) in runners.items():
-        best, cpu, first, states = _timed(fn, args, repeats)
-        out[name] = (n_episodes / best, n_episodes / cpu, first, states)
-    return out
+    timed = _timed({"vmap": lambda: batched(keys, cells),
+                    "lanes": lambda: table_episodes(ctrl, lat, lon, cells, keys, lanes=lanes)},
+                   repeats)
+    return {name: (n_episodes / best, n_episodes / cpu, first, states)
+            for name, (best, cpu, first, states) in timed.items()}
 
 
 def _same(a, b) -> bool:
