@@ -10,9 +10,10 @@ targets, never asserted. The run's wall time is printed against its budget (10 m
 the recording machine), also not asserted.
 
 ``--record`` rewrites recorded.json with this run's rows (each with the run's date,
-machine and load average), the machine and the date, keeping the recorded rows of modules this run
-left out; ``--only NAME[,NAME...]`` runs those modules; ``--full`` adds the slow figures
-that are not ratios (NUTS on the whole campaign, the held-out fit scores: ~5 min more).
+machine and ``run_load_average_1min``), the machine and the date, keeping the recorded
+rows of modules this run left out; ``--only NAME[,NAME...]`` runs those modules;
+``--full`` adds the slow figures that are not ratios (NUTS on the whole campaign, the
+held-out fit scores: ~5 min more).
 """
 
 from __future__ import annotations
@@ -150,7 +151,7 @@ def main(argv=None) -> int:
             "wall_s": {**kept_wall, **wall,
                        "total": sum(kept_wall.values()) + sum(wall.values())},
             "rows": {r["name"]: {**r, "date": today, "machine": machine(),
-                                 "load_average_1min": load} for r in rows} | {
+                                 "run_load_average_1min": load} for r in rows} | {
                 k: {"date": recorded.get("date"), "machine": recorded.get("machine"), **v}
                 for k, v in recorded.get("rows", {}).items()
                 if k not in {r["name"] for r in rows}
