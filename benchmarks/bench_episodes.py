@@ -13,7 +13,8 @@ Algorithm 1 episode in plain numpy (bench_decision.NumpyController), one episode
 another, on fewer episodes. Targets (shipped model): >= 20,000 episodes per second with
 the min-variance rule and >= 5,000 with the information-gain rule. Process CPU time
 (user + system) of the best call is reported beside each wall time: on a loaded machine
-the wall time follows the load.
+the wall time follows the load. ``python benchmarks/bench_episodes.py --lanes 64,256``
+measures the lane-refilled runner at each lane count instead.
 """
 
 from __future__ import annotations
@@ -141,8 +142,34 @@ def run(n_episodes: int = N_EPISODES, n_reference: int = 64) -> list[dict]:
     return rows
 
 
+def lane_sweep(lane_counts, n_episodes: int = N_EPISODES, repeats: int = 5) -> list[dict]:
+    """Episodes per second of the lane-refilled runner against its lane count (shipped
+    model, both rules, the counts' calls in turns): how ``DEFAULT_LANES`` was chosen."""
+    grid = Grid.paper()
+    tables = models.default_tables(grid)
+    lat, lon = tables["lateral"], tables["longitudinal"]
+    keys = jax.random.split(jax.random.key(0), n_episodes)
+    cells = jnp.arange(n_episodes) % (grid.n_depth + 1)
+    rows = []
+    for rule in ("min_variance", "eig"):
+        ctrl = Controller(grid, lat, lon, rule=rule)
+        timed = _timed({n: (lambda n=n, c=ctrl: table_episodes(c, lat, lon, cells, keys, lanes=n))
+                        for n in lane_counts}, repeats)
+        rows += [{"rule": rule, "lanes": n, "episodes_per_s": n_episodes / best,
+                  "episodes_per_cpu_s": n_episodes / cpu}
+                 for n, (best, cpu, _, _) in timed.items()]
+    return rows
+
+
 if __name__ == "__main__":
+    import sys
+
     t_start = time.perf_counter()
+    if len(sys.argv) == 3 and sys.argv[1] == "--lanes":  # the lane-count sweep
+        for r in lane_sweep([int(v) for v in sys.argv[2].split(",")]):
+            print(f"{r['rule']:<12} lanes {r['lanes']:5d}: {r['episodes_per_s']:9.0f} /s, "
+                  f"{r['episodes_per_cpu_s']:9.0f} per CPU s")
+        sys.exit(0)
     for r in run():
         print(f"{r['name']:<34} jaxpalp {r['jaxpalp']:9.0f} /s ({r['episodes_per_cpu_s']:7.0f} "
               f"per CPU s)   numpy {r['reference']:7.0f} /s   ratio {r['ratio']:6.1f}x   median "
