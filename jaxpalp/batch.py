@@ -11,7 +11,8 @@ the episode's index and starts the next unstarted episode; the loop ends when ev
 episode is done. Each episode's sweep-by-sweep arithmetic and keys are
 :func:`jaxpalp.controller.run_episode`'s (the same ``_init``, ``_next_action``,
 ``_observe_rows`` and ``_should_continue``), so every final state equals
-``run_episode``'s bit for bit; only the schedule differs.
+``run_episode``'s bit for bit (see :func:`run_episodes` on XLA's batch sizes); only the
+schedule differs.
 
 The per-sweep record rows go straight to the output (one row per busy lane per sweep);
 the lanes carry only the small part of the state (belief, scalars, counts, key).
@@ -82,8 +83,13 @@ def run_episodes(
     """Run one episode of Algorithm 1 per key on ``lanes`` refilled lanes.
 
     Episode i is ``run_episode(controller, lambda k, a: sense(k, a, p_i), keys[i])`` with
-    ``p_i = tree_map(lambda a: a[i], params)``, bit for bit; the lanes only change when
-    each episode runs. Pure, one ``lax.while_loop``; jit it (or call
+    ``p_i = tree_map(lambda a: a[i], params)``; the lanes only change when each episode
+    runs. Bit for bit, as far as XLA computes an operation the same at both batch sizes:
+    its CPU code for some small reductions changes with the number of rows (measured: at
+    16 and at 64), so that ``jax.vmap(run_episode)`` itself gives an episode other last
+    bits in a batch of 8 than in one of 64; ``lanes`` and the vmapped batch on the same
+    side of those sizes give the same bits (tests/test_batch.py, the benchmark's 256 lanes
+    against 4,096 episodes). Pure, one ``lax.while_loop``; jit it (or call
     :func:`table_episodes`) for speed.
 
     Args:
