@@ -9,8 +9,8 @@ episodes in flight: one sweep of every busy lane per iteration of one
 ``lax.while_loop``; a lane whose episode stops (Algorithm 1, line 24) writes it out at
 the episode's index and starts the next unstarted episode; the loop ends when every
 episode is done. Each episode's sweep-by-sweep arithmetic and keys are
-:func:`jaxpalp.controller.run_episode`'s (the same ``_init``, ``_next_action``,
-``_observe_rows`` and ``_should_continue``), so every final state equals
+:func:`jaxpalp.controller.run_episode`'s (the same ``_init``, sweep
+(:func:`jaxpalp.controller.take_sweep`) and ``_should_continue``), so every final state equals
 ``run_episode``'s bit for bit (see :func:`run_episodes` on XLA's batch sizes); only the
 schedule differs.
 
@@ -34,10 +34,9 @@ from .controller import (
     Controller,
     ControllerState,
     _init,
-    _next_action,
-    _observe_rows,
     _should_continue,
     table_sense,
+    take_sweep,
 )
 from .sensor import MixtureTable
 
@@ -136,10 +135,9 @@ def run_episodes(
     def sweep(small, k, i):
         # one sweep of one lane's episode i (Algorithm 1, lines 3-23)
         st = ControllerState(*small, None, None)
-        k_next, k_sense = jax.random.split(k)
-        action = _next_action(controller, st)
-        f, x, y = sense(k_sense, action, at(params, i))
-        new, row, row_index = _observe_rows(controller, st, action, f, x, y)
+        p = at(params, i)
+        new, k_next, row, row_index = take_sweep(controller, st, k,
+                                                 lambda kk, a: sense(kk, a, p))
         return tuple(new[:4]), k_next, row, row_index, _should_continue(controller, new)
 
     def refill(done, episode, next_episode, small, k):

@@ -645,6 +645,21 @@ BLOCK = 5
 Sense = Callable[[PRNGKeyArray, Action], tuple[Array, Array, Array]]
 
 
+def take_sweep(ctrl: Controller, state: ControllerState, key: PRNGKeyArray, sense: Sense):
+    """One sweep of an episode (Algorithm 1, lines 3-23) without the record: the key split
+    into the next one and the sensing's, the action, the sensing, the update. The loop body
+    of :func:`run_episode` and of :func:`jaxpalp.batch.run_episodes`.
+
+    Returns:
+        (new state with ``state``'s record, next key, the sweep's record row, its index row).
+    """
+    k_next, k_sense = jax.random.split(key)
+    action = _next_action(ctrl, state)
+    f, x, y = sense(k_sense, action)
+    new, row, row_index = _observe_rows(ctrl, state, action, f, x, y)
+    return new, k_next, row, row_index
+
+
 def run_episode(
     controller: Controller,
     sense: Sense,
@@ -693,10 +708,8 @@ def run_episode(
             small, k = inner
             st = ControllerState(*small, record, record_index)
             go = _should_continue(controller, st)
-            k_next, k_sense = jax.random.split(k)
-            action = _next_action(controller, st)
-            f, x, y = sense(k_sense, action, st) if sense_sees_state else sense(k_sense, action)
-            new, row, row_index = _observe_rows(controller, st, action, f, x, y)
+            see = ((lambda kk, a: sense(kk, a, st)) if sense_sees_state else sense)
+            new, k_next, row, row_index = take_sweep(controller, st, k, see)
             inner = jax.tree_util.tree_map(lambda a, b: jnp.where(go, a, b),
                                            (tuple(new[:4]), k_next), inner)
             return inner, (jnp.where(go, st.sweeps, n_rows), row, row_index)
