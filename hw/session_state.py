@@ -75,6 +75,11 @@ def controller_fingerprint(ctrl: Controller) -> dict:
         "k_detect_nm_per_rad": ctrl.grid.k_detect,
         # nodes per stiffness level of the information-gain quadrature
         "eig_points": None if ctrl.eig is None else int(np.shape(ctrl.eig.nodes)[-1]),
+        # the lateral sweeps' stiffness rule and the ambiguity waiver (issue 19)
+        "lateral_rule": ctrl.lateral_rule,
+        "ambiguous_sweeps": ctrl.ambiguous_sweeps,
+        "lateral_eig_points": (None if ctrl.lateral_quad is None
+                               else int(np.shape(ctrl.lateral_quad.nodes)[-1])),
         "tables_sha256": h.hexdigest(),
         "site_sha256": _site_digest(ctrl),
     }
@@ -94,13 +99,21 @@ def _site_digest(ctrl: Controller) -> str | None:
     return h.hexdigest()
 
 
+#: Fingerprint fields added after logs were first written, with the value a log without
+#: them was run under (the paper's lateral rule and stopping rule).
+FINGERPRINT_DEFAULTS = {"lateral_rule": "fixed", "ambiguous_sweeps": 0,
+                        "lateral_eig_points": None}
+
+
 def check_fingerprint(logged: dict, ctrl: Controller) -> None:
-    """Refuse a controller whose fingerprint differs from the logged one.
+    """Refuse a controller whose fingerprint differs from the logged one (a field that a
+    log from before it lacks is compared with :data:`FINGERPRINT_DEFAULTS`).
 
     Raises:
         ValueError: ``controller.<field>: expected <logged> as logged, got <this one's>``.
     """
     have = jsonable(controller_fingerprint(ctrl))
+    logged = {**FINGERPRINT_DEFAULTS, **logged}
     for k in logged:
         if logged[k] != have.get(k):
             raise ValueError(f"controller.{k}: expected {logged[k]!r} as logged, got "

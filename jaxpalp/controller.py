@@ -8,10 +8,14 @@ configuration), and :func:`run_episode` runs the same two functions inside
 Algorithm 1, as implemented (line numbers of the paper):
 
 - 1: P(N) = ``p_nodule`` (0.5), flat P(d).
-- 3-9: if P(N) < P_N^th, a lateral sweep at K_detect; else a longitudinal sweep at the
-  stiffness chosen by the rule: ``"min_variance"`` (the paper's argmin Var(F_K), Eq. 2),
-  ``"eig"`` (argmax of the mutual information I(F_K; d)), ``"fixed"`` (one stiffness,
-  K_detect unless ``fixed_stiffness`` is given: the paper's comparison), ``"random"``.
+- 3-9: if P(N) < P_N^th, a lateral sweep at K_detect (``lateral_rule="fixed"``, the
+  paper's) or at the stiffness maximising the mutual information I(F_K; N) between its
+  prominence and the nodule's presence under the current P(N) and P(d)
+  (``lateral_rule="info"``, :func:`jaxpalp.policy.presence_information`); else a
+  longitudinal sweep at the stiffness chosen by the rule: ``"min_variance"`` (the
+  paper's argmin Var(F_K), Eq. 2), ``"eig"`` (argmax of the mutual information
+  I(F_K; d)), ``"fixed"`` (one stiffness, K_detect unless ``fixed_stiffness`` is given:
+  the paper's comparison), ``"random"``.
 - 14-19: Eq. 3 with the direction's sensor table; IG = KL over {N, not N} after a
   lateral sweep, over D after a longitudinal one (Eq. 4).
 - 20-21: the nodule position is updated when the posterior P(N | F) is above P_N^th
@@ -19,7 +23,11 @@ Algorithm 1, as implemented (line numbers of the paper):
   coordinates given with the observation (NaN or None: not measured).
 - 23: the posterior becomes the prior.
 - 24: continue while P(N) > 1 - P_N^th and max P(d) < P_d^th and IG > IG^th, at most
-  ``max_sweeps`` sweeps.
+  ``max_sweeps`` sweeps. With ``ambiguous_sweeps = A > 0`` the IG criterion does not end
+  an episode whose P(N) is ambiguous, in (1 - P_N^th, P_N^th), for up to A sweeps whose
+  IG fell to IG^th there (counted in ``counts``' fifth column, present only then): a weak
+  lateral sweep that moved P(N) from 0.5 to 0.6 is followed by another instead of ending
+  the episode undecided. A = 0 (default) is the paper's rule.
 
 A rejected observation (NaN prominence, outside every density's support; see
 :mod:`jaxpalp.belief`) leaves the belief as it was, is recorded in the history with
@@ -36,6 +44,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.scipy.special import logsumexp
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
@@ -48,6 +57,7 @@ from .sensor import MixtureTable
 from .site import SiteEffect
 
 RULES = ("min_variance", "eig", "fixed", "random")
+LATERAL_RULES = ("fixed", "info")
 LATERAL, LONGITUDINAL = 0, 1
 
 
@@ -110,7 +120,7 @@ class History(NamedTuple):
 
 #: Columns of ``ControllerState.scalars``, ``counts``, ``record`` and ``record_index``.
 _IG, _X, _Y = 0, 1, 2
-_SWEEPS, _REJECTED, _LOCALISED = 0, 1, slice(2, 4)
+_SWEEPS, _REJECTED, _LOCALISED, _AMBIGUOUS = 0, 1, slice(2, 4), 4
 _R_LOGIT, _R_PROMINENCE, _R_IG, _R_DEPTH = 0, 1, 2, 3
 _R_DIRECTION, _R_STIFFNESS, _R_VALID = 0, 1, 2
 
@@ -253,8 +263,8 @@ class Controller:
     """Algorithm 1 for one grid and one pair of sensor tables.
 
     A PyTree: the tables, thresholds and what is computed once from them (the stacked
-    likelihood constants, the rule's cell moments or quadrature) are leaves (so a batch of
-    thresholds can be vmapped); grid, rule and sizes are static.
+    likelihood constants, the rules' cell moments or quadratures) are leaves (so a batch of
+    thresholds can be vmapped); grid, rules and sizes are static.
 
     Args:
         grid: depth and stiffness grid.
@@ -272,10 +282,17 @@ class Controller:
             of the session on the joint (depth x site effect) grid; None: each sweep's
             likelihood is the calibrated one, independent of the others (the paper's).
             The stiffness rules use the marginal tables either way.
+        lateral_rule: stiffness of the lateral sweeps: "fixed" (K_detect, the paper's) or
+            "info" (argmax over K of I(F_K; N) under the current belief, on the lateral
+            table's cells; ``eig_points`` nodes per level).
+        ambiguous_sweeps: while P(N) is in (1 - P_N^th, P_N^th), the IG criterion does
+            not stop the episode for up to this many sweeps whose IG fell to IG^th (still
+            at most ``max_sweeps``); 0: the paper's stopping rule.
 
     Raises:
-        ValueError: naming the field, for an unknown rule, tables that do not match the
-            grid, thresholds outside (0, 1) / negative IG threshold, bad sizes.
+        ValueError: naming the field, for an unknown rule or lateral rule, tables that do
+            not match the grid, thresholds outside (0, 1) / negative IG threshold, bad
+            sizes, a negative ``ambiguous_sweeps``.
     """
 
     def __init__(
@@ -291,11 +308,22 @@ class Controller:
         p_nodule: float = 0.5,
         eig_points: int | None = None,
         site: SiteEffect | None = None,
+        lateral_rule: str = "fixed",
+        ambiguous_sweeps: int = 0,
     ):
         if not isinstance(grid, Grid):
             raise ValueError(f"grid: expected a jaxpalp.Grid, got {type(grid).__name__}")
         if rule not in RULES:
             raise ValueError(f"rule: expected one of {RULES}, got {rule!r}")
+        if lateral_rule not in LATERAL_RULES:
+            raise ValueError(
+                f"lateral_rule: expected one of {LATERAL_RULES}, got {lateral_rule!r}"
+            )
+        if not (isinstance(ambiguous_sweeps, int | np.integer)
+                and not isinstance(ambiguous_sweeps, bool) and ambiguous_sweeps >= 0):
+            raise ValueError(
+                f"ambiguous_sweeps: expected an integer >= 0, got {ambiguous_sweeps!r}"
+            )
         for name, table in (("lateral", lateral), ("longitudinal", longitudinal)):
             if not isinstance(table, MixtureTable):
                 raise ValueError(
@@ -349,21 +377,27 @@ class Controller:
         self.moments = policy.cell_moments(longitudinal) if rule == "min_variance" else None
         self.lik = (sweep_likelihood(lateral, longitudinal)
                     if lateral.family == longitudinal.family else None)
+        self.lateral_rule = lateral_rule
+        self.ambiguous_sweeps = int(ambiguous_sweeps)
+        self.lateral_quad = (policy.eig_quadrature(lateral, eig_points, presence=True)
+                             if lateral_rule == "info" else None)
 
     # -- PyTree ------------------------------------------------------------------------
 
     def tree_flatten(self):
         children = (self.lateral, self.longitudinal, self.thresholds, self.eig, self.site,
-                    self.moments, self.lik)
-        aux = (self.grid, self.rule, self.fixed_index, self.max_sweeps, self.p_nodule)
+                    self.moments, self.lik, self.lateral_quad)
+        aux = (self.grid, self.rule, self.fixed_index, self.max_sweeps, self.p_nodule,
+               self.lateral_rule, self.ambiguous_sweeps)
         return children, aux
 
     @classmethod
     def tree_unflatten(cls, aux, children):
         obj = object.__new__(cls)
         (obj.lateral, obj.longitudinal, obj.thresholds, obj.eig, obj.site, obj.moments,
-         obj.lik) = children
-        obj.grid, obj.rule, obj.fixed_index, obj.max_sweeps, obj.p_nodule = aux
+         obj.lik, obj.lateral_quad) = children
+        (obj.grid, obj.rule, obj.fixed_index, obj.max_sweeps, obj.p_nodule,
+         obj.lateral_rule, obj.ambiguous_sweeps) = aux
         return obj
 
     # -- Algorithm 1 -------------------------------------------------------------------
@@ -448,7 +482,8 @@ def _init(ctrl: Controller, key: PRNGKeyArray) -> ControllerState:
     return ControllerState(
         belief=b,
         scalars=jnp.asarray([jnp.inf, 0.0, 0.0], dtype),
-        counts=jnp.zeros((4,), jnp.int32),
+        # a fifth column (sweeps the ambiguity waiver has taken) only where it is used
+        counts=jnp.zeros((5 if ctrl.ambiguous_sweeps else 4,), jnp.int32),
         key=key,
         record=jnp.zeros((h, _R_DEPTH + ctrl.grid.n_depth), dtype),
         record_index=jnp.tile(jnp.asarray([-1, -1, 0], jnp.int32), (h, 1)),
@@ -465,9 +500,15 @@ def _longitudinal_index(ctrl: Controller, state: ControllerState) -> Array:
     return policy.random(jax.random.fold_in(state.key, state.sweeps), ctrl.grid.n_stiffness)
 
 
+def _lateral_index(ctrl: Controller, state: ControllerState) -> Array:
+    if ctrl.lateral_rule == "info":
+        return policy.max_presence_information(state.belief, ctrl.lateral_quad)
+    return jnp.asarray(ctrl.grid.k_detect_index, jnp.int32)
+
+
 def _next_action(ctrl: Controller, state: ControllerState) -> Action:
     lateral = belief_lib.p_nodule(state.belief) < ctrl.thresholds.p_nodule
-    k = jnp.where(lateral, ctrl.grid.k_detect_index, _longitudinal_index(ctrl, state))
+    k = jnp.where(lateral, _lateral_index(ctrl, state), _longitudinal_index(ctrl, state))
     direction = jnp.where(lateral, LATERAL, LONGITUDINAL)
     return Action(direction.astype(jnp.int32), k.astype(jnp.int32))
 
@@ -511,9 +552,11 @@ def _observe_rows(ctrl, state: ControllerState, action: Action, prominence, x, y
     ])
     row_index = jnp.stack([action.direction, k, info.valid]).astype(jnp.int32)
     ig_kept = jnp.where(info.valid, ig, state.info_gain)
-    counts = state.counts + jnp.concatenate([
-        jnp.stack([1, (~info.valid).astype(jnp.int32)]), take.astype(jnp.int32),
-    ]).astype(jnp.int32)
+    added = [jnp.stack([1, (~info.valid).astype(jnp.int32)]), take.astype(jnp.int32)]
+    if ctrl.ambiguous_sweeps:  # a sweep after which the IG criterion alone would stop
+        waived = (ig_kept <= ctrl.thresholds.info_gain) & _ambiguous(ctrl, post)
+        added.append(waived.astype(jnp.int32)[None])
+    counts = state.counts + jnp.concatenate(added).astype(jnp.int32)
     counts = counts.at[_LOCALISED].set(jnp.minimum(counts[_LOCALISED], 1))
     new = ControllerState(
         belief=post,
@@ -533,11 +576,21 @@ def _observe(ctrl, state: ControllerState, action: Action, prominence, x, y) -> 
                         record_index=state.record_index.at[i].set(row_index, mode="drop"))
 
 
+def _ambiguous(ctrl: Controller, b: Belief) -> Array:
+    """Whether P(N) is in (1 - P_N^th, P_N^th): neither detected nor ruled out."""
+    p_n = belief_lib.p_nodule(b)
+    return (p_n > 1.0 - ctrl.thresholds.p_nodule) & (p_n < ctrl.thresholds.p_nodule)
+
+
 def _should_continue(ctrl: Controller, state: ControllerState) -> Array:
     th = ctrl.thresholds
     p_n = belief_lib.p_nodule(state.belief)
     max_pd = jnp.max(jnp.exp(state.belief.log_p_depth))
-    go_on = (p_n > 1.0 - th.p_nodule) & (max_pd < th.p_depth) & (state.info_gain > th.info_gain)
+    informative = state.info_gain > th.info_gain
+    if ctrl.ambiguous_sweeps:  # up to A sweeps past the IG criterion while P(N) is ambiguous
+        informative = informative | (_ambiguous(ctrl, state.belief)
+                                     & (state.counts[_AMBIGUOUS] <= ctrl.ambiguous_sweeps))
+    go_on = (p_n > 1.0 - th.p_nodule) & (max_pd < th.p_depth) & informative
     return ((state.sweeps == 0) | go_on) & (state.sweeps < ctrl.max_sweeps)
 
 

@@ -8,6 +8,11 @@ Rules, all pure and jittable:
   prominence and the depth under the current belief, for every K, on a quadrature of
   ``EIG_NODES`` nodes per level (:func:`eig_quadrature`); the ``"eig"`` rule takes its
   argmax. :func:`expected_information_gain` is its dense reference.
+- :func:`presence_information` — the mutual information I(F; N) in nats between a
+  lateral sweep's prominence and the nodule's presence, for every K, on the same
+  quadrature over every cell of the lateral table (``eig_quadrature(..., presence=True)``);
+  the controller's ``lateral_rule="info"`` takes its argmax (:func:`max_presence_information`)
+  instead of the paper's fixed K_detect.
 - :func:`fixed` and :func:`random` — baselines for comparison.
 
 Quadrature for I(F; d)
@@ -39,6 +44,21 @@ on the KDE route, whose 50 kernels per cell are as narrow as 0.0017 N
 
 so per decision one (n x D) matrix-vector product per level, n logs, and a (S x D) one;
 batched over episodes they are matrix products. A point-mass belief gives exactly 0.
+
+Quadrature for I(F; N)
+----------------------
+The presence N is two classes: a nodule, whose density is the mixture over the current
+P(d), p_K(F | N) = sum_d P(d) p_K(F | d) (Eq. 2), and none, p_K(F | no nodule). With
+P(N) = pi and p_K(F) = pi p_K(F|N) + (1 - pi) p_K(F|no nodule),
+
+    I_K(F; N) = integral pi p(F|N) log(p(F|N) / p(F)) + (1 - pi) p(F|none) log(p(F|none)
+                / p(F)) dF,
+
+taken by the same rule with r_K the flat predictive over every cell of the lateral table
+(the depths and no nodule; ``eig_quadrature(table, presence=True)``): with a = sum_d P(d)
+q_d, b = q_none and s = pi a + (1 - pi) b at the nodes,
+
+    I_K ~ sum_i m_i [pi a_i log a_i + (1 - pi) b_i log b_i - s_i log s_i].
 
 The dense reference (:func:`expected_information_gain`, :func:`eig_nodes`) keeps the
 trapezoid on the union of every nodule component's own points loc + scale z,
@@ -251,12 +271,16 @@ def default_nodes(table: MixtureTable) -> int:
     return EIG_NODES_MANY if table.n_components > MANY_COMPONENTS else EIG_NODES
 
 
-def eig_quadrature(table: MixtureTable, n_nodes: int | None = None) -> EIGQuadrature:
+def eig_quadrature(
+    table: MixtureTable, n_nodes: int | None = None, *, presence: bool = False
+) -> EIGQuadrature:
     """The nodes and weights of the information-gain rule for ``table`` (module docstring).
 
     Args:
         table: sensor table, (n_stiffness, n_depth + 1, n_components); its nodule cells
-            are used.
+            are used (``presence=False``: I(F; d), :func:`information_gain`), or every
+            cell, no nodule last (``presence=True``: I(F; N),
+            :func:`presence_information`; the arrays then have n_depth + 1 cells).
         n_nodes: nodes per stiffness level, >= 2; None: :func:`default_nodes`.
 
     Returns:
@@ -268,13 +292,14 @@ def eig_quadrature(table: MixtureTable, n_nodes: int | None = None) -> EIGQuadra
     n_nodes = default_nodes(table) if n_nodes is None else int(n_nodes)
     if n_nodes < 2:
         raise ValueError(f"n_nodes: expected >= 2 nodes per stiffness level, got {n_nodes}")
-    return _eig_quadrature(table, n_nodes)
+    return _eig_quadrature(table, n_nodes, bool(presence))
 
 
-@partial(jax.jit, static_argnames="n_nodes")
-def _eig_quadrature(table: MixtureTable, n_nodes: int) -> EIGQuadrature:
+@partial(jax.jit, static_argnames=("n_nodes", "presence"))
+def _eig_quadrature(table: MixtureTable, n_nodes: int, presence: bool = False) -> EIGQuadrature:
     family = table.component_family
-    w, loc, scale = table.weights[:, :-1], table.means[:, :-1], table.scales[:, :-1]
+    cells = slice(None) if presence else slice(None, -1)
+    w, loc, scale = table.weights[:, cells], table.means[:, cells], table.scales[:, cells]
     dtype = loc.dtype
     n_depth = w.shape[1]
     log_w = jnp.log(w)
@@ -346,6 +371,33 @@ def information_gain(belief: Belief, quad: EIGQuadrature) -> Float[Array, " n_st
 def max_information_gain(belief: Belief, quad: EIGQuadrature) -> Int[Array, ""]:
     """The ``"eig"`` rule: the stiffness index maximising I(F_K; d) (:func:`information_gain`)."""
     return jnp.argmax(information_gain(belief, quad))
+
+
+def presence_information(belief: Belief, quad: EIGQuadrature) -> Float[Array, " n_stiffness"]:
+    """I_K(F; N) in nats for every stiffness: what a lateral sweep's prominence tells about
+    the nodule's presence under the current P(N) and P(d) (module docstring).
+
+    Args:
+        belief: current belief (P(N) and P(d); a lateral sweep does not see the site
+            effect).
+        quad: ``eig_quadrature(lateral_table, presence=True)``.
+
+    Returns:
+        (n_stiffness,) values in nats, in [0, log 2].
+    """
+    p_d = jnp.exp(belief.log_p_depth)
+    pi, pi_bar = jax.nn.sigmoid(belief.logit_nodule), jax.nn.sigmoid(-belief.logit_nodule)
+    a = quad.ratio[..., :-1] @ p_d  # p_K(F_i | N) / r_K(F_i), (S, n)
+    b = quad.ratio[..., -1]  # p_K(F_i | no nodule) / r_K(F_i)
+    s = pi * a + pi_bar * b
+    integrand = pi * xlogy(a, a) + pi_bar * xlogy(b, b) - xlogy(s, s)
+    return jnp.maximum(jnp.sum(quad.mass * integrand, axis=-1), 0.0)
+
+
+def max_presence_information(belief: Belief, quad: EIGQuadrature) -> Int[Array, ""]:
+    """The ``lateral_rule="info"`` choice: the stiffness index maximising I(F_K; N)
+    (:func:`presence_information`)."""
+    return jnp.argmax(presence_information(belief, quad))
 
 
 def fixed(index: int | Int[Array, ""]) -> Int[Array, ""]:

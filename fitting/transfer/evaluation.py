@@ -40,6 +40,8 @@ def closed_loop(
     n_draws: int = PREDICTIVE_DRAWS,
     thresholds: Thresholds = Thresholds(),
     grid: Grid | None = None,
+    lateral_rule: str = "fixed",
+    ambiguous_sweeps: int = 0,
 ) -> dict:
     """Closed-loop palpation of a held-out campaign with ``model``'s predictive tables.
 
@@ -48,7 +50,9 @@ def closed_loop(
     ``run_batched``, scored by ``summarise``: the depth RMSE is over the detected
     episodes, detection is P(N) >= ``thresholds.p_nodule``). The tables are
     ``models.predictive_table(model, grid, direction, n_draws)``, so the remaining
-    parameter uncertainty of a transfer is integrated.
+    parameter uncertainty of a transfer is integrated. ``lateral_rule`` and
+    ``ambiguous_sweeps`` are the controller's (:class:`jaxpalp.Controller`; the defaults
+    are the paper's fixed K_detect and stopping rule).
 
     Returns:
         dict: rmse_mm, max_abs_error_mm, detection_rate, false_positive_rate,
@@ -63,7 +67,7 @@ def closed_loop(
     prom = jnp.asarray(held_out_prominences(held_out, grid))
     tables = {d: predictive_table(model, grid, d, n_draws) for d in DIRECTIONS}
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"], thresholds=thresholds,
-                      rule=rule)
+                      rule=rule, lateral_rule=lateral_rule, ambiguous_sweeps=ambiguous_sweeps)
     look = jnp.asarray(condition_lookup(grid, CASE_DEPTHS_MM))
     cells = protocol_cells(grid, CASE_DEPTHS_MM, int(n_episodes))
     out, _ = run_batched(ctrl, cells, key, chunk=4096,
