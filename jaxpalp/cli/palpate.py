@@ -4,7 +4,8 @@
 
     jaxpalp palpate --rig sim|replay:PATH|zmq:ENDPOINT [--depth MM | --no-nodule]
                     [--nodule-x MM --nodule-y MM] [--seed N] [--model MODEL.nc]
-                    [--rule min_variance|eig|fixed|random] --log DIR [--json] [--resume]
+                    [--rule min_variance|eig|fixed|random] [--lateral-rule fixed|info]
+                    [--ambiguous-sweeps N] --log DIR [--json] [--resume]
                     [--view [--view-port N]]
 
 Sensor tables: ``--model MODEL.nc`` reads a fitted model (``models.read_netcdf``, the
@@ -13,6 +14,12 @@ shipped model fitted on the simulator (``models.default_tables``) for the defaul
 ``--sim-model physics``, or the shipped synthetic tables
 (``jaxpalp.io.load_synthetic_tables``) for ``--sim-model table``, whose simulated rig
 samples from the same tables the controller uses (:func:`jaxpalp.cli.tables.load_tables`).
+
+``--lateral-rule info`` chooses the lateral sweeps' stiffness by the information about the
+nodule's presence (argmax I(F_K; N)) instead of the paper's K_detect; ``--ambiguous-sweeps
+N`` lets up to N more sweeps past the information-gain stopping criterion while P(N) is
+ambiguous (:class:`jaxpalp.Controller`; both stored with the session and in the
+controller's fingerprint).
 
 ``--resume`` continues the session of ``--log DIR`` after a crash, with the options it
 was started with (stored in the log header); ``--max-force`` and ``--watchdog`` given
@@ -38,7 +45,7 @@ HELP = "one autonomous palpation session on a rig"
 STORED_OPTIONS = ("rig", "depth", "no_nodule", "nodule_x", "nodule_y", "seed", "sim_model",
                   "model", "max_force", "sim_pace", "rule", "timeout", "watchdog",
                   "curve_server_key", "curve_keyfile", "site_effect", "phantom",
-                  "longitudinal_zero")
+                  "longitudinal_zero", "lateral_rule", "ambiguous_sweeps")
 
 
 def _zmq_rig(args, endpoint: str, limits):
@@ -98,6 +105,9 @@ def _restore_options(args):
     if stored.get("site_effect") is None:  # a log from before the site effect: none used
         args.site_effect = "none"
     args.longitudinal_zero = stored.get("longitudinal_zero") or "start"
+    # a log from before the detection options: the paper's lateral rule and stopping rule
+    args.lateral_rule = stored.get("lateral_rule") or "fixed"
+    args.ambiguous_sweeps = stored.get("ambiguous_sweeps") or 0
     for k, v in given.items():
         setattr(args, k, v)
     return dataclasses.replace(logged_safety(header, records),
@@ -145,7 +155,8 @@ def _run(args, limits, out, emit) -> int:
     loaded = rig_tables(args)
     grid, tables, _, source = loaded
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"], rule=args.rule,
-                      site=controller_site(args.site_effect, loaded))
+                      site=controller_site(args.site_effect, loaded),
+                      lateral_rule=args.lateral_rule, ambiguous_sweeps=args.ambiguous_sweeps)
     try:
         rig = make_rig(args, grid, tables, limits)
     except RigError as e:  # e.g. a ZeroMQ rig that does not answer the handshake
@@ -180,9 +191,33 @@ def _run(args, limits, out, emit) -> int:
     return 0 if res.status == "completed" else 3
 
 
+def _sweeps(text: str) -> int:
+    """``--ambiguous-sweeps``: an integer >= 0."""
+    import argparse
+
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return n
+
+
+def add_detection_arguments(p, lateral_rules) -> None:
+    """``--lateral-rule`` and ``--ambiguous-sweeps`` (the controller's detection options)."""
+    p.add_argument("--lateral-rule", choices=lateral_rules, default="fixed",
+                   help="stiffness of the lateral sweeps: fixed (K_detect, the paper's; "
+                        "default) or info (argmax of the information about the nodule's "
+                        "presence, I(F_K; N))")
+    p.add_argument("--ambiguous-sweeps", type=_sweeps, default=0, metavar="N",
+                   help="while P(N) is ambiguous, up to N more sweeps past the information-"
+                        "gain stopping criterion (default 0: the paper's stopping rule)")
+
+
 def add_arguments(p) -> None:
     """The ``palpate`` options."""
-    from jaxpalp.controller import RULES
+    from jaxpalp.controller import LATERAL_RULES, RULES
 
     add_site_argument(p, "none: every longitudinal sweep's likelihood independent (the "
                          "paper's)")
@@ -193,6 +228,7 @@ def add_arguments(p) -> None:
     add_phantom_arguments(p)
     p.add_argument("--rule", choices=RULES, default="min_variance",
                    help="longitudinal stiffness rule (default: the paper's min_variance)")
+    add_detection_arguments(p, LATERAL_RULES)
     p.add_argument("--log", required=True, metavar="DIR", help="run log directory")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object at the end (per-sweep lines go to stderr)")
