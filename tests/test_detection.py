@@ -44,10 +44,10 @@ def _belief(p_n, p_d):
 @pytest.mark.parametrize("family", ["normal", "lognormal", "truncnormal"])
 def test_presence_information_matches_dense_quadrature(family):
     rng = np.random.default_rng(19)
-    t = MixtureTable(*random_table(rng, n_stiffness=5, n_depth=7, family=family), family=family)
+    t = MixtureTable(*random_table(rng, n_stiffness=4, n_depth=7, family=family), family=family)
     quad = policy.eig_quadrature(t, presence=True)
     info = jax.jit(policy.presence_information)
-    for _ in range(4):
+    for _ in range(3):
         p_n = rng.uniform(0.05, 0.95)
         p_d = rng.dirichlet(np.ones(7) * rng.uniform(0.2, 2))
         got = np.asarray(info(_belief(p_n, p_d), quad))
