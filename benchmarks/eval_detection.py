@@ -10,9 +10,9 @@ swapped. Four controllers share every fold's episode key (common random numbers)
 
 - (a) ``paper``: the paper's rule (lateral sweeps at K_detect, IG stopping rule);
 - (b) ``info``: the lateral stiffness maximising I(F_K; N) (``lateral_rule="info"``);
-- (c) ``ambiguous``: K_detect, up to ``AMBIGUOUS`` sweeps past the IG criterion while
-  P(N) is ambiguous (``ambiguous_sweeps``);
-- (d) ``both``.
+- (c) ``ambiguous1`` / ``ambiguous3``: K_detect, up to 1 / 3 sweeps past the IG
+  criterion while P(N) is ambiguous (``ambiguous_sweeps``);
+- (d) ``both1`` / ``both3``: (b) and (c).
 
 Reported per phantom and controller: detection rate per depth, false-positive rate,
 median sweeps, depth RMSE over the detected episodes (the longitudinal rule is the
@@ -72,13 +72,15 @@ PHANTOMS = {
                       "7 mm nodules, 32 mm layer, surface 1.5 mm rms, force noise 0.03 N, "
                       "lateral indentation 15 mm"),
 }
-#: The controllers compared: name -> (lateral_rule, ambiguous_sweeps).
-AMBIGUOUS = 3
+#: The controllers compared: name -> (lateral_rule, ambiguous_sweeps); the waiver with one
+#: extra sweep (a second lateral sweep) and with three.
 CONTROLLERS = {
     "paper": ("fixed", 0),
     "info": ("info", 0),
-    "ambiguous": ("fixed", AMBIGUOUS),
-    "both": ("info", AMBIGUOUS),
+    "ambiguous1": ("fixed", 1),
+    "ambiguous3": ("fixed", 3),
+    "both1": ("info", 1),
+    "both3": ("info", 3),
 }
 SIZES = {
     False: {"n_trials": 6, "stiffness_stride": 2, "n_episodes": 200, "n_draws": 32,
@@ -152,13 +154,14 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
     size = SIZES[bool(reduced)]
     cache = Path(cache) if cache else Path(tempfile.gettempdir()) / "jaxpalp_detection_cache"
     names = tuple(PHANTOMS) if phantoms is None else tuple(phantoms)
-    t_start, times = time.perf_counter(), {"simulate": 0.0, "fit": 0.0, "closed loop": 0.0}
+    t_start = time.perf_counter()
+    times = {"simulate (or load from the cache)": 0.0, "fit": 0.0, "closed loop": 0.0}
     load = [os.getloadavg()[0]]
     rows = {}
     for name in names:
         t0 = time.perf_counter()
         camps = [simulate(name, k, size, cache) for k in KEYS]
-        times["simulate"] += time.perf_counter() - t0
+        times["simulate (or load from the cache)"] += time.perf_counter() - t0
         log(f"{name}: campaigns ready ({time.perf_counter() - t0:.0f} s)")
         if simulate_only:
             continue
@@ -238,8 +241,10 @@ def _mean(folds: list[dict]) -> dict:
 LABELS = {
     "paper": "(a) paper: K_detect, IG stop",
     "info": "(b) lateral K by I(F; N)",
-    "ambiguous": f"(c) K_detect, up to {AMBIGUOUS} sweeps past IG while P(N) ambiguous",
-    "both": "(d) both",
+    "ambiguous1": "(c) K_detect, 1 sweep past the IG stop while P(N) ambiguous",
+    "ambiguous3": "(c) K_detect, up to 3 sweeps past the IG stop",
+    "both1": "(d) (b) + (c), 1 sweep",
+    "both3": "(d) (b) + (c), up to 3 sweeps",
 }
 
 
@@ -255,14 +260,16 @@ def markdown(out: dict) -> str:
         f"Command: `{out['command']}`.",
         "",
         f"Per phantom two simulated campaigns (keys {out['campaign_keys'][0]}, "
-        f"{out['campaign_keys'][1]}; {size['n_trials']} trials per cell, every "
-        f"{size['stiffness_stride']}th paper stiffness level and 0.68); a full refit "
+        f"{out['campaign_keys'][1]}; {size['n_trials']} trials per cell at "
+        f"{len(stiffness_levels(size['stiffness_stride']))} stiffness levels: the paper's 15 "
+        f"with stride {size['stiffness_stride']}, and 0.68); a full refit "
         f"(fit_svi on from_campaign) on one palpates the other in closed loop "
         f"(fitting.transfer.closed_loop: predictive tables of {size['n_draws']} posterior "
         f"draws, each sweep resampling a held-out trial), {size['n_episodes']} episodes per "
-        f"case (nodule at 2, 4, 6, 8 mm, and none), {size['folds']} fold(s) (mean shown; "
-        f"missed: episodes summed over folds). Longitudinal rule: min-variance in all four; "
-        f"all four on the same episode keys. I(F; N) first sweep: the first lateral sweep's "
+        f"case (nodule at 2, 4, 6, 8 mm, and none), {size['folds']} fold(s) (fold f fits on "
+        f"campaign key {out['campaign_keys'][0]} + f and palpates the other; mean shown, "
+        f"missed: episodes summed over folds). Longitudinal rule: min-variance throughout; "
+        f"every controller on the same episode keys. I(F; N): the first lateral sweep's "
         f"information about N (P(N) = 0.5, flat P(d)) at K_detect and at the best level "
         f"under the refit's predictive lateral table.",
         "",
@@ -276,16 +283,20 @@ def markdown(out: dict) -> str:
                   ""]
         depths = list(m["paper"]["detection_by_depth"])
         lines += ["| controller | " + " | ".join(f"detection {d}" for d in depths)
-                  + " | missed | false positives | median sweeps | depth RMSE (mm) |",
-                  "|---" * (len(depths) + 5) + "|"]
+                  + " | missed | false positives | median sweeps | depth RMSE (mm) "
+                  "| per fold: detection / false positives |",
+                  "|---" * (len(depths) + 6) + "|"]
         for c in CONTROLLERS:
             r = m[c]
+            per_fold = "; ".join(
+                f"{100 * f[c]['detection_rate']:.1f} % / {100 * f[c]['false_positive_rate']:.1f} %"
+                for f in row["folds"])
             lines.append(
                 f"| {LABELS[c]} | "
                 + " | ".join(f"{100 * r['detection_by_depth'][d]:.1f} %" for d in depths)
                 + f" | {r['missed']} of {r['nodule_episodes']} | "
                 f"{100 * r['false_positive_rate']:.1f} % | {r['median_sweeps']:.1f} | "
-                f"{r['rmse_mm']:.3f} |")
+                f"{r['rmse_mm']:.3f} | {per_fold} |")
         lines.append("")
     t = out["timings_s"]
     lines += ["Wall time (s): " + ", ".join(f"{k} {v:.0f}" for k, v in t.items())
