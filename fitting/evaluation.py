@@ -77,6 +77,11 @@ class EvalConfig:
     #: (``jaxpalp.grid.ZERO_POINTS``: "start", the paper's, or "nodule", the line's middle
     #: over the estimate); the model must be calibrated so
     longitudinal_zero: str = "start"
+    #: the lateral sweeps' stiffness rule (``jaxpalp.controller.LATERAL_RULES``: "fixed",
+    #: K_detect, the paper's; "info", argmax I(F_K; N)) and the sweeps allowed past the IG
+    #: stop while P(N) is ambiguous (0: the paper's stopping rule), for every controller
+    lateral_rule: str = "fixed"
+    ambiguous_sweeps: int = 0
 
 
 def condition_lookup(grid: Grid, depths_mm) -> np.ndarray:
@@ -181,7 +186,8 @@ def run_configuration(
 ):
     """Episodes of one (likelihood tables, rule) configuration against the held-out data."""
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
-                      thresholds=cfg.thresholds, rule=rule)
+                      thresholds=cfg.thresholds, rule=rule, lateral_rule=cfg.lateral_rule,
+                      ambiguous_sweeps=cfg.ambiguous_sweeps)
     look = jnp.asarray(condition_lookup(grid, CASE_DEPTHS_MM))
     cells = protocol_cells(grid, CASE_DEPTHS_MM, cfg.episodes_per_case)
     out, _ = _run_campaign(ctrl, cells, key, jnp.asarray(prominence), look,
@@ -274,7 +280,9 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
     for rule in cfg.trace_rules:
         for suffix, site in sites.items():
             ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
-                              thresholds=cfg.thresholds, rule=rule, max_sweeps=15, site=site)
+                              thresholds=cfg.thresholds, rule=rule, max_sweeps=15, site=site,
+                              lateral_rule=cfg.lateral_rule,
+                              ambiguous_sweeps=cfg.ambiguous_sweeps)
             for name, depth_range in TRACE_DESIGNS.items():
                 o, xy, _ = trace_level(ctrl, phantom, probe, cells, key, chunk=len(cells),
                                        longitudinal_protocol=lon_p,

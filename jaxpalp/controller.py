@@ -139,7 +139,9 @@ class ControllerState(NamedTuple):
         scalars: (info_gain, x, y): IG of the last valid sweep (nats; +inf before the
             first), the nodule position estimate (mm), meaningful where ``localised``.
         counts: (sweeps, n_rejected, localised x, localised y) as int32: sweeps taken,
-            sweeps whose observation was rejected, whether each coordinate was set (0/1).
+            sweeps whose observation was rejected, whether each coordinate was set (0/1);
+            with ``ambiguous_sweeps > 0`` a fifth column, the sweeps the ambiguity waiver
+            has let past the IG stop.
         key: PRNG key of the ``"random"`` rule.
         record: per sweep (logit P(N), prominence (N; 0 if not finite), IG (nats),
             log P(d) over the grid...), (max_sweeps, 3 + n_depth).

@@ -160,6 +160,8 @@ def run(args) -> int:
         is not None else (2 if args.reduced else 20),
         progress=progress,
         prominence=not args.trace_only,
+        lateral_rule=args.lateral_rule,
+        ambiguous_sweeps=args.ambiguous_sweeps,
     )
     study = run_study(model, kde, args.train_seed, test_ds, args.test_seed, cfg,
                       machine=host, model_name=model_name)
@@ -193,6 +195,11 @@ def run(args) -> int:
 
 def add_arguments(p) -> None:
     """The ``evaluate`` options."""
+    from jaxpalp.controller import LATERAL_RULES
+
+    from .palpate import add_detection_arguments
+
+    add_detection_arguments(p, LATERAL_RULES)
     p.add_argument("--model", help="fitted model .nc (default: the shipped synthetic model)")
     p.add_argument("--calibration", help="training campaign .nc or CSV for the KDE route "
                    "(default: simulate it with --train-seed)")
