@@ -63,6 +63,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -560,43 +561,36 @@ def _phi_shift(model, zs_prior) -> dict:
     return out
 
 
-def run_covariate(reduced: bool = False, *, cache: str | os.PathLike | None = None,
-                  seed: int = 0, log=print, repeats: int | None = None,
-                  targets: tuple[str, ...] | None = None, method: str = "svi",
-                  library: int | None = None) -> dict:
-    """Issue 19: zero-shot and few-shot (n = 25) with the covariate model against a full
-    refit, on the five targets and the two :data:`OUTSIDE` the library's span.
+class _CovariateSetup(NamedTuple):
+    """What every covariate evaluation starts from (:func:`_covariate_setup`)."""
 
-    The covariate model (``fitting.transfer.fit_covariate_model``) is fitted once on a
-    simulated library (``library_design`` / ``simulate_library``; none of it a target
-    campaign), on the shape of a model fitted on the library's pooled rows. Per target and
-    fold (the two-campaign design of :func:`run`): the full refit, the pooled library as
-    it is (no covariates), the zero-shot model from the target's covariates alone, the
-    few-shot transfer with covariates (n sweeps) and today's few-shot transfer of the same
-    shape without them (the hand-set population prior), all in closed loop on the other
-    campaign with the same episode key.
-    """
-    import warnings
+    size: dict
+    cache: Path
+    feature_impl: str
+    t_start: float
+    timed: Timer
+    design: list
+    shape: object
+    cm: object
+    fit_info: dict
 
-    import jax
 
+def _covariate_setup(reduced: bool, *, cache, seed: int, log, repeats: int | None,
+                     targets: tuple[str, ...] | None, method: str,
+                     library: int | None, model_path=None) -> _CovariateSetup:
+    """The sizes, the simulated library and the covariate model fitted on it (or loaded
+    from the cache, keyed by everything it depends on) of :func:`run_covariate`;
+    ``model_path``: a covariate model file to use instead (no library is simulated)."""
     from fitting.data import from_campaign
     from fitting.svi import fit_svi
     from fitting.transfer import (
-        closed_loop,
-        few_shot,
-        few_shot_transfer,
         fit_covariate_model,
         library_covariates,
         library_design,
-        population_for,
         save_covariate_model,
         simulate_library,
-        transfer,
-        zero_shot,
     )
     from models.calibration import concat
-    from models.covariate import CovariateSpanWarning
 
     size = dict(COV_SIZES[bool(reduced)])
     if repeats is not None:
@@ -613,7 +607,14 @@ def run_covariate(reduced: bool = False, *, cache: str | os.PathLike | None = No
     tag = f"_{simulator_fingerprint()}{'' if feats is None else '_ref'}"
     t_start = time.perf_counter()
     timed = Timer()
-    timings = timed.timings
+
+    if model_path is not None:
+        from fitting.transfer import load_covariate_model
+
+        cm = timed("library fit", lambda: load_covariate_model(model_path))
+        log(f"covariate model loaded from {model_path}")
+        return _CovariateSetup(size, cache, feature_impl, t_start, timed, [], cm.shape, cm,
+                               cm.shape.meta["fit_info"]["covariate_fit"])
 
     from jaxpalp.grid import PAPER_STIFFNESSES
 
@@ -659,6 +660,47 @@ def run_covariate(reduced: bool = False, *, cache: str | os.PathLike | None = No
     log(f"covariate model fitted on {len(cals)} library phantoms "
         f"({sum(map(len, cals))} rows); tau " + "; ".join(
             f"{d} {np.round(v['tau_mean'], 3).tolist()}" for d, v in fit_info.items()))
+    return _CovariateSetup(size, cache, feature_impl, t_start, timed, design, shape, cm,
+                           fit_info)
+
+
+def run_covariate(reduced: bool = False, *, cache: str | os.PathLike | None = None,
+                  seed: int = 0, log=print, repeats: int | None = None,
+                  targets: tuple[str, ...] | None = None, method: str = "svi",
+                  library: int | None = None) -> dict:
+    """Issue 19: zero-shot and few-shot (n = 25) with the covariate model against a full
+    refit, on the five targets and the two :data:`OUTSIDE` the library's span.
+
+    The covariate model (``fitting.transfer.fit_covariate_model``) is fitted once on a
+    simulated library (``library_design`` / ``simulate_library``; none of it a target
+    campaign), on the shape of a model fitted on the library's pooled rows. Per target and
+    fold (the two-campaign design of :func:`run`): the full refit, the pooled library as
+    it is (no covariates), the zero-shot model from the target's covariates alone, the
+    few-shot transfer with covariates (n sweeps) and today's few-shot transfer of the same
+    shape without them (the hand-set population prior), all in closed loop on the other
+    campaign with the same episode key.
+    """
+    import warnings
+
+    import jax
+
+    from fitting.data import from_campaign
+    from fitting.svi import fit_svi
+    from fitting.transfer import (
+        closed_loop,
+        few_shot,
+        few_shot_transfer,
+        population_for,
+        transfer,
+        zero_shot,
+    )
+    from models.covariate import CovariateSpanWarning
+
+    setup = _covariate_setup(reduced, cache=cache, seed=seed, log=log, repeats=repeats,
+                             targets=targets, method=method, library=library)
+    size, cache, timed, design = setup.size, setup.cache, setup.timed, setup.design
+    shape, cm, fit_info, t_start = setup.shape, setup.cm, setup.fit_info, setup.t_start
+    feature_impl, timings = setup.feature_impl, timed.timings
     rows = []
     names = (*TARGETS, *OUTSIDE, *WEAK)
     for name in size["targets"]:
@@ -737,6 +779,210 @@ def run_covariate(reduced: bool = False, *, cache: str | os.PathLike | None = No
     suffix = ("_reduced" if reduced else "") + (
         "_" + "_".join(size["targets"]) if targets else "")
     return write_results(f"transfer_covariate{suffix}", out, covariate_markdown(out), log)
+
+
+def _cells_of(cal) -> list[tuple[str, str, float]]:
+    """(direction, condition, stiffness) of each sweep of a few-shot calibration."""
+    from jaxpalp.calibration_plan import condition_of_depth
+
+    return [(str(d), "none" if not np.isfinite(dd) else condition_of_depth(float(dd)),
+             float(k)) for d, k, dd in zip(cal.direction, cal.stiffness_nm_per_rad,
+                                           cal.depth_mm, strict=True)]
+
+
+def run_active(reduced: bool = False, *, cache: str | os.PathLike | None = None,
+               seed: int = 0, log=print, repeats: int | None = None,
+               targets: tuple[str, ...] | None = None, method: str = "svi",
+               library: int | None = None, shots: tuple[int, ...] | None = None,
+               episodes: int | None = None, model_path=None) -> dict:
+    """Issue 19: the active few-shot plan (``fitting.transfer.active_plan``) against
+    today's stratified draws (``few_shot``), both with the covariate model's prior.
+
+    The covariate model and the targets' campaigns are :func:`run_covariate`'s (the same
+    sizes and cache keys). Per target the plan is chosen once, from the target's
+    covariates alone, over the campaign's levels, every condition and both directions;
+    per fold and repeat its rows are taken from the training campaign at the plan's cells
+    (trial drawn at random), against the stratified draw of the same repeat (the keys of
+    :func:`run_covariate`), and a full refit; every model palpates the other campaign with
+    the same episode key. Reported: depth RMSE ratios to the refit and the expected
+    information I(F_S; latent-effect node) of each design
+    (``fitting.transfer.plan_information``, nats).
+    """
+    import warnings
+
+    import jax
+
+    from fitting.data import from_campaign
+    from fitting.svi import fit_svi
+    from fitting.transfer import (
+        active_plan,
+        closed_loop,
+        few_shot,
+        few_shot_cells,
+        few_shot_transfer,
+        node_tables,
+        plan_information,
+    )
+    from models.covariate import CovariateSpanWarning
+
+    setup = _covariate_setup(reduced, cache=cache, seed=seed, log=log, repeats=repeats,
+                             targets=targets, method=method, library=library,
+                             model_path=model_path)
+    size, cache, timed, cm = setup.size, setup.cache, setup.timed, setup.cm
+    if shots:
+        size["shots"] = tuple(int(n) for n in shots)
+    if episodes is not None:
+        size["n_episodes"] = int(episodes)
+    rows = []
+    names = (*TARGETS, *OUTSIDE, *WEAK)
+    for name in size["targets"]:
+        idx = names.index(name)
+        camps = [timed("simulate", lambda f=f, idx=idx, name=name: simulate(
+            name, 2000 + idx + 100 * f, size, cache)) for f in range(2)]
+        c = target_covariates(name)
+        far = name in OUTSIDE
+        ks = camps[0]["stiffness"].values.astype(float)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", CovariateSpanWarning)
+            tables = timed("plan", lambda c=c, far=far, ks=ks: node_tables(
+                cm, c, stiffnesses=ks, seed=seed, extrapolate=far))
+            plans = {n: timed("plan", lambda n=n, c=c, tables=tables: active_plan(
+                cm, c, n, tables=tables, seed=seed)) for n in size["shots"]}
+        for n, p in plans.items():
+            log(f"{name}: active plan n = {n}: {p.counts()}, I = "
+                + ", ".join(f"{d} {v:.2f}" for d, v in p.information.items()) + " nats")
+        runs = {"refit": []}
+        draws = {f"{kind}{n}": [] for n in size["shots"] for kind in ("strat_n", "act_n")}
+        info = {f"{kind}{n}": [] for n in size["shots"] for kind in ("strat_n", "act_n")}
+        for f in range(2):
+            train, test = camps[f], camps[1 - f]
+            key = jax.random.PRNGKey(seed + 17 * idx + f)  # the same for every model (CRN)
+
+            def evaluate(model, test=test, key=key):
+                return timed("closed loop", lambda: closed_loop(
+                    model, test, key, n_episodes=size["n_episodes"],
+                    n_draws=size["n_draws"]))
+
+            refit = timed("full fit", lambda train=train: fit_svi(from_campaign(train),
+                                                                  seed=seed))
+            runs["refit"].append(evaluate(refit))
+            for n in size["shots"]:
+                fold = {"strat_n": [], "act_n": []}
+                for r in range(size["n_repeats"]):
+                    kk = jax.random.fold_in(jax.random.PRNGKey(seed + 1000 * f + 17 * idx),
+                                            1000 * n + r)
+                    cals = {"strat_n": few_shot(train, n, kk,
+                                                lateral_share=size["lateral_share"]),
+                            "act_n": few_shot_cells(train, plans[n].cells,
+                                                    jax.random.fold_in(kk, 7))}
+                    for kind, cal in cals.items():
+                        with warnings.catch_warnings():
+                            warnings.simplefilter("ignore", CovariateSpanWarning)
+                            m = timed("transfer", lambda cal=cal, r=r, c=c, far=far:
+                                      few_shot_transfer(cm, c, cal, seed=seed + r,
+                                                        extrapolate=far))
+                        fold[kind].append(evaluate(m))
+                        info[f"{kind}{n}"].append(plan_information(tables, _cells_of(cal)))
+                for kind, v in fold.items():
+                    runs.setdefault(f"{kind}{n}", []).extend(v)
+                    draws[f"{kind}{n}"].append([x["rmse_mm"] for x in v])
+        ev = {k: _summary(v) | {"rmse_folds_mm": [x["rmse_mm"] for x in v]}
+              for k, v in runs.items()}
+        den = ev["refit"]["rmse_folds_mm"]
+        for k, d in draws.items():
+            ratio, lo, hi = ratio_interval(d, den, seed=seed)
+            ev[k] |= {"rmse_draws_mm": d, "ratio_to_refit": ratio,
+                      "ratio_interval_90": [lo, hi],
+                      "information_nats": {dd: float(np.mean([x[dd] for x in info[k]]))
+                                           for dd in info[k][0]}}
+        rows.append({"target": name, "description": (TARGETS | OUTSIDE | WEAK)[name][2],
+                     "covariates": c, "results": ev,
+                     "plans": {str(n): {"cells": [list(x) for x in p.cells],
+                                        "gains_nats": list(p.gains),
+                                        "counts": p.counts(),
+                                        "information_nats": p.information,
+                                        "resolved_at": p.resolved_at}
+                               for n, p in plans.items()}})
+        log(format_active_row(rows[-1], size["shots"]))
+    out = {"reduced": bool(reduced), "sizes": {k: list(v) if isinstance(v, tuple) else v
+                                               for k, v in size.items()},
+           "features": setup.feature_impl, "simulator": simulator_fingerprint(),
+           "method": method, "model": "file" if model_path else "library fit",
+           "tau_mean": {d: v["tau_mean"] for d, v in setup.fit_info.items()},
+           "rows": rows, "timings_s": timed.timings,
+           "total_s": time.perf_counter() - setup.t_start}
+    suffix = ("_reduced" if reduced else "") + (
+        "_" + "_".join(size["targets"]) if targets else "")
+    return write_results(f"transfer_active{suffix}", out, active_markdown(out), log)
+
+
+def format_active_row(row: dict, shots) -> str:
+    ev = row["results"]
+    cells = [f"{row['target']}: refit {ev['refit']['rmse_mm']:.3f} mm"]
+    for n in shots:
+        for kind in ("strat_n", "act_n"):
+            r = ev[f"{kind}{n}"]
+            cells.append(f"{kind}{n} {r['rmse_mm']:.3f} ({r['ratio_to_refit']:.2f}x)")
+    return ", ".join(cells)
+
+
+def active_markdown(out: dict) -> str:
+    s = out["sizes"]
+    shots = s["shots"]
+    head = ["target", "full refit"]
+    for n in shots:
+        head += [f"n = {n} stratified", f"n = {n} stratified / refit [90 %]",
+                 f"n = {n} active", f"n = {n} active / refit [90 %]",
+                 f"I(F; node) n = {n}: stratified / active (nats, lat. + long.)",
+                 f"active plan n = {n} (lat. / long.)"]
+    lines = [
+        "Issue 19: the active few-shot plan (fitting.transfer.active_plan: greedy on the "
+        "expected information about the latent tissue effect, from the covariates alone) "
+        "against today's stratified draws (few_shot), both transferred with the covariate "
+        "model's prior (few_shot_transfer). Depth RMSE (mm) / detection / false positives, "
+        f"closed loop ({s['n_episodes']} episodes per condition), means over 2 folds (two "
+        f"campaigns per target, {s['n_trials']} trials per cell; fit on one, palpate the "
+        f"other, every model of a fold on the same episode key), {s['n_repeats']} draws "
+        "per fold (the stratified draws are run_covariate's; the active plan is one design "
+        "per target, its trials drawn at random per draw). Covariate model: "
+        + ("a given file" if out.get("model") == "file" else
+           f"fitted on {s['library']} library phantoms and the source phantom")
+        + ". I(F; node): the expected information of the design about the zero-shot "
+        "model's latent-effect node (64 nodes per direction: at most log 64 = 4.16 nats "
+        f"each), plan_information. Prominences by {out['features']}; simulator "
+        f"{out['simulator']}.",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
+
+    def cell(r):
+        sd = None
+        if "rmse_draws_mm" in r and np.size(r["rmse_draws_mm"]) > 1:
+            sd = float(np.std(np.concatenate(r["rmse_draws_mm"]), ddof=1))
+        spread = f" +- {sd:.3f}" if sd is not None else ""
+        return (f"{r['rmse_mm']:.3f}{spread} / {100 * r['detection_rate']:.0f} % / "
+                f"{100 * r['false_positive_rate']:.0f} %")
+
+    for row in out["rows"]:
+        ev = row["results"]
+        cells = [row["description"], cell(ev["refit"]) + " (folds " + ", ".join(
+            f"{v:.3f}" for v in ev["refit"]["rmse_folds_mm"]) + ")"]
+        for n in shots:
+            for kind in ("strat_n", "act_n"):
+                r = ev[f"{kind}{n}"]
+                lo, hi = r["ratio_interval_90"]
+                cells += [cell(r), f"{r['ratio_to_refit']:.2f} [{lo:.2f}, {hi:.2f}]"]
+            i_s, i_a = (ev[f"{k}{n}"]["information_nats"] for k in ("strat_n", "act_n"))
+            cells.append(" / ".join(" + ".join(f"{v:.2f}" for v in i.values())
+                                    for i in (i_s, i_a)))
+            p = row["plans"][str(n)]
+            cells.append(" / ".join(str(v) for v in p["counts"].values()))
+        lines.append("| " + " | ".join(cells) + " |")
+    t = out["timings_s"]
+    lines += ["", "Wall time (s): " + ", ".join(f"{k} {v:.0f}" for k, v in t.items())
+              + f", total {out['total_s']:.0f}."]
+    return "\n".join(lines) + "\n"
 
 
 def format_covariate_row(row: dict, shots) -> str:
@@ -869,7 +1115,24 @@ def main(argv=None) -> int:
                     help="with --covariate: how the covariate model is fitted")
     ap.add_argument("--library", type=int, default=None,
                     help="with --covariate: library phantoms (default: COV_SIZES)")
+    ap.add_argument("--few-shot-plan", choices=("stratified", "active"), default="stratified",
+                    help="with --covariate: 'active' compares the active few-shot plan with "
+                         "the stratified draws (writes results/transfer_active*.md)")
+    ap.add_argument("--shots", type=int, nargs="+", default=None,
+                    help="with --few-shot-plan active: the n to compare (default 25)")
+    ap.add_argument("--episodes", type=int, default=None,
+                    help="with --few-shot-plan active: episodes per condition (default: "
+                         "COV_SIZES)")
+    ap.add_argument("--covariate-model", default=None, metavar="COV.nc",
+                    help="with --few-shot-plan active: this covariate model instead of the "
+                         "library fit")
     a = ap.parse_args(argv)
+    if a.covariate and a.few_shot_plan == "active":
+        run_active(a.reduced, cache=a.cache, seed=a.seed,
+                   log=lambda m: print(m, file=sys.stderr), repeats=a.repeats,
+                   targets=a.targets, method=a.method, library=a.library, shots=a.shots,
+                   episodes=a.episodes, model_path=a.covariate_model)
+        return 0
     if a.covariate:
         run_covariate(a.reduced, cache=a.cache, seed=a.seed,
                       log=lambda m: print(m, file=sys.stderr), repeats=a.repeats,

@@ -12,6 +12,11 @@ Designs (``design`` strings, as ``jaxpalp calibrate --protocol`` takes them):
 * ``"sites:S,R"``: S sweep lines per condition and direction, R repeats on each: what
   lets a model separate the error shared by repeated sweeps of one site from the
   sweep-to-sweep error (trial = site x R + repeat).
+* explicit cells (:func:`plan_from_cells`): a list of (direction, condition, stiffness),
+  one sweep each, placed as the few-shot design places its sweeps (one site per
+  condition and direction, a repeated cell the next trial); what a chosen design, such as
+  the active few-shot plan of ``fitting.transfer.active_plan``, becomes. Its ``design``
+  is a label (default ``"cells:N"``).
 
 A condition's targets are the map's nodules of its depth ("d2" .. "d8") or its empty
 sites ("none"); its sites cycle over the targets. A site's line is the map's
@@ -31,8 +36,8 @@ plus a per-sweep overhead (moving to the start, zero detection, stiffness change
 
 The plan is independent of the rig (``hw.calibrate`` turns its sweeps into
 ``hw.rig.SweepCommand`` s); its JSON (schema ``jaxpalp.calibration_plan`` v1) is what
-``--dry-run`` saves, and its SHA-256 fingerprint is what a run log is checked against
-on ``--resume``.
+``--dry-run`` saves and what ``jaxpalp calibrate --plan`` runs (:func:`load_plan`), and its
+SHA-256 fingerprint is what a run log is checked against on ``--resume``.
 """
 
 from __future__ import annotations
@@ -47,6 +52,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .grid import DIRECTIONS, PAPER_STIFFNESSES, PROBE_STIFFNESS_RANGE, check_direction
+from .io import check_schema
 from .phantom_map import PhantomMap
 from .sim.campaign_io import CONDITION_DEPTHS_MM, CONDITIONS
 
@@ -339,13 +345,22 @@ def make_plan(
     kind, nums = parse_design(design)
     ks, conds, dirs, targets = _check_axes(phantom, stiffnesses, conditions, directions,
                                            stiffness_range)
+    cells = _design_cells(kind, nums, ks, conds, dirs)
+    return _place(phantom, str(design), kind, nums, cells, ks, conds, dirs, targets, seed,
+                  block_by_stiffness, length_mm, speed_mm_per_s, indentation_mm)
+
+
+def _place(phantom: PhantomMap, design: str, kind: str, nums, cells, ks, conds, dirs,
+           targets, seed, block_by_stiffness, length_mm, speed_mm_per_s,
+           indentation_mm) -> CalibrationPlan:
+    """The sweeps of unordered cells (direction, stiffness, condition, trial, site, repeat)
+    on the map's lines, in the seeded order (module docstring)."""
     for name, v in (("length_mm", length_mm), ("speed_mm_per_s", speed_mm_per_s)):
         if not (math.isfinite(v) and v > 0):
             raise ValueError(f"protocol.{name}: expected a finite number > 0, got {v!r}")
     ind = dict(INDENTATION_MM, **(indentation_mm or {}))
     if not (isinstance(seed, int | np.integer) and not isinstance(seed, bool)):
         raise ValueError(f"protocol.seed: expected an int, got {seed!r}")
-    cells = _design_cells(kind, nums, ks, conds, dirs)
     n_trials = 1 + max(t for *_, t, _s, _r in cells)
     geo: dict = {}
     rows = []
@@ -372,8 +387,139 @@ def make_plan(
         PlannedSweep(i, d, k, c, t, site, rep, target, start, float(length_mm),
                      float(speed_mm_per_s), float(ind[d]))
         for i, (d, k, c, t, site, rep, target, start) in enumerate(rows[j] for j in order))
-    return CalibrationPlan(str(design), int(seed), bool(block_by_stiffness), tuple(ks), conds,
+    return CalibrationPlan(design, int(seed), bool(block_by_stiffness), tuple(ks), conds,
                            dirs, int(n_trials), phantom.name, sweeps)
+
+
+def plan_from_cells(
+    phantom: PhantomMap,
+    cells: Sequence[tuple[str, str, float]],
+    *,
+    design: str | None = None,
+    stiffnesses: Sequence[float] | None = None,
+    seed: int = 0,
+    block_by_stiffness: bool = False,
+    stiffness_range: tuple[float, float] = PROBE_STIFFNESS_RANGE,
+    length_mm: float = SWEEP_LENGTH_MM,
+    speed_mm_per_s: float = SWEEP_SPEED_MM_S,
+    indentation_mm: dict[str, float] | None = None,
+) -> CalibrationPlan:
+    """The plan of explicit cells on a phantom map: one sweep per (direction, condition,
+    stiffness), placed as the few-shot design places its sweeps (module docstring), in
+    the seeded order of every plan.
+
+    Args:
+        phantom: the phantom map.
+        cells: (direction, condition, stiffness) of each sweep; a repeated cell is the
+            next trial of that cell.
+        design: the plan's label (default ``"cells:N"``), e.g. ``"active:N"``.
+        stiffnesses: the plan's levels (default: the cells' own); each cell's must be one.
+        seed, block_by_stiffness, stiffness_range, length_mm, speed_mm_per_s,
+            indentation_mm: as :func:`make_plan`'s.
+
+    Raises:
+        ValueError: naming ``cells[i]``, ``protocol.*`` or ``phantom.*``: no cells, a
+            malformed cell, a level that is not among ``stiffnesses`` or off the range, a
+            condition the map does not offer.
+    """
+    cells = list(cells)
+    if not cells:
+        raise ValueError("cells: expected at least one (direction, condition, stiffness)")
+    parsed = []
+    for i, cell in enumerate(cells):
+        try:
+            d, c, k = cell
+            k = float(k)
+        except (TypeError, ValueError):
+            raise ValueError(f"cells[{i}]: expected (direction, condition, stiffness), got "
+                             f"{cell!r}") from None
+        check_direction(d, f"cells[{i}].direction")
+        if c not in CONDITIONS:
+            raise ValueError(f"cells[{i}].condition: expected one of {CONDITIONS}, got {c!r}")
+        parsed.append((str(d), str(c), k))
+    levels = sorted({k for *_, k in parsed}) if stiffnesses is None else stiffnesses
+    conds = [c for c in CONDITIONS if any(p[1] == c for p in parsed)]
+    dirs = [d for d in DIRECTIONS if any(p[0] == d for p in parsed)]
+    ks, conds, dirs, targets = _check_axes(phantom, levels, conds, dirs, stiffness_range)
+    visits: dict = {}
+    out = []
+    for i, (d, c, k) in enumerate(parsed):
+        match = [v for v in ks if abs(v - k) < 1e-9]
+        if not match:
+            raise ValueError(f"cells[{i}].stiffness: {k:g} is not among the plan's levels "
+                             f"{ks}")
+        t = visits.get((d, match[0], c), 0)
+        visits[(d, match[0], c)] = t + 1
+        out.append((d, match[0], c, t, 0, t))
+    label = f"cells:{len(out)}" if design is None else str(design)
+    if not label or label != label.strip():
+        raise ValueError(f"design: expected a non-empty label, got {design!r}")
+    return _place(phantom, label, "cells", (len(out),), out, ks, conds, dirs, targets,
+                  seed, block_by_stiffness, length_mm, speed_mm_per_s, indentation_mm)
+
+
+_SWEEP_FIELDS = {"sequence": int, "direction": str, "stiffness": float, "condition": str,
+                 "trial": int, "site": int, "repeat": int, "target": str,
+                 "start_mm": tuple, "length_mm": float, "speed_mm_per_s": float,
+                 "indentation_mm": float}
+
+
+def plan_from_dict(doc: dict, where: str = "plan") -> CalibrationPlan:
+    """The plan of a JSON document written by :meth:`CalibrationPlan.to_dict` (the same
+    fingerprint).
+
+    Raises:
+        ValueError: another schema or version, a missing or malformed field, sweeps out
+            of order or off the plan's axes (named).
+    """
+    check_schema(doc, PLAN_SCHEMA, PLAN_SCHEMA_VERSION, where, sep=".")
+    try:
+        head = (str(doc["design"]), int(doc["seed"]), bool(doc["block_by_stiffness"]),
+                tuple(float(v) for v in doc["stiffnesses"]),
+                tuple(str(v) for v in doc["conditions"]),
+                tuple(str(v) for v in doc["directions"]), int(doc["n_trials"]),
+                str(doc["phantom"]))
+        raw = list(doc["sweeps"])
+    except KeyError as e:
+        raise ValueError(f"{where}: missing field {e}") from None
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{where}: malformed header field ({e})") from None
+    _, _, _, ks, conds, dirs, n_trials, _ = head
+    sweeps = []
+    for i, sw in enumerate(raw):
+        w = f"{where}.sweeps[{i}]"
+        if not isinstance(sw, dict) or set(sw) != set(_SWEEP_FIELDS):
+            got = sorted(sw) if isinstance(sw, dict) else type(sw).__name__
+            raise ValueError(f"{w}: expected the fields {sorted(_SWEEP_FIELDS)}, got {got}")
+        try:
+            vals = {k: (tuple(float(v) for v in sw[k]) if t is tuple else t(sw[k]))
+                    for k, t in _SWEEP_FIELDS.items()}
+        except (TypeError, ValueError):
+            raise ValueError(f"{w}: a malformed field") from None
+        s = PlannedSweep(**vals)
+        if s.sequence != i:
+            raise ValueError(f"{w}.sequence: expected {i} (sweeps in order), got "
+                             f"{s.sequence}")
+        if s.direction not in dirs or s.condition not in conds or s.stiffness not in ks \
+                or not 0 <= s.trial < n_trials or len(s.start_mm) != 2:
+            raise ValueError(f"{w}: ({s.direction}, {s.condition}, {s.stiffness:g}, trial "
+                             f"{s.trial}) is off the plan's axes {dirs} x {conds} x {ks} x "
+                             f"{n_trials} trials")
+        sweeps.append(s)
+    if not sweeps:
+        raise ValueError(f"{where}.sweeps: expected at least one sweep")
+    return CalibrationPlan(*head, tuple(sweeps))
+
+
+def load_plan(path) -> CalibrationPlan:
+    """Read a plan saved by :meth:`CalibrationPlan.save` (``calibrate --save-plan``,
+    ``transfer --plan-out``)."""
+    with open(path) as fh:
+        try:
+            doc = json.load(fh)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: not a JSON document ({e})") from None
+    return plan_from_dict(doc, str(path))
 
 
 def _n_sites(kind: str, nums, direction: str) -> int:

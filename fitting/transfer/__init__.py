@@ -24,7 +24,8 @@ Modules, one concern each:
 - :mod:`.population`: the population prior stored with a model and in its JSON file.
 - :mod:`.hierarchy`: the hierarchical model's rows, shape prior and fit on the runner.
 - :mod:`.api`: :func:`transfer`, :func:`learn_population`.
-- :mod:`.fewshot`: :func:`split_trials`, :func:`few_shot` (resampling simulated campaigns).
+- :mod:`.fewshot`: :func:`split_trials`, :func:`few_shot` (resampling simulated campaigns),
+  :func:`few_shot_cells` (a campaign's sweeps at planned cells).
 - :mod:`.evaluation`: :func:`controller_grid`, :func:`closed_loop` (on
   ``jaxpalp.evaluation``'s batched episodes).
 - :mod:`.library`: :func:`library_design`, :func:`simulate_library` (simulated phantoms
@@ -33,10 +34,14 @@ Modules, one concern each:
   :func:`fit_covariate_model`, :func:`zero_shot` (a described phantom, no sweeps),
   :func:`few_shot_transfer` (:func:`transfer` with the covariates' population prior),
   :func:`covariates_from_map`, :func:`save_covariate_model` / :func:`load_covariate_model`.
+- :mod:`.active`: :func:`active_plan` (the first few sweeps that pin a described
+  phantom's latent tissue effect fastest: greedy on the expected information),
+  :func:`node_tables`, :func:`plan_information`.
 """
 
 from __future__ import annotations
 
+from .active import ActivePlan, active_plan, node_tables, plan_information
 from .api import GUIDES, METHODS, POPULATION_METHODS, learn_population, transfer
 from .covariate import (
     DEFAULT_COVARIATE_MODEL,
@@ -55,7 +60,7 @@ from .covariate import (
     zero_shot,
 )
 from .evaluation import PREDICTIVE_DRAWS, closed_loop, controller_grid
-from .fewshot import FEW_SHOT_DESIGNS, few_shot, split_trials
+from .fewshot import FEW_SHOT_DESIGNS, few_shot, few_shot_cells, split_trials
 from .hierarchy import PAD_SIZES, SHAPE_SD_FLOOR, shape_prior
 from .inputs import MIN_SWEEPS, MIN_SWEEPS_PER_DIRECTION, check_compatible, load_new_calibration
 from .library import LIBRARY_SPAN, library_covariates, library_design, simulate_library
@@ -82,4 +87,5 @@ __all__ = [
     "library_covariates", "library_design", "load_covariate_model",
     "load_default_covariate_model", "phi_draws",
     "population_for", "save_covariate_model", "simulate_library", "zero_shot",
+    "ActivePlan", "active_plan", "few_shot_cells", "node_tables", "plan_information",
 ]

@@ -9,7 +9,7 @@ import xarray as xr
 
 from models.calibration import Calibration, validate
 
-__all__ = ["FEW_SHOT_DESIGNS", "few_shot", "split_trials"]
+__all__ = ["FEW_SHOT_DESIGNS", "few_shot", "few_shot_cells", "split_trials"]
 
 
 def split_trials(ds: xr.Dataset) -> tuple[xr.Dataset, xr.Dataset]:
@@ -94,3 +94,50 @@ def few_shot(ds: xr.Dataset, n: int, key: jax.Array, *, design: str = "stratifie
                     synthetic=bool(int(ds.attrs.get("synthetic", 0))),
                     tissue=str(ds.attrs.get("tissue", "")))
 
+
+
+def few_shot_cells(ds: xr.Dataset, cells, key: jax.Array) -> Calibration:
+    """The labelled sweeps of a campaign at given cells, as a lab runs a planned design
+    (``fitting.transfer.active_plan``): one sweep per cell (direction, condition,
+    stiffness), its trial drawn uniformly among the cell's valid ones, a repeated cell
+    taking trials not drawn yet while they last.
+
+    Raises:
+        ValueError: an empty list, a direction, condition or level the campaign lacks, a
+            cell without a valid trial (named).
+    """
+    cells = list(cells)
+    if not cells:
+        raise ValueError("cells: expected at least one (direction, condition, stiffness)")
+    rng = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel())
+    p = ds["prominence"].transpose("direction", "stiffness", "condition", "trial").values
+    valid = np.isfinite(p)
+    if "valid" in ds:
+        valid &= ds["valid"].transpose("direction", "stiffness", "condition",
+                                       "trial").values.astype(bool)
+    dirs = list(ds["direction"].values.astype(str))
+    conds = list(ds["condition"].values.astype(str))
+    ks = ds["stiffness"].values.astype(float)
+    depth = ds["depth_mm"].values.astype(float)
+    used: dict = {}
+    rows = []
+    for i, (d, c, k) in enumerate(cells):
+        if d not in dirs or c not in conds:
+            raise ValueError(f"cells[{i}]: ({d!r}, {c!r}) is not a cell of the campaign "
+                             f"(directions {dirs}, conditions {conds})")
+        kk = np.flatnonzero(np.abs(ks - float(k)) < 1e-6)
+        if kk.size != 1:
+            raise ValueError(f"cells[{i}]: stiffness {k} is not a level of the campaign "
+                             f"{ks.tolist()}")
+        a, ki, ci = dirs.index(d), int(kk[0]), conds.index(c)
+        ok = np.flatnonzero(valid[a, ki, ci])
+        if ok.size == 0:
+            raise ValueError(f"cells[{i}]: no valid trial in {d} {c} at {k} Nm/rad")
+        fresh = np.setdiff1d(ok, used.get((a, ki, ci), []))
+        t = int(rng.choice(fresh if fresh.size else ok))
+        used.setdefault((a, ki, ci), []).append(t)
+        rows.append((d, ks[ki], depth[ci], p[a, ki, ci, t]))
+    d, k, dd, f = (np.asarray(v) for v in zip(*rows, strict=True))
+    return validate(d, k, dd, f, source=f"planned few-shot ({len(rows)} sweeps)",
+                    min_trials=1, synthetic=bool(int(ds.attrs.get("synthetic", 0))),
+                    tissue=str(ds.attrs.get("tissue", "")))

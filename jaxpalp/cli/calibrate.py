@@ -6,8 +6,11 @@
                       --protocol paper|few-shot:N|sites:S,R [--stiffness K,K,...]
                       [--conditions d2,...] [--seed N] [--block-by-stiffness]
                       --log DIR --out CAMPAIGN.nc [--resume] [--dry-run] [--collect]
+    jaxpalp calibrate --plan PLAN.json --phantom MAP.json --log DIR --out CAMPAIGN.nc
 
-The plan (:func:`jaxpalp.calibration_plan.make_plan` on the phantom map) is checked
+The plan (:func:`jaxpalp.calibration_plan.make_plan` on the phantom map, or a saved plan:
+``--plan`` runs the JSON that ``--dry-run --save-plan`` or ``jaxpalp transfer --plan N
+--plan-out`` wrote, on the map it was placed on) is checked
 against the safety limits before anything moves, then run by
 :func:`hw.calibrate.run_calibration` (run log, features as sweeps arrive, progress bar
 with the rig time left). ``--dry-run`` prints the plan's counts and rig-time estimate (and
@@ -31,14 +34,17 @@ HELP = "run the calibration protocol on a rig into a campaign (resumable)"
 
 #: Options that define the plan (stored in the log; on --resume a given one must match).
 PLAN_OPTIONS = ("protocol", "stiffness", "conditions", "directions", "seed",
-                "block_by_stiffness", "length", "speed")
+                "block_by_stiffness", "length", "speed", "plan")
+#: The plan options a saved plan (``--plan``) fixes itself.
+PLAN_FILE_EXCLUDES = ("protocol", "stiffness", "conditions", "directions", "seed",
+                      "block_by_stiffness", "length", "speed")
 #: Options of the rig and the estimate (stored; restored on --resume when not given).
 RIG_OPTIONS = ("rig", "sim_model", "max_force", "sim_pace", "timeout", "watchdog",
                "curve_server_key", "curve_keyfile", "overhead")
 #: Defaults of the options above (argparse's are None, so that --resume sees what is given).
 DEFAULTS = {"protocol": "paper", "stiffness": None, "conditions": None,
             "directions": "lateral,longitudinal", "seed": 0, "block_by_stiffness": False,
-            "length": 120.0, "speed": 30.0, "rig": "sim", "sim_model": "physics",
+            "length": 120.0, "speed": 30.0, "plan": None, "rig": "sim", "sim_model": "physics",
             "max_force": None, "sim_pace": 0.0, "timeout": 5.0, "watchdog": None,
             "curve_server_key": None, "curve_keyfile": None, "overhead": None}
 
@@ -81,10 +87,40 @@ def _phantom(args, header: dict | None):
     return default_map()
 
 
-def _plan(args, phantom):
+def _check_plan_file_options(args) -> None:
+    """``--plan`` and the options that define a plan exclude each other."""
+    if getattr(args, "plan", None) is None:
+        return
+    given = ["--" + k.replace("_", "-") for k in PLAN_FILE_EXCLUDES
+             if getattr(args, k) is not None]
+    if given:
+        raise ValueError(f"--plan: the saved plan fixes its sweeps, order and seed; got "
+                         f"{', '.join(given)} as well (drop them)")
+
+
+def _saved_plan(args, phantom, header: dict | None):
+    """The plan of ``--plan`` (on --resume: the one the log holds), on its phantom."""
+    from jaxpalp.calibration_plan import load_plan, plan_from_dict
+
+    plan = (plan_from_dict(header["plan"], "log.plan") if header is not None
+            else load_plan(args.plan))
+    if plan.phantom != phantom.name:
+        raise ValueError(f"--plan: {args.plan} was placed on the phantom {plan.phantom!r}, "
+                         f"the map is {phantom.name!r} (pass its --phantom MAP.json)")
+    # recorded in the log's options: what the plan is, not the unused defaults
+    args.protocol, args.seed = plan.design, plan.seed
+    args.block_by_stiffness = plan.block_by_stiffness
+    args.stiffness = ",".join(f"{k:g}" for k in plan.stiffnesses)
+    args.conditions, args.directions = ",".join(plan.conditions), ",".join(plan.directions)
+    return plan
+
+
+def _plan(args, phantom, header: dict | None = None):
     from jaxpalp.calibration_plan import make_plan
     from jaxpalp.grid import PAPER_STIFFNESSES
 
+    if args.plan is not None:
+        return _saved_plan(args, phantom, header)
     limits = safety(args)
     ks = _floats(args.stiffness, "--stiffness")
     return make_plan(
@@ -158,16 +194,22 @@ def run(args) -> int:
     if args.log is None and not args.dry_run:
         raise ValueError("--log: expected a run log directory (or --dry-run)")
     header = None
+    _check_plan_file_options(args)
     if args.resume:
         from hw.calibrate import check_log_header
         from hw.runlog import read_log
 
         header, _, _ = read_log(args.log)
         check_log_header(header)
-    _resolve(args, None if header is None else header.get("options", {}))
+    stored = None if header is None else header.get("options", {})
+    if stored and stored.get("plan") is not None:
+        # a campaign of a saved plan: the log holds the plan; its other options are the
+        # plan's (given ones are refused above)
+        stored = {k: v for k, v in stored.items() if k not in PLAN_FILE_EXCLUDES}
+    _resolve(args, stored)
     overhead = DEFAULT_OVERHEAD_S if args.overhead is None else float(args.overhead)
     phantom = _phantom(args, header)
-    plan = _plan(args, phantom)
+    plan = _plan(args, phantom, header if args.plan is not None else None)
     if args.dry_run:
         return _dry_run(args, plan, overhead)
     from hw.calibrate import check_plan_safety, run_calibration
@@ -228,6 +270,10 @@ def add_arguments(p) -> None:
                         "of the simulator's calibration phantom)")
     p.add_argument("--protocol", default=None, metavar="paper|few-shot:N|sites:S,R",
                    help="the design (default paper: 3,750 sweeps with the 15 levels)")
+    p.add_argument("--plan", default=None, metavar="PLAN.json",
+                   help="run a saved plan (schema jaxpalp.calibration_plan: --dry-run "
+                        "--save-plan, or jaxpalp transfer --plan N --plan-out) instead of "
+                        "a --protocol; it fixes the levels, conditions, order and seed")
     p.add_argument("--stiffness", default=None, metavar="K,K,...",
                    help="stiffness levels (Nm/rad; default the paper's 15)")
     p.add_argument("--conditions", default=None, metavar="C,C,...",

@@ -8,7 +8,11 @@ With a covariate model (``fitting.transfer.fit_covariate_model``) and ``--phanto
 (``jaxpalp.phantom_map``): without NEW_CALIBRATION, the zero-shot model of the described
 phantom (``fitting.transfer.zero_shot``: no sweeps, the latent tissue effect integrated
 over its population spread); with it, the few-shot transfer conditioned on the phantom's
-covariates (``fitting.transfer.few_shot_transfer``).
+covariates (``fitting.transfer.few_shot_transfer``). With ``--plan N --plan-out
+PLAN.json`` (and no NEW_CALIBRATION), the active few-shot plan instead: the N sweeps that
+pin the phantom's latent tissue effect fastest (``fitting.transfer.active_plan``), placed
+on the map as a calibration plan that ``jaxpalp calibrate --plan PLAN.json`` runs; what it
+measured then goes back in as NEW_CALIBRATION.
 """
 
 from __future__ import annotations
@@ -22,6 +26,13 @@ def run(args) -> int:
     if args.new_calibration is None and args.phantom is None:
         raise SystemExit("jaxpalp transfer: expected NEW_CALIBRATION, --phantom MAP.json, "
                          "or both")
+    if args.plan is not None:
+        return _active_plan(args)
+    if args.plan_out is not None:
+        raise SystemExit("jaxpalp transfer: --plan-out needs --plan N")
+    if args.out is None:
+        raise SystemExit("jaxpalp transfer: expected --out NEW.nc (or --plan N --plan-out "
+                         "PLAN.json)")
     from models.fitted import read_netcdf, write_netcdf
     from models.hierarchical import TISSUE_PARAMS
 
@@ -55,24 +66,75 @@ def _print_phi(by_direction: dict, names, sweeps: bool) -> None:
         print(f"  {d}{what}: {cells}")
 
 
+def _map_covariates(args):
+    from fitting.transfer import covariates_from_map
+
+    indent = {d: v for d, v in (("lateral", args.lateral_indentation_mm),
+                                ("longitudinal", args.longitudinal_indentation_mm))
+              if v is not None}
+    return covariates_from_map(args.phantom, speed_mm_s=args.speed_mm_s,
+                               indentation_mm=indent, shear_modulus_kpa=args.modulus_kpa)
+
+
+def _active_plan(args) -> int:
+    """``--plan N --plan-out PLAN.json``: the active few-shot plan as a calibration plan."""
+    if args.phantom is None or args.new_calibration is not None or args.plan_out is None:
+        raise SystemExit("jaxpalp transfer: --plan N expects COV.nc --phantom MAP.json "
+                         "--plan-out PLAN.json and no NEW_CALIBRATION")
+    if args.plan < 1:
+        raise SystemExit(f"jaxpalp transfer: --plan: expected N >= 1 sweeps, got "
+                         f"{args.plan}")
+    from fitting.transfer import active_plan, covariate_model_of
+    from jaxpalp.calibration_plan import condition_targets, plan_from_cells
+    from jaxpalp.grid import PAPER_STIFFNESSES
+    from jaxpalp.phantom_map import load_map
+    from models.fitted import read_netcdf
+
+    cm = covariate_model_of(read_netcdf(args.source), args.source)
+    phantom = load_map(args.phantom)
+    if args.stiffness is None:
+        ks = PAPER_STIFFNESSES
+    else:
+        try:
+            ks = [float(v) for v in args.stiffness.split(",") if v.strip()]
+        except ValueError:
+            raise SystemExit(f"jaxpalp transfer: --stiffness: expected comma-separated "
+                             f"numbers, got {args.stiffness!r}") from None
+    conds = tuple(condition_targets(phantom))
+    plan = active_plan(cm, _map_covariates(args), args.plan, stiffnesses=ks,
+                       conditions=conds, n_nodes=args.nodes_plan, seed=args.seed,
+                       extrapolate=args.extrapolate)
+    cal = plan_from_cells(phantom, plan.cells, design=f"active:{args.plan}", seed=args.seed,
+                          speed_mm_per_s=30.0 if args.speed_mm_s is None else args.speed_mm_s,
+                          indentation_mm={d: v for d, v in (
+                              ("lateral", args.lateral_indentation_mm),
+                              ("longitudinal", args.longitudinal_indentation_mm))
+                              if v is not None})
+    cal.save(args.plan_out)
+    print(f"active few-shot plan for {args.phantom} from {args.source}: {args.plan} sweeps "
+          f"({plan.n_nodes} latent-effect nodes per direction) -> {args.plan_out}")
+    for j, ((d, c, k), g) in enumerate(zip(plan.cells, plan.gains, strict=True)):
+        print(f"  {j + 1:3d}. {d:12s} {c:4s} K={k:<5g} +{g:.3f} nats")
+    print("  expected information about the latent effect: " + ", ".join(
+        f"{d} {v:.2f} nats" for d, v in plan.information.items())
+          + ("" if plan.resolved_at is None else
+             f" (the nodes are resolved after {plan.resolved_at} sweeps: the rest repeat)"))
+    print(cal.describe())
+    print(f"run it: jaxpalp calibrate --plan {args.plan_out} --phantom {args.phantom} --log "
+          f"DIR --out NEW.nc; then jaxpalp transfer {args.source} NEW.nc --phantom "
+          f"{args.phantom} --out MODEL.nc")
+    return 0
+
+
 def _with_covariates(args, source, write_netcdf, names) -> int:
     """The covariate model's zero-shot (no NEW_CALIBRATION) or few-shot transfer."""
     if args.population:
         raise SystemExit("jaxpalp transfer: --population and --phantom exclude each other "
                          "(the covariate model predicts the population prior)")
-    from fitting.transfer import (
-        covariate_model_of,
-        covariates_from_map,
-        few_shot_transfer,
-        zero_shot,
-    )
+    from fitting.transfer import covariate_model_of, few_shot_transfer, zero_shot
 
     cm = covariate_model_of(source, args.source)
-    indent = {d: v for d, v in (("lateral", args.lateral_indentation_mm),
-                                ("longitudinal", args.longitudinal_indentation_mm))
-              if v is not None}
-    covs = covariates_from_map(args.phantom, speed_mm_s=args.speed_mm_s,
-                               indentation_mm=indent, shear_modulus_kpa=args.modulus_kpa)
+    covs = _map_covariates(args)
     for d, c in covs.items():
         if d in cm.fits:
             used = cm.fits[d].covariates.names
@@ -110,7 +172,8 @@ def add_arguments(p) -> None:
     p.add_argument("new_calibration", metavar="NEW_CALIBRATION", nargs="?", default=None,
                    help="labelled sweeps on the new tissue (.csv or campaign .nc); omitted "
                         "with --phantom: the zero-shot model")
-    p.add_argument("--out", required=True, metavar="NEW.nc", help="the new model's file")
+    p.add_argument("--out", default=None, metavar="NEW.nc",
+                   help="the new model's file (required unless --plan)")
     p.add_argument("--phantom", default=None, metavar="MAP.json",
                    help="the new phantom's map (jaxpalp.phantom_map): its covariates for a "
                         "covariate model SOURCE.nc")
@@ -130,6 +193,17 @@ def add_arguments(p) -> None:
                         "(warns) instead of refusing them")
     p.add_argument("--nodes", type=int, default=32,
                    help="zero-shot: latent-effect nodes (draws of the new model)")
+    p.add_argument("--plan", type=int, default=None, metavar="N",
+                   help="with --phantom and a covariate model, no NEW_CALIBRATION: the "
+                        "active few-shot plan of N sweeps (fitting.transfer.active_plan), "
+                        "written to --plan-out as a calibration plan")
+    p.add_argument("--plan-out", default=None, metavar="PLAN.json",
+                   help="with --plan: the plan's file (jaxpalp calibrate --plan runs it)")
+    p.add_argument("--nodes-plan", type=int, default=64, metavar="S",
+                   help="with --plan: latent-effect nodes per direction")
+    p.add_argument("--stiffness", default=None, metavar="K,K,...",
+                   help="with --plan: candidate stiffness levels (Nm/rad; default the "
+                        "paper's 15)")
     p.add_argument("--method", choices=("svi", "nuts"), default="svi")
     p.add_argument("--guide", choices=("mvn", "normal"), default="mvn",
                    help="SVI guide: full-covariance (default) or mean-field normal")
