@@ -802,7 +802,8 @@ def run_active(reduced: bool = False, *, cache: str | os.PathLike | None = None,
     sizes and cache keys). Per target the plan is chosen once, from the target's
     covariates alone, over the campaign's levels, every condition and both directions;
     per fold and repeat its rows are taken from the training campaign at the plan's cells
-    (trial drawn at random), against the stratified draw of the same repeat (the keys of
+    (trial drawn at random; the plan repeats a cell at most as often as the campaign has
+    trials), against the stratified draw of the same repeat (the keys of
     :func:`run_covariate`), and a full refit; every model palpates the other campaign with
     the same episode key. Reported: depth RMSE ratios to the refit and the expected
     information I(F_S; latent-effect node) of each design
@@ -846,8 +847,10 @@ def run_active(reduced: bool = False, *, cache: str | os.PathLike | None = None,
             warnings.simplefilter("ignore", CovariateSpanWarning)
             tables = timed("plan", lambda c=c, far=far, ks=ks: node_tables(
                 cm, c, stiffnesses=ks, seed=seed, extrapolate=far))
+            # no more sweeps per cell than the training campaign holds trials
             plans = {n: timed("plan", lambda n=n, c=c, tables=tables: active_plan(
-                cm, c, n, tables=tables, seed=seed)) for n in size["shots"]}
+                cm, c, n, tables=tables, seed=seed, max_repeats=size["n_trials"]))
+                for n in size["shots"]}
         for n, p in plans.items():
             log(f"{name}: active plan n = {n}: {p.counts()}, I = "
                 + ", ".join(f"{d} {v:.2f}" for d, v in p.information.items()) + " nats")
@@ -910,10 +913,13 @@ def run_active(reduced: bool = False, *, cache: str | os.PathLike | None = None,
            "method": method, "model": "file" if model_path else "library fit",
            "tau_mean": {d: v["tau_mean"] for d, v in setup.fit_info.items()},
            "rows": rows, "timings_s": timed.timings,
-           "total_s": time.perf_counter() - setup.t_start}
-    suffix = ("_reduced" if reduced else "") + (
-        "_" + "_".join(size["targets"]) if targets else "")
-    return write_results(f"transfer_active{suffix}", out, active_markdown(out), log)
+           "total_s": time.perf_counter() - setup.t_start,
+           "run": {"finished_utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+                   "cpus": os.cpu_count(), "load_1_5_15": list(os.getloadavg()),
+                   "command": "benchmarks/eval_transfer.py " + " ".join(
+                       a if not os.path.isabs(a) else Path(a).name for a in sys.argv[1:])}}
+    # one file (sizes, targets and the command are written in it)
+    return write_results("transfer_active", out, active_markdown(out), log)
 
 
 def format_active_row(row: dict, shots) -> str:
@@ -951,6 +957,13 @@ def active_markdown(out: dict) -> str:
         "model's latent-effect node (64 nodes per direction: at most log 64 = 4.16 nats "
         f"each), plan_information. Prominences by {out['features']}; simulator "
         f"{out['simulator']}.",
+        "",
+        f"Run: {out['run']['finished_utc']} on {out['run']['cpus']} CPUs (load "
+        + ", ".join(f"{v:.1f}" for v in out["run"]["load_1_5_15"])
+        + f" at the end; 1, 5, 15 min), `{out['run']['command']}`; sizes: "
+        f"{'reduced' if out['reduced'] else 'full'} COV_SIZES (targets' campaigns "
+        f"{s['n_trials']} trials at every {s['stiffness_stride']}. level), shots "
+        f"{', '.join(map(str, shots))}.",
         "",
         "| " + " | ".join(head) + " |",
         "|" + "---|" * len(head),

@@ -274,19 +274,21 @@ def _gains(arr: _Arrays, cum: Float[Array, "A M S"]) -> Float[Array, "A X"]:
 
 
 @functools.partial(jax.jit, static_argnames=("n", "family"))
-def _greedy(arr: _Arrays, key, n: int, family: str):
-    a_n, _, _, _ = arr.weights.shape
+def _greedy(arr: _Arrays, key, n: int, family: str, max_repeats):
+    a_n, _, x_n, _ = arr.weights.shape
     m_n, s_n = arr.truth.shape[0], arr.weights.shape[1]
 
-    def step(cum, j):
+    def step(carry, j):
+        cum, used = carry
         g = _gains(arr, cum)
-        best = jnp.argmax(g)
+        best = jnp.argmax(jnp.where(used < max_repeats, g, -jnp.inf))
         a, x = best // g.shape[1], best % g.shape[1]
         ll = _sweep_loglik(family, arr.weights[a, :, x], arr.means[a, :, x],
                            arr.scales[a, :, x], arr.truth, jax.random.fold_in(key, j))
-        return cum.at[a].add(ll), (a, x, g[a, x])
+        return (cum.at[a].add(ll), used.at[a, x].add(1)), (a, x, g[a, x])
 
-    _, out = jax.lax.scan(step, jnp.zeros((a_n, m_n, s_n)), jnp.arange(n))
+    init = (jnp.zeros((a_n, m_n, s_n)), jnp.zeros((a_n, x_n), jnp.int32))
+    _, out = jax.lax.scan(step, init, jnp.arange(n))
     return out
 
 
@@ -352,7 +354,7 @@ def _indices(tables, cells) -> list[tuple[str, int]]:
 def active_plan(model, covariates: dict, n: int, *, stiffnesses=PAPER_STIFFNESSES,
                 conditions=CONDITIONS, directions=DIRECTIONS, n_nodes: int = DEFAULT_NODES,
                 replicates: int = DEFAULT_REPLICATES, n_quad: int | None = None,
-                seed: int = 0, extrapolate: bool = False,
+                max_repeats: int | None = None, seed: int = 0, extrapolate: bool = False,
                 tables: dict[str, NodeTables] | None = None) -> ActivePlan:
     """The first ``n`` labelled sweeps that maximise I(F_S; latent tissue effect), greedy
     (module docstring).
@@ -366,6 +368,8 @@ def active_plan(model, covariates: dict, n: int, *, stiffnesses=PAPER_STIFFNESSE
         n_nodes: S per direction.
         replicates: Monte-Carlo samples per node (M = S replicates).
         n_quad: nodes per level of the rule's quadrature (default: the rule's).
+        max_repeats: sweeps per cell at most (None: no limit; e.g. the trials a cell of a
+            simulated campaign holds, when the plan is read from one).
         seed: the nodes' scrambling and the samples' key.
         extrapolate: ``zero_shot``'s.
         tables: :func:`node_tables` computed already (the arguments above that build them
@@ -379,6 +383,8 @@ def active_plan(model, covariates: dict, n: int, *, stiffnesses=PAPER_STIFFNESSE
         raise ValueError(f"n: expected an integer >= 1 sweeps to plan, got {n!r}")
     if int(replicates) < 1:
         raise ValueError(f"replicates: expected >= 1 samples per node, got {replicates}")
+    if max_repeats is not None and int(max_repeats) < 1:
+        raise ValueError(f"max_repeats: expected >= 1 sweeps per cell, got {max_repeats}")
     if tables is None:
         tables = node_tables(model, covariates, stiffnesses=stiffnesses,
                              conditions=conditions, directions=directions,
@@ -387,7 +393,12 @@ def active_plan(model, covariates: dict, n: int, *, stiffnesses=PAPER_STIFFNESSE
     arr = _arrays(tables, int(replicates), n_quad)
     dirs = list(tables)
     first = tables[dirs[0]]
-    a, x, g = (np.asarray(v) for v in _greedy(arr, key, int(n), first.family))
+    cap = np.iinfo(np.int32).max if max_repeats is None else int(max_repeats)
+    if cap * arr.weights.shape[0] * arr.weights.shape[2] < int(n):
+        raise ValueError(f"max_repeats: {max_repeats} per cell leaves fewer than n = {n} "
+                         f"sweeps among the candidates")
+    a, x, g = (np.asarray(v) for v in _greedy(arr, key, int(n), first.family,
+                                              jnp.asarray(cap, jnp.int32)))
     n_c = len(first.conditions)
     cells = [(dirs[int(ai)], first.conditions[int(xi) % n_c],
               first.stiffnesses[int(xi) // n_c]) for ai, xi in zip(a, x, strict=True)]

@@ -26,9 +26,10 @@ def run(args) -> int:
     if args.new_calibration is None and args.phantom is None:
         raise SystemExit("jaxpalp transfer: expected NEW_CALIBRATION, --phantom MAP.json, "
                          "or both")
-    if args.plan is not None:
+    # (getattr: a Namespace built by hand without the plan's options is a plain transfer)
+    if getattr(args, "plan", None) is not None:
         return _active_plan(args)
-    if args.plan_out is not None:
+    if getattr(args, "plan_out", None) is not None:
         raise SystemExit("jaxpalp transfer: --plan-out needs --plan N")
     if args.out is None:
         raise SystemExit("jaxpalp transfer: expected --out NEW.nc (or --plan N --plan-out "
