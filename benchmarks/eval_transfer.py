@@ -794,7 +794,8 @@ def run_active(reduced: bool = False, *, cache: str | os.PathLike | None = None,
                seed: int = 0, log=print, repeats: int | None = None,
                targets: tuple[str, ...] | None = None, method: str = "svi",
                library: int | None = None, shots: tuple[int, ...] | None = None,
-               episodes: int | None = None, model_path=None) -> dict:
+               episodes: int | None = None, model_path=None,
+               tau_floor: float | None = None) -> dict:
     """Issue 19: the active few-shot plan (``fitting.transfer.active_plan``) against
     today's stratified draws (``few_shot``), both with the covariate model's prior.
 
@@ -807,7 +808,9 @@ def run_active(reduced: bool = False, *, cache: str | os.PathLike | None = None,
     :func:`run_covariate`), and a full refit; every model palpates the other campaign with
     the same episode key. Reported: depth RMSE ratios to the refit and the expected
     information I(F_S; latent-effect node) of each design
-    (``fitting.transfer.plan_information``, nats).
+    (``fitting.transfer.plan_information``, nats, under the model's own spread).
+    ``tau_floor``: also the robust plan (``active_plan(..., tau_floor=)``: planned as if
+    every tissue parameter's latent sd were at least that fraction of its unit).
     """
     import warnings
 
@@ -834,6 +837,7 @@ def run_active(reduced: bool = False, *, cache: str | os.PathLike | None = None,
         size["shots"] = tuple(int(n) for n in shots)
     if episodes is not None:
         size["n_episodes"] = int(episodes)
+    kinds = ("strat_n", "act_n") + (("rob_n",) if tau_floor else ())
     rows = []
     names = (*TARGETS, *OUTSIDE, *WEAK)
     for name in size["targets"]:
@@ -851,12 +855,21 @@ def run_active(reduced: bool = False, *, cache: str | os.PathLike | None = None,
             plans = {n: timed("plan", lambda n=n, c=c, tables=tables: active_plan(
                 cm, c, n, tables=tables, seed=seed, max_repeats=size["n_trials"]))
                 for n in size["shots"]}
-        for n, p in plans.items():
-            log(f"{name}: active plan n = {n}: {p.counts()}, I = "
-                + ", ".join(f"{d} {v:.2f}" for d, v in p.information.items()) + " nats")
+            robust = {}
+            if tau_floor:
+                wide = timed("plan", lambda c=c, far=far, ks=ks: node_tables(
+                    cm, c, stiffnesses=ks, seed=seed, extrapolate=far,
+                    tau_floor=tau_floor))
+                robust = {n: timed("plan", lambda n=n, c=c, wide=wide: active_plan(
+                    cm, c, n, tables=wide, seed=seed, max_repeats=size["n_trials"]))
+                    for n in size["shots"]}
+        for label, ps in (("active", plans), ("robust", robust)):
+            for n, p in ps.items():
+                log(f"{name}: {label} plan n = {n}: {p.counts()}, I = "
+                    + ", ".join(f"{d} {v:.2f}" for d, v in p.information.items()) + " nats")
         runs = {"refit": []}
-        draws = {f"{kind}{n}": [] for n in size["shots"] for kind in ("strat_n", "act_n")}
-        info = {f"{kind}{n}": [] for n in size["shots"] for kind in ("strat_n", "act_n")}
+        draws = {f"{kind}{n}": [] for n in size["shots"] for kind in kinds}
+        info = {f"{kind}{n}": [] for n in size["shots"] for kind in kinds}
         for f in range(2):
             train, test = camps[f], camps[1 - f]
             key = jax.random.PRNGKey(seed + 17 * idx + f)  # the same for every model (CRN)
@@ -870,7 +883,7 @@ def run_active(reduced: bool = False, *, cache: str | os.PathLike | None = None,
                                                                   seed=seed))
             runs["refit"].append(evaluate(refit))
             for n in size["shots"]:
-                fold = {"strat_n": [], "act_n": []}
+                fold = {kind: [] for kind in kinds}
                 for r in range(size["n_repeats"]):
                     kk = jax.random.fold_in(jax.random.PRNGKey(seed + 1000 * f + 17 * idx),
                                             1000 * n + r)
@@ -878,6 +891,9 @@ def run_active(reduced: bool = False, *, cache: str | os.PathLike | None = None,
                                                 lateral_share=size["lateral_share"]),
                             "act_n": few_shot_cells(train, plans[n].cells,
                                                     jax.random.fold_in(kk, 7))}
+                    if robust:
+                        cals["rob_n"] = few_shot_cells(train, robust[n].cells,
+                                                       jax.random.fold_in(kk, 7))
                     for kind, cal in cals.items():
                         with warnings.catch_warnings():
                             warnings.simplefilter("ignore", CovariateSpanWarning)
@@ -900,17 +916,19 @@ def run_active(reduced: bool = False, *, cache: str | os.PathLike | None = None,
                                            for dd in info[k][0]}}
         rows.append({"target": name, "description": (TARGETS | OUTSIDE | WEAK)[name][2],
                      "covariates": c, "results": ev,
-                     "plans": {str(n): {"cells": [list(x) for x in p.cells],
-                                        "gains_nats": list(p.gains),
-                                        "counts": p.counts(),
-                                        "information_nats": p.information,
-                                        "resolved_at": p.resolved_at}
-                               for n, p in plans.items()}})
+                     "plans": {f"{lab}{n}": {"cells": [list(x) for x in p.cells],
+                                             "gains_nats": list(p.gains),
+                                             "counts": p.counts(),
+                                             "information_nats": p.information,
+                                             "resolved_at": p.resolved_at}
+                               for lab, ps in (("", plans), ("robust", robust))
+                               for n, p in ps.items()}})
         log(format_active_row(rows[-1], size["shots"]))
     out = {"reduced": bool(reduced), "sizes": {k: list(v) if isinstance(v, tuple) else v
                                                for k, v in size.items()},
            "features": setup.feature_impl, "simulator": simulator_fingerprint(),
            "method": method, "model": "file" if model_path else "library fit",
+           "tau_floor": tau_floor,
            "tau_mean": {d: v["tau_mean"] for d, v in setup.fit_info.items()},
            "rows": rows, "timings_s": timed.timings,
            "total_s": time.perf_counter() - setup.t_start,
@@ -926,20 +944,24 @@ def format_active_row(row: dict, shots) -> str:
     ev = row["results"]
     cells = [f"{row['target']}: refit {ev['refit']['rmse_mm']:.3f} mm"]
     for n in shots:
-        for kind in ("strat_n", "act_n"):
-            r = ev[f"{kind}{n}"]
-            cells.append(f"{kind}{n} {r['rmse_mm']:.3f} ({r['ratio_to_refit']:.2f}x)")
+        for kind in ("strat_n", "act_n", "rob_n"):
+            r = ev.get(f"{kind}{n}")
+            if r is not None:
+                cells.append(f"{kind}{n} {r['rmse_mm']:.3f} ({r['ratio_to_refit']:.2f}x)")
     return ", ".join(cells)
 
 
 def active_markdown(out: dict) -> str:
     s = out["sizes"]
     shots = s["shots"]
+    floor = out.get("tau_floor")
+    kinds = {"strat_n": "stratified", "act_n": "active"} | (
+        {"rob_n": f"robust active (tau floor {floor:g} s)"} if floor else {})
     head = ["target", "full refit"]
     for n in shots:
-        head += [f"n = {n} stratified", f"n = {n} stratified / refit [90 %]",
-                 f"n = {n} active", f"n = {n} active / refit [90 %]",
-                 f"I(F; node) n = {n}: stratified / active (nats, lat. + long.)",
+        for label in kinds.values():
+            head += [f"n = {n} {label}", f"n = {n} {label} / refit [90 %]"]
+        head += [f"I(F; node) n = {n}: {' / '.join(kinds.values())} (nats, lat. + long.)",
                  f"active plan n = {n} (lat. / long.)"]
     lines = [
         "Issue 19: the active few-shot plan (fitting.transfer.active_plan: greedy on the "
@@ -953,9 +975,13 @@ def active_markdown(out: dict) -> str:
         "per target, its trials drawn at random per draw). Covariate model: "
         + ("a given file" if out.get("model") == "file" else
            f"fitted on {s['library']} library phantoms and the source phantom")
-        + ". I(F; node): the expected information of the design about the zero-shot "
-        "model's latent-effect node (64 nodes per direction: at most log 64 = 4.16 nats "
-        f"each), plan_information. Prominences by {out['features']}; simulator "
+        + (". Robust active: planned as if every tissue parameter's latent sd were at "
+           "least the given fraction of its unit s (models.hierarchical."
+           "DEFAULT_POPULATION_SCALE), the transfer's prior unchanged" if floor else "")
+        + ". I(F; node): the "
+        "expected information of the design about the zero-shot model's latent-effect node "
+        "(under the model's own spread; 64 nodes per direction: at most log 64 = 4.16 "
+        f"nats each), plan_information. Prominences by {out['features']}; simulator "
         f"{out['simulator']}.",
         "",
         f"Run: {out['run']['finished_utc']} on {out['run']['cpus']} CPUs (load "
@@ -982,15 +1008,14 @@ def active_markdown(out: dict) -> str:
         cells = [row["description"], cell(ev["refit"]) + " (folds " + ", ".join(
             f"{v:.3f}" for v in ev["refit"]["rmse_folds_mm"]) + ")"]
         for n in shots:
-            for kind in ("strat_n", "act_n"):
+            for kind in kinds:
                 r = ev[f"{kind}{n}"]
                 lo, hi = r["ratio_interval_90"]
                 cells += [cell(r), f"{r['ratio_to_refit']:.2f} [{lo:.2f}, {hi:.2f}]"]
-            i_s, i_a = (ev[f"{k}{n}"]["information_nats"] for k in ("strat_n", "act_n"))
-            cells.append(" / ".join(" + ".join(f"{v:.2f}" for v in i.values())
-                                    for i in (i_s, i_a)))
-            p = row["plans"][str(n)]
-            cells.append(" / ".join(str(v) for v in p["counts"].values()))
+            cells.append(" / ".join(" + ".join(f"{v:.2f}" for v in ev[f"{k}{n}"][
+                "information_nats"].values()) for k in kinds))
+            cells.append(" / ".join(" / ".join(str(v) for v in row["plans"][f"{lab}{n}"][
+                "counts"].values()) for lab in ("", "robust") if f"{lab}{n}" in row["plans"]))
         lines.append("| " + " | ".join(cells) + " |")
     t = out["timings_s"]
     lines += ["", "Wall time (s): " + ", ".join(f"{k} {v:.0f}" for k, v in t.items())
@@ -1139,12 +1164,16 @@ def main(argv=None) -> int:
     ap.add_argument("--covariate-model", default=None, metavar="COV.nc",
                     help="with --few-shot-plan active: this covariate model instead of the "
                          "library fit")
+    ap.add_argument("--plan-tau-floor", type=float, default=None, metavar="F",
+                    help="with --few-shot-plan active: also the robust plan, planned as if "
+                         "every latent sd were at least F x its unit")
     a = ap.parse_args(argv)
     if a.covariate and a.few_shot_plan == "active":
         run_active(a.reduced, cache=a.cache, seed=a.seed,
                    log=lambda m: print(m, file=sys.stderr), repeats=a.repeats,
                    targets=a.targets, method=a.method, library=a.library, shots=a.shots,
-                   episodes=a.episodes, model_path=a.covariate_model)
+                   episodes=a.episodes, model_path=a.covariate_model,
+                   tau_floor=a.plan_tau_floor)
         return 0
     if a.covariate:
         run_covariate(a.reduced, cache=a.cache, seed=a.seed,

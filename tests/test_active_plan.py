@@ -139,6 +139,11 @@ def test_node_tables_are_the_zero_shot_nodes(shipped):
             for got, want in ((nt.weights, t.weights), (nt.means, t.means),
                               (nt.scales, t.scales)):
                 np.testing.assert_allclose(got[s], np.asarray(want), rtol=1e-5, atol=1e-6)
+    # a robust plan's nodes: the latent sd floored at 2 units spreads them further apart
+    wide = T.node_tables(shipped, BY_DIR, stiffnesses=(0.7, 0.9), conditions=("d4", "none"),
+                         n_nodes=4, seed=2, tau_floor=2.0)
+    for d in tb:
+        assert np.std(wide[d].means[..., 0], 0).mean() > np.std(tb[d].means[..., 0], 0).mean()
 
 
 def test_bad_inputs_are_named(shipped):
@@ -156,6 +161,8 @@ def test_bad_inputs_are_named(shipped):
         T.node_tables(FittedModel(shipped.shape.fits, "svi"), COVS)
     with pytest.raises(TypeError, match="expected a CovariateModel"):
         T.node_tables("cov.nc", COVS)
+    with pytest.raises(ValueError, match="tau_floor: expected a fraction >= 0"):
+        T.node_tables(shipped, BY_DIR, tau_floor=-0.1)
     with pytest.raises(ValueError, match="conditions: expected distinct names"):
         T.node_tables(shipped, COVS, conditions=("d3",))
     with pytest.raises(ValueError, match=r"cells\[0\]: stiffness 0.8 is not among"):

@@ -37,6 +37,7 @@ sweeps on the same samples (the test checks both against exact computations).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import NamedTuple
 
@@ -54,6 +55,7 @@ from jaxpalp.sensor import MixtureTable
 from jaxpalp.sim.campaign_io import CONDITION_DEPTHS_MM, CONDITIONS
 from models.covariate import COVARIATES
 from models.fitted import FittedModel
+from models.hierarchical import DEFAULT_POPULATION_SCALE
 from models.table import predictive_table
 
 from .covariate import CovariateModel, covariate_model_of, zero_shot
@@ -152,7 +154,8 @@ def _as_covariate_model(model) -> CovariateModel:
 
 def node_tables(model, covariates: dict, *, stiffnesses=PAPER_STIFFNESSES,
                 conditions=CONDITIONS, directions=DIRECTIONS, n_nodes: int = DEFAULT_NODES,
-                seed: int = 0, extrapolate: bool = False) -> dict[str, NodeTables]:
+                seed: int = 0, extrapolate: bool = False,
+                tau_floor: float = 0.0) -> dict[str, NodeTables]:
     """The per-node densities of every candidate sweep (module docstring).
 
     Args:
@@ -164,12 +167,24 @@ def node_tables(model, covariates: dict, *, stiffnesses=PAPER_STIFFNESSES,
         n_nodes: S, the zero-shot model's nodes per direction.
         seed: the nodes' scrambling (``zero_shot``'s).
         extrapolate: ``zero_shot``'s.
+        tau_floor: plan as if the latent effect's sd of every tissue parameter were at
+            least this fraction of its unit (``models.hierarchical``'s
+            ``DEFAULT_POPULATION_SCALE``): a robust plan, which still spends sweeps on
+            parameters the model believes the covariates predict well (0: the model's
+            own spread).
 
     Raises:
         ValueError: a model without covariates, an unknown or missing covariate, an
-            unknown condition or direction, a level outside the model's range.
+            unknown condition or direction, a level outside the model's range, a
+            negative ``tau_floor``.
     """
     cm = _as_covariate_model(model)
+    if not (np.isfinite(tau_floor) and float(tau_floor) >= 0):
+        raise ValueError(f"tau_floor: expected a fraction >= 0, got {tau_floor!r}")
+    if float(tau_floor) > 0:
+        unit = np.asarray(DEFAULT_POPULATION_SCALE, np.float64)
+        cm = CovariateModel(cm.shape, {d: dataclasses.replace(
+            cf, tau=np.maximum(cf.tau, float(tau_floor) * unit)) for d, cf in cm.fits.items()})
     _check_covariates(covariates)
     conds = tuple(conditions)
     bad = [c for c in conds if c not in CONDITIONS]
@@ -355,6 +370,7 @@ def active_plan(model, covariates: dict, n: int, *, stiffnesses=PAPER_STIFFNESSE
                 conditions=CONDITIONS, directions=DIRECTIONS, n_nodes: int = DEFAULT_NODES,
                 replicates: int = DEFAULT_REPLICATES, n_quad: int | None = None,
                 max_repeats: int | None = None, seed: int = 0, extrapolate: bool = False,
+                tau_floor: float = 0.0,
                 tables: dict[str, NodeTables] | None = None) -> ActivePlan:
     """The first ``n`` labelled sweeps that maximise I(F_S; latent tissue effect), greedy
     (module docstring).
@@ -372,6 +388,7 @@ def active_plan(model, covariates: dict, n: int, *, stiffnesses=PAPER_STIFFNESSE
             simulated campaign holds, when the plan is read from one).
         seed: the nodes' scrambling and the samples' key.
         extrapolate: ``zero_shot``'s.
+        tau_floor: :func:`node_tables`'s (a robust plan).
         tables: :func:`node_tables` computed already (the arguments above that build them
             are then ignored).
 
@@ -388,7 +405,8 @@ def active_plan(model, covariates: dict, n: int, *, stiffnesses=PAPER_STIFFNESSE
     if tables is None:
         tables = node_tables(model, covariates, stiffnesses=stiffnesses,
                              conditions=conditions, directions=directions,
-                             n_nodes=n_nodes, seed=seed, extrapolate=extrapolate)
+                             n_nodes=n_nodes, seed=seed, extrapolate=extrapolate,
+                             tau_floor=tau_floor)
     key = jax.random.PRNGKey(int(seed))
     arr = _arrays(tables, int(replicates), n_quad)
     dirs = list(tables)

@@ -104,7 +104,8 @@ def _active_plan(args) -> int:
     conds = tuple(condition_targets(phantom))
     plan = active_plan(cm, _map_covariates(args), args.plan, stiffnesses=ks,
                        conditions=conds, n_nodes=args.nodes_plan, seed=args.seed,
-                       extrapolate=args.extrapolate)
+                       extrapolate=args.extrapolate,
+                       tau_floor=getattr(args, "plan_tau_floor", 0.0))
     cal = plan_from_cells(phantom, plan.cells, design=f"active:{args.plan}", seed=args.seed,
                           speed_mm_per_s=30.0 if args.speed_mm_s is None else args.speed_mm_s,
                           indentation_mm={d: v for d, v in (
@@ -205,6 +206,9 @@ def add_arguments(p) -> None:
     p.add_argument("--stiffness", default=None, metavar="K,K,...",
                    help="with --plan: candidate stiffness levels (Nm/rad; default the "
                         "paper's 15)")
+    p.add_argument("--plan-tau-floor", type=float, default=0.0, metavar="F",
+                   help="with --plan: a robust plan, as if every latent sd were at least F "
+                        "x its unit (default 0: the model's own spread)")
     p.add_argument("--method", choices=("svi", "nuts"), default="svi")
     p.add_argument("--guide", choices=("mvn", "normal"), default="mvn",
                    help="SVI guide: full-covariance (default) or mean-field normal")
