@@ -260,6 +260,11 @@ def test_cli_plan_calibrate_and_transfer(shipped, tmp_path, capsys):
     assert main([*common, "--protocol", "paper", "--dry-run"]) == 2
     assert "--plan: the saved plan fixes" in capsys.readouterr().err
     assert main(["calibrate", "--log", str(log), "--resume", "--no-progress"]) == 0
+    plan_from_cells(m, [("lateral", "d2", 0.68)]).save(tmp_path / "other.json")
+    capsys.readouterr()
+    assert main(["calibrate", "--log", str(log), "--resume", "--plan",
+                 str(tmp_path / "other.json")]) == 2
+    assert "--plan: the log" in capsys.readouterr().err
     # what the plan measured is the new calibration of `jaxpalp transfer COV.nc NEW.nc
     # --phantom MAP.json` (few_shot_transfer, tested with the covariate model): its cells
     cal = T.load_new_calibration(camp)

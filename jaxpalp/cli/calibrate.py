@@ -195,6 +195,7 @@ def run(args) -> int:
         raise ValueError("--log: expected a run log directory (or --dry-run)")
     header = None
     _check_plan_file_options(args)
+    plan_given = args.plan is not None
     if args.resume:
         from hw.calibrate import check_log_header
         from hw.runlog import read_log
@@ -209,7 +210,9 @@ def run(args) -> int:
     _resolve(args, stored)
     overhead = DEFAULT_OVERHEAD_S if args.overhead is None else float(args.overhead)
     phantom = _phantom(args, header)
-    plan = _plan(args, phantom, header if args.plan is not None else None)
+    # a saved plan on --resume: the log's, unless --plan names a file (then the run checks
+    # that file against the log's fingerprint)
+    plan = _plan(args, phantom, header if args.plan is not None and not plan_given else None)
     if args.dry_run:
         return _dry_run(args, plan, overhead)
     from hw.calibrate import check_plan_safety, run_calibration
