@@ -17,6 +17,9 @@ measured then goes back in as NEW_CALIBRATION.
 
 from __future__ import annotations
 
+#: ``--plan-tau-floor``'s default (benchmarks/results/transfer_active.md).
+PLAN_TAU_FLOOR = 0.25
+
 HELP = "transfer a fitted likelihood model to a new tissue from a few sweeps or a phantom map"
 
 
@@ -105,7 +108,7 @@ def _active_plan(args) -> int:
     plan = active_plan(cm, _map_covariates(args), args.plan, stiffnesses=ks,
                        conditions=conds, n_nodes=args.nodes_plan, seed=args.seed,
                        extrapolate=args.extrapolate,
-                       tau_floor=getattr(args, "plan_tau_floor", 0.0))
+                       tau_floor=getattr(args, "plan_tau_floor", PLAN_TAU_FLOOR))
     cal = plan_from_cells(phantom, plan.cells, design=f"active:{args.plan}", seed=args.seed,
                           speed_mm_per_s=30.0 if args.speed_mm_s is None else args.speed_mm_s,
                           indentation_mm={d: v for d, v in (
@@ -114,7 +117,8 @@ def _active_plan(args) -> int:
                               if v is not None})
     cal.save(args.plan_out)
     print(f"active few-shot plan for {args.phantom} from {args.source}: {args.plan} sweeps "
-          f"({plan.n_nodes} latent-effect nodes per direction) -> {args.plan_out}")
+          f"({plan.n_nodes} latent-effect nodes per direction, tau floor "
+          f"{getattr(args, 'plan_tau_floor', PLAN_TAU_FLOOR):g}) -> {args.plan_out}")
     for j, ((d, c, k), g) in enumerate(zip(plan.cells, plan.gains, strict=True)):
         print(f"  {j + 1:3d}. {d:12s} {c:4s} K={k:<5g} +{g:.3f} nats")
     print("  expected information about the latent effect: " + ", ".join(
@@ -206,9 +210,11 @@ def add_arguments(p) -> None:
     p.add_argument("--stiffness", default=None, metavar="K,K,...",
                    help="with --plan: candidate stiffness levels (Nm/rad; default the "
                         "paper's 15)")
-    p.add_argument("--plan-tau-floor", type=float, default=0.0, metavar="F",
-                   help="with --plan: a robust plan, as if every latent sd were at least F "
-                        "x its unit (default 0: the model's own spread)")
+    p.add_argument("--plan-tau-floor", type=float, default=PLAN_TAU_FLOOR, metavar="F",
+                   help="with --plan: plan as if every latent sd were at least F x its unit "
+                        f"(default {PLAN_TAU_FLOOR}: the robust plan, which beat the "
+                        "stratified draws on 7 of 8 simulated targets at n = 25; 0: the "
+                        "model's own spread)")
     p.add_argument("--method", choices=("svi", "nuts"), default="svi")
     p.add_argument("--guide", choices=("mvn", "normal"), default="mvn",
                    help="SVI guide: full-covariance (default) or mean-field normal")
