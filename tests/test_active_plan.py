@@ -231,7 +231,7 @@ def test_few_shot_cells_takes_the_campaign_rows():
         T.few_shot_cells(ds, [("lateral", "d3", 0.65)], jax.random.PRNGKey(0))
 
 
-def test_cli_plan_calibrate_and_transfer(shipped, tmp_path, capsys):
+def test_cli_plan_then_calibrate_on_the_simulated_rig(shipped, tmp_path, capsys):
     from jaxpalp.cli import main
     from jaxpalp.cli import transfer as cli
 
