@@ -21,18 +21,24 @@ same machinery as the stiffness rule (:mod:`jaxpalp.policy`):
   P(s | F_S), by the rule's quadrature: a ``MixtureTable`` whose "depth" cells are the
   nodes (:func:`jaxpalp.policy.eig_quadrature`, :func:`jaxpalp.policy.information_gain`);
   exact up to the quadrature for the first pick (a flat belief);
-- the outer expectation is Monte Carlo with common random numbers: M = S r samples, each
-  a true node s_m (every node r times) and a prominence F_{m, x} ~ p_x(. | s_m) for
-  *every* candidate x, drawn once; the belief of sample m after the chosen sweeps is the
-  log-sum-exp normalised sum of log p_x(F_{m, x} | s') over them. Every candidate of a
-  step is scored on the same samples, so their differences carry little noise.
+- the outer expectation is Monte Carlo: M = S r samples, each a true node s_m (every
+  node r times) with a fresh prominence F ~ p_x(. | s_m) of every chosen sweep (a
+  repeated cell is drawn again); the belief of sample m is the log-sum-exp normalised sum
+  of the chosen sweeps' log p_x(F | s'). Every candidate of a step is scored under the
+  same beliefs (common random numbers), so their differences carry little noise.
 
 Each step adds the candidate of largest gain. Nodes are a finite set: once the belief of
 a direction sits on one node its gains vanish, and when no candidate in either direction
 adds :data:`GAIN_FLOOR` nats the remaining sweeps repeat the picks so far in their order
 (replicates of the most informative cells, which pin phi further than the nodes resolve).
 :func:`plan_information` is the plain Monte-Carlo estimate of I(F_S; s) of any set of
-sweeps on the same samples (the test checks both against exact computations).
+sweeps (the tests check it and the first pick against exact computations).
+
+``tau_floor`` plans as if the latent effect's sd of every tissue parameter were at least
+that fraction of its unit (a robust plan: the model's belief that the covariates predict
+a parameter almost exactly is not trusted fully; ``jaxpalp transfer --plan`` uses 0.25,
+measured in benchmarks/results/transfer_active.md). ``max_repeats`` caps the sweeps per
+cell.
 """
 
 from __future__ import annotations
