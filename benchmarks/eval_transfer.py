@@ -997,12 +997,7 @@ def active_markdown(out: dict) -> str:
     ]
 
     def cell(r):
-        sd = None
-        if "rmse_draws_mm" in r and np.size(r["rmse_draws_mm"]) > 1:
-            sd = float(np.std(np.concatenate(r["rmse_draws_mm"]), ddof=1))
-        spread = f" +- {sd:.3f}" if sd is not None else ""
-        return (f"{r['rmse_mm']:.3f}{spread} / {100 * r['detection_rate']:.0f} % / "
-                f"{100 * r['false_positive_rate']:.0f} %")
+        return _rmse_cell(r, 3)
 
     for row in out["rows"]:
         ev = row["results"]
@@ -1046,6 +1041,16 @@ def _lacking(row: dict) -> str:
         j = int(np.argmax(np.abs(z)))
         parts.append(f"{d[:3]}. {_PHI_NAMES[j]} {z[j]:+.1f} sd")
     return "; ".join(parts) or "-"
+
+
+def _rmse_cell(r: dict, digits: int) -> str:
+    """'RMSE +- sd over the draws / detection / false positives' of one model's results."""
+    sd = None
+    if "rmse_draws_mm" in r and np.size(r["rmse_draws_mm"]) > 1:
+        sd = float(np.std(np.concatenate(r["rmse_draws_mm"]), ddof=1))
+    spread = f" +- {sd:.{digits}f}" if sd is not None else ""
+    return (f"{r['rmse_mm']:.{digits}f}{spread} / {100 * r['detection_rate']:.0f} % / "
+            f"{100 * r['false_positive_rate']:.0f} %")
 
 
 def covariate_markdown(out: dict) -> str:
@@ -1092,12 +1097,7 @@ def covariate_markdown(out: dict) -> str:
     ]
 
     def cell(r):
-        sd = None
-        if "rmse_draws_mm" in r and np.size(r["rmse_draws_mm"]) > 1:
-            sd = float(np.std(np.concatenate(r["rmse_draws_mm"]), ddof=1))
-        spread = f" +- {sd:.2f}" if sd is not None else ""
-        return (f"{r['rmse_mm']:.2f}{spread} / {100 * r['detection_rate']:.0f} % / "
-                f"{100 * r['false_positive_rate']:.0f} %")
+        return _rmse_cell(r, 2)
 
     for row in out["rows"]:
         ev = row["results"]

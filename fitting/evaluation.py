@@ -39,13 +39,12 @@ from jaxpalp import Controller, Grid, Thresholds
 from jaxpalp.batch import DEFAULT_LANES, run_episodes
 from jaxpalp.controller import RULES
 from jaxpalp.evaluation import (
-    Outcome,
     campaign_episode,
     campaign_sense,
     chunk_size,
-    outcome,
     protocol_cells,
     run_batched,
+    run_chunks,
 )
 from jaxpalp.grid import ZERO_POINTS
 from jaxpalp.metrics import summarise
@@ -141,27 +140,13 @@ def campaign_lanes(ctrl: Controller, cells, key, prominence, look, *, chunk: int
         (outcome of every episode, the final states of the last chunk), as ``run_batched``.
     """
     cells = np.asarray(cells, np.int32)
-    n = cells.shape[0]
-    chunk = chunk_size(n, chunk, 1)
+    chunk = chunk_size(cells.shape[0], chunk, 1)
     lanes = min(chunk, DEFAULT_LANES)
-    parts, states, bar = [], None, None
-    if progress:
-        from tqdm.auto import tqdm
 
-        bar = tqdm(total=n, desc=desc, unit="ep")
-    for start in range(0, n, chunk):
-        idx = np.arange(start, min(start + chunk, n))
-        idx_p = np.concatenate([idx, np.zeros(chunk - idx.size, idx.dtype)])  # one program
-        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.asarray(idx_p))
-        states = _campaign_lanes(ctrl, prominence, look, keys, jnp.asarray(cells[idx_p]),
-                                 lanes=lanes)
-        out = outcome(ctrl, states, cells[idx_p])
-        parts.append(Outcome(*(a[: idx.size] for a in out)))
-        if bar is not None:
-            bar.update(idx.size)
-    if bar is not None:
-        bar.close()
-    return Outcome(*(np.concatenate(a) for a in zip(*parts, strict=True))), states
+    def run(keys, c):
+        return _campaign_lanes(ctrl, prominence, look, keys, c, lanes=lanes)
+
+    return run_chunks(ctrl, cells, key, run, chunk=chunk, progress=progress, desc=desc)
 
 
 def _run_campaign(ctrl: Controller, cells, key, prominence, look, *, chunk: int,

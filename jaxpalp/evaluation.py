@@ -154,33 +154,40 @@ def run_batched(
     compiled = _compiled_episodes(builder, sharding)
 
     def batched(keys, c):
-        return compiled(ctrl, params, keys, c)
+        return compiled(ctrl, params, jax.device_put(keys, sharding),
+                        jax.device_put(c, sharding))
 
-    index = np.arange(n)
-    parts = []
-    states = None
-    bar = None
+    return run_chunks(ctrl, cells, key, batched, chunk=chunk, progress=progress, desc=desc)
+
+
+def run_chunks(ctrl: Controller, cells, key, run, *, chunk: int, progress: bool = False,
+               desc: str = "episodes") -> tuple[Outcome, ControllerState]:
+    """The episodes of ``cells`` in chunks of ``chunk``: ``run(keys, cells)`` gives the
+    final states of one chunk (padded to ``chunk`` with cell 0, so every call has one
+    shape), episode i on ``fold_in(key, i)``; scored by :func:`outcome`.
+
+    Returns:
+        (outcome of every episode, the final states of the last chunk).
+    """
+    cells = np.asarray(cells, np.int32)
+    n = cells.shape[0]
+    parts, states, bar = [], None, None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=n, desc=desc, unit="ep")
     for start in range(0, n, chunk):
-        idx = index[start : start + chunk]
-        pad = chunk - idx.size
-        idx_p = np.concatenate([idx, np.zeros(pad, idx.dtype)])
+        idx = np.arange(start, min(start + chunk, n))
+        idx_p = np.concatenate([idx, np.zeros(chunk - idx.size, idx.dtype)])  # one program
         keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.asarray(idx_p))
-        c = jnp.asarray(cells[idx_p])
-        keys = jax.device_put(keys, sharding)
-        c = jax.device_put(c, sharding)
-        states = batched(keys, c)
+        states = run(keys, jnp.asarray(cells[idx_p]))
         out = outcome(ctrl, states, cells[idx_p])
         parts.append(Outcome(*(a[: idx.size] for a in out)))
         if bar is not None:
             bar.update(idx.size)
     if bar is not None:
         bar.close()
-    merged = Outcome(*(np.concatenate(a) for a in zip(*parts, strict=True)))
-    return merged, states
+    return Outcome(*(np.concatenate(a) for a in zip(*parts, strict=True))), states
 
 
 def chunk_size(n_episodes: int, chunk: int, n_devices: int) -> int:

@@ -12,6 +12,17 @@ from models.calibration import Calibration, validate
 __all__ = ["FEW_SHOT_DESIGNS", "few_shot", "few_shot_cells", "split_trials"]
 
 
+
+def _prominences(ds):
+    """A campaign's (direction, stiffness, condition, trial) prominences and which of them
+    are valid (finite, and the campaign's own ``valid`` flag where it has one)."""
+    p = ds["prominence"].transpose("direction", "stiffness", "condition", "trial").values
+    valid = np.isfinite(p)
+    if "valid" in ds:
+        valid &= ds["valid"].transpose("direction", "stiffness", "condition",
+                                       "trial").values.astype(bool)
+    return p, valid
+
 def split_trials(ds: xr.Dataset) -> tuple[xr.Dataset, xr.Dataset]:
     """Split a campaign by trial parity: even trials to fit on, odd trials held out.
 
@@ -50,11 +61,7 @@ def few_shot(ds: xr.Dataset, n: int, key: jax.Array, *, design: str = "stratifie
         raise ValueError(f"lateral_share: expected a fraction in (0, 1), got {lateral_share}")
     n = int(n)
     rng = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel())
-    p = ds["prominence"].transpose("direction", "stiffness", "condition", "trial").values
-    valid = np.isfinite(p)
-    if "valid" in ds:
-        valid &= ds["valid"].transpose("direction", "stiffness", "condition",
-                                       "trial").values.astype(bool)
+    p, valid = _prominences(ds)
     dirs = list(ds["direction"].values.astype(str))
     ks = ds["stiffness"].values.astype(float)
     depth = ds["depth_mm"].values.astype(float)
@@ -110,11 +117,7 @@ def few_shot_cells(ds: xr.Dataset, cells, key: jax.Array) -> Calibration:
     if not cells:
         raise ValueError("cells: expected at least one (direction, condition, stiffness)")
     rng = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel())
-    p = ds["prominence"].transpose("direction", "stiffness", "condition", "trial").values
-    valid = np.isfinite(p)
-    if "valid" in ds:
-        valid &= ds["valid"].transpose("direction", "stiffness", "condition",
-                                       "trial").values.astype(bool)
+    p, valid = _prominences(ds)
     dirs = list(ds["direction"].values.astype(str))
     conds = list(ds["condition"].values.astype(str))
     ks = ds["stiffness"].values.astype(float)
