@@ -3,8 +3,10 @@
 Most of the suite's time is JAX compiling the same programs again: in each of the two
 xdist workers, in every CLI subprocess and in every notebook kernel. A persistent cache
 (``JAX_COMPILATION_CACHE_DIR``, read by JAX at import) lets a process read back what another
-one compiled. The directory is made empty for each run (so a run is timed from a cold
-start, as on a fresh clone) and removed at its end; a directory the caller set is kept.
+one compiled; every program is written to it, however fast it compiled
+(``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0`` unless the caller set it). The directory
+is made empty for each run (so a run is timed from a cold start, as on a fresh clone) and
+removed at its end; a directory the caller set is kept.
 
 For the same reason the run asks XLA's CPU backend for no LLVM optimisation
 (``--xla_backend_optimization_level=0`` in ``XLA_FLAGS``, unless the caller set a level):
@@ -29,6 +31,10 @@ def pytest_configure(config):
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_backend_optimization_level" not in flags:  # inherited by workers and kernels
         os.environ["XLA_FLAGS"] = f"{flags} --xla_backend_optimization_level=0".strip()
+    # every program into the cache, not only those that took over a second to compile: the
+    # CLI subprocesses and notebook kernels compile many small ones (measured: the rig, hw,
+    # calibrate and controller tests take 25 % less CPU)
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
     if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the controller process (or no xdist)
         os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="jaxpalp-xla-")
         config._jaxpalp_cache_owner = True
