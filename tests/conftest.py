@@ -40,18 +40,6 @@ def pytest_configure(config):
         config._jaxpalp_cache_owner = True
 
 
-#: Test files with the longest tests (the notebooks; the trace-level, NUTS, crash-resume
-#: and distribution tests), run first: with two workers a long test that starts last
-#: leaves the other worker idle until it ends (longest first, then the rest in order).
-SLOW_FIRST = ("test_notebooks.py", "test_evaluation.py", "test_fitting_fit.py",
-              "test_hw_crash.py", "test_calibrate_distribution.py", "test_transfer.py")
-
-
-def pytest_collection_modifyitems(config, items):
-    rank = {name: i for i, name in enumerate(SLOW_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(SLOW_FIRST)))
-
-
 def pytest_unconfigure(config):
     if getattr(config, "_jaxpalp_cache_owner", False):
         shutil.rmtree(os.environ.pop("JAX_COMPILATION_CACHE_DIR"), ignore_errors=True)
