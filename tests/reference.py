@@ -96,18 +96,25 @@ def predictive_variance(p_d, table):
     return second - mean**2
 
 
+def dense_cell_pdfs(family, w, m, s, n=8001):
+    """(F grid, each cell's density on it) of one stiffness level's cells, (C,) arrays per
+    cell in ``w, m, s`` of shape (cells, C): a dense grid over +-10 sd of every component
+    (in log F for the log-normal, from 0 for the truncated normal)."""
+    lo, hi = (m - 10 * s).min(), (m + 10 * s).max()
+    if family == "lognormal":
+        f = np.exp(np.linspace(lo, hi, n))
+    else:
+        f = np.linspace(max(lo, 0) if family == "truncnormal" else lo, hi, n)
+    pdf = np.stack([mixture_pdf(family, f, w[c], m[c], s[c]) for c in range(w.shape[0])], -1)
+    return f, pdf
+
+
 def mutual_information(p_d, table, n=8001):
     """I(F; d) per stiffness by a dense trapezoid over F (nats)."""
     w, m, s = _nodule_cells(table)
     out = []
     for k in range(w.shape[0]):
-        lo, hi = (m[k] - 10 * s[k]).min(), (m[k] + 10 * s[k]).max()
-        if table.family == "lognormal":
-            f = np.exp(np.linspace(lo, hi, n))
-        else:
-            f = np.linspace(max(lo, 0) if table.family == "truncnormal" else lo, hi, n)
-        pdf = np.stack([mixture_pdf(table.family, f, w[k, d], m[k, d], s[k, d])
-                        for d in range(w.shape[1])], -1)
+        f, pdf = dense_cell_pdfs(table.family, w[k], m[k], s[k], n)
         pred = pdf @ p_d
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where(pdf > 0, np.log(pdf) - np.log(pred)[:, None], 0.0)

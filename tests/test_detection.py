@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from reference import mixture_pdf, random_table
+from reference import dense_cell_pdfs, random_table
 
 from jaxpalp import MixtureTable, policy
 from jaxpalp import belief as B
@@ -20,13 +20,7 @@ def presence_information_dense(p_n, p_d, table, n=8001):
     w, m, s = (np.asarray(a, np.float64) for a in (table.weights, table.means, table.scales))
     out = []
     for k in range(w.shape[0]):
-        lo, hi = (m[k] - 10 * s[k]).min(), (m[k] + 10 * s[k]).max()
-        if table.family == "lognormal":
-            f = np.exp(np.linspace(lo, hi, n))
-        else:
-            f = np.linspace(max(lo, 0) if table.family == "truncnormal" else lo, hi, n)
-        pdf = np.stack([mixture_pdf(table.family, f, w[k, c], m[k, c], s[k, c])
-                        for c in range(w.shape[1])], -1)
+        f, pdf = dense_cell_pdfs(table.family, w[k], m[k], s[k], n)
         p_nod, p_none = pdf[:, :-1] @ p_d, pdf[:, -1]
         p = p_n * p_nod + (1 - p_n) * p_none
         with np.errstate(divide="ignore", invalid="ignore"):
