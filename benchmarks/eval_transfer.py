@@ -303,7 +303,7 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
 
     from fitting.data import from_campaign
     from fitting.svi import fit_svi
-    from fitting.transfer import closed_loop, few_shot, learn_population, transfer
+    from fitting.transfer import few_shot, learn_population, transfer
     from models.calibration import concat
 
     if population not in POPULATIONS:
@@ -354,13 +354,7 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
         runs = {"source": [], "refit": []} | {f"n{n}": [] for n in size["shots"]}
         draws = {f"n{n}": [] for n in size["shots"]}
         for f in range(2):
-            train, test = camps[f], camps[1 - f]
-            key = jax.random.PRNGKey(seed + 17 * idx + f)  # the same for every model (CRN)
-
-            def evaluate(model, test=test, key=key):
-                return timed("closed loop", lambda: closed_loop(
-                    model, test, key, n_episodes=size["n_episodes"],
-                    n_draws=size["n_draws"]))
+            train, test, key, evaluate = _fold(camps, f, seed + 17 * idx, size, timed)
 
             runs["source"].append(evaluate(source))
             if shape == "pooled":
@@ -420,6 +414,24 @@ class Timer:
         out = fn()
         self.timings[label] = self.timings.get(label, 0.0) + time.perf_counter() - t0
         return out
+
+
+def _fold(camps, f: int, seed: int, size: dict, timed):
+    """Fold f of a target's two campaigns: (training campaign, held-out campaign, the
+    fold's episode key ``PRNGKey(seed + f)``, the same for every model (common random
+    numbers), ``evaluate(model)``: its closed loop on the held-out campaign, timed)."""
+    import jax
+
+    from fitting.transfer import closed_loop
+
+    train, test = camps[f], camps[1 - f]
+    key = jax.random.PRNGKey(seed + f)
+
+    def evaluate(model):
+        return timed("closed loop", lambda: closed_loop(
+            model, test, key, n_episodes=size["n_episodes"], n_draws=size["n_draws"]))
+
+    return train, test, key, evaluate
 
 
 def write_results(stem: str, out: dict, md: str, log=print) -> dict:
@@ -688,7 +700,6 @@ def run_covariate(reduced: bool = False, *, cache: str | os.PathLike | None = No
     from fitting.data import from_campaign
     from fitting.svi import fit_svi
     from fitting.transfer import (
-        closed_loop,
         few_shot,
         few_shot_transfer,
         population_for,
@@ -720,13 +731,7 @@ def run_covariate(reduced: bool = False, *, cache: str | os.PathLike | None = No
         draws = {f"{kind}{n}": [] for n in size["shots"] for kind in ("cov_n", "plain_n")}
         shifts = []
         for f in range(2):
-            train, test = camps[f], camps[1 - f]
-            key = jax.random.PRNGKey(seed + 17 * idx + f)  # the same for every model (CRN)
-
-            def evaluate(model, test=test, key=key):
-                return timed("closed loop", lambda: closed_loop(
-                    model, test, key, n_episodes=size["n_episodes"],
-                    n_draws=size["n_draws"]))
+            train, test, key, evaluate = _fold(camps, f, seed + 17 * idx, size, timed)
 
             refit = timed("full fit", lambda train=train: fit_svi(from_campaign(train),
                                                                   seed=seed))
@@ -821,7 +826,6 @@ def run_active(reduced: bool = False, *, cache: str | os.PathLike | None = None,
     from fitting.svi import fit_svi
     from fitting.transfer import (
         active_plan,
-        closed_loop,
         few_shot,
         few_shot_cells,
         few_shot_transfer,
@@ -872,13 +876,7 @@ def run_active(reduced: bool = False, *, cache: str | os.PathLike | None = None,
         draws = {f"{kind}{n}": [] for n in size["shots"] for kind in kinds}
         info = {f"{kind}{n}": [] for n in size["shots"] for kind in kinds}
         for f in range(2):
-            train, test = camps[f], camps[1 - f]
-            key = jax.random.PRNGKey(seed + 17 * idx + f)  # the same for every model (CRN)
-
-            def evaluate(model, test=test, key=key):
-                return timed("closed loop", lambda: closed_loop(
-                    model, test, key, n_episodes=size["n_episodes"],
-                    n_draws=size["n_draws"]))
+            train, test, key, evaluate = _fold(camps, f, seed + 17 * idx, size, timed)
 
             refit = timed("full fit", lambda train=train: fit_svi(from_campaign(train),
                                                                   seed=seed))

@@ -41,7 +41,7 @@ def run(targets, *, cache, seed: int = 0, repeats: int | None = None, log=print)
 
     from fitting.data import from_campaign
     from fitting.svi import fit_svi
-    from fitting.transfer import closed_loop, few_shot, few_shot_transfer, zero_shot
+    from fitting.transfer import few_shot, few_shot_transfer, zero_shot
     from jaxpalp.io import machine_description
     from models.covariate import CovariateSpanWarning
 
@@ -59,12 +59,11 @@ def run(targets, *, cache, seed: int = 0, repeats: int | None = None, log=print)
         far = name in et.OUTSIDE
         res = {k: [] for k in ("refit", "ceiling", "zero_shot", "n25_other", "n25_same")}
         for f in range(2):
-            train, test = camps[f], camps[1 - f]
-            key = jax.random.PRNGKey(seed + 17 * idx + f)  # run_covariate's episode key
+            # run_covariate's fold: the same campaigns and episode key
+            train, test, _, evaluate = et._fold(camps, f, seed + 17 * idx, size, setup.timed)
 
-            def ev(model, test=test, key=key):
-                return closed_loop(model, test, key, n_episodes=size["n_episodes"],
-                                   n_draws=size["n_draws"])["rmse_mm"]
+            def ev(model, evaluate=evaluate):
+                return evaluate(model)["rmse_mm"]
 
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", CovariateSpanWarning)
