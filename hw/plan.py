@@ -43,8 +43,8 @@ class ExplorationPlan:
         n_shifts: number of distinct lateral positions before the pattern repeats.
         tactile_offset_mm: tactile module centre behind the tip edge (mm).
         lateral_length_mm, lateral_speed_mm_per_s, lateral_indentation_mm: lateral sweep.
-        longitudinal_length_mm, longitudinal_speed_mm_per_s,
-        longitudinal_indentation_mm: longitudinal sweep.
+        longitudinal_length_mm, longitudinal_speed_mm_per_s, longitudinal_indentation_mm:
+            longitudinal sweep.
         longitudinal_zero: where a longitudinal sweep's 0 mm indentation is found: "start"
             (at the sweep's start, the paper's) or "nodule" (at the line's middle, over the
             nodule estimate: halves the error its repeats share; docs/evaluation.md). The

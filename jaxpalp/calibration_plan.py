@@ -414,8 +414,8 @@ def plan_from_cells(
             next trial of that cell.
         design: the plan's label (default ``"cells:N"``), e.g. ``"active:N"``.
         stiffnesses: the plan's levels (default: the cells' own); each cell's must be one.
-        seed, block_by_stiffness, stiffness_range, length_mm, speed_mm_per_s,
-            indentation_mm: as :func:`make_plan`'s.
+        seed, block_by_stiffness, stiffness_range: as :func:`make_plan`'s.
+        length_mm, speed_mm_per_s, indentation_mm: as :func:`make_plan`'s.
 
     Raises:
         ValueError: naming ``cells[i]``, ``protocol.*`` or ``phantom.*``: no cells, a

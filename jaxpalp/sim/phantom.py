@@ -172,13 +172,14 @@ def ecoflex_phantom(
 ) -> Phantom:
     """The paper's Ecoflex 00-10 phantom with zero or more nodules (validated).
 
+    The arguments from ``thickness_mm`` on are the fields of ``Phantom`` of those names.
+
     Args:
         surface: top surface; a flat one if None.
         nodule_depth_mm, nodule_x_mm, nodule_y_mm: per-nodule depth (surface to top of
             the sphere) and world centre (mm); equal lengths, possibly empty.
         nodule_diameter_mm: sphere diameter (mm), 16 in the paper.
         nodule_present: optional (n,) 0/1 mask; all ones by default.
-        thickness_mm .. friction_texture: see ``Phantom``.
 
     Raises:
         ValueError: naming the field, for non-finite or out-of-range values, or a

@@ -110,13 +110,13 @@ def vlm_probe(
     joint's natural frequency in contact lies near the 20 Hz band of the stick-slip
     oscillations (paper Fig. 8, 10). The F/T figures follow the Nano25 SI-125-3's
     resolution of a few hundredths of a newton (here its 1/160 N counts step, plus noise).
+    The other arguments are the fields of ``Probe`` of those names.
 
     Args:
         stiffness: joint stiffness K (Nm/rad), in ``stiffness_range``.
         taxel_positions_mm: optional (n_taxel, 2) taxel (x, y) in the probe frame (mm)
             relative to the undeflected tip edge, x <= 0 (toward the joint).
         stiffness_range: allowed (min, max) stiffness (Nm/rad).
-        Others: see ``Probe``.
 
     Raises:
         ValueError: naming the field, for a stiffness outside the range, a non-positive
