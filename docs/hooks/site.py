@@ -11,11 +11,14 @@ Two things the site is built from rather than written by hand:
   is replaced by the file at PATH (relative to the repository root) with its headings
   moved N levels down (default 1) and its images served from the site;
   ``<!-- bench-table PATH -->`` renders the rows of ``benchmarks/run_all.py --record``
-  (``benchmarks/recorded.json``) as a table. A missing file fails the build.
+  (``benchmarks/recorded.json``) as a table; ``<!-- script-table SCRIPT:FUNC JSON -->``
+  renders the JSON a script wrote with that script's own table function (e.g.
+  ``benchmarks/scaling.py:markdown``). A missing file fails the build.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import logging
 import re
@@ -32,6 +35,7 @@ PACKAGES = ("jaxpalp", "models", "fitting", "hw")
 SKIP = {"jaxpalp.cli"}
 INCLUDE = re.compile(r"^<!--\s*include\s+(\S+)(?:\s+shift=(\d))?\s*-->\s*$", re.M)
 BENCH = re.compile(r"^<!--\s*bench-table\s+(\S+)\s*-->\s*$", re.M)
+SCRIPT = re.compile(r"^<!--\s*script-table\s+(\S+):(\w+)\s+(\S+)\s*-->\s*$", re.M)
 IMAGE = re.compile(r"!\[([^\]]*)\]\(([^)\s:]+)\)")
 
 
@@ -162,5 +166,21 @@ def on_page_markdown(markdown, page, config, files):
             raise PluginError(f"{page.file.src_uri}: bench-table {m.group(1)}: no such file")
         return _bench_table(path)
 
+    def script(m):
+        src, func, data = ROOT / m.group(1), m.group(2), ROOT / m.group(3)
+        for path in (src, data):
+            if not path.is_file():
+                raise PluginError(f"{page.file.src_uri}: script-table {path}: no such file")
+        spec = importlib.util.spec_from_file_location(f"_docs_{src.stem}", src)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        res = json.loads(data.read_text())
+        when = "; ".join(
+            f"{part} {v['date']}, load average {v['load_average_1min'][0]:.1f}"
+            for part, v in res.get("measured", {}).items())
+        return (f"Machine: {res.get('machine', '')}; measured: {when} "
+                f"(`{m.group(3)}`).\n\n" + getattr(mod, func)(res))
+
     markdown = INCLUDE.sub(include, markdown)
+    markdown = SCRIPT.sub(script, markdown)
     return BENCH.sub(bench, markdown)
