@@ -1,6 +1,9 @@
 """The documentation does not drift: every relative link in README.md and docs/ points at a
 file (and heading) that exists, every ``package.module.name`` they name can be imported, every
-repository path they quote exists, and nothing refers to design text outside the repository.
+repository path they quote exists, every docs page the code cites exists (with the section it
+names), the README stays two screens, and nothing refers to design text outside the
+repository. The site itself is built strict by ``make test`` (``mkdocs build --strict``),
+which checks the links between its pages and the docstrings of the API reference.
 """
 
 from __future__ import annotations
@@ -13,7 +16,12 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+#: The README is two screens: what it is, install, the commands, a tour, the headline
+#: results, the layout and links into docs/.
+README_MAX_BYTES = 9_000
+#: ``docs/NAME.md`` cited in code, optionally with a quoted section: ``docs/x.md, "Zeros"``.
+DOC_CITE = re.compile(r"""docs/([\w/.-]+?\.md)`{0,2}(?:,?\s*(?:section\s*)?"([^"\n]+)")?""")
 PACKAGES = ("jaxpalp", "models", "fitting", "hw")
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 CODE = re.compile(r"`([^`\n]+)`")
@@ -99,6 +107,8 @@ def test_the_checks_catch_a_dead_name_and_a_dead_link(tmp_path):
     assert _resolves("jaxpalp.Grid.paper")
     assert not _resolves("jaxpalp.belief.no_such_function")
     assert not _resolves("fitting.trace_eval")
+    assert DOC_CITE.findall('see ``docs/models.md``, "Zeros").') == [("models.md", "Zeros")]
+    assert DOC_CITE.findall("figures in docs/tactile.md.") == [("tactile.md", "")]
     doc = tmp_path / "x.md"
     doc.write_text("# Title\n[a](missing.md) [b](#title) [c](#nope)\n")
     with pytest.raises(AssertionError, match=r"missing\.md: no such file.*#nope: no heading"):
@@ -115,3 +125,29 @@ def test_nothing_refers_to_design_text_outside_the_repository():
             if re.search(r"(?<![\w/])DESIGN\.md|\.\./shared\b", text):
                 bad.append(f)
     assert not bad, f"refer to design text outside the repository: {bad}"
+
+
+def _headings(path: Path) -> list[str]:
+    text = re.sub(r"```.*?```", "", path.read_text(), flags=re.S)
+    return [h.strip() for h in re.findall(r"^#+\s+(.*)$", text, flags=re.M)]
+
+
+def test_code_cites_docs_pages_that_exist():
+    bad = []
+    for top in (*PACKAGES, "benchmarks", "tests", "tools"):
+        for p in (ROOT / top).rglob("*.py"):
+            if p == Path(__file__).resolve():
+                continue
+            for name, section in DOC_CITE.findall(p.read_text()):
+                page = ROOT / "docs" / name
+                if not page.exists():
+                    bad.append(f"{p.relative_to(ROOT)}: docs/{name}: no such page")
+                elif section and not any(h.startswith(section) or section in h
+                                         for h in _headings(page)):
+                    bad.append(f"{p.relative_to(ROOT)}: docs/{name}: no section {section!r}")
+    assert not bad, f"code cites documentation that does not exist: {bad}"
+
+
+def test_readme_is_two_screens():
+    size = len((ROOT / "README.md").read_bytes())
+    assert size <= README_MAX_BYTES, f"README.md is {size} bytes; expected <= {README_MAX_BYTES}"

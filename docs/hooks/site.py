@@ -33,9 +33,9 @@ ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("jaxpalp", "models", "fitting", "hw")
 #: Packages documented on their own pages elsewhere (the command line: docs/cli.md).
 SKIP = {"jaxpalp.cli"}
-INCLUDE = re.compile(r"^<!--\s*include\s+(\S+)(?:\s+shift=(\d))?\s*-->\s*$", re.M)
-BENCH = re.compile(r"^<!--\s*bench-table\s+(\S+)\s*-->\s*$", re.M)
-SCRIPT = re.compile(r"^<!--\s*script-table\s+(\S+):(\w+)\s+(\S+)\s*-->\s*$", re.M)
+INCLUDE = re.compile(r"^<!--\s*include\s+(\S+)(?:\s+shift=(\d))?\s*-->[ \t]*$", re.M)
+BENCH = re.compile(r"^<!--\s*bench-table\s+(\S+)\s*-->[ \t]*$", re.M)
+SCRIPT = re.compile(r"^<!--\s*script-table\s+(\S+):(\w+)\s+(\S+)\s*-->[ \t]*$", re.M)
 IMAGE = re.compile(r"!\[([^\]]*)\]\(([^)\s:]+)\)")
 
 
@@ -158,13 +158,13 @@ def on_page_markdown(markdown, page, config, files):
             depth = page.file.src_uri.count("/")
             return f"![{im.group(1)}]({'../' * depth}{uri})"
 
-        return IMAGE.sub(image, text)
+        return "\n" + IMAGE.sub(image, text).strip("\n") + "\n"
 
     def bench(m):
         path = ROOT / m.group(1)
         if not path.is_file():
             raise PluginError(f"{page.file.src_uri}: bench-table {m.group(1)}: no such file")
-        return _bench_table(path)
+        return "\n" + _bench_table(path) + "\n"
 
     def script(m):
         src, func, data = ROOT / m.group(1), m.group(2), ROOT / m.group(3)
@@ -179,7 +179,7 @@ def on_page_markdown(markdown, page, config, files):
             f"{part} {v['date']}, load average {v['load_average_1min'][0]:.1f}"
             for part, v in res.get("measured", {}).items())
         return (f"Machine: {res.get('machine', '')}; measured: {when} "
-                f"(`{m.group(3)}`).\n\n" + getattr(mod, func)(res))
+                f"(`{m.group(3)}`).\n\n" + getattr(mod, func)(res) + "\n")
 
     markdown = INCLUDE.sub(include, markdown)
     markdown = SCRIPT.sub(script, markdown)
