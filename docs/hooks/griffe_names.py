@@ -1,10 +1,11 @@
-"""A griffe extension: Google ``Args:`` entries that name several parameters at once.
+"""A griffe extension for the project's docstrings, applied before they are parsed.
 
-The project's docstrings document parameters that share one meaning in one entry
-(``x, y: the nodule's position (mm).``). Google-style parsers take ``x, y`` for one name;
-this extension rewrites such an entry into one entry per name, each with the whole
-description, before the docstring is parsed, so that every name is still checked against
-the signature (a name the signature lacks stays a build warning).
+* Google ``Args:`` entries that name several parameters at once (``x, y: the nodule's
+  position (mm).``), which Google-style parsers take for one name, become one entry per
+  name, each with the whole description, so that every name is still checked against the
+  signature (a name the signature lacks stays a build warning).
+* Sphinx cross-reference roles (``:func:`name```, ``:class:``, ``:mod:``, ...), which
+  Markdown would print as they are, become inline code.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import re
 import griffe
 
 SECTION = re.compile(r"^(\s*)(Args|Arguments|Parameters|Keyword Args|Other Parameters):\s*$")
+ROLE = re.compile(r":(?:py:)?(?:func|class|mod|meth|attr|data|obj|exc|const):`~?([^`]+)`")
 ENTRY = re.compile(r"^(\s+)(\*{0,2}\w+(?:\s*,\s*\*{0,2}\w+)+)(\s*(?:\([^)]*\))?\s*:.*)$")
 
 
@@ -61,5 +63,12 @@ class SplitParameterNames(griffe.Extension):
     """Rewrites multi-name parameter entries before the docstrings are parsed."""
 
     def on_object(self, *, obj, loader, **kwargs) -> None:
-        if obj.docstring is not None and "," in obj.docstring.value:
-            obj.docstring.value = split_entries(obj.docstring.value)
+        if obj.docstring is not None:
+            text = ROLE.sub(r"`\1`", obj.docstring.value)
+            obj.docstring.value = split_entries(text) if "," in text else text
+
+    def on_module(self, *, mod, loader, **kwargs) -> None:
+        self.on_object(obj=mod, loader=loader)
+
+    def on_package(self, *, pkg, loader, **kwargs) -> None:
+        self.on_object(obj=pkg, loader=loader)
