@@ -2,13 +2,14 @@
 run through the run log, resumable, ending in the ``jaxpalp.campaign`` netCDF.
 
 :func:`run_calibration` performs the plan's sweeps in order on a :class:`hw.rig.Rig`
-(simulated, replayed or over ZeroMQ), with the same machinery as a palpation session
-(:mod:`hw.runner`): every command is checked against the :class:`hw.safety.SafetyLimits`
-(the whole plan before anything moves, then each command again), the 0 mm indentation
-is re-detected where the start changes, each recording is checked for the force limit,
-processed by the signal pipeline (``jaxpalp.signal.process``) as it arrives, written
-durably (:meth:`hw.runlog.RunLog.save_recording`) and only then logged as a ``sweep``
-record with its cell, features, quality flags and recording reference.
+(simulated, replayed or over ZeroMQ). The whole plan is checked against the
+:class:`hw.safety.SafetyLimits` before anything moves; then each sweep is carried out by
+the executor that palpation sessions run (:class:`hw.executor.SweepExecutor`: the command
+checked again, the stiffness the rig reports checked against the commanded one, the 0 mm
+indentation re-detected where the start changes, the recording checked against its
+command and the force limit), processed by the signal pipeline (``jaxpalp.signal.process``)
+as it arrives, written durably (:meth:`hw.runlog.RunLog.save_recording`) and only then
+logged as a ``sweep`` record with its cell, features, quality flags and recording reference.
 
 The log's header holds the plan (its sweeps and SHA-256 fingerprint), the phantom map,
 the safety limits and the rig's description. ``resume=True`` reopens the log (a
@@ -18,9 +19,12 @@ only the sweeps without a record: nothing is repeated and nothing lost, and with
 whose sweeps depend only on their command (the simulator keys its noise on the
 ``sequence``) the campaign is the uninterrupted run's, sweep for sweep.
 
-A safety abort stops the campaign (status "aborted", the abort and its partial recording
-logged); the aborted sweep has no ``sweep`` record, so a resume performs it again. A rig
-failure is logged and re-raised. :func:`campaign_from_log` builds the campaign Dataset
+A safety abort asks the rig to stop (retract) and stops the campaign (status "aborted",
+the abort and its partial recording logged); the aborted sweep has no ``sweep`` record, so
+a resume performs it again. A rig failure or a Ctrl-C is logged (cause ``rig_timeout``,
+``rig_protocol``, ``rig_error`` or ``interrupted``) and re-raised; the campaign resumes.
+
+:func:`campaign_from_log` builds the campaign Dataset
 (:func:`jaxpalp.sim.campaign_io.build_campaign`) from a log, complete or partial
 (unmeasured cells NaN, ``valid`` False, ``sequence`` -1).
 """
@@ -49,11 +53,10 @@ from jaxpalp.sim.campaign_io import (
     quality_bits,
 )
 
-from .errors import RigError, RigProtocolError, RigTimeout
-from .plan import ZeroHeight
+from .executor import Aborted, SweepExecutor
 from .rig import Rig, SweepCommand
 from .runlog import RunLog, jsonable
-from .safety import DEFAULT_SAFETY, SafetyAbort, SafetyLimits, check_command, check_recording
+from .safety import DEFAULT_SAFETY, SafetyAbort, SafetyLimits, check_command
 
 #: The run log header's ``kind`` of a calibration campaign.
 LOG_KIND = "calibration"
@@ -150,13 +153,14 @@ def check_log_header(header: dict, plan: CalibrationPlan | None = None) -> None:
 
 
 class _Campaign:
-    """The sweep loop of one campaign (one method per phase, as ``hw.runner``'s)."""
+    """The sweep loop of one campaign: each sweep by the session's executor
+    (:class:`hw.executor.SweepExecutor`), then its features and record."""
 
     def __init__(self, rig: Rig, plan: CalibrationPlan, log: RunLog, safety: SafetyLimits,
                  process, overhead_s: float, bar):
-        self.rig, self.plan, self.log, self.safety = rig, plan, log, safety
+        self.plan, self.log = plan, log
         self.process, self.overhead_s, self.bar = process, overhead_s, bar
-        self.zero = ZeroHeight()
+        self.executor = SweepExecutor(rig, log, safety, _emitter(bar))
 
     def loop(self, todo: list[int], stop_after: int | None) -> tuple[str, dict | None]:
         remaining = sum(self.plan.sweep_s(i, self.overhead_s) for i in todo)
@@ -165,43 +169,16 @@ class _Campaign:
                 return "stopped", None
             s = self.plan.sweeps[i]
             cmd = SweepCommand.from_dict(s.command_dict())
-            zero, rec, abort = self._perform(cmd)
-            if abort is not None:
-                return "aborted", abort
-            self._record(s, cmd, zero, rec)
+            done = self.executor.perform(cmd)
+            if isinstance(done, Aborted):
+                return "aborted", self.log.append(done.record)
+            self._record(s, cmd, done.zero_mm, done.recording)
             remaining -= self.plan.sweep_s(i, self.overhead_s)
             if self.bar is not None:
                 self.bar.set_postfix_str(f"rig time left {format_duration(remaining)}",
                                          refresh=False)
                 self.bar.update(1)
         return "completed", None
-
-    def _perform(self, cmd: SweepCommand):
-        try:
-            check_command(cmd, self.safety)
-            self.rig.set_stiffness(cmd.stiffness_nm_per_rad)
-            zero = self._zero(cmd)
-            rec = self.rig.sweep(cmd)
-            check_recording(rec, self.safety)
-        except SafetyAbort as e:
-            ref = None if e.recording is None else self.log.save_recording(
-                cmd.sequence, e.recording, suffix="_aborted")
-            abort = self.log.append({"type": "abort", "sequence": cmd.sequence,
-                                     "cause": e.cause, "detail": e.detail,
-                                     "command": cmd.to_dict(), "recording": ref,
-                                     "time_unix_s": time.time()})
-            return None, None, abort
-        except RigError as e:
-            cause = ("rig_timeout" if isinstance(e, RigTimeout) else
-                     "rig_protocol" if isinstance(e, RigProtocolError) else "rig_error")
-            self.log.append({"type": "abort", "sequence": cmd.sequence, "cause": cause,
-                             "detail": str(e), "command": cmd.to_dict(), "recording": None,
-                             "time_unix_s": time.time()})
-            raise
-        return zero, rec, None
-
-    def _zero(self, cmd: SweepCommand) -> float:
-        return self.zero.at(self.rig, cmd)
 
     def _record(self, s, cmd: SweepCommand, zero: float, rec: SweepRecording) -> None:
         """Features first, then the recording durably, then its record."""
@@ -215,6 +192,12 @@ class _Campaign:
                      "repeat": s.repeat, "target": s.target},
             "recording": ref, **out,
         })
+
+
+def _emitter(bar) -> Callable[[str], None]:
+    """Where an abort or failure line goes: above the progress bar (none without one:
+    the caller reports the run's status)."""
+    return bar.write if bar is not None else (lambda line: None)
 
 
 def _progress_bar(progress: bool | None, total: int, initial: int):

@@ -5,12 +5,12 @@ session loop):
 
 1. the controller's action (direction, stiffness index) becomes a :class:`SweepCommand`
    through the :class:`hw.plan.ExplorationPlan` (where the sweep goes);
-2. *perform*: the command is checked against the :class:`hw.safety.SafetyLimits`; the
-   rig sets the stiffness (the stiffness it reports must be the commanded one), finds the
-   0 mm indentation where the region changed, and sweeps; the recording is checked
-   against its command and the limits (:func:`hw.safety.check_returned`: direction,
-   stiffness, commanded metadata, position and indentation streams, the force limit with
-   a NaN force sample counted as over it);
+2. *perform*, by the one sweep executor that calibration campaigns run too
+   (:class:`hw.executor.SweepExecutor`): the command is checked against the
+   :class:`hw.safety.SafetyLimits`; the rig sets the stiffness (the stiffness it reports
+   must be the commanded one), finds the 0 mm indentation where the region changed, and
+   sweeps; the recording is checked against its command and the limits
+   (:func:`hw.safety.check_returned`);
 3. *measure*: the raw recording is written and named in the log's ``pending.json``,
    both fsynced, *before* it is processed by the signal pipeline (``jaxpalp.signal.process``:
    Savitzky-Golay, ALS baseline, force peak prominence, x_n / y_n at the peak) into the
@@ -30,10 +30,9 @@ Ctrl-C is logged and re-raised; the session can be resumed.
 
 :func:`resume` takes the log's lock, verifies every recording the log names (name under
 ``sweeps/`` and SHA-256), replays its sweeps through the same jitted ``step`` to the
-bit-identical belief (:func:`hw.session_state.replay_state`, re-exported here with
-``observation`` and ``controller_fingerprint``), processes a raw recording the crash left
-without its sweep record instead of sweeping again, and continues the session under the
-logged limits or stricter ones.
+bit-identical belief (:func:`hw.session_state.replay_state`), processes a raw recording
+the crash left without its sweep record instead of sweeping again, and continues the
+session under the logged limits or stricter ones.
 """
 
 from __future__ import annotations
@@ -51,19 +50,11 @@ from jaxpalp.controller import Action, Controller, ControllerState
 from jaxpalp.grid import DIRECTIONS
 from jaxpalp.recording import SweepRecording
 
-from .errors import RigError, RigProtocolError, RigTimeout
-from .plan import DEFAULT_PLAN, ZERO_REDETECT_MM, ExplorationPlan, ZeroHeight
+from .executor import Aborted, SweepExecutor
+from .plan import DEFAULT_PLAN, ExplorationPlan
 from .rig import Rig, SweepCommand
 from .runlog import RunLog, jsonable, verify_recording
-from .safety import (
-    ABORT_CAUSES,
-    DEFAULT_SAFETY,
-    SafetyAbort,
-    SafetyLimits,
-    check_command,
-    check_recording,
-    check_returned,
-)
+from .safety import ABORT_CAUSES, DEFAULT_SAFETY, SafetyLimits
 from .session_state import (
     action_dict,
     check_fingerprint,
@@ -75,15 +66,11 @@ from .session_state import (
 
 __all__ = [
     "HEADER_LINE",
-    "ZERO_REDETECT_MM",
     "Process",
     "SessionResult",
-    "controller_fingerprint",
     "default_process",
     "format_row",
     "logged_safety",
-    "observation",
-    "replay_state",
     "resume",
     "run_session",
 ]
@@ -157,17 +144,6 @@ def format_row(row: dict) -> str:
     return summary.format_sweep_row(row, measured=True)
 
 
-def _same_stiffness(reported, commanded: float) -> bool:
-    """Whether a stiffness a rig reports (Nm/rad) is the commanded one (1e-6 relative)."""
-    if isinstance(reported, bool):
-        return False
-    try:
-        k = float(reported)
-    except (TypeError, ValueError):
-        return False
-    return abs(k - commanded) <= 1e-6 * max(1.0, abs(commanded))
-
-
 def _estimate(ctrl: Controller, state: ControllerState) -> tuple[float, float]:
     r = ctrl.result(state)
     return float(r.x), float(r.y)
@@ -188,7 +164,7 @@ class _Session:
         self.rig, self.ctrl, self.log, self.plan = rig, ctrl, log, plan
         self.safety, self.process, self.emit = safety, process, emit
         self.rows: list[dict] = []
-        self.zero = ZeroHeight()
+        self.executor = SweepExecutor(rig, log, safety, emit)
         self.pending: dict | None = None  # a raw recording a crash left without its sweep
 
     def loop(self, state, action, go, sequence: int, n_lateral: int) -> SessionResult:
@@ -212,43 +188,18 @@ class _Session:
         return self._finish(state, abort)
 
     def _perform(self, cmd: SweepCommand):
-        """Phase 2 (and 3's force check): (0 mm height, recording, None), or
-        (None, None, the logged abort record) after a safety abort.
+        """Phase 2 (and 3's checks of what came back), by the shared
+        :class:`hw.executor.SweepExecutor`: (0 mm height, recording, None), or
+        (None, None, the abort record) after a safety abort (the rig asked to stop).
 
         Raises:
             RigError: the rig failed (logged first).
+            KeyboardInterrupt: Ctrl-C (logged first).
         """
-        try:
-            check_command(cmd, self.safety)
-            k = self.rig.set_stiffness(cmd.stiffness_nm_per_rad)
-            if not _same_stiffness(k, cmd.stiffness_nm_per_rad):
-                raise RigProtocolError(f"set_stiffness: expected the rig to set "
-                                       f"{cmd.stiffness_nm_per_rad} Nm/rad, it reports {k!r}")
-            zero = self._zero(cmd)
-            rec = self.rig.sweep(cmd)
-            if getattr(self.rig, "answers_commands", True):
-                check_returned(rec, cmd, self.safety)
-            else:  # a non-strict replay answers another command by design
-                check_recording(rec, self.safety)
-        except SafetyAbort as e:
-            self._stop_rig()
-            return None, None, self._abort_record(cmd, e)
-        except RigError as e:
-            self._log_failure(cmd, e)
-            raise
-        except KeyboardInterrupt:  # a ZmqRig has sent its stop; an in-process rig is
-            self._log_failure(cmd, None)  # interrupted in this process
-            raise
-        return zero, rec, None
-
-    def _stop_rig(self) -> None:
-        """Ask the rig to stop and retract (best effort: the session is ending anyway)."""
-        stop = getattr(self.rig, "stop", None)
-        if callable(stop):
-            try:
-                stop()
-            except Exception:  # noqa: BLE001, S110 - a dead rig cannot be stopped further
-                pass
+        done = self.executor.perform(cmd, self.plan.zero_point(cmd))
+        if isinstance(done, Aborted):
+            return None, None, done.record
+        return done.zero_mm, done.recording, None
 
     def _pending(self, cmd: SweepCommand):
         """The pending raw recording (after a crash before its sweep record):
@@ -259,34 +210,8 @@ class _Session:
                              f"as the controller commands it now, logged {raw['command']}")
         self.emit(f"sweep {cmd.sequence + 1}: its raw recording was logged before the crash; "
                   "processed now, not swept again")
-        self.zero.known(cmd, raw["zero_mm"], self.plan.zero_point(cmd))
+        self.executor.zero.known(cmd, raw["zero_mm"], self.plan.zero_point(cmd))
         return raw["zero_mm"], self.log.load_recording(raw["recording"]), raw
-
-    def _zero(self, cmd: SweepCommand) -> float | None:
-        """The 0 mm height (mm), re-detected when the sweep starts elsewhere."""
-        return self.zero.at(self.rig, cmd, self.plan.zero_point(cmd))
-
-    def _abort_record(self, cmd: SweepCommand, e: SafetyAbort) -> dict:
-        """A safety abort's record (its partial recording written first); it is appended
-        with the result by :meth:`_finish`."""
-        seq = cmd.sequence
-        ref = None if e.recording is None else self.log.save_recording(
-            seq, e.recording, suffix="_aborted")
-        self.emit(f"sweep {seq + 1} ABORTED ({e.cause}): {e.detail}")
-        return jsonable({"type": "abort", "sequence": seq, "cause": e.cause,
-                         "detail": e.detail, "command": cmd.to_dict(), "recording": ref,
-                         "time_unix_s": time.time()})
-
-    def _log_failure(self, cmd: SweepCommand, e: RigError | None) -> None:
-        """Log a rig failure (timeout, protocol error, other; None: Ctrl-C) before it is
-        re-raised. Not terminal: the session can be resumed."""
-        cause = ("interrupted" if e is None else "rig_timeout" if isinstance(e, RigTimeout)
-                 else "rig_protocol" if isinstance(e, RigProtocolError) else "rig_error")
-        detail = "interrupted (KeyboardInterrupt)" if e is None else str(e)
-        self.log.append({"type": "abort", "sequence": cmd.sequence, "cause": cause,
-                         "detail": detail, "command": cmd.to_dict(), "recording": None,
-                         "time_unix_s": time.time()})
-        self.emit(f"sweep {cmd.sequence + 1} FAILED ({cause}): {detail}")
 
     def _measure(self, cmd: SweepCommand, action: Action, zero, rec: SweepRecording,
                  raw: dict | None = None):

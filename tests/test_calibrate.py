@@ -2,6 +2,7 @@
 compile): uninterrupted, killed at several points and resumed (the same campaign, sweep
 for sweep), over ZeroMQ, from a partial log, and every refusal (nothing moved)."""
 
+import dataclasses
 import fcntl
 import json
 import warnings
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 
 from hw.calibrate import campaign_from_log, run_calibration
+from hw.errors import RigProtocolError
 from hw.rig import SweepCommand
 from hw.runlog import RECORDS_FILE, RunLogWarning, read_log
 from hw.safety import SafetyLimits
@@ -166,6 +168,73 @@ def test_safety_abort_stops_logs_and_is_retried_on_resume(tmp_path):
     _, records, _ = read_log(log)
     assert [r["type"] for r in records] == ["abort"]
     res = run_calibration(sim_rig(), plan, log, phantom=MAP, progress=False, resume=True)
+    assert (res.status, res.done) == ("completed", 2)
+
+
+class MisbehavingRig:
+    """A simulated rig that misbehaves in one way (``how``) and counts its stops."""
+
+    def __init__(self, rig, how):
+        self.rig, self.how, self.stops = rig, how, 0
+
+    def __getattr__(self, name):
+        return getattr(self.rig, name)
+
+    def set_stiffness(self, k):
+        got = self.rig.set_stiffness(k)
+        return got + 0.05 if self.how == "stiffness" else got
+
+    def sweep(self, command):
+        if self.how == "ctrl-c":
+            raise KeyboardInterrupt
+        rec = self.rig.sweep(command)
+        if self.how == "direction":
+            other = "longitudinal" if command.direction == "lateral" else "lateral"
+            rec = dataclasses.replace(rec, direction=other)
+        return rec
+
+    def stop(self):
+        self.stops += 1
+        return self.rig.stop()
+
+
+def test_client_side_safety_abort_stops_the_rig(tmp_path):
+    """Limits stricter on the client than on the rig: the campaign's own check aborts,
+    and the rig is asked to stop (retract) once."""
+    plan = make_plan(MAP, "few-shot:2", stiffnesses=[0.68], seed=0)
+    rig = MisbehavingRig(sim_rig(), None)
+    res = run_calibration(rig, plan, tmp_path / "log", phantom=MAP,
+                          safety=SafetyLimits(max_force_n=0.05), progress=False)
+    assert res.status == "aborted" and res.abort["cause"] == "force_limit"
+    assert rig.stops == 1
+    _, records, _ = read_log(tmp_path / "log")
+    assert [r["type"] for r in records] == ["abort"]
+    assert records[0]["recording"] is not None  # the partial recording is kept
+
+
+@pytest.mark.parametrize("how,detail", [
+    ("stiffness", "set_stiffness: expected the rig to set 0.68 Nm/rad, it reports 0.73"),
+    ("direction", "recording.direction of sweep 0: expected"),
+])
+def test_a_rig_that_answers_another_command_is_refused(tmp_path, how, detail):
+    plan = make_plan(MAP, "few-shot:2", stiffnesses=[0.68], seed=0)
+    rig = MisbehavingRig(sim_rig(), how)
+    with pytest.raises(RigProtocolError, match=detail.split(",")[0]):
+        run_calibration(rig, plan, tmp_path / "log", phantom=MAP, progress=False)
+    _, records, _ = read_log(tmp_path / "log")
+    assert [r["type"] for r in records] == ["abort"]  # no sweep filed under a wrong cell
+    assert records[0]["cause"] == "rig_protocol" and detail[:40] in records[0]["detail"]
+
+
+def test_an_interrupted_campaign_says_so_and_resumes(tmp_path):
+    plan = make_plan(MAP, "few-shot:2", stiffnesses=[0.68], seed=0)
+    with pytest.raises(KeyboardInterrupt):
+        run_calibration(MisbehavingRig(sim_rig(), "ctrl-c"), plan, tmp_path / "log",
+                        phantom=MAP, progress=False)
+    _, records, _ = read_log(tmp_path / "log")
+    assert [(r["type"], r["cause"]) for r in records] == [("abort", "interrupted")]
+    res = run_calibration(sim_rig(), plan, tmp_path / "log", phantom=MAP, progress=False,
+                          resume=True)
     assert (res.status, res.done) == ("completed", 2)
 
 
