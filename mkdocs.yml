@@ -55,7 +55,7 @@ plugins:
             members_order: source
             filters: ["!^_"]
             show_signature_annotations: false
-            separate_signature: true
+            separate_signature: false
             merge_init_into_class: true
             show_if_no_docstring: false
             show_submodules: false
