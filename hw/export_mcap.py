@@ -93,8 +93,10 @@ class _Out:
         self.counts[TOPICS[key]] += 1
 
 
-def _streams(out: _Out, rec, sequence: int, anchor_s: float) -> None:
-    """The raw streams of one recording (see the module docstring for the times)."""
+def stream_clock(rec, anchor_s: float):
+    """The log time (integer ns) of a recording's sample times: the recording's clock when
+    it is a Unix time (> 1e9 s), else that clock shifted so the last force sample falls at
+    ``anchor_s`` (the time of the record that names the recording)."""
     ft = np.asarray(rec.force_time, np.float64)
     # integer nanoseconds: a Unix time in float seconds keeps only ~0.2 us
     epoch = bool(ft.size) and ft[0] > 1e9
@@ -103,6 +105,13 @@ def _streams(out: _Out, rec, sequence: int, anchor_s: float) -> None:
     def ns(t: float) -> int:
         return max(0, shift + int(round(t * 1e9)))
 
+    return ns
+
+
+def _streams(out: _Out, rec, sequence: int, anchor_s: float) -> None:
+    """The raw streams of one recording (see the module docstring for the times)."""
+    ns = stream_clock(rec, anchor_s)
+    ft = np.asarray(rec.force_time, np.float64)
     f = np.asarray(rec.force, np.float64).tolist()
     ind = None if rec.indentation is None else np.asarray(rec.indentation, np.float64).tolist()
     t = ft.tolist()
