@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import sys
 
+from ._foxglove import add_foxglove_arguments, start_foxglove
 from ._rig import curve_keys, map_sim_rig, safety
 
 HELP = "run the calibration protocol on a rig into a campaign (resumable)"
@@ -228,6 +229,11 @@ def run(args) -> int:
         print(f"jaxpalp calibrate: rig error: {e}", file=sys.stderr)
         return 1
     try:
+        fox = start_foxglove(args, "calibrate")
+    except BaseException:
+        rig.close()
+        raise
+    try:
         res = run_calibration(rig, plan, args.log, phantom=phantom, safety=limits,
                               resume=args.resume, progress=None if args.progress else False,
                               overhead_s=overhead, options=options)
@@ -241,6 +247,8 @@ def run(args) -> int:
         return 130
     finally:
         rig.close()
+        if fox is not None:
+            fox.stop()
     if res.status == "aborted":
         a = res.abort
         left = plan.estimate_s(overhead) * (res.total - res.done) / max(res.total, 1)
@@ -306,6 +314,7 @@ def add_arguments(p) -> None:
                    help="--dry-run: save the plan (schema jaxpalp.calibration_plan)")
     p.add_argument("--collect", action="store_true",
                    help="write the campaign of --log as it stands (partial or not) to --out")
+    add_foxglove_arguments(p, "the campaign")
     p.add_argument("--no-progress", dest="progress", action="store_false",
                    help="no progress bar (default: one on a terminal)")
     p.add_argument("--sim-model", choices=("table", "physics"), default=None,

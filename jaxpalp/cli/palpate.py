@@ -6,7 +6,7 @@
                     [--nodule-x MM --nodule-y MM] [--seed N] [--model MODEL.nc]
                     [--rule min_variance|eig|fixed|random] [--lateral-rule fixed|info]
                     [--ambiguous-sweeps N] --log DIR [--json] [--resume]
-                    [--view [--view-port N]]
+                    [--view [--view-port N]] [--foxglove [--foxglove-port N]]
 
 Sensor tables: ``--model MODEL.nc`` reads a fitted model (``models.read_netcdf``, the
 file ``fitting.save`` writes) and converts it with ``models.to_table``; without it, the
@@ -29,13 +29,16 @@ ZeroMQ rig needs the ``rig`` extra.
 
 ``--view`` serves the live page of the session's log (:class:`hw.view.ViewServer`, in a
 background thread of this process, on 127.0.0.1:``--view-port``) while the session runs
-and prints its URL; ``jaxpalp view DIR`` serves it afterwards.
+and prints its URL; ``jaxpalp view DIR`` serves it afterwards. ``--foxglove`` publishes
+the log to Foxglove the same way (:class:`hw.foxglove.FoxgloveServer`, the ``foxglove``
+extra; ``jaxpalp view DIR --foxglove`` afterwards).
 """
 
 from __future__ import annotations
 
 import sys
 
+from ._foxglove import add_foxglove_arguments, start_foxglove
 from ._rig import add_phantom_arguments, curve_keys, rig_tables, safety, sim_rig
 from .tables import add_site_argument, add_zero_argument, controller_site
 
@@ -124,10 +127,17 @@ def run(args) -> int:
     limits = _restore_options(args) if args.resume else safety(args)
     view = _start_view(args)
     try:
-        return _run(args, limits, out, emit)
-    finally:
+        fox = start_foxglove(args, "palpate")
+    except BaseException:
         if view is not None:
             view.stop()
+        raise
+    try:
+        return _run(args, limits, out, emit)
+    finally:
+        for server in (view, fox):
+            if server is not None:
+                server.stop()
 
 
 def _start_view(args):
@@ -238,6 +248,7 @@ def add_arguments(p) -> None:
                    help="serve the live page of the session (printed URL; see jaxpalp view)")
     p.add_argument("--view-port", type=int, default=8765, metavar="N",
                    help="--view: TCP port on 127.0.0.1 (default 8765; 0: any free port)")
+    add_foxglove_arguments(p)
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
                    help="zmq rig: reply / heartbeat timeout (s, default 5)")
     p.add_argument("--watchdog", type=float, default=None, metavar="S",

@@ -3,11 +3,14 @@
 ::
 
     jaxpalp view LOGDIR [--port 8765] [--host 127.0.0.1] [--open]
+    jaxpalp view LOGDIR --foxglove [--foxglove-port 8766]
 
 Serves :class:`hw.view.ViewServer` until Ctrl-C and prints its URL. The page follows the
 log as it is appended (another process's session, a resume) and shows a finished one the
 same way. Exit 2 (``jaxpalp COMMAND: error: ...``) for a directory that is not a run log,
 a log of another schema version or corrupt before its last line, or a port in use.
+``--foxglove`` publishes the log to Foxglove instead (:class:`hw.foxglove.FoxgloveServer`:
+the Foxglove SDK's WebSocket server, the ``foxglove`` extra), following it the same way.
 """
 
 from __future__ import annotations
@@ -25,10 +28,15 @@ def add_arguments(p) -> None:
     p.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1: this computer only)")
     p.add_argument("--open", action="store_true", help="open the page in a browser")
+    from ._foxglove import add_foxglove_arguments
+
+    add_foxglove_arguments(p, "the log (instead of the page)")
 
 
 def run(args) -> int:
     """Serve until Ctrl-C (exit 0)."""
+    if args.foxglove:
+        return _foxglove(args)
     from hw.view import ViewServer
 
     server = ViewServer(args.log, args.port, args.host)
@@ -37,6 +45,22 @@ def run(args) -> int:
         import webbrowser
 
         webbrowser.open(server.url)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        print("jaxpalp view: stopped", file=sys.stderr)
+    finally:
+        server.stop()
+    return 0
+
+
+def _foxglove(args) -> int:
+    from hw.foxglove import FoxgloveServer
+
+    server = FoxgloveServer(args.log, args.foxglove_port, args.foxglove_host,
+                            allow_remote=args.foxglove_allow_remote)
+    print(f"jaxpalp view: Foxglove live server {server.url} (log {args.log}; Ctrl-C stops)",
+          flush=True)
     try:
         server.serve_forever()
     except KeyboardInterrupt:
