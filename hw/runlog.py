@@ -68,6 +68,7 @@ from typing import Any
 import numpy as np
 
 from jaxpalp.io import check_schema
+from jaxpalp.jsonio import loads, read_json
 from jaxpalp.recording import SweepRecording, from_xarray, to_xarray
 
 LOG_SCHEMA = "jaxpalp.run_log"
@@ -139,10 +140,7 @@ def decode_record(line: bytes) -> dict:
     """Parse and verify one log line (raises ValueError naming what is wrong)."""
     if not line.endswith(b"\n"):
         raise ValueError("record: expected a newline-terminated line (truncated)")
-    try:
-        record = json.loads(line.decode())
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f"record: expected one JSON object per line ({e})") from None
+    record = loads(line, "record")
     if not isinstance(record, dict) or "crc32" not in record:
         raise ValueError("record.crc32: expected a checksum field")
     crc = record.pop("crc32")
@@ -194,10 +192,7 @@ def read_log(path: str | os.PathLike) -> tuple[dict, list[dict], int]:
     hp = d / HEADER_FILE
     if not hp.exists():
         raise FileNotFoundError(f"{d}: expected a run log directory with {HEADER_FILE}")
-    try:
-        header = json.loads(hp.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{HEADER_FILE}: expected JSON ({e})") from None
+    header = read_json(hp, HEADER_FILE)
     check_header(header)
     rp = d / RECORDS_FILE
     data = rp.read_bytes() if rp.exists() else b""
@@ -355,10 +350,7 @@ class RunLog:
         p = self.path / PENDING_FILE
         if not p.exists():
             return None
-        try:
-            doc = json.loads(p.read_text())
-        except (UnicodeDecodeError, json.JSONDecodeError) as e:
-            raise ValueError(f"{PENDING_FILE}: expected JSON ({e})") from None
+        doc = read_json(p, PENDING_FILE)
         if not isinstance(doc, dict) or not {"sequence", "command", "zero_mm",
                                              "recording"} <= set(doc):
             raise ValueError(f"{PENDING_FILE}: expected sequence, command, zero_mm and "

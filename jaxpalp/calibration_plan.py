@@ -53,6 +53,7 @@ import numpy as np
 
 from .grid import DIRECTIONS, PAPER_STIFFNESSES, PROBE_STIFFNESS_RANGE, check_direction
 from .io import check_schema
+from .jsonio import read_json
 from .phantom_map import PhantomMap
 from .sim.campaign_io import CONDITION_DEPTHS_MM, CONDITIONS
 
@@ -514,12 +515,7 @@ def plan_from_dict(doc: dict, where: str = "plan") -> CalibrationPlan:
 def load_plan(path) -> CalibrationPlan:
     """Read a plan saved by :meth:`CalibrationPlan.save` (``calibrate --save-plan``,
     ``transfer --plan-out``)."""
-    with open(path) as fh:
-        try:
-            doc = json.load(fh)
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{path}: not a JSON document ({e})") from None
-    return plan_from_dict(doc, str(path))
+    return plan_from_dict(read_json(path), str(path))
 
 
 def _n_sites(kind: str, nums, direction: str) -> int:

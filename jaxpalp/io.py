@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from .grid import DIRECTIONS, Grid
+from .jsonio import JSONSyntaxError, read_json
 from .sensor import MixtureTable
 
 TABLES_SCHEMA = "jaxpalp.sensor_tables"
@@ -114,9 +115,10 @@ def load_tables(path: str | os.PathLike) -> tuple[Grid, dict[str, MixtureTable],
             or a table does not match the grid.
     """
     try:
-        doc = json.loads(Path(path).read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not a jaxpalp sensor-table file (invalid JSON: {e})") from e
+        doc = read_json(path)
+    except JSONSyntaxError as e:
+        raise ValueError(f"{path}: not a jaxpalp sensor-table file (invalid JSON: {e})") \
+            from None
     check_schema(doc, TABLES_SCHEMA, TABLES_SCHEMA_VERSION, str(path))
     try:
         g = doc["grid"]

@@ -41,6 +41,7 @@ from pathlib import Path
 
 from .grid import DIRECTIONS
 from .io import check_schema
+from .jsonio import read_json
 
 PHANTOM_SCHEMA = "jaxpalp.phantom"
 PHANTOM_SCHEMA_VERSION = 1
@@ -316,11 +317,7 @@ def load_map(path: str | os.PathLike) -> PhantomMap:
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"{p}: no such phantom map")
-    try:
-        doc = json.loads(p.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{p.name}: expected JSON ({e})") from None
-    return from_dict(doc, p.name)
+    return from_dict(read_json(p, p.name), p.name)
 
 
 def save_map(m: PhantomMap, path: str | os.PathLike) -> None:

@@ -30,6 +30,7 @@ import numpyro
 import numpyro.distributions as dist
 
 from jaxpalp.io import check_schema
+from jaxpalp.jsonio import read_json
 from jaxpalp.sensor import MixtureTable
 from jaxpalp.site import N_SITE_NODES, SiteEffect, on_grid, site_effect
 
@@ -157,11 +158,7 @@ def load_site_fit(path: str | os.PathLike) -> SiteFit:
         ValueError: naming the field, for a file that is not JSON, of another schema or
             version, or with a missing / malformed field.
     """
-    try:
-        with open(path) as fh:
-            doc = json.load(fh)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not a JSON site-effect file ({e})") from None
+    doc = read_json(path)
     check_schema(doc, SCHEMA, SCHEMA_VERSION, str(path))
     try:
         depths = np.asarray([np.nan if v is None else float(v) for v in doc["depths_mm"]])

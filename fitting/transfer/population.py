@@ -13,6 +13,7 @@ import os
 
 from jaxpalp.grid import DIRECTIONS
 from jaxpalp.io import check_schema
+from jaxpalp.jsonio import JSONSyntaxError, read_json
 from models.fitted import FittedModel
 from models.hierarchical import PopulationPrior, default_population
 
@@ -89,10 +90,9 @@ def load_population(path: str | os.PathLike) -> dict[str, PopulationPrior]:
     """
     where = f"population file {os.fspath(path)!r}"
     try:
-        with open(path) as fh:
-            raw = json.load(fh)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{where}: not JSON ({e})") from e
+        raw = read_json(path, where)
+    except JSONSyntaxError as e:
+        raise ValueError(f"{where}: not JSON ({e})") from None
     check_schema(raw, POPULATION_SCHEMA, POPULATION_SCHEMA_VERSION, where)
     pops = raw.get("populations")
     if not isinstance(pops, dict) or not pops:

@@ -93,6 +93,7 @@ import math
 
 import numpy as np
 
+from jaxpalp.jsonio import JSONBoundsError, JSONSyntaxError, loads
 from jaxpalp.recording import SweepRecording
 
 WIRE_SCHEMA = "jaxpalp.rig"
@@ -152,54 +153,20 @@ def encode(msg_type: str, msg_id: int, arrays: dict[str, np.ndarray] | None = No
     return [json.dumps(header, allow_nan=False).encode()] + frames
 
 
-def _refuse_constant(name: str):
-    raise WireError(f"header: expected finite numbers, got {name}")
-
-
-def _bounded_int(text: str) -> int:
-    if len(text.lstrip("-")) > MAX_INT_DIGITS:
-        raise WireError(f"header: expected integers of at most {MAX_INT_DIGITS} digits, got "
-                        f"one of {len(text)} characters")
-    return int(text)
-
-
-def _finite_float(text: str) -> float:
-    v = float(text)
-    if not math.isfinite(v):
-        raise WireError(f"header: expected finite numbers, got {text[:40]!r}")
-    return v
-
-
-def _check_depth(doc) -> None:
-    """Refuse JSON nested deeper than MAX_JSON_DEPTH (iteratively: no recursion)."""
-    stack = [(doc, 1)]
-    while stack:
-        node, depth = stack.pop()
-        if isinstance(node, dict | list):
-            if depth > MAX_JSON_DEPTH:
-                raise WireError(f"header: expected JSON nested at most {MAX_JSON_DEPTH} deep")
-            stack.extend((v, depth + 1) for v in (node.values() if isinstance(node, dict)
-                                                  else node))
-
-
 def parse_header(raw: bytes) -> dict:
     """The JSON object of a header frame, under the wire's bounds (size, nesting, integer
-    length, finite numbers); :class:`WireError` naming what is wrong otherwise."""
-    if len(raw) > MAX_HEADER_BYTES:
-        raise WireError(f"header: expected at most {MAX_HEADER_BYTES} bytes, got {len(raw)}")
+    length, finite numbers: :func:`jaxpalp.jsonio.loads`); :class:`WireError` naming what
+    is wrong otherwise."""
     try:
-        header = json.loads(bytes(raw).decode("utf-8"), parse_constant=_refuse_constant,
-                            parse_int=_bounded_int, parse_float=_finite_float)
-    except WireError:
-        raise
-    except RecursionError:
-        raise WireError(f"header: expected JSON nested at most {MAX_JSON_DEPTH} deep") from None
-    except ValueError:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
+        header = loads(raw, "header", max_bytes=MAX_HEADER_BYTES, max_depth=MAX_JSON_DEPTH,
+                       max_int_digits=MAX_INT_DIGITS)
+    except JSONSyntaxError:
         raise WireError(f"header: expected a UTF-8 JSON object, got {bytes(raw[:40])!r}") \
             from None
+    except JSONBoundsError as e:
+        raise WireError(str(e)) from None
     if not isinstance(header, dict):
         raise WireError(f"header: expected a JSON object, got {type(header).__name__}")
-    _check_depth(header)
     return header
 
 

@@ -7,6 +7,8 @@ from __future__ import annotations
 import json
 import os
 
+from jaxpalp.jsonio import read_json
+
 
 def add_phantom_arguments(p) -> None:
     """The simulated rig's options (nodule, seed, simulator, tables, safety, pace)."""
@@ -107,8 +109,7 @@ def curve_keys(path: str) -> tuple[bytes, bytes]:
         if os.name == "posix" and mode & 0o077:
             raise ValueError(f"--curve-keyfile: expected mode 0600 (owner only) for the "
                              f"secret key in {path}, got {mode:04o}; chmod 600 it")
-        with open(path) as fh:
-            doc = json.load(fh)
+        doc = read_json(path, "--curve-keyfile")
         try:
             return doc["public"].encode(), doc["secret"].encode()
         except (KeyError, AttributeError):

@@ -36,6 +36,8 @@ import os
 import sys
 from pathlib import Path
 
+from jaxpalp.jsonio import MAX_FILE_BYTES
+
 HELP = "process a lab's raw recordings + labels into a calibration (CSV or campaign .nc)"
 
 LABEL_COLUMNS = ("recording", "depth_mm", "condition")
@@ -104,8 +106,14 @@ def read_labels(path: str | os.PathLike) -> dict[Path, float]:
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"{p}: no such labels file")
-    with open(p, newline="") as fh:
-        rows = list(csv.reader(fh))
+    if p.stat().st_size > MAX_FILE_BYTES:
+        raise ValueError(f"{p.name}: expected at most {MAX_FILE_BYTES} bytes, got "
+                         f"{p.stat().st_size}")
+    try:
+        with open(p, newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except (csv.Error, UnicodeDecodeError) as e:
+        raise ValueError(f"{p.name}: expected a UTF-8 CSV file ({e})") from None
     if not rows:
         raise ValueError(f"{p.name}: expected a header line with 'recording' and 'depth_mm' "
                          "or 'condition'")

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from ..jsonio import read_json
 from .header import from_metadata_document, metadata_document, single
 from .sweep_recording import SweepRecording
 
@@ -46,7 +47,7 @@ def load_csv_dir(directory: str | os.PathLike) -> SweepRecording:
     meta_path = d / "metadata.json"
     if not meta_path.exists():
         raise ValueError(f"metadata.json: expected in {d.name}/, missing")
-    meta = json.loads(meta_path.read_text())
+    meta = read_json(meta_path, "metadata.json")
     fh, force = _read_csv(d / "force.csv", None)
     if fh[:2] != ["time_s", "force_n"] or fh[2:] not in ([], ["indentation_mm"]):
         raise ValueError(f"force.csv: expected header time_s,force_n[,indentation_mm], got "
