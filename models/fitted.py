@@ -32,6 +32,7 @@ import numpy as np
 import xarray as xr
 
 from jaxpalp.grid import DIRECTIONS, Grid
+from jaxpalp.jsonio import loads
 
 from .mixture import MixtureSpec, batched_log_prob, log_prob, site_shapes
 
@@ -218,8 +219,8 @@ class FittedModel:
                 "description": str(a.get("description", "")),
                 "source": str(a.get("source", "")),
                 "tissue": str(a.get("tissue", "")),
-                "exclusions": tuple(json.loads(a.get("exclusions", "[]"))),
-                "fit_info": json.loads(a.get("fit_info", "{}")),
+                "exclusions": tuple(loads(a.get("exclusions", "[]"), "attrs.exclusions")),
+                "fit_info": loads(a.get("fit_info", "{}"), "attrs.fit_info"),
             }
         except KeyError as e:
             raise ValueError(f"{where}: missing field {e}") from e

@@ -10,6 +10,7 @@ import os
 
 import numpy as np
 
+from ..jsonio import loads
 from .constants import STREAM_FIELDS
 from .header import from_metadata_document, metadata_document, single
 from .sweep_recording import SweepRecording
@@ -28,6 +29,6 @@ def load_npz(path: str | os.PathLike) -> SweepRecording:
     with np.load(path, allow_pickle=False) as z:
         if "metadata_json" not in z:
             raise ValueError("metadata_json: expected a JSON metadata entry in the .npz file")
-        meta = json.loads(str(z["metadata_json"]))
+        meta = loads(str(z["metadata_json"]), "metadata_json")
         arrays = {k: (np.asarray(z[k]) if k in z else None) for k in STREAM_FIELDS}
     return from_metadata_document(meta, arrays)
