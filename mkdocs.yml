@@ -71,6 +71,7 @@ nav:
       - Transfer to a new tissue: transfer.md
       - The rig link: rig.md
       - Live view and MCAP: view.md
+      - ROS 2 and Foxglove: ros2.md
       - Tactile localisation: tactile.md
       - Distributed evaluation: distributed.md
       - Evaluation: evaluation.md
