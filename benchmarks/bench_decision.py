@@ -6,7 +6,7 @@ one dispatch) as the rig runner calls it, the old state's buffers donated
 components): the controller's own compiled program (its tables closed over, the call
 passing the state and the features). Beside it, in the same process: the shared program
 that takes the controller as an argument (the step before issue 17's change,
-``controller._donating_step``: every leaf of the controller passed per call), and an
+``jaxpalp.controller.compiled.donating_step``: every leaf of the controller passed per call), and an
 identity jit of the step's own arguments (the floor of one dispatch). Reference: a plain
 float64 numpy implementation of the same step (mixture log-density at F, Eq. 3 update,
 Eq. 4 KL, and the rule: Var(F_K) under Eq. 2, or I(F; d) on the same precomputed
@@ -25,7 +25,7 @@ from scipy.special import log_ndtr, xlogy
 
 import models
 from jaxpalp import Controller, Grid
-from jaxpalp import controller as controller_lib
+from jaxpalp.controller import compiled as controller_compiled
 from jaxpalp.policy import eig_quadrature
 
 TARGETS = {"min_variance": "<= 0.1 ms, >= 1x", "eig": "<= 0.2 ms, >= 1x"}
@@ -139,7 +139,7 @@ def run(repeats: int = 300) -> list[dict]:
 
         def step_shared(ctrl=ctrl, a=a_long, it=it_s, carry=carry_shared):
             # the shared program: the controller's every leaf passed with the state
-            new, action, go = controller_lib._donating_step(ctrl, carry[0], a, next(it, 0.2),
+            new, action, go = controller_compiled.donating_step(ctrl, carry[0], a, next(it, 0.2),
                                                             jnp.nan, jnp.nan)
             carry[0] = jax.block_until_ready(new)
             return action
@@ -159,7 +159,7 @@ def run(repeats: int = 300) -> list[dict]:
         # the two programs compute the same step: one more of each, from the same state
         f = np.float32(0.3)
         own = ctrl.step(s_long, a_long, f)
-        shared = controller_lib._step_jit(ctrl, s_long, a_long, f, jnp.nan, jnp.nan)
+        shared = controller_compiled.step_jit(ctrl, s_long, a_long, f, jnp.nan, jnp.nan)
         same = all(bool(jnp.array_equal(x, y, equal_nan=True)) for x, y in zip(
             jax.tree_util.tree_leaves((own[0].record, own[0].scalars, own[0].belief, own[1:])),
             jax.tree_util.tree_leaves((shared[0].record, shared[0].scalars, shared[0].belief,

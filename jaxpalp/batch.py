@@ -9,8 +9,8 @@ episodes in flight: one sweep of every busy lane per iteration of one
 ``lax.while_loop``; a lane whose episode stops (Algorithm 1, line 24) writes it out at
 the episode's index and starts the next unstarted episode; the loop ends when every
 episode is done. Each episode's sweep-by-sweep arithmetic and keys are
-:func:`jaxpalp.controller.run_episode`'s (the same ``_init``, sweep
-(:func:`jaxpalp.controller.take_sweep`) and ``_should_continue``), so every final state equals
+:func:`jaxpalp.controller.run_episode`'s (the same ``init_state``, sweep
+(:func:`jaxpalp.controller.take_sweep`) and ``should_continue``), so every final state equals
 ``run_episode``'s bit for bit (see :func:`run_episodes` on XLA's batch sizes); only the
 schedule differs.
 
@@ -29,15 +29,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Int, PRNGKeyArray
 
-from .controller import (
-    Action,
-    Controller,
-    ControllerState,
-    _init,
-    _should_continue,
-    table_sense,
-    take_sweep,
-)
+from .controller import Action, Controller, ControllerState, table_sense, take_sweep
+from .controller.kernel import init_state, should_continue
 from .sensor import MixtureTable
 
 #: Lanes of :func:`run_episodes` when not given: ``min(n_episodes, DEFAULT_LANES)``.
@@ -123,11 +116,11 @@ def run_episodes(
     def start(key):
         # run_episode's split: the controller's key and the loop's
         k_ctrl, k_loop = jax.random.split(key)
-        return tuple(_init(controller, k_ctrl)[:4]), k_loop
+        return tuple(init_state(controller, k_ctrl)[:4]), k_loop
 
     # the output starts as every episode's initial state: the record rows an episode does
     # not reach keep their initial values, as in run_episode
-    out = jax.vmap(lambda k: _init(controller, jax.random.split(k)[0]))(keys)
+    out = jax.vmap(lambda k: init_state(controller, jax.random.split(k)[0]))(keys)
 
     def at(tree, i):
         return jax.tree_util.tree_map(lambda a: a[i], tree)
@@ -138,7 +131,7 @@ def run_episodes(
         p = at(params, i)
         new, k_next, row, row_index = take_sweep(controller, st, k,
                                                  lambda kk, a: sense(kk, a, p))
-        return tuple(new[:4]), k_next, row, row_index, _should_continue(controller, new)
+        return tuple(new[:4]), k_next, row, row_index, should_continue(controller, new)
 
     def refill(done, episode, next_episode, small, k):
         # lanes whose episode stopped take the next unstarted ones, in lane order

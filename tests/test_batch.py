@@ -114,7 +114,7 @@ def test_bad_inputs_name_the_argument(ctrl, episodes):
 def test_a_controllers_own_programs_give_the_shared_programs_results(ctrl):
     """step / observe / next_action through the instance's own compiled programs (tables
     closed over) against the shared programs that take the controller as an argument."""
-    from jaxpalp import controller as C
+    from jaxpalp.controller import compiled as C
 
     c = Controller(ctrl.grid, ctrl.lateral, ctrl.longitudinal)  # a fresh instance
     rng = np.random.default_rng(8)
@@ -126,14 +126,14 @@ def test_a_controllers_own_programs_give_the_shared_programs_results(ctrl):
     for i, f in enumerate(fs):
         xy = (float(i), -1.0) if i % 2 else (None, None)
         s, a, go = c.step(s, a, f, *xy, donate=bool(i % 3))
-        s_ref, a_ref, go_ref = C._step_jit(c, s_ref, a_ref, f, *(jnp.nan if v is None else v
+        s_ref, a_ref, go_ref = C.step_jit(c, s_ref, a_ref, f, *(jnp.nan if v is None else v
                                                                   for v in xy))
         _assert_same((s, a, go), (s_ref, a_ref, go_ref))
         # observe and next_action: the shared programs' results before and after the
-        # instance takes its own programs (C._OWN_AFTER calls)
+        # instance takes its own programs (C.OWN_AFTER calls)
         o = c.observe(s, a, f, *xy)
-        _assert_same(o, C._observe_jit(c, s, a, f, *(jnp.nan if v is None else v for v in xy)))
-        _assert_same(c.next_action(o), C._next_action_jit(c, o))
+        _assert_same(o, C.observe_jit(c, s, a, f, *(jnp.nan if v is None else v for v in xy)))
+        _assert_same(c.next_action(o), C.next_action_jit(c, o))
     assert {"step", "donating_step", "observe", "next_action"} <= set(c._programs)
     # a controller whose leaves are tracers takes the shared programs
     _assert_same(jax.jit(lambda cc, st: cc.next_action(st))(c, s), c.next_action(s))

@@ -7,7 +7,7 @@ import pytest
 from reference import bayes_update_odds, predictive_variance, table_log_prob
 
 from jaxpalp import Controller, Grid, MixtureTable, Thresholds, run_episode, table_sense
-from jaxpalp.controller import _next_action_jit, _observe_jit
+from jaxpalp.controller.compiled import next_action_jit, observe_jit
 from jaxpalp.io import load_synthetic_tables
 
 
@@ -164,17 +164,17 @@ def test_compiles_once_per_controller_not_once_per_sweep(setup):
     grid, lat, lon = setup
     ctrl = Controller(grid, lat, lon, rule="min_variance", max_sweeps=17)
     state = ctrl.init()
-    before = (_next_action_jit._cache_size(), _observe_jit._cache_size())
+    before = (next_action_jit._cache_size(), observe_jit._cache_size())
     for f in SCRIPTS["deep"]:
         a = ctrl.next_action(state)
         state = ctrl.observe(state, a, f, x=1.0, y=2.0)
-    after = (_next_action_jit._cache_size(), _observe_jit._cache_size())
+    after = (next_action_jit._cache_size(), observe_jit._cache_size())
     assert after[0] - before[0] <= 1 and after[1] - before[1] <= 1
     # another controller of the same configuration reuses the compiled functions
     ctrl2 = Controller(grid, lat, lon, rule="min_variance", max_sweeps=17,
                        thresholds=Thresholds(0.9, 0.8, 0.01))
     s2 = ctrl2.observe(ctrl2.init(), ctrl2.next_action(ctrl2.init()), 0.5, x=1.0, y=2.0)
-    assert (_next_action_jit._cache_size(), _observe_jit._cache_size()) == after
+    assert (next_action_jit._cache_size(), observe_jit._cache_size()) == after
     assert int(s2.sweeps) == 1
 
 
