@@ -107,7 +107,8 @@ def simulate(name: str, key_seed: int, size: dict, cache: Path):
     import jax
     from eval_transfer import simulator_fingerprint
 
-    from jaxpalp.sim.campaign import campaign, load_campaign, save_campaign
+    from jaxpalp.sim.campaign import campaign
+    from jaxpalp.sim.campaign_io import load_campaign, save_campaign
 
     ks = stiffness_levels(size["stiffness_stride"])
     n = int(size["n_trials"])

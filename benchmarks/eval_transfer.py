@@ -223,7 +223,8 @@ def simulate(name: str, key_seed: int, size: dict, cache: Path, n_trials: int | 
     import jax
 
     from jaxpalp.grid import PAPER_STIFFNESSES
-    from jaxpalp.sim.campaign import campaign, load_campaign, save_campaign
+    from jaxpalp.sim.campaign import campaign
+    from jaxpalp.sim.campaign_io import load_campaign, save_campaign
 
     n_trials = int(size["n_trials"] if n_trials is None else n_trials)
     ks = PAPER_STIFFNESSES[:: size["stiffness_stride"]]

@@ -28,15 +28,9 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from jaxpalp.grid import PROBE_STIFFNESS_RANGE, Grid
+from jaxpalp.grid import DIRECTIONS, PROBE_STIFFNESS_RANGE, Grid
 from jaxpalp.sensor import MixtureTable
-from models.calibration import (
-    DIRECTIONS,
-    MIN_TRIALS_PER_CELL,
-    Calibration,
-    condition_label,
-    validate,
-)
+from models.calibration import MIN_TRIALS_PER_CELL, Calibration, condition_label, validate
 
 CAMPAIGN_SCHEMA = "jaxpalp.campaign"
 CAMPAIGN_SCHEMA_VERSION = 1

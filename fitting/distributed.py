@@ -162,8 +162,8 @@ def campaign(key, **kwargs):
     Returns:
         A ``CampaignResult``.
     """
-    from jaxpalp.sim.campaign import DATA_VARS
     from jaxpalp.sim.campaign import campaign as simulate
+    from jaxpalp.sim.campaign_io import DATA_VARS
 
     if "share" in kwargs:
         raise ValueError("campaign: 'share' is set per process here; call "

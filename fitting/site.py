@@ -15,7 +15,7 @@ import jax
 import numpy as np
 
 from jaxpalp.grid import PAPER_STIFFNESSES
-from jaxpalp.sim.campaign import CONDITIONS
+from jaxpalp.sim.campaign_io import CONDITIONS
 from models.site import SiteFit, site_model
 
 from .inference import nuts_sampler, run_nuts
@@ -34,7 +34,7 @@ def sites_campaign(
         n_sites: sites per condition (>= 2).
         n_repeats: sweeps per site and stiffness (>= 2).
         stiffnesses: stiffness levels (Nm/rad).
-        conditions: condition names of ``jaxpalp.sim.campaign.CONDITIONS``.
+        conditions: condition names of ``jaxpalp.sim.campaign_io.CONDITIONS``.
         progress: a tqdm bar over the sites.
         zero_along_mm: where the sweeps detect their zero indentation, mm along the sweep
             (``jaxpalp.sim.Protocol.zero_along_mm``; 60: over the nodule).

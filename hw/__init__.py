@@ -24,10 +24,8 @@ Modules:
   the tests and ``benchmarks/rig_faults.py``).
 
 ``import hw`` does not import pyzmq, an optional dependency (``pip install
-'jaxpalp[rig]'``) needed only by :mod:`hw.zmq.server` and :mod:`hw.zmq.client`. The old
-module paths ``hw.zmq_protocol``, ``hw.zmq_server`` and ``hw.zmq_client`` re-export their
-names, and :mod:`hw.rig` the error and safety names it used to define. Imports only
-:mod:`jaxpalp`.
+'jaxpalp[rig]'``) needed only by :mod:`hw.zmq.server` and :mod:`hw.zmq.client`. Imports
+only :mod:`jaxpalp`.
 """
 
 from .errors import RigError, RigProtocolError, RigTimeout

@@ -14,7 +14,7 @@ along -x (tip trailing, as in the paper's Fig. 2D and :mod:`jaxpalp.sim`). Inden
 measured from the 0 mm (contact) height, positive down.
 
 The error types live in :mod:`hw.errors` and the safety limits and checks in
-:mod:`hw.safety`; both are re-exported here, where they used to be defined.
+:mod:`hw.safety`.
 """
 
 from __future__ import annotations
@@ -28,32 +28,9 @@ import numpy as np
 from jaxpalp.grid import check_direction
 from jaxpalp.recording import SweepRecording
 
-from .errors import RigError, RigProtocolError, RigTimeout, finite_number
-from .safety import (
-    ABORT_CAUSES,
-    DEFAULT_SAFETY,
-    SafetyAbort,
-    SafetyLimits,
-    check_command,
-    check_recording,
-    force_exceedance,
-)
+from .errors import finite_number
 
-__all__ = [
-    "ABORT_CAUSES",
-    "DEFAULT_SAFETY",
-    "Rig",
-    "RigError",
-    "RigProtocolError",
-    "RigStatus",
-    "RigTimeout",
-    "SafetyAbort",
-    "SafetyLimits",
-    "SweepCommand",
-    "check_command",
-    "check_recording",
-    "force_exceedance",
-]
+__all__ = ["Rig", "RigStatus", "SweepCommand"]
 
 
 #: The largest sweep sequence number (a run log names its files with it).

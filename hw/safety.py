@@ -10,7 +10,7 @@ the moment the force limit is exceeded, with :func:`force_exceedance` and the sa
 and recording against its own limits combined with its client's). A violation raises
 :class:`SafetyAbort` carrying its cause (one of :data:`ABORT_CAUSES`); a recording that
 does not answer its command raises :class:`hw.errors.RigProtocolError`. All names are
-also importable from :mod:`hw.rig` and :mod:`hw`.
+also importable from :mod:`hw`.
 """
 
 from __future__ import annotations

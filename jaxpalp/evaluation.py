@@ -34,16 +34,6 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxtyping import Array, Float, Int
 
 from .controller import Controller, ControllerState, Sense, run_episode, table_sense
-from .metrics import (  # noqa: F401 (re-exported: the metrics of these episodes)
-    DEPTH_BINS_MM,
-    P_NODULE_BINS,
-    cell_edges,
-    coverage,
-    credible_interval,
-    depth_quantile,
-    reliability,
-    summarise,
-)
 from .sensor import MixtureTable
 
 #: ``builder(ctrl, params, key, cell) -> final ControllerState``: one episode, for

@@ -16,10 +16,10 @@ from __future__ import annotations
 
 from importlib import resources
 
-from jaxpalp.grid import ZERO_POINTS, Grid
+from jaxpalp.grid import DIRECTIONS, ZERO_POINTS, Grid
 from jaxpalp.sensor import MixtureTable
 
-from .calibration import DIRECTIONS, Calibration, validate
+from .calibration import Calibration, validate
 from .fitted import SCHEMA, SCHEMA_VERSION, DirectionFit, FittedModel, read_netcdf
 from .kde import KDEModel, bandwidth, fit_kde
 from .mixture import MixtureSpec, likelihood_model, mixture_distribution, spec_for_data

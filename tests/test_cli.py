@@ -62,7 +62,7 @@ def test_libraries_import_without_matplotlib_or_zmq():
     r = _python(
         """
         import sys
-        import jaxpalp, jaxpalp.evaluation, jaxpalp.report, jaxpalp.summary, jaxpalp.cli
+        import jaxpalp, jaxpalp.evaluation, jaxpalp.summary, jaxpalp.cli
         import models, hw
         print("LOADED", sorted({m.split(".")[0] for m in sys.modules} & {"matplotlib", "zmq"}))
         """

@@ -245,7 +245,7 @@ def test_import_hw_does_not_import_pyzmq():
     r = _python("""
         import sys
         import hw, hw.plan, hw.replay, hw.rig, hw.runlog, hw.runner, hw.safety, hw.simrig
-        import hw.zmq, hw.zmq.protocol, hw.zmq_protocol
+        import hw.zmq, hw.zmq.protocol
         loaded = sorted(m for m in sys.modules if m == "zmq" or m.startswith("zmq."))
         print(loaded)
     """)
@@ -267,7 +267,7 @@ def test_without_pyzmq_the_zmq_link_says_how_to_install_it():
         import hw
         from hw.zmq.protocol import decode, encode
         assert decode(encode("status", 1))[0]["type"] == "status"
-        for stmt in ("from hw.zmq_client import ZmqRig", "from hw.zmq_server import RigServer",
+        for stmt in ("from hw.zmq.client import ZmqRig", "from hw.zmq.server import RigServer",
                      "from hw.zmq import ZmqRig", "import hw.zmq.server"):
             try:
                 exec(stmt)

@@ -52,20 +52,6 @@ def test_recording_survives_the_wire_exactly():
     assert recording_from_payload(header["recording"], back) == rec
 
 
-def test_old_module_paths_re_export_the_zmq_package():
-    import hw.zmq.client
-    import hw.zmq.protocol
-    import hw.zmq.server
-    import hw.zmq_client
-    import hw.zmq_protocol
-    import hw.zmq_server
-
-    assert hw.zmq_client.ZmqRig is hw.zmq.client.ZmqRig is ZmqRig
-    assert hw.zmq_server.RigServer is hw.zmq.server.RigServer is RigServer
-    for name in hw.zmq_protocol.__all__:
-        assert getattr(hw.zmq_protocol, name) is getattr(hw.zmq.protocol, name), name
-
-
 def test_wire_rejects_garbage_and_other_versions():
     with pytest.raises(WireError, match="header: expected a UTF-8 JSON object"):
         decode([b"\xff\x00garbage"])

@@ -5,14 +5,8 @@ import numpy as np
 import pytest
 from scipy.signal import savgol_filter
 
-from jaxpalp.sim.campaign import (
-    CAMPAIGN_SCHEMA,
-    campaign,
-    check_campaign,
-    load_campaign,
-    save_campaign,
-    unstack,
-)
+from jaxpalp.sim.campaign import campaign, unstack
+from jaxpalp.sim.campaign_io import CAMPAIGN_SCHEMA, check_campaign, load_campaign, save_campaign
 
 SHORT = dict(length_mm=48.0, approach_s=0.1, hold_s=0.1)
 

@@ -135,7 +135,8 @@ def simulate_library(design: list[dict], cache: str | os.PathLike, *, n_trials: 
     import jax
 
     from jaxpalp.grid import PAPER_STIFFNESSES
-    from jaxpalp.sim.campaign import campaign, load_campaign, save_campaign
+    from jaxpalp.sim.campaign import campaign
+    from jaxpalp.sim.campaign_io import load_campaign, save_campaign
 
     ks = PAPER_STIFFNESSES[::2] if stiffnesses is None else tuple(stiffnesses)
     if 0.68 not in ks:

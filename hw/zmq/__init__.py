@@ -10,8 +10,7 @@
 pyzmq is an optional dependency (``pip install 'jaxpalp[rig]'``): ``import hw`` and
 ``import hw.zmq`` do not import it; :mod:`hw.zmq.server` and :mod:`hw.zmq.client` do, and
 raise :class:`jaxpalp.extras.MissingExtraError` (naming the ``rig`` extra) without it.
-``hw.zmq.ZmqRig`` and ``hw.zmq.RigServer`` are resolved on first access. The old modules
-``hw.zmq_protocol``, ``hw.zmq_server`` and ``hw.zmq_client`` re-export these names.
+``hw.zmq.ZmqRig`` and ``hw.zmq.RigServer`` are resolved on first access.
 """
 
 from __future__ import annotations

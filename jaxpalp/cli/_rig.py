@@ -56,8 +56,8 @@ def rig_tables(args):
 
 
 def safety(args):
-    """``hw.rig.SafetyLimits`` with the options given (``--max-force``, ``--watchdog``)."""
-    from hw.rig import SafetyLimits
+    """``hw.safety.SafetyLimits`` with the options given (``--max-force``, ``--watchdog``)."""
+    from hw.safety import SafetyLimits
 
     over = {"max_force_n": args.max_force, "watchdog_s": getattr(args, "watchdog", None)}
     return SafetyLimits(**{k: v for k, v in over.items() if v is not None})

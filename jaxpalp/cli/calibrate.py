@@ -216,7 +216,7 @@ def run(args) -> int:
     if args.dry_run:
         return _dry_run(args, plan, overhead)
     from hw.calibrate import check_plan_safety, run_calibration
-    from hw.rig import RigError
+    from hw.errors import RigError
 
     limits = safety(args)
     check_plan_safety(plan, limits)

@@ -105,7 +105,7 @@ def run(args) -> int:
     from fitting.evaluation import EvalConfig, run_study
     from jaxpalp.controller import RULES, Thresholds
     from jaxpalp.io import machine_description
-    from jaxpalp.sim.campaign import load_campaign
+    from jaxpalp.sim.campaign_io import load_campaign
 
     host = machine_description()
     if jax.process_count() > 1:

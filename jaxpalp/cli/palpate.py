@@ -51,8 +51,8 @@ STORED_OPTIONS = ("rig", "depth", "no_nodule", "nodule_x", "nodule_y", "seed", "
 def _zmq_rig(args, endpoint: str, limits):
     from jaxpalp.extras import import_extra
 
-    import_extra("zmq", "rig")  # names the extra before hw.zmq_client needs pyzmq
-    from hw.zmq_client import ZmqRig
+    import_extra("zmq", "rig")  # names the extra before hw.zmq.client needs pyzmq
+    from hw.zmq.client import ZmqRig
 
     key = None if args.curve_server_key is None else args.curve_server_key.encode()
     pair = None
@@ -146,8 +146,8 @@ def _run(args, limits, out, emit) -> int:
     """The session itself (after the options and the view)."""
     import json
 
+    from hw.errors import RigError
     from hw.plan import ExplorationPlan
-    from hw.rig import RigError
     from hw.runlog import RunLogBusy
     from hw.runner import resume, run_session
     from jaxpalp.controller import Controller

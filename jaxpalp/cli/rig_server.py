@@ -7,7 +7,7 @@
                        [--curve-keyfile FILE [--curve-clients FILE]] [--idle-timeout S]
                        [--insecure]
 
-The phantom options are ``jaxpalp palpate``'s; ``hw.zmq_server.RigServer`` answers the
+The phantom options are ``jaxpalp palpate``'s; ``hw.zmq.server.RigServer`` answers the
 requests, under the limits of ``--max-force`` / ``--watchdog`` (a client may only make
 them stricter). An endpoint that is not loopback (``127.0.0.0/8``, ``::1``,
 ``localhost``, ``ipc://``, ``inproc://``) is refused without CurveZMQ and a client
@@ -88,14 +88,14 @@ def _curve_options(args) -> dict:
 
 
 def make_server(args):
-    """The ``hw.zmq_server.RigServer`` of the options (bound, not serving yet) and the
+    """The ``hw.zmq.server.RigServer`` of the options (bound, not serving yet) and the
     line that announces it ("jaxpalp rig-server: serving a ... SimRig on ENDPOINT ...")."""
     from jaxpalp.extras import import_extra
 
     check_exposure(args)
     keys = _curve_options(args)
-    import_extra("zmq", "rig")  # names the extra before hw.zmq_server needs pyzmq
-    from hw.zmq_server import RigServer
+    import_extra("zmq", "rig")  # names the extra before hw.zmq.server needs pyzmq
+    from hw.zmq.server import RigServer
 
     grid, tables, _, _ = rig_tables(args)
     rig = sim_rig(args, grid, tables)

@@ -14,26 +14,12 @@ closed form), ``dynamics`` (quasi-static Newton for P1, P2, P4; the dynamic scan
 ``campaign_io`` (its Dataset schema and netCDF file).
 """
 
-from .campaign import (
-    CONDITIONS,
-    CampaignResult,
-    campaign,
-    check_campaign,
-    load_campaign,
-    save_campaign,
-)
+from .campaign import CampaignResult, campaign
+from .campaign_io import CONDITIONS, check_campaign, load_campaign, save_campaign
 from .phantom import Phantom, Surface, ecoflex_phantom, flat_surface, random_surface
 from .probe import PRESETS, Probe, vlm_probe
-from .sweep import (
-    Protocol,
-    RawSweep,
-    default_protocol,
-    lateral_protocol,
-    longitudinal_protocol,
-    simulate_raw,
-    simulate_sweep,
-    to_recording,
-)
+from .protocol import Protocol, default_protocol, lateral_protocol, longitudinal_protocol
+from .sweep import RawSweep, simulate_raw, simulate_sweep, to_recording
 
 __all__ = [
     "CONDITIONS",

@@ -25,21 +25,16 @@ import numpy as np
 
 from ..grid import DIRECTIONS, PAPER_STIFFNESSES, check_direction
 from ..recording import SweepRecording
-from .campaign_io import (  # noqa: F401  (the schema and the file, re-exported)
-    CAMPAIGN_SCHEMA,
-    CAMPAIGN_SCHEMA_VERSION,
-    CELL_DIMS,
+from .campaign_io import (
     CONDITION_DEPTHS_MM,
     CONDITIONS,
     DATA_VARS,
     build_campaign,
-    check_campaign,
-    load_campaign,
-    save_campaign,
 )
 from .phantom import Phantom, ecoflex_phantom, random_surface
 from .probe import Probe, vlm_probe
-from .sweep import RawSweep, default_protocol, simulate_raw, to_recording
+from .protocol import default_protocol
+from .sweep import RawSweep, simulate_raw, to_recording
 
 #: Lateral trials: shift index = trial // 5, shift = 5 mm x index (0 .. 20 mm).
 LATERAL_SHIFT_STEP_MM = 5.0

@@ -33,19 +33,7 @@ import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ..recording import DEFAULT_TACTILE_FULL_SCALE, FORCE_RATE_HZ, SweepRecording
-from .contact import (  # noqa: F401  (re-exported: the old home of these names)
-    OGDEN_MATCH_STRAIN,
-    STOP_SMOOTHING_RAD,
-    STOP_STIFFNESS_NM_PER_RAD,
-    WINKLER_FACTOR,
-    contact_force,
-    ogden_hardening,
-)
-from .dynamics import (  # noqa: F401  (INNER_UNROLL ... re-exported from their old home)
-    INNER_UNROLL,
-    NEWTON_STEPS,
-    WRINKLE_BANDWIDTH,
-    WRINKLE_SPACING_MM,
+from .dynamics import (
     SweepTables,
     dynamic_sweep,
     quasi_static,
@@ -53,16 +41,13 @@ from .dynamics import (  # noqa: F401  (INNER_UNROLL ... re-exported from their 
 )
 from .phantom import Phantom, surface_height_mm
 from .probe import Probe
-from .protocol import (  # noqa: F401  (the protocol's names are re-exported)
+from .protocol import (
     QUASI_STATIC_RATE_HZ,
     Protocol,
     actuator_lag,
     along_path,
-    default_protocol,
     indentation_command_pre,
     lagged_indentation_mm,
-    lateral_protocol,
-    longitudinal_protocol,
     travel_mm,
 )
 from .sensors import ft_force_n, reported_positions_mm, taxel_readings
