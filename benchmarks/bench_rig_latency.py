@@ -25,7 +25,7 @@ sys.path.insert(0, str(HERE.parent / "tests"))
 
 
 def _recordings():
-    from hw.plan import ExplorationPlan
+    from hw.exploration import ExplorationPlan
     from hw.simrig import SimRig
     from jaxpalp.grid import DIRECTIONS
 

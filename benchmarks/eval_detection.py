@@ -150,7 +150,7 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
     from fitting.data import from_campaign
     from fitting.svi import fit_svi
     from fitting.transfer import closed_loop
-    from fitting.transfer.evaluation import controller_grid
+    from fitting.transfer.holdout import controller_grid
 
     size = SIZES[bool(reduced)]
     cache = Path(cache) if cache else Path(tempfile.gettempdir()) / "jaxpalp_detection_cache"

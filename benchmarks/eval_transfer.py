@@ -296,7 +296,7 @@ def run(reduced: bool = False, *, cache: str | os.PathLike | None = None, seed: 
     Design (the noise of the ratio kept small): each target is simulated twice, with two
     keys (two phantoms of the same material: other surfaces, other nodule sites); fold f
     trains on campaign f (the few-shot draws and the full refit) and palpates campaign
-    1 - f, as fitting.evaluation tests on "nodules not used for fitting". Within a fold
+    1 - f, as fitting.policy_study tests on "nodules not used for fitting". Within a fold
     every model is scored on the same episode key (common random numbers); the
     transferred rows average ``n_repeats`` few-shot draws per fold.
     """
@@ -790,7 +790,7 @@ def run_covariate(reduced: bool = False, *, cache: str | os.PathLike | None = No
 
 def _cells_of(cal) -> list[tuple[str, str, float]]:
     """(direction, condition, stiffness) of each sweep of a few-shot calibration."""
-    from jaxpalp.calibration_plan import condition_of_depth
+    from jaxpalp.lab.calibration_plan import condition_of_depth
 
     return [(str(d), "none" if not np.isfinite(dd) else condition_of_depth(float(dd)),
              float(k)) for d, k, dd in zip(cal.direction, cal.stiffness_nm_per_rad,

@@ -6,7 +6,7 @@ with the whole of it, identical to one process for the same key.
 
 - **Episodes** (:func:`run_batched`): process p runs the block
   ``share_indices(n, p, P)`` of the episodes. Episode i draws its key as
-  ``fold_in(key, i)`` with i its *global* index, as :func:`jaxpalp.evaluation.run_batched`
+  ``fold_in(key, i)`` with i its *global* index, as :func:`jaxpalp.studies.episodes.run_batched`
   does in one process, so the split changes no episode.
 - **Campaign** (:func:`campaign`): process p simulates its block of the batches of every
   direction's flattened (stiffness, condition, trial) cells
@@ -100,7 +100,7 @@ def allgather(obj) -> list:
 @functools.lru_cache(maxsize=16)
 def _indexed(builder):
     """The episode of global index ``i``: key ``fold_in(key, i)`` and hidden truth
-    ``cells[i]``, as :func:`jaxpalp.evaluation.run_batched` gives episode i in one process
+    ``cells[i]``, as :func:`jaxpalp.studies.episodes.run_batched` gives episode i in one process
     (one builder object per inner builder: one compiled program)."""
 
     def episode(ctrl, params, _key, i):
@@ -111,7 +111,7 @@ def _indexed(builder):
 
 
 def run_batched(ctrl, cells, key, *, episode, **kwargs):
-    """:func:`jaxpalp.evaluation.run_batched` over every process of the job.
+    """:func:`jaxpalp.studies.episodes.run_batched` over every process of the job.
 
     Process p runs the episodes ``share_indices(n, p, P)`` (each with its global key),
     sharded over its local devices; the outcomes are gathered in episode order. One
@@ -119,13 +119,13 @@ def run_batched(ctrl, cells, key, *, episode, **kwargs):
     process included, compiles one program per share size).
 
     Args:
-        ctrl, cells, key, episode, **kwargs: as for :func:`jaxpalp.evaluation.run_batched`.
+        ctrl, cells, key, episode, **kwargs: as for :func:`jaxpalp.studies.episodes.run_batched`.
 
     Returns:
         (outcome of every episode, the same on every process; the final states of this
         process's last chunk).
     """
-    from jaxpalp import evaluation
+    from jaxpalp.studies import episodes
 
     try:
         builder, params = episode
@@ -135,7 +135,7 @@ def run_batched(ctrl, cells, key, *, episode, **kwargs):
     mine = share_indices(cells.size, jax.process_index(), jax.process_count())
     part, states = None, None
     if mine.size:
-        part, states = evaluation.run_batched(
+        part, states = episodes.run_batched(
             ctrl, mine.astype(np.int32), key,
             episode=(_indexed(builder), (params, jax.numpy.asarray(cells), key)), **kwargs)
         depths = np.asarray(ctrl.grid.depths, np.float64)

@@ -7,7 +7,7 @@ Modules:
   :class:`RigProtocolError` (and :class:`SafetyAbort`, defined in :mod:`hw.safety`).
 * :mod:`hw.safety`: :class:`SafetyLimits`, :class:`SafetyAbort`, ``check_command`` (before
   a sweep) and the force checks (on what comes back).
-* :mod:`hw.plan`: :class:`ExplorationPlan`, where each sweep goes.
+* :mod:`hw.exploration`: :class:`ExplorationPlan`, where each sweep goes.
 * Rigs: :class:`hw.simrig.SimRig` (the simulator), :class:`hw.replay.ReplayRig` (a past
   run log) and, in the package :mod:`hw.zmq` (``protocol``, ``server``, ``client``), the
   networked :class:`hw.zmq.ZmqRig` with the reference server :class:`hw.zmq.RigServer`.
@@ -15,7 +15,7 @@ Modules:
   on a rig, through the same jitted controller step as the batched simulation).
 * :mod:`hw.runlog`: crash-safe, schema-versioned run logs (:class:`RunLog`,
   :func:`read_log`).
-* :mod:`hw.calibrate`: a calibration plan (``jaxpalp.calibration_plan``) run on any rig
+* :mod:`hw.calibrate`: a calibration plan (``jaxpalp.lab.calibration_plan``) run on any rig
   through the same run log, resumable, ending in the campaign file
   (``run_calibration``, ``campaign_from_log``).
 * :mod:`hw.view`: the live page of a run log (:class:`hw.view.ViewServer`, ``jaxpalp
@@ -29,7 +29,7 @@ only :mod:`jaxpalp`.
 """
 
 from .errors import RigError, RigProtocolError, RigTimeout
-from .plan import ExplorationPlan
+from .exploration import ExplorationPlan
 from .rig import Rig, RigStatus, SweepCommand
 from .runlog import RunLog, RunLogWarning, read_log
 from .runner import SessionResult, resume, run_session

@@ -36,9 +36,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from jaxpalp.calibration_plan import DEFAULT_OVERHEAD_S, CalibrationPlan, format_duration
 from jaxpalp.grid import DIRECTIONS
-from jaxpalp.phantom_map import PhantomMap
+from jaxpalp.lab.calibration_plan import DEFAULT_OVERHEAD_S, CalibrationPlan, format_duration
+from jaxpalp.lab.phantom_map import PhantomMap
 from jaxpalp.recording import SweepRecording
 from jaxpalp.sim.campaign_io import (
     CONDITIONS,
@@ -50,7 +50,7 @@ from jaxpalp.sim.campaign_io import (
 )
 
 from .errors import RigError, RigProtocolError, RigTimeout
-from .plan import ZeroHeight
+from .exploration import ZeroHeight
 from .rig import Rig, SweepCommand
 from .runlog import RunLog, jsonable
 from .safety import DEFAULT_SAFETY, SafetyAbort, SafetyLimits, check_command, check_recording

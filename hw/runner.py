@@ -52,7 +52,7 @@ from jaxpalp.grid import DIRECTIONS
 from jaxpalp.recording import SweepRecording
 
 from .errors import RigError, RigProtocolError, RigTimeout
-from .plan import DEFAULT_PLAN, ZERO_REDETECT_MM, ExplorationPlan, ZeroHeight
+from .exploration import DEFAULT_PLAN, ZERO_REDETECT_MM, ExplorationPlan, ZeroHeight
 from .rig import Rig, SweepCommand
 from .runlog import RunLog, jsonable, verify_recording
 from .safety import (

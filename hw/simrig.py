@@ -88,7 +88,7 @@ class SimRig:
             duration (0: as fast as the computer allows; 1: real time).
         tissue_id: the recordings' tissue id.
         phantom: a :class:`jaxpalp.sim.Phantom` with any number of nodules (e.g.
-            :func:`jaxpalp.phantom_map.to_sim_phantom` of a phantom map) instead of the
+            :func:`jaxpalp.lab.phantom_map.to_sim_phantom` of a phantom map) instead of the
             one hidden nodule (``depth_mm`` and ``nodule_xy_mm`` are then ignored); the
             "table" model samples the depth cell of the first nodule in reach.
 

@@ -17,8 +17,8 @@ def episodes():
     import jax
 
     from jaxpalp import Controller
-    from jaxpalp.evaluation import protocol_cells, table_episode
     from jaxpalp.io import load_synthetic_tables
+    from jaxpalp.studies.episodes import protocol_cells, table_episode
 
     grid, tables, _ = load_synthetic_tables()
     lat, lon = tables["lateral"], tables["longitudinal"]

@@ -20,13 +20,13 @@ from scipy import integrate, stats
 
 from fitting import transfer as T
 from fitting.transfer.active import GAIN_FLOOR, NodeTables
-from jaxpalp.calibration_plan import (
+from jaxpalp.lab.calibration_plan import (
     PLAN_SCHEMA,
     load_plan,
     plan_from_cells,
     plan_from_dict,
 )
-from jaxpalp.phantom_map import default_map, save_map
+from jaxpalp.lab.phantom_map import default_map, save_map
 from models.fitted import DirectionFit, FittedModel
 
 # 3 nodes, 2 levels, 2 conditions, 1 normal component: node s's mean at (k, c)

@@ -140,10 +140,10 @@ def test_a_controllers_own_programs_give_the_shared_programs_results(ctrl):
 
 
 def test_evaluation_on_refilled_lanes_gives_the_vmapped_outcomes(ctrl):
-    """fitting.evaluation's prominence level (refilled lanes) against run_batched's vmapped
+    """fitting.policy_study's prominence level (refilled lanes) against run_batched's vmapped
     episodes of the same configuration, keys and held-out campaign (NaN trials rejected)."""
-    from fitting import evaluation as E
-    from jaxpalp.evaluation import campaign_episode, run_batched
+    from fitting import policy_study as E
+    from jaxpalp.studies.episodes import campaign_episode, run_batched
 
     rng = np.random.default_rng(11)
     prominence = rng.uniform(0.02, 0.6, (2, ctrl.grid.n_stiffness, 5, 6)).astype(np.float32)

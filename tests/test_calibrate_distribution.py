@@ -22,8 +22,8 @@ from scipy.stats import mannwhitneyu
 
 from hw.calibrate import campaign_from_log, run_calibration, sweep_features
 from hw.simrig import SimRig
-from jaxpalp.calibration_plan import make_plan
-from jaxpalp.phantom_map import default_map, from_dict, to_sim_phantom
+from jaxpalp.lab.calibration_plan import make_plan
+from jaxpalp.lab.phantom_map import default_map, from_dict, to_sim_phantom
 from jaxpalp.sim.campaign import campaign, unstack
 
 K = 0.80

@@ -8,9 +8,9 @@ import pytest
 
 from hw.rig import SweepCommand
 from hw.safety import DEFAULT_SAFETY, check_command
-from jaxpalp.calibration_plan import make_plan, parse_design
 from jaxpalp.grid import PAPER_STIFFNESSES
-from jaxpalp.phantom_map import default_map, from_dict
+from jaxpalp.lab.calibration_plan import make_plan, parse_design
+from jaxpalp.lab.phantom_map import default_map, from_dict
 
 MAP = default_map()
 

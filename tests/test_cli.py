@@ -62,7 +62,7 @@ def test_libraries_import_without_matplotlib_or_zmq():
     r = _python(
         """
         import sys
-        import jaxpalp, jaxpalp.evaluation, jaxpalp.summary, jaxpalp.cli
+        import jaxpalp, jaxpalp.studies.episodes, jaxpalp.summary, jaxpalp.cli
         import models, hw
         print("LOADED", sorted({m.split(".")[0] for m in sys.modules} & {"matplotlib", "zmq"}))
         """
@@ -221,7 +221,7 @@ def _held_out_campaign(grid, tables, n_trial=6, seed=0):
 
 def test_evaluation_report_of_a_small_study(tmp_path):
     import models
-    from fitting.evaluation import EvalConfig, run_study
+    from fitting.policy_study import EvalConfig, run_study
     from jaxpalp import Grid
     from jaxpalp.cli.evaluate import write_report
 

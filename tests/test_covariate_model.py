@@ -297,7 +297,7 @@ def test_missing_and_out_of_span_covariates(fitted):
 
 
 def _map(tmp_path, **changes):
-    from jaxpalp.phantom_map import default_map
+    from jaxpalp.lab.phantom_map import default_map
 
     doc = default_map().to_dict() | changes
     p = tmp_path / "map.json"
@@ -306,7 +306,7 @@ def _map(tmp_path, **changes):
 
 
 def test_covariates_from_a_phantom_map(tmp_path):
-    from jaxpalp.phantom_map import default_map
+    from jaxpalp.lab.phantom_map import default_map
 
     m = default_map()
     doc = m.to_dict()

@@ -9,9 +9,15 @@ import jax
 import numpy as np
 
 from jaxpalp import Controller
-from jaxpalp.evaluation import Outcome
 from jaxpalp.io import load_synthetic_tables
-from jaxpalp.metrics import cell_edges, coverage, credible_interval, reliability, summarise
+from jaxpalp.studies.metrics import (
+    Outcome,
+    cell_edges,
+    coverage,
+    credible_interval,
+    reliability,
+    summarise,
+)
 
 
 def test_summarise_against_hand_computation():
@@ -122,7 +128,7 @@ def test_results_do_not_depend_on_chunking_or_devices():
         """
         import jax, numpy as np
         from jaxpalp import Controller
-        from jaxpalp.evaluation import (episode_mesh, prominence_level, protocol_cells,
+        from jaxpalp.studies.episodes import (episode_mesh, prominence_level, protocol_cells,
                                         summarise)
         from jaxpalp.io import load_synthetic_tables
         assert len(jax.devices()) == 2, jax.devices()
@@ -154,7 +160,7 @@ def test_results_do_not_depend_on_chunking_or_devices():
 
 def test_campaign_sense_draws_the_held_out_trials():
     from jaxpalp.controller import Action
-    from jaxpalp.evaluation import campaign_sense
+    from jaxpalp.studies.episodes import campaign_sense
 
     rng = np.random.default_rng(0)
     arr = rng.uniform(0, 1, (2, 15, 5, 7)).astype(np.float32)
@@ -185,7 +191,7 @@ def test_trace_level_episodes_on_raw_simulated_sweeps():
     """The demo's path: sim -> signal pipeline -> fitted tables -> controller, batched."""
     import models
     from jaxpalp import Grid, sim
-    from jaxpalp.evaluation import trace_level
+    from jaxpalp.studies.episodes import trace_level
 
     grid = Grid.paper()
     tables = models.default_tables(grid)
@@ -215,7 +221,7 @@ def test_trace_level_episodes_on_raw_simulated_sweeps():
 
     # the same episodes at continuous depths: one more compiled program is not needed
     # (same probe and protocols: the depth range is a traced argument)
-    from jaxpalp.evaluation import _compiled_episodes, trace_depth
+    from jaxpalp.studies.episodes import _compiled_episodes, trace_depth
 
     before = _compiled_episodes.cache_info()
     u, xy_u, _ = trace_level(ctrl, phantom, probe, cells, jax.random.key(0), chunk=2,

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from hw_reference import scipy_features
 
-from hw.plan import ExplorationPlan
+from hw.exploration import ExplorationPlan
 from hw.rig import SweepCommand
 from hw.runlog import RunLogWarning, decode_record, encode_record, load_recording, read_log
 from hw.runner import resume, run_session
@@ -244,7 +244,7 @@ def _python(code: str) -> subprocess.CompletedProcess:
 def test_import_hw_does_not_import_pyzmq():
     r = _python("""
         import sys
-        import hw, hw.plan, hw.replay, hw.rig, hw.runlog, hw.runner, hw.safety, hw.simrig
+        import hw, hw.exploration, hw.replay, hw.rig, hw.runlog, hw.runner, hw.safety, hw.simrig
         import hw.zmq, hw.zmq.protocol
         loaded = sorted(m for m in sys.modules if m == "zmq" or m.startswith("zmq."))
         print(loaded)

@@ -1,8 +1,15 @@
-"""The import rule, checked on the source: jaxpalp <- models <- fitting; hw uses jaxpalp and
-models; only the command-line package ``jaxpalp.cli`` composes them all.
+"""The import rules, checked on the source.
 
-Every ``import`` statement counts, also those inside functions (a lazy import still ties the
-packages together).
+Between packages: jaxpalp <- models <- fitting; hw uses jaxpalp and models; only the
+command-line package ``jaxpalp.cli`` composes them all. Inside ``jaxpalp``, layers that import
+only downward: the core (maths, belief, controller, signal chain, recordings) <- the simulator
+``jaxpalp.sim`` <- the lab's files ``jaxpalp.lab`` <- the evaluation studies
+``jaxpalp.studies`` <- ``jaxpalp.cli``. Every ``import`` statement counts, also those inside
+functions (a lazy import still ties the packages together).
+
+And the module import graph of the project has no cycle (counting the statements that run
+when a module is imported: its top level, ``if TYPE_CHECKING`` blocks included, not those
+inside functions).
 """
 
 from __future__ import annotations
@@ -26,11 +33,38 @@ FORBIDDEN = {
 }
 
 
+#: The layers inside ``jaxpalp``, lowest first; a module not under one of them is the core.
+LAYERS = ("jaxpalp", "jaxpalp.sim", "jaxpalp.lab", "jaxpalp.studies", CLI)
+
+
+def layer(module: str) -> int:
+    """Rank of a ``jaxpalp`` module's layer (0: the core)."""
+    rank = 0
+    for i, prefix in enumerate(LAYERS):
+        if module == prefix or module.startswith(prefix + "."):
+            rank = i
+    return rank
+
+
 def _module_name(path: Path) -> str:
     parts = list(path.relative_to(ROOT).with_suffix("").parts)
     if parts[-1] == "__init__":
         parts = parts[:-1]
     return ".".join(parts)
+
+
+def _top_level(tree: ast.Module):
+    """The nodes that run on import: the module's body, into ``if`` / ``try`` / ``with``
+    blocks, not into function or class bodies."""
+    todo = list(tree.body)
+    while todo:
+        node = todo.pop()
+        yield node
+        if isinstance(node, ast.If | ast.Try | ast.With):
+            for field in ("body", "orelse", "finalbody", "handlers"):
+                todo.extend(getattr(node, field, []))
+        elif isinstance(node, ast.ExceptHandler):
+            todo.extend(node.body)
 
 
 def imported_modules(path: Path) -> set[str]:
@@ -70,9 +104,124 @@ def _sources():
     return sorted(p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py"))
 
 
+def _layer_violations(path: Path) -> list[str]:
+    name = _module_name(path)
+    if name.split(".")[0] != "jaxpalp":
+        return []
+    own = layer(name)
+    return [f"{name} ({LAYERS[own]}) imports {mod} ({LAYERS[layer(mod)]})"
+            for mod in sorted(imported_modules(path))
+            if mod.split(".")[0] == "jaxpalp" and layer(mod) > own]
+
+
+def import_graph(sources) -> dict[str, set[str]]:
+    """Module -> the project modules it imports when it is imported. ``from pkg import
+    name`` is an edge to the module ``pkg.name`` where that is one, else to ``pkg``."""
+    names = {_module_name(p) for p in sources}
+    graph = {}
+    for path in sources:
+        name = _module_name(path)
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        edges = set()
+        for node in _top_level(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Import):
+                edges.update(a.name for a in node.names if a.name in names)
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = package.split(".")
+                    base = base[: len(base) - (node.level - 1)]
+                    mod = ".".join(base + ([node.module] if node.module else []))
+                else:
+                    mod = node.module or ""
+                for alias in node.names:
+                    sub = f"{mod}.{alias.name}"
+                    if sub in names:
+                        edges.add(sub)
+                    elif mod in names:
+                        edges.add(mod)
+        graph[name] = edges - {name}
+    return graph
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One cycle of ``graph`` (its modules in order, the first repeated at the end), or
+    None."""
+    state: dict[str, int] = {}  # 1: on the stack, 2: done
+    stack: list[str] = []
+
+    def visit(node):
+        state[node] = 1
+        stack.append(node)
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == 1:
+                return stack[stack.index(nxt):] + [nxt]
+            if nxt not in state:
+                found = visit(nxt)
+                if found:
+                    return found
+        stack.pop()
+        state[node] = 2
+        return None
+
+    for node in sorted(graph):
+        if node not in state:
+            found = visit(node)
+            if found:
+                return found
+    return None
+
+
 def test_every_package_keeps_the_import_rule():
     bad = [v for p in _sources() for v in _violations(p)]
     assert not bad, "import rule broken:\n" + "\n".join(bad)
+
+
+def test_jaxpalp_layers_import_only_downward():
+    bad = [v for p in _sources() for v in _layer_violations(p)]
+    assert not bad, "layer rule broken:\n" + "\n".join(bad)
+
+
+def test_the_module_import_graph_has_no_cycle():
+    sources = _sources() + sorted((ROOT / "benchmarks").glob("*.py"))
+    cycle = find_cycle(import_graph(sources))
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+@pytest.mark.parametrize(
+    "files, expected",
+    [
+        ({"a.py": "from . import b\n", "b.py": "from .a import x\n"}, ["a", "b"]),
+        ({"a.py": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from .b import B\n",
+          "b.py": "from .a import A\n"}, ["a", "b"]),
+        ({"a.py": "import jaxpalp.sub.b\n", "b.py": "from jaxpalp.sub import a\n"}, ["a", "b"]),
+        ({"a.py": "def f():\n    from .b import B\n", "b.py": "from .a import A\n"}, None),
+        ({"__init__.py": "from .a import A\n", "a.py": "from . import b\n", "b.py": "X = 1\n"},
+         None),
+    ],
+)
+def test_the_cycle_check_sees_top_level_cycles_only(tmp_path, monkeypatch, files, expected):
+    pkg = tmp_path / "jaxpalp" / "sub"
+    pkg.mkdir(parents=True)
+    for name, text in files.items():
+        (pkg / name).write_text(text)
+    monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
+    cycle = find_cycle(import_graph(sorted(pkg.glob("*.py"))))
+    if expected is None:
+        assert cycle is None
+    else:
+        assert cycle is not None
+        assert sorted({m.rpartition(".")[2] for m in cycle}) == expected
+
+
+def test_the_layer_check_sees_an_upward_import(tmp_path, monkeypatch):
+    pkg = tmp_path / "jaxpalp" / "sim"
+    pkg.mkdir(parents=True)
+    (pkg / "x.py").write_text("def f():\n    from ..studies import episodes\n")
+    monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
+    assert _layer_violations(pkg / "x.py") == [
+        "jaxpalp.sim.x (jaxpalp.sim) imports jaxpalp.studies (jaxpalp.studies)",
+        "jaxpalp.sim.x (jaxpalp.sim) imports jaxpalp.studies.episodes (jaxpalp.studies)",
+    ]
 
 
 def test_the_command_line_package_exists_and_is_the_composition_root():

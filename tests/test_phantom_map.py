@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from jaxpalp.phantom_map import (
+from jaxpalp.lab.phantom_map import (
     PHANTOM_SCHEMA,
     default_map,
     from_dict,

@@ -265,7 +265,7 @@ def test_aborted_session_shows_its_cause_and_partial_recording(logs, browser):
 
 @needs_browser
 def test_calibration_progress_eta_and_distributions(logs, browser):
-    from jaxpalp.calibration_plan import format_duration
+    from jaxpalp.lab.calibration_plan import format_duration
 
     plan = calibration_plan()
     header, records, _ = read_log(logs["cal"])

@@ -30,8 +30,8 @@ class CalFeatures:
 
 
 def calibration_plan():
-    from jaxpalp.calibration_plan import make_plan
-    from jaxpalp.phantom_map import default_map
+    from jaxpalp.lab.calibration_plan import make_plan
+    from jaxpalp.lab.phantom_map import default_map
 
     return make_plan(default_map(), "sites:1,1", stiffnesses=[0.68, 0.87], seed=3)
 
@@ -43,7 +43,7 @@ def _make(d: Path) -> None:
     from hw.simrig import SimRig
     from jaxpalp import Controller
     from jaxpalp.io import load_synthetic_tables
-    from jaxpalp.phantom_map import default_map, to_sim_phantom
+    from jaxpalp.lab.phantom_map import default_map, to_sim_phantom
 
     grid, tables, _ = load_synthetic_tables()
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"])

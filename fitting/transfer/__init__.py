@@ -27,7 +27,7 @@ Modules, one concern each:
 - :mod:`.fewshot`: :func:`split_trials`, :func:`few_shot` (resampling simulated campaigns),
   :func:`few_shot_cells` (a campaign's sweeps at planned cells).
 - :mod:`.evaluation`: :func:`controller_grid`, :func:`closed_loop` (on
-  ``jaxpalp.evaluation``'s batched episodes).
+  ``jaxpalp.studies.episodes``'s batched episodes).
 - :mod:`.library`: :func:`library_design`, :func:`simulate_library` (simulated phantoms
   spanning the covariates).
 - :mod:`.covariate`: the covariate-conditioned likelihood (:mod:`models.covariate`):
@@ -59,9 +59,9 @@ from .covariate import (
     save_covariate_model,
     zero_shot,
 )
-from .evaluation import PREDICTIVE_DRAWS, closed_loop, controller_grid
 from .fewshot import FEW_SHOT_DESIGNS, few_shot, few_shot_cells, split_trials
 from .hierarchy import PAD_SIZES, SHAPE_SD_FLOOR, shape_prior
+from .holdout import PREDICTIVE_DRAWS, closed_loop, controller_grid
 from .inputs import MIN_SWEEPS, MIN_SWEEPS_PER_DIRECTION, check_compatible, load_new_calibration
 from .library import LIBRARY_SPAN, library_covariates, library_design, simulate_library
 from .population import (

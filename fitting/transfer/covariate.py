@@ -19,7 +19,7 @@ covariates, and its file.
 - :func:`population_for`: the moment-matched normal of the same predictive of phi, the
   population prior of :func:`fitting.transfer.transfer`; :func:`few_shot_transfer` is
   today's transfer path with it (the shared shape and the covariates' prediction).
-- :func:`covariates_from_map`: a phantom map's covariates (``jaxpalp.phantom_map``).
+- :func:`covariates_from_map`: a phantom map's covariates (``jaxpalp.lab.phantom_map``).
 - :func:`save_covariate_model` / :func:`load_covariate_model`: one netCDF likelihood-model
   file (schema ``jaxpalp.likelihood_model``) whose draws are the shared shape's and whose
   ``fit_info["covariate"]`` block (schema ``jaxpalp.covariate_model``) holds the
@@ -482,7 +482,7 @@ def _jsonable(c):
 def covariates_from_map(phantom_map, *, speed_mm_s: float | None = None,
                         indentation_mm: dict | None = None,
                         shear_modulus_kpa: float | None = None) -> dict[str, dict]:
-    """The covariates of a phantom map (``jaxpalp.phantom_map.PhantomMap`` or a path) by
+    """The covariates of a phantom map (``jaxpalp.lab.phantom_map.PhantomMap`` or a path) by
     direction.
 
     Thickness: the map's ``thickness_mm``. Nodule diameter: its nodules' (one diameter;
@@ -494,7 +494,7 @@ def covariates_from_map(phantom_map, *, speed_mm_s: float | None = None,
     Raises:
         ValueError: nodules of several diameters, a bad value (named).
     """
-    from jaxpalp.phantom_map import PhantomMap, load_map
+    from jaxpalp.lab.phantom_map import PhantomMap, load_map
     from jaxpalp.sim.protocol import default_protocol
 
     m = phantom_map if isinstance(phantom_map, PhantomMap) else load_map(phantom_map)

@@ -14,9 +14,9 @@ line, or a header replaced by another schema, is reported as the state's ``error
 :func:`session_state` and :func:`calibration_state` turn (header, records) into the plain
 JSON the page draws: the per-sweep table (direction, stiffness, prominence, P(N), max
 P(d), information gain, compute time), P(d) after each sweep with its Eq. 5 estimate and
-90 % credible interval (:func:`jaxpalp.metrics.credible_interval`), the sweep lines, the
+90 % credible interval (:func:`jaxpalp.studies.metrics.credible_interval`), the sweep lines, the
 status; for a calibration, progress, the rig time left
-(:meth:`jaxpalp.calibration_plan.CalibrationPlan.sweep_s` of the sweeps not logged) and
+(:meth:`jaxpalp.lab.calibration_plan.CalibrationPlan.sweep_s` of the sweeps not logged) and
 the logged prominences per direction, stiffness and condition. Plain Python and numpy: no
 JAX.
 """
@@ -196,7 +196,7 @@ def _status(records: list[dict], result_type: str = "result") -> dict:
 
 def depth_summary(p_depth, depths_mm) -> dict:
     """Eq. 5 estimate and the central 90 % interval (mm) of one P(d)."""
-    from jaxpalp.metrics import credible_interval
+    from jaxpalp.studies.metrics import credible_interval
 
     p = np.asarray(p_depth, np.float64)
     d = np.asarray(depths_mm, np.float64)
@@ -269,7 +269,7 @@ def calibration_state(header: dict, records: list[dict]) -> dict:
     quality), counts ({direction: {stiffness: {condition: n}}}), last (the latest sweep
     record's cell and recording).
     """
-    from jaxpalp.calibration_plan import CalibrationPlan, PlannedSweep, format_duration
+    from jaxpalp.lab.calibration_plan import CalibrationPlan, PlannedSweep, format_duration
 
     plan = header["plan"]
     planned = tuple(PlannedSweep(**{**s, "start_mm": tuple(s["start_mm"])})

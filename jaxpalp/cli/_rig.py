@@ -35,7 +35,7 @@ def add_phantom_arguments(p) -> None:
 
 
 def add_map_argument(p, help_text: str | None = None) -> None:
-    """``--phantom MAP.json``: a phantom map (``jaxpalp.phantom_map``) for the simulated rig."""
+    """``--phantom MAP.json``: a phantom map (``jaxpalp.lab.phantom_map``) for the simulated rig."""
     p.add_argument("--phantom", default=None, metavar="MAP.json",
                    help=help_text or "simulated rig: a phantom map (schema jaxpalp.phantom) "
                                      "whose nodules and surface the simulator uses, instead "
@@ -64,10 +64,10 @@ def safety(args):
 
 
 def map_sim_rig(args, phantom_map, grid, tables):
-    """The ``hw.simrig.SimRig`` of a :class:`jaxpalp.phantom_map.PhantomMap` (its nodules,
+    """The ``hw.simrig.SimRig`` of a :class:`jaxpalp.lab.phantom_map.PhantomMap` (its nodules,
     thickness, material and surface) with the rig options (seed, model, safety, pace)."""
     from hw.simrig import SimRig
-    from jaxpalp.phantom_map import to_sim_phantom
+    from jaxpalp.lab.phantom_map import to_sim_phantom
 
     return SimRig(seed=args.seed, model=args.sim_model, grid=grid, tables=tables,
                   safety=safety(args), pace=args.sim_pace,
@@ -80,7 +80,7 @@ def sim_rig(args, grid, tables):
     from hw.simrig import SimRig
 
     if getattr(args, "phantom", None):
-        from jaxpalp.phantom_map import load_map
+        from jaxpalp.lab.phantom_map import load_map
 
         return map_sim_rig(args, load_map(args.phantom), grid, tables)
     depth = None if args.no_nodule else args.depth

@@ -8,7 +8,7 @@
                       --log DIR --out CAMPAIGN.nc [--resume] [--dry-run] [--collect]
     jaxpalp calibrate --plan PLAN.json --phantom MAP.json --log DIR --out CAMPAIGN.nc
 
-The plan (:func:`jaxpalp.calibration_plan.make_plan` on the phantom map, or a saved plan:
+The plan (:func:`jaxpalp.lab.calibration_plan.make_plan` on the phantom map, or a saved plan:
 ``--plan`` runs the JSON that ``--dry-run --save-plan`` or ``jaxpalp transfer --plan N
 --plan-out`` wrote, on the map it was placed on) is checked
 against the safety limits before anything moves, then run by
@@ -18,7 +18,7 @@ with the rig time left). ``--dry-run`` prints the plan's counts and rig-time est
 campaign of ``--log``: options not given are the log's, options given must match it.
 ``--collect`` writes the campaign of ``--log`` as it stands (a partial one has NaN where
 nothing was measured) without sweeping. Without ``--phantom``, the shipped map of the
-simulator's calibration phantom (``jaxpalp.phantom_map.default_map``).
+simulator's calibration phantom (``jaxpalp.lab.phantom_map.default_map``).
 
 Exit codes: 0 completed (campaign written), 3 stopped by a safety abort (resume after
 looking), 1 rig error, 2 bad input (nothing moved), 130 interrupted (resume).
@@ -78,7 +78,7 @@ def _resolve(args, stored: dict | None) -> None:
 
 
 def _phantom(args, header: dict | None):
-    from jaxpalp.phantom_map import default_map, from_dict, load_map
+    from jaxpalp.lab.phantom_map import default_map, from_dict, load_map
 
     if args.phantom:
         return load_map(args.phantom)
@@ -100,7 +100,7 @@ def _check_plan_file_options(args) -> None:
 
 def _saved_plan(args, phantom, header: dict | None):
     """The plan of ``--plan`` (on --resume: the one the log holds), on its phantom."""
-    from jaxpalp.calibration_plan import load_plan, plan_from_dict
+    from jaxpalp.lab.calibration_plan import load_plan, plan_from_dict
 
     plan = (plan_from_dict(header["plan"], "log.plan") if header is not None
             else load_plan(args.plan))
@@ -116,8 +116,8 @@ def _saved_plan(args, phantom, header: dict | None):
 
 
 def _plan(args, phantom, header: dict | None = None):
-    from jaxpalp.calibration_plan import make_plan
     from jaxpalp.grid import PAPER_STIFFNESSES
+    from jaxpalp.lab.calibration_plan import make_plan
 
     if args.plan is not None:
         return _saved_plan(args, phantom, header)
@@ -187,7 +187,7 @@ def _collect(args) -> int:
 
 def run(args) -> int:
     """Plan, check, run (or resume), write the campaign; the exit code."""
-    from jaxpalp.calibration_plan import DEFAULT_OVERHEAD_S, format_duration
+    from jaxpalp.lab.calibration_plan import DEFAULT_OVERHEAD_S, format_duration
 
     if args.collect:
         return _collect(args)
@@ -293,7 +293,7 @@ def add_arguments(p) -> None:
                    help="sweep speed (mm/s, default 30)")
     p.add_argument("--overhead", type=float, default=None, metavar="S",
                    help="rig time per sweep besides its periods, for the estimate (s; "
-                        "default jaxpalp.calibration_plan.DEFAULT_OVERHEAD_S)")
+                        "default jaxpalp.lab.calibration_plan.DEFAULT_OVERHEAD_S)")
     p.add_argument("--log", default=None, metavar="DIR", help="run log directory")
     p.add_argument("--out", default=None, metavar="CAMPAIGN.nc",
                    help="where to write the campaign (schema jaxpalp.campaign)")

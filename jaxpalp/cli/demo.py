@@ -56,7 +56,7 @@ def _trace_states(ctrl, cells, key):
     import jax
 
     from jaxpalp import sim
-    from jaxpalp.evaluation import trace_level
+    from jaxpalp.studies.episodes import trace_level
 
     phantom = sim.ecoflex_phantom(
         surface=sim.random_surface(jax.random.fold_in(key, 99)),

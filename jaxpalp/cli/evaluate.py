@@ -1,6 +1,6 @@
 """``jaxpalp evaluate``: the paper's evaluation in simulation, written as a report.
 
-The study is :func:`fitting.evaluation.run_study`; this module chooses its inputs (the
+The study is :func:`fitting.policy_study.run_study`; this module chooses its inputs (the
 model, the KDE route's training campaign, the held-out campaign) from the options and
 writes ``report.md``, ``summary.json`` and the figures (:func:`write_report`; the figures
 need the ``plot`` extra).
@@ -19,7 +19,7 @@ def write_report(study, out_dir) -> dict:
     """Write ``summary.json``, ``report.md`` and the figures of a study into ``out_dir``.
 
     Args:
-        study: a :class:`fitting.evaluation.Study`.
+        study: a :class:`fitting.policy_study.Study`.
         out_dir: the output folder (created).
 
     Returns:
@@ -102,7 +102,7 @@ def run(args) -> int:
     import models
     from fitting.data import from_campaign, load_calibration
     from fitting.distributed import campaign
-    from fitting.evaluation import EvalConfig, run_study
+    from fitting.policy_study import EvalConfig, run_study
     from jaxpalp.controller import RULES, Thresholds
     from jaxpalp.io import machine_description
     from jaxpalp.sim.campaign_io import load_campaign

@@ -147,7 +147,7 @@ def _run(args, limits, out, emit) -> int:
     import json
 
     from hw.errors import RigError
-    from hw.plan import ExplorationPlan
+    from hw.exploration import ExplorationPlan
     from hw.runlog import RunLogBusy
     from hw.runner import resume, run_session
     from jaxpalp.controller import Controller

@@ -3,7 +3,7 @@ markdown and its trade-off plot.
 
 Plotting needs matplotlib, the ``plot`` extra (``pip install 'jaxpalp[plot]'``); it is
 imported only when a figure is drawn. The markdown is plain text from the results of
-:func:`fitting.evaluation.run_study`.
+:func:`fitting.policy_study.run_study`.
 """
 
 from __future__ import annotations

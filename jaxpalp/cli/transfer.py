@@ -5,7 +5,7 @@ NEW_CALIBRATION is a tidy CSV (``direction,stiffness_nm_per_rad,depth_mm,promine
 empty depth = no nodule) or a campaign ``.nc``; single sweeps per cell are accepted.
 
 With a covariate model (``fitting.transfer.fit_covariate_model``) and ``--phantom MAP.json``
-(``jaxpalp.phantom_map``): without NEW_CALIBRATION, the zero-shot model of the described
+(``jaxpalp.lab.phantom_map``): without NEW_CALIBRATION, the zero-shot model of the described
 phantom (``fitting.transfer.zero_shot``: no sweeps, the latent tissue effect integrated
 over its population spread); with it, the few-shot transfer conditioned on the phantom's
 covariates (``fitting.transfer.few_shot_transfer``). With ``--plan N --plan-out
@@ -89,9 +89,9 @@ def _active_plan(args) -> int:
         raise SystemExit(f"jaxpalp transfer: --plan: expected N >= 1 sweeps, got "
                          f"{args.plan}")
     from fitting.transfer import active_plan, covariate_model_of
-    from jaxpalp.calibration_plan import condition_targets, plan_from_cells
     from jaxpalp.grid import PAPER_STIFFNESSES
-    from jaxpalp.phantom_map import load_map
+    from jaxpalp.lab.calibration_plan import condition_targets, plan_from_cells
+    from jaxpalp.lab.phantom_map import load_map
     from models.fitted import read_netcdf
 
     cm = covariate_model_of(read_netcdf(args.source), args.source)
@@ -181,7 +181,7 @@ def add_arguments(p) -> None:
     p.add_argument("--out", default=None, metavar="NEW.nc",
                    help="the new model's file (required unless --plan)")
     p.add_argument("--phantom", default=None, metavar="MAP.json",
-                   help="the new phantom's map (jaxpalp.phantom_map): its covariates for a "
+                   help="the new phantom's map (jaxpalp.lab.phantom_map): its covariates for a "
                         "covariate model SOURCE.nc")
     p.add_argument("--speed-mm-s", type=float, default=None,
                    help="with --phantom: the sweep speed (default: the protocol's, 30)")

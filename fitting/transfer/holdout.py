@@ -46,7 +46,7 @@ def closed_loop(
     """Closed-loop palpation of a held-out campaign with ``model``'s predictive tables.
 
     ``n_episodes`` episodes per case (a nodule at 2, 4, 6, 8 mm, and none), each sweep
-    resampling a held-out trial (``jaxpalp.evaluation.campaign_sense``, batched by
+    resampling a held-out trial (``jaxpalp.studies.episodes.campaign_sense``, batched by
     ``run_batched``, scored by ``summarise``: the depth RMSE is over the detected
     episodes, detection is P(N) >= ``thresholds.p_nodule``). The tables are
     ``models.predictive_table(model, grid, direction, n_draws)``, so the remaining
@@ -58,10 +58,10 @@ def closed_loop(
         dict: rmse_mm, max_abs_error_mm, detection_rate, false_positive_rate,
         median_sweeps, and ``summary`` (``summarise``'s per-case dict).
     """
-    from jaxpalp.evaluation import campaign_episode, protocol_cells, run_batched
-    from jaxpalp.metrics import summarise
+    from jaxpalp.studies.episodes import campaign_episode, protocol_cells, run_batched
+    from jaxpalp.studies.metrics import summarise
 
-    from ..evaluation import CASE_DEPTHS_MM, condition_lookup, held_out_prominences
+    from ..policy_study import CASE_DEPTHS_MM, condition_lookup, held_out_prominences
 
     grid = controller_grid(held_out) if grid is None else grid
     prom = jnp.asarray(held_out_prominences(held_out, grid))

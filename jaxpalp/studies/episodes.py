@@ -18,7 +18,7 @@ Every batch goes through :func:`run_batched` with one episode form, ``(builder, 
 (:func:`table_episode`, :func:`campaign_episode`, :func:`trace_episode`).
 
 The metrics of the outcomes (accuracy, effort, coverage of the credible intervals, P(N)
-reliability) are :mod:`jaxpalp.metrics`, re-exported here (``summarise`` ...).
+reliability) are :mod:`jaxpalp.studies.metrics`, re-exported here (``summarise`` ...).
 """
 
 from __future__ import annotations
@@ -33,43 +33,13 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxtyping import Array, Float, Int
 
-from .controller import Controller, ControllerState, Sense, run_episode, table_sense
-from .sensor import MixtureTable
+from ..controller import Controller, ControllerState, Sense, run_episode, table_sense
+from ..sensor import MixtureTable
+from .metrics import Outcome
 
 #: ``builder(ctrl, params, key, cell) -> final ControllerState``: one episode, for
 #: :func:`run_batched`.
 EpisodeBuilder = Callable[[Controller, object, Array, Int[Array, ""]], ControllerState]
-
-
-class Outcome(NamedTuple):
-    """Per-episode outcome of a batch (numpy arrays, leading axis = episode).
-
-    Attributes:
-        cell: the hidden truth: depth index, or n_depth for no nodule.
-        p_nodule: final P(N).
-        p_nodule_first: P(N) after the first (lateral) sweep.
-        depth_mm: final depth estimate (Eq. 5).
-        max_p_depth: final max P(d).
-        x_mm, y_mm: final position estimate (NaN if never localised).
-        sweeps: sweeps taken.
-        n_rejected: rejected observations.
-        p_depth: final P(d) on the grid, (n_episodes, n_depth).
-        true_depth_mm: the hidden true depth (mm), NaN without a nodule: the cell's grid
-            depth, or a continuous depth drawn per episode (:func:`trace_level` with
-            ``depth_range_mm``).
-    """
-
-    cell: np.ndarray
-    p_nodule: np.ndarray
-    p_nodule_first: np.ndarray
-    depth_mm: np.ndarray
-    max_p_depth: np.ndarray
-    x_mm: np.ndarray
-    y_mm: np.ndarray
-    sweeps: np.ndarray
-    n_rejected: np.ndarray
-    p_depth: np.ndarray | None = None
-    true_depth_mm: np.ndarray | None = None
 
 
 def outcome(ctrl: Controller, states: ControllerState, cells) -> Outcome:
@@ -296,7 +266,7 @@ def trace_episode(ctrl: Controller, params, key, cell, *, probe, lateral_protoco
     or, where the depth range ``(lo, hi)`` (mm) has ``hi > lo``, a depth drawn uniformly
     in it (:func:`trace_depth`), and a random position with a random lateral line
     (:func:`trace_geometry`); the sweeps are simulated raw and processed by the signal
-    pipeline (:func:`jaxpalp.trace_sense.trace_sense`).
+    pipeline (:func:`jaxpalp.studies.trace_sense.trace_sense`).
     """
     from .trace_sense import trace_sense
 
@@ -326,7 +296,7 @@ _TRACE_BUILDERS: dict = {}
 @functools.lru_cache(maxsize=1)
 def _default_protocols():
     """The paper's (lateral, longitudinal) protocols, made once (one builder for them)."""
-    from . import sim
+    from .. import sim
 
     return sim.lateral_protocol(), sim.longitudinal_protocol()
 
@@ -356,7 +326,7 @@ def trace_level(
     depth_range_mm: tuple[float, float] | None = None,
     **kwargs,
 ) -> tuple[Outcome, np.ndarray, ControllerState]:
-    """Episodes on raw simulated sweeps (``jaxpalp.trace_sense``), batched and sharded.
+    """Episodes on raw simulated sweeps (``jaxpalp.studies.trace_sense``), batched and sharded.
 
     Each episode places one nodule (its cell's depth, or a continuous depth drawn
     uniformly in ``depth_range_mm``; none for the no-nodule cell) at a random position

@@ -26,8 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .controller import LATERAL, Action, ControllerState
-from .grid import Grid
+from ..controller import LATERAL, Action, ControllerState
+from ..grid import Grid
 
 
 def trace_sense(
@@ -53,8 +53,8 @@ def trace_sense(
         The sensing function; x_n and y_n are NaN where a sweep does not measure them
         (y_n of a longitudinal sweep).
     """
-    from .signal import SignalParams, process_arrays
-    from .sim import simulate_raw
+    from ..signal import SignalParams, process_arrays
+    from ..sim import simulate_raw
 
     params = SignalParams() if signal_params is None else signal_params
     levels = jnp.asarray(grid.stiffnesses, jnp.float32)

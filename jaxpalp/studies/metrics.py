@@ -1,6 +1,7 @@
 """Metrics of batched palpation episodes: accuracy, effort and the calibration of the belief.
 
-:func:`summarise` turns the per-episode outcomes of :mod:`jaxpalp.evaluation` into metrics
+:func:`summarise` turns the per-episode outcomes (:class:`Outcome`, of the batched
+episodes of :mod:`jaxpalp.studies.episodes`) into metrics
 per case (true depth, or no nodule), per 1 mm bin of the true depth and overall: detection
 rate, false-positive rate, P(N) after the first lateral sweep, depth RMSE and worst absolute
 error over the detected episodes (Eq. 5 against the truth), sweeps, final max P(d), (x, y)
@@ -11,12 +12,42 @@ table of the final P(N) (:func:`reliability`). Plain numpy on the host.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import NamedTuple
 
 import numpy as np
 
-if TYPE_CHECKING:  # the outcomes come from jaxpalp.evaluation, which re-exports this module
-    from .evaluation import Outcome
+
+class Outcome(NamedTuple):
+    """Per-episode outcome of a batch (numpy arrays, leading axis = episode).
+
+    Attributes:
+        cell: the hidden truth: depth index, or n_depth for no nodule.
+        p_nodule: final P(N).
+        p_nodule_first: P(N) after the first (lateral) sweep.
+        depth_mm: final depth estimate (Eq. 5).
+        max_p_depth: final max P(d).
+        x_mm, y_mm: final position estimate (NaN if never localised).
+        sweeps: sweeps taken.
+        n_rejected: rejected observations.
+        p_depth: final P(d) on the grid, (n_episodes, n_depth).
+        true_depth_mm: the hidden true depth (mm), NaN without a nodule: the cell's grid
+            depth, or a continuous depth drawn per episode
+            (:func:`jaxpalp.studies.episodes.trace_level` with ``depth_range_mm``).
+    """
+
+    cell: np.ndarray
+    p_nodule: np.ndarray
+    p_nodule_first: np.ndarray
+    depth_mm: np.ndarray
+    max_p_depth: np.ndarray
+    x_mm: np.ndarray
+    y_mm: np.ndarray
+    sweeps: np.ndarray
+    n_rejected: np.ndarray
+    p_depth: np.ndarray | None = None
+    true_depth_mm: np.ndarray | None = None
+
+
 
 DEPTH_BINS_MM = (2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0)
 """Edges (mm) of the per-bin depth metrics: [2, 3), [3, 4), ..., [7, 8]."""

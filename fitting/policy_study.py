@@ -6,11 +6,11 @@ and no nodule. The likelihoods are fitted on a *training* campaign; the episodes
 noise: "nodules not used for fitting"). Two fidelities:
 
 - **prominence level**: every sweep resamples a trial of the held-out campaign at the
-  action's (direction, stiffness, condition) (:func:`jaxpalp.evaluation.campaign_sense`):
+  action's (direction, stiffness, condition) (:func:`jaxpalp.studies.episodes.campaign_sense`):
   the empirical distribution of simulated sweeps, no model in between; thousands of
   episodes per configuration, batched and sharded.
 - **trace level** (:func:`trace_evaluation`): raw simulated sweeps through the signal
-  pipeline inside the episode loop (:func:`jaxpalp.evaluation.trace_level`), in two
+  pipeline inside the episode loop (:func:`jaxpalp.studies.episodes.trace_level`), in two
   designs: the nodule at the calibrated depths, and at depths drawn uniformly in
   [2, 8] mm (between the calibrated ones). The prominence level stays at the calibrated
   depths: a campaign exists only there.
@@ -38,7 +38,8 @@ import numpy as np
 from jaxpalp import Controller, Grid, Thresholds
 from jaxpalp.batch import DEFAULT_LANES, run_episodes
 from jaxpalp.controller import RULES
-from jaxpalp.evaluation import (
+from jaxpalp.grid import ZERO_POINTS
+from jaxpalp.studies.episodes import (
     campaign_episode,
     campaign_sense,
     chunk_size,
@@ -46,8 +47,7 @@ from jaxpalp.evaluation import (
     run_batched,
     run_chunks,
 )
-from jaxpalp.grid import ZERO_POINTS
-from jaxpalp.metrics import summarise
+from jaxpalp.studies.metrics import summarise
 from jaxpalp.summary import result_dict, sweep_rows
 
 from . import distributed
@@ -118,7 +118,7 @@ def _chunk(ctrl: Controller) -> int:
 
 @functools.partial(jax.jit, static_argnames=("lanes",))
 def _campaign_lanes(ctrl: Controller, prominence, look, keys, cells, lanes: int):
-    """:func:`jaxpalp.evaluation.campaign_episode` of every (key, cell), on refilled lanes
+    """:func:`jaxpalp.studies.episodes.campaign_episode` of every (key, cell), on refilled lanes
     (:func:`jaxpalp.batch.run_episodes`); one program per (controller configuration,
     shapes, lanes)."""
 
@@ -152,7 +152,7 @@ def campaign_lanes(ctrl: Controller, cells, key, prominence, look, *, chunk: int
 def _run_campaign(ctrl: Controller, cells, key, prominence, look, *, chunk: int,
                   progress: bool = False, desc: str = "episodes"):
     """The campaign episodes of ``cells``: on refilled lanes (:func:`campaign_lanes`) in a
-    one-device process; sharded over the devices (``jaxpalp.evaluation.run_batched``) or
+    one-device process; sharded over the devices (``jaxpalp.studies.episodes.run_batched``) or
     split over the processes of a jax.distributed job (``distributed.run_batched``)
     otherwise, vmapped. The same episodes either way."""
     episode = (campaign_episode, (prominence, look))
@@ -234,7 +234,7 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
 
     The phantom's surface is the held-out campaign's (``random_surface`` of the test
     seed); every episode places its nodule and lateral line at random
-    (``jaxpalp.evaluation.trace_geometry``). Each rule runs both :data:`TRACE_DESIGNS`
+    (``jaxpalp.studies.episodes.trace_geometry``). Each rule runs both :data:`TRACE_DESIGNS`
     on the same episode keys (one compiled program per rule): the calibrated depths,
     and uniform depths in [2, 8] mm (as many nodule episodes, each case's count times
     four); with ``cfg.site_fit``, each rule again with the site effect of the
@@ -245,7 +245,7 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
         the calibrated design's (as before)}.
     """
     from jaxpalp import sim
-    from jaxpalp.evaluation import trace_level
+    from jaxpalp.studies.episodes import trace_level
 
     surface = sim.random_surface(jax.random.key(test_seed))
     phantom = sim.ecoflex_phantom(surface=surface, nodule_depth_mm=[5.0], nodule_x_mm=[0.0],

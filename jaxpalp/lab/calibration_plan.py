@@ -51,10 +51,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .grid import DIRECTIONS, PAPER_STIFFNESSES, PROBE_STIFFNESS_RANGE, check_direction
-from .io import check_schema
+from ..grid import DIRECTIONS, PAPER_STIFFNESSES, PROBE_STIFFNESS_RANGE, check_direction
+from ..io import check_schema
+from ..sim.campaign_io import CONDITION_DEPTHS_MM, CONDITIONS
 from .phantom_map import PhantomMap
-from .sim.campaign_io import CONDITION_DEPTHS_MM, CONDITIONS
 
 PLAN_SCHEMA = "jaxpalp.calibration_plan"
 PLAN_SCHEMA_VERSION = 1
@@ -204,7 +204,7 @@ def sweep_duration_s(sweep: PlannedSweep) -> float:
     """The periods of one sweep (s): approach P1, indentation P2 and hold P4 of the
     direction's protocol (``jaxpalp.sim.protocol``) and the sweep P3 at its length and
     speed."""
-    from .sim.protocol import default_protocol
+    from ..sim.protocol import default_protocol
 
     p = default_protocol(sweep.direction)
     return p.approach_s + p.indent_s + p.hold_s + sweep.length_mm / sweep.speed_mm_per_s

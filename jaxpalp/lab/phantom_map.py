@@ -1,7 +1,7 @@
 """Phantom maps: where a phantom's nodules and no-nodule sites are, as a JSON file.
 
 A map is what a lab measures once about its phantom (with calipers, or from the mould) so
-that a calibration protocol (:mod:`jaxpalp.calibration_plan`) can place every sweep: the
+that a calibration protocol (:mod:`jaxpalp.lab.calibration_plan`) can place every sweep: the
 phantom's extent and thickness, its tissue, its nodules (centre x, y, depth to the top
 of the sphere, diameter, optional label), its no-nodule sites and, optionally, the sweep
 lines the protocol may use over each of them. The simulator reads the same file
@@ -39,8 +39,8 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
-from .grid import DIRECTIONS
-from .io import check_schema
+from ..grid import DIRECTIONS
+from ..io import check_schema
 
 PHANTOM_SCHEMA = "jaxpalp.phantom"
 PHANTOM_SCHEMA_VERSION = 1
@@ -356,7 +356,7 @@ def to_sim_phantom(m: PhantomMap, surface=None):
     """
     import jax
 
-    from .sim.phantom import ecoflex_phantom, random_surface
+    from ..sim.phantom import ecoflex_phantom, random_surface
 
     sim = dict(m.simulation)
     if surface is None:
