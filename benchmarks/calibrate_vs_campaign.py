@@ -25,7 +25,7 @@ import numpy as np
 def calibrate_path(ks, rough: bool, log_dir: str):
     from hw.calibrate import campaign_from_log, run_calibration
     from hw.simrig import SimRig
-    from jaxpalp.lab.calibration_plan import make_plan
+    from jaxpalp.lab.calibration_design import make_plan
     from jaxpalp.lab.phantom_map import default_map, from_dict, to_sim_phantom
 
     doc = default_map().to_dict()

@@ -790,7 +790,7 @@ def run_covariate(reduced: bool = False, *, cache: str | os.PathLike | None = No
 
 def _cells_of(cal) -> list[tuple[str, str, float]]:
     """(direction, condition, stiffness) of each sweep of a few-shot calibration."""
-    from jaxpalp.lab.calibration_plan import condition_of_depth
+    from jaxpalp.lab.calibration_design import condition_of_depth
 
     return [(str(d), "none" if not np.isfinite(dd) else condition_of_depth(float(dd)),
              float(k)) for d, k, dd in zip(cal.direction, cal.stiffness_nm_per_rad,

@@ -20,12 +20,8 @@ from scipy import integrate, stats
 
 from fitting import transfer as T
 from fitting.transfer.active import GAIN_FLOOR, NodeTables
-from jaxpalp.lab.calibration_plan import (
-    PLAN_SCHEMA,
-    load_plan,
-    plan_from_cells,
-    plan_from_dict,
-)
+from jaxpalp.lab.calibration_design import plan_from_cells
+from jaxpalp.lab.calibration_plan import PLAN_SCHEMA, load_plan, plan_from_dict
 from jaxpalp.lab.phantom_map import default_map, save_map
 from models.fitted import DirectionFit, FittedModel
 

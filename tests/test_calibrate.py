@@ -15,7 +15,7 @@ from hw.runlog import RECORDS_FILE, RunLogWarning, read_log
 from hw.safety import SafetyLimits
 from hw.simrig import SimRig
 from jaxpalp.cli import main
-from jaxpalp.lab.calibration_plan import make_plan
+from jaxpalp.lab.calibration_design import make_plan
 from jaxpalp.lab.phantom_map import default_map, to_sim_phantom
 from jaxpalp.sim.campaign_io import load_campaign, quality_names, save_campaign
 

@@ -22,7 +22,7 @@ from scipy.stats import mannwhitneyu
 
 from hw.calibrate import campaign_from_log, run_calibration, sweep_features
 from hw.simrig import SimRig
-from jaxpalp.lab.calibration_plan import make_plan
+from jaxpalp.lab.calibration_design import make_plan
 from jaxpalp.lab.phantom_map import default_map, from_dict, to_sim_phantom
 from jaxpalp.sim.campaign import campaign, unstack
 

@@ -9,7 +9,7 @@ import pytest
 from hw.rig import SweepCommand
 from hw.safety import DEFAULT_SAFETY, check_command
 from jaxpalp.grid import PAPER_STIFFNESSES
-from jaxpalp.lab.calibration_plan import make_plan, parse_design
+from jaxpalp.lab.calibration_design import make_plan, parse_design
 from jaxpalp.lab.phantom_map import default_map, from_dict
 
 MAP = default_map()

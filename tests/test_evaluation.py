@@ -128,8 +128,8 @@ def test_results_do_not_depend_on_chunking_or_devices():
         """
         import jax, numpy as np
         from jaxpalp import Controller
-        from jaxpalp.studies.episodes import (episode_mesh, prominence_level, protocol_cells,
-                                        summarise)
+        from jaxpalp.studies.episodes import episode_mesh, prominence_level, protocol_cells
+        from jaxpalp.studies.metrics import summarise
         from jaxpalp.io import load_synthetic_tables
         assert len(jax.devices()) == 2, jax.devices()
         grid, t, _ = load_synthetic_tables()

@@ -30,7 +30,7 @@ class CalFeatures:
 
 
 def calibration_plan():
-    from jaxpalp.lab.calibration_plan import make_plan
+    from jaxpalp.lab.calibration_design import make_plan
     from jaxpalp.lab.phantom_map import default_map
 
     return make_plan(default_map(), "sites:1,1", stiffnesses=[0.68, 0.87], seed=3)

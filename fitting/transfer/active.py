@@ -386,7 +386,7 @@ def active_plan(model, covariates: dict, n: int, *, stiffnesses=PAPER_STIFFNESSE
         covariates: the phantom's (:func:`fitting.transfer.covariates_from_map`).
         n: sweeps to plan (>= 1).
         stiffnesses, conditions, directions: the candidates (a phantom map offers some
-            conditions only: ``jaxpalp.lab.calibration_plan.condition_targets``).
+            conditions only: ``jaxpalp.lab.calibration_design.condition_targets``).
         n_nodes: S per direction.
         replicates: Monte-Carlo samples per node (M = S replicates).
         n_quad: nodes per level of the rule's quadrature (default: the rule's).

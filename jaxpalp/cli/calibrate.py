@@ -8,7 +8,7 @@
                       --log DIR --out CAMPAIGN.nc [--resume] [--dry-run] [--collect]
     jaxpalp calibrate --plan PLAN.json --phantom MAP.json --log DIR --out CAMPAIGN.nc
 
-The plan (:func:`jaxpalp.lab.calibration_plan.make_plan` on the phantom map, or a saved plan:
+The plan (:func:`jaxpalp.lab.calibration_design.make_plan` on the phantom map, or a saved plan:
 ``--plan`` runs the JSON that ``--dry-run --save-plan`` or ``jaxpalp transfer --plan N
 --plan-out`` wrote, on the map it was placed on) is checked
 against the safety limits before anything moves, then run by
@@ -117,7 +117,7 @@ def _saved_plan(args, phantom, header: dict | None):
 
 def _plan(args, phantom, header: dict | None = None):
     from jaxpalp.grid import PAPER_STIFFNESSES
-    from jaxpalp.lab.calibration_plan import make_plan
+    from jaxpalp.lab.calibration_design import make_plan
 
     if args.plan is not None:
         return _saved_plan(args, phantom, header)

@@ -222,7 +222,7 @@ def _write_csv(rows, out: Path) -> Path:
 
 def _check_campaign_depths(pairs) -> None:
     """Refuse, before processing anything, labels a campaign cannot hold."""
-    from jaxpalp.lab.calibration_plan import condition_of_depth
+    from jaxpalp.lab.calibration_design import condition_of_depth
 
     for path, d in pairs:
         if not math.isnan(d) and condition_of_depth(d) is None:
@@ -235,7 +235,7 @@ def _campaign(rows):
     import numpy as np
 
     from jaxpalp.grid import DIRECTIONS
-    from jaxpalp.lab.calibration_plan import condition_of_depth
+    from jaxpalp.lab.calibration_design import condition_of_depth
     from jaxpalp.sim.campaign_io import (
         CONDITIONS,
         DATA_VARS,

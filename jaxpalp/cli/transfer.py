@@ -90,7 +90,7 @@ def _active_plan(args) -> int:
                          f"{args.plan}")
     from fitting.transfer import active_plan, covariate_model_of
     from jaxpalp.grid import PAPER_STIFFNESSES
-    from jaxpalp.lab.calibration_plan import condition_targets, plan_from_cells
+    from jaxpalp.lab.calibration_design import condition_targets, plan_from_cells
     from jaxpalp.lab.phantom_map import load_map
     from models.fitted import read_netcdf
 
