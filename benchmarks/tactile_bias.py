@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxpalp.signal as sig
-from jaxpalp.signal import tactile
+from jaxpalp.signal import tactile, tactile_fit
 from jaxpalp.sim import ecoflex_phantom, lateral_protocol, simulate_sweep, vlm_probe
 
 SHIFTS_MM = (0.0, 5.0, 10.0, 15.0, 20.0)
@@ -142,7 +142,7 @@ def limits(seeds: int = SEEDS) -> dict:
     feats = sig.process_batch(recs)
     state = jax.jit(_simulator_state, static_argnums=(3,))
     p = sig.SignalParams()
-    fit = jax.jit(jax.vmap(lambda v, m, pos, sh, c0: tactile.fit_sweep_bump(
+    fit = jax.jit(jax.vmap(lambda v, m, pos, sh, c0: tactile_fit.fit_sweep_bump(
         v, m, pos, sh, c0, width_mm=p.tactile_fit_width_mm, shape_q=p.tactile_sweep_shape_q,
         prior=p.tactile_sweep_prior, n_steps=p.tactile_sweep_steps).position_mm[0]))
     cases = {"no-nodule baseline": [], "clean pressure": [], "clean strain": []}

@@ -21,15 +21,9 @@ from test_signal_traces import recording
 
 import jaxpalp.signal as sig
 from jaxpalp.recording import DEFAULT_TAXEL_POSITIONS_MM
-from jaxpalp.signal.tactile import (
-    TactileSeries,
-    array_geometry,
-    fit_bump,
-    fit_sweep_bump,
-    normalised_map,
-    subtaxel_position,
-    tactile_position,
-)
+from jaxpalp.signal.localise import tactile_position
+from jaxpalp.signal.tactile import normalised_map, subtaxel_position
+from jaxpalp.signal.tactile_fit import TactileSeries, array_geometry, fit_bump, fit_sweep_bump
 
 POS = np.asarray(DEFAULT_TAXEL_POSITIONS_MM, np.float64)
 

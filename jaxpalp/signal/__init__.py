@@ -6,21 +6,13 @@ public for notebooks and tests.
 """
 
 from .als import asls_baseline, solve_pentadiagonal_spd, whittaker_solve_qr
+from .localise import TACTILE_METHODS, tactile_position
 from .process import SignalParams, SweepFeatures, process, process_arrays, process_batch
 from .resample import block_mean, fill_nans
 from .savgol import savgol_filter
 from .segment import sweep_period
-from .tactile import (
-    TACTILE_METHODS,
-    TactileFit,
-    array_geometry,
-    baseline_corrected,
-    fit_bump,
-    normalised_map,
-    prominence_map,
-    subtaxel_position,
-    tactile_position,
-)
+from .tactile import baseline_corrected, normalised_map, prominence_map, subtaxel_position
+from .tactile_fit import TactileFit, array_geometry, fit_bump
 
 __all__ = [
     "TACTILE_METHODS",

@@ -45,20 +45,19 @@ from jaxtyping import Array, Bool, Float, Int
 
 from ..recording import SweepRecording, stack_recordings
 from .als import asls_baseline
+from .localise import TACTILE_METHODS, tactile_position
 from .resample import block_mean, fill_nans
 from .savgol import FORCE_ORDER, FORCE_WINDOW, savgol_filter
 from .segment import sweep_period
 from .tactile import (
     LATERAL_CONTACT_CENTROID_MM,
-    TACTILE_METHODS,
     VLM_LINK_LENGTH_MM,
     VLM_PROBE_ANGLE_DEG,
-    TactileSeries,
     baseline_corrected,
     normalised_map,
     prominence_map,
-    tactile_position,
 )
+from .tactile_fit import TactileSeries
 
 
 class SignalParams(NamedTuple):
@@ -86,9 +85,9 @@ class SignalParams(NamedTuple):
         min_travel_mm: least travel along the sweep axis in P3, mm; less is "no motion".
         tactile_threshold: tau of the thresholded centroid on the normalised map.
         tactile_method: the tactile x estimate: "sweep" (one radial bump fitted to the
-            taxels' frames around the peak, :func:`jaxpalp.signal.tactile.fit_sweep_bump`,
+            taxels' frames around the peak, :func:`jaxpalp.signal.tactile_fit.fit_sweep_bump`,
             started from and falling back to "fit"), "fit" (a Gaussian bump fitted to the
-            prominence map, :func:`jaxpalp.signal.tactile.fit_bump`; falls back to the
+            prominence map, :func:`jaxpalp.signal.tactile_fit.fit_bump`; falls back to the
             centroid where ill-posed) or "centroid" (the thresholded centroid, the
             estimate before issue 14; biased toward the array's centre).
         tactile_fit_width_mm: prior and starting width (sd, mm) of the fitted bump.
@@ -236,7 +235,7 @@ def process_arrays(
     ``stiffness`` (Nm/rad) is the sweep's joint stiffness, for the tactile fit's deflection
     correction (``SignalParams.tactile_deflection``); without it the tactile offset is the
     Gaussian map fit without the corrections (the estimate before them, see
-    :func:`jaxpalp.signal.tactile.tactile_position`).
+    :func:`jaxpalp.signal.localise.tactile_position`).
     """
     dtype = force.dtype
     ft, pt = force_time.astype(dtype), position_time.astype(dtype)
