@@ -45,10 +45,11 @@ RESULTS = HERE / "results"
 sys.path.insert(0, str(HERE))
 
 #: name -> (phantom, probe, surface, protocol overrides, description). ``weak9`` is
-#: ``eval_transfer.py``'s weak-nodule target; the others are weaker and noisier: twice the
-#: surface roughness and the F/T sensor's noise, smaller nodules; then (``rough``) a surface
-#: rough enough (0.8-1.5 mm rms against 0.12) that a no-nodule sweep's prominence overlaps a
-#: nodule's, more sensor noise and, for the 7 mm nodules, a shallower lateral indentation.
+#: ``transfer_config.WEAK``, the transfer evaluation's weak-nodule target; the others are
+#: weaker and noisier: twice the surface roughness and the F/T sensor's noise, smaller
+#: nodules; then (``rough``) a surface rough enough (0.8-1.5 mm rms against 0.12) that a
+#: no-nodule sweep's prominence overlaps a nodule's, more sensor noise and, for the 7 mm
+#: nodules, a shallower lateral indentation.
 _LAYER = {"thickness_mm": 32.0}
 PHANTOMS = {
     "weak9": ({"nodule_diameter_mm": 9.0, **_LAYER}, {}, {}, {},
@@ -93,7 +94,7 @@ KEYS = (7100, 7101)
 
 def stiffness_levels(stride: int) -> tuple[float, ...]:
     """Every ``stride``-th paper level, with K_detect (0.68), nudged inside the probe's
-    range as ``eval_transfer.simulate`` does (the simulator carries K in float32)."""
+    range as ``transfer_cache.simulate`` does (the simulator carries K in float32)."""
     from jaxpalp.grid import PAPER_STIFFNESSES
 
     ks = tuple(PAPER_STIFFNESSES[::stride])
@@ -105,7 +106,7 @@ def stiffness_levels(stride: int) -> tuple[float, ...]:
 def simulate(name: str, key_seed: int, size: dict, cache: Path):
     """One campaign of phantom ``name`` (cached by name, key, size and simulator)."""
     import jax
-    from eval_transfer import simulator_fingerprint
+    from transfer_cache import simulator_fingerprint
 
     from jaxpalp.sim.campaign import campaign
     from jaxpalp.sim.campaign_io import load_campaign, save_campaign

@@ -33,7 +33,11 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import eval_transfer as et  # noqa: E402  (the evaluation's cache, sizes and keys)
+import transfer_cache  # noqa: E402  (the evaluation's cache, sizes and keys)
+import transfer_config as cfg  # noqa: E402
+from transfer_covariate import covariate_setup  # noqa: E402
+from transfer_runs import fold_setup  # noqa: E402
+from transfer_tables import write_results  # noqa: E402
 
 
 def run(targets, *, cache, seed: int = 0, repeats: int | None = None, log=print) -> dict:
@@ -45,22 +49,23 @@ def run(targets, *, cache, seed: int = 0, repeats: int | None = None, log=print)
     from jaxpalp.io import machine_description
     from models.covariate import CovariateSpanWarning
 
-    setup = et._covariate_setup(False, cache=cache, seed=seed, log=log, repeats=repeats,
+    setup = covariate_setup(False, cache=cache, seed=seed, log=log, repeats=repeats,
                                 targets=tuple(targets), method="svi", library=None)
     size, cm = setup.size, setup.cm
-    names = (*et.TARGETS, *et.OUTSIDE, *et.WEAK)
+    names = (*cfg.TARGETS, *cfg.OUTSIDE, *cfg.WEAK)
     n = 25
     rows = []
     t0 = time.perf_counter()
     for name in size["targets"]:
         idx = names.index(name)
-        camps = [et.simulate(name, 2000 + idx + 100 * f, size, setup.cache) for f in range(2)]
-        c = et.target_covariates(name)
-        far = name in et.OUTSIDE
+        camps = [transfer_cache.simulate(name, 2000 + idx + 100 * f, size, setup.cache)
+                 for f in range(2)]
+        c = transfer_cache.target_covariates(name)
+        far = name in cfg.OUTSIDE
         res = {k: [] for k in ("refit", "ceiling", "zero_shot", "n25_other", "n25_same")}
         for f in range(2):
             # run_covariate's fold: the same campaigns and episode key
-            train, test, _, evaluate = et._fold(camps, f, seed + 17 * idx, size, setup.timed)
+            train, test, _, evaluate = fold_setup(camps, f, seed + 17 * idx, size, setup.timed)
 
             def ev(model, evaluate=evaluate):
                 return evaluate(model)["rmse_mm"]
@@ -79,7 +84,7 @@ def run(targets, *, cache, seed: int = 0, repeats: int | None = None, log=print)
                         cal = few_shot(src, n, kk, lateral_share=size["lateral_share"])
                         res[label].append(ev(few_shot_transfer(cm, c, cal, seed=seed + r,
                                                                extrapolate=far)))
-        row = {"target": name, "description": (et.TARGETS | et.OUTSIDE | et.WEAK)[name][2],
+        row = {"target": name, "description": (cfg.TARGETS | cfg.OUTSIDE | cfg.WEAK)[name][2],
                "rmse_mm": {k: float(np.mean(v)) for k, v in res.items()},
                "runs_mm": res}
         rows.append(row)
@@ -91,7 +96,7 @@ def run(targets, *, cache, seed: int = 0, repeats: int | None = None, log=print)
            "machine": machine_description(),
            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
            "rows": rows, "total_s": time.perf_counter() - t0}
-    return et.write_results("transfer_diagnostics", out, markdown(out), log)
+    return write_results("transfer_diagnostics", out, markdown(out), log)
 
 
 def markdown(out: dict) -> str:
@@ -124,7 +129,7 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default=None, help="eval_transfer's campaign cache folder")
     ap.add_argument("--targets", nargs="+", default=["stiffer30", "thick30", "nodule10",
                                                      "stiffer60", "speed40"],
-                    choices=(*et.TARGETS, *et.OUTSIDE, *et.WEAK))
+                    choices=(*cfg.TARGETS, *cfg.OUTSIDE, *cfg.WEAK))
     ap.add_argument("--repeats", type=int, default=None, help="few-shot draws per fold")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)

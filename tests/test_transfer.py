@@ -451,23 +451,22 @@ def test_mean_field_guide_transfer_and_bad_guide(source, target_ds, transferred)
         T.transfer(source, cal, guide="laplace")
 
 
-def _eval_module():
-    import importlib.util
+def _benchmark(name, monkeypatch):
+    """The transfer evaluation's module ``name`` of benchmarks/ (scripts beside each other)."""
+    import importlib
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "eval_transfer.py"
-    spec = importlib.util.spec_from_file_location("eval_transfer", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    return importlib.import_module(name)
 
 
-def test_eval_ratio_interval_against_a_numpy_bootstrap():
-    et = _eval_module()
+def test_ratio_interval_against_a_numpy_bootstrap():
+    from fitting.bootstrap import ratio_interval
+
     rng = np.random.default_rng(11)
     draws = [rng.uniform(0.3, 0.6, 6).tolist(), rng.uniform(0.3, 0.6, 6).tolist()]
     refit = [0.4, 0.5]
-    ratio, lo, hi = et.ratio_interval(draws, refit, n_boot=20_000, seed=1)
+    ratio, lo, hi = ratio_interval(draws, refit, n_boot=20_000, seed=1)
     assert ratio == pytest.approx(np.mean([np.mean(d) for d in draws]) / 0.45)
     # an independent bootstrap (other generator): the 90 % interval agrees to ~0.01
     r2 = np.random.default_rng(99)
@@ -476,18 +475,19 @@ def test_eval_ratio_interval_against_a_numpy_bootstrap():
     np.testing.assert_allclose([lo, hi], np.quantile(boot, [0.05, 0.95]), atol=0.01)
     assert lo < ratio < hi
     # identical draws: no spread, the interval collapses on the ratio
-    flat = et.ratio_interval([[0.5] * 4, [0.5] * 4], refit)
+    flat = ratio_interval([[0.5] * 4, [0.5] * 4], refit)
     assert flat == pytest.approx((0.5 / 0.45,) * 3)
 
 
-def test_eval_simulator_fingerprint_is_stable():
-    et = _eval_module()
-    a, b = et.simulator_fingerprint(), et.simulator_fingerprint()
+def test_eval_simulator_fingerprint_is_stable(monkeypatch):
+    cache = _benchmark("transfer_cache", monkeypatch)
+    a, b = cache.simulator_fingerprint(), cache.simulator_fingerprint()
     assert a == b and len(a) == 12
 
 
-def test_eval_population_sources_are_never_a_target():
-    et = _eval_module()
+def test_eval_population_sources_are_never_a_target(monkeypatch):
+    et = _benchmark("transfer_config", monkeypatch)
+    runs = _benchmark("transfer_runs", monkeypatch)
     assert len(et.SOURCES) >= 3 and not set(et.SOURCES) & set(et.TARGETS)
     for name, (ph, proto, _) in et.SOURCES.items():
         for key, v in (ph | proto).items():
@@ -497,11 +497,11 @@ def test_eval_population_sources_are_never_a_target():
     for reduced in (False, True):
         assert set(et.SIZES[reduced]["sources"]) <= set(et.SOURCES)
     with pytest.raises(ValueError, match="population: expected one of"):
-        et.run(True, population="hand-set")
+        runs.run(True, population="hand-set")
     with pytest.raises(ValueError, match="shape: expected one of"):
-        et.run(True, shape="target")
+        runs.run(True, shape="target")
     with pytest.raises(ValueError, match="targets: expected names in"):
-        et.run(True, targets=("thin20",))
+        runs.run(True, targets=("thin20",))
 
 
 def test_pooled_library_keeps_every_row(source_ds, target_ds):
