@@ -5,8 +5,8 @@ one dispatch) as the rig runner calls it, the old state's buffers donated
 (``donate=True``), on the shipped model (``models.default_tables``: truncated normal, 3
 components): the controller's own compiled program (its tables closed over, the call
 passing the state and the features). Beside it, in the same process: the shared program
-that takes the controller as an argument (the step before issue 17's change,
-``jaxpalp.controller.compiled.donating_step``: every leaf of the controller passed per call), and an
+that takes the controller as an argument (``jaxpalp.controller.compiled.donating_step``:
+every leaf of the controller passed per call), and an
 identity jit of the step's own arguments (the floor of one dispatch). Reference: a plain
 float64 numpy implementation of the same step (mixture log-density at F, Eq. 3 update,
 Eq. 4 KL, and the rule: Var(F_K) under Eq. 2, or I(F; d) on the same precomputed

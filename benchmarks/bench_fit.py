@@ -11,7 +11,7 @@ Figures (printed, and returned by ``run()``):
 - depth interpolation: fit without the 6 mm rows, score the 6 mm rows: mixture vs the
   KDE route's linear interpolation between 4 and 8 mm.
 
-Targets (issue 5): SVI <= 20 s, NUTS <= 3 min, R-hat < 1.01, mixture >= KDE.
+Targets: SVI <= 20 s, NUTS <= 3 min, R-hat < 1.01, mixture >= KDE.
 
 Usage: ``.venv/bin/python benchmarks/bench_fit.py [--campaign campaign.nc] [--no-nuts]``
 (or ``JAXPALP_CAMPAIGN=campaign.nc``); without a campaign file, a synthetic-table

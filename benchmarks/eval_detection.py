@@ -1,4 +1,4 @@
-"""Detection on weak nodules (issue 19): the paper's fixed lateral rule against the
+"""Detection on weak nodules: the paper's fixed lateral rule against the
 information-chosen lateral stiffness and a second lateral sweep when P(N) is ambiguous.
 
 For each weak phantom two campaigns are simulated (``jaxpalp.sim.campaign``, two keys: two
@@ -254,7 +254,7 @@ def markdown(out: dict) -> str:
     """The results as markdown: one table per phantom."""
     size = out["size"]
     lines = [
-        "# Detection on weak nodules (issue 19)",
+        "# Detection on weak nodules",
         "",
         f"{out['date']}; {out['machine']}; load average (1 min) "
         f"{out['load_average_1min']['min']:.1f} to {out['load_average_1min']['max']:.1f} "

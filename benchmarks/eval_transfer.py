@@ -46,7 +46,7 @@ set-up), ``transfer_covariate`` (the covariate model, the active few-shot plan) 
     .venv/bin/python benchmarks/eval_transfer.py            # full (see SIZES)
     .venv/bin/python benchmarks/eval_transfer.py --reduced  # quick check
     .venv/bin/python benchmarks/eval_transfer.py --shape source --population default
-                                                            # the earlier design
+                                                            # the source model, the hand-set prior
     .venv/bin/python benchmarks/eval_transfer.py --targets thick30 stiffer30 --repeats 3
     .venv/bin/python benchmarks/eval_transfer.py --covariate --cache DIR
                               # zero-shot / few-shot with the covariate model

@@ -1,5 +1,5 @@
 """Does another line or start decorrelate the error repeated sweeps of one site share, and
-what is it made of? (issue 14; figures in docs/evaluation.md)
+what is it made of? (figures in docs/evaluation.md)
 
 Twelve uneven surfaces (keys 500-511), one 5 mm nodule at the origin, 0.65 Nm/rad,
 longitudinal sweeps through the signal pipeline, 3 repeats per line. Lines: centred on the

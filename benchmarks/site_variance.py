@@ -1,4 +1,4 @@
-"""How much of the prominence's spread is shared by repeated sweeps of one site (issue 14).
+"""How much of the prominence's spread is shared by repeated sweeps of one site.
 
 The belief multiplies the likelihoods of repeated longitudinal sweeps as if they were
 independent. This script measures, in the simulator and through the signal pipeline, how the

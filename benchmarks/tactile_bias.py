@@ -5,9 +5,9 @@ Simulated lateral sweeps (``jaxpalp.sim``, the paper's protocol) over one nodule
 few sites (nodule depth and joint stiffness) with a few noise seeds each, through
 ``jaxpalp.signal.process`` with these ``SignalParams``:
 
-* ``centroid``: ``tactile_method="centroid"``, the estimate before issue 14;
+* ``centroid``: ``tactile_method="centroid"``, the paper's thresholded centroid;
 * ``fit``: the Gaussian bump fit on the plain map at the recording's taxel positions
-  (``tactile_gain_normalise=False, tactile_deflection=False``, the first fit of issue 14);
+  (``tactile_gain_normalise=False, tactile_deflection=False``);
 * ``fit+gain``: the fit on the map divided by each taxel's baseline;
 * ``fit+deflection``: the fit at the taxel positions of the deflected palm;
 * ``fit+both``: both corrections;

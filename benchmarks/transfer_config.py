@@ -16,8 +16,8 @@ ECOFLEX_MU_KPA = 12.6
 TARGETS = {
     "softer30": ({"shear_modulus_kpa": 0.7 * ECOFLEX_MU_KPA}, {}, "silicone 30 % softer"),
     "stiffer30": ({"shear_modulus_kpa": 1.3 * ECOFLEX_MU_KPA}, {}, "silicone 30 % stiffer"),
-    # the example is 20 mm, but a 20 mm layer cannot hold a 16 mm nodule 6 or 8 mm
-    # deep (the simulator refuses depth > thickness - diameter = 4 mm): 30 mm instead
+    # thicker, not thinner: a 20 mm layer cannot hold a 16 mm nodule 6 or 8 mm deep (the
+    # simulator refuses depth > thickness - diameter = 4 mm)
     "thick30": ({"thickness_mm": 30.0}, {}, "30 mm thick"),
     "nodule10": ({"nodule_diameter_mm": 10.0}, {}, "10 mm nodules"),
     "speed20": ({}, {"speed_mm_s": 20.0}, "20 mm/s sweeps"),

@@ -144,7 +144,7 @@ def run_covariate(reduced: bool = False, *, cache: str | os.PathLike | None = No
                   seed: int = 0, log=print, repeats: int | None = None,
                   targets: tuple[str, ...] | None = None, method: str = "svi",
                   library: int | None = None) -> dict:
-    """Issue 19: zero-shot and few-shot (n = 25) with the covariate model against a full
+    """Zero-shot and few-shot (n = 25) with the covariate model against a full
     refit, on the five targets and the two :data:`OUTSIDE` the library's span.
 
     The covariate model (``fitting.transfer.fit_covariate_model``) is fitted once on a
@@ -152,7 +152,7 @@ def run_covariate(reduced: bool = False, *, cache: str | os.PathLike | None = No
     campaign), on the shape of a model fitted on the library's pooled rows. Per target and
     fold (the two-campaign design of :func:`run`): the full refit, the pooled library as
     it is (no covariates), the zero-shot model from the target's covariates alone, the
-    few-shot transfer with covariates (n sweeps) and today's few-shot transfer of the same
+    few-shot transfer with covariates (n sweeps) and the few-shot transfer of the same
     shape without them (the hand-set population prior), all in closed loop on the other
     campaign with the same episode key.
     """
@@ -265,8 +265,8 @@ def run_active(reduced: bool = False, *, cache: str | os.PathLike | None = None,
                library: int | None = None, shots: tuple[int, ...] | None = None,
                episodes: int | None = None, model_path=None,
                tau_floor: float | None = None) -> dict:
-    """Issue 19: the active few-shot plan (``fitting.transfer.active_plan``) against
-    today's stratified draws (``few_shot``), both with the covariate model's prior.
+    """The active few-shot plan (``fitting.transfer.active_plan``) against
+    the stratified draws (``few_shot``), both with the covariate model's prior.
 
     The covariate model and the targets' campaigns are :func:`run_covariate`'s (the same
     sizes and cache keys). Per target the plan is chosen once, from the target's

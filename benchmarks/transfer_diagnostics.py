@@ -1,4 +1,4 @@
-"""Issue 19: what the covariate transfer lacks where n = 25 misses the full refit.
+"""What the covariate transfer lacks where n = 25 misses the full refit.
 
 Two measurements on the campaigns and the covariate model of
 ``eval_transfer.py --covariate`` (the same cache, sizes, keys and few-shot draws), per
@@ -102,7 +102,7 @@ def run(targets, *, cache, seed: int = 0, repeats: int | None = None, log=print)
 def markdown(out: dict) -> str:
     s = out["sizes"]
     lines = [
-        "Issue 19: what the covariate transfer lacks (benchmarks/transfer_diagnostics.py, "
+        "What the covariate transfer lacks (benchmarks/transfer_diagnostics.py, "
         f"{out['date']}). Depth RMSE (mm), closed loop ({s['n_episodes']} episodes per "
         "condition), means over 2 folds (fit on one campaign of the target, palpate the "
         f"other; {s['n_trials']} trials per cell), the covariate model of "

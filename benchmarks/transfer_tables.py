@@ -134,9 +134,9 @@ def active_markdown(out: dict) -> str:
         head += [f"I(F; node) n = {n}: {' / '.join(kinds.values())} (nats, lat. + long.)",
                  f"active plan n = {n} (lat. / long.)"]
     lines = [
-        "Issue 19: the active few-shot plan (fitting.transfer.active_plan: greedy on the "
+        "The active few-shot plan (fitting.transfer.active_plan: greedy on the "
         "expected information about the latent tissue effect, from the covariates alone) "
-        "against today's stratified draws (few_shot), both transferred with the covariate "
+        "against the stratified draws (few_shot), both transferred with the covariate "
         "model's prior (few_shot_transfer). Depth RMSE (mm) / detection / false positives, "
         f"closed loop ({s['n_episodes']} episodes per condition), means over 2 folds (two "
         f"campaigns per target, {s['n_trials']} trials per cell; fit on one, palpate the "
@@ -231,7 +231,7 @@ def covariate_markdown(out: dict) -> str:
             + [f"n = {n} without covariates" for n in shots]
             + ["pooled library, no covariates", "full refit", "largest few-shot shift"])
     lines = [
-        f"Issue 19: the covariate-conditioned likelihood (degree {s.get('degree', 2)} per "
+        f"The covariate-conditioned likelihood (degree {s.get('degree', 2)} per "
         f"covariate). Depth RMSE (mm) / detection rate / "
         f"false-positive rate, closed loop ({s['n_episodes']} episodes per condition: "
         f"nodule at 2, 4, 6, 8 mm and none), means over 2 folds (two campaigns per target, "
@@ -249,7 +249,7 @@ def covariate_markdown(out: dict) -> str:
         f"scrambled-Sobol nodes. n = {', '.join(map(str, shots))}: "
         f"{s['n_repeats']} few-shot draws per fold (+- sd over draws), with covariates "
         f"(the covariate model's population prior) and without (the same shape, the "
-        f"hand-set prior). Targets of the issue: zero-shot within 1.5x of the refit's RMSE, "
+        f"hand-set prior). Targets: zero-shot within 1.5x of the refit's RMSE, "
         f"n = 25 within 1.1x. 'Largest few-shot shift': the tissue parameter the n = 25 "
         f"posterior moved furthest from the covariates' prediction, in prior sds (what the "
         f"covariates mispredict for that target). Library span: "

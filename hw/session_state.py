@@ -75,7 +75,7 @@ def controller_fingerprint(ctrl: Controller) -> dict:
         "k_detect_nm_per_rad": ctrl.grid.k_detect,
         # nodes per stiffness level of the information-gain quadrature
         "eig_points": None if ctrl.eig is None else int(np.shape(ctrl.eig.nodes)[-1]),
-        # the lateral sweeps' stiffness rule and the ambiguity waiver (issue 19)
+        # the lateral sweeps' stiffness rule and the ambiguity waiver
         "lateral_rule": ctrl.lateral_rule,
         "ambiguous_sweeps": ctrl.ambiguous_sweeps,
         "lateral_eig_points": (None if ctrl.lateral_quad is None

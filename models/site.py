@@ -1,4 +1,4 @@
-"""The site-level term of the longitudinal likelihood (issue: errors shared by repeated
+"""The site-level term of the longitudinal likelihood (the error shared by repeated
 sweeps of one site), as a NumPyro random-effects model, and its file.
 
 Data: a sites x repeats campaign, prominences F[i, k, r] of site i (one nodule condition,

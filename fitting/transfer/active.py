@@ -1,5 +1,5 @@
 r"""An active few-shot plan: which labelled sweeps to take first on a described phantom so
-that they pin its latent tissue effect fastest (issue 19, "Few-shot").
+that they pin its latent tissue effect fastest.
 
 The zero-shot model of a phantom (:func:`fitting.transfer.zero_shot`) is an equal-weight
 mixture over S nodes: node s pairs posterior draw s of the covariate model with a

@@ -102,10 +102,10 @@ def _restore_options(args):
     for k in STORED_OPTIONS:
         if k in stored:
             setattr(args, k, stored[k])
-    if stored.get("site_effect") is None:  # a log from before the site effect: none used
+    if stored.get("site_effect") is None:  # a log without the site effect: none used
         args.site_effect = "none"
     args.longitudinal_zero = stored.get("longitudinal_zero") or "start"
-    # a log from before the detection options: the paper's lateral rule and stopping rule
+    # a log without the detection options: the paper's lateral rule and stopping rule
     args.lateral_rule = stored.get("lateral_rule") or "fixed"
     args.ambiguous_sweeps = stored.get("ambiguous_sweeps") or 0
     for k, v in given.items():

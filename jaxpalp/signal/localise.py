@@ -40,10 +40,10 @@ def tactile_position(
     same corrected map and positions. ``"sweep"`` (the default) starts from that fit and
     fits one bump to the frames around the peak (:func:`fit_sweep_bump`, the frames
     divided by their baselines likewise) where ``series`` is given; where that fit is
-    ill-posed it keeps the map's. ``"centroid"`` is the estimate before issue 14, without
+    ill-posed it keeps the map's. ``"centroid"`` is the paper's thresholded centroid, without
     either correction. With ``params.tactile_deflection`` but no ``force_n`` or
-    ``stiffness``, the result is the map fit without the corrections (the estimate before
-    them): the gain correction alone moves the fit the wrong way (docs/tactile.md).
+    ``stiffness``, the result is the map fit without either correction: the gain
+    correction alone moves the fit the wrong way (docs/tactile.md).
 
     Args:
         pmap: baseline-corrected prominences at the peak, (n_taxel,).
@@ -65,7 +65,7 @@ def tactile_position(
                 jnp.asarray(False))
     if params.tactile_deflection and (force_n is None or stiffness is None):
         # the corrections belong together (the gain alone makes the map fit worse); a
-        # caller without the stiffness keeps the map fit it had before them
+        # caller without the stiffness gets the map fit without either
         params = params._replace(tactile_method="fit", tactile_gain_normalise=False,
                                  tactile_deflection=False)
     if params.tactile_gain_normalise and baseline is not None:

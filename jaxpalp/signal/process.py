@@ -18,7 +18,7 @@ Algorithm 1, lines 11-13 and 21, and paper Figs. 4, 5, 7:
    the probe y and x_n the probe x plus the tactile sub-taxel offset (Fig. 7B); longitudinal
    sweeps: x_n and y_n are the probe position at the peak. The sub-taxel offset is, by
    default, the centre of one radial bump fitted to the taxels' frames around the peak
-   (issue 14: the thresholded centroid is pulled toward the array's centre), on the
+   (the thresholded centroid is pulled toward the array's centre), on the
    prominences divided by each taxel's baseline and at the taxel positions of the palm
    deflected by the peak force against the recording's stiffness; the Gaussian fit to the
    map at the peak where that is ill-posed, the centroid where both are
@@ -88,8 +88,8 @@ class SignalParams(NamedTuple):
             taxels' frames around the peak, :func:`jaxpalp.signal.tactile_fit.fit_sweep_bump`,
             started from and falling back to "fit"), "fit" (a Gaussian bump fitted to the
             prominence map, :func:`jaxpalp.signal.tactile_fit.fit_bump`; falls back to the
-            centroid where ill-posed) or "centroid" (the thresholded centroid, the
-            estimate before issue 14; biased toward the array's centre).
+            centroid where ill-posed) or "centroid" (the paper's thresholded centroid,
+            biased toward the array's centre).
         tactile_fit_width_mm: prior and starting width (sd, mm) of the fitted bump.
         tactile_fit_width_prior: weight of the width prior (residual on log width).
         tactile_fit_steps: Levenberg-Marquardt steps of the fit.
@@ -234,7 +234,7 @@ def process_arrays(
 
     ``stiffness`` (Nm/rad) is the sweep's joint stiffness, for the tactile fit's deflection
     correction (``SignalParams.tactile_deflection``); without it the tactile offset is the
-    Gaussian map fit without the corrections (the estimate before them, see
+    Gaussian map fit without the corrections (see
     :func:`jaxpalp.signal.localise.tactile_position`).
     """
     dtype = force.dtype

@@ -115,7 +115,7 @@ class MixtureSpec:
                 spread=float(attrs["spread"]),
                 nn_center=float(attrs["nn_center"]),
                 nn_spread=float(attrs["nn_spread"]),
-                # files written before the zero bin existed fitted zeros by their density
+                # a file without the zero bin (zero_bin_n absent) fitted zeros by their density
                 zero_bin_n=float(attrs.get("zero_bin_n", 0.0)),
                 # ... and had the shared component form with logits on [1, u, v]
                 component_form=str(attrs.get("component_form", "shared")),
