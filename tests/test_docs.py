@@ -1,6 +1,8 @@
 """The documentation does not drift: every relative link in README.md and docs/ points at a
 file (and heading) that exists, every ``package.module.name`` they name can be imported, every
-repository path they quote exists, and nothing refers to design text outside the repository.
+repository path they quote exists, every reference from the code to the docs (``README.md``,
+``docs/X.md``, with ``#anchor`` or a quoted section name) finds its file and heading, and
+nothing refers to design text outside the repository.
 """
 
 from __future__ import annotations
@@ -18,6 +20,9 @@ PACKAGES = ("jaxpalp", "models", "fitting", "hw")
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 CODE = re.compile(r"`([^`\n]+)`")
 DOTTED = re.compile(r"\b((?:jaxpalp|models|fitting|hw)(?:\.[A-Za-z_]\w*)+)")
+#: A reference from code to the docs: README(.md) or docs/X.md, then #anchor or ("Section").
+DOC_REF = re.compile(r'(?<![\w/.])(README(?:\.md)?|docs/[\w-]+\.md)(?:#([\w-]+)|\s+\("([^"]+)"\))?')
+CODE_DIRS = ("jaxpalp", "models", "fitting", "hw", "benchmarks", "tools")
 REPO_PATH = re.compile(r"^[\w.-]+(?:/[\w.-]+)+\.(?:py|md|nc|json|toml|ipynb|csv|png)$")
 
 
@@ -36,6 +41,31 @@ def _slug(heading: str) -> str:
 def _anchors(path: Path) -> set[str]:
     text = re.sub(r"```.*?```", "", path.read_text(), flags=re.S)
     return {_slug(h) for h in re.findall(r"^#+\s+(.*)$", text, flags=re.M)}
+
+
+def _headings(path: Path) -> list[str]:
+    """The headings' text, lower case, without markup (what a quoted section name matches)."""
+    text = re.sub(r"```.*?```", "", path.read_text(), flags=re.S)
+    return [re.sub(r"[`*_]", "", h).strip().lower()
+            for h in re.findall(r"^#+\s+(.*)$", text, flags=re.M)]
+
+
+def dead_doc_references(text: str) -> list[str]:
+    """The references to the docs in ``text`` (code: docstrings and comments) whose file,
+    ``#anchor`` or ``("Section")`` (the start of a heading) does not exist."""
+    bad = []
+    for m in DOC_REF.finditer(text):
+        name, anchor, section = m.groups()
+        dest = ROOT / ("README.md" if name.startswith("README") else name)
+        if not dest.is_file():
+            bad.append(f"{m.group(0)}: no such file")
+        elif anchor and anchor not in _anchors(dest):
+            bad.append(f"{m.group(0)}: no heading #{anchor}")
+        elif section:
+            section = " ".join(section.split())
+            if not any(h.startswith(section.lower()) for h in _headings(dest)):
+                bad.append(f"{m.group(0)}: no heading {section!r}")
+    return bad
 
 
 def _schema_names() -> set[str]:
@@ -103,6 +133,24 @@ def test_the_checks_catch_a_dead_name_and_a_dead_link(tmp_path):
     doc.write_text("# Title\n[a](missing.md) [b](#title) [c](#nope)\n")
     with pytest.raises(AssertionError, match=r"missing\.md: no such file.*#nope: no heading"):
         test_relative_links_exist(doc)
+
+
+def test_references_from_the_code_to_the_docs_exist():
+    bad = []
+    for d in CODE_DIRS:
+        for p in sorted((ROOT / d).rglob("*.py")):
+            bad += [f"{p.relative_to(ROOT)}: {b}" for b in dead_doc_references(p.read_text())]
+    assert not bad, "dead references to the docs:\n" + "\n".join(bad)
+
+
+def test_the_code_reference_check_catches_dead_ones():
+    ok = 'README ("Install and the two commands"), docs/guide.md#a-guide-to-the-api, docs/rig.md'
+    assert dead_doc_references(ok) == []
+    bad = dead_doc_references(
+        'README ("What the simulator\n    simplifies"), docs/guide.md#nope, docs/none.md'
+    )
+    assert [b.split(": ", 1)[1] for b in bad] == [
+        "no heading 'What the simulator simplifies'", "no heading #nope", "no such file"]
 
 
 def test_nothing_refers_to_design_text_outside_the_repository():

@@ -20,7 +20,7 @@ of one module per concern:
 ``simulate_raw`` runs those in named phases (placing the probe, approach and indentation,
 sweep, hold, the 10 kHz streams, the sensors); ``simulate_sweep`` wraps one sweep as a
 ``SweepRecording``. What this simplifies compared with the paper's 2D FE model is listed
-in README ("What the simulator simplifies").
+in docs/guide.md ("The simulator and the calibration campaign").
 """
 
 from __future__ import annotations
