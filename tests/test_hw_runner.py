@@ -214,9 +214,9 @@ def test_log_of_another_schema_version_is_refused(setup, tmp_path):
         _run(ctrl, tmp_path, "a")
 
 
-def test_old_import_paths_still_work():
-    """hw.rig re-exports what moved to hw.errors / hw.safety; hw.runner what moved to
-    hw.session_state."""
+def test_each_rig_name_has_one_home():
+    """The error and safety names live in hw.errors / hw.safety (hw exports them), not in
+    hw.rig; hw.runner re-exports what moved to hw.session_state."""
     import hw.errors
     import hw.rig
     import hw.runner
@@ -225,9 +225,10 @@ def test_old_import_paths_still_work():
 
     for name in ("SafetyLimits", "SafetyAbort", "ABORT_CAUSES", "DEFAULT_SAFETY",
                  "check_command", "check_recording", "force_exceedance"):
-        assert getattr(hw.rig, name) is getattr(hw.safety, name), name
+        assert not hasattr(hw.rig, name), name
     for name in ("RigError", "RigTimeout", "RigProtocolError"):
-        assert getattr(hw.rig, name) is getattr(hw.errors, name) is getattr(hw, name), name
+        assert not hasattr(hw.rig, name), name
+        assert getattr(hw.errors, name) is getattr(hw, name), name
     assert hw.SafetyLimits is hw.safety.SafetyLimits and hw.SafetyAbort is hw.safety.SafetyAbort
     for name in ("observation", "controller_fingerprint", "replay_state"):
         assert getattr(hw.runner, name) is getattr(hw.session_state, name), name
