@@ -1,11 +1,23 @@
 """jaxpalp: JAX-differentiable probabilistic palpation with a variable-stiffness probe.
 
 The core: pure JAX functions on PyTree states (no NumPyro; it imports none of ``models``,
-``fitting``, ``hw``). Files are read and written only by :mod:`jaxpalp.io` (sensor-table
-JSON, the schema check), :mod:`jaxpalp.recording` (sweep recordings: netCDF, npz, CSV)
-and :mod:`jaxpalp.sim.campaign_io` (campaign netCDF); the command line
-(:mod:`jaxpalp.cli`, the composition root of every package) writes its reports and
-figures. The rest computes on arrays. See README.md and docs/design.md.
+``fitting``, ``hw``). Layers, each importing only those below it (``tests/test_imports.py``
+checks it):
+
+1. the core maths and recordings: grid, mixture families, sensor tables, belief, rules,
+   :mod:`jaxpalp.controller`, batched episodes, :mod:`jaxpalp.signal`,
+   :mod:`jaxpalp.recording`, :mod:`jaxpalp.io`;
+2. :mod:`jaxpalp.sim`: the simulator and its campaigns;
+3. :mod:`jaxpalp.lab`: the lab's files (phantom maps, calibration plans and designs);
+4. :mod:`jaxpalp.studies`: evaluation studies (batched closed-loop episodes on simulated
+   sweeps, their metrics);
+5. :mod:`jaxpalp.cli`: the command line, the composition root of every package.
+
+Files are read and written only by :mod:`jaxpalp.io` (sensor-table JSON, the schema
+check), :mod:`jaxpalp.recording` (sweep recordings: netCDF, npz, CSV),
+:mod:`jaxpalp.sim.campaign_io` (campaign netCDF), :mod:`jaxpalp.lab` (phantom-map and plan
+JSON) and the command line (its reports and figures). The rest computes on arrays. See
+README.md and docs/design.md.
 
 The names below are loaded on first use, so that ``import jaxpalp.cli`` (``jaxpalp
 --help``) does not pay for JAX.
