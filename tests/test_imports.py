@@ -7,7 +7,9 @@ only downward: the core (maths, belief, controller, signal chain, recordings) <-
 ``jaxpalp.studies`` <- ``jaxpalp.cli``. Every ``import`` statement counts, also those inside
 functions (a lazy import still ties the packages together).
 
-And the module import graph of the project has no cycle (counting the statements that run
+Each name has one home: no module imports a name from a module (other than a package's
+``__init__``, the package's public face) that only imports it from elsewhere. And the module
+import graph of the project has no cycle (counting the statements that run
 when a module is imported: its top level, ``if TYPE_CHECKING`` blocks included, not those
 inside functions).
 """
@@ -174,6 +176,78 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 def test_every_package_keeps_the_import_rule():
     bad = [v for p in _sources() for v in _violations(p)]
     assert not bad, "import rule broken:\n" + "\n".join(bad)
+
+
+def _definitions(path: Path) -> tuple[set[str], dict[str, tuple[str, str]]]:
+    """(names a module defines at its top level, name -> (module, name) it imports)."""
+    name = _module_name(path)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    defined, imported = set(), {}
+    for node in _top_level(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+            defined.add(node.name)
+        elif isinstance(node, ast.Assign | ast.AnnAssign | ast.AugAssign):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            defined |= {n.id for t in targets for n in ast.walk(t) if isinstance(n, ast.Name)}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[: len(base) - (node.level - 1)]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            for alias in node.names:
+                imported[alias.asname or alias.name] = (mod, alias.name)
+    return defined, imported
+
+
+def borrowed_names(sources, importers) -> list[str]:
+    """``from M import X`` in ``importers`` where M (a module of ``sources``, not a
+    package) does not define X but imports it: X is to be imported from its home."""
+    modules = {_module_name(p): p for p in sources}
+    info = {m: _definitions(p) for m, p in modules.items() if p.name != "__init__.py"}
+    bad = []
+    for path in importers:
+        name = _module_name(path) if path.is_relative_to(ROOT) else path.stem
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if not isinstance(node, ast.ImportFrom):
+                continue
+            if node.level:
+                base = package.split(".")
+                base = base[: len(base) - (node.level - 1)]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            if mod not in info:
+                continue
+            defined, imported = info[mod]
+            for alias in node.names:
+                if alias.name not in defined and alias.name in imported:
+                    home = imported[alias.name][0]
+                    bad.append(f"{name}: {alias.name} from {mod} (defined in {home})")
+    return bad
+
+
+def test_each_name_is_imported_from_its_home():
+    sources = _sources()
+    importers = sources + sorted(
+        p for d in ("tests", "benchmarks", "tools") for p in (ROOT / d).glob("*.py"))
+    bad = borrowed_names(sources, importers)
+    assert not bad, "names imported through another module:\n" + "\n".join(bad)
+
+
+def test_the_home_check_sees_a_borrowed_name(tmp_path, monkeypatch):
+    pkg = tmp_path / "jaxpalp" / "sub"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text("from .a import A\n")
+    (pkg / "a.py").write_text("class A:\n    pass\n")
+    (pkg / "b.py").write_text("from .a import A\n")
+    (pkg / "c.py").write_text("from .b import A\nfrom . import A as AA\nfrom .a import A as B\n")
+    monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
+    files = sorted(pkg.glob("*.py"))
+    assert borrowed_names(files, files) == ["jaxpalp.sub.c: A from jaxpalp.sub.b (defined in "
+                                            "jaxpalp.sub.a)"]
 
 
 def test_jaxpalp_layers_import_only_downward():

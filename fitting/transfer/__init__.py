@@ -41,8 +41,9 @@ Modules, one concern each:
 
 from __future__ import annotations
 
+from ..inference import GUIDES
 from .active import ActivePlan, active_plan, node_tables, plan_information
-from .api import GUIDES, METHODS, POPULATION_METHODS, learn_population, transfer
+from .api import METHODS, POPULATION_METHODS, learn_population, transfer
 from .covariate import (
     DEFAULT_COVARIATE_MODEL,
     DEFAULT_COVARIATES,
