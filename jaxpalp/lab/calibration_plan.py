@@ -20,6 +20,7 @@ import json
 from typing import NamedTuple
 
 from ..io import check_schema
+from ..jsonio import read_json
 
 PLAN_SCHEMA = "jaxpalp.calibration_plan"
 PLAN_SCHEMA_VERSION = 1
@@ -218,9 +219,4 @@ def plan_from_dict(doc: dict, where: str = "plan") -> CalibrationPlan:
 def load_plan(path) -> CalibrationPlan:
     """Read a plan saved by :meth:`CalibrationPlan.save` (``calibrate --save-plan``,
     ``transfer --plan-out``)."""
-    with open(path) as fh:
-        try:
-            doc = json.load(fh)
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{path}: not a JSON document ({e})") from None
-    return plan_from_dict(doc, str(path))
+    return plan_from_dict(read_json(path), str(path))
