@@ -1,9 +1,10 @@
 """The documentation does not drift: every relative link in README.md and docs/ points at a
 file (and heading) that exists, every ``package.module.name`` they name can be imported, every
-repository path they quote exists, every docs page the code cites exists (with the section it
-names), the README stays two screens, and nothing refers to design text outside the
-repository. The site itself is built strict by ``make test`` (``mkdocs build --strict``),
-which checks the links between its pages and the docstrings of the API reference.
+repository path they quote exists, every reference from the code to the docs (``README.md``,
+``docs/X.md``, with ``#anchor`` or a quoted section name) finds its file and heading, the
+README stays two screens, and nothing refers to design text outside the repository. The
+site itself is built strict by ``make test`` (``mkdocs build --strict``), which checks the
+links between its pages and the docstrings of the API reference.
 """
 
 from __future__ import annotations
@@ -20,12 +21,13 @@ DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
 #: The README is two screens: what it is, install, the commands, a tour, the headline
 #: results, the layout and links into docs/.
 README_MAX_BYTES = 9_000
-#: ``docs/NAME.md`` cited in code, optionally with a quoted section: ``docs/x.md, "Zeros"``.
-DOC_CITE = re.compile(r"""docs/([\w/.-]+?\.md)`{0,2}(?:,?\s*(?:section\s*)?"([^"\n]+)")?""")
 PACKAGES = ("jaxpalp", "models", "fitting", "hw")
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 CODE = re.compile(r"`([^`\n]+)`")
 DOTTED = re.compile(r"\b((?:jaxpalp|models|fitting|hw)(?:\.[A-Za-z_]\w*)+)")
+#: A reference from code to the docs: README(.md) or docs/X.md, then #anchor or ("Section").
+DOC_REF = re.compile(r'(?<![\w/.])(README(?:\.md)?|docs/[\w-]+\.md)(?:#([\w-]+)|\s+\("([^"]+)"\))?')
+CODE_DIRS = ("jaxpalp", "models", "fitting", "hw", "benchmarks", "tools")
 REPO_PATH = re.compile(r"^[\w.-]+(?:/[\w.-]+)+\.(?:py|md|nc|json|toml|ipynb|csv|png)$")
 
 
@@ -44,6 +46,31 @@ def _slug(heading: str) -> str:
 def _anchors(path: Path) -> set[str]:
     text = re.sub(r"```.*?```", "", path.read_text(), flags=re.S)
     return {_slug(h) for h in re.findall(r"^#+\s+(.*)$", text, flags=re.M)}
+
+
+def _headings(path: Path) -> list[str]:
+    """The headings' text, lower case, without markup (what a quoted section name matches)."""
+    text = re.sub(r"```.*?```", "", path.read_text(), flags=re.S)
+    return [re.sub(r"[`*_]", "", h).strip().lower()
+            for h in re.findall(r"^#+\s+(.*)$", text, flags=re.M)]
+
+
+def dead_doc_references(text: str) -> list[str]:
+    """The references to the docs in ``text`` (code: docstrings and comments) whose file,
+    ``#anchor`` or ``("Section")`` (the start of a heading) does not exist."""
+    bad = []
+    for m in DOC_REF.finditer(text):
+        name, anchor, section = m.groups()
+        dest = ROOT / ("README.md" if name.startswith("README") else name)
+        if not dest.is_file():
+            bad.append(f"{m.group(0)}: no such file")
+        elif anchor and anchor not in _anchors(dest):
+            bad.append(f"{m.group(0)}: no heading #{anchor}")
+        elif section:
+            section = " ".join(section.split())
+            if not any(h.startswith(section.lower()) for h in _headings(dest)):
+                bad.append(f"{m.group(0)}: no heading {section!r}")
+    return bad
 
 
 def _schema_names() -> set[str]:
@@ -107,12 +134,28 @@ def test_the_checks_catch_a_dead_name_and_a_dead_link(tmp_path):
     assert _resolves("jaxpalp.Grid.paper")
     assert not _resolves("jaxpalp.belief.no_such_function")
     assert not _resolves("fitting.trace_eval")
-    assert DOC_CITE.findall('see ``docs/models.md``, "Zeros").') == [("models.md", "Zeros")]
-    assert DOC_CITE.findall("figures in docs/tactile.md.") == [("tactile.md", "")]
     doc = tmp_path / "x.md"
     doc.write_text("# Title\n[a](missing.md) [b](#title) [c](#nope)\n")
     with pytest.raises(AssertionError, match=r"missing\.md: no such file.*#nope: no heading"):
         test_relative_links_exist(doc)
+
+
+def test_references_from_the_code_to_the_docs_exist():
+    bad = []
+    for d in CODE_DIRS:
+        for p in sorted((ROOT / d).rglob("*.py")):
+            bad += [f"{p.relative_to(ROOT)}: {b}" for b in dead_doc_references(p.read_text())]
+    assert not bad, "dead references to the docs:\n" + "\n".join(bad)
+
+
+def test_the_code_reference_check_catches_dead_ones():
+    ok = 'README ("Install and the two commands"), docs/guide.md#the-core-api, docs/rig.md'
+    assert dead_doc_references(ok) == []
+    bad = dead_doc_references(
+        'README ("What the simulator\n    simplifies"), docs/guide.md#nope, docs/none.md'
+    )
+    assert [b.split(": ", 1)[1] for b in bad] == [
+        "no heading 'What the simulator simplifies'", "no heading #nope", "no such file"]
 
 
 def test_nothing_refers_to_design_text_outside_the_repository():
@@ -125,27 +168,6 @@ def test_nothing_refers_to_design_text_outside_the_repository():
             if re.search(r"(?<![\w/])DESIGN\.md|\.\./shared\b", text):
                 bad.append(f)
     assert not bad, f"refer to design text outside the repository: {bad}"
-
-
-def _headings(path: Path) -> list[str]:
-    text = re.sub(r"```.*?```", "", path.read_text(), flags=re.S)
-    return [h.strip() for h in re.findall(r"^#+\s+(.*)$", text, flags=re.M)]
-
-
-def test_code_cites_docs_pages_that_exist():
-    bad = []
-    for top in (*PACKAGES, "benchmarks", "tests", "tools"):
-        for p in (ROOT / top).rglob("*.py"):
-            if p == Path(__file__).resolve():
-                continue
-            for name, section in DOC_CITE.findall(p.read_text()):
-                page = ROOT / "docs" / name
-                if not page.exists():
-                    bad.append(f"{p.relative_to(ROOT)}: docs/{name}: no such page")
-                elif section and not any(h.startswith(section) or section in h
-                                         for h in _headings(page)):
-                    bad.append(f"{p.relative_to(ROOT)}: docs/{name}: no section {section!r}")
-    assert not bad, f"code cites documentation that does not exist: {bad}"
 
 
 def test_readme_is_two_screens():

@@ -54,8 +54,8 @@ STORED_OPTIONS = ("rig", "depth", "no_nodule", "nodule_x", "nodule_y", "seed", "
 def _zmq_rig(args, endpoint: str, limits):
     from jaxpalp.extras import import_extra
 
-    import_extra("zmq", "rig")  # names the extra before hw.zmq_client needs pyzmq
-    from hw.zmq_client import ZmqRig
+    import_extra("zmq", "rig")  # names the extra before hw.zmq.client needs pyzmq
+    from hw.zmq.client import ZmqRig
 
     key = None if args.curve_server_key is None else args.curve_server_key.encode()
     pair = None
@@ -105,10 +105,10 @@ def _restore_options(args):
     for k in STORED_OPTIONS:
         if k in stored:
             setattr(args, k, stored[k])
-    if stored.get("site_effect") is None:  # a log from before the site effect: none used
+    if stored.get("site_effect") is None:  # a log without the site effect: none used
         args.site_effect = "none"
     args.longitudinal_zero = stored.get("longitudinal_zero") or "start"
-    # a log from before the detection options: the paper's lateral rule and stopping rule
+    # a log without the detection options: the paper's lateral rule and stopping rule
     args.lateral_rule = stored.get("lateral_rule") or "fixed"
     args.ambiguous_sweeps = stored.get("ambiguous_sweeps") or 0
     for k, v in given.items():
@@ -156,8 +156,8 @@ def _run(args, limits, out, emit) -> int:
     """The session itself (after the options and the view)."""
     import json
 
-    from hw.plan import ExplorationPlan
-    from hw.rig import RigError
+    from hw.errors import RigError
+    from hw.exploration import ExplorationPlan
     from hw.runlog import RunLogBusy
     from hw.runner import resume, run_session
     from jaxpalp.controller import Controller
