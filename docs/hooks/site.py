@@ -8,8 +8,9 @@ Two things the site is built from rather than written by hand:
   is read from the source tree at build time, so a module that moves or is renamed moves
   in the reference with it; the pages are added to the nav under "API reference".
 * **The results page's tables.** ``<!-- include PATH [shift=N] -->`` on a line of its own
-  is replaced by the file at PATH (relative to the repository root) with its headings
-  moved N levels down (default 1) and its images served from the site;
+  is replaced by the file at PATH (relative to the repository root) without its leading
+  title (the section that includes it has one), its headings moved N levels down
+  (default 1) and its images served from the site;
   ``<!-- bench-table PATH -->`` renders the rows of ``benchmarks/run_all.py --record``
   (``benchmarks/recorded.json``) as a table; ``<!-- script-table SCRIPT:FUNC JSON -->``
   renders the JSON a script wrote with that script's own table function (e.g.
@@ -148,7 +149,8 @@ def on_page_markdown(markdown, page, config, files):
         path = ROOT / rel
         if not path.is_file():
             raise PluginError(f"{page.file.src_uri}: include {rel}: no such file")
-        text = _shift(path.read_text(), shift)
+        text = re.sub(r"\A\s*# [^\n]*\n", "", path.read_text())
+        text = _shift(text, shift)
 
         def image(im):
             src = (path.parent / im.group(2)).resolve()
