@@ -1,8 +1,10 @@
 """The documentation does not drift: every relative link in README.md and docs/ points at a
 file (and heading) that exists, every ``package.module.name`` they name can be imported, every
 repository path they quote exists, every reference from the code to the docs (``README.md``,
-``docs/X.md``, with ``#anchor`` or a quoted section name) finds its file and heading, and
-nothing refers to design text outside the repository.
+``docs/X.md``, with ``#anchor`` or a quoted section name) finds its file and heading, the
+README stays two screens, and nothing refers to design text outside the repository. The
+site itself is built strict by ``make test`` (``mkdocs build --strict``), which checks the
+links between its pages and the docstrings of the API reference.
 """
 
 from __future__ import annotations
@@ -15,7 +17,10 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+#: The README is two screens: what it is, install, the commands, a tour, the headline
+#: results, the layout and links into docs/.
+README_MAX_BYTES = 9_000
 PACKAGES = ("jaxpalp", "models", "fitting", "hw")
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 CODE = re.compile(r"`([^`\n]+)`")
@@ -144,7 +149,7 @@ def test_references_from_the_code_to_the_docs_exist():
 
 
 def test_the_code_reference_check_catches_dead_ones():
-    ok = 'README ("Install and the two commands"), docs/guide.md#a-guide-to-the-api, docs/rig.md'
+    ok = 'README ("Install and the two commands"), docs/guide.md#the-core-api, docs/rig.md'
     assert dead_doc_references(ok) == []
     bad = dead_doc_references(
         'README ("What the simulator\n    simplifies"), docs/guide.md#nope, docs/none.md'
@@ -163,3 +168,8 @@ def test_nothing_refers_to_design_text_outside_the_repository():
             if re.search(r"(?<![\w/])DESIGN\.md|\.\./shared\b", text):
                 bad.append(f)
     assert not bad, f"refer to design text outside the repository: {bad}"
+
+
+def test_readme_is_two_screens():
+    size = len((ROOT / "README.md").read_bytes())
+    assert size <= README_MAX_BYTES, f"README.md is {size} bytes; expected <= {README_MAX_BYTES}"
