@@ -112,7 +112,7 @@ def test_import_extra_refuses_an_unknown_extra():
     from jaxpalp.extras import import_extra
 
     assert import_extra("json", "plot").dumps([1]) == "[1]"
-    msg = "extra: expected one of \\('plot', 'rig', 'mcap'\\), got 'gpu'"
+    msg = "extra: expected one of \\('plot', 'rig', 'mcap', .*\\), got 'gpu'"
     with pytest.raises(ValueError, match=msg):
         import_extra("json", "gpu")
 
