@@ -6,8 +6,10 @@ Two ways in, one internal representation (long form, validated by
 - the campaign ``xarray.Dataset`` (``attrs["schema"] = "jaxpalp.campaign"``,
   ``schema_version = 1``): data var ``prominence`` (N) with dims ``direction``,
   ``stiffness`` (Nm/rad), ``condition`` ("d2", "d4", "d6", "d8", "none") and ``trial``,
-  the non-dim coord ``depth_mm`` on ``condition`` (NaN = no nodule) and an optional bool
-  ``valid`` of the same dims (invalid trials are excluded and reported);
+  the non-dim coord ``depth_mm`` on ``condition`` (NaN = no nodule), an optional bool
+  ``valid`` of the same dims (invalid trials are excluded and reported) and an optional
+  coord ``site`` on (direction, trial), the sweep line of each trial
+  (``Calibration.site``);
 - a tidy CSV with exactly the columns ``direction,stiffness_nm_per_rad,depth_mm,
   prominence_n`` (any order; an empty ``depth_mm`` = no nodule), so that a lab can bring
   its own measurements.
@@ -91,11 +93,16 @@ def from_campaign(
     if n_nan:
         notes.append(f"excluded {n_nan} trial(s) with a NaN prominence (not measured)")
     keep = (valid & finite).ravel()
+    site = None
+    if "site" in ds.coords:  # the sweep line of each (direction, trial): shared errors
+        s = ds["site"].transpose("direction", "trial").values.astype(np.int64)
+        site = np.broadcast_to(s[:, None, None, :], shape).ravel()[keep]
     return validate(
         direction.ravel()[keep], stiff.ravel()[keep], depth.ravel()[keep],
         p.values.ravel()[keep], source=source,
         synthetic=bool(int(ds.attrs.get("synthetic", 0))), tissue=str(ds.attrs.get("tissue", "")),
         stiffness_range=stiffness_range, exclusions=tuple(notes), min_trials=min_trials,
+        site=site,
     )
 
 

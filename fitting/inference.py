@@ -35,13 +35,16 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable, Sequence
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import numpy as np
 import optax
 from numpyro.infer import MCMC, NUTS, SVI, Predictive, Trace_ELBO, init_to_value
 from numpyro.infer.autoguide import AutoDelta, AutoMultivariateNormal, AutoNormal
+
+if TYPE_CHECKING:
+    from .config import NUTSConfig, SVIConfig
 
 #: SVI guides by name: mean-field normal, full-covariance normal, and MAP (one point).
 #: ``fit_svi`` defaults to "normal", ``transfer`` to "mvn" (their docstrings say why).
@@ -199,24 +202,23 @@ def run_svi(
     program: SVIProgram,
     args: tuple,
     key: jax.Array,
+    config: SVIConfig,
     *,
     n_obs: int,
-    max_steps: int,
-    tol: float,
-    num_draws: int,
     progress: bool = False,
     label: str = "SVI",
 ) -> tuple[dict[str, np.ndarray], dict]:
-    """Optimise until :func:`chunk_converged` or ``max_steps``; draw from the guide.
+    """Optimise until :func:`chunk_converged` or ``config.max_steps``; draw from the guide.
 
     Args:
         program: from :func:`svi_program`.
         args: the model's positional arguments (arrays).
         key: PRNG key (split for the init and the draws).
+        config: the fit's settings (:class:`fitting.config.SVIConfig`): its ``max_steps``
+            (whole chunks of the program's: ``ceil(max_steps / chunk)`` of them), ``tol``
+            (the stop rule's fixed part, nats per observation) and ``num_draws``
+            (posterior draws returned; one with the "delta" guide: its point).
         n_obs: observations the loss sums over (padding excluded).
-        max_steps: step budget (whole chunks: it runs ``ceil(max_steps / chunk)``).
-        tol: fixed part of the stop rule, nats per observation.
-        num_draws: posterior draws returned (one with the "delta" guide: its point).
         progress: show a tqdm bar.
         label: names the fit in the bar and in errors.
 
@@ -227,6 +229,7 @@ def run_svi(
     Raises:
         FloatingPointError: the loss became NaN or infinite.
     """
+    max_steps, tol = config.max_steps, config.tol
     k_init, k_draw = jax.random.split(key)
     parts = program.parts(args)
     state = parts.init(k_init, *args)
@@ -250,7 +253,7 @@ def run_svi(
                 break
     finally:
         bar.close()
-    n_keep = 1 if program.guide == "delta" else int(num_draws)
+    n_keep = 1 if program.guide == "delta" else config.num_draws
     out = parts.draw(n_keep, k_draw, parts.get_params(state), *args)
     draws = {k: np.asarray(v, np.float64) for k, v in out.items()}
     info = {"guide": program.guide, "steps": steps, "converged": converged,
@@ -261,13 +264,8 @@ def run_svi(
 
 def nuts_sampler(
     model: Callable,
+    config: NUTSConfig,
     *,
-    num_warmup: int,
-    num_samples: int,
-    num_chains: int = 1,
-    chain_method: str = "sequential",
-    target_accept: float = 0.85,
-    max_tree_depth: int = 10,
     dense_mass: bool = False,
     adapt_mass: bool = True,
     init_values: dict | None = None,
@@ -278,20 +276,19 @@ def nuts_sampler(
 
     Args:
         model: the NumPyro model.
-        num_warmup, num_samples, num_chains, chain_method: ``MCMC``'s settings.
-        target_accept: target acceptance probability of the step-size adaptation.
-        max_tree_depth: tree-depth cap (2^depth leapfrog steps per draw).
+        config: the sampler's settings (:class:`fitting.config.NUTSConfig`: warm-up, draws,
+            chains and their method, target acceptance, tree-depth cap).
         dense_mass: a dense mass matrix; adapt_mass: adapt it in warm-up.
         init_values: chain starts of the latent sites (``init_to_value``), unless
             :func:`run_nuts` is given ``init_params``; default NumPyro's.
         progress: NumPyro's progress bar.
     """
     kw = {} if init_values is None else {"init_strategy": init_to_value(values=init_values)}
-    kernel = NUTS(model, target_accept_prob=float(target_accept),
-                  max_tree_depth=int(max_tree_depth), dense_mass=bool(dense_mass),
+    kernel = NUTS(model, target_accept_prob=float(config.target_accept),
+                  max_tree_depth=int(config.max_tree_depth), dense_mass=bool(dense_mass),
                   adapt_mass_matrix=bool(adapt_mass), **kw)
-    return MCMC(kernel, num_warmup=int(num_warmup), num_samples=int(num_samples),
-                num_chains=int(num_chains), chain_method=chain_method,
+    return MCMC(kernel, num_warmup=config.num_warmup, num_samples=config.num_samples,
+                num_chains=config.num_chains, chain_method=config.chain_method,
                 progress_bar=bool(progress), jit_model_args=True)
 
 

@@ -73,10 +73,11 @@ from models.mixture import (
 )
 
 from ._prepare import Problem, interactive, problems, provenance, structure_of
+from .config import CHAIN_METHODS, FIT_NUTS, FIT_SVI, NUTSConfig
 from .inference import nuts_sampler, run_nuts
 from .svi import fit_direction
 
-CHAIN_METHODS = ("sequential", "vectorized", "parallel")
+__all__ = ["CHAIN_METHODS", "INITS", "fit_nuts", "laplace", "whitened_model"]
 
 
 INITS = ("laplace", "svi", "prior")
@@ -155,8 +156,8 @@ def laplace(
     return res.x, 0.5 * (cov + cov.T), info
 
 
-def _explored_mode(prob: Problem, structure: MixtureSpec, num_chains: int, chain_method: str,
-                   target_accept: float, max_tree_depth: int, key, rounds: int):
+def _explored_mode(prob: Problem, structure: MixtureSpec, nuts: NUTSConfig, key,
+                   rounds: int):
     """Newton's mode from the prior mean, then up to ``rounds`` pilot runs (short whitened
     NUTS about the current mode, 100 + 50 draws per chain) each followed by Newton from
     the pilot's best draw; keeps the highest mode (module docstring, "Mode search")."""
@@ -164,10 +165,11 @@ def _explored_mode(prob: Problem, structure: MixtureSpec, num_chains: int, chain
     info["mode_rounds"] = 0
     dtype = jnp.asarray(prob.f).dtype
     for r in range(rounds):
-        pilot = _sampler(structure, 100, 50, num_chains, chain_method, target_accept,
-                         max_tree_depth, False, False, True, False)
+        pilot = _sampler(structure, nuts.replace(num_warmup=100, num_samples=50), False,
+                         False, True, False)
         chol = np.linalg.cholesky(cov)
         k_z, k_run = jax.random.split(jax.random.fold_in(key, 100 + r))
+        num_chains = nuts.num_chains
         z0 = jax.random.normal(k_z, (num_chains, mode.shape[0]), dtype)
         res = run_nuts(pilot, (prob.x, prob.f, jnp.asarray(mode, dtype),
                                jnp.asarray(chol, dtype)), k_run, sites=("z",),
@@ -187,9 +189,8 @@ def _explored_mode(prob: Problem, structure: MixtureSpec, num_chains: int, chain
 
 @functools.lru_cache(maxsize=8)
 def _sampler(
-    structure: MixtureSpec, num_warmup: int, num_samples: int, num_chains: int,
-    chain_method: str, target_accept: float, max_tree_depth: int, dense_mass: bool,
-    progress: bool, whitened: bool = False, adapt_mass: bool = True,
+    structure: MixtureSpec, nuts: NUTSConfig, dense_mass: bool, progress: bool,
+    whitened: bool = False, adapt_mass: bool = True,
 ):
     """The cached sampler (:func:`fitting.inference.nuts_sampler`) of one structure."""
     if whitened:
@@ -198,12 +199,8 @@ def _sampler(
         def model(x, f=None):
             likelihood_model(x, f, spec=structure)
 
-    return nuts_sampler(
-        model, num_warmup=num_warmup, num_samples=num_samples, num_chains=num_chains,
-        chain_method=chain_method, target_accept=target_accept,
-        max_tree_depth=max_tree_depth, dense_mass=dense_mass, adapt_mass=adapt_mass,
-        progress=progress,
-    )
+    return nuts_sampler(model, nuts, dense_mass=dense_mass, adapt_mass=adapt_mass,
+                        progress=progress)
 
 
 class _Start(NamedTuple):
@@ -220,13 +217,11 @@ class _Start(NamedTuple):
 def _laplace_start(prob: Problem, structure: MixtureSpec, key, cfg: dict) -> _Start:
     """Whitened sampling about the explored mode: z ~ N(0, I) starts, theta = mode + L z."""
     t0 = time.perf_counter()
-    mode, cov, info = _explored_mode(prob, structure, cfg["num_chains"], cfg["chain_method"],
-                                     cfg["target_accept"], cfg["max_tree_depth"], key,
-                                     cfg["mode_rounds"])
+    mode, cov, info = _explored_mode(prob, structure, cfg["nuts"], key, cfg["mode_rounds"])
     dtype = jnp.asarray(prob.f).dtype
     chol = np.linalg.cholesky(cov)
     start = jax.random.normal(jax.random.fold_in(key, 1),
-                              (cfg["num_chains"], n_params(structure)), dtype)
+                              (cfg["nuts"].num_chains, n_params(structure)), dtype)
     args = (prob.x, prob.f, jnp.asarray(mode, dtype), jnp.asarray(chol, dtype))
     mode64, chol64 = np.asarray(mode, np.float64), np.asarray(args[3], np.float64)
     info["mode_search_s"] = time.perf_counter() - t0
@@ -236,10 +231,9 @@ def _laplace_start(prob: Problem, structure: MixtureSpec, key, cfg: dict) -> _St
 def _plain_start(prob: Problem, key, cfg: dict) -> _Start:
     """Plain theta: starts at independent draws of a mean-field SVI fit ("svi") or at the
     prior mean plus N(0, init_jitter^2) ("prior")."""
-    n_chains = cfg["num_chains"]
-    if cfg["init"] == "svi":
-        svi_fit, _ = fit_direction(prob, key, guide="normal", num_draws=n_chains,
-                                   progress=False)  # fit_svi's defaults
+    n_chains = cfg["nuts"].num_chains
+    if cfg["init"] == "svi":  # fit_svi's defaults, one draw per chain
+        svi_fit, _ = fit_direction(prob, key, FIT_SVI.replace(num_draws=n_chains))
         start = jnp.asarray(pack(svi_fit.flat_draws(), prob.spec))
     else:
         m0 = jnp.asarray(prior(prob.spec)[0])
@@ -252,15 +246,12 @@ def _sample_direction(prob: Problem, key, cfg: dict) -> tuple[DirectionFit, dict
     t0 = time.perf_counter()
     structure = structure_of(prob.spec)
     whitened = cfg["init"] == "laplace"
-    mcmc = _sampler(
-        structure, cfg["num_warmup"], cfg["num_samples"], cfg["num_chains"],
-        cfg["chain_method"], cfg["target_accept"], cfg["max_tree_depth"], cfg["dense"],
-        cfg["progress"], whitened, cfg["adapt"],
-    )
+    mcmc = _sampler(structure, cfg["nuts"], cfg["dense"], cfg["progress"], whitened,
+                    cfg["adapt"])
     k_init, k_run = jax.random.split(key)
     st = (_laplace_start(prob, structure, k_init, cfg) if whitened
           else _plain_start(prob, k_init, cfg))
-    start = st.start[0] if cfg["num_chains"] == 1 else st.start
+    start = st.start[0] if cfg["nuts"].num_chains == 1 else st.start
     res = run_nuts(mcmc, st.args, k_run, sites=(st.site,), init_params={st.site: start})
     theta = st.to_theta(res.draws[st.site])
     info = {"init": cfg["init"], **res.info, "n_obs": int(prob.f.shape[0]),
@@ -275,12 +266,7 @@ def fit_nuts(
     n_components: int = 2,
     depth_degree: int = 3,
     stiffness_degree: int = 3,
-    num_warmup: int = 200,
-    num_samples: int = 1000,
-    num_chains: int = 4,
-    chain_method: str = "sequential",
-    target_accept: float = 0.85,
-    max_tree_depth: int = 8,
+    nuts: NUTSConfig = FIT_NUTS,
     dense_mass: bool | None = None,
     adapt_mass: bool | None = None,
     init: str = "laplace",
@@ -299,13 +285,10 @@ def fit_nuts(
         calibration: validated calibration rows (``fitting.data``).
         family, n_components, depth_degree, stiffness_degree: the model (see
             :func:`fitting.fit_svi`; 2 components by default here, module docstring).
-        num_warmup: adaptation steps per chain (step size only with the Laplace start).
-        num_samples: kept draws per chain.
-        num_chains: chains (>= 2 for R-hat).
-        chain_method: NumPyro's "sequential" (default: one CPU device), "vectorized" or
-            "parallel" (needs as many devices).
-        target_accept: NUTS target acceptance probability.
-        max_tree_depth: NUTS tree-depth cap (2^depth leapfrog steps).
+        nuts: the sampler's settings (:class:`fitting.config.NUTSConfig`); default
+            :data:`fitting.config.FIT_NUTS`: 4 chains (sequential: one CPU device) x
+            (200 warm-up, which tunes the step size only with the Laplace start, + 1000
+            draws), tree depth <= 8.
         dense_mass: a dense mass matrix (default with ``init`` "svi" / "prior": the
             Legendre coefficients and the mixture parameters are correlated a posteriori);
             default False with "laplace", whose whitening already holds the correlations.
@@ -329,21 +312,16 @@ def fit_nuts(
     """
     if init not in INITS:
         raise ValueError(f"init: expected one of {INITS}, got {init!r}")
-    if chain_method not in CHAIN_METHODS:
-        raise ValueError(f"chain_method: expected one of {CHAIN_METHODS}, got {chain_method!r}")
-    for name_, v in (("num_warmup", num_warmup), ("num_samples", num_samples),
-                     ("num_chains", num_chains)):
-        if int(v) < 1:
-            raise ValueError(f"{name_}: expected an integer >= 1, got {v!r}")
+    if not isinstance(nuts, NUTSConfig):
+        raise TypeError(f"nuts: expected a fitting.config.NUTSConfig, got "
+                        f"{type(nuts).__name__}")
     probs = problems(
         calibration, family=family, n_components=n_components, depth_degree=depth_degree,
         stiffness_degree=stiffness_degree, directions=directions,
     )
     whitened = init == "laplace"
     cfg = {
-        "init": init, "num_warmup": int(num_warmup), "num_samples": int(num_samples),
-        "num_chains": int(num_chains), "chain_method": chain_method,
-        "target_accept": float(target_accept), "max_tree_depth": int(max_tree_depth),
+        "init": init, "nuts": nuts,
         "dense": (not whitened) if dense_mass is None else bool(dense_mass),
         "adapt": (not whitened) if adapt_mass is None else bool(adapt_mass),
         "init_jitter": float(init_jitter), "mode_rounds": int(mode_rounds),

@@ -18,6 +18,7 @@ from jaxpalp.grid import PAPER_STIFFNESSES
 from jaxpalp.sim.campaign import CONDITIONS
 from models.site import SiteFit, site_model
 
+from .config import SITE_NUTS, NUTSConfig
 from .inference import nuts_sampler, run_nuts
 
 
@@ -105,7 +106,7 @@ def anova_site_sd(prominence: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def fit_site_effect(
     prominence: np.ndarray, depths_mm, stiffnesses, *, seed: int = 0,
-    num_warmup: int = 500, num_samples: int = 500, progress: bool = False,
+    nuts: NUTSConfig = SITE_NUTS, progress: bool = False,
 ) -> SiteFit:
     """NUTS fit of :func:`models.site.site_model` to a sites x repeats campaign.
 
@@ -115,7 +116,8 @@ def fit_site_effect(
         depths_mm: depth of each condition (NaN: no nodule), (n_conditions,).
         stiffnesses: the stiffness levels (Nm/rad), (n_stiffness,).
         seed: PRNG seed.
-        num_warmup, num_samples: NUTS settings (one chain).
+        nuts: the sampler's settings (:class:`fitting.config.NUTSConfig`; default
+            :data:`fitting.config.SITE_NUTS`, one chain of 500 + 500).
         progress: NumPyro's progress bar.
 
     Returns:
@@ -138,8 +140,7 @@ def fit_site_effect(
     def model(lf, v, c):
         site_model(lf, v, c, n_conditions=n_c, n_stiffness=n_k)
 
-    mcmc = nuts_sampler(model, num_warmup=num_warmup, num_samples=num_samples,
-                        progress=progress)
+    mcmc = nuts_sampler(model, nuts, progress=progress)
     res = run_nuts(mcmc, (log_f, valid_f, cond), jax.random.PRNGKey(seed),
                    sites=("sigma", "omega"))
     sig = res.draws["sigma"].reshape(-1, n_c)
@@ -147,3 +148,115 @@ def fit_site_effect(
     meta = {"design": {"n_sites": int(n_s), "n_repeats": int(n_r)},
             "sweeps_left_out": int(np.sum(~valid)), "sampler": "nuts", **res.info}
     return SiteFit(depths, ks, sig.mean(0), sig.std(0), om.mean(0), meta=meta)
+
+
+def campaign_site_arrays(ds) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The sites x repeats array of a campaign's longitudinal sweeps, from its ``site`` and
+    ``repeat`` coordinates (a ``sites:S,R`` campaign: ``jaxpalp calibrate --protocol
+    sites:S,R``, or :func:`sites_dataset`), or None if it has fewer than 2 lines with
+    repeats.
+
+    Returns:
+        (prominence, depths_mm, stiffnesses): F (N, NaN where not valid) of shape
+        (n_sites, n_stiffness, n_conditions, n_repeats), each condition's depth (mm, NaN:
+        no nodule) and the stiffness levels (Nm/rad), as :func:`fit_site_effect` takes them.
+    """
+    if ("site" not in ds.coords or "repeat" not in ds.coords
+            or "longitudinal" not in ds["direction"].values.astype(str)):
+        return None
+    lon = ds.sel(direction="longitudinal")
+    p = lon["prominence"].transpose("stiffness", "condition", "trial")
+    if "valid" in lon:
+        p = p.where(lon["valid"].transpose(*p.dims).astype(bool))
+    site = np.asarray(lon["site"].values, np.int64)
+    rep = np.asarray(lon["repeat"].values, np.int64)
+    if site.min(initial=0) < 0 or rep.min(initial=0) < 0:
+        return None
+    n_s, n_r = int(site.max(initial=-1)) + 1, int(rep.max(initial=-1)) + 1
+    if n_s < 2 or n_r < 2:
+        return None
+    vals = np.asarray(p.values, float)
+    out = np.full((n_s, vals.shape[0], vals.shape[1], n_r), np.nan)
+    for t in range(vals.shape[-1]):
+        out[site[t], :, :, rep[t]] = vals[:, :, t]
+    return (out, np.asarray(lon["depth_mm"].values, float),
+            np.asarray(lon["stiffness"].values, float))
+
+
+def fit_campaign_site_effect(ds, *, seed: int = 0, nuts: NUTSConfig = SITE_NUTS,
+                             progress: bool = False) -> SiteFit | None:
+    """:func:`fit_site_effect` on a campaign's repeated longitudinal lines
+    (:func:`campaign_site_arrays`), or None where the campaign has none (its ``meta``
+    records the design and the ANOVA reference, :func:`anova_site_sd`)."""
+    arrays = campaign_site_arrays(ds)
+    if arrays is None:
+        return None
+    prom, depths, ks = arrays
+    fit = fit_site_effect(prom, depths, ks, seed=seed, nuts=nuts, progress=progress)
+    between, within = anova_site_sd(prom)
+    meta = dict(fit.meta, anova_between_sd=[float(v) for v in between],
+                anova_within_sd=[float(v) for v in within],
+                campaign=str(ds.attrs.get("design", "")))
+    return SiteFit(fit.depths_mm, fit.stiffnesses, fit.sigma, fit.sigma_sd, fit.omega,
+                   fit.direction, meta)
+
+
+def sites_dataset(
+    key, *, n_sites: int, n_repeats: int, stiffnesses: Sequence[float] = PAPER_STIFFNESSES,
+    conditions: Sequence[str] = CONDITIONS, phantom_overrides: dict | None = None,
+    surface_overrides: dict | None = None, protocol_overrides: dict | None = None,
+    progress: bool = False,
+):
+    """A simulated sites x repeats campaign as one campaign Dataset (what ``jaxpalp
+    calibrate --protocol sites:S,R`` gives a lab): longitudinal site s is the simulator
+    campaign of ``fold_in(key, s)`` (its own surface) with ``site_range_mm=0`` and
+    ``n_repeats`` trials, so every repeat of a condition sweeps one line (trial = s * R +
+    r, with the ``site`` and ``repeat`` coordinates of that design); the lateral sweeps
+    are one campaign of S x R trials (``fold_in(key, -1)``) at the paper's lateral shifts,
+    each trial its own site.
+
+    Args:
+        key: PRNG key.
+        n_sites, n_repeats: S, R (>= 1 each).
+        stiffnesses, conditions: the campaign's axes.
+        phantom_overrides, surface_overrides, protocol_overrides: the tissue and protocol
+            (``jaxpalp.sim.campaign``'s).
+        progress: a tqdm bar over the sites.
+    """
+    import xarray as xr
+
+    from jaxpalp.sim import campaign
+
+    if int(n_sites) < 1 or int(n_repeats) < 1:
+        raise ValueError(f"n_sites, n_repeats: expected integers >= 1, got {n_sites!r}, "
+                         f"{n_repeats!r}")
+    n_r, n_t = int(n_repeats), int(n_sites) * int(n_repeats)
+    common = dict(stiffnesses=stiffnesses, conditions=conditions, progress=False,
+                  phantom_overrides=phantom_overrides, surface_overrides=surface_overrides,
+                  protocol_overrides=protocol_overrides)
+    sites = range(int(n_sites))
+    if progress:
+        from tqdm.auto import tqdm
+
+        sites = tqdm(sites, desc="sites")
+    parts = []
+    for s in sites:
+        res = campaign(jax.random.fold_in(key, s), n_trials=n_r, directions=("longitudinal",),
+                       site_range_mm=0.0, **common)
+        ds = res.dataset.drop_vars(["site", "repeat"])
+        parts.append(ds.assign_coords(trial=np.arange(s * n_r, (s + 1) * n_r)))
+    lon = xr.concat(parts, dim="trial", data_vars="minimal", coords="minimal",
+                    compat="override", combine_attrs="override")
+    lat = campaign(jax.random.fold_in(key, 2**20), n_trials=n_t, directions=("lateral",),
+                   **common).dataset
+    lat_site = np.asarray(lat["site"].values, np.int64)
+    lat = lat.drop_vars(["site", "repeat"]).assign_coords(trial=np.arange(n_t))
+    out = xr.concat([lat, lon], dim="direction", data_vars="minimal", coords="minimal",
+                    compat="override", combine_attrs="override")
+    t = np.arange(n_t)
+    site = np.stack([lat_site[0], t // n_r])
+    rep = np.stack([np.zeros(n_t, np.int64), t % n_r])
+    out = out.assign_coords(site=(("direction", "trial"), site),
+                            repeat=(("direction", "trial"), rep))
+    out.attrs["design"] = f"sites:{int(n_sites)},{n_r}"
+    return out

@@ -13,7 +13,6 @@ import functools
 
 import jax
 import jax.numpy as jnp
-import optax
 
 from jaxpalp.grid import Grid
 from models.calibration import Calibration
@@ -21,23 +20,10 @@ from models.fitted import DirectionFit, FittedModel
 from models.mixture import DEFAULT_FAMILY, MixtureSpec, likelihood_model, prior, unpack
 
 from ._prepare import Problem, interactive, problems, provenance, structure_of
-from .inference import (
-    GUIDES,
-    LEARNING_RATE,
-    SVIProgram,
-    check_guide,
-    default_optimizer,
-    run_svi,
-    svi_program,
-)
+from .config import FIT_SVI, SVIConfig
+from .inference import GUIDES, SVIProgram, default_optimizer, run_svi, svi_program
 
 __all__ = ["GUIDES", "default_optimizer", "fit_direction", "fit_svi"]
-
-#: The SVI defaults of the mixture fits (``fit_svi``'s, and ``fit_nuts(init="svi")``'s):
-#: step budget, chunk, tolerance (the learning rate is ``fitting.inference.LEARNING_RATE``).
-MAX_STEPS = 6000
-CHUNK = 250
-TOL = 2e-4
 
 
 @functools.lru_cache(maxsize=16)
@@ -58,16 +44,13 @@ def _program(structure: MixtureSpec, guide: str, optimizer, chunk: int) -> SVIPr
 
 
 def fit_direction(
-    prob: Problem, key, *, guide: str, num_draws: int, progress: bool, optimizer=None,
-    max_steps: int = MAX_STEPS, chunk: int = CHUNK, tol: float = TOL,
+    prob: Problem, key, svi: SVIConfig = FIT_SVI, *, progress: bool = False,
 ) -> tuple[DirectionFit, dict]:
-    """SVI of one direction's problem: its :class:`models.DirectionFit` and fit info
-    (``optimizer`` default: :func:`default_optimizer` at :data:`LEARNING_RATE`)."""
-    optimizer = default_optimizer(LEARNING_RATE) if optimizer is None else optimizer
-    program = _program(structure_of(prob.spec), guide, optimizer, chunk)
+    """SVI of one direction's problem: its :class:`models.DirectionFit` and fit info."""
+    program = _program(structure_of(prob.spec), svi.guide, svi.opt(), svi.chunk)
     draws, info = run_svi(
-        program, (prob.x, prob.f), key, n_obs=int(prob.f.shape[0]), max_steps=max_steps,
-        tol=tol, num_draws=num_draws, progress=progress, label=f"SVI {prob.direction}",
+        program, (prob.x, prob.f), key, svi, n_obs=int(prob.f.shape[0]), progress=progress,
+        label=f"SVI {prob.direction}",
     )
     theta = draws["theta"][None]  # (chain 1, draw, p)
     return DirectionFit(prob.spec, unpack(theta, prob.spec), prob.n_obs), info
@@ -80,13 +63,7 @@ def fit_svi(
     n_components: int = 3,
     depth_degree: int = 3,
     stiffness_degree: int = 3,
-    guide: str = "normal",
-    optimizer: optax.GradientTransformation | None = None,
-    learning_rate: float = LEARNING_RATE,
-    max_steps: int = MAX_STEPS,
-    chunk: int = CHUNK,
-    tol: float = TOL,
-    num_draws: int = 400,
+    svi: SVIConfig = FIT_SVI,
     seed: int = 0,
     progress: bool | None = None,
     directions: tuple[str, ...] | None = None,
@@ -101,15 +78,9 @@ def fit_svi(
         family: component family, or a dict by direction.
         n_components: mixture components C.
         depth_degree, stiffness_degree: Legendre degrees of the smooth parametrisation.
-        guide: autoguide: "normal" (mean-field ``AutoNormal``), "mvn"
-            (``AutoMultivariateNormal``) or "delta" (MAP, one draw).
-        optimizer: an optax ``GradientTransformation``; default
-            :func:`default_optimizer` (``learning_rate``).
-        max_steps: step budget per direction.
-        chunk: steps per jitted chunk (the convergence check's window).
-        tol: convergence: decrease of the chunk-mean loss below ``tol`` nats / observation
-            or below twice its standard error (:func:`fitting.inference.chunk_converged`).
-        num_draws: guide draws kept as the posterior sample.
+        svi: the SVI settings (:class:`fitting.config.SVIConfig`: guide, step budget per
+            direction, chunk, tolerance, optimiser, draws kept); default
+            :data:`fitting.config.FIT_SVI` (mean-field guide, 6000 steps, tol 2e-4).
         seed: PRNG seed.
         progress: tqdm bars (default: when stderr is a terminal).
         directions: which directions to fit (default: all present).
@@ -120,12 +91,8 @@ def fit_svi(
         A :class:`models.FittedModel` (method "svi"); ``meta["fit_info"]`` has the steps,
         convergence flag and chunk losses per direction.
     """
-    check_guide(guide)
-    for name_, v, lo in (("max_steps", max_steps, 1), ("chunk", chunk, 1), ("num_draws",
-                                                                             num_draws, 1)):
-        if int(v) < lo:
-            raise ValueError(f"{name_}: expected an integer >= {lo}, got {v!r}")
-    opt = optimizer if optimizer is not None else default_optimizer(learning_rate)
+    if not isinstance(svi, SVIConfig):
+        raise TypeError(f"svi: expected a fitting.config.SVIConfig, got {type(svi).__name__}")
     probs = problems(
         calibration, family=family, n_components=n_components, depth_degree=depth_degree,
         stiffness_degree=stiffness_degree, directions=directions,
@@ -134,9 +101,6 @@ def fit_svi(
     fits, info = {}, {}
     for i, prob in enumerate(probs):
         fits[prob.direction], info[prob.direction] = fit_direction(
-            prob, jax.random.fold_in(key, i), guide=guide, optimizer=opt,
-            max_steps=int(max_steps), chunk=int(chunk), tol=float(tol),
-            num_draws=int(num_draws), progress=interactive(progress),
-        )
+            prob, jax.random.fold_in(key, i), svi, progress=interactive(progress))
     meta = provenance(calibration, name=name, description=description, fit_info=info)
     return FittedModel(fits, "svi", grid or Grid.paper(), meta)

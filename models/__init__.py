@@ -23,7 +23,7 @@ from .calibration import DIRECTIONS, Calibration, validate
 from .fitted import SCHEMA, SCHEMA_VERSION, DirectionFit, FittedModel, read_netcdf
 from .kde import KDEModel, bandwidth, fit_kde
 from .mixture import MixtureSpec, likelihood_model, mixture_distribution, spec_for_data
-from .site import SiteFit, load_site_fit, save_site_fit
+from .site import SiteFit, load_site_fit, save_site_fit, site_fit_of, with_site_fit
 from .table import predictive_table, to_table
 
 #: The shipped model: fitted on a SIMULATED (synthetic) VLM / Ecoflex 00-10 campaign.
@@ -64,9 +64,11 @@ __all__ = [
     "predictive_table",
     "read_netcdf",
     "save_site_fit",
+    "site_fit_of",
     "spec_for_data",
     "to_table",
     "validate",
+    "with_site_fit",
 ]
 
 

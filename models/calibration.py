@@ -45,6 +45,10 @@ class Calibration:
         synthetic: whether the rows are simulated rather than measured.
         tissue: tissue / phantom name, if known.
         exclusions: human-readable notes on rows dropped by :func:`validate`.
+        site: the sweep line of each row, shape (n,) int, or None where unknown: rows of
+            one direction and condition with the same id were swept along the same line
+            (at any stiffness: a ``sites:S,R`` campaign's repeats), so they share the
+            site's error (:mod:`models.site`); -1: the row's own line.
 
     Build it with :func:`validate`, which checks every field; the constructor does not.
     """
@@ -57,6 +61,7 @@ class Calibration:
     synthetic: bool = False
     tissue: str = ""
     exclusions: tuple[str, ...] = field(default=())
+    site: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.prominence_n.shape[0])
@@ -72,7 +77,21 @@ class Calibration:
         return Calibration(
             self.direction[mask], self.stiffness_nm_per_rad[mask], self.depth_mm[mask],
             self.prominence_n[mask], self.source, self.synthetic, self.tissue, self.exclusions,
+            None if self.site is None else self.site[mask],
         )
+
+    def site_groups(self) -> np.ndarray:
+        """One group index per row, shape (n,) int in [0, n_groups): rows swept along one
+        line (same direction, condition and :attr:`site` id >= 0) share a group; every
+        other row is a group of its own. Groups are numbered in order of first row."""
+        n = len(self)
+        if self.site is None:
+            return np.arange(n)
+        keys = [(str(a), condition_label(b), int(s)) if s >= 0 else ("", "", -1 - i)
+                for i, (a, b, s) in enumerate(zip(self.direction, self.depth_mm, self.site,
+                                                  strict=True))]
+        index: dict = {}
+        return np.asarray([index.setdefault(k, len(index)) for k in keys], np.int64)
 
     def where_direction(self, direction: str) -> Calibration:
         """The rows of one direction."""
@@ -120,6 +139,7 @@ def validate(
     stiffness_range: tuple[float, float] = PROBE_STIFFNESS_RANGE,
     min_trials: int = MIN_TRIALS_PER_CELL,
     exclusions: tuple[str, ...] = (),
+    site=None,
 ) -> Calibration:
     """Check calibration rows and build a :class:`Calibration`.
 
@@ -140,6 +160,8 @@ def validate(
         stiffness_range: allowed (min, max) K (Nm/rad); the VLM probe's by default.
         min_trials: fewest rows a cell must have to be kept.
         exclusions: notes already made upstream (e.g. invalid simulated trials).
+        site: the sweep line id of each row (integers >= -1, shape (n,);
+            :class:`Calibration`), or None.
 
     Returns:
         The validated calibration, thin cells removed.
@@ -158,6 +180,16 @@ def validate(
             )
     if n[0] == 0:
         raise ValueError("prominence_n: expected at least one calibration row, got none")
+    if site is not None:
+        raw = np.asarray(site)
+        ok = raw.shape == n and np.issubdtype(raw.dtype, np.number)
+        if ok:
+            si = raw.astype(np.int64)
+            ok = bool(np.all(np.isfinite(raw.astype(float)) & (si == raw) & (si >= -1)))
+        if not ok:
+            raise ValueError(f"site: expected one integer >= -1 per row (shape {n}), got "
+                             f"{raw.dtype} of shape {raw.shape}")
+        site = si
     bad = ~np.isin(arrays["direction"], DIRECTIONS)
     if np.any(bad):
         i = int(np.argmax(bad))
@@ -216,7 +248,7 @@ def validate(
         )
     return Calibration(
         arrays["direction"][keep], k[keep], d[keep], f[keep], str(source), bool(synthetic),
-        str(tissue), tuple(notes),
+        str(tissue), tuple(notes), None if site is None else site[keep],
     )
 
 
@@ -244,8 +276,16 @@ def concat(calibrations, *, source: str = "pool", tissue: str | None = None) -> 
                              f"{type(c).__name__}")
     cat = [np.concatenate([getattr(c, f) for c in cals]) for f in
            ("direction", "stiffness_nm_per_rad", "depth_mm", "prominence_n")]
+    site = None
+    if any(c.site is not None for c in cals):  # lines of different inputs stay apart
+        parts, offset = [], 0
+        for c in cals:
+            s = np.full(len(c), -1, np.int64) if c.site is None else c.site
+            parts.append(np.where(s >= 0, s + offset, -1))
+            offset += int(s.max(initial=-1)) + 1
+        site = np.concatenate(parts)
     name = tissue if tissue is not None else "pool of " + ", ".join(c.tissue for c in cals)
     return validate(*cat, source=source, synthetic=all(c.synthetic for c in cals),
                     tissue=name, min_trials=1,
-                    exclusions=tuple(n for c in cals for n in c.exclusions))
+                    exclusions=tuple(n for c in cals for n in c.exclusions), site=site)
 

@@ -55,6 +55,7 @@ from jaxtyping import Array, Float, Int
 
 from .hierarchical import N_TISSUE, tissue_distribution
 from .mixture import Design, MixtureSpec
+from .site import grouped_log_lik
 
 __all__ = [
     "COVARIATES", "COVARIATE_SCHEMA", "COVARIATE_SCHEMA_VERSION", "DEGREE_SHRINK",
@@ -256,6 +257,8 @@ def covariate_model(
     shape_loc: Float[Array, " n_params"],
     shape_scale: Float[Array, " n_params"],
     hyper_scale: Float[Array, " 7"],
+    site_group: Int[Array, " n"] | None = None,
+    site_sigma: Float[Array, " n"] | None = None,
 ) -> None:
     """The NumPyro model of the module docstring (one direction, T tissues).
 
@@ -271,6 +274,9 @@ def covariate_model(
         degree_scale: rho^(deg - 1) of each basis column, shape (n_basis,).
         shape_loc, shape_scale: prior of the shared shape ``theta``.
         hyper_scale: s, the unit of each tissue parameter, shape (7,).
+        site_group, site_sigma: the rows' sweep lines and the sd of each row's log site
+            factor (:func:`models.site.grouped_log_lik`: the rows of one line share a
+            factor, integrated out); None: every row independent.
     """
     n_theta, n_b = shape_loc.shape[-1], basis.shape[-1]
     e = numpyro.sample("shape_z", dist.Normal(0.0, 1.0).expand([n_theta]).to_event(1))
@@ -291,4 +297,8 @@ def covariate_model(
         with numpyro.plate("obs", tissue.shape[0]):
             numpyro.sample("F", mix)
         return
-    numpyro.factor("F", jnp.sum(weight * mix.log_prob(prominence_n)))
+    if site_group is None:
+        numpyro.factor("F", jnp.sum(weight * mix.log_prob(prominence_n)))
+    else:
+        numpyro.factor("F", grouped_log_lik(mix, prominence_n, weight, site_group,
+                                            site_sigma))

@@ -59,6 +59,7 @@ import numpyro.distributions as dist
 from jaxtyping import Array, Float, Int
 
 from .mixture import Design, MixtureSpec, family_mixture, mixture_params, pack, unpack
+from .site import grouped_log_lik
 
 #: Names of the tissue-level parameters phi, in order (module docstring).
 TISSUE_PARAMS = (
@@ -219,6 +220,8 @@ def hierarchical_model(
     pop_scale: Float[Array, " 7"],
     learn_population: bool = False,
     pop_df: float | None = None,
+    site_group: Int[Array, " n"] | None = None,
+    site_sigma: Float[Array, " n"] | None = None,
 ) -> None:
     """The NumPyro model of the module docstring (one direction).
 
@@ -237,6 +240,9 @@ def hierarchical_model(
         learn_population: sample the population mean mu and sd tau (several tissues).
         pop_df: z_t ~ Student-t(pop_df) instead of Normal(0, 1) (static; a population
             with heavier tails, :class:`PopulationPrior`'s ``df``).
+        site_group, site_sigma: the rows' sweep lines and the sd of each row's log site
+            factor (:func:`models.site.grouped_log_lik`: the rows of one line share a
+            factor, integrated out); None: every row independent.
     """
     n_theta = shape_loc.shape[-1]
     e = numpyro.sample("shape_z", dist.Normal(0.0, 1.0).expand([n_theta]).to_event(1))
@@ -259,4 +265,8 @@ def hierarchical_model(
             numpyro.sample("F", mix)
         return
     # masked likelihood: padding rows carry weight 0 (F there is any value in the support)
-    numpyro.factor("F", jnp.sum(weight * mix.log_prob(prominence_n)))
+    if site_group is None:
+        numpyro.factor("F", jnp.sum(weight * mix.log_prob(prominence_n)))
+    else:
+        numpyro.factor("F", grouped_log_lik(mix, prominence_n, weight, site_group,
+                                            site_sigma))

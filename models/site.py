@@ -15,7 +15,21 @@ parametrisation (``fitting.site.fit_site_effect``). sigma_c is the ``sigma`` of
 
 File: JSON, schema ``jaxpalp.site_effect`` v1 (docs/formats.md): the conditions' depths
 (null: no nodule), the posterior mean and sd of sigma per condition, the within-site sd
-per (condition, stiffness), the stiffness levels, and provenance.
+per (condition, stiffness), the stiffness levels, and provenance. The same document sits
+in a likelihood model's ``fit_info["site_effect"]`` (:func:`with_site_fit`,
+:func:`site_fit_of`): the site effect of the model's own campaign (``jaxpalp fit`` on a
+``sites:S,R`` campaign) or the one a transfer carried from its source.
+
+A few labelled sweeps of a new tissue share sites too: a few-shot plan sweeps each
+condition along one line, so its sweeps carry that line's error in common.
+:func:`grouped_log_lik` is the likelihood of such rows with one site factor per line,
+marginalised on the nodes of :mod:`jaxpalp.site`: each line's rows are scaled by a
+common e^{sigma z_j} and the node weights integrate z out, so that the transfer's
+tissue parameters do not take a line's bias for the tissue's (the hierarchical and
+covariate models use it where the source has a site effect). The per-row density there
+is the calibrated marginal (it already holds the between-site spread once), so a line's
+mean is given the spread sigma^2 (1 + 1/n) + omega^2 / n rather than sigma^2 +
+omega^2 / n: a little wider than the site model's, never narrower.
 """
 
 from __future__ import annotations
@@ -24,14 +38,16 @@ import json
 import os
 from dataclasses import dataclass, field
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import numpyro
 import numpyro.distributions as dist
+from jax.scipy.special import logsumexp
 
 from jaxpalp.io import check_schema
 from jaxpalp.sensor import MixtureTable
-from jaxpalp.site import N_SITE_NODES, SiteEffect, on_grid, site_effect
+from jaxpalp.site import N_SITE_NODES, SiteEffect, on_grid, site_effect, site_nodes
 
 SCHEMA = "jaxpalp.site_effect"
 SCHEMA_VERSION = 1
@@ -135,16 +151,48 @@ class SiteFit:
                            self.omega_on(depths_mm, stiffnesses), n_site)
 
 
-def save_site_fit(fit: SiteFit, path: str | os.PathLike) -> None:
-    """Write a :class:`SiteFit` as JSON (schema ``jaxpalp.site_effect`` v1)."""
+def site_fit_to_dict(fit: SiteFit) -> dict:
+    """The JSON document of a :class:`SiteFit` (schema ``jaxpalp.site_effect`` v1)."""
     d = np.asarray(fit.depths_mm, float)
-    doc = {
+    return {
         "schema": SCHEMA, "schema_version": SCHEMA_VERSION, "direction": fit.direction,
         "depths_mm": [None if not np.isfinite(v) else float(v) for v in d],
         "stiffnesses_nm_per_rad": [float(v) for v in fit.stiffnesses],
         "sigma": [float(v) for v in fit.sigma], "sigma_sd": [float(v) for v in fit.sigma_sd],
         "omega": np.asarray(fit.omega, float).tolist(), "meta": fit.meta,
     }
+
+
+def site_fit_from_dict(doc, where: str = "site effect") -> SiteFit:
+    """The :class:`SiteFit` of a :func:`site_fit_to_dict` document.
+
+    Raises:
+        ValueError: naming ``where`` and the field, for another schema or version or a
+            missing / malformed field.
+    """
+    if not isinstance(doc, dict):
+        raise ValueError(f"{where}: expected a JSON object, got {type(doc).__name__}")
+    check_schema(doc, SCHEMA, SCHEMA_VERSION, where)
+    try:
+        depths = np.asarray([np.nan if v is None else float(v) for v in doc["depths_mm"]])
+        return SiteFit(
+            depths_mm=depths,
+            stiffnesses=np.asarray(doc["stiffnesses_nm_per_rad"], float),
+            sigma=np.asarray(doc["sigma"], float),
+            sigma_sd=np.asarray(doc["sigma_sd"], float),
+            omega=np.asarray(doc["omega"], float),
+            direction=str(doc.get("direction", "longitudinal")),
+            meta=dict(doc.get("meta", {})),
+        )
+    except KeyError as e:
+        raise ValueError(f"{where}: missing field {e.args[0]!r}") from None
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{where}: {e}") from None
+
+
+def save_site_fit(fit: SiteFit, path: str | os.PathLike) -> None:
+    """Write a :class:`SiteFit` as JSON (schema ``jaxpalp.site_effect`` v1)."""
+    doc = site_fit_to_dict(fit)
     with open(path, "w") as fh:
         json.dump(doc, fh, indent=1)
         fh.write("\n")
@@ -162,19 +210,85 @@ def load_site_fit(path: str | os.PathLike) -> SiteFit:
             doc = json.load(fh)
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: not a JSON site-effect file ({e})") from None
-    check_schema(doc, SCHEMA, SCHEMA_VERSION, str(path))
-    try:
-        depths = np.asarray([np.nan if v is None else float(v) for v in doc["depths_mm"]])
-        return SiteFit(
-            depths_mm=depths,
-            stiffnesses=np.asarray(doc["stiffnesses_nm_per_rad"], float),
-            sigma=np.asarray(doc["sigma"], float),
-            sigma_sd=np.asarray(doc["sigma_sd"], float),
-            omega=np.asarray(doc["omega"], float),
-            direction=str(doc.get("direction", "longitudinal")),
-            meta=dict(doc.get("meta", {})),
-        )
-    except KeyError as e:
-        raise ValueError(f"{path}: missing field {e.args[0]!r}") from None
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{path}: {e}") from None
+    return site_fit_from_dict(doc, str(path))
+
+
+#: Where a likelihood model keeps its site effect (``fit_info``).
+FIT_INFO_KEY = "site_effect"
+
+
+def site_fit_of(model, where: str = "model") -> SiteFit | None:
+    """The site effect a likelihood model (``models.FittedModel``) carries in its
+    ``fit_info``, or None.
+
+    Raises:
+        ValueError: a malformed site-effect block (named ``where.fit_info.site_effect``).
+    """
+    doc = (model.meta.get("fit_info") or {}).get(FIT_INFO_KEY)
+    return None if doc is None else site_fit_from_dict(doc, f"{where}.fit_info.{FIT_INFO_KEY}")
+
+
+def with_site_fit(model, fit: SiteFit | None, how: str = ""):
+    """The model with ``fit`` as its site effect (``fit_info["site_effect"]``; None: none),
+    ``how`` recorded in the block's ``meta.provenance`` (e.g. "fitted on the campaign's
+    repeats", "carried from the source model")."""
+    import dataclasses
+
+    meta = dict(model.meta)
+    fi = dict(meta.get("fit_info") or {})
+    if fit is None:
+        fi.pop(FIT_INFO_KEY, None)
+    else:
+        doc = site_fit_to_dict(fit)
+        if how:
+            doc["meta"] = dict(doc["meta"], provenance=how)
+        fi[FIT_INFO_KEY] = doc
+    meta["fit_info"] = fi
+    return dataclasses.replace(model, meta=meta)
+
+
+def row_sigma(fit: SiteFit | None, direction, depth_mm) -> np.ndarray:
+    """sigma of each calibration row's site factor: the fit's at the row's depth
+    (log-linear between its conditions, :func:`jaxpalp.site.on_grid`; the no-nodule value
+    for NaN) for the fit's direction, 0 for the other direction or without a fit."""
+    d = np.asarray(depth_mm, float)
+    out = np.zeros(d.shape)
+    if fit is None:
+        return out
+    on = np.asarray(direction).astype(str) == fit.direction
+    if np.any(on & np.isfinite(d)):
+        sel = on & np.isfinite(d)
+        out[sel] = fit.sigma_on(d[sel])[:-1]
+    out[on & ~np.isfinite(d)] = fit.sigma_on(np.zeros(0))[-1]
+    return out
+
+
+#: Nodes of the line factor in :func:`grouped_log_lik` (odd; on +-4 sd).
+GROUP_NODES = 21
+
+
+def grouped_log_lik(dist_rows, f, weight, group, sigma, n_nodes: int = GROUP_NODES):
+    """Sum over rows of log p(F), each line's rows sharing one site factor (module
+    docstring), integrated on ``n_nodes`` nodes of N(0, 1).
+
+    Args:
+        dist_rows: the rows' marginal density (a NumPyro distribution of batch shape (n,)).
+        f: prominences F (N), (n,).
+        weight: 1 for a real row, 0 for padding, (n,).
+        group: each row's line in [0, n), (n,) int (a row of its own: its own group).
+        sigma: sd of the log site factor of each row, (n,) (0: no shared factor).
+        n_nodes: nodes of the factor (static).
+
+    Returns:
+        The log likelihood (scalar): sum over groups of logsumexp_j (log w_j + sum of the
+        group's weighted log p(F e^{-sigma z_j}) - sigma z_j).
+    """
+    z, lw = site_nodes(int(n_nodes))
+    z = jnp.asarray(z, f.dtype)
+    lw = jnp.asarray(lw, f.dtype)
+    s = sigma[None, :] * z[:, None]  # (node, row)
+    lp = dist_rows.log_prob(f[None, :] * jnp.exp(-s)) - s  # (node, row)
+    lp = jnp.where(weight[None, :] > 0, lp, 0.0) * weight[None, :]
+    n = f.shape[0]
+    per_group = jax.vmap(lambda row: jax.ops.segment_sum(row, group, num_segments=n))(lp)
+    return jnp.sum(logsumexp(lw[:, None] + per_group, axis=0))

@@ -21,6 +21,7 @@ from numpyro.infer.util import log_density
 from scipy.special import eval_legendre
 
 from fitting import transfer as T
+from fitting.config import SVIConfig
 from models.calibration import validate
 from models.covariate import (
     DEGREE_SHRINK,
@@ -94,8 +95,8 @@ def fit_result(library):
     guide): the fit runs and stores what it should."""
     shape, cals, covs = library
     return T.fit_covariate_model(shape, cals, covs, names=NAMES,
-                                 optional=("shear_modulus_kpa",), guide="delta",
-                                 max_steps=40, chunk=20, seed=0)
+                                 optional=("shear_modulus_kpa",),
+                                 svi=SVIConfig(guide="delta", max_steps=40, chunk=20), seed=0)
 
 
 @pytest.fixture(scope="module")
@@ -290,10 +291,10 @@ def test_missing_and_out_of_span_covariates(fitted):
         T.zero_shot(cm, {"thickness_mm": float("nan"), "speed_mm_s": 24.0})
     with pytest.raises(ValueError, match="expected a span lo < hi"):  # a constant covariate
         T.fit_covariate_model(cm.shape, cals, [c | {"speed_mm_s": 30.0} for c in covs],
-                              names=("speed_mm_s",), max_steps=1)
+                              names=("speed_mm_s",), svi=SVIConfig(max_steps=1))
     with pytest.raises(ValueError, match=r"covariates\[1\].lateral.thickness_mm"):
         T.fit_covariate_model(cm.shape, cals, [covs[0], {"speed_mm_s": 1.0}, covs[2]],
-                              names=("thickness_mm",), max_steps=1)
+                              names=("thickness_mm",), svi=SVIConfig(max_steps=1))
 
 
 def _map(tmp_path, **changes):

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from fitting import diagnostics, fit_nuts, fit_svi, load, save
+from fitting.config import NUTSConfig, SVIConfig
 from fitting.data import write_csv
 from jaxpalp.grid import Grid
 from models import FittedModel, fit_kde, spec_for_data, to_table, validate
@@ -57,16 +58,15 @@ _, TEST = _truth_and_rows(jax.random.PRNGKey(1), 10)
 
 @pytest.fixture(scope="module")
 def svi_model():
-    return fit_svi(TRAIN, family="lognormal", n_components=2, max_steps=8000, progress=False,
-                   num_draws=100)
+    return fit_svi(TRAIN, family="lognormal", n_components=2, progress=False,
+                   svi=SVIConfig(max_steps=8000, num_draws=100))
 
 
 @pytest.fixture(scope="module")
 def nuts_model():
     return fit_nuts(TRAIN, family="lognormal", n_components=2, directions=("longitudinal",),
-                    num_warmup=100,
-                    num_samples=100,
-                    num_chains=2, max_tree_depth=6, mode_rounds=1, progress=False)
+                    nuts=NUTSConfig(num_warmup=100, num_samples=100, num_chains=2,
+                                    max_tree_depth=6), mode_rounds=1, progress=False)
 
 
 def test_svi_recovers_the_generating_density(svi_model):
@@ -148,7 +148,8 @@ def test_mode_search_keeps_the_highest_mode_it_finds():
     mode, _, info = laplace(prob, start=start)
     assert logp(mode) >= logp(start) and info["log_joint"] == pytest.approx(logp(mode), abs=0.05)
     first = laplace(prob)[2]["log_joint"]
-    best, cov, info = _explored_mode(prob, structure, 2, "sequential", 0.85, 6,
+    best, cov, info = _explored_mode(prob, structure,
+                                     NUTSConfig(num_chains=2, max_tree_depth=6),
                                      jax.random.PRNGKey(0), 1)
     assert info["log_joint"] >= first - 1e-3 and info["mode_rounds"] in (0, 1)
     assert logp(best) == pytest.approx(info["log_joint"], abs=0.05)
@@ -220,9 +221,9 @@ def test_cli_fit_writes_a_loadable_model(tmp_path, capsys, svi_model):
 
 def test_bad_fit_arguments_raise():
     with pytest.raises(ValueError, match="guide"):
-        fit_svi(TRAIN, guide="flow")
+        fit_svi(TRAIN, svi=SVIConfig(guide="flow"))
     with pytest.raises(ValueError, match="chain_method"):
-        fit_nuts(TRAIN, chain_method="threads")
+        fit_nuts(TRAIN, nuts=NUTSConfig(chain_method="threads"))
     with pytest.raises(ValueError, match="init: expected one of"):
         fit_nuts(TRAIN, init="map")
     with pytest.raises(TypeError, match="calibration"):

@@ -194,6 +194,7 @@ def test_bad_inputs_are_named():
 def test_site_fit_recovers_a_known_sigma_and_round_trips(tmp_path):
     """NUTS on log prominences simulated from the model with known sigma, against the
     truth and the method-of-moments reference (one-way ANOVA)."""
+    from fitting.config import SITE_NUTS
     from fitting.site import anova_site_sd, fit_site_effect
     from models.site import load_site_fit, save_site_fit
 
@@ -207,7 +208,8 @@ def test_site_fit_recovers_a_known_sigma_and_round_trips(tmp_path):
              + 0.02 * rng.normal(size=(n_s, n_k, 3, n_r)))
     f = np.exp(log_f)
     f[0, 0, 0, 0] = np.nan  # a sweep without a peak is left out, not fatal
-    fit = fit_site_effect(f, depths, [0.65, 0.8, 0.94], num_warmup=200, num_samples=200)
+    fit = fit_site_effect(f, depths, [0.65, 0.8, 0.94],
+                          nuts=SITE_NUTS.replace(num_warmup=200, num_samples=200))
     between, within = anova_site_sd(f)
     np.testing.assert_allclose(fit.sigma, sigma, rtol=0.4)
     np.testing.assert_allclose(fit.sigma, between, rtol=0.25)

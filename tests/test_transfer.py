@@ -18,6 +18,7 @@ import scipy.stats as st
 from numpyro.infer.util import log_density
 
 from fitting import transfer as T
+from fitting.config import POPULATION_SVI, TRANSFER_NUTS, TRANSFER_SVI, SVIConfig
 from fitting.data import from_campaign, synthetic_campaign, write_csv
 from fitting.svi import fit_svi
 from models.calibration import concat, validate
@@ -44,8 +45,8 @@ def source_ds():
 @pytest.fixture(scope="module")
 def source(source_ds):
     # log-normal components: the transfer tests include its F > 0 N refusal
-    return fit_svi(from_campaign(source_ds), family="lognormal", max_steps=1000, seed=0,
-                   name="src")
+    return fit_svi(from_campaign(source_ds), family="lognormal", svi=SVIConfig(max_steps=1000),
+                   seed=0, name="src")
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +60,7 @@ def target_ds():
 def transferred(source, target_ds):
     train, _ = T.split_trials(target_ds)
     cal = T.few_shot(train, 50, jax.random.PRNGKey(5))
-    return T.transfer(source, cal, seed=0, max_steps=2000), cal
+    return T.transfer(source, cal, seed=0, svi=TRANSFER_SVI.replace(max_steps=2000)), cal
 
 
 def _spec(**kw):
@@ -261,7 +262,8 @@ def test_learn_population_puts_the_mean_between_the_tissues(source, source_ds, m
         ds = source_ds.copy()
         ds["prominence"] = source_ds["prominence"] * s
         cals.append(T.few_shot(ds, 40, jax.random.PRNGKey(int(10 * s))))
-    pops = T.learn_population(source, cals, max_steps=1000, method=method)
+    pops = T.learn_population(source, cals, svi=POPULATION_SVI.replace(max_steps=1000),
+                                method=method)
     for d, pop in pops.items():
         spread = source.fits[d].spec.spread
         lo, hi = np.log(0.5) / spread, np.log(1.5) / spread
@@ -276,7 +278,8 @@ def test_learn_population_puts_the_mean_between_the_tissues(source, source_ds, m
         T.learn_population(source, cals, method=method, df="t")
     if method == "moments":
         # the tails only: one chunk of steps is enough to see df set
-        heavy = T.learn_population(source, cals, method=method, df="auto", max_steps=250)
+        heavy = T.learn_population(source, cals, method=method, df="auto",
+                                   svi=POPULATION_SVI.replace(max_steps=250))
         assert all(p.df == 1.0 for p in heavy.values())  # T - 1 = 1
         # two tissues x 0.5 and x 1.5: the spread of their offsets is the population's
         for d, pop in pops.items():
@@ -293,8 +296,9 @@ def test_nuts_agrees_with_svi_on_the_offset(source, transferred):
     sub = dataclasses.replace(sub)  # a longitudinal-only calibration
     one = FittedModel({"longitudinal": source.fits["longitudinal"]}, source.method,
                       source.grid, source.meta)
-    nuts = T.transfer(one, sub, method="nuts", num_warmup=150, num_samples=150, seed=1)
-    svi = T.transfer(one, sub, method="svi", max_steps=2000, seed=1)
+    nuts = T.transfer(one, sub, method="nuts", seed=1,
+                      nuts=TRANSFER_NUTS.replace(num_warmup=150, num_samples=150))
+    svi = T.transfer(one, sub, method="svi", svi=TRANSFER_SVI.replace(max_steps=2000), seed=1)
     a = nuts.meta["fit_info"]["transfer"]["longitudinal"]
     b = svi.meta["fit_info"]["transfer"]["longitudinal"]
     assert a["divergences"] < 15
@@ -442,13 +446,13 @@ def test_mean_field_guide_transfer_and_bad_guide(source, target_ds, transferred)
     assert transferred[0].meta["fit_info"]["transfer"]["lateral"]["guide"] == "mvn"
     train, _ = T.split_trials(target_ds)
     cal = T.few_shot(train, 30, jax.random.PRNGKey(4))
-    m = T.transfer(source, cal, guide="normal", max_steps=1500, seed=0)
+    m = T.transfer(source, cal, svi=TRANSFER_SVI.replace(guide="normal", max_steps=1500), seed=0)
     info = m.meta["fit_info"]["transfer"]["longitudinal"]
     assert info["guide"] == "normal"
     want = np.log(SCALE) / source.fits["longitudinal"].spec.spread
     assert abs(info["phi_mean"][0] - want) < 0.35 * abs(want), info["phi_mean"]
     with pytest.raises(ValueError, match="guide: expected one of"):
-        T.transfer(source, cal, guide="laplace")
+        TRANSFER_SVI.replace(guide="laplace")
 
 
 def _eval_module():
@@ -572,7 +576,8 @@ def test_a_tight_population_pins_the_transfer_and_the_cli_reads_it(tmp_path, sou
     tight = PopulationPrior(tuple(loc), (1e-3,) * N_TISSUE, 3)
     pops = {d: tight for d in ("lateral", "longitudinal")}
     cal = T.few_shot(target_ds, 12, jax.random.PRNGKey(6))
-    m = T.transfer(source, cal, population=pops, max_steps=500, seed=0)
+    m = T.transfer(source, cal, population=pops, svi=TRANSFER_SVI.replace(max_steps=500),
+                   seed=0)
     for info in m.meta["fit_info"]["transfer"].values():
         np.testing.assert_allclose(info["phi_mean"], loc, atol=5e-3)
     assert T.population_of(m, "lateral") == tight
@@ -604,7 +609,7 @@ def test_heavy_tailed_population_lets_the_sweeps_move_a_far_tissue(source, targe
     for df in (None, 2.0):
         pop = PopulationPrior((0.0,) * N_TISSUE, scale, 6, df=df)
         m = T.transfer(source, cal, population={d: pop for d in source.fits}, seed=0,
-                       max_steps=1500)
+                       svi=TRANSFER_SVI.replace(max_steps=1500))
         got[df] = m.meta["fit_info"]["transfer"]["longitudinal"]["phi_mean"][0]
     want = np.log(SCALE) / source.fits["longitudinal"].spec.spread
     assert abs(got[None]) < 0.4 * abs(want), (got, want)

@@ -20,9 +20,11 @@ from models.hierarchical import (
     default_population,
 )
 from models.mixture import unpack
+from models.site import SiteFit, site_fit_of, with_site_fit
 
 from .._prepare import cell_counts, interactive, provenance
-from ..inference import GUIDES, LEARNING_RATE, check_guide
+from ..config import POPULATION_SVI, TRANSFER_NUTS, TRANSFER_SVI, NUTSConfig, SVIConfig
+from ..inference import GUIDES
 from .hierarchy import fit_tissues
 from .inputs import MIN_SWEEPS, check_compatible
 from .population import check_populations, population_of
@@ -33,18 +35,16 @@ METHODS = ("svi", "nuts")
 #: How :func:`learn_population` learns a population prior: the joint hierarchical fit
 #: (SVI or NUTS) or per-tissue transfers summarised by moments.
 POPULATION_METHODS = (*METHODS, "moments")
-#: A transfer's SVI guide (``guide``) is one of the runner's :data:`GUIDES`; its default is
-#: the full-covariance normal over every latent ("mvn": the tissue parameters trade off
-#: with each other on a few sweeps, offset against stiffness slope and depth contrast, and
-#: a mean-field guide under-states that spread). Integrate the wider posterior with enough
-#: draws (``predictive_table(..., n_draws)``; ``PREDICTIVE_DRAWS``).
-DEFAULT_GUIDE = "mvn"
 
 
-def _check_method(method: str, guide: str = "normal") -> None:
+def _check_method(method: str, svi, nuts) -> None:
     if method not in METHODS:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
-    check_guide(guide)
+    if not isinstance(svi, SVIConfig):
+        raise TypeError(f"svi: expected a fitting.config.SVIConfig, got {type(svi).__name__}")
+    if not isinstance(nuts, NUTSConfig):
+        raise TypeError(f"nuts: expected a fitting.config.NUTSConfig, got "
+                        f"{type(nuts).__name__}")
 
 
 def transfer(
@@ -52,18 +52,12 @@ def transfer(
     new_calibration: Calibration,
     *,
     method: str = "svi",
-    guide: str = DEFAULT_GUIDE,
+    svi: SVIConfig = TRANSFER_SVI,
+    nuts: NUTSConfig = TRANSFER_NUTS,
     population: dict[str, PopulationPrior] | None = None,
     min_sweeps: int = MIN_SWEEPS,
     shape_inflation: float = 1.0,
-    max_steps: int = 4000,
-    chunk: int = 250,
-    tol: float = 1e-3,
-    learning_rate: float = LEARNING_RATE,
-    num_draws: int = 400,
-    num_warmup: int = 500,
-    num_samples: int = 500,
-    num_chains: int = 1,
+    site: SiteFit | str | None = "source",
     seed: int = 0,
     progress: bool | None = None,
     name: str = "",
@@ -79,24 +73,34 @@ def transfer(
     ``apply_tissue(theta, phi)`` form the returned model, so ``models.predictive_table``
     integrates the remaining uncertainty (source shape and new-tissue parameters).
 
+    The site effect (:mod:`models.site`): the new tissue's labelled sweeps of one line
+    (a few-shot plan sweeps each condition along one line: ``Calibration.site``) share
+    that line's error, so the fit integrates one site factor per line
+    (:func:`models.site.grouped_log_lik`, with the source's sigma) instead of taking the
+    lines' biases for the tissue's; and the returned model carries the source's site
+    effect (``fit_info["site_effect"]``), which ``palpate`` applies to the repeated
+    sweeps of a session. The marginal tables of the returned model already hold the
+    between-site spread (the source was calibrated over many sites).
+
     Args:
         source: the source tissue's fitted model.
         new_calibration: labelled sweeps on the new tissue (known depth or no nodule);
             single sweeps per cell are fine (:func:`load_new_calibration`).
         method: "svi" or "nuts".
-        guide: SVI guide, "mvn" (full covariance, the default), "normal" (mean-field) or
-            "delta" (MAP: one point, no posterior spread) (:data:`GUIDES`). On 25 sweeps
-            of simulated targets the full covariance, with 32-draw predictive tables,
-            gave a lower closed-loop depth RMSE than the mean field on 3 of 4 targets
-            and a smaller spread between few-shot draws (benchmarks/eval_transfer.py).
+        svi: the SVI settings (:class:`fitting.config.SVIConfig`); default
+            :data:`fitting.config.TRANSFER_SVI`: the full-covariance guide "mvn" (the
+            tissue parameters trade off with each other on a few sweeps, offset against
+            stiffness slope and depth contrast, and a mean-field guide under-states that
+            spread; integrate it with ``predictive_table(..., n_draws)``), 4000 steps, the
+            stop rule at ``tol`` 1e-3 nats per sweep or the loss's Monte Carlo noise.
+        nuts: the NUTS settings (:class:`fitting.config.NUTSConfig`); default
+            :data:`fitting.config.TRANSFER_NUTS`.
         population: population prior by direction (default: stored / default prior).
         min_sweeps: fewest sweeps accepted in all (>= :data:`MIN_SWEEPS` recommended).
         shape_inflation: factor on the source posterior's sd for the shared shape.
-        max_steps, chunk, tol, learning_rate: SVI budget, chunk length, convergence
-            (decrease of the chunk-mean loss below ``tol`` nats per sweep or below its
-            Monte Carlo noise, :func:`fitting.inference.chunk_converged`), Adam step.
-        num_draws: SVI draws kept.
-        num_warmup, num_samples, num_chains: NUTS settings.
+        site: "source" (default: the source model's own site effect,
+            :func:`models.site.site_fit_of`; none if it has none), a ``models.SiteFit``,
+            or None (every sweep independent, nothing carried).
         seed: PRNG seed.
         progress: progress bars (default: when stderr is a terminal).
         name, description: provenance of the new model.
@@ -107,24 +111,48 @@ def transfer(
         parameters' posterior mean and sd ("transfer") and the population prior used.
 
     Raises:
-        ValueError: see :func:`check_compatible`; an unknown ``method`` or ``guide``.
+        ValueError: see :func:`check_compatible`; an unknown ``method``.
     """
-    _check_method(method, guide)
+    _check_method(method, svi, nuts)
     population = check_populations(population)
     check_compatible(source, new_calibration, min_sweeps=min_sweeps)
+    site_fit = _site_of(source, site)
     key = jax.random.PRNGKey(seed)
     fits, info, pops = {}, {}, {}
     for i, (direction, fit) in enumerate(source.fits.items()):
         pops[direction] = population.get(direction) or population_of(source, direction)
         fits[direction], info[direction] = _transfer_direction(
-            fit, new_calibration, direction, pops[direction], method=method, guide=guide,
-            key=jax.random.fold_in(key, i), shape_inflation=shape_inflation,
-            max_steps=max_steps, chunk=chunk, tol=tol, learning_rate=learning_rate,
-            num_draws=num_draws, num_warmup=num_warmup, num_samples=num_samples,
-            num_chains=num_chains, progress=interactive(progress),
+            fit, new_calibration, direction, pops[direction], method=method, svi=svi,
+            nuts=nuts, key=jax.random.fold_in(key, i), shape_inflation=shape_inflation,
+            site=site_fit, progress=interactive(progress),
         )
+        info[direction]["site_lines"] = _lines(new_calibration, direction, site_fit)
     meta = _transfer_meta(source, new_calibration, info, pops, method, name, description)
-    return FittedModel(fits, f"transfer-{method}", source.grid, meta)
+    out = FittedModel(fits, f"transfer-{method}", source.grid, meta)
+    return with_site_fit(out, site_fit, "carried from the source model "
+                         f"{source.meta.get('name', '') or '(unnamed)'} by transfer")
+
+
+def _site_of(source: FittedModel, site) -> SiteFit | None:
+    """The site effect a transfer uses (``transfer``'s ``site``)."""
+    if isinstance(site, str):
+        if site != "source":
+            raise ValueError(f"site: expected 'source', a models.SiteFit or None, got "
+                             f"{site!r}")
+        return site_fit_of(source, "source")
+    if site is not None and not isinstance(site, SiteFit):
+        raise ValueError(f"site: expected 'source', a models.SiteFit or None, got "
+                         f"{type(site).__name__}")
+    return site
+
+
+def _lines(cal: Calibration, direction: str, site: SiteFit | None) -> int:
+    """How many sweep lines share a site factor in the fit of ``direction`` (0: none)."""
+    if site is None or site.direction != direction:
+        return 0
+    sub = cal.where_direction(direction)
+    g = sub.site_groups()
+    return int(np.sum(np.bincount(g) > 1)) if g.size else 0
 
 
 def _transfer_direction(fit: DirectionFit, cal: Calibration, direction: str,
@@ -161,13 +189,8 @@ def learn_population(
     hyper: PopulationPrior | None = None,
     method: str = "svi",
     df: float | str | None = None,
-    max_steps: int = 4000,
-    chunk: int = 250,
-    tol: float = 1e-3,
-    learning_rate: float = LEARNING_RATE,
-    num_draws: int = 400,
-    num_warmup: int = 500,
-    num_samples: int = 500,
+    svi: SVIConfig = POPULATION_SVI,
+    nuts: NUTSConfig = TRANSFER_NUTS,
     seed: int = 0,
     progress: bool | None = None,
 ) -> dict[str, PopulationPrior]:
@@ -196,12 +219,17 @@ def learn_population(
         df: the returned population's tails: None (normal), a number (Student-t degrees
             of freedom), or "auto": T - 1, the predictive of one more tissue when the
             spread itself is estimated from T tissues.
+        svi: the SVI settings (:class:`fitting.config.SVIConfig`); default
+            :data:`fitting.config.POPULATION_SVI` (mean field). "moments" transfers each
+            tissue with these settings but the full-covariance guide.
+        nuts: the NUTS settings of "nuts" (:class:`fitting.config.NUTSConfig`).
 
     Returns:
         Population prior by direction; store it with :func:`with_population`.
     """
     if method not in POPULATION_METHODS:
         raise ValueError(f"method: expected one of {POPULATION_METHODS}, got {method!r}")
+    _check_method("svi", svi, nuts)
     if len(calibrations) < 2:
         raise ValueError(
             f"calibrations: expected at least 2 source tissues to learn a population "
@@ -209,23 +237,23 @@ def learn_population(
         )
     for c in calibrations:
         check_compatible(source, c)
+    site_fit = site_fit_of(source, "source")
     hyper = hyper or default_population()
     if isinstance(df, str):
         if df != "auto":
             raise ValueError(f"df: expected None, a number > 0 or 'auto', got {df!r}")
         df = float(len(calibrations) - 1)
     if method == "moments":
-        pops = _population_by_moments(
-            source, calibrations, hyper, max_steps=max_steps, chunk=chunk, tol=tol,
-            learning_rate=learning_rate, num_draws=num_draws, seed=seed, progress=progress)
+        pops = _population_by_moments(source, calibrations, hyper,
+                                      svi=svi.replace(guide=TRANSFER_SVI.guide), seed=seed,
+                                      progress=progress)
         return {d: dataclasses.replace(p, df=df) for d, p in pops.items()}
     key = jax.random.PRNGKey(seed)
     return {
         direction: _joint_population(
             fit, calibrations, direction, hyper, df, method=method,
-            key=jax.random.fold_in(key, i), max_steps=max_steps, chunk=chunk, tol=tol,
-            learning_rate=learning_rate, num_draws=num_draws, num_warmup=num_warmup,
-            num_samples=num_samples, progress=interactive(progress),
+            key=jax.random.fold_in(key, i), svi=svi, nuts=nuts, site=site_fit,
+            progress=interactive(progress),
         )
         for i, (direction, fit) in enumerate(source.fits.items())
     }

@@ -95,11 +95,20 @@ def few_shot(ds: xr.Dataset, n: int, key: jax.Array, *, design: str = "stratifie
                 break
         else:
             raise ValueError(f"campaign.valid: no valid trial in {dirs[a]} condition {c}")
-        rows.append((dirs[a], ks[k], depth[c], p[a, k, c, t]))
-    d, k, dd, f = (np.asarray(v) for v in zip(*rows, strict=True))
+        rows.append((dirs[a], ks[k], depth[c], p[a, k, c, t], _site(ds, a, t)))
+    d, k, dd, f, site = (np.asarray(v) for v in zip(*rows, strict=True))
     return validate(d, k, dd, f, source=f"few-shot ({n} sweeps)", min_trials=1,
                     synthetic=bool(int(ds.attrs.get("synthetic", 0))),
-                    tissue=str(ds.attrs.get("tissue", "")))
+                    tissue=str(ds.attrs.get("tissue", "")), site=_sites(ds, site))
+
+
+def _site(ds: xr.Dataset, a: int, t: int) -> int:
+    """The sweep line of trial ``t`` of direction ``a`` (-1 if the campaign has none)."""
+    return int(ds["site"].values[a, t]) if "site" in ds.coords else -1
+
+
+def _sites(ds: xr.Dataset, site: np.ndarray):
+    return site.astype(np.int64) if "site" in ds.coords else None
 
 
 
@@ -139,8 +148,8 @@ def few_shot_cells(ds: xr.Dataset, cells, key: jax.Array) -> Calibration:
         fresh = np.setdiff1d(ok, used.get((a, ki, ci), []))
         t = int(rng.choice(fresh if fresh.size else ok))
         used.setdefault((a, ki, ci), []).append(t)
-        rows.append((d, ks[ki], depth[ci], p[a, ki, ci, t]))
-    d, k, dd, f = (np.asarray(v) for v in zip(*rows, strict=True))
+        rows.append((d, ks[ki], depth[ci], p[a, ki, ci, t], _site(ds, a, t)))
+    d, k, dd, f, site = (np.asarray(v) for v in zip(*rows, strict=True))
     return validate(d, k, dd, f, source=f"planned few-shot ({len(rows)} sweeps)",
                     min_trials=1, synthetic=bool(int(ds.attrs.get("synthetic", 0))),
-                    tissue=str(ds.attrs.get("tissue", "")))
+                    tissue=str(ds.attrs.get("tissue", "")), site=_sites(ds, site))

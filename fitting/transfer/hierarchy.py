@@ -21,16 +21,11 @@ from models.calibration import Calibration
 from models.fitted import DirectionFit
 from models.hierarchical import N_TISSUE, hierarchical_model
 from models.mixture import Design, MixtureSpec, design, pack
+from models.site import SiteFit, row_sigma
 
 from .._prepare import structure_of
-from ..inference import (
-    SVIProgram,
-    default_optimizer,
-    nuts_sampler,
-    run_nuts,
-    run_svi,
-    svi_program,
-)
+from ..config import NUTSConfig, SVIConfig
+from ..inference import SVIProgram, nuts_sampler, run_nuts, run_svi, svi_program
 
 __all__ = ["PAD_SIZES", "SHAPE_SD_FLOOR", "fit_tissues", "shape_prior"]
 
@@ -41,8 +36,6 @@ SHAPE_SD_FLOOR = 1e-3
 PAD_SIZES = (16, 64, 256, 1024, 4096)
 #: The sites a fit returns: the shared shape, the tissues' parameters, the population.
 SITES = ("theta", "phi", "pop_loc", "pop_scale")
-#: NUTS target acceptance of the hierarchical fits (the funnel of a learnt population).
-NUTS_TARGET_ACCEPT = 0.9
 
 
 def shape_prior(fit: DirectionFit, inflation: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -60,6 +53,8 @@ class _Rows(NamedTuple):
     weight: jax.Array
     f: jax.Array
     n: int
+    group: jax.Array | None = None  # each row's sweep line (models.site.grouped_log_lik)
+    sigma: jax.Array | None = None  # sd of its log site factor
 
 
 def _pad_size(n: int) -> int:
@@ -69,9 +64,14 @@ def _pad_size(n: int) -> int:
     top = PAD_SIZES[-1]
     return -(-n // top) * top
 
-def _rows(cals: Sequence[Calibration], direction: str, spec: MixtureSpec) -> _Rows:
+def _rows(cals: Sequence[Calibration], direction: str, spec: MixtureSpec,
+          site: SiteFit | None = None) -> _Rows:
     """Every tissue's rows of ``direction``, tissue index and weight 1, then padding rows
-    of weight 0 up to :func:`_pad_size` (no nodule, the first stiffness, the median F)."""
+    of weight 0 up to :func:`_pad_size` (no nodule, the first stiffness, the median F).
+
+    With a site effect ``site`` of this direction, also each row's sweep line (lines of
+    different tissues apart; padding rows each their own) and its factor's sd
+    (:func:`models.site.row_sigma`)."""
     subs = [c.where_direction(direction) for c in cals]
     d = np.concatenate([s.depth_mm for s in subs])
     k = np.concatenate([s.stiffness_nm_per_rad for s in subs])
@@ -86,15 +86,28 @@ def _rows(cals: Sequence[Calibration], direction: str, spec: MixtureSpec) -> _Ro
     t = np.concatenate([t, np.zeros(pad, int)])
     w = np.concatenate([np.ones(n), np.zeros(pad)])
     x = Design(*(jnp.asarray(a) for a in design(d, k, spec)))
-    return _Rows(x, jnp.asarray(t), jnp.asarray(w), jnp.asarray(f), n)
+    rows = _Rows(x, jnp.asarray(t), jnp.asarray(w), jnp.asarray(f), n)
+    if site is None or site.direction != direction:
+        return rows
+    groups, offset = [], 0
+    for sub in subs:
+        g = sub.site_groups()
+        groups.append(g + offset)
+        offset += int(g.max(initial=-1)) + 1
+    g = np.concatenate([*groups, offset + np.arange(pad)])
+    sig = np.concatenate([row_sigma(site, sub.direction, sub.depth_mm) for sub in subs]
+                         + [np.zeros(pad)])
+    return rows._replace(group=jnp.asarray(g), sigma=jnp.asarray(sig, rows.f.dtype))
 
 
-def _model(structure: MixtureSpec, n_tissues: int, learn: bool, df: float | None):
-    def model(x, tissue, weight, f, shape_loc, shape_scale, pop_loc, pop_scale):
+def _model(structure: MixtureSpec, n_tissues: int, learn: bool, df: float | None,
+           grouped: bool = False):
+    def model(x, tissue, weight, f, shape_loc, shape_scale, pop_loc, pop_scale,
+              group=None, sigma=None):
         hierarchical_model(
             x, tissue, weight, f, spec=structure, n_tissues=n_tissues, shape_loc=shape_loc,
             shape_scale=shape_scale, pop_loc=pop_loc, pop_scale=pop_scale,
-            learn_population=learn, pop_df=df,
+            learn_population=learn, pop_df=df, site_group=group, site_sigma=sigma,
         )
 
     return model
@@ -110,24 +123,22 @@ def _init_values(n_theta: int, n_tissues: int, learn: bool) -> dict:
 
 @functools.lru_cache(maxsize=16)
 def _svi_program(structure: MixtureSpec, n_theta: int, n_tissues: int, learn: bool,
-                 df: float | None, guide: str, learning_rate: float,
-                 chunk: int) -> SVIProgram:
+                 df: float | None, guide: str, optimizer, chunk: int,
+                 grouped: bool = False) -> SVIProgram:
     """The SVI program of one model structure (data-free key: the rows enter as data)."""
     return svi_program(
-        _model(structure, n_tissues, learn, df), guide=guide,
-        init_values=_init_values(n_theta, n_tissues, learn),
-        optimizer=default_optimizer(learning_rate), chunk=chunk, sites=SITES,
+        _model(structure, n_tissues, learn, df, grouped), guide=guide,
+        init_values=_init_values(n_theta, n_tissues, learn), optimizer=optimizer,
+        chunk=chunk, sites=SITES,
     )
 
 
 @functools.lru_cache(maxsize=8)
 def _nuts_sampler(structure: MixtureSpec, n_theta: int, n_tissues: int, learn: bool,
-                  df: float | None, num_warmup: int, num_samples: int, num_chains: int,
-                  progress: bool):
+                  df: float | None, nuts: NUTSConfig, progress: bool, grouped: bool = False):
     """The NUTS sampler of one model structure (the rows enter as data)."""
     return nuts_sampler(
-        _model(structure, n_tissues, learn, df), num_warmup=num_warmup,
-        num_samples=num_samples, num_chains=num_chains, target_accept=NUTS_TARGET_ACCEPT,
+        _model(structure, n_tissues, learn, df, grouped), nuts,
         init_values=_init_values(n_theta, n_tissues, learn), progress=progress,
     )
 
@@ -142,17 +153,11 @@ def fit_tissues(
     learn: bool,
     method: str,
     key: jax.Array,
-    guide: str = "normal",
+    svi: SVIConfig,
+    nuts: NUTSConfig,
     df: float | None = None,
     shape_inflation: float = 1.0,
-    max_steps: int,
-    chunk: int,
-    tol: float,
-    learning_rate: float,
-    num_draws: int,
-    num_warmup: int,
-    num_samples: int,
-    num_chains: int = 1,
+    site: SiteFit | None = None,
     progress: bool = False,
     label: str = "",
 ) -> tuple[dict[str, np.ndarray], dict]:
@@ -168,12 +173,13 @@ def fit_tissues(
         learn: learn the population mean and sd (several tissues).
         method: "svi" or "nuts".
         key: PRNG key.
-        guide: SVI guide (:data:`fitting.inference.GUIDES`).
+        svi: the SVI settings (:class:`fitting.config.SVIConfig`).
+        nuts: the NUTS settings (:class:`fitting.config.NUTSConfig`).
         df: Student-t degrees of freedom of the tissue latents (None: normal).
         shape_inflation: factor on the source posterior's sd for the shared shape.
-        max_steps, chunk, tol, learning_rate, num_draws: SVI settings
-            (:func:`fitting.inference.run_svi`).
-        num_warmup, num_samples, num_chains: NUTS settings.
+        site: the source's site effect (``models.SiteFit``): rows swept along one line
+            share a site factor, integrated out (:func:`models.site.grouped_log_lik`);
+            None: every row independent.
         progress: progress bars.
         label: names the fit in bars and errors.
 
@@ -183,18 +189,19 @@ def fit_tissues(
         excluded) and the runner's report.
     """
     loc, sd = shape_prior(fit, shape_inflation)
-    rows = _rows(calibrations, direction, fit.spec)
+    rows = _rows(calibrations, direction, fit.spec, site)
     args = (rows.x, rows.tissue, rows.weight, rows.f, jnp.asarray(loc), jnp.asarray(sd),
             jnp.asarray(pop_loc), jnp.asarray(pop_scale))
+    grouped = rows.group is not None
+    if grouped:
+        args = (*args, rows.group, rows.sigma)
     structure, n_t = structure_of(fit.spec), len(calibrations)
     if method == "svi":
-        program = _svi_program(structure, loc.size, n_t, learn, df, guide,
-                               float(learning_rate), int(chunk))
-        draws, info = run_svi(program, args, key, n_obs=rows.n, max_steps=int(max_steps),
-                              tol=float(tol), num_draws=int(num_draws), progress=progress,
+        program = _svi_program(structure, loc.size, n_t, learn, df, svi.guide, svi.opt(),
+                               svi.chunk, grouped)
+        draws, info = run_svi(program, args, key, svi, n_obs=rows.n, progress=progress,
                               label=f"transfer SVI {label}")
         return {k: v[None] for k, v in draws.items()}, {"method": "svi", **info}
-    mcmc = _nuts_sampler(structure, loc.size, n_t, learn, df, int(num_warmup),
-                         int(num_samples), int(num_chains), bool(progress))
+    mcmc = _nuts_sampler(structure, loc.size, n_t, learn, df, nuts, bool(progress), grouped)
     res = run_nuts(mcmc, args, key, sites=SITES)
     return res.draws, {"method": "nuts", **res.info, "n_obs": rows.n}

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import sys
 
-from .tables import add_site_argument, add_zero_argument, site_fit
+from .tables import add_site_argument, add_zero_argument, resolve_zero, site_fit
 
 HELP = "the paper's evaluation in simulation (report)"
 
@@ -114,6 +114,9 @@ def run(args) -> int:
     for r in rules:
         if r not in RULES:
             raise ValueError(f"--rules: expected names from {RULES}, got {r!r}")
+    # "auto": over the nodule for the trace level of the shipped model (calibrated so)
+    args.longitudinal_zero = resolve_zero(args.longitudinal_zero,
+                                          not args.model and args.trace_only)
     if args.longitudinal_zero != "start" and not args.trace_only:
         raise ValueError("--longitudinal-zero nodule: only with --trace-only (the prominence "
                          "level's campaigns use the paper's zero at the start)")
@@ -148,7 +151,8 @@ def run(args) -> int:
         test_ds = campaign(jax.random.key(args.test_seed), n_trials=n_trials,
                            progress=progress).dataset
     cfg = EvalConfig(
-        site_fit=site_fit(args.site_effect, not args.model, args.longitudinal_zero),
+        site_fit=site_fit(args.site_effect, not args.model, args.longitudinal_zero,
+                          args.model or None),
         longitudinal_zero=args.longitudinal_zero,
         episodes_per_case=args.episodes_per_case or (100 if args.reduced else 2000),
         rules=rules,
@@ -223,7 +227,7 @@ def add_arguments(p) -> None:
     p.add_argument("--info-gain-th", type=float, default=0.02)
     p.add_argument("--out", default="evaluation", help="output folder (default ./evaluation)")
     add_site_argument(p, "the trace level runs each rule with it too ('<rule>+site')")
-    add_zero_argument(p)
+    add_zero_argument(p, auto=True)
     job = p.add_argument_group(
         "processes and hosts (jax.distributed: each process simulates its share of the "
         "campaigns and runs its share of the prominence-level episodes; process 0 writes "

@@ -4,6 +4,12 @@
 tidy CSV (``direction,stiffness_nm_per_rad,depth_mm,prominence_n``, empty depth = no
 nodule) or a campaign netCDF; the fitting itself is :func:`fitting.fit_svi` /
 :func:`fitting.fit_nuts`.
+
+The site effect (:mod:`models.site`): a campaign with repeated longitudinal lines (``jaxpalp
+calibrate --protocol sites:S,R``, S, R >= 2) also gets its site effect fitted from those
+repeats (:func:`fitting.site.fit_campaign_site_effect`) and stored in the model file, where
+``palpate --model`` finds it; ``--site-effect none`` skips it. Without such repeats (a CSV,
+or the paper's protocol) the model has none, and the command says how to get one.
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ HELP = "fit likelihood models on a calibration (CSV or campaign .nc)"
 def run(args) -> int:
     """``jaxpalp fit``: fit, save, and print one line per direction."""
     from fitting import data, diagnostics, persist
+    from fitting.config import FIT_NUTS, FIT_SVI
     from fitting.nuts import fit_nuts
     from fitting.svi import fit_svi
     from models.mixture import DEFAULT_FAMILY
@@ -30,11 +37,18 @@ def run(args) -> int:
     # NUTS 2: a third component is weakly identified and leaves NUTS chains on ridges)
     if args.components is not None:
         common["n_components"] = args.components
+    def given(**kw):
+        return {k: v for k, v in kw.items() if v is not None}
+
     if args.method == "svi":
-        model = fit_svi(cal, max_steps=args.steps, **common)
+        model = fit_svi(cal, svi=FIT_SVI.replace(**given(max_steps=args.steps)), **common)
     else:
-        model = fit_nuts(cal, num_warmup=args.warmup, num_samples=args.samples,
-                         num_chains=args.chains, **common)
+        nuts = FIT_NUTS.replace(**given(num_warmup=args.warmup, num_samples=args.samples,
+                                        num_chains=args.chains))
+        model = fit_nuts(cal, nuts=nuts, **common)
+    site_note = None
+    if getattr(args, "site_effect", "auto") != "none":
+        model, site_note = _with_site_effect(model, args)
     persist.save(model, args.out)
     score = diagnostics.mean_log_predictive_density(model, cal)
     for d, fit in model.fits.items():
@@ -48,8 +62,42 @@ def run(args) -> int:
             line += (f", R-hat max {conv['rhat_max']:.4f}, ESS bulk min "
                      f"{conv['ess_bulk_min']:.0f}, {info['divergences']} divergences")
         print(line)
+    if site_note:
+        print(site_note)
     print(f"saved {args.out}")
     return 0
+
+
+#: What ``fit`` says when the calibration has no repeated lines for the site effect.
+NO_SITE_EFFECT = ("no site effect fitted: the calibration has no repeated longitudinal lines "
+                  "(jaxpalp calibrate --protocol sites:S,R, S and R >= 2, makes them); "
+                  "palpate --model will treat repeated sweeps of one line as independent")
+
+
+def _with_site_effect(model, args):
+    """The model with the site effect of the campaign's repeats, and a line saying what was
+    fitted (or why nothing was)."""
+    from pathlib import Path
+
+    import numpy as np
+    import xarray as xr
+
+    from fitting.site import fit_campaign_site_effect
+    from models.site import with_site_fit
+
+    if Path(args.calibration).suffix.lower() not in (".nc", ".nc4", ".h5"):
+        return model, NO_SITE_EFFECT
+    with xr.open_dataset(args.calibration, engine="h5netcdf") as ds:
+        fit = fit_campaign_site_effect(ds.load(), seed=args.seed)
+    if fit is None:
+        return model, NO_SITE_EFFECT
+    design = fit.meta["design"]
+    line = (f"site effect (longitudinal): {design['n_sites']} lines x {design['n_repeats']} "
+            f"repeats per condition, between-site sd of log F "
+            + ", ".join(f"{'none' if np.isnan(d) else f'{d:g} mm'} {s:.3f}"
+                        for d, s in zip(fit.depths_mm, fit.sigma, strict=True))
+            + f" ({fit.meta.get('divergences', 0)} divergences)")
+    return with_site_fit(model, fit, f"fitted by jaxpalp fit on {args.calibration}"), line
 
 
 def add_arguments(p) -> None:
@@ -69,9 +117,15 @@ def add_arguments(p) -> None:
                    help="mixture components (default: 3 for SVI, 2 for NUTS)")
     p.add_argument("--depth-degree", type=int, default=3)
     p.add_argument("--stiffness-degree", type=int, default=3)
-    p.add_argument("--steps", type=int, default=6000, help="SVI step budget")
-    p.add_argument("--warmup", type=int, default=200, help="NUTS warm-up per chain")
+    # defaults: fitting.config.FIT_SVI / FIT_NUTS, but 500 NUTS draws per chain
+    p.add_argument("--steps", type=int, default=None, help="SVI step budget (default 6000)")
+    p.add_argument("--warmup", type=int, default=None,
+                   help="NUTS warm-up per chain (default 200)")
     p.add_argument("--samples", type=int, default=500, help="NUTS draws per chain")
-    p.add_argument("--chains", type=int, default=4, help="NUTS chains")
+    p.add_argument("--chains", type=int, default=None, help="NUTS chains (default 4)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--name", default=None, help="model name recorded in the file")
+    p.add_argument("--site-effect", choices=("auto", "none"), default="auto",
+                   help="auto (default): fit the site effect of repeated longitudinal sweeps "
+                        "where the campaign has repeated lines (calibrate --protocol "
+                        "sites:S,R) and store it in the model; none: skip it")

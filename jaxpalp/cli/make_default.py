@@ -12,6 +12,10 @@ shipped file was fitted on the simulated VLM / Ecoflex 00-10 campaign
 longitudinal sweeps instead (``models/data/site_effect_v1.json``): a simulated sites x
 repeats campaign (``fitting.site.sites_campaign``, 8 sites x 5 repeats x 15 stiffnesses x
 5 conditions, key 7) fitted with NUTS (``fitting.site.fit_site_effect``).
+
+The shipped model files carry their site effect in their ``fit_info`` (``models.site``),
+as a lab's own model does: ``jaxpalp make-default --embed-site-effect`` writes the shipped
+site-effect files into them (and every regeneration into the package does it too).
 """
 
 from __future__ import annotations
@@ -60,6 +64,39 @@ def run_site_effect(args) -> int:
     out = args.out or str(resources.files("models") / "data" / SHIPPED[args.longitudinal_zero][1])
     save_site_fit(fit, out)
     print(f"saved {out}")
+    if args.out is None:
+        return run_embed(args)
+    return 0
+
+
+#: Which shipped model files carry which shipped site effect (by zero reference): the
+#: covariate model's shape was fitted with the zero at the sweep's start, on the same
+#: simulator, so the start protocol's site effect is the one its transfers carry.
+EMBED = {"start": ("DEFAULT_MODEL", "covariate"), "nodule": ("nodule",)}
+
+
+def run_embed(args) -> int:
+    """Write the shipped site effects into the shipped model files (``fit_info``), so that
+    ``palpate --model`` and ``transfer`` find them there; the draws are unchanged."""
+    from importlib import resources
+
+    from fitting.transfer.covariate import DEFAULT_COVARIATE_MODEL
+    from models import SHIPPED, load_site_fit, read_netcdf
+    from models.fitted import write_netcdf
+    from models.site import with_site_fit
+
+    data = resources.files("models") / "data"
+    files = {"DEFAULT_MODEL": SHIPPED["start"][0], "nodule": SHIPPED["nodule"][0],
+             "covariate": DEFAULT_COVARIATE_MODEL}
+    for zero, targets in EMBED.items():
+        fit = load_site_fit(str(data / SHIPPED[zero][1]))
+        for t in targets:
+            path = str(data / files[t])
+            model = with_site_fit(read_netcdf(path), fit,
+                                  f"the shipped site effect {SHIPPED[zero][1]} (a simulated "
+                                  "sites x repeats campaign of the same simulator)")
+            write_netcdf(model, path)
+            print(f"embedded {SHIPPED[zero][1]} in {path}")
     return 0
 
 
@@ -101,7 +138,7 @@ def run_zero_nodule(args) -> int:
     out = args.out or str(resources.files("models") / "data" / SHIPPED[args.longitudinal_zero][0])
     save(model, out)
     print(f"saved {out}")
-    return 0
+    return run_embed(args) if args.out is None else 0
 
 
 def run(args) -> int:
@@ -110,6 +147,8 @@ def run(args) -> int:
 
     if args.site_effect:
         return run_site_effect(args)
+    if args.embed_site_effect:
+        return run_embed(args)
     if args.longitudinal_zero != "start":
         return run_zero_nodule(args)
     if not args.campaign:
@@ -134,7 +173,7 @@ def run(args) -> int:
     out = args.out or str(resources.files("models") / "data" / DEFAULT_MODEL)
     save(model, out)
     print(f"saved {out}")
-    return 0
+    return run_embed(args) if args.out is None else 0
 
 
 def add_arguments(p) -> None:
@@ -146,6 +185,9 @@ def add_arguments(p) -> None:
     p.add_argument("--site-effect", action="store_true",
                    help="regenerate the shipped site effect instead (simulated sites x "
                         "repeats campaign, NUTS)")
+    p.add_argument("--embed-site-effect", action="store_true",
+                   help="write the shipped site effects into the shipped model files (their "
+                        "fit_info; --site-effect does it after fitting)")
     p.add_argument("--sites", type=int, default=8, help="--site-effect: sites (8)")
     p.add_argument("--repeats", type=int, default=5, help="--site-effect: repeats (5)")
     p.add_argument("--seed", type=int, default=7, help="--site-effect: PRNG seed (7)")

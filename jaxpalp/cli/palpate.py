@@ -15,6 +15,15 @@ shipped model fitted on the simulator (``models.default_tables``) for the defaul
 (``jaxpalp.io.load_synthetic_tables``) for ``--sim-model table``, whose simulated rig
 samples from the same tables the controller uses (:func:`jaxpalp.cli.tables.load_tables`).
 
+Protocol and site effect by default: the longitudinal sweeps find their zero indentation
+over the nodule estimate with the shipped model (``--longitudinal-zero auto``; the most
+accurate protocol measured, and the shipped model and site effect calibrated so), at the
+sweep's start with ``--model`` (as ``jaxpalp calibrate`` finds it; ``--longitudinal-zero
+start`` is the paper's everywhere). The site effect of repeated longitudinal sweeps is the
+model's own (``--site-effect default``: the shipped one, or the one a ``--model`` file
+carries from ``jaxpalp fit`` on a ``sites:S,R`` campaign or from ``jaxpalp transfer``); a
+model file without one runs with independent sweeps and a warning.
+
 ``--lateral-rule info`` chooses the lateral sweeps' stiffness by the information about the
 nodule's presence (argmax I(F_K; N)) instead of the paper's K_detect; ``--ambiguous-sweeps
 N`` lets up to N more sweeps past the information-gain stopping criterion while P(N) is
@@ -37,7 +46,7 @@ from __future__ import annotations
 import sys
 
 from ._rig import add_phantom_arguments, curve_keys, rig_tables, safety, sim_rig
-from .tables import add_site_argument, add_zero_argument, controller_site
+from .tables import add_site_argument, add_zero_argument, controller_site, resolve_zero
 
 HELP = "one autonomous palpation session on a rig"
 
@@ -122,6 +131,9 @@ def run(args) -> int:
         print(line, file=out, flush=True)
 
     limits = _restore_options(args) if args.resume else safety(args)
+    # "auto": over the nodule with the shipped fitted model (calibrated so), else the start
+    args.longitudinal_zero = resolve_zero(
+        args.longitudinal_zero, args.model is None and args.sim_model == "physics")
     view = _start_view(args)
     try:
         return _run(args, limits, out, emit)
@@ -221,7 +233,7 @@ def add_arguments(p) -> None:
 
     add_site_argument(p, "none: every longitudinal sweep's likelihood independent (the "
                          "paper's)")
-    add_zero_argument(p)
+    add_zero_argument(p, auto=True)
     p.add_argument("--rig", default="sim", metavar="sim|replay:PATH|zmq:ENDPOINT",
                    help="the rig: the simulator (default), a run log to replay, or a rig "
                         "server's ZeroMQ endpoint")

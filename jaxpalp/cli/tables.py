@@ -75,34 +75,81 @@ def load_tables(which: str = "fitted", model_path: str | None = None,
     raise ValueError(f"--tables: expected 'fitted' or 'synthetic', got {which!r}")
 
 
-def site_fit(choice: str, shipped_model: bool, zero: str = "start"):
-    """The ``--site-effect`` choice as a ``models.SiteFit`` or None: "default" (the shipped
-    fit of the zero reference, with the shipped model only: it belongs to that model's
-    campaign), "none", or a site-effect file (``models.load_site_fit``)."""
+#: What a session says when its model file has no site effect of its own.
+NO_SITE_EFFECT = (
+    "{path} has no site effect: repeated longitudinal sweeps of one line are taken as "
+    "independent, so the depth belief is over-confident. Fit one from repeated lines "
+    "(jaxpalp calibrate --protocol sites:S,R, then jaxpalp fit), carry one with jaxpalp "
+    "transfer from a model that has one, or pass --site-effect FILE.")
+
+
+def site_fit(choice: str, shipped_model: bool, zero: str = "start",
+             model_path: str | None = None):
+    """The ``--site-effect`` choice as a ``models.SiteFit`` or None.
+
+    "default": the site effect that belongs to the tables: the shipped fit of the zero
+    reference with the shipped model; a model file's own (``models.site_fit_of``: fitted by
+    ``jaxpalp fit`` on a ``sites:S,R`` campaign, or carried by ``jaxpalp transfer``), or
+    none with a warning on stderr where it has none; none with other tables. "none"; or a
+    site-effect file (``models.load_site_fit``).
+    """
+    import sys
+
     import models
 
-    if choice == "none" or (choice == "default" and not shipped_model):
+    if choice == "none":
         return None
-    if choice == "default":
-        return models.load_default_site_fit(zero)
-    return models.load_site_fit(choice)
+    if choice != "default":
+        return models.load_site_fit(choice)
+    if model_path is not None:
+        own = models.site_fit_of(models.read_netcdf(model_path), model_path)
+        if own is None:
+            print("jaxpalp: " + NO_SITE_EFFECT.format(path=model_path), file=sys.stderr)
+        return own
+    return models.load_default_site_fit(zero) if shipped_model else None
 
 
 def controller_site(choice: str, tables: Tables, zero: str = "start"):
     """The controller's ``site`` (``jaxpalp.site.SiteEffect`` or None) of a ``--site-effect``
-    choice for the loaded tables (the shipped fit only with the shipped fitted model)."""
+    choice for the loaded tables (:func:`site_fit`)."""
     fit = site_fit(choice, tables.source.get("source") == "models.default_tables",
-                   tables.source.get("zero", zero))
+                   tables.source.get("zero", zero), tables.source.get("path"))
     if fit is None:
         return None
     return fit.site_effect(tables.tables["longitudinal"], tables.grid.depths,
                            tables.grid.stiffnesses)
 
 
-def add_zero_argument(p) -> None:
-    """The ``--longitudinal-zero`` option (``jaxpalp.grid.ZERO_POINTS``)."""
+#: ``--longitudinal-zero auto``: the measured best protocol where the model was calibrated
+#: so (the shipped model: the zero found over the nodule), else the paper's (a lab's
+#: ``jaxpalp calibrate`` finds its zero at the sweep's start, and its model must be used so).
+AUTO_ZERO = "auto"
+
+
+def resolve_zero(choice: str | None, shipped_model: bool) -> str:
+    """The zero reference (``jaxpalp.grid.ZERO_POINTS``) of a ``--longitudinal-zero``
+    choice: "auto" (:data:`AUTO_ZERO`) is "nodule" with the shipped fitted model and
+    "start" otherwise; any other choice is itself."""
+    if choice in (None, AUTO_ZERO):
+        return "nodule" if shipped_model else "start"
+    return choice
+
+
+def add_zero_argument(p, auto: bool = False) -> None:
+    """The ``--longitudinal-zero`` option (``jaxpalp.grid.ZERO_POINTS``; with ``auto``
+    also "auto", the default: :func:`resolve_zero`)."""
     from jaxpalp.grid import ZERO_POINTS
 
+    if auto:
+        p.add_argument("--longitudinal-zero", choices=(AUTO_ZERO, *ZERO_POINTS),
+                       default=AUTO_ZERO,
+                       help="where longitudinal sweeps detect their zero indentation: auto "
+                            "(default): over the nodule estimate (the line's middle; the "
+                            "most accurate protocol measured) with the shipped model, which "
+                            "is calibrated so, and at the sweep's start with --model (as "
+                            "jaxpalp calibrate finds it); start: the paper's; nodule; picks "
+                            "the shipped model and site effect calibrated so")
+        return
     p.add_argument("--longitudinal-zero", choices=tuple(ZERO_POINTS), default="start",
                    help="where longitudinal sweeps detect their zero indentation: at the "
                         "sweep's start (the paper's, default) or over the nodule estimate "
@@ -114,5 +161,6 @@ def add_site_argument(p, what: str) -> None:
     """The ``--site-effect`` option (evaluate, palpate, demo)."""
     p.add_argument("--site-effect", default="default", metavar="default|none|FILE",
                    help="the site effect of repeated longitudinal sweeps (jaxpalp.site): the "
-                        "shipped fit (default; with the shipped model only), none, or a "
-                        f"site-effect JSON file; {what}")
+                        "one that belongs to the model (default: the shipped model's, or "
+                        "the --model file's own), none, or a site-effect JSON file; "
+                        f"{what}")

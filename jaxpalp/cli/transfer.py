@@ -47,17 +47,29 @@ def run(args) -> int:
 
     cal = load_new_calibration(args.new_calibration)
     pops = load_population(args.population) if args.population else None
-    model = transfer(
-        source, cal, method=args.method, guide=args.guide, seed=args.seed, population=pops,
-        max_steps=args.max_steps,
-        num_warmup=args.num_warmup, num_samples=args.num_samples,
-        num_chains=args.num_chains, progress=None, name=args.name,
-    )
+    svi, nuts = _settings(args)
+    model = transfer(source, cal, method=args.method, svi=svi, nuts=nuts, seed=args.seed,
+                     population=pops, progress=None, name=args.name)
     write_netcdf(model, args.out)
     print(f"transferred {args.source} with {len(cal)} labelled sweeps ({args.method}) "
           f"-> {args.out}")
     _print_phi(model.meta["fit_info"]["transfer"], TISSUE_PARAMS, sweeps=True)
     return 0
+
+
+def _settings(args):
+    """The SVI and NUTS records of the options (``fitting.config``; validated there)."""
+    from fitting.config import TRANSFER_NUTS, TRANSFER_SVI
+
+    def given(**kw):
+        return {k: v for k, v in kw.items() if v is not None}
+
+    svi = TRANSFER_SVI.replace(**given(guide=getattr(args, "guide", None),
+                                       max_steps=getattr(args, "max_steps", None)))
+    nuts = TRANSFER_NUTS.replace(**given(num_warmup=getattr(args, "num_warmup", None),
+                                         num_samples=getattr(args, "num_samples", None),
+                                         num_chains=getattr(args, "num_chains", None)))
+    return svi, nuts
 
 
 def _print_phi(by_direction: dict, names, sweeps: bool) -> None:
@@ -158,11 +170,10 @@ def _with_covariates(args, source, write_netcdf, names) -> int:
     from fitting.transfer import load_new_calibration
 
     cal = load_new_calibration(args.new_calibration)
+    svi, nuts = _settings(args)
     model = few_shot_transfer(
-        cm, covs, cal, extrapolate=args.extrapolate, method=args.method, guide=args.guide,
-        seed=args.seed,
-        max_steps=args.max_steps, num_warmup=args.num_warmup, num_samples=args.num_samples,
-        num_chains=args.num_chains, progress=None, name=args.name)
+        cm, covs, cal, extrapolate=args.extrapolate, method=args.method, svi=svi, nuts=nuts,
+        seed=args.seed, progress=None, name=args.name)
     write_netcdf(model, args.out)
     print(f"transferred {args.source} to {args.phantom} with {len(cal)} labelled sweeps "
           f"and its covariates ({args.method}) -> {args.out}")
@@ -223,8 +234,12 @@ def add_arguments(p) -> None:
                         "(fitting.transfer.save_population; default: the one stored in "
                         "SOURCE.nc, else the hand-set default)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-steps", type=int, default=4000, help="SVI steps per direction")
-    p.add_argument("--num-warmup", type=int, default=500, help="NUTS warm-up draws")
-    p.add_argument("--num-samples", type=int, default=500, help="NUTS draws per chain")
-    p.add_argument("--num-chains", type=int, default=1, help="NUTS chains")
+    # defaults: fitting.config.TRANSFER_SVI / TRANSFER_NUTS (None here: not given)
+    p.add_argument("--max-steps", type=int, default=None,
+                   help="SVI steps per direction (default 4000)")
+    p.add_argument("--num-warmup", type=int, default=None,
+                   help="NUTS warm-up draws (default 500)")
+    p.add_argument("--num-samples", type=int, default=None,
+                   help="NUTS draws per chain (default 500)")
+    p.add_argument("--num-chains", type=int, default=None, help="NUTS chains (default 1)")
     p.add_argument("--name", default="", help="name recorded in the model file")

@@ -1,0 +1,257 @@
+"""A lab's own models on a tissue the project never saw, in closed loop at fresh sites.
+
+The tissue: a softer, thicker silicone than the simulator's Ecoflex (shear modulus 0.75 x,
+28 mm layer; nothing of the project was fitted on it). Two ways a lab gets its model:
+
+- **full refit**: a ``sites:S,R`` calibration (``fitting.site.sites_dataset``: S lines x R
+  repeats per condition and stiffness, what ``jaxpalp calibrate --protocol sites:S,R``
+  gives), ``fit_svi`` on all of it and the site effect from its repeats
+  (``fitting.site.fit_campaign_site_effect``), as ``jaxpalp fit`` does;
+- **transfer from 25 sweeps**: the few-shot design's 25 labelled sweeps (``few_shot``) of
+  a campaign whose sweeps of one condition all run along one line (as a few-shot plan
+  puts them: each condition's sweeps share that line's error), transferred from the
+  shipped model (``fitting.transfer.transfer``), which carries its site effect and, with
+  it, integrates one site factor per line in the fit ("+lines"); "plain" is the transfer
+  without either (every sweep independent).
+
+Closed loop: trace level (``jaxpalp.evaluation.trace_level``: raw simulated sweeps of the
+tissue through the signal pipeline in the episode loop), the tissue's surface from a key
+no campaign used, every episode's nodule at a fresh random place and depth uniform in
+[2, 8] mm, the longitudinal zero at the sweep's start (as ``jaxpalp calibrate`` finds
+it), the min-variance rule; each model with and without its site effect (``+site``),
+every controller on the same episode keys. Reported: depth RMSE, mean error, coverage of
+the 90 % and 50 % credible intervals of the final P(d), median sweeps, per 1 mm bin.
+
+Usage: ``python benchmarks/lab_models.py [--size small|full]`` (writes
+benchmarks/results/lab_models.md and .json; small: a smoke run, not for the table).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+SIZES = {
+    "small": dict(stiffnesses=(0.68, 0.80, 0.94), sites=2, repeats=3, few_trials=3,
+                  n_few=25, transfers=1, episodes=16, chunk=16),
+    "full": dict(stiffnesses=(0.65, 0.68, 0.74, 0.80, 0.87, 0.94), sites=5, repeats=5,
+                 few_trials=4, n_few=25, transfers=1, episodes=320, chunk=64),
+}
+#: The target tissue (``jaxpalp.sim.ecoflex_phantom`` overrides).
+TISSUE = {"shear_modulus_kpa": round(0.75 * 12.605, 3), "thickness_mm": 28.0}
+KEYS = {"sites": 9100, "few": 9200, "surface": 9300, "episodes": 9400, "draw": 9500}
+BIN_EDGES = (2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0)
+
+
+def _metrics(err, lo90, hi90, lo50, hi50, true, sweeps) -> dict:
+    ok = np.isfinite(err)
+    e = err[ok]
+    if e.size == 0:
+        return {"n": 0}
+    t = true[ok]
+    return {"n": int(e.size), "rmse_mm": float(np.sqrt(np.mean(e**2))),
+            "mean_error_mm": float(np.mean(e)),
+            "coverage_90": float(np.mean((t >= lo90[ok]) & (t <= hi90[ok]))),
+            "coverage_50": float(np.mean((t >= lo50[ok]) & (t <= hi50[ok]))),
+            "sweeps_median": float(np.median(sweeps[ok]))}
+
+
+def _intervals(p_depth, depths, mass):
+    """Central credible interval of each P(d) on the grid (the cell edges half-way)."""
+    from jaxpalp.metrics import credible_interval
+
+    return credible_interval(p_depth, depths, mass)
+
+
+def score(out, grid, threshold: float = 0.8) -> dict:
+    """Overall and per-bin metrics of trace-level outcomes with continuous true depths."""
+    depths = np.asarray(grid.depths, float)
+    true = np.asarray(out.true_depth_mm, float)
+    has = np.isfinite(true)
+    det = np.asarray(out.p_nodule) >= threshold
+    err = np.where(has & det, np.asarray(out.depth_mm, float) - true, np.nan)
+    lo90, hi90 = _intervals(np.asarray(out.p_depth), depths, 0.9)
+    lo50, hi50 = _intervals(np.asarray(out.p_depth), depths, 0.5)
+    sw = np.asarray(out.sweeps, float)
+    res = {"overall": _metrics(err, lo90, hi90, lo50, hi50, true, sw),
+           "detection_rate": float(det[has].mean()) if has.any() else float("nan"),
+           "false_positive_rate": float(det[~has].mean()) if (~has).any() else float("nan"),
+           "bins": []}
+    for a, b in zip(BIN_EDGES[:-1], BIN_EDGES[1:], strict=True):
+        m = has & (true >= a) & (true < b if b < BIN_EDGES[-1] else true <= b)
+        sel = np.where(m, err, np.nan)
+        res["bins"].append({"bin": f"[{a:g}, {b:g})", **_metrics(sel, lo90, hi90, lo50, hi50,
+                                                                 true, sw)})
+    return res
+
+
+def build_models(size: dict, log) -> dict:
+    """The lab's models of the tissue: {name: (FittedModel, SiteFit or None)}."""
+    import jax
+
+    from fitting.data import from_campaign
+    from fitting.site import fit_campaign_site_effect, sites_dataset
+    from fitting.svi import fit_svi
+    from fitting.transfer import few_shot, transfer
+    from jaxpalp.sim import campaign
+    from models import load_default
+    from models.site import site_fit_of, with_site_fit
+
+    ks = size["stiffnesses"]
+    t0 = time.perf_counter()
+    ds = sites_dataset(jax.random.key(KEYS["sites"]), n_sites=size["sites"],
+                       n_repeats=size["repeats"], stiffnesses=ks, phantom_overrides=TISSUE)
+    log(f"sites campaign {ds.attrs['design']}: {int(ds['valid'].sum())} valid sweeps "
+        f"({time.perf_counter() - t0:.0f} s)")
+    t0 = time.perf_counter()
+    refit = fit_svi(from_campaign(ds), seed=0, name="lab refit")
+    site = fit_campaign_site_effect(ds, seed=0)
+    refit = with_site_fit(refit, site, "fitted on the sites campaign's repeats")
+    log(f"full refit + site effect ({time.perf_counter() - t0:.0f} s); sigma "
+        f"{np.round(site.sigma, 3).tolist()}")
+    few_ds = campaign(jax.random.key(KEYS["few"]), n_trials=size["few_trials"],
+                      stiffnesses=ks, site_range_mm=0.0, phantom_overrides=TISSUE,
+                      progress=False).dataset
+    source = load_default()
+    out = {"refit": (refit, site_fit_of(refit))}
+    t0 = time.perf_counter()
+    for r in range(size["transfers"]):
+        cal = few_shot(few_ds, size["n_few"], jax.random.key(KEYS["draw"] + r))
+        lined = transfer(source, cal, seed=r, name="lab transfer")
+        plain = transfer(source, cal, seed=r, site=None, name="lab transfer plain")
+        out[f"transfer{r}"] = (lined, site_fit_of(lined))
+        out[f"transfer_plain{r}"] = (plain, None)
+    log(f"{size['transfers']} x 2 transfers from {size['n_few']} sweeps "
+        f"({time.perf_counter() - t0:.0f} s)")
+    return out, source
+
+
+def closed_loop(models: dict, size: dict, log) -> dict:
+    """Trace-level episodes of every model (and with its site effect) on the tissue."""
+    import jax
+
+    from jaxpalp import sim
+    from jaxpalp.controller import Controller
+    from jaxpalp.evaluation import trace_level
+    from jaxpalp.grid import DIRECTIONS, Grid
+    from models.table import predictive_table
+
+    ks = size["stiffnesses"]
+    grid = Grid(Grid.paper().depths, np.asarray(ks), k_detect=0.68)
+    surface = sim.random_surface(jax.random.key(KEYS["surface"]))
+    phantom = sim.ecoflex_phantom(surface=surface, nodule_depth_mm=[5.0], nodule_x_mm=[0.0],
+                                  nodule_y_mm=[0.0], **TISSUE)
+    probe = sim.vlm_probe(grid.k_detect)
+    # nodule episodes only (any depth cell: the depth is drawn in [2, 8] mm) and a few
+    # without a nodule for the false-positive rate
+    n = int(size["episodes"])
+    cells = np.concatenate([np.zeros(n, np.int32),
+                            np.full(max(n // 8, 2), grid.n_depth, np.int32)])
+    key = jax.random.key(KEYS["episodes"])
+    res = {}
+    for name, (model, site_fit) in models.items():
+        tables = {d: predictive_table(model, grid, d, 32) for d in DIRECTIONS}
+        variants = {"": None}
+        if site_fit is not None:
+            variants["+site"] = site_fit.site_effect(tables["longitudinal"], grid.depths,
+                                                     grid.stiffnesses)
+        for suffix, site in variants.items():
+            t0 = time.perf_counter()
+            ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
+                              rule="min_variance", max_sweeps=15, site=site)
+            out, _, _ = trace_level(ctrl, phantom, probe, cells, key, chunk=size["chunk"],
+                                    depth_range_mm=(2.0, 8.0))
+            res[name + suffix] = score(out, grid)
+            o = res[name + suffix]["overall"]
+            log(f"{name + suffix}: RMSE {o.get('rmse_mm', float('nan')):.3f} mm, mean error "
+                f"{o.get('mean_error_mm', float('nan')):+.3f} mm, 90 % coverage "
+                f"{o.get('coverage_90', float('nan')):.2f}, 50 % "
+                f"{o.get('coverage_50', float('nan')):.2f} "
+                f"({time.perf_counter() - t0:.0f} s)")
+    return res
+
+
+def write(results: dict, meta: dict, out: Path) -> None:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps({"meta": meta, "results": results},
+                                                   indent=1) + "\n")
+    lines = [
+        "# A lab's own models on a tissue the project never saw",
+        "",
+        f"{meta['date']}; {meta['machine']}. Command: `{meta['command']}` ({meta['seconds']:.0f}"
+        " s). Generated by benchmarks/lab_models.py (its docstring has the design).",
+        "",
+        f"Tissue: shear modulus {TISSUE['shear_modulus_kpa']} kPa (0.75 x Ecoflex), "
+        f"{TISSUE['thickness_mm']:g} mm layer. Stiffness levels {list(meta['stiffnesses'])}. "
+        f"Full refit: sites:{meta['sites']},{meta['repeats']} campaign. Transfer: "
+        f"{meta['n_few']} labelled sweeps, each condition along one line, from the shipped "
+        f"model. Closed loop: {meta['episodes']} nodule episodes per row at fresh sites, "
+        "depths uniform in [2, 8] mm, zero at the sweep's start, min-variance rule. "
+        "+site: the model's own site effect in the belief (what `palpate --model` uses by "
+        "default); plain: the transfer without the line factors and without a site effect.",
+        "",
+        "| model | RMSE (mm) | mean error (mm) | 90 % coverage | 50 % coverage | median "
+        "sweeps | detection | false positives |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+
+    def f(v, fmt):
+        return "—" if v is None or not np.isfinite(v) else format(v, fmt)
+
+    for name, r in results.items():
+        o = r["overall"]
+        lines.append(f"| {name} | {f(o.get('rmse_mm'), '.3f')} | "
+                     f"{f(o.get('mean_error_mm'), '+.3f')} | {f(o.get('coverage_90'), '.2f')} | "
+                     f"{f(o.get('coverage_50'), '.2f')} | {f(o.get('sweeps_median'), '.1f')} | "
+                     f"{f(r['detection_rate'], '.3f')} | {f(r['false_positive_rate'], '.3f')} |")
+    lines += ["", "Per 1 mm depth bin (RMSE mm / mean error mm / 90 % coverage / 50 % "
+              "coverage, n):", "",
+              "| model | " + " | ".join(b["bin"] for b in next(iter(results.values()))["bins"])
+              + " |", "|---|" + "---|" * (len(BIN_EDGES) - 1)]
+    for name, r in results.items():
+        cells = []
+        for b in r["bins"]:
+            if not b.get("n"):
+                cells.append("—")
+                continue
+            cells.append(f"{b['rmse_mm']:.2f} / {b['mean_error_mm']:+.2f} / "
+                         f"{b['coverage_90']:.2f} / {b['coverage_50']:.2f}, {b['n']}")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--size", choices=tuple(SIZES), default="full")
+    p.add_argument("--out", default=None,
+                   help="results path without suffix (default benchmarks/results/lab_models; "
+                        "small: a temporary name)")
+    args = p.parse_args(argv)
+    from common import machine
+
+    size = SIZES[args.size]
+    t_start = time.perf_counter()
+
+    def log(msg):
+        print(f"[{time.perf_counter() - t_start:7.0f} s] {msg}", flush=True)
+
+    models, _ = build_models(size, log)
+    results = closed_loop(models, size, log)
+    meta = {"date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+            "machine": machine(), "command": f"python benchmarks/lab_models.py --size "
+                                            f"{args.size}",
+            "seconds": time.perf_counter() - t_start, **size, "tissue": TISSUE, "keys": KEYS}
+    default = "lab_models" if args.size == "full" else f"lab_models_{args.size}"
+    out = Path(args.out) if args.out else Path(__file__).parent / "results" / default
+    write(results, meta, out)
+    log(f"wrote {out}.md")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
