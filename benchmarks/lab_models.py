@@ -156,7 +156,9 @@ def closed_loop(models: dict, size: dict, log) -> dict:
     res = {}
     for name, (model, site_fit) in models.items():
         tables = {d: predictive_table(model, grid, d, 32) for d in DIRECTIONS}
-        variants = {"": None}
+        # the refit with and without its site effect; a transfer as palpate uses it (with
+        # the site effect it carries; the plain transfer has none)
+        variants = {"": None} if name == "refit" or site_fit is None else {}
         if site_fit is not None:
             variants["+site"] = site_fit.site_effect(tables["longitudinal"], grid.depths,
                                                      grid.stiffnesses)

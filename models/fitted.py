@@ -11,7 +11,9 @@ File layout (netCDF4 / HDF5 via h5netcdf, an ``xarray.DataTree``; never pickle):
     /                 attrs: schema = "jaxpalp.likelihood_model", schema_version = 1,
                              method ("svi" | "nuts" | ...), name, synthetic (0/1),
                              description, source, tissue, exclusions (JSON list),
-                             fit_info (JSON: steps, losses, divergences, ... per direction),
+                             fit_info (JSON: steps, losses, divergences, ... per direction;
+                             "site_effect": the model's site effect, schema
+                             jaxpalp.site_effect, models.site.site_fit_of),
                              grid_k_detect_nm_per_rad, grid_stiffness_range_nm_per_rad
                       coords: grid_depth_mm (n_depth), grid_stiffness_nm_per_rad (n_k): the
                              Grid the model is meant for (``FittedModel.grid``)

@@ -4,7 +4,7 @@
 
     jaxpalp palpate --rig sim|replay:PATH|zmq:ENDPOINT [--depth MM | --no-nodule]
                     [--nodule-x MM --nodule-y MM] [--seed N] [--model MODEL.nc]
-                    [--rule min_variance|eig|fixed|random] [--lateral-rule fixed|info]
+                    [--rule eig|min_variance|fixed|random] [--lateral-rule fixed|info]
                     [--ambiguous-sweeps N] --log DIR [--json] [--resume]
                     [--view [--view-port N]]
 
@@ -19,10 +19,12 @@ Protocol and site effect by default: the longitudinal sweeps find their zero ind
 over the nodule estimate with the shipped model (``--longitudinal-zero auto``; the most
 accurate protocol measured, and the shipped model and site effect calibrated so), at the
 sweep's start with ``--model`` (as ``jaxpalp calibrate`` finds it; ``--longitudinal-zero
-start`` is the paper's everywhere). The site effect of repeated longitudinal sweeps is the
-model's own (``--site-effect default``: the shipped one, or the one a ``--model`` file
-carries from ``jaxpalp fit`` on a ``sites:S,R`` campaign or from ``jaxpalp transfer``); a
-model file without one runs with independent sweeps and a warning.
+start`` is the paper's everywhere), and the longitudinal stiffness by the expected
+information gain (``--rule eig``; ``min_variance`` is the paper's). The site effect of
+repeated longitudinal sweeps is the model's own (``--site-effect default``: the shipped
+one, or the one a ``--model`` file carries from ``jaxpalp fit`` on a ``sites:S,R`` campaign
+or from ``jaxpalp transfer``); a model file without one runs with independent sweeps and a
+warning.
 
 ``--lateral-rule info`` chooses the lateral sweeps' stiffness by the information about the
 nodule's presence (argmax I(F_K; N)) instead of the paper's K_detect; ``--ambiguous-sweeps
@@ -133,7 +135,9 @@ def run(args) -> int:
     limits = _restore_options(args) if args.resume else safety(args)
     # "auto": over the nodule with the shipped fitted model (calibrated so), else the start
     args.longitudinal_zero = resolve_zero(
-        args.longitudinal_zero, args.model is None and args.sim_model == "physics")
+        getattr(args, "longitudinal_zero", None),
+        getattr(args, "model", None) is None
+        and getattr(args, "sim_model", "physics") == "physics")
     view = _start_view(args)
     try:
         return _run(args, limits, out, emit)
@@ -238,8 +242,9 @@ def add_arguments(p) -> None:
                    help="the rig: the simulator (default), a run log to replay, or a rig "
                         "server's ZeroMQ endpoint")
     add_phantom_arguments(p)
-    p.add_argument("--rule", choices=RULES, default="min_variance",
-                   help="longitudinal stiffness rule (default: the paper's min_variance)")
+    p.add_argument("--rule", choices=RULES, default="eig",
+                   help="longitudinal stiffness rule (default: eig, the expected information "
+                        "gain, the more accurate measured; min_variance: the paper's)")
     add_detection_arguments(p, LATERAL_RULES)
     p.add_argument("--log", required=True, metavar="DIR", help="run log directory")
     p.add_argument("--json", action="store_true",

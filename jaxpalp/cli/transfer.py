@@ -54,7 +54,22 @@ def run(args) -> int:
     print(f"transferred {args.source} with {len(cal)} labelled sweeps ({args.method}) "
           f"-> {args.out}")
     _print_phi(model.meta["fit_info"]["transfer"], TISSUE_PARAMS, sweeps=True)
+    _print_site(model, args.source)
     return 0
+
+
+def _print_site(model, source: str) -> None:
+    """One line on the site effect the new model carries (``models.site``)."""
+    from models.site import site_fit_of
+
+    fit = site_fit_of(model)
+    if fit is None:
+        print(f"  site effect: none ({source} has none; palpate will take repeated "
+              f"longitudinal sweeps as independent)")
+        return
+    lines = sum(v.get("site_lines", 0) for v in model.meta["fit_info"]["transfer"].values())
+    print(f"  site effect: carried from {source} ({fit.direction}; {lines} sweep line(s) of "
+          f"the new calibration shared a site factor in the fit)")
 
 
 def _settings(args):
@@ -178,6 +193,7 @@ def _with_covariates(args, source, write_netcdf, names) -> int:
     print(f"transferred {args.source} to {args.phantom} with {len(cal)} labelled sweeps "
           f"and its covariates ({args.method}) -> {args.out}")
     _print_phi(model.meta["fit_info"]["transfer"], names, sweeps=True)
+    _print_site(model, args.source)
     return 0
 
 
