@@ -14,7 +14,7 @@ The tissue: a softer, thicker silicone than the simulator's Ecoflex (shear modul
   it, integrates one site factor per line in the fit ("+lines"); "plain" is the transfer
   without either (every sweep independent).
 
-Closed loop: trace level (``jaxpalp.evaluation.trace_level``: raw simulated sweeps of the
+Closed loop: trace level (``jaxpalp.studies.episodes.trace_level``: raw simulated sweeps of the
 tissue through the signal pipeline in the episode loop), the tissue's surface from a key
 no campaign used, every episode's nodule at a fresh random place and depth uniform in
 [2, 8] mm, the longitudinal zero at the sweep's start (as ``jaxpalp calibrate`` finds
@@ -63,7 +63,7 @@ def _metrics(err, lo90, hi90, lo50, hi50, true, sweeps) -> dict:
 
 def _intervals(p_depth, depths, mass):
     """Central credible interval of each P(d) on the grid (the cell edges half-way)."""
-    from jaxpalp.metrics import credible_interval
+    from jaxpalp.studies.metrics import credible_interval
 
     return credible_interval(p_depth, depths, mass)
 
@@ -137,8 +137,8 @@ def closed_loop(models: dict, size: dict, log) -> dict:
 
     from jaxpalp import sim
     from jaxpalp.controller import Controller
-    from jaxpalp.evaluation import trace_level
     from jaxpalp.grid import DIRECTIONS, Grid
+    from jaxpalp.studies.episodes import trace_level
     from models.table import predictive_table
 
     ks = size["stiffnesses"]

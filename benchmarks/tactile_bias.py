@@ -5,9 +5,9 @@ Simulated lateral sweeps (``jaxpalp.sim``, the paper's protocol) over one nodule
 few sites (nodule depth and joint stiffness) with a few noise seeds each, through
 ``jaxpalp.signal.process`` with these ``SignalParams``:
 
-* ``centroid``: ``tactile_method="centroid"``, the estimate before issue 14;
+* ``centroid``: ``tactile_method="centroid"``, the paper's thresholded centroid;
 * ``fit``: the Gaussian bump fit on the plain map at the recording's taxel positions
-  (``tactile_gain_normalise=False, tactile_deflection=False``, the first fit of issue 14);
+  (``tactile_gain_normalise=False, tactile_deflection=False``);
 * ``fit+gain``: the fit on the map divided by each taxel's baseline;
 * ``fit+deflection``: the fit at the taxel positions of the deflected palm;
 * ``fit+both``: both corrections;
@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxpalp.signal as sig
-from jaxpalp.signal import tactile
+from jaxpalp.signal import tactile, tactile_fit
 from jaxpalp.sim import ecoflex_phantom, lateral_protocol, simulate_sweep, vlm_probe
 
 SHIFTS_MM = (0.0, 5.0, 10.0, 15.0, 20.0)
@@ -142,7 +142,7 @@ def limits(seeds: int = SEEDS) -> dict:
     feats = sig.process_batch(recs)
     state = jax.jit(_simulator_state, static_argnums=(3,))
     p = sig.SignalParams()
-    fit = jax.jit(jax.vmap(lambda v, m, pos, sh, c0: tactile.fit_sweep_bump(
+    fit = jax.jit(jax.vmap(lambda v, m, pos, sh, c0: tactile_fit.fit_sweep_bump(
         v, m, pos, sh, c0, width_mm=p.tactile_fit_width_mm, shape_q=p.tactile_sweep_shape_q,
         prior=p.tactile_sweep_prior, n_steps=p.tactile_sweep_steps).position_mm[0]))
     cases = {"no-nodule baseline": [], "clean pressure": [], "clean strain": []}

@@ -35,16 +35,13 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import jax
 import numpy as np
 import optax
 from numpyro.infer import MCMC, NUTS, SVI, Predictive, Trace_ELBO, init_to_value
 from numpyro.infer.autoguide import AutoDelta, AutoMultivariateNormal, AutoNormal
-
-if TYPE_CHECKING:
-    from .config import NUTSConfig, SVIConfig
 
 #: SVI guides by name: mean-field normal, full-covariance normal, and MAP (one point).
 #: ``fit_svi`` defaults to "normal", ``transfer`` to "mvn" (their docstrings say why).
@@ -202,7 +199,7 @@ def run_svi(
     program: SVIProgram,
     args: tuple,
     key: jax.Array,
-    config: SVIConfig,
+    config,
     *,
     n_obs: int,
     progress: bool = False,
@@ -264,7 +261,7 @@ def run_svi(
 
 def nuts_sampler(
     model: Callable,
-    config: NUTSConfig,
+    config,
     *,
     dense_mass: bool = False,
     adapt_mass: bool = True,

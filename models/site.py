@@ -1,4 +1,4 @@
-"""The site-level term of the longitudinal likelihood (issue: errors shared by repeated
+"""The site-level term of the longitudinal likelihood (the error shared by repeated
 sweeps of one site), as a NumPyro random-effects model, and its file.
 
 Data: a sites x repeats campaign, prominences F[i, k, r] of site i (one nodule condition,
@@ -46,6 +46,7 @@ import numpyro.distributions as dist
 from jax.scipy.special import logsumexp
 
 from jaxpalp.io import check_schema
+from jaxpalp.jsonio import read_json
 from jaxpalp.sensor import MixtureTable
 from jaxpalp.site import N_SITE_NODES, SiteEffect, on_grid, site_effect, site_nodes
 
@@ -205,12 +206,7 @@ def load_site_fit(path: str | os.PathLike) -> SiteFit:
         ValueError: naming the field, for a file that is not JSON, of another schema or
             version, or with a missing / malformed field.
     """
-    try:
-        with open(path) as fh:
-            doc = json.load(fh)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not a JSON site-effect file ({e})") from None
-    return site_fit_from_dict(doc, str(path))
+    return site_fit_from_dict(read_json(path), str(path))
 
 
 #: Where a likelihood model keeps its site effect (``fit_info``).

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from hw_reference import scipy_features
 
-from hw.plan import ExplorationPlan
+from hw.exploration import ExplorationPlan
 from hw.rig import SweepCommand
 from hw.runlog import RunLogWarning, decode_record, encode_record, load_recording, read_log
 from hw.runner import resume, run_session
@@ -214,9 +214,9 @@ def test_log_of_another_schema_version_is_refused(setup, tmp_path):
         _run(ctrl, tmp_path, "a")
 
 
-def test_old_import_paths_still_work():
-    """hw.rig re-exports what moved to hw.errors / hw.safety; hw.runner what moved to
-    hw.session_state."""
+def test_each_rig_name_has_one_home():
+    """The error and safety names live in hw.errors / hw.safety (hw exports them), not in
+    hw.rig; hw.runner re-exports what moved to hw.session_state."""
     import hw.errors
     import hw.rig
     import hw.runner
@@ -225,9 +225,10 @@ def test_old_import_paths_still_work():
 
     for name in ("SafetyLimits", "SafetyAbort", "ABORT_CAUSES", "DEFAULT_SAFETY",
                  "check_command", "check_recording", "force_exceedance"):
-        assert getattr(hw.rig, name) is getattr(hw.safety, name), name
+        assert not hasattr(hw.rig, name), name
     for name in ("RigError", "RigTimeout", "RigProtocolError"):
-        assert getattr(hw.rig, name) is getattr(hw.errors, name) is getattr(hw, name), name
+        assert not hasattr(hw.rig, name), name
+        assert getattr(hw.errors, name) is getattr(hw, name), name
     assert hw.SafetyLimits is hw.safety.SafetyLimits and hw.SafetyAbort is hw.safety.SafetyAbort
     for name in ("observation", "controller_fingerprint", "replay_state"):
         assert getattr(hw.runner, name) is getattr(hw.session_state, name), name
@@ -244,8 +245,8 @@ def _python(code: str) -> subprocess.CompletedProcess:
 def test_import_hw_does_not_import_pyzmq():
     r = _python("""
         import sys
-        import hw, hw.plan, hw.replay, hw.rig, hw.runlog, hw.runner, hw.safety, hw.simrig
-        import hw.zmq, hw.zmq.protocol, hw.zmq_protocol
+        import hw, hw.exploration, hw.replay, hw.rig, hw.runlog, hw.runner, hw.safety, hw.simrig
+        import hw.zmq, hw.zmq.protocol
         loaded = sorted(m for m in sys.modules if m == "zmq" or m.startswith("zmq."))
         print(loaded)
     """)
@@ -267,7 +268,7 @@ def test_without_pyzmq_the_zmq_link_says_how_to_install_it():
         import hw
         from hw.zmq.protocol import decode, encode
         assert decode(encode("status", 1))[0]["type"] == "status"
-        for stmt in ("from hw.zmq_client import ZmqRig", "from hw.zmq_server import RigServer",
+        for stmt in ("from hw.zmq.client import ZmqRig", "from hw.zmq.server import RigServer",
                      "from hw.zmq import ZmqRig", "import hw.zmq.server"):
             try:
                 exec(stmt)

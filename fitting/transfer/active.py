@@ -1,5 +1,5 @@
 r"""An active few-shot plan: which labelled sweeps to take first on a described phantom so
-that they pin its latent tissue effect fastest (issue 19, "Few-shot").
+that they pin its latent tissue effect fastest.
 
 The zero-shot model of a phantom (:func:`fitting.transfer.zero_shot`) is an equal-weight
 mixture over S nodes: node s pairs posterior draw s of the covariate model with a
@@ -386,7 +386,7 @@ def active_plan(model, covariates: dict, n: int, *, stiffnesses=PAPER_STIFFNESSE
         covariates: the phantom's (:func:`fitting.transfer.covariates_from_map`).
         n: sweeps to plan (>= 1).
         stiffnesses, conditions, directions: the candidates (a phantom map offers some
-            conditions only: ``jaxpalp.calibration_plan.condition_targets``).
+            conditions only: ``jaxpalp.lab.calibration_design.condition_targets``).
         n_nodes: S per direction.
         replicates: Monte-Carlo samples per node (M = S replicates).
         n_quad: nodes per level of the rule's quadrature (default: the rule's).

@@ -7,6 +7,8 @@ from __future__ import annotations
 import json
 import os
 
+from jaxpalp.jsonio import read_json
+
 
 def add_phantom_arguments(p) -> None:
     """The simulated rig's options (nodule, seed, simulator, tables, safety, pace)."""
@@ -35,7 +37,7 @@ def add_phantom_arguments(p) -> None:
 
 
 def add_map_argument(p, help_text: str | None = None) -> None:
-    """``--phantom MAP.json``: a phantom map (``jaxpalp.phantom_map``) for the simulated rig."""
+    """``--phantom MAP.json``: a phantom map (``jaxpalp.lab.phantom_map``) for the simulated rig."""
     p.add_argument("--phantom", default=None, metavar="MAP.json",
                    help=help_text or "simulated rig: a phantom map (schema jaxpalp.phantom) "
                                      "whose nodules and surface the simulator uses, instead "
@@ -56,18 +58,18 @@ def rig_tables(args):
 
 
 def safety(args):
-    """``hw.rig.SafetyLimits`` with the options given (``--max-force``, ``--watchdog``)."""
-    from hw.rig import SafetyLimits
+    """``hw.safety.SafetyLimits`` with the options given (``--max-force``, ``--watchdog``)."""
+    from hw.safety import SafetyLimits
 
     over = {"max_force_n": args.max_force, "watchdog_s": getattr(args, "watchdog", None)}
     return SafetyLimits(**{k: v for k, v in over.items() if v is not None})
 
 
 def map_sim_rig(args, phantom_map, grid, tables):
-    """The ``hw.simrig.SimRig`` of a :class:`jaxpalp.phantom_map.PhantomMap` (its nodules,
+    """The ``hw.simrig.SimRig`` of a :class:`jaxpalp.lab.phantom_map.PhantomMap` (its nodules,
     thickness, material and surface) with the rig options (seed, model, safety, pace)."""
     from hw.simrig import SimRig
-    from jaxpalp.phantom_map import to_sim_phantom
+    from jaxpalp.lab.phantom_map import to_sim_phantom
 
     return SimRig(seed=args.seed, model=args.sim_model, grid=grid, tables=tables,
                   safety=safety(args), pace=args.sim_pace,
@@ -80,7 +82,7 @@ def sim_rig(args, grid, tables):
     from hw.simrig import SimRig
 
     if getattr(args, "phantom", None):
-        from jaxpalp.phantom_map import load_map
+        from jaxpalp.lab.phantom_map import load_map
 
         return map_sim_rig(args, load_map(args.phantom), grid, tables)
     depth = None if args.no_nodule else args.depth
@@ -107,8 +109,7 @@ def curve_keys(path: str) -> tuple[bytes, bytes]:
         if os.name == "posix" and mode & 0o077:
             raise ValueError(f"--curve-keyfile: expected mode 0600 (owner only) for the "
                              f"secret key in {path}, got {mode:04o}; chmod 600 it")
-        with open(path) as fh:
-            doc = json.load(fh)
+        doc = read_json(path, "--curve-keyfile")
         try:
             return doc["public"].encode(), doc["secret"].encode()
         except (KeyError, AttributeError):

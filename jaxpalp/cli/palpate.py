@@ -6,7 +6,7 @@
                     [--nodule-x MM --nodule-y MM] [--seed N] [--model MODEL.nc]
                     [--rule eig|min_variance|fixed|random] [--lateral-rule fixed|info]
                     [--ambiguous-sweeps N] --log DIR [--json] [--resume]
-                    [--view [--view-port N]]
+                    [--view [--view-port N]] [--foxglove [--foxglove-port N]]
 
 Sensor tables: ``--model MODEL.nc`` reads a fitted model (``models.read_netcdf``, the
 file ``fitting.save`` writes) and converts it with ``models.to_table``; without it, the
@@ -40,13 +40,16 @@ ZeroMQ rig needs the ``rig`` extra.
 
 ``--view`` serves the live page of the session's log (:class:`hw.view.ViewServer`, in a
 background thread of this process, on 127.0.0.1:``--view-port``) while the session runs
-and prints its URL; ``jaxpalp view DIR`` serves it afterwards.
+and prints its URL; ``jaxpalp view DIR`` serves it afterwards. ``--foxglove`` publishes
+the log to Foxglove the same way (:class:`hw.foxglove.FoxgloveServer`, the ``foxglove``
+extra; ``jaxpalp view DIR --foxglove`` afterwards).
 """
 
 from __future__ import annotations
 
 import sys
 
+from ._foxglove import add_foxglove_arguments, start_foxglove
 from ._rig import add_phantom_arguments, curve_keys, rig_tables, safety, sim_rig
 from .tables import add_site_argument, add_zero_argument, controller_site, resolve_zero
 
@@ -62,8 +65,8 @@ STORED_OPTIONS = ("rig", "depth", "no_nodule", "nodule_x", "nodule_y", "seed", "
 def _zmq_rig(args, endpoint: str, limits):
     from jaxpalp.extras import import_extra
 
-    import_extra("zmq", "rig")  # names the extra before hw.zmq_client needs pyzmq
-    from hw.zmq_client import ZmqRig
+    import_extra("zmq", "rig")  # names the extra before hw.zmq.client needs pyzmq
+    from hw.zmq.client import ZmqRig
 
     key = None if args.curve_server_key is None else args.curve_server_key.encode()
     pair = None
@@ -113,10 +116,10 @@ def _restore_options(args):
     for k in STORED_OPTIONS:
         if k in stored:
             setattr(args, k, stored[k])
-    if stored.get("site_effect") is None:  # a log from before the site effect: none used
+    if stored.get("site_effect") is None:  # a log without the site effect: none used
         args.site_effect = "none"
     args.longitudinal_zero = stored.get("longitudinal_zero") or "start"
-    # a log from before the detection options: the paper's lateral rule and stopping rule
+    # a log without the detection options: the paper's lateral rule and stopping rule
     args.lateral_rule = stored.get("lateral_rule") or "fixed"
     args.ambiguous_sweeps = stored.get("ambiguous_sweeps") or 0
     for k, v in given.items():
@@ -140,10 +143,17 @@ def run(args) -> int:
         and getattr(args, "sim_model", "physics") == "physics")
     view = _start_view(args)
     try:
-        return _run(args, limits, out, emit)
-    finally:
+        fox = start_foxglove(args, "palpate")
+    except BaseException:
         if view is not None:
             view.stop()
+        raise
+    try:
+        return _run(args, limits, out, emit)
+    finally:
+        for server in (view, fox):
+            if server is not None:
+                server.stop()
 
 
 def _start_view(args):
@@ -162,8 +172,8 @@ def _run(args, limits, out, emit) -> int:
     """The session itself (after the options and the view)."""
     import json
 
-    from hw.plan import ExplorationPlan
-    from hw.rig import RigError
+    from hw.errors import RigError
+    from hw.exploration import ExplorationPlan
     from hw.runlog import RunLogBusy
     from hw.runner import resume, run_session
     from jaxpalp.controller import Controller
@@ -255,6 +265,7 @@ def add_arguments(p) -> None:
                    help="serve the live page of the session (printed URL; see jaxpalp view)")
     p.add_argument("--view-port", type=int, default=8765, metavar="N",
                    help="--view: TCP port on 127.0.0.1 (default 8765; 0: any free port)")
+    add_foxglove_arguments(p)
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
                    help="zmq rig: reply / heartbeat timeout (s, default 5)")
     p.add_argument("--watchdog", type=float, default=None, metavar="S",

@@ -36,6 +36,8 @@ import os
 import sys
 from pathlib import Path
 
+from jaxpalp.jsonio import MAX_FILE_BYTES
+
 HELP = "process a lab's raw recordings + labels into a calibration (CSV or campaign .nc)"
 
 LABEL_COLUMNS = ("recording", "depth_mm", "condition")
@@ -104,8 +106,14 @@ def read_labels(path: str | os.PathLike) -> dict[Path, float]:
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"{p}: no such labels file")
-    with open(p, newline="") as fh:
-        rows = list(csv.reader(fh))
+    if p.stat().st_size > MAX_FILE_BYTES:
+        raise ValueError(f"{p.name}: expected at most {MAX_FILE_BYTES} bytes, got "
+                         f"{p.stat().st_size}")
+    try:
+        with open(p, newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except (csv.Error, UnicodeDecodeError) as e:
+        raise ValueError(f"{p.name}: expected a UTF-8 CSV file ({e})") from None
     if not rows:
         raise ValueError(f"{p.name}: expected a header line with 'recording' and 'depth_mm' "
                          "or 'condition'")
@@ -222,7 +230,7 @@ def _write_csv(rows, out: Path) -> Path:
 
 def _check_campaign_depths(pairs) -> None:
     """Refuse, before processing anything, labels a campaign cannot hold."""
-    from jaxpalp.calibration_plan import condition_of_depth
+    from jaxpalp.lab.calibration_design import condition_of_depth
 
     for path, d in pairs:
         if not math.isnan(d) and condition_of_depth(d) is None:
@@ -234,8 +242,8 @@ def _campaign(rows):
     """The campaign Dataset of the processed sweeps (depths 2/4/6/8 mm or none)."""
     import numpy as np
 
-    from jaxpalp.calibration_plan import condition_of_depth
     from jaxpalp.grid import DIRECTIONS
+    from jaxpalp.lab.calibration_design import condition_of_depth
     from jaxpalp.sim.campaign_io import (
         CONDITIONS,
         DATA_VARS,

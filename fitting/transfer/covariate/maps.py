@@ -1,4 +1,4 @@
-"""A phantom map's covariates (``jaxpalp.phantom_map``), as the covariate model takes them."""
+"""A phantom map's covariates (``jaxpalp.lab.phantom_map``), as the covariate model takes them."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ __all__ = ["covariates_from_map"]
 def covariates_from_map(phantom_map, *, speed_mm_s: float | None = None,
                         indentation_mm: dict | None = None,
                         shear_modulus_kpa: float | None = None) -> dict[str, dict]:
-    """The covariates of a phantom map (``jaxpalp.phantom_map.PhantomMap`` or a path) by
+    """The covariates of a phantom map (``jaxpalp.lab.phantom_map.PhantomMap`` or a path) by
     direction.
 
     Thickness: the map's ``thickness_mm``. Nodule diameter: its nodules' (one diameter;
@@ -22,7 +22,7 @@ def covariates_from_map(phantom_map, *, speed_mm_s: float | None = None,
     Raises:
         ValueError: nodules of several diameters, a bad value (named).
     """
-    from jaxpalp.phantom_map import PhantomMap, load_map
+    from jaxpalp.lab.phantom_map import PhantomMap, load_map
     from jaxpalp.sim.protocol import default_protocol
 
     m = phantom_map if isinstance(phantom_map, PhantomMap) else load_map(phantom_map)
