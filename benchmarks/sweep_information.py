@@ -21,7 +21,10 @@ scored by grouped 5-fold cross-validation over sites (no site in both), for (a) 
 (RMSE, mm) and (b) the site's offset: the mean over its sweeps of log F minus the
 prediction of log F from (depth, K) by the same regression across sites (R^2 and RMSE).
 A feature set that lowers (a) carries depth information beyond the prominence; one that
-explains (b) measures the error a site shares.
+explains (b) measures the error a site shares. The lines pass through the nodule's true
+centre (an oracle design): in a session they pass through the estimate, so the peak's
+position carries the estimate's error there, and its figure here is optimistic. The area
+contains the prominence (about F x width), so its share of (b) is partly F itself.
 
 Usage: ``python benchmarks/sweep_information.py [--sites 120] [--repeats 2]`` (writes
 benchmarks/results/sweep_information.md and .json).
@@ -44,6 +47,11 @@ FEATURE_SETS = {
     "prominence": (),
     "+ baseline": ("base_start", "base_end", "base_slope"),
     "+ shape": ("width", "area", "asymmetry", "position"),
+    "+ width": ("width",),
+    "+ area": ("area",),
+    "+ asymmetry": ("asymmetry",),
+    "+ position": ("position",),
+    "+ shape but position": ("width", "area", "asymmetry"),
     "+ zero height": ("zero_start",),
     "+ touch-downs": ("zero_start", "touch_nodule", "touch_past"),
     "+ tactile spread": ("tactile_sd",),
