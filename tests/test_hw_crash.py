@@ -49,7 +49,8 @@ def _palpate(cache: Path, *args: str) -> subprocess.Popen:
 
 def _uninterrupted(log: Path):
     grid, tables, _ = load_synthetic_tables()  # what --sim-model table composes
-    ctrl = Controller(grid, tables["lateral"], tables["longitudinal"])
+    # palpate's default rule (the table has no site effect; the zero is the sweep's start)
+    ctrl = Controller(grid, tables["lateral"], tables["longitudinal"], rule="eig")
     rig = SimRig(4.0, (22.0, 58.0), seed=SEED, model="table", grid=grid, tables=tables)
     return run_session(rig, ctrl, log, seed=SEED, progress=False)
 
