@@ -3,8 +3,9 @@
 matplotlib (the ``plot`` extra: figures of the demo and the evaluation report), pyzmq
 (the ``rig`` extra: the networked rig, ``jaxpalp palpate --rig zmq:...`` and
 ``jaxpalp rig-server``), mcap (the ``mcap`` extra: ``jaxpalp export --mcap``),
-mcap-ros2-support (the ``ros2`` extra: ``jaxpalp export --mcap --encoding ros2``) and
-foxglove-sdk (the ``foxglove`` extra: ``--foxglove``, the live Foxglove server) are
+mcap-ros2-support (the ``ros2`` extra: ``jaxpalp export --mcap --encoding ros2``), rclpy
+(the ``ros2-rig`` extra: ``jaxpalp palpate --rig ros2:NS``, ``jaxpalp rig-server --ros2 NS``)
+and foxglove-sdk (the ``foxglove`` extra: ``--foxglove``, the live Foxglove server) are
 imported only where they are used, through :func:`import_extra`, so that
 ``import jaxpalp, models, fitting, hw`` needs none of them.
 """
@@ -16,7 +17,9 @@ from types import ModuleType
 
 #: extra name -> the distributions it installs (pyproject.toml's optional-dependencies).
 EXTRAS = {"plot": ("matplotlib",), "rig": ("pyzmq",), "mcap": ("mcap",),
-          "ros2": ("mcap", "mcap-ros2-support"), "foxglove": ("foxglove-sdk",)}
+          "ros2": ("mcap", "mcap-ros2-support"), "foxglove": ("foxglove-sdk",),
+          "ros2-rig": ("ros-rclpy", "ros-rmw-fastrtps-cpp", "ros-std-msgs",
+                       "ros-geometry-msgs", "ros-action-msgs")}
 
 
 class MissingExtraError(ModuleNotFoundError):

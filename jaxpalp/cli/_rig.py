@@ -120,3 +120,28 @@ def curve_keys(path: str) -> tuple[bytes, bytes]:
     with os.fdopen(fd, "w") as fh:
         json.dump({"public": public.decode(), "secret": secret.decode()}, fh)
     return public, secret
+
+
+def ros2_rig(spec: str, timeout_s: float, limits):
+    """The ``hw.ros2.Ros2Rig`` of ``--rig ros2:NAMESPACE`` (sent ``limits``: the session
+    applies the stricter of these and the node's).
+
+    Raises:
+        ValueError: ``--rig``: a namespace that is not a ROS 2 name.
+        MissingExtraError: rclpy (the ``ros2-rig`` extra) or the built jaxpalp_msgs is
+            missing (the message says which and how to get it).
+    """
+    from hw.ros2.interface import check_namespace
+
+    namespace = spec[len("ros2:"):]
+    try:
+        namespace = check_namespace(namespace)
+    except ValueError as e:
+        raise ValueError(f"--rig ros2:NAMESPACE: {e}") from None
+    from hw.ros2 import import_rclpy
+
+    import_rclpy()  # names the extra (or the build step) before hw.ros2.client needs it
+    from hw.ros2.client import Ros2Rig
+
+    return Ros2Rig(namespace, timeout_s=timeout_s, watchdog_s=limits.watchdog_s,
+                   safety=limits)

@@ -2,7 +2,7 @@
 
 ::
 
-    jaxpalp calibrate --rig sim|replay:PATH|zmq:ENDPOINT --phantom MAP.json
+    jaxpalp calibrate --rig sim|replay:PATH|zmq:ENDPOINT|ros2:NAMESPACE --phantom MAP.json
                       --protocol paper|few-shot:N|sites:S,R [--stiffness K,K,...]
                       [--conditions d2,...] [--seed N] [--block-by-stiffness]
                       --log DIR --out CAMPAIGN.nc [--resume] [--dry-run] [--collect]
@@ -157,7 +157,12 @@ def make_rig(args, phantom):
         return ZmqRig(spec[len("zmq:"):], timeout_s=args.timeout,
                       watchdog_s=safety(args).watchdog_s, curve_server_key=key,
                       curve_keypair=pair)
-    raise ValueError(f"--rig: expected sim, replay:PATH or zmq:ENDPOINT, got {spec!r}")
+    if spec.startswith("ros2:"):
+        from ._rig import ros2_rig
+
+        return ros2_rig(spec, args.timeout, safety(args))
+    raise ValueError(f"--rig: expected sim, replay:PATH, zmq:ENDPOINT or ros2:NAMESPACE, got "
+                     f"{spec!r}")
 
 
 def _dry_run(args, plan, overhead: float) -> int:
@@ -273,9 +278,10 @@ def run(args) -> int:
 def add_arguments(p) -> None:
     """The ``calibrate`` options (plan options default to None: see ``DEFAULTS``)."""
     p.description = __doc__.splitlines()[0]
-    p.add_argument("--rig", default=None, metavar="sim|replay:PATH|zmq:ENDPOINT",
+    p.add_argument("--rig", default=None, metavar="sim|replay:PATH|zmq:ENDPOINT|ros2:NS",
                    help="the rig: the simulator of the phantom map (default), a run log to "
-                        "replay, or a rig server's ZeroMQ endpoint")
+                        "replay, a rig server's ZeroMQ endpoint, or a ROS 2 rig node's "
+                        "namespace")
     p.add_argument("--phantom", default=None, metavar="MAP.json",
                    help="the phantom map (schema jaxpalp.phantom; default: the shipped map "
                         "of the simulator's calibration phantom)")

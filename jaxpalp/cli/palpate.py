@@ -2,7 +2,8 @@
 
 ::
 
-    jaxpalp palpate --rig sim|replay:PATH|zmq:ENDPOINT [--depth MM | --no-nodule]
+    jaxpalp palpate --rig sim|replay:PATH|zmq:ENDPOINT|ros2:NAMESPACE
+                    [--depth MM | --no-nodule]
                     [--nodule-x MM --nodule-y MM] [--seed N] [--model MODEL.nc]
                     [--rule min_variance|eig|fixed|random] [--lateral-rule fixed|info]
                     [--ambiguous-sweeps N] --log DIR [--json] [--resume]
@@ -25,7 +26,10 @@ controller's fingerprint).
 was started with (stored in the log header); ``--max-force`` and ``--watchdog`` given
 with it make the logged limits stricter (looser ones are refused). The limits are sent
 to a ZeroMQ rig in its handshake (the rig applies the stricter of its own and these). A
-ZeroMQ rig needs the ``rig`` extra.
+ZeroMQ rig needs the ``rig`` extra. ``--rig ros2:NAMESPACE`` talks to a ROS 2 rig node
+(``hw.ros2.Ros2Rig``; rclpy and the built ``jaxpalp_msgs``, docs/ros2.md): the session
+applies the stricter of the node's limits and these, ``--timeout`` and ``--watchdog`` as
+for ZeroMQ.
 
 ``--view`` serves the live page of the session's log (:class:`hw.view.ViewServer`, in a
 background thread of this process, on 127.0.0.1:``--view-port``) while the session runs
@@ -39,7 +43,7 @@ from __future__ import annotations
 import sys
 
 from ._foxglove import add_foxglove_arguments, start_foxglove
-from ._rig import add_phantom_arguments, curve_keys, rig_tables, safety, sim_rig
+from ._rig import add_phantom_arguments, curve_keys, rig_tables, ros2_rig, safety, sim_rig
 from .tables import add_site_argument, add_zero_argument, controller_site
 
 HELP = "one autonomous palpation session on a rig"
@@ -71,8 +75,8 @@ def _zmq_rig(args, endpoint: str, limits):
 
 
 def make_rig(args, grid, tables, limits=None):
-    """The rig of ``--rig``: sim, replay:PATH or zmq:ENDPOINT (sent ``limits``, default
-    those of the options)."""
+    """The rig of ``--rig``: sim, replay:PATH, zmq:ENDPOINT or ros2:NAMESPACE (sent
+    ``limits``, default those of the options)."""
     limits = safety(args) if limits is None else limits
     spec = args.rig
     if spec == "sim":
@@ -83,7 +87,10 @@ def make_rig(args, grid, tables, limits=None):
         return ReplayRig(spec[len("replay:"):])
     if spec.startswith("zmq:"):
         return _zmq_rig(args, spec[len("zmq:"):], limits)
-    raise ValueError(f"--rig: expected sim, replay:PATH or zmq:ENDPOINT, got {spec!r}")
+    if spec.startswith("ros2:"):
+        return ros2_rig(spec, args.timeout, limits)
+    raise ValueError(f"--rig: expected sim, replay:PATH, zmq:ENDPOINT or ros2:NAMESPACE, got "
+                     f"{spec!r}")
 
 
 #: The limit options ``--resume`` may make stricter, and their SafetyLimits fields.
@@ -232,9 +239,9 @@ def add_arguments(p) -> None:
     add_site_argument(p, "none: every longitudinal sweep's likelihood independent (the "
                          "paper's)")
     add_zero_argument(p)
-    p.add_argument("--rig", default="sim", metavar="sim|replay:PATH|zmq:ENDPOINT",
-                   help="the rig: the simulator (default), a run log to replay, or a rig "
-                        "server's ZeroMQ endpoint")
+    p.add_argument("--rig", default="sim", metavar="sim|replay:PATH|zmq:ENDPOINT|ros2:NS",
+                   help="the rig: the simulator (default), a run log to replay, a rig "
+                        "server's ZeroMQ endpoint, or a ROS 2 rig node's namespace")
     add_phantom_arguments(p)
     p.add_argument("--rule", choices=RULES, default="min_variance",
                    help="longitudinal stiffness rule (default: the paper's min_variance)")
@@ -250,9 +257,9 @@ def add_arguments(p) -> None:
                    help="--view: TCP port on 127.0.0.1 (default 8765; 0: any free port)")
     add_foxglove_arguments(p)
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
-                   help="zmq rig: reply / heartbeat timeout (s, default 5)")
+                   help="zmq / ros2 rig: reply / heartbeat timeout (s, default 5)")
     p.add_argument("--watchdog", type=float, default=None, metavar="S",
-                   help="zmq rig: abort a sweep not finished S s after the duration the rig "
+                   help="zmq / ros2 rig: abort a sweep not finished S s after the duration the rig "
                         "announced, heartbeats or not (default 10; with --resume: at most "
                         "the logged one)")
     p.add_argument("--curve-server-key", default=None, metavar="Z85",

@@ -1,8 +1,10 @@
-"""``jaxpalp rig-server``: serve a simulated rig over ZeroMQ (the reference server).
+"""``jaxpalp rig-server``: serve a simulated rig over ZeroMQ (the reference server), or
+as a ROS 2 rig node.
 
 ::
 
-    jaxpalp rig-server [--endpoint tcp://127.0.0.1:5555] [--depth MM | --no-nodule]
+    jaxpalp rig-server [--endpoint tcp://127.0.0.1:5555 | --ros2 NAMESPACE]
+                       [--depth MM | --no-nodule]
                        [--nodule-x MM --nodule-y MM] [--seed N] [--sim-model physics|table]
                        [--curve-keyfile FILE [--curve-clients FILE]] [--idle-timeout S]
                        [--insecure]
@@ -13,6 +15,12 @@ them stricter). An endpoint that is not loopback (``127.0.0.0/8``, ``::1``,
 ``localhost``, ``ipc://``, ``inproc://``) is refused without CurveZMQ and a client
 allow-list (``--curve-keyfile`` and ``--curve-clients``) unless ``--insecure``. Needs the
 ``rig`` extra (pyzmq).
+
+``--ros2 NAMESPACE`` serves the same SimRig as the reference ROS 2 rig node
+(``hw.ros2.RigNode``: ``NAMESPACE/rig``, its services, sweep action and stream topics;
+``jaxpalp palpate --rig ros2:NAMESPACE`` is its client). It needs rclpy and the built
+``jaxpalp_msgs`` (docs/ros2.md); discovery stays on this host unless
+``ROS_AUTOMATIC_DISCOVERY_RANGE`` (or ``ROS_LOCALHOST_ONLY``) says otherwise.
 """
 
 from __future__ import annotations
@@ -23,7 +31,7 @@ import sys
 
 from ._rig import add_phantom_arguments, curve_keys, rig_tables, sim_rig
 
-HELP = "serve a simulated rig over ZeroMQ (the reference server)"
+HELP = "serve a simulated rig over ZeroMQ (the reference server) or as a ROS 2 rig node"
 
 
 def client_keys(path: str) -> list[bytes]:
@@ -108,8 +116,51 @@ def make_server(args):
     return server, banner
 
 
+def serve_ros2(args) -> int:
+    """``--ros2 NAMESPACE``: the SimRig as the reference ROS 2 rig node, until
+    ``--idle-timeout`` without a request or Ctrl-C; exit 0."""
+    import time
+
+    from hw.ros2 import import_rclpy
+    from hw.ros2.interface import check_namespace
+
+    try:
+        namespace = check_namespace(args.ros2)
+    except ValueError as e:
+        raise ValueError(f"--ros2: {e}") from None
+    if args.curve_keyfile or args.curve_clients or args.insecure:
+        raise ValueError("--ros2: expected no CurveZMQ options (--curve-keyfile, "
+                         "--curve-clients, --insecure): they are the ZeroMQ server's")
+    import_rclpy()
+    from hw.ros2.node import RigNode
+
+    from ._rig import safety
+
+    grid, tables, _, _ = rig_tables(args)
+    rig = sim_rig(args, grid, tables)
+    node = RigNode(rig, namespace, safety=safety(args)).start()
+    print(f"jaxpalp rig-server: serving a {rig.model} SimRig as the ROS 2 node "
+          f"{namespace}/rig", flush=True)
+    seen, last = -1, time.monotonic()
+    try:
+        while True:
+            time.sleep(0.05)
+            if node.requests != seen:
+                seen, last = node.requests, time.monotonic()
+            elif (args.idle_timeout is not None and not node.busy
+                  and time.monotonic() - last > args.idle_timeout):
+                break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.shutdown()
+    return 0
+
+
 def run(args) -> int:
     """Serve until ``--idle-timeout`` or Ctrl-C; exit 0."""
+    if getattr(args, "ros2", None) is not None:
+        return serve_ros2(args)
     server, banner = make_server(args)
     print(banner, flush=True)
     try:
@@ -123,6 +174,9 @@ def add_arguments(s) -> None:
     """The ``rig-server`` options."""
     s.add_argument("--endpoint", default="tcp://127.0.0.1:5555",
                    help="bind endpoint (default tcp://127.0.0.1:5555; port * picks one)")
+    s.add_argument("--ros2", default=None, metavar="NAMESPACE",
+                   help="serve the rig as a ROS 2 rig node in NAMESPACE instead of ZeroMQ "
+                        "(needs rclpy and the built jaxpalp_msgs)")
     add_phantom_arguments(s)
     s.add_argument("--idle-timeout", type=float, default=None, metavar="S",
                    help="stop after S seconds without a request (default: never)")
