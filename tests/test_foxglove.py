@@ -2,8 +2,9 @@
 here from the Foxglove protocol (subprotocol ``foxglove.sdk.v1``: ``serverInfo`` and
 ``advertise`` as JSON text, ``subscribe``, binary ``messageData`` frames: opcode 1, uint32
 subscription id, uint64 log time, payload) connects, subscribes to every channel while a
-simulated session (SimRig, table model) writes its log, and decodes messages equal to the
-run log; a client of a finished log gets its history; binding beyond loopback is refused.
+simulated session (SimRig, table model, 30 mm lateral and 12 mm longitudinal sweeps) writes
+its log, and decodes messages equal to the run log; a client of a finished log gets its
+history; binding beyond loopback is refused.
 """
 
 from __future__ import annotations
@@ -83,6 +84,7 @@ class Client:
 def live(tmp_path_factory):
     """A session run while the server follows its log, and the client's messages."""
     from hw.foxglove import FoxgloveServer
+    from hw.plan import ExplorationPlan
     from hw.runner import run_session
     from hw.simrig import SimRig
     from jaxpalp import Controller
@@ -91,13 +93,14 @@ def live(tmp_path_factory):
     log = tmp_path_factory.mktemp("fox") / "session"
     server = FoxgloveServer(log, port=0, wait=True).start()
     client = Client(server.url)
-    time.sleep(0.5)  # the subscriptions' republish of the (empty) log is done
+    time.sleep(0.3)  # the subscriptions' republish of the (empty) log is done
     grid, tables, _ = load_synthetic_tables()
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"])
-    res = run_session(SimRig(4.0, (20.0, 60.0), seed=5, model="table"), ctrl, log,
-                      process=scipy_features, progress=False, seed=5)
+    res = run_session(SimRig(4.0, (20.0, 15.0), seed=5, model="table"), ctrl, log,
+                      process=scipy_features, progress=False, seed=5,
+                      plan=ExplorationPlan(lateral_length_mm=30.0, longitudinal_length_mm=12.0))
     server.stop()
-    client.wait_quiet()
+    client.wait_quiet(0.5)
     client.close()
     assert res.status == "completed"
     assert server.errors == []
@@ -189,9 +192,9 @@ def test_a_finished_log_is_published_to_a_later_client(live):
     _, records, _ = read_log(log)
     server = FoxgloveServer(log, port=0).start()
     try:
-        time.sleep(0.3)
+        time.sleep(0.2)
         client = Client(server.url)
-        client.wait_quiet(0.5)
+        client.wait_quiet(0.3)
         client.close()
     finally:
         server.stop()

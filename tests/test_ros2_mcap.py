@@ -2,20 +2,23 @@
 with rosbags (its own CDR decoder and msg parser, as for a rosbag2), every record, sample
 and stamp equals the run log's and its recordings'.
 
-The logs: the first two sweeps (and beliefs) of the shared completed session, a log
-aborted by the force limit (``tests/view_logs.py``) and the shared partial calibration.
+The logs, made once by the module's fixture: a short session on the table-model SimRig
+(30 mm lateral and 12 mm longitudinal sweeps) whose rig trips its own force limit on the
+third sweep (sweeps, beliefs, an abort with its partial recording and the result), and a
+calibration of one 10 mm sweep.
 """
 
 from __future__ import annotations
 
 import json
-import shutil
 
 import numpy as np
 import pytest
-from view_logs import shared_logs
+from hw_reference import scipy_features
+from view_logs import CalFeatures
 
-from hw.runlog import HEADER_FILE, RECORDS_FILE, encode_record, load_recording, read_log
+from hw.runlog import load_recording, read_log
+from hw.simrig import SimRig
 from hw.view.state import depth_summary
 from jaxpalp.cli import main
 
@@ -23,27 +26,43 @@ pytest.importorskip("mcap_ros2", reason="the ros2 extra is not installed")
 rosbags_hl = pytest.importorskip("rosbags.highlevel", reason="rosbags is not installed")
 
 
+class _TrippingRig(SimRig):
+    """A SimRig whose own force limit drops to 0.5 N after two sweeps (the third aborts)."""
+
+    def sweep(self, command):
+        if self.status().sweeps == 2:
+            from hw.safety import SafetyLimits
+
+            self.safety = SafetyLimits(max_force_n=0.5)
+        return super().sweep(command)
+
+
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
-    """{"short": the first 4 records (2 sweeps) of the completed session, "aborted", "cal":
-    the first sweep of the calibration}."""
-    src = shared_logs(tmp_path_factory)
+    """{"short": the session (2 sweeps, then a force-limit abort), "cal": a calibration}."""
+    from hw.calibrate import run_calibration
+    from hw.plan import ExplorationPlan
+    from hw.runner import run_session
+    from jaxpalp import Controller
+    from jaxpalp.calibration_plan import make_plan
+    from jaxpalp.io import load_synthetic_tables
+    from jaxpalp.phantom_map import default_map, to_sim_phantom
+
     d = tmp_path_factory.mktemp("ros2")
-    return {"short": _truncate(src["done"], d / "short", 4), "aborted": src["aborted"],
-            "cal": _truncate(src["cal"], d / "cal", 1)}
-
-
-def _truncate(src, dst, n):
-    """A copy of the log at ``src`` with its first ``n`` records (and their recordings)."""
-    _, records, _ = read_log(src)
-    (dst / "sweeps").mkdir(parents=True)
-    shutil.copy(src / HEADER_FILE, dst / HEADER_FILE)
-    with open(dst / RECORDS_FILE, "wb") as fh:
-        for r in records[:n]:
-            fh.write(encode_record(r))
-            if r.get("recording"):
-                shutil.copy(src / r["recording"]["file"], dst / r["recording"]["file"])
-    return dst
+    grid, tables, _ = load_synthetic_tables()
+    ctrl = Controller(grid, tables["lateral"], tables["longitudinal"])
+    res = run_session(_TrippingRig(4.0, (20.0, 15.0), seed=5, model="table"), ctrl,
+                      d / "short", process=scipy_features, progress=False, seed=5,
+                      plan=ExplorationPlan(lateral_length_mm=30.0, longitudinal_length_mm=12.0))
+    assert res.status == "aborted"
+    m = default_map()
+    plan = make_plan(m, "sites:1,1", stiffnesses=[0.68], directions=("longitudinal",),
+                     length_mm=12.0, seed=3)
+    cal = run_calibration(SimRig(seed=1, model="table", phantom=to_sim_phantom(m)), plan,
+                          d / "cal", phantom=m, process=CalFeatures, progress=False,
+                          stop_after=1)
+    assert cal.done == 1
+    return {"short": d / "short", "cal": d / "cal"}
 
 
 #: Topics of the 10 kHz streams: rosbags decodes a seeded sample of their messages (all of
@@ -142,7 +161,9 @@ def test_records_read_back_equal_the_log(logs, short):
 def test_streams_read_back_equal_the_recordings(logs, short):
     _, got = short
     _, records, _ = read_log(logs["short"])
-    sweeps = [r for r in records if r["type"] == "sweep"]
+    # the records that name a recording: the sweeps and the abort (its partial recording)
+    sweeps = [r for r in records if r["type"] in ("sweep", "abort") and r.get("recording")]
+    assert [r["type"] for r in sweeps] == ["sweep", "sweep", "abort"]
     recs = [load_recording(logs["short"], r["recording"]) for r in sweeps]
     force, ind = got["/jaxpalp/force"], got["/jaxpalp/indentation"]
     assert {typ for _, typ, _ in force} == {"geometry_msgs/msg/WrenchStamped"}
@@ -225,46 +246,44 @@ def test_bulk_packing_equals_the_generic_encoder():
         assert b.tobytes() == ind({"header": h, "sequence": 7, "indentation_mm": float(v[i])})
 
 
-def test_aborted_and_calibration_logs(logs, tmp_path):
-    for name, kinds in (("aborted", ("abort", "result")), ("cal", ("sweep",))):
-        out = tmp_path / f"{name}.mcap"
-        assert main(["export", str(logs[name]), "--mcap", str(out), "--encoding", "ros2"]) == 0
-        got = _read(out)
-        header, records, _ = read_log(logs[name])
-        assert json.loads(got["/jaxpalp/session"][0][2].header_json) == header
-        for kind in kinds:
-            want = [r for r in records if r["type"] == kind]
-            assert [json.loads(m.record_json) for _, _, m in got[f"/jaxpalp/{kind}"]] == want
-        recs = [load_recording(logs[name], r["recording"]) for r in records
-                if r.get("recording") and r["type"] in ("sweep", "abort")]
-        f, _ = _raw_f64(got["/jaxpalp/force"], 44)
-        np.testing.assert_array_equal(np.sort(f), np.sort(np.concatenate([r.force
-                                                                          for r in recs])))
-    ab = _read(tmp_path / "aborted.mcap")
-    (_, _, a), = ab["/jaxpalp/abort"]
+def test_abort_result_and_calibration_logs(logs, short, tmp_path):
+    _, got = short
+    _, records, _ = read_log(logs["short"])
+    for kind in ("abort", "result"):
+        want = [r for r in records if r["type"] == kind]
+        assert [json.loads(m.record_json) for _, _, m in got[f"/jaxpalp/{kind}"]] == want
+    (_, _, a), = got["/jaxpalp/abort"]
     assert a.cause == "force_limit" and a.recording_file.endswith("_aborted.nc")
-    (_, _, res), = ab["/jaxpalp/result"]
+    (_, _, res), = got["/jaxpalp/result"]
     assert res.status == "aborted"
-    cal = _read(tmp_path / "cal.mcap")
+    out = tmp_path / "cal.mcap"
+    assert main(["export", str(logs["cal"]), "--mcap", str(out), "--encoding", "ros2"]) == 0
+    cal = _read(out)
+    header, records, _ = read_log(logs["cal"])
+    assert json.loads(cal["/jaxpalp/session"][0][2].header_json) == header
     assert cal["/jaxpalp/session"][0][2].kind == "calibration"
-    assert "/jaxpalp/estimate" not in cal
-    _, records, _ = read_log(logs["cal"])
+    want = [r for r in records if r["type"] == "sweep"]
+    assert [json.loads(m.record_json) for _, _, m in cal["/jaxpalp/sweep"]] == want
     np.testing.assert_array_equal([m.prominence_n for _, _, m in cal["/jaxpalp/sweep"]],
-                                  [r["features"]["prominence"] for r in records])
+                                  [r["features"]["prominence"] for r in want])
+    assert "/jaxpalp/estimate" not in cal
+    f, _ = _raw_f64(cal["/jaxpalp/force"], 44)
+    np.testing.assert_array_equal(np.sort(f), np.sort(np.concatenate(
+        [load_recording(logs["cal"], r["recording"]).force for r in want])))
 
 
 def test_json_stays_the_default_and_bad_inputs(logs, tmp_path, capsys):
     out = tmp_path / "j.mcap"
-    assert main(["export", str(logs["aborted"]), "--mcap", str(out)]) == 0
+    assert main(["export", str(logs["cal"]), "--mcap", str(out)]) == 0
     from mcap.reader import make_reader
 
     with open(out, "rb") as fh:
         enc = {c.message_encoding for c in make_reader(fh).get_summary().channels.values()}
     assert enc == {"json"}
     with pytest.raises(SystemExit) as e:
-        main(["export", str(logs["aborted"]), "--mcap", str(out), "--encoding", "ros1"])
+        main(["export", str(logs["cal"]), "--mcap", str(out), "--encoding", "ros1"])
     assert e.value.code == 2
-    assert main(["export", str(logs["aborted"]), "--mcap", str(out), "--encoding", "ros2",
+    assert main(["export", str(logs["cal"]), "--mcap", str(out), "--encoding", "ros2",
                  "--force-block", "10"]) == 2
     assert "--force-block" in capsys.readouterr().err
     assert main(["export", str(tmp_path), "--mcap", str(out), "--encoding", "ros2"]) == 2
