@@ -3,9 +3,10 @@
 A rig is anything that can carry out the paper's sweeps ("Sweeping directions", Fig. 2):
 find the 0 mm indentation at a pose (the paper's autonomous contact detection: indent
 without sweeping until the F/T sensor sees contact), set the VLM joint stiffness (Nm/rad),
-perform one sweep and return its :class:`jaxpalp.recording.SweepRecording`. Three
+perform one sweep and return its :class:`jaxpalp.recording.SweepRecording`. Four
 implementations ship: :class:`hw.simrig.SimRig` (the simulator), :class:`hw.replay.ReplayRig`
-(a past run log) and :class:`hw.zmq.ZmqRig` (a rig's acquisition program over ZeroMQ).
+(a past run log), :class:`hw.zmq.ZmqRig` (a rig's acquisition program over ZeroMQ) and
+``hw.ros2.Ros2Rig`` (a ROS 2 rig node).
 The online runner (:func:`hw.runner.run_session`) only talks to this protocol.
 
 Conventions (world frame of the XY stage, mm): a lateral sweep moves the probe's reported

@@ -46,7 +46,7 @@ def logs(tmp_path_factory):
     from jaxpalp import Controller
     from jaxpalp.calibration_plan import make_plan
     from jaxpalp.io import load_synthetic_tables
-    from jaxpalp.phantom_map import default_map, to_sim_phantom
+    from jaxpalp.phantom_map import default_map
 
     d = tmp_path_factory.mktemp("ros2")
     grid, tables, _ = load_synthetic_tables()
@@ -58,9 +58,9 @@ def logs(tmp_path_factory):
     m = default_map()
     plan = make_plan(m, "sites:1,1", stiffnesses=[0.68], directions=("longitudinal",),
                      length_mm=12.0, seed=3)
-    cal = run_calibration(SimRig(seed=1, model="table", phantom=to_sim_phantom(m)), plan,
-                          d / "cal", phantom=m, process=CalFeatures, progress=False,
-                          stop_after=1)
+    # the table model needs no simulated surface: the map's nodules are not swept here
+    cal = run_calibration(SimRig(4.0, seed=1, model="table"), plan, d / "cal", phantom=m,
+                          process=CalFeatures, progress=False, stop_after=1)
     assert cal.done == 1
     return {"short": d / "short", "cal": d / "cal"}
 

@@ -173,21 +173,37 @@ def _comparable(records):
 
 
 def test_session_on_the_node_equals_the_session_on_sim(ros2, tmp_path):
+    """``rig-server --ros2 NS`` in its own process, ``palpate --rig ros2:NS`` in this one:
+    the records and recording files of ``palpate --rig sim``."""
+    import os
+    import signal
+    import subprocess
+
     from hw.runlog import read_log
     from jaxpalp.cli import main
 
-    node_mod, _ = ros2
     ns = _namespace()
-    base = ["palpate", "--sim-model", "table", "--depth", "2", "--seed", "3"]
-    with node_mod.RigNode(SimRig(2.0, (20.0, 60.0), seed=3, model="table"), ns) as node:
-        assert main([*base, "--rig", f"ros2:{ns}", "--log", str(tmp_path / "ros2")]) == 0
-        assert node.faults == 0 and node.requests > 0
-    assert main([*base, "--rig", "sim", "--log", str(tmp_path / "sim")]) == 0
+    phantom = ["--sim-model", "table", "--depth", "2", "--seed", "3"]
+    server = subprocess.Popen(
+        [sys.executable, "-m", "jaxpalp.cli", "rig-server", "--ros2", ns, *phantom,
+         "--idle-timeout", "120"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    try:
+        banner = server.stdout.readline()
+        assert f"as the ROS 2 node {ns}/rig" in banner, server.stderr.read()
+        argv = ["palpate", *phantom, "--timeout", "20", "--log", str(tmp_path / "ros2")]
+        assert main([*argv[:-2], "--rig", f"ros2:{ns}", *argv[-2:]]) == 0
+    finally:
+        server.send_signal(signal.SIGINT)
+        assert server.wait(30) == 0
+    assert main(["palpate", *phantom, "--rig", "sim", "--log", str(tmp_path / "sim")]) == 0
     h2, r2, _ = read_log(tmp_path / "ros2")
     hs, rs, _ = read_log(tmp_path / "sim")
     assert h2["rig"]["kind"] == "ros2" and h2["rig"]["remote"]["kind"] == "sim"
     assert len(r2) > 2 and _comparable(r2) == _comparable(rs)
-    for name in sorted(p.name for p in (tmp_path / "sim" / "sweeps").iterdir()):
+    names = sorted(p.name for p in (tmp_path / "sim" / "sweeps").iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "ros2" / "sweeps").iterdir())
+    for name in names:
         assert (tmp_path / "ros2" / "sweeps" / name).read_bytes() == \
             (tmp_path / "sim" / "sweeps" / name).read_bytes()
 

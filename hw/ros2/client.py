@@ -73,6 +73,7 @@ from rcl_interfaces.srv import GetParameters  # noqa: E402
 from rclpy.action import ActionClient  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
+from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402
 
 #: The most (s) a node's announced ``expected_s`` may exceed the command's sweeping
@@ -123,7 +124,9 @@ class Ros2Rig:
         self.beat_s = max(0.01, min(1.0, min(self.timeout_s, self.watchdog_s or 1e9) / 4))
         localhost_discovery()
         self._ctx = rclpy.Context()
-        rclpy.init(context=self._ctx, domain_id=domain_id)
+        # Ctrl-C stays Python's KeyboardInterrupt (the stop-on-abort path), not rclpy's
+        rclpy.init(context=self._ctx, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
         self._closed = False
         try:
             self._node = Node(f"jaxpalp_client_{os.getpid()}_{next(_CLIENTS)}",

@@ -65,6 +65,7 @@ from rclpy.action import ActionServer, CancelResponse, GoalResponse  # noqa: E40
 from rclpy.callback_groups import ReentrantCallbackGroup  # noqa: E402
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
+from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402
 
 #: Approach, indentation and hold around the sweeping period, in ``expected_s`` (s).
@@ -116,7 +117,9 @@ class RigNode:
         self._heard = time.monotonic()
         localhost_discovery()
         self._ctx = rclpy.Context()
-        rclpy.init(context=self._ctx, domain_id=domain_id)
+        # Ctrl-C stays Python's KeyboardInterrupt (the stop-on-abort path), not rclpy's
+        rclpy.init(context=self._ctx, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
         try:
             self.node = Node(NODE_NAME, namespace=self.namespace, context=self._ctx)
             ro = ParameterDescriptor(read_only=True)
@@ -193,17 +196,13 @@ class RigNode:
             try:
                 return handler(request, response)
             except SafetyAbort as e:
-                response.abort_cause = e.cause
-                response.error = e.detail
+                _say(response, e.detail, e.cause)
             except ValueError as e:
-                response.error = str(e)
+                _say(response, str(e))
             except Exception as e:  # noqa: BLE001 - a rig fault, reported to the client
                 self.faults += 1
                 self.last_fault = f"{type(e).__name__}: {str(e)[:200]}"
-                if hasattr(response, "error"):
-                    response.error = f"rig fault: {self.last_fault}"
-                elif hasattr(response, "detail"):
-                    response.detail = f"rig fault: {self.last_fault}"
+                _say(response, f"rig fault: {self.last_fault}")
             return response
         return callback
 
@@ -368,6 +367,17 @@ class RigNode:
                 m.header.stamp = _stamp(t)
                 m.header.frame_id = "probe"
                 self._pubs["tactile"].publish(m)
+
+
+def _say(response, text: str, cause: str = "") -> None:
+    """A refusal in a service's response: its ``abort_cause`` and ``error`` where it has
+    them (``detail`` otherwise)."""
+    if hasattr(response, "abort_cause"):
+        response.abort_cause = cause
+    if hasattr(response, "error"):
+        response.error = text
+    elif hasattr(response, "detail"):
+        response.detail = text
 
 
 def _stamp(t_s: float):
