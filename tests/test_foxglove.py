@@ -96,8 +96,8 @@ def live(tmp_path_factory):
     time.sleep(0.3)  # the subscriptions' republish of the (empty) log is done
     grid, tables, _ = load_synthetic_tables()
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"])
-    res = run_session(SimRig(4.0, (20.0, 15.0), seed=5, model="table"), ctrl, log,
-                      process=scipy_features, progress=False, seed=5,
+    res = run_session(SimRig(4.0, (20.0, 15.0), seed=0, model="table"), ctrl, log,
+                      process=scipy_features, progress=False, seed=0,
                       plan=ExplorationPlan(lateral_length_mm=30.0, longitudinal_length_mm=12.0))
     server.stop()
     client.wait_quiet(0.5)

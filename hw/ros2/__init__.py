@@ -22,7 +22,7 @@ from jaxpalp.extras import MissingExtraError, import_extra
 
 _LAZY = {"Ros2Rig": ".client", "RigNode": ".node"}
 
-__all__ = ["MissingExtraError", "RigNode", "Ros2Rig", "import_rclpy"]
+__all__ = ["RigNode", "Ros2Rig", "import_rclpy"]
 
 #: How to build jaxpalp_msgs for rclpy, named by the error when it is missing.
 BUILD_HINT = ("build it once into this environment with tools/build_jaxpalp_msgs.sh (CMake "
