@@ -4,7 +4,7 @@
 session loop):
 
 1. the controller's action (direction, stiffness index) becomes a :class:`SweepCommand`
-   through the :class:`hw.plan.ExplorationPlan` (where the sweep goes);
+   through the :class:`hw.exploration.ExplorationPlan` (where the sweep goes);
 2. *perform*, by the one sweep executor that calibration campaigns run too
    (:class:`hw.executor.SweepExecutor`): the command is checked against the
    :class:`hw.safety.SafetyLimits`; the rig sets the stiffness (the stiffness it reports
@@ -51,7 +51,7 @@ from jaxpalp.grid import DIRECTIONS
 from jaxpalp.recording import SweepRecording
 
 from .executor import Aborted, SweepExecutor
-from .plan import DEFAULT_PLAN, ExplorationPlan
+from .exploration import DEFAULT_PLAN, ExplorationPlan
 from .rig import Rig, SweepCommand
 from .runlog import RunLog, jsonable, verify_recording
 from .safety import ABORT_CAUSES, DEFAULT_SAFETY, SafetyLimits

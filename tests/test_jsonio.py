@@ -12,11 +12,11 @@ import pytest
 import jaxpalp.cli.process as process_cli
 from hw.runlog import RunLog, RunLogWarning, read_log
 from jaxpalp import jsonio
-from jaxpalp.calibration_plan import load_plan
 from jaxpalp.cli import main
 from jaxpalp.io import load_tables
 from jaxpalp.jsonio import JSONBoundsError, loads, read_json
-from jaxpalp.phantom_map import load_map
+from jaxpalp.lab.calibration_plan import load_plan
+from jaxpalp.lab.phantom_map import load_map
 from models.site import load_site_fit
 
 DEEP = "[" * 100_000 + "]" * 100_000

@@ -18,7 +18,7 @@ Algorithm 1, lines 11-13 and 21, and paper Figs. 4, 5, 7:
    the probe y and x_n the probe x plus the tactile sub-taxel offset (Fig. 7B); longitudinal
    sweeps: x_n and y_n are the probe position at the peak. The sub-taxel offset is, by
    default, the centre of one radial bump fitted to the taxels' frames around the peak
-   (issue 14: the thresholded centroid is pulled toward the array's centre), on the
+   (the thresholded centroid is pulled toward the array's centre), on the
    prominences divided by each taxel's baseline and at the taxel positions of the palm
    deflected by the peak force against the recording's stiffness; the Gaussian fit to the
    map at the peak where that is ill-posed, the centroid where both are
@@ -45,20 +45,19 @@ from jaxtyping import Array, Bool, Float, Int
 
 from ..recording import SweepRecording, stack_recordings
 from .als import asls_baseline
+from .localise import TACTILE_METHODS, tactile_position
 from .resample import block_mean, fill_nans
 from .savgol import FORCE_ORDER, FORCE_WINDOW, savgol_filter
 from .segment import sweep_period
 from .tactile import (
     LATERAL_CONTACT_CENTROID_MM,
-    TACTILE_METHODS,
     VLM_LINK_LENGTH_MM,
     VLM_PROBE_ANGLE_DEG,
-    TactileSeries,
     baseline_corrected,
     normalised_map,
     prominence_map,
-    tactile_position,
 )
+from .tactile_fit import TactileSeries
 
 
 class SignalParams(NamedTuple):
@@ -86,11 +85,11 @@ class SignalParams(NamedTuple):
         min_travel_mm: least travel along the sweep axis in P3, mm; less is "no motion".
         tactile_threshold: tau of the thresholded centroid on the normalised map.
         tactile_method: the tactile x estimate: "sweep" (one radial bump fitted to the
-            taxels' frames around the peak, :func:`jaxpalp.signal.tactile.fit_sweep_bump`,
+            taxels' frames around the peak, :func:`jaxpalp.signal.tactile_fit.fit_sweep_bump`,
             started from and falling back to "fit"), "fit" (a Gaussian bump fitted to the
-            prominence map, :func:`jaxpalp.signal.tactile.fit_bump`; falls back to the
-            centroid where ill-posed) or "centroid" (the thresholded centroid, the
-            estimate before issue 14; biased toward the array's centre).
+            prominence map, :func:`jaxpalp.signal.tactile_fit.fit_bump`; falls back to the
+            centroid where ill-posed) or "centroid" (the paper's thresholded centroid,
+            biased toward the array's centre).
         tactile_fit_width_mm: prior and starting width (sd, mm) of the fitted bump.
         tactile_fit_width_prior: weight of the width prior (residual on log width).
         tactile_fit_steps: Levenberg-Marquardt steps of the fit.
@@ -235,8 +234,8 @@ def process_arrays(
 
     ``stiffness`` (Nm/rad) is the sweep's joint stiffness, for the tactile fit's deflection
     correction (``SignalParams.tactile_deflection``); without it the tactile offset is the
-    Gaussian map fit without the corrections (the estimate before them, see
-    :func:`jaxpalp.signal.tactile.tactile_position`).
+    Gaussian map fit without the corrections (see
+    :func:`jaxpalp.signal.localise.tactile_position`).
     """
     dtype = force.dtype
     ft, pt = force_time.astype(dtype), position_time.astype(dtype)
