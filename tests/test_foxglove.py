@@ -83,8 +83,8 @@ class Client:
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     """A session run while the server follows its log, and the client's messages."""
+    from hw.exploration import ExplorationPlan
     from hw.foxglove import FoxgloveServer
-    from hw.plan import ExplorationPlan
     from hw.runner import run_session
     from hw.simrig import SimRig
     from jaxpalp import Controller

@@ -41,12 +41,12 @@ class _TrippingRig(SimRig):
 def logs(tmp_path_factory):
     """{"short": the session (2 sweeps, then a force-limit abort), "cal": a calibration}."""
     from hw.calibrate import run_calibration
-    from hw.plan import ExplorationPlan
+    from hw.exploration import ExplorationPlan
     from hw.runner import run_session
     from jaxpalp import Controller
-    from jaxpalp.calibration_plan import make_plan
     from jaxpalp.io import load_synthetic_tables
-    from jaxpalp.phantom_map import default_map
+    from jaxpalp.lab.calibration_design import make_plan
+    from jaxpalp.lab.phantom_map import default_map
 
     d = tmp_path_factory.mktemp("ros2")
     grid, tables, _ = load_synthetic_tables()
