@@ -19,7 +19,7 @@ name                        type                             what
                                                              for a sweep
 ``NS/force``                ``geometry_msgs/msg/WrenchStamped``  the streams of each sweep
 ``NS/probe_pose``           ``geometry_msgs/msg/PoseStamped``    (those of the ROS 2 MCAP
-``NS/tactile``              ``jaxpalp_msgs/msg/Tactile``         export, decimated)
+``NS/tactile``              ``jaxpalp_msgs/msg/Tactile``         export, the force decimated)
 ==========================  ===============================  ==============================
 
 and two read-only parameters on the node: ``rig_json`` (the rig's

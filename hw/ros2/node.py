@@ -15,8 +15,8 @@ It is what a real rig's bridge node implements, in the names and types of
   ``NS/heartbeat`` for the limits' ``watchdog_s``, or when the sweep runs past its
   announced ``expected_s`` plus ``watchdog_s``;
 * a sweep's result is its whole recording (the partial one with an abort); its streams are
-  also published on ``NS/force``, ``NS/probe_pose`` and ``NS/tactile``, decimated to
-  ``stream_rate_hz``.
+  also published on ``NS/force`` (decimated to ``stream_rate_hz``), ``NS/probe_pose`` and
+  ``NS/tactile``.
 
 The node runs in its own rclpy context and a background executor thread
 (:meth:`RigNode.start`), so a process may hold a node and clients at once. Importing this
@@ -83,8 +83,8 @@ class RigNode:
         feedback_s: period of the sweep action's feedback (s).
         sweep_overhead_s: approach, indentation and hold (s) added to a command's
             sweeping period in the ``expected_s`` the node announces.
-        stream_rate_hz: rate to which the force and tactile streams are decimated on
-            their topics (the result carries them whole); None: no stream topics.
+        stream_rate_hz: rate to which the force stream is decimated on its topic (the
+            result carries every sample); None: no stream topics.
         domain_id: the ROS domain (default: ``ROS_DOMAIN_ID``, else 0).
 
     Attributes:
@@ -341,7 +341,8 @@ class RigNode:
         return out["rec"]
 
     def _publish_streams(self, sequence: int, rec) -> None:
-        """The recording's streams on the topics, decimated to ``stream_rate_hz``."""
+        """The recording's streams on the topics (the force decimated to
+        ``stream_rate_hz``)."""
         if self._pubs is None:
             return
         step = max(1, int(round(rec.force_rate_hz / self.stream_rate_hz))) \
