@@ -4,23 +4,16 @@
 A rig node (a real rig's bridge, or :class:`hw.ros2.node.RigNode`) named ``rig`` in the
 namespace ``NS`` offers:
 
-==========================  ===============================  ==============================
-name                        type                             what
-==========================  ===============================  ==============================
-``NS/find_zero``            ``jaxpalp_msgs/srv/FindZero``    :meth:`hw.rig.Rig.find_zero`
-``NS/set_stiffness``        ``jaxpalp_msgs/srv/SetStiffness`` :meth:`hw.rig.Rig.set_stiffness`
-``NS/get_status``           ``jaxpalp_msgs/srv/GetStatus``   :meth:`hw.rig.Rig.status`
-``NS/stop``                 ``jaxpalp_msgs/srv/Stop``        :meth:`hw.rig.Rig.stop`
-``NS/sweep``                ``jaxpalp_msgs/action/Sweep``    :meth:`hw.rig.Rig.sweep`: the
-                                                             goal a command, feedback the
-                                                             elapsed / expected time, the
-                                                             result the whole recording
-``NS/heartbeat``            ``std_msgs/msg/Header``          the client's, while it waits
-                                                             for a sweep
-``NS/force``                ``geometry_msgs/msg/WrenchStamped``  the streams of each sweep
-``NS/probe_pose``           ``geometry_msgs/msg/PoseStamped``    (those of the ROS 2 MCAP
-``NS/tactile``              ``jaxpalp_msgs/msg/Tactile``         export, the force decimated)
-==========================  ===============================  ==============================
+* ``NS/find_zero`` (``jaxpalp_msgs/srv/FindZero``): :meth:`hw.rig.Rig.find_zero`;
+* ``NS/set_stiffness`` (``jaxpalp_msgs/srv/SetStiffness``): :meth:`hw.rig.Rig.set_stiffness`;
+* ``NS/get_status`` (``jaxpalp_msgs/srv/GetStatus``): :meth:`hw.rig.Rig.status`;
+* ``NS/stop`` (``jaxpalp_msgs/srv/Stop``): :meth:`hw.rig.Rig.stop`;
+* ``NS/sweep`` (``jaxpalp_msgs/action/Sweep``): :meth:`hw.rig.Rig.sweep`, the goal a
+  command, the feedback the elapsed and announced time, the result the whole recording;
+* ``NS/heartbeat`` (``std_msgs/msg/Header``): the client's, while it waits for a sweep;
+* ``NS/force`` (``geometry_msgs/msg/WrenchStamped``, decimated), ``NS/probe_pose``
+  (``geometry_msgs/msg/PoseStamped``), ``NS/tactile`` (``jaxpalp_msgs/msg/Tactile``): the
+  streams of each sweep, as in the ROS 2 MCAP export;
 
 and two read-only parameters on the node: ``rig_json`` (the rig's
 :meth:`~hw.rig.Rig.describe`) and ``limits_json`` (the :class:`hw.safety.SafetyLimits` it
