@@ -5,7 +5,7 @@
     jaxpalp palpate --rig sim|replay:PATH|zmq:ENDPOINT|ros2:NAMESPACE
                     [--depth MM | --no-nodule]
                     [--nodule-x MM --nodule-y MM] [--seed N] [--model MODEL.nc]
-                    [--rule min_variance|eig|fixed|random] [--lateral-rule fixed|info]
+                    [--rule eig|min_variance|fixed|random] [--lateral-rule fixed|info]
                     [--ambiguous-sweeps N] --log DIR [--json] [--resume]
                     [--view [--view-port N]] [--foxglove [--foxglove-port N]]
 
@@ -15,6 +15,17 @@ shipped model fitted on the simulator (``models.default_tables``) for the defaul
 ``--sim-model physics``, or the shipped synthetic tables
 (``jaxpalp.io.load_synthetic_tables``) for ``--sim-model table``, whose simulated rig
 samples from the same tables the controller uses (:func:`jaxpalp.cli.tables.load_tables`).
+
+Protocol and site effect by default: the longitudinal sweeps find their zero indentation
+over the nodule estimate with the shipped model (``--longitudinal-zero auto``; the most
+accurate protocol measured, and the shipped model and site effect calibrated so), at the
+sweep's start with ``--model`` (as ``jaxpalp calibrate`` finds it; ``--longitudinal-zero
+start`` is the paper's everywhere), and the longitudinal stiffness by the expected
+information gain (``--rule eig``; ``min_variance`` is the paper's). The site effect of
+repeated longitudinal sweeps is the model's own (``--site-effect default``: the shipped
+one, or the one a ``--model`` file carries from ``jaxpalp fit`` on a ``sites:S,R`` campaign
+or from ``jaxpalp transfer``); a model file without one runs with independent sweeps and a
+warning.
 
 ``--lateral-rule info`` chooses the lateral sweeps' stiffness by the information about the
 nodule's presence (argmax I(F_K; N)) instead of the paper's K_detect; ``--ambiguous-sweeps
@@ -44,7 +55,7 @@ import sys
 
 from ._foxglove import add_foxglove_arguments, start_foxglove
 from ._rig import add_phantom_arguments, curve_keys, rig_tables, ros2_rig, safety, sim_rig
-from .tables import add_site_argument, add_zero_argument, controller_site
+from .tables import add_site_argument, add_zero_argument, controller_site, resolve_zero
 
 HELP = "one autonomous palpation session on a rig"
 
@@ -132,6 +143,11 @@ def run(args) -> int:
         print(line, file=out, flush=True)
 
     limits = _restore_options(args) if args.resume else safety(args)
+    # "auto": over the nodule with the shipped fitted model (calibrated so), else the start
+    args.longitudinal_zero = resolve_zero(
+        getattr(args, "longitudinal_zero", None),
+        getattr(args, "model", None) is None
+        and getattr(args, "sim_model", "physics") == "physics")
     view = _start_view(args)
     try:
         fox = start_foxglove(args, "palpate")
@@ -238,13 +254,14 @@ def add_arguments(p) -> None:
 
     add_site_argument(p, "none: every longitudinal sweep's likelihood independent (the "
                          "paper's)")
-    add_zero_argument(p)
+    add_zero_argument(p, auto=True)
     p.add_argument("--rig", default="sim", metavar="sim|replay:PATH|zmq:ENDPOINT|ros2:NS",
                    help="the rig: the simulator (default), a run log to replay, a rig "
                         "server's ZeroMQ endpoint, or a ROS 2 rig node's namespace")
     add_phantom_arguments(p)
-    p.add_argument("--rule", choices=RULES, default="min_variance",
-                   help="longitudinal stiffness rule (default: the paper's min_variance)")
+    p.add_argument("--rule", choices=RULES, default="eig",
+                   help="longitudinal stiffness rule (default: eig, the expected information "
+                        "gain, the more accurate measured; min_variance: the paper's)")
     add_detection_arguments(p, LATERAL_RULES)
     p.add_argument("--log", required=True, metavar="DIR", help="run log directory")
     p.add_argument("--json", action="store_true",
