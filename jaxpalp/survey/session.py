@@ -1,0 +1,183 @@
+"""A survey of one area, step by step: plan a sweep, take its recording, update the
+belief; and the stopping rule.
+
+:class:`Surveyor` holds the host side of a survey (the belief, the probe's position, the
+rig time spent, what was swept) around the jitted pieces (:func:`jaxpalp.survey.belief
+.update`, :func:`jaxpalp.survey.planner.plan`). The rig loop (``hw.survey``) and the
+simulated evaluation drive it the same way::
+
+    s = Surveyor(lik, area_mm=(0, 100, 0, 80))
+    while (step := s.next()).line is not None:
+        rec = rig.sweep(step.line, s.stiffness(step))   # any source of recordings
+        s.observe(step, rec)
+    s.result()                                          # nodules, sweeps, rig time, why
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..grid import DIRECTIONS
+from ..signal.peaks import line_profile, window_observation
+from ..sim.specimen import Line
+from . import belief as area
+from .likelihood import OffsetLikelihood, check_offset_likelihood
+from .planner import (
+    Candidates,
+    Plan,
+    RigTime,
+    Thresholds,
+    candidates,
+    decided,
+    line_of,
+    plan,
+    plan_tables,
+)
+
+
+class Step(NamedTuple):
+    """The next sweep, or why there is none (``line`` None and ``stopped`` set)."""
+
+    line: Line | None
+    k_index: int
+    stiffness: float
+    information: float
+    seconds: float
+    stopped: str | None
+
+
+class Surveyor:
+    """The host side of a survey (see the module docstring).
+
+    Args:
+        lik: the offset likelihood (:class:`OffsetLikelihood`).
+        area_mm: (x0, x1, y0, y1) of the area (mm).
+        cell_mm: cell size (mm); the likelihood's offset grid step must be a multiple.
+        expected_nodules: the prior's expected number of nodules in the area.
+        thresholds: decisions (:class:`Thresholds`).
+        rig: rig-time accounting (:class:`RigTime`).
+        budget_s: rig-time budget (s); None: none.
+        start_xy_mm: where the probe is at the start (mm).
+        max_sweeps: a hard cap on the number of sweeps.
+
+    Raises:
+        ValueError: naming the argument (area, budget, likelihood).
+    """
+
+    def __init__(self, lik: OffsetLikelihood, area_mm, *, cell_mm: float = 2.0,
+                 expected_nodules: float = 2.0, thresholds: Thresholds = Thresholds(),
+                 rig: RigTime = RigTime(), budget_s: float | None = None,
+                 start_xy_mm=None, max_sweeps: int = 200):
+        check_offset_likelihood(lik)
+        if budget_s is not None and not (math.isfinite(budget_s) and budget_s > 0):
+            raise ValueError(f"budget_s: expected a rig-time budget > 0 s, got {budget_s!r}")
+        self.lik = lik
+        self.grid = area.area_grid(area_mm, cell_mm)
+        step = float(lik.offsets_mm[1] - lik.offsets_mm[0])
+        if abs(step / cell_mm - round(step / cell_mm)) > 1e-6 or abs(
+                float(lik.offsets_mm[0]) / cell_mm - round(float(lik.offsets_mm[0]) / cell_mm)) > 1e-6:
+            raise ValueError(f"cell_mm: expected the likelihood's offset grid ({step} mm steps "
+                             f"from {float(lik.offsets_mm[0])} mm) on the cell lattice, got "
+                             f"{cell_mm} mm")
+        if step != cell_mm:
+            raise ValueError(f"cell_mm: expected the offset grid step {step} mm, got {cell_mm}")
+        self.depths = np.asarray(lik.depths_mm, np.float64)
+        self.belief = area.init(self.grid, self.depths.size, expected_nodules)
+        self.prior_logit = float(self.belief.logit_nodule[0])
+        self.th = thresholds
+        self.rig = rig
+        self.budget_s = budget_s
+        self.max_sweeps = int(max_sweeps)
+        x0, x1, y0, y1 = self.grid.area_mm
+        self.probe_xy = np.asarray(start_xy_mm if start_xy_mm is not None
+                                   else (x0, y0 - 40.0), np.float64)
+        self.rig_time_s = 0.0
+        self.lines: list[tuple[Line, float]] = []
+        self.cands: Candidates = candidates(self.grid, np.asarray(lik.reach_mm))
+        self.tables = plan_tables(lik)
+        u0 = int(round(-float(lik.offsets_mm[0]) / cell_mm))
+        self._plan = jax.jit(functools.partial(
+            plan, grid_shape=self.grid.shape, cell_mm=float(cell_mm), u0_index=u0,
+            offset_index=self.cands.offset_index, seg_lo=self.cands.seg_lo,
+            seg_hi=self.cands.seg_hi, area_origin_mm=(x0, y0), rig=rig))
+        self.stopped: str | None = None
+
+    # ------------------------------------------------------------------------------
+    def decided(self):
+        """(decided cells (c,), found nodules) under the thresholds."""
+        return decided(self.belief, self.grid, self.depths, self.prior_logit, self.th)
+
+    def next(self) -> Step:
+        """The next sweep by information per second, or the reason to stop: "decided"
+        (every cell decided, or no line worth IG^th) or "budget"."""
+        dec, _ = self.decided()
+        if dec.all():
+            return self._stop("decided")
+        p: Plan = jax.tree.map(np.asarray, self._plan(self.belief, self.tables,
+                                                      jnp.asarray(~dec),
+                                                      probe_xy_mm=jnp.asarray(self.probe_xy)))
+        if float(p.information) < self.th.ig:
+            return self._stop("decided")
+        if len(self.lines) >= self.max_sweeps:
+            return self._stop("budget")
+        if self.budget_s is not None and self.rig_time_s + float(p.seconds) > self.budget_s:
+            return self._stop("budget")
+        d = DIRECTIONS[int(p.direction)]
+        line = line_of(self.grid, d, int(p.j), int(p.lo), int(p.hi))
+        k = int(p.k_index)
+        return Step(line, k, float(self.lik.stiffnesses[k]), float(p.information),
+                    float(p.seconds), None)
+
+    def _stop(self, why: str) -> Step:
+        self.stopped = why
+        return Step(None, -1, math.nan, 0.0, 0.0, why)
+
+    def evidence(self, line: Line, k_index: int, recording) -> area.SweepEvidence:
+        """The window observations of a recorded sweep at every cell."""
+        prof = line_profile(recording)
+        valid = prof.valid
+        across = np.asarray(recording.x if line.direction == "lateral" else recording.y)
+        offset = float(np.median(across)) if across.size else line.offset_mm
+        u, s = area.line_coordinates(self.grid, line.direction, offset)
+        obs = window_observation(prof._replace(valid=valid), jnp.asarray(s, jnp.float32),
+                                 float(self.lik.half_window_mm))
+        return area.SweepEvidence(
+            direction=jnp.asarray(DIRECTIONS.index(line.direction), jnp.int32),
+            k_index=jnp.asarray(k_index, jnp.int32), u_mm=jnp.asarray(u, jnp.float32),
+            f_n=obs.f_n, delta_mm=obs.delta_mm, covered=obs.covered)
+
+    def observe(self, step: Step, recording, seconds: float | None = None) -> float:
+        """Update the belief with a recorded sweep (Eq. 3 at every cell in reach) and
+        account its rig time (``seconds``, default the planned one). Returns the sweep's
+        information (nats)."""
+        ev = self.evidence(step.line, step.k_index, recording)
+        self.belief, kl = area.update(self.belief, self.lik, ev)
+        self.rig_time_s += step.seconds if seconds is None else float(seconds)
+        self.lines.append((step.line, step.stiffness))
+        self.probe_xy = np.asarray(step.line.end_xy)
+        return float(kl)
+
+    def result(self) -> dict:
+        """The survey's answer: nodules (most probable first) with depth, 90 % interval
+        and P(nodule); sweeps; rig time; why it stopped."""
+        found = area.nodules(self.belief, self.grid, self.depths, report_p=0.5,
+                             cluster_mm=self.th.exclusion_mm)
+        return {
+            "nodules": [{"x_mm": round(n.x_mm, 2), "y_mm": round(n.y_mm, 2),
+                         "depth_mm": round(n.depth_mm, 3),
+                         "depth_interval_90_mm": [round(v, 3) for v in n.depth_interval_90_mm],
+                         "p_nodule": n.p_nodule} for n in found],
+            "sweeps": len(self.lines),
+            "rig_time_s": round(self.rig_time_s, 2),
+            "stopped": self.stopped,
+        }
+
+    def p_map(self) -> np.ndarray:
+        """P(nodule) of every cell, (ny, nx)."""
+        return np.asarray(jax.nn.sigmoid(self.belief.logit_nodule)).reshape(self.grid.shape)
