@@ -12,6 +12,7 @@ Layout of a run log directory::
                                                    controller, the recording's file and
                                                    SHA-256
                           {"type": "belief", ...}  the belief after that sweep
+                          {"type": "survey", ...}  a survey's belief summary after a sweep
                           {"type": "abort", ...}   a refused / aborted sweep and its cause
                                                    (a safety abort is written in the same
                                                    append as the result that ends the
@@ -78,7 +79,7 @@ PENDING_FILE = "pending.json"
 RECORDS_FILE = "records.jsonl"
 SWEEPS_DIR = "sweeps"
 LOCK_FILE = "lock"
-RECORD_TYPES = ("sweep", "belief", "abort", "resume", "result")
+RECORD_TYPES = ("sweep", "belief", "abort", "resume", "result", "survey")
 #: What a record's recording file may be called (relative to the log directory).
 RECORDING_NAME = re.compile(r"sweeps/sweep_[0-9]{4,9}(_aborted)?\.nc")
 _SHA256 = re.compile(r"[0-9a-f]{64}")

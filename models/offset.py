@@ -34,13 +34,16 @@ DEFAULT_OFFSET_MODEL = "synthetic_offset_v1.nc"
 #: The common offset grid (mm) of the core's arrays.
 OFFSET_GRID_MM = np.arange(-24.0, 57.0, 2.0)
 EPS_N = 0.01
-SD_FLOOR = 0.08
+#: Floor of the table's sd of z (a model-error allowance: the relief a line shares).
+SD_FLOOR = 0.12
 #: How to make a model with the offset axis (the message of a refusal).
 HOW_TO_CALIBRATE = (
     "a survey needs a likelihood with the line's offset axis (schema "
-    f"{OFFSET_SCHEMA!r}): use the shipped one (omit --model), or calibrate one with "
-    "`jaxpalp calibrate --offsets --rig ... --phantom MAP.json --out M.nc`, which runs the "
-    "offset protocol (every direction x stiffness x depth x offset) and fits it")
+    f"{OFFSET_SCHEMA!r}): use the shipped one (omit --model), or calibrate one with the "
+    "offset protocol (every direction x stiffness x depth x offset over a phantom's "
+    "nodules and no-nodule sites: jaxpalp.sim.offset_campaign.plan_offset_sweeps lists its "
+    "sweeps) and fit it with models.offset.fit_offset_table (docs/survey.md, "
+    "\"Calibrating the offset axis\")")
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ modules import nothing heavy at their top: ``jaxpalp --help`` loads no JAX, and 
 command's parser is filled in only for the command being run (its choices may come from
 the core, e.g. :data:`jaxpalp.controller.RULES`).
 
-Subcommands: ``demo``, ``fit``, ``palpate``, ``calibrate``, ``process``, ``rig-server``,
+Subcommands: ``demo``, ``fit``, ``palpate``, ``survey``, ``calibrate``, ``process``, ``rig-server``,
 ``transfer``, ``evaluate``, ``make-default`` (the tool that regenerates the shipped
 model), ``view`` (a live browser page of a run log) and ``export`` (a run log to MCAP).
 Errors of the user's input (``ValueError``, a missing file, a missing optional extra)
@@ -26,6 +26,7 @@ COMMANDS: tuple[tuple[str, str], ...] = (
     ("demo", "jaxpalp.cli.demo"),
     ("fit", "jaxpalp.cli.fit"),
     ("palpate", "jaxpalp.cli.palpate"),
+    ("survey", "jaxpalp.cli.survey"),
     ("calibrate", "jaxpalp.cli.calibrate"),
     ("process", "jaxpalp.cli.process"),
     ("rig-server", "jaxpalp.cli.rig_server"),

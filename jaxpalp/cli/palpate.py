@@ -172,7 +172,7 @@ def _run(args, limits, out, emit) -> int:
                  f"{source['source']}, log {args.log}")
             res = run_session(rig, ctrl, args.log, seed=args.seed, safety=limits,
                               progress=emit, options=options,
-                              plan=ExplorationPlan(longitudinal_zero=args.longitudinal_zero))
+                              plan=_plan(ExplorationPlan, args))
     except RigError as e:
         print(f"jaxpalp palpate: rig error: {e} (log kept in {args.log})", file=sys.stderr)
         return 1
@@ -189,6 +189,33 @@ def _run(args, limits, out, emit) -> int:
         json.dump(res.to_json(), sys.stdout)
         sys.stdout.write("\n")
     return 0 if res.status == "completed" else 3
+
+
+def _plan(plan_cls, args):
+    """The session's exploration plan: the default region line (x = 20 mm) unless
+    ``--region X,Y`` places it (x of the centre line, y of the middle of its lateral
+    sweeps)."""
+    region = getattr(args, "region", None)
+    if region is None:
+        return plan_cls(longitudinal_zero=args.longitudinal_zero)
+    x, y = region
+    length = plan_cls().lateral_length_mm
+    return plan_cls(longitudinal_zero=args.longitudinal_zero, region_x_mm=x,
+                    region_y_mm=y - 0.5 * length)
+
+
+def _region(text: str) -> tuple[float, float]:
+    """``--region X,Y``: two finite numbers (mm)."""
+    import argparse
+    import math
+
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        x = y = math.nan
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise argparse.ArgumentTypeError(f"expected X,Y in mm (two finite numbers), got {text!r}")
+    return (x, y)
 
 
 def _sweeps(text: str) -> int:
@@ -210,6 +237,9 @@ def add_detection_arguments(p, lateral_rules) -> None:
                    help="stiffness of the lateral sweeps: fixed (K_detect, the paper's; "
                         "default) or info (argmax of the information about the nodule's "
                         "presence, I(F_K; N))")
+    p.add_argument("--region", type=_region, default=None, metavar="X,Y",
+                   help="place the region: x of its centre line and y of the middle of its "
+                        "lateral sweeps (mm); default the line x = 20 mm, y 0 .. 120 mm")
     p.add_argument("--ambiguous-sweeps", type=_sweeps, default=0, metavar="N",
                    help="while P(N) is ambiguous, up to N more sweeps past the information-"
                         "gain stopping criterion (default 0: the paper's stopping rule)")

@@ -6,8 +6,8 @@ the line's fixed coordinate minus the nodule centre's (x for a lateral sweep, y 
 longitudinal one), and a survey cell takes from it the window observation of
 :func:`jaxpalp.signal.peaks.window_observation`. This module runs, for every
 (direction, stiffness, depth or "none", offset, trial), one sweep of ``OFFSET_SWEEP_MM`` with
-the nodule somewhere in ``NODULE_ALONG_MM`` after the start (each trial at its own site of one random
-surface), through the line profile, and returns the observations:
+the nodule somewhere in ``NODULE_ALONG_MM`` after the start (each trial at its own
+site of one random surface), through the line profile, and returns the observations:
 
 * ``nodule``: the window at the nodule (the query jittered by +-``cell_mm`` / 2 along the
   line, as a cell centre lies near, not on, the nodule), its F (N) and delta (mm);

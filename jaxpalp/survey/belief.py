@@ -96,6 +96,8 @@ class SweepEvidence(NamedTuple):
         u_mm: (n_cells,) the line's offset from each cell (mm).
         f_n, delta_mm: (n_cells,) window observations.
         covered: (n_cells,) the sweep's valid profile covers the cell's window.
+        weight: the power of the sweep's likelihood (1: an independent sweep; 1 / (1 + n)
+            for a line that repeats n earlier ones, whose surface relief it shares).
     """
 
     direction: Int[Array, ""]
@@ -104,13 +106,15 @@ class SweepEvidence(NamedTuple):
     f_n: Float[Array, " c"]
     delta_mm: Float[Array, " c"]
     covered: Bool[Array, " c"]
+    weight: Float[Array, ""] = 1.0
 
 
 def evidence_log_lik(lik: OffsetLikelihood, ev: SweepEvidence):
     """(log_lik (c, n_d + 1): the depths then no nodule, used (c,)) of one sweep."""
     ll_d, ll_none, reach = cell_log_lik(lik, ev.direction, ev.k_index, ev.u_mm, ev.f_n,
                                         ev.delta_mm)
-    return jnp.concatenate([ll_d, ll_none[:, None]], axis=1), reach & ev.covered
+    ll = jnp.concatenate([ll_d, ll_none[:, None]], axis=1) * ev.weight
+    return ll, reach & ev.covered
 
 
 @jax.jit

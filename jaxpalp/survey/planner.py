@@ -104,6 +104,10 @@ class Thresholds(NamedTuple):
     ig: float = 0.02
 
 
+DEFAULT_RIG_TIME = RigTime()
+DEFAULT_THRESHOLDS = Thresholds()
+
+
 class Candidates(NamedTuple):
     """The candidate lines (static numpy): per direction, tip-edge offsets on the cell
     lattice and along-axis segments of the cells a line observes.
@@ -260,9 +264,13 @@ def _direction_scores(info_akuc, ny, nx, j_idx, lo, hi, u0_index, direction):
 
 def plan(belief: Belief, tables: PlanTables, active: Bool[Array, " c"], *, grid_shape,
          cell_mm: float, u0_index: int, offset_index, seg_lo, seg_hi, area_origin_mm,
-         probe_xy_mm, rig: RigTime) -> Plan:
+         probe_xy_mm, rig: RigTime, repeats=None) -> Plan:
     """The best next sweep by information per second (jit it with the static metadata:
-    ``grid_shape``, ``cell_mm``, ``u0_index``, the candidates and ``rig``)."""
+    ``grid_shape``, ``cell_mm``, ``u0_index``, the candidates and ``rig``).
+
+    ``repeats``: optional ((n_j,), (n_j,)) counts of earlier sweeps along each candidate
+    offset of each direction; a repeat's information counts 1 / (1 + n), as its update
+    (:class:`jaxpalp.survey.belief.SweepEvidence` ``weight``)."""
     ny, nx = grid_shape
     info = cell_information(belief, tables, active)  # (2, k, u, c)
     best = []
@@ -273,6 +281,8 @@ def plan(belief: Belief, tables: PlanTables, active: Bool[Array, " c"], *, grid_
         lo = jnp.asarray(seg_lo[name])
         hi = jnp.asarray(seg_hi[name])
         s = _direction_scores(info[d], ny, nx, j, lo, hi, u0_index, d)  # (k, n_j, n_s)
+        if repeats is not None:
+            s = s / (1.0 + repeats[d])[None, :, None]
         obs_len = cell_mm * (hi - lo).astype(s.dtype)
         length = LENGTH_STEP_MM * jnp.ceil((obs_len + LEAD_IN_MM + LEAD_OUT_MM)
                                            / LENGTH_STEP_MM)

@@ -29,6 +29,8 @@ from ..sim.specimen import Line
 from . import belief as area
 from .likelihood import OffsetLikelihood, check_offset_likelihood
 from .planner import (
+    DEFAULT_RIG_TIME,
+    DEFAULT_THRESHOLDS,
     Candidates,
     Plan,
     RigTime,
@@ -39,6 +41,9 @@ from .planner import (
     plan,
     plan_tables,
 )
+
+#: Two lines of one direction whose fixed coordinates are this close (mm) are repeats.
+REPEAT_MM = 2.0
 
 
 class Step(NamedTuple):
@@ -71,8 +76,8 @@ class Surveyor:
     """
 
     def __init__(self, lik: OffsetLikelihood, area_mm, *, cell_mm: float = 2.0,
-                 expected_nodules: float = 2.0, thresholds: Thresholds = Thresholds(),
-                 rig: RigTime = RigTime(), budget_s: float | None = None,
+                 expected_nodules: float = 2.0, thresholds: Thresholds = DEFAULT_THRESHOLDS,
+                 rig: RigTime = DEFAULT_RIG_TIME, budget_s: float | None = None,
                  start_xy_mm=None, max_sweeps: int = 200):
         check_offset_likelihood(lik)
         if budget_s is not None and not (math.isfinite(budget_s) and budget_s > 0):
@@ -80,12 +85,7 @@ class Surveyor:
         self.lik = lik
         self.grid = area.area_grid(area_mm, cell_mm)
         step = float(lik.offsets_mm[1] - lik.offsets_mm[0])
-        if abs(step / cell_mm - round(step / cell_mm)) > 1e-6 or abs(
-                float(lik.offsets_mm[0]) / cell_mm - round(float(lik.offsets_mm[0]) / cell_mm)) > 1e-6:
-            raise ValueError(f"cell_mm: expected the likelihood's offset grid ({step} mm steps "
-                             f"from {float(lik.offsets_mm[0])} mm) on the cell lattice, got "
-                             f"{cell_mm} mm")
-        if step != cell_mm:
+        if abs(step - cell_mm) > 1e-6:
             raise ValueError(f"cell_mm: expected the offset grid step {step} mm, got {cell_mm}")
         self.depths = np.asarray(lik.depths_mm, np.float64)
         self.belief = area.init(self.grid, self.depths.size, expected_nodules)
@@ -119,9 +119,9 @@ class Surveyor:
         dec, _ = self.decided()
         if dec.all():
             return self._stop("decided")
-        p: Plan = jax.tree.map(np.asarray, self._plan(self.belief, self.tables,
-                                                      jnp.asarray(~dec),
-                                                      probe_xy_mm=jnp.asarray(self.probe_xy)))
+        p: Plan = jax.tree.map(np.asarray, self._plan(
+            self.belief, self.tables, jnp.asarray(~dec), probe_xy_mm=jnp.asarray(self.probe_xy),
+            repeats=self._repeat_counts()))
         if float(p.information) < self.th.ig:
             return self._stop("decided")
         if len(self.lines) >= self.max_sweeps:
@@ -134,12 +134,39 @@ class Surveyor:
         return Step(line, k, float(self.lik.stiffnesses[k]), float(p.information),
                     float(p.seconds), None)
 
+    def _repeat_counts(self):
+        """Earlier sweeps along each candidate offset, per direction (float32 arrays)."""
+        x0, _, y0, _ = self.grid.area_mm
+        out = []
+        for d, origin in (("lateral", x0), ("longitudinal", y0)):
+            off = origin + self.grid.cell_mm * self.cands.offset_index[d]
+            n = np.zeros(off.size, np.float32)
+            for ln, _k in self.lines:
+                if ln.direction == d:
+                    n += np.abs(off - ln.offset_mm) <= REPEAT_MM
+            out.append(jnp.asarray(n))
+        return tuple(out)
+
     def _stop(self, why: str) -> Step:
         self.stopped = why
         return Step(None, -1, math.nan, 0.0, 0.0, why)
 
+    def repeats(self, line: Line) -> int:
+        """How many earlier sweeps ran along (nearly) the same line: same direction,
+        fixed coordinate within ``REPEAT_MM``, overlapping extent."""
+        lo, hi = sorted((line.start_mm, line.start_mm + line.sign * line.length_mm))
+        n = 0
+        for ln, _k in self.lines:
+            a, b = sorted((ln.start_mm, ln.start_mm + ln.sign * ln.length_mm))
+            n += (ln.direction == line.direction and abs(ln.offset_mm - line.offset_mm)
+                  <= REPEAT_MM and a < hi and lo < b)
+        return n
+
     def evidence(self, line: Line, k_index: int, recording) -> area.SweepEvidence:
-        """The window observations of a recorded sweep at every cell."""
+        """The window observations of a recorded sweep at every cell; a line that
+        repeats n earlier ones counts with the power 1 / (1 + n): its sweeps share the
+        surface relief under it, so they are not independent (a conservative stand-in for
+        the site effect of :mod:`jaxpalp.site`)."""
         prof = line_profile(recording)
         valid = prof.valid
         across = np.asarray(recording.x if line.direction == "lateral" else recording.y)
@@ -150,7 +177,8 @@ class Surveyor:
         return area.SweepEvidence(
             direction=jnp.asarray(DIRECTIONS.index(line.direction), jnp.int32),
             k_index=jnp.asarray(k_index, jnp.int32), u_mm=jnp.asarray(u, jnp.float32),
-            f_n=obs.f_n, delta_mm=obs.delta_mm, covered=obs.covered)
+            f_n=obs.f_n, delta_mm=obs.delta_mm, covered=obs.covered,
+            weight=jnp.asarray(1.0 / (1.0 + self.repeats(line)), jnp.float32))
 
     def observe(self, step: Step, recording, seconds: float | None = None) -> float:
         """Update the belief with a recorded sweep (Eq. 3 at every cell in reach) and

@@ -1,0 +1,200 @@
+"""``jaxpalp survey``: find every nodule in an area of a specimen (none, one or several),
+with depth and confidence.
+
+::
+
+    jaxpalp survey --rig sim|replay:PATH|zmq:ENDPOINT --phantom MAP.json
+                   --area X0,X1,Y0,Y1 --log DIR [--model M.nc] [--budget-s S]
+                   [--resume] [--view] [--json]
+
+The surveyor (:class:`jaxpalp.survey.Surveyor`: the area belief, the planner by expected
+information per second of rig time) drives the rig through :func:`hw.survey.run_survey`
+(the run log, the safety limits, the shared sweep executor, progress). ``--resume``
+continues the survey of ``--log`` (its options are the log's). ``--json`` prints one
+object last: ``{"nodules": [{"x_mm", "y_mm", "depth_mm", "depth_interval_90_mm",
+"p_nodule"}, ...], "sweeps", "rig_time_s", "stopped": "decided" | "budget"}``, nodules
+sorted by P(nodule).
+
+Bad input (exit 2, nothing moved): an area outside the phantom or narrower than one
+sweep's footprint, a budget <= 0, a model without the offset axis (the message says how
+to get one), a map whose nodules overlap or lie closer than the survey's separation.
+Exit codes otherwise as ``palpate``: 0 completed, 3 safety abort, 1 rig error, 130
+interrupted (resume).
+"""
+
+from __future__ import annotations
+
+import sys
+
+HELP = "survey an area: every nodule in it, with depth and confidence (resumable)"
+
+#: Options stored in the log (a resumed survey is rebuilt from them).
+STORED = ("rig", "phantom", "area", "model", "budget_s", "seed", "expected_nodules",
+          "cell_mm", "max_force", "timeout")
+#: The narrowest area side (mm): one sweep's window and a nodule's diameter.
+MIN_AREA_MM = 16.0
+#: Nodules the belief's cells assume at least this far apart (mm).
+MIN_SEPARATION_MM = 25.0
+
+
+def _area(text: str):
+    import argparse
+    import math
+
+    try:
+        v = [float(t) for t in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) != 4 or not all(math.isfinite(t) for t in v):
+        raise argparse.ArgumentTypeError(f"expected X0,X1,Y0,Y1 in mm, got {text!r}")
+    return tuple(v)
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--rig", default="sim", metavar="sim|replay:PATH|zmq:ENDPOINT",
+                   help="the rig (default: the simulator on --phantom)")
+    p.add_argument("--phantom", default=None, metavar="MAP.json",
+                   help="the specimen's phantom map (schema jaxpalp.phantom): its extent, "
+                        "and for the simulated rig its nodules and surface")
+    p.add_argument("--area", type=_area, default=None, metavar="X0,X1,Y0,Y1",
+                   help="the area to survey (mm)")
+    p.add_argument("--log", required=True, metavar="DIR", help="run log directory")
+    p.add_argument("--model", default=None, metavar="M.nc",
+                   help="offset likelihood (schema jaxpalp.offset_model; default: the shipped "
+                        "one fitted on the simulator)")
+    p.add_argument("--budget-s", type=float, default=None, metavar="S",
+                   help="rig-time budget (s)")
+    p.add_argument("--expected-nodules", type=float, default=2.0, metavar="N",
+                   help="the prior's expected number of nodules in the area (default 2)")
+    p.add_argument("--cell-mm", type=float, default=2.0, metavar="MM",
+                   help="cell size (mm; the model's offset step)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated rig")
+    p.add_argument("--max-force", type=float, default=None, metavar="N",
+                   help="force limit (N) that aborts a sweep (default 15)")
+    p.add_argument("--timeout", type=float, default=5.0, metavar="S",
+                   help="networked rig: reply timeout (s)")
+    p.add_argument("--resume", action="store_true", help="continue the survey of --log")
+    p.add_argument("--view", action="store_true",
+                   help="serve the live view of --log while the survey runs")
+    p.add_argument("--json", action="store_true",
+                   help="print the result as one JSON object last (progress to stderr)")
+
+
+def _surveyor(o: dict):
+    import math
+
+    import numpy as np
+
+    from jaxpalp.survey import Surveyor
+    from models.offset import load_default_offset_table, load_offset_table
+
+    table = load_default_offset_table() if o.get("model") is None else \
+        load_offset_table(o["model"])
+    depths = np.round(np.arange(2.0, 8.0001, 0.2), 1)
+    budget = o.get("budget_s")
+    if budget is not None and not (math.isfinite(budget) and budget > 0):
+        raise ValueError(f"--budget-s: expected a rig-time budget > 0 s, got {budget}")
+    return Surveyor(table.to_likelihood(depths), o["area"], cell_mm=o["cell_mm"],
+                    expected_nodules=o["expected_nodules"], budget_s=budget)
+
+
+def check_area(area, m) -> None:
+    """Raise ``ValueError`` for an area that is not inside the phantom map, or narrower
+    than :data:`MIN_AREA_MM`."""
+    x0, x1, y0, y1 = area
+    if x1 - x0 < MIN_AREA_MM or y1 - y0 < MIN_AREA_MM:
+        raise ValueError(f"--area: expected an area at least {MIN_AREA_MM} mm on each side "
+                         f"(one sweep's window and a nodule), got {x1 - x0:g} x {y1 - y0:g} mm")
+    if not (m.contains(x0, y0) and m.contains(x1, y1)):
+        (ox, oy), (sx, sy) = m.origin_mm, m.size_mm
+        raise ValueError(f"--area: expected inside the phantom [{ox:g}, {ox + sx:g}] x "
+                         f"[{oy:g}, {oy + sy:g}] mm, got {list(area)}")
+
+
+def run(args) -> int:
+    import json
+
+    from hw.rig import RigError
+    from hw.runlog import RunLogBusy, read_log
+    from hw.safety import SafetyLimits
+    from hw.survey import resume, run_survey
+    from jaxpalp.phantom_map import load_map
+    from jaxpalp.sim.specimen import check_separation
+
+    out = sys.stderr if args.json else sys.stdout
+
+    def emit(line: str) -> None:
+        print(line, file=out, flush=True)
+
+    if args.resume:
+        header, _, _ = read_log(args.log)
+        o = dict(header.get("options", {}))
+        o["area"] = tuple(o["area"])
+    else:
+        if args.phantom is None or args.area is None:
+            raise ValueError("--phantom and --area: expected both for a new survey")
+        o = {k: getattr(args, k) for k in STORED}
+    m = load_map(o["phantom"])
+    check_separation(m.nodules, MIN_SEPARATION_MM)
+    check_area(o["area"], m)
+    s = _surveyor(o)
+    over = {"max_force_n": o.get("max_force")}
+    limits = SafetyLimits(**{k: v for k, v in over.items() if v is not None})
+    rig = _make_rig(o, m, limits)
+    view = _view(args)
+    try:
+        if args.resume:
+            res = resume(args.log, rig, lambda h: _surveyor(dict(h["options"], area=tuple(
+                h["options"]["area"]))), progress=emit)
+        else:
+            emit(f"jaxpalp survey: rig {rig.describe()['kind']}, area {list(o['area'])}, "
+                 f"{s.grid.cx_mm.size} cells, log {args.log}")
+            res = run_survey(rig, s, args.log, header={"options": o}, safety=limits,
+                             progress=emit)
+    except RigError as e:
+        print(f"jaxpalp survey: rig error: {e} (log kept in {args.log})", file=sys.stderr)
+        return 1
+    except RunLogBusy as e:
+        print(f"jaxpalp survey: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"jaxpalp survey: interrupted; the rig was told to stop, log kept in "
+              f"{args.log} (--resume continues it)", file=sys.stderr)
+        return 130
+    finally:
+        rig.close()
+        if view is not None:
+            view.stop()
+    if args.json:
+        json.dump(res.result, sys.stdout)
+        sys.stdout.write("\n")
+    return 0 if res.status == "completed" else 3
+
+
+def _view(args):
+    if not args.view:
+        return None
+    from hw.view import ViewServer
+
+    view = ViewServer(args.log, 8765, wait=True).start()
+    print(f"jaxpalp survey: live view {view.url}", file=sys.stderr, flush=True)
+    return view
+
+
+def _make_rig(o: dict, m, limits):
+    rig = o["rig"]
+    if rig == "sim":
+        from hw.simrig import SimRig
+        from jaxpalp.phantom_map import to_sim_phantom
+
+        return SimRig(seed=o["seed"], model="physics", safety=limits,
+                      tissue_id=m.tissue_id or "sim-ecoflex-00-10", phantom=to_sim_phantom(m))
+    if rig.startswith("replay:"):
+        from hw.replay import ReplayRig
+
+        return ReplayRig(rig.split(":", 1)[1])
+    if rig.startswith("zmq:"):
+        from hw.zmq import ZmqRig
+
+        return ZmqRig(rig.split(":", 1)[1], timeout_s=o.get("timeout", 5.0))
+    raise ValueError(f"--rig: expected sim, replay:PATH or zmq:ENDPOINT, got {rig!r}")
