@@ -24,7 +24,7 @@ from survey_reference import cell_information, line_scores  # noqa: E402
 from jaxpalp.io import machine_description  # noqa: E402
 from jaxpalp.survey import Surveyor  # noqa: E402
 from jaxpalp.survey import belief as area  # noqa: E402
-from jaxpalp.survey.planner import Z_NODES, line_of  # noqa: E402
+from jaxpalp.survey.planner import line_of  # noqa: E402
 from models.offset import load_default_offset_table  # noqa: E402
 
 DEPTHS = np.round(np.arange(2.0, 8.0001, 0.2), 1)
@@ -32,7 +32,7 @@ DEPTHS = np.round(np.arange(2.0, 8.0001, 0.2), 1)
 
 def numpy_decision(s: Surveyor, active, probe):
     """The planner's decision in numpy float64: information, line scores, rig time."""
-    info = cell_information(s.belief.logit_nodule, s.belief.log_p_depth, s.lik, active, Z_NODES)
+    info = cell_information(s.belief.logit_nodule, s.belief.log_p_depth, s.lik, active)
     u0 = int(round(-float(s.lik.offsets_mm[0]) / s.grid.cell_mm))
     scores = line_scores(info, s.grid.shape, u0, s.cands)
     best = (-1.0, None)

@@ -10,7 +10,7 @@ from scipy.special import expit
 from jaxpalp.survey.likelihood import OffsetLikelihood
 
 
-def cell_information(logit, log_pd, lik, active, z_nodes):
+def cell_information(logit, log_pd, lik, active, gh_nodes=10):
     """(2, n_k, n_u, c) expected information, as jaxpalp.survey.planner.cell_information."""
     L = {k: np.asarray(v, np.float64) for k, v in lik._asdict().items()}
     g = L["offsets_mm"]
@@ -21,30 +21,32 @@ def cell_information(logit, log_pd, lik, active, z_nodes):
     sd = np.stack([L["z_sd"][0], L["z_sd"][1][..., idx]])
     u_eff = np.stack([g, np.abs(g)])
     reach = (u_eff >= L["reach_mm"][:, :1]) & (u_eff <= L["reach_mm"][:, 1:])
-    z = np.asarray(z_nodes, np.float64)
-    dz = z[1] - z[0]
+    x, w = np.polynomial.hermite_e.hermegauss(gh_nodes)
+    w = w / w.sum()
     n_k, n_u = mean.shape[1], mean.shape[3]
     out = np.zeros((2, n_k, n_u, lo.size))
     p = expit(lo)
+    lp = -np.logaddexp(0, -lo)[:, None]
+    lq = -np.logaddexp(0, lo)[:, None]
+    ln = lambda z, m, v: -0.5 * (z - m) ** 2 / v - 0.5 * np.log(2 * np.pi * v)  # noqa: E731
     for a in range(2):
         for k in range(n_k):
-            bg = (-0.5 * ((z - L["bg_mean"][a, k]) / L["bg_sd"][a, k]) ** 2
-                  - np.log(L["bg_sd"][a, k]) - 0.5 * np.log(2 * np.pi))
+            bm, bv = L["bg_mean"][a, k], L["bg_sd"][a, k] ** 2
             for u in range(n_u):
                 if not reach[a, u]:
                     continue
                 m = pd @ mean[a, k, :, u]
                 s2 = pd @ (mean[a, k, :, u] ** 2 + sd[a, k, :, u] ** 2) - m**2
                 elv = pd @ np.log(sd[a, k, :, u] ** 2)
-                var = np.maximum(s2, np.exp(elv))
-                i_d = 0.5 * np.maximum(np.log(var) - elv, 0.0)
-                lg = (-0.5 * (z[None] - m[:, None]) ** 2 / var[:, None]
-                      - 0.5 * np.log(var[:, None]) - 0.5 * np.log(2 * np.pi))
-                lp = -np.logaddexp(0, -lo)[:, None]
-                lq = -np.logaddexp(0, lo)[:, None]
-                mix = np.logaddexp(lq + bg[None], lp + lg)
-                i_p = dz * np.sum(np.exp(lq + bg[None]) * (bg[None] - mix)
-                                  + np.exp(lp + lg) * (lg - mix), axis=1)
+                var = np.maximum(s2, np.exp(elv))[:, None]
+                i_d = 0.5 * np.maximum(np.log(var[:, 0]) - elv, 0.0)
+                m = m[:, None]
+                zb = bm + np.sqrt(bv) * x[None]
+                zg = m + np.sqrt(var) * x[None]
+                mix = lambda z, _m=m, _v=var, _bm=bm, _bv=bv: np.logaddexp(  # noqa: E731
+                    lq + ln(z, _bm, _bv), lp + ln(z, _m, _v))
+                i_p = ((1 - p) * np.sum(w * (ln(zb, bm, bv) - mix(zb)), axis=1)
+                       + p * np.sum(w * (ln(zg, m, var) - mix(zg)), axis=1))
                 out[a, k, u] = np.where(active, np.maximum(i_p, 0.0) + p * i_d, 0.0)
     return out
 

@@ -16,7 +16,6 @@ from survey_reference import random_lik
 
 from jaxpalp.survey import belief as area
 from jaxpalp.survey.planner import (
-    Z_NODES,
     RigTime,
     Thresholds,
     candidates,
@@ -46,7 +45,7 @@ def test_cell_information_matches_numpy(setup):
     lik, grid, b, active = setup
     got = np.asarray(cell_information(b, plan_tables(lik), jnp.asarray(active)))
     want = ref_info(b.logit_nodule, b.log_pd if hasattr(b, "log_pd") else b.log_p_depth, lik,
-                    active, Z_NODES)
+                    active)
     assert got.shape == want.shape
     np.testing.assert_allclose(got, want, rtol=2e-3, atol=2e-4)
     assert np.all(got[..., ~active] == 0)
@@ -64,7 +63,7 @@ def test_plan_picks_the_reference_best_line(setup):
     probe = np.array([3.0, -20.0])
     p = jax.tree.map(np.asarray, fn(b, plan_tables(lik), jnp.asarray(active),
                                     probe_xy_mm=jnp.asarray(probe)))
-    info = ref_info(b.logit_nodule, b.log_p_depth, lik, active, Z_NODES)
+    info = ref_info(b.logit_nodule, b.log_p_depth, lik, active)
     scores = ref_scores(info, grid.shape, u0, cands)
     best = (-1.0, None)
     for a, name in enumerate(("lateral", "longitudinal")):

@@ -41,6 +41,7 @@ from .planner import (
     RigTime,
     Thresholds,
 )
+from .session import stiffness_level
 
 #: ``sweep(line, stiffness) -> SweepRecording``: the rig (simulated or real).
 SweepFn = Callable[[Line, float], object]
@@ -127,7 +128,7 @@ def algorithm1(sweep: SweepFn, lik: OffsetLikelihood, x_mm: float, y_mm: float,
         extra = length - (2 * half_length_mm + LEAD_IN_MM + LEAD_OUT_MM)
         line = Line("longitudinal", float(y_mm), float(x_mm + half_length_mm + LEAD_IN_MM
                                                       + extra / 2), float(length))
-        rec = sweep(line, float(lik.stiffnesses[k]))
+        rec = sweep(line, stiffness_level(lik, k))
         account.charge(line)
         prof = line_profile(rec)
         s = prof.s_mm[prof.valid]
@@ -172,7 +173,7 @@ def raster(sweep: SweepFn, lik: OffsetLikelihood, area_mm, *, pitch_mm: float = 
     lines = []
     for x in np.arange(x0, x1 + 1e-9, pitch_mm):
         line = lateral_line(float(x), y0, y1)
-        lines.append((line, sweep(line, float(lik.stiffnesses[k]))))
+        lines.append((line, sweep(line, stiffness_level(lik, k))))
         acc.charge(line)
     return _finish(sweep, lik, detections(lines, lik, k), acc, th, "raster")
 
@@ -235,7 +236,7 @@ def gp_level_set(sweep: SweepFn, lik: OffsetLikelihood, area_mm, *, k_detect: fl
         if len(lines) >= max_sweeps or (budget_s is not None and acc.seconds > budget_s):
             stopped = "budget"
             break
-        rec = sweep(line, float(lik.stiffnesses[k]))
+        rec = sweep(line, stiffness_level(lik, k))
         acc.charge(line)
         lines.append((line, rec))
         prof = line_profile(rec)

@@ -97,7 +97,8 @@ class SweepEvidence(NamedTuple):
         f_n, delta_mm: (n_cells,) window observations.
         covered: (n_cells,) the sweep's valid profile covers the cell's window.
         weight: the power of the sweep's likelihood (1: an independent sweep; 1 / (1 + n)
-            for a line that repeats n earlier ones, whose surface relief it shares).
+            for a line that repeats n earlier ones, whose surface relief it shares;
+            ``jaxpalp.survey.session.REPEAT_DISCOUNT``).
     """
 
     direction: Int[Array, ""]

@@ -9,8 +9,9 @@ splits it:
     I(z; N, d) = I(z; N) + P(N) I(z; d | N)
 
 I(z; N) between the background and the cell's predictive given a nodule (both as
-Gaussians in z = log(F + eps), the latter moment-matched over P(d), Eq. 2) by quadrature
-on a fixed z grid; I(z; d | N) as the Gaussian channel's 0.5 log(Var_z / E_d[s_d^2]).
+Gaussians in z = log(F + eps), the latter moment-matched over P(d), Eq. 2) by
+Gauss-Hermite quadrature on each component; I(z; d | N) as the Gaussian channel's
+0.5 log(Var_z / E_d[s_d^2]).
 (The delta term and the near windows of the likelihood are left out of the planning
 score.) A candidate line's information is the sum over the cells its valid profile
 covers of their information at their offsets from it (cells and lines lie on one lattice,
@@ -40,8 +41,10 @@ from ..sim.specimen import Line
 from .belief import AreaGrid
 from .likelihood import OffsetLikelihood
 
-#: z = log(F + eps) quadrature grid for I(z; N).
-Z_NODES = np.linspace(-5.5, 1.0, 48)
+#: Gauss-Hermite nodes and weights (probabilists', normalised) of I(z; N).
+GH_NODES = 10
+GH_X, GH_W = np.polynomial.hermite_e.hermegauss(GH_NODES)
+GH_W = GH_W / GH_W.sum()
 #: Valid profile lost at a sweep's start and end (mm): the guards, the block means and the
 #: window half-width (lead-in 8 + 6 mm, lead-out 4 + 6 mm).
 LEAD_IN_MM = 14.0
@@ -98,10 +101,10 @@ class Thresholds(NamedTuple):
 
     p_nodule: float = 0.8
     p_depth: float = 0.7
-    depth_tolerance_mm: float = 0.3
+    depth_tolerance_mm: float = 0.5
     empty_bayes_factor: float = 10.0
     exclusion_mm: float = 20.0
-    ig: float = 0.02
+    ig: float = 0.05
 
 
 DEFAULT_RIG_TIME = RigTime()
@@ -163,11 +166,8 @@ def line_of(grid: AreaGrid, direction: str, j: int, lo: int, hi: int) -> Line:
 
 
 class PlanTables(NamedTuple):
-    """What :func:`cell_information` needs of the likelihood, on the z grid."""
+    """What :func:`cell_information` needs of the likelihood."""
 
-    z: Float[Array, " n_z"]
-    dz: Float[Array, ""]
-    log_bg: Float[Array, "2 n_k n_z"]
     bg_mean: Float[Array, "2 n_k"]
     bg_sd: Float[Array, "2 n_k"]
     mean: Float[Array, "2 n_k n_d n_u"]
@@ -178,10 +178,6 @@ class PlanTables(NamedTuple):
 
 def plan_tables(lik: OffsetLikelihood) -> PlanTables:
     """Quadrature nodes and moments of the likelihood for the planner."""
-    z = jnp.asarray(Z_NODES, lik.z_mean.dtype)
-    dz = z[1] - z[0]
-    log_bg = (-0.5 * ((z - lik.bg_mean[..., None]) / lik.bg_sd[..., None]) ** 2
-              - jnp.log(lik.bg_sd[..., None]) - 0.5 * jnp.log(2 * jnp.pi))
     g = lik.offsets_mm
     u_eff = jnp.stack([g, jnp.abs(g)])
     in_reach = (u_eff >= lik.reach_mm[:, :1]) & (u_eff <= lik.reach_mm[:, 1:])
@@ -189,30 +185,44 @@ def plan_tables(lik: OffsetLikelihood) -> PlanTables:
     idx = jnp.clip(jnp.searchsorted(g, jnp.abs(g)), 0, g.shape[0] - 1)
     mean = jnp.stack([lik.z_mean[0], lik.z_mean[1][..., idx]])
     sd = jnp.stack([lik.z_sd[0], lik.z_sd[1][..., idx]])
-    return PlanTables(z, dz, log_bg, lik.bg_mean, lik.bg_sd, mean, mean**2 + sd**2,
+    return PlanTables(lik.bg_mean, lik.bg_sd, mean, mean**2 + sd**2,
                       jnp.log(sd**2), in_reach)
+
+
+def _log_normal(z, mean, var):
+    return -0.5 * (z - mean) ** 2 / var - 0.5 * jnp.log(2 * jnp.pi * var)
 
 
 def cell_information(belief: Belief, tables: PlanTables, active: Bool[Array, " c"]
                      ) -> Float[Array, "2 n_k n_u c"]:
     """Expected information (nats) about each cell's state from one sweep at each
-    (direction, stiffness, offset), 0 for inactive cells and offsets out of reach."""
+    (direction, stiffness, offset), 0 for inactive cells and offsets out of reach.
+
+    I(z; N) = (1 - p) E_bg[log bg / mix] + p E_g[log g / mix], each expectation by
+    Gauss-Hermite quadrature on its own component (``GH_NODES`` nodes).
+    """
     pd = jnp.exp(belief.log_p_depth)  # (c, n_d)
     m = jnp.einsum("cd,akdu->akuc", pd, tables.mean)
     s2 = jnp.einsum("cd,akdu->akuc", pd, tables.second) - m**2
     e_log_var = jnp.einsum("cd,akdu->akuc", pd, tables.log_var)
     var = jnp.maximum(s2, jnp.exp(e_log_var))
     i_depth = 0.5 * jnp.maximum(jnp.log(var) - e_log_var, 0.0)
-    z = tables.z
-    log_g = (-0.5 * (z - m[..., None]) ** 2 / var[..., None] - 0.5 * jnp.log(var[..., None])
-             - 0.5 * jnp.log(2 * jnp.pi))  # (2, k, u, c, z)
-    log_bg = tables.log_bg[:, :, None, None, :]
+    x = jnp.asarray(GH_X, m.dtype)
+    w = jnp.asarray(GH_W, m.dtype)
     lo = belief.logit_nodule[None, None, None, :, None]
     lp, lq = log_sigmoid(lo), log_sigmoid(-lo)
-    log_mix = jnp.logaddexp(lq + log_bg, lp + log_g)
-    i_presence = tables.dz * jnp.sum(
-        jnp.exp(lq + log_bg) * (log_bg - log_mix) + jnp.exp(lp + log_g) * (log_g - log_mix),
-        axis=-1)
+    bm = tables.bg_mean[:, :, None, None, None]
+    bv = (tables.bg_sd**2)[:, :, None, None, None]
+    mm, vv = m[..., None], var[..., None]
+
+    def kl_term(z, log_own):
+        mix = jnp.logaddexp(lq + _log_normal(z, bm, bv), lp + _log_normal(z, mm, vv))
+        return jnp.sum(w * (log_own - mix), axis=-1)
+
+    z_bg = bm + jnp.sqrt(bv) * x
+    z_g = mm + jnp.sqrt(vv) * x
+    i_presence = (jax.nn.sigmoid(-lo[..., 0]) * kl_term(z_bg, _log_normal(z_bg, bm, bv))
+                  + jax.nn.sigmoid(lo[..., 0]) * kl_term(z_g, _log_normal(z_g, mm, vv)))
     info = jnp.maximum(i_presence, 0.0) + jax.nn.sigmoid(belief.logit_nodule) * i_depth
     ok = tables.in_reach[:, None, :, None] & active[None, None, None, :]
     return jnp.where(ok, info, 0.0)
@@ -269,7 +279,8 @@ def plan(belief: Belief, tables: PlanTables, active: Bool[Array, " c"], *, grid_
     ``grid_shape``, ``cell_mm``, ``u0_index``, the candidates and ``rig``).
 
     ``repeats``: optional ((n_j,), (n_j,)) counts of earlier sweeps along each candidate
-    offset of each direction; a repeat's information counts 1 / (1 + n), as its update
+    offset of each direction; a repeat's information counts 1 / (1 + n) for n the
+    (discounted) count given, as its update
     (:class:`jaxpalp.survey.belief.SweepEvidence` ``weight``)."""
     ny, nx = grid_shape
     info = cell_information(belief, tables, active)  # (2, k, u, c)

@@ -44,6 +44,14 @@ from .planner import (
 
 #: Two lines of one direction whose fixed coordinates are this close (mm) are repeats.
 REPEAT_MM = 2.0
+#: A line that repeats n earlier ones counts with the power 1 / (1 + REPEAT_DISCOUNT n).
+REPEAT_DISCOUNT = 0.5
+
+
+def stiffness_level(lik: OffsetLikelihood, k_index: int) -> float:
+    """Stiffness level ``k_index`` of the likelihood (Nm/rad), rounded to 1e-6 (the float32
+    table holds 0.65 as 0.64999998)."""
+    return round(float(lik.stiffnesses[k_index]), 6)
 
 
 class Step(NamedTuple):
@@ -131,7 +139,7 @@ class Surveyor:
         d = DIRECTIONS[int(p.direction)]
         line = line_of(self.grid, d, int(p.j), int(p.lo), int(p.hi))
         k = int(p.k_index)
-        return Step(line, k, float(self.lik.stiffnesses[k]), float(p.information),
+        return Step(line, k, stiffness_level(self.lik, k), float(p.information),
                     float(p.seconds), None)
 
     def _repeat_counts(self):
@@ -144,7 +152,7 @@ class Surveyor:
             for ln, _k in self.lines:
                 if ln.direction == d:
                     n += np.abs(off - ln.offset_mm) <= REPEAT_MM
-            out.append(jnp.asarray(n))
+            out.append(jnp.asarray(REPEAT_DISCOUNT * n))
         return tuple(out)
 
     def _stop(self, why: str) -> Step:
@@ -164,7 +172,8 @@ class Surveyor:
 
     def evidence(self, line: Line, k_index: int, recording) -> area.SweepEvidence:
         """The window observations of a recorded sweep at every cell; a line that
-        repeats n earlier ones counts with the power 1 / (1 + n): its sweeps share the
+        repeats n earlier ones counts with the power 1 / (1 + REPEAT_DISCOUNT n): its sweeps
+        share the
         surface relief under it, so they are not independent (a conservative stand-in for
         the site effect of :mod:`jaxpalp.site`)."""
         prof = line_profile(recording)
@@ -178,7 +187,8 @@ class Surveyor:
             direction=jnp.asarray(DIRECTIONS.index(line.direction), jnp.int32),
             k_index=jnp.asarray(k_index, jnp.int32), u_mm=jnp.asarray(u, jnp.float32),
             f_n=obs.f_n, delta_mm=obs.delta_mm, covered=obs.covered,
-            weight=jnp.asarray(1.0 / (1.0 + self.repeats(line)), jnp.float32))
+            weight=jnp.asarray(1.0 / (1.0 + REPEAT_DISCOUNT * self.repeats(line)),
+                               jnp.float32))
 
     def observe(self, step: Step, recording, seconds: float | None = None) -> float:
         """Update the belief with a recorded sweep (Eq. 3 at every cell in reach) and
