@@ -37,9 +37,9 @@ from .planner import (
     DEFAULT_THRESHOLDS,
     LEAD_IN_MM,
     LEAD_OUT_MM,
-    LENGTH_STEP_MM,
     RigTime,
     Thresholds,
+    sweep_length_mm,
 )
 from .session import stiffness_level
 
@@ -62,7 +62,7 @@ class _Account:
 
 
 def _full_length(a: float, b: float) -> float:
-    return LENGTH_STEP_MM * math.ceil((b - a + LEAD_IN_MM + LEAD_OUT_MM) / LENGTH_STEP_MM)
+    return float(sweep_length_mm(np.float64(b - a)))
 
 
 def lateral_line(x_tip: float, y0: float, y1: float) -> Line:
@@ -198,7 +198,7 @@ def _gp_posterior(X, y, Q, length_mm, signal_var, noise_var):
 def gp_level_set(sweep: SweepFn, lik: OffsetLikelihood, area_mm, *, k_detect: float = 0.68,
                  beta: float = 1.96, length_mm: float = 8.0, step_mm: float = 4.0,
                  rig: RigTime = DEFAULT_RIG_TIME, th: Thresholds = DEFAULT_THRESHOLDS,
-                 max_sweeps: int = 40, budget_s: float | None = None, start_xy_mm=None,
+                 max_sweeps: int = 30, budget_s: float | None = None, start_xy_mm=None,
                  detect_sd: float = 3.5) -> dict:
     """ILS-UCB-style level-set search over the prominence field with lateral lines.
 

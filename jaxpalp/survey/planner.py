@@ -52,6 +52,19 @@ LEAD_OUT_MM = 10.0
 #: Sweep lengths are whole multiples of this (mm): 0.06 mm is one simulator row at
 #: 30 mm/s; 6 mm keeps the set of lengths small.
 LENGTH_STEP_MM = 6.0
+#: The shortest sweep (mm): the offset model's calibration length. A shorter sweep leaves
+#: the ALS baseline too little background to bridge a peak (its prominence drops), so a
+#: short segment is swept as a line of this length centred on it.
+MIN_LENGTH_MM = 108.0
+
+
+def sweep_length_mm(observed_mm):
+    """The sweep length (mm) whose valid profile covers ``observed_mm`` of its axis: the
+    lead-in and lead-out added, rounded up to ``LENGTH_STEP_MM``, at least
+    ``MIN_LENGTH_MM`` (numpy or jax arrays)."""
+    xp = jnp if isinstance(observed_mm, jax.Array) else np
+    raw = LENGTH_STEP_MM * xp.ceil((observed_mm + LEAD_IN_MM + LEAD_OUT_MM) / LENGTH_STEP_MM)
+    return xp.maximum(raw, MIN_LENGTH_MM)
 
 
 class RigTime(NamedTuple):
@@ -156,7 +169,7 @@ def line_of(grid: AreaGrid, direction: str, j: int, lo: int, hi: int) -> Line:
         off, a, b = x0 + c * j, y0 + c * lo, y0 + c * hi
     else:
         off, a, b = y0 + c * j, x0 + c * lo, x0 + c * hi
-    length = LENGTH_STEP_MM * math.ceil((b - a + LEAD_IN_MM + LEAD_OUT_MM) / LENGTH_STEP_MM)
+    length = float(sweep_length_mm(np.float64(b - a)))
     extra = length - (b - a + LEAD_IN_MM + LEAD_OUT_MM)
     if direction == "lateral":
         start = a - LEAD_IN_MM - extra / 2
@@ -295,8 +308,7 @@ def plan(belief: Belief, tables: PlanTables, active: Bool[Array, " c"], *, grid_
         if repeats is not None:
             s = s / (1.0 + repeats[d])[None, :, None]
         obs_len = cell_mm * (hi - lo).astype(s.dtype)
-        length = LENGTH_STEP_MM * jnp.ceil((obs_len + LEAD_IN_MM + LEAD_OUT_MM)
-                                           / LENGTH_STEP_MM)
+        length = sweep_length_mm(obs_len)
         extra = length - (obs_len + LEAD_IN_MM + LEAD_OUT_MM)
         off = (x0 if d == 0 else y0) + cell_mm * j.astype(s.dtype)
         if d == 0:
