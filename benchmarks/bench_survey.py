@@ -9,6 +9,7 @@ the same computation (tests/survey_reference.py), in one run. Writes
 from __future__ import annotations
 
 import datetime
+import os
 import sys
 import time
 from pathlib import Path
@@ -76,6 +77,7 @@ def main():
         return jax.block_until_ready(area.update(s.belief, lik, ev))
 
     decide(), update()
+    load = os.getloadavg()[0]
     times = {"decision": [], "update": [], "numpy decision": []}
     for _ in range(5):
         for name, fn in (("decision", decide), ("update", update)):
@@ -95,6 +97,7 @@ def main():
         f"- date: {datetime.date.today().isoformat()}",
         f"- machine: {machine_description()}",
         "- command: `python benchmarks/bench_survey.py`",
+        f"- load average when the timing started: {load:.1f} (the machine is shared)",
         f"- area 100 x 80 mm, {n} cells of 2 mm, {DEPTHS.size} depths, {n_lines} candidate "
         "(line, stiffness) pairs",
         "",

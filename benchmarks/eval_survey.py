@@ -22,6 +22,7 @@ import argparse
 import datetime
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -194,7 +195,8 @@ def write_table(summary, args, wall_s, out: Path):
         f"- command: `python benchmarks/eval_survey.py --specimens {args.specimens} "
         f"--methods {args.methods} --seed {args.seed}`",
         f"- specimens: {args.specimens} (100 x 80 mm, 0-4 nodules >= 25 mm apart, depths "
-        f"2-8 mm, a quarter empty by draw), wall time {wall_s / 60:.1f} min",
+        f"2-8 mm, a quarter empty by draw), wall time {wall_s / 60:.1f} min, load average "
+        f"at the end {os.getloadavg()[0]:.1f} (the machine is shared)",
         "",
         "| method | precision | recall | F1 | empty declared empty | depth RMSE (mm) | "
         "depth bias (mm) | (x, y) RMSE (mm) | 90 % coverage | sweeps (mean / median) | "

@@ -48,6 +48,16 @@ REPEAT_MM = 2.0
 REPEAT_DISCOUNT = 0.5
 
 
+@functools.lru_cache(maxsize=16)
+def _jitted_plan(grid_shape, cell_mm, u0, offset_index, seg_lo, seg_hi, origin, rig):
+    """The jitted planner of one area layout (compiled once per layout and process)."""
+    arrays = lambda t: {k: np.asarray(v) for k, v in t}  # noqa: E731
+    return jax.jit(functools.partial(
+        plan, grid_shape=grid_shape, cell_mm=cell_mm, u0_index=u0,
+        offset_index=arrays(offset_index), seg_lo=arrays(seg_lo), seg_hi=arrays(seg_hi),
+        area_origin_mm=origin, rig=rig))
+
+
 def stiffness_level(lik: OffsetLikelihood, k_index: int) -> float:
     """Stiffness level ``k_index`` of the likelihood (Nm/rad), rounded to 1e-6 (the float32
     table holds 0.65 as 0.64999998)."""
@@ -110,10 +120,10 @@ class Surveyor:
         self.cands: Candidates = candidates(self.grid, np.asarray(lik.reach_mm))
         self.tables = plan_tables(lik)
         u0 = int(round(-float(lik.offsets_mm[0]) / cell_mm))
-        self._plan = jax.jit(functools.partial(
-            plan, grid_shape=self.grid.shape, cell_mm=float(cell_mm), u0_index=u0,
-            offset_index=self.cands.offset_index, seg_lo=self.cands.seg_lo,
-            seg_hi=self.cands.seg_hi, area_origin_mm=(x0, y0), rig=rig))
+        as_key = lambda d: tuple((k, tuple(int(v) for v in d[k])) for k in sorted(d))  # noqa: E731
+        self._plan = _jitted_plan(self.grid.shape, float(cell_mm), u0,
+                                  as_key(self.cands.offset_index), as_key(self.cands.seg_lo),
+                                  as_key(self.cands.seg_hi), (x0, y0), rig)
         self.stopped: str | None = None
 
     # ------------------------------------------------------------------------------
