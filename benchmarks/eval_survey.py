@@ -184,7 +184,7 @@ def figure(run, spec, path):
     plt.close(fig)
 
 
-def write_table(summary, args, wall_s, out: Path):
+def write_table(summary, args, wall_s, out: Path, n_done: int):
     from jaxpalp.io import machine_description as machine
 
     lines = [
@@ -194,7 +194,8 @@ def write_table(summary, args, wall_s, out: Path):
         f"- machine: {machine()}",
         f"- command: `python benchmarks/eval_survey.py --specimens {args.specimens} "
         f"--methods {args.methods} --seed {args.seed}`",
-        f"- specimens: {args.specimens} (100 x 80 mm, 0-4 nodules >= 25 mm apart, depths "
+        f"- specimens: {n_done} of {args.specimens} "
+        f"requested (100 x 80 mm, 0-4 nodules >= 25 mm apart, depths "
         f"2-8 mm, a quarter empty by draw), wall time {wall_s / 60:.1f} min, load average "
         f"at the end {os.getloadavg()[0]:.1f} (the machine is shared)",
         "",
@@ -251,15 +252,15 @@ def main(argv=None):
                 r["survey"]["p_map"] is not None:
             figure(r, spec, args.figure)
             fig_done = True
-        if (i + 1) % 10 == 0 or i + 1 == args.specimens:
-            summary = {m: metrics(runs, m) for m in methods}
-            (out / "survey.json").write_text(json.dumps(
-                {"summary": summary, "runs": [{k: v for k, v in r.items()} for r in runs]},
-                default=lambda o: None))
-            write_table(summary, args, time.perf_counter() - t0, out)
-            print(json.dumps({"done": i + 1, "summary": {
-                m: {k: v for k, v in s.items() if k != "reliability"}
-                for m, s in summary.items()}}), file=sys.stderr, flush=True)
+        # the table after every specimen: a run cut short still reports what it measured
+        summary = {m: metrics(runs, m) for m in methods}
+        (out / "survey.json").write_text(json.dumps(
+            {"summary": summary, "runs": [{k: v for k, v in r.items()} for r in runs]},
+            default=lambda o: None))
+        write_table(summary, args, time.perf_counter() - t0, out, len(runs))
+        print(json.dumps({"done": i + 1, "summary": {
+            m: {k: v for k, v in s.items() if k != "reliability"}
+            for m, s in summary.items()}}), file=sys.stderr, flush=True)
 
 
 if __name__ == "__main__":

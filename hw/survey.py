@@ -78,8 +78,9 @@ def check_plan_fits(surveyor: Surveyor, safety: SafetyLimits) -> None:
     c = surveyor.cands
     for d in ("lateral", "longitudinal"):
         js = c.offset_index[d]
-        for j in (js.min(), js.max()):
-            ln = line_of(surveyor.grid, d, int(j), int(c.seg_lo[d][0]), int(c.seg_hi[d][0]))
+        for j, lo, hi in ((j, lo, hi) for j in (js.min(), js.max())
+                          for lo, hi in zip(c.seg_lo[d], c.seg_hi[d], strict=True)):
+            ln = line_of(surveyor.grid, d, int(j), int(lo), int(hi))
             for x, y in (ln.start_xy, ln.end_xy):
                 (xa, xb), (ya, yb) = safety.x_range_mm, safety.y_range_mm
                 if not (xa <= x <= xb and ya <= y <= yb):

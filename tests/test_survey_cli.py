@@ -76,6 +76,17 @@ def test_survey_runs_logs_and_resumes_without_repeating(spec, tmp_path, capsys):
     recs = [json.loads(ln) for ln in (log / "records.jsonl").read_text().splitlines()]
     seqs = [r["sequence"] for r in recs if r["type"] == "sweep"]
     assert seqs == list(range(res["sweeps"]))  # none twice, none lost
+    # a crash after the last sweep's recording was written, before its sweep record:
+    # processed on resume from pending.json, not swept again
+    lines = (log / "records.jsonl").read_text().splitlines()
+    types = [json.loads(ln)["type"] for ln in lines]
+    last = max(i for i, t in enumerate(types) if t == "sweep")
+    assert json.loads((log / "pending.json").read_text())["sequence"] == res["sweeps"] - 1
+    (log / "records.jsonl").write_text("\n".join(lines[:last]) + "\n")
+    assert main(["survey", "--log", str(log), "--resume", "--json"]) == 0
+    captured = capsys.readouterr()
+    assert "processed now, not swept again" in captured.err
+    assert json.loads(captured.out.strip().splitlines()[-1]) == res
     # resuming a finished survey returns its result
     assert main(["survey", "--log", str(log), "--resume", "--json"]) == 0
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == res
