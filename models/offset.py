@@ -39,10 +39,10 @@ SD_FLOOR = 0.12
 #: How to make a model with the offset axis (the message of a refusal).
 HOW_TO_CALIBRATE = (
     "a survey needs a likelihood with the line's offset axis (schema "
-    f"{OFFSET_SCHEMA!r}): use the shipped one (omit --model), or calibrate one with the "
-    "offset protocol (every direction x stiffness x depth x offset over a phantom's "
-    "nodules and no-nodule sites: jaxpalp.sim.offset_campaign.plan_offset_sweeps lists its "
-    "sweeps) and fit it with models.offset.fit_offset_table (docs/survey.md, "
+    f"{OFFSET_SCHEMA!r}): use the shipped one (omit --model), make one in the simulator "
+    "with `jaxpalp survey --calibrate-offsets M.nc`, or run the offset protocol (every "
+    "direction x stiffness x depth x offset: jaxpalp.sim.offset_campaign.plan_offset_sweeps) "
+    "on a rig and fit it with models.offset.fit_offset_table (docs/survey.md, "
     "\"Calibrating the offset axis\")")
 
 

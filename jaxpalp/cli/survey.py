@@ -58,7 +58,14 @@ def add_arguments(p) -> None:
                         "and for the simulated rig its nodules and surface")
     p.add_argument("--area", type=_area, default=None, metavar="X0,X1,Y0,Y1",
                    help="the area to survey (mm)")
-    p.add_argument("--log", required=True, metavar="DIR", help="run log directory")
+    p.add_argument("--log", default=None, metavar="DIR", help="run log directory")
+    p.add_argument("--calibrate-offsets", default=None, metavar="OUT.nc",
+                   help="instead of surveying: run the offset protocol in the simulator "
+                        "(every direction x stiffness x depth x offset, --trials each, key "
+                        "--seed) and write the fitted offset model (the shipped one: --seed "
+                        "2027 --trials 8)")
+    p.add_argument("--trials", type=int, default=8, metavar="N",
+                   help="--calibrate-offsets: trials per (direction, stiffness, depth, offset)")
     p.add_argument("--model", default=None, metavar="M.nc",
                    help="offset likelihood (schema jaxpalp.offset_model; default: the shipped "
                         "one fitted on the simulator)")
@@ -111,8 +118,32 @@ def check_area(area, m) -> None:
                          f"[{oy:g}, {oy + sy:g}] mm, got {list(area)}")
 
 
+def _calibrate_offsets(args) -> int:
+    import jax
+
+    from jaxpalp.sim.offset_campaign import offset_campaign
+    from models.offset import fit_offset_table, save_offset_table
+
+    def progress(done, total):
+        print(f"offset campaign: {done}/{total} sweeps of a direction", file=sys.stderr,
+              flush=True)
+
+    obs = offset_campaign(jax.random.key(args.seed), n_trials=args.trials, progress=progress)
+    table = fit_offset_table(obs, meta={"source": f"jaxpalp.sim.offset_campaign.offset_campaign"
+                                                  f"(key({args.seed}), n_trials={args.trials})"})
+    save_offset_table(table, args.calibrate_offsets)
+    print(f"jaxpalp survey: offset model written to {args.calibrate_offsets} "
+          f"({obs.f_n.size} windows)", file=sys.stderr)
+    return 0
+
+
 def run(args) -> int:
     import json
+
+    if args.calibrate_offsets is not None:
+        return _calibrate_offsets(args)
+    if args.log is None:
+        raise ValueError("--log: expected a run log directory")
 
     from hw.rig import RigError
     from hw.runlog import RunLogBusy, read_log
