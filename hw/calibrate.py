@@ -1,4 +1,4 @@
-"""A calibration campaign on any rig: a :class:`jaxpalp.calibration_plan.CalibrationPlan`
+"""A calibration campaign on any rig: a :class:`jaxpalp.lab.calibration_plan.CalibrationPlan`
 run through the run log, resumable, ending in the ``jaxpalp.campaign`` netCDF.
 
 :func:`run_calibration` performs the plan's sweeps in order on a :class:`hw.rig.Rig`
@@ -40,9 +40,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from jaxpalp.calibration_plan import DEFAULT_OVERHEAD_S, CalibrationPlan, format_duration
 from jaxpalp.grid import DIRECTIONS
-from jaxpalp.phantom_map import PhantomMap
+from jaxpalp.lab.calibration_plan import DEFAULT_OVERHEAD_S, CalibrationPlan, format_duration
+from jaxpalp.lab.phantom_map import PhantomMap
 from jaxpalp.recording import SweepRecording
 from jaxpalp.sim.campaign_io import (
     CONDITIONS,
@@ -227,7 +227,7 @@ def run_calibration(
 
     Args:
         rig: the rig.
-        plan: the plan (:func:`jaxpalp.calibration_plan.make_plan`).
+        plan: the plan (:func:`jaxpalp.lab.calibration_design.make_plan`).
         log: the run log directory (new, or the one to resume).
         phantom: the phantom map the plan was made on (stored in the header).
         safety: limits checked for the whole plan first, then per command and recording.

@@ -7,7 +7,8 @@
    (:func:`hw.safety.check_command`: workspace, stiffness range, indentation, speed);
 2. the rig sets the stiffness, and the stiffness it reports must be the commanded one
    (a rig that sets another is refused: every sweep would be filed under the wrong level);
-3. the 0 mm indentation is found where the sweep starts elsewhere (:class:`hw.plan.ZeroHeight`);
+3. the 0 mm indentation is found where the sweep starts elsewhere
+   (:class:`hw.exploration.ZeroHeight`);
 4. the rig sweeps, and the recording must answer its command
    (:func:`hw.safety.check_returned`: direction, stiffness, commanded metadata, position
    and indentation streams, the force limit; a rig that replays another run by design,
@@ -38,7 +39,7 @@ from typing import NamedTuple
 from jaxpalp.recording import SweepRecording
 
 from .errors import RigError, RigProtocolError, RigTimeout
-from .plan import ZeroHeight
+from .exploration import ZeroHeight
 from .rig import Rig, SweepCommand
 from .runlog import RunLog, jsonable
 from .safety import SafetyAbort, SafetyLimits, check_command, check_recording, check_returned
