@@ -2,7 +2,7 @@
 GP level-set search + Algorithm 1, on the same simulated specimens, with the same
 likelihood, signal pipeline and rig-time accounting.
 
-Each specimen (:func:`jaxpalp.sim.specimen.random_specimen`, 100 x 80 mm, a quarter
+Each specimen (:func:`jaxpalp.lab.specimen.random_specimen`, 100 x 80 mm, a quarter
 without a nodule, fresh surface relief) is surveyed by every method; every sweep is a raw
 trace of the simulator through the line profile. Per method: nodule-level precision,
 recall and F1 (a found nodule matches a true one within 5 mm, one to one, nearest first),
@@ -30,8 +30,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxpalp.phantom_map import to_sim_phantom
-from jaxpalp.sim.specimen import random_specimen, simulate_line
+from jaxpalp.lab.phantom_map import to_sim_phantom
+from jaxpalp.lab.specimen import random_specimen, simulate_line
 from jaxpalp.survey import Surveyor
 from jaxpalp.survey import belief as area
 from jaxpalp.survey.baselines import gp_level_set, raster

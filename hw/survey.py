@@ -28,8 +28,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
-from jaxpalp.sim.specimen import Line
 from jaxpalp.survey import Step, Surveyor
+from jaxpalp.survey.line import Line
 
 from .executor import Aborted, SweepExecutor
 from .rig import Rig, SweepCommand

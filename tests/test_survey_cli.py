@@ -10,8 +10,8 @@ import pytest
 
 from jaxpalp.cli import main
 from jaxpalp.cli.palpate import _plan, _region
-from jaxpalp.phantom_map import from_dict, save_map
-from jaxpalp.sim.specimen import random_specimen
+from jaxpalp.lab.phantom_map import from_dict, save_map
+from jaxpalp.lab.specimen import random_specimen
 
 
 @pytest.fixture(scope="module")
@@ -95,7 +95,7 @@ def test_survey_runs_logs_and_resumes_without_repeating(spec, tmp_path, capsys):
 def test_palpate_region_places_the_plan():
     import argparse
 
-    from hw.plan import ExplorationPlan
+    from hw.exploration import ExplorationPlan
 
     a = argparse.Namespace(longitudinal_zero="start", region=None)
     assert _plan(ExplorationPlan, a) == ExplorationPlan(longitudinal_zero="start")

@@ -1,4 +1,4 @@
-"""Survey specimens and the line profile's peaks: jaxpalp.sim.specimen and
+"""Survey specimens and the line profile's peaks: jaxpalp.lab.specimen and
 jaxpalp.signal.peaks against scipy.signal.find_peaks / peak_prominences."""
 
 from __future__ import annotations
@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from scipy import signal as sps
 
-from jaxpalp.phantom_map import from_dict, to_sim_phantom
+from jaxpalp.lab.phantom_map import from_dict, to_sim_phantom
+from jaxpalp.lab.specimen import check_separation, random_specimen, simulate_line
 from jaxpalp.signal.peaks import (
     LineProfile,
     find_peaks,
@@ -18,7 +19,7 @@ from jaxpalp.signal.peaks import (
     line_profile,
     window_observation,
 )
-from jaxpalp.sim.specimen import Line, check_separation, random_specimen, simulate_line
+from jaxpalp.survey.line import Line
 
 
 @pytest.mark.parametrize("seed", range(12))

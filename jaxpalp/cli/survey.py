@@ -145,12 +145,12 @@ def run(args) -> int:
     if args.log is None:
         raise ValueError("--log: expected a run log directory")
 
-    from hw.rig import RigError
+    from hw.errors import RigError
     from hw.runlog import RunLogBusy, read_log
     from hw.safety import SafetyLimits
     from hw.survey import resume, run_survey
-    from jaxpalp.phantom_map import load_map
-    from jaxpalp.sim.specimen import check_separation
+    from jaxpalp.lab.phantom_map import load_map
+    from jaxpalp.lab.specimen import check_separation
 
     out = sys.stderr if args.json else sys.stdout
 
@@ -216,7 +216,7 @@ def _make_rig(o: dict, m, limits):
     rig = o["rig"]
     if rig == "sim":
         from hw.simrig import SimRig
-        from jaxpalp.phantom_map import to_sim_phantom
+        from jaxpalp.lab.phantom_map import to_sim_phantom
 
         return SimRig(seed=o["seed"], model="physics", safety=limits,
                       tissue_id=m.tissue_id or "sim-ecoflex-00-10", phantom=to_sim_phantom(m))

@@ -34,7 +34,7 @@ from ..signal.process import SignalParams
 from .campaign import _batched, _fold_keys
 from .phantom import ecoflex_phantom, random_surface
 from .probe import vlm_probe
-from .sweep import default_protocol
+from .protocol import default_protocol
 
 #: Where along the sweep (mm from its start) the nodule lies: drawn uniformly in this
 #: range, so the table holds the baseline's behaviour anywhere along a line.

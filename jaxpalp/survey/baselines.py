@@ -29,9 +29,9 @@ import numpy as np
 
 from .. import belief as core_belief
 from ..signal.peaks import find_peaks, line_profile
-from ..sim.specimen import Line
 from .belief import depth_interval
 from .likelihood import OffsetLikelihood, cell_log_lik
+from .line import Line
 from .planner import (
     DEFAULT_RIG_TIME,
     DEFAULT_THRESHOLDS,

@@ -37,9 +37,9 @@ from jax.nn import log_sigmoid
 from jaxtyping import Array, Bool, Float, Int
 
 from ..belief import Belief
-from ..sim.specimen import Line
 from .belief import AreaGrid
 from .likelihood import OffsetLikelihood
+from .line import Line
 
 #: Gauss-Hermite nodes and weights (probabilists', normalised) of I(z; N).
 GH_NODES = 10

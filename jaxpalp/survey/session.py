@@ -25,9 +25,9 @@ import numpy as np
 
 from ..grid import DIRECTIONS
 from ..signal.peaks import line_profile, window_observation
-from ..sim.specimen import Line
 from . import belief as area
 from .likelihood import OffsetLikelihood, check_offset_likelihood
+from .line import Line
 from .planner import (
     DEFAULT_RIG_TIME,
     DEFAULT_THRESHOLDS,

@@ -2,7 +2,7 @@
 sweeps along any line over them.
 
 A specimen is an ordinary phantom map (schema ``jaxpalp.phantom``, see
-:mod:`jaxpalp.phantom_map`): an area to examine (``area_mm`` = x0, x1, y0, y1), the
+:mod:`jaxpalp.lab.phantom_map`): an area to examine (``area_mm`` = x0, x1, y0, y1), the
 phantom around it with a margin wide enough for the probe's palm and the sweeps'
 lead-in, nodules whose whole sphere lies inside the area, at least
 ``min_separation_mm`` apart centre to centre, and the simulator's surface relief from
@@ -11,20 +11,23 @@ phantom (the layer's thickness is shielded by the nearest one,
 :func:`jaxpalp.sim.phantom.layer_thickness_mm`), so a sweep that crosses two nodules or
 passes beside one is simulated as such.
 
-A :class:`Line` is one sweep of a survey: a direction, the fixed coordinate of its tip
-edge (x for a lateral sweep along +y, y for a longitudinal sweep along -x), where along its
-axis it starts and how long it is. :func:`simulate_line` runs it at trace level.
+A :class:`jaxpalp.survey.line.Line` is one sweep of a survey (a direction, the fixed
+coordinate of its tip edge, where along its axis it starts, its length);
+:func:`simulate_line` runs it at trace level and :func:`survey_specimen` runs a whole
+survey (:class:`jaxpalp.survey.Surveyor`) on a simulated specimen.
 """
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+import time
 
+import jax
 import numpy as np
 
-from ..grid import check_direction
-from ..phantom_map import Nodule, PhantomMap, from_dict
+from ..survey.line import Line
+from ..survey.session import Surveyor
+from .phantom_map import Nodule, PhantomMap, from_dict, to_sim_phantom
 
 #: The paper's nodule: a 16 mm sphere.
 SPECIMEN_NODULE_DIAMETER_MM = 16.0
@@ -32,54 +35,6 @@ SPECIMEN_NODULE_DIAMETER_MM = 16.0
 #: sweep's palm reaches about 35 mm behind its tip edge and its joint 51 mm; sweeps run
 #: past the area's ends by their lead-in.
 SPECIMEN_MARGIN_MM = (70.0, 40.0, 40.0, 40.0)
-
-
-class Line(NamedTuple):
-    """One survey sweep line (mm, stage frame).
-
-    Attributes:
-        direction: "lateral" (the tip edge at x = ``offset_mm``, moving along +y) or
-            "longitudinal" (the tip edge at y = ``offset_mm``, moving along -x).
-        offset_mm: the fixed coordinate of the tip edge (x lateral, y longitudinal).
-        start_mm: where the sweep starts along its axis (y lateral, x longitudinal).
-        length_mm: the sweep's length (mm).
-    """
-
-    direction: str
-    offset_mm: float
-    start_mm: float
-    length_mm: float
-
-    @property
-    def sign(self) -> float:
-        """+1 (lateral, along +y) or -1 (longitudinal, along -x, tip trailing)."""
-        return 1.0 if self.direction == "lateral" else -1.0
-
-    @property
-    def start_xy(self) -> tuple[float, float]:
-        """The commanded start (x, y) of the tip edge (mm)."""
-        if self.direction == "lateral":
-            return (float(self.offset_mm), float(self.start_mm))
-        return (float(self.start_mm), float(self.offset_mm))
-
-    @property
-    def end_xy(self) -> tuple[float, float]:
-        """Where the tip edge ends (x, y) (mm)."""
-        s = float(self.start_mm) + self.sign * float(self.length_mm)
-        if self.direction == "lateral":
-            return (float(self.offset_mm), s)
-        return (s, float(self.offset_mm))
-
-    def check(self, where: str = "line") -> Line:
-        """Return the line if valid, else raise ``ValueError`` naming the field."""
-        check_direction(self.direction, f"{where}.direction")
-        for name in ("offset_mm", "start_mm", "length_mm"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise ValueError(f"{where}.{name}: expected a finite number (mm), got {v!r}")
-        if self.length_mm <= 0:
-            raise ValueError(f"{where}.length_mm: expected > 0 mm, got {self.length_mm!r}")
-        return self
 
 
 def random_specimen(
@@ -176,7 +131,7 @@ def simulate_line(key, phantom, line: Line, stiffness: float, *, probe=None,
 
     Args:
         key: PRNG key.
-        phantom: the simulator's phantom (``jaxpalp.phantom_map.to_sim_phantom``).
+        phantom: the simulator's phantom (``jaxpalp.lab.phantom_map.to_sim_phantom``).
         line: the sweep line.
         stiffness: joint stiffness (Nm/rad).
         probe: the probe (default ``vlm_probe(stiffness=stiffness)``).
@@ -187,8 +142,9 @@ def simulate_line(key, phantom, line: Line, stiffness: float, *, probe=None,
     Returns:
         The ``SweepRecording``.
     """
-    from .probe import vlm_probe
-    from .sweep import default_protocol, simulate_sweep
+    from ..sim.probe import vlm_probe
+    from ..sim.protocol import default_protocol
+    from ..sim.sweep import simulate_sweep
 
     line.check()
     proto = default_protocol(line.direction, length_mm=float(line.length_mm),
@@ -196,3 +152,36 @@ def simulate_line(key, phantom, line: Line, stiffness: float, *, probe=None,
     pr = vlm_probe(stiffness=stiffness) if probe is None else probe._replace(
         stiffness=np.float32(stiffness))
     return simulate_sweep(key, phantom, pr, proto, line.start_xy, tissue_id=tissue_id)
+
+
+def survey_specimen(specimen: PhantomMap, surveyor: Surveyor, key, *, on_step=None) -> dict:
+    """Run ``surveyor`` on a simulated specimen until it stops.
+
+    Args:
+        specimen: the specimen's phantom map (its surface from ``simulation``).
+        surveyor: a fresh :class:`Surveyor` over the area.
+        key: PRNG key; sweep i uses ``fold_in(key, i)``.
+        on_step: optional ``on_step(i, step, info_nats)`` after each sweep.
+
+    Returns:
+        :meth:`Surveyor.result` plus ``"compute_s"`` (wall time of planning and updates).
+    """
+    phantom = to_sim_phantom(specimen)
+    i = 0
+    t_plan = 0.0
+    while True:
+        t0 = time.perf_counter()
+        step = surveyor.next()
+        t_plan += time.perf_counter() - t0
+        if step.line is None:
+            break
+        rec = simulate_line(jax.random.fold_in(key, i), phantom, step.line, step.stiffness)
+        t0 = time.perf_counter()
+        info = surveyor.observe(step, rec)
+        t_plan += time.perf_counter() - t0
+        if on_step is not None:
+            on_step(i, step, info)
+        i += 1
+    out = surveyor.result()
+    out["compute_s"] = round(t_plan, 2)
+    return out
