@@ -104,3 +104,15 @@ def test_palpate_region_places_the_plan():
     assert p.region_x_mm == 55.0 and p.region_y_mm + 0.5 * p.lateral_length_mm == 40.0
     with pytest.raises(argparse.ArgumentTypeError, match="X,Y"):
         _region("55")
+
+
+def test_a_safety_abort_ends_the_survey_with_its_record(spec, tmp_path, capsys):
+    log = tmp_path / "log"
+    rc = main(["survey", "--phantom", str(spec / "spec.json"), "--area", "0,40,0,30",
+               "--log", str(log), "--max-force", "0.5", "--json"])
+    assert rc == 3
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["stopped"] == "aborted" and res["sweeps"] == 0
+    recs = [json.loads(ln) for ln in (log / "records.jsonl").read_text().splitlines()]
+    assert [r["type"] for r in recs] == ["abort", "result"]
+    assert recs[0]["cause"] == "force_limit"
