@@ -72,6 +72,7 @@ nav:
       - The rig link: rig.md
       - Live view and MCAP: view.md
       - ROS 2 and Foxglove: ros2.md
+      - Surveying a specimen: survey.md
       - Tactile localisation: tactile.md
       - Distributed evaluation: distributed.md
       - Evaluation: evaluation.md
