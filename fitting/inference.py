@@ -16,15 +16,11 @@ is compared with the mean of the chunk two before it, and the fit stops when it 
 by less than ``tol`` nats per observation and chunk *or* by less than twice the standard
 error of that difference (from the spread of the two chunks' per-step losses; the ELBO
 estimates of successive steps are nearly independent Monte Carlo draws around the trend).
-A loss that went *up* stops it too. A fixed tolerance alone sits at that noise on a whole
-campaign (chunk-to-chunk differences of +-5e-4 nats per observation once converged,
-against ``tol`` = 2e-4), so whether it fired was chance, and the fit often ran to its
-budget; on a few-shot transfer (25-50 rows) ``tol`` is far below the noise and never
-fired. The lag of two chunks doubles the trend seen against the same noise: with a lag
-of one, a transfer whose far tissue drifts steadily through a Student-t population
-(about 1 nat per 250-step chunk, chunk-mean standard errors of 0.4 nats) stopped after
-1000 steps with its offset 60 % short of the truth; with the lag of two it runs on while
-the drift lasts.
+A loss that went *up* stops it too. A fixed tolerance alone would sit at the ELBO's own
+noise on a whole campaign and far below it on a few-shot transfer; the standard-error term
+makes the rule fire on the trend, not on chance, and the lag of two chunks doubles the
+trend seen against the same noise, so a slow steady drift (a far tissue moving through a
+heavy-tailed population) is not stopped early.
 
 NUTS: :func:`nuts_sampler` builds the ``MCMC`` object (compiled once per model when the
 caller caches it, ``jit_model_args=True``); :func:`run_nuts` runs it and returns the draws

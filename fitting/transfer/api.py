@@ -24,12 +24,11 @@ from models.site import SiteFit, site_fit_of, with_site_fit
 
 from .._prepare import cell_counts, interactive, provenance
 from ..config import POPULATION_SVI, TRANSFER_NUTS, TRANSFER_SVI, NUTSConfig, SVIConfig
-from ..inference import GUIDES
 from .hierarchy import fit_tissues
 from .inputs import MIN_SWEEPS, check_compatible
 from .population import check_populations, population_of
 
-__all__ = ["GUIDES", "METHODS", "POPULATION_METHODS", "learn_population", "transfer"]
+__all__ = ["METHODS", "POPULATION_METHODS", "learn_population", "transfer"]
 
 METHODS = ("svi", "nuts")
 #: How :func:`learn_population` learns a population prior: the joint hierarchical fit
