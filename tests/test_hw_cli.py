@@ -98,4 +98,5 @@ def test_palpate_rejects_a_bad_rig_spec(tmp_path, capsys):
     from jaxpalp.cli import main
 
     assert main(["palpate", "--rig", "serial:/dev/tty0", "--log", str(tmp_path / "x")]) == 2
-    assert "--rig: expected sim, replay:PATH or zmq:ENDPOINT" in capsys.readouterr().err
+    assert "--rig: expected sim, replay:PATH, zmq:ENDPOINT or ros2:NAMESPACE, got 'serial:" in \
+        capsys.readouterr().err
