@@ -173,6 +173,19 @@ class SafetyLimits:
 DEFAULT_SAFETY = SafetyLimits()
 
 
+def check_client_limits(watchdog_s, safety) -> None:
+    """Raise a ValueError naming the argument unless ``watchdog_s`` is a finite number > 0
+    (or None) and ``safety`` a :class:`SafetyLimits` (or None): the options every rig
+    client takes (``hw.zmq.client``, ``hw.ros2.client``)."""
+    if watchdog_s is not None and not (isinstance(watchdog_s, int | float)
+                                       and math.isfinite(watchdog_s) and watchdog_s > 0):
+        raise ValueError(f"watchdog_s: expected a finite number > 0 s or None, got "
+                         f"{watchdog_s!r}")
+    if safety is not None and not isinstance(safety, SafetyLimits):
+        raise ValueError(f"safety: expected a SafetyLimits or None, got "
+                         f"{type(safety).__name__}")
+
+
 def in_stiffness_range(stiffness_nm_per_rad: float, limits: SafetyLimits) -> bool:
     """Whether a joint stiffness (Nm/rad) lies in the limits' range (1e-9 tolerance)."""
     lo, hi = limits.stiffness_range_nm_per_rad

@@ -46,6 +46,7 @@ from ..safety import (
     DEFAULT_SAFETY,
     SafetyAbort,
     SafetyLimits,
+    check_client_limits,
     check_command,
     force_exceedance,
     force_limit_detail,
@@ -112,13 +113,7 @@ class Ros2Rig:
         if not (isinstance(timeout_s, int | float) and math.isfinite(timeout_s)
                 and timeout_s > 0):
             raise ValueError(f"timeout_s: expected a finite number > 0 s, got {timeout_s!r}")
-        if watchdog_s is not None and not (isinstance(watchdog_s, int | float)
-                                           and math.isfinite(watchdog_s) and watchdog_s > 0):
-            raise ValueError(f"watchdog_s: expected a finite number > 0 s or None, got "
-                             f"{watchdog_s!r}")
-        if safety is not None and not isinstance(safety, SafetyLimits):
-            raise ValueError(f"safety: expected a SafetyLimits or None, got "
-                             f"{type(safety).__name__}")
+        check_client_limits(watchdog_s, safety)
         self.timeout_s = float(timeout_s)
         self.watchdog_s = None if watchdog_s is None else float(watchdog_s)
         self.beat_s = max(0.01, min(1.0, min(self.timeout_s, self.watchdog_s or 1e9) / 4))

@@ -36,7 +36,13 @@ from jaxpalp.recording import SweepRecording
 
 from ..errors import RigError, RigProtocolError, RigTimeout
 from ..rig import RigStatus, SweepCommand
-from ..safety import ABORT_CAUSES, DEFAULT_SAFETY, SafetyAbort, SafetyLimits
+from ..safety import (
+    ABORT_CAUSES,
+    DEFAULT_SAFETY,
+    SafetyAbort,
+    SafetyLimits,
+    check_client_limits,
+)
 from . import import_pyzmq
 from .protocol import (
     DEFAULT_ENDPOINT,
@@ -95,13 +101,7 @@ class ZmqRig:
             raise ValueError(f"timeout_s: expected > 0 s, got {timeout_s!r}")
         if int(retries) < 0:
             raise ValueError(f"retries: expected >= 0, got {retries!r}")
-        if watchdog_s is not None and not (isinstance(watchdog_s, int | float)
-                                           and math.isfinite(watchdog_s) and watchdog_s > 0):
-            raise ValueError(f"watchdog_s: expected a finite number > 0 s or None, got "
-                             f"{watchdog_s!r}")
-        if safety is not None and not isinstance(safety, SafetyLimits):
-            raise ValueError(f"safety: expected a SafetyLimits or None, got "
-                             f"{type(safety).__name__}")
+        check_client_limits(watchdog_s, safety)
         self.endpoint = endpoint
         self.timeout_s = float(timeout_s)
         self.retries = int(retries)
