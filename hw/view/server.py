@@ -33,6 +33,7 @@ from pathlib import Path
 from urllib.parse import parse_qs, urlparse
 
 from .state import LogFollower, state, writer_holds_lock
+from .survey import SurveyReplay
 
 #: The page's files (served from the package, nothing else).
 STATIC = {"index.html": "text/html; charset=utf-8", "view.js": "text/javascript; charset=utf-8",
@@ -102,6 +103,10 @@ class ViewServer:
         port: TCP port (0: any free one).
         host: address to bind (default loopback only).
         wait: accept a directory that holds no log yet (the page says "waiting").
+        make_surveyor: for a survey's log, builds its :class:`jaxpalp.survey.Surveyor`
+            from the log's header (``jaxpalp.cli.survey.surveyor_of_header``), whose
+            replay of the logged sweeps gives the page's P(nodule) map
+            (:class:`hw.view.survey.SurveyReplay`); None: the page has no map.
 
     Raises:
         FileNotFoundError: no run log there (unless ``wait``).
@@ -110,8 +115,9 @@ class ViewServer:
     """
 
     def __init__(self, log: str | os.PathLike, port: int = DEFAULT_PORT,
-                 host: str = "127.0.0.1", *, wait: bool = False):
+                 host: str = "127.0.0.1", *, wait: bool = False, make_surveyor=None):
         self.path = Path(log)
+        self.replay = SurveyReplay(self.path, make_surveyor)
         self.follower = LogFollower(self.path, wait=wait)
         if not (isinstance(port, int) and 0 <= port < 65536):
             raise ValueError(f"port: expected an integer in [0, 65535], got {port!r}")
@@ -141,7 +147,7 @@ class ViewServer:
         key = (snap.version, writer_holds_lock(self.path))
         with self._state_lock:
             if self._state is None or self._state[0] != key:
-                self._state = (key, {**state(snap, self.path, key[1]),
+                self._state = (key, {**state(snap, self.path, key[1], self.replay),
                                      "key": f"{key[0]}/{key[1]}"})
             return self._state[1]
 

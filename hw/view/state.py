@@ -18,7 +18,8 @@ P(d), information gain, compute time), P(d) after each sweep with its Eq. 5 esti
 status; for a calibration, progress, the rig time left
 (:meth:`jaxpalp.lab.calibration_plan.CalibrationPlan.sweep_s` of the sweeps not logged) and
 the logged prominences per direction, stiffness and condition. Plain Python and numpy: no
-JAX.
+JAX. A survey's state is :func:`hw.view.survey.survey_state` (its P(nodule) map replays
+the logged sweeps through the survey belief, which loads JAX).
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from ..calibrate import LOG_KIND as CALIBRATION_KIND
 from ..rig import SweepCommand
 from ..runlog import HEADER_FILE, LOCK_FILE, RECORDS_FILE, RunLogWarning, read_log
 from ..safety import ABORT_CAUSES
+from .survey import SURVEY_KIND, SurveyReplay, survey_state
 
 #: Central mass of the credible interval drawn on the P(d) bar chart (Fig. 14A).
 INTERVAL_MASS = 0.9
@@ -144,23 +146,34 @@ def writer_holds_lock(path: str | os.PathLike) -> bool | None:
 
 
 def log_kind(header: dict | None) -> str:
-    """"calibration" for a ``hw.calibrate`` log, "session" for a palpation session."""
-    return "calibration" if header and header.get("kind") == CALIBRATION_KIND else "session"
+    """"calibration" for a ``hw.calibrate`` log, "survey" for a ``hw.survey`` log,
+    "session" for a palpation session."""
+    kind = (header or {}).get("kind")
+    if kind == CALIBRATION_KIND:
+        return "calibration"
+    return "survey" if kind == SURVEY_KIND else "session"
 
 
-def state(snap: Snapshot, path: str | os.PathLike = "", writing: bool | None = None) -> dict:
-    """The page's JSON for a snapshot (a session's or a calibration's).
+def state(snap: Snapshot, path: str | os.PathLike = "", writing: bool | None = None,
+          replay: SurveyReplay | None = None) -> dict:
+    """The page's JSON for a snapshot (a session's, a calibration's or a survey's).
 
     ``writing``: whether a process has the log open (:func:`writer_holds_lock`); a log
     that has not ended and that no process writes is "stopped" (crashed, interrupted or
     stopped: resume it to go on), not "running". None: unknown (taken as running).
+    ``replay``: a survey's belief replay (:class:`hw.view.survey.SurveyReplay`; its
+    P(nodule) map), None for no map.
     """
     base = {"version": snap.version, "log": str(path), "read_unix_s": snap.read_unix_s,
             "corrupt": snap.corrupt, "error": snap.error, "writing": writing}
     if snap.header is None:
         return {**base, "kind": "waiting", "status": {"state": "waiting"}}
-    if log_kind(snap.header) == "calibration":
+    kind = log_kind(snap.header)
+    if kind == "calibration":
         out = {**base, **calibration_state(snap.header, snap.records)}
+    elif kind == "survey":
+        out = {**base, **survey_state(snap.header, snap.records, replay,
+                                      _status(snap.records))}
     else:
         out = {**base, **session_state(snap.header, snap.records)}
     if writing is False and out["status"]["state"] == "running":

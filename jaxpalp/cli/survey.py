@@ -105,6 +105,13 @@ def _surveyor(o: dict):
                     expected_nodules=o["expected_nodules"], budget_s=budget)
 
 
+def surveyor_of_header(header: dict):
+    """A fresh surveyor from a survey log's header (its stored options): what
+    ``--resume`` and the live view's map replay the logged sweeps through."""
+    o = header["options"]
+    return _surveyor(dict(o, area=tuple(o["area"])))
+
+
 def check_area(area, m) -> None:
     """Raise ``ValueError`` for an area that is not inside the phantom map, or narrower
     than :data:`MIN_AREA_MM`."""
@@ -175,8 +182,7 @@ def run(args) -> int:
     view = _view(args)
     try:
         if args.resume:
-            res = resume(args.log, rig, lambda h: _surveyor(dict(h["options"], area=tuple(
-                h["options"]["area"]))), progress=emit)
+            res = resume(args.log, rig, surveyor_of_header, progress=emit)
         else:
             emit(f"jaxpalp survey: rig {rig.describe()['kind']}, area {list(o['area'])}, "
                  f"{s.grid.cx_mm.size} cells, log {args.log}")
@@ -207,7 +213,7 @@ def _view(args):
         return None
     from hw.view import ViewServer
 
-    view = ViewServer(args.log, 8765, wait=True).start()
+    view = ViewServer(args.log, 8765, wait=True, make_surveyor=surveyor_of_header).start()
     print(f"jaxpalp survey: live view {view.url}", file=sys.stderr, flush=True)
     return view
 

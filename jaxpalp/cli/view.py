@@ -1,4 +1,5 @@
-"""``jaxpalp view``: a live browser page of a run log (a session or a calibration).
+"""``jaxpalp view``: a live browser page of a run log (a session, a calibration or a
+survey).
 
 ::
 
@@ -7,8 +8,10 @@
 
 Serves :class:`hw.view.ViewServer` until Ctrl-C and prints its URL. The page follows the
 log as it is appended (another process's session, a resume) and shows a finished one the
-same way. Exit 2 (``jaxpalp COMMAND: error: ...``) for a directory that is not a run log,
-a log of another schema version or corrupt before its last line, or a port in use.
+same way; a survey's P(nodule) map replays the logged sweeps through the survey's belief
+(``jaxpalp.cli.survey.surveyor_of_header``). Exit 2 (``jaxpalp COMMAND: error: ...``)
+for a directory that is not a run log, a log of another schema version or corrupt before
+its last line, or a port in use.
 ``--foxglove`` publishes the log to Foxglove instead (:class:`hw.foxglove.FoxgloveServer`:
 the Foxglove SDK's WebSocket server, the ``foxglove`` extra), following it the same way.
 """
@@ -17,7 +20,7 @@ from __future__ import annotations
 
 import sys
 
-HELP = "a live browser page of a run log (session or calibration)"
+HELP = "a live browser page of a run log (session, calibration or survey)"
 
 
 def add_arguments(p) -> None:
@@ -39,7 +42,9 @@ def run(args) -> int:
         return _foxglove(args)
     from hw.view import ViewServer
 
-    server = ViewServer(args.log, args.port, args.host)
+    from .survey import surveyor_of_header
+
+    server = ViewServer(args.log, args.port, args.host, make_surveyor=surveyor_of_header)
     print(f"jaxpalp view: {server.url} (log {args.log}; Ctrl-C stops)", flush=True)
     if args.open:
         import webbrowser

@@ -81,7 +81,7 @@ function drawStatus(s) {
   if (k === "stopped") text += " (no process is writing the log: resume it to go on)";
   if (s.status.resumed) text += `, resumed ${s.status.resumed}x`;
   st.textContent = text;
-  document.getElementById("kind").textContent = s.kind === "calibration" ? "calibration" : "palpation session";
+  document.getElementById("kind").textContent = { calibration: "calibration", survey: "survey" }[s.kind] || "palpation session";
   document.getElementById("log").textContent = s.log;
   const last = s.status.last_record_unix_s;
   document.getElementById("updated").textContent = last ? "last record " + new Date(last * 1000).toLocaleTimeString() : "";
@@ -361,6 +361,104 @@ function drawCalibration(s) {
   }
 }
 
+// P(nodule) from white (0) through amber to dark red (1)
+function pColor(p) {
+  const stops = [[0, [255, 255, 255]], [0.5, [255, 179, 0]], [1, [183, 28, 28]]];
+  let i = 0;
+  while (i < stops.length - 2 && p > stops[i + 1][0]) i++;
+  const [a, ca] = stops[i], [b, cb] = stops[i + 1];
+  const t = Math.min(Math.max((p - a) / (b - a), 0), 1);
+  return "rgb(" + ca.map((c, j) => Math.round(c + t * (cb[j] - c))).join(",") + ")";
+}
+
+function drawSurvey(s) {
+  const [x0, x1, y0, y1] = s.area_mm;
+  document.getElementById("survey-area").textContent = `x ${x0} to ${x1} mm, y ${y0} to ${y1} mm`;
+  const n = s.sweeps.length;
+  const budget = s.budget_s === null ? "no budget" : `budget ${fmt(s.budget_s, 0)} s`;
+  const last = s.sweeps.length ? s.sweeps[s.sweeps.length - 1] : null;
+  const sum = document.getElementById("survey-summary");
+  sum.dataset.sweeps = n; sum.dataset.rigTime = s.rig_time_s; sum.dataset.stopped = s.stopped || "";
+  sum.textContent = `${n} sweeps; rig time ${fmt(s.rig_time_s, 0)} s (${budget})` +
+    (last && last.undecided_cells !== null ? `; ${last.undecided_cells} cells undecided` : "") +
+    `; ${s.found.length} nodule(s)` + (s.stopped ? `; stopped: ${s.stopped}` : "");
+  const nb = document.querySelector("#nodules tbody");
+  nb.textContent = "";
+  s.found.forEach((f, i) => {
+    const tr = document.createElement("tr");
+    cell(tr, "nodule", String(i + 1));
+    cell(tr, "x", f.x_mm, 1); cell(tr, "y", f.y_mm, 1); cell(tr, "depth", f.depth_mm, 2);
+    cell(tr, "interval", `${fmt(f.interval_mm[0], 1)} to ${fmt(f.interval_mm[1], 1)}`);
+    cell(tr, "p_nodule", f.p_nodule, 4);
+    nb.appendChild(tr);
+  });
+  const tb = document.querySelector("#survey-sweeps tbody");
+  tb.textContent = "";
+  for (const r of s.sweeps) {
+    const tr = document.createElement("tr");
+    tr.dataset.sequence = r.sequence;
+    cell(tr, "sweep", String(r.sweep)); cell(tr, "direction", r.direction);
+    cell(tr, "offset", r.offset_mm, 1); cell(tr, "stiffness", r.stiffness_nm_per_rad, 2);
+    cell(tr, "planned", r.planned_information_nats, 3); cell(tr, "info_gain", r.information_nats, 2);
+    cell(tr, "undecided", r.undecided_cells, 0); cell(tr, "found", r.found, 0);
+    cell(tr, "rig_time", r.rig_time_s, 0);
+    tb.appendChild(tr);
+  }
+  drawMap(s);
+}
+
+function drawMap(s) {
+  const svg = clear(document.getElementById("pmap"));
+  const title = document.getElementById("map-title");
+  const [x0, x1, y0, y1] = s.area_mm;
+  const c = s.cell_mm || 2;
+  const box = { l: 55, r: 840, t: 10, b: 480 };
+  // equal scales in x and y over the area's cells
+  let xa = x0 - c / 2, xb = x1 + c / 2, ya = y0 - c / 2, yb = y1 + c / 2;
+  const k = Math.min((box.r - box.l) / (xb - xa), (box.b - box.t) / (yb - ya));
+  box.r = box.l + k * (xb - xa); box.t = box.b - k * (yb - ya);
+  const x = scale(xa, xb, box.l, box.r), y = scale(ya, yb, box.b, box.t);
+  const m = s.map;
+  if (m) {
+    title.textContent = `after sweep ${m.sweep}`;
+    title.dataset.sweep = m.sweep;
+    const g = el("g", { class: "cells" }, svg);
+    m.p.forEach((row, i) => row.forEach((p, j) => {
+      const cx = m.x_mm[j], cy = m.y_mm[i];
+      el("rect", { x: x(cx - c / 2), y: y(cy + c / 2), width: k * c + 0.3, height: k * c + 0.3,
+        fill: pColor(p), "data-p": String(p), "data-i": i, "data-j": j }, g);
+    }));
+  } else {
+    title.textContent = s.map_error ? `(no map: ${s.map_error})` : "(no sweep yet)";
+    title.dataset.sweep = 0;
+    el("rect", { x: box.l, y: box.t, width: box.r - box.l, height: box.b - box.t, fill: "#fafafa", stroke: "#ddd" }, svg);
+  }
+  // the swept lines (tip edge), clipped to the area; the last one highlighted
+  const clip = el("clipPath", { id: "area-clip" }, svg);
+  el("rect", { x: box.l, y: box.t, width: box.r - box.l, height: box.b - box.t }, clip);
+  const lg = el("g", { "clip-path": "url(#area-clip)" }, svg);
+  s.sweeps.forEach((r, i) => {
+    const lastOne = i === s.sweeps.length - 1;
+    el("line", { x1: x(r.start_mm[0]), y1: y(r.start_mm[1]), x2: x(r.end_mm[0]), y2: y(r.end_mm[1]),
+      stroke: lastOne ? "#000" : DIR_COLOR[r.direction], "stroke-width": lastOne ? 3.5 : 1.5,
+      opacity: lastOne ? 1 : 0.6, class: lastOne ? "swept last" : "swept", "data-sequence": r.sequence }, lg);
+  });
+  s.found.forEach((f, i) => {
+    el("circle", { cx: x(f.x_mm), cy: y(f.y_mm), r: 8 * k, fill: "none", stroke: "#1b5e20", "stroke-width": 2, class: "found" }, svg);
+    el("text", { x: x(f.x_mm) + 8 * k + 3, y: y(f.y_mm) + 4, class: "lbl" }, svg,
+      `${i + 1}: ${fmt(f.depth_mm, 1)} mm (${fmt(f.interval_mm[0], 1)}-${fmt(f.interval_mm[1], 1)})`);
+  });
+  axes(svg, x, y, box, "x (mm); lines: the sweeps' tip edge (black: the last); circles: nodules found (16 mm)", "y (mm)");
+  // colour bar
+  const bx = box.r + 30, bw = 16;
+  for (let t = 0; t < 50; t++) {
+    const p = t / 49;
+    el("rect", { x: bx, y: y(ya) - (p * (box.b - box.t)) - (box.b - box.t) / 50, width: bw, height: (box.b - box.t) / 49 + 0.5, fill: pColor(p) }, svg);
+  }
+  for (const p of [0, 0.5, 1]) el("text", { x: bx + bw + 4, y: box.b - p * (box.b - box.t) + 4, class: "lbl" }, svg, String(p));
+  el("text", { x: bx - 6, y: box.b + 18, class: "lbl" }, svg, "P(nodule)");
+}
+
 async function poll() {
   try {
     const resp = await fetch("/api/state?since=" + encodeURIComponent(version));
@@ -379,9 +477,12 @@ async function poll() {
         drawStatus(s);
         document.getElementById("session").hidden = s.kind !== "session";
         document.getElementById("calibration").hidden = s.kind !== "calibration";
+        document.getElementById("survey").hidden = s.kind !== "survey";
         if (s.kind === "session") {
           drawTable(s); drawHeat(s); drawPd(s); drawKlk(s); drawPlan(s);
           maybeTactile(s).catch(() => {});
+        } else if (s.kind === "survey") {
+          drawSurvey(s);
         } else {
           drawCalibration(s);
         }
