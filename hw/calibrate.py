@@ -9,7 +9,9 @@ checked again, the stiffness the rig reports checked against the commanded one, 
 indentation re-detected where the start changes, the recording checked against its
 command and the force limit), processed by the signal pipeline (``jaxpalp.signal.process``)
 as it arrives, written durably (:meth:`hw.runlog.RunLog.save_recording`) and only then
-logged as a ``sweep`` record with its cell, features, quality flags and recording reference.
+logged as a ``sweep`` record with its cell, features, quality flags and recording reference;
+a sweep of the offset protocol (design ``offsets``, :mod:`jaxpalp.lab.offset_protocol`)
+also with its window observations (``windows``: the survey's offset calibration).
 
 The log's header holds the plan (its sweeps and SHA-256 fingerprint), the phantom map,
 the safety limits and the rig's description. ``resume=True`` reopens the log (a
@@ -26,7 +28,10 @@ a resume performs it again. A rig failure or a Ctrl-C is logged (cause ``rig_tim
 
 :func:`campaign_from_log` builds the campaign Dataset
 (:func:`jaxpalp.sim.campaign_io.build_campaign`) from a log, complete or partial
-(unmeasured cells NaN, ``valid`` False, ``sequence`` -1).
+(unmeasured cells NaN, ``valid`` False, ``sequence`` -1); for an offset campaign,
+:func:`offset_observations_from_log` gathers its windows
+(:class:`jaxpalp.sim.offset_campaign.OffsetObservations`, what
+``models.offset.fit_offset_table`` fits).
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from jaxpalp.grid import DIRECTIONS
+from jaxpalp.lab.calibration_design import is_offset_design
 from jaxpalp.lab.calibration_plan import DEFAULT_OVERHEAD_S, CalibrationPlan, format_duration
 from jaxpalp.lab.phantom_map import PhantomMap
 from jaxpalp.recording import SweepRecording
@@ -157,8 +163,9 @@ class _Campaign:
     (:class:`hw.executor.SweepExecutor`), then its features and record."""
 
     def __init__(self, rig: Rig, plan: CalibrationPlan, log: RunLog, safety: SafetyLimits,
-                 process, overhead_s: float, bar):
-        self.plan, self.log = plan, log
+                 process, overhead_s: float, bar, phantom: PhantomMap | None = None):
+        self.plan, self.log, self.phantom = plan, log, phantom
+        self.offsets = is_offset_design(plan.design)
         self.process, self.overhead_s, self.bar = process, overhead_s, bar
         self.executor = SweepExecutor(rig, log, safety, _emitter(bar))
 
@@ -183,6 +190,10 @@ class _Campaign:
     def _record(self, s, cmd: SweepCommand, zero: float, rec: SweepRecording) -> None:
         """Features first, then the recording durably, then its record."""
         out = sweep_features(rec, self.process)
+        if self.offsets:
+            from jaxpalp.lab.offset_protocol import sweep_windows
+
+            out["windows"] = jsonable(sweep_windows(s, self.phantom, rec, self.plan.seed))
         ref = self.log.save_recording(cmd.sequence, rec)
         self.log.append({
             "type": "sweep", "sequence": cmd.sequence, "time_unix_s": time.time(),
@@ -270,7 +281,7 @@ def run_calibration(
         bar = _progress_bar(progress, len(plan), len(done))
         try:
             status, abort = _Campaign(rig, plan, runlog, safety, process, overhead_s,
-                                      bar).loop(todo, stop_after)
+                                      bar, phantom).loop(todo, stop_after)
         finally:
             if bar is not None:
                 bar.close()
@@ -310,6 +321,26 @@ def campaign_from_log(log: str | Path):
     header, records, _ = read_log(log)
     check_log_header(header)
     return campaign_from_records(header, records, str(log))
+
+
+def offset_observations_from_log(log: str | Path):
+    """The window observations of an offset campaign's log (complete or partial):
+    :class:`jaxpalp.sim.offset_campaign.OffsetObservations`, one row per covered window.
+
+    Raises:
+        ValueError: not a calibration log, or not one of the offset protocol (named).
+        FileNotFoundError: no run log there.
+    """
+    from jaxpalp.lab.offset_protocol import observations_from_records
+
+    from .runlog import read_log
+
+    header, records, _ = read_log(log)
+    check_log_header(header)
+    if not is_offset_design(header["plan"]["design"]):
+        raise ValueError(f"log.plan.design: expected the offset protocol ('offsets[:T[,E]]'),"
+                         f" got {header['plan']['design']!r}")
+    return observations_from_records(records)
 
 
 def _geometry(plan: dict, phantom: dict):

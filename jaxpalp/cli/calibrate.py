@@ -3,7 +3,8 @@
 ::
 
     jaxpalp calibrate --rig sim|replay:PATH|zmq:ENDPOINT|ros2:NAMESPACE --phantom MAP.json
-                      --protocol paper|few-shot:N|sites:S,R [--stiffness K,K,...]
+                      --protocol paper|few-shot:N|sites:S,R|offsets[:T[,E]]
+                      [--stiffness K,K,...]
                       [--conditions d2,...] [--seed N] [--block-by-stiffness]
                       --log DIR --out CAMPAIGN.nc [--resume] [--dry-run] [--collect]
     jaxpalp calibrate --plan PLAN.json --phantom MAP.json --log DIR --out CAMPAIGN.nc
@@ -19,6 +20,14 @@ campaign of ``--log``: options not given are the log's, options given must match
 ``--collect`` writes the campaign of ``--log`` as it stands (a partial one has NaN where
 nothing was measured) without sweeping. Without ``--phantom``, the shipped map of the
 simulator's calibration phantom (``jaxpalp.lab.phantom_map.default_map``).
+
+``--protocol offsets[:T[,E]]`` is the survey's offset protocol
+(:mod:`jaxpalp.lab.offset_protocol`: lines at every E-th protocol offset from the map's
+nodules, T trials each, and over its empty sites; stiffness levels default to
+``jaxpalp.sim.offset_campaign.CAL_STIFFNESSES``); each sweep record holds its window
+observations, and ``--out`` / ``--collect`` write them as an offset campaign (schema
+``jaxpalp.offset_campaign``) that ``jaxpalp fit --offsets`` fits the survey's offset
+model from.
 
 Exit codes: 0 completed (campaign written), 3 stopped by a safety abort (resume after
 looking), 1 rig error, 2 bad input (nothing moved), 130 interrupted (resume).
@@ -124,8 +133,13 @@ def _plan(args, phantom, header: dict | None = None):
         return _saved_plan(args, phantom, header)
     limits = safety(args)
     ks = _floats(args.stiffness, "--stiffness")
+    if ks is None:
+        from jaxpalp.lab.calibration_design import is_offset_design
+        from jaxpalp.sim.offset_campaign import CAL_STIFFNESSES
+
+        ks = CAL_STIFFNESSES if is_offset_design(args.protocol) else PAPER_STIFFNESSES
     return make_plan(
-        phantom, args.protocol, stiffnesses=PAPER_STIFFNESSES if ks is None else ks,
+        phantom, args.protocol, stiffnesses=ks,
         conditions=_names(args.conditions), directions=_names(args.directions),
         seed=args.seed, block_by_stiffness=bool(args.block_by_stiffness),
         stiffness_range=limits.stiffness_range_nm_per_rad, length_mm=args.length,
@@ -166,7 +180,16 @@ def make_rig(args, phantom):
 
 
 def _dry_run(args, plan, overhead: float) -> int:
+    from jaxpalp.lab.calibration_design import is_offset_design, parse_design
+
     print(plan.describe(overhead))
+    if is_offset_design(plan.design):
+        from jaxpalp.lab.offset_protocol import offsets_of
+
+        t, every = parse_design(plan.design)[1]
+        for d in plan.directions:
+            print(f"  {d} offsets (mm): {', '.join(f'{u:g}' for u in offsets_of(d, every))}; "
+                  f"{t} trials each per stiffness and depth, {2 * t} over the empty sites")
     if args.list:
         for s in plan.sweeps:
             print(f"{s.sequence:5d} {s.direction:12s} K={s.stiffness:<5g} {s.condition:4s} "
@@ -178,12 +201,35 @@ def _dry_run(args, plan, overhead: float) -> int:
     return 0
 
 
+def _save_offsets(log, out) -> None:
+    """Write the offset campaign (its windows) of ``log`` to ``out``."""
+    from hw.calibrate import offset_observations_from_log
+    from hw.runlog import read_log
+    from jaxpalp.sim.offset_campaign import save_offset_observations
+
+    header, records, _ = read_log(log)
+    obs = offset_observations_from_log(log)
+    n = len([r for r in records if r["type"] == "sweep"])
+    plan = header["plan"]
+    save_offset_observations(obs, out, {
+        "design": plan["design"], "seed": int(plan["seed"]), "phantom": plan["phantom"],
+        "plan_fingerprint": header["plan_fingerprint"], "rig": header["rig"].get("kind", ""),
+        "n_sweeps": n, "n_planned": len(plan["sweeps"])})
+    print(f"saved {out}: {obs.f_n.size} windows of {n} of {len(plan['sweeps'])} "
+          "sweeps (offset campaign)")
+
+
 def _collect(args) -> int:
     from hw.calibrate import campaign_from_log
+    from hw.runlog import read_log
+    from jaxpalp.lab.calibration_design import is_offset_design
     from jaxpalp.sim.campaign_io import save_campaign
 
     if not args.out:
         raise ValueError("--collect: expected --out CAMPAIGN.nc")
+    if is_offset_design(read_log(args.log)[0].get("plan", {}).get("design", "")):
+        _save_offsets(args.log, args.out)
+        return 0
     ds = campaign_from_log(args.log)
     save_campaign(ds, args.out)
     print(f"saved {args.out}: {ds.attrs['n_raw_kept']} of {ds.attrs['n_planned']} sweeps "
@@ -265,8 +311,12 @@ def run(args) -> int:
     print(f"jaxpalp calibrate: {res.done} of {res.total} sweeps logged in {args.log}")
     if args.out:
         from hw.calibrate import campaign_from_log
+        from jaxpalp.lab.calibration_design import is_offset_design
         from jaxpalp.sim.campaign_io import save_campaign
 
+        if is_offset_design(plan.design):
+            _save_offsets(args.log, args.out)
+            return 0
         ds = campaign_from_log(args.log)
         save_campaign(ds, args.out)
         n_flag = int((ds["quality"] != 0).sum())
@@ -285,8 +335,11 @@ def add_arguments(p) -> None:
     p.add_argument("--phantom", default=None, metavar="MAP.json",
                    help="the phantom map (schema jaxpalp.phantom; default: the shipped map "
                         "of the simulator's calibration phantom)")
-    p.add_argument("--protocol", default=None, metavar="paper|few-shot:N|sites:S,R",
-                   help="the design (default paper: 3,750 sweeps with the 15 levels)")
+    p.add_argument("--protocol", default=None,
+                   metavar="paper|few-shot:N|sites:S,R|offsets[:T[,E]]",
+                   help="the design (default paper: 3,750 sweeps with the 15 levels; "
+                        "offsets: the survey's offset protocol, T trials (default 8) at "
+                        "every E-th offset (default 1))")
     p.add_argument("--plan", default=None, metavar="PLAN.json",
                    help="run a saved plan (schema jaxpalp.calibration_plan: --dry-run "
                         "--save-plan, or jaxpalp transfer --plan N --plan-out) instead of "

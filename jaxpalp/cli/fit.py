@@ -10,15 +10,48 @@ calibrate --protocol sites:S,R``, S, R >= 2) also gets its site effect fitted fr
 repeats (:func:`fitting.site.fit_campaign_site_effect`) and stored in the model file, where
 ``palpate --model`` finds it; ``--site-effect none`` skips it. Without such repeats (a CSV,
 or the paper's protocol) the model has none, and the command says how to get one.
+
+``jaxpalp fit --offsets CAMPAIGN.nc --out OFFSETS.nc`` fits the survey's offset model
+instead (:func:`models.offset.fit_offset_table`, schema ``jaxpalp.offset_model``, what
+``jaxpalp survey --model`` takes) from an offset campaign's windows (``jaxpalp calibrate
+--protocol offsets --out CAMPAIGN.nc``, schema ``jaxpalp.offset_campaign``).
 """
 
 from __future__ import annotations
 
-HELP = "fit likelihood models on a calibration (CSV or campaign .nc)"
+HELP = "fit likelihood models on a calibration (CSV or campaign .nc), or an offset model"
+
+
+def _fit_offsets(args) -> int:
+    """``--offsets``: the offset table of an offset campaign, saved; one line per
+    direction."""
+    from jaxpalp.grid import DIRECTIONS
+    from jaxpalp.sim.offset_campaign import load_offset_observations
+    from models.offset import fit_offset_table, save_offset_table
+
+    if args.calibration is not None:
+        raise ValueError(f"--offsets: fits the offset campaign alone; got a CALIBRATION "
+                         f"{args.calibration!r} as well (drop it)")
+    obs = load_offset_observations(args.offsets)
+    table = fit_offset_table(obs, meta={"source": f"jaxpalp fit --offsets {args.offsets}"})
+    save_offset_table(table, args.out)
+    for d in DIRECTIONS:
+        u = table.offsets_mm[d]
+        print(f"{d}: {int((obs.direction == DIRECTIONS.index(d)).sum())} windows, "
+              f"{table.stiffnesses.size} stiffness level(s), depths "
+              f"{', '.join(f'{v:g}' for v in table.depths_mm)} mm, {u.size} offsets "
+              f"{u.min():g} .. {u.max():g} mm")
+    print(f"saved {args.out} (schema jaxpalp.offset_model: jaxpalp survey --model)")
+    return 0
 
 
 def run(args) -> int:
     """``jaxpalp fit``: fit, save, and print one line per direction."""
+    if args.offsets is not None:
+        return _fit_offsets(args)
+    if args.calibration is None:
+        raise ValueError("CALIBRATION: expected a calibration CSV or campaign netCDF (or "
+                         "--offsets CAMPAIGN.nc)")
     from fitting import data, diagnostics, persist
     from fitting.config import FIT_NUTS, FIT_SVI
     from fitting.nuts import fit_nuts
@@ -105,9 +138,12 @@ def add_arguments(p) -> None:
     from jaxpalp.families import FAMILIES
 
     p.description = __doc__.splitlines()[0]
-    p.add_argument("calibration", metavar="CALIBRATION",
+    p.add_argument("calibration", metavar="CALIBRATION", nargs="?", default=None,
                    help="tidy CSV (direction,stiffness_nm_per_rad,depth_mm,prominence_n) "
                         "or campaign netCDF")
+    p.add_argument("--offsets", default=None, metavar="CAMPAIGN.nc",
+                   help="fit the survey's offset model (schema jaxpalp.offset_model) from "
+                        "an offset campaign (calibrate --protocol offsets --out) instead")
     p.add_argument("--out", required=True, metavar="MODEL.nc", help="where to save the model")
     p.add_argument("--method", choices=("svi", "nuts"), default="svi")
     p.add_argument("--family", choices=FAMILIES, default=None,

@@ -12,6 +12,10 @@ Designs (``design`` strings, as ``jaxpalp calibrate --protocol`` takes them):
 * ``"sites:S,R"``: S sweep lines per condition and direction, R repeats on each: what
   lets a model separate the error shared by repeated sweeps of one site from the
   sweep-to-sweep error (trial = site x R + repeat).
+* ``"offsets[:T[,E]]"``: the survey's offset protocol (:mod:`jaxpalp.lab.offset_protocol`):
+  lines at every E-th of the protocol's offsets from each nodule condition's nodules, T
+  trials each (default 8, E = 1), and 2T over the empty sites, per direction and
+  stiffness; its sweeps are ``jaxpalp.sim.offset_campaign.OFFSET_SWEEP_MM`` long.
 * explicit cells (:func:`plan_from_cells`): a list of (direction, condition, stiffness),
   one sweep each, placed as the few-shot design places its sweeps (one site per
   condition and direction, a repeated cell the next trial); what a chosen design, such as
@@ -60,7 +64,8 @@ INDENTATION_MM = {"lateral": 25.0, "longitudinal": 4.0}
 
 
 def parse_design(design: str) -> tuple[str, tuple[int, ...]]:
-    """("paper", ()), ("few-shot", (N,)) or ("sites", (S, R)) from a design string.
+    """("paper", ()), ("few-shot", (N,)), ("sites", (S, R)) or ("offsets", (T, E)) from a
+    design string.
 
     Raises:
         ValueError: naming ``protocol``, for anything else.
@@ -73,8 +78,20 @@ def parse_design(design: str) -> tuple[str, tuple[int, ...]]:
     m = re.fullmatch(r"sites:(\d+),(\d+)", str(design))
     if m and int(m.group(1)) >= 1 and int(m.group(2)) >= 1:
         return "sites", (int(m.group(1)), int(m.group(2)))
-    raise ValueError(f"protocol: expected 'paper', 'few-shot:N' (N >= 1) or 'sites:S,R' "
-                     f"(S, R >= 1), got {design!r}")
+    m = re.fullmatch(r"offsets(?::(\d+)(?:,(\d+))?)?", str(design))
+    if m:
+        from .offset_protocol import DEFAULT_TRIALS
+
+        t, e = int(m.group(1) or DEFAULT_TRIALS), int(m.group(2) or 1)
+        if t >= 1 and e >= 1:
+            return "offsets", (t, e)
+    raise ValueError(f"protocol: expected 'paper', 'few-shot:N' (N >= 1), 'sites:S,R' "
+                     f"(S, R >= 1) or 'offsets[:T[,E]]' (T, E >= 1), got {design!r}")
+
+
+def is_offset_design(design: str) -> bool:
+    """Whether a design string is the offset protocol (``offsets[:T[,E]]``)."""
+    return str(design) == "offsets" or str(design).startswith("offsets:")
 
 
 def condition_of_depth(depth_mm: float) -> str | None:
@@ -177,14 +194,16 @@ def make_plan(
 
     Args:
         phantom: the phantom map.
-        design: "paper", "few-shot:N" or "sites:S,R" (module docstring).
+        design: "paper", "few-shot:N", "sites:S,R" or "offsets[:T[,E]]" (module
+            docstring).
         stiffnesses: the levels (Nm/rad), within ``stiffness_range``; sorted.
         conditions: campaign conditions (default: every one the map offers).
         directions: which directions to sweep.
         seed: the order's seed.
         block_by_stiffness: keep each level's sweeps together (levels in random order).
         stiffness_range: the probe's range (Nm/rad).
-        length_mm, speed_mm_per_s: the sweep (mm, mm/s).
+        length_mm, speed_mm_per_s: the sweep (mm, mm/s); the offset protocol's sweeps
+            are ``OFFSET_SWEEP_MM`` long whatever ``length_mm``.
         indentation_mm: per direction (default: the paper's 25 / 4 mm).
 
     Raises:
@@ -192,8 +211,19 @@ def make_plan(
             the range, a condition the map does not offer, or lines the map lacks.
     """
     kind, nums = parse_design(design)
+    if kind == "offsets":
+        from .offset_protocol import check_offset_conditions
+
+        offered = list(condition_targets(phantom))
+        check_offset_conditions(phantom, offered if conditions is None else conditions)
     ks, conds, dirs, targets = _check_axes(phantom, stiffnesses, conditions, directions,
                                            stiffness_range)
+    if kind == "offsets":
+        from .offset_protocol import offset_plan
+
+        return offset_plan(phantom, str(design), *nums, ks, conds, dirs, targets, seed,
+                           block_by_stiffness, speed_mm_per_s,
+                           dict(INDENTATION_MM, **(indentation_mm or {})))
     cells = _design_cells(kind, nums, ks, conds, dirs)
     return _place(phantom, str(design), kind, nums, cells, ks, conds, dirs, targets, seed,
                   block_by_stiffness, length_mm, speed_mm_per_s, indentation_mm)

@@ -17,7 +17,10 @@ site of one random surface), through the line profile, and returns the observati
 
 ``models.offset.fit_offset_table`` turns them into the survey's likelihood
 p_K(F | d, u) (:mod:`jaxpalp.survey.likelihood`). A lab runs the same protocol on its
-rig with a phantom map (:func:`plan_offset_sweeps` lists the sweeps).
+rig with a phantom map (:func:`plan_offset_sweeps` lists the sweeps; ``jaxpalp calibrate
+--protocol offsets`` runs them, :mod:`jaxpalp.lab.offset_protocol`), and
+:func:`save_offset_observations` / :func:`load_offset_observations` keep the observations
+as netCDF (schema ``jaxpalp.offset_campaign``, version 1: one row per window).
 """
 
 from __future__ import annotations
@@ -52,6 +55,10 @@ CAL_STIFFNESSES = (0.65, 0.68, 0.76, 0.94)
 NEAR_RANGE_MM = (6.0, 24.0)
 #: Background windows per sweep without a nodule (mm from the start).
 NONE_QUERIES_MM = (24.0, 44.0, 64.0, 84.0)
+OBS_SCHEMA = "jaxpalp.offset_campaign"
+OBS_SCHEMA_VERSION = 1
+#: The per-window variables of the file (``OffsetObservations`` fields).
+OBS_VARS = ("direction", "stiffness", "depth_mm", "offset_mm", "kind", "f_n", "delta_mm")
 
 
 class OffsetObservations(NamedTuple):
@@ -195,3 +202,60 @@ def offset_campaign(key, *, n_trials: int = 8, stiffnesses=CAL_STIFFNESSES,
                               depth_mm=a[:, 2], offset_mm=a[:, 3], kind=a[:, 4].astype(int),
                               f_n=a[:, 5], delta_mm=a[:, 6],
                               half_window_mm=float(half_window_mm), cell_mm=float(cell_mm))
+
+
+def save_offset_observations(obs: OffsetObservations, path, attrs: dict | None = None) -> None:
+    """Write offset-campaign observations as netCDF (atomically; schema
+    ``jaxpalp.offset_campaign``): one row per window, ``attrs`` as provenance."""
+    import os
+    from pathlib import Path
+
+    import xarray as xr
+
+    path = Path(path)
+    ds = xr.Dataset({v: (("window",), np.asarray(getattr(obs, v))) for v in OBS_VARS},
+                    attrs={"schema": OBS_SCHEMA, "schema_version": OBS_SCHEMA_VERSION,
+                           "half_window_mm": float(obs.half_window_mm),
+                           "cell_mm": float(obs.cell_mm),
+                           "directions": ",".join(DIRECTIONS), **(attrs or {})})
+    tmp = path.with_name(path.name + ".tmp")
+    ds.to_netcdf(tmp, engine="h5netcdf")
+    os.replace(tmp, path)
+
+
+def load_offset_observations(path) -> OffsetObservations:
+    """Read observations written by :func:`save_offset_observations`.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: not netCDF, or another schema (a ``jaxpalp.campaign`` of the
+            prominence protocols, say) or version, or missing variables (named).
+    """
+    from pathlib import Path
+
+    import xarray as xr
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such offset campaign file")
+    try:
+        ds = xr.open_dataset(path, engine="h5netcdf").load()
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: not a netCDF file ({e})") from e
+    if ds.attrs.get("schema") != OBS_SCHEMA:
+        raise ValueError(f"{path}: schema: expected {OBS_SCHEMA!r} (the windows of `jaxpalp "
+                         f"calibrate --protocol offsets --out`), got "
+                         f"{ds.attrs.get('schema', 'none')!r}")
+    if int(ds.attrs.get("schema_version", -1)) != OBS_SCHEMA_VERSION:
+        raise ValueError(f"{path}: schema_version: expected {OBS_SCHEMA_VERSION}, got "
+                         f"{ds.attrs.get('schema_version')}")
+    missing = [v for v in OBS_VARS if v not in ds]
+    if missing:
+        raise ValueError(f"{path}: expected the variables {list(OBS_VARS)}, missing {missing}")
+    g = {v: np.asarray(ds[v].values) for v in OBS_VARS}
+    return OffsetObservations(
+        direction=g["direction"].astype(int), stiffness=g["stiffness"].astype(np.float64),
+        depth_mm=g["depth_mm"].astype(np.float64), offset_mm=g["offset_mm"].astype(np.float64),
+        kind=g["kind"].astype(int), f_n=g["f_n"].astype(np.float64),
+        delta_mm=g["delta_mm"].astype(np.float64),
+        half_window_mm=float(ds.attrs["half_window_mm"]), cell_mm=float(ds.attrs["cell_mm"]))
