@@ -15,7 +15,11 @@
   recording's clock. Their log time is that clock when it is a Unix time (> 1e9 s), else
   the clock shifted so the last force sample falls at the record's ``time_unix_s`` (a
   recording is logged right after it ends). ``force_block=N`` packs N force samples per
-  message (arrays), for a smaller file.
+  message (arrays), for a smaller file;
+* ``/jaxpalp/survey_map`` (a survey's log, given ``make_surveyor``): the P(nodule) map
+  after each sweep (``sequence``, ``sweep``, ``shape`` (ny, nx), the cell centres
+  ``x_mm`` / ``y_mm``, ``p`` row-major), replayed from the logged sweeps as the live view
+  replays them (:class:`hw.view.survey.SurveyReplay`), at its ``survey`` record's time.
 
 Every recording is read through :func:`hw.runlog.load_recording` (name and SHA-256
 checked); NaN samples become null. The ``mcap`` package is the ``mcap`` extra
@@ -36,7 +40,7 @@ from .runlog import RECORD_TYPES, load_recording, read_log
 #: Topic of each record type, and of the header and the raw streams.
 TOPICS = {**{t: f"/jaxpalp/{t}" for t in RECORD_TYPES}, "session": "/jaxpalp/session",
           "force": "/jaxpalp/force", "position": "/jaxpalp/position",
-          "tactile": "/jaxpalp/tactile"}
+          "tactile": "/jaxpalp/tactile", "survey_map": "/jaxpalp/survey_map"}
 _NUM = {"type": ["number", "null"]}
 _SCHEMAS = {
     "force": {"sequence": {"type": "integer"}, "t_s": {"type": "number"},
@@ -49,6 +53,11 @@ _SCHEMAS = {
                  "y_mm": _NUM},
     "tactile": {"sequence": {"type": "integer"}, "t_s": {"type": "number"},
                 "taxels": {"type": "array", "items": _NUM}},
+    "survey_map": {"sequence": {"type": "integer"}, "sweep": {"type": "integer"},
+                   "shape": {"type": "array", "items": {"type": "integer"}},
+                   "x_mm": {"type": "array", "items": {"type": "number"}},
+                   "y_mm": {"type": "array", "items": {"type": "number"}},
+                   "p": {"type": "array", "items": {"type": "number"}}},
 }
 
 
@@ -143,13 +152,16 @@ def _streams(out: _Out, rec, sequence: int, anchor_s: float) -> None:
 
 
 def export_mcap(log: str | os.PathLike, out_path: str | os.PathLike, *,
-                force_block: int = 1) -> dict[str, int]:
-    """Write a run log (session or calibration) and its raw streams to an MCAP file.
+                force_block: int = 1, make_surveyor=None) -> dict[str, int]:
+    """Write a run log (session, calibration or survey) and its raw streams to an MCAP file.
 
     Args:
         log: the run log directory.
         out_path: the MCAP file to write (replaced).
         force_block: force samples per ``/jaxpalp/force`` message (1: one per sample).
+        make_surveyor: for a survey's log, builds its surveyor from the header
+            (``jaxpalp.cli.survey.surveyor_of_header``): the ``/jaxpalp/survey_map``
+            topic; None: no map.
 
     Returns:
         Messages written per topic.
@@ -170,7 +182,8 @@ def export_mcap(log: str | os.PathLike, out_path: str | os.PathLike, *,
     tmp = out_path.with_name(out_path.name + ".tmp")
     try:
         with open(tmp, "wb") as fh:
-            out = _write(Writer(fh), log, header, records, force_block)
+            maps = _survey_maps(log, header, records, make_surveyor)
+            out = _write(Writer(fh), log, header, records, force_block, maps)
         os.replace(tmp, out_path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -178,7 +191,29 @@ def export_mcap(log: str | os.PathLike, out_path: str | os.PathLike, *,
     return dict(out.counts)
 
 
-def _write(writer, log, header: dict, records: list[dict], force_block: int) -> _Out:
+def _survey_maps(log, header: dict, records: list[dict], make_surveyor) -> dict[int, bytes]:
+    """{sequence: the ``/jaxpalp/survey_map`` message after that sweep} of a survey log."""
+    from .view.survey import SURVEY_KIND, SurveyReplay
+
+    if make_surveyor is None or header.get("kind") != SURVEY_KIND:
+        return {}
+    done = {r["sequence"] for r in records if r["type"] == "survey"}
+    sweeps = [r for r in records if r["type"] == "sweep" and r["sequence"] in done]
+    replay = SurveyReplay(log, make_surveyor)
+    maps = replay.maps(header, sweeps)
+    g = replay.grid()
+    out = {}
+    for i, (r, m) in enumerate(zip(sweeps, maps, strict=True)):
+        ny, nx = m.shape
+        out[r["sequence"]] = json.dumps({
+            "sequence": r["sequence"], "sweep": i + 1, "shape": [ny, nx],
+            "x_mm": [float(v) for v in g.cx_mm[:nx]], "y_mm": [float(v) for v in g.cy_mm[::nx]],
+            "p": [float(v) for v in m.ravel()]}, allow_nan=False).encode()
+    return out
+
+
+def _write(writer, log, header: dict, records: list[dict], force_block: int,
+           maps: dict[int, bytes] | None = None) -> _Out:
     writer.start(profile="", library="jaxpalp")
     out = _Out(writer, force_block)
     t = float(header.get("created_unix_s") or 0.0)
@@ -186,6 +221,8 @@ def _write(writer, log, header: dict, records: list[dict], force_block: int) -> 
     for r in records:
         t = float(r.get("time_unix_s") or t)
         out.put(r["type"], _ns(t), json.dumps(r, allow_nan=False).encode())
+        if r["type"] == "survey" and maps and r["sequence"] in maps:
+            out.put("survey_map", _ns(t), maps[r["sequence"]])
         ref = r.get("recording") if r["type"] in ("sweep", "abort") else None
         if ref is not None:
             _streams(out, load_recording(log, ref), int(r["sequence"]), t)

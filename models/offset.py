@@ -3,7 +3,8 @@ offset campaign, saved as netCDF, and turned into the core's arrays.
 
 :func:`fit_offset_table` takes the observations of an offset campaign (simulated:
 :func:`jaxpalp.sim.offset_campaign.offset_campaign`; or measured on a rig with the same
-protocol, :func:`jaxpalp.sim.offset_campaign.plan_offset_sweeps`) and estimates, per
+protocol, ``jaxpalp calibrate --protocol offsets``: :mod:`jaxpalp.lab.offset_protocol`)
+and estimates, per
 direction, stiffness, calibrated depth and offset, the mean and standard deviation of
 z = log(F + eps) (Gaussian moments, the sd shrunk toward the cell's neighbours in u and
 floored), the fraction of windows whose maximum lies at the nodule, the background's and
@@ -40,10 +41,9 @@ SD_FLOOR = 0.12
 HOW_TO_CALIBRATE = (
     "a survey needs a likelihood with the line's offset axis (schema "
     f"{OFFSET_SCHEMA!r}): use the shipped one (omit --model), make one in the simulator "
-    "with `jaxpalp survey --calibrate-offsets M.nc`, or run the offset protocol (every "
-    "direction x stiffness x depth x offset: jaxpalp.sim.offset_campaign.plan_offset_sweeps) "
-    "on a rig and fit it with models.offset.fit_offset_table (docs/survey.md, "
-    "\"Calibrating the offset axis\")")
+    "with `jaxpalp survey --calibrate-offsets M.nc`, or run the offset protocol on a rig "
+    "(`jaxpalp calibrate --protocol offsets --out CAMPAIGN.nc`) and fit it with `jaxpalp fit "
+    "--offsets CAMPAIGN.nc --out M.nc` (docs/survey.md, \"Calibrating the offset axis\")")
 
 
 @dataclass(frozen=True)

@@ -139,3 +139,18 @@ def test_the_page_draws_the_map_lines_and_nodules(survey_log):
         page.screenshot(path=str(log.parent / "survey_view.png"))
         assert errors == []
         b.close()
+
+
+def test_export_publishes_the_map_after_each_sweep(survey_log, tmp_path, capsys):
+    reader = pytest.importorskip("mcap.reader", reason="the mcap extra is not installed")
+    log, maps = survey_log
+    out = tmp_path / "s.mcap"
+    assert main(["export", str(log), "--mcap", str(out), "--force-block", "1000"]) == 0
+    assert "/jaxpalp/survey_map" in capsys.readouterr().out
+    with open(out, "rb") as fh:
+        got = [json.loads(m.data) for _, ch, m in reader.make_reader(fh).iter_messages()
+               if ch.topic == "/jaxpalp/survey_map"]
+    assert [g["sweep"] for g in got] == list(range(1, len(maps) + 1))
+    for g, m in zip(got, maps, strict=True):
+        assert g["shape"] == list(m.shape)
+        np.testing.assert_array_equal(np.asarray(g["p"]).reshape(g["shape"]), m)

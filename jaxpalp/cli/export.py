@@ -6,12 +6,14 @@
 
 Writes the log's header, records and the raw streams (force, position, tactile) of every
 recording it names to MCAP (:func:`hw.export_mcap.export_mcap`; topics ``/jaxpalp/...``,
-JSON messages with JSON schemas), which Foxglove and ROS 2 tools open next to a lab's
-other robot data. Needs the ``mcap`` extra. ``--encoding ros2`` writes ROS 2 messages
-in CDR instead (:func:`hw.ros2.export.export_ros2_mcap`: standard types where one fits,
-``jaxpalp_msgs`` for the rest), which ``ros2 bag`` and rosbags read; it needs the
-``ros2`` extra. Exit 2 for a directory that is not a run log,
-another schema version, a corrupt log or a recording that fails its check.
+JSON messages with JSON schemas; a survey's P(nodule) map after each sweep on
+``/jaxpalp/survey_map``, replayed through ``jaxpalp.cli.survey.surveyor_of_header``), which
+Foxglove and ROS 2 tools open next to a lab's other robot data. Needs the ``mcap`` extra.
+``--encoding ros2`` writes ROS 2 messages in CDR instead
+(:func:`hw.ros2.export.export_ros2_mcap`: standard types where one fits, ``jaxpalp_msgs``
+for the rest), which ``ros2 bag`` and rosbags read; it needs the ``ros2`` extra. Exit 2
+for a directory that is not a run log, another schema version, a corrupt log or a
+recording that fails its check.
 """
 
 from __future__ import annotations
@@ -44,7 +46,10 @@ def run(args) -> int:
     else:
         from hw.export_mcap import export_mcap
 
-        counts = export_mcap(args.log, args.mcap, force_block=args.force_block)
+        from .survey import surveyor_of_header
+
+        counts = export_mcap(args.log, args.mcap, force_block=args.force_block,
+                             make_surveyor=surveyor_of_header)
     total = sum(counts.values())
     print(f"jaxpalp export: {args.mcap}: {total} messages ("
           + ", ".join(f"{t} {n}" for t, n in counts.items()) + ")")
