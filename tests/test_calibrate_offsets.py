@@ -149,6 +149,7 @@ def test_collect_writes_the_partial_offset_campaign(runs, tmp_path, capsys):
     ("no-empty", "the offset protocol needs the background"),
     ("no-none", "the offset protocol needs the background"),
     ("bad-protocol", "'offsets[:T[,E]]' (T, E >= 1)"),
+    ("length", "--length: the offset protocol's sweeps are 108 mm"),
     ("fit-campaign", "schema: expected 'jaxpalp.offset_campaign'"),
     ("fit-both", "--offsets: fits the offset campaign alone"),
 ])
@@ -162,6 +163,8 @@ def test_bad_inputs_exit_2_with_a_clear_message(tmp_path, capsys, what, match):
         args += ["--conditions", "d4"]
     elif what == "bad-protocol":
         args[4] = "offsets:0"
+    elif what == "length":
+        args += ["--length", "120"]
     elif what == "fit-campaign":
         import xarray as xr
 

@@ -259,6 +259,9 @@ def run(args) -> int:
         # a campaign of a saved plan: the log holds the plan; its other options are the
         # plan's (given ones are refused above)
         stored = {k: v for k, v in stored.items() if k not in PLAN_FILE_EXCLUDES}
+    if args.length is not None and str(args.protocol or "").startswith("offsets"):
+        raise ValueError("--length: the offset protocol's sweeps are 108 mm, the length the "
+                         "survey's offset model is calibrated at; drop --length")
     _resolve(args, stored)
     overhead = DEFAULT_OVERHEAD_S if args.overhead is None else float(args.overhead)
     phantom = _phantom(args, header)

@@ -14,7 +14,8 @@ phantom) so the table holds the baseline's behaviour anywhere along a line; the 
 cycle over the condition's nodules. Plus 2T sweeps per direction and stiffness over the
 map's empty sites (condition "none"), the site likewise along the line. As in the
 simulator, the campaign's cell is (direction, stiffness, condition, trial), with trial =
-the offset's index x T + the trial (site: the offset's index; repeat: the trial).
+the offset's index x T + the trial (site: the offset's index; repeat: the trial). The
+map's ``sweep_lines`` are not used: the protocol places its own lines.
 
 The sweep's window observations (:func:`sweep_windows`, at record time): its line
 profile (:func:`jaxpalp.signal.peaks.line_profile`) and the highest profile value within
