@@ -443,12 +443,18 @@ function drawMap(s) {
       stroke: lastOne ? "#000" : DIR_COLOR[r.direction], "stroke-width": lastOne ? 3.5 : 1.5,
       opacity: lastOne ? 1 : 0.6, class: lastOne ? "swept last" : "swept", "data-sequence": r.sequence }, lg);
   });
+  // the simulated rig's nodules, where its description (in the log header) names them
+  const rig = s.rig || {};
+  for (const n of (rig.phantom || []).filter((n) => n && n.x_mm !== undefined)) {
+    el("circle", { cx: x(n.x_mm), cy: y(n.y_mm), r: 8 * k, fill: "none", stroke: "#2e7d32", "stroke-dasharray": "4 3", class: "nodule" }, lg);
+  }
   s.found.forEach((f, i) => {
     el("circle", { cx: x(f.x_mm), cy: y(f.y_mm), r: 8 * k, fill: "none", stroke: "#1b5e20", "stroke-width": 2, class: "found" }, svg);
     el("text", { x: x(f.x_mm) + 8 * k + 3, y: y(f.y_mm) + 4, class: "lbl" }, svg,
       `${i + 1}: ${fmt(f.depth_mm, 1)} mm (${fmt(f.interval_mm[0], 1)}-${fmt(f.interval_mm[1], 1)})`);
   });
-  axes(svg, x, y, box, "x (mm); lines: the sweeps' tip edge (black: the last); circles: nodules found (16 mm)", "y (mm)");
+  axes(svg, x, y, box, "x (mm); lines: the sweeps' tip edge (black: the last); circles: nodules found (16 mm)" +
+    ((rig.phantom || []).length ? "; dashed: simulated nodules" : ""), "y (mm)");
   // colour bar
   const bx = box.r + 30, bw = 16;
   for (let t = 0; t < 50; t++) {
