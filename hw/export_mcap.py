@@ -193,12 +193,11 @@ def export_mcap(log: str | os.PathLike, out_path: str | os.PathLike, *,
 
 def _survey_maps(log, header: dict, records: list[dict], make_surveyor) -> dict[int, bytes]:
     """{sequence: the ``/jaxpalp/survey_map`` message after that sweep} of a survey log."""
-    from .view.survey import SURVEY_KIND, SurveyReplay
+    from .view.survey import SURVEY_KIND, SurveyReplay, observed_sweeps
 
     if make_surveyor is None or header.get("kind") != SURVEY_KIND:
         return {}
-    done = {r["sequence"] for r in records if r["type"] == "survey"}
-    sweeps = [r for r in records if r["type"] == "sweep" and r["sequence"] in done]
+    sweeps = observed_sweeps(records)
     replay = SurveyReplay(log, make_surveyor)
     maps = replay.maps(header, sweeps)
     g = replay.grid()

@@ -91,6 +91,27 @@ def test_the_map_replayed_from_the_log_is_the_surveyors_own(survey_log):
     assert json.dumps(st, allow_nan=False)
 
 
+def test_a_sweep_whose_belief_a_crash_left_unlogged_still_counts(survey_log):
+    # a crash between a sweep record and its survey record: the resume observes that
+    # sweep and goes on, logging no survey record for it
+    log, maps = survey_log
+    snap = read_snapshot(log)
+    first = next(i for i, r in enumerate(snap.records) if r["type"] == "survey")
+    recs = snap.records[:first] + snap.records[first + 1:]
+    cut = next(i for i, r in enumerate(recs) if r["type"] == "survey")
+    st = state(snap._replace(records=recs[:cut + 1]), log, True,
+               SurveyReplay(log, surveyor_of_header))
+    assert st["map"]["sweep"] == 2 and st["sweeps"][0]["information_nats"] is None
+    np.testing.assert_array_equal(np.asarray(st["map"]["p"]), maps[1])
+    # while a sweep's belief is not logged yet, the map is the one before it
+    sweep2 = next(i for i, r in enumerate(snap.records) if r["type"] == "sweep"
+                  and r["sequence"] == 1)
+    st = state(snap._replace(records=snap.records[:sweep2 + 1]), log, True,
+               SurveyReplay(log, surveyor_of_header))
+    assert st["map"]["sweep"] == 1 and len(st["sweeps"]) == 2
+    np.testing.assert_array_equal(np.asarray(st["map"]["p"]), maps[0])
+
+
 def test_a_changed_recording_or_no_model_is_reported_not_raised(survey_log, tmp_path):
     log, _ = survey_log
     st = _state_after(log, None, SurveyReplay(log, None))

@@ -88,6 +88,18 @@ class SurveyReplay:
         return None if self._surveyor is None else self._surveyor.grid
 
 
+def observed_sweeps(records: list[dict]) -> list[dict]:
+    """The ``sweep`` records the survey's belief had observed when it last logged it: every
+    one up to the latest ``survey`` record's sequence, or all of them once the result is
+    logged. (The last sweep record may still wait for its belief; a sweep whose belief a
+    crash kept from being logged was observed on resume all the same.)"""
+    sweeps = [r for r in records if r["type"] == "sweep"]
+    if any(r["type"] == "result" for r in records):
+        return sweeps
+    seqs = [r["sequence"] for r in records if r["type"] == "survey"]
+    return [] if not seqs else [r for r in sweeps if r["sequence"] <= max(seqs)]
+
+
 def _nodule(n: dict) -> dict:
     lo, hi = n["depth_interval_90_mm"]
     return {"x_mm": float(n["x_mm"]), "y_mm": float(n["y_mm"]),
@@ -139,9 +151,7 @@ def survey_state(header: dict, records: list[dict], replay: SurveyReplay | None,
     else:
         found = [] if last_b is None else [_nodule(n) for n in last_b["found"]]
         rig_time = 0.0 if last_b is None else float(last_b["rig_time_s"])
-    # the map after the latest sweep whose belief is logged (a sweep record without its
-    # survey record is a crash's, processed again on resume)
-    observed = [r for r in sweep_recs if r["sequence"] in beliefs]
+    observed = observed_sweeps(records)
     the_map, err = None, None
     if replay is None:
         err = "map: no replay of this log"
