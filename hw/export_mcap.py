@@ -17,9 +17,10 @@
   recording is logged right after it ends). ``force_block=N`` packs N force samples per
   message (arrays), for a smaller file;
 * ``/jaxpalp/survey_map`` (a survey's log, given ``make_surveyor``): the P(nodule) map
-  after each sweep (``sequence``, ``sweep``, ``shape`` (ny, nx), the cell centres
-  ``x_mm`` / ``y_mm``, ``p`` row-major), replayed from the logged sweeps as the live view
-  replays them (:class:`hw.view.survey.SurveyReplay`), at its ``survey`` record's time.
+  after each sweep (:func:`hw.view.survey.survey_map`: ``sequence``, ``sweep``, ``shape``
+  (ny, nx), the cell centres ``x_mm`` / ``y_mm``, ``p`` (ny rows of nx), ``found``),
+  replayed from the logged sweeps as the live view replays them, with its sweep's
+  ``survey`` record (or the next one, or the result, where a crash kept it from the log).
 
 Every recording is read through :func:`hw.runlog.load_recording` (name and SHA-256
 checked); NaN samples become null. The ``mcap`` package is the ``mcap`` extra
@@ -57,7 +58,9 @@ _SCHEMAS = {
                    "shape": {"type": "array", "items": {"type": "integer"}},
                    "x_mm": {"type": "array", "items": {"type": "number"}},
                    "y_mm": {"type": "array", "items": {"type": "number"}},
-                   "p": {"type": "array", "items": {"type": "number"}}},
+                   "p": {"type": "array", "items": {"type": "array",
+                                                    "items": {"type": "number"}}},
+                   "found": {"type": ["array", "null"], "items": {"type": "object"}}},
 }
 
 
@@ -192,22 +195,17 @@ def export_mcap(log: str | os.PathLike, out_path: str | os.PathLike, *,
 
 
 def _survey_maps(log, header: dict, records: list[dict], make_surveyor) -> dict[int, bytes]:
-    """{sequence: the ``/jaxpalp/survey_map`` message after that sweep} of a survey log."""
-    from .view.survey import SURVEY_KIND, SurveyReplay, observed_sweeps
+    """{sequence: the ``/jaxpalp/survey_map`` message after that sweep} of a survey log
+    (:func:`hw.view.survey.survey_map`, the live view's)."""
+    from .view.survey import SURVEY_KIND, SurveyReplay, observed_sweeps, survey_map
 
     if make_surveyor is None or header.get("kind") != SURVEY_KIND:
         return {}
-    sweeps = observed_sweeps(records)
     replay = SurveyReplay(log, make_surveyor)
-    maps = replay.maps(header, sweeps)
-    g = replay.grid()
     out = {}
-    for i, (r, m) in enumerate(zip(sweeps, maps, strict=True)):
-        ny, nx = m.shape
-        out[r["sequence"]] = json.dumps({
-            "sequence": r["sequence"], "sweep": i + 1, "shape": [ny, nx],
-            "x_mm": [float(v) for v in g.cx_mm[:nx]], "y_mm": [float(v) for v in g.cy_mm[::nx]],
-            "p": [float(v) for v in m.ravel()]}, allow_nan=False).encode()
+    for n in range(1, len(observed_sweeps(records)) + 1):
+        m = survey_map(header, records, replay, n)
+        out[m["sequence"]] = json.dumps(m, allow_nan=False).encode()
     return out
 
 
@@ -220,8 +218,11 @@ def _write(writer, log, header: dict, records: list[dict], force_block: int,
     for r in records:
         t = float(r.get("time_unix_s") or t)
         out.put(r["type"], _ns(t), json.dumps(r, allow_nan=False).encode())
-        if r["type"] == "survey" and maps and r["sequence"] in maps:
-            out.put("survey_map", _ns(t), maps[r["sequence"]])
+        if maps and r["type"] in ("survey", "result"):
+            # each map after its sweep's survey record (one a crash kept from the log: with
+            # the next survey record, or the result)
+            for q in sorted(q for q in maps if r["type"] == "result" or q <= r["sequence"]):
+                out.put("survey_map", _ns(t), maps.pop(q))
         ref = r.get("recording") if r["type"] in ("sweep", "abort") else None
         if ref is not None:
             _streams(out, load_recording(log, ref), int(r["sequence"]), t)

@@ -112,6 +112,22 @@ def test_a_sweep_whose_belief_a_crash_left_unlogged_still_counts(survey_log):
     np.testing.assert_array_equal(np.asarray(st["map"]["p"]), maps[0])
 
 
+def test_the_map_after_any_sweep_is_served(survey_log):
+    import urllib.error
+    import urllib.request
+
+    log, maps = survey_log
+    with ViewServer(log, 0, make_surveyor=surveyor_of_header) as srv:
+        for n in (1, len(maps)):
+            with urllib.request.urlopen(f"{srv.url}api/survey_map?sweep={n}") as r:
+                m = json.load(r)
+            assert m["sweep"] == n and m["sequence"] == n - 1
+            np.testing.assert_array_equal(np.asarray(m["p"]), maps[n - 1])
+        with pytest.raises(urllib.error.HTTPError) as e:
+            urllib.request.urlopen(f"{srv.url}api/survey_map?sweep={len(maps) + 1}")
+        assert e.value.code == 422 and "the sweeps observed" in json.load(e.value)["error"]
+
+
 def test_a_changed_recording_or_no_model_is_reported_not_raised(survey_log, tmp_path):
     log, _ = survey_log
     st = _state_after(log, None, SurveyReplay(log, None))
@@ -155,6 +171,16 @@ def test_the_page_draws_the_map_lines_and_nodules(survey_log):
             res["sweeps"] - 1)
         assert len(page.query_selector_all("#pmap circle.found")) == len(res["nodules"])
         assert len(page.query_selector_all("#nodules tbody tr")) == len(res["nodules"])
+        # an earlier sweep's map: the slider, through /api/survey_map
+        pick = "(e, v) => { e.value = v; e.dispatchEvent(new Event('input')); }"
+        page.eval_on_selector("#map-sweep", pick, 1)
+        page.wait_for_selector('#map-title[data-sweep="1"]', timeout=10000)
+        cells = page.eval_on_selector_all(
+            "#pmap rect[data-p]", "rs => rs.map(r => [+r.dataset.i, +r.dataset.j, +r.dataset.p])")
+        assert all(p == maps[0][i, j] for i, j, p in cells)
+        assert len(page.query_selector_all("#pmap line.swept")) == 1
+        page.eval_on_selector("#map-sweep", pick, len(maps))
+        page.wait_for_selector(f'#map-title[data-sweep="{len(maps)}"]', timeout=10000)
         summary = page.inner_text("#survey-summary")
         assert f"stopped: {res['stopped']}" in summary and "budget 45 s" in summary
         page.screenshot(path=str(log.parent / "survey_view.png"))
@@ -174,4 +200,4 @@ def test_export_publishes_the_map_after_each_sweep(survey_log, tmp_path, capsys)
     assert [g["sweep"] for g in got] == list(range(1, len(maps) + 1))
     for g, m in zip(got, maps, strict=True):
         assert g["shape"] == list(m.shape)
-        np.testing.assert_array_equal(np.asarray(g["p"]).reshape(g["shape"]), m)
+        np.testing.assert_array_equal(np.asarray(g["p"]), m)

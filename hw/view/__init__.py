@@ -9,7 +9,7 @@ survey).
   window, peak and tactile map, from :mod:`jaxpalp.signal`'s pieces;
 * :mod:`hw.view.server`: :class:`ViewServer`, the standard library's HTTP server on
   127.0.0.1 serving the page (``static/``: HTML, CSS and a script that draws SVG; no
-  remote asset) and its two JSON routes.
+  remote asset) and its JSON routes.
 
 ``jaxpalp view LOGDIR`` and ``jaxpalp palpate --view`` serve it (docs/view.md). Importing
 this package loads neither JAX nor the signal pipeline; the first signal request (or a

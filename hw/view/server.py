@@ -13,9 +13,11 @@ Routes (GET only, bound to 127.0.0.1 by default):
   (name and SHA-256 checked), cached per file and digest;
 * ``/api/tactile?file=...``: the tactile map at the logged peak of such a recording
   (:func:`hw.view.signal.tactile_at_peak`; the page asks for the last lateral sweep's,
-  the sweep whose tactile map gives x_n).
+  the sweep whose tactile map gives x_n);
+* ``/api/survey_map?sweep=N``: a survey's P(nodule) map after its N-th sweep
+  (:func:`hw.view.survey.survey_map`, from the replay the state's map comes from).
 
-Why the standard library: the page needs two JSON routes and three files; polling a
+Why the standard library: the page needs a few JSON routes and three files; polling a
 stat() of the log is simpler and as prompt as inotify or server-sent events at this rate,
 and it adds no dependency to a rig's computer.
 """
@@ -73,6 +75,11 @@ class _Handler(BaseHTTPRequestHandler):
                 st = self.server.view.state()
                 since = parse_qs(url.query).get("since", [None])[0]
                 self._json({"unchanged": True, "key": st["key"]} if since == st["key"] else st)
+            elif url.path == "/api/survey_map":
+                n = parse_qs(url.query).get("sweep", [""])[0]
+                if not n.isdigit():
+                    raise ValueError(f"sweep: expected a sweep number, got {n!r}")
+                self._json(self.server.view.survey_map(int(n)))
             elif url.path in ("/api/signal", "/api/tactile"):
                 name = parse_qs(url.query).get("file", [""])[0]
                 self._json(self.server.view.signal(name, url.path == "/api/tactile"))
@@ -150,6 +157,20 @@ class ViewServer:
                 self._state = (key, {**state(snap, self.path, key[1], self.replay),
                                      "key": f"{key[0]}/{key[1]}"})
             return self._state[1]
+
+    def survey_map(self, sweep: int) -> dict:
+        """A survey log's P(nodule) map after its ``sweep``-th sweep (1-based).
+
+        Raises:
+            ValueError: not a survey's log, a sweep not yet observed, or no map to be made
+                (as the state's ``map_error``).
+        """
+        from .survey import SURVEY_KIND, survey_map
+
+        snap = self.follower.snapshot()
+        if snap.header is None or snap.header.get("kind") != SURVEY_KIND:
+            raise ValueError("sweep: expected a survey's run log")
+        return survey_map(snap.header, snap.records, self.replay, sweep)
 
     def signal(self, name: str, tactile_only: bool = False) -> dict:
         """The curves of the recording ``name`` that a record of the log names (with

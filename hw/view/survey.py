@@ -100,6 +100,31 @@ def observed_sweeps(records: list[dict]) -> list[dict]:
     return [] if not seqs else [r for r in sweeps if r["sequence"] <= max(seqs)]
 
 
+def survey_map(header: dict, records: list[dict], replay: SurveyReplay,
+               sweep: int | None = None) -> dict:
+    """The P(nodule) map after ``sweep`` (1-based; None: the latest observed):
+    {sweep, sequence, shape (ny, nx), x_mm (nx,), y_mm (ny,), p (ny rows of nx), found
+    (the nodules the log's ``survey`` record of that sweep names, or None)}.
+
+    Raises:
+        ValueError: a sweep not yet observed, or as :meth:`SurveyReplay.maps`.
+    """
+    observed = observed_sweeps(records)
+    maps = replay.maps(header, observed)
+    n = len(maps) if sweep is None else sweep
+    if not (isinstance(n, int) and 1 <= n <= len(maps)):
+        raise ValueError(f"sweep: expected 1 .. {len(maps)} (the sweeps observed), got "
+                         f"{sweep!r}")
+    g = replay.grid()
+    ny, nx = g.shape
+    seq = observed[n - 1]["sequence"]
+    b = next((r for r in records if r["type"] == "survey" and r["sequence"] == seq), None)
+    return {"sweep": n, "sequence": seq, "shape": [ny, nx],
+            "x_mm": [float(v) for v in g.cx_mm[:nx]], "y_mm": [float(v) for v in g.cy_mm[::nx]],
+            "p": [[float(v) for v in row] for row in maps[n - 1]],
+            "found": None if b is None else [_nodule(f) for f in b["found"]]}
+
+
 def _nodule(n: dict) -> dict:
     lo, hi = n["depth_interval_90_mm"]
     return {"x_mm": float(n["x_mm"]), "y_mm": float(n["y_mm"]),
@@ -157,13 +182,7 @@ def survey_state(header: dict, records: list[dict], replay: SurveyReplay | None,
         err = "map: no replay of this log"
     elif observed:
         try:
-            maps = replay.maps(header, observed)
-            g = replay.grid()
-            ny, nx = g.shape
-            the_map = {"sweep": len(maps), "shape": [ny, nx],
-                       "x_mm": [float(v) for v in g.cx_mm[:nx]],
-                       "y_mm": [float(v) for v in g.cy_mm[::nx]],
-                       "p": [[float(v) for v in row] for row in maps[-1]]}
+            the_map = survey_map(header, records, replay)
         except (ValueError, OSError, KeyError, TypeError) as e:
             err = str(e)
     safety = header.get("safety", {})

@@ -404,10 +404,31 @@ function drawSurvey(s) {
     cell(tr, "rig_time", r.rig_time_s, 0);
     tb.appendChild(tr);
   }
-  drawMap(s);
+  const pick = document.getElementById("map-sweep");
+  const n_map = s.map ? s.map.sweep : 0;
+  pick.max = n_map; pick.min = Math.min(1, n_map);
+  if (mapPick === null || mapPick > n_map) { mapPick = null; pick.value = n_map; drawMap(s, s.map); }
+  else showPicked();
 }
 
-function drawMap(s) {
+// the map after an earlier sweep (the slider), or null: follow the latest
+let mapPick = null;
+async function showPicked() {
+  const s = latest, v = mapPick;
+  try {
+    const resp = await fetch("/api/survey_map?sweep=" + v);
+    const m = await resp.json();
+    if (resp.ok && latest === s && mapPick === v) drawMap(s, m);
+  } catch (e) { /* the next poll draws again */ }
+}
+document.getElementById("map-sweep").addEventListener("input", (ev) => {
+  if (!latest || latest.kind !== "survey") return;
+  const v = +ev.target.value;
+  if (latest.map && v >= latest.map.sweep) { mapPick = null; drawMap(latest, latest.map); }
+  else { mapPick = v; showPicked(); }
+});
+
+function drawMap(s, m) {
   const svg = clear(document.getElementById("pmap"));
   const title = document.getElementById("map-title");
   const [x0, x1, y0, y1] = s.area_mm;
@@ -418,9 +439,8 @@ function drawMap(s) {
   const k = Math.min((box.r - box.l) / (xb - xa), (box.b - box.t) / (yb - ya));
   box.r = box.l + k * (xb - xa); box.t = box.b - k * (yb - ya);
   const x = scale(xa, xb, box.l, box.r), y = scale(ya, yb, box.b, box.t);
-  const m = s.map;
   if (m) {
-    title.textContent = `after sweep ${m.sweep}`;
+    title.textContent = `after sweep ${m.sweep}` + (s.map && s.map.sweep !== m.sweep ? ` (of ${s.map.sweep})` : "");
     title.dataset.sweep = m.sweep;
     const g = el("g", { class: "cells" }, svg);
     m.p.forEach((row, i) => row.forEach((p, j) => {
@@ -437,8 +457,11 @@ function drawMap(s) {
   const clip = el("clipPath", { id: "area-clip" }, svg);
   el("rect", { x: box.l, y: box.t, width: box.r - box.l, height: box.b - box.t }, clip);
   const lg = el("g", { "clip-path": "url(#area-clip)" }, svg);
-  s.sweeps.forEach((r, i) => {
-    const lastOne = i === s.sweeps.length - 1;
+  // every sweep so far, or those up to an earlier map's (the slider)
+  const picked = Boolean(m && s.map && m.sweep !== s.map.sweep);
+  const shown = picked ? s.sweeps.filter((r) => r.sequence <= m.sequence) : s.sweeps;
+  shown.forEach((r, i) => {
+    const lastOne = i === shown.length - 1;
     el("line", { x1: x(r.start_mm[0]), y1: y(r.start_mm[1]), x2: x(r.end_mm[0]), y2: y(r.end_mm[1]),
       stroke: lastOne ? "#000" : DIR_COLOR[r.direction], "stroke-width": lastOne ? 3.5 : 1.5,
       opacity: lastOne ? 1 : 0.6, class: lastOne ? "swept last" : "swept", "data-sequence": r.sequence }, lg);
@@ -448,7 +471,8 @@ function drawMap(s) {
   for (const n of (rig.phantom || []).filter((n) => n && n.x_mm !== undefined)) {
     el("circle", { cx: x(n.x_mm), cy: y(n.y_mm), r: 8 * k, fill: "none", stroke: "#2e7d32", "stroke-dasharray": "4 3", class: "nodule" }, lg);
   }
-  s.found.forEach((f, i) => {
+  const found = picked && m.found ? m.found : s.found;
+  found.forEach((f, i) => {
     el("circle", { cx: x(f.x_mm), cy: y(f.y_mm), r: 8 * k, fill: "none", stroke: "#1b5e20", "stroke-width": 2, class: "found" }, svg);
     el("text", { x: x(f.x_mm) + 8 * k + 3, y: y(f.y_mm) + 4, class: "lbl" }, svg,
       `${i + 1}: ${fmt(f.depth_mm, 1)} mm (${fmt(f.interval_mm[0], 1)}-${fmt(f.interval_mm[1], 1)})`);
