@@ -176,3 +176,40 @@ def test_bad_inputs_exit_2_with_a_clear_message(tmp_path, capsys, what, match):
     assert main(args) == 2
     assert match in capsys.readouterr().err
     assert not (tmp_path / "o.nc").exists()
+
+
+def test_dry_run_prints_the_plan_and_the_shipped_map_fits_the_workspace(tmp_path, capsys):
+    from hw.calibrate import check_plan_safety
+    from hw.safety import DEFAULT_SAFETY as S
+    from jaxpalp.lab.calibration_design import make_plan
+    from jaxpalp.lab.calibration_plan import format_duration
+    from jaxpalp.sim.offset_campaign import CAL_STIFFNESSES
+
+    assert main(["calibrate", "--phantom", _map(tmp_path, "m.json"), *PROTOCOL,
+                 "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    plan = make_plan(from_dict(json.loads((tmp_path / "m.json").read_text())),
+                     "offsets:2,10", stiffnesses=[0.76],
+                     workspace_mm=(S.x_range_mm, S.y_range_mm))
+    # 3 lateral offsets x 2 trials + 4 background; 2 longitudinal x 2 + 4
+    assert "18 sweeps (10 lateral, 8 longitudinal)" in out
+    assert f"estimated rig time: {format_duration(plan.estimate_s())}" in out
+    assert "lateral offsets (mm): -24, 16, 56" in out
+    assert "longitudinal offsets (mm): 0, 20" in out
+    # the full protocol on the shipped map: every line on the phantom and in the workspace
+    full = make_plan(default_map(), "offsets", stiffnesses=CAL_STIFFNESSES,
+                     workspace_mm=(S.x_range_mm, S.y_range_mm))
+    check_plan_safety(full, S)
+    assert len(full) == 4 * (4 * (21 + 13) * 8 + 2 * 2 * 8)
+    assert {s.length_mm for s in full.sweeps} == {108.0}
+    for s in full.sweeps:
+        x, y, _ = default_map().targets()[s.target]
+        along = y - s.start_mm[1] if s.direction == "lateral" else s.start_mm[0] - x
+        assert 24.0 <= along <= 80.0
+        u = s.start_mm[0] - x if s.direction == "lateral" else abs(s.start_mm[1] - y)
+        if s.condition == "none":
+            assert u == pytest.approx(0.0)
+        else:
+            from jaxpalp.sim.offset_campaign import OFFSETS_MM
+
+            assert min(abs(u - v) for v in OFFSETS_MM[s.direction]) < 1e-9

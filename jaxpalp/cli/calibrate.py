@@ -143,6 +143,7 @@ def _plan(args, phantom, header: dict | None = None):
         conditions=_names(args.conditions), directions=_names(args.directions),
         seed=args.seed, block_by_stiffness=bool(args.block_by_stiffness),
         stiffness_range=limits.stiffness_range_nm_per_rad, length_mm=args.length,
+        workspace_mm=(limits.x_range_mm, limits.y_range_mm),
         speed_mm_per_s=args.speed)
 
 

@@ -189,6 +189,7 @@ def make_plan(
     length_mm: float = SWEEP_LENGTH_MM,
     speed_mm_per_s: float = SWEEP_SPEED_MM_S,
     indentation_mm: dict[str, float] | None = None,
+    workspace_mm: tuple[tuple[float, float], tuple[float, float]] | None = None,
 ) -> CalibrationPlan:
     """The plan of a design on a phantom map (deterministic for its arguments).
 
@@ -205,6 +206,9 @@ def make_plan(
         length_mm, speed_mm_per_s: the sweep (mm, mm/s); the offset protocol's sweeps
             are ``OFFSET_SWEEP_MM`` long whatever ``length_mm``.
         indentation_mm: per direction (default: the paper's 25 / 4 mm).
+        workspace_mm: ((x0, x1), (y0, y1)) the rig's workspace (mm): the offset protocol,
+            which places its own lines, keeps them within it (the other designs' lines
+            are the map's; the safety check refuses one outside).
 
     Raises:
         ValueError: naming ``protocol.*`` or ``phantom.*``, for a bad design, a level off
@@ -223,7 +227,7 @@ def make_plan(
 
         return offset_plan(phantom, str(design), *nums, ks, conds, dirs, targets, seed,
                            block_by_stiffness, speed_mm_per_s,
-                           dict(INDENTATION_MM, **(indentation_mm or {})))
+                           dict(INDENTATION_MM, **(indentation_mm or {})), workspace_mm)
     cells = _design_cells(kind, nums, ks, conds, dirs)
     return _place(phantom, str(design), kind, nums, cells, ks, conds, dirs, targets, seed,
                   block_by_stiffness, length_mm, speed_mm_per_s, indentation_mm)

@@ -10,12 +10,13 @@ default), each a line of ``OFFSET_SWEEP_MM`` at the offset u from a nodule of th
 (u = the line's fixed coordinate minus the nodule centre's: x for a lateral sweep, y for
 a longitudinal one, whose trials alternate sides), the nodule ``along`` mm after the
 start, drawn uniformly from ``NODULE_ALONG_MM`` (clipped so that the line stays on the
-phantom) so the table holds the baseline's behaviour anywhere along a line; the trials
-cycle over the condition's nodules. Plus 2T sweeps per direction and stiffness over the
-map's empty sites (condition "none"), the site likewise along the line. As in the
-simulator, the campaign's cell is (direction, stiffness, condition, trial), with trial =
-the offset's index x T + the trial (site: the offset's index; repeat: the trial). The
-map's ``sweep_lines`` are not used: the protocol places its own lines.
+phantom and in the rig's workspace) so the table holds the baseline's behaviour anywhere
+along a line; the trials cycle over the condition's nodules. Plus 2T sweeps per direction
+and stiffness over the map's empty sites (condition "none"), the site likewise along the
+line. As in the simulator, the campaign's cell is (direction, stiffness, condition,
+trial), with trial = the offset's index x T + the trial (site: the offset's index;
+repeat: the trial). The map's ``sweep_lines`` are not used: the protocol places its own
+lines.
 
 The sweep's window observations (:func:`sweep_windows`, at record time): its line
 profile (:func:`jaxpalp.signal.peaks.line_profile`) and the highest profile value within
@@ -76,23 +77,34 @@ def check_offset_conditions(phantom: PhantomMap, conditions) -> None:
             f"got {conds}")
 
 
-def _along_range(phantom: PhantomMap, direction: str, x: float, y: float,
-                 length_mm: float) -> tuple[float, float]:
-    """The ``along`` (mm from the start to the point (x, y)) that keep the line on the
-    phantom, within ``NODULE_ALONG_MM``."""
+def _bounds(phantom: PhantomMap, workspace_mm=None) -> tuple[float, float, float, float]:
+    """(x0, x1, y0, y1) where a line may run: the phantom, within the workspace if given."""
     (x0, y0), (sx, sy) = phantom.origin_mm, phantom.size_mm
+    b = [x0, x0 + sx, y0, y0 + sy]
+    if workspace_mm is not None:
+        (wx0, wx1), (wy0, wy1) = workspace_mm
+        b = [max(b[0], wx0), min(b[1], wx1), max(b[2], wy0), min(b[3], wy1)]
+    return tuple(float(v) for v in b)
+
+
+def _along_range(bounds, direction: str, x: float, y: float,
+                 length_mm: float) -> tuple[float, float]:
+    """The ``along`` (mm from the start to the point (x, y)) that keep the line within
+    ``bounds``, within ``NODULE_ALONG_MM``."""
+    x0, x1, y0, y1 = bounds
     if direction == "lateral":  # start (x, y - along), along +y
-        lo, hi = y - (y0 + sy) + length_mm, y - y0
+        lo, hi = y - y1 + length_mm, y - y0
     else:  # start (x + along, y), along -x
-        lo, hi = x0 - x + length_mm, x0 + sx - x
+        lo, hi = x0 - x + length_mm, x1 - x
     return max(lo, NODULE_ALONG_MM[0]), min(hi, NODULE_ALONG_MM[1])
 
 
 def offset_plan(phantom: PhantomMap, design: str, trials: int, every: int, ks, conds, dirs,
                 targets: dict, seed: int, block_by_stiffness: bool, speed_mm_per_s: float,
-                indentation_mm: dict) -> CalibrationPlan:
+                indentation_mm: dict, workspace_mm=None) -> CalibrationPlan:
     """The plan of ``offsets:T,E`` on a phantom map (module docstring); the axes already
-    checked by :func:`jaxpalp.lab.calibration_design.make_plan`.
+    checked by :func:`jaxpalp.lab.calibration_design.make_plan`. ``workspace_mm`` ((x0,
+    x1), (y0, y1), the rig's safety workspace) keeps the lines within it too.
 
     Raises:
         ValueError: naming ``phantom`` or ``protocol``, for a map without nodules or empty
@@ -103,6 +115,8 @@ def offset_plan(phantom: PhantomMap, design: str, trials: int, every: int, ks, c
         raise ValueError(f"protocol.speed_mm_per_s: expected a finite number > 0, got "
                          f"{speed_mm_per_s!r}")
     where = phantom.targets()
+    bounds = _bounds(phantom, workspace_mm)
+    x0, x1, y0, y1 = bounds
     rng = np.random.default_rng([int(seed), 1])
     rows = []
     n_trials = 2 * trials
@@ -122,11 +136,12 @@ def offset_plan(phantom: PhantomMap, design: str, trials: int, every: int, ks, c
                         px, py = x + u, y
                     else:
                         px, py = x, y + (u if t % 2 == 0 else -u)
-                    lo, hi = _along_range(phantom, d, px, py, OFFSET_SWEEP_MM)
-                    if lo > hi or not phantom.contains(px, py):
+                    lo, hi = _along_range(bounds, d, px, py, OFFSET_SWEEP_MM)
+                    if lo > hi or not (x0 <= px <= x1 and y0 <= py <= y1):
                         raise ValueError(
                             f"phantom: a {d} line at {u:g} mm from {target!r} ({x:g}, {y:g}) "
-                            f"mm cannot stay on the phantom with the target "
+                            f"mm cannot stay on the phantom (within the workspace x "
+                            f"[{x0:g}, {x1:g}], y [{y0:g}, {y1:g}] mm) with the target "
                             f"{NODULE_ALONG_MM[0]:g}-{NODULE_ALONG_MM[1]:g} mm along its "
                             f"{OFFSET_SWEEP_MM:g} mm; expected targets farther from the edge")
                     along = float(rng.uniform(lo, hi))
