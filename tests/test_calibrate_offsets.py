@@ -85,6 +85,34 @@ def test_the_campaign_holds_the_windows_of_every_sweep(runs):
         float(s[inside][np.argmax(v[inside])] - q), abs=1e-4)
 
 
+def test_the_live_view_plots_the_windows_against_the_offset(runs):
+    import shutil
+
+    from hw.view import ViewServer, state
+    from hw.view.state import read_snapshot
+
+    st = state(read_snapshot(runs / "log"), runs / "log", False)
+    obs = load_offset_observations(runs / "camp.nc")
+    assert st["kind"] == "calibration" and len(st["windows"]) == obs.f_n.size
+    assert sorted(w["f_n"] for w in st["windows"]) == sorted(obs.f_n.tolist())
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        pytest.skip("chromium is not installed")
+    from playwright.sync_api import sync_playwright
+
+    with ViewServer(runs / "log", 0) as srv, sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=chromium)
+        page = b.new_page()
+        errors = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(srv.url)
+        page.wait_for_selector("#distributions circle.window", timeout=10000)
+        assert len(page.query_selector_all("circle.window")) == int((obs.kind == 0).sum())
+        assert len(page.query_selector_all("line.background")) == 2
+        assert errors == []
+        b.close()
+
+
 def test_a_killed_campaign_resumes_to_the_same_windows(runs):
     _, records, _ = read_log(runs / "killed")
     seqs = [r["sequence"] for r in records if r["type"] == "sweep"]

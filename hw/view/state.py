@@ -273,6 +273,22 @@ def session_state(header: dict, records: list[dict]) -> dict:
     }
 
 
+def _offset_windows(sweeps: list[dict]) -> list[dict] | None:
+    """The covered windows of an offset campaign's sweep records (None: not one)."""
+    if not any("windows" in r for r in sweeps):
+        return None
+    out = []
+    for r in sweeps:
+        w, c = r.get("windows") or {}, r["cell"]
+        for kind, f, cov in zip(w.get("kind", []), w.get("f_n", []), w.get("covered", []),
+                                strict=True):
+            if cov and f is not None:
+                out.append({"direction": c["direction"], "stiffness": c["stiffness"],
+                            "condition": c["condition"], "offset_mm": w.get("offset_mm"),
+                            "kind": kind, "f_n": f})
+    return out
+
+
 def calibration_state(header: dict, records: list[dict]) -> dict:
     """A calibration campaign: progress, rig time left, prominences per cell.
 
@@ -280,7 +296,8 @@ def calibration_state(header: dict, records: list[dict]) -> dict:
     not logged, s), eta (formatted), stiffnesses, conditions, directions, points (one per
     logged sweep: sequence, direction, stiffness, condition, prominence_n or None,
     quality), counts ({direction: {stiffness: {condition: n}}}), last (the latest sweep
-    record's cell and recording).
+    record's cell and recording), windows (an offset campaign's covered windows:
+    direction, stiffness, condition, offset_mm, kind, f_n; None for other designs).
     """
     from jaxpalp.lab.calibration_plan import CalibrationPlan, PlannedSweep, format_duration
 
@@ -306,6 +323,7 @@ def calibration_state(header: dict, records: list[dict]) -> dict:
         cell[c["condition"]] = cell.get(c["condition"], 0) + 1
     last = sweeps[-1] if sweeps else None
     return {
+        "windows": _offset_windows(sweeps),
         "kind": "calibration", "status": _status(records), "done": len(done),
         "total": len(cp), "eta_s": eta, "eta": format_duration(eta),
         "design": cp.design, "stiffnesses": list(cp.stiffnesses),

@@ -321,6 +321,7 @@ function drawCalibration(s) {
   document.getElementById("last").textContent = s.last ? `sweep ${s.last.sequence + 1}, ${s.last.direction} K ${s.last.stiffness} ${s.last.condition}` : "-";
   const host = document.getElementById("distributions");
   host.textContent = "";
+  if (s.windows) { drawOffsetWindows(s, host); return; }
   for (const dir of s.directions) {
     const sec = document.createElement("section");
     sec.className = "wide";
@@ -358,6 +359,31 @@ function drawCalibration(s) {
       el("circle", { cx: box.r - 60, cy: box.t + 10 + 14 * j, r: 4, fill: COND_COLOR[c] || "#000" }, svg);
       el("text", { x: box.r - 50, y: box.t + 14 + 14 * j, class: "lbl" }, svg, `${c} (${pts.filter((p) => p.condition === c).length})`);
     });
+  }
+}
+
+// an offset campaign: the window's F at the nodule against the line's offset, per direction
+function drawOffsetWindows(s, host) {
+  for (const dir of s.directions) {
+    const sec = document.createElement("section");
+    sec.className = "wide";
+    sec.innerHTML = `<h2>F at the nodule against the line's offset: ${dir}</h2>`;
+    const svg = el("svg", { viewBox: "0 0 940 260", "data-direction": dir }, sec);
+    host.appendChild(sec);
+    const w = s.windows.filter((p) => p.direction === dir);
+    const at = w.filter((p) => p.kind === 0), bg = w.filter((p) => p.kind === 2).map((p) => p.f_n);
+    const box = { l: 55, r: 930, t: 10, b: 215 };
+    const x = scale(...extent(at.map((p) => p.offset_mm).concat(dir === "lateral" ? [-24, 56] : [0, 24]), 0.03), box.l, box.r);
+    const y = scale(0, Math.max(extent(w.map((p) => p.f_n))[1], 0.1) * 1.05, box.b, box.t);
+    for (const p of at) {
+      el("circle", { cx: x(p.offset_mm), cy: y(p.f_n), r: 3, fill: COND_COLOR[p.condition] || "#000", opacity: 0.75, class: "window" }, svg);
+    }
+    if (bg.length) {
+      const v = bg.slice().sort((a, b) => a - b);
+      const med = v.length % 2 ? v[(v.length - 1) / 2] : (v[v.length / 2 - 1] + v[v.length / 2]) / 2;
+      el("line", { x1: box.l, x2: box.r, y1: y(med), y2: y(med), stroke: "#616161", "stroke-dasharray": "5 3", class: "background" }, svg);
+    }
+    axes(svg, x, y, box, `offset u (mm); colour: condition; dashed: median of the ${bg.length} background windows`, "F (N)");
   }
 }
 
