@@ -233,3 +233,73 @@ def test_layout_file_names_the_published_topics():
     import re
 
     assert set(re.findall(r"/jaxpalp/[a-z_]+", text)) <= set(TOPICS)
+
+
+def test_a_survey_is_published_with_its_map_as_json_and_as_a_grid(survey_log):
+    """A survey's log: its records, the P(nodule) map after every sweep (equal to the
+    surveyor's own belief then), the same map as a ``foxglove.Grid`` and the scene of its
+    lines and nodules."""
+    import base64
+
+    from hw.foxglove import FoxgloveServer
+    from jaxpalp.cli.survey import surveyor_of_header
+
+    log, maps = survey_log
+    header, records, _ = read_log(log)
+    server = FoxgloveServer(log, port=0, make_surveyor=surveyor_of_header).start()
+    try:
+        time.sleep(0.2)
+        client = Client(server.url)
+        deadline = time.time() + 120  # the first map compiles the survey belief's update
+        while not client.topic("/jaxpalp/result") and time.time() < deadline:
+            time.sleep(0.1)
+        client.wait_quiet(0.5)
+        client.close()
+    finally:
+        server.stop()
+    assert server.errors == []
+    # (a subscription republishes the history: the last of each topic are the log's)
+    surveys = [r for r in records if r["type"] == "survey"]
+    assert client.topic("/jaxpalp/survey")[-len(surveys):] == surveys
+    got = client.topic("/jaxpalp/survey_map")[-len(maps):]
+    assert [m["sweep"] for m in got] == list(range(1, len(maps) + 1))
+    for m, want in zip(got, maps, strict=True):
+        np.testing.assert_array_equal(np.asarray(m["p"]), want)
+    grids = client.topic("/jaxpalp/survey_grid")
+    assert len(grids) >= len(maps)
+    g, m = grids[-1], got[-1]
+    ny, nx = maps[-1].shape
+    assert (g["column_count"], g["row_stride"], g["cell_stride"]) == (nx, 4 * nx, 4)
+    assert g["fields"] == [{"name": "p_nodule", "offset": 0, "type": "FLOAT32"}]
+    cells = np.frombuffer(base64.b64decode(g["data"]), "<f4").reshape(ny, nx)
+    np.testing.assert_array_equal(cells, maps[-1].astype(np.float32))
+    cell = m["x_mm"][1] - m["x_mm"][0]
+    assert g["cell_size"]["x"] == pytest.approx(cell * 1e-3)
+    assert g["pose"]["position"]["x"] == pytest.approx((m["x_mm"][0] - cell / 2) * 1e-3)
+    assert g["pose"]["position"]["y"] == pytest.approx((m["y_mm"][0] - cell / 2) * 1e-3)
+    scene = {e["id"]: e for e in client.topic("/jaxpalp/scene")[-1]["entities"]}
+    sweeps = [r for r in records if r["type"] == "sweep"]
+    assert len(scene["sweeps"]["lines"]) == len(sweeps)
+    result = records[-1]
+    assert len(scene["nodules"]["spheres"]) == len(result["nodules"])
+    for sphere, n in zip(scene["nodules"]["spheres"], result["nodules"], strict=True):
+        assert sphere["pose"]["position"]["x"] == pytest.approx(n["x_mm"] * 1e-3)
+        assert sphere["pose"]["position"]["z"] == pytest.approx(-(n["depth_mm"] + 8.0) * 1e-3)
+
+
+def test_a_survey_without_its_model_is_published_without_a_map(survey_log):
+    from hw.foxglove import FoxgloveServer
+
+    log, _ = survey_log
+    server = FoxgloveServer(log, port=0).start()
+    try:
+        time.sleep(0.2)
+        client = Client(server.url)
+        client.wait_quiet(0.3)
+        client.close()
+    finally:
+        server.stop()
+    assert server.errors == []
+    assert client.topic("/jaxpalp/survey_map") == [] and client.topic("/jaxpalp/survey")
+    status = client.topic("/jaxpalp/status")[-1]
+    assert status["kind"] == "survey" and status["map"] is None and status["map_error"]

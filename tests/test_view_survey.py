@@ -18,37 +18,8 @@ from hw.view import SurveyReplay, ViewServer, state
 from hw.view.state import read_snapshot
 from jaxpalp.cli import main
 from jaxpalp.cli.survey import surveyor_of_header
-from jaxpalp.lab.phantom_map import from_dict, save_map
-from jaxpalp.lab.specimen import random_specimen
-from jaxpalp.survey import Surveyor
 
 CHROMIUM = shutil.which("chromium")
-
-
-@pytest.fixture(scope="module")
-def survey_log(tmp_path_factory):
-    """(log dir, [p_map after sweep 1, 2, ...] of the running survey, its --json result)."""
-    d = tmp_path_factory.mktemp("survey_view")
-    doc = random_specimen(7, area_mm=(0.0, 40.0, 0.0, 30.0), n_nodules=1).to_dict()
-    doc["nodules"][0].update(x_mm=20.0, y_mm=15.0, depth_mm=3.0)
-    save_map(from_dict(doc), d / "spec.json")
-    maps = []
-    observe = Surveyor.observe
-
-    def capture(self, *a, **k):
-        out = observe(self, *a, **k)
-        maps.append(np.asarray(self.p_map(), np.float64).copy())
-        return out
-
-    mp = pytest.MonkeyPatch()
-    mp.setattr(Surveyor, "observe", capture)
-    try:
-        rc = main(["survey", "--phantom", str(d / "spec.json"), "--area", "0,40,0,30",
-                   "--log", str(d / "log"), "--budget-s", "45", "--expected-nodules", "0.5"])
-    finally:
-        mp.undo()
-    assert rc == 0 and len(maps) >= 2
-    return d / "log", maps
 
 
 def _state_after(log, n_survey: int | None, replay):

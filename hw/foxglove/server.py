@@ -32,7 +32,13 @@ topic                      schema                     what
 ``/jaxpalp/scene``         ``foxglove.SceneUpdate``   swept lines, the probe, the taxels at
                                                       the peak, the nodule estimate (a 16 mm
                                                       sphere, opacity P(N)) and its 90 % depth
-                                                      interval, a label
+                                                      interval, a label (a survey: the swept
+                                                      lines and every nodule found)
+``/jaxpalp/survey``        ``jaxpalp.survey``         a survey's belief records as logged
+``/jaxpalp/survey_map``    ``jaxpalp.survey_map``     a survey's P(nodule) map after each sweep
+                                                      (:func:`hw.view.survey.survey_map`)
+``/jaxpalp/survey_grid``   ``foxglove.Grid``          the same map as a grid in the 3D panel
+                                                      (field ``p_nodule``, float32)
 =========================  =========================  ========================================
 
 The layout ``hw/foxglove/layout.json`` (import it in Foxglove: Layouts, Import) arranges a
@@ -55,6 +61,9 @@ from pathlib import Path
 from ..runlog import load_recording
 from ..view.scene import estimate, sweep_line
 from ..view.state import LogFollower, depth_summary, log_kind, state, writer_holds_lock
+from ..view.survey import SurveyReplay, observed_sweeps, survey_map
+from .messages import STAGE, color, entity, pose, segment, time_of
+from .survey import grid_message, survey_scene
 
 DEFAULT_PORT = 8766
 #: The Foxglove layout shipped with the package.
@@ -67,8 +76,9 @@ TOPICS = {
     "/jaxpalp/signal": "jaxpalp.signal", "/jaxpalp/taxels": "jaxpalp.taxels",
     "/jaxpalp/status": "jaxpalp.status", "/jaxpalp/probe_pose": "foxglove.PoseInFrame",
     "/jaxpalp/scene": "foxglove.SceneUpdate",
+    "/jaxpalp/survey": "jaxpalp.survey", "/jaxpalp/survey_map": "jaxpalp.survey_map",
+    "/jaxpalp/survey_grid": "foxglove.Grid",
 }
-STAGE = "stage"
 
 
 def check_host(host: str, allow_remote: bool = False) -> str:
@@ -108,28 +118,6 @@ def _clean(obj):
     return obj
 
 
-def _time(ns: int) -> dict:
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
-
-
-def _pose(x: float = 0.0, y: float = 0.0, z: float = 0.0) -> dict:
-    return {"position": {"x": x, "y": y, "z": z},
-            "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
-
-
-def _color(r, g, b, a=1.0) -> dict:
-    return {"r": r, "g": g, "b": b, "a": a}
-
-
-def _entity(ns: int, eid: str, **prims) -> dict:
-    e = {"timestamp": _time(ns), "frame_id": STAGE, "id": eid,
-         "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": [],
-         "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [],
-         "triangles": [], "texts": [], "models": []}
-    e.update(prims)
-    return e
-
-
 def scene_update(st: dict, ns: int, probe_mm=None, taxels: dict | None = None) -> dict:
     """The ``foxglove.SceneUpdate`` of a session state (:func:`hw.view.state.state`):
     entities "sweeps" (each commanded line, the last one highlighted), "probe" (its last
@@ -140,25 +128,22 @@ def scene_update(st: dict, ns: int, probe_mm=None, taxels: dict | None = None) -
     for i, row in enumerate(sweeps):
         a, b = sweep_line(row)
         last = i == len(sweeps) - 1
-        lines.append({"type": 0, "pose": _pose(), "thickness": 3.0 if last else 1.5,
-                      "scale_invariant": True,
-                      "points": [{"x": p[0] * 1e-3, "y": p[1] * 1e-3, "z": p[2]} for p in (a, b)],
-                      "color": _color(1.0, 0.8, 0.1) if last else _color(0.6, 0.6, 0.6, 0.8),
-                      "colors": [], "indices": []})
-    ents = [_entity(ns, "sweeps", lines=lines)]
+        lines.append(segment(a, b, color(1.0, 0.8, 0.1) if last else color(0.6, 0.6, 0.6, 0.8),
+                             3.0 if last else 1.5))
+    ents = [entity(ns, "sweeps", lines=lines)]
     if probe_mm is not None:
-        ents.append(_entity(ns, "probe", spheres=[{
-            "pose": _pose(probe_mm[0] * 1e-3, probe_mm[1] * 1e-3, 0.0),
-            "size": {"x": 0.004, "y": 0.004, "z": 0.004}, "color": _color(0.2, 0.9, 0.3)}]))
+        ents.append(entity(ns, "probe", spheres=[{
+            "pose": pose(probe_mm[0] * 1e-3, probe_mm[1] * 1e-3, 0.0),
+            "size": {"x": 0.004, "y": 0.004, "z": 0.004}, "color": color(0.2, 0.9, 0.3)}]))
     if taxels is not None:
         vals = [v for v in taxels["value"] if v is not None]
         top = max(vals) if vals and max(vals) > 0 else 1.0
-        cubes = [{"pose": _pose(x * 1e-3, y * 1e-3, 0.001),
+        cubes = [{"pose": pose(x * 1e-3, y * 1e-3, 0.001),
                   "size": {"x": 0.003, "y": 0.003, "z": 0.001},
-                  "color": _color(min(1.0, max(0.0, (v or 0.0) / top)), 0.2, 0.8, 0.9)}
+                  "color": color(min(1.0, max(0.0, (v or 0.0) / top)), 0.2, 0.8, 0.9)}
                  for x, y, v in zip(taxels["x_mm"], taxels["y_mm"], taxels["value"],
                                     strict=True)]
-        ents.append(_entity(ns, "taxels", cubes=cubes))
+        ents.append(entity(ns, "taxels", cubes=cubes))
     est = estimate(sweeps) if st.get("kind") == "session" else None
     if est is not None:
         spheres, lines, texts = [], [], []
@@ -171,20 +156,17 @@ def scene_update(st: dict, ns: int, probe_mm=None, taxels: dict | None = None) -
                 label += f" [{lo:.2f}, {hi:.2f}] (90 %)"
         if c is not None:
             d = 2e-3 * est["radius_mm"]
-            spheres.append({"pose": _pose(c[0] * 1e-3, c[1] * 1e-3, c[2] * 1e-3),
+            spheres.append({"pose": pose(c[0] * 1e-3, c[1] * 1e-3, c[2] * 1e-3),
                             "size": {"x": d, "y": d, "z": d},
-                            "color": _color(0.9, 0.3, 0.1, max(0.15, float(est["p_nodule"])))})
+                            "color": color(0.9, 0.3, 0.1, max(0.15, float(est["p_nodule"])))})
             if lo is not None:
-                lines.append({"type": 0, "pose": _pose(), "thickness": 4.0,
-                              "scale_invariant": True,
-                              "points": [{"x": c[0] * 1e-3, "y": c[1] * 1e-3, "z": -lo * 1e-3},
-                                         {"x": c[0] * 1e-3, "y": c[1] * 1e-3, "z": -hi * 1e-3}],
-                              "color": _color(0.1, 0.4, 0.9), "colors": [], "indices": []})
+                lines.append(segment((c[0], c[1], -lo), (c[0], c[1], -hi),
+                                     color(0.1, 0.4, 0.9), 4.0))
         xy = (c[0], c[1]) if c is not None else (0.0, 0.0)
-        texts.append({"pose": _pose(xy[0] * 1e-3, xy[1] * 1e-3, 0.01), "billboard": True,
+        texts.append({"pose": pose(xy[0] * 1e-3, xy[1] * 1e-3, 0.01), "billboard": True,
                       "font_size": 14.0, "scale_invariant": True,
-                      "color": _color(1, 1, 1), "text": label})
-        ents.append(_entity(ns, "estimate", spheres=spheres, lines=lines, texts=texts))
+                      "color": color(1, 1, 1), "text": label})
+        ents.append(entity(ns, "estimate", spheres=spheres, lines=lines, texts=texts))
     return {"deletions": [], "entities": ents}
 
 
@@ -202,6 +184,10 @@ class FoxgloveServer:
         allow_remote: accept a non-loopback ``host``.
         wait: accept a directory that holds no log yet (a session about to create it).
         poll_s: how often the log's files are checked (s).
+        make_surveyor: for a survey's log, builds its :class:`jaxpalp.survey.Surveyor`
+            from the log's header (``jaxpalp.cli.survey.surveyor_of_header``), whose
+            replay of the logged sweeps gives the P(nodule) map
+            (:class:`hw.view.survey.SurveyReplay`); None: no map is published.
 
     Raises:
         FileNotFoundError: no run log there (unless ``wait``).
@@ -213,7 +199,7 @@ class FoxgloveServer:
 
     def __init__(self, log: str | os.PathLike, port: int = DEFAULT_PORT,
                  host: str = "127.0.0.1", *, allow_remote: bool = False, wait: bool = False,
-                 poll_s: float = 0.1):
+                 poll_s: float = 0.1, make_surveyor=None):
         from jaxpalp.extras import import_extra
 
         check_host(host, allow_remote)
@@ -222,6 +208,8 @@ class FoxgloveServer:
         fox = import_extra("foxglove", "foxglove")
         self.path = Path(log)
         self.follower = LogFollower(self.path, wait=wait)
+        self.replay = SurveyReplay(self.path, make_surveyor)
+        self._maps_sent = 0  # survey maps published
         self.poll_s = float(poll_s)
         self._ctx = fox.Context()
         self._channels = {
@@ -273,7 +261,7 @@ class FoxgloveServer:
         with self._lock:
             if self._replay.is_set():
                 self._replay.clear()
-                self._published, self._header_sent = 0, False
+                self._published, self._header_sent, self._maps_sent = 0, False, 0
             snap = self.follower.snapshot()
             if snap.header is None:
                 return 0
@@ -292,11 +280,27 @@ class FoxgloveServer:
                 t = float(r.get("time_unix_s") or t)
                 probe, taxels = self._record(snap.header, records, i, r, _ns(t), probe, taxels)
             self._published = len(records)
-            st = state(snap, self.path, writer_holds_lock(self.path))
+            st = state(snap, self.path, writer_holds_lock(self.path), self.replay)
             self._log("/jaxpalp/status", st, _ns(t))
-            if log_kind(snap.header) == "session":
+            kind = log_kind(snap.header)
+            if kind == "session":
                 self._log("/jaxpalp/scene", scene_update(st, _ns(t), probe, taxels), _ns(t))
+            elif kind == "survey":
+                self._survey_maps(snap.header, records, _ns(t))
+                self._log("/jaxpalp/scene", survey_scene(st, _ns(t)), _ns(t))
             return len(new)
+
+    def _survey_maps(self, header, records, ns) -> None:
+        """The P(nodule) map after each sweep the survey's belief has observed and that is
+        not yet published (:func:`hw.view.survey.survey_map`), as JSON and as a grid."""
+        if self.replay.make_surveyor is None:
+            return
+        observed = len(observed_sweeps(records))
+        while self._maps_sent < observed:
+            m = survey_map(header, records, self.replay, self._maps_sent + 1)
+            self._log("/jaxpalp/survey_map", m, ns)
+            self._log("/jaxpalp/survey_grid", grid_message(m, ns), ns)
+            self._maps_sent += 1
 
     def _record(self, header, records, i, r, ns, probe, taxels):
         kind = r["type"]
@@ -331,8 +335,8 @@ class FoxgloveServer:
         xs, ys = rec.x.tolist(), rec.y.tolist()
         for k, tp in enumerate(rec.position_time.tolist()):
             n = clock(tp)
-            self._log("/jaxpalp/probe_pose", {"timestamp": _time(n), "frame_id": STAGE,
-                                              "pose": _pose(xs[k] * 1e-3, ys[k] * 1e-3)}, n)
+            self._log("/jaxpalp/probe_pose", {"timestamp": time_of(n), "frame_id": STAGE,
+                                              "pose": pose(xs[k] * 1e-3, ys[k] * 1e-3)}, n)
         if xs:
             probe = (xs[-1], ys[-1])
         return probe, taxels

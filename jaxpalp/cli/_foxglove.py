@@ -22,14 +22,16 @@ def add_foxglove_arguments(p, what: str = "the session") -> None:
                         "authentication: anyone who reaches the port sees the run)")
 
 
-def start_foxglove(args, command: str, *, wait: bool = True):
-    """The started server publishing ``args.log`` (or None without ``--foxglove``)."""
+def start_foxglove(args, command: str, *, wait: bool = True, make_surveyor=None):
+    """The started server publishing ``args.log`` (or None without ``--foxglove``);
+    ``make_surveyor``: a survey's (its P(nodule) map is published too)."""
     if not getattr(args, "foxglove", False):
         return None
     from hw.foxglove import FoxgloveServer
 
     server = FoxgloveServer(args.log, args.foxglove_port, args.foxglove_host,
-                            allow_remote=args.foxglove_allow_remote, wait=wait).start()
+                            allow_remote=args.foxglove_allow_remote, wait=wait,
+                            make_surveyor=make_surveyor).start()
     print(f"jaxpalp {command}: Foxglove live server {server.url} (log {args.log})",
           file=sys.stderr, flush=True)
     return server

@@ -62,8 +62,11 @@ def run(args) -> int:
 def _foxglove(args) -> int:
     from hw.foxglove import FoxgloveServer
 
+    from .survey import surveyor_of_header
+
     server = FoxgloveServer(args.log, args.foxglove_port, args.foxglove_host,
-                            allow_remote=args.foxglove_allow_remote)
+                            allow_remote=args.foxglove_allow_remote,
+                            make_surveyor=surveyor_of_header)
     print(f"jaxpalp view: Foxglove live server {server.url} (log {args.log}; Ctrl-C stops)",
           flush=True)
     try:
