@@ -6,7 +6,8 @@ checks it):
 
 1. the core maths and recordings: grid, mixture families, sensor tables, belief, rules,
    :mod:`jaxpalp.controller`, batched episodes, :mod:`jaxpalp.signal`,
-   :mod:`jaxpalp.recording`, :mod:`jaxpalp.io`;
+   :mod:`jaxpalp.recording`, :mod:`jaxpalp.io`, and the area survey (:mod:`jaxpalp.survey`:
+   its belief, planner and surveyor);
 2. :mod:`jaxpalp.sim`: the simulator and its campaigns;
 3. :mod:`jaxpalp.lab`: the lab's files (phantom maps, calibration plans and designs);
 4. :mod:`jaxpalp.studies`: evaluation studies (batched closed-loop episodes on simulated
