@@ -30,6 +30,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from jaxpalp.cli.tables import survey_depth_controller
 from jaxpalp.lab.phantom_map import to_sim_phantom
 from jaxpalp.lab.specimen import random_specimen, simulate_line
 from jaxpalp.survey import Surveyor
@@ -40,6 +41,13 @@ from models.offset import load_default_offset_table
 AREA = (0.0, 100.0, 0.0, 80.0)
 DEPTHS = np.round(np.arange(2.0, 8.0001, 0.2), 1)
 MATCH_MM = 5.0
+DEPTH_TEXT = {
+    "palpation": "the depth phase (jaxpalp.survey.depth: palpate's controller, the shipped "
+                 "mixture model with its site effect, rule eig, 120 mm longitudinal sweeps "
+                 "through the centre with the zero found over the nodule) for every method",
+    "area": "the survey's area belief (offset likelihood); the baselines' Algorithm 1 with "
+            "the offset likelihood at u = 0",
+}
 BINS = (0.05, 0.2, 0.5, 0.8, 0.95, 0.99, 1.0001)
 
 
@@ -56,7 +64,7 @@ def match(found, truth, radius=MATCH_MM):
     return out
 
 
-def run_specimen(seed, lik, methods, budget_s):
+def run_specimen(seed, lik, methods, budget_s, ctrl=None):
     spec = random_specimen(seed, area_mm=AREA)
     phantom = to_sim_phantom(spec)
     key = jax.random.key(10_000 + seed)
@@ -64,27 +72,29 @@ def run_specimen(seed, lik, methods, budget_s):
     for name in methods:
         counter = [0]
 
-        def sweep(line, k, _c=counter, _n=name):
+        def sweep(line, k, zero_along_mm=0.0, _c=counter, _n=name):
             _c[0] += 1
             return simulate_line(jax.random.fold_in(jax.random.fold_in(key, hash(_n) % 997),
-                                                    _c[0]), phantom, line, k)
+                                                    _c[0]), phantom, line, k,
+                                 zero_along_mm=zero_along_mm)
 
         t0 = time.perf_counter()
         if name == "survey":
-            s = Surveyor(lik, AREA, budget_s=budget_s)
+            s = Surveyor(lik, AREA, budget_s=budget_s, depth_controller=ctrl)
             while (step := s.next()).line is not None:
-                s.observe(step, sweep(step.line, step.stiffness))
+                s.observe(step, sweep(step.line, step.stiffness, step.zero_along_mm))
             res = s.result()
             cand = area.nodules(s.belief, s.grid, s.depths, report_p=0.05,
                                 cluster_mm=s.th.exclusion_mm)
             res["candidates"] = [{"x_mm": c.x_mm, "y_mm": c.y_mm, "p_nodule": c.p_nodule}
                                  for c in cand]
             res["lines"] = [list(ln) + [k] for ln, k in s.lines]
+            res["depth_sweeps"] = sum(ph.n for ph in s.phases)
             res["p_map"] = np.round(s.p_map(), 4).tolist() if seed < 8 else None
         elif name == "raster":
-            res = raster(sweep, lik, AREA)
+            res = raster(sweep, lik, AREA, depth_controller=ctrl)
         else:
-            res = gp_level_set(sweep, lik, AREA, budget_s=budget_s)
+            res = gp_level_set(sweep, lik, AREA, budget_s=budget_s, depth_controller=ctrl)
         res["wall_s"] = round(time.perf_counter() - t0, 1)
         res.setdefault("candidates", [{"x_mm": n["x_mm"], "y_mm": n["y_mm"],
                                        "p_nodule": n["p_nodule"]} for n in res["nodules"]])
@@ -193,7 +203,9 @@ def write_table(summary, args, wall_s, out: Path, n_done: int):
         f"- date: {datetime.date.today().isoformat()}",
         f"- machine: {machine()}",
         f"- command: `python benchmarks/eval_survey.py --specimens {args.specimens} "
-        f"--methods {args.methods} --seed {args.seed}`",
+        f"--methods {args.methods} --seed {args.seed}"
+        + (f" --depth {args.depth}`" if args.depth != "palpation" else "`"),
+        f"- depth of a found nodule: {DEPTH_TEXT[args.depth]}",
         f"- specimens: {n_done} of {args.specimens} "
         f"requested (100 x 80 mm, 0-4 nodules >= 25 mm apart, depths "
         f"2-8 mm, a quarter empty by draw), wall time {wall_s / 60:.1f} min, load average "
@@ -233,16 +245,20 @@ def main(argv=None):
     ap.add_argument("--budget-s", type=float, default=900.0)
     ap.add_argument("--out", default="benchmarks/results")
     ap.add_argument("--figure", default="docs/img/survey_map.png")
+    ap.add_argument("--depth", choices=("palpation", "area"), default="palpation",
+                    help="a found nodule's depth: the depth phase with palpate's controller "
+                         "(default) or the area belief's own (the offset likelihood)")
     args = ap.parse_args(argv)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     lik = load_default_offset_table().to_likelihood(DEPTHS)
+    ctrl = survey_depth_controller() if args.depth == "palpation" else None
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     runs = []
     t0 = time.perf_counter()
     fig_done = False
     for i in range(args.specimens):
-        r, spec = run_specimen(args.seed + i, lik, methods, args.budget_s)
+        r, spec = run_specimen(args.seed + i, lik, methods, args.budget_s, ctrl)
         runs.append(r)
         print(json.dumps({"seed": r["seed"], "truth": r["truth"],
                           **{m: {k: r[m][k] for k in ("nodules", "sweeps", "rig_time_s",

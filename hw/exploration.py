@@ -22,7 +22,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from jaxpalp.grid import ZERO_POINTS, check_direction
+from jaxpalp.grid import ZERO_POINTS, ZERO_REDETECT_MM, check_direction
 from jaxpalp.recording import SWEEP_DEFAULTS
 
 from .rig import SweepCommand
@@ -136,9 +136,8 @@ class ExplorationPlan:
 DEFAULT_PLAN = ExplorationPlan()
 
 
-#: Re-detect the 0 mm indentation when a sweep starts farther than this from the last
-#: detection (mm): "each time the region of exploration is changed" (paper).
-ZERO_REDETECT_MM = 1.0
+__all__ = ["DEFAULT_PLAN", "TACTILE_OFFSET_MM", "ZERO_REDETECT_MM", "ExplorationPlan",
+           "ZeroHeight"]
 
 
 class ZeroHeight:

@@ -12,7 +12,13 @@ One sweep, in order (as a palpation session, :mod:`hw.runner`):
    ``sweep`` record (command, 0 mm height, the planned line, stiffness level and rig
    time, the recording's file and SHA-256);
 4. the belief is updated from the recording and a ``survey`` record (information, cells
-   undecided, nodules found so far) appended and printed.
+   undecided, nodules found so far; for a sweep of a found nodule's depth phase,
+   :mod:`jaxpalp.survey.depth`, that phase's P(N), depth and max P(d)) appended and
+   printed.
+
+A depth phase's longitudinal sweeps find their 0 mm indentation over the nodule (the
+line's middle, ``Step.zero_along_mm``), through the executor's zero point as a palpation
+with ``--longitudinal-zero nodule`` does.
 
 :func:`resume` rebuilds the surveyor from the log header, replays every logged sweep's
 recording through the same update in order (each logged line checked against the one the
@@ -29,6 +35,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 from jaxpalp.survey import Step, Surveyor
+from jaxpalp.survey.depth import zero_point
 from jaxpalp.survey.line import Line
 
 from .executor import Aborted, SweepExecutor
@@ -67,7 +74,15 @@ def command_of(sequence: int, step: Step) -> SweepCommand:
 
 def _line_dict(step: Step) -> dict:
     return {"line": list(step.line), "k_index": step.k_index, "stiffness": step.stiffness,
-            "information": step.information, "seconds": step.seconds}
+            "information": step.information, "seconds": step.seconds, "phase": step.phase,
+            "zero_along_mm": step.zero_along_mm, "nodule": step.nodule}
+
+
+def step_zero_point(step: Step) -> tuple[float, float] | None:
+    """Where the step's 0 mm indentation is found (mm), or None: at its start."""
+    if step.zero_along_mm <= 0.0:
+        return None
+    return zero_point(step.line, step.zero_along_mm)
 
 
 def check_plan_fits(surveyor: Surveyor, safety: SafetyLimits) -> None:
@@ -99,13 +114,21 @@ class _Loop:
     def _observe(self, seq: int, step: Step, rec) -> None:
         info = self.s.observe(step, rec)
         dec, found = self.s.decided()
-        self.log.append({"type": "survey", "sequence": seq, "information_nats": info,
-                         "undecided_cells": int((~dec).sum()),
-                         "rig_time_s": self.s.rig_time_s,
-                         "found": [n._asdict() for n in found]})
+        record = {"type": "survey", "sequence": seq, "phase": step.phase,
+                  "information_nats": info, "undecided_cells": int((~dec).sum()),
+                  "rig_time_s": self.s.rig_time_s, "found": [n._asdict() for n in found]}
+        what = f"{info:7.2f} nats"
+        if step.phase != "area":
+            ph = self.s.phases[step.nodule]
+            e = ph.estimate()
+            record["depth_phase"] = {"nodule": step.nodule, "p_nodule": ph.p_nodule,
+                                     "max_p_depth": float(ph.p_depth().max()), **e}
+            what = (f"nodule {step.nodule + 1} {step.phase}: depth {e['depth_mm']:.2f} mm "
+                    f"[{e['depth_interval_90_mm'][0]:.1f}, {e['depth_interval_90_mm'][1]:.1f}]")
+        self.log.append(record)
         self.emit(f"sweep {seq + 1:3d} {step.line.direction:12s} at {step.line.offset_mm:7.1f} "
                   f"mm, {step.line.length_mm:5.0f} mm, K {step.stiffness:.2f}: "
-                  f"{info:7.2f} nats, {int((~dec).sum())} cells undecided, "
+                  f"{what}, {int((~dec).sum())} cells undecided, "
                   f"{len(found)} nodule(s), rig time {self.s.rig_time_s:6.0f} s")
 
     def _record(self, seq: int, cmd: SweepCommand, step: Step, zero, rec, raw=None) -> None:
@@ -130,10 +153,11 @@ class _Loop:
                 self.emit(f"sweep {seq + 1}: its raw recording was logged before the crash; "
                           "processed now, not swept again")
                 rec = self.log.load_recording(pending["recording"])
+                self.executor.zero.known(cmd, pending["zero_mm"], step_zero_point(step))
                 self._record(seq, cmd, step, pending["zero_mm"], rec, raw=pending)
                 pending = None
             else:
-                done = self.executor.perform(cmd)
+                done = self.executor.perform(cmd, step_zero_point(step))
                 if isinstance(done, Aborted):
                     return self._finish(done.record)
                 self._record(seq, cmd, step, done.zero_mm, done.recording)

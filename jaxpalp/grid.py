@@ -22,6 +22,9 @@ DIRECTIONS: tuple[str, str] = ("lateral", "longitudinal")
 #: it: at its start (the paper's) or at its middle, over the nodule estimate (the line is
 #: centred on it); each has its shipped model and site effect (``models.SHIPPED``).
 ZERO_POINTS: dict[str, float] = {"start": 0.0, "nodule": 0.5}
+#: The 0 mm indentation is found again when a sweep's zero point lies farther than this
+#: from the last detection (mm): "each time the region of exploration is changed" (paper).
+ZERO_REDETECT_MM: float = 1.0
 
 
 def check_direction(direction, name: str = "direction") -> str:

@@ -6,7 +6,9 @@ from __future__ import annotations
 import numpy as np
 from survey_reference import random_lik
 
-from jaxpalp.survey.baselines import _gp_posterior, lateral_line, response_offset_mm
+from jaxpalp.survey.baselines import _gp_posterior
+from jaxpalp.survey.likelihood import response_offset_mm
+from jaxpalp.survey.planner import lateral_line
 
 
 def test_gp_posterior_matches_the_direct_formula():

@@ -92,6 +92,48 @@ def test_survey_runs_logs_and_resumes_without_repeating(spec, tmp_path, capsys):
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == res
 
 
+def test_a_survey_killed_mid_depth_phase_resumes_to_the_uninterrupted_result(spec, tmp_path,
+                                                                             capsys):
+    log = tmp_path / "log"
+    args = ["survey", "--phantom", str(spec / "spec.json"), "--area", "0,40,0,30",
+            "--log", str(log), "--expected-nodules", "0.5", "--json"]
+    assert main(args) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    recs = [json.loads(ln) for ln in (log / "records.jsonl").read_text().splitlines()]
+    plans = [r["plan"] for r in recs if r["type"] == "sweep"]
+    phases = [p["phase"] for p in plans]
+    assert "localise" in phases and phases.count("depth") >= 2, phases
+    depth = [p for p in plans if p["phase"] == "depth"]
+    # the depth phase: palpate's longitudinal sweep through the nodule, zero at its middle
+    assert all(p["line"][3] == 120.0 and p["zero_along_mm"] == 60.0 for p in depth)
+    assert len({tuple(p["line"]) for p in depth}) == 1
+    (n,) = res["nodules"]
+    assert abs(n["x_mm"] - 20.0) < 2 and abs(n["y_mm"] - 15.0) < 2
+    lo, hi = n["depth_interval_90_mm"]
+    assert lo <= n["depth_mm"] <= hi
+    last = recs[-2]
+    assert last["type"] == "survey" and last["depth_phase"]["depth_mm"] == pytest.approx(
+        n["depth_mm"], abs=1e-3)
+    # killed after the first depth sweep's records: the phase resumes where it was
+    lines = (log / "records.jsonl").read_text().splitlines()
+    types = [(json.loads(ln)["type"], json.loads(ln).get("phase")) for ln in lines]
+    cut = types.index(("survey", "depth"))
+    (log / "records.jsonl").write_text("\n".join(lines[:cut + 1]) + "\n")
+    assert main(["survey", "--log", str(log), "--resume", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == res
+    recs = [json.loads(ln) for ln in (log / "records.jsonl").read_text().splitlines()]
+    assert [r["sequence"] for r in recs if r["type"] == "sweep"] == list(range(res["sweeps"]))
+    assert [r["plan"] for r in recs if r["type"] == "sweep"] == plans
+    # killed between a depth sweep's raw recording and its sweep record
+    lines = (log / "records.jsonl").read_text().splitlines()
+    last = max(i for i, ln in enumerate(lines) if json.loads(ln)["type"] == "sweep")
+    (log / "records.jsonl").write_text("\n".join(lines[:last]) + "\n")
+    assert main(["survey", "--log", str(log), "--resume", "--json"]) == 0
+    captured = capsys.readouterr()
+    assert "processed now, not swept again" in captured.err
+    assert json.loads(captured.out.strip().splitlines()[-1]) == res
+
+
 def test_palpate_region_places_the_plan():
     import argparse
 

@@ -5,7 +5,7 @@ with depth and confidence.
 
     jaxpalp survey --rig sim|replay:PATH|zmq:ENDPOINT --phantom MAP.json
                    --area X0,X1,Y0,Y1 --log DIR [--model M.nc] [--budget-s S]
-                   [--resume] [--view] [--json]
+                   [--depth-phase palpation|area] [--resume] [--view] [--json]
 
 The surveyor (:class:`jaxpalp.survey.Surveyor`: the area belief, the planner by expected
 information per second of rig time) drives the rig through :func:`hw.survey.run_survey`
@@ -13,7 +13,9 @@ information per second of rig time) drives the rig through :func:`hw.survey.run_
 continues the survey of ``--log`` (its options are the log's). ``--json`` prints one
 object last: ``{"nodules": [{"x_mm", "y_mm", "depth_mm", "depth_interval_90_mm",
 "p_nodule"}, ...], "sweeps", "rig_time_s", "stopped": "decided" | "budget"}``, nodules
-sorted by P(nodule).
+sorted by P(nodule). A found nodule's depth comes from its depth phase
+(:mod:`jaxpalp.survey.depth`: the controller ``jaxpalp palpate`` runs by default, on
+longitudinal sweeps through the nodule's centre) unless ``--depth-phase area``.
 
 Bad input (exit 2, nothing moved): an area outside the phantom or narrower than one
 sweep's footprint, a budget <= 0, a model without the offset axis (the message says how
@@ -30,7 +32,10 @@ HELP = "survey an area: every nodule in it, with depth and confidence (resumable
 
 #: Options stored in the log (a resumed survey is rebuilt from them).
 STORED = ("rig", "phantom", "area", "model", "budget_s", "seed", "expected_nodules",
-          "cell_mm", "max_force", "timeout")
+          "cell_mm", "max_force", "timeout", "depth_phase")
+#: ``--depth-phase`` choices: a found nodule's depth by palpate's controller (the depth
+#: phase, :mod:`jaxpalp.survey.depth`) or by the area belief (a log without the option).
+DEPTH_PHASES = ("palpation", "area")
 #: The narrowest area side (mm): one sweep's window and a nodule's diameter.
 MIN_AREA_MM = 16.0
 #: Nodules the belief's cells assume at least this far apart (mm).
@@ -75,6 +80,11 @@ def add_arguments(p) -> None:
                    help="the prior's expected number of nodules in the area (default 2)")
     p.add_argument("--cell-mm", type=float, default=2.0, metavar="MM",
                    help="cell size (mm; the model's offset step)")
+    p.add_argument("--depth-phase", choices=DEPTH_PHASES, default="palpation",
+                   help="a found nodule's depth: palpation (default): longitudinal sweeps "
+                        "through its centre with what jaxpalp palpate runs by default (the "
+                        "shipped fitted model and site effect, rule eig, the zero found over "
+                        "the nodule); area: the area belief's own (the offset likelihood)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated rig")
     p.add_argument("--max-force", type=float, default=None, metavar="N",
                    help="force limit (N) that aborts a sweep (default 15)")
@@ -101,8 +111,14 @@ def _surveyor(o: dict):
     budget = o.get("budget_s")
     if budget is not None and not (math.isfinite(budget) and budget > 0):
         raise ValueError(f"--budget-s: expected a rig-time budget > 0 s, got {budget}")
+    ctrl = None
+    if o.get("depth_phase", "area") == "palpation":
+        from .tables import survey_depth_controller
+
+        ctrl = survey_depth_controller()
     return Surveyor(table.to_likelihood(depths), o["area"], cell_mm=o["cell_mm"],
-                    expected_nodules=o["expected_nodules"], budget_s=budget)
+                    expected_nodules=o["expected_nodules"], budget_s=budget,
+                    depth_controller=ctrl)
 
 
 def check_area(area, m) -> None:

@@ -164,3 +164,16 @@ def add_site_argument(p, what: str) -> None:
                         "one that belongs to the model (default: the shipped model's, or "
                         "the --model file's own), none, or a site-effect JSON file; "
                         f"{what}")
+
+
+def survey_depth_controller():
+    """The controller of a survey's depth phase (:mod:`jaxpalp.survey.depth`): what
+    ``jaxpalp palpate`` runs by default, the shipped fitted model calibrated with the
+    longitudinal zero found over the nodule (``--longitudinal-zero auto``), its site
+    effect and the "eig" rule."""
+    from jaxpalp.controller import Controller
+
+    zero = resolve_zero(AUTO_ZERO, True)
+    t = load_tables("fitted", zero=zero)
+    return Controller(t.grid, t.tables["lateral"], t.tables["longitudinal"], rule="eig",
+                      site=controller_site("default", t, zero))

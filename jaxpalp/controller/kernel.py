@@ -47,7 +47,9 @@ def init_state(ctrl, key: PRNGKeyArray) -> ControllerState:
     )
 
 
-def _longitudinal_index(ctrl, state: ControllerState) -> Array:
+def longitudinal_index(ctrl, state: ControllerState) -> Array:
+    """The stiffness index of the next longitudinal sweep by the controller's rule
+    (Algorithm 1, line 7)."""
     if ctrl.rule == "min_variance":
         return policy.min_variance_from_cells(state.belief, *ctrl.moments)
     if ctrl.rule == "eig":
@@ -65,7 +67,7 @@ def _lateral_index(ctrl, state: ControllerState) -> Array:
 
 def next_action(ctrl, state: ControllerState) -> Action:
     lateral = belief_lib.p_nodule(state.belief) < ctrl.thresholds.p_nodule
-    k = jnp.where(lateral, _lateral_index(ctrl, state), _longitudinal_index(ctrl, state))
+    k = jnp.where(lateral, _lateral_index(ctrl, state), longitudinal_index(ctrl, state))
     direction = jnp.where(lateral, LATERAL, LONGITUDINAL)
     return Action(direction.astype(jnp.int32), k.astype(jnp.int32))
 

@@ -30,7 +30,8 @@ import numpy as np
 from .. import belief as core_belief
 from ..signal.peaks import find_peaks, line_profile
 from .belief import depth_interval
-from .likelihood import OffsetLikelihood, cell_log_lik
+from .depth import NoduleDepth, line_seconds, redetects, zero_point
+from .likelihood import OffsetLikelihood, cell_log_lik, response_offset_mm
 from .line import Line
 from .planner import (
     DEFAULT_RIG_TIME,
@@ -39,12 +40,14 @@ from .planner import (
     LEAD_OUT_MM,
     RigTime,
     Thresholds,
+    lateral_line,
     sweep_length_mm,
 )
 from .session import stiffness_level
 
-#: ``sweep(line, stiffness) -> SweepRecording``: the rig (simulated or real).
-SweepFn = Callable[[Line, float], object]
+#: ``sweep(line, stiffness, zero_along_mm=0.0) -> SweepRecording``: the rig (simulated or
+#: real), its zero found ``zero_along_mm`` along the line.
+SweepFn = Callable[..., object]
 
 
 class _Account:
@@ -52,30 +55,14 @@ class _Account:
 
     def __init__(self, rig: RigTime, start_xy):
         self.rig, self.xy, self.seconds, self.sweeps = rig, np.asarray(start_xy, float), 0.0, 0
+        self.zero_xy = None
 
-    def charge(self, line: Line):
-        d = 0 if line.direction == "lateral" else 1
-        move = float(np.hypot(*(np.asarray(line.start_xy) - self.xy)))
-        self.seconds += float(self.rig.total_s(d, line.length_mm, move))
+    def charge(self, line: Line, zero_along_mm: float = 0.0):
+        self.seconds += line_seconds(self.rig, line, self.xy, zero_along_mm, self.zero_xy)
+        if redetects(line, zero_along_mm, self.zero_xy):
+            self.zero_xy = zero_point(line, zero_along_mm)
         self.sweeps += 1
         self.xy = np.asarray(line.end_xy, float)
-
-
-def _full_length(a: float, b: float) -> float:
-    return float(sweep_length_mm(np.float64(b - a)))
-
-
-def lateral_line(x_tip: float, y0: float, y1: float) -> Line:
-    """A lateral line whose valid profile covers y0 .. y1 at tip edge x."""
-    length = _full_length(y0, y1)
-    extra = length - (y1 - y0 + LEAD_IN_MM + LEAD_OUT_MM)
-    return Line("lateral", float(x_tip), float(y0 - LEAD_IN_MM - extra / 2), float(length))
-
-
-def response_offset_mm(lik: OffsetLikelihood, k_index: int) -> float:
-    """The lateral offset u (mm) where the response given a nodule is largest."""
-    m = np.asarray(lik.z_mean[0, k_index]).mean(axis=0)
-    return float(np.asarray(lik.offsets_mm)[int(np.argmax(m))])
 
 
 def detections(lines: list[tuple[Line, object]], lik: OffsetLikelihood, k_index: int, *,
@@ -112,19 +99,37 @@ def _depth_information(lik: OffsetLikelihood, belief) -> np.ndarray:
 
 def algorithm1(sweep: SweepFn, lik: OffsetLikelihood, x_mm: float, y_mm: float,
                account: _Account, th: Thresholds = DEFAULT_THRESHOLDS, *, max_sweeps: int = 8,
-               half_length_mm: float = 15.0) -> dict | None:
+               half_length_mm: float = 15.0, depth_controller=None,
+               depth_sweeps: int = 10) -> dict | None:
     """The paper's Algorithm 1 on the region at (x, y): longitudinal sweeps through it.
+
+    With ``depth_controller``, the survey's depth phase (:class:`jaxpalp.survey.depth
+    .NoduleDepth` without its localisation line: the detection's y is a lateral peak's
+    already), at most ``depth_sweeps`` sweeps; else longitudinal survey lines with the
+    offset likelihood at u = 0, at most ``max_sweeps``.
 
     Returns:
         {"x_mm", "y_mm", "depth_mm", "depth_interval_90_mm", "p_nodule"}, or None where
         P(N) fell below 1 - P_N^th (no nodule there).
     """
+    if depth_controller is not None:
+        ph = NoduleDepth(depth_controller, lik, x_mm, y_mm, localise=False,
+                         max_sweeps=depth_sweeps)
+        while (st := ph.next()) is not None:
+            rec = sweep(st.line, st.stiffness, zero_along_mm=st.zero_along_mm)
+            account.charge(st.line, st.zero_along_mm)
+            ph.observe(st, rec)
+        if ph.ruled_out:
+            return None
+        e = ph.estimate()
+        return {k: e[k] for k in ("x_mm", "y_mm", "depth_mm", "depth_interval_90_mm")} | {
+            "p_nodule": ph.p_nodule}
     depths = np.asarray(lik.depths_mm, np.float64)
     b = core_belief.init(depths.size, 0.5)
     xs = []
     for _ in range(max_sweeps):
         k = int(np.argmax(_depth_information(lik, b)))
-        length = _full_length(x_mm - half_length_mm, x_mm + half_length_mm)
+        length = float(sweep_length_mm(np.float64(2 * half_length_mm)))
         extra = length - (2 * half_length_mm + LEAD_IN_MM + LEAD_OUT_MM)
         line = Line("longitudinal", float(y_mm), float(x_mm + half_length_mm + LEAD_IN_MM
                                                       + extra / 2), float(length))
@@ -154,8 +159,9 @@ def algorithm1(sweep: SweepFn, lik: OffsetLikelihood, x_mm: float, y_mm: float,
             "p_nodule": float(jax.nn.sigmoid(b.logit_nodule))}
 
 
-def _finish(sweep, lik, dets, account, th, stopped):
-    found = [n for n in (algorithm1(sweep, lik, x, y, account, th) for x, y, _ in dets)
+def _finish(sweep, lik, dets, account, th, stopped, depth_controller=None):
+    found = [n for n in (algorithm1(sweep, lik, x, y, account, th,
+                                    depth_controller=depth_controller) for x, y, _ in dets)
              if n is not None]
     found.sort(key=lambda n: -n["p_nodule"])
     return {"nodules": found, "sweeps": account.sweeps, "rig_time_s": round(account.seconds, 2),
@@ -164,9 +170,11 @@ def _finish(sweep, lik, dets, account, th, stopped):
 
 def raster(sweep: SweepFn, lik: OffsetLikelihood, area_mm, *, pitch_mm: float = 5.0,
            k_detect: float = 0.68, rig: RigTime = DEFAULT_RIG_TIME,
-           th: Thresholds = DEFAULT_THRESHOLDS, start_xy_mm=None) -> dict:
+           th: Thresholds = DEFAULT_THRESHOLDS, start_xy_mm=None,
+           depth_controller=None) -> dict:
     """Lateral sweeps at ``pitch_mm`` with tip edges from x0 to x1, then Algorithm 1 at
-    each detection. Returns the survey's result dict."""
+    each detection (the survey's depth phase with ``depth_controller``). Returns the
+    survey's result dict."""
     x0, x1, y0, y1 = (float(v) for v in area_mm)
     k = int(np.argmin(np.abs(np.asarray(lik.stiffnesses) - k_detect)))
     acc = _Account(rig, start_xy_mm if start_xy_mm is not None else (x0, y0 - 40.0))
@@ -175,7 +183,7 @@ def raster(sweep: SweepFn, lik: OffsetLikelihood, area_mm, *, pitch_mm: float = 
         line = lateral_line(float(x), y0, y1)
         lines.append((line, sweep(line, stiffness_level(lik, k))))
         acc.charge(line)
-    return _finish(sweep, lik, detections(lines, lik, k), acc, th, "raster")
+    return _finish(sweep, lik, detections(lines, lik, k), acc, th, "raster", depth_controller)
 
 
 def _gp_posterior(X, y, Q, length_mm, signal_var, noise_var):
@@ -199,7 +207,7 @@ def gp_level_set(sweep: SweepFn, lik: OffsetLikelihood, area_mm, *, k_detect: fl
                  beta: float = 1.96, length_mm: float = 8.0, step_mm: float = 4.0,
                  rig: RigTime = DEFAULT_RIG_TIME, th: Thresholds = DEFAULT_THRESHOLDS,
                  max_sweeps: int = 30, budget_s: float | None = None, start_xy_mm=None,
-                 detect_sd: float = 3.5) -> dict:
+                 detect_sd: float = 3.5, depth_controller=None) -> dict:
     """ILS-UCB-style level-set search over the prominence field with lateral lines.
 
     The field is z = log(F + eps) of the lateral profile, placed at (tip edge minus the
@@ -247,4 +255,5 @@ def gp_level_set(sweep: SweepFn, lik: OffsetLikelihood, area_mm, *, k_detect: fl
             if near.any():
                 X = np.vstack([X, [x_line - u_star, yq]])
                 Y = np.r_[Y, math.log(max(float(r[near].max()), 0.0) + eps)]
-    return _finish(sweep, lik, detections(lines, lik, k, detect_sd=detect_sd), acc, th, stopped)
+    return _finish(sweep, lik, detections(lines, lik, k, detect_sd=detect_sd), acc, th, stopped,
+                   depth_controller)

@@ -30,6 +30,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 _LOG_2PI = 1.8378770664093453
@@ -136,6 +137,13 @@ def cell_log_lik(
                            lik.near_sd[direction, k_index], lik.outlier)
     ll_none = jnp.logaddexp(jnp.log1p(-lik.q_near) + bg, jnp.log(lik.q_near) + near)
     return ll_z + ll_delta, ll_none, reach
+
+
+def response_offset_mm(lik: OffsetLikelihood, k_index: int) -> float:
+    """The lateral offset u (mm) where the response given a nodule is largest (mean over
+    the depths of the z table at stiffness level ``k_index``)."""
+    m = np.asarray(lik.z_mean[0, k_index]).mean(axis=0)
+    return float(np.asarray(lik.offsets_mm)[int(np.argmax(m))])
 
 
 def check_offset_likelihood(lik, where: str = "model") -> OffsetLikelihood:

@@ -178,6 +178,13 @@ def line_of(grid: AreaGrid, direction: str, j: int, lo: int, hi: int) -> Line:
     return Line(direction, float(off), float(start), float(length))
 
 
+def lateral_line(x_tip: float, y0: float, y1: float) -> Line:
+    """A lateral line whose valid profile covers y0 .. y1 at tip edge x (mm)."""
+    length = float(sweep_length_mm(np.float64(y1 - y0)))
+    extra = length - (y1 - y0 + LEAD_IN_MM + LEAD_OUT_MM)
+    return Line("lateral", float(x_tip), float(y0 - LEAD_IN_MM - extra / 2), float(length))
+
+
 class PlanTables(NamedTuple):
     """What :func:`cell_information` needs of the likelihood."""
 
@@ -331,11 +338,12 @@ def plan(belief: Belief, tables: PlanTables, active: Bool[Array, " c"], *, grid_
                 hi=sel[6].astype(jnp.int32), information=sel[1], seconds=sel[2], rate=sel[0])
 
 
-def decided(belief: Belief, grid: AreaGrid, depths, prior_logit: float, th: Thresholds
-            ) -> tuple[np.ndarray, list]:
+def decided(belief: Belief, grid: AreaGrid, depths, prior_logit: float, th: Thresholds,
+            *, depth_phase: bool = False) -> tuple[np.ndarray, list]:
     """(decided (c,) bool, found nodules): empty cells, found nodules whose depth is
     decided, and the cells within ``th.exclusion_mm`` of a found nodule (only a found
-    nodule's own cell waits for its depth)."""
+    nodule's own cell waits for its depth; with ``depth_phase`` it does not: a depth
+    phase measures it, :mod:`jaxpalp.survey.depth`)."""
     from .belief import nodules
 
     lo = np.asarray(belief.logit_nodule, np.float64)
@@ -346,6 +354,8 @@ def decided(belief: Belief, grid: AreaGrid, depths, prior_logit: float, th: Thre
         near = (grid.cx_mm - grid.cx_mm[n.cell]) ** 2 + (grid.cy_mm - grid.cy_mm[n.cell]) ** 2 \
             <= th.exclusion_mm**2
         dec |= near
+        if depth_phase:
+            continue
         pd = np.exp(np.asarray(belief.log_p_depth[n.cell], np.float64))
         ok = pd[np.abs(depths - n.depth_mm) <= th.depth_tolerance_mm + 1e-9].sum() >= th.p_depth
         dec[n.cell] = bool(ok)

@@ -6,11 +6,20 @@ rig time spent, what was swept) around the jitted pieces (:func:`jaxpalp.survey.
 .update`, :func:`jaxpalp.survey.planner.plan`). The rig loop (``hw.survey``) and the
 simulated evaluation drive it the same way::
 
-    s = Surveyor(lik, area_mm=(0, 100, 0, 80))
+    s = Surveyor(lik, area_mm=(0, 100, 0, 80), depth_controller=ctrl)
     while (step := s.next()).line is not None:
-        rec = rig.sweep(step.line, s.stiffness(step))   # any source of recordings
+        rec = rig.sweep(step.line, step.stiffness,       # any source of recordings,
+                        zero_along_mm=step.zero_along_mm)  # its zero found there
         s.observe(step, rec)
     s.result()                                          # nodules, sweeps, rig time, why
+
+With a ``depth_controller`` (:class:`jaxpalp.controller.Controller`), a nodule the area
+belief finds (P(nodule) >= P_N^th) gets its depth phase next (:mod:`jaxpalp.survey.depth`:
+a localisation line, then the palpation's longitudinal sweeps through its centre, Eq. 3
+with the controller's mixture likelihood and site effect, its stiffness rule and stopping
+rule); the area belief keeps presence and position, the phase gives the depth, its
+interval and the refined centre. Without one, the depth is the area belief's own (the
+offset likelihood's P(d) of the nodule's most probable cell).
 """
 
 from __future__ import annotations
@@ -26,6 +35,7 @@ import numpy as np
 from ..grid import DIRECTIONS
 from ..signal.peaks import line_profile, window_observation
 from . import belief as area
+from .depth import DepthStep, NoduleDepth, line_seconds, redetects, zero_point
 from .likelihood import OffsetLikelihood, check_offset_likelihood
 from .line import Line
 from .planner import (
@@ -65,7 +75,13 @@ def stiffness_level(lik: OffsetLikelihood, k_index: int) -> float:
 
 
 class Step(NamedTuple):
-    """The next sweep, or why there is none (``line`` None and ``stopped`` set)."""
+    """The next sweep, or why there is none (``line`` None and ``stopped`` set).
+
+    ``phase``: "area" (a planned survey line), "localise" or "depth" (a depth phase's,
+    of the found nodule ``nodule``: :mod:`jaxpalp.survey.depth`; a depth sweep's
+    ``k_index`` indexes the controller's stiffness levels); ``zero_along_mm``: where along
+    the line its 0 mm indentation is found (mm; 0: at its start).
+    """
 
     line: Line | None
     k_index: int
@@ -73,6 +89,9 @@ class Step(NamedTuple):
     information: float
     seconds: float
     stopped: str | None
+    phase: str = "area"
+    zero_along_mm: float = 0.0
+    nodule: int = -1
 
 
 class Surveyor:
@@ -88,6 +107,10 @@ class Surveyor:
         budget_s: rig-time budget (s); None: none.
         start_xy_mm: where the probe is at the start (mm).
         max_sweeps: a hard cap on the number of sweeps.
+        depth_controller: the controller of the found nodules' depth phases
+            (:mod:`jaxpalp.survey.depth`; ``jaxpalp.cli.tables.survey_depth_controller``);
+            None: the area belief's depth.
+        depth_sweeps: at most this many depth sweeps per nodule.
 
     Raises:
         ValueError: naming the argument (area, budget, likelihood).
@@ -96,7 +119,8 @@ class Surveyor:
     def __init__(self, lik: OffsetLikelihood, area_mm, *, cell_mm: float = 2.0,
                  expected_nodules: float = 2.0, thresholds: Thresholds = DEFAULT_THRESHOLDS,
                  rig: RigTime = DEFAULT_RIG_TIME, budget_s: float | None = None,
-                 start_xy_mm=None, max_sweeps: int = 200):
+                 start_xy_mm=None, max_sweeps: int = 200, depth_controller=None,
+                 depth_sweeps: int = 10):
         check_offset_likelihood(lik)
         if budget_s is not None and not (math.isfinite(budget_s) and budget_s > 0):
             raise ValueError(f"budget_s: expected a rig-time budget > 0 s, got {budget_s!r}")
@@ -125,15 +149,49 @@ class Surveyor:
                                   as_key(self.cands.offset_index), as_key(self.cands.seg_lo),
                                   as_key(self.cands.seg_hi), (x0, y0), rig)
         self.stopped: str | None = None
+        self.depth_ctrl = depth_controller
+        self.depth_sweeps = int(depth_sweeps)
+        self.phases: list[NoduleDepth] = []
+        self.zero_xy: tuple[float, float] | None = None  # the last zero detection (mm)
 
     # ------------------------------------------------------------------------------
     def decided(self):
         """(decided cells (c,), found nodules) under the thresholds."""
-        return decided(self.belief, self.grid, self.depths, self.prior_logit, self.th)
+        return decided(self.belief, self.grid, self.depths, self.prior_logit, self.th,
+                       depth_phase=self.depth_ctrl is not None)
+
+    def _depth_next(self) -> Step | None:
+        """The next sweep of a depth phase: the unfinished one, or a new one at a found
+        nodule (P >= P_N^th) farther than ``exclusion_mm`` from every phase's centre."""
+        while True:
+            for i, ph in enumerate(self.phases):
+                ds: DepthStep | None = ph.next()
+                if ds is not None:
+                    secs = line_seconds(self.rig, ds.line, self.probe_xy, ds.zero_along_mm,
+                                        self.zero_xy)
+                    return Step(ds.line, ds.k_index, ds.stiffness, 0.0, secs, None, ds.kind,
+                                ds.zero_along_mm, i)
+            _, found = self.decided()
+            new = [n for n in found if all(
+                math.hypot(n.x_mm - ph.x_est, n.y_mm - ph.y_est) > self.th.exclusion_mm
+                for ph in self.phases)]
+            if not new:
+                return None
+            self.phases.append(NoduleDepth(self.depth_ctrl, self.lik, new[0].x_mm,
+                                           new[0].y_mm, max_sweeps=self.depth_sweeps))
 
     def next(self) -> Step:
-        """The next sweep by information per second, or the reason to stop: "decided"
-        (every cell decided, or no line worth IG^th) or "budget"."""
+        """The next sweep: a found nodule's depth phase first (with a depth controller),
+        else by information per second; or the reason to stop: "decided" (every cell
+        decided, or no line worth IG^th) or "budget"."""
+        if self.depth_ctrl is not None:
+            st = self._depth_next()
+            if st is not None:
+                if len(self.lines) >= self.max_sweeps or (
+                        self.budget_s is not None
+                        and self.rig_time_s + st.seconds > self.budget_s):
+                    return self._stop("budget")
+                return st
         dec, _ = self.decided()
         if dec.all():
             return self._stop("decided")
@@ -204,11 +262,19 @@ class Surveyor:
         """Update the belief with a recorded sweep (Eq. 3 at every cell in reach) and
         account its rig time (``seconds``, default the planned one). Returns the sweep's
         information (nats)."""
-        ev = self.evidence(step.line, step.k_index, recording)
-        self.belief, kl = area.update(self.belief, self.lik, ev)
+        kl = 0.0
+        if step.phase != "depth":
+            ev = self.evidence(step.line, step.k_index, recording)
+            self.belief, kl = area.update(self.belief, self.lik, ev)
+        if step.phase != "area":
+            ph = self.phases[step.nodule]
+            ph.observe(DepthStep(step.phase, step.line, step.k_index, step.stiffness,
+                                 step.zero_along_mm), recording)
         self.rig_time_s += step.seconds if seconds is None else float(seconds)
         self.lines.append((step.line, step.stiffness))
         self.probe_xy = np.asarray(step.line.end_xy)
+        if redetects(step.line, step.zero_along_mm, self.zero_xy):
+            self.zero_xy = zero_point(step.line, step.zero_along_mm)
         return float(kl)
 
     def result(self) -> dict:
@@ -216,15 +282,40 @@ class Surveyor:
         and P(nodule); sweeps; rig time; why it stopped."""
         found = area.nodules(self.belief, self.grid, self.depths, report_p=0.5,
                              cluster_mm=self.th.exclusion_mm)
+        out = [n._asdict() for n in found]
+        if self.depth_ctrl is not None:
+            out = self._with_depth(found)
+        out.sort(key=lambda n: -n["p_nodule"])
         return {
-            "nodules": [{"x_mm": round(n.x_mm, 2), "y_mm": round(n.y_mm, 2),
-                         "depth_mm": round(n.depth_mm, 3),
-                         "depth_interval_90_mm": [round(v, 3) for v in n.depth_interval_90_mm],
-                         "p_nodule": n.p_nodule} for n in found],
+            "nodules": [{"x_mm": round(n["x_mm"], 2), "y_mm": round(n["y_mm"], 2),
+                         "depth_mm": round(n["depth_mm"], 3),
+                         "depth_interval_90_mm": [round(v, 3)
+                                                  for v in n["depth_interval_90_mm"]],
+                         "p_nodule": n["p_nodule"]} for n in out],
             "sweeps": len(self.lines),
             "rig_time_s": round(self.rig_time_s, 2),
             "stopped": self.stopped,
         }
+
+    def _with_depth(self, found) -> list[dict]:
+        """The nodules with depth phases (their depth, interval and centre; P(nodule) the
+        area belief's, its highest cell within ``exclusion_mm``; none where the phase
+        ruled it out), then the area's other nodules (P >= 0.5) with the area's depth."""
+        p = np.asarray(jax.nn.sigmoid(self.belief.logit_nodule), np.float64)
+        out = []
+        for ph in self.phases:
+            if ph.ruled_out:
+                continue
+            e = ph.estimate()
+            near = np.hypot(self.grid.cx_mm - ph.x_est, self.grid.cy_mm - ph.y_est) \
+                <= self.th.exclusion_mm
+            e["p_nodule"] = float(p[near].max()) if near.any() else 0.0
+            out.append(e)
+        for n in found:
+            if all(math.hypot(n.x_mm - ph.x_est, n.y_mm - ph.y_est) > self.th.exclusion_mm
+                   for ph in self.phases):
+                out.append(n._asdict())
+        return out
 
     def p_map(self) -> np.ndarray:
         """P(nodule) of every cell, (ny, nx)."""
