@@ -125,3 +125,30 @@ def test_depth_line_zero_point_and_rig_time():
     want0 = rig.lift_s + math.hypot(60, 20) / rig.move_speed_mm_s + rig.zero_s \
         + rig.fixed_s[1] + 4.0
     assert line_seconds(rig, ln, (30.0, 0.0)) == pytest.approx(want0)
+
+
+def test_a_second_nodule_on_the_line_does_not_give_its_peak(ctrl, lik):
+    import jax
+    import jax.numpy as jnp
+
+    from jaxpalp.lab.phantom_map import from_dict, to_sim_phantom
+    from jaxpalp.lab.specimen import random_specimen, simulate_line
+    from jaxpalp.signal import process
+    from jaxpalp.signal.peaks import line_profile, window_observation
+
+    doc = random_specimen(3, n_nodules=2).to_dict()
+    doc["nodules"][0].update(x_mm=40.0, y_mm=40.0, depth_mm=7.5)
+    doc["nodules"][1].update(x_mm=70.0, y_mm=41.0, depth_mm=2.0)
+    phantom = to_sim_phantom(from_dict(doc))
+    ph = NoduleDepth(ctrl, lik, 40.0, 40.0, localise=False)
+    st = ph.next()
+    rec = simulate_line(jax.random.key(0), phantom, st.line, st.stiffness,
+                        zero_along_mm=st.zero_along_mm)
+    feats = process(rec)
+    assert abs(float(feats.x_n) - 70.0) < 3.0  # the sweep's highest peak: the shallow one
+    ph.observe(st, rec)
+    own = window_observation(line_profile(rec), jnp.asarray([40.0], jnp.float32), 6.0)
+    f_used = float(ph.state.history.prominence[0])
+    assert f_used == pytest.approx(float(own.f_n[0]), rel=1e-6)
+    assert f_used < 0.8 * float(feats.prominence)
+    assert abs(ph.estimate()["x_mm"] - 40.0) < 2.0

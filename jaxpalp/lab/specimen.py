@@ -175,7 +175,8 @@ def survey_specimen(specimen: PhantomMap, surveyor: Surveyor, key, *, on_step=No
         t_plan += time.perf_counter() - t0
         if step.line is None:
             break
-        rec = simulate_line(jax.random.fold_in(key, i), phantom, step.line, step.stiffness)
+        rec = simulate_line(jax.random.fold_in(key, i), phantom, step.line, step.stiffness,
+                            zero_along_mm=step.zero_along_mm)
         t0 = time.perf_counter()
         info = surveyor.observe(step, rec)
         t_plan += time.perf_counter() - t0

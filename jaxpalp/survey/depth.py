@@ -17,8 +17,11 @@ stiffness rule; built by ``jaxpalp.cli.tables.survey_depth_controller``):
    sweep the mixture tables were calibrated on) centred on the centre (x, y), its 0 mm
    indentation found over the nodule, at the line's middle
    (``ExplorationPlan(longitudinal_zero="nodule")``), repeated. Each sweep is Algorithm
-   1's lines 11-23: the prominence F of ``jaxpalp.signal.process``, Eq. 3 on the joint
-   (depth x site effect) grid by :meth:`Controller.observe`; the stiffness of the
+   1's lines 11-23: the prominence F of ``jaxpalp.signal.process`` (where the sweep's
+   highest peak lies farther than the window half-width w from the centre, it is another
+   nodule's on the same line: F is then the window maximum of the line profile within
+   +-w of the centre, the same force above the same ALS baseline at 100 Hz), Eq. 3 on
+   the joint (depth x site effect) grid by :meth:`Controller.observe`; the stiffness of the
    controller's longitudinal rule (:func:`jaxpalp.controller.kernel.longitudinal_index`);
    the stop of line 24 (:meth:`Controller.should_continue`: P(N) <= 1 - P_N^th, max P(d)
    >= P_d^th, IG <= IG^th, the controller's ``max_sweeps``), or ``max_sweeps`` of the
@@ -199,10 +202,16 @@ class NoduleDepth:
 
         feats = process(recording)
         f = float(np.asarray(feats.prominence, np.float32))
+        x_n = float(np.asarray(feats.x_n, np.float32))
+        obs = self._window(recording, self.x_est)
+        if not abs(x_n - self.x_est) <= float(self.lik.half_window_mm) and bool(obs.covered[0]):
+            # the sweep's highest peak is another nodule's (one on the same line, 25-60 mm
+            # along it): the prominence of this nodule's own peak, its window maximum
+            f = float(np.asarray(obs.f_n[0], np.float32))
+            x_n = self.x_est + float(obs.delta_mm[0])
         if not bool(np.all(np.asarray(getattr(feats, "valid", True)))):
             f = math.nan
-        self.observe_depth(step.k_index, f, float(np.asarray(feats.x_n, np.float32)),
-                           self._peak(recording, self.x_est, 1))
+        self.observe_depth(step.k_index, f, x_n, self._peak(recording, self.x_est, 1, obs))
 
     def observe_depth(self, k_index: int, prominence: float, x_n: float = math.nan,
                       x_peak_mm: float | None = None) -> None:
@@ -216,12 +225,16 @@ class NoduleDepth:
         if x_peak_mm is not None:
             self.xs.append(float(x_peak_mm))
 
-    def _peak(self, recording, s_est: float, d: int) -> float | None:
+    def _window(self, recording, s_est: float):
+        """The window observation of a recording at ``s_est`` along its axis (mm)."""
+        return window_observation(line_profile(recording), jnp.asarray([s_est], jnp.float32),
+                                  float(self.lik.half_window_mm))
+
+    def _peak(self, recording, s_est: float, d: int, obs=None) -> float | None:
         """The centre along a line's axis from its window maximum near ``s_est`` (minus
         the delta bias), or None where the maximum does not stand above the background."""
         lik = self.lik
-        obs = window_observation(line_profile(recording), jnp.asarray([s_est], jnp.float32),
-                                 float(lik.half_window_mm))
+        obs = self._window(recording, s_est) if obs is None else obs
         k = int(np.argmin(np.abs(np.asarray(lik.stiffnesses) - K_LOCALISE)))
         thr = math.exp(float(lik.bg_mean[d, k]) + LOCALISE_SD * float(lik.bg_sd[d, k])) \
             - float(lik.eps_n)
