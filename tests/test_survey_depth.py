@@ -152,23 +152,3 @@ def test_a_second_nodule_on_the_line_does_not_give_its_peak(ctrl, lik):
     assert f_used == pytest.approx(float(own.f_n[0]), rel=1e-6)
     assert f_used < 0.8 * float(feats.prominence)
     assert abs(ph.estimate()["x_mm"] - 40.0) < 2.0
-
-
-def test_an_earlier_lateral_line_localises_in_place_of_a_sweep(ctrl, lik):
-    from jaxpalp.signal.peaks import LineProfile
-    from jaxpalp.survey.depth import REUSE_MM
-    from jaxpalp.survey.likelihood import response_offset_mm
-
-    s = np.arange(0.0, 90.0, 0.3)
-    prof = LineProfile(s, 0.4 * np.exp(-0.5 * ((s - 41.3) / 3.0) ** 2), np.ones_like(s, bool))
-    flat = LineProfile(s, np.zeros_like(s), np.ones_like(s, bool))
-    tip = 50.0 + response_offset_mm(lik, 1)
-    ph = NoduleDepth(ctrl, lik, 50.0, 40.0, lateral_lines=[(tip + 1.0, 1, prof)])
-    assert ph.reused and ph.localised
-    s_peak = s[np.argmax(np.where(np.abs(s - 40.0) <= 6.0, prof.residual_n, -1))]
-    assert ph.y_mm == pytest.approx(s_peak - float(lik.delta_bias_mm[0]), abs=1e-5)
-    assert ph.next().kind == "depth" and ph.next().line.offset_mm == ph.y_mm
-    # too far from the localisation line's tip edge, or no peak: the sweep is made
-    for lines in ([(tip + REUSE_MM + 0.5, 1, prof)], [(tip, 1, flat)]):
-        ph = NoduleDepth(ctrl, lik, 50.0, 40.0, lateral_lines=lines)
-        assert not ph.reused and ph.next().kind == "localise"

@@ -12,9 +12,7 @@ stiffness rule; built by ``jaxpalp.cli.tables.survey_depth_controller``):
    the offset where the lateral response peaks (:func:`response_offset_mm`), at
    K_detect. Its window maximum near the estimate's y gives the centre's y (the peak's
    position minus the offset model's delta bias) when it stands above the background;
-   its window observations update the area belief like any survey sweep's. An earlier
-   lateral survey line within ``REUSE_MM`` of that tip edge whose window maximum gives a
-   y stands in for it (no sweep).
+   its window observations update the area belief like any survey sweep's.
 2. *Depth*: the palpation's longitudinal sweep (120 mm, 4 mm indentation, 30 mm/s: the
    sweep the mixture tables were calibrated on) centred on the centre (x, y), its 0 mm
    indentation found over the nodule, at the line's middle
@@ -64,25 +62,6 @@ LOCALISE_HALF_MM = 15.0
 LOCALISE_SD = 3.5
 #: Stiffness near which the localisation line runs (Nm/rad): the paper's K_detect.
 K_LOCALISE = 0.68
-#: An earlier lateral survey line stands in for the localisation line when its tip edge
-#: lies within this of the localisation line's (mm) and its window maximum gives the y.
-REUSE_MM = 4.0
-
-
-def centre_along(lik: OffsetLikelihood, profile, s_est: float, d: int, k_index: int,
-                 obs=None) -> float | None:
-    """The centre along a line's axis (mm) from its window maximum near ``s_est`` minus the
-    delta bias of direction ``d``, or None where the window is not covered or its maximum
-    stands less than ``LOCALISE_SD`` background sd (of stiffness level ``k_index``) above
-    the background."""
-    if obs is None:
-        obs = window_observation(profile, jnp.asarray([s_est], jnp.float32),
-                                 float(lik.half_window_mm))
-    thr = math.exp(float(lik.bg_mean[d, k_index]) + LOCALISE_SD * float(lik.bg_sd[d, k_index])
-                   ) - float(lik.eps_n)
-    if not (bool(obs.covered[0]) and float(obs.f_n[0]) >= thr):
-        return None
-    return s_est + float(obs.delta_mm[0]) - float(lik.delta_bias_mm[d])
 
 
 def depth_line(x_mm: float, y_mm: float) -> Line:
@@ -177,25 +156,14 @@ class NoduleDepth:
         localise: begin with the localisation line (False: the estimate's y is a lateral
             peak's already, as a baseline's detection).
         max_sweeps: at most this many depth sweeps.
-        lateral_lines: earlier lateral survey lines, (tip-edge x mm, stiffness level of
-            ``lik``, line profile) each: the one nearest the localisation line's tip edge,
-            within ``REUSE_MM``, localises the centre instead when its window maximum
-            gives a y (``reused``).
     """
 
     def __init__(self, ctrl, lik: OffsetLikelihood, x_mm: float, y_mm: float, *,
-                 localise: bool = True, max_sweeps: int = 10, lateral_lines=()):
+                 localise: bool = True, max_sweeps: int = 10):
         self.ctrl, self.lik = ctrl, lik
         self.x_est, self.y_est = float(x_mm), float(y_mm)
         self.y_mm = self.y_est
         self.localised = not localise
-        self.reused = False
-        if localise and lateral_lines:
-            tip = self.x_est + response_offset_mm(lik, self._k_localise())
-            x, k, prof = min(lateral_lines, key=lambda t: abs(t[0] - tip))
-            y = centre_along(lik, prof, self.y_est, 0, k) if abs(x - tip) <= REUSE_MM else None
-            if y is not None:
-                self.y_mm, self.localised, self.reused = y, True, True
         self.max_sweeps = int(max_sweeps)
         self.state = ctrl.init()
         self.xs: list[float] = []
@@ -208,7 +176,7 @@ class NoduleDepth:
         if self.ended:
             return None
         if not self.localised:
-            k = self._k_localise()
+            k = int(np.argmin(np.abs(np.asarray(self.lik.stiffnesses) - K_LOCALISE)))
             u = response_offset_mm(self.lik, k)
             line = lateral_line(self.x_est + u, self.y_est - LOCALISE_HALF_MM,
                                 self.y_est + LOCALISE_HALF_MM)
@@ -262,13 +230,17 @@ class NoduleDepth:
         return window_observation(line_profile(recording), jnp.asarray([s_est], jnp.float32),
                                   float(self.lik.half_window_mm))
 
-    def _k_localise(self) -> int:
-        return int(np.argmin(np.abs(np.asarray(self.lik.stiffnesses) - K_LOCALISE)))
-
     def _peak(self, recording, s_est: float, d: int, obs=None) -> float | None:
-        """:func:`centre_along` of a recording (the background of K_detect's level)."""
+        """The centre along a line's axis from its window maximum near ``s_est`` (minus
+        the delta bias), or None where the maximum does not stand above the background."""
+        lik = self.lik
         obs = self._window(recording, s_est) if obs is None else obs
-        return centre_along(self.lik, None, s_est, d, self._k_localise(), obs)
+        k = int(np.argmin(np.abs(np.asarray(lik.stiffnesses) - K_LOCALISE)))
+        thr = math.exp(float(lik.bg_mean[d, k]) + LOCALISE_SD * float(lik.bg_sd[d, k])) \
+            - float(lik.eps_n)
+        if not (bool(obs.covered[0]) and float(obs.f_n[0]) >= thr):
+            return None
+        return s_est + float(obs.delta_mm[0]) - float(lik.delta_bias_mm[d])
 
     # ------------------------------------------------------------------------------
     @property

@@ -153,7 +153,6 @@ class Surveyor:
         self.depth_sweeps = int(depth_sweeps)
         self.phases: list[NoduleDepth] = []
         self.zero_xy: tuple[float, float] | None = None  # the last zero detection (mm)
-        self.lateral: list = []  # (tip-edge x, stiffness level, line profile) of lateral lines
 
     # ------------------------------------------------------------------------------
     def decided(self):
@@ -179,8 +178,7 @@ class Surveyor:
             if not new:
                 return None
             self.phases.append(NoduleDepth(self.depth_ctrl, self.lik, new[0].x_mm,
-                                           new[0].y_mm, max_sweeps=self.depth_sweeps,
-                                           lateral_lines=self.lateral))
+                                           new[0].y_mm, max_sweeps=self.depth_sweeps))
 
     def next(self) -> Step:
         """The next sweep: a found nodule's depth phase first (with a depth controller),
@@ -240,17 +238,16 @@ class Surveyor:
                   <= REPEAT_MM and a < hi and lo < b)
         return n
 
-    def evidence(self, line: Line, k_index: int, recording, profile=None
-                 ) -> area.SweepEvidence:
+    def evidence(self, line: Line, k_index: int, recording) -> area.SweepEvidence:
         """The window observations of a recorded sweep at every cell; a line that
         repeats n earlier ones counts with the power 1 / (1 + REPEAT_DISCOUNT n): its sweeps
         share the
         surface relief under it, so they are not independent (a conservative stand-in for
-        the site effect of :mod:`jaxpalp.site`). ``profile``: its line profile, if computed
-        already."""
-        prof = line_profile(recording) if profile is None else profile
+        the site effect of :mod:`jaxpalp.site`)."""
+        prof = line_profile(recording)
         valid = prof.valid
-        offset = self._offset(line, recording)
+        across = np.asarray(recording.x if line.direction == "lateral" else recording.y)
+        offset = float(np.median(across)) if across.size else line.offset_mm
         u, s = area.line_coordinates(self.grid, line.direction, offset)
         obs = window_observation(prof._replace(valid=valid), jnp.asarray(s, jnp.float32),
                                  float(self.lik.half_window_mm))
@@ -261,23 +258,14 @@ class Surveyor:
             weight=jnp.asarray(1.0 / (1.0 + REPEAT_DISCOUNT * self.repeats(line)),
                                jnp.float32))
 
-    @staticmethod
-    def _offset(line: Line, recording) -> float:
-        """The line's measured fixed coordinate (mm): the median of the recorded one."""
-        across = np.asarray(recording.x if line.direction == "lateral" else recording.y)
-        return float(np.median(across)) if across.size else line.offset_mm
-
     def observe(self, step: Step, recording, seconds: float | None = None) -> float:
         """Update the belief with a recorded sweep (Eq. 3 at every cell in reach) and
         account its rig time (``seconds``, default the planned one). Returns the sweep's
         information (nats)."""
         kl = 0.0
         if step.phase != "depth":
-            prof = line_profile(recording)
-            ev = self.evidence(step.line, step.k_index, recording, prof)
+            ev = self.evidence(step.line, step.k_index, recording)
             self.belief, kl = area.update(self.belief, self.lik, ev)
-            if step.line.direction == "lateral":
-                self.lateral.append((self._offset(step.line, recording), step.k_index, prof))
         if step.phase != "area":
             ph = self.phases[step.nodule]
             ph.observe(DepthStep(step.phase, step.line, step.k_index, step.stiffness,
