@@ -11,11 +11,13 @@ accounting as :class:`jaxpalp.survey.Surveyor`:
 A detection is a peak of a lateral sweep (:func:`jaxpalp.signal.peaks.find_peaks`)
 above the background's ``detect_sd`` standard deviations; its x is the sweep's tip edge
 minus the offset where the lateral response peaks (``response_offset_mm``), its y the
-peak's position. :func:`algorithm1` is the paper's loop on that one region: a belief
-P(N) = 1/2 and flat P(d) (:mod:`jaxpalp.belief`), longitudinal sweeps through the
-estimate at the stiffness of largest depth information, Eq. 3 with the offset
-likelihood at u = 0, until P(N) < 1 - P_N^th, or the depth is decided, or
-``max_sweeps``.
+peak's position. :func:`algorithm1` is the paper's loop on that one region: with a depth
+controller, the survey's depth phase (:mod:`jaxpalp.survey.depth`, palpate's controller
+on longitudinal sweeps through the detection), so that every method's depth is measured
+alike; without one, a belief P(N) = 1/2 and flat P(d) (:mod:`jaxpalp.belief`),
+longitudinal sweeps through the estimate at the stiffness of largest depth information,
+Eq. 3 with the offset likelihood at u = 0, until P(N) < 1 - P_N^th, or the depth is
+decided, or ``max_sweeps``.
 """
 
 from __future__ import annotations
