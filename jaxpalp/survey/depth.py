@@ -156,15 +156,17 @@ class NoduleDepth:
         localise: begin with the localisation line (False: the estimate's y is a lateral
             peak's already, as a baseline's detection).
         max_sweeps: at most this many depth sweeps.
+        min_sweeps: at least this many (before line 24 may stop the phase; 1 by default).
     """
 
     def __init__(self, ctrl, lik: OffsetLikelihood, x_mm: float, y_mm: float, *,
-                 localise: bool = True, max_sweeps: int = 10):
+                 localise: bool = True, max_sweeps: int = 10, min_sweeps: int = 1):
         self.ctrl, self.lik = ctrl, lik
         self.x_est, self.y_est = float(x_mm), float(y_mm)
         self.y_mm = self.y_est
         self.localised = not localise
         self.max_sweeps = int(max_sweeps)
+        self.min_sweeps = max(int(min_sweeps), 1)
         self.state = ctrl.init()
         self.xs: list[float] = []
         self.n = 0
@@ -182,7 +184,7 @@ class NoduleDepth:
                                 self.y_est + LOCALISE_HALF_MM)
             return DepthStep("localise", line, k, round(float(self.lik.stiffnesses[k]), 6),
                              0.0)
-        if self.n >= self.max_sweeps or (self.n > 0 and not bool(
+        if self.n >= self.max_sweeps or (self.n >= self.min_sweeps and not bool(
                 self.ctrl.should_continue(self.state))):
             self.ended = True
             return None
