@@ -25,6 +25,7 @@ import math
 import os
 import sys
 import time
+import zlib
 from pathlib import Path
 
 import jax
@@ -74,8 +75,9 @@ def run_specimen(seed, lik, methods, budget_s, ctrl=None):
 
         def sweep(line, k, zero_along_mm=0.0, _c=counter, _n=name):
             _c[0] += 1
-            return simulate_line(jax.random.fold_in(jax.random.fold_in(key, hash(_n) % 997),
-                                                    _c[0]), phantom, line, k,
+            # a stable per-method stream (str hash() changes between processes)
+            return simulate_line(jax.random.fold_in(jax.random.fold_in(
+                key, zlib.crc32(_n.encode()) % 997), _c[0]), phantom, line, k,
                                  zero_along_mm=zero_along_mm)
 
         t0 = time.perf_counter()
