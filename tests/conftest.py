@@ -102,8 +102,12 @@ def survey_log(tmp_path_factory):
     mp.setattr(Surveyor, "observe", capture)
     try:
         rc = main(["survey", "--phantom", str(d / "spec.json"), "--area", "0,40,0,30",
-                   "--log", str(d / "log"), "--budget-s", "45", "--expected-nodules", "0.5"])
+                   "--log", str(d / "log"), "--budget-s", "90", "--expected-nodules", "0.5"])
     finally:
         mp.undo()
     assert rc == 0 and len(maps) >= 2
+    from hw.runlog import read_log
+
+    phases = [r["plan"]["phase"] for r in read_log(d / "log")[1] if r["type"] == "sweep"]
+    assert {"area", "localise", "depth"} <= set(phases), phases  # a depth phase is logged
     return d / "log", maps

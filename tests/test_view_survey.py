@@ -50,7 +50,7 @@ def test_the_map_replayed_from_the_log_is_the_surveyors_own(survey_log):
     res = records[-1]
     np.testing.assert_array_equal(np.asarray(st["map"]["p"]), maps[-1])
     assert st["stopped"] == res["stopped"] and st["status"]["state"] == "completed"
-    assert st["budget_s"] == 45.0 and st["rig_time_s"] == res["rig_time_s"]
+    assert st["budget_s"] == 90.0 and st["rig_time_s"] == res["rig_time_s"]
     assert [(f["x_mm"], f["y_mm"], f["depth_mm"], f["interval_mm"], f["p_nodule"])
             for f in st["found"]] == [(n["x_mm"], n["y_mm"], n["depth_mm"],
                                        n["depth_interval_90_mm"], n["p_nodule"])
@@ -153,7 +153,7 @@ def test_the_page_draws_the_map_lines_and_nodules(survey_log):
         page.eval_on_selector("#map-sweep", pick, len(maps))
         page.wait_for_selector(f'#map-title[data-sweep="{len(maps)}"]', timeout=10000)
         summary = page.inner_text("#survey-summary")
-        assert f"stopped: {res['stopped']}" in summary and "budget 45 s" in summary
+        assert f"stopped: {res['stopped']}" in summary and "budget 90 s" in summary
         page.screenshot(path=str(log.parent / "survey_view.png"))
         assert errors == []
         b.close()

@@ -7,12 +7,14 @@ belief's summary (``survey`` record: information, cells undecided, nodules found
 map is not logged: :class:`SurveyReplay` rebuilds it as ``hw.survey.resume`` rebuilds the
 belief, a :class:`jaxpalp.survey.Surveyor` made from the log's header (by the caller's
 ``make_surveyor``, the same one ``jaxpalp survey --resume`` uses) and every logged
-sweep's recording (name and SHA-256 checked) observed in order with its logged line,
-stiffness level and rig time (:meth:`jaxpalp.survey.Surveyor.observe`): the same
-evidence through the same update, so the same P(nodule) per cell as the survey's own
-belief after that sweep. The replay is incremental: a sweep appended is one more
-observation; a log that changed under it (another header, fewer sweeps) is replayed from
-the start. No planning is done (the view never chooses a line).
+sweep's recording (name and SHA-256 checked) replayed in order by
+:func:`hw.survey.replay_sweep`, resume's own step: the planner's next step (which also
+opens a found nodule's depth phase where the survey opened it) checked against the logged
+line, then the logged recording observed with its logged rig time: the same evidence
+through the same update, so the same P(nodule) per cell as the survey's own belief after
+that sweep. The replay is incremental: a sweep appended is one more observation; a log
+that changed under it (another header, fewer sweeps) is replayed from the start. Nothing
+is sent to a rig.
 
 This module loads JAX (the belief update) only when a survey's map is first asked for.
 """
@@ -59,8 +61,7 @@ class SurveyReplay:
                 header the surveyor cannot be built from (naming the field).
         """
         from hw.runlog import load_recording
-        from jaxpalp.survey import Step
-        from jaxpalp.survey.line import Line
+        from hw.survey import replay_sweep
 
         if self.make_surveyor is None:
             raise ValueError("map: this view was started without the survey's model "
@@ -74,11 +75,7 @@ class SurveyReplay:
                 self._maps, self._refs = [], []
             s = self._surveyor
             for r, ref in zip(sweeps[len(self._refs):], refs[len(self._refs):], strict=True):
-                plan = r["plan"]
-                step = Step(Line(*plan["line"]), int(plan["k_index"]), float(plan["stiffness"]),
-                            float(plan["information"]), float(plan["seconds"]), None)
-                s.observe(step, load_recording(self.path, r["recording"]),
-                          seconds=plan["seconds"])
+                replay_sweep(s, r, load_recording(self.path, r["recording"]))
                 self._maps.append(np.asarray(s.p_map(), np.float64))
                 self._refs.append(ref)
             return list(self._maps)
