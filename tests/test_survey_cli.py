@@ -32,6 +32,12 @@ def spec(tmp_path_factory):
     (["--area=-500,40,0,30"], "--area: expected inside the phantom"),
     (["--area", "0,10,0,30"], "--area: expected an area at least"),
     (["--area", "0,40,0,30", "--model", "MODEL"], "offset axis"),
+    (["--area", "0,40,0,30", "--rig", "ros2:9lab"],
+     "--rig ros2:NAMESPACE: namespace: expected a ROS 2 namespace"),
+    (["--area", "0,40,0,30", "--rig", "serial:/dev/tty0"],
+     "--rig: expected sim, replay:PATH, zmq:ENDPOINT or ros2:NAMESPACE"),
+    (["--area", "0,40,0,30", "--foxglove", "--foxglove-host", "0.0.0.0"],
+     "--foxglove-allow-remote"),
 ])
 def test_bad_inputs_exit_2_and_nothing_moves(spec, tmp_path, capsys, extra, match):
     import models

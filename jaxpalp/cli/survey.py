@@ -3,14 +3,16 @@ with depth and confidence.
 
 ::
 
-    jaxpalp survey --rig sim|replay:PATH|zmq:ENDPOINT --phantom MAP.json
+    jaxpalp survey --rig sim|replay:PATH|zmq:ENDPOINT|ros2:NAMESPACE --phantom MAP.json
                    --area X0,X1,Y0,Y1 --log DIR [--model M.nc] [--budget-s S]
-                   [--depth-phase palpation|area] [--resume] [--view] [--json]
+                   [--depth-phase palpation|area] [--resume] [--view] [--foxglove] [--json]
 
 The surveyor (:class:`jaxpalp.survey.Surveyor`: the area belief, the planner by expected
 information per second of rig time) drives the rig through :func:`hw.survey.run_survey`
 (the run log, the safety limits, the shared sweep executor, progress). ``--resume``
-continues the survey of ``--log`` (its options are the log's). ``--json`` prints one
+continues the survey of ``--log`` (its options are the log's). ``--view`` serves the
+live page of the log and ``--foxglove`` publishes it to Foxglove (the P(nodule) map after
+each sweep among it: :mod:`hw.foxglove.survey`) while the survey runs. ``--json`` prints one
 object last: ``{"nodules": [{"x_mm", "y_mm", "depth_mm", "depth_interval_90_mm",
 "p_nodule"}, ...], "sweeps", "rig_time_s", "stopped": "decided" | "budget"}``, nodules
 sorted by P(nodule). A found nodule's depth comes from its depth phase
@@ -27,6 +29,8 @@ interrupted (resume).
 from __future__ import annotations
 
 import sys
+
+from ._foxglove import add_foxglove_arguments, start_foxglove
 
 HELP = "survey an area: every nodule in it, with depth and confidence (resumable)"
 
@@ -56,8 +60,10 @@ def _area(text: str):
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--rig", default="sim", metavar="sim|replay:PATH|zmq:ENDPOINT",
-                   help="the rig (default: the simulator on --phantom)")
+    p.add_argument("--rig", default="sim", metavar="sim|replay:PATH|zmq:ENDPOINT|ros2:NS",
+                   help="the rig (default: the simulator on --phantom), a run log to "
+                        "replay, a rig server's ZeroMQ endpoint or a ROS 2 rig node's "
+                        "namespace")
     p.add_argument("--phantom", default=None, metavar="MAP.json",
                    help="the specimen's phantom map (schema jaxpalp.phantom): its extent, "
                         "and for the simulated rig its nodules and surface")
@@ -93,6 +99,7 @@ def add_arguments(p) -> None:
     p.add_argument("--resume", action="store_true", help="continue the survey of --log")
     p.add_argument("--view", action="store_true",
                    help="serve the live view of --log while the survey runs")
+    add_foxglove_arguments(p, "the survey")
     p.add_argument("--json", action="store_true",
                    help="print the result as one JSON object last (progress to stderr)")
 
@@ -197,6 +204,13 @@ def run(args) -> int:
     rig = _make_rig(o, m, limits)
     view = _view(args)
     try:
+        fox = start_foxglove(args, "survey", make_surveyor=surveyor_of_header)
+    except BaseException:
+        rig.close()
+        if view is not None:
+            view.stop()
+        raise
+    try:
         if args.resume:
             res = resume(args.log, rig, surveyor_of_header, progress=emit)
         else:
@@ -216,8 +230,9 @@ def run(args) -> int:
         return 130
     finally:
         rig.close()
-        if view is not None:
-            view.stop()
+        for server in (view, fox):
+            if server is not None:
+                server.stop()
     if args.json:
         json.dump(res.result, sys.stdout)
         sys.stdout.write("\n")
@@ -249,5 +264,11 @@ def _make_rig(o: dict, m, limits):
     if rig.startswith("zmq:"):
         from hw.zmq import ZmqRig
 
-        return ZmqRig(rig.split(":", 1)[1], timeout_s=o.get("timeout", 5.0))
-    raise ValueError(f"--rig: expected sim, replay:PATH or zmq:ENDPOINT, got {rig!r}")
+        return ZmqRig(rig.split(":", 1)[1], timeout_s=o.get("timeout", 5.0),
+                      watchdog_s=limits.watchdog_s, safety=limits)
+    if rig.startswith("ros2:"):
+        from ._rig import ros2_rig
+
+        return ros2_rig(rig, o.get("timeout", 5.0), limits)
+    raise ValueError(f"--rig: expected sim, replay:PATH, zmq:ENDPOINT or ros2:NAMESPACE, got "
+                     f"{rig!r}")
