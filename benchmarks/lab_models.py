@@ -22,8 +22,14 @@ it), the min-variance rule; each model with and without its site effect (``+site
 every controller on the same episode keys. Reported: depth RMSE, mean error, coverage of
 the 90 % and 50 % credible intervals of the final P(d), median sweeps, per 1 mm bin.
 
-Usage: ``python benchmarks/lab_models.py [--size small|full]`` (writes
-benchmarks/results/lab_models.md and .json; small: a smoke run, not for the table).
+``--zero nodule`` changes one thing: every longitudinal sweep (the calibration's, the few
+shots', the closed loop's) finds its zero indentation over the nodule, the middle of the
+line (``jaxpalp.grid.ZERO_POINTS``), as ``palpate`` does with the shipped model, and the
+transfer starts from the shipped model of that zero.
+
+Usage: ``python benchmarks/lab_models.py [--size small|full] [--zero start|nodule]``
+(writes benchmarks/results/lab_models.md and .json, ``lab_models_zero_nodule`` with
+``--zero nodule``; small: a smoke run, not for the table).
 """
 
 from __future__ import annotations
@@ -46,6 +52,8 @@ SIZES = {
 TISSUE = {"shear_modulus_kpa": round(0.75 * 12.605, 3), "thickness_mm": 28.0}
 KEYS = {"sites": 9100, "few": 9200, "surface": 9300, "episodes": 9400, "draw": 9500}
 BIN_EDGES = (2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0)
+ZERO_TEXT = {"start": "at the sweep's start", "nodule": "over the nodule (calibration, "
+             "few shots and closed loop; the transfer from the shipped model of that zero)"}
 
 
 def _metrics(err, lo90, hi90, lo50, hi50, true, sweeps) -> dict:
@@ -90,7 +98,20 @@ def score(out, grid, threshold: float = 0.8) -> dict:
     return res
 
 
-def build_models(size: dict, log) -> dict:
+def _zero_along_mm(zero: str) -> float:
+    """Where along a longitudinal sweep its zero is found (mm) for the reference ``zero``."""
+    from jaxpalp import sim
+    from jaxpalp.grid import ZERO_POINTS
+
+    return ZERO_POINTS[zero] * sim.longitudinal_protocol().length_mm
+
+
+def _longitudinal_zero(zero_mm: float) -> dict:
+    """Campaign protocol overrides: the longitudinal sweeps' zero ``zero_mm`` along them."""
+    return {"lateral": {}, "longitudinal": {"zero_along_mm": float(zero_mm)}}
+
+
+def build_models(size: dict, log, zero: str = "start") -> dict:
     """The lab's models of the tissue: {name: (FittedModel, SiteFit or None)}."""
     import jax
 
@@ -104,8 +125,10 @@ def build_models(size: dict, log) -> dict:
 
     ks = size["stiffnesses"]
     t0 = time.perf_counter()
+    zero_mm = _zero_along_mm(zero)
     ds = sites_dataset(jax.random.key(KEYS["sites"]), n_sites=size["sites"],
-                       n_repeats=size["repeats"], stiffnesses=ks, phantom_overrides=TISSUE)
+                       n_repeats=size["repeats"], stiffnesses=ks, phantom_overrides=TISSUE,
+                       protocol_overrides=_longitudinal_zero(zero_mm))
     log(f"sites campaign {ds.attrs['design']}: {int(ds['valid'].sum())} valid sweeps "
         f"({time.perf_counter() - t0:.0f} s)")
     t0 = time.perf_counter()
@@ -116,8 +139,8 @@ def build_models(size: dict, log) -> dict:
         f"{np.round(site.sigma, 3).tolist()}")
     few_ds = campaign(jax.random.key(KEYS["few"]), n_trials=size["few_trials"],
                       stiffnesses=ks, site_range_mm=0.0, phantom_overrides=TISSUE,
-                      progress=False).dataset
-    source = load_default()
+                      protocol_overrides=_longitudinal_zero(zero_mm), progress=False).dataset
+    source = load_default(zero)
     out = {"refit": (refit, site_fit_of(refit))}
     t0 = time.perf_counter()
     for r in range(size["transfers"]):
@@ -131,7 +154,7 @@ def build_models(size: dict, log) -> dict:
     return out, source
 
 
-def closed_loop(models: dict, size: dict, log) -> dict:
+def closed_loop(models: dict, size: dict, log, zero: str = "start") -> dict:
     """Trace-level episodes of every model (and with its site effect) on the tissue."""
     import jax
 
@@ -147,6 +170,7 @@ def closed_loop(models: dict, size: dict, log) -> dict:
     phantom = sim.ecoflex_phantom(surface=surface, nodule_depth_mm=[5.0], nodule_x_mm=[0.0],
                                   nodule_y_mm=[0.0], **TISSUE)
     probe = sim.vlm_probe(grid.k_detect)
+    lon_p = sim.longitudinal_protocol().replace(zero_along_mm=_zero_along_mm(zero))
     # nodule episodes only (any depth cell: the depth is drawn in [2, 8] mm) and a few
     # without a nodule for the false-positive rate
     n = int(size["episodes"])
@@ -167,7 +191,7 @@ def closed_loop(models: dict, size: dict, log) -> dict:
             ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
                               rule="min_variance", max_sweeps=15, site=site)
             out, _, _ = trace_level(ctrl, phantom, probe, cells, key, chunk=size["chunk"],
-                                    depth_range_mm=(2.0, 8.0))
+                                    longitudinal_protocol=lon_p, depth_range_mm=(2.0, 8.0))
             res[name + suffix] = score(out, grid)
             o = res[name + suffix]["overall"]
             log(f"{name + suffix}: RMSE {o.get('rmse_mm', float('nan')):.3f} mm, mean error "
@@ -193,7 +217,8 @@ def write(results: dict, meta: dict, out: Path) -> None:
         f"Full refit: sites:{meta['sites']},{meta['repeats']} campaign. Transfer: "
         f"{meta['n_few']} labelled sweeps, each condition along one line, from the shipped "
         f"model. Closed loop: {meta['episodes']} nodule episodes per row at fresh sites, "
-        "depths uniform in [2, 8] mm, zero at the sweep's start, min-variance rule. "
+        f"depths uniform in [2, 8] mm, zero {ZERO_TEXT[meta.get('zero', 'start')]}, "
+        "min-variance rule. "
         "+site: the model's own site effect in the belief (what `palpate --model` uses by "
         "default); plain: the transfer without the line factors and without a site effect.",
         "",
@@ -230,6 +255,9 @@ def write(results: dict, meta: dict, out: Path) -> None:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--size", choices=tuple(SIZES), default="full")
+    p.add_argument("--zero", choices=("start", "nodule"), default="start",
+                   help="where every longitudinal sweep finds its zero (default start, as "
+                        "jaxpalp calibrate does)")
     p.add_argument("--out", default=None,
                    help="results path without suffix (default benchmarks/results/lab_models; "
                         "small: a temporary name)")
@@ -242,13 +270,17 @@ def main(argv=None) -> int:
     def log(msg):
         print(f"[{time.perf_counter() - t_start:7.0f} s] {msg}", flush=True)
 
-    models, _ = build_models(size, log)
-    results = closed_loop(models, size, log)
+    models, _ = build_models(size, log, args.zero)
+    results = closed_loop(models, size, log, args.zero)
     meta = {"date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
             "machine": machine(), "command": f"python benchmarks/lab_models.py --size "
-                                            f"{args.size}",
+                                            f"{args.size}"
+                                            + (" --zero nodule" if args.zero == "nodule" else ""),
+            "zero": args.zero,
             "seconds": time.perf_counter() - t_start, **size, "tissue": TISSUE, "keys": KEYS}
     default = "lab_models" if args.size == "full" else f"lab_models_{args.size}"
+    if args.zero == "nodule":
+        default += "_zero_nodule"
     out = Path(args.out) if args.out else Path(__file__).parent / "results" / default
     write(results, meta, out)
     log(f"wrote {out}.md")
