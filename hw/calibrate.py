@@ -134,10 +134,17 @@ def check_plan_safety(plan: CalibrationPlan, safety: SafetyLimits) -> None:
 
 
 def _header(plan: CalibrationPlan, phantom: PhantomMap, rig: Rig, safety: SafetyLimits,
-            options: dict | None, overhead_s: float) -> dict:
+            options: dict | None, overhead_s: float, longitudinal_zero: str) -> dict:
     return {"kind": LOG_KIND, "plan": plan.to_dict(), "plan_fingerprint": plan.fingerprint(),
             "phantom": phantom.to_dict(), "safety": safety.to_dict(), "rig": rig.describe(),
-            "overhead_s": float(overhead_s), "options": options or {}}
+            "overhead_s": float(overhead_s), "longitudinal_zero": longitudinal_zero,
+            "options": options or {}}
+
+
+def logged_zero(header: dict) -> str:
+    """Where a calibration log's longitudinal sweeps found their zero
+    (``jaxpalp.grid.ZERO_POINTS``; a log that does not say: "start")."""
+    return str(header.get("longitudinal_zero") or "start")
 
 
 def check_log_header(header: dict, plan: CalibrationPlan | None = None) -> None:
@@ -164,7 +171,11 @@ class _Campaign:
 
     def __init__(self, rig: Rig, plan: CalibrationPlan, log: RunLog, safety: SafetyLimits,
                  process, overhead_s: float, bar, phantom: PhantomMap | None = None):
+        from .exploration import ExplorationPlan
+
         self.plan, self.log, self.phantom = plan, log, phantom
+        # a longitudinal sweep is centred on its target: "nodule" finds its zero there
+        self.zero = ExplorationPlan(longitudinal_zero=logged_zero(log.header))
         self.offsets = is_offset_design(plan.design)
         self.process, self.overhead_s, self.bar = process, overhead_s, bar
         self.executor = SweepExecutor(rig, log, safety, _emitter(bar))
@@ -176,7 +187,7 @@ class _Campaign:
                 return "stopped", None
             s = self.plan.sweeps[i]
             cmd = SweepCommand.from_dict(s.command_dict())
-            done = self.executor.perform(cmd)
+            done = self.executor.perform(cmd, self.zero.zero_point(cmd))
             if isinstance(done, Aborted):
                 return "aborted", self.log.append(done.record)
             self._record(s, cmd, done.zero_mm, done.recording)
@@ -233,6 +244,7 @@ def run_calibration(
     overhead_s: float = DEFAULT_OVERHEAD_S,
     options: dict | None = None,
     stop_after: int | None = None,
+    longitudinal_zero: str = "start",
 ) -> CalibrationRun:
     """Run (or resume) a calibration plan on a rig with a run log.
 
@@ -249,6 +261,11 @@ def run_calibration(
         overhead_s: per-sweep rig time besides the sweep's periods, for the estimate (s).
         options: free-form JSON-able data for the header (e.g. the CLI's).
         stop_after: perform at most this many sweeps in this call (status "stopped").
+        longitudinal_zero: where a longitudinal sweep finds its zero indentation
+            (``jaxpalp.grid.ZERO_POINTS``): "start", the paper's, or "nodule", the middle
+            of the line, over its target (the calibration's line is centred on it), as
+            ``palpate`` does with a model calibrated so; stored in the header (a resumed
+            campaign keeps the logged one) and in the campaign's attributes.
 
     Returns:
         A :class:`CalibrationRun`.
@@ -260,6 +277,11 @@ def run_calibration(
         FileNotFoundError: ``resume`` without a log there.
         RigError: the rig failed (logged first).
     """
+    from jaxpalp.grid import ZERO_POINTS
+
+    if longitudinal_zero not in ZERO_POINTS:
+        raise ValueError(f"longitudinal_zero: expected one of {tuple(ZERO_POINTS)}, got "
+                         f"{longitudinal_zero!r}")
     check_plan_safety(plan, safety)
     if resume:
         runlog = RunLog.open(log)
@@ -272,7 +294,8 @@ def run_calibration(
         runlog.append({"type": "resume", "time_unix_s": time.time(), "sweeps": len(done),
                        "rig": rig.describe()})
     else:
-        runlog = RunLog.create(log, _header(plan, phantom, rig, safety, options, overhead_s))
+        runlog = RunLog.create(log, _header(plan, phantom, rig, safety, options, overhead_s,
+                                            longitudinal_zero))
         done = set()
     with runlog:
         if runlog.of_type("result"):
@@ -409,7 +432,7 @@ def campaign_from_records(header: dict, records: list[dict], log_path: str = "")
              "seed": int(plan["seed"]), "n_raw_kept": n_kept, "design": plan["design"],
              "phantom": str(phantom.get("name", "")), "rig": str(rig.get("kind", "")),
              "plan_fingerprint": header["plan_fingerprint"], "run_log": log_path,
-             "n_planned": len(plan["sweeps"])}
+             "n_planned": len(plan["sweeps"]), "longitudinal_zero": logged_zero(header)}
     ds = build_campaign(data, stiffnesses=ks, conditions=conds, shift_mm=shift,
                         site_y_mm=site_y, attrs=attrs, site=site, repeat=repeat, extra=extra)
     return ds.sel(direction=list(plan["directions"])) if len(plan["directions"]) < len(

@@ -347,3 +347,74 @@ def test_palpate_and_rig_server_take_the_map_for_their_simulated_rig():
         nodules = rig.describe()["phantom"]
         assert sorted(n["depth_mm"] for n in nodules) == [2.0, 4.0, 6.0, 8.0]
         assert rig.describe()["nodule"] is None
+
+
+class ZeroSpy:
+    """A rig that records where each zero indentation was asked for."""
+
+    def __init__(self, rig):
+        self.rig, self.asked = rig, []
+
+    def __getattr__(self, name):
+        return getattr(self.rig, name)
+
+    def find_zero(self, x, y):
+        self.asked.append((float(x), float(y)))
+        return self.rig.find_zero(x, y)
+
+
+def test_longitudinal_zero_over_the_target_is_run_logged_collected_and_fitted(tmp_path,
+                                                                                capsys,
+                                                                                monkeypatch):
+    """``calibrate --longitudinal-zero nodule``: each longitudinal sweep's zero at its
+    line's middle (over its target), each lateral one's at its start; the log, the
+    campaign and the fitted model say so, and ``palpate --longitudinal-zero auto`` uses it
+    with that model."""
+    from hw.exploration import ExplorationPlan
+    from jaxpalp.cli.fit import campaign_zero
+    from jaxpalp.cli.tables import model_zero, resolve_zero
+
+    plan = make_plan(MAP, "sites:3,1", stiffnesses=[0.68], seed=3)  # 3 trials a cell
+    rig = ZeroSpy(sim_rig())
+    res = run_calibration(rig, plan, tmp_path / "log", phantom=MAP, progress=False,
+                          longitudinal_zero="nodule")
+    assert res.status == "completed"
+    header, records, _ = read_log(tmp_path / "log")
+    assert header["longitudinal_zero"] == "nodule"
+    want = []
+    for r in (r for r in records if r["type"] == "sweep"):
+        cmd = SweepCommand.from_dict(r["command"])
+        (x0, y0), (x1, y1) = cmd.start_mm, cmd.end_mm
+        mid = (0.5 * (x0 + x1), 0.5 * (y0 + y1))
+        want.append(mid if cmd.direction == "longitudinal" else tuple(cmd.start_mm))
+        assert ExplorationPlan(longitudinal_zero="nodule").zero_point(cmd) == pytest.approx(
+            want[-1])
+    np.testing.assert_allclose(rig.asked, want)  # each sweep at its own point
+    ds = campaign_from_log(tmp_path / "log")
+    assert ds.attrs["longitudinal_zero"] == "nodule"
+    save_campaign(ds, tmp_path / "c.nc")
+    assert campaign_zero(tmp_path / "c.nc") == "nodule"
+    # the paper's zero by default: the campaign says "start"
+    run_calibration(sim_rig(), make_plan(MAP, "few-shot:4", stiffnesses=[0.68], seed=3),
+                    tmp_path / "log0", phantom=MAP, progress=False)
+    assert campaign_from_log(tmp_path / "log0").attrs["longitudinal_zero"] == "start"
+    # fit records it in the model (the shipped model stands in for the fit itself);
+    # palpate's auto takes it from there
+    import fitting.svi
+    import models
+
+    monkeypatch.setattr(fitting.svi, "fit_svi", lambda cal, **kw: models.load_default())
+    assert main(["fit", str(tmp_path / "c.nc"), "--out", str(tmp_path / "m.nc"),
+                 "--site-effect", "none"]) == 0
+    assert model_zero(str(tmp_path / "m.nc")) == "nodule"
+    assert resolve_zero("auto", False, str(tmp_path / "m.nc")) == "nodule"
+    assert resolve_zero("start", False, str(tmp_path / "m.nc")) == "start"
+    assert resolve_zero("auto", False, None) == "start"
+    capsys.readouterr()
+    with pytest.raises(ValueError, match="longitudinal_zero: expected one of"):
+        run_calibration(sim_rig(), plan, tmp_path / "bad", phantom=MAP, progress=False,
+                        longitudinal_zero="middle")
+    assert main(["calibrate", "--protocol", "offsets:2,4", "--longitudinal-zero", "nodule",
+                 "--sim-model", "table", "--log", str(tmp_path / "off"), "--no-progress"]) == 2
+    assert "--longitudinal-zero: the offset protocol" in capsys.readouterr().err
+    assert not (tmp_path / "off").exists() and not (tmp_path / "bad").exists()

@@ -291,7 +291,8 @@ def run(args) -> int:
     try:
         res = run_calibration(rig, plan, args.log, phantom=phantom, safety=limits,
                               resume=args.resume, progress=None if args.progress else False,
-                              overhead_s=overhead, options=options)
+                              overhead_s=overhead, options=options,
+                              longitudinal_zero=_zero(args, plan))
     except RigError as e:
         print(f"jaxpalp calibrate: rig error: {e} (log kept in {args.log}; continue with "
               "--resume)", file=sys.stderr)
@@ -327,6 +328,17 @@ def run(args) -> int:
         print(f"saved {args.out}: {int(ds['valid'].sum())} valid sweeps, {n_flag} with a "
               "quality flag")
     return 0
+
+
+def _zero(args, plan) -> str:
+    """``--longitudinal-zero`` for ``plan`` (refused for the offset protocol, whose lines
+    are not centred on their nodule and whose model is calibrated with the zero at the
+    start)."""
+    zero = getattr(args, "longitudinal_zero", "start")
+    if zero != "start" and str(plan.design).startswith("offsets"):
+        raise ValueError("--longitudinal-zero: the offset protocol finds its zero at the "
+                         "sweep's start (its lines are not centred on the nodule); drop it")
+    return zero
 
 
 def add_arguments(p) -> None:
@@ -377,6 +389,11 @@ def add_arguments(p) -> None:
                    help="--dry-run: save the plan (schema jaxpalp.calibration_plan)")
     p.add_argument("--collect", action="store_true",
                    help="write the campaign of --log as it stands (partial or not) to --out")
+    p.add_argument("--longitudinal-zero", choices=("start", "nodule"), default="start",
+                   help="where each longitudinal sweep finds its zero indentation: at its "
+                        "start (the paper's; default) or over its target, the line's middle "
+                        "(the protocol palpate then uses with the fitted model: fit records "
+                        "it); a resumed campaign keeps the logged one")
     add_foxglove_arguments(p, "the campaign")
     p.add_argument("--no-progress", dest="progress", action="store_false",
                    help="no progress bar (default: one on a terminal)")

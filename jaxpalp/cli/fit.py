@@ -79,6 +79,9 @@ def run(args) -> int:
         nuts = FIT_NUTS.replace(**given(num_warmup=args.warmup, num_samples=args.samples,
                                         num_chains=args.chains))
         model = fit_nuts(cal, nuts=nuts, **common)
+    zero = campaign_zero(args.calibration)
+    if zero != "start":  # palpate --longitudinal-zero auto takes it from the model file
+        model.meta["fit_info"] = {**model.meta.get("fit_info", {}), "longitudinal_zero": zero}
     site_note = None
     if getattr(args, "site_effect", "auto") != "none":
         model, site_note = _with_site_effect(model, args)
@@ -105,6 +108,31 @@ def run(args) -> int:
 NO_SITE_EFFECT = ("no site effect fitted: the calibration has no repeated longitudinal lines "
                   "(jaxpalp calibrate --protocol sites:S,R, S and R >= 2, makes them); "
                   "palpate --model will treat repeated sweeps of one line as independent")
+
+
+def campaign_zero(path) -> str:
+    """Where the longitudinal sweeps of the calibration at ``path`` found their zero
+    (``jaxpalp.grid.ZERO_POINTS``; the campaign's ``longitudinal_zero`` attribute, which
+    ``jaxpalp calibrate --longitudinal-zero`` writes; "start" for a CSV or a campaign
+    without it).
+
+    Raises:
+        ValueError: an attribute outside ``ZERO_POINTS``.
+    """
+    from pathlib import Path
+
+    from jaxpalp.grid import ZERO_POINTS
+
+    if Path(path).suffix.lower() not in (".nc", ".nc4", ".h5"):
+        return "start"
+    import xarray as xr
+
+    with xr.open_dataset(path, engine="h5netcdf") as ds:
+        zero = str(ds.attrs.get("longitudinal_zero", "start"))
+    if zero not in ZERO_POINTS:
+        raise ValueError(f"{path}: attrs.longitudinal_zero: expected one of "
+                         f"{tuple(ZERO_POINTS)}, got {zero!r}")
+    return zero
 
 
 def _with_site_effect(model, args):

@@ -147,7 +147,8 @@ def run(args) -> int:
     args.longitudinal_zero = resolve_zero(
         getattr(args, "longitudinal_zero", None),
         getattr(args, "model", None) is None
-        and getattr(args, "sim_model", "physics") == "physics")
+        and getattr(args, "sim_model", "physics") == "physics",
+        getattr(args, "model", None))
     view = _start_view(args)
     try:
         fox = start_foxglove(args, "palpate")

@@ -121,18 +121,35 @@ def controller_site(choice: str, tables: Tables, zero: str = "start"):
 
 
 #: ``--longitudinal-zero auto``: the measured best protocol where the model was calibrated
-#: so (the shipped model: the zero found over the nodule), else the paper's (a lab's
-#: ``jaxpalp calibrate`` finds its zero at the sweep's start, and its model must be used so).
+#: so (the shipped model: the zero found over the nodule), else the protocol the lab's model
+#: was calibrated with (``jaxpalp calibrate --longitudinal-zero``, recorded by ``fit``).
 AUTO_ZERO = "auto"
 
 
-def resolve_zero(choice: str | None, shipped_model: bool) -> str:
+def resolve_zero(choice: str | None, shipped_model: bool, model_path: str | None = None) -> str:
     """The zero reference (``jaxpalp.grid.ZERO_POINTS``) of a ``--longitudinal-zero``
-    choice: "auto" (:data:`AUTO_ZERO`) is "nodule" with the shipped fitted model and
-    "start" otherwise; any other choice is itself."""
+    choice: "auto" (:data:`AUTO_ZERO`) is "nodule" with the shipped fitted model, the one
+    the model file at ``model_path`` was calibrated with (:func:`model_zero`) with a lab's
+    model, and "start" otherwise; any other choice is itself."""
     if choice in (None, AUTO_ZERO):
-        return "nodule" if shipped_model else "start"
+        if shipped_model:
+            return "nodule"
+        return model_zero(model_path) if model_path is not None else "start"
     return choice
+
+
+def model_zero(path: str) -> str:
+    """The longitudinal zero a fitted model file was calibrated with: its
+    ``fit_info["longitudinal_zero"]`` (``jaxpalp fit`` records a campaign's
+    ``calibrate --longitudinal-zero``), "start" where it says none."""
+    import models
+    from jaxpalp.grid import ZERO_POINTS
+
+    zero = models.read_netcdf(path).meta.get("fit_info", {}).get("longitudinal_zero", "start")
+    if zero not in ZERO_POINTS:
+        raise ValueError(f"{path}: fit_info.longitudinal_zero: expected one of "
+                         f"{tuple(ZERO_POINTS)}, got {zero!r}")
+    return zero
 
 
 def add_zero_argument(p, auto: bool = False) -> None:
