@@ -22,6 +22,7 @@ it), the min-variance rule; each model with and without its site effect (``+site
 every controller on the same episode keys. Reported: depth RMSE, mean error, coverage of
 the 90 % and 50 % credible intervals of the final P(d), median sweeps, per 1 mm bin.
 
+``--rule eig`` closes the loop with ``palpate``'s default rule instead of the paper's.
 ``--zero nodule`` changes one thing: every longitudinal sweep (the calibration's, the few
 shots', the closed loop's) finds its zero indentation over the nodule, the middle of the
 line (``jaxpalp.grid.ZERO_POINTS``), as ``palpate`` does with the shipped model, and the
@@ -154,7 +155,8 @@ def build_models(size: dict, log, zero: str = "start") -> dict:
     return out, source
 
 
-def closed_loop(models: dict, size: dict, log, zero: str = "start") -> dict:
+def closed_loop(models: dict, size: dict, log, zero: str = "start",
+                rule: str = "min_variance") -> dict:
     """Trace-level episodes of every model (and with its site effect) on the tissue."""
     import jax
 
@@ -189,7 +191,7 @@ def closed_loop(models: dict, size: dict, log, zero: str = "start") -> dict:
         for suffix, site in variants.items():
             t0 = time.perf_counter()
             ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
-                              rule="min_variance", max_sweeps=15, site=site)
+                              rule=rule, max_sweeps=15, site=site)
             out, _, _ = trace_level(ctrl, phantom, probe, cells, key, chunk=size["chunk"],
                                     longitudinal_protocol=lon_p, depth_range_mm=(2.0, 8.0))
             res[name + suffix] = score(out, grid)
@@ -218,7 +220,7 @@ def write(results: dict, meta: dict, out: Path) -> None:
         f"{meta['n_few']} labelled sweeps, each condition along one line, from the shipped "
         f"model. Closed loop: {meta['episodes']} nodule episodes per row at fresh sites, "
         f"depths uniform in [2, 8] mm, zero {ZERO_TEXT[meta.get('zero', 'start')]}, "
-        "min-variance rule. "
+        f"{meta.get('rule', 'min_variance').replace('_', '-')} rule. "
         "+site: the model's own site effect in the belief (what `palpate --model` uses by "
         "default); plain: the transfer without the line factors and without a site effect.",
         "",
@@ -255,6 +257,9 @@ def write(results: dict, meta: dict, out: Path) -> None:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--size", choices=tuple(SIZES), default="full")
+    p.add_argument("--rule", choices=("min_variance", "eig"), default="min_variance",
+                   help="the longitudinal stiffness rule (default the paper's; eig is "
+                        "palpate's default)")
     p.add_argument("--zero", choices=("start", "nodule"), default="start",
                    help="where every longitudinal sweep finds its zero (default start, as "
                         "jaxpalp calibrate does)")
@@ -271,16 +276,19 @@ def main(argv=None) -> int:
         print(f"[{time.perf_counter() - t_start:7.0f} s] {msg}", flush=True)
 
     models, _ = build_models(size, log, args.zero)
-    results = closed_loop(models, size, log, args.zero)
+    results = closed_loop(models, size, log, args.zero, args.rule)
     meta = {"date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
             "machine": machine(), "command": f"python benchmarks/lab_models.py --size "
                                             f"{args.size}"
-                                            + (" --zero nodule" if args.zero == "nodule" else ""),
-            "zero": args.zero,
+                                            + (" --zero nodule" if args.zero == "nodule" else "")
+                                            + (" --rule eig" if args.rule == "eig" else ""),
+            "zero": args.zero, "rule": args.rule,
             "seconds": time.perf_counter() - t_start, **size, "tissue": TISSUE, "keys": KEYS}
     default = "lab_models" if args.size == "full" else f"lab_models_{args.size}"
     if args.zero == "nodule":
         default += "_zero_nodule"
+    if args.rule == "eig":
+        default += "_eig"
     out = Path(args.out) if args.out else Path(__file__).parent / "results" / default
     write(results, meta, out)
     log(f"wrote {out}.md")
