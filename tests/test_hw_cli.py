@@ -100,3 +100,38 @@ def test_palpate_rejects_a_bad_rig_spec(tmp_path, capsys):
     assert main(["palpate", "--rig", "serial:/dev/tty0", "--log", str(tmp_path / "x")]) == 2
     assert "--rig: expected sim, replay:PATH, zmq:ENDPOINT or ros2:NAMESPACE, got 'serial:" in \
         capsys.readouterr().err
+
+
+@pytest.mark.parametrize("raised, rc, said", [
+    (None, None, ""),
+    ("rig", 1, "jaxpalp palpate: rig error: no answer (log kept in L)"),
+    ("busy", 1, "jaxpalp palpate: L is open"),
+    ("interrupt", 130, "interrupted; the rig was told to stop, log kept in L (--resume"),
+])
+def test_run_on_rig_says_why_closes_the_rig_and_stops_the_servers(raised, rc, said, capsys):
+    from hw.errors import RigError
+    from hw.runlog import RunLogBusy
+    from jaxpalp.cli._rig import run_on_rig
+
+    class Closing:
+        closed = stopped = 0
+
+        def close(self):
+            Closing.closed += 1
+
+        def stop(self):
+            Closing.stopped += 1
+
+    def job():
+        if raised == "rig":
+            raise RigError("no answer")
+        if raised == "busy":
+            raise RunLogBusy("L is open in another process")
+        if raised == "interrupt":
+            raise KeyboardInterrupt
+        return "result"
+
+    res, code = run_on_rig("palpate", "L", Closing(), job, (Closing(), None))
+    assert (res, code) == (("result", None) if raised is None else (None, rc))
+    assert said in capsys.readouterr().err
+    assert (Closing.closed, Closing.stopped) == (1, 1)

@@ -145,3 +145,36 @@ def ros2_rig(spec: str, timeout_s: float, limits):
 
     return Ros2Rig(namespace, timeout_s=timeout_s, watchdog_s=limits.watchdog_s,
                    safety=limits)
+
+
+def run_on_rig(command: str, log, rig, job, servers=()):
+    """Run ``job()`` (a session, a survey) on ``rig`` with the run log ``log``; the rig is
+    closed and ``servers`` (live view, Foxglove) stopped after it, whatever happens.
+
+    Returns:
+        (job's result, None), or (None, the exit code) after saying why on stderr: 1 for a
+        rig error or a log another process holds, 130 for Ctrl-C (the rig was told to stop;
+        ``--resume`` continues).
+    """
+    import sys
+
+    from hw.errors import RigError
+    from hw.runlog import RunLogBusy
+
+    try:
+        return job(), None
+    except RigError as e:
+        print(f"jaxpalp {command}: rig error: {e} (log kept in {log})", file=sys.stderr)
+        return None, 1
+    except RunLogBusy as e:
+        print(f"jaxpalp {command}: {e}", file=sys.stderr)
+        return None, 1
+    except KeyboardInterrupt:
+        print(f"jaxpalp {command}: interrupted; the rig was told to stop, log kept in "
+              f"{log} (--resume continues it)", file=sys.stderr)
+        return None, 130
+    finally:
+        rig.close()
+        for server in servers:
+            if server is not None:
+                server.stop()

@@ -54,7 +54,15 @@ from __future__ import annotations
 import sys
 
 from ._foxglove import add_foxglove_arguments, start_foxglove
-from ._rig import add_phantom_arguments, curve_keys, rig_tables, ros2_rig, safety, sim_rig
+from ._rig import (
+    add_phantom_arguments,
+    curve_keys,
+    rig_tables,
+    ros2_rig,
+    run_on_rig,
+    safety,
+    sim_rig,
+)
 from .tables import add_site_argument, add_zero_argument, controller_site, resolve_zero
 
 HELP = "one autonomous palpation session on a rig"
@@ -182,7 +190,6 @@ def _run(args, limits, out, emit) -> int:
 
     from hw.errors import RigError
     from hw.exploration import ExplorationPlan
-    from hw.runlog import RunLogBusy
     from hw.runner import resume, run_session
     from jaxpalp.controller import Controller
 
@@ -196,29 +203,19 @@ def _run(args, limits, out, emit) -> int:
     except RigError as e:  # e.g. a ZeroMQ rig that does not answer the handshake
         print(f"jaxpalp palpate: rig error: {e}", file=sys.stderr)
         return 1
-    try:
+    def job():
         if args.resume:
-            res = resume(args.log, rig, ctrl, safety=limits, progress=emit)
-        else:
-            options = {k: getattr(args, k) for k in STORED_OPTIONS}
-            options["tables"] = source
-            emit(f"jaxpalp palpate: rig {rig.describe()['kind']}, rule {args.rule}, tables "
-                 f"{source['source']}, log {args.log}")
-            res = run_session(rig, ctrl, args.log, seed=args.seed, safety=limits,
-                              progress=emit, options=options,
-                              plan=_plan(ExplorationPlan, args))
-    except RigError as e:
-        print(f"jaxpalp palpate: rig error: {e} (log kept in {args.log})", file=sys.stderr)
-        return 1
-    except RunLogBusy as e:
-        print(f"jaxpalp palpate: {e}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print(f"jaxpalp palpate: interrupted; the rig was told to stop, log kept in "
-              f"{args.log} (--resume continues it)", file=sys.stderr)
-        return 130
-    finally:
-        rig.close()
+            return resume(args.log, rig, ctrl, safety=limits, progress=emit)
+        options = {k: getattr(args, k) for k in STORED_OPTIONS}
+        options["tables"] = source
+        emit(f"jaxpalp palpate: rig {rig.describe()['kind']}, rule {args.rule}, tables "
+             f"{source['source']}, log {args.log}")
+        return run_session(rig, ctrl, args.log, seed=args.seed, safety=limits,
+                           progress=emit, options=options, plan=_plan(ExplorationPlan, args))
+
+    res, rc = run_on_rig("palpate", args.log, rig, job)
+    if rc is not None:
+        return rc
     if args.json:
         json.dump(res.to_json(), sys.stdout)
         sys.stdout.write("\n")

@@ -31,6 +31,7 @@ from __future__ import annotations
 import sys
 
 from ._foxglove import add_foxglove_arguments, start_foxglove
+from ._rig import run_on_rig
 
 HELP = "survey an area: every nodule in it, with depth and confidence (resumable)"
 
@@ -175,8 +176,7 @@ def run(args) -> int:
     if args.log is None:
         raise ValueError("--log: expected a run log directory")
 
-    from hw.errors import RigError
-    from hw.runlog import RunLogBusy, read_log
+    from hw.runlog import read_log
     from hw.safety import SafetyLimits
     from hw.survey import resume, run_survey
     from jaxpalp.lab.phantom_map import load_map
@@ -210,29 +210,17 @@ def run(args) -> int:
         if view is not None:
             view.stop()
         raise
-    try:
+    def job():
         if args.resume:
-            res = resume(args.log, rig, surveyor_of_header, progress=emit)
-        else:
-            emit(f"jaxpalp survey: rig {rig.describe()['kind']}, area {list(o['area'])}, "
-                 f"{s.grid.cx_mm.size} cells, log {args.log}")
-            res = run_survey(rig, s, args.log, header={"options": o}, safety=limits,
-                             progress=emit)
-    except RigError as e:
-        print(f"jaxpalp survey: rig error: {e} (log kept in {args.log})", file=sys.stderr)
-        return 1
-    except RunLogBusy as e:
-        print(f"jaxpalp survey: {e}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print(f"jaxpalp survey: interrupted; the rig was told to stop, log kept in "
-              f"{args.log} (--resume continues it)", file=sys.stderr)
-        return 130
-    finally:
-        rig.close()
-        for server in (view, fox):
-            if server is not None:
-                server.stop()
+            return resume(args.log, rig, surveyor_of_header, progress=emit)
+        emit(f"jaxpalp survey: rig {rig.describe()['kind']}, area {list(o['area'])}, "
+             f"{s.grid.cx_mm.size} cells, log {args.log}")
+        return run_survey(rig, s, args.log, header={"options": o}, safety=limits,
+                          progress=emit)
+
+    res, rc = run_on_rig("survey", args.log, rig, job, (view, fox))
+    if rc is not None:
+        return rc
     if args.json:
         json.dump(res.result, sys.stdout)
         sys.stdout.write("\n")
