@@ -80,6 +80,26 @@ class Client:
         self.ws.close()
 
 
+def published(log, **kw):
+    """A client's messages from a server started on a finished log (``kw``: the server's
+    options), once the history is in (the result record, then a quiet second half)."""
+    from hw.foxglove import FoxgloveServer
+
+    server = FoxgloveServer(log, port=0, **kw).start()
+    try:
+        time.sleep(0.2)
+        client = Client(server.url)
+        deadline = time.time() + 120  # a survey's first map compiles its belief update
+        while not client.topic("/jaxpalp/result") and time.time() < deadline:
+            time.sleep(0.1)
+        client.wait_quiet(0.5)
+        client.close()
+    finally:
+        server.stop()
+    assert server.errors == []
+    return client
+
+
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     """A session run while the server follows its log, and the client's messages."""
@@ -186,18 +206,9 @@ def test_signal_taxels_and_scene(live):
 
 def test_a_finished_log_is_published_to_a_later_client(live):
     """``jaxpalp view LOGDIR --foxglove``: a client that subscribes gets the history."""
-    from hw.foxglove import FoxgloveServer
-
     log, _, _ = live
     _, records, _ = read_log(log)
-    server = FoxgloveServer(log, port=0).start()
-    try:
-        time.sleep(0.2)
-        client = Client(server.url)
-        client.wait_quiet(0.3)
-        client.close()
-    finally:
-        server.stop()
+    client = published(log)
     assert client.topic("/jaxpalp/sweep")[-len([r for r in records if r["type"] == "sweep"]):] \
         == [r for r in records if r["type"] == "sweep"]
     assert client.topic("/jaxpalp/result")[-1] == records[-1]
@@ -241,23 +252,11 @@ def test_a_survey_is_published_with_its_map_as_json_and_as_a_grid(survey_log):
     lines and nodules."""
     import base64
 
-    from hw.foxglove import FoxgloveServer
     from jaxpalp.cli.survey import surveyor_of_header
 
     log, maps = survey_log
     header, records, _ = read_log(log)
-    server = FoxgloveServer(log, port=0, make_surveyor=surveyor_of_header).start()
-    try:
-        time.sleep(0.2)
-        client = Client(server.url)
-        deadline = time.time() + 120  # the first map compiles the survey belief's update
-        while not client.topic("/jaxpalp/result") and time.time() < deadline:
-            time.sleep(0.1)
-        client.wait_quiet(0.5)
-        client.close()
-    finally:
-        server.stop()
-    assert server.errors == []
+    client = published(log, make_surveyor=surveyor_of_header)
     # (a subscription republishes the history: the last of each topic are the log's)
     surveys = [r for r in records if r["type"] == "survey"]
     assert client.topic("/jaxpalp/survey")[-len(surveys):] == surveys
@@ -288,18 +287,9 @@ def test_a_survey_is_published_with_its_map_as_json_and_as_a_grid(survey_log):
 
 
 def test_a_survey_without_its_model_is_published_without_a_map(survey_log):
-    from hw.foxglove import FoxgloveServer
 
     log, _ = survey_log
-    server = FoxgloveServer(log, port=0).start()
-    try:
-        time.sleep(0.2)
-        client = Client(server.url)
-        client.wait_quiet(0.3)
-        client.close()
-    finally:
-        server.stop()
-    assert server.errors == []
+    client = published(log)
     assert client.topic("/jaxpalp/survey_map") == [] and client.topic("/jaxpalp/survey")
     status = client.topic("/jaxpalp/status")[-1]
     assert status["kind"] == "survey" and status["map"] is None and status["map_error"]
