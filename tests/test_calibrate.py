@@ -418,3 +418,8 @@ def test_longitudinal_zero_over_the_target_is_run_logged_collected_and_fitted(tm
                  "--sim-model", "table", "--log", str(tmp_path / "off"), "--no-progress"]) == 2
     assert "--longitudinal-zero: the offset protocol" in capsys.readouterr().err
     assert not (tmp_path / "off").exists() and not (tmp_path / "bad").exists()
+    # a resumed campaign keeps its own zero; another one given is refused
+    assert main(["calibrate", "--log", str(tmp_path / "log0"), "--resume",
+                 "--longitudinal-zero", "nodule", "--no-progress"]) == 2
+    assert "--longitudinal-zero: the log's campaign finds its zero at 'start'" in \
+        capsys.readouterr().err

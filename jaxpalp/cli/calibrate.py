@@ -334,7 +334,17 @@ def _zero(args, plan) -> str:
     """``--longitudinal-zero`` for ``plan`` (refused for the offset protocol, whose lines
     are not centred on their nodule and whose model is calibrated with the zero at the
     start)."""
-    zero = getattr(args, "longitudinal_zero", "start")
+    zero = getattr(args, "longitudinal_zero", None)
+    if args.resume:
+        from hw.calibrate import logged_zero
+        from hw.runlog import read_log
+
+        logged = logged_zero(read_log(args.log)[0])
+        if zero is not None and zero != logged:
+            raise ValueError(f"--longitudinal-zero: the log's campaign finds its zero at "
+                             f"{logged!r}, got {zero!r} (a resumed campaign keeps its own)")
+        return logged
+    zero = zero or "start"
     if zero != "start" and str(plan.design).startswith("offsets"):
         raise ValueError("--longitudinal-zero: the offset protocol finds its zero at the "
                          "sweep's start (its lines are not centred on the nodule); drop it")
@@ -389,7 +399,7 @@ def add_arguments(p) -> None:
                    help="--dry-run: save the plan (schema jaxpalp.calibration_plan)")
     p.add_argument("--collect", action="store_true",
                    help="write the campaign of --log as it stands (partial or not) to --out")
-    p.add_argument("--longitudinal-zero", choices=("start", "nodule"), default="start",
+    p.add_argument("--longitudinal-zero", choices=("start", "nodule"), default=None,
                    help="where each longitudinal sweep finds its zero indentation: at its "
                         "start (the paper's; default) or over its target, the line's middle "
                         "(the protocol palpate then uses with the fitted model: fit records "
