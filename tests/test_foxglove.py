@@ -80,9 +80,10 @@ class Client:
         self.ws.close()
 
 
-def published(log, **kw):
+def published(log, until=lambda client: client.topic("/jaxpalp/result"), **kw):
     """A client's messages from a server started on a finished log (``kw``: the server's
-    options), once the history is in (the result record, then a quiet second half)."""
+    options), once the history is in: ``until(client)`` holds (default: the result record
+    came), then half a second passes without a message."""
     from hw.foxglove import FoxgloveServer
 
     server = FoxgloveServer(log, port=0, **kw).start()
@@ -90,7 +91,7 @@ def published(log, **kw):
         time.sleep(0.2)
         client = Client(server.url)
         deadline = time.time() + 120  # a survey's first map compiles its belief update
-        while not client.topic("/jaxpalp/result") and time.time() < deadline:
+        while not until(client) and time.time() < deadline:
             time.sleep(0.1)
         client.wait_quiet(0.5)
         client.close()
@@ -256,7 +257,9 @@ def test_a_survey_is_published_with_its_map_as_json_and_as_a_grid(survey_log):
 
     log, maps = survey_log
     header, records, _ = read_log(log)
-    client = published(log, make_surveyor=surveyor_of_header)
+    # the maps come after the records (each replays a sweep), the scene after the maps
+    client = published(log, until=lambda c: len(c.topic("/jaxpalp/survey_map")) >= len(maps)
+                       and c.topic("/jaxpalp/scene"), make_surveyor=surveyor_of_header)
     # (a subscription republishes the history: the last of each topic are the log's)
     surveys = [r for r in records if r["type"] == "survey"]
     assert client.topic("/jaxpalp/survey")[-len(surveys):] == surveys
