@@ -74,11 +74,11 @@ def server():
         s.stop()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def survey_log(tmp_path_factory):
     """A real survey's run log (``jaxpalp survey`` on the simulated rig, a 40 x 30 mm area
     with one nodule) and the surveyor's own ``p_map()`` after each sweep, captured while it
-    ran: (log dir, [map after sweep 1, 2, ...])."""
+    ran: (log dir, [map after sweep 1, 2, ...]). Read-only to the tests (one run a worker)."""
     import numpy as np
 
     from jaxpalp.cli import main
