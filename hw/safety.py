@@ -15,6 +15,7 @@ also importable from :mod:`hw`.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 from typing import TYPE_CHECKING
@@ -184,6 +185,27 @@ def check_client_limits(watchdog_s, safety) -> None:
     if safety is not None and not isinstance(safety, SafetyLimits):
         raise ValueError(f"safety: expected a SafetyLimits or None, got "
                          f"{type(safety).__name__}")
+
+
+@contextlib.contextmanager
+def stopping_the_rig(send_stop):
+    """The rule of every rig client during a sweep (``hw.zmq.client``, ``hw.ros2.client``):
+    on its watchdog, a reply timeout or Ctrl-C, ``send_stop(reason)`` tells the rig to stop
+    before the error goes on (the rig's own abort needs no stop: it has stopped)."""
+    from .errors import RigTimeout
+
+    try:
+        yield
+    except SafetyAbort as e:
+        if e.cause == "watchdog":
+            send_stop(f"watchdog: {e.detail}")
+        raise
+    except RigTimeout:
+        send_stop("reply timeout during the sweep")
+        raise
+    except KeyboardInterrupt:
+        send_stop("interrupted (Ctrl-C)")
+        raise
 
 
 def in_stiffness_range(stiffness_nm_per_rad: float, limits: SafetyLimits) -> bool:

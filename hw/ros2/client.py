@@ -50,6 +50,7 @@ from ..safety import (
     check_command,
     force_exceedance,
     force_limit_detail,
+    stopping_the_rig,
 )
 from ..zmq.protocol import WireError
 from . import import_rclpy
@@ -235,18 +236,8 @@ class Ros2Rig:
         if not isinstance(command, SweepCommand):
             raise ValueError(f"command: expected a SweepCommand, got {type(command).__name__}")
         check_command(command, self.limits)
-        try:
+        with stopping_the_rig(self._send_stop):
             rec = self._sweep(command)
-        except SafetyAbort as e:
-            if e.cause == "watchdog":
-                self._send_stop(f"watchdog: {e.detail}")
-            raise
-        except RigTimeout:
-            self._send_stop("reply timeout during the sweep")
-            raise
-        except KeyboardInterrupt:
-            self._send_stop("interrupted (Ctrl-C)")
-            raise
         i = force_exceedance(rec, self.limits)
         if i is not None:  # the client's limit, stricter than the node's
             self._send_stop("force over the session's limit")

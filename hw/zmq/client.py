@@ -42,6 +42,7 @@ from ..safety import (
     SafetyAbort,
     SafetyLimits,
     check_client_limits,
+    stopping_the_rig,
 )
 from . import import_pyzmq
 from .protocol import (
@@ -276,17 +277,8 @@ class ZmqRig:
         return self._number(self._expect(h, "ack"), "stiffness_nm_per_rad")
 
     def sweep(self, command: SweepCommand) -> SweepRecording:
-        try:
+        with stopping_the_rig(self._send_stop):  # its SafetyAbort is the watchdog
             header, arrays = self._request("sweep", command=command.to_dict())
-        except SafetyAbort as e:  # the watchdog
-            self._send_stop(f"watchdog: {e.detail}")
-            raise
-        except RigTimeout:
-            self._send_stop("reply timeout during the sweep")
-            raise
-        except KeyboardInterrupt:
-            self._send_stop("interrupted (Ctrl-C)")
-            raise
         self._expect(header, "sweep_data", "abort")
         self._raise_abort(header, arrays)
         try:
