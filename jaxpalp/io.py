@@ -150,6 +150,25 @@ def load_synthetic_tables() -> tuple[Grid, dict[str, MixtureTable], dict]:
         return load_tables(p)
 
 
+def open_netcdf(path: str | os.PathLike, what: str):
+    """The netCDF file at ``path`` as a loaded ``xarray.Dataset`` (closed again).
+
+    Raises:
+        FileNotFoundError: no such file (``what`` names the kind: "offset campaign").
+        ValueError: not a netCDF file.
+    """
+    import xarray as xr
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such {what} file")
+    try:
+        with xr.open_dataset(path, engine="h5netcdf") as ds:
+            return ds.load()
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: not a netCDF file ({e})") from e
+
+
 def machine_description() -> str:
     """One line on this machine: CPU model, cores, memory, JAX version and backend."""
     import platform

@@ -229,15 +229,10 @@ def load_offset_table(path: str | os.PathLike) -> OffsetTable:
         ValueError: not netCDF, or a netCDF file without the offset axis (a single-region
             likelihood model), with :data:`HOW_TO_CALIBRATE`.
     """
-    import xarray as xr
+    from jaxpalp.io import open_netcdf
 
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such model file")
-    try:
-        ds = xr.open_dataset(path, engine="h5netcdf").load()
-    except (OSError, ValueError) as e:
-        raise ValueError(f"{path}: not a netCDF file ({e})") from e
+    ds = open_netcdf(path, "model")
     if ds.attrs.get("schema") != OFFSET_SCHEMA:
         raise ValueError(f"{path}: model: expected the offset axis (schema {OFFSET_SCHEMA!r}), "
                          f"got schema {ds.attrs.get('schema', 'none')!r}; {HOW_TO_CALIBRATE}")

@@ -233,15 +233,10 @@ def load_offset_observations(path) -> OffsetObservations:
     """
     from pathlib import Path
 
-    import xarray as xr
+    from ..io import open_netcdf
 
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such offset campaign file")
-    try:
-        ds = xr.open_dataset(path, engine="h5netcdf").load()
-    except (OSError, ValueError) as e:
-        raise ValueError(f"{path}: not a netCDF file ({e})") from e
+    ds = open_netcdf(path, "offset campaign")
     if ds.attrs.get("schema") != OBS_SCHEMA:
         raise ValueError(f"{path}: schema: expected {OBS_SCHEMA!r} (the windows of `jaxpalp "
                          f"calibrate --protocol offsets --out`), got "
