@@ -69,6 +69,15 @@ def _top_level(tree: ast.Module):
             todo.extend(node.body)
 
 
+
+def _from_module(node: ast.ImportFrom, package: str) -> str:
+    """The absolute module of a ``from ... import`` in ``package`` (relative ones resolved)."""
+    if not node.level:
+        return node.module or ""
+    base = package.split(".")
+    base = base[: len(base) - (node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
 def imported_modules(path: Path) -> set[str]:
     """Absolute names of every module ``path`` imports (relative imports resolved)."""
     name = _module_name(path)
@@ -78,12 +87,7 @@ def imported_modules(path: Path) -> set[str]:
         if isinstance(node, ast.Import):
             out.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")
-                base = base[: len(base) - (node.level - 1)]
-                mod = ".".join(base + ([node.module] if node.module else []))
-            else:
-                mod = node.module or ""
+            mod = _from_module(node, package)
             out.add(mod)
             out.update(f"{mod}.{alias.name}" for alias in node.names)
     return out
@@ -129,12 +133,7 @@ def import_graph(sources) -> dict[str, set[str]]:
             if isinstance(node, ast.Import):
                 edges.update(a.name for a in node.names if a.name in names)
             elif isinstance(node, ast.ImportFrom):
-                if node.level:
-                    base = package.split(".")
-                    base = base[: len(base) - (node.level - 1)]
-                    mod = ".".join(base + ([node.module] if node.module else []))
-                else:
-                    mod = node.module or ""
+                mod = _from_module(node, package)
                 for alias in node.names:
                     sub = f"{mod}.{alias.name}"
                     if sub in names:
@@ -190,12 +189,7 @@ def _definitions(path: Path) -> tuple[set[str], dict[str, tuple[str, str]]]:
             targets = node.targets if isinstance(node, ast.Assign) else [node.target]
             defined |= {n.id for t in targets for n in ast.walk(t) if isinstance(n, ast.Name)}
         elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")
-                base = base[: len(base) - (node.level - 1)]
-                mod = ".".join(base + ([node.module] if node.module else []))
-            else:
-                mod = node.module or ""
+            mod = _from_module(node, package)
             for alias in node.names:
                 imported[alias.asname or alias.name] = (mod, alias.name)
     return defined, imported
