@@ -19,7 +19,9 @@ tissue through the signal pipeline in the episode loop), the tissue's surface fr
 no campaign used, every episode's nodule at a fresh random place and depth uniform in
 [2, 8] mm, the longitudinal zero at the sweep's start (as ``jaxpalp calibrate`` finds
 it), the min-variance rule; each model with and without its site effect (``+site``),
-every controller on the same episode keys. Reported: depth RMSE, mean error, coverage of
+every controller on the same episode keys; ``+site+width`` adds the model's peak-width
+term (``jaxpalp.width``: fitted on the sites campaign by ``fitting.width``, moved by the
+transfer's sweeps). Reported: depth RMSE, mean error, coverage of
 the 90 % and 50 % credible intervals of the final P(d), median sweeps, per 1 mm bin.
 
 ``--rule eig`` closes the loop with ``palpate``'s default rule instead of the paper's.
@@ -77,8 +79,10 @@ def _intervals(p_depth, depths, mass):
     return credible_interval(p_depth, depths, mass)
 
 
-def score(out, grid, threshold: float = 0.8) -> dict:
-    """Overall and per-bin metrics of trace-level outcomes with continuous true depths."""
+def score(out, grid, threshold: float = 0.8, xy=None) -> dict:
+    """Overall and per-bin metrics of trace-level outcomes with continuous true depths;
+    with the true nodule positions ``xy`` (n, 2) also the detected episodes' x, y and
+    (x, y) RMSE."""
     depths = np.asarray(grid.depths, float)
     true = np.asarray(out.true_depth_mm, float)
     has = np.isfinite(true)
@@ -91,6 +95,14 @@ def score(out, grid, threshold: float = 0.8) -> dict:
            "detection_rate": float(det[has].mean()) if has.any() else float("nan"),
            "false_positive_rate": float(det[~has].mean()) if (~has).any() else float("nan"),
            "bins": []}
+    if xy is not None:
+        dx = np.where(has & det, np.asarray(out.x_mm, float) - xy[:, 0], np.nan)
+        dy = np.where(has & det, np.asarray(out.y_mm, float) - xy[:, 1], np.nan)
+        fin = np.isfinite(dx) & np.isfinite(dy)
+        res["overall"].update({
+            "x_rmse_mm": float(np.sqrt(np.mean(dx[fin] ** 2))),
+            "y_rmse_mm": float(np.sqrt(np.mean(dy[fin] ** 2))),
+            "xy_rmse_mm": float(np.sqrt(np.mean(dx[fin] ** 2 + dy[fin] ** 2)))})
     for a, b in zip(BIN_EDGES[:-1], BIN_EDGES[1:], strict=True):
         m = has & (true >= a) & (true < b if b < BIN_EDGES[-1] else true <= b)
         sel = np.where(m, err, np.nan)
@@ -117,12 +129,16 @@ def build_models(size: dict, log, zero: str = "start") -> dict:
     import jax
 
     from fitting.data import from_campaign
+    from fitting.position import fit_campaign_position
     from fitting.site import fit_campaign_site_effect, sites_dataset
     from fitting.svi import fit_svi
     from fitting.transfer import few_shot, transfer
+    from fitting.width import fit_campaign_width
     from jaxpalp.sim import campaign
     from models import load_default
+    from models.position import with_position_fit
     from models.site import site_fit_of, with_site_fit
+    from models.width import with_width_fit
 
     ks = size["stiffnesses"]
     t0 = time.perf_counter()
@@ -136,6 +152,10 @@ def build_models(size: dict, log, zero: str = "start") -> dict:
     refit = fit_svi(from_campaign(ds), seed=0, name="lab refit")
     site = fit_campaign_site_effect(ds, seed=0)
     refit = with_site_fit(refit, site, "fitted on the sites campaign's repeats")
+    refit = with_width_fit(refit, fit_campaign_width(ds, seed=0),
+                           "fitted on the sites campaign's repeats")
+    refit = with_position_fit(refit, fit_campaign_position(ds),
+                              "fitted on the sites campaign's nodule positions")
     log(f"full refit + site effect ({time.perf_counter() - t0:.0f} s); sigma "
         f"{np.round(site.sigma, 3).tolist()}")
     few_ds = campaign(jax.random.key(KEYS["few"]), n_trials=size["few_trials"],
@@ -164,7 +184,9 @@ def closed_loop(models: dict, size: dict, log, zero: str = "start",
     from jaxpalp.controller import Controller
     from jaxpalp.grid import DIRECTIONS, Grid
     from jaxpalp.studies.episodes import trace_level
+    from models.position import position_fit_of
     from models.table import predictive_table
+    from models.width import width_fit_of
 
     ks = size["stiffnesses"]
     grid = Grid(Grid.paper().depths, np.asarray(ks), k_detect=0.68)
@@ -184,17 +206,27 @@ def closed_loop(models: dict, size: dict, log, zero: str = "start",
         tables = {d: predictive_table(model, grid, d, 32) for d in DIRECTIONS}
         # the refit with and without its site effect; a transfer as palpate uses it (with
         # the site effect it carries; the plain transfer has none)
-        variants = {"": None} if name == "refit" or site_fit is None else {}
+        variants = {"": (None, None)} if name == "refit" or site_fit is None else {}
         if site_fit is not None:
-            variants["+site"] = site_fit.site_effect(tables["longitudinal"], grid.depths,
-                                                     grid.stiffnesses)
-        for suffix, site in variants.items():
+            site = site_fit.site_effect(tables["longitudinal"], grid.depths, grid.stiffnesses)
+            variants["+site"] = (site, None)
+            wf = width_fit_of(model)
+            if wf is not None:  # the peak width with the prominence (jaxpalp.width)
+                width = wf.width_effect(site_fit.sigma_on(grid.depths), grid.depths,
+                                        grid.stiffnesses)
+                variants["+site+width"] = (site, width)
+                pf = position_fit_of(model)
+                if pf is not None:  # and the longitudinal peak's x offset
+                    variants["+site+width+x"] = (site, width,
+                                                 pf.offset_on(grid.depths, grid.stiffnesses))
+        for suffix, (site, width, *x_offset) in variants.items():
             t0 = time.perf_counter()
             ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
-                              rule=rule, max_sweeps=15, site=site)
-            out, _, _ = trace_level(ctrl, phantom, probe, cells, key, chunk=size["chunk"],
-                                    longitudinal_protocol=lon_p, depth_range_mm=(2.0, 8.0))
-            res[name + suffix] = score(out, grid)
+                              rule=rule, max_sweeps=15, site=site, width=width,
+                              x_offset=x_offset[0] if x_offset else None)
+            out, xy, _ = trace_level(ctrl, phantom, probe, cells, key, chunk=size["chunk"],
+                                     longitudinal_protocol=lon_p, depth_range_mm=(2.0, 8.0))
+            res[name + suffix] = score(out, grid, xy=xy)
             o = res[name + suffix]["overall"]
             log(f"{name + suffix}: RMSE {o.get('rmse_mm', float('nan')):.3f} mm, mean error "
                 f"{o.get('mean_error_mm', float('nan')):+.3f} mm, 90 % coverage "
@@ -221,12 +253,14 @@ def write(results: dict, meta: dict, out: Path) -> None:
         f"model. Closed loop: {meta['episodes']} nodule episodes per row at fresh sites, "
         f"depths uniform in [2, 8] mm, zero {ZERO_TEXT[meta.get('zero', 'start')]}, "
         f"{meta.get('rule', 'min_variance').replace('_', '-')} rule. "
-        "+site: the model's own site effect in the belief (what `palpate --model` uses by "
-        "default); plain: the transfer without the line factors and without a site effect.",
+        "+site: the model's own site effect in the belief; +site+width: with the model's "
+        "peak-width term too (fitted on the sites campaign, or moved by the transfer's "
+        "sweeps; what `palpate --model` uses by default); plain: the transfer without the "
+        "line factors, site effect or width.",
         "",
         "| model | RMSE (mm) | mean error (mm) | 90 % coverage | 50 % coverage | median "
-        "sweeps | detection | false positives |",
-        "|---|---|---|---|---|---|---|---|",
+        "sweeps | detection | false positives | x / y / (x, y) RMSE (mm) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
 
     def f(v, fmt):
@@ -237,7 +271,9 @@ def write(results: dict, meta: dict, out: Path) -> None:
         lines.append(f"| {name} | {f(o.get('rmse_mm'), '.3f')} | "
                      f"{f(o.get('mean_error_mm'), '+.3f')} | {f(o.get('coverage_90'), '.2f')} | "
                      f"{f(o.get('coverage_50'), '.2f')} | {f(o.get('sweeps_median'), '.1f')} | "
-                     f"{f(r['detection_rate'], '.3f')} | {f(r['false_positive_rate'], '.3f')} |")
+                     f"{f(r['detection_rate'], '.3f')} | {f(r['false_positive_rate'], '.3f')} | "
+                     f"{f(o.get('x_rmse_mm'), '.2f')} / {f(o.get('y_rmse_mm'), '.2f')} / "
+                     f"{f(o.get('xy_rmse_mm'), '.2f')} |")
     lines += ["", "Per 1 mm depth bin (RMSE mm / mean error mm / 90 % coverage / 50 % "
               "coverage, n):", "",
               "| model | " + " | ".join(b["bin"] for b in next(iter(results.values()))["bins"])

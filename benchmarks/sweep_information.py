@@ -48,6 +48,7 @@ FEATURE_SETS = {
     "+ baseline": ("base_start", "base_end", "base_slope"),
     "+ shape": ("width", "area", "asymmetry", "position"),
     "+ width": ("width",),
+    "+ peak width (pipeline)": ("peak_width",),
     "+ area": ("area",),
     "+ asymmetry": ("asymmetry",),
     "+ position": ("position",),
@@ -117,6 +118,7 @@ def simulate(n_sites: int, repeats: int, seed: int):
                                np.asarray(feat.t_peak, float), lon.speed_mm_s))
     h = np.asarray(heights, float) + ZERO_SD_MM * rng.standard_normal(np.shape(heights))
     out["zero_start"], out["touch_nodule"], out["touch_past"] = h[:, 0], h[:, 1], h[:, 2]
+    out["peak_width"] = np.asarray(feat.peak_width_mm, float)
     tm = np.asarray(feat.tactile_map_normalised, float)
     out["tactile_sd"] = tm.std(axis=1) if tm.ndim == 2 and tm.shape[1] else np.zeros(len(idx))
     return out, seconds

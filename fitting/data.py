@@ -9,7 +9,8 @@ Two ways in, one internal representation (long form, validated by
   the non-dim coord ``depth_mm`` on ``condition`` (NaN = no nodule), an optional bool
   ``valid`` of the same dims (invalid trials are excluded and reported) and an optional
   coord ``site`` on (direction, trial), the sweep line of each trial
-  (``Calibration.site``);
+  (``Calibration.site``), and the variable ``peak_width_mm``, each sweep's peak width
+  (``Calibration.width_mm``);
 - a tidy CSV with exactly the columns ``direction,stiffness_nm_per_rad,depth_mm,
   prominence_n`` (any order; an empty ``depth_mm`` = no nodule), so that a lab can bring
   its own measurements.
@@ -91,12 +92,16 @@ def from_campaign(
     if "site" in ds.coords:  # the sweep line of each (direction, trial): shared errors
         s = ds["site"].transpose("direction", "trial").values.astype(np.int64)
         site = np.broadcast_to(s[:, None, None, :], shape).ravel()[keep]
+    width = None
+    if "peak_width_mm" in ds:  # each sweep's peak width (models.width)
+        w = ds["peak_width_mm"].transpose(*dims).values.astype(float).ravel()[keep]
+        width = np.where(np.isfinite(w) & (w > 0), w, np.nan)
     return validate(
         direction.ravel()[keep], stiff.ravel()[keep], depth.ravel()[keep],
         p.values.ravel()[keep], source=source,
         synthetic=bool(int(ds.attrs.get("synthetic", 0))), tissue=str(ds.attrs.get("tissue", "")),
         stiffness_range=stiffness_range, exclusions=tuple(notes), min_trials=min_trials,
-        site=site,
+        site=site, width_mm=width,
     )
 
 

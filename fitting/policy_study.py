@@ -72,6 +72,12 @@ class EvalConfig:
     #: the site effect of the longitudinal sweeps (``models.SiteFit``): the trace level
     #: runs every rule with it too ("rule+site"); None: the independent likelihoods only
     site_fit: object = None
+    #: the peak-width term (``models.width.WidthFit``) that goes with ``site_fit``: the trace
+    #: level runs every rule with both too ("rule+site+width"); None: not run
+    width_fit: object = None
+    #: the longitudinal peak's x offset (``models.position.PositionFit``): with
+    #: ``width_fit``, the trace level runs every rule with all three ("rule+site+width+x")
+    position_fit: object = None
     #: where the trace level's longitudinal sweeps find their zero indentation
     #: (``jaxpalp.grid.ZERO_POINTS``: "start", the paper's, or "nodule", the line's middle
     #: over the estimate); the model must be calibrated so
@@ -238,7 +244,10 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
     on the same episode keys (one compiled program per rule): the calibrated depths,
     and uniform depths in [2, 8] mm (as many nodule episodes, each case's count times
     four); with ``cfg.site_fit``, each rule again with the site effect of the
-    longitudinal sweeps (``"<rule>+site"``, :mod:`jaxpalp.site`), on the same keys.
+    longitudinal sweeps (``"<rule>+site"``, :mod:`jaxpalp.site`), and with
+    ``cfg.width_fit`` with the peak width too (``"<rule>+site+width"``, :mod:`jaxpalp.width`),
+    and with ``cfg.position_fit`` the longitudinal x offset as well (``"+site+width+x"``,
+    :mod:`models.position`), on the same keys.
 
     Returns:
         {"episodes_per_case", "designs": {design: {rule: summarise dict}}, "summaries":
@@ -258,14 +267,22 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
         lon_p = lon_p.replace(zero_along_mm=zero_mm)
     cells = protocol_cells(grid, CASE_DEPTHS_MM, cfg.trace_episodes_per_case)
     designs = {name: {} for name in TRACE_DESIGNS}
-    sites = {"": None}
+    sites = {"": (None, None)}
     if cfg.site_fit is not None:
-        sites["+site"] = cfg.site_fit.site_effect(tables["longitudinal"], grid.depths,
-                                                  grid.stiffnesses)
+        site = cfg.site_fit.site_effect(tables["longitudinal"], grid.depths, grid.stiffnesses)
+        sites["+site"] = (site, None)
+        if cfg.width_fit is not None:
+            width = cfg.width_fit.width_effect(cfg.site_fit.sigma_on(grid.depths),
+                                               grid.depths, grid.stiffnesses)
+            sites["+site+width"] = (site, width)
+            if cfg.position_fit is not None:
+                sites["+site+width+x"] = (site, width, cfg.position_fit.offset_on(
+                    grid.depths, grid.stiffnesses))
     for rule in cfg.trace_rules:
-        for suffix, site in sites.items():
+        for suffix, (site, width, *x_offset) in sites.items():
             ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
                               thresholds=cfg.thresholds, rule=rule, max_sweeps=15, site=site,
+                              width=width, x_offset=x_offset[0] if x_offset else None,
                               lateral_rule=cfg.lateral_rule,
                               ambiguous_sweeps=cfg.ambiguous_sweeps)
             for name, depth_range in TRACE_DESIGNS.items():

@@ -26,8 +26,8 @@ def sites_campaign(
     key, *, n_sites: int = 8, n_repeats: int = 5,
     stiffnesses: Sequence[float] = PAPER_STIFFNESSES,
     conditions: Sequence[str] = CONDITIONS, progress: bool = False,
-    zero_along_mm: float = 0.0,
-) -> tuple[np.ndarray, np.ndarray]:
+    zero_along_mm: float = 0.0, with_width: bool = False,
+) -> tuple[np.ndarray, ...]:
     """Simulate a sites x repeats longitudinal campaign through the signal pipeline.
 
     Args:
@@ -39,11 +39,12 @@ def sites_campaign(
         progress: a tqdm bar over the sites.
         zero_along_mm: where the sweeps detect their zero indentation, mm along the sweep
             (``jaxpalp.sim.Protocol.zero_along_mm``; 60: over the nodule).
+        with_width: also return the sweeps' peak widths.
 
     Returns:
         (prominence, depths_mm): F (N, NaN where the pipeline found no peak) of shape
         (n_sites, n_stiffness, n_conditions, n_repeats), and each condition's depth (mm,
-        NaN: no nodule).
+        NaN: no nodule); with ``with_width``, the peak widths W (mm, same shape) third.
     """
     from jaxpalp.sim import campaign
 
@@ -56,7 +57,7 @@ def sites_campaign(
         from tqdm.auto import tqdm
 
         sites = tqdm(sites, desc="sites")
-    out = []
+    out, widths = [], []
     for s in sites:
         res = campaign(jax.random.fold_in(key, s), stiffnesses=stiffnesses,
                        conditions=conditions, n_trials=int(n_repeats),
@@ -65,8 +66,10 @@ def sites_campaign(
         ds = res.dataset.sel(direction="longitudinal")
         p = ds["prominence"].where(ds["valid"] > 0)
         out.append(np.asarray(p.transpose("stiffness", "condition", "trial").values, float))
+        w = ds["peak_width_mm"].where(ds["valid"] > 0)
+        widths.append(np.asarray(w.transpose("stiffness", "condition", "trial").values, float))
         depths = np.asarray(ds["depth_mm"].values, float)
-    return np.stack(out), depths
+    return (np.stack(out), depths) + ((np.stack(widths),) if with_width else ())
 
 
 def _site_arrays(prominence: np.ndarray):
@@ -150,22 +153,24 @@ def fit_site_effect(
     return SiteFit(depths, ks, sig.mean(0), sig.std(0), om.mean(0), meta=meta)
 
 
-def campaign_site_arrays(ds) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+def campaign_site_arrays(ds, var: str = "prominence"
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """The sites x repeats array of a campaign's longitudinal sweeps, from its ``site`` and
     ``repeat`` coordinates (a ``sites:S,R`` campaign: ``jaxpalp calibrate --protocol
     sites:S,R``, or :func:`sites_dataset`), or None if it has fewer than 2 lines with
-    repeats.
+    repeats (or no variable ``var``).
 
     Returns:
-        (prominence, depths_mm, stiffnesses): F (N, NaN where not valid) of shape
-        (n_sites, n_stiffness, n_conditions, n_repeats), each condition's depth (mm, NaN:
-        no nodule) and the stiffness levels (Nm/rad), as :func:`fit_site_effect` takes them.
+        (values, depths_mm, stiffnesses): ``var`` (F in N by default; NaN where not valid)
+        of shape (n_sites, n_stiffness, n_conditions, n_repeats), each condition's depth
+        (mm, NaN: no nodule) and the stiffness levels (Nm/rad), as :func:`fit_site_effect`
+        takes them.
     """
-    if ("site" not in ds.coords or "repeat" not in ds.coords
+    if ("site" not in ds.coords or "repeat" not in ds.coords or var not in ds
             or "longitudinal" not in ds["direction"].values.astype(str)):
         return None
     lon = ds.sel(direction="longitudinal")
-    p = lon["prominence"].transpose("stiffness", "condition", "trial")
+    p = lon[var].transpose("stiffness", "condition", "trial")
     if "valid" in lon:
         p = p.where(lon["valid"].transpose(*p.dims).astype(bool))
     site = np.asarray(lon["site"].values, np.int64)

@@ -69,6 +69,8 @@ LOG_KIND = "calibration"
 #: The features a sweep record keeps (campaign variable -> SweepFeatures field).
 FEATURES = {"prominence": "prominence", "t_peak_s": "t_peak", "x_n_mm": "x_n",
             "y_n_mm": "y_n"}
+#: Features a sweep record keeps besides them (an optional campaign variable each).
+EXTRA_FEATURES = {"peak_width_mm": "peak_width_mm"}
 
 
 class CalibrationRun(NamedTuple):
@@ -93,8 +95,8 @@ def sweep_features(recording: SweepRecording, process: Callable | None = None) -
     """The campaign's features of one recording, its quality mask and NaN fraction.
 
     Returns:
-        {"features": {prominence, t_peak_s, x_n_mm, y_n_mm} (float32 values as floats,
-        None where NaN), "quality": int mask (``QUALITY_FLAGS``), "nan_fraction": float,
+        {"features": {prominence, t_peak_s, x_n_mm, y_n_mm, peak_width_mm} (float32 values
+        as floats, None where NaN), "quality": int mask (``QUALITY_FLAGS``), "nan_fraction": float,
         "error": the pipeline's refusal or None}.
     """
     if process is None:
@@ -106,9 +108,12 @@ def sweep_features(recording: SweepRecording, process: Callable | None = None) -
     try:
         f = process(recording)
     except ValueError as e:
-        return {"features": dict.fromkeys(FEATURES), "quality": quality_bits(failed=True),
-                "nan_fraction": nan_fraction, "error": str(e)}
+        return {"features": dict.fromkeys({**FEATURES, **EXTRA_FEATURES}),
+                "quality": quality_bits(failed=True), "nan_fraction": nan_fraction,
+                "error": str(e)}
     feats = {k: float(np.float32(getattr(f, v))) for k, v in FEATURES.items()}
+    feats.update({k: float(np.float32(getattr(f, v))) for k, v in EXTRA_FEATURES.items()
+                  if hasattr(f, v)})
     prom = feats["prominence"]
     bits = quality_bits(no_peak=bool(f.peak_at_edge), clipped=math.isfinite(prom) and prom == 0,
                         tactile_saturated=int(f.n_saturated) > 0,
@@ -405,6 +410,8 @@ def campaign_from_records(header: dict, records: list[dict], log_path: str = "")
              for v, fill in OPTIONAL_CELL_VARS.items()}
     extra["quality"] = np.zeros(shape, np.int16)
     extra["sequence"] = np.full(shape, -1, np.int64)
+    # each sweep's nodule x from the phantom map (what the position correction is fitted on)
+    nodule_x = {n["label"]: float(n["x_mm"]) for n in phantom["nodules"] if n["label"]}
     for r in records:
         if r["type"] != "sweep":
             continue
@@ -414,12 +421,18 @@ def campaign_from_records(header: dict, records: list[dict], log_path: str = "")
         for v in FEATURES:
             val = r["features"][v]
             data[v][idx] = np.nan if val is None else float(val)
+        for v in EXTRA_FEATURES:  # a log without them: NaN
+            val = r["features"].get(v)
+            extra[v][idx] = np.nan if val is None else float(val)
         bad = r["quality"] & ((1 << QUALITY_FLAGS.index("failed"))
                               | (1 << QUALITY_FLAGS.index("aborted")))
         data["valid"][idx] = bool(np.isfinite(data["prominence"][idx]) and not bad)
         extra["quality"][idx] = r["quality"]
         extra["nan_fraction"][idx] = r["nan_fraction"]
         extra["sequence"][idx] = r["sequence"]
+        target = nodule_x.get(r["cell"].get("target"))
+        if target is not None and c["condition"] != "none":
+            extra["nodule_x_mm"][idx] = target
         extra["recording"][idx] = r["recording"]["file"]
     extra["recording"] = extra["recording"].astype(str)
     extra["nan_fraction"] = extra["nan_fraction"].astype(float)

@@ -56,6 +56,7 @@ from .rig import Rig, SweepCommand
 from .runlog import RunLog, jsonable, verify_recording
 from .safety import ABORT_CAUSES, DEFAULT_SAFETY, SafetyLimits
 from .session_state import (
+    OBSERVATION_FIELDS,
     action_dict,
     check_fingerprint,
     controller_fingerprint,
@@ -231,7 +232,7 @@ class _Session:
             "type": "sweep", "sequence": cmd.sequence, "time_unix_s": time.time(),
             "command": cmd.to_dict(), "zero_mm": zero, "action": action_dict(action),
             "recording": ref, "features": jsonable(features),
-            "observation": {"prominence_n": obs[0], "x_mm": obs[1], "y_mm": obs[2]},
+            "observation": dict(zip(OBSERVATION_FIELDS, obs, strict=True)),
         })
         return obs, t_process
 

@@ -1,7 +1,7 @@
 """The controller's side of a run log: what goes in, what identifies it, how it is replayed.
 
-* :func:`observation`: the exact float32 (prominence N, x mm, y mm) a sweep's features
-  feed to :meth:`jaxpalp.Controller.step` (and the run log stores);
+* :func:`observation`: the exact float32 (prominence N, x mm, y mm, peak width mm) a
+  sweep's features feed to :meth:`jaxpalp.Controller.step` (and the run log stores);
 * :func:`controller_fingerprint` / :func:`check_fingerprint`: what identifies a
   controller configuration, written to the log header and checked on resume;
 * :func:`replay_state`: a log's logged observations through the same jitted step, in
@@ -11,7 +11,8 @@
 
 Observation model (paper, Algorithm 1 line 21): a lateral sweep reports y_n (probe y at
 the force peak) and x_n (tactile prominence map at that instant); a longitudinal sweep
-reports x_n only.
+reports x_n only, and its peak's width (used by a controller with a width model,
+:mod:`jaxpalp.width`).
 """
 
 from __future__ import annotations
@@ -31,14 +32,16 @@ from .runlog import jsonable
 #: The belief fields of a "belief" record that a replay must reproduce exactly.
 REPLAYED_BELIEF = ("p_nodule", "max_p_depth", "info_gain_nats")
 #: The observation fields of a "sweep" record, in the order the controller takes them.
-OBSERVATION_FIELDS = ("prominence_n", "x_mm", "y_mm")
+OBSERVATION_FIELDS = ("prominence_n", "x_mm", "y_mm", "peak_width_mm")
 
 
-def observation(features, direction: str) -> tuple[float, float, float]:
-    """The (prominence N, x mm, y mm) fed to the controller, as exact float32 values.
+def observation(features, direction: str) -> tuple[float, float, float, float]:
+    """The (prominence N, x mm, y mm, peak width mm) fed to the controller, as exact
+    float32 values.
 
-    NaN marks what the sweep did not measure (y of a longitudinal sweep) or a sweep the
-    pipeline flagged invalid (its prominence; the controller then rejects it).
+    NaN marks what the sweep did not measure (a longitudinal sweep's y, a lateral sweep's
+    width, the width of features without one) or a sweep the pipeline flagged invalid (its
+    prominence; the controller then rejects it).
     """
     def f32(v) -> float:
         v = np.asarray(v, np.float32)
@@ -52,7 +55,9 @@ def observation(features, direction: str) -> tuple[float, float, float]:
         f = math.nan
     x = f32(features.x_n)
     y = f32(features.y_n) if direction == "lateral" else math.nan
-    return f, x, y
+    width = getattr(features, "peak_width_mm", None)
+    w = f32(width) if direction == "longitudinal" and width is not None else math.nan
+    return f, x, y, w
 
 
 def controller_fingerprint(ctrl: Controller) -> dict:
@@ -82,27 +87,37 @@ def controller_fingerprint(ctrl: Controller) -> dict:
                                else int(np.shape(ctrl.lateral_quad.nodes)[-1])),
         "tables_sha256": h.hexdigest(),
         "site_sha256": _site_digest(ctrl),
+        "width_sha256": _digest(ctrl.width),
+        "x_offset_sha256": _digest(None if ctrl.x_offset is None else (ctrl.x_offset,)),
     }
 
 
-def _site_digest(ctrl: Controller) -> str | None:
-    """SHA-256 of the controller's site effect (``jaxpalp.site``), None without one."""
-    if ctrl.site is None:
+def _digest(arrays) -> str | None:
+    """SHA-256 of a NamedTuple of arrays (dtype, shape and bytes of each), None for None."""
+    if arrays is None:
         return None
     h = hashlib.sha256()
-    w = ctrl.site.within
-    for a in (w.weights, w.means, w.scales, ctrl.site.sigma, ctrl.site.nodes,
-              ctrl.site.log_prior):
+    for a in arrays:
         a = np.asarray(a)
         h.update(str((a.dtype, a.shape)).encode())
         h.update(a.tobytes())
     return h.hexdigest()
 
 
+def _site_digest(ctrl: Controller) -> str | None:
+    """SHA-256 of the controller's site effect (``jaxpalp.site``), None without one."""
+    if ctrl.site is None:
+        return None
+    w = ctrl.site.within
+    return _digest((w.weights, w.means, w.scales, ctrl.site.sigma, ctrl.site.nodes,
+                    ctrl.site.log_prior))
+
+
 #: Fingerprint fields added after logs were first written, with the value a log without
 #: them was run under (the paper's lateral rule and stopping rule).
 FINGERPRINT_DEFAULTS = {"lateral_rule": "fixed", "ambiguous_sweeps": 0,
-                        "lateral_eig_points": None}
+                        "lateral_eig_points": None, "width_sha256": None,
+                        "x_offset_sha256": None}
 
 
 def check_fingerprint(logged: dict, ctrl: Controller) -> None:
@@ -135,9 +150,9 @@ def action_dict(action: Action) -> dict:
     return {"direction": int(action.direction), "stiffness_index": int(action.stiffness_index)}
 
 
-def _logged_observation(record: dict) -> tuple[float, float, float]:
-    o = record["observation"]
-    return tuple(math.nan if o[k] is None else float(o[k]) for k in OBSERVATION_FIELDS)
+def _logged_observation(record: dict) -> tuple[float, float, float, float]:
+    o = record["observation"]  # a log without widths: none measured
+    return tuple(math.nan if o.get(k) is None else float(o[k]) for k in OBSERVATION_FIELDS)
 
 
 def _check_decision(i: int, logged: dict, action: Action, go) -> None:

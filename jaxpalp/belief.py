@@ -9,6 +9,8 @@ The belief is carried in log space:
 - P(z | cell), the site effect of repeated sweeps (:mod:`jaxpalp.site`) given each cell
   (the depths, then no nodule), as normalised log-probabilities ``log_p_site`` on the
   site nodes; one node (log-probability 0) when the belief has no site effect.
+- With a peak-width model (:mod:`jaxpalp.width`), the sufficient statistics of the
+  session's widths given each (cell, node): ``width_sum`` and ``width_precision``.
 
 The update implements Eq. 3 as Bayes intends (docs/equations.md)::
 
@@ -53,11 +55,16 @@ class Belief(NamedTuple):
         log_p_site: log P(z | cell) on the site nodes, shape (n_depth + 1, n_site),
             logsumexp over the last axis = 0; None (a belief built by hand with two
             fields) is a belief without site effect.
+        width_sum: S of :mod:`jaxpalp.width` per (cell, node), (n_depth + 1, n_site); None
+            without a width model.
+        width_precision: L of :mod:`jaxpalp.width`, scalar; None without a width model.
     """
 
     logit_nodule: Float[Array, ""]
     log_p_depth: Float[Array, " n_depth"]
     log_p_site: Float[Array, "n_cell n_site"] | None = None
+    width_sum: Float[Array, "n_cell n_site"] | None = None
+    width_precision: Float[Array, ""] | None = None
 
 
 class UpdateInfo(NamedTuple):
@@ -179,7 +186,7 @@ def update(
 
     new_logit = jnp.where(valid, logit_post, belief.logit_nodule)
     new_log_p_depth = jnp.where(depth_ok, log_p_depth_post, belief.log_p_depth)
-    posterior = Belief(new_logit, new_log_p_depth, belief.log_p_site)
+    posterior = belief._replace(logit_nodule=new_logit, log_p_depth=new_log_p_depth)
     info = UpdateInfo(
         kl_nodule=jnp.where(valid, _kl_bernoulli_logits(new_logit, belief.logit_nodule), 0.0),
         kl_depth=jnp.where(depth_ok, kl_categorical(new_log_p_depth, belief.log_p_depth), 0.0),
@@ -219,7 +226,7 @@ def update_site(
     site_post = site_post - logsumexp(jnp.where(row_ok[:, None], site_post, 0.0), axis=-1,
                                       keepdims=True)
     log_p_site = jnp.where(row_ok[:, None], site_post, belief.log_p_site)
-    return Belief(post.logit_nodule, post.log_p_depth, log_p_site), info
+    return post._replace(log_p_site=log_p_site), info
 
 
 def probabilities(belief: Belief) -> tuple[Float[Array, ""], Float[Array, " n_depth"]]:

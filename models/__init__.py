@@ -38,6 +38,9 @@ SHIPPED = {
     "start": (DEFAULT_MODEL, DEFAULT_SITE_EFFECT),
     "nodule": ("synthetic_vlm_ecoflex_zero_nodule_v1.nc", "site_effect_zero_nodule_v1.json"),
 }
+#: The shipped peak-width term of each zero point (``models.width``; the site effect's
+#: simulated sites x repeats campaign), by :func:`load_default_width_fit`.
+SHIPPED_WIDTH = {"start": "peak_width_v1.json", "nodule": "peak_width_zero_nodule_v1.json"}
 
 __all__ = [
     "DEFAULT_MODEL",
@@ -59,6 +62,7 @@ __all__ = [
     "likelihood_model",
     "load_default",
     "load_default_site_fit",
+    "load_default_width_fit",
     "load_site_fit",
     "mixture_distribution",
     "predictive_table",
@@ -101,6 +105,17 @@ def load_default_site_fit(zero: str = "start") -> SiteFit:
     ref = resources.files("models") / "data" / _shipped(zero, 1)
     with resources.as_file(ref) as p:
         return load_site_fit(p)
+
+
+def load_default_width_fit(zero: str = "start"):
+    """The shipped peak-width term (``models.width.WidthFit``, synthetic) of the zero
+    reference ``zero``."""
+    from .width import load_width_fit
+
+    _shipped(zero, 1)  # the zero reference checked
+    ref = resources.files("models") / "data" / SHIPPED_WIDTH[zero]
+    with resources.as_file(ref) as p:
+        return load_width_fit(p)
 
 
 def default_site_effect(grid: Grid | None = None, table: MixtureTable | None = None,

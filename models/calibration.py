@@ -49,6 +49,8 @@ class Calibration:
             one direction and condition with the same id were swept along the same line
             (at any stiffness: a ``sites:S,R`` campaign's repeats), so they share the
             site's error (:mod:`models.site`); -1: the row's own line.
+        width_mm: the peak width W (mm) of each row's sweep, shape (n,) float, NaN where
+            not measured, or None (:mod:`models.width`).
 
     Build it with :func:`validate`, which checks every field; the constructor does not.
     """
@@ -62,6 +64,7 @@ class Calibration:
     tissue: str = ""
     exclusions: tuple[str, ...] = field(default=())
     site: np.ndarray | None = None
+    width_mm: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.prominence_n.shape[0])
@@ -78,6 +81,7 @@ class Calibration:
             self.direction[mask], self.stiffness_nm_per_rad[mask], self.depth_mm[mask],
             self.prominence_n[mask], self.source, self.synthetic, self.tissue, self.exclusions,
             None if self.site is None else self.site[mask],
+            None if self.width_mm is None else self.width_mm[mask],
         )
 
     def site_groups(self) -> np.ndarray:
@@ -140,6 +144,7 @@ def validate(
     min_trials: int = MIN_TRIALS_PER_CELL,
     exclusions: tuple[str, ...] = (),
     site=None,
+    width_mm=None,
 ) -> Calibration:
     """Check calibration rows and build a :class:`Calibration`.
 
@@ -162,6 +167,8 @@ def validate(
         exclusions: notes already made upstream (e.g. invalid simulated trials).
         site: the sweep line id of each row (integers >= -1, shape (n,);
             :class:`Calibration`), or None.
+        width_mm: the peak width (mm) of each row, NaN where not measured, finite values
+            > 0 (shape (n,)), or None.
 
     Returns:
         The validated calibration, thin cells removed.
@@ -190,6 +197,12 @@ def validate(
             raise ValueError(f"site: expected one integer >= -1 per row (shape {n}), got "
                              f"{raw.dtype} of shape {raw.shape}")
         site = si
+    if width_mm is not None:
+        wa = np.asarray(width_mm, np.float64)
+        if wa.shape != n or np.any(np.isfinite(wa) & (wa <= 0)) or np.any(np.isinf(wa)):
+            raise ValueError(f"width_mm: expected one width > 0 mm (or NaN) per row (shape "
+                             f"{n}), got shape {wa.shape}")
+        width_mm = wa
     bad = ~np.isin(arrays["direction"], DIRECTIONS)
     if np.any(bad):
         i = int(np.argmax(bad))
@@ -249,6 +262,7 @@ def validate(
     return Calibration(
         arrays["direction"][keep], k[keep], d[keep], f[keep], str(source), bool(synthetic),
         str(tissue), tuple(notes), None if site is None else site[keep],
+        None if width_mm is None else width_mm[keep],
     )
 
 
@@ -284,8 +298,13 @@ def concat(calibrations, *, source: str = "pool", tissue: str | None = None) -> 
             parts.append(np.where(s >= 0, s + offset, -1))
             offset += int(s.max(initial=-1)) + 1
         site = np.concatenate(parts)
+    width = None
+    if any(c.width_mm is not None for c in cals):
+        width = np.concatenate([np.full(len(c), np.nan) if c.width_mm is None else c.width_mm
+                                for c in cals])
     name = tissue if tissue is not None else "pool of " + ", ".join(c.tissue for c in cals)
     return validate(*cat, source=source, synthetic=all(c.synthetic for c in cals),
                     tissue=name, min_trials=1,
-                    exclusions=tuple(n for c in cals for n in c.exclusions), site=site)
+                    exclusions=tuple(n for c in cals for n in c.exclusions), site=site,
+                    width_mm=width)
 

@@ -20,7 +20,9 @@ from models.hierarchical import (
     default_population,
 )
 from models.mixture import unpack
+from models.position import position_fit_of, with_position_fit
 from models.site import SiteFit, site_fit_of, with_site_fit
+from models.width import width_fit_of, with_width_fit
 
 from .._prepare import cell_counts, interactive, provenance
 from ..config import POPULATION_SVI, TRANSFER_NUTS, TRANSFER_SVI, NUTSConfig, SVIConfig
@@ -128,8 +130,28 @@ def transfer(
         info[direction]["site_lines"] = _lines(new_calibration, direction, site_fit)
     meta = _transfer_meta(source, new_calibration, info, pops, method, name, description)
     out = FittedModel(fits, f"transfer-{method}", source.grid, meta)
-    return with_site_fit(out, site_fit, "carried from the source model "
-                         f"{source.meta.get('name', '') or '(unnamed)'} by transfer")
+    src = source.meta.get("name", "") or "(unnamed)"
+    out = with_site_fit(out, site_fit, f"carried from the source model {src} by transfer")
+    out = with_width_fit(out, _width_of(source, new_calibration, site_fit, seed),
+                         f"moved from the source model {src} by transfer")
+    return with_position_fit(out, position_fit_of(source, "source"),
+                             f"carried from the source model {src} by transfer")
+
+
+def _width_of(source: FittedModel, cal: Calibration, site: SiteFit | None, seed: int):
+    """The source's peak-width term moved by the new sweeps' widths
+    (:func:`fitting.width.transfer_width`), where the source has one, the transfer carries
+    its site effect and the sweeps have widths; else None."""
+    from ..width import transfer_width
+
+    src = width_fit_of(source, "source")
+    if src is None or site is None:
+        return None
+
+    def sigma(d):
+        return site.sigma_on(d)[:-1]
+
+    return transfer_width(src, cal, sigma, seed=seed)
 
 
 def _site_of(source: FittedModel, site) -> SiteFit | None:

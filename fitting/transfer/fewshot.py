@@ -95,11 +95,13 @@ def few_shot(ds: xr.Dataset, n: int, key: jax.Array, *, design: str = "stratifie
                 break
         else:
             raise ValueError(f"campaign.valid: no valid trial in {dirs[a]} condition {c}")
-        rows.append((dirs[a], ks[k], depth[c], p[a, k, c, t], _site(ds, a, t)))
-    d, k, dd, f, site = (np.asarray(v) for v in zip(*rows, strict=True))
+        rows.append((dirs[a], ks[k], depth[c], p[a, k, c, t], _site(ds, a, t),
+                     _width(ds, (a, k, c, t))))
+    d, k, dd, f, site, w = (np.asarray(v) for v in zip(*rows, strict=True))
     return validate(d, k, dd, f, source=f"few-shot ({n} sweeps)", min_trials=1,
                     synthetic=bool(int(ds.attrs.get("synthetic", 0))),
-                    tissue=str(ds.attrs.get("tissue", "")), site=_sites(ds, site))
+                    tissue=str(ds.attrs.get("tissue", "")), site=_sites(ds, site),
+                    width_mm=w if "peak_width_mm" in ds else None)
 
 
 def _site(ds: xr.Dataset, a: int, t: int) -> int:
@@ -109,6 +111,16 @@ def _site(ds: xr.Dataset, a: int, t: int) -> int:
 
 def _sites(ds: xr.Dataset, site: np.ndarray):
     return site.astype(np.int64) if "site" in ds.coords else None
+
+
+def _width(ds: xr.Dataset, index) -> float:
+    """The peak width (mm) of one (direction, stiffness, condition, trial) sweep, NaN where
+    the campaign has none."""
+    if "peak_width_mm" not in ds:
+        return float("nan")
+    w = float(ds["peak_width_mm"].transpose("direction", "stiffness", "condition",
+                                            "trial").values[index])
+    return w if w > 0 else float("nan")
 
 
 
@@ -148,8 +160,10 @@ def few_shot_cells(ds: xr.Dataset, cells, key: jax.Array) -> Calibration:
         fresh = np.setdiff1d(ok, used.get((a, ki, ci), []))
         t = int(rng.choice(fresh if fresh.size else ok))
         used.setdefault((a, ki, ci), []).append(t)
-        rows.append((d, ks[ki], depth[ci], p[a, ki, ci, t], _site(ds, a, t)))
-    d, k, dd, f, site = (np.asarray(v) for v in zip(*rows, strict=True))
+        rows.append((d, ks[ki], depth[ci], p[a, ki, ci, t], _site(ds, a, t),
+                     _width(ds, (a, ki, ci, t))))
+    d, k, dd, f, site, w = (np.asarray(v) for v in zip(*rows, strict=True))
     return validate(d, k, dd, f, source=f"planned few-shot ({len(rows)} sweeps)",
                     min_trials=1, synthetic=bool(int(ds.attrs.get("synthetic", 0))),
-                    tissue=str(ds.attrs.get("tissue", "")), site=_sites(ds, site))
+                    tissue=str(ds.attrs.get("tissue", "")), site=_sites(ds, site),
+                    width_mm=w if "peak_width_mm" in ds else None)

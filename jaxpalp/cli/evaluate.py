@@ -150,9 +150,16 @@ def run(args) -> int:
         print(f"simulating the held-out campaign (seed {args.test_seed})", file=sys.stderr)
         test_ds = campaign(jax.random.key(args.test_seed), n_trials=n_trials,
                            progress=progress).dataset
+    from models.position import position_fit_of
+    from models.width import width_fit_of
+
+    own_site = site_fit(args.site_effect, not args.model, args.longitudinal_zero,
+                        args.model or None)
     cfg = EvalConfig(
-        site_fit=site_fit(args.site_effect, not args.model, args.longitudinal_zero,
-                          args.model or None),
+        site_fit=own_site,
+        width_fit=(width_fit_of(model) if own_site is not None
+                   and args.site_effect == "default" else None),
+        position_fit=position_fit_of(model),
         longitudinal_zero=args.longitudinal_zero,
         episodes_per_case=args.episodes_per_case or (100 if args.reduced else 2000),
         rules=rules,
@@ -226,7 +233,8 @@ def add_arguments(p) -> None:
     p.add_argument("--p-depth-th", type=float, default=0.7)
     p.add_argument("--info-gain-th", type=float, default=0.02)
     p.add_argument("--out", default="evaluation", help="output folder (default ./evaluation)")
-    add_site_argument(p, "the trace level runs each rule with it too ('<rule>+site')")
+    add_site_argument(p, "the trace level runs each rule with it too ('<rule>+site'), and "
+                         "with the model's peak-width term ('<rule>+site+width')")
     add_zero_argument(p, auto=True)
     job = p.add_argument_group(
         "processes and hosts (jax.distributed: each process simulates its share of the "

@@ -85,6 +85,7 @@ def run(args) -> int:
     site_note = None
     if getattr(args, "site_effect", "auto") != "none":
         model, site_note = _with_site_effect(model, args)
+    model, position_note = _with_position(model, args)
     persist.save(model, args.out)
     score = diagnostics.mean_log_predictive_density(model, cal)
     for d, fit in model.fits.items():
@@ -98,8 +99,9 @@ def run(args) -> int:
             line += (f", R-hat max {conv['rhat_max']:.4f}, ESS bulk min "
                      f"{conv['ess_bulk_min']:.0f}, {info['divergences']} divergences")
         print(line)
-    if site_note:
-        print(site_note)
+    for note in (site_note, position_note):
+        if note:
+            print(note)
     print(f"saved {args.out}")
     return 0
 
@@ -144,21 +146,58 @@ def _with_site_effect(model, args):
     import xarray as xr
 
     from fitting.site import fit_campaign_site_effect
+    from fitting.width import fit_campaign_width
     from models.site import with_site_fit
+    from models.width import with_width_fit
 
     if Path(args.calibration).suffix.lower() not in (".nc", ".nc4", ".h5"):
         return model, NO_SITE_EFFECT
     with xr.open_dataset(args.calibration, engine="h5netcdf") as ds:
-        fit = fit_campaign_site_effect(ds.load(), seed=args.seed)
+        ds = ds.load()
+    fit = fit_campaign_site_effect(ds, seed=args.seed)
     if fit is None:
         return model, NO_SITE_EFFECT
+    width = fit_campaign_width(ds, seed=args.seed)
     design = fit.meta["design"]
     line = (f"site effect (longitudinal): {design['n_sites']} lines x {design['n_repeats']} "
             f"repeats per condition, between-site sd of log F "
             + ", ".join(f"{'none' if np.isnan(d) else f'{d:g} mm'} {s:.3f}"
                         for d, s in zip(fit.depths_mm, fit.sigma, strict=True))
             + f" ({fit.meta.get('divergences', 0)} divergences)")
-    return with_site_fit(model, fit, f"fitted by jaxpalp fit on {args.calibration}"), line
+    how = f"fitted by jaxpalp fit on {args.calibration}"
+    if width is None:
+        line += ("\nno peak-width term fitted: the campaign's sweeps have no peak_width_mm "
+                 "(palpate --model uses the prominence alone)")
+    else:
+        line += (f"\npeak width (longitudinal): {width.meta['design']['n_lines']} lines, "
+                 f"share of the site factor {width.gamma:.3f}, line sd {width.line_sd:.4f}, "
+                 f"within sd {float(np.max(width.within_sd)):.4f} of log W "
+                 f"({width.meta.get('divergences', 0)} divergences)")
+    return with_width_fit(with_site_fit(model, fit, how), width, how), line
+
+
+def _with_position(model, args):
+    """The model with the longitudinal peak's x offset of a campaign whose nodule
+    positions are known (``nodule_x_mm``, ``fitting.position``), and a line saying so."""
+    from pathlib import Path
+
+    import numpy as np
+    import xarray as xr
+
+    from fitting.position import fit_campaign_position
+    from models.position import with_position_fit
+
+    if Path(args.calibration).suffix.lower() not in (".nc", ".nc4", ".h5"):
+        return model, None
+    with xr.open_dataset(args.calibration, engine="h5netcdf") as ds:
+        fit = fit_campaign_position(ds.load())
+    if fit is None:
+        return model, ("no position offset fitted: the campaign has no nodule_x_mm (its "
+                       "sweeps' nodule positions) or too few longitudinal sweeps")
+    line = (f"position (longitudinal peak x - nodule x): {np.min(fit.x_offset_mm):+.2f} to "
+            f"{np.max(fit.x_offset_mm):+.2f} mm over the conditions and stiffnesses, sd "
+            f"{np.median(fit.x_sd_mm):.2f} mm")
+    return with_position_fit(model, fit, f"fitted by jaxpalp fit on {args.calibration}"), line
 
 
 def add_arguments(p) -> None:

@@ -13,9 +13,20 @@ longitudinal sweeps instead (``models/data/site_effect_v1.json``): a simulated s
 repeats campaign (``fitting.site.sites_campaign``, 8 sites x 5 repeats x 15 stiffnesses x
 5 conditions, key 7) fitted with NUTS (``fitting.site.fit_site_effect``).
 
-The shipped model files carry their site effect in their ``fit_info`` (``models.site``),
-as a lab's own model does: ``jaxpalp make-default --embed-site-effect`` writes the shipped
-site-effect files into them (and every regeneration into the package does it too).
+``jaxpalp make-default --peak-width`` regenerates the shipped peak-width term
+(``models/data/peak_width_v1.json``, ``peak_width_zero_nodule_v1.json`` with
+``--longitudinal-zero nodule``): the same simulated sites x repeats campaign (same key),
+fitted with NUTS (``fitting.width.fit_width``).
+
+``jaxpalp make-default --position`` writes the longitudinal peak's x offset
+(``models.position``) into the shipped model of ``--longitudinal-zero``: its simulated
+campaign's longitudinal sweeps (``PRNGKey(0)``, the protocol of that zero; the campaign
+knows every nodule's x), by ``fitting.position.fit_campaign_position``.
+
+The shipped model files carry their site effect and peak-width term in their ``fit_info``
+(``models.site``, ``models.width``), as a lab's own model does: ``jaxpalp make-default
+--embed-site-effect`` writes the shipped files into them (and every regeneration into the
+package does it too).
 """
 
 from __future__ import annotations
@@ -38,6 +49,75 @@ def thin(model, every: int = THIN):
     return FittedModel(fits, model.method, model.grid, model.meta)
 
 
+def _sites_source(args, zero_mm: float) -> str:
+    return (f"fitting.site.sites_campaign(jax.random.key({args.seed}), n_sites={args.sites}, "
+            f"n_repeats={args.repeats}, zero_along_mm={zero_mm:g}): the simulator's Ecoflex "
+            "00-10 phantom, 15 stiffnesses x 5 conditions, longitudinal, through "
+            "jaxpalp.signal (SYNTHETIC)")
+
+
+def run_peak_width(args) -> int:
+    """Simulate the site effect's sites x repeats campaign, fit the peak-width term, save
+    it (and embed it in the shipped models)."""
+    from importlib import resources
+
+    import jax
+
+    from fitting.site import sites_campaign
+    from fitting.width import fit_width
+    from jaxpalp.grid import PAPER_STIFFNESSES
+    from models import SHIPPED_WIDTH
+    from models.width import save_width_fit
+
+    zero_mm = _zero_along_mm(args.longitudinal_zero)
+    prom, depths, widths = sites_campaign(jax.random.key(args.seed), n_sites=args.sites,
+                                          n_repeats=args.repeats, progress=True,
+                                          zero_along_mm=zero_mm, with_width=True)
+    fit = fit_width(widths, prom, depths, PAPER_STIFFNESSES)
+    fit.meta["source"] = _sites_source(args, zero_mm)
+    print(f"peak width: gamma {fit.gamma:.3f}, line sd {fit.line_sd:.4f}, within sd "
+          f"{[round(float(v), 4) for v in fit.within_sd]}")
+    out = args.out or str(resources.files("models") / "data"
+                          / SHIPPED_WIDTH[args.longitudinal_zero])
+    save_width_fit(fit, out)
+    print(f"saved {out}")
+    return run_embed(args) if args.out is None else 0
+
+
+def run_position(args) -> int:
+    """Simulate the shipped model's longitudinal campaign, fit the x offset, write it into
+    the shipped model file of the zero reference (and the covariate model with "start")."""
+    from importlib import resources
+
+    import jax
+
+    from fitting.position import fit_campaign_position
+    from fitting.transfer.covariate import DEFAULT_COVARIATE_MODEL
+    from jaxpalp.sim import campaign
+    from models import SHIPPED, read_netcdf
+    from models.fitted import write_netcdf
+    from models.position import with_position_fit
+
+    zero_mm = _zero_along_mm(args.longitudinal_zero)
+    ds = campaign(jax.random.key(0), directions=("longitudinal",), progress=True,
+                  protocol_overrides={"longitudinal": {"zero_along_mm": zero_mm}}).dataset
+    fit = fit_campaign_position(ds)
+    fit.meta["source"] = (f"jaxpalp.sim.campaign(PRNGKey(0)), longitudinal, zero_along_mm="
+                          f"{zero_mm:g} (SYNTHETIC)")
+    print("x offset by (condition, stiffness) range", float(fit.x_offset_mm.min()),
+          float(fit.x_offset_mm.max()))
+    data = resources.files("models") / "data"
+    files = [SHIPPED[args.longitudinal_zero][0]]
+    if args.longitudinal_zero == "start":
+        files.append(DEFAULT_COVARIATE_MODEL)
+    for name in files:
+        path = str(data / name)
+        write_netcdf(with_position_fit(read_netcdf(path), fit, "the shipped model's "
+                                       "simulated campaign"), path)
+        print(f"wrote the position offset into {path}")
+    return 0
+
+
 def run_site_effect(args) -> int:
     """Simulate the sites x repeats campaign, fit the site effect, save it."""
     from importlib import resources
@@ -53,11 +133,7 @@ def run_site_effect(args) -> int:
                                   n_repeats=args.repeats, progress=True, zero_along_mm=zero_mm)
     fit = fit_site_effect(prom, depths, PAPER_STIFFNESSES)
     between, _ = anova_site_sd(prom)
-    fit.meta["source"] = (
-        f"fitting.site.sites_campaign(jax.random.key({args.seed}), n_sites={args.sites}, "
-        f"n_repeats={args.repeats}, zero_along_mm={zero_mm:g}): the simulator's Ecoflex 00-10 "
-        "phantom, 15 stiffnesses x 5 conditions, longitudinal, through jaxpalp.signal "
-        "(SYNTHETIC)")
+    fit.meta["source"] = _sites_source(args, zero_mm)
     fit.meta["anova_between_sd"] = [float(v) for v in between]
     print("sigma by condition", [round(float(v), 4) for v in fit.sigma],
           "(ANOVA reference", [round(float(v), 4) for v in between], ")")
@@ -76,27 +152,36 @@ EMBED = {"start": ("DEFAULT_MODEL", "covariate"), "nodule": ("nodule",)}
 
 
 def run_embed(args) -> int:
-    """Write the shipped site effects into the shipped model files (``fit_info``), so that
-    ``palpate --model`` and ``transfer`` find them there; the draws are unchanged."""
+    """Write the shipped site effects and peak-width terms (where shipped) into the shipped
+    model files (``fit_info``), so that ``palpate --model`` and ``transfer`` find them there;
+    the draws are unchanged."""
     from importlib import resources
 
     from fitting.transfer.covariate import DEFAULT_COVARIATE_MODEL
-    from models import SHIPPED, load_site_fit, read_netcdf
+    from models import SHIPPED, SHIPPED_WIDTH, load_site_fit, read_netcdf
     from models.fitted import write_netcdf
     from models.site import with_site_fit
+    from models.width import load_width_fit, with_width_fit
 
     data = resources.files("models") / "data"
     files = {"DEFAULT_MODEL": SHIPPED["start"][0], "nodule": SHIPPED["nodule"][0],
              "covariate": DEFAULT_COVARIATE_MODEL}
     for zero, targets in EMBED.items():
         fit = load_site_fit(str(data / SHIPPED[zero][1]))
+        width_path = data / SHIPPED_WIDTH[zero]
+        width = load_width_fit(str(width_path)) if width_path.is_file() else None
         for t in targets:
             path = str(data / files[t])
             model = with_site_fit(read_netcdf(path), fit,
                                   f"the shipped site effect {SHIPPED[zero][1]} (a simulated "
                                   "sites x repeats campaign of the same simulator)")
+            if width is not None:
+                model = with_width_fit(model, width, f"the shipped peak-width term "
+                                       f"{SHIPPED_WIDTH[zero]} (the site effect's campaign)")
             write_netcdf(model, path)
-            print(f"embedded {SHIPPED[zero][1]} in {path}")
+            print(f"embedded {SHIPPED[zero][1]}"
+                  + (f" and {SHIPPED_WIDTH[zero]}" if width is not None else "")
+                  + f" in {path}")
     return 0
 
 
@@ -147,6 +232,10 @@ def run(args) -> int:
 
     if args.site_effect:
         return run_site_effect(args)
+    if args.peak_width:
+        return run_peak_width(args)
+    if args.position:
+        return run_position(args)
     if args.embed_site_effect:
         return run_embed(args)
     if args.longitudinal_zero != "start":
@@ -185,12 +274,20 @@ def add_arguments(p) -> None:
     p.add_argument("--site-effect", action="store_true",
                    help="regenerate the shipped site effect instead (simulated sites x "
                         "repeats campaign, NUTS)")
+    p.add_argument("--peak-width", action="store_true",
+                   help="regenerate the shipped peak-width term instead (the site effect's "
+                        "simulated sites x repeats campaign, NUTS)")
+    p.add_argument("--position", action="store_true",
+                   help="write the longitudinal peak's x offset of the shipped model's "
+                        "simulated campaign into the shipped model of --longitudinal-zero")
     p.add_argument("--embed-site-effect", action="store_true",
                    help="write the shipped site effects into the shipped model files (their "
                         "fit_info; --site-effect does it after fitting)")
-    p.add_argument("--sites", type=int, default=8, help="--site-effect: sites (8)")
-    p.add_argument("--repeats", type=int, default=5, help="--site-effect: repeats (5)")
-    p.add_argument("--seed", type=int, default=7, help="--site-effect: PRNG seed (7)")
+    p.add_argument("--sites", type=int, default=8, help="--site-effect, --peak-width: sites (8)")
+    p.add_argument("--repeats", type=int, default=5,
+                   help="--site-effect, --peak-width: repeats (5)")
+    p.add_argument("--seed", type=int, default=7,
+                   help="--site-effect, --peak-width: PRNG seed (7)")
     from jaxpalp.grid import ZERO_POINTS
 
     p.add_argument("--longitudinal-zero", choices=tuple(ZERO_POINTS), default="start",

@@ -63,7 +63,12 @@ from ._rig import (
     safety,
     sim_rig,
 )
-from .tables import add_site_argument, add_zero_argument, controller_site, resolve_zero
+from .tables import (
+    add_site_argument,
+    add_zero_argument,
+    controller_terms,
+    resolve_zero,
+)
 
 HELP = "one autonomous palpation session on a rig"
 
@@ -196,7 +201,7 @@ def _run(args, limits, out, emit) -> int:
     loaded = rig_tables(args)
     grid, tables, _, source = loaded
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"], rule=args.rule,
-                      site=controller_site(args.site_effect, loaded),
+                      **controller_terms(args.site_effect, loaded),
                       lateral_rule=args.lateral_rule, ambiguous_sweeps=args.ambiguous_sweeps)
     try:
         rig = make_rig(args, grid, tables, limits)

@@ -42,7 +42,8 @@ HELP = "process a lab's raw recordings + labels into a calibration (CSV or campa
 
 LABEL_COLUMNS = ("recording", "depth_mm", "condition")
 SWEEP_COLUMNS = ("recording", "status", "direction", "stiffness_nm_per_rad", "depth_mm",
-                 "prominence_n", "t_peak_s", "x_n_mm", "y_n_mm", "quality", "nan_fraction")
+                 "prominence_n", "t_peak_s", "x_n_mm", "y_n_mm", "peak_width_mm", "quality",
+                 "nan_fraction")
 
 
 def find_recordings(paths) -> list[Path]:
@@ -190,7 +191,8 @@ def _process_all(pairs, on_bad: str):
         row.update(status="ok", direction=rec.direction,
                    stiffness_nm_per_rad=round(float(rec.stiffness), 6),
                    prominence_n=f["prominence"], t_peak_s=f["t_peak_s"], x_n_mm=f["x_n_mm"],
-                   y_n_mm=f["y_n_mm"], quality="|".join(quality_names(out["quality"])),
+                   y_n_mm=f["y_n_mm"], peak_width_mm=f.get("peak_width_mm"),
+                   quality="|".join(quality_names(out["quality"])),
                    nan_fraction=out["nan_fraction"], _bits=out["quality"],
                    _tissue=rec.tissue_id, _sim="sim_model" in (rec.extra or {}))
         rows.append(row)
@@ -272,7 +274,8 @@ def _campaign(rows):
     data = {v: np.full(shape, np.nan) for v in DATA_VARS}
     data["valid"] = np.zeros(shape, bool)
     extra = {"quality": np.zeros(shape, np.int16), "nan_fraction": np.full(shape, np.nan),
-             "sequence": np.full(shape, -1, np.int64), "recording": np.full(shape, "", object)}
+             "sequence": np.full(shape, -1, np.int64), "recording": np.full(shape, "", object),
+             "peak_width_mm": np.full(shape, np.nan)}
     names = {"prominence": "prominence_n", "t_peak_s": "t_peak_s", "x_n_mm": "x_n_mm",
              "y_n_mm": "y_n_mm"}
     failed = quality_bits(failed=True)
@@ -287,6 +290,8 @@ def _campaign(rows):
         extra["nan_fraction"][idx] = r["nan_fraction"]
         extra["sequence"][idx] = i
         extra["recording"][idx] = r["recording"]
+        w = r.get("peak_width_mm")
+        extra["peak_width_mm"][idx] = np.nan if w is None else float(w)
     extra["recording"] = extra["recording"].astype(str)
     tissues = sorted({r["_tissue"] for r in ok})
     attrs = {"tissue": tissues[0] if len(tissues) == 1 else "mixed: " + ", ".join(tissues),

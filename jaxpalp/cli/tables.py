@@ -112,12 +112,65 @@ def site_fit(choice: str, shipped_model: bool, zero: str = "start",
 def controller_site(choice: str, tables: Tables, zero: str = "start"):
     """The controller's ``site`` (``jaxpalp.site.SiteEffect`` or None) of a ``--site-effect``
     choice for the loaded tables (:func:`site_fit`)."""
-    fit = site_fit(choice, tables.source.get("source") == "models.default_tables",
-                   tables.source.get("zero", zero), tables.source.get("path"))
+    return controller_site_width(choice, tables, zero)[0]
+
+
+def controller_site_width(choice: str, tables: Tables, zero: str = "start"):
+    """The controller's ``site`` and ``width`` of a ``--site-effect`` choice for the
+    loaded tables: the site effect as :func:`controller_site`, and with it, where the site
+    effect is the tables' own ("default"), the peak-width term that belongs to them
+    (``jaxpalp.width.WidthEffect``): the shipped one with the shipped model, a ``--model``
+    file's own (``jaxpalp fit`` on a ``sites:S,R`` campaign with peak widths); else None."""
+    shipped = tables.source.get("source") == "models.default_tables"
+    zero = tables.source.get("zero", zero)
+    fit = site_fit(choice, shipped, zero, tables.source.get("path"))
     if fit is None:
-        return None
-    return fit.site_effect(tables.tables["longitudinal"], tables.grid.depths,
-                           tables.grid.stiffnesses)
+        return None, None
+    g = tables.grid
+    site = fit.site_effect(tables.tables["longitudinal"], g.depths, g.stiffnesses)
+    if choice != "default":
+        return site, None
+    wf = own_width_fit(tables, zero)
+    return site, None if wf is None else wf.width_effect(fit.sigma_on(g.depths), g.depths,
+                                                         g.stiffnesses)
+
+
+def controller_terms(choice: str, tables: Tables, zero: str = "start") -> dict:
+    """The controller's keyword arguments that belong to the loaded tables: ``site`` and
+    ``width`` (:func:`controller_site_width` of the ``--site-effect`` choice) and
+    ``x_offset``, the longitudinal peak's offset of the model's own position fit
+    (``models.position``; the shipped one with the shipped model), None without one."""
+    site, width = controller_site_width(choice, tables, zero)
+    pf = own_model_block(tables, zero, "position")
+    g = tables.grid
+    return {"site": site, "width": width,
+            "x_offset": None if pf is None else pf.offset_on(g.depths, g.stiffnesses)}
+
+
+def own_width_fit(tables: Tables, zero: str = "start"):
+    """The peak-width term (``models.width.WidthFit``) that belongs to the loaded tables:
+    the shipped one of the zero reference with the shipped model, a model file's own, or
+    None."""
+    return own_model_block(tables, zero, "peak_width")
+
+
+def own_model_block(tables: Tables, zero: str, block: str):
+    """A ``fit_info`` block of the model the tables come from: "peak_width"
+    (``models.width.width_fit_of``) or "position" (``models.position.position_fit_of``),
+    of a model file or of the shipped model of the zero reference; None for other tables
+    or a model without it."""
+    import models
+    from models.position import position_fit_of
+    from models.width import width_fit_of
+
+    read = {"peak_width": width_fit_of, "position": position_fit_of}[block]
+    path = tables.source.get("path")
+    if path is not None:
+        return read(models.read_netcdf(path), path)
+    if tables.source.get("source") == "models.default_tables":
+        zero = tables.source.get("zero", zero)
+        return read(models.load_default(zero), models.SHIPPED[zero][0])
+    return None
 
 
 #: ``--longitudinal-zero auto``: the measured best protocol where the model was calibrated
@@ -193,4 +246,4 @@ def survey_depth_controller():
     zero = resolve_zero(AUTO_ZERO, True)
     t = load_tables("fitted", zero=zero)
     return Controller(t.grid, t.tables["lateral"], t.tables["longitudinal"], rule="eig",
-                      site=controller_site("default", t, zero))
+                      **controller_terms("default", t, zero))

@@ -48,6 +48,7 @@ from .. import policy
 from ..grid import Grid
 from ..sensor import MixtureTable
 from ..site import SiteEffect
+from ..width import WidthEffect
 from .compiled import (
     donating_step,
     next_action_jit,
@@ -87,6 +88,14 @@ class Controller:
             of the session on the joint (depth x site effect) grid; None: each sweep's
             likelihood is the calibrated one, independent of the others (the paper's).
             The stiffness rules use the marginal tables either way.
+        width: the peak-width likelihood of longitudinal sweeps (:mod:`jaxpalp.width`),
+            on the site effect's nodes (so it needs ``site``): a longitudinal sweep's
+            peak width, passed to :meth:`observe` / :meth:`step`, enters Eq. 3 with its
+            prominence; None: the prominence alone. The stiffness rules predict the
+            prominence only (what a sweep's width would add is not in their score).
+        x_offset: the longitudinal peak's x offset from the nodule (mm) per (stiffness,
+            depth) of the grid (``models.position``): a longitudinal sweep's x is taken
+            less the offset's expectation under the posterior P(d); None: as measured.
         lateral_rule: stiffness of the lateral sweeps: "fixed" (K_detect, the paper's) or
             "info" (argmax over K of I(F_K; N) under the current belief, on the lateral
             table's cells; ``eig_points`` nodes per level).
@@ -113,6 +122,8 @@ class Controller:
         p_nodule: float = 0.5,
         eig_points: int | None = None,
         site: SiteEffect | None = None,
+        width: WidthEffect | None = None,
+        x_offset: Float[Array, "n_stiffness n_depth"] | None = None,
         lateral_rule: str = "fixed",
         ambiguous_sweeps: int = 0,
     ):
@@ -165,6 +176,15 @@ class Controller:
                     f"{(grid.n_stiffness, grid.n_depth + 1)} + (n_components,) for the grid, "
                     f"got {tuple(site.within.weights.shape)}"
                 )
+        if width is not None:
+            _check_width(width, site, grid)
+        if x_offset is not None:
+            x_offset = jnp.asarray(x_offset, lateral.means.dtype)
+            if tuple(x_offset.shape) != (grid.n_stiffness, grid.n_depth) or not bool(
+                    jnp.all(jnp.isfinite(x_offset))):
+                raise ValueError(f"x_offset: expected finite values of shape "
+                                 f"{(grid.n_stiffness, grid.n_depth)} (stiffness, depth), got "
+                                 f"{tuple(x_offset.shape)}")
         if fixed_stiffness is None:
             fixed_index = grid.k_detect_index
         else:
@@ -179,6 +199,8 @@ class Controller:
         self.p_nodule = float(p_nodule)
         self.eig = policy.eig_quadrature(longitudinal, eig_points) if rule == "eig" else None
         self.site = site
+        self.width = width
+        self.x_offset = x_offset
         self.moments = policy.cell_moments(longitudinal) if rule == "min_variance" else None
         self.lik = (sweep_likelihood(lateral, longitudinal)
                     if lateral.family == longitudinal.family else None)
@@ -191,7 +213,7 @@ class Controller:
 
     def tree_flatten(self):
         children = (self.lateral, self.longitudinal, self.thresholds, self.eig, self.site,
-                    self.moments, self.lik, self.lateral_quad)
+                    self.moments, self.lik, self.lateral_quad, self.width, self.x_offset)
         aux = (self.grid, self.rule, self.fixed_index, self.max_sweeps, self.p_nodule,
                self.lateral_rule, self.ambiguous_sweeps)
         return children, aux
@@ -200,7 +222,7 @@ class Controller:
     def tree_unflatten(cls, aux, children):
         obj = object.__new__(cls)
         (obj.lateral, obj.longitudinal, obj.thresholds, obj.eig, obj.site, obj.moments,
-         obj.lik, obj.lateral_quad) = children
+         obj.lik, obj.lateral_quad, obj.width, obj.x_offset) = children
         (obj.grid, obj.rule, obj.fixed_index, obj.max_sweeps, obj.p_nodule,
          obj.lateral_rule, obj.ambiguous_sweeps) = aux
         return obj
@@ -224,19 +246,22 @@ class Controller:
         prominence: float | Float[Array, ""],
         x: float | None = None,
         y: float | None = None,
+        width: float | None = None,
     ) -> ControllerState:
         """Update with one sweep's prominence F (N) and nodule coordinates (mm).
 
         Algorithm 1, lines 14-23. ``x`` / ``y`` are the coordinates measured at the
         force peak (tactile x_n and probe y_n of a lateral sweep; None or NaN if the
-        sweep did not measure them).
+        sweep did not measure them). ``width``: the peak's width (mm,
+        ``SweepFeatures.peak_width_mm``), used with a width model; None or NaN: none.
         """
         nan = jnp.nan
         x, y = nan if x is None else x, nan if y is None else y
+        w = nan if width is None else width
         own = own_program(self, "observe")
         if own is None:
-            return observe_jit(self, state, action, prominence, x, y)
-        return own(state, action, prominence, x, y)
+            return observe_jit(self, state, action, prominence, x, y, w)
+        return own(state, action, prominence, x, y, w)
 
     def step(
         self,
@@ -245,6 +270,7 @@ class Controller:
         prominence: float | Float[Array, ""],
         x: float | None = None,
         y: float | None = None,
+        width: float | None = None,
         *,
         donate: bool = False,
     ) -> tuple[ControllerState, Action, Bool[Array, ""]]:
@@ -262,13 +288,14 @@ class Controller:
         """
         nan = jnp.nan
         x, y = nan if x is None else x, nan if y is None else y
+        w = nan if width is None else width
         own = own_program(self, "donating_step" if donate else "step")
         if own is None:
             step = donating_step if donate else step_jit
-            return step(self, state, action, prominence, x, y)
+            return step(self, state, action, prominence, x, y, w)
         if donate:
-            return quiet_donation(own, state, action, prominence, x, y)
-        return own(state, action, prominence, x, y)
+            return quiet_donation(own, state, action, prominence, x, y, w)
+        return own(state, action, prominence, x, y, w)
 
     def should_continue(self, state: ControllerState) -> Bool[Array, ""]:
         """Algorithm 1, line 24 (always True before the first sweep)."""
@@ -288,3 +315,24 @@ class Controller:
 
 
 # -- pure functions (jitted once per controller configuration) -----------------------------
+
+
+def _check_width(width, site, grid: Grid) -> None:
+    """A width model's type, its site effect and its shapes on the grid (ValueError)."""
+    if not isinstance(width, WidthEffect):
+        raise ValueError(f"width: expected a jaxpalp.width.WidthEffect or None, got "
+                         f"{type(width).__name__}")
+    if site is None:
+        raise ValueError("width: the peak-width model lives on the site effect's nodes; "
+                         "pass the site effect it was fitted with (site=...)")
+    want = (grid.n_stiffness, grid.n_depth + 1)
+    for name in ("loc", "slope"):
+        if tuple(np.shape(getattr(width, name))) != want:
+            raise ValueError(f"width.{name}: expected shape {want} for the grid, got "
+                             f"{tuple(np.shape(getattr(width, name)))}")
+    if tuple(np.shape(width.within_sd)) != (grid.n_stiffness,):
+        raise ValueError(f"width.within_sd: expected shape ({grid.n_stiffness},), got "
+                         f"{tuple(np.shape(width.within_sd))}")
+    vals = np.concatenate([np.ravel(width.within_sd), np.ravel(width.line_sd)])
+    if not np.all(np.isfinite(vals) & (vals > 0)):
+        raise ValueError("width.within_sd, width.line_sd: expected finite values > 0")

@@ -25,10 +25,10 @@ def quiet_donation(fn, *args):
         return fn(*args)
 
 
-def donating_step(ctrl, state, action, prominence, x, y):
+def donating_step(ctrl, state, action, prominence, x, y, width=float("nan")):
     """:func:`step` with ``state``'s buffers donated to the new state (the donation
     warning silenced: :func:`quiet_donation`)."""
-    return quiet_donation(donating_step_jit, ctrl, state, action, prominence, x, y)
+    return quiet_donation(donating_step_jit, ctrl, state, action, prominence, x, y, width)
 
 
 #: The per-controller programs of :func:`own_program`: name -> (function, donated args).

@@ -16,7 +16,8 @@ from .state import LATERAL, Action, ControllerState
 
 BLOCK = 5
 
-#: A sensing function: (key, action) -> (prominence (N), x (mm), y (mm)); NaN x / y for
+#: A sensing function: (key, action) -> (prominence (N), x (mm), y (mm)), or with a fourth
+#: value, the peak's width (mm, for a controller with a width model); NaN x / y for
 #: coordinates the sweep does not measure.
 Sense = Callable[[PRNGKeyArray, Action], tuple[Array, Array, Array]]
 
@@ -31,8 +32,7 @@ def take_sweep(ctrl: Controller, state: ControllerState, key: PRNGKeyArray, sens
     """
     k_next, k_sense = jax.random.split(key)
     action = next_action(ctrl, state)
-    f, x, y = sense(k_sense, action)
-    new, row, row_index = observe_rows(ctrl, state, action, f, x, y)
+    new, row, row_index = observe_rows(ctrl, state, action, *sense(k_sense, action))
     return new, k_next, row, row_index
 
 

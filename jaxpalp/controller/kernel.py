@@ -15,6 +15,7 @@ from jaxtyping import Array, PRNGKeyArray
 from .. import belief as belief_lib
 from .. import policy
 from .. import site as site_lib
+from .. import width as width_lib
 from ..belief import Belief
 from .likelihood import sweep_log_lik
 from .state import (
@@ -35,6 +36,10 @@ def init_state(ctrl, key: PRNGKeyArray) -> ControllerState:
     dtype = ctrl.lateral.means.dtype
     b = belief_lib.init(ctrl.grid.n_depth, ctrl.p_nodule, dtype,
                         None if ctrl.site is None else ctrl.site.log_prior)
+    if ctrl.width is not None:
+        s, lam = width_lib.init_stats(ctrl.width, ctrl.grid.n_depth + 1, ctrl.site.n_site,
+                                      dtype)
+        b = b._replace(width_sum=s, width_precision=lam)
     h = ctrl.max_sweeps
     return ControllerState(
         belief=b,
@@ -80,9 +85,11 @@ def _sweep_log_lik(ctrl, f, direction, k) -> Array:
                      ctrl.longitudinal.log_prob_at(f, k))
 
 
-def observe_rows(ctrl, state: ControllerState, action: Action, prominence, x, y):
+def observe_rows(ctrl, state: ControllerState, action: Action, prominence, x, y,
+                 width=jnp.nan):
     """Algorithm 1, lines 14-23, without the record: (new state with the old record, the
-    sweep's record row, its index row)."""
+    sweep's record row, its index row). ``width``: the sweep's peak width (mm), used by a
+    controller with a width model on longitudinal sweeps (NaN: not measured)."""
     dtype = state.belief.log_p_depth.dtype
     f = jnp.asarray(prominence, dtype)
     k = action.stiffness_index
@@ -95,14 +102,30 @@ def observe_rows(ctrl, state: ControllerState, action: Action, prominence, x, y)
     else:
         log_lik = jnp.where(lateral, _sweep_log_lik(ctrl, f, LATERAL, k)[:, None],
                             site_lib.log_lik(ctrl.site, f, k))
+    if ctrl.width is not None:  # the peak width, with F, on the joint grid (jaxpalp.width)
+        b = state.belief
+        w = jnp.asarray(width, dtype)
+        has_w = (~lateral) & jnp.isfinite(w) & (w > 0)
+        lp_w, resid = width_lib.log_lik(ctrl.width, b.width_sum, b.width_precision,
+                                        jnp.where(has_w, w, 1.0), k, ctrl.site.nodes)
+        lp_w = width_lib.no_nodule_row(lp_w, b.log_p_depth, b.log_p_site)
+        log_lik = log_lik + jnp.where(has_w, lp_w, 0.0)
     if ctrl.site is None:  # one site node: update_site would return it unchanged
         post, info = belief_lib.update(state.belief, log_lik[:, 0])
     else:
         post, info = belief_lib.update_site(state.belief, log_lik)
+    if ctrl.width is not None:
+        s, lam = width_lib.update_stats(ctrl.width, b.width_sum, b.width_precision,
+                                        resid.at[-1].set(0.0), k, has_w & info.valid)
+        post = post._replace(width_sum=s, width_precision=lam)
     ig = jnp.where(lateral, info.kl_nodule, info.kl_depth)
     # lines 20-21: position from this sweep when the posterior P(N|F) exceeds P_N^th
     confident = info.valid & (belief_lib.p_nodule(post) > ctrl.thresholds.p_nodule)
-    xy_new = jnp.stack([jnp.asarray(x, dtype), jnp.asarray(y, dtype)])
+    x = jnp.asarray(x, dtype)
+    if ctrl.x_offset is not None:  # the longitudinal peak's offset, under the posterior P(d)
+        shift = jnp.sum(jnp.exp(post.log_p_depth) * ctrl.x_offset[k])
+        x = jnp.where(lateral, x, x - shift)
+    xy_new = jnp.stack([x, jnp.asarray(y, dtype)])
     take = confident & jnp.isfinite(xy_new)
     xy = jnp.where(take, xy_new, state.scalars[_X:_Y + 1])
     row = jnp.concatenate([
@@ -128,8 +151,9 @@ def observe_rows(ctrl, state: ControllerState, action: Action, prominence, x, y)
     return new, row, row_index
 
 
-def observe(ctrl, state: ControllerState, action: Action, prominence, x, y) -> ControllerState:
-    new, row, row_index = observe_rows(ctrl, state, action, prominence, x, y)
+def observe(ctrl, state: ControllerState, action: Action, prominence, x, y,
+            width=jnp.nan) -> ControllerState:
+    new, row, row_index = observe_rows(ctrl, state, action, prominence, x, y, width)
     i = state.sweeps
     return new._replace(record=state.record.at[i].set(row, mode="drop"),
                         record_index=state.record_index.at[i].set(row_index, mode="drop"))
@@ -166,6 +190,6 @@ def result(ctrl, state: ControllerState) -> Result:
     )
 
 
-def step(ctrl, state, action, prominence, x, y):
-    new = observe(ctrl, state, action, prominence, x, y)
+def step(ctrl, state, action, prominence, x, y, width=jnp.nan):
+    new = observe(ctrl, state, action, prominence, x, y, width)
     return new, next_action(ctrl, new), should_continue(ctrl, new)

@@ -13,6 +13,7 @@ from .savgol import savgol_filter
 from .segment import sweep_period
 from .tactile import baseline_corrected, normalised_map, prominence_map, subtaxel_position
 from .tactile_fit import TactileFit, array_geometry, fit_bump
+from .width import peak_width
 
 __all__ = [
     "TACTILE_METHODS",
@@ -27,6 +28,7 @@ __all__ = [
     "block_mean",
     "fill_nans",
     "normalised_map",
+    "peak_width",
     "process",
     "process_arrays",
     "process_batch",

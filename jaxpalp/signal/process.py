@@ -58,6 +58,7 @@ from .tactile import (
     prominence_map,
 )
 from .tactile_fit import TactileSeries
+from .width import peak_width
 
 
 class SignalParams(NamedTuple):
@@ -176,6 +177,8 @@ class SweepFeatures(NamedTuple):
             the fit fell back to the centroid (ill-posed map), where
             ``params.tactile_method`` is "centroid", or where no tactile offset is used.
         peak_at_edge: whether the peak lies within edge_margin_s of the search window.
+        peak_width_mm: the peak's full width at half its prominence, along the sweep (mm):
+            :func:`peak_width` of the smoothed force above the ALS baseline.
     """
 
     prominence: Float[Array, "..."]
@@ -197,6 +200,7 @@ class SweepFeatures(NamedTuple):
     tactile_used: Bool[Array, "..."]
     peak_at_edge: Bool[Array, "..."]
     tactile_fit_ok: Bool[Array, "..."]
+    peak_width_mm: Float[Array, "..."]
 
 
 _DEFAULT_PARAMS = SignalParams()
@@ -317,6 +321,8 @@ def process_arrays(
         tactile_used=used,
         peak_at_edge=at_edge,
         tactile_fit_ok=fit_ok,
+        peak_width_mm=peak_width(fd - base, (td >= w0) & (td <= w1))
+        * (td[1] - td[0]) * jnp.asarray(speed_mm_per_s, dtype),
     )
 
 

@@ -44,6 +44,12 @@ REGION_SPACING_MM = 40.0
 #: Trials sit at sites drawn in +-SITE_RANGE_MM along y (see ``campaign``).
 SITE_RANGE_MM = 120.0
 
+#: Optional features a ``features_fn`` may return besides ``DATA_VARS``; kept in the
+#: campaign where any is finite.
+FEATURE_VARS = ("peak_width_mm",)
+#: What the campaign knows of each sweep's nodule (an optional campaign variable each): its
+#: true x (mm), where a lab's campaign has the phantom map's.
+TRUTH_VARS = ("nodule_x_mm",)
 #: ``features_fn(stacked_recording) -> {name: (n,) array}`` for name in DATA_VARS.
 FeaturesFn = Callable[[SweepRecording], dict[str, np.ndarray]]
 
@@ -71,7 +77,8 @@ def signal_features(stacked: SweepRecording) -> dict[str, np.ndarray]:
         stacked: a ``SweepRecording`` whose leaves carry a leading batch axis.
 
     Returns:
-        {name: (n,) array} for name in ``DATA_VARS``.
+        {name: (n,) array} for name in ``DATA_VARS``, and the peak's width
+        (``peak_width_mm``, :func:`jaxpalp.signal.width.peak_width`).
     """
     from ..signal import process
 
@@ -83,6 +90,7 @@ def signal_features(stacked: SweepRecording) -> dict[str, np.ndarray]:
         "x_n_mm": np.asarray(f.x_n, float),
         "y_n_mm": np.asarray(f.y_n, float),
         "valid": np.isfinite(prom).astype(float),
+        "peak_width_mm": np.asarray(f.peak_width_mm, float),
     }
 
 
@@ -275,6 +283,8 @@ def campaign(
             batch_size,
         )
         _run_direction(cells, conds, features_fn, keep_raw, tissue, out, bar, share)
+        out.data["nodule_x_mm"][DIRECTIONS.index(direction), cells.ki, cells.ci, cells.ti] = (
+            np.where(cells.present > 0, cells.x_c, np.nan))
     if bar is not None:
         bar.close()
     attrs = {"tissue": tissue, "synthetic": 1, "seed": seed, "n_raw_kept": len(out.kept)}
@@ -355,7 +365,7 @@ class _Outputs(NamedTuple):
 
     @classmethod
     def empty(cls, shape) -> _Outputs:
-        data = {v: np.full(shape, np.nan) for v in DATA_VARS}
+        data = {v: np.full(shape, np.nan) for v in (*DATA_VARS, *FEATURE_VARS, *TRUTH_VARS)}
         data["valid"] = np.zeros(shape, bool)
         return cls(data, {})
 
@@ -435,7 +445,7 @@ def _store_features(raw: RawSweep, idx, c: _Cells, features_fn: FeaturesFn, tiss
                         c.k_levels[c.ki[idx]], c.start[idx])
     feats = features_fn(stacked)
     di = DIRECTIONS.index(c.protocol.direction)
-    for v in DATA_VARS:
+    for v in (*DATA_VARS, *(v for v in FEATURE_VARS if v in feats)):
         vals = np.asarray(feats[v])
         if v == "valid":
             vals = vals.astype(bool)
@@ -460,5 +470,7 @@ def site_repeat(n_trials: int, site_range_mm: float) -> tuple[np.ndarray, np.nda
 def _dataset(data: dict, shift, site_y, k_levels, conds, attrs: dict, site_range_mm: float):
     """The campaign Dataset (both directions; ``campaign_io.build_campaign``)."""
     site, repeat = site_repeat(shift.shape[1], site_range_mm)
-    return build_campaign(data, stiffnesses=k_levels, conditions=conds, shift_mm=shift,
-                          site_y_mm=site_y, attrs=attrs, site=site, repeat=repeat)
+    extra = {v: data[v] for v in (*FEATURE_VARS, *TRUTH_VARS) if np.isfinite(data[v]).any()}
+    return build_campaign({v: data[v] for v in DATA_VARS}, stiffnesses=k_levels,
+                          conditions=conds, shift_mm=shift, site_y_mm=site_y, attrs=attrs,
+                          site=site, repeat=repeat, extra=extra)

@@ -50,7 +50,8 @@ QUALITY_FLAGS = ("no_peak", "clipped", "tactile_saturated", "nan_interpolated", 
                  "failed")
 #: Optional per-sweep variables (cell dims) and their fill values.
 OPTIONAL_CELL_VARS = {"quality": 0, "nan_fraction": float("nan"), "sequence": -1,
-                      "recording": ""}
+                      "recording": "", "peak_width_mm": float("nan"),
+                      "nodule_x_mm": float("nan")}
 
 
 def save_campaign(ds, path: str | os.PathLike) -> None:
@@ -170,6 +171,8 @@ def build_campaign(data: dict, *, stiffnesses, conditions, shift_mm, site_y_mm, 
             a = np.asarray(a, np.int16)
             meta = {"flag_masks": [1 << i for i in range(len(QUALITY_FLAGS))],
                     "flag_meanings": " ".join(QUALITY_FLAGS)}
+        if v in ("peak_width_mm", "nodule_x_mm"):
+            meta = {"units": "mm"}
         variables[v] = (CELL_DIMS, a, meta)
     ds = xr.Dataset(variables, coords=coords, attrs={
         "schema": CAMPAIGN_SCHEMA, "schema_version": CAMPAIGN_SCHEMA_VERSION, **attrs})

@@ -181,6 +181,9 @@ def summarise(
             fin = np.isfinite(dx) & np.isfinite(dy)
             m["xy_rmse_mm"] = float(np.sqrt(np.mean(dx[fin] ** 2 + dy[fin] ** 2))) \
                 if fin.any() else float("nan")
+            for name, d in (("x", dx), ("y", dy)):
+                m[f"{name}_rmse_mm"] = float(np.sqrt(np.mean(d[fin] ** 2))) \
+                    if fin.any() else float("nan")
             m["localised_rate"] = float(fin.mean())
         return m
 

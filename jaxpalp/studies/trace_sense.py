@@ -39,7 +39,7 @@ def trace_sense(
     lateral_start_mm: Float[Array, "2"],
     signal_params=None,
 ):
-    """A sensing function ``(key, action, state) -> (prominence, x_n, y_n)``.
+    """A sensing function ``(key, action, state) -> (prominence, x_n, y_n, width)``.
 
     Args:
         grid: the controller's grid (its stiffness levels are the probe's settings).
@@ -51,7 +51,8 @@ def trace_sense(
 
     Returns:
         The sensing function; x_n and y_n are NaN where a sweep does not measure them
-        (y_n of a longitudinal sweep).
+        (y_n of a longitudinal sweep); width is the longitudinal peak's width (mm,
+        ``SweepFeatures.peak_width_mm``), NaN for a lateral sweep.
     """
     from ..signal import SignalParams, process_arrays
     from ..sim import simulate_raw
@@ -95,6 +96,6 @@ def trace_sense(
         prom = jnp.where(lateral, f_lat.prominence, f_lon.prominence)
         x = jnp.where(lateral, f_lat.x_n, f_lon.x_n)
         y = jnp.where(lateral, f_lat.y_n, jnp.nan)
-        return prom, x, y
+        return prom, x, y, jnp.where(lateral, jnp.nan, f_lon.peak_width_mm)
 
     return sense

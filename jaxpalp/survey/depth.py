@@ -205,24 +205,29 @@ class NoduleDepth:
         feats = process(recording)
         f = float(np.asarray(feats.prominence, np.float32))
         x_n = float(np.asarray(feats.x_n, np.float32))
+        width = float(np.asarray(feats.peak_width_mm, np.float32))
         obs = self._window(recording, self.x_est)
         if not abs(x_n - self.x_est) <= float(self.lik.half_window_mm) and bool(obs.covered[0]):
             # the sweep's highest peak is another nodule's (one on the same line, 25-60 mm
-            # along it): the prominence of this nodule's own peak, its window maximum
+            # along it): the prominence of this nodule's own peak, its window maximum (its
+            # width is not measured)
             f = float(np.asarray(obs.f_n[0], np.float32))
             x_n = self.x_est + float(obs.delta_mm[0])
+            width = math.nan
         if not bool(np.all(np.asarray(getattr(feats, "valid", True)))):
             f = math.nan
-        self.observe_depth(step.k_index, f, x_n, self._peak(recording, self.x_est, 1, obs))
+        self.observe_depth(step.k_index, f, x_n, self._peak(recording, self.x_est, 1, obs),
+                           width)
 
     def observe_depth(self, k_index: int, prominence: float, x_n: float = math.nan,
-                      x_peak_mm: float | None = None) -> None:
+                      x_peak_mm: float | None = None, width_mm: float = math.nan) -> None:
         """Eq. 3 of one depth sweep at the controller's stiffness level ``k_index`` with
         prominence F (N; NaN: rejected, as the controller rejects it) and the probe x at
         the peak ``x_n``; ``x_peak_mm``: the centre's x from its window maximum (None: not
-        seen)."""
+        seen); ``width_mm``: the peak's width (used by a controller with a width model)."""
         self.state = self.ctrl.observe(self.state, _action(self.ctrl, k_index),
-                                       float(prominence), float(x_n), math.nan)
+                                       float(prominence), float(x_n), math.nan,
+                                       float(width_mm))
         self.n += 1
         if x_peak_mm is not None:
             self.xs.append(float(x_peak_mm))

@@ -1,0 +1,191 @@
+"""The peak-width term of longitudinal sweeps from a sites x repeats campaign: NUTS on
+:func:`models.width.width_model`.
+
+The campaign is the site effect's (``jaxpalp calibrate --protocol sites:S,R``, or
+``fitting.site.sites_dataset``) with each sweep's ``peak_width_mm``; its lines are its
+(site, nodule condition) pairs, each swept at every stiffness ``R`` times.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+from models.width import WidthFit, width_model
+
+from .config import SITE_NUTS, NUTSConfig
+from .inference import nuts_sampler, run_nuts
+from .site import campaign_site_arrays
+
+
+def line_arrays(width_mm: np.ndarray, prominence: np.ndarray, depths_mm):
+    """The model's arrays from sites x repeats arrays of W and F (module docstring).
+
+    Args:
+        width_mm, prominence: W (mm) and F (N), (n_sites, n_stiffness, n_conditions,
+            n_repeats); NaN or <= 0: not observed.
+        depths_mm: each condition's depth (NaN: no nodule), (n_conditions,).
+
+    Returns:
+        (log_w (n_lines, n_k, n_r), valid, condition index of each line into the nodule
+        conditions, dF per line, the nodule conditions' depths in increasing order).
+
+    Raises:
+        ValueError: naming the argument, for mismatched shapes, or fewer than 2 lines with
+            a width.
+    """
+    w = np.asarray(width_mm, float)
+    f = np.asarray(prominence, float)
+    d = np.asarray(depths_mm, float)
+    if w.ndim != 4 or w.shape != f.shape or d.shape != (w.shape[2],):
+        raise ValueError(f"width_mm, prominence, depths_mm: expected two arrays of one shape "
+                         f"(n_sites, n_stiffness, n_conditions, n_repeats) and a depth per "
+                         f"condition, got {w.shape}, {f.shape}, {d.shape}")
+    nod = np.flatnonzero(np.isfinite(d))
+    nod = nod[np.argsort(d[nod])]
+    ok = np.isfinite(w) & (w > 0) & np.isfinite(f) & (f > 0)
+    lw = np.log(np.where(ok, w, 1.0))
+    lf = np.log(np.where(ok, f, 1.0))
+    # per (condition, stiffness): the mean log F of its lines; a line's dF: its mean
+    # deviation from that over its sweeps
+    with np.errstate(invalid="ignore"):
+        n_ok = ok.sum(axis=(0, 3))
+        cond_mean = np.where(ok, lf, 0.0).sum(axis=(0, 3)) / np.maximum(n_ok, 1)
+        dev = np.where(ok, lf - cond_mean[None, :, :, None], 0.0)
+        n_line = ok.sum(axis=(1, 3))  # (site, cond)
+        df = dev.sum(axis=(1, 3)) / np.maximum(n_line, 1)
+    rows = [(s, j) for s in range(w.shape[0]) for j, c in enumerate(nod) if n_line[s, c] > 0]
+    if len(rows) < 2:
+        raise ValueError("width_mm: expected at least 2 lines with a peak width")
+    log_w = np.stack([lw[s, :, nod[j], :] for s, j in rows])
+    valid = np.stack([ok[s, :, nod[j], :] for s, j in rows])
+    cond = np.asarray([j for _, j in rows], np.int32)
+    delta = np.asarray([df[s, nod[j]] for s, j in rows])
+    return log_w, valid, cond, delta, d[nod]
+
+
+def fit_width(width_mm, prominence, depths_mm, stiffnesses, *, seed: int = 0,
+              nuts: NUTSConfig = SITE_NUTS, progress: bool = False) -> WidthFit:
+    """NUTS fit of :func:`models.width.width_model` (arguments as :func:`line_arrays`;
+    ``stiffnesses``: the levels, (n_stiffness,)).
+
+    Returns:
+        A :class:`models.width.WidthFit` (posterior means; meta with the design and the
+        sampler's diagnostics).
+    """
+    log_w, valid, cond, delta, depths = line_arrays(width_mm, prominence, depths_mm)
+    ks = np.asarray(stiffnesses, float)
+    if ks.shape != (log_w.shape[1],):
+        raise ValueError(f"stiffnesses: expected {log_w.shape[1]} levels, got {ks.shape}")
+    order = np.argsort(ks)
+    log_w, valid, ks = log_w[:, order], valid[:, order], ks[order]
+
+    def model(lw, v, c, df):
+        width_model(lw, v, c, df, n_conditions=depths.size, n_stiffness=ks.size)
+
+    mcmc = nuts_sampler(model, nuts, progress=progress)
+    res = run_nuts(mcmc, (log_w, valid, cond, delta), jax.random.PRNGKey(seed),
+                   sites=("mean", "gamma", "line_sd", "within_sd"))
+    post = {k: v.reshape((-1,) + v.shape[2:]).mean(0) for k, v in res.draws.items()}
+    meta = {"design": {"n_lines": int(log_w.shape[0]), "n_repeats": int(log_w.shape[2])},
+            "sweeps": int(valid.sum()), "sampler": "nuts", **res.info}
+    return WidthFit(depths, ks, post["mean"], float(post["gamma"]), float(post["line_sd"]),
+                    post["within_sd"], meta)
+
+
+def fit_campaign_width(ds, *, seed: int = 0, nuts: NUTSConfig = SITE_NUTS,
+                       progress: bool = False) -> WidthFit | None:
+    """:func:`fit_width` on a campaign's repeated longitudinal lines, or None where the
+    campaign has no repeated lines or no peak widths (``peak_width_mm``)."""
+    w = campaign_site_arrays(ds, "peak_width_mm")
+    f = campaign_site_arrays(ds)
+    if w is None or f is None or not np.isfinite(w[0]).any():
+        return None
+    fit = fit_width(w[0], f[0], w[1], w[2], seed=seed, nuts=nuts, progress=progress)
+    meta = dict(fit.meta, campaign=str(ds.attrs.get("design", "")))
+    return WidthFit(fit.depths_mm, fit.stiffnesses, fit.mean, fit.gamma, fit.line_sd,
+                    fit.within_sd, meta)
+
+
+#: Prior sd of the transfer's tissue shift of the mean log W (its level, and its slope over
+#: the calibrated depth range).
+SHIFT_PRIOR_SD = (0.2, 0.1)
+
+
+def _transfer_model(base, depth_z, line, line_sd, within_sd, log_w, *, n_lines: int):
+    import numpyro
+    import numpyro.distributions as dist
+
+    a = numpyro.sample("level", dist.Normal(0.0, SHIFT_PRIOR_SD[0]))
+    b = numpyro.sample("slope", dist.Normal(0.0, SHIFT_PRIOR_SD[1]))
+    with numpyro.plate("line", n_lines):
+        u = numpyro.sample("u", dist.Normal(0.0, 1.0)) * line_sd
+    numpyro.sample("obs", dist.Normal(base + a + b * depth_z + u[line], within_sd).to_event(1),
+                   obs=log_w)
+
+
+def transfer_width(source: WidthFit, cal, sigma_of_depth=None, *, seed: int = 0,
+                   nuts: NUTSConfig = SITE_NUTS) -> WidthFit | None:
+    """The source's peak-width term moved to a new tissue by its labelled sweeps' widths.
+
+    The new tissue's mean log W is the source's plus a level and a slope over the
+    calibrated depths, m_new(d, K) = m_src(d, K) + a + b (d - centre) / half-range, a and b
+    with weak normal priors (:data:`SHIFT_PRIOR_SD`); every other parameter (the width's
+    share of the site factor, the line and within-line sd) is the source's. The sweeps of
+    one line (``Calibration.site_groups``) share one line error of sd
+    sqrt(tau^2 + (gamma sigma)^2) (the line's site factor is not known from a few sweeps,
+    so its width share is integrated with the residual), integrated by NUTS with a and b.
+    The moved term's line sd is sqrt(tau^2 + Var a + Var b): the shift's uncertainty is
+    shared by every sweep of a session, as the line's residual is.
+
+    Args:
+        source: the source model's term.
+        cal: the new tissue's labelled sweeps (``Calibration`` with ``width_mm``).
+        sigma_of_depth: the site effect's sigma at each row's depth (a callable of depths
+            in mm, e.g. ``SiteFit.sigma_on``'s values without the no-nodule entry); None:
+            no site factor in the line error.
+        seed: PRNG seed.
+
+    Returns:
+        The moved :class:`WidthFit` (``meta["transfer"]``: a, b posterior means and sds,
+        rows and lines used), or None where ``cal`` has no longitudinal nodule rows with a
+        width.
+    """
+    if cal.width_mm is None:
+        return None
+    lon = cal.direction == "longitudinal"
+    use = lon & np.isfinite(cal.depth_mm) & np.isfinite(cal.width_mm)
+    if not np.any(use):
+        return None
+    d = cal.depth_mm[use]
+    ks = cal.stiffness_nm_per_rad[use]
+    groups = cal.site_groups()[use]
+    _, line = np.unique(groups, return_inverse=True)
+    lo, hi = float(source.depths_mm[0]), float(source.depths_mm[-1])
+    centre, half = 0.5 * (lo + hi), max(0.5 * (hi - lo), 1e-9)
+    grid_d = np.unique(d)
+    loc = source.loc_on(grid_d, np.unique(ks))[:, :-1]  # (K, depth)
+    base = loc[np.searchsorted(np.unique(ks), ks), np.searchsorted(grid_d, d)]
+    sig = np.zeros_like(d) if sigma_of_depth is None else np.asarray(sigma_of_depth(d), float)
+    line_sd = np.sqrt(source.line_sd**2 + (source.gamma * sig) ** 2)
+    line_sd_of_line = np.asarray([line_sd[line == j].mean() for j in range(line.max() + 1)])
+    within = source._in_k(ks, np.asarray(source.within_sd, float)).ravel()
+    n_lines = int(line.max()) + 1
+
+    def model(*args):
+        _transfer_model(*args, n_lines=n_lines)
+
+    mcmc = nuts_sampler(model, nuts)
+    res = run_nuts(mcmc, (base, (d - centre) / half, line, line_sd_of_line, within,
+                          np.log(cal.width_mm[use])),
+                   jax.random.PRNGKey(seed), sites=("level", "slope"))
+    a = res.draws["level"].ravel()
+    b = res.draws["slope"].ravel()
+    dz = (np.asarray(source.depths_mm, float) - centre) / half
+    mean = np.asarray(source.mean, float) + a.mean() + b.mean() * dz[:, None]
+    meta = dict(source.meta, transfer={
+        "level": [float(a.mean()), float(a.std())], "slope": [float(b.mean()), float(b.std())],
+        "rows": int(use.sum()), "lines": n_lines, "sampler": "nuts", **res.info})
+    tau = float(np.sqrt(source.line_sd**2 + a.var() + b.var()))
+    return WidthFit(source.depths_mm, source.stiffnesses, mean, source.gamma, tau,
+                    source.within_sd, meta)

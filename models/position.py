@@ -1,0 +1,126 @@
+"""The offset of a longitudinal sweep's peak from the nodule along the sweep, and its
+document in a likelihood model's ``fit_info``.
+
+A longitudinal sweep locates the nodule at the probe's x at the force peak. The peak comes
+after the tip has passed over the nodule, by an amount that grows with the joint's
+stiffness and changes with depth (measured in the simulator: 0.2-0.8 mm, sd 0.1 mm between
+lines; docs/evaluation.md, "Position"). A campaign whose sweeps' nodule positions are known
+(``nodule_x_mm``: the simulator's, or a phantom map's on a rig) calibrates it: the mean of
+x_n - x_nodule per (condition, stiffness) (``fitting.position.fit_campaign_position``). On
+the controller's grid the offset is linear in depth between the conditions and in
+stiffness between the levels (constant beyond); the controller subtracts its expectation
+under the posterior P(d) from each longitudinal sweep's x
+(``jaxpalp.Controller(x_offset=...)``).
+
+Document: schema ``jaxpalp.position_offset`` v1 (docs/formats.md), in
+``fit_info["position"]`` (:func:`position_fit_of`, :func:`with_position_fit`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from jaxpalp.io import check_schema
+
+SCHEMA = "jaxpalp.position_offset"
+SCHEMA_VERSION = 1
+#: Where a likelihood model keeps its position offset (``fit_info``).
+FIT_INFO_KEY = "position"
+
+
+@dataclass(frozen=True)
+class PositionFit:
+    """The longitudinal peak's x offset (module docstring).
+
+    Attributes:
+        depths_mm: the nodule conditions' depths (mm), increasing, (n_conditions,).
+        stiffnesses: the levels (Nm/rad), increasing, (n_stiffness,).
+        x_offset_mm: mean x_n - x_nodule per (condition, stiffness) (mm).
+        x_sd_mm: its sd over the campaign's sweeps, same shape.
+        meta: provenance (sweeps used).
+    """
+
+    depths_mm: np.ndarray
+    stiffnesses: np.ndarray
+    x_offset_mm: np.ndarray
+    x_sd_mm: np.ndarray
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        d = np.asarray(self.depths_mm, float)
+        k = np.asarray(self.stiffnesses, float)
+        for name, a in (("depths_mm", d), ("stiffnesses", k)):
+            if a.ndim != 1 or a.size < 1 or not np.all(np.isfinite(a)) or np.any(np.diff(a) <= 0):
+                raise ValueError(f"PositionFit.{name}: expected finite increasing values, got "
+                                 f"{a.tolist()}")
+        for name in ("x_offset_mm", "x_sd_mm"):
+            v = np.asarray(getattr(self, name), float)
+            if v.shape != (d.size, k.size) or not np.all(np.isfinite(v)):
+                raise ValueError(f"PositionFit.{name}: expected finite values of shape "
+                                 f"{(d.size, k.size)} (condition, stiffness), got {v.shape}")
+
+    def offset_on(self, depths_mm, stiffnesses) -> np.ndarray:
+        """The offset per (stiffness, depth) of a grid (mm), (n_K, n_depth)."""
+        d = np.asarray(self.depths_mm, float)
+        ks = np.asarray(self.stiffnesses, float)
+        v = np.asarray(self.x_offset_mm, float)
+        q_d = np.asarray(depths_mm, float)
+        per_k = np.stack([np.interp(q_d, d, v[:, j]) for j in range(ks.size)], 0)  # (K, d)
+        q_k = np.asarray(stiffnesses, float)
+        return np.stack([np.interp(q_k, ks, per_k[:, i]) for i in range(q_d.size)], 1)
+
+
+def position_fit_to_dict(fit: PositionFit) -> dict:
+    """The JSON document of a :class:`PositionFit`."""
+    return {"schema": SCHEMA, "schema_version": SCHEMA_VERSION,
+            "depths_mm": [float(v) for v in fit.depths_mm],
+            "stiffnesses_nm_per_rad": [float(v) for v in fit.stiffnesses],
+            "x_offset_mm": np.asarray(fit.x_offset_mm, float).tolist(),
+            "x_sd_mm": np.asarray(fit.x_sd_mm, float).tolist(), "meta": fit.meta}
+
+
+def position_fit_from_dict(doc, where: str = "position offset") -> PositionFit:
+    """The :class:`PositionFit` of a :func:`position_fit_to_dict` document.
+
+    Raises:
+        ValueError: naming ``where`` and the field, for another schema or version or a
+            missing / malformed field.
+    """
+    if not isinstance(doc, dict):
+        raise ValueError(f"{where}: expected a JSON object, got {type(doc).__name__}")
+    check_schema(doc, SCHEMA, SCHEMA_VERSION, where)
+    try:
+        return PositionFit(np.asarray(doc["depths_mm"], float),
+                           np.asarray(doc["stiffnesses_nm_per_rad"], float),
+                           np.asarray(doc["x_offset_mm"], float),
+                           np.asarray(doc["x_sd_mm"], float), dict(doc.get("meta", {})))
+    except KeyError as e:
+        raise ValueError(f"{where}: missing field {e.args[0]!r}") from None
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{where}: {e}") from None
+
+
+def position_fit_of(model, where: str = "model") -> PositionFit | None:
+    """The position offset a likelihood model carries in its ``fit_info``, or None."""
+    doc = (model.meta.get("fit_info") or {}).get(FIT_INFO_KEY)
+    return None if doc is None else position_fit_from_dict(
+        doc, f"{where}.fit_info.{FIT_INFO_KEY}")
+
+
+def with_position_fit(model, fit: PositionFit | None, how: str = ""):
+    """The model with ``fit`` as its position offset (None: none), ``how`` recorded in the
+    block's ``meta.provenance``."""
+    meta = dict(model.meta)
+    fi = dict(meta.get("fit_info") or {})
+    if fit is None:
+        fi.pop(FIT_INFO_KEY, None)
+    else:
+        doc = position_fit_to_dict(fit)
+        if how:
+            doc["meta"] = dict(doc["meta"], provenance=how)
+        fi[FIT_INFO_KEY] = doc
+    meta["fit_info"] = fi
+    return dataclasses.replace(model, meta=meta)

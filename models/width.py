@@ -1,0 +1,224 @@
+"""The peak-width term of the longitudinal likelihood as a NumPyro random-effects model,
+and its document in a likelihood model's ``fit_info``.
+
+Data: a sites x repeats campaign (``jaxpalp calibrate --protocol sites:S,R``) with each
+sweep's peak width W (``peak_width_mm``) and prominence F. A line (one site, one nodule
+condition) is swept at every stiffness k, ``R`` times each. The model, on log W::
+
+    u_l ~ N(0, tau^2)                                   one per line, shared by its sweeps
+    log W[l, k, r] ~ N(m[c, k] + gamma dF_l + u_l, omega_k^2)   c = the line's condition
+
+with dF_l the line's measured deviation of log F (its mean over the line's sweeps minus
+the mean of its condition's lines, per stiffness): the part of the width's line error
+that the prominence's site factor explains. Weakly informative priors; NUTS on the
+non-centred parametrisation (``fitting.width.fit_width``).
+
+On the controller's grid (:class:`jaxpalp.width.WidthEffect`): m interpolated in depth
+between the conditions by a monotone cubic (``scipy.interpolate.PchipInterpolator``, per
+fitted stiffness, then linear in stiffness), and the site node z of :mod:`jaxpalp.site`
+standing for dF / sigma_cell: the width's shift at node z is gamma sigma_cell z.
+
+Document: schema ``jaxpalp.peak_width`` v1 (docs/formats.md), in ``fit_info["peak_width"]``
+(:func:`width_fit_of`, :func:`with_width_fit`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from dataclasses import dataclass, field
+
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+import numpyro.distributions as dist
+
+from jaxpalp.io import check_schema
+from jaxpalp.jsonio import read_json
+from jaxpalp.width import WidthEffect
+
+SCHEMA = "jaxpalp.peak_width"
+SCHEMA_VERSION = 1
+#: Where a likelihood model keeps its peak-width term (``fit_info``).
+FIT_INFO_KEY = "peak_width"
+#: Prior medians of the line sd and the within-line sd of log W.
+LINE_SD_PRIOR_MEDIAN = 0.02
+WITHIN_SD_PRIOR_MEDIAN = 0.01
+
+
+def width_model(log_w, valid, condition_of_line, delta_f, *, n_conditions: int,
+                n_stiffness: int):
+    """The NumPyro model of the module docstring.
+
+    Args:
+        log_w: log W (log mm), (n_lines, n_stiffness, n_repeats); any value where not
+            ``valid``.
+        valid: which entries are observed, same shape.
+        condition_of_line: each line's condition index, (n_lines,).
+        delta_f: each line's deviation of log F, (n_lines,).
+    """
+    n_lines = log_w.shape[0]
+    centre = jnp.sum(jnp.where(valid, log_w, 0.0)) / jnp.maximum(jnp.sum(valid), 1)
+    mean = numpyro.sample("mean", dist.Normal(centre, 1.0).expand([n_conditions, n_stiffness])
+                          .to_event(2))
+    gamma = numpyro.sample("gamma", dist.Normal(0.0, 1.0))
+    tau = numpyro.sample("line_sd", dist.LogNormal(np.log(LINE_SD_PRIOR_MEDIAN), 1.0))
+    omega = numpyro.sample("within_sd", dist.LogNormal(np.log(WITHIN_SD_PRIOR_MEDIAN), 1.0)
+                           .expand([n_stiffness]).to_event(1))
+    with numpyro.plate("line", n_lines):
+        u = numpyro.sample("u", dist.Normal(0.0, 1.0)) * tau
+    loc = mean[condition_of_line] + (gamma * delta_f + u)[:, None]
+    numpyro.sample("obs", dist.Normal(loc[..., None], omega[None, :, None])
+                   .mask(valid).to_event(3), obs=jnp.where(valid, log_w, 0.0))
+
+
+@dataclass(frozen=True)
+class WidthFit:
+    """A fitted peak-width term of longitudinal sweeps (module docstring).
+
+    Attributes:
+        depths_mm: the nodule conditions' depths (mm), increasing, (n_conditions,).
+        stiffnesses: the fitted stiffness levels (Nm/rad), increasing, (n_stiffness,).
+        mean: posterior mean of m, the mean log W per (condition, stiffness).
+        gamma: posterior mean of gamma.
+        line_sd: posterior mean of tau.
+        within_sd: posterior mean of omega per stiffness.
+        meta: provenance (design, sampler diagnostics).
+    """
+
+    depths_mm: np.ndarray
+    stiffnesses: np.ndarray
+    mean: np.ndarray
+    gamma: float
+    line_sd: float
+    within_sd: np.ndarray
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        d = np.asarray(self.depths_mm, float)
+        k = np.asarray(self.stiffnesses, float)
+        for name, a in (("depths_mm", d), ("stiffnesses", k)):
+            if a.ndim != 1 or a.size < 1 or not np.all(np.isfinite(a)) or np.any(np.diff(a) <= 0):
+                raise ValueError(f"WidthFit.{name}: expected finite increasing values, got "
+                                 f"{a.tolist()}")
+        m = np.asarray(self.mean, float)
+        if m.shape != (d.size, k.size) or not np.all(np.isfinite(m)):
+            raise ValueError(f"WidthFit.mean: expected finite values of shape "
+                             f"{(d.size, k.size)} (condition, stiffness), got {m.shape}")
+        om = np.asarray(self.within_sd, float)
+        if om.shape != (k.size,):
+            raise ValueError(f"WidthFit.within_sd: expected shape ({k.size},), got {om.shape}")
+        for name, v in (("within_sd", om), ("line_sd", np.asarray([self.line_sd], float))):
+            if not np.all(np.isfinite(v) & (v > 0)):
+                raise ValueError(f"WidthFit.{name}: expected finite values > 0, got "
+                                 f"{v.tolist()}")
+        if not np.isfinite(float(self.gamma)):
+            raise ValueError(f"WidthFit.gamma: expected a finite value, got {self.gamma!r}")
+
+    def _in_k(self, stiffnesses, per_k: np.ndarray) -> np.ndarray:
+        """Values at the fitted stiffnesses (last axis) at ``stiffnesses``: linear between
+        them, constant beyond; the stiffness axis first."""
+        ks = np.asarray(self.stiffnesses, float)
+        q = np.asarray(stiffnesses, float)
+        flat = per_k.reshape(-1, ks.size)
+        return np.stack([np.interp(q, ks, row) for row in flat], 1).reshape(
+            (q.size,) + per_k.shape[:-1])
+
+    def loc_on(self, depths_mm, stiffnesses) -> np.ndarray:
+        """m per (stiffness, cell) of a grid, the no-nodule cell last (0: not used)."""
+        from scipy.interpolate import PchipInterpolator
+
+        d = np.asarray(self.depths_mm, float)
+        q = np.asarray(depths_mm, float)
+        m = np.asarray(self.mean, float)
+        if d.size == 1:
+            per_k = np.repeat(m, q.size, axis=0)
+        else:
+            per_k = PchipInterpolator(d, m, axis=0, extrapolate=False)(np.clip(q, d[0], d[-1]))
+        loc = self._in_k(stiffnesses, per_k)  # (K, n_depth)
+        return np.concatenate([loc, np.zeros((loc.shape[0], 1))], 1)
+
+    def width_effect(self, site_sigma_on_grid, depths_mm, stiffnesses,
+                     dtype=jnp.float32) -> WidthEffect:
+        """The controller's :class:`jaxpalp.width.WidthEffect` on a grid of ``depths_mm`` x
+        ``stiffnesses``, with the site effect's sigma per cell (``SiteFit.sigma_on``)."""
+        sig = np.asarray(site_sigma_on_grid, float)
+        n_cell = np.asarray(depths_mm).size + 1
+        if sig.shape != (n_cell,):
+            raise ValueError(f"site_sigma_on_grid: expected shape ({n_cell},), got {sig.shape}")
+        loc = self.loc_on(depths_mm, stiffnesses)
+        slope = np.broadcast_to(float(self.gamma) * sig[None, :], loc.shape)
+        om = self._in_k(stiffnesses, np.asarray(self.within_sd, float)).ravel()
+        return WidthEffect(jnp.asarray(loc, dtype), jnp.asarray(slope, dtype),
+                           jnp.asarray(om, dtype), jnp.asarray(float(self.line_sd), dtype))
+
+
+def width_fit_to_dict(fit: WidthFit) -> dict:
+    """The JSON document of a :class:`WidthFit` (schema ``jaxpalp.peak_width`` v1)."""
+    return {"schema": SCHEMA, "schema_version": SCHEMA_VERSION,
+            "depths_mm": [float(v) for v in fit.depths_mm],
+            "stiffnesses_nm_per_rad": [float(v) for v in fit.stiffnesses],
+            "mean_log_mm": np.asarray(fit.mean, float).tolist(), "gamma": float(fit.gamma),
+            "line_sd": float(fit.line_sd),
+            "within_sd": [float(v) for v in fit.within_sd], "meta": fit.meta}
+
+
+def width_fit_from_dict(doc, where: str = "peak width") -> WidthFit:
+    """The :class:`WidthFit` of a :func:`width_fit_to_dict` document.
+
+    Raises:
+        ValueError: naming ``where`` and the field, for another schema or version or a
+            missing / malformed field.
+    """
+    if not isinstance(doc, dict):
+        raise ValueError(f"{where}: expected a JSON object, got {type(doc).__name__}")
+    check_schema(doc, SCHEMA, SCHEMA_VERSION, where)
+    try:
+        return WidthFit(np.asarray(doc["depths_mm"], float),
+                        np.asarray(doc["stiffnesses_nm_per_rad"], float),
+                        np.asarray(doc["mean_log_mm"], float), float(doc["gamma"]),
+                        float(doc["line_sd"]), np.asarray(doc["within_sd"], float),
+                        dict(doc.get("meta", {})))
+    except KeyError as e:
+        raise ValueError(f"{where}: missing field {e.args[0]!r}") from None
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{where}: {e}") from None
+
+
+def save_width_fit(fit: WidthFit, path: str | os.PathLike) -> None:
+    """Write a :class:`WidthFit` as JSON (schema ``jaxpalp.peak_width`` v1)."""
+    with open(path, "w") as fh:
+        json.dump(width_fit_to_dict(fit), fh, indent=1)
+        fh.write("\n")
+
+
+def load_width_fit(path: str | os.PathLike) -> WidthFit:
+    """Read a :func:`save_width_fit` file (ValueError naming the field if malformed)."""
+    return width_fit_from_dict(read_json(path), str(path))
+
+
+def width_fit_of(model, where: str = "model") -> WidthFit | None:
+    """The peak-width term a likelihood model carries in its ``fit_info``, or None.
+
+    Raises:
+        ValueError: a malformed block (named ``where.fit_info.peak_width``).
+    """
+    doc = (model.meta.get("fit_info") or {}).get(FIT_INFO_KEY)
+    return None if doc is None else width_fit_from_dict(doc, f"{where}.fit_info.{FIT_INFO_KEY}")
+
+
+def with_width_fit(model, fit: WidthFit | None, how: str = ""):
+    """The model with ``fit`` as its peak-width term (None: none), ``how`` recorded in the
+    block's ``meta.provenance``."""
+    meta = dict(model.meta)
+    fi = dict(meta.get("fit_info") or {})
+    if fit is None:
+        fi.pop(FIT_INFO_KEY, None)
+    else:
+        doc = width_fit_to_dict(fit)
+        if how:
+            doc["meta"] = dict(doc["meta"], provenance=how)
+        fi[FIT_INFO_KEY] = doc
+    meta["fit_info"] = fi
+    return dataclasses.replace(model, meta=meta)

@@ -1,0 +1,415 @@
+"""The peak width: the pipeline's width against scipy.signal.peak_widths, the width term of
+the belief against a numpy reference on the joint (depth x site) grid with the line's
+residual integrated as a multivariate normal (scipy), the fitted term's document and grid,
+and the NumPyro fit against data drawn with known parameters."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+from scipy.signal import peak_widths
+
+from jaxpalp import MixtureTable
+from jaxpalp import site as S
+from jaxpalp.controller import Action, Controller
+from jaxpalp.grid import Grid
+from jaxpalp.signal import peak_width
+from jaxpalp.width import WidthEffect
+from models.width import WidthFit, width_fit_from_dict, width_fit_of, width_fit_to_dict
+
+DEPTHS = (2.0, 4.0, 6.0, 8.0)
+
+
+def test_peak_width_matches_scipy_on_random_peaks():
+    """150 random noisy peaks of random widths and windows (one compiled, vmapped call)."""
+    import jax
+
+    rng = np.random.default_rng(0)
+    n, m = 300, 150
+    t = np.arange(n)
+    amp, centre = rng.uniform(0.1, 2, m), rng.uniform(0, n, m)
+    sd = rng.uniform(1, 100, m)
+    x = (amp[:, None] * np.exp(-0.5 * ((t - centre[:, None]) / sd[:, None]) ** 2)
+         + 0.05 * rng.standard_normal((m, n)) + rng.uniform(-0.2, 0.2, (m, 1)))
+    lo, hi = rng.integers(0, n // 3, m), rng.integers(2 * n // 3, n, m)
+    window = (t >= lo[:, None]) & (t <= hi[:, None])
+    got = np.asarray(jax.vmap(peak_width)(jnp.asarray(x, jnp.float32), jnp.asarray(window)))
+    checked = 0
+    for i in range(m):
+        k = lo[i] + int(np.argmax(x[i, lo[i]:hi[i] + 1]))
+        if x[i, k] <= 0:
+            continue
+        ref = peak_widths(x[i], [k], rel_height=0.5, prominence_data=(
+            np.array([x[i, k]]), np.array([lo[i]]), np.array([hi[i]])))
+        assert got[i] == pytest.approx(float(ref[0][0]), rel=1e-4, abs=1e-3), i
+        checked += 1
+    assert checked > 100
+
+
+def test_peak_width_edges():
+    x = jnp.asarray([0.0, 1.0, 2.0, 2.0, 1.0, 0.0])
+    assert float(peak_width(x, jnp.ones(6, bool))) == pytest.approx(3.0)  # samples 1 .. 4
+    # over half height at the window's start: the start bounds it (samples 2 .. 4)
+    assert float(peak_width(x, jnp.asarray([0, 0, 1, 1, 1, 1], bool))) == pytest.approx(2.0)
+    assert float(peak_width(x, jnp.zeros(6, bool))) == 0.0
+
+
+# -- the belief ------------------------------------------------------------------------
+
+N_DEPTH = 4
+
+
+def _controller(rng, width=True):
+    grid = Grid(np.asarray(DEPTHS), np.asarray([0.68, 0.8]), k_detect=0.68)
+    mu = np.log(np.asarray([0.6, 0.5, 0.45, 0.42, 0.05]))
+    means = np.broadcast_to(np.exp(mu), (2, N_DEPTH + 1))[..., None].copy()
+    table = MixtureTable(np.ones_like(means), means, 0.15 * means, family="truncnormal")
+    sigma = rng.uniform(0.05, 0.1, N_DEPTH + 1)
+    omega = rng.uniform(0.02, 0.04, (2, N_DEPTH + 1))
+    site = S.site_effect(table, sigma, omega, n_site=41)
+    loc = np.concatenate([np.broadcast_to(np.log([13.0, 14.5, 15.5, 16.0]), (2, 4)),
+                          np.zeros((2, 1))], 1)
+    wid = WidthEffect(jnp.asarray(loc, jnp.float32),
+                      jnp.asarray(np.broadcast_to(0.3 * sigma, (2, 5)), jnp.float32),
+                      jnp.asarray([0.004, 0.006], jnp.float32), jnp.asarray(0.012, jnp.float32))
+    ctrl = Controller(grid, table, table, site=site, width=wid if width else None)
+    return ctrl, site, wid
+
+
+def test_width_belief_matches_the_joint_reference():
+    """Five longitudinal sweeps (F, W): P(d) against numpy on the (depth, z) grid, the
+    widths' line residual integrated exactly as a multivariate normal (scipy)."""
+    rng = np.random.default_rng(3)
+    ctrl, site, wid = _controller(rng)
+    obs = [(0, 0.48, 15.2), (1, 0.50, 15.3), (0, 0.47, 15.1), (1, 0.49, 15.25), (0, 0.5, 15.2)]
+    st = ctrl.init()
+    for k, f, w in obs:
+        st = ctrl.observe(st, Action(jnp.int32(1), jnp.int32(k)), f, width=w)
+    got = np.asarray(ctrl.result(st).p_depth, np.float64)
+
+    z = np.asarray(site.nodes, np.float64)
+    lw = np.asarray(site.log_prior, np.float64)
+    sig = np.asarray(site.sigma, np.float64)
+    mu = np.asarray(site.within.means, np.float64)[..., 0]
+    om = np.asarray(site.within.scales, np.float64)[..., 0]
+    loc, slope = np.asarray(wid.loc, np.float64), np.asarray(wid.slope, np.float64)
+    w_sd = np.asarray(wid.within_sd, np.float64)
+    ks = np.asarray([k for k, _, _ in obs])
+    cov = 0.012**2 + np.diag(w_sd[ks] ** 2)
+    post = np.zeros(N_DEPTH)
+    for d in range(N_DEPTH):
+        terms = np.zeros(z.size)
+        for j, zj in enumerate(z):
+            s = sig[d] * zj
+            lf = sum(stats.lognorm(om[k, d], scale=np.exp(mu[k, d] + s)).logpdf(f)
+                     for k, f, _ in obs)
+            r = np.asarray([np.log(w) - loc[k, d] - slope[k, d] * zj for k, _, w in obs])
+            lwid = stats.multivariate_normal(np.zeros(len(obs)), cov).logpdf(r) - np.sum(
+                np.log([w for _, _, w in obs]))
+            terms[j] = lw[j] + lf + lwid
+        post[d] = np.logaddexp.reduce(terms)
+    post = np.exp(post - np.logaddexp.reduce(post))
+    np.testing.assert_allclose(got, post, rtol=2e-3, atol=1e-5)
+    # and the width moved the belief: without it P(d) differs
+    ctrl0, _, _ = _controller(np.random.default_rng(3), width=False)
+    st0 = ctrl0.init()
+    for k, f, _ in obs:
+        st0 = ctrl0.observe(st0, Action(jnp.int32(1), jnp.int32(k)), f)
+    assert np.max(np.abs(np.asarray(ctrl0.result(st0).p_depth) - got)) > 0.05
+
+
+def test_nan_width_and_lateral_sweeps_leave_the_width_out():
+    rng = np.random.default_rng(4)
+    ctrl, _, _ = _controller(rng)
+    ctrl0, _, _ = _controller(np.random.default_rng(4), width=False)
+    lat, lon = Action(jnp.int32(0), jnp.int32(0)), Action(jnp.int32(1), jnp.int32(1))
+    a, b = ctrl.init(), ctrl0.init()
+    a = ctrl.observe(a, lat, 0.5, width=14.0)  # a lateral sweep's width is not used
+    b = ctrl0.observe(b, lat, 0.5)
+    for w in (None, float("nan"), -1.0):
+        a = ctrl.observe(a, lon, 0.5, width=w)
+        b = ctrl0.observe(b, lon, 0.5)
+    np.testing.assert_allclose(np.asarray(a.belief.log_p_depth), np.asarray(b.belief.log_p_depth),
+                               atol=1e-5)
+    np.testing.assert_allclose(float(a.belief.logit_nodule), float(b.belief.logit_nodule),
+                               atol=1e-4)
+    assert float(a.belief.width_precision) == pytest.approx(1 / 0.012**2, rel=1e-5)
+
+
+def test_a_width_alone_does_not_move_p_nodule_by_itself():
+    """With an uninformative prominence model the width's no-nodule likelihood is its
+    predictive under a nodule: P(N) stays where the prominence puts it."""
+    rng = np.random.default_rng(5)
+    ctrl, _, _ = _controller(rng)
+    ctrl0, _, _ = _controller(np.random.default_rng(5), width=False)
+    lon = Action(jnp.int32(1), jnp.int32(0))
+    a = ctrl.observe(ctrl.init(), lon, 0.5, width=14.0)
+    b = ctrl0.observe(ctrl0.init(), lon, 0.5)
+    # one sweep from a flat belief: p(F, W | N) / p(F | none) pred(W) differs from
+    # p(F | N) / p(F | none) only through the (depth, z) correlation of F and W
+    assert abs(float(a.belief.logit_nodule) - float(b.belief.logit_nodule)) < 1.0
+
+
+def test_controller_refuses_a_width_without_its_site_or_of_the_wrong_shape():
+    rng = np.random.default_rng(6)
+    ctrl, site, wid = _controller(rng)
+    with pytest.raises(ValueError, match="site effect"):
+        Controller(ctrl.grid, ctrl.lateral, ctrl.longitudinal, width=wid)
+    with pytest.raises(ValueError, match="width.loc"):
+        Controller(ctrl.grid, ctrl.lateral, ctrl.longitudinal, site=site,
+                   width=wid._replace(loc=wid.loc[:, :3]))
+    with pytest.raises(ValueError, match="line_sd"):
+        Controller(ctrl.grid, ctrl.lateral, ctrl.longitudinal, site=site,
+                   width=wid._replace(line_sd=jnp.asarray(0.0)))
+    with pytest.raises(ValueError, match="WidthEffect"):
+        Controller(ctrl.grid, ctrl.lateral, ctrl.longitudinal, site=site, width=(1, 2))
+
+
+# -- the fitted term -------------------------------------------------------------------
+
+
+def _fit(**kw):
+    args = dict(depths_mm=np.asarray(DEPTHS), stiffnesses=np.asarray([0.65, 0.8, 0.94]),
+                mean=np.log([[13.0, 12.9, 12.8], [14.9, 14.7, 14.6], [16.2, 16.0, 15.9],
+                             [16.4, 16.3, 16.1]]), gamma=0.3, line_sd=0.012,
+                within_sd=np.asarray([0.004, 0.003, 0.003]), meta={"design": "test"})
+    args.update(kw)
+    return WidthFit(**args)
+
+
+def test_width_fit_document_round_trips_and_lies_on_the_grid():
+    fit = _fit()
+    back = width_fit_from_dict(width_fit_to_dict(fit))
+    np.testing.assert_allclose(back.mean, fit.mean)
+    assert (back.gamma, back.line_sd, back.meta) == (fit.gamma, fit.line_sd, fit.meta)
+    loc = fit.loc_on(np.asarray(DEPTHS), fit.stiffnesses)
+    np.testing.assert_allclose(loc[:, :-1], fit.mean.T, atol=1e-12)  # through the fitted means
+    grid = np.linspace(2, 8, 31)
+    loc = fit.loc_on(grid, [0.65, 0.72])
+    assert np.all(np.diff(loc[0, :-1]) >= 0)  # monotone between monotone means (pchip)
+    np.testing.assert_allclose(loc[1, :-1], fit.loc_on(grid, [0.65])[0, :-1]
+                               + (7 / 15) * (fit.loc_on(grid, [0.8])[0, :-1]
+                                             - fit.loc_on(grid, [0.65])[0, :-1]), atol=1e-12)
+    sig = np.full(32, 0.08)
+    we = fit.width_effect(sig, grid, [0.65, 0.8])
+    np.testing.assert_allclose(np.asarray(we.slope), 0.3 * 0.08, rtol=1e-6)
+
+
+def test_width_fit_bad_inputs_are_named():
+    with pytest.raises(ValueError, match="WidthFit.mean"):
+        _fit(mean=np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="WidthFit.line_sd"):
+        _fit(line_sd=0.0)
+    with pytest.raises(ValueError, match="WidthFit.depths_mm"):
+        _fit(depths_mm=np.asarray([2.0, 4.0, 4.0, 8.0]))
+    doc = width_fit_to_dict(_fit())
+    with pytest.raises(ValueError, match="missing field 'gamma'"):
+        width_fit_from_dict({k: v for k, v in doc.items() if k != "gamma"})
+    with pytest.raises(ValueError, match="schema"):
+        width_fit_from_dict(dict(doc, schema="other"))
+
+    class M:
+        meta = {"fit_info": {"peak_width": {"schema": "jaxpalp.peak_width"}}}
+
+    with pytest.raises(ValueError, match="m.fit_info.peak_width"):
+        width_fit_of(M(), "m")
+
+
+def test_fit_width_recovers_known_parameters():
+    """Data drawn from the model (5 lines per condition, 3 stiffnesses, 4 repeats)."""
+    from fitting.width import fit_width
+
+    rng = np.random.default_rng(11)
+    true = _fit()
+    n_s, n_k, n_r = 6, 3, 4
+    depths = np.asarray([*DEPTHS, np.nan])
+    sig_f = 0.09
+    f = np.full((n_s, n_k, 5, n_r), np.nan)
+    w = np.full_like(f, np.nan)
+    for s in range(n_s):
+        for c in range(5):
+            zf = rng.standard_normal()
+            u = 0.012 * rng.standard_normal()
+            for k in range(n_k):
+                f[s, k, c] = np.exp(-1.0 - 0.1 * c + sig_f * zf + 0.02 * rng.standard_normal(n_r))
+                if c < 4:
+                    w[s, k, c] = np.exp(true.mean[c, k] + 0.3 * sig_f * zf + u
+                                        + true.within_sd[k] * rng.standard_normal(n_r))
+    fit = fit_width(w, f, depths, true.stiffnesses, seed=0)
+    assert fit.gamma == pytest.approx(0.3, abs=0.1)
+    assert fit.line_sd == pytest.approx(0.012, rel=0.5)
+    np.testing.assert_allclose(fit.within_sd, true.within_sd, rtol=0.3)
+    np.testing.assert_allclose(fit.mean, true.mean, atol=0.02)
+    assert fit.meta["design"] == {"n_lines": 24, "n_repeats": 4}
+    with pytest.raises(ValueError, match="expected at least 2 lines"):
+        fit_width(np.full_like(w, np.nan), f, depths, true.stiffnesses)
+    with pytest.raises(ValueError, match="width_mm, prominence, depths_mm"):
+        fit_width(w[:, :, :4], f, depths, true.stiffnesses)
+
+
+def test_cli_fit_stores_the_peak_width_and_palpate_uses_it(tmp_path, capsys, monkeypatch):
+    """A sites:S,R campaign with peak widths: ``jaxpalp fit`` stores the term, and
+    palpate's tables give the controller its WidthEffect with the model's site effect; a
+    campaign without widths says so and gives none."""
+    import jax
+
+    import fitting.site as fs
+    import fitting.width as fw
+    from fitting.config import SITE_NUTS
+    from fitting.data import synthetic_campaign
+    from jaxpalp.cli import main
+    from jaxpalp.cli.tables import controller_site_width, load_tables
+    from models.fitted import read_netcdf
+
+    quick = SITE_NUTS.replace(num_warmup=40, num_samples=40)
+    real_site, real_width = fs.fit_campaign_site_effect, fw.fit_campaign_width
+    monkeypatch.setattr(fs, "fit_campaign_site_effect",
+                        lambda ds, seed=0: real_site(ds, seed=seed, nuts=quick))
+    monkeypatch.setattr(fw, "fit_campaign_width",
+                        lambda ds, seed=0: real_width(ds, seed=seed, nuts=quick))
+    ds = synthetic_campaign(jax.random.PRNGKey(3), n_trials=8)
+    t = np.arange(ds.sizes["trial"])
+    ds = ds.assign_coords(site=(("direction", "trial"), np.stack([t, t // 4])),
+                          repeat=(("direction", "trial"), np.stack([np.zeros_like(t), t % 4])))
+    rng = np.random.default_rng(0)
+    depth = ds["depth_mm"].values
+    w = np.exp(np.log(12.0 + np.nan_to_num(depth, nan=20.0))[None, None, :, None]
+               + 0.01 * rng.standard_normal(ds["prominence"].shape))
+    ds["peak_width_mm"] = (ds["prominence"].dims, w)
+    camp = tmp_path / "sites.nc"
+    ds.to_netcdf(camp, engine="h5netcdf")
+    out = tmp_path / "lab.nc"
+    assert main(["fit", str(camp), "--out", str(out), "--steps", "100"]) == 0
+    assert "peak width (longitudinal): 8 lines" in capsys.readouterr().out
+    fit = width_fit_of(read_netcdf(out))
+    assert fit is not None and "jaxpalp fit" in fit.meta["provenance"]
+    tables = load_tables(model_path=str(out))
+    site, width = controller_site_width("default", tables)
+    assert site is not None and isinstance(width, WidthEffect)
+    assert np.asarray(width.loc).shape == (tables.grid.n_stiffness, tables.grid.n_depth + 1)
+    assert controller_site_width("none", tables) == (None, None)
+    ctrl = Controller(tables.grid, tables.tables["lateral"], tables.tables["longitudinal"],
+                      site=site, width=width)
+    st = ctrl.observe(ctrl.init(), Action(jnp.int32(1), jnp.int32(0)), 0.4, width=14.0)
+    assert np.isfinite(np.asarray(st.belief.log_p_depth)).all()
+    # without widths: the model has none, and fit says why
+    camp2 = tmp_path / "sites2.nc"
+    ds.drop_vars("peak_width_mm").to_netcdf(camp2, engine="h5netcdf")
+    out2 = tmp_path / "lab2.nc"
+    assert main(["fit", str(camp2), "--out", str(out2), "--steps", "100"]) == 0
+    assert "no peak-width term fitted" in capsys.readouterr().out
+    assert width_fit_of(read_netcdf(out2)) is None
+    assert controller_site_width("default", load_tables(model_path=str(out2)))[1] is None
+
+
+def test_transfer_width_recovers_a_tissue_shift_and_widens_the_line_sd():
+    """25 labelled longitudinal sweeps on 4 lines of a tissue whose mean log W is the
+    source's + 0.06 - 0.03 (d - 5) / 3: the level and slope come back within their
+    posterior sds, the rest is the source's, and the line sd grows by the shift's
+    uncertainty."""
+    from fitting.width import transfer_width
+    from models.calibration import validate
+
+    rng = np.random.default_rng(21)
+    src = _fit()
+    rows = []
+    for line, d in enumerate(DEPTHS):
+        u = 0.012 * rng.standard_normal()
+        for _ in range(6 if line < 3 else 7):
+            j = int(rng.integers(3))
+            k = float(src.stiffnesses[j])
+            m = src.mean[line, j] + 0.06 - 0.03 * (d - 5.0) / 3.0
+            rows.append((k, d, float(np.exp(m + u + src.within_sd[j] * rng.standard_normal())),
+                         line))
+    k, d, w, site = (np.asarray(v) for v in zip(*rows, strict=True))
+    cal = validate(["longitudinal"] * len(rows), k, d, np.full(len(rows), 0.3), min_trials=1,
+                   site=site, width_mm=w)
+    moved = transfer_width(src, cal, seed=0)
+    a, a_sd = moved.meta["transfer"]["level"]
+    b, b_sd = moved.meta["transfer"]["slope"]
+    assert abs(a - 0.06) < 3 * a_sd and abs(b + 0.03) < 3 * b_sd
+    assert moved.meta["transfer"]["rows"] == 25 and moved.meta["transfer"]["lines"] == 4
+    assert moved.gamma == src.gamma and np.all(moved.within_sd == src.within_sd)
+    assert moved.line_sd == pytest.approx(np.sqrt(0.012**2 + a_sd**2 + b_sd**2), rel=1e-6)
+    dz = (np.asarray(DEPTHS) - 5.0) / 3.0
+    np.testing.assert_allclose(moved.mean, src.mean + a + b * dz[:, None], atol=1e-9)
+    # nothing to move with: no widths, or no longitudinal nodule row with one
+    assert transfer_width(src, validate(["longitudinal"] * 3, [0.8] * 3, [4.0] * 3,
+                                        [0.3] * 3, min_trials=1)) is None
+    assert transfer_width(src, validate(["lateral"] * 3, [0.8] * 3, [4.0] * 3, [0.3] * 3,
+                                        min_trials=1, width_mm=[14.0] * 3)) is None
+
+
+def test_calibration_rows_carry_their_width_through_select_concat_and_few_shot():
+    import jax
+
+    from fitting.data import from_campaign, synthetic_campaign
+    from fitting.transfer import few_shot
+    from models.calibration import concat, validate
+
+    base = dict(min_trials=1)
+    cal = validate(["longitudinal"] * 3, [0.8] * 3, [4.0] * 3, [0.3] * 3,
+                   width_mm=[14.0, np.nan, 15.0], **base)
+    np.testing.assert_array_equal(cal.select(np.asarray([True, False, True])).width_mm,
+                                  [14.0, 15.0])
+    plain = validate(["lateral"] * 2, [0.8] * 2, [4.0] * 2, [0.3] * 2, **base)
+    pooled = concat([cal, plain])
+    np.testing.assert_array_equal(pooled.width_mm[3:], [np.nan, np.nan])
+    assert concat([plain, plain]).width_mm is None
+    for bad in ([14.0, 0.0, 15.0], [14.0, np.inf, 15.0], [14.0, 15.0]):
+        with pytest.raises(ValueError, match="width_mm: expected one width > 0 mm"):
+            validate(["longitudinal"] * 3, [0.8] * 3, [4.0] * 3, [0.3] * 3, width_mm=bad, **base)
+    # a campaign's peak_width_mm reaches the rows, and a few-shot draw keeps each row's own
+    ds = synthetic_campaign(jax.random.PRNGKey(1), n_trials=4)
+    w = np.random.default_rng(0).uniform(12, 17, ds["prominence"].shape)
+    ds["peak_width_mm"] = (ds["prominence"].dims, w)
+    rows = from_campaign(ds)
+    lookup = {(str(a), float(k), float(d) if np.isfinite(d) else -1.0, float(f)): float(x)
+              for a, k, d, f, x in zip(
+                  np.broadcast_to(ds["direction"].values[:, None, None, None], w.shape).ravel(),
+                  np.broadcast_to(ds["stiffness"].values[None, :, None, None], w.shape).ravel(),
+                  np.broadcast_to(ds["depth_mm"].values[None, None, :, None], w.shape).ravel(),
+                  ds["prominence"].transpose(*ds["prominence"].dims).values.ravel(), w.ravel(),
+                  strict=True)}
+
+    def key(c, i):
+        d = c.depth_mm[i]
+        return (str(c.direction[i]), float(c.stiffness_nm_per_rad[i]),
+                float(d) if np.isfinite(d) else -1.0, float(c.prominence_n[i]))
+
+    assert all(rows.width_mm[i] == lookup[key(rows, i)] for i in range(len(rows)))
+    few = few_shot(ds, 12, jax.random.key(0))
+    assert all(few.width_mm[i] == lookup[key(few, i)] for i in range(len(few)))
+    assert from_campaign(ds.drop_vars("peak_width_mm")).width_mm is None
+
+
+def test_campaigns_and_the_rig_observation_carry_the_peak_width():
+    """The simulator's campaign keeps each sweep's width (the pipeline's) and its nodule's
+    true x (what the position offset is fitted on); the rig's observation gives the width
+    to the controller for a longitudinal sweep only."""
+    import jax
+
+    from hw.session_state import OBSERVATION_FIELDS, _logged_observation, observation
+    from jaxpalp.sim import campaign
+    from jaxpalp.sim.campaign import REGION_SPACING_MM
+    from jaxpalp.sim.campaign_io import CONDITIONS
+
+    ds = campaign(jax.random.key(0), n_trials=1, stiffnesses=(0.8,), conditions=("d4", "none"),
+                  progress=False).dataset
+    w = ds["peak_width_mm"].sel(condition="d4").values
+    assert ds["peak_width_mm"].attrs["units"] == "mm"
+    assert np.all(np.isfinite(w) & (w > 5) & (w < 40))
+    x = ds["nodule_x_mm"]
+    assert np.all(x.sel(condition="d4").values == REGION_SPACING_MM * (CONDITIONS.index("d4")
+                                                                      - 2))
+    assert np.all(np.isnan(x.sel(condition="none").values))
+
+    class F:
+        prominence, x_n, y_n, peak_width_mm = 0.4, 1.0, 2.0, 14.5
+
+    assert observation(F(), "longitudinal")[3] == 14.5
+    assert np.isnan(observation(F(), "lateral")[3])
+    assert OBSERVATION_FIELDS[3] == "peak_width_mm"
+    # a log written without widths replays with none
+    assert np.isnan(_logged_observation({"observation": {"prominence_n": 0.4, "x_mm": 1.0,
+                                                         "y_mm": None}})[3])
