@@ -18,12 +18,11 @@ Document: schema ``jaxpalp.position_offset`` v1 (docs/formats.md), in
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from jaxpalp.io import check_schema
+from .fit_info import block_of, check_axes, read_document, with_block
 
 SCHEMA = "jaxpalp.position_offset"
 SCHEMA_VERSION = 1
@@ -50,12 +49,7 @@ class PositionFit:
     meta: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        d = np.asarray(self.depths_mm, float)
-        k = np.asarray(self.stiffnesses, float)
-        for name, a in (("depths_mm", d), ("stiffnesses", k)):
-            if a.ndim != 1 or a.size < 1 or not np.all(np.isfinite(a)) or np.any(np.diff(a) <= 0):
-                raise ValueError(f"PositionFit.{name}: expected finite increasing values, got "
-                                 f"{a.tolist()}")
+        d, k = check_axes("PositionFit", self.depths_mm, self.stiffnesses)
         for name in ("x_offset_mm", "x_sd_mm"):
             v = np.asarray(getattr(self, name), float)
             if v.shape != (d.size, k.size) or not np.all(np.isfinite(v)):
@@ -89,38 +83,22 @@ def position_fit_from_dict(doc, where: str = "position offset") -> PositionFit:
         ValueError: naming ``where`` and the field, for another schema or version or a
             missing / malformed field.
     """
-    if not isinstance(doc, dict):
-        raise ValueError(f"{where}: expected a JSON object, got {type(doc).__name__}")
-    check_schema(doc, SCHEMA, SCHEMA_VERSION, where)
-    try:
+    def build(doc):
         return PositionFit(np.asarray(doc["depths_mm"], float),
                            np.asarray(doc["stiffnesses_nm_per_rad"], float),
                            np.asarray(doc["x_offset_mm"], float),
                            np.asarray(doc["x_sd_mm"], float), dict(doc.get("meta", {})))
-    except KeyError as e:
-        raise ValueError(f"{where}: missing field {e.args[0]!r}") from None
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{where}: {e}") from None
+
+    return read_document(doc, SCHEMA, SCHEMA_VERSION, where, build)
 
 
 def position_fit_of(model, where: str = "model") -> PositionFit | None:
     """The position offset a likelihood model carries in its ``fit_info``, or None."""
-    doc = (model.meta.get("fit_info") or {}).get(FIT_INFO_KEY)
-    return None if doc is None else position_fit_from_dict(
-        doc, f"{where}.fit_info.{FIT_INFO_KEY}")
+    return block_of(model, FIT_INFO_KEY, position_fit_from_dict, where)
 
 
 def with_position_fit(model, fit: PositionFit | None, how: str = ""):
     """The model with ``fit`` as its position offset (None: none), ``how`` recorded in the
     block's ``meta.provenance``."""
-    meta = dict(model.meta)
-    fi = dict(meta.get("fit_info") or {})
-    if fit is None:
-        fi.pop(FIT_INFO_KEY, None)
-    else:
-        doc = position_fit_to_dict(fit)
-        if how:
-            doc["meta"] = dict(doc["meta"], provenance=how)
-        fi[FIT_INFO_KEY] = doc
-    meta["fit_info"] = fi
-    return dataclasses.replace(model, meta=meta)
+    return with_block(model, FIT_INFO_KEY, None if fit is None else position_fit_to_dict(fit),
+                      how)

@@ -45,10 +45,11 @@ import numpyro
 import numpyro.distributions as dist
 from jax.scipy.special import logsumexp
 
-from jaxpalp.io import check_schema
 from jaxpalp.jsonio import read_json
 from jaxpalp.sensor import MixtureTable
 from jaxpalp.site import N_SITE_NODES, SiteEffect, on_grid, site_effect, site_nodes
+
+from .fit_info import block_of, read_document, with_block
 
 SCHEMA = "jaxpalp.site_effect"
 SCHEMA_VERSION = 1
@@ -171,10 +172,7 @@ def site_fit_from_dict(doc, where: str = "site effect") -> SiteFit:
         ValueError: naming ``where`` and the field, for another schema or version or a
             missing / malformed field.
     """
-    if not isinstance(doc, dict):
-        raise ValueError(f"{where}: expected a JSON object, got {type(doc).__name__}")
-    check_schema(doc, SCHEMA, SCHEMA_VERSION, where)
-    try:
+    def build(doc):
         depths = np.asarray([np.nan if v is None else float(v) for v in doc["depths_mm"]])
         return SiteFit(
             depths_mm=depths,
@@ -185,10 +183,8 @@ def site_fit_from_dict(doc, where: str = "site effect") -> SiteFit:
             direction=str(doc.get("direction", "longitudinal")),
             meta=dict(doc.get("meta", {})),
         )
-    except KeyError as e:
-        raise ValueError(f"{where}: missing field {e.args[0]!r}") from None
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{where}: {e}") from None
+
+    return read_document(doc, SCHEMA, SCHEMA_VERSION, where, build)
 
 
 def save_site_fit(fit: SiteFit, path: str | os.PathLike) -> None:
@@ -220,27 +216,14 @@ def site_fit_of(model, where: str = "model") -> SiteFit | None:
     Raises:
         ValueError: a malformed site-effect block (named ``where.fit_info.site_effect``).
     """
-    doc = (model.meta.get("fit_info") or {}).get(FIT_INFO_KEY)
-    return None if doc is None else site_fit_from_dict(doc, f"{where}.fit_info.{FIT_INFO_KEY}")
+    return block_of(model, FIT_INFO_KEY, site_fit_from_dict, where)
 
 
 def with_site_fit(model, fit: SiteFit | None, how: str = ""):
     """The model with ``fit`` as its site effect (``fit_info["site_effect"]``; None: none),
     ``how`` recorded in the block's ``meta.provenance`` (e.g. "fitted on the campaign's
     repeats", "carried from the source model")."""
-    import dataclasses
-
-    meta = dict(model.meta)
-    fi = dict(meta.get("fit_info") or {})
-    if fit is None:
-        fi.pop(FIT_INFO_KEY, None)
-    else:
-        doc = site_fit_to_dict(fit)
-        if how:
-            doc["meta"] = dict(doc["meta"], provenance=how)
-        fi[FIT_INFO_KEY] = doc
-    meta["fit_info"] = fi
-    return dataclasses.replace(model, meta=meta)
+    return with_block(model, FIT_INFO_KEY, None if fit is None else site_fit_to_dict(fit), how)
 
 
 def row_sigma(fit: SiteFit | None, direction, depth_mm) -> np.ndarray:

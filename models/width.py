@@ -24,7 +24,6 @@ Document: schema ``jaxpalp.peak_width`` v1 (docs/formats.md), in ``fit_info["pea
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 from dataclasses import dataclass, field
@@ -34,9 +33,10 @@ import numpy as np
 import numpyro
 import numpyro.distributions as dist
 
-from jaxpalp.io import check_schema
 from jaxpalp.jsonio import read_json
 from jaxpalp.width import WidthEffect
+
+from .fit_info import block_of, check_axes, read_document, with_block
 
 SCHEMA = "jaxpalp.peak_width"
 SCHEMA_VERSION = 1
@@ -96,12 +96,7 @@ class WidthFit:
     meta: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        d = np.asarray(self.depths_mm, float)
-        k = np.asarray(self.stiffnesses, float)
-        for name, a in (("depths_mm", d), ("stiffnesses", k)):
-            if a.ndim != 1 or a.size < 1 or not np.all(np.isfinite(a)) or np.any(np.diff(a) <= 0):
-                raise ValueError(f"WidthFit.{name}: expected finite increasing values, got "
-                                 f"{a.tolist()}")
+        d, k = check_axes("WidthFit", self.depths_mm, self.stiffnesses)
         m = np.asarray(self.mean, float)
         if m.shape != (d.size, k.size) or not np.all(np.isfinite(m)):
             raise ValueError(f"WidthFit.mean: expected finite values of shape "
@@ -171,19 +166,14 @@ def width_fit_from_dict(doc, where: str = "peak width") -> WidthFit:
         ValueError: naming ``where`` and the field, for another schema or version or a
             missing / malformed field.
     """
-    if not isinstance(doc, dict):
-        raise ValueError(f"{where}: expected a JSON object, got {type(doc).__name__}")
-    check_schema(doc, SCHEMA, SCHEMA_VERSION, where)
-    try:
+    def build(doc):
         return WidthFit(np.asarray(doc["depths_mm"], float),
                         np.asarray(doc["stiffnesses_nm_per_rad"], float),
                         np.asarray(doc["mean_log_mm"], float), float(doc["gamma"]),
                         float(doc["line_sd"]), np.asarray(doc["within_sd"], float),
                         dict(doc.get("meta", {})))
-    except KeyError as e:
-        raise ValueError(f"{where}: missing field {e.args[0]!r}") from None
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{where}: {e}") from None
+
+    return read_document(doc, SCHEMA, SCHEMA_VERSION, where, build)
 
 
 def save_width_fit(fit: WidthFit, path: str | os.PathLike) -> None:
@@ -204,21 +194,10 @@ def width_fit_of(model, where: str = "model") -> WidthFit | None:
     Raises:
         ValueError: a malformed block (named ``where.fit_info.peak_width``).
     """
-    doc = (model.meta.get("fit_info") or {}).get(FIT_INFO_KEY)
-    return None if doc is None else width_fit_from_dict(doc, f"{where}.fit_info.{FIT_INFO_KEY}")
+    return block_of(model, FIT_INFO_KEY, width_fit_from_dict, where)
 
 
 def with_width_fit(model, fit: WidthFit | None, how: str = ""):
     """The model with ``fit`` as its peak-width term (None: none), ``how`` recorded in the
     block's ``meta.provenance``."""
-    meta = dict(model.meta)
-    fi = dict(meta.get("fit_info") or {})
-    if fit is None:
-        fi.pop(FIT_INFO_KEY, None)
-    else:
-        doc = width_fit_to_dict(fit)
-        if how:
-            doc["meta"] = dict(doc["meta"], provenance=how)
-        fi[FIT_INFO_KEY] = doc
-    meta["fit_info"] = fi
-    return dataclasses.replace(model, meta=meta)
+    return with_block(model, FIT_INFO_KEY, None if fit is None else width_fit_to_dict(fit), how)

@@ -106,7 +106,7 @@ TRACE_DESIGN_TEXT = {
 
 def _trace_overall(designs: dict) -> list[str]:
     rows = ["| design | policy | detection | false pos. | depth RMSE mm | worst mm | "
-            "50 % cov. | 90 % cov. | (x, y) RMSE mm | localised | sweeps med (min-max) |",
+            "50 % cov. | 90 % cov. | x / y / (x, y) RMSE mm | localised | sweeps med (min-max) |",
             "|" + " --- |" * 11]
     for design, by_rule in designs.items():
         for rule, summ in by_rule.items():
@@ -115,9 +115,16 @@ def _trace_overall(designs: dict) -> list[str]:
                 f"| {design} | {rule} | {_fmt(v.get('detection_rate'))} | "
                 f"{_fmt(v.get('false_positive_rate'))} | {_fmt(v.get('depth_rmse_mm'))} | "
                 f"{_fmt(v.get('depth_max_abs_error_mm'))} | {_fmt(v.get('coverage_50'))} | "
-                f"{_fmt(v.get('coverage_90'))} | {_fmt(v.get('xy_rmse_mm'))} | "
+                f"{_fmt(v.get('coverage_90'))} | {_xy_cell(v)} | "
                 f"{_fmt(v.get('localised_rate'))} | {_sweeps_cell(v)} |")
     return rows
+
+
+def _xy_cell(v: dict) -> str:
+    """x / y / (x, y) RMSE (the (x, y) one alone in results without the parts)."""
+    if "x_rmse_mm" not in v:
+        return _fmt(v.get("xy_rmse_mm"))
+    return " / ".join(_fmt(v.get(k)) for k in ("x_rmse_mm", "y_rmse_mm", "xy_rmse_mm"))
 
 
 def _trace_bins(design: str, by_rule: dict) -> list[str]:
@@ -157,8 +164,10 @@ def trace_markdown(trace: dict) -> str:
              "error and the coverage of the central 50 % / 90 % credible intervals of the "
              "final P(d) (each grid depth's mass uniform over its +-0.1 mm cell) are over the "
              "detected episodes. A policy named '<rule>+site' marginalises the site effect of "
-             "the longitudinal sweeps (jaxpalp.site); the others treat every sweep's "
-             "likelihood as independent (the paper's).", ""]
+             "the longitudinal sweeps (jaxpalp.site); '+site+width' adds the model's peak-"
+             "width term (jaxpalp.width), '+site+width+x' its longitudinal x offset "
+             "(models.position); the others treat every sweep's likelihood as independent "
+             "(the paper's).", ""]
     zero = trace.get("longitudinal_zero_along_mm", 0.0)
     if zero:
         lines[-1:-1] = [f"Longitudinal sweeps detect their zero indentation {zero:g} mm along "
