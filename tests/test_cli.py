@@ -267,6 +267,9 @@ def test_report_markdown_of_trace_and_tradeoff_sections():
     assert "| uniform | eig | 1.000 | 0.000 | 0.250 | – | 0.500 | 0.875 | 1.500 |" in md_u
     assert "| [3, 4) mm | eig | 4 | 1.000 | 0.400 | 0.700 | 0.250 | 0.750 |" in md_u
     assert "[4, 5)" not in md_u and "| [0.9, 1.0] | eig | 5 | 0.990 | 0.800 |" in md_u
+    parts = {"overall": {**s["overall"], "x_rmse_mm": 0.3, "y_rmse_mm": 1.47}}
+    assert "| 0.300 / 1.470 / 1.500 |" in trace_markdown(
+        {"episodes_per_case": 2, "designs": {"uniform": {"eig": parts}}})
     results = {"meta": {"date": "2020-01-01", "machine": "m", "episodes_per_case": 2,
                         "test_seed": 1, "train_seed": 0, "thresholds": [0.8, 0.7, 0.02],
                         "model": "x"},

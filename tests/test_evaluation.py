@@ -44,6 +44,7 @@ def test_summarise_against_hand_computation():
     assert abs(o["depth_max_abs_error_mm"] - 0.4) < 1e-12
     assert o["detection_rate"] == 2 / 3 and o["sweeps_median"] == 3
     assert abs(c2["xy_rmse_mm"] - np.sqrt(2.0)) < 1e-12 and c2["localised_rate"] == 0.5
+    assert c2["x_rmse_mm"] == c2["y_rmse_mm"] == 1.0  # one localised episode, 1 mm off each
 
 
 def _piecewise_uniform_draws(rng, p, edges, n):
