@@ -44,7 +44,8 @@ DEPTHS = np.round(np.arange(2.0, 8.0001, 0.2), 1)
 MATCH_MM = 5.0
 DEPTH_TEXT = {
     "palpation": "the depth phase (jaxpalp.survey.depth: palpate's controller, the shipped "
-                 "mixture model with its site effect, rule eig, 120 mm longitudinal sweeps "
+                 "mixture model with its site effect, peak-width term and x offset, rule eig, "
+                 "120 mm longitudinal sweeps "
                  "through the centre with the zero found over the nodule) for every method",
     "area": "the survey's area belief (offset likelihood); the baselines' Algorithm 1 with "
             "the offset likelihood at u = 0",

@@ -4,8 +4,9 @@ on lines through the nodule's centre.
 The area belief (:mod:`jaxpalp.survey.belief`) finds the nodules and their positions; the
 depth of each is measured as ``jaxpalp palpate`` measures one, with a
 :class:`jaxpalp.controller.Controller` (with the shipped model: the fitted mixture
-likelihood of longitudinal sweeps, its site effect, :mod:`jaxpalp.site`, and the "eig"
-stiffness rule; built by ``jaxpalp.cli.tables.survey_depth_controller``):
+likelihood of longitudinal sweeps, its site effect, :mod:`jaxpalp.site`, its peak-width
+term, :mod:`jaxpalp.width`, its x offset, :mod:`models.position`, and the "eig" stiffness
+rule; built by ``jaxpalp.cli.tables.survey_depth_controller``):
 
 1. *Localisation* (the survey only; a baseline's detection is a lateral peak already):
    one lateral survey line through the estimate, its tip edge at the estimate's x plus
