@@ -70,8 +70,10 @@ def fit_width(width_mm, prominence, depths_mm, stiffnesses, *, seed: int = 0,
     ``stiffnesses``: the levels, (n_stiffness,)).
 
     Returns:
-        A :class:`models.width.WidthFit` (posterior means; meta with the design and the
-        sampler's diagnostics).
+        A :class:`models.width.WidthFit`: posterior means, and as its line sd
+        sqrt(E[tau^2] + the mean curve's posterior variance, averaged over the cells): the
+        curve's uncertainty is shared by every sweep of a session, as the line's residual
+        is (meta: the design, the sampler's diagnostics, both parts).
     """
     log_w, valid, cond, delta, depths = line_arrays(width_mm, prominence, depths_mm)
     ks = np.asarray(stiffnesses, float)
@@ -86,10 +88,17 @@ def fit_width(width_mm, prominence, depths_mm, stiffnesses, *, seed: int = 0,
     mcmc = nuts_sampler(model, nuts, progress=progress)
     res = run_nuts(mcmc, (log_w, valid, cond, delta), jax.random.PRNGKey(seed),
                    sites=("mean", "gamma", "line_sd", "within_sd"))
-    post = {k: v.reshape((-1,) + v.shape[2:]).mean(0) for k, v in res.draws.items()}
+    flat = {k: v.reshape((-1,) + v.shape[2:]) for k, v in res.draws.items()}
+    post = {k: v.mean(0) for k, v in flat.items()}
+    # the mean curve's posterior uncertainty is shared by every sweep of a session, as the
+    # line's residual is: it widens the line sd (a few lines calibrate the curve loosely)
+    mean_var = float(np.mean(flat["mean"].var(0)))
+    line_sd = float(np.sqrt(np.mean(flat["line_sd"] ** 2) + mean_var))
     meta = {"design": {"n_lines": int(log_w.shape[0]), "n_repeats": int(log_w.shape[2])},
-            "sweeps": int(valid.sum()), "sampler": "nuts", **res.info}
-    return WidthFit(depths, ks, post["mean"], float(post["gamma"]), float(post["line_sd"]),
+            "sweeps": int(valid.sum()), "sampler": "nuts",
+            "line_sd_posterior_mean": float(post["line_sd"]),
+            "mean_posterior_sd": float(np.sqrt(mean_var)), **res.info}
+    return WidthFit(depths, ks, post["mean"], float(post["gamma"]), line_sd,
                     post["within_sd"], meta)
 
 

@@ -241,6 +241,9 @@ def test_fit_width_recovers_known_parameters():
     np.testing.assert_allclose(fit.within_sd, true.within_sd, rtol=0.3)
     np.testing.assert_allclose(fit.mean, true.mean, atol=0.02)
     assert fit.meta["design"] == {"n_lines": 24, "n_repeats": 4}
+    # the curve's posterior uncertainty widens the line sd
+    assert fit.line_sd > fit.meta["line_sd_posterior_mean"] > 0
+    assert fit.line_sd > fit.meta["mean_posterior_sd"] > 0
     with pytest.raises(ValueError, match="expected at least 2 lines"):
         fit_width(np.full_like(w, np.nan), f, depths, true.stiffnesses)
     with pytest.raises(ValueError, match="width_mm, prominence, depths_mm"):
@@ -280,7 +283,9 @@ def test_cli_fit_stores_the_peak_width_and_palpate_uses_it(tmp_path, capsys, mon
     ds.to_netcdf(camp, engine="h5netcdf")
     out = tmp_path / "lab.nc"
     assert main(["fit", str(camp), "--out", str(out), "--steps", "100"]) == 0
-    assert "peak width (longitudinal): 8 lines" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "peak width (longitudinal): 8 lines" in text
+    assert "warning: 2 lines per condition" in text  # a small campaign is said to be one
     fit = width_fit_of(read_netcdf(out))
     assert fit is not None and "jaxpalp fit" in fit.meta["provenance"]
     tables = load_tables(model_path=str(out))

@@ -112,6 +112,16 @@ NO_SITE_EFFECT = ("no site effect fitted: the calibration has no repeated longit
                   "palpate --model will treat repeated sweeps of one line as independent")
 
 
+#: Fewer lines per condition than this, and ``fit`` warns that the site effect and the
+#: peak-width term are loosely determined.
+FEW_SITES = 4
+#: What ``fit`` says then (or when the width fit had divergences).
+FEW_LINES = ("warning: {n} lines per condition determine the site effect and the peak-width "
+             "curve loosely (or the sampler diverged): measured on the simulator, a sites:2,2 "
+             "campaign's model read nodules between the calibrated depths 0.3-0.5 mm shallow "
+             "with 90 % intervals that missed them; calibrate more lines (sites:5,5)")
+
+
 def campaign_zero(path) -> str:
     """Where the longitudinal sweeps of the calibration at ``path`` found their zero
     (``jaxpalp.grid.ZERO_POINTS``; the campaign's ``longitudinal_zero`` attribute, which
@@ -173,6 +183,8 @@ def _with_site_effect(model, args):
                  f"share of the site factor {width.gamma:.3f}, line sd {width.line_sd:.4f}, "
                  f"within sd {float(np.max(width.within_sd)):.4f} of log W "
                  f"({width.meta.get('divergences', 0)} divergences)")
+        if design["n_sites"] < FEW_SITES or width.meta.get("divergences", 0):
+            line += "\n" + FEW_LINES.format(n=design["n_sites"])
     return with_width_fit(with_site_fit(model, fit, how), width, how), line
 
 
