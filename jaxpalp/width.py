@@ -20,9 +20,9 @@ a Gaussian sequence whose predictive after n sweeps is
                                                        S = sum_i r_i / omega_i^2,
 
 and the belief carries S per (cell, node) and the scalar L (``Belief.width_sum``,
-``Belief.width_precision``). The width informs the depth only: its likelihood under "no
+``Belief.width_precision``). The width is a depth measurement: its likelihood under "no
 nodule" is its predictive under "nodule" (the belief's own mixture over cells and nodes),
-so P(N) moves with F as the paper's belief does.
+so a width does not by itself move P(N).
 """
 
 from __future__ import annotations
