@@ -84,9 +84,9 @@ class ControllerState(NamedTuple):
 
     A state is the argument and the result of the rig loop's one jitted step, whose cost
     on the host is per array (leaf); so the scalars and the per-sweep record are packed
-    (eight leaves, a site effect's included; a width model's statistics add two). Read them through the properties:
-    ``info_gain``, ``x``, ``y``, ``localised``, ``sweeps``, ``n_rejected`` and
-    ``history`` (a :class:`History`), which work on batched states too.
+    (eight leaves, a site effect's included; a width model's statistics add two). Read
+    them through the properties: ``info_gain``, ``x``, ``y``, ``localised``, ``sweeps``,
+    ``n_rejected`` and ``history`` (a :class:`History`), which work on batched states too.
 
     Attributes:
         belief: P(N) (log-odds), P(d) (log) and P(z | cell) (log).
