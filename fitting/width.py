@@ -8,6 +8,8 @@ The campaign is the site effect's (``jaxpalp calibrate --protocol sites:S,R``, o
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import numpy as np
 
@@ -111,9 +113,8 @@ def fit_campaign_width(ds, *, seed: int = 0, nuts: NUTSConfig = SITE_NUTS,
     if w is None or f is None or not np.isfinite(w[0]).any():
         return None
     fit = fit_width(w[0], f[0], w[1], w[2], seed=seed, nuts=nuts, progress=progress)
-    meta = dict(fit.meta, campaign=str(ds.attrs.get("design", "")))
-    return WidthFit(fit.depths_mm, fit.stiffnesses, fit.mean, fit.gamma, fit.line_sd,
-                    fit.within_sd, meta)
+    return dataclasses.replace(fit, meta=dict(fit.meta, campaign=str(ds.attrs.get("design",
+                                                                                   ""))))
 
 
 #: Prior sd of the transfer's tissue shift of the mean log W (its level, and its slope over

@@ -261,7 +261,7 @@ def test_cli_fit_stores_the_peak_width_and_palpate_uses_it(tmp_path, capsys, mon
     from fitting.config import SITE_NUTS
     from fitting.data import synthetic_campaign
     from jaxpalp.cli import main
-    from jaxpalp.cli.tables import controller_site_width, load_tables
+    from jaxpalp.cli.tables import controller_terms, load_tables
     from models.fitted import read_netcdf
 
     quick = SITE_NUTS.replace(num_warmup=40, num_samples=40)
@@ -289,10 +289,12 @@ def test_cli_fit_stores_the_peak_width_and_palpate_uses_it(tmp_path, capsys, mon
     fit = width_fit_of(read_netcdf(out))
     assert fit is not None and "jaxpalp fit" in fit.meta["provenance"]
     tables = load_tables(model_path=str(out))
-    site, width = controller_site_width("default", tables)
+    terms = controller_terms("default", tables)
+    site, width = terms["site"], terms["width"]
     assert site is not None and isinstance(width, WidthEffect)
     assert np.asarray(width.loc).shape == (tables.grid.n_stiffness, tables.grid.n_depth + 1)
-    assert controller_site_width("none", tables) == (None, None)
+    none = controller_terms("none", tables)
+    assert (none["site"], none["width"]) == (None, None)
     ctrl = Controller(tables.grid, tables.tables["lateral"], tables.tables["longitudinal"],
                       site=site, width=width)
     st = ctrl.observe(ctrl.init(), Action(jnp.int32(1), jnp.int32(0)), 0.4, width=14.0)
@@ -304,7 +306,7 @@ def test_cli_fit_stores_the_peak_width_and_palpate_uses_it(tmp_path, capsys, mon
     assert main(["fit", str(camp2), "--out", str(out2), "--steps", "100"]) == 0
     assert "no peak-width term fitted" in capsys.readouterr().out
     assert width_fit_of(read_netcdf(out2)) is None
-    assert controller_site_width("default", load_tables(model_path=str(out2)))[1] is None
+    assert controller_terms("default", load_tables(model_path=str(out2)))["width"] is None
 
 
 def test_transfer_width_recovers_a_tissue_shift_and_widens_the_line_sd():

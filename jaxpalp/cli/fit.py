@@ -82,10 +82,14 @@ def run(args) -> int:
     zero = campaign_zero(args.calibration)
     if zero != "start":  # palpate --longitudinal-zero auto takes it from the model file
         model.meta["fit_info"] = {**model.meta.get("fit_info", {}), "longitudinal_zero": zero}
-    site_note = None
-    if getattr(args, "site_effect", "auto") != "none":
-        model, site_note = _with_site_effect(model, args)
-    model, position_note = _with_position(model, args)
+    site_note = position_note = None
+    ds = _campaign(args.calibration)  # None for a CSV: no lines, no nodule positions
+    if ds is None:
+        site_note = NO_SITE_EFFECT if getattr(args, "site_effect", "auto") != "none" else None
+    else:
+        if getattr(args, "site_effect", "auto") != "none":
+            model, site_note = _with_site_effect(model, ds, args)
+        model, position_note = _with_position(model, ds, args)
     persist.save(model, args.out)
     score = diagnostics.mean_log_predictive_density(model, cal)
     for d, fit in model.fits.items():
@@ -147,23 +151,28 @@ def campaign_zero(path) -> str:
     return zero
 
 
-def _with_site_effect(model, args):
-    """The model with the site effect of the campaign's repeats, and a line saying what was
-    fitted (or why nothing was)."""
+def _campaign(path):
+    """The campaign Dataset of a netCDF calibration, loaded once (None for a CSV)."""
     from pathlib import Path
 
-    import numpy as np
     import xarray as xr
+
+    if Path(path).suffix.lower() not in (".nc", ".nc4", ".h5"):
+        return None
+    with xr.open_dataset(path, engine="h5netcdf") as ds:
+        return ds.load()
+
+
+def _with_site_effect(model, ds, args):
+    """The model with the site effect and the peak-width term of the campaign's repeats,
+    and a line saying what was fitted (or why nothing was)."""
+    import numpy as np
 
     from fitting.site import fit_campaign_site_effect
     from fitting.width import fit_campaign_width
     from models.site import with_site_fit
     from models.width import with_width_fit
 
-    if Path(args.calibration).suffix.lower() not in (".nc", ".nc4", ".h5"):
-        return model, NO_SITE_EFFECT
-    with xr.open_dataset(args.calibration, engine="h5netcdf") as ds:
-        ds = ds.load()
     fit = fit_campaign_site_effect(ds, seed=args.seed)
     if fit is None:
         return model, NO_SITE_EFFECT
@@ -188,21 +197,15 @@ def _with_site_effect(model, args):
     return with_width_fit(with_site_fit(model, fit, how), width, how), line
 
 
-def _with_position(model, args):
+def _with_position(model, ds, args):
     """The model with the longitudinal peak's x offset of a campaign whose nodule
     positions are known (``nodule_x_mm``, ``fitting.position``), and a line saying so."""
-    from pathlib import Path
-
     import numpy as np
-    import xarray as xr
 
     from fitting.position import fit_campaign_position
     from models.position import with_position_fit
 
-    if Path(args.calibration).suffix.lower() not in (".nc", ".nc4", ".h5"):
-        return model, None
-    with xr.open_dataset(args.calibration, engine="h5netcdf") as ds:
-        fit = fit_campaign_position(ds.load())
+    fit = fit_campaign_position(ds)
     if fit is None:
         return model, ("no position offset fitted: the campaign has no nodule_x_mm (its "
                        "sweeps' nodule positions) or too few longitudinal sweeps")

@@ -112,65 +112,60 @@ def site_fit(choice: str, shipped_model: bool, zero: str = "start",
 def controller_site(choice: str, tables: Tables, zero: str = "start"):
     """The controller's ``site`` (``jaxpalp.site.SiteEffect`` or None) of a ``--site-effect``
     choice for the loaded tables (:func:`site_fit`)."""
-    return controller_site_width(choice, tables, zero)[0]
+    fit = site_fit(choice, tables.source.get("source") == "models.default_tables",
+                   tables.source.get("zero", zero), tables.source.get("path"))
+    return None if fit is None else _site_effect(fit, tables)
 
 
-def controller_site_width(choice: str, tables: Tables, zero: str = "start"):
-    """The controller's ``site`` and ``width`` of a ``--site-effect`` choice for the
-    loaded tables: the site effect as :func:`controller_site`, and with it, where the site
-    effect is the tables' own ("default"), the peak-width term that belongs to them
-    (``jaxpalp.width.WidthEffect``): the shipped one with the shipped model, a ``--model``
-    file's own (``jaxpalp fit`` on a ``sites:S,R`` campaign with peak widths); else None."""
-    shipped = tables.source.get("source") == "models.default_tables"
-    zero = tables.source.get("zero", zero)
-    fit = site_fit(choice, shipped, zero, tables.source.get("path"))
-    if fit is None:
-        return None, None
+def _site_effect(fit, tables: Tables):
     g = tables.grid
-    site = fit.site_effect(tables.tables["longitudinal"], g.depths, g.stiffnesses)
-    if choice != "default":
-        return site, None
-    wf = own_width_fit(tables, zero)
-    return site, None if wf is None else wf.width_effect(fit.sigma_on(g.depths), g.depths,
-                                                         g.stiffnesses)
+    return fit.site_effect(tables.tables["longitudinal"], g.depths, g.stiffnesses)
 
 
 def controller_terms(choice: str, tables: Tables, zero: str = "start") -> dict:
-    """The controller's keyword arguments that belong to the loaded tables: ``site`` and
-    ``width`` (:func:`controller_site_width` of the ``--site-effect`` choice) and
-    ``x_offset``, the longitudinal peak's offset of the model's own position fit
-    (``models.position``; the shipped one with the shipped model), None without one."""
-    site, width = controller_site_width(choice, tables, zero)
-    pf = own_model_block(tables, zero, "position")
-    g = tables.grid
-    return {"site": site, "width": width,
-            "x_offset": None if pf is None else pf.offset_on(g.depths, g.stiffnesses)}
+    """The controller's keyword arguments that belong to the loaded tables:
 
+    - ``site``: the site effect of the ``--site-effect`` choice (:func:`site_fit`);
+    - ``width``: with the tables' own site effect ("default"), the peak-width term that
+      belongs to them (``jaxpalp.width.WidthEffect``: the shipped one with the shipped
+      model, a ``--model`` file's own from ``jaxpalp fit`` on a ``sites:S,R`` campaign
+      with peak widths); else None;
+    - ``x_offset``: the longitudinal peak's offset of the model's position fit
+      (``models.position``; the shipped one with the shipped model), None without one.
 
-def own_width_fit(tables: Tables, zero: str = "start"):
-    """The peak-width term (``models.width.WidthFit``) that belongs to the loaded tables:
-    the shipped one of the zero reference with the shipped model, a model file's own, or
-    None."""
-    return own_model_block(tables, zero, "peak_width")
-
-
-def own_model_block(tables: Tables, zero: str, block: str):
-    """A ``fit_info`` block of the model the tables come from: "peak_width"
-    (``models.width.width_fit_of``) or "position" (``models.position.position_fit_of``),
-    of a model file or of the shipped model of the zero reference; None for other tables
-    or a model without it."""
-    import models
+    The model file (or the shipped model) is read once for both of its blocks.
+    """
     from models.position import position_fit_of
     from models.width import width_fit_of
 
-    read = {"peak_width": width_fit_of, "position": position_fit_of}[block]
+    shipped = tables.source.get("source") == "models.default_tables"
+    zero = tables.source.get("zero", zero)
+    fit = site_fit(choice, shipped, zero, tables.source.get("path"))
+    model, where = _own_model(tables, zero)
+    g = tables.grid
+    site = width = x_offset = None
+    if model is not None:
+        pf = position_fit_of(model, where)
+        x_offset = None if pf is None else pf.offset_on(g.depths, g.stiffnesses)
+    if fit is not None:
+        site = _site_effect(fit, tables)
+        wf = width_fit_of(model, where) if model is not None and choice == "default" else None
+        if wf is not None:
+            width = wf.width_effect(fit.sigma_on(g.depths), g.depths, g.stiffnesses)
+    return {"site": site, "width": width, "x_offset": x_offset}
+
+
+def _own_model(tables: Tables, zero: str):
+    """(the fitted model the tables come from, its name): a model file's, the shipped one
+    of the zero reference, or (None, "") for other tables."""
+    import models
+
     path = tables.source.get("path")
     if path is not None:
-        return read(models.read_netcdf(path), path)
+        return models.read_netcdf(path), path
     if tables.source.get("source") == "models.default_tables":
-        zero = tables.source.get("zero", zero)
-        return read(models.load_default(zero), models.SHIPPED[zero][0])
-    return None
+        return models.load_default(zero), models.SHIPPED[zero][0]
+    return None, ""
 
 
 #: ``--longitudinal-zero auto``: the measured best protocol where the model was calibrated
