@@ -131,6 +131,8 @@ def test_records_read_back_equal_the_log(logs, short):
         assert m.x_n_mm == r["observation"]["x_mm"]
         y = r["observation"]["y_mm"]
         assert np.isnan(m.y_n_mm) if y is None else m.y_n_mm == y
+        w = r["observation"].get("peak_width_mm")
+        assert np.isnan(m.peak_width_mm) if w is None else m.peak_width_mm == w
         assert m.recording_file == r["recording"]["file"]
         assert m.recording_sha256 == r["recording"]["sha256"]
     beliefs = [r for r in records if r["type"] == "belief"]
@@ -266,6 +268,8 @@ def test_abort_result_and_calibration_logs(logs, short, tmp_path):
     assert [json.loads(m.record_json) for _, _, m in cal["/jaxpalp/sweep"]] == want
     np.testing.assert_array_equal([m.prominence_n for _, _, m in cal["/jaxpalp/sweep"]],
                                   [r["features"]["prominence"] for r in want])
+    np.testing.assert_array_equal([m.peak_width_mm for _, _, m in cal["/jaxpalp/sweep"]],
+                                  [r["features"].get("peak_width_mm", np.nan) for r in want])
     assert "/jaxpalp/estimate" not in cal
     f, _ = _raw_f64(cal["/jaxpalp/force"], 44)
     np.testing.assert_array_equal(np.sort(f), np.sort(np.concatenate(

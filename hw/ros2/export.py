@@ -109,16 +109,18 @@ def sweep_msg(r: dict, ns: int) -> dict:
     if "observation" in r:  # a session: the controller's observation (y None when lateral
         obs = r["observation"] or {}  # sweeps have not measured it)
         prom, x, y = obs.get("prominence_n"), obs.get("x_mm"), obs.get("y_mm")
+        width = obs.get("peak_width_mm")
     else:  # a calibration sweep: its features
         feat = r.get("features") or {}
         prom = feat.get("prominence")
         x, y = feat.get("x_n_mm", feat.get("x_n")), feat.get("y_n_mm", feat.get("y_n"))
+        width = feat.get("peak_width_mm")
     rec = r.get("recording") or {}
     return {"header": _header(ns), "sequence": int(r["sequence"]),
             "command": cmd.to_dict(),
             "end_mm": list(cmd.end_mm), "zero_mm": _f(r.get("zero_mm")),
             "prominence_n": _f(prom), "x_n_mm": _f(x), "y_n_mm": _f(y),
-            "recording_file": str(rec.get("file") or ""),
+            "peak_width_mm": _f(width), "recording_file": str(rec.get("file") or ""),
             "recording_sha256": str(rec.get("sha256") or ""), "record_json": _record_json(r)}
 
 

@@ -8,6 +8,7 @@ float64 zero_mm                  # height of the detected 0 mm indentation (mm)
 float64 prominence_n             # force peak prominence F (N), the controller's observation
 float64 x_n_mm                   # nodule x from the tactile map at the peak (mm)
 float64 y_n_mm                   # nodule y: probe y at the peak (mm)
+float64 peak_width_mm            # peak's full width at half prominence (mm)
 string recording_file            # sweeps/sweep_NNNN.nc in the log directory
 string recording_sha256
 string record_json               # the record verbatim (JSON, without its crc32)
