@@ -8,8 +8,9 @@ The tissue: a softer, thicker silicone than the simulator's Ecoflex (shear modul
   gives), ``fit_svi`` on all of it and the site effect from its repeats
   (``fitting.site.fit_campaign_site_effect``), as ``jaxpalp fit`` does;
 - **transfer from 25 sweeps**: the few-shot design's 25 labelled sweeps (``few_shot``) of
-  a campaign whose sweeps of one condition all run along one line (as a few-shot plan
-  puts them: each condition's sweeps share that line's error), transferred from the
+  a campaign whose longitudinal sweeps of one condition all run along one line and whose
+  lateral ones take the paper's five shifts in turn (as a few-shot plan puts them: each
+  condition's longitudinal sweeps share that line's error), transferred from the
   shipped model (``fitting.transfer.transfer``), which carries its site effect and, with
   it, integrates one site factor per line in the fit ("+lines"); "plain" is the transfer
   without either (every sweep independent).
@@ -46,10 +47,10 @@ from pathlib import Path
 import numpy as np
 
 SIZES = {
-    "small": dict(stiffnesses=(0.68, 0.80, 0.94), sites=2, repeats=3, few_trials=3,
+    "small": dict(stiffnesses=(0.68, 0.80, 0.94), sites=2, repeats=3, few_trials=10,
                   n_few=25, transfers=1, episodes=16, chunk=16),
     "full": dict(stiffnesses=(0.65, 0.68, 0.74, 0.80, 0.87, 0.94), sites=5, repeats=5,
-                 few_trials=4, n_few=25, transfers=1, episodes=320, chunk=64),
+                 few_trials=25, n_few=25, transfers=1, episodes=320, chunk=64),
 }
 #: The target tissue (``jaxpalp.sim.ecoflex_phantom`` overrides).
 TISSUE = {"shear_modulus_kpa": round(0.75 * 12.605, 3), "thickness_mm": 28.0}
@@ -249,8 +250,8 @@ def write(results: dict, meta: dict, out: Path) -> None:
         f"Tissue: shear modulus {TISSUE['shear_modulus_kpa']} kPa (0.75 x Ecoflex), "
         f"{TISSUE['thickness_mm']:g} mm layer. Stiffness levels {list(meta['stiffnesses'])}. "
         f"Full refit: sites:{meta['sites']},{meta['repeats']} campaign. Transfer: "
-        f"{meta['n_few']} labelled sweeps, each condition along one line, from the shipped "
-        f"model. Closed loop: {meta['episodes']} nodule episodes per row at fresh sites, "
+        f"{meta['n_few']} labelled sweeps (longitudinal: each condition along one line; "
+        f"lateral: the paper's shifts in turn), from the shipped model. Closed loop: {meta['episodes']} nodule episodes per row at fresh sites, "
         f"depths uniform in [2, 8] mm, zero {ZERO_TEXT[meta.get('zero', 'start')]}, "
         f"{meta.get('rule', 'min_variance').replace('_', '-')} rule. "
         "+site: the model's own site effect in the belief; +site+width: with the model's "

@@ -176,9 +176,11 @@ def test_plan_from_cells_round_trip_and_bad_cells(tmp_path):
     got = sorted((s.direction, s.condition, s.stiffness, s.trial) for s in plan.sweeps)
     assert got == sorted([("lateral", "d2", 0.65, 0), ("lateral", "d2", 0.65, 1),
                           ("longitudinal", "none", 0.94, 0), ("longitudinal", "d8", 0.65, 0)])
-    # the repeats share their sweep line; the order is the seeded permutation of any plan
-    lat = [s for s in plan.sweeps if s.direction == "lateral"]
-    assert lat[0].start_mm == lat[1].start_mm and lat[0].target == lat[1].target
+    # a condition's lateral sweeps take the paper's shifts in turn (5 mm apart in x, the
+    # same target); the order is the seeded permutation of any plan
+    lat = sorted((s for s in plan.sweeps if s.direction == "lateral"), key=lambda s: s.trial)
+    assert lat[0].target == lat[1].target and lat[0].start_mm[1] == lat[1].start_mm[1]
+    assert lat[1].start_mm[0] - lat[0].start_mm[0] == 5.0
     assert plan_from_cells(m, cells, seed=3).design == "cells:4"
     plan.save(tmp_path / "p.json")
     back = load_plan(tmp_path / "p.json")

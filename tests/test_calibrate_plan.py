@@ -82,6 +82,28 @@ def test_few_shot_stratifies_stiffness_over_the_range_in_both_directions():
         assert max(conds.values()) - min(conds.values()) <= 1
 
 
+def test_sparse_plans_cycle_a_conditions_lateral_sweeps_over_the_shifts():
+    # the lateral prominence depends on where the nodule lies under the palm: a few-shot
+    # plan samples the paper's shifts, its longitudinal sweeps of a condition one line
+    from jaxpalp.lab.calibration_design import plan_from_cells
+
+    targets = MAP.targets()
+    for p in (make_plan(MAP, "few-shot:50", seed=1),
+              plan_from_cells(MAP, [("lateral", "d4", 0.68)] * 7
+                              + [("longitudinal", "d4", 0.8)] * 3)):
+        for c in {s.condition for s in p.sweeps}:
+            lat = sorted((s for s in p.sweeps if s.direction == "lateral"
+                          and s.condition == c), key=lambda s: (s.trial, s.stiffness))
+            shifts = [(s.target, s.start_mm[0] - targets[s.target][0]) for s in lat]
+            assert len(set(shifts)) == min(5, len(lat))  # distinct lines first
+            assert {v for _, v in shifts} <= {0.0, 5.0, 10.0, 15.0, 20.0}
+            lon = {s.start_mm for s in p.sweeps if s.direction == "longitudinal"
+                   and s.condition == c}
+            assert len(lon) <= 1
+        for s in p.sweeps:
+            check_command(SweepCommand.from_dict(s.command_dict()), DEFAULT_SAFETY)
+
+
 def test_sites_design_spreads_longitudinal_lines_over_the_nodule():
     p = make_plan(MAP, "sites:3,4", stiffnesses=[0.68, 0.8])
     assert len(p) == 2 * 2 * 5 * 12 and p.n_trials == 12

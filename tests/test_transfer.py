@@ -353,6 +353,24 @@ def test_few_shot_sampling_is_stratified(source_ds):
         T.few_shot(source_ds, 0, jax.random.PRNGKey(0))
 
 
+def test_few_shot_lateral_sweeps_take_the_shifts_in_turn():
+    # the lateral prominence depends on the shift: mark each trial's F with its shift
+    ds = synthetic_campaign(jax.random.PRNGKey(4), n_trials=25)
+    t = np.arange(25)
+    ds = ds.assign(shift_mm=(("direction", "trial"), np.stack([5.0 * (t // 5), 0 * t])))
+    p = ds["prominence"].transpose("direction", "stiffness", "condition", "trial").values.copy()
+    p[0] = 1.0 + ds["shift_mm"].values[0] / 100.0
+    ds["prominence"] = (("direction", "stiffness", "condition", "trial"), p)
+    for draw in (lambda k: T.few_shot(ds, 26, k),
+                 lambda k: T.few_shot_cells(ds, [("lateral", "d4", 0.8)] * 6, k)):
+        cal = draw(jax.random.PRNGKey(1)).where_direction("lateral")
+        got = np.round((cal.prominence_n - 1.0) * 100.0, 6)
+        assert set(got) == {0.0, 5.0, 10.0, 15.0, 20.0}  # every shift, not only the first
+        for d in np.unique(cal.depth_mm[cal.nodule]):
+            at = got[cal.nodule & (cal.depth_mm == d)]
+            assert len(set(at)) == min(len(at), 5)  # a condition's sweeps at distinct shifts
+
+
 def test_split_trials_by_parity(source_ds):
     a, b = T.split_trials(source_ds)
     assert a["trial"].values.tolist() == [0, 2, 4, 6]

@@ -23,6 +23,24 @@ def _prominences(ds):
                                        "trial").values.astype(bool)
     return p, valid
 
+def _trial(rng, ok: np.ndarray, ds: xr.Dataset, direction: str, a: int, c: int,
+           lines: dict) -> int:
+    """A valid trial (among ``ok``) of condition ``c`` of direction ``a``, as the rig's
+    sparse plans place it (``jaxpalp.lab.calibration_design``): a condition's lateral
+    sweeps take the campaign's lateral shifts in turn, each condition from its own
+    (``lines``: per condition, how many were drawn; updated), a shift without a valid
+    trial any valid one; otherwise uniform."""
+    if direction == "lateral" and "shift_mm" in ds:
+        shifts = np.asarray(ds["shift_mm"].values[a], float)
+        levels = np.unique(shifts)
+        n = lines.get(c, 0)
+        lines[c] = n + 1
+        at = ok[shifts[ok] == levels[(n + c) % levels.size]]
+        if at.size:
+            return int(rng.choice(at))
+    return int(rng.choice(ok))
+
+
 def split_trials(ds: xr.Dataset) -> tuple[xr.Dataset, xr.Dataset]:
     """Split a campaign by trial parity: even trials to fit on, odd trials held out.
 
@@ -47,7 +65,9 @@ def few_shot(ds: xr.Dataset, n: int, key: jax.Array, *, design: str = "stratifie
     sequence, the rest longitudinal (0.5: they alternate, lateral first, so n = 5 gives 3
     lateral and 2 longitudinal; at least one of each when the campaign has both). Within
     a direction the conditions (d2, d4, d6, d8, none) are taken in a random order,
-    cycling, so every condition appears before any repeats. Stiffness: ``"stratified"``
+    cycling, so every condition appears before any repeats; a condition's lateral sweeps
+    take the campaign's lateral shifts in turn (as the rig's few-shot plan does: the
+    lateral prominence depends on the shift). Stiffness: ``"stratified"``
     (default) spreads a direction's m sweeps evenly over the campaign's levels (m evenly
     spaced levels, lowest and highest included, in a random order), so that a few sweeps
     still span the stiffness response; ``"random"`` draws each level uniformly. The trial
@@ -79,6 +99,7 @@ def few_shot(ds: xr.Dataset, n: int, key: jax.Array, *, design: str = "stratifie
     levels = {a: list(rng.permutation(np.round(np.linspace(0, ks.size - 1, m)).astype(int)))
               for a, m in enumerate(per_dir)}
     rows = []
+    lines: dict = {}
     for j in range(n):
         a = int(seq[j])
         if not orders[a]:
@@ -91,7 +112,7 @@ def few_shot(ds: xr.Dataset, n: int, key: jax.Array, *, design: str = "stratifie
                 rng.integers(ks.size))
             ok = np.flatnonzero(valid[a, k, c])
             if ok.size:
-                t = int(rng.choice(ok))
+                t = _trial(rng, ok, ds, dirs[a], a, c, lines)
                 break
         else:
             raise ValueError(f"campaign.valid: no valid trial in {dirs[a]} condition {c}")
@@ -127,8 +148,9 @@ def _width(ds: xr.Dataset, index) -> float:
 def few_shot_cells(ds: xr.Dataset, cells, key: jax.Array) -> Calibration:
     """The labelled sweeps of a campaign at given cells, as a lab runs a planned design
     (``fitting.transfer.active_plan``): one sweep per cell (direction, condition,
-    stiffness), its trial drawn uniformly among the cell's valid ones, a repeated cell
-    taking trials not drawn yet while they last.
+    stiffness), its trial drawn uniformly among the cell's valid ones (a condition's
+    lateral sweeps at the campaign's shifts in turn), a repeated cell taking trials not
+    drawn yet while they last.
 
     Raises:
         ValueError: an empty list, a direction, condition or level the campaign lacks, a
@@ -144,6 +166,7 @@ def few_shot_cells(ds: xr.Dataset, cells, key: jax.Array) -> Calibration:
     ks = ds["stiffness"].values.astype(float)
     depth = ds["depth_mm"].values.astype(float)
     used: dict = {}
+    lines: dict = {}
     rows = []
     for i, (d, c, k) in enumerate(cells):
         if d not in dirs or c not in conds:
@@ -158,7 +181,7 @@ def few_shot_cells(ds: xr.Dataset, cells, key: jax.Array) -> Calibration:
         if ok.size == 0:
             raise ValueError(f"cells[{i}]: no valid trial in {d} {c} at {k} Nm/rad")
         fresh = np.setdiff1d(ok, used.get((a, ki, ci), []))
-        t = int(rng.choice(fresh if fresh.size else ok))
+        t = _trial(rng, fresh if fresh.size else ok, ds, d, a, ci, lines)
         used.setdefault((a, ki, ci), []).append(t)
         rows.append((d, ks[ki], depth[ci], p[a, ki, ci, t], _site(ds, a, t),
                      _width(ds, (a, ki, ci, t))))

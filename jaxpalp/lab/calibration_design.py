@@ -8,7 +8,12 @@ Designs (``design`` strings, as ``jaxpalp calibrate --protocol`` takes them):
   25 repeats over the nodule: 15 x 5 x 25 x 2 = 3,750 sweeps with the paper's levels.
 * ``"few-shot:N"``: N sweeps for a transfer to a new tissue, split between the
   directions, the stiffness levels stratified over the whole range and the conditions
-  cycled (one sweep per visited cell, repeats where N exceeds the cells).
+  cycled (one sweep per visited cell, repeats where N exceeds the cells). A condition's
+  lateral sweeps cycle over the paper's shifts (:data:`FEW_SHOT_LATERAL_SHIFTS` of
+  ``LATERAL_SHIFT_STEP_MM``, each condition from its own): the lateral prominence depends on where the nodule lies
+  under the palm, and palpation meets it anywhere there, so a transfer from sweeps at one
+  shift would learn a biased, too narrow lateral likelihood. Its longitudinal sweeps of
+  one condition share one line.
 * ``"sites:S,R"``: S sweep lines per condition and direction, R repeats on each: what
   lets a model separate the error shared by repeated sweeps of one site from the
   sweep-to-sweep error (trial = site x R + repeat).
@@ -17,8 +22,9 @@ Designs (``design`` strings, as ``jaxpalp calibrate --protocol`` takes them):
   trials each (default 8, E = 1), and 2T over the empty sites, per direction and
   stiffness; its sweeps are ``jaxpalp.sim.offset_campaign.OFFSET_SWEEP_MM`` long.
 * explicit cells (:func:`plan_from_cells`): a list of (direction, condition, stiffness),
-  one sweep each, placed as the few-shot design places its sweeps (one site per
-  condition and direction, a repeated cell the next trial); what a chosen design, such as
+  one sweep each, placed as the few-shot design places its sweeps (lateral ones cycling
+  over the shifts, longitudinal ones on one line per condition, a repeated cell the next
+  trial); what a chosen design, such as
   the active few-shot plan of ``fitting.transfer.active_plan``, becomes. Its ``design``
   is a label (default ``"cells:N"``).
 
@@ -26,8 +32,10 @@ A condition's targets are the map's nodules of its depth ("d2" .. "d8") or its e
 sites ("none"); its sites cycle over the targets. A site's line is the map's
 ``sweep_lines`` over that target in that direction, in file order, where the map lists
 them; otherwise a lateral site j sits ``LATERAL_SHIFT_STEP_MM`` x j along x from the
-nodule (the paper's shifts: the nodule 0-20 mm behind the tip edge) and a longitudinal
-one crosses it at a y offset spread over ``LONGITUDINAL_SITE_SPREAD_MM``. Sweeps are
+nodule (the paper's shifts: the nodule 0-20 mm behind the tip edge; a few-shot or cells
+plan's lateral site cycles over the listed lines, and a shift that would leave the
+phantom falls back to the largest that fits) and a longitudinal one crosses it at a y
+offset spread over ``LONGITUDINAL_SITE_SPREAD_MM``. Sweeps are
 centred on their line's point: lateral ones start half a length before it along y,
 longitudinal ones half a length before it along their -x direction.
 
@@ -57,6 +65,11 @@ PAPER_SITES = {"lateral": (5, 5), "longitudinal": (1, 25)}
 LONGITUDINAL_SITE_SPREAD_MM = 6.0
 #: Lateral sites per nodule at most: a shift beyond 30 mm leaves the nodule off the palm.
 MAX_LATERAL_SITES_PER_TARGET = 7
+#: Lateral shifts a few-shot (or explicit cells) plan cycles a condition's sweeps over.
+FEW_SHOT_LATERAL_SHIFTS = PAPER_SITES["lateral"][0]
+#: The designs whose sweeps are placed one by one (a condition's lateral ones cycling
+#: over the shifts).
+_SPARSE = ("few-shot", "cells")
 #: The paper's sweep: length (mm), speed (mm/s), indentation (mm) per direction.
 SWEEP_LENGTH_MM = 120.0
 SWEEP_SPEED_MM_S = 30.0
@@ -147,10 +160,14 @@ def _check_axes(m: PhantomMap, stiffnesses, conditions, directions, stiffness_ra
     return sorted(k), conditions, directions, targets
 
 
-def _line_point(m: PhantomMap, target: str, direction: str, j: int, n_per_target: int):
-    """The point (x, y) (mm) line ``j`` of ``target`` passes through."""
+def _line_point(m: PhantomMap, target: str, direction: str, j: int, n_per_target: int,
+                cycle: bool = False):
+    """The point (x, y) (mm) line ``j`` of ``target`` passes through (``cycle``: over the
+    map's listed lines, ``j`` modulo their number)."""
     lines = m.lines_for(target, direction)
     if lines:
+        if cycle:
+            j = j % len(lines)
         if j >= len(lines):
             raise ValueError(f"phantom.sweep_lines: expected at least {j + 1} {direction} "
                              f"lines over {target!r} for this protocol, the map has "
@@ -252,10 +269,12 @@ def _place(phantom: PhantomMap, design: str, kind: str, nums, cells, ks, conds, 
             tg = targets[c]
             per = -(-_n_sites(kind, nums, d) // len(tg))
             target = tg[site % len(tg)]
-            point = _line_point(phantom, target, d, site // len(tg), per)
-            start = _start(d, point, length_mm)
-            end = (start[0], start[1] + length_mm) if d == "lateral" else (
-                start[0] - length_mm, start[1])
+            j = site // len(tg)
+            start, end = _sweep_ends(phantom, target, d, j, per, length_mm, kind in _SPARSE)
+            while kind in _SPARSE and j > 0 and not all(
+                    phantom.contains(*p) for p in (start, end)):
+                j -= 1  # the shift leaves the phantom: the largest that fits
+                start, end = _sweep_ends(phantom, target, d, j, per, length_mm, True)
             for label, (x, y) in (("start", start), ("end", end)):
                 if not phantom.contains(x, y):
                     raise ValueError(
@@ -272,6 +291,27 @@ def _place(phantom: PhantomMap, design: str, kind: str, nums, cells, ks, conds, 
         for i, (d, k, c, t, site, rep, target, start) in enumerate(rows[j] for j in order))
     return CalibrationPlan(design, int(seed), bool(block_by_stiffness), tuple(ks), conds,
                            dirs, int(n_trials), phantom.name, sweeps)
+
+
+def _sweep_ends(phantom, target, d, j, per, length_mm, cycle):
+    """(start, end) (mm) of line ``j`` of ``target`` in direction ``d``."""
+    start = _start(d, _line_point(phantom, target, d, j, per, cycle), length_mm)
+    end = (start[0], start[1] + length_mm) if d == "lateral" else (
+        start[0] - length_mm, start[1])
+    return start, end
+
+
+def _sparse_site(lines: dict, d: str, c: str) -> int:
+    """The site of the next sweep of condition ``c`` in a sparse design (``lines``: the
+    lateral sweeps placed so far per condition, updated): lateral ones cycle over
+    :data:`FEW_SHOT_LATERAL_SHIFTS` shifts, each condition from its own (its place in
+    ``CONDITIONS``), so that a few sweeps still span every shift; longitudinal ones share
+    site 0."""
+    if d != "lateral":
+        return 0
+    n = lines.get(c, 0)
+    lines[c] = n + 1
+    return (n + CONDITIONS.index(c)) % FEW_SHOT_LATERAL_SHIFTS
 
 
 def plan_from_cells(
@@ -325,6 +365,7 @@ def plan_from_cells(
     dirs = [d for d in DIRECTIONS if any(p[0] == d for p in parsed)]
     ks, conds, dirs, targets = _check_axes(phantom, levels, conds, dirs, stiffness_range)
     visits: dict = {}
+    lines: dict = {}
     out = []
     for i, (d, c, k) in enumerate(parsed):
         match = [v for v in ks if abs(v - k) < 1e-9]
@@ -333,7 +374,7 @@ def plan_from_cells(
                              f"{ks}")
         t = visits.get((d, match[0], c), 0)
         visits[(d, match[0], c)] = t + 1
-        out.append((d, match[0], c, t, 0, t))
+        out.append((d, match[0], c, t, _sparse_site(lines, d, c), t))
     label = f"cells:{len(out)}" if design is None else str(design)
     if not label or label != label.strip():
         raise ValueError(f"design: expected a non-empty label, got {design!r}")
@@ -346,7 +387,7 @@ def _n_sites(kind: str, nums, direction: str) -> int:
         return PAPER_SITES[direction][0]
     if kind == "sites":
         return nums[0]
-    return 1
+    return FEW_SHOT_LATERAL_SHIFTS if direction == "lateral" else 1
 
 
 def _design_cells(kind, nums, ks, conds, dirs) -> list[tuple]:
@@ -364,6 +405,7 @@ def _design_cells(kind, nums, ks, conds, dirs) -> list[tuple]:
     (n,) = nums
     nk, nc = len(ks), len(conds)
     visits: dict = {}
+    lines: dict = {}
     for di, d in enumerate(dirs):
         n_d = n // len(dirs) + (di < n % len(dirs))
         for j in range(n_d):
@@ -371,7 +413,7 @@ def _design_cells(kind, nums, ks, conds, dirs) -> list[tuple]:
             c = conds[j % nc]
             t = visits.get((d, k, c), 0)
             visits[(d, k, c)] = t + 1
-            out.append((d, k, c, t, 0, t))
+            out.append((d, k, c, t, _sparse_site(lines, d, c), t))
     return out
 
 
