@@ -373,7 +373,10 @@ def offset_observations_from_log(log: str | Path):
 
 def _geometry(plan: dict, phantom: dict):
     """shift_mm (direction, trial), site_y_mm (condition, trial), site, repeat
-    (direction, trial) of a plan's sweeps."""
+    (direction, trial) of a plan's sweeps. A few-shot or cells plan's lateral sweeps of
+    one trial index sit at a shift per condition (``jaxpalp.lab.calibration_design``):
+    the (direction, trial) coordinates then hold the last one placed; each sweep's own
+    start is in its record."""
     n_t, conds = plan["n_trials"], plan["conditions"]
     targets = {n["label"]: (n["x_mm"], n["y_mm"]) for n in phantom["nodules"] if n["label"]}
     targets.update({s["label"]: (s["x_mm"], s["y_mm"]) for s in phantom["empty_sites"]})
