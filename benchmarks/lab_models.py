@@ -184,6 +184,7 @@ def closed_loop(models: dict, size: dict, log, zero: str = "start",
     from jaxpalp import sim
     from jaxpalp.controller import Controller
     from jaxpalp.grid import DIRECTIONS, Grid
+    from jaxpalp.signal import SignalParams
     from jaxpalp.studies.episodes import trace_level
     from models.position import position_fit_of
     from models.table import predictive_table
@@ -217,16 +218,18 @@ def closed_loop(models: dict, size: dict, log, zero: str = "start",
                                         grid.stiffnesses)
                 variants["+site+width"] = (site, width)
                 pf = position_fit_of(model)
-                if pf is not None:  # and the longitudinal peak's x offset
-                    variants["+site+width+x"] = (site, width,
-                                                 pf.offset_on(grid.depths, grid.stiffnesses))
+                if pf is not None:  # and the longitudinal peak's x offset, the tactile bias
+                    variants["+site+width+x"] = (
+                        site, width, pf.offset_on(grid.depths, grid.stiffnesses),
+                        SignalParams(tactile_x_correction=pf.tactile_correction()))
         for suffix, (site, width, *x_offset) in variants.items():
             t0 = time.perf_counter()
             ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
                               rule=rule, max_sweeps=15, site=site, width=width,
                               x_offset=x_offset[0] if x_offset else None)
             out, xy, _ = trace_level(ctrl, phantom, probe, cells, key, chunk=size["chunk"],
-                                     longitudinal_protocol=lon_p, depth_range_mm=(2.0, 8.0))
+                                     longitudinal_protocol=lon_p, depth_range_mm=(2.0, 8.0),
+                                     signal_params=x_offset[1] if x_offset else None)
             res[name + suffix] = score(out, grid, xy=xy)
             o = res[name + suffix]["overall"]
             log(f"{name + suffix}: RMSE {o.get('rmse_mm', float('nan')):.3f} mm, mean error "

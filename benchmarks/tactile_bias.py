@@ -12,7 +12,11 @@ few sites (nodule depth and joint stiffness) with a few noise seeds each, throug
 * ``fit+deflection``: the fit at the taxel positions of the deflected palm;
 * ``fit+both``: both corrections;
 * ``sweep``: the bump fitted to the frames around the peak, both corrections (the default
-  ``SignalParams()``).
+  ``SignalParams()``);
+* ``sweep+bias curve``: ``sweep`` less the shipped model's calibrated tactile bias curve
+  (``models.position``: fitted on the shipped model's own simulated campaign, another
+  surface and other sweeps; ``SignalParams(tactile_x_correction=...)``), what
+  ``palpate`` runs with that model.
 
 The error is x_n minus the nodule's x (mm); y_n minus its y for the (x, y) RMSE. Prints,
 per shift, the mean and the worst |error| of each estimate, and returns them.
@@ -77,10 +81,19 @@ def simulated_sweeps(seeds: int = SEEDS, sites=SITES, shifts=SHIFTS_MM):
     return recs, np.asarray(shift_of)
 
 
+def estimates() -> dict:
+    """:data:`ESTIMATES` and ``sweep+bias curve`` (the shipped model's curve)."""
+    from models import load_default
+    from models.position import position_fit_of
+
+    c = position_fit_of(load_default("start")).tactile_correction()
+    return {**ESTIMATES, "sweep+bias curve": sig.SignalParams(tactile_x_correction=c)}
+
+
 def run(seeds: int = SEEDS) -> dict:
     recs, shift_of = simulated_sweeps(seeds)
     out = {"shifts_mm": list(SHIFTS_MM), "sites": [list(s) for s in SITES], "seeds": seeds}
-    for name, params in ESTIMATES.items():
+    for name, params in estimates().items():
         f = sig.process_batch(recs, params)
         err = np.asarray(f.x_n, np.float64)  # the nodule is at (0, 0)
         err_y = np.asarray(f.y_n, np.float64)
@@ -227,11 +240,11 @@ def main() -> None:
     print(f"{len(res['sites'])} sites x {res['seeds']} seeds per shift; error = x_n - x (mm)")
     print("estimate        | per shift " + " ".join(f"{s:>11.0f}" for s in res["shifts_mm"])
           + " | worst  x RMSE  y RMSE  (x,y) RMSE  fallbacks")
-    for name in ESTIMATES:
+    for name in estimates():
         r = res[name]
         pairs = zip(r["mean_mm"], r["worst_abs_mm"], strict=True)
         cells = " ".join(f"{m:+5.2f}/{w:4.2f}" for m, w in pairs)
-        print(f"{name:15s} | mean/worst {cells} | {r['worst_mm']:5.2f}  {r['x_rmse_mm']:5.2f}"
+        print(f"{name:16s}| mean/worst {cells} | {r['worst_mm']:5.2f}  {r['x_rmse_mm']:5.2f}"
               f"   {r['y_rmse_mm']:5.2f}   {r['xy_rmse_mm']:5.2f}       "
               f"{r['fallbacks'] if name != 'centroid' else '-'}")
 

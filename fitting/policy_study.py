@@ -246,14 +246,15 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
     four); with ``cfg.site_fit``, each rule again with the site effect of the
     longitudinal sweeps (``"<rule>+site"``, :mod:`jaxpalp.site`), and with
     ``cfg.width_fit`` with the peak width too (``"<rule>+site+width"``, :mod:`jaxpalp.width`),
-    and with ``cfg.position_fit`` the longitudinal x offset as well (``"+site+width+x"``,
-    :mod:`models.position`), on the same keys.
+    and with ``cfg.position_fit`` the longitudinal x offset and the lateral tactile bias
+    curve as well (``"+site+width+x"``, :mod:`models.position`), on the same keys.
 
     Returns:
         {"episodes_per_case", "designs": {design: {rule: summarise dict}}, "summaries":
         the calibrated design's (as before)}.
     """
     from jaxpalp import sim
+    from jaxpalp.signal import SignalParams
     from jaxpalp.studies.episodes import trace_level
 
     surface = sim.random_surface(jax.random.key(test_seed))
@@ -275,9 +276,10 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
             width = cfg.width_fit.width_effect(cfg.site_fit.sigma_on(grid.depths),
                                                grid.depths, grid.stiffnesses)
             sites["+site+width"] = (site, width)
-            if cfg.position_fit is not None:
+            if cfg.position_fit is not None:  # and the lateral tactile bias curve
+                c = cfg.position_fit.tactile_correction()
                 sites["+site+width+x"] = (site, width, cfg.position_fit.offset_on(
-                    grid.depths, grid.stiffnesses))
+                    grid.depths, grid.stiffnesses), SignalParams(tactile_x_correction=c))
     for rule in cfg.trace_rules:
         for suffix, (site, width, *x_offset) in sites.items():
             ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
@@ -288,6 +290,7 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
             for name, depth_range in TRACE_DESIGNS.items():
                 o, xy, _ = trace_level(ctrl, phantom, probe, cells, key, chunk=len(cells),
                                        longitudinal_protocol=lon_p,
+                                       signal_params=x_offset[1] if x_offset else None,
                                        depth_range_mm=depth_range, progress=cfg.progress,
                                        desc=f"trace {rule}{suffix} {name}")
                 designs[name][rule + suffix] = summarise(

@@ -1,5 +1,5 @@
-"""The longitudinal peak's x offset from a campaign whose nodule positions are known
-(:mod:`models.position`)."""
+"""The longitudinal peak's x offset and the lateral tactile x bias from a campaign whose
+nodule positions are known (:mod:`models.position`)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ from models.position import PositionFit
 def fit_campaign_position(ds, min_sweeps: int = 3) -> PositionFit | None:
     """The mean and sd of x_n - x_nodule per (nodule condition, stiffness) of a campaign's
     valid longitudinal sweeps, or None where the campaign has no ``nodule_x_mm`` or too few
-    sweeps (fewer than ``min_sweeps`` in some cell).
+    sweeps (fewer than ``min_sweeps`` in some cell); with the lateral tactile bias curve
+    (:func:`fit_tactile_bias`) where its lateral sweeps allow one.
 
     Args:
         ds: a campaign Dataset (``jaxpalp.sim.campaign``, ``jaxpalp calibrate``).
@@ -40,5 +41,43 @@ def fit_campaign_position(ds, min_sweeps: int = 3) -> PositionFit | None:
                  / np.maximum(n - 1, 1))
     ks = np.asarray(lon["stiffness"].values, float)
     order = np.argsort(ks)
-    return PositionFit(depths[nod], ks[order], mean[:, order], sd[:, order],
-                       {"sweeps": int(n.sum()), "campaign": str(ds.attrs.get("design", ""))})
+    tactile = fit_tactile_bias(ds, min_sweeps)
+    meta = {"sweeps": int(n.sum()), "campaign": str(ds.attrs.get("design", ""))}
+    if tactile is not None:
+        meta["tactile_sweeps"] = tactile[3]
+    return PositionFit(depths[nod], ks[order], mean[:, order], sd[:, order], meta,
+                       *(() if tactile is None else tactile[:3]))
+
+
+def fit_tactile_bias(ds, min_sweeps: int = 3):
+    """The lateral tactile x bias of a campaign: per lateral shift (``shift_mm``: the
+    line's x less the nodule's), the mean tactile offset u = x_n - x_nodule - shift (the
+    estimate's place under the palm), the mean and sd of x_n - x_nodule; as (u, error, sd,
+    sweeps) sorted by u, or None without ``shift_mm``, ``nodule_x_mm`` or lateral sweeps,
+    or with fewer than 2 shifts of ``min_sweeps`` valid nodule sweeps each. The campaign's
+    x_n are the pipeline's without a correction (``jaxpalp process`` and ``calibrate``
+    write them so)."""
+    if ("nodule_x_mm" not in ds or "x_n_mm" not in ds or "shift_mm" not in ds
+            or "lateral" not in ds["direction"].values.astype(str)):
+        return None
+    lat = ds.sel(direction="lateral")
+    dims = ("condition", "stiffness", "trial")
+    err = (lat["x_n_mm"] - lat["nodule_x_mm"]).transpose(*dims).values.astype(float)
+    ok = np.isfinite(err)
+    if "valid" in lat:
+        ok &= lat["valid"].transpose(*dims).values.astype(bool)
+    shift = np.broadcast_to(np.asarray(lat["shift_mm"].values, float), err.shape)
+    rows = []
+    for s in np.unique(shift[np.isfinite(shift)]):
+        m = ok & (shift == s)
+        if m.sum() >= int(min_sweeps):
+            e = err[m]
+            rows.append((float(np.mean(e - s)), float(np.mean(e)),
+                         float(np.std(e, ddof=1)), int(m.sum())))
+    if len(rows) < 2:
+        return None
+    rows.sort()
+    u, e, sd, n = (np.asarray(v) for v in zip(*rows, strict=True))
+    if not np.all(np.diff(u) > 0):
+        return None
+    return u, e, sd, int(n.sum())

@@ -12,6 +12,12 @@ stiffness between the levels (constant beyond); the controller subtracts its exp
 under the posterior P(d) from each longitudinal sweep's x
 (``jaxpalp.Controller(x_offset=...)``).
 
+A lateral sweep's tactile x has a bias of its own that depends on where under the palm the
+nodule lies (:mod:`jaxpalp.signal.tactile_correction`); the same campaign's lateral
+sweeps calibrate it, as the mean x_n - x_nodule at each lateral shift, at the shift's mean
+tactile offset u (the optional ``tactile_*`` fields); :meth:`PositionFit.tactile_correction`
+is what the signal pipeline takes (``SignalParams.tactile_x_correction``).
+
 Document: schema ``jaxpalp.position_offset`` v1 (docs/formats.md), in
 ``fit_info["position"]`` (:func:`position_fit_of`, :func:`with_position_fit`).
 """
@@ -40,6 +46,10 @@ class PositionFit:
         x_offset_mm: mean x_n - x_nodule per (condition, stiffness) (mm).
         x_sd_mm: its sd over the campaign's sweeps, same shape.
         meta: provenance (sweeps used).
+        tactile_u_mm: the lateral tactile bias curve's knots, the mean tactile offset u
+            (x_n - probe x, mm) at each lateral shift, increasing; None without one.
+        tactile_error_mm: the mean x_n - x_nodule (mm) at each knot.
+        tactile_sd_mm: its sd over the sweeps at that shift.
     """
 
     depths_mm: np.ndarray
@@ -47,6 +57,9 @@ class PositionFit:
     x_offset_mm: np.ndarray
     x_sd_mm: np.ndarray
     meta: dict = field(default_factory=dict)
+    tactile_u_mm: np.ndarray | None = None
+    tactile_error_mm: np.ndarray | None = None
+    tactile_sd_mm: np.ndarray | None = None
 
     def __post_init__(self):
         d, k = check_axes("PositionFit", self.depths_mm, self.stiffnesses)
@@ -55,6 +68,26 @@ class PositionFit:
             if v.shape != (d.size, k.size) or not np.all(np.isfinite(v)):
                 raise ValueError(f"PositionFit.{name}: expected finite values of shape "
                                  f"{(d.size, k.size)} (condition, stiffness), got {v.shape}")
+        tac = (self.tactile_u_mm, self.tactile_error_mm, self.tactile_sd_mm)
+        if any(v is not None for v in tac):
+            if any(v is None for v in tac):
+                raise ValueError("PositionFit.tactile_*: expected the knots, errors and sds "
+                                 "together, or none of them")
+            from jaxpalp.signal import check_tactile_correction
+
+            u, e, sd = (np.asarray(v, float) for v in tac)
+            check_tactile_correction((u, e))
+            if sd.shape != u.shape or not np.all(np.isfinite(sd)):
+                raise ValueError(f"PositionFit.tactile_sd_mm: expected {u.size} finite values, "
+                                 f"got {sd.tolist()}")
+
+    def tactile_correction(self) -> tuple:
+        """``SignalParams.tactile_x_correction`` of the lateral bias curve, () without one."""
+        if self.tactile_u_mm is None:
+            return ()
+        from jaxpalp.signal import tactile_correction
+
+        return tactile_correction(self.tactile_u_mm, self.tactile_error_mm)
 
     def offset_on(self, depths_mm, stiffnesses) -> np.ndarray:
         """The offset per (stiffness, depth) of a grid (mm), (n_K, n_depth)."""
@@ -73,7 +106,10 @@ def position_fit_to_dict(fit: PositionFit) -> dict:
             "depths_mm": [float(v) for v in fit.depths_mm],
             "stiffnesses_nm_per_rad": [float(v) for v in fit.stiffnesses],
             "x_offset_mm": np.asarray(fit.x_offset_mm, float).tolist(),
-            "x_sd_mm": np.asarray(fit.x_sd_mm, float).tolist(), "meta": fit.meta}
+            "x_sd_mm": np.asarray(fit.x_sd_mm, float).tolist(), "meta": fit.meta,
+            **({} if fit.tactile_u_mm is None else {
+                name: np.asarray(getattr(fit, name), float).tolist()
+                for name in ("tactile_u_mm", "tactile_error_mm", "tactile_sd_mm")})}
 
 
 def position_fit_from_dict(doc, where: str = "position offset") -> PositionFit:
@@ -87,7 +123,10 @@ def position_fit_from_dict(doc, where: str = "position offset") -> PositionFit:
         return PositionFit(np.asarray(doc["depths_mm"], float),
                            np.asarray(doc["stiffnesses_nm_per_rad"], float),
                            np.asarray(doc["x_offset_mm"], float),
-                           np.asarray(doc["x_sd_mm"], float), dict(doc.get("meta", {})))
+                           np.asarray(doc["x_sd_mm"], float), dict(doc.get("meta", {})),
+                           *(None if doc.get(name) is None else np.asarray(doc[name], float)
+                             for name in ("tactile_u_mm", "tactile_error_mm",
+                                          "tactile_sd_mm")))
 
     return read_document(doc, SCHEMA, SCHEMA_VERSION, where, build)
 

@@ -212,6 +212,10 @@ def _with_position(model, ds, args):
     line = (f"position (longitudinal peak x - nodule x): {np.min(fit.x_offset_mm):+.2f} to "
             f"{np.max(fit.x_offset_mm):+.2f} mm over the conditions and stiffnesses, sd "
             f"{np.median(fit.x_sd_mm):.2f} mm")
+    if fit.tactile_u_mm is not None:
+        line += (f"; lateral tactile x bias {np.min(fit.tactile_error_mm):+.2f} to "
+                 f"{np.max(fit.tactile_error_mm):+.2f} mm over {fit.tactile_u_mm.size} shifts "
+                 "(palpate corrects it)")
     return with_position_fit(model, fit, f"fitted by jaxpalp fit on {args.calibration}"), line
 
 

@@ -18,10 +18,10 @@ repeats campaign (``fitting.site.sites_campaign``, 8 sites x 5 repeats x 15 stif
 ``--longitudinal-zero nodule``): the same simulated sites x repeats campaign (same key),
 fitted with NUTS (``fitting.width.fit_width``).
 
-``jaxpalp make-default --position`` writes the longitudinal peak's x offset
-(``models.position``) into the shipped model of ``--longitudinal-zero``: its simulated
-campaign's longitudinal sweeps (``PRNGKey(0)``, the protocol of that zero; the campaign
-knows every nodule's x), by ``fitting.position.fit_campaign_position``.
+``jaxpalp make-default --position`` writes the longitudinal peak's x offset and the lateral
+tactile bias curve (``models.position``) into the shipped model of ``--longitudinal-zero``:
+its simulated campaign (``PRNGKey(0)``, the protocol of that zero; the campaign knows
+every nodule's x), by ``fitting.position.fit_campaign_position``.
 
 The shipped model files carry their site effect and peak-width term in their ``fit_info``
 (``models.site``, ``models.width``), as a lab's own model does: ``jaxpalp make-default
@@ -85,8 +85,9 @@ def run_peak_width(args) -> int:
 
 
 def run_position(args) -> int:
-    """Simulate the shipped model's longitudinal campaign, fit the x offset, write it into
-    the shipped model file of the zero reference (and the covariate model with "start")."""
+    """Simulate the shipped model's campaign, fit the x offset and the tactile bias curve,
+    write them into the shipped model file of the zero reference (and the covariate model
+    with "start")."""
     from importlib import resources
 
     import jax
@@ -99,13 +100,15 @@ def run_position(args) -> int:
     from models.position import with_position_fit
 
     zero_mm = _zero_along_mm(args.longitudinal_zero)
-    ds = campaign(jax.random.key(0), directions=("longitudinal",), progress=True,
-                  protocol_overrides={"longitudinal": {"zero_along_mm": zero_mm}}).dataset
+    ds = campaign(jax.random.key(0), progress=True,
+                  protocol_overrides={"lateral": {},
+                                      "longitudinal": {"zero_along_mm": zero_mm}}).dataset
     fit = fit_campaign_position(ds)
-    fit.meta["source"] = (f"jaxpalp.sim.campaign(PRNGKey(0)), longitudinal, zero_along_mm="
-                          f"{zero_mm:g} (SYNTHETIC)")
+    fit.meta["source"] = (f"jaxpalp.sim.campaign(PRNGKey(0)), zero_along_mm={zero_mm:g} "
+                          "(SYNTHETIC)")
     print("x offset by (condition, stiffness) range", float(fit.x_offset_mm.min()),
           float(fit.x_offset_mm.max()))
+    print("tactile bias curve (u mm, error mm):", fit.tactile_correction())
     data = resources.files("models") / "data"
     files = [SHIPPED[args.longitudinal_zero][0]]
     if args.longitudinal_zero == "start":

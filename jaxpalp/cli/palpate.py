@@ -68,6 +68,7 @@ from .tables import (
     add_zero_argument,
     controller_terms,
     resolve_zero,
+    signal_params_for,
 )
 
 HELP = "one autonomous palpation session on a rig"
@@ -193,9 +194,12 @@ def _run(args, limits, out, emit) -> int:
     """The session itself (after the options and the view)."""
     import json
 
+    import functools
+
     from hw.errors import RigError
     from hw.exploration import ExplorationPlan
     from hw.runner import resume, run_session
+    from jaxpalp import signal
     from jaxpalp.controller import Controller
 
     loaded = rig_tables(args)
@@ -208,15 +212,21 @@ def _run(args, limits, out, emit) -> int:
     except RigError as e:  # e.g. a ZeroMQ rig that does not answer the handshake
         print(f"jaxpalp palpate: rig error: {e}", file=sys.stderr)
         return 1
+    params = signal_params_for(loaded)  # the model's tactile bias curve, if it has one
+    process = None if params is None else functools.partial(signal.process, params=params)
+
     def job():
         if args.resume:
-            return resume(args.log, rig, ctrl, safety=limits, progress=emit)
+            return resume(args.log, rig, ctrl, safety=limits, progress=emit, process=process)
         options = {k: getattr(args, k) for k in STORED_OPTIONS}
         options["tables"] = source
+        if params is not None:
+            options["tactile_x_correction"] = [list(v) for v in params.tactile_x_correction]
         emit(f"jaxpalp palpate: rig {rig.describe()['kind']}, rule {args.rule}, tables "
              f"{source['source']}, log {args.log}")
         return run_session(rig, ctrl, args.log, seed=args.seed, safety=limits,
-                           progress=emit, options=options, plan=_plan(ExplorationPlan, args))
+                           progress=emit, options=options, plan=_plan(ExplorationPlan, args),
+                           process=process)
 
     res, rc = run_on_rig("palpate", args.log, rig, job)
     if rc is not None:

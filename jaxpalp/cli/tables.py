@@ -155,6 +155,20 @@ def controller_terms(choice: str, tables: Tables, zero: str = "start") -> dict:
     return {"site": site, "width": width, "x_offset": x_offset}
 
 
+def signal_params_for(tables: Tables, zero: str = "start"):
+    """The signal pipeline's parameters that belong to the loaded tables: the default
+    ``SignalParams`` with the model's lateral tactile bias curve
+    (``models.position.PositionFit.tactile_correction``; the shipped one with the shipped
+    model), or None where the model has none (the default pipeline)."""
+    from jaxpalp.signal import SignalParams
+    from models.position import position_fit_of
+
+    model, where = _own_model(tables, tables.source.get("zero", zero))
+    pf = None if model is None else position_fit_of(model, where)
+    c = () if pf is None else pf.tactile_correction()
+    return SignalParams(tactile_x_correction=c) if c else None
+
+
 def _own_model(tables: Tables, zero: str):
     """(the fitted model the tables come from, its name): a model file's, the shipped one
     of the zero reference, or (None, "") for other tables."""

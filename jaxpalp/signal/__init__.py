@@ -12,6 +12,7 @@ from .resample import block_mean, fill_nans
 from .savgol import savgol_filter
 from .segment import sweep_period
 from .tactile import baseline_corrected, normalised_map, prominence_map, subtaxel_position
+from .tactile_correction import check_tactile_correction, tactile_correction
 from .tactile_fit import TactileFit, array_geometry, fit_bump
 from .width import peak_width
 
@@ -19,6 +20,8 @@ __all__ = [
     "TACTILE_METHODS",
     "TactileFit",
     "array_geometry",
+    "check_tactile_correction",
+    "tactile_correction",
     "fit_bump",
     "tactile_position",
     "SignalParams",

@@ -57,6 +57,7 @@ from .tactile import (
     normalised_map,
     prominence_map,
 )
+from .tactile_correction import check_tactile_correction, corrected_offset
 from .tactile_fit import TactileSeries
 from .width import peak_width
 
@@ -116,6 +117,8 @@ class SignalParams(NamedTuple):
         saturation_margin: a taxel reading >= full scale x (1 - margin) is saturated.
         edge_margin_s: a peak this close to the P3 window's edge is flagged, s.
         peak_fit_s: half-width of the quadratic fit that locates t_peak, s (0: argmax).
+        tactile_x_correction: a lateral sweep's calibrated tactile bias, (knots, errors)
+            (mm; :mod:`jaxpalp.signal.tactile_correction`), or () for none.
     """
 
     savgol_window: int = FORCE_WINDOW
@@ -149,6 +152,7 @@ class SignalParams(NamedTuple):
     saturation_margin: float = 1e-3
     edge_margin_s: float = 0.05
     peak_fit_s: float = 0.1
+    tactile_x_correction: tuple = ()
 
 
 class SweepFeatures(NamedTuple):
@@ -297,6 +301,7 @@ def process_arrays(
         xy, fit_ok = tactile_position(tmap, norm, ~sat, taxel_positions.astype(dtype), params,
                                       baseline=base_at, full_scale=full, force_n=peak,
                                       stiffness=stiffness, series=series)
+        xy = xy.at[0].set(corrected_offset(xy[0], params.tactile_x_correction))
         offset = jnp.where(used, xy, 0.0)
         fit_ok = fit_ok & used
 
@@ -359,6 +364,7 @@ def _check_params(params: SignalParams, n_force: int) -> None:
         raise ValueError(f"params.als_p: expected 0 < p < 1, got {params.als_p}")
     if not params.als_lam > 0:
         raise ValueError(f"params.als_lam: expected a positive lambda, got {params.als_lam}")
+    check_tactile_correction(params.tactile_x_correction)
     if params.tactile_method not in TACTILE_METHODS:
         raise ValueError(f"params.tactile_method: expected one of {TACTILE_METHODS}, got "
                          f"{params.tactile_method!r}")
