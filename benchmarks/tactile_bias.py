@@ -19,7 +19,9 @@ few sites (nodule depth and joint stiffness) with a few noise seeds each, throug
   ``palpate`` runs with that model.
 
 The error is x_n minus the nodule's x (mm); y_n minus its y for the (x, y) RMSE. Prints,
-per shift, the mean and the worst |error| of each estimate, and returns them.
+per shift, the mean and the worst |error| of each estimate, and returns them. On this flat
+phantom y is exact; :func:`y_study` measures the lateral y on a rough surface (the force
+peak's y against the tactile fit's, ``SignalParams.lateral_y``).
 
 ``--limits`` measures what is left of the sweep fit's error by giving it, one at a time,
 what a rig cannot know, from the simulator's own state (its joint angle and its noise-free
@@ -108,6 +110,45 @@ def run(seeds: int = SEEDS) -> dict:
             "xy_rmse_mm": float(np.sqrt(np.mean(err**2 + err_y**2))),
             "fallbacks": int((~np.asarray(f.tactile_fit_ok)).sum()),
         }
+    return out
+
+
+#: The rough-surface y study: nodules, depth range (mm), the stiffness levels swept.
+Y_NODULES, Y_DEPTHS_MM, Y_STIFFNESSES = 96, (2.0, 8.0), (0.68, 0.94)
+
+
+def y_study(n: int = Y_NODULES) -> dict:
+    """A lateral sweep's y on a rough surface: ``n`` nodules at random places and depths on
+    one ``random_surface``, each crossed by a lateral sweep at a random shift (0-20 mm) and
+    start, at each of :data:`Y_STIFFNESSES`; the y RMSE (mm) of the force peak's y
+    (``lateral_y="peak"``, the paper's) and the tactile fit's (the default), overall and
+    per depth third."""
+    from jaxpalp.sim import random_surface
+
+    rng = np.random.default_rng(3)
+    surface = random_surface(jax.random.PRNGKey(21))
+    protocol = lateral_protocol()
+    recs, truth, depth = [], [], []
+    for i in range(int(n)):
+        x, y = rng.uniform(-30, 30, 2)
+        d = rng.uniform(*Y_DEPTHS_MM)
+        ph = ecoflex_phantom(surface=surface, nodule_depth_mm=[d], nodule_x_mm=[x],
+                             nodule_y_mm=[y])
+        start = (x + rng.uniform(0.0, 20.0), y - 60.0 + rng.uniform(-10.0, 10.0))
+        for j, k in enumerate(Y_STIFFNESSES):
+            recs.append(simulate_sweep(jax.random.PRNGKey(5000 + 10 * i + j), ph, vlm_probe(k),
+                                       protocol, start))
+            truth.append(y)
+            depth.append(d)
+    truth, depth = np.asarray(truth), np.asarray(depth)
+    edges = np.linspace(*Y_DEPTHS_MM, 4)
+    out = {"n": int(n), "stiffnesses": list(Y_STIFFNESSES), "bins": [
+        f"[{a:g}, {b:g})" for a, b in zip(edges[:-1], edges[1:], strict=True)]}
+    for name, lat_y in (("peak", "peak"), ("tactile", "tactile")):
+        e = np.asarray(sig.process_batch(recs, sig.SignalParams(lateral_y=lat_y)).y_n) - truth
+        out[name] = {"rmse_mm": float(np.sqrt(np.mean(e**2))), "bins_mm": [
+            float(np.sqrt(np.mean(e[(depth >= a) & (depth < b)] ** 2)))
+            for a, b in zip(edges[:-1], edges[1:], strict=True)]}
     return out
 
 
@@ -257,6 +298,17 @@ def write(res: dict, seconds: float) -> Path:
         lines.append(f"| {name} | {cells} | {r['worst_mm']:.2f} | {r['x_rmse_mm']:.2f} | "
                      f"{r['y_rmse_mm']:.2f} | "
                      f"{r['fallbacks'] if name != 'centroid' else '-'} |")
+    y = res.get("y")
+    if y is not None:
+        lines += ["", f"A lateral sweep's y on a rough surface (`y_study`): {y['n']} nodules at "
+                  "random places and depths on one random surface, a lateral sweep across "
+                  f"each at a random shift, at {y['stiffnesses']} Nm/rad; y RMSE (mm).", "",
+                  "| y from | all | " + " | ".join(y["bins"]) + " |",
+                  "|---|---|" + "---|" * len(y["bins"])]
+        for name, label in (("peak", "force peak (the paper's)"),
+                            ("tactile", "tactile fit (default)")):
+            lines.append(f"| {label} | {y[name]['rmse_mm']:.2f} | "
+                         + " | ".join(f"{v:.2f}" for v in y[name]["bins_mm"]) + " |")
     out = Path(__file__).parent / "results" / "tactile_bias.md"
     out.write_text("\n".join(lines) + "\n")
     return out
@@ -270,6 +322,9 @@ def main() -> None:
         return
     t0 = time.perf_counter()
     res = run()
+    res["y"] = y_study()
+    print(f"y RMSE on a rough surface: force peak {res['y']['peak']['rmse_mm']:.2f} mm, "
+          f"tactile fit {res['y']['tactile']['rmse_mm']:.2f} mm")
     print(f"{len(res['sites'])} sites x {res['seeds']} seeds per shift; error = x_n - x (mm)")
     print("estimate        | per shift " + " ".join(f"{s:>11.0f}" for s in res["shifts_mm"])
           + " | worst  x RMSE  y RMSE  (x,y) RMSE  fallbacks")

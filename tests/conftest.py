@@ -45,6 +45,16 @@ def pytest_unconfigure(config):
         shutil.rmtree(os.environ.pop("JAX_COMPILATION_CACHE_DIR"), ignore_errors=True)
 
 
+@pytest.fixture(scope="session")
+def shared_tmp(tmp_path_factory):
+    """A directory the xdist workers of this run share (their base temp's parent), or this
+    run's own base temp without xdist (whose parent holds every earlier run's)."""
+    import os
+
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+
 @pytest.fixture(scope="module")
 def ctrl():
     """Algorithm 1 on the shipped synthetic tables (the rig tests' controller)."""

@@ -60,10 +60,10 @@ def same_campaign(a, b):
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory):
+def reference(shared_tmp):
     """The uninterrupted campaign, run once for all xdist workers (a file lock in their
     shared temporary directory; the run log is read-only to the tests)."""
-    shared = tmp_path_factory.getbasetemp().parent
+    shared = shared_tmp
     log = shared / "calibrate-reference"
     with open(shared / "calibrate-reference.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)

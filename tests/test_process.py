@@ -23,10 +23,10 @@ K = (0.68, 0.87)
 
 
 @pytest.fixture(scope="module")
-def lab(tmp_path_factory):
+def lab(shared_tmp):
     """A lab's folder: 8 recordings (.nc, 2 .npz, 2 CSV directories) and their labels,
     written once for all xdist workers (a file lock in their shared temporary directory)."""
-    shared = tmp_path_factory.getbasetemp().parent
+    shared = shared_tmp
     with open(shared / "process-lab.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         try:

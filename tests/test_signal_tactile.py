@@ -495,3 +495,39 @@ def test_simulated_lateral_sweeps_at_the_campaign_shifts():
     fixed = sig.process_batch(recs, sig.SignalParams(tactile_x_correction=c))
     assert np.abs(fixed.x_n).max() <= 1.5 and np.abs(fixed.x_n).mean() <= 0.4 * err.mean()
     np.testing.assert_array_equal(fixed.y_n, batch.y_n)
+
+
+def test_lateral_y_from_the_tactile_fit_beats_the_force_peak_on_a_rough_surface():
+    """The surface's relief moves a lateral sweep's force peak along y; the tactile fit's
+    centre much less (measured over 96 random nodules: y RMSE 0.57 mm at the peak, 0.14 mm
+    from the tactile fit)."""
+    from jaxpalp.sim import (
+        ecoflex_phantom,
+        lateral_protocol,
+        random_surface,
+        simulate_sweep,
+        vlm_probe,
+    )
+
+    rng = np.random.default_rng(7)
+    surface = random_surface(jax.random.PRNGKey(11))
+    probe, protocol = vlm_probe(0.68), lateral_protocol()
+    recs, truth = [], []
+    for i in range(10):
+        x, y, d = rng.uniform(-30, 30), rng.uniform(-30, 30), rng.uniform(3.0, 7.0)
+        ph = ecoflex_phantom(surface=surface, nodule_depth_mm=[d], nodule_x_mm=[x],
+                             nodule_y_mm=[y])
+        shift = rng.uniform(0.0, 20.0)
+        recs.append(simulate_sweep(jax.random.PRNGKey(100 + i), ph, probe, protocol,
+                                   (x + shift, y - 60.0 + rng.uniform(-10, 10))))
+        truth.append(y)
+    tac = sig.process_batch(recs)
+    peak = sig.process_batch(recs, sig.SignalParams(lateral_y="peak"))
+    np.testing.assert_array_equal(peak.y_n, peak.probe_y)
+    np.testing.assert_array_equal(tac.x_n, peak.x_n)
+    rmse_t = float(np.sqrt(np.mean((np.asarray(tac.y_n) - truth) ** 2)))
+    rmse_p = float(np.sqrt(np.mean((np.asarray(peak.y_n) - truth) ** 2)))
+    # these 10: 0.12 mm against 0.47 mm
+    assert rmse_t <= 0.3 and rmse_t <= 0.6 * rmse_p, (rmse_t, rmse_p)
+    with pytest.raises(ValueError, match="params.lateral_y: expected one of"):
+        sig.process(recs[0], sig.SignalParams(lateral_y="centroid"))

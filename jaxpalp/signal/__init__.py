@@ -7,7 +7,8 @@ public for notebooks and tests.
 
 from .als import asls_baseline, solve_pentadiagonal_spd, whittaker_solve_qr
 from .localise import TACTILE_METHODS, tactile_position
-from .process import SignalParams, SweepFeatures, process, process_arrays, process_batch
+from .params import LATERAL_Y, SignalParams
+from .process import SweepFeatures, process, process_arrays, process_batch
 from .resample import block_mean, fill_nans
 from .savgol import savgol_filter
 from .segment import sweep_period
@@ -17,6 +18,7 @@ from .tactile_fit import TactileFit, array_geometry, fit_bump
 from .width import peak_width
 
 __all__ = [
+    "LATERAL_Y",
     "TACTILE_METHODS",
     "TactileFit",
     "array_geometry",

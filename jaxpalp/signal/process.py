@@ -14,9 +14,12 @@ Algorithm 1, lines 11-13 and 21, and paper Figs. 4, 5, 7:
    at t_peak (linear interpolation of the 100 Hz baseline), clipped at 0 N: a smoothed
    maximum below the baseline means there is no peak, and the likelihoods' support is
    F >= 0;
-6. the probe (x, y) at the peak instant (interpolated at 50 Hz); lateral sweeps: y_n is
-   the probe y and x_n the probe x plus the tactile sub-taxel offset (Fig. 7B); longitudinal
-   sweeps: x_n and y_n are the probe position at the peak. The sub-taxel offset is, by
+6. the probe (x, y) at the peak instant (interpolated at 50 Hz); lateral sweeps: x_n is
+   the probe x plus the tactile sub-taxel offset (Fig. 7B) and y_n, by default, the probe y
+   plus the tactile fit's offset along the sweep (the paper's probe y at the force peak
+   with ``SignalParams.lateral_y="peak"``: the surface's relief moves the force peak
+   along the sweep several times as far as the tactile centre, docs/tactile.md);
+   longitudinal sweeps: x_n and y_n are the probe position at the peak. The sub-taxel offset is, by
    default, the centre of one radial bump fitted to the taxels' frames around the peak
    (the thresholded centroid is pulled toward the array's centre), on the
    prominences divided by each taxel's baseline and at the taxel positions of the palm
@@ -45,114 +48,15 @@ from jaxtyping import Array, Bool, Float, Int
 
 from ..recording import SweepRecording, stack_recordings
 from .als import asls_baseline
-from .localise import TACTILE_METHODS, tactile_position
+from .localise import tactile_position
+from .params import SignalParams, _check_params
 from .resample import block_mean, fill_nans
-from .savgol import FORCE_ORDER, FORCE_WINDOW, savgol_filter
+from .savgol import savgol_filter
 from .segment import sweep_period
-from .tactile import (
-    LATERAL_CONTACT_CENTROID_MM,
-    VLM_LINK_LENGTH_MM,
-    VLM_PROBE_ANGLE_DEG,
-    baseline_corrected,
-    normalised_map,
-    prominence_map,
-)
-from .tactile_correction import check_tactile_correction, corrected_offset
+from .tactile import baseline_corrected, normalised_map, prominence_map
+from .tactile_correction import corrected_offset
 from .tactile_fit import TactileSeries
 from .width import peak_width
-
-
-class SignalParams(NamedTuple):
-    """Constants of the signal pipeline; defaults suit the VLM rig (10 kHz / 50 / 20 Hz).
-
-    Kept constant across sweeps, as the paper keeps its ALS parameters. Hashable, so it is
-    a static argument of the jitted core.
-
-    Attributes:
-        savgol_window: Savitzky–Golay window (samples of the force stream), odd.
-        savgol_order: Savitzky–Golay polynomial order.
-        als_decimation: block-mean factor before the ALS fit (10 kHz -> 100 Hz).
-        als_lam: ALS lambda at the decimated rate (per sample; time scale
-            lam^(1/4) / rate ~ 0.56 s at 100 Hz, (lam / p)^(1/4) / rate ~ 1.8 s under a
-            peak, so the baseline bridges a nodule peak but follows the 2.3 s relaxation).
-            The paper's author used lam = 100 on an unstated rate; 1e7 is chosen on the
-            synthetic sweeps (1e6: -1.5 % prominence bias, 1e7: within +-1.1 %).
-            The tactile fit uses lam x (tactile rate / ALS rate)^4, the same scale.
-        als_p: ALS asymmetry (weight above the baseline).
-        als_n_iter: ALS reweightings (pybaselines' max_iter).
-        motion_fraction: moving when |velocity| >= this x commanded speed.
-        guard_start_s: skipped after the start of P3 (ramp and force drop), s.
-        guard_end_s: skipped before the end of P3 (deceleration), s.
-        min_sweep_s: shortest P3 after the guards, s; shorter is an error.
-        min_travel_mm: least travel along the sweep axis in P3, mm; less is "no motion".
-        tactile_threshold: tau of the thresholded centroid on the normalised map.
-        tactile_method: the tactile x estimate: "sweep" (one radial bump fitted to the
-            taxels' frames around the peak, :func:`jaxpalp.signal.tactile_fit.fit_sweep_bump`,
-            started from and falling back to "fit"), "fit" (a Gaussian bump fitted to the
-            prominence map, :func:`jaxpalp.signal.tactile_fit.fit_bump`; falls back to the
-            centroid where ill-posed) or "centroid" (the paper's thresholded centroid,
-            biased toward the array's centre).
-        tactile_fit_width_mm: prior and starting width (sd, mm) of the fitted bump.
-        tactile_fit_width_prior: weight of the width prior (residual on log width).
-        tactile_fit_steps: Levenberg-Marquardt steps of the fit.
-        tactile_fit_min_taxels: fewest responding taxels for a fit (else the centroid).
-        tactile_fit_min_level: a taxel responds at this fraction of the map's maximum.
-        tactile_gain_normalise: the fit divides each taxel's prominence by its own
-            baseline reading at the peak (:func:`jaxpalp.signal.tactile.gain_normalised_map`).
-        tactile_min_baseline: a taxel whose baseline at the peak is below this fraction of
-            full scale takes no part in the normalised fit (out of contact).
-        tactile_deflection: the fit moves the taxels to where the joint's deflection at the
-            peak puts them (:func:`jaxpalp.signal.tactile.joint_deflection`, from the peak
-            force and the recording's stiffness).
-        tactile_link_length_mm: the probe's joint-to-tip-edge length (mm), for the
-            deflection.
-        tactile_probe_angle_deg: the link's angle to the surface at zero deflection (deg).
-        tactile_contact_centroid_mm: palmar distance of the contact's resultant from the
-            tip edge (mm), the lever of the joint torque.
-        tactile_sweep_half_s: the sweep fit uses the frames within this many seconds of
-            the peak (0.5 s: 15 mm of travel at 30 mm/s either side).
-        tactile_sweep_shape_q: prior (and starting) shape q of the sweep fit's profile.
-        tactile_sweep_prior: weight of the sweep fit's priors on log width and log q.
-        tactile_sweep_steps: Levenberg-Marquardt steps of the sweep fit.
-        saturation_margin: a taxel reading >= full scale x (1 - margin) is saturated.
-        edge_margin_s: a peak this close to the P3 window's edge is flagged, s.
-        peak_fit_s: half-width of the quadratic fit that locates t_peak, s (0: argmax).
-        tactile_x_correction: a lateral sweep's calibrated tactile bias, (knots, errors)
-            (mm; :mod:`jaxpalp.signal.tactile_correction`), or () for none.
-    """
-
-    savgol_window: int = FORCE_WINDOW
-    savgol_order: int = FORCE_ORDER
-    als_decimation: int = 100
-    als_lam: float = 1e7
-    als_p: float = 0.01
-    als_n_iter: int = 5
-    motion_fraction: float = 0.5
-    guard_start_s: float = 0.25
-    guard_end_s: float = 0.1
-    min_sweep_s: float = 0.5
-    min_travel_mm: float = 5.0
-    tactile_threshold: float = 0.5
-    tactile_method: str = "sweep"
-    tactile_fit_width_mm: float = 4.5
-    tactile_fit_width_prior: float = 1.0
-    tactile_fit_steps: int = 12
-    tactile_fit_min_taxels: int = 3
-    tactile_fit_min_level: float = 0.1
-    tactile_gain_normalise: bool = True
-    tactile_min_baseline: float = 0.02
-    tactile_deflection: bool = True
-    tactile_link_length_mm: float = VLM_LINK_LENGTH_MM
-    tactile_probe_angle_deg: float = VLM_PROBE_ANGLE_DEG
-    tactile_contact_centroid_mm: float = LATERAL_CONTACT_CENTROID_MM
-    tactile_sweep_half_s: float = 0.5
-    tactile_sweep_shape_q: float = 2.0
-    tactile_sweep_prior: float = 0.1
-    tactile_sweep_steps: int = 40
-    saturation_margin: float = 1e-3
-    edge_margin_s: float = 0.05
-    peak_fit_s: float = 0.1
-    tactile_x_correction: tuple = ()
 
 
 class SweepFeatures(NamedTuple):
@@ -310,7 +214,8 @@ def process_arrays(
         prominence=jnp.maximum(peak - base_at_peak, 0.0),
         t_peak=t_peak,
         x_n=x_n,
-        y_n=py,
+        y_n=py + (offset[1] if direction == "lateral" and params.lateral_y == "tactile"
+                  else 0.0),
         peak_force=peak,
         baseline_at_peak=base_at_peak,
         probe_x=px,
@@ -352,52 +257,6 @@ def _peak_vertex(td, fd, t_max, w0, w1, half: int):
     concave = c[2] < 0
     vertex = td[k] + scale * jnp.clip(-c[1] / jnp.where(concave, 2 * c[2], -1.0), -1.0, 1.0)
     return jnp.clip(jnp.where(concave, vertex, t_max), w0, w1)
-
-
-def _check_params(params: SignalParams, n_force: int) -> None:
-    if not isinstance(params, SignalParams):
-        raise ValueError(f"params: expected a SignalParams, got {type(params).__name__}")
-    if params.savgol_window > n_force:
-        raise ValueError(f"params.savgol_window: expected at most the {n_force} force "
-                         f"samples, got {params.savgol_window}")
-    if not 0 < params.als_p < 1:
-        raise ValueError(f"params.als_p: expected 0 < p < 1, got {params.als_p}")
-    if not params.als_lam > 0:
-        raise ValueError(f"params.als_lam: expected a positive lambda, got {params.als_lam}")
-    check_tactile_correction(params.tactile_x_correction)
-    if params.tactile_method not in TACTILE_METHODS:
-        raise ValueError(f"params.tactile_method: expected one of {TACTILE_METHODS}, got "
-                         f"{params.tactile_method!r}")
-    if not (params.tactile_fit_width_mm > 0 and np.isfinite(params.tactile_fit_width_mm)):
-        raise ValueError(f"params.tactile_fit_width_mm: expected a finite width > 0 mm, got "
-                         f"{params.tactile_fit_width_mm}")
-    for name in ("tactile_link_length_mm", "tactile_probe_angle_deg"):
-        v = getattr(params, name)
-        if not (np.isfinite(v) and v > 0):
-            raise ValueError(f"params.{name}: expected a finite value > 0, got {v}")
-    if not (0 <= params.tactile_contact_centroid_mm < params.tactile_link_length_mm):
-        raise ValueError(f"params.tactile_contact_centroid_mm: expected a palmar distance in "
-                         f"[0, tactile_link_length_mm = {params.tactile_link_length_mm}) mm, "
-                         f"got {params.tactile_contact_centroid_mm}")
-    if not params.tactile_probe_angle_deg < 90:
-        raise ValueError(f"params.tactile_probe_angle_deg: expected an angle < 90 deg, got "
-                         f"{params.tactile_probe_angle_deg}")
-    if not (0 <= params.tactile_min_baseline < 1):
-        raise ValueError(f"params.tactile_min_baseline: expected a fraction of full scale in "
-                         f"[0, 1), got {params.tactile_min_baseline}")
-    if not (isinstance(params.tactile_sweep_steps, int) and params.tactile_sweep_steps >= 1):
-        raise ValueError(f"params.tactile_sweep_steps: expected an int >= 1, got "
-                         f"{params.tactile_sweep_steps}")
-    for name in ("tactile_sweep_half_s", "tactile_sweep_shape_q"):
-        v = getattr(params, name)
-        if not (np.isfinite(v) and v > 0):
-            raise ValueError(f"params.{name}: expected a finite value > 0, got {v}")
-    if not (isinstance(params.tactile_fit_steps, int) and params.tactile_fit_steps >= 1):
-        raise ValueError(f"params.tactile_fit_steps: expected an int >= 1, got "
-                         f"{params.tactile_fit_steps}")
-    if not (isinstance(params.als_decimation, int) and params.als_decimation >= 1):
-        raise ValueError(f"params.als_decimation: expected an int >= 1, got "
-                         f"{params.als_decimation}")
 
 
 def _inputs(rec: SweepRecording, dtype) -> tuple[tuple, np.ndarray]:
