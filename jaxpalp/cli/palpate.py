@@ -192,9 +192,8 @@ def _start_view(args):
 
 def _run(args, limits, out, emit) -> int:
     """The session itself (after the options and the view)."""
-    import json
-
     import functools
+    import json
 
     from hw.errors import RigError
     from hw.exploration import ExplorationPlan

@@ -10,10 +10,10 @@ Designs (``design`` strings, as ``jaxpalp calibrate --protocol`` takes them):
   directions, the stiffness levels stratified over the whole range and the conditions
   cycled (one sweep per visited cell, repeats where N exceeds the cells). A condition's
   lateral sweeps cycle over the paper's shifts (:data:`FEW_SHOT_LATERAL_SHIFTS` of
-  ``LATERAL_SHIFT_STEP_MM``, each condition from its own): the lateral prominence depends on where the nodule lies
-  under the palm, and palpation meets it anywhere there, so a transfer from sweeps at one
-  shift would learn a biased, too narrow lateral likelihood. Its longitudinal sweeps of
-  one condition share one line.
+  ``LATERAL_SHIFT_STEP_MM``, each condition from its own): the lateral prominence depends
+  on where the nodule lies under the palm, and palpation meets it anywhere there, so a
+  transfer from sweeps at one shift would learn a biased, too narrow lateral likelihood.
+  Its longitudinal sweeps of one condition share one line.
 * ``"sites:S,R"``: S sweep lines per condition and direction, R repeats on each: what
   lets a model separate the error shared by repeated sweeps of one site from the
   sweep-to-sweep error (trial = site x R + repeat).
