@@ -165,9 +165,10 @@ def trace_markdown(trace: dict) -> str:
              "final P(d) (each grid depth's mass uniform over its +-0.1 mm cell) are over the "
              "detected episodes. A policy named '<rule>+site' marginalises the site effect of "
              "the longitudinal sweeps (jaxpalp.site); '+site+width' adds the model's peak-"
-             "width term (jaxpalp.width), '+site+width+x' its longitudinal x offset "
-             "(models.position); the others treat every sweep's likelihood as independent "
-             "(the paper's).", ""]
+             "width term (jaxpalp.width), '+site+width+x' its longitudinal x offset and "
+             "lateral tactile x bias curve (models.position); the others treat every sweep's "
+             "likelihood as independent (the paper's). Every lateral y is the tactile fit's "
+             "(jaxpalp.signal.SignalParams.lateral_y).", ""]
     zero = trace.get("longitudinal_zero_along_mm", 0.0)
     if zero:
         lines[-1:-1] = [f"Longitudinal sweeps detect their zero indentation {zero:g} mm along "
