@@ -34,7 +34,8 @@ from jaxtyping import Array, Bool, Float
 
 from ..recording import SweepRecording
 from .als import asls_baseline
-from .process import _DEFAULT_PARAMS, SignalParams, _check_params
+from .params import SignalParams, _check_params
+from .process import _DEFAULT_PARAMS
 from .resample import block_mean
 from .savgol import savgol_filter
 from .segment import sweep_period

@@ -32,8 +32,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..grid import DIRECTIONS
+from ..signal.params import SignalParams
 from ..signal.peaks import line_profile_arrays, window_observation
-from ..signal.process import SignalParams
 from .campaign import _batched, _fold_keys
 from .phantom import ecoflex_phantom, random_surface
 from .probe import vlm_probe
