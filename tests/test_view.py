@@ -86,6 +86,11 @@ def _check_row(page, sweep, belief):
             "max_p_depth": (belief["max_p_depth"], 3),
             "info_gain": (belief["info_gain_nats"], 3),
             "compute_ms": (1e3 * belief["compute_s"], 1)}
+    w = obs.get("peak_width_mm")
+    if w is not None:  # a longitudinal sweep's peak width (the belief's second observation)
+        want["peak_width"] = (w, 2)
+    else:
+        assert cells["peak_width"] == ("-", "")
     for name, (v, d) in want.items():
         text, value = cells[name]
         if d is None:
@@ -384,3 +389,20 @@ def test_status_running_interrupted_resumed_aborted(logs):
     _, aborted, _ = read_log(logs["aborted"])
     st = session_state(header, aborted)["status"]
     assert (st["state"], st["cause"]) == ("aborted", "force_limit")
+
+
+def test_session_rows_carry_the_logged_peak_width(logs):
+    import copy
+
+    from hw.view import session_state
+
+    header, records, _ = read_log(logs["done"])
+    recs = copy.deepcopy(records)
+    sweeps = [r for r in recs if r["type"] == "sweep"]
+    lon = [r for r in sweeps if r["command"]["direction"] == "longitudinal"]
+    assert lon, "the shared session has a longitudinal sweep"
+    lon[0]["observation"]["peak_width_mm"] = 14.25
+    rows = {r["sequence"]: r for r in session_state(header, recs)["sweeps"]}
+    assert rows[lon[0]["sequence"]]["peak_width_mm"] == 14.25
+    lat = [r for r in sweeps if r["command"]["direction"] == "lateral"]
+    assert all(rows[r["sequence"]]["peak_width_mm"] is None for r in lat)

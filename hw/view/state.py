@@ -222,7 +222,8 @@ def session_state(header: dict, records: list[dict]) -> dict:
     """A palpation session: sweeps (joined with their beliefs), result, status, geometry.
 
     Keys: kind "session", status, depths_mm, thresholds (P_N, P_d, IG), sweeps (list of
-    {sequence, direction, stiffness_nm_per_rad, prominence_n, x_n_mm, y_n_mm, start_mm,
+    {sequence, direction, stiffness_nm_per_rad, prominence_n, peak_width_mm (None for a
+    lateral sweep or a log without widths), x_n_mm, y_n_mm, start_mm,
     length_mm, end_mm, recording, p_nodule, max_p_depth, info_gain_nats, compute_ms, valid,
     p_depth, depth_mm, interval_mm}; belief fields None until the belief is logged),
     result, aborts (with their partial recordings), resumes, rig, plan, workspace.
@@ -240,6 +241,7 @@ def session_state(header: dict, records: list[dict]) -> dict:
                "direction": cmd["direction"],
                "stiffness_nm_per_rad": float(cmd["stiffness_nm_per_rad"]),
                "prominence_n": _num(obs.get("prominence_n")),
+               "peak_width_mm": _num(obs.get("peak_width_mm")),
                "x_n_mm": _num(obs.get("x_mm")), "y_n_mm": _num(obs.get("y_mm")),
                "start_mm": cmd["start_mm"], "length_mm": cmd["length_mm"],
                "end_mm": list(SweepCommand.from_dict(cmd).end_mm),

@@ -104,6 +104,7 @@ function drawTable(s) {
     cell(tr, "direction", r.direction);
     cell(tr, "stiffness", r.stiffness_nm_per_rad, 2);
     cell(tr, "prominence", r.prominence_n, 3);
+    cell(tr, "peak_width", r.peak_width_mm, 2);
     cell(tr, "p_nodule", r.p_nodule, 5);
     cell(tr, "max_p_depth", r.max_p_depth, 3);
     cell(tr, "info_gain", r.info_gain_nats, 3);
