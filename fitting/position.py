@@ -8,6 +8,22 @@ import numpy as np
 from models.position import PositionFit
 
 
+def _x_errors(ds, direction: str):
+    """(the direction's sub-Dataset, x_n - x_nodule (condition, stiffness, trial), which of
+    them are valid sweeps' finite errors), or None without ``nodule_x_mm``, ``x_n_mm`` or
+    sweeps of ``direction``."""
+    if ("nodule_x_mm" not in ds or "x_n_mm" not in ds
+            or direction not in ds["direction"].values.astype(str)):
+        return None
+    sub = ds.sel(direction=direction)
+    dims = ("condition", "stiffness", "trial")
+    err = (sub["x_n_mm"] - sub["nodule_x_mm"]).transpose(*dims).values.astype(float)
+    ok = np.isfinite(err)
+    if "valid" in sub:
+        ok &= sub["valid"].transpose(*dims).values.astype(bool)
+    return sub, err, ok
+
+
 def fit_campaign_position(ds, min_sweeps: int = 3) -> PositionFit | None:
     """The mean and sd of x_n - x_nodule per (nodule condition, stiffness) of a campaign's
     valid longitudinal sweeps, or None where the campaign has no ``nodule_x_mm`` or too few
@@ -18,15 +34,10 @@ def fit_campaign_position(ds, min_sweeps: int = 3) -> PositionFit | None:
         ds: a campaign Dataset (``jaxpalp.sim.campaign``, ``jaxpalp calibrate``).
         min_sweeps: fewest sweeps a (condition, stiffness) cell needs.
     """
-    if ("nodule_x_mm" not in ds or "x_n_mm" not in ds
-            or "longitudinal" not in ds["direction"].values.astype(str)):
+    got = _x_errors(ds, "longitudinal")
+    if got is None:
         return None
-    lon = ds.sel(direction="longitudinal")
-    dims = ("condition", "stiffness", "trial")
-    err = (lon["x_n_mm"] - lon["nodule_x_mm"]).transpose(*dims).values.astype(float)
-    ok = np.isfinite(err)
-    if "valid" in lon:
-        ok &= lon["valid"].transpose(*dims).values.astype(bool)
+    lon, err, ok = got
     depths = np.asarray(lon["depth_mm"].values, float)
     nod = np.flatnonzero(np.isfinite(depths))
     nod = nod[np.argsort(depths[nod])]
@@ -57,15 +68,10 @@ def fit_tactile_bias(ds, min_sweeps: int = 3):
     or with fewer than 2 shifts of ``min_sweeps`` valid nodule sweeps each. The campaign's
     x_n are the pipeline's without a correction (``jaxpalp process`` and ``calibrate``
     write them so)."""
-    if ("nodule_x_mm" not in ds or "x_n_mm" not in ds or "shift_mm" not in ds
-            or "lateral" not in ds["direction"].values.astype(str)):
+    got = _x_errors(ds, "lateral") if "shift_mm" in ds else None
+    if got is None:
         return None
-    lat = ds.sel(direction="lateral")
-    dims = ("condition", "stiffness", "trial")
-    err = (lat["x_n_mm"] - lat["nodule_x_mm"]).transpose(*dims).values.astype(float)
-    ok = np.isfinite(err)
-    if "valid" in lat:
-        ok &= lat["valid"].transpose(*dims).values.astype(bool)
+    lat, err, ok = got
     shift = np.broadcast_to(np.asarray(lat["shift_mm"].values, float), err.shape)
     rows = []
     for s in np.unique(shift[np.isfinite(shift)]):
