@@ -19,8 +19,9 @@ Algorithm 1, lines 11-13 and 21, and paper Figs. 4, 5, 7:
    plus the tactile fit's offset along the sweep (the paper's probe y at the force peak
    with ``SignalParams.lateral_y="peak"``: the surface's relief moves the force peak
    along the sweep several times as far as the tactile centre, docs/tactile.md);
-   longitudinal sweeps: x_n and y_n are the probe position at the peak. The sub-taxel offset is, by
-   default, the centre of one radial bump fitted to the taxels' frames around the peak
+   longitudinal sweeps: x_n and y_n are the probe position at the peak. The sub-taxel
+   offset is, by default, the centre of one radial bump fitted to the taxels' frames
+   around the peak
    (the thresholded centroid is pulled toward the array's centre), on the
    prominences divided by each taxel's baseline and at the taxel positions of the palm
    deflected by the peak force against the recording's stiffness; the Gaussian fit to the

@@ -3,9 +3,10 @@
 The tactile estimate of a lateral sweep (the sub-taxel offset u of the nodule from the
 probe's x, :func:`jaxpalp.signal.localise.tactile_position`) is biased by what the fit
 cannot see (the palm's lift under the nodule, the bed's strain hardening; docs/tactile.md),
-by an amount that depends mostly on where under the palm the nodule lies: on the
-simulator's sweeps -0.9 mm with the nodule at the tip edge to +2.2 mm 20 mm behind it,
-within 0.2-0.5 mm at each place. A campaign with known nodule positions calibrates it
+by an amount that depends mostly on where under the palm the nodule lies (on the
+simulator's sweeps it grows from below -0.5 mm with the nodule at the tip edge to about
++2 mm 20 mm behind it, and varies much less at each place: benchmarks/tactile_bias.py).
+A campaign with known nodule positions calibrates it
 (``fitting.position.fit_campaign_position``: the mean error at each of the campaign's
 lateral shifts, at the shift's mean u); the pipeline then subtracts the error curve,
 linear in u between the knots and constant beyond, from x_n
