@@ -21,8 +21,7 @@ Algorithm 1, lines 11-13 and 21, and paper Figs. 4, 5, 7:
    along the sweep several times as far as the tactile centre, docs/tactile.md);
    longitudinal sweeps: x_n and y_n are the probe position at the peak. The sub-taxel
    offset is, by default, the centre of one radial bump fitted to the taxels' frames
-   around the peak
-   (the thresholded centroid is pulled toward the array's centre), on the
+   around the peak (the thresholded centroid is pulled toward the array's centre), on the
    prominences divided by each taxel's baseline and at the taxel positions of the palm
    deflected by the peak force against the recording's stiffness; the Gaussian fit to the
    map at the peak where that is ill-posed, the centroid where both are
