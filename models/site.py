@@ -95,6 +95,11 @@ class SiteFit:
         omega: posterior mean of the within-site sd per (condition, stiffness).
         direction: the sweep direction ("longitudinal").
         meta: provenance (design, sampler settings and diagnostics).
+        curve_var: per condition, the variance of log F's mean curve that the model's
+            posterior leaves (a transfer's from its few sweeps), shared by a session's
+            sweeps as the line's factor is, or None (0). The belief's site factor has sd
+            sqrt(sigma^2 + curve_var) (:meth:`shared_sigma_on`); ``sigma`` stays the
+            line's, which the peak width's share of the factor is scaled by.
     """
 
     depths_mm: np.ndarray
@@ -104,6 +109,7 @@ class SiteFit:
     omega: np.ndarray
     direction: str = "longitudinal"
     meta: dict = field(default_factory=dict)
+    curve_var: np.ndarray | None = None
 
     def __post_init__(self):
         n_c = np.asarray(self.depths_mm).shape[0]
@@ -113,6 +119,11 @@ class SiteFit:
                 raise ValueError(
                     f"SiteFit.{name}: expected {n_c} finite values >= 0 (one per condition)"
                 )
+        if self.curve_var is not None:
+            v = np.asarray(self.curve_var, float)
+            if v.shape != (n_c,) or not np.all(np.isfinite(v) & (v >= 0)):
+                raise ValueError(f"SiteFit.curve_var: expected {n_c} finite values >= 0 (one "
+                                 "per condition) or None")
         om = np.asarray(self.omega, float)
         if om.shape != (n_c, np.asarray(self.stiffnesses).shape[0]):
             raise ValueError(
@@ -135,6 +146,12 @@ class SiteFit:
         between the conditions, :func:`jaxpalp.site.on_grid`)."""
         return self._on(depths_mm, self.sigma)
 
+    def shared_sigma_on(self, depths_mm) -> np.ndarray:
+        """The sd of the belief's shared factor of log F, sqrt(sigma^2 + curve_var), per
+        cell of a depth grid (as :meth:`sigma_on`)."""
+        v = 0.0 if self.curve_var is None else np.asarray(self.curve_var, float)
+        return self._on(depths_mm, np.sqrt(np.asarray(self.sigma, float) ** 2 + v))
+
     def omega_on(self, depths_mm, stiffnesses) -> np.ndarray:
         """omega per (stiffness, cell) of a grid: log-linear in depth as sigma, linear in
         stiffness between the fitted levels (constant beyond), shape (n_K, n_depth + 1)."""
@@ -149,7 +166,7 @@ class SiteFit:
                     n_site: int = N_SITE_NODES) -> SiteEffect:
         """The controller's :class:`jaxpalp.site.SiteEffect` for a calibrated table on a
         grid of ``depths_mm`` x ``stiffnesses``."""
-        return site_effect(marginal, self.sigma_on(depths_mm),
+        return site_effect(marginal, self.shared_sigma_on(depths_mm),
                            self.omega_on(depths_mm, stiffnesses), n_site)
 
 
@@ -162,6 +179,7 @@ def site_fit_to_dict(fit: SiteFit) -> dict:
         "stiffnesses_nm_per_rad": [float(v) for v in fit.stiffnesses],
         "sigma": [float(v) for v in fit.sigma], "sigma_sd": [float(v) for v in fit.sigma_sd],
         "omega": np.asarray(fit.omega, float).tolist(), "meta": fit.meta,
+        **({} if fit.curve_var is None else {"curve_var": [float(v) for v in fit.curve_var]}),
     }
 
 
@@ -182,6 +200,8 @@ def site_fit_from_dict(doc, where: str = "site effect") -> SiteFit:
             omega=np.asarray(doc["omega"], float),
             direction=str(doc.get("direction", "longitudinal")),
             meta=dict(doc.get("meta", {})),
+            curve_var=(None if doc.get("curve_var") is None
+                       else np.asarray(doc["curve_var"], float)),
         )
 
     return read_document(doc, SCHEMA, SCHEMA_VERSION, where, build)

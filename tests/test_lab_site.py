@@ -22,6 +22,7 @@ from models.site import (
     SiteFit,
     grouped_log_lik,
     row_sigma,
+    site_fit_from_dict,
     site_fit_of,
     site_fit_to_dict,
     with_site_fit,
@@ -119,6 +120,31 @@ def test_row_sigma_follows_the_fit_by_depth_and_direction():
     assert np.all(row_sigma(None, ["longitudinal"], [2.0]) == 0)
 
 
+def test_curve_var_widens_the_shared_factor_round_trips_and_is_checked():
+    import dataclasses
+
+    from jaxpalp.grid import Grid
+    from models import default_tables
+
+    fit = dataclasses.replace(_site_fit(), curve_var=np.asarray([0.0025, 0.0036, 0.0]))
+    back = site_fit_from_dict(site_fit_to_dict(fit))
+    np.testing.assert_allclose(back.curve_var, fit.curve_var)
+    assert "curve_var" not in site_fit_to_dict(_site_fit())  # an old document's shape
+    g = Grid(np.asarray([2.0, 4.0, 6.0]), np.asarray([0.65, 0.94]), k_detect=0.65)
+    shared = np.sqrt(np.asarray([0.05, 0.08, 0.3]) ** 2 + [0.0025, 0.0036, 0.0])
+    np.testing.assert_allclose(fit.shared_sigma_on(g.depths)[[0, 2, 3]], shared, rtol=1e-9)
+    table = default_tables(g)["longitudinal"]
+    eff = fit.site_effect(table, g.depths, g.stiffnesses)
+    # the same as a site fit whose line sd is the shared one
+    plain = dataclasses.replace(fit, sigma=shared, curve_var=None).site_effect(
+        table, g.depths, g.stiffnesses)
+    for a, b in zip(jax.tree_util.tree_leaves(eff), jax.tree_util.tree_leaves(plain),
+                    strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6)
+    with pytest.raises(ValueError, match="SiteFit.curve_var: expected 3 finite values"):
+        dataclasses.replace(fit, curve_var=np.asarray([0.1, -0.1, 0.0]))
+
+
 def test_site_effect_round_trips_in_a_model_file_and_refuses_a_bad_block(tmp_path):
     from models import load_default
 
@@ -187,8 +213,36 @@ def test_transfer_integrates_line_factors_and_carries_the_site_effect(source, li
     info_p = plain.meta["fit_info"]["transfer"]["longitudinal"]
     assert info_l["site_lines"] >= 4 and info_p["site_lines"] == 0
     assert info_l["phi_sd"][0] > 1.2 * info_p["phi_sd"][0]  # the offset (first parameter)
-    np.testing.assert_allclose(site_fit_of(lined).sigma, [0.2, 0.2, 0.4])
-    assert "carried from the source model src" in site_fit_of(lined).meta["provenance"]
+    carried = site_fit_of(lined)
+    np.testing.assert_allclose(carried.sigma, [0.2, 0.2, 0.4])
+    assert "carried from the source model src" in carried.meta["provenance"]
+    # the moved curve's posterior variance, shared by a session's sweeps: numpy over the
+    # draws' own one-draw tables at the conditions (log of the mixture mean, averaged over
+    # the levels), and in the belief's shared factor, not in the width's share
+    import dataclasses
+
+    from jaxpalp.grid import Grid
+    from models.fitted import FittedModel
+    from models.table import predictive_table
+
+    fit = lined.fit("longitudinal")
+    th = fit.thinned(64)
+    grid = Grid(np.asarray([2.0, 6.0]), np.asarray([0.65, 0.94]), k_detect=0.65)
+    logs = []
+    for i in range(next(iter(th.values())).shape[0]):
+        one = dataclasses.replace(fit, draws={k: v[None, i:i + 1] for k, v in th.items()})
+        t = predictive_table(FittedModel({"longitudinal": one}, "x", lined.grid, {}), grid,
+                             "longitudinal", 1)
+        w, mu, sc = (np.asarray(a, float) for a in (t.weights, t.means, t.scales))
+        m = np.exp(mu + 0.5 * sc**2) if t.family == "lognormal" else mu
+        logs.append(np.log(np.sum(w * m, axis=-1))[:, :2])
+    want = np.var(np.stack(logs), axis=0).mean(axis=0)
+    np.testing.assert_allclose(carried.curve_var[:2], want, rtol=1e-4, atol=1e-12)
+    assert carried.curve_var[2] == 0.0 and np.all(carried.curve_var[:2] > 0)
+    np.testing.assert_allclose(carried.shared_sigma_on(np.asarray([2.0, 6.0]))[:2],
+                               np.sqrt(carried.sigma[:2] ** 2 + carried.curve_var[:2]),
+                               rtol=1e-6)
+    np.testing.assert_allclose(carried.sigma_on(np.asarray([2.0, 6.0])), [0.2, 0.2, 0.4])
     assert site_fit_of(plain) is None
     assert site_fit_of(transfer(source, cal, seed=0, svi=svi)) is None  # nothing to carry
     with pytest.raises(ValueError, match="site: expected 'source'"):
