@@ -100,6 +100,17 @@ def predictive_table(
         direction: "lateral" or "longitudinal".
         n_draws: posterior draws to integrate over (>= 1), evenly spaced across chains.
     """
+    parts = draw_tables(fitted, grid, direction, n_draws)
+    w, loc, scale = (np.concatenate([np.asarray(getattr(t, name)) for t in parts], axis=-1)
+                     for name in ("weights", "means", "scales"))
+    return MixtureTable(w / len(parts), loc, scale, family=parts[0].family)
+
+
+def draw_tables(
+    fitted: FittedModel, grid: Grid, direction: str, n_draws: int = 8
+) -> list[MixtureTable]:
+    """One table per posterior draw, ``n_draws`` evenly spaced across chains: what
+    :func:`predictive_table` mixes (arguments as its)."""
     _check_direction(direction)
     if not isinstance(fitted, FittedModel):
         raise TypeError(f"fitted: expected a FittedModel, got {type(fitted)!r}")
@@ -108,6 +119,5 @@ def predictive_table(
     fit = fitted.fit(direction)
     draws = fit.thinned(int(n_draws))
     s = next(iter(draws.values())).shape[0]
-    parts = [_params_on_grid({k: v[i] for k, v in draws.items()}, fit, grid) for i in range(s)]
-    w, loc, scale = (np.concatenate(p, axis=-1) for p in zip(*parts, strict=True))
-    return MixtureTable(w / s, loc, scale, family=fit.spec.family)
+    return [MixtureTable(*_params_on_grid({k: v[i] for k, v in draws.items()}, fit, grid),
+                         family=fit.spec.family) for i in range(s)]

@@ -132,8 +132,7 @@ def transfer(
     out = FittedModel(fits, f"transfer-{method}", source.grid, meta)
     src = source.meta.get("name", "") or "(unnamed)"
     if site_fit is not None and site_fit.direction in fits:
-        site_fit = dataclasses.replace(site_fit, curve_var=curve_variance(
-            fits[site_fit.direction], site_fit))
+        site_fit = dataclasses.replace(site_fit, curve_var=curve_variance(out, site_fit))
     out = with_site_fit(out, site_fit, f"carried from the source model {src} by transfer, "
                         "with the moved curve's posterior variance (curve_var)")
     out = with_width_fit(out, _width_of(source, new_calibration, site_fit, seed),
@@ -142,14 +141,16 @@ def transfer(
                              f"carried from the source model {src} by transfer")
 
 
-def curve_variance(fit: DirectionFit, site: SiteFit, n_draws: int = 64) -> np.ndarray:
-    """Per condition of ``site``, the posterior variance of log F's mean under ``fit``
-    (over ``n_draws`` of its draws, averaged over the site fit's stiffness levels; 0 for
-    no nodule): what a few sweeps leave unknown of the moved curve. A session's sweeps
-    share it, as they share their line's factor, so it belongs in the belief's shared
-    factor (``SiteFit.curve_var``), not only in each sweep's predictive table."""
+def curve_variance(model: FittedModel, site: SiteFit, n_draws: int = 64) -> np.ndarray:
+    """Per condition of ``site``, the posterior variance of log F's mean (the mixture of
+    the components' locations) under ``model``
+    in the site's direction (over ``n_draws`` of its draws, averaged over the site fit's
+    stiffness levels; 0 for no nodule): what a few sweeps leave unknown of the moved
+    curve. A session's sweeps share it, as they share their line's factor, so it belongs
+    in the belief's shared factor (``SiteFit.curve_var``), not only in each sweep's
+    predictive table."""
     from jaxpalp.grid import Grid
-    from models.table import _params_on_grid
+    from models.table import draw_tables
 
     d = np.asarray(site.depths_mm, float)
     nod = np.flatnonzero(np.isfinite(d))
@@ -157,20 +158,15 @@ def curve_variance(fit: DirectionFit, site: SiteFit, n_draws: int = 64) -> np.nd
     order = np.argsort(d[nod])
     grid = Grid(d[nod][order], ks, k_detect=float(ks[0]))
     means = []
-    for params in _draws(fit.thinned(n_draws)):
-        w, loc, scale = _params_on_grid(params, fit, grid)
-        m = np.exp(loc + 0.5 * scale**2) if fit.spec.family == "lognormal" else loc
+    for t in draw_tables(model, grid, site.direction, n_draws):
+        w, loc, scale = (np.asarray(a, float) for a in (t.weights, t.means, t.scales))
+        # the components' location (their mean before any truncation at 0 N)
+        m = np.exp(loc + 0.5 * scale**2) if t.family == "lognormal" else loc
         means.append(np.log(np.maximum(np.sum(w * m, axis=-1)[:, :-1], 1e-12)))
     var = np.var(np.stack(means), axis=0).mean(axis=0)  # (nodule conditions,), sorted
     out = np.zeros(d.shape)
     out[nod[order]] = var
     return out
-
-
-def _draws(thinned: dict):
-    """The draws of :meth:`DirectionFit.thinned` one by one, as {site: value} dicts."""
-    n = next(iter(thinned.values())).shape[0]
-    return ({k: v[i] for k, v in thinned.items()} for i in range(n))
 
 
 def _width_of(source: FittedModel, cal: Calibration, site: SiteFit | None, seed: int):
