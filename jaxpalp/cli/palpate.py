@@ -67,6 +67,7 @@ from .tables import (
     add_site_argument,
     add_zero_argument,
     controller_terms,
+    own_model,
     resolve_zero,
     signal_params_for,
 )
@@ -203,15 +204,16 @@ def _run(args, limits, out, emit) -> int:
 
     loaded = rig_tables(args)
     grid, tables, _, source = loaded
+    own = own_model(loaded)  # read once, for the controller's terms and the pipeline's
     ctrl = Controller(grid, tables["lateral"], tables["longitudinal"], rule=args.rule,
-                      **controller_terms(args.site_effect, loaded),
+                      **controller_terms(args.site_effect, loaded, own=own),
                       lateral_rule=args.lateral_rule, ambiguous_sweeps=args.ambiguous_sweeps)
     try:
         rig = make_rig(args, grid, tables, limits)
     except RigError as e:  # e.g. a ZeroMQ rig that does not answer the handshake
         print(f"jaxpalp palpate: rig error: {e}", file=sys.stderr)
         return 1
-    params = signal_params_for(loaded)  # the model's tactile bias curve, if it has one
+    params = signal_params_for(loaded, own=own)  # the model's tactile bias curve, if any
     process = None if params is None else functools.partial(signal.process, params=params)
 
     def job():

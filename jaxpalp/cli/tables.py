@@ -122,7 +122,7 @@ def _site_effect(fit, tables: Tables):
     return fit.site_effect(tables.tables["longitudinal"], g.depths, g.stiffnesses)
 
 
-def controller_terms(choice: str, tables: Tables, zero: str = "start") -> dict:
+def controller_terms(choice: str, tables: Tables, zero: str = "start", own=None) -> dict:
     """The controller's keyword arguments that belong to the loaded tables:
 
     - ``site``: the site effect of the ``--site-effect`` choice (:func:`site_fit`);
@@ -133,7 +133,8 @@ def controller_terms(choice: str, tables: Tables, zero: str = "start") -> dict:
     - ``x_offset``: the longitudinal peak's offset of the model's position fit
       (``models.position``; the shipped one with the shipped model), None without one.
 
-    The model file (or the shipped model) is read once for both of its blocks.
+    The model file (or the shipped model) is read once for both of its blocks, or not at
+    all where ``own`` is its :func:`own_model` already read.
     """
     from models.position import position_fit_of
     from models.width import width_fit_of
@@ -141,7 +142,7 @@ def controller_terms(choice: str, tables: Tables, zero: str = "start") -> dict:
     shipped = tables.source.get("source") == "models.default_tables"
     zero = tables.source.get("zero", zero)
     fit = site_fit(choice, shipped, zero, tables.source.get("path"))
-    model, where = _own_model(tables, zero)
+    model, where = own_model(tables, zero) if own is None else own
     g = tables.grid
     site = width = x_offset = None
     if model is not None:
@@ -155,25 +156,28 @@ def controller_terms(choice: str, tables: Tables, zero: str = "start") -> dict:
     return {"site": site, "width": width, "x_offset": x_offset}
 
 
-def signal_params_for(tables: Tables, zero: str = "start"):
+def signal_params_for(tables: Tables, zero: str = "start", own=None):
     """The signal pipeline's parameters that belong to the loaded tables: the default
     ``SignalParams`` with the model's lateral tactile bias curve
     (``models.position.PositionFit.tactile_correction``; the shipped one with the shipped
-    model), or None where the model has none (the default pipeline)."""
+    model), or None where the model has none (the default pipeline). ``own``: the
+    model's :func:`own_model` already read (else it is read here)."""
     from jaxpalp.signal import SignalParams
     from models.position import position_fit_of
 
-    model, where = _own_model(tables, tables.source.get("zero", zero))
+    model, where = own_model(tables, tables.source.get("zero", zero)) if own is None else own
     pf = None if model is None else position_fit_of(model, where)
     c = () if pf is None else pf.tactile_correction()
     return SignalParams(tactile_x_correction=c) if c else None
 
 
-def _own_model(tables: Tables, zero: str):
+def own_model(tables: Tables, zero: str = "start"):
     """(the fitted model the tables come from, its name): a model file's, the shipped one
-    of the zero reference, or (None, "") for other tables."""
+    of the zero reference (the tables' own where they record it), or (None, "") for other
+    tables."""
     import models
 
+    zero = tables.source.get("zero", zero)
     path = tables.source.get("path")
     if path is not None:
         return models.read_netcdf(path), path
