@@ -222,14 +222,14 @@ def closed_loop(models: dict, size: dict, log, zero: str = "start",
                     variants["+site+width+x"] = (
                         site, width, pf.offset_on(grid.depths, grid.stiffnesses),
                         SignalParams(tactile_x_correction=pf.tactile_correction()))
-        for suffix, (site, width, *x_offset) in variants.items():
+        for suffix, (site, width, *position) in variants.items():
             t0 = time.perf_counter()
             ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
                               rule=rule, max_sweeps=15, site=site, width=width,
-                              x_offset=x_offset[0] if x_offset else None)
+                              x_offset=position[0] if position else None)
             out, xy, _ = trace_level(ctrl, phantom, probe, cells, key, chunk=size["chunk"],
                                      longitudinal_protocol=lon_p, depth_range_mm=(2.0, 8.0),
-                                     signal_params=x_offset[1] if x_offset else None)
+                                     signal_params=position[1] if position else None)
             res[name + suffix] = score(out, grid, xy=xy)
             o = res[name + suffix]["overall"]
             log(f"{name + suffix}: RMSE {o.get('rmse_mm', float('nan')):.3f} mm, mean error "

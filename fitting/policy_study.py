@@ -281,16 +281,16 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
                 sites["+site+width+x"] = (site, width, cfg.position_fit.offset_on(
                     grid.depths, grid.stiffnesses), SignalParams(tactile_x_correction=c))
     for rule in cfg.trace_rules:
-        for suffix, (site, width, *x_offset) in sites.items():
+        for suffix, (site, width, *position) in sites.items():
             ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
                               thresholds=cfg.thresholds, rule=rule, max_sweeps=15, site=site,
-                              width=width, x_offset=x_offset[0] if x_offset else None,
+                              width=width, x_offset=position[0] if position else None,
                               lateral_rule=cfg.lateral_rule,
                               ambiguous_sweeps=cfg.ambiguous_sweeps)
             for name, depth_range in TRACE_DESIGNS.items():
                 o, xy, _ = trace_level(ctrl, phantom, probe, cells, key, chunk=len(cells),
                                        longitudinal_protocol=lon_p,
-                                       signal_params=x_offset[1] if x_offset else None,
+                                       signal_params=position[1] if position else None,
                                        depth_range_mm=depth_range, progress=cfg.progress,
                                        desc=f"trace {rule}{suffix} {name}")
                 designs[name][rule + suffix] = summarise(

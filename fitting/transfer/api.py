@@ -145,9 +145,9 @@ def curve_variance(model: FittedModel, site: SiteFit, n_draws: int = 64) -> np.n
     """Per condition of ``site``, the posterior variance of log F's mean (the mixture of
     the components' locations) under ``model`` in the site's direction (over ``n_draws``
     of its draws, averaged over the site fit's stiffness levels; 0 for no nodule): what a
-    few sweeps leave unknown of the moved curve. A session's sweeps share it, as they share their line's factor, so it belongs
-    in the belief's shared factor (``SiteFit.curve_var``), not only in each sweep's
-    predictive table."""
+    few sweeps leave unknown of the moved curve. A session's sweeps share it, as they
+    share their line's factor, so it belongs in the belief's shared factor
+    (``SiteFit.curve_var``), not only in each sweep's predictive table."""
     from jaxpalp.grid import Grid
     from models.table import draw_tables
 
