@@ -95,8 +95,10 @@ def estimates() -> dict:
 
 def run(seeds: int = SEEDS) -> dict:
     recs, shift_of = simulated_sweeps(seeds)
-    out = {"shifts_mm": list(SHIFTS_MM), "sites": [list(s) for s in SITES], "seeds": seeds}
-    for name, params in estimates().items():
+    chosen = estimates()
+    out = {"shifts_mm": list(SHIFTS_MM), "sites": [list(s) for s in SITES], "seeds": seeds,
+           "estimates": list(chosen)}
+    for name, params in chosen.items():
         f = sig.process_batch(recs, params)
         err = np.asarray(f.x_n, np.float64)  # the nodule is at (0, 0)
         err_y = np.asarray(f.y_n, np.float64)
@@ -291,7 +293,7 @@ def write(res: dict, seconds: float) -> Path:
              "| estimate | " + " | ".join(f"{s:g}" for s in res["shifts_mm"])
              + " | worst | x RMSE | y RMSE | fallbacks |",
              "|---|" + "---|" * (len(res["shifts_mm"]) + 4)]
-    for name in estimates():
+    for name in res["estimates"]:
         r = res[name]
         cells = " | ".join(f"{m:+.2f} / {w:.2f}" for m, w in zip(r["mean_mm"], r["worst_abs_mm"],
                                                                  strict=True))
@@ -328,7 +330,7 @@ def main() -> None:
     print(f"{len(res['sites'])} sites x {res['seeds']} seeds per shift; error = x_n - x (mm)")
     print("estimate        | per shift " + " ".join(f"{s:>11.0f}" for s in res["shifts_mm"])
           + " | worst  x RMSE  y RMSE  (x,y) RMSE  fallbacks")
-    for name in estimates():
+    for name in res["estimates"]:
         r = res[name]
         pairs = zip(r["mean_mm"], r["worst_abs_mm"], strict=True)
         cells = " ".join(f"{m:+5.2f}/{w:4.2f}" for m, w in pairs)
