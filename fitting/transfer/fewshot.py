@@ -7,6 +7,7 @@ import jax
 import numpy as np
 import xarray as xr
 
+from jaxpalp.lab.calibration_design import next_lateral_shift
 from models.calibration import Calibration, validate
 
 __all__ = ["FEW_SHOT_DESIGNS", "few_shot", "few_shot_cells", "split_trials"]
@@ -33,9 +34,8 @@ def _trial(rng, ok: np.ndarray, ds: xr.Dataset, direction: str, a: int, c: int,
     if direction == "lateral" and "shift_mm" in ds:
         shifts = np.asarray(ds["shift_mm"].values[a], float)
         levels = np.unique(shifts)
-        n = lines.get(c, 0)
-        lines[c] = n + 1
-        at = ok[shifts[ok] == levels[(n + c) % levels.size]]
+        cond = str(ds["condition"].values[c])
+        at = ok[shifts[ok] == levels[next_lateral_shift(lines, cond, levels.size)]]
         if at.size:
             return int(rng.choice(at))
     return int(rng.choice(ok))

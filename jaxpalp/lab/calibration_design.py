@@ -301,17 +301,22 @@ def _sweep_ends(phantom, target, d, j, per, length_mm, cycle):
     return start, end
 
 
+def next_lateral_shift(lines: dict, condition: str,
+                       n_shifts: int = FEW_SHOT_LATERAL_SHIFTS) -> int:
+    """The shift index (of ``n_shifts``) of condition ``condition``'s next lateral sweep in
+    a sparse design: a condition's sweeps take the shifts in turn, each condition from its
+    own (its place in ``CONDITIONS``), so that a few sweeps still span every shift.
+    ``lines``: the lateral sweeps placed so far per condition (updated). The simulated
+    few-shot draws (``fitting.transfer.few_shot``) follow the same rule."""
+    n = lines.get(condition, 0)
+    lines[condition] = n + 1
+    return (n + CONDITIONS.index(condition)) % int(n_shifts)
+
+
 def _sparse_site(lines: dict, d: str, c: str) -> int:
-    """The site of the next sweep of condition ``c`` in a sparse design (``lines``: the
-    lateral sweeps placed so far per condition, updated): lateral ones cycle over
-    :data:`FEW_SHOT_LATERAL_SHIFTS` shifts, each condition from its own (its place in
-    ``CONDITIONS``), so that a few sweeps still span every shift; longitudinal ones share
-    site 0."""
-    if d != "lateral":
-        return 0
-    n = lines.get(c, 0)
-    lines[c] = n + 1
-    return (n + CONDITIONS.index(c)) % FEW_SHOT_LATERAL_SHIFTS
+    """The site of the next sweep of condition ``c`` in a sparse design: a lateral one's
+    shift (:func:`next_lateral_shift`), site 0 for a longitudinal one."""
+    return next_lateral_shift(lines, c) if d == "lateral" else 0
 
 
 def plan_from_cells(
