@@ -134,7 +134,8 @@ def _check_params(params: SignalParams, n_force: int) -> None:
     if not (params.tactile_fit_width_mm > 0 and np.isfinite(params.tactile_fit_width_mm)):
         raise ValueError(f"params.tactile_fit_width_mm: expected a finite width > 0 mm, got "
                          f"{params.tactile_fit_width_mm}")
-    for name in ("tactile_link_length_mm", "tactile_probe_angle_deg"):
+    for name in ("tactile_link_length_mm", "tactile_probe_angle_deg", "tactile_sweep_half_s",
+                 "tactile_sweep_shape_q"):
         v = getattr(params, name)
         if not (np.isfinite(v) and v > 0):
             raise ValueError(f"params.{name}: expected a finite value > 0, got {v}")
@@ -148,16 +149,7 @@ def _check_params(params: SignalParams, n_force: int) -> None:
     if not (0 <= params.tactile_min_baseline < 1):
         raise ValueError(f"params.tactile_min_baseline: expected a fraction of full scale in "
                          f"[0, 1), got {params.tactile_min_baseline}")
-    if not (isinstance(params.tactile_sweep_steps, int) and params.tactile_sweep_steps >= 1):
-        raise ValueError(f"params.tactile_sweep_steps: expected an int >= 1, got "
-                         f"{params.tactile_sweep_steps}")
-    for name in ("tactile_sweep_half_s", "tactile_sweep_shape_q"):
+    for name in ("tactile_sweep_steps", "tactile_fit_steps", "als_decimation"):
         v = getattr(params, name)
-        if not (np.isfinite(v) and v > 0):
-            raise ValueError(f"params.{name}: expected a finite value > 0, got {v}")
-    if not (isinstance(params.tactile_fit_steps, int) and params.tactile_fit_steps >= 1):
-        raise ValueError(f"params.tactile_fit_steps: expected an int >= 1, got "
-                         f"{params.tactile_fit_steps}")
-    if not (isinstance(params.als_decimation, int) and params.als_decimation >= 1):
-        raise ValueError(f"params.als_decimation: expected an int >= 1, got "
-                         f"{params.als_decimation}")
+        if not (isinstance(v, int) and v >= 1):
+            raise ValueError(f"params.{name}: expected an int >= 1, got {v}")
