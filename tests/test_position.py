@@ -172,11 +172,15 @@ def test_pipeline_subtracts_the_tactile_bias_curve_from_a_lateral_sweep():
     ("bad", "expected"),
 ])
 def test_bad_tactile_corrections_are_refused(c, match):
-    from jaxpalp import signal
     from jaxpalp.signal.tactile_correction import check_tactile_correction
 
     with pytest.raises(ValueError, match=match):
         check_tactile_correction(c)
+
+
+def test_a_curve_of_mismatched_lengths_and_a_partial_fit_are_refused():
+    from jaxpalp import signal
+
     with pytest.raises(ValueError, match="as many errors as knots"):
         signal.tactile_correction([0.0, 1.0], [1.0])
     fit = fit_campaign_position(_tactile_campaign()[0])
