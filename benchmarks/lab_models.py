@@ -39,6 +39,7 @@ Usage: ``python benchmarks/lab_models.py [--size small|full] [--zero start|nodul
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import json
 import time
@@ -131,7 +132,7 @@ def build_models(size: dict, log, zero: str = "start") -> dict:
 
     from fitting.data import from_campaign
     from fitting.position import fit_campaign_position
-    from fitting.site import fit_campaign_site_effect, sites_dataset
+    from fitting.site import curve_variance, fit_campaign_site_effect, sites_dataset
     from fitting.svi import fit_svi
     from fitting.transfer import few_shot, transfer
     from fitting.width import fit_campaign_width
@@ -152,6 +153,7 @@ def build_models(size: dict, log, zero: str = "start") -> dict:
     t0 = time.perf_counter()
     refit = fit_svi(from_campaign(ds), seed=0, name="lab refit")
     site = fit_campaign_site_effect(ds, seed=0)
+    site = dataclasses.replace(site, curve_var=curve_variance(refit, site))  # as jaxpalp fit
     refit = with_site_fit(refit, site, "fitted on the sites campaign's repeats")
     refit = with_width_fit(refit, fit_campaign_width(ds, seed=0),
                            "fitted on the sites campaign's repeats")

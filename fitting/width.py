@@ -72,10 +72,11 @@ def fit_width(width_mm, prominence, depths_mm, stiffnesses, *, seed: int = 0,
     ``stiffnesses``: the levels, (n_stiffness,)).
 
     Returns:
-        A :class:`models.width.WidthFit`: posterior means, and as its line sd
-        sqrt(E[tau^2] + the mean curve's posterior variance, averaged over the cells): the
-        curve's uncertainty is shared by every sweep of a session, as the line's residual
-        is (meta: the design, the sampler's diagnostics, both parts).
+        A :class:`models.width.WidthFit`: posterior means, the line sd sqrt(E[tau^2]),
+        and per condition the mean curve's posterior variance (averaged over the
+        stiffness levels) as ``shift_var``: the curve's uncertainty is shared by every
+        sweep of a session, as the line's residual is (meta: the design, the sampler's
+        diagnostics).
     """
     log_w, valid, cond, delta, depths = line_arrays(width_mm, prominence, depths_mm)
     ks = np.asarray(stiffnesses, float)
@@ -93,15 +94,17 @@ def fit_width(width_mm, prominence, depths_mm, stiffnesses, *, seed: int = 0,
     flat = {k: v.reshape((-1,) + v.shape[2:]) for k, v in res.draws.items()}
     post = {k: v.mean(0) for k, v in flat.items()}
     # the mean curve's posterior uncertainty is shared by every sweep of a session, as the
-    # line's residual is: it widens the line sd (a few lines calibrate the curve loosely)
-    mean_var = float(np.mean(flat["mean"].var(0)))
-    line_sd = float(np.sqrt(np.mean(flat["line_sd"] ** 2) + mean_var))
+    # line's residual is: it widens the line sd per condition (a few lines calibrate the
+    # curve loosely)
+    shift_var = flat["mean"].var(0).mean(-1)
+    line_sd = float(np.sqrt(np.mean(flat["line_sd"] ** 2)))
+    mean_var = float(np.mean(shift_var))
     meta = {"design": {"n_lines": int(log_w.shape[0]), "n_repeats": int(log_w.shape[2])},
             "sweeps": int(valid.sum()), "sampler": "nuts",
             "line_sd_posterior_mean": float(post["line_sd"]),
             "mean_posterior_sd": float(np.sqrt(mean_var)), **res.info}
     return WidthFit(depths, ks, post["mean"], float(post["gamma"]), line_sd,
-                    post["within_sd"], meta)
+                    post["within_sd"], meta, shift_var)
 
 
 def fit_campaign_width(ds, *, seed: int = 0, nuts: NUTSConfig = SITE_NUTS,
@@ -145,8 +148,9 @@ def transfer_width(source: WidthFit, cal, sigma_of_depth=None, *, seed: int = 0,
     one line (``Calibration.site_groups``) share one line error of sd
     sqrt(tau^2 + (gamma sigma)^2) (the line's site factor is not known from a few sweeps,
     so its width share is integrated with the residual), integrated by NUTS with a and b.
-    The moved term's line sd is sqrt(tau^2 + Var a + Var b): the shift's uncertainty is
-    shared by every sweep of a session, as the line's residual is.
+    The moved term adds, per condition, the posterior variance of its shift a + b dz to
+    the source's ``shift_var``: the shift's uncertainty is shared by every sweep of a
+    session, as the line's residual is.
 
     Args:
         source: the source model's term.
@@ -196,6 +200,8 @@ def transfer_width(source: WidthFit, cal, sigma_of_depth=None, *, seed: int = 0,
     meta = dict(source.meta, transfer={
         "level": [float(a.mean()), float(a.std())], "slope": [float(b.mean()), float(b.std())],
         "rows": int(use.sum()), "lines": n_lines, "sampler": "nuts", **res.info})
-    tau = float(np.sqrt(source.line_sd**2 + a.var() + b.var()))
-    return WidthFit(source.depths_mm, source.stiffnesses, mean, source.gamma, tau,
-                    source.within_sd, meta)
+    shift = np.var(a[:, None] + b[:, None] * dz[None, :], axis=0)
+    if source.shift_var is not None:
+        shift = shift + np.asarray(source.shift_var, float)
+    return WidthFit(source.depths_mm, source.stiffnesses, mean, source.gamma, source.line_sd,
+                    source.within_sd, meta, shift)

@@ -57,14 +57,15 @@ class Belief(NamedTuple):
             fields) is a belief without site effect.
         width_sum: S of :mod:`jaxpalp.width` per (cell, node), (n_depth + 1, n_site); None
             without a width model.
-        width_precision: L of :mod:`jaxpalp.width`, scalar; None without a width model.
+        width_precision: L of :mod:`jaxpalp.width` per cell, (n_depth + 1,); None
+            without a width model.
     """
 
     logit_nodule: Float[Array, ""]
     log_p_depth: Float[Array, " n_depth"]
     log_p_site: Float[Array, "n_cell n_site"] | None = None
     width_sum: Float[Array, "n_cell n_site"] | None = None
-    width_precision: Float[Array, ""] | None = None
+    width_precision: Float[Array, " n_cell"] | None = None
 
 
 class UpdateInfo(NamedTuple):

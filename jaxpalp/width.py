@@ -12,14 +12,15 @@ So W tells depth through the combination in which the site's error cancels. The 
 
 with z the site factor of :mod:`jaxpalp.site` (the node of the belief's P(z | cell)),
 b = gamma sigma_cell the width's share of it, u the line's own residual shared by every
-longitudinal sweep of the session and e new at every sweep. u is Gaussian, so it is
+longitudinal sweep of the session (with the model's own uncertainty of m, which the
+session's sweeps share too: tau per cell) and e new at every sweep. u is Gaussian, so it is
 integrated exactly: given (cell, z_j) the widths' residuals r_i = log W_i - m - b z_j are
 a Gaussian sequence whose predictive after n sweeps is
 
     r_{n+1} | r_1..r_n ~ N(S / L, 1 / L + omega^2),   L = 1 / tau^2 + sum_i 1 / omega_i^2,
                                                        S = sum_i r_i / omega_i^2,
 
-and the belief carries S per (cell, node) and the scalar L (``Belief.width_sum``,
+and the belief carries S per (cell, node) and L per cell (``Belief.width_sum``,
 ``Belief.width_precision``). The width is a depth measurement: its likelihood under "no
 nodule" is its predictive under "nodule" (the belief's own mixture over cells and nodes),
 so a width does not by itself move P(N).
@@ -45,25 +46,26 @@ class WidthEffect(NamedTuple):
         slope: b_K(cell), the log width's shift per unit of the site node z,
             (n_stiffness, n_depth + 1).
         within_sd: omega_K, the within-line sd of log W, (n_stiffness,).
-        line_sd: tau, the sd of the line's own residual u, scalar.
+        line_sd: tau, the sd of the line's shared residual u per cell, (n_depth + 1,)
+            (``models.width.WidthFit.line_sd_on``; a scalar is taken for every cell).
     """
 
     loc: Float[Array, "n_stiffness n_cell"]
     slope: Float[Array, "n_stiffness n_cell"]
     within_sd: Float[Array, " n_stiffness"]
-    line_sd: Float[Array, ""]
+    line_sd: Float[Array, " n_cell"]
 
 
 def init_stats(width: WidthEffect, n_cell: int, n_site: int, dtype):
-    """(S, L) before any width: zeros of shape (n_cell, n_site) and 1 / tau^2."""
-    tau = jnp.asarray(width.line_sd, dtype)
+    """(S, L) before any width: zeros of shape (n_cell, n_site) and 1 / tau^2 per cell."""
+    tau = jnp.broadcast_to(jnp.asarray(width.line_sd, dtype), (n_cell,))
     return jnp.zeros((n_cell, n_site), dtype), 1.0 / (tau * tau)
 
 
 def log_lik(
     width: WidthEffect, width_sum: Float[Array, "n_cell n_site"],
-    width_precision: Float[Array, ""], w_mm: Float[Array, ""], stiffness_index: Int[Array, ""],
-    nodes: Float[Array, " n_site"],
+    width_precision: Float[Array, " n_cell"], w_mm: Float[Array, ""],
+    stiffness_index: Int[Array, ""], nodes: Float[Array, " n_site"],
 ) -> tuple[Float[Array, "n_cell n_site"], Float[Array, "n_cell n_site"]]:
     """log p(W | cell, z_j, the session's earlier widths) and the residual r / omega^2 that
     :func:`update_stats` adds, every cell and node (the no-nodule row is the caller's:
@@ -81,8 +83,9 @@ def log_lik(
     y = jnp.log(jnp.asarray(w_mm, dtype))
     r = y - width.loc[k][:, None] - width.slope[k][:, None] * nodes[None, :]
     om2 = jnp.asarray(width.within_sd[k], dtype) ** 2
-    var = 1.0 / width_precision + om2
-    d = r - width_sum / width_precision
+    lam = width_precision[:, None]
+    var = 1.0 / lam + om2
+    d = r - width_sum / lam
     lp = -0.5 * (d * d / var + jnp.log(var) + _LOG_2PI) - y  # density of W, not of log W
     return lp, r / om2
 

@@ -96,10 +96,11 @@ class SiteFit:
         direction: the sweep direction ("longitudinal").
         meta: provenance (design, sampler settings and diagnostics).
         curve_var: per condition, the variance of log F's mean curve that the model's
-            posterior leaves (a transfer's from its few sweeps), shared by a session's
-            sweeps as the line's factor is, or None (0). The belief's site factor has sd
-            sqrt(sigma^2 + curve_var) (:meth:`shared_sigma_on`); ``sigma`` stays the
-            line's, which the peak width's share of the factor is scaled by.
+            posterior leaves (a fit's from its campaign, a transfer's from its few
+            sweeps), shared by a session's sweeps as the line's factor is, or None (0).
+            The belief's site factor has sd sqrt(sigma^2 + curve_var)
+            (:meth:`shared_sigma_on`); ``sigma`` stays the line's, which the peak
+            width's share of the factor is scaled by.
     """
 
     depths_mm: np.ndarray

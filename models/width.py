@@ -82,9 +82,15 @@ class WidthFit:
         stiffnesses: the fitted stiffness levels (Nm/rad), increasing, (n_stiffness,).
         mean: posterior mean of m, the mean log W per (condition, stiffness).
         gamma: posterior mean of gamma.
-        line_sd: posterior mean of tau.
+        line_sd: tau, the sd of the line's own residual (the root of its posterior mean
+            square).
         within_sd: posterior mean of omega per stiffness.
         meta: provenance (design, sampler diagnostics).
+        shift_var: per condition, the variance of the mean log W that the model's
+            posterior leaves (a fit's from its lines, a transfer's from its few sweeps),
+            shared by a session's sweeps as the line's residual is, or None (0): on a grid
+            the line residual's sd is sqrt(tau^2 + shift_var) per cell
+            (:meth:`width_effect`).
     """
 
     depths_mm: np.ndarray
@@ -94,6 +100,7 @@ class WidthFit:
     line_sd: float
     within_sd: np.ndarray
     meta: dict = field(default_factory=dict)
+    shift_var: np.ndarray | None = None
 
     def __post_init__(self):
         d, k = check_axes("WidthFit", self.depths_mm, self.stiffnesses)
@@ -110,6 +117,11 @@ class WidthFit:
                                  f"{v.tolist()}")
         if not np.isfinite(float(self.gamma)):
             raise ValueError(f"WidthFit.gamma: expected a finite value, got {self.gamma!r}")
+        if self.shift_var is not None:
+            v = np.asarray(self.shift_var, float)
+            if v.shape != (d.size,) or not np.all(np.isfinite(v) & (v >= 0)):
+                raise ValueError(f"WidthFit.shift_var: expected {d.size} finite values >= 0 "
+                                 "(one per condition) or None")
 
     def _in_k(self, stiffnesses, per_k: np.ndarray) -> np.ndarray:
         """Values at the fitted stiffnesses (last axis) at ``stiffnesses``: linear between
@@ -134,6 +146,15 @@ class WidthFit:
         loc = self._in_k(stiffnesses, per_k)  # (K, n_depth)
         return np.concatenate([loc, np.zeros((loc.shape[0], 1))], 1)
 
+    def line_sd_on(self, depths_mm) -> np.ndarray:
+        """The line residual's sd per cell of a depth grid, sqrt(tau^2 + shift_var) with
+        ``shift_var`` linear in depth between the conditions (constant beyond); the
+        no-nodule cell last (tau: not used)."""
+        q = np.asarray(depths_mm, float)
+        v = (np.zeros(q.shape) if self.shift_var is None else
+             np.interp(q, np.asarray(self.depths_mm, float), np.asarray(self.shift_var, float)))
+        return np.sqrt(float(self.line_sd) ** 2 + np.append(v, 0.0))
+
     def width_effect(self, site_sigma_on_grid, depths_mm, stiffnesses,
                      dtype=jnp.float32) -> WidthEffect:
         """The controller's :class:`jaxpalp.width.WidthEffect` on a grid of ``depths_mm`` x
@@ -146,7 +167,7 @@ class WidthFit:
         slope = np.broadcast_to(float(self.gamma) * sig[None, :], loc.shape)
         om = self._in_k(stiffnesses, np.asarray(self.within_sd, float)).ravel()
         return WidthEffect(jnp.asarray(loc, dtype), jnp.asarray(slope, dtype),
-                           jnp.asarray(om, dtype), jnp.asarray(float(self.line_sd), dtype))
+                           jnp.asarray(om, dtype), jnp.asarray(self.line_sd_on(depths_mm), dtype))
 
 
 def width_fit_to_dict(fit: WidthFit) -> dict:
@@ -156,7 +177,8 @@ def width_fit_to_dict(fit: WidthFit) -> dict:
             "stiffnesses_nm_per_rad": [float(v) for v in fit.stiffnesses],
             "mean_log_mm": np.asarray(fit.mean, float).tolist(), "gamma": float(fit.gamma),
             "line_sd": float(fit.line_sd),
-            "within_sd": [float(v) for v in fit.within_sd], "meta": fit.meta}
+            "within_sd": [float(v) for v in fit.within_sd], "meta": fit.meta,
+            **({} if fit.shift_var is None else {"shift_var": [float(v) for v in fit.shift_var]})}
 
 
 def width_fit_from_dict(doc, where: str = "peak width") -> WidthFit:
@@ -171,7 +193,9 @@ def width_fit_from_dict(doc, where: str = "peak width") -> WidthFit:
                         np.asarray(doc["stiffnesses_nm_per_rad"], float),
                         np.asarray(doc["mean_log_mm"], float), float(doc["gamma"]),
                         float(doc["line_sd"]), np.asarray(doc["within_sd"], float),
-                        dict(doc.get("meta", {})))
+                        dict(doc.get("meta", {})),
+                        None if doc.get("shift_var") is None else np.asarray(doc["shift_var"],
+                                                                             float))
 
     return read_document(doc, SCHEMA, SCHEMA_VERSION, where, build)
 

@@ -265,7 +265,14 @@ def test_cli_fit_stores_the_site_effect_of_a_sites_campaign(tmp_path, lined_ds, 
     assert main(["fit", str(camp), "--out", str(out), "--steps", "250"]) == 0
     text = capsys.readouterr().out
     assert "site effect (longitudinal): 2 lines x 4 repeats" in text
-    assert site_fit_of(read_netcdf(out)) is not None
+    from fitting.site import curve_variance
+
+    lab = read_netcdf(out)
+    stored = site_fit_of(lab)
+    # the fitted curve's own uncertainty, as a transfer's: curve_variance of the model
+    np.testing.assert_allclose(stored.curve_var, curve_variance(lab, stored), rtol=1e-6)
+    assert np.all(stored.curve_var[np.isfinite(stored.depths_mm)] > 0)
+    assert "the curve's own sd up to" in text
     csv = tmp_path / "cal.csv"
     write_csv(from_campaign(lined_ds), csv)
     out2 = tmp_path / "lab2.nc"

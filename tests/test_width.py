@@ -59,7 +59,7 @@ def test_peak_width_edges():
 N_DEPTH = 4
 
 
-def _controller(rng, width=True):
+def _controller(rng, width=True, line_sd=0.012):
     grid = Grid(np.asarray(DEPTHS), np.asarray([0.68, 0.8]), k_detect=0.68)
     mu = np.log(np.asarray([0.6, 0.5, 0.45, 0.42, 0.05]))
     means = np.broadcast_to(np.exp(mu), (2, N_DEPTH + 1))[..., None].copy()
@@ -71,16 +71,20 @@ def _controller(rng, width=True):
                           np.zeros((2, 1))], 1)
     wid = WidthEffect(jnp.asarray(loc, jnp.float32),
                       jnp.asarray(np.broadcast_to(0.3 * sigma, (2, 5)), jnp.float32),
-                      jnp.asarray([0.004, 0.006], jnp.float32), jnp.asarray(0.012, jnp.float32))
+                      jnp.asarray([0.004, 0.006], jnp.float32),
+                      jnp.asarray(line_sd, jnp.float32))
     ctrl = Controller(grid, table, table, site=site, width=wid if width else None)
     return ctrl, site, wid
 
 
-def test_width_belief_matches_the_joint_reference():
+@pytest.mark.parametrize("per_cell", [False, True])
+def test_width_belief_matches_the_joint_reference(per_cell):
     """Five longitudinal sweeps (F, W): P(d) against numpy on the (depth, z) grid, the
-    widths' line residual integrated exactly as a multivariate normal (scipy)."""
+    widths' line residual integrated exactly as a multivariate normal (scipy); its sd one
+    for every cell, or one per cell (a model's curve uncertainty)."""
     rng = np.random.default_rng(3)
-    ctrl, site, wid = _controller(rng)
+    tau = np.random.default_rng(30).uniform(0.008, 0.03, N_DEPTH + 1) if per_cell else 0.012
+    ctrl, site, wid = _controller(rng, line_sd=tau)
     obs = [(0, 0.48, 15.2), (1, 0.50, 15.3), (0, 0.47, 15.1), (1, 0.49, 15.25), (0, 0.5, 15.2)]
     st = ctrl.init()
     for k, f, w in obs:
@@ -95,9 +99,9 @@ def test_width_belief_matches_the_joint_reference():
     loc, slope = np.asarray(wid.loc, np.float64), np.asarray(wid.slope, np.float64)
     w_sd = np.asarray(wid.within_sd, np.float64)
     ks = np.asarray([k for k, _, _ in obs])
-    cov = 0.012**2 + np.diag(w_sd[ks] ** 2)
     post = np.zeros(N_DEPTH)
     for d in range(N_DEPTH):
+        cov = np.broadcast_to(tau, (N_DEPTH + 1,))[d] ** 2 + np.diag(w_sd[ks] ** 2)
         terms = np.zeros(z.size)
         for j, zj in enumerate(z):
             s = sig[d] * zj
@@ -111,7 +115,7 @@ def test_width_belief_matches_the_joint_reference():
     post = np.exp(post - np.logaddexp.reduce(post))
     np.testing.assert_allclose(got, post, rtol=2e-3, atol=1e-5)
     # and the width moved the belief: without it P(d) differs
-    ctrl0, _, _ = _controller(np.random.default_rng(3), width=False)
+    ctrl0, _, _ = _controller(np.random.default_rng(3), width=False, line_sd=tau)
     st0 = ctrl0.init()
     for k, f, _ in obs:
         st0 = ctrl0.observe(st0, Action(jnp.int32(1), jnp.int32(k)), f)
@@ -133,7 +137,8 @@ def test_nan_width_and_lateral_sweeps_leave_the_width_out():
                                atol=1e-5)
     np.testing.assert_allclose(float(a.belief.logit_nodule), float(b.belief.logit_nodule),
                                atol=1e-4)
-    assert float(a.belief.width_precision) == pytest.approx(1 / 0.012**2, rel=1e-5)
+    np.testing.assert_allclose(np.asarray(a.belief.width_precision),
+                               np.full(N_DEPTH + 1, 1 / 0.012**2), rtol=1e-5)
 
 
 def test_a_width_alone_does_not_move_p_nodule_by_itself():
@@ -158,9 +163,10 @@ def test_controller_refuses_a_width_without_its_site_or_of_the_wrong_shape():
     with pytest.raises(ValueError, match="width.loc"):
         Controller(ctrl.grid, ctrl.lateral, ctrl.longitudinal, site=site,
                    width=wid._replace(loc=wid.loc[:, :3]))
-    with pytest.raises(ValueError, match="line_sd"):
-        Controller(ctrl.grid, ctrl.lateral, ctrl.longitudinal, site=site,
-                   width=wid._replace(line_sd=jnp.asarray(0.0)))
+    for bad in (jnp.asarray(0.0), jnp.full((N_DEPTH,), 0.01), jnp.full((2, N_DEPTH + 1), 0.01)):
+        with pytest.raises(ValueError, match="line_sd"):
+            Controller(ctrl.grid, ctrl.lateral, ctrl.longitudinal, site=site,
+                       width=wid._replace(line_sd=bad))
     with pytest.raises(ValueError, match="WidthEffect"):
         Controller(ctrl.grid, ctrl.lateral, ctrl.longitudinal, site=site, width=(1, 2))
 
@@ -193,6 +199,17 @@ def test_width_fit_document_round_trips_and_lies_on_the_grid():
     sig = np.full(32, 0.08)
     we = fit.width_effect(sig, grid, [0.65, 0.8])
     np.testing.assert_allclose(np.asarray(we.slope), 0.3 * 0.08, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(we.line_sd), 0.012, rtol=1e-6)  # no shift_var
+    # a curve uncertainty per condition: tau^2 + its linear interpolation, per cell
+    shift = np.asarray([4e-4, 1e-4, 2e-4, 9e-4])
+    moved = _fit(shift_var=shift)
+    back = width_fit_from_dict(width_fit_to_dict(moved))
+    np.testing.assert_allclose(back.shift_var, shift)
+    assert width_fit_to_dict(fit).get("shift_var") is None
+    want = np.sqrt(0.012**2 + np.append(np.interp(grid, DEPTHS, shift), 0.0))
+    np.testing.assert_allclose(back.line_sd_on(grid), want, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(moved.width_effect(sig, grid, [0.65]).line_sd), want,
+                               rtol=1e-6)
 
 
 def test_width_fit_bad_inputs_are_named():
@@ -200,6 +217,9 @@ def test_width_fit_bad_inputs_are_named():
         _fit(mean=np.zeros((3, 3)))
     with pytest.raises(ValueError, match="WidthFit.line_sd"):
         _fit(line_sd=0.0)
+    for bad in (np.zeros(3), np.asarray([1e-4, -1e-4, 0.0, 0.0]), np.full(4, np.nan)):
+        with pytest.raises(ValueError, match="WidthFit.shift_var"):
+            _fit(shift_var=bad)
     with pytest.raises(ValueError, match="WidthFit.depths_mm"):
         _fit(depths_mm=np.asarray([2.0, 4.0, 4.0, 8.0]))
     doc = width_fit_to_dict(_fit())
@@ -241,9 +261,13 @@ def test_fit_width_recovers_known_parameters():
     np.testing.assert_allclose(fit.within_sd, true.within_sd, rtol=0.3)
     np.testing.assert_allclose(fit.mean, true.mean, atol=0.02)
     assert fit.meta["design"] == {"n_lines": 24, "n_repeats": 4}
-    # the curve's posterior uncertainty widens the line sd
-    assert fit.line_sd > fit.meta["line_sd_posterior_mean"] > 0
-    assert fit.line_sd > fit.meta["mean_posterior_sd"] > 0
+    # the curve's posterior uncertainty per condition: about a line's residual variance
+    # over the condition's 6 lines
+    assert fit.shift_var.shape == (4,)
+    ratio = fit.shift_var / (0.012**2 / n_s)
+    assert np.all((ratio > 0.3) & (ratio < 3.0)), ratio
+    assert fit.meta["mean_posterior_sd"] == pytest.approx(np.sqrt(fit.shift_var.mean()))
+    assert fit.line_sd >= fit.meta["line_sd_posterior_mean"] > 0
     with pytest.raises(ValueError, match="expected at least 2 lines"):
         fit_width(np.full_like(w, np.nan), f, depths, true.stiffnesses)
     with pytest.raises(ValueError, match="width_mm, prominence, depths_mm"):
@@ -309,7 +333,7 @@ def test_cli_fit_stores_the_peak_width_and_palpate_uses_it(tmp_path, capsys, mon
     assert controller_terms("default", load_tables(model_path=str(out2)))["width"] is None
 
 
-def test_transfer_width_recovers_a_tissue_shift_and_widens_the_line_sd():
+def test_transfer_width_recovers_a_tissue_shift_and_keeps_its_uncertainty_per_depth():
     """25 labelled longitudinal sweeps on 4 lines of a tissue whose mean log W is the
     source's + 0.06 - 0.03 (d - 5) / 3: the level and slope come back within their
     posterior sds, the rest is the source's, and the line sd grows by the shift's
@@ -337,8 +361,13 @@ def test_transfer_width_recovers_a_tissue_shift_and_widens_the_line_sd():
     assert abs(a - 0.06) < 3 * a_sd and abs(b + 0.03) < 3 * b_sd
     assert moved.meta["transfer"]["rows"] == 25 and moved.meta["transfer"]["lines"] == 4
     assert moved.gamma == src.gamma and np.all(moved.within_sd == src.within_sd)
-    assert moved.line_sd == pytest.approx(np.sqrt(0.012**2 + a_sd**2 + b_sd**2), rel=1e-6)
     dz = (np.asarray(DEPTHS) - 5.0) / 3.0
+    # the shift's uncertainty per condition, Var(a + b dz), on top of the source's tau:
+    # at least the larger of the two parts' variances' share at each depth
+    assert moved.line_sd == src.line_sd
+    assert np.all(moved.shift_var > 0) and moved.shift_var.shape == (4,)
+    assert np.all(moved.shift_var <= (a_sd + np.abs(dz) * b_sd) ** 2 * (1 + 1e-9))
+    assert np.all(moved.shift_var >= 0.5 * a_sd**2)
     np.testing.assert_allclose(moved.mean, src.mean + a + b * dz[:, None], atol=1e-9)
     # nothing to move with: no widths, or no longitudinal nodule row with one
     assert transfer_width(src, validate(["longitudinal"] * 3, [0.8] * 3, [4.0] * 3,

@@ -26,6 +26,7 @@ from models.width import width_fit_of, with_width_fit
 
 from .._prepare import cell_counts, interactive, provenance
 from ..config import POPULATION_SVI, TRANSFER_NUTS, TRANSFER_SVI, NUTSConfig, SVIConfig
+from ..site import curve_variance
 from .hierarchy import fit_tissues
 from .inputs import MIN_SWEEPS, check_compatible
 from .population import check_populations, population_of
@@ -139,33 +140,6 @@ def transfer(
                          f"moved from the source model {src} by transfer")
     return with_position_fit(out, position_fit_of(source, "source"),
                              f"carried from the source model {src} by transfer")
-
-
-def curve_variance(model: FittedModel, site: SiteFit, n_draws: int = 64) -> np.ndarray:
-    """Per condition of ``site``, the posterior variance of log F's mean (the mixture of
-    the components' locations) under ``model`` in the site's direction (over ``n_draws``
-    of its draws, averaged over the site fit's stiffness levels; 0 for no nodule): what a
-    few sweeps leave unknown of the moved curve. A session's sweeps share it, as they
-    share their line's factor, so it belongs in the belief's shared factor
-    (``SiteFit.curve_var``), not only in each sweep's predictive table."""
-    from jaxpalp.grid import Grid
-    from models.table import draw_tables
-
-    d = np.asarray(site.depths_mm, float)
-    nod = np.flatnonzero(np.isfinite(d))
-    ks = np.sort(np.asarray(site.stiffnesses, float))
-    order = np.argsort(d[nod])
-    grid = Grid(d[nod][order], ks, k_detect=float(ks[0]))
-    means = []
-    for t in draw_tables(model, grid, site.direction, n_draws):
-        w, loc, scale = (np.asarray(a, float) for a in (t.weights, t.means, t.scales))
-        # the components' location (their mean before any truncation at 0 N)
-        m = np.exp(loc + 0.5 * scale**2) if t.family == "lognormal" else loc
-        means.append(np.log(np.maximum(np.sum(w * m, axis=-1)[:, :-1], 1e-12)))
-    var = np.var(np.stack(means), axis=0).mean(axis=0)  # (nodule conditions,), sorted
-    out = np.zeros(d.shape)
-    out[nod[order]] = var
-    return out
 
 
 def _width_of(source: FittedModel, cal: Calibration, site: SiteFit | None, seed: int):

@@ -166,9 +166,11 @@ def _campaign(path):
 def _with_site_effect(model, ds, args):
     """The model with the site effect and the peak-width term of the campaign's repeats,
     and a line saying what was fitted (or why nothing was)."""
+    import dataclasses
+
     import numpy as np
 
-    from fitting.site import fit_campaign_site_effect
+    from fitting.site import curve_variance, fit_campaign_site_effect
     from fitting.width import fit_campaign_width
     from models.site import with_site_fit
     from models.width import with_width_fit
@@ -176,12 +178,15 @@ def _with_site_effect(model, ds, args):
     fit = fit_campaign_site_effect(ds, seed=args.seed)
     if fit is None:
         return model, NO_SITE_EFFECT
+    # the fitted curve's own posterior uncertainty, shared by a session's sweeps
+    fit = dataclasses.replace(fit, curve_var=curve_variance(model, fit))
     width = fit_campaign_width(ds, seed=args.seed)
     design = fit.meta["design"]
     line = (f"site effect (longitudinal): {design['n_sites']} lines x {design['n_repeats']} "
             f"repeats per condition, between-site sd of log F "
             + ", ".join(f"{'none' if np.isnan(d) else f'{d:g} mm'} {s:.3f}"
                         for d, s in zip(fit.depths_mm, fit.sigma, strict=True))
+            + f", the curve's own sd up to {float(np.sqrt(np.max(fit.curve_var))):.3f}"
             + f" ({fit.meta.get('divergences', 0)} divergences)")
     how = f"fitted by jaxpalp fit on {args.calibration}"
     if width is None:
@@ -189,7 +194,8 @@ def _with_site_effect(model, ds, args):
                  "(palpate --model uses the prominence alone)")
     else:
         line += (f"\npeak width (longitudinal): {width.meta['design']['n_lines']} lines, "
-                 f"share of the site factor {width.gamma:.3f}, line sd {width.line_sd:.4f}, "
+                 f"share of the site factor {width.gamma:.3f}, line sd {width.line_sd:.4f} "
+                 f"(the curve's own sd up to {float(np.sqrt(np.max(width.shift_var))):.4f}), "
                  f"within sd {float(np.max(width.within_sd)):.4f} of log W "
                  f"({width.meta.get('divergences', 0)} divergences)")
         if design["n_sites"] < FEW_SITES or width.meta.get("divergences", 0):

@@ -62,6 +62,7 @@ def run_peak_width(args) -> int:
     from importlib import resources
 
     import jax
+    import numpy as np
 
     from fitting.site import sites_campaign
     from fitting.width import fit_width
@@ -75,7 +76,8 @@ def run_peak_width(args) -> int:
                                           zero_along_mm=zero_mm, with_width=True)
     fit = fit_width(widths, prom, depths, PAPER_STIFFNESSES)
     fit.meta["source"] = _sites_source(args, zero_mm)
-    print(f"peak width: gamma {fit.gamma:.3f}, line sd {fit.line_sd:.4f}, within sd "
+    print(f"peak width: gamma {fit.gamma:.3f}, line sd {fit.line_sd:.4f}, the curve's own "
+          f"sd {[round(float(v), 4) for v in np.sqrt(fit.shift_var)]}, within sd "
           f"{[round(float(v), 4) for v in fit.within_sd]}")
     out = args.out or str(resources.files("models") / "data"
                           / SHIPPED_WIDTH[args.longitudinal_zero])

@@ -333,6 +333,9 @@ def _check_width(width, site, grid: Grid) -> None:
     if tuple(np.shape(width.within_sd)) != (grid.n_stiffness,):
         raise ValueError(f"width.within_sd: expected shape ({grid.n_stiffness},), got "
                          f"{tuple(np.shape(width.within_sd))}")
+    if np.ndim(width.line_sd) not in (0, 1) or np.size(width.line_sd) not in (1, want[1]):
+        raise ValueError(f"width.line_sd: expected a scalar or shape ({want[1]},) (one per "
+                         f"cell), got {tuple(np.shape(width.line_sd))}")
     vals = np.concatenate([np.ravel(width.within_sd), np.ravel(width.line_sd)])
     if not np.all(np.isfinite(vals) & (vals > 0)):
         raise ValueError("width.within_sd, width.line_sd: expected finite values > 0")
