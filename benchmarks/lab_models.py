@@ -13,7 +13,9 @@ The tissue: a softer, thicker silicone than the simulator's Ecoflex (shear modul
   condition's longitudinal sweeps share that line's error), transferred from the
   shipped model (``fitting.transfer.transfer``), which carries its site effect and, with
   it, integrates one site factor per line in the fit ("+lines"); "plain" is the transfer
-  without either (every sweep independent).
+  without either (every sweep independent); "own" is a diagnostic, the same transfer with
+  the tissue's own site effect (the refit's sigma and omega) in place of the source's: what
+  the carried site variance does to the transfer's intervals.
 
 Closed loop: trace level (``jaxpalp.studies.episodes.trace_level``: raw simulated sweeps of the
 tissue through the signal pipeline in the episode loop), the tissue's surface from a key
@@ -167,13 +169,16 @@ def build_models(size: dict, log, zero: str = "start") -> dict:
     source = load_default(zero)
     out = {"refit": (refit, site_fit_of(refit))}
     t0 = time.perf_counter()
+    own = dataclasses.replace(site, curve_var=None)  # the tissue's own sigma and omega
     for r in range(size["transfers"]):
         cal = few_shot(few_ds, size["n_few"], jax.random.key(KEYS["draw"] + r))
         lined = transfer(source, cal, seed=r, name="lab transfer")
         plain = transfer(source, cal, seed=r, site=None, name="lab transfer plain")
+        oracle = transfer(source, cal, seed=r, site=own, name="lab transfer, own site")
         out[f"transfer{r}"] = (lined, site_fit_of(lined))
+        out[f"transfer_own{r}"] = (oracle, site_fit_of(oracle))
         out[f"transfer_plain{r}"] = (plain, None)
-    log(f"{size['transfers']} x 2 transfers from {size['n_few']} sweeps "
+    log(f"{size['transfers']} x 3 transfers from {size['n_few']} sweeps "
         f"({time.perf_counter() - t0:.0f} s)")
     return out, source
 
@@ -224,6 +229,8 @@ def closed_loop(models: dict, size: dict, log, zero: str = "start",
                     variants["+site+width+x"] = (
                         site, width, pf.offset_on(grid.depths, grid.stiffnesses),
                         SignalParams(tactile_x_correction=pf.tactile_correction()))
+        if name.startswith("transfer_own"):  # a diagnostic: palpate's variant only
+            variants = dict(list(variants.items())[-1:])
         for suffix, (site, width, *position) in variants.items():
             t0 = time.perf_counter()
             ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
@@ -263,7 +270,8 @@ def write(results: dict, meta: dict, out: Path) -> None:
         "+site: the model's own site effect in the belief; +site+width: with the model's "
         "peak-width term too (fitted on the sites campaign, or moved by the transfer's "
         "sweeps; what `palpate --model` uses by default); plain: the transfer without the "
-        "line factors, site effect or width.",
+        "line factors, site effect or width; own: the transfer with the tissue's own site "
+        "effect (the refit's) in place of the source's, a diagnostic.",
         "",
         "| model | RMSE (mm) | mean error (mm) | 90 % coverage | 50 % coverage | median "
         "sweeps | detection | false positives | x / y / (x, y) RMSE (mm) |",

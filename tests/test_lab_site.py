@@ -249,6 +249,47 @@ def test_transfer_integrates_line_factors_and_carries_the_site_effect(source, li
         transfer(src, cal, site="shipped")
 
 
+def test_cli_transfer_takes_the_new_tissues_own_site_effect(tmp_path, source, lined_ds,
+                                                          capsys):
+    """``--site-effect FILE``: the transfer integrates and carries a site effect of the new
+    tissue's own (a JSON file, or a model file that carries one) in place of the source's;
+    ``none`` carries none; a model file without one is refused, naming it."""
+    from fitting.transfer import few_shot
+    from jaxpalp.cli import main
+    from models.site import save_site_fit
+
+    src = tmp_path / "src.nc"
+    write_netcdf(with_site_fit(source, _site_fit((0.2, 0.2, 0.4)), "test"), src)
+    ds = lined_ds.assign_coords(site=(("direction", "trial"),
+                                      np.zeros((2, lined_ds.sizes["trial"]), int)))
+    csv = tmp_path / "few.csv"
+    write_csv(few_shot(ds, 24, jax.random.PRNGKey(5)), csv)
+    own = tmp_path / "own.json"
+    save_site_fit(_site_fit((0.04, 0.06, 0.3)), own)
+    base = ["transfer", str(src), str(csv), "--max-steps", "300"]
+    runs = {"source": None, str(own): own, "none": None}
+    got = {}
+    for choice in runs:
+        out = tmp_path / f"{len(got)}.nc"
+        assert main([*base, "--out", str(out), "--site-effect", choice]) == 0
+        got[choice] = (site_fit_of(read_netcdf(out)), capsys.readouterr().out)
+    np.testing.assert_allclose(got["source"][0].sigma, [0.2, 0.2, 0.4])
+    assert f"carried from {src}" in got["source"][1]
+    np.testing.assert_allclose(got[str(own)][0].sigma, [0.04, 0.06, 0.3])
+    assert f"carried from {own}" in got[str(own)][1]
+    assert got["none"][0] is None and "--site-effect none" in got["none"][1]
+    # a model file as the source of the site effect: its own, or a clear refusal
+    with_own = tmp_path / "lab.nc"
+    write_netcdf(with_site_fit(source, _site_fit((0.04, 0.06, 0.3)), "lab fit"), with_own)
+    out = tmp_path / "m.nc"
+    assert main([*base, "--out", str(out), "--site-effect", str(with_own)]) == 0
+    np.testing.assert_allclose(site_fit_of(read_netcdf(out)).sigma, [0.04, 0.06, 0.3])
+    bare = tmp_path / "bare.nc"
+    write_netcdf(source, bare)
+    with pytest.raises(SystemExit, match="bare.nc: the model file has no site effect"):
+        main([*base, "--out", str(out), "--site-effect", str(bare)])
+
+
 def test_cli_fit_stores_the_site_effect_of_a_sites_campaign(tmp_path, lined_ds, capsys,
                                                            monkeypatch):
     import fitting.site as fs

@@ -48,28 +48,51 @@ def run(args) -> int:
     cal = load_new_calibration(args.new_calibration)
     pops = load_population(args.population) if args.population else None
     svi, nuts = _settings(args)
+    site, site_from = _site_choice(args)
     model = transfer(source, cal, method=args.method, svi=svi, nuts=nuts, seed=args.seed,
-                     population=pops, progress=None, name=args.name)
+                     population=pops, progress=None, name=args.name, site=site)
     write_netcdf(model, args.out)
     print(f"transferred {args.source} with {len(cal)} labelled sweeps ({args.method}) "
           f"-> {args.out}")
     _print_phi(model.meta["fit_info"]["transfer"], TISSUE_PARAMS, sweeps=True)
-    _print_site(model, args.source)
+    _print_site(model, site_from)
     return 0
 
 
-def _print_site(model, source: str) -> None:
+def _site_choice(args):
+    """``--site-effect`` as ``transfer``'s ``site`` and where it comes from: "source" (the
+    source model's own), None ("none"), or the ``models.SiteFit`` of a site-effect JSON
+    file or of a model file that carries one (e.g. ``jaxpalp fit`` of a ``sites:S,R``
+    campaign of the new tissue)."""
+    import models
+
+    choice = getattr(args, "site_effect", "source")
+    if choice == "source":
+        return "source", args.source
+    if choice == "none":
+        return None, "none"
+    if str(choice).lower().endswith((".nc", ".nc4", ".h5")):
+        fit = models.site_fit_of(models.read_netcdf(choice), choice)
+        if fit is None:
+            raise SystemExit(f"jaxpalp transfer: --site-effect {choice}: the model file has "
+                             "no site effect (fit it on a sites:S,R campaign with jaxpalp fit)")
+        return fit, choice
+    return models.load_site_fit(choice), choice
+
+
+def _print_site(model, site_from: str) -> None:
     """One line on the site effect the new model carries (``models.site``)."""
     from models.site import site_fit_of
 
     fit = site_fit_of(model)
     if fit is None:
-        print(f"  site effect: none ({source} has none; palpate will take repeated "
-              f"longitudinal sweeps as independent)")
+        why = ("--site-effect none" if site_from == "none" else f"{site_from} has none")
+        print(f"  site effect: none ({why}; palpate will take repeated longitudinal sweeps "
+              "as independent)")
         return
     lines = sum(v.get("site_lines", 0) for v in model.meta["fit_info"]["transfer"].values())
-    print(f"  site effect: carried from {source} ({fit.direction}; {lines} sweep line(s) of "
-          f"the new calibration shared a site factor in the fit)")
+    print(f"  site effect: carried from {site_from} ({fit.direction}; {lines} sweep line(s) "
+          f"of the new calibration shared a site factor in the fit)")
 
 
 def _settings(args):
@@ -186,14 +209,15 @@ def _with_covariates(args, source, write_netcdf, names) -> int:
 
     cal = load_new_calibration(args.new_calibration)
     svi, nuts = _settings(args)
+    site, site_from = _site_choice(args)
     model = few_shot_transfer(
         cm, covs, cal, extrapolate=args.extrapolate, method=args.method, svi=svi, nuts=nuts,
-        seed=args.seed, progress=None, name=args.name)
+        seed=args.seed, progress=None, name=args.name, site=site)
     write_netcdf(model, args.out)
     print(f"transferred {args.source} to {args.phantom} with {len(cal)} labelled sweeps "
           f"and its covariates ({args.method}) -> {args.out}")
     _print_phi(model.meta["fit_info"]["transfer"], names, sweeps=True)
-    _print_site(model, args.source)
+    _print_site(model, site_from)
     return 0
 
 
@@ -258,4 +282,10 @@ def add_arguments(p) -> None:
     p.add_argument("--num-samples", type=int, default=None,
                    help="NUTS draws per chain (default 500)")
     p.add_argument("--num-chains", type=int, default=None, help="NUTS chains (default 1)")
+    p.add_argument("--site-effect", default="source", metavar="source|none|FILE",
+                   help="the site effect the transfer integrates over the new sweeps' lines "
+                        "and carries: the source model's (default), none, or a site-effect "
+                        "JSON or model file of the new tissue's own (jaxpalp fit of a "
+                        "sites:S,R campaign), where its lines vary less or more than the "
+                        "source's")
     p.add_argument("--name", default="", help="name recorded in the model file")

@@ -1,0 +1,206 @@
+"""What a transfer from 25 sweeps says it does not know, against what it gets wrong.
+
+On the unseen tissue of ``benchmarks/lab_models.py`` (its TISSUE, the longitudinal zero over
+the nodule, ``palpate``'s default), a full refit (``sites:5,5``, as ``jaxpalp fit``) stands
+for the tissue's truth: its mean log F per condition and stiffness, its mean log W, its
+site effect. Each of ``--draws`` transfers of the shipped model starts from its own
+25-sweep campaign (a fresh campaign key and draw: the sweeps' lines and surfaces differ)
+and states two uncertainties the belief shares over a session's sweeps:
+
+- ``SiteFit.curve_var``: the posterior variance of the moved log F curve per condition
+  (``fitting.site.curve_variance``);
+- ``WidthFit.shift_var``: the posterior variance of the moved mean log W per condition
+  (``fitting.width.transfer_width``).
+
+For each, the table gives the realised error (transfer minus refit, averaged over the
+stiffness levels) in units of its stated sd: a calibrated statement has z of RMS 1 over the
+draws and conditions (the refit's own curve sd, at most a tenth of the transfer's, is
+neglected). Every transfer is made twice: with the site effect it carries from the source
+(what ``jaxpalp transfer`` does) and with the tissue's own (the refit's sigma and omega,
+what a lab with a sites campaign of the new tissue could carry), so the table shows how
+much of the stated uncertainty is the source's site variance.
+
+Usage: ``python benchmarks/transfer_uncertainty.py [--draws 8]`` (writes
+benchmarks/results/transfer_uncertainty.md and .json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from lab_models import KEYS, SIZES, TISSUE, _longitudinal_zero, _zero_along_mm
+
+STREAM = 17  #: campaign key stride between draws
+
+
+def _log_mean_curve(model, depths, ks):
+    """The model's mean over its posterior draws of log E[F] per (stiffness, condition)."""
+    from jaxpalp.grid import Grid
+    from models.table import draw_tables
+
+    grid = Grid(np.asarray(depths, float), np.asarray(ks, float), k_detect=float(ks[0]))
+    out = []
+    for t in draw_tables(model, grid, "longitudinal", 64):
+        w, loc, sc = (np.asarray(a, float) for a in (t.weights, t.means, t.scales))
+        m = np.exp(loc + 0.5 * sc**2) if t.family == "lognormal" else loc
+        out.append(np.log(np.maximum(np.sum(w * m, -1)[:, :-1], 1e-12)))
+    return np.mean(out, axis=0)
+
+
+def _errors(model, truth, depths, ks) -> dict:
+    """Per condition, the transfer's F curve and W errors and their stated sds."""
+    from models.site import site_fit_of
+    from models.width import width_fit_of
+
+    site = site_fit_of(model)
+    width = width_fit_of(model)
+    d = np.asarray(site.depths_mm, float)
+    nod = np.isfinite(d)
+    order = np.argsort(d[nod])
+    f_err = (_log_mean_curve(model, depths, ks) - truth["log_f"]).mean(0)
+    f_sd = np.sqrt(np.asarray(site.curve_var, float)[nod][order])
+    w_loc = width.loc_on(depths, ks)[:, :-1]
+    w_err = (w_loc - truth["log_w"]).mean(0)
+    w_sd = np.sqrt(np.interp(depths, width.depths_mm, width.shift_var))
+    return {"f_err": f_err.tolist(), "f_sd": f_sd.tolist(), "w_err": w_err.tolist(),
+            "w_sd": w_sd.tolist(), "sigma": np.asarray(site.sigma, float)[nod][order].tolist()}
+
+
+def run(draws: int, log) -> dict:
+    import jax
+
+    from fitting.data import from_campaign
+    from fitting.site import fit_campaign_site_effect, sites_dataset
+    from fitting.svi import fit_svi
+    from fitting.transfer import few_shot, transfer
+    from fitting.width import fit_campaign_width
+    from jaxpalp.sim import campaign
+    from models import load_default
+
+    size = SIZES["full"]
+    ks = np.asarray(size["stiffnesses"], float)
+    zero = _longitudinal_zero(_zero_along_mm("nodule"))
+    t0 = time.perf_counter()
+    ds = sites_dataset(jax.random.key(KEYS["sites"]), n_sites=size["sites"],
+                       n_repeats=size["repeats"], stiffnesses=tuple(ks),
+                       phantom_overrides=TISSUE, protocol_overrides=zero)
+    refit = fit_svi(from_campaign(ds), seed=0, name="lab refit")
+    own_site = fit_campaign_site_effect(ds, seed=0)
+    width = fit_campaign_width(ds, seed=0)
+    d = np.asarray(own_site.depths_mm, float)
+    depths = np.sort(d[np.isfinite(d)])
+    truth = {"log_f": _log_mean_curve(refit, depths, ks),
+             "log_w": width.loc_on(depths, ks)[:, :-1]}
+    log(f"refit on the sites campaign ({time.perf_counter() - t0:.0f} s)")
+    source = load_default("nodule")
+    own = dataclasses.replace(own_site, curve_var=None)
+    rows = []
+    for r in range(draws):
+        t0 = time.perf_counter()
+        few = campaign(jax.random.key(KEYS["few"] + STREAM * r), n_trials=size["few_trials"],
+                       stiffnesses=tuple(ks), site_range_mm=0.0, phantom_overrides=TISSUE,
+                       protocol_overrides=zero, progress=False).dataset
+        cal = few_shot(few, size["n_few"], jax.random.key(KEYS["draw"] + r))
+        row = {"draw": r}
+        for name, site in (("carried", "source"), ("own", own)):
+            row[name] = _errors(transfer(source, cal, seed=r, site=site, name=name), truth,
+                                depths, ks)
+        rows.append(row)
+        log(f"draw {r} ({time.perf_counter() - t0:.0f} s)")
+    return {"depths_mm": depths.tolist(), "tissue_sigma": rows[0]["own"]["sigma"],
+            "draws": rows}
+
+
+def summary(res: dict) -> dict:
+    """RMS z and RMS error over the draws and conditions, per quantity and site effect."""
+    out = {}
+    for name in ("carried", "own"):
+        for q in ("f", "w"):
+            e = np.asarray([r[name][f"{q}_err"] for r in res["draws"]])
+            s = np.asarray([r[name][f"{q}_sd"] for r in res["draws"]])
+            out[f"{name}_{q}"] = {"rms_error": float(np.sqrt(np.mean(e**2))),
+                                  "rms_sd": float(np.sqrt(np.mean(s**2))),
+                                  "rms_z": float(np.sqrt(np.mean((e / s) ** 2))),
+                                  "rms_z_by_depth": np.sqrt(np.mean((e / s) ** 2, 0)).tolist()}
+    return out
+
+
+def write(res: dict, meta: dict, out: Path) -> None:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    summ = summary(res)
+    out.with_suffix(".json").write_text(json.dumps({"meta": meta, "results": res,
+                                                    "summary": summ}, indent=1) + "\n")
+    dep = res["depths_mm"]
+    src = res["draws"][0]["carried"]["sigma"]
+    lines = [
+        "# What a transfer from 25 sweeps says it does not know",
+        "",
+        f"{meta['date']}; {meta['machine']}. Command: `{meta['command']}` "
+        f"({meta['seconds']:.0f} s). Generated by benchmarks/transfer_uncertainty.py (its "
+        "docstring has the design).",
+        "",
+        f"Tissue of benchmarks/lab_models.py (shear modulus {TISSUE['shear_modulus_kpa']} kPa, "
+        f"{TISSUE['thickness_mm']:g} mm), zero over the nodule; {len(res['draws'])} transfers "
+        "of the shipped model, each from its own 25-sweep campaign; the truth: a refit on a "
+        "sites:5,5 campaign. Error: transfer minus refit, per condition (mean over the "
+        "stiffness levels); sd: the transfer's stated one; z = error / sd (calibrated: "
+        "RMS 1).",
+        "",
+        "Site effect sigma (sd of log F between lines) per condition "
+        + ", ".join(f"{v:g} mm" for v in dep) + ": carried from the source "
+        + " / ".join(f"{v:.3f}" for v in src) + "; the tissue's own "
+        + " / ".join(f"{v:.3f}" for v in res["tissue_sigma"]) + ".",
+        "",
+        "| site effect in the transfer | quantity | RMS error | RMS stated sd | RMS z | "
+        "RMS z per condition |",
+        "|---|---|---|---|---|---|",
+    ]
+    label = {"carried": "carried from the source (jaxpalp transfer)",
+             "own": "the tissue's own (oracle)"}
+    qname = {"f": "log F curve (curve_var)", "w": "mean log W (shift_var)"}
+    for name in ("carried", "own"):
+        for q in ("f", "w"):
+            s = summ[f"{name}_{q}"]
+            lines.append(f"| {label[name]} | {qname[q]} | {s['rms_error']:.4f} | "
+                         f"{s['rms_sd']:.4f} | {s['rms_z']:.2f} | "
+                         + " / ".join(f"{v:.2f}" for v in s["rms_z_by_depth"]) + " |")
+    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--draws", type=int, default=8)
+    p.add_argument("--out", default=None, help="results path without suffix (default "
+                   "benchmarks/results/transfer_uncertainty)")
+    args = p.parse_args(argv)
+    if args.draws < 1:
+        p.error("--draws: expected an integer >= 1")
+    from common import machine
+
+    t_start = time.perf_counter()
+
+    def log(msg):
+        print(f"[{time.perf_counter() - t_start:7.0f} s] {msg}", flush=True)
+
+    res = run(args.draws, log)
+    meta = {"date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+            "machine": machine(), "command": "python benchmarks/transfer_uncertainty.py "
+            f"--draws {args.draws}", "seconds": time.perf_counter() - t_start,
+            "tissue": TISSUE, "keys": KEYS, "stream": STREAM}
+    out = Path(args.out) if args.out else (Path(__file__).parent / "results"
+                                           / "transfer_uncertainty")
+    write(res, meta, out)
+    log(f"wrote {out}.md")
+    for k, v in summary(res).items():
+        print(f"{k}: RMS z {v['rms_z']:.2f} (error {v['rms_error']:.4f}, sd {v['rms_sd']:.4f})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
