@@ -33,9 +33,13 @@ shots', the closed loop's) finds its zero indentation over the nodule, the middl
 line (``jaxpalp.grid.ZERO_POINTS``), as ``palpate`` does with the shipped model, and the
 transfer starts from the shipped model of that zero.
 
-Usage: ``python benchmarks/lab_models.py [--size small|full] [--zero start|nodule]``
-(writes benchmarks/results/lab_models.md and .json, ``lab_models_zero_nodule`` with
-``--zero nodule``; small: a smoke run, not for the table).
+``--tissue stiff`` palpates a second unseen tissue (1.3 x Ecoflex's shear modulus, 23 mm)
+instead of the softer, thicker default.
+
+Usage: ``python benchmarks/lab_models.py [--size small|full] [--zero start|nodule]
+[--rule eig] [--tissue soft|stiff]`` (writes benchmarks/results/lab_models.md and .json,
+``lab_models_zero_nodule`` with ``--zero nodule``, ``_eig`` and ``_stiff`` suffixes;
+small: a smoke run, not for the table).
 """
 
 from __future__ import annotations
@@ -55,8 +59,13 @@ SIZES = {
     "full": dict(stiffnesses=(0.65, 0.68, 0.74, 0.80, 0.87, 0.94), sites=5, repeats=5,
                  few_trials=25, n_few=25, transfers=1, episodes=320, chunk=64),
 }
-#: The target tissue (``jaxpalp.sim.ecoflex_phantom`` overrides).
-TISSUE = {"shear_modulus_kpa": round(0.75 * 12.605, 3), "thickness_mm": 28.0}
+#: The target tissues (``jaxpalp.sim.ecoflex_phantom`` overrides; the simulator's Ecoflex
+#: is 12.605 kPa, 25 mm): "soft" (the default) and "stiff".
+TISSUES = {
+    "soft": {"shear_modulus_kpa": round(0.75 * 12.605, 3), "thickness_mm": 28.0},
+    "stiff": {"shear_modulus_kpa": round(1.3 * 12.605, 3), "thickness_mm": 23.0},
+}
+TISSUE = TISSUES["soft"]
 KEYS = {"sites": 9100, "few": 9200, "surface": 9300, "episodes": 9400, "draw": 9500}
 BIN_EDGES = (2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0)
 ZERO_TEXT = {"start": "at the sweep's start", "nodule": "over the nodule (calibration, "
@@ -128,7 +137,7 @@ def _longitudinal_zero(zero_mm: float) -> dict:
     return {"lateral": {}, "longitudinal": {"zero_along_mm": float(zero_mm)}}
 
 
-def build_models(size: dict, log, zero: str = "start") -> dict:
+def build_models(size: dict, log, zero: str = "start", tissue: dict = TISSUE) -> dict:
     """The lab's models of the tissue: {name: (FittedModel, SiteFit or None)}."""
     import jax
 
@@ -148,7 +157,7 @@ def build_models(size: dict, log, zero: str = "start") -> dict:
     t0 = time.perf_counter()
     zero_mm = _zero_along_mm(zero)
     ds = sites_dataset(jax.random.key(KEYS["sites"]), n_sites=size["sites"],
-                       n_repeats=size["repeats"], stiffnesses=ks, phantom_overrides=TISSUE,
+                       n_repeats=size["repeats"], stiffnesses=ks, phantom_overrides=tissue,
                        protocol_overrides=_longitudinal_zero(zero_mm))
     log(f"sites campaign {ds.attrs['design']}: {int(ds['valid'].sum())} valid sweeps "
         f"({time.perf_counter() - t0:.0f} s)")
@@ -164,7 +173,7 @@ def build_models(size: dict, log, zero: str = "start") -> dict:
     log(f"full refit + site effect ({time.perf_counter() - t0:.0f} s); sigma "
         f"{np.round(site.sigma, 3).tolist()}")
     few_ds = campaign(jax.random.key(KEYS["few"]), n_trials=size["few_trials"],
-                      stiffnesses=ks, site_range_mm=0.0, phantom_overrides=TISSUE,
+                      stiffnesses=ks, site_range_mm=0.0, phantom_overrides=tissue,
                       protocol_overrides=_longitudinal_zero(zero_mm), progress=False).dataset
     source = load_default(zero)
     out = {"refit": (refit, site_fit_of(refit))}
@@ -184,7 +193,7 @@ def build_models(size: dict, log, zero: str = "start") -> dict:
 
 
 def closed_loop(models: dict, size: dict, log, zero: str = "start",
-                rule: str = "min_variance") -> dict:
+                rule: str = "min_variance", tissue: dict = TISSUE) -> dict:
     """Trace-level episodes of every model (and with its site effect) on the tissue."""
     import jax
 
@@ -201,7 +210,7 @@ def closed_loop(models: dict, size: dict, log, zero: str = "start",
     grid = Grid(Grid.paper().depths, np.asarray(ks), k_detect=0.68)
     surface = sim.random_surface(jax.random.key(KEYS["surface"]))
     phantom = sim.ecoflex_phantom(surface=surface, nodule_depth_mm=[5.0], nodule_x_mm=[0.0],
-                                  nodule_y_mm=[0.0], **TISSUE)
+                                  nodule_y_mm=[0.0], **tissue)
     probe = sim.vlm_probe(grid.k_detect)
     lon_p = sim.longitudinal_protocol().replace(zero_along_mm=_zero_along_mm(zero))
     # nodule episodes only (any depth cell: the depth is drawn in [2, 8] mm) and a few
@@ -253,14 +262,16 @@ def write(results: dict, meta: dict, out: Path) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps({"meta": meta, "results": results},
                                                    indent=1) + "\n")
+    t = meta.get("tissue", TISSUE)
     lines = [
         "# A lab's own models on a tissue the project never saw",
         "",
         f"{meta['date']}; {meta['machine']}. Command: `{meta['command']}` ({meta['seconds']:.0f}"
         " s). Generated by benchmarks/lab_models.py (its docstring has the design).",
         "",
-        f"Tissue: shear modulus {TISSUE['shear_modulus_kpa']} kPa (0.75 x Ecoflex), "
-        f"{TISSUE['thickness_mm']:g} mm layer. Stiffness levels {list(meta['stiffnesses'])}. "
+        f"Tissue: shear modulus {t['shear_modulus_kpa']} kPa "
+        f"({t['shear_modulus_kpa'] / 12.605:.2f} x Ecoflex), "
+        f"{t['thickness_mm']:g} mm layer. Stiffness levels {list(meta['stiffnesses'])}. "
         f"Full refit: sites:{meta['sites']},{meta['repeats']} campaign. Transfer: "
         f"{meta['n_few']} labelled sweeps (longitudinal: each condition along one line; "
         f"lateral: the paper's shifts in turn), from the shipped model. Closed loop: "
@@ -314,6 +325,8 @@ def main(argv=None) -> int:
     p.add_argument("--zero", choices=("start", "nodule"), default="start",
                    help="where every longitudinal sweep finds its zero (default start, as "
                         "jaxpalp calibrate does)")
+    p.add_argument("--tissue", choices=tuple(TISSUES), default="soft",
+                   help="the unseen tissue (TISSUES; default soft)")
     p.add_argument("--out", default=None,
                    help="results path without suffix (default benchmarks/results/lab_models; "
                         "small: a temporary name)")
@@ -326,20 +339,25 @@ def main(argv=None) -> int:
     def log(msg):
         print(f"[{time.perf_counter() - t_start:7.0f} s] {msg}", flush=True)
 
-    models, _ = build_models(size, log, args.zero)
-    results = closed_loop(models, size, log, args.zero, args.rule)
+    tissue = TISSUES[args.tissue]
+    models, _ = build_models(size, log, args.zero, tissue)
+    results = closed_loop(models, size, log, args.zero, args.rule, tissue)
     meta = {"date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
             "machine": machine(), "command": f"python benchmarks/lab_models.py --size "
                                             f"{args.size}"
                                             + (" --zero nodule" if args.zero == "nodule" else "")
-                                            + (" --rule eig" if args.rule == "eig" else ""),
+                                            + (" --rule eig" if args.rule == "eig" else "")
+                                            + (f" --tissue {args.tissue}"
+                                               if args.tissue != "soft" else ""),
             "zero": args.zero, "rule": args.rule,
-            "seconds": time.perf_counter() - t_start, **size, "tissue": TISSUE, "keys": KEYS}
+            "seconds": time.perf_counter() - t_start, **size, "tissue": tissue, "keys": KEYS}
     default = "lab_models" if args.size == "full" else f"lab_models_{args.size}"
     if args.zero == "nodule":
         default += "_zero_nodule"
     if args.rule == "eig":
         default += "_eig"
+    if args.tissue != "soft":
+        default += f"_{args.tissue}"
     out = Path(args.out) if args.out else Path(__file__).parent / "results" / default
     write(results, meta, out)
     log(f"wrote {out}.md")
