@@ -192,62 +192,90 @@ def build_models(size: dict, log, zero: str = "start", tissue: dict = TISSUE) ->
     return out, source
 
 
+def loop_setup(size: dict, zero: str = "start", tissue: dict = TISSUE) -> dict:
+    """The closed loop's grid, phantom (a surface no campaign used), probe and longitudinal
+    protocol on the tissue."""
+    import jax
+
+    from jaxpalp import sim
+    from jaxpalp.grid import Grid
+
+    grid = Grid(Grid.paper().depths, np.asarray(size["stiffnesses"]), k_detect=0.68)
+    surface = sim.random_surface(jax.random.key(KEYS["surface"]))
+    phantom = sim.ecoflex_phantom(surface=surface, nodule_depth_mm=[5.0], nodule_x_mm=[0.0],
+                                  nodule_y_mm=[0.0], **tissue)
+    return {"grid": grid, "phantom": phantom, "probe": sim.vlm_probe(grid.k_detect),
+            "lon_p": sim.longitudinal_protocol().replace(zero_along_mm=_zero_along_mm(zero))}
+
+
+def episode_cells(n: int, grid) -> np.ndarray:
+    """``n`` nodule episodes (any depth cell: the depth is drawn in [2, 8] mm) and a few
+    without a nodule for the false-positive rate."""
+    return np.concatenate([np.zeros(n, np.int32),
+                           np.full(max(n // 8, 2), grid.n_depth, np.int32)])
+
+
+def variants_of(model, site_fit, grid, bare: bool) -> tuple[dict, dict]:
+    """The model's predictive tables and its controller variants {suffix: (site, width,
+    x offset, signal params)}: bare (``bare``), +site, +site+width, +site+width+x, as far
+    as the model has the terms."""
+    from jaxpalp.grid import DIRECTIONS
+    from jaxpalp.signal import SignalParams
+    from models.position import position_fit_of
+    from models.table import predictive_table
+    from models.width import width_fit_of
+
+    tables = {d: predictive_table(model, grid, d, 32) for d in DIRECTIONS}
+    variants = {"": (None, None, None, None)} if bare or site_fit is None else {}
+    if site_fit is not None:
+        site = site_fit.site_effect(tables["longitudinal"], grid.depths, grid.stiffnesses)
+        variants["+site"] = (site, None, None, None)
+        wf = width_fit_of(model)
+        if wf is not None:  # the peak width with the prominence (jaxpalp.width)
+            width = wf.width_effect(site_fit.sigma_on(grid.depths), grid.depths,
+                                    grid.stiffnesses)
+            variants["+site+width"] = (site, width, None, None)
+            pf = position_fit_of(model)
+            if pf is not None:  # and the longitudinal peak's x offset, the tactile bias
+                variants["+site+width+x"] = (
+                    site, width, pf.offset_on(grid.depths, grid.stiffnesses),
+                    SignalParams(tactile_x_correction=pf.tactile_correction()))
+    return tables, variants
+
+
+def run_variant(setup: dict, tables: dict, variant: tuple, rule: str, cells, key, chunk: int):
+    """Trace-level episodes of one controller variant: (outcomes, true (x, y))."""
+    from jaxpalp.controller import Controller
+    from jaxpalp.studies.episodes import trace_level
+
+    site, width, x_offset, signal_params = variant
+    ctrl = Controller(setup["grid"], tables["lateral"], tables["longitudinal"], rule=rule,
+                      max_sweeps=15, site=site, width=width, x_offset=x_offset)
+    out, xy, _ = trace_level(ctrl, setup["phantom"], setup["probe"], cells, key, chunk=chunk,
+                             longitudinal_protocol=setup["lon_p"], depth_range_mm=(2.0, 8.0),
+                             signal_params=signal_params)
+    return out, xy
+
+
 def closed_loop(models: dict, size: dict, log, zero: str = "start",
                 rule: str = "min_variance", tissue: dict = TISSUE) -> dict:
     """Trace-level episodes of every model (and with its site effect) on the tissue."""
     import jax
 
-    from jaxpalp import sim
-    from jaxpalp.controller import Controller
-    from jaxpalp.grid import DIRECTIONS, Grid
-    from jaxpalp.signal import SignalParams
-    from jaxpalp.studies.episodes import trace_level
-    from models.position import position_fit_of
-    from models.table import predictive_table
-    from models.width import width_fit_of
-
-    ks = size["stiffnesses"]
-    grid = Grid(Grid.paper().depths, np.asarray(ks), k_detect=0.68)
-    surface = sim.random_surface(jax.random.key(KEYS["surface"]))
-    phantom = sim.ecoflex_phantom(surface=surface, nodule_depth_mm=[5.0], nodule_x_mm=[0.0],
-                                  nodule_y_mm=[0.0], **tissue)
-    probe = sim.vlm_probe(grid.k_detect)
-    lon_p = sim.longitudinal_protocol().replace(zero_along_mm=_zero_along_mm(zero))
-    # nodule episodes only (any depth cell: the depth is drawn in [2, 8] mm) and a few
-    # without a nodule for the false-positive rate
-    n = int(size["episodes"])
-    cells = np.concatenate([np.zeros(n, np.int32),
-                            np.full(max(n // 8, 2), grid.n_depth, np.int32)])
+    setup = loop_setup(size, zero, tissue)
+    grid = setup["grid"]
+    cells = episode_cells(int(size["episodes"]), grid)
     key = jax.random.key(KEYS["episodes"])
     res = {}
     for name, (model, site_fit) in models.items():
-        tables = {d: predictive_table(model, grid, d, 32) for d in DIRECTIONS}
         # the refit with and without its site effect; a transfer as palpate uses it (with
         # the site effect it carries; the plain transfer has none)
-        variants = {"": (None, None)} if name == "refit" or site_fit is None else {}
-        if site_fit is not None:
-            site = site_fit.site_effect(tables["longitudinal"], grid.depths, grid.stiffnesses)
-            variants["+site"] = (site, None)
-            wf = width_fit_of(model)
-            if wf is not None:  # the peak width with the prominence (jaxpalp.width)
-                width = wf.width_effect(site_fit.sigma_on(grid.depths), grid.depths,
-                                        grid.stiffnesses)
-                variants["+site+width"] = (site, width)
-                pf = position_fit_of(model)
-                if pf is not None:  # and the longitudinal peak's x offset, the tactile bias
-                    variants["+site+width+x"] = (
-                        site, width, pf.offset_on(grid.depths, grid.stiffnesses),
-                        SignalParams(tactile_x_correction=pf.tactile_correction()))
+        tables, variants = variants_of(model, site_fit, grid, bare=name == "refit")
         if name.startswith("transfer_own"):  # a diagnostic: palpate's variant only
             variants = dict(list(variants.items())[-1:])
-        for suffix, (site, width, *position) in variants.items():
+        for suffix, variant in variants.items():
             t0 = time.perf_counter()
-            ctrl = Controller(grid, tables["lateral"], tables["longitudinal"],
-                              rule=rule, max_sweeps=15, site=site, width=width,
-                              x_offset=position[0] if position else None)
-            out, xy, _ = trace_level(ctrl, phantom, probe, cells, key, chunk=size["chunk"],
-                                     longitudinal_protocol=lon_p, depth_range_mm=(2.0, 8.0),
-                                     signal_params=position[1] if position else None)
+            out, xy = run_variant(setup, tables, variant, rule, cells, key, size["chunk"])
             res[name + suffix] = score(out, grid, xy=xy)
             o = res[name + suffix]["overall"]
             log(f"{name + suffix}: RMSE {o.get('rmse_mm', float('nan')):.3f} mm, mean error "

@@ -21,6 +21,11 @@ neglected). Every transfer is made twice: with the site effect it carries from t
 what a lab with a sites campaign of the new tissue could carry), so the table shows how
 much of the stated uncertainty is the source's site variance.
 
+Both transfers of every draw then palpate in closed loop as ``palpate --model`` runs them
+(``lab_models``' ``+site+width+x`` variant: trace level, fresh sites, depths uniform in
+[2, 8] mm, eig rule), ``EPISODES_PER_DRAW`` nodule episodes per draw: the coverage of a
+transfer from 25 sweeps as a method, over its draws, not one draw's.
+
 Usage: ``python benchmarks/transfer_uncertainty.py [--draws 8] [--tissue soft|stiff]``
 (writes benchmarks/results/transfer_uncertainty.md and .json, ``_stiff`` for that tissue).
 """
@@ -35,9 +40,22 @@ import time
 from pathlib import Path
 
 import numpy as np
-from lab_models import KEYS, SIZES, TISSUES, _longitudinal_zero, _zero_along_mm
+from lab_models import (
+    KEYS,
+    SIZES,
+    TISSUES,
+    _longitudinal_zero,
+    _zero_along_mm,
+    episode_cells,
+    loop_setup,
+    run_variant,
+    score,
+    variants_of,
+)
 
 STREAM = 17  #: campaign key stride between draws
+#: Closed-loop nodule episodes per draw (and an eighth as many without a nodule).
+EPISODES_PER_DRAW = 40
 
 
 def _log_mean_curve(model, depths, ks):
@@ -83,6 +101,7 @@ def run(draws: int, log, tissue: dict) -> dict:
     from fitting.width import fit_campaign_width
     from jaxpalp.sim import campaign
     from models import load_default
+    from models.site import site_fit_of
 
     size = SIZES["full"]
     ks = np.asarray(size["stiffnesses"], float)
@@ -101,6 +120,9 @@ def run(draws: int, log, tissue: dict) -> dict:
     log(f"refit on the sites campaign ({time.perf_counter() - t0:.0f} s)")
     source = load_default("nodule")
     own = dataclasses.replace(own_site, curve_var=None)
+    setup = loop_setup(size, "nodule", tissue)
+    cells = episode_cells(EPISODES_PER_DRAW, setup["grid"])
+    loops = {"carried": [], "own": []}
     rows = []
     for r in range(draws):
         t0 = time.perf_counter()
@@ -110,12 +132,24 @@ def run(draws: int, log, tissue: dict) -> dict:
         cal = few_shot(few, size["n_few"], jax.random.key(KEYS["draw"] + r))
         row = {"draw": r}
         for name, site in (("carried", "source"), ("own", own)):
-            row[name] = _errors(transfer(source, cal, seed=r, site=site, name=name), truth,
-                                depths, ks)
+            moved = transfer(source, cal, seed=r, site=site, name=name)
+            row[name] = _errors(moved, truth, depths, ks)
+            tables, variants = variants_of(moved, site_fit_of(moved), setup["grid"], False)
+            key = jax.random.fold_in(jax.random.key(KEYS["episodes"]), r)
+            out, xy = run_variant(setup, tables, variants["+site+width+x"], "eig", cells, key,
+                                  chunk=64)
+            loops[name].append((out, xy))
+            row[name]["closed_loop"] = score(out, setup["grid"], xy=xy)["overall"]
         rows.append(row)
         log(f"draw {r} ({time.perf_counter() - t0:.0f} s)")
+    pooled = {}
+    for name, runs in loops.items():
+        outs = [o for o, _ in runs]
+        out = type(outs[0])(*[np.concatenate([np.asarray(getattr(o, f)) for o in outs])
+                              for f in outs[0]._fields])
+        pooled[name] = score(out, setup["grid"], xy=np.concatenate([xy for _, xy in runs]))
     return {"depths_mm": depths.tolist(), "tissue_sigma": rows[0]["own"]["sigma"],
-            "draws": rows}
+            "draws": rows, "closed_loop": pooled}
 
 
 def summary(res: dict) -> dict:
@@ -173,6 +207,18 @@ def write(res: dict, meta: dict, out: Path) -> None:
             lines.append(f"| {label[name]} | {qname[q]} | {s['rms_error']:.4f} | "
                          f"{s['rms_sd']:.4f} | {s['rms_z']:.2f} | "
                          + " / ".join(f"{v:.2f}" for v in s["rms_z_by_depth"]) + " |")
+    lines += ["", f"Closed loop, as `palpate --model` runs each transfer ({EPISODES_PER_DRAW} "
+              "nodule episodes per draw at fresh sites, depths uniform in [2, 8] mm, eig, "
+              "+site+width+x), pooled over the draws; the last column: each draw's own.", "",
+              "| site effect in the transfer | RMSE (mm) | mean error (mm) | 90 % coverage | "
+              "50 % coverage | median sweeps | (x, y) RMSE (mm) | 90 % coverage per draw |",
+              "|---|---|---|---|---|---|---|---|"]
+    for name in ("carried", "own"):
+        o = res["closed_loop"][name]["overall"]
+        per = " / ".join(f"{r[name]['closed_loop']['coverage_90']:.2f}" for r in res["draws"])
+        lines.append(f"| {label[name]} | {o['rmse_mm']:.3f} | {o['mean_error_mm']:+.3f} | "
+                     f"{o['coverage_90']:.2f} | {o['coverage_50']:.2f} | "
+                     f"{o['sweeps_median']:.1f} | {o['xy_rmse_mm']:.2f} | {per} |")
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
 
 
@@ -206,6 +252,11 @@ def main(argv=None) -> int:
     log(f"wrote {out}.md")
     for k, v in summary(res).items():
         print(f"{k}: RMS z {v['rms_z']:.2f} (error {v['rms_error']:.4f}, sd {v['rms_sd']:.4f})")
+    for k, v in res["closed_loop"].items():
+        o = v["overall"]
+        print(f"closed loop, {k}: RMSE {o['rmse_mm']:.3f} mm, mean error "
+              f"{o['mean_error_mm']:+.3f} mm, 90 % {o['coverage_90']:.2f}, "
+              f"50 % {o['coverage_50']:.2f}")
     return 0
 
 
