@@ -232,8 +232,7 @@ def variants_of(model, site_fit, grid, bare: bool) -> tuple[dict, dict]:
         variants["+site"] = (site, None, None, None)
         wf = width_fit_of(model)
         if wf is not None:  # the peak width with the prominence (jaxpalp.width)
-            width = wf.width_effect(site_fit.sigma_on(grid.depths), grid.depths,
-                                    grid.stiffnesses)
+            width = wf.width_effect(site_fit, grid.depths, grid.stiffnesses)
             variants["+site+width"] = (site, width, None, None)
             pf = position_fit_of(model)
             if pf is not None:  # and the longitudinal peak's x offset, the tactile bias

@@ -273,8 +273,7 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
         site = cfg.site_fit.site_effect(tables["longitudinal"], grid.depths, grid.stiffnesses)
         sites["+site"] = (site, None)
         if cfg.width_fit is not None:
-            width = cfg.width_fit.width_effect(cfg.site_fit.sigma_on(grid.depths),
-                                               grid.depths, grid.stiffnesses)
+            width = cfg.width_fit.width_effect(cfg.site_fit, grid.depths, grid.stiffnesses)
             sites["+site+width"] = (site, width)
             if cfg.position_fit is not None:  # and the lateral tactile bias curve
                 c = cfg.position_fit.tactile_correction()

@@ -99,8 +99,8 @@ class SiteFit:
             posterior leaves (a fit's from its campaign, a transfer's from its few
             sweeps), shared by a session's sweeps as the line's factor is, or None (0).
             The belief's site factor has sd sqrt(sigma^2 + curve_var)
-            (:meth:`shared_sigma_on`); ``sigma`` stays the line's, which the peak
-            width's share of the factor is scaled by.
+            (:meth:`shared_sigma_on`), and the peak width's share of it is scaled by
+            that sd (``models.width.WidthFit.width_effect``).
     """
 
     depths_mm: np.ndarray

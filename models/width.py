@@ -16,7 +16,9 @@ non-centred parametrisation (``fitting.width.fit_width``).
 On the controller's grid (:class:`jaxpalp.width.WidthEffect`): m interpolated in depth
 between the conditions by a monotone cubic (``scipy.interpolate.PchipInterpolator``, per
 fitted stiffness, then linear in stiffness), and the site node z of :mod:`jaxpalp.site`
-standing for dF / sigma_cell: the width's shift at node z is gamma sigma_cell z.
+standing for dF / sigma_cell: the width's shift at node z is gamma sigma_cell z (with a
+moved curve's uncertainty in the belief's factor, gamma times the factor's sd:
+:meth:`WidthFit.width_effect`).
 
 Document: schema ``jaxpalp.peak_width`` v1 (docs/formats.md), in ``fit_info["peak_width"]``
 (:func:`width_fit_of`, :func:`with_width_fit`).
@@ -155,19 +157,31 @@ class WidthFit:
              np.interp(q, np.asarray(self.depths_mm, float), np.asarray(self.shift_var, float)))
         return np.sqrt(float(self.line_sd) ** 2 + np.append(v, 0.0))
 
-    def width_effect(self, site_sigma_on_grid, depths_mm, stiffnesses,
-                     dtype=jnp.float32) -> WidthEffect:
+    def width_effect(self, site, depths_mm, stiffnesses, dtype=jnp.float32) -> WidthEffect:
         """The controller's :class:`jaxpalp.width.WidthEffect` on a grid of ``depths_mm`` x
-        ``stiffnesses``, with the site effect's sigma per cell (``SiteFit.sigma_on``)."""
-        sig = np.asarray(site_sigma_on_grid, float)
-        n_cell = np.asarray(depths_mm).size + 1
-        if sig.shape != (n_cell,):
-            raise ValueError(f"site_sigma_on_grid: expected shape ({n_cell},), got {sig.shape}")
+        ``stiffnesses``, on the nodes of the site effect ``site`` (a ``models.SiteFit``,
+        the one the belief carries).
+
+        The width's share of the belief's shared factor is gamma times that factor's sd
+        per cell, sqrt(sigma^2 + curve_var) (``SiteFit.shared_sigma_on``): a curve moved
+        by a few lines errs as those lines' site factors do, in F and in W together
+        (measured: ``benchmarks/transfer_uncertainty.py``), so its F error carries its W
+        error along as a line's factor does, and the part of ``shift_var`` that it
+        explains, gamma^2 curve_var, is not counted again in the line's residual.
+        """
+        if not callable(getattr(site, "shared_sigma_on", None)):
+            raise ValueError(f"site: expected the belief's site effect (a models.SiteFit), got "
+                             f"{type(site).__name__}")
+        shared = np.asarray(site.shared_sigma_on(depths_mm), float)
+        curve = np.maximum(shared**2 - np.asarray(site.sigma_on(depths_mm), float) ** 2, 0.0)
         loc = self.loc_on(depths_mm, stiffnesses)
-        slope = np.broadcast_to(float(self.gamma) * sig[None, :], loc.shape)
+        g = float(self.gamma)
+        slope = np.broadcast_to(g * shared[None, :], loc.shape)
         om = self._in_k(stiffnesses, np.asarray(self.within_sd, float)).ravel()
+        tau2 = self.line_sd_on(depths_mm) ** 2
+        line_sd = np.sqrt(np.maximum(tau2 - g * g * curve, float(self.line_sd) ** 2))
         return WidthEffect(jnp.asarray(loc, dtype), jnp.asarray(slope, dtype),
-                           jnp.asarray(om, dtype), jnp.asarray(self.line_sd_on(depths_mm), dtype))
+                           jnp.asarray(om, dtype), jnp.asarray(line_sd, dtype))
 
 
 def width_fit_to_dict(fit: WidthFit) -> dict:

@@ -218,7 +218,7 @@ def test_transfer_integrates_line_factors_and_carries_the_site_effect(source, li
     assert "carried from the source model src" in carried.meta["provenance"]
     # the moved curve's posterior variance, shared by a session's sweeps: numpy over the
     # draws' own one-draw tables at the conditions (log of the mixture mean, averaged over
-    # the levels), and in the belief's shared factor, not in the width's share
+    # the levels), and in the belief's shared factor (sigma_on stays the line's)
     import dataclasses
 
     from jaxpalp.grid import Grid

@@ -3,6 +3,8 @@ the belief against a numpy reference on the joint (depth x site) grid with the l
 residual integrated as a multivariate normal (scipy), the fitted term's document and grid,
 and the NumPyro fit against data drawn with known parameters."""
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -196,8 +198,11 @@ def test_width_fit_document_round_trips_and_lies_on_the_grid():
     np.testing.assert_allclose(loc[1, :-1], fit.loc_on(grid, [0.65])[0, :-1]
                                + (7 / 15) * (fit.loc_on(grid, [0.8])[0, :-1]
                                              - fit.loc_on(grid, [0.65])[0, :-1]), atol=1e-12)
-    sig = np.full(32, 0.08)
-    we = fit.width_effect(sig, grid, [0.65, 0.8])
+    from models.site import SiteFit
+
+    site = SiteFit(np.asarray([2.0, 8.0, np.nan]), np.asarray([0.65, 0.94]),
+                   np.full(3, 0.08), np.full(3, 0.01), np.full((3, 2), 0.03))
+    we = fit.width_effect(site, grid, [0.65, 0.8])
     np.testing.assert_allclose(np.asarray(we.slope), 0.3 * 0.08, rtol=1e-6)
     np.testing.assert_allclose(np.asarray(we.line_sd), 0.012, rtol=1e-6)  # no shift_var
     # a curve uncertainty per condition: tau^2 + its linear interpolation, per cell
@@ -208,8 +213,23 @@ def test_width_fit_document_round_trips_and_lies_on_the_grid():
     assert width_fit_to_dict(fit).get("shift_var") is None
     want = np.sqrt(0.012**2 + np.append(np.interp(grid, DEPTHS, shift), 0.0))
     np.testing.assert_allclose(back.line_sd_on(grid), want, rtol=1e-12)
-    np.testing.assert_allclose(np.asarray(moved.width_effect(sig, grid, [0.65]).line_sd), want,
+    np.testing.assert_allclose(np.asarray(moved.width_effect(site, grid, [0.65]).line_sd), want,
                                rtol=1e-6)
+    # a site effect with a moved curve's variance: the width's share of the shared factor
+    # grows with it, and what that share explains of shift_var (gamma^2 curve_var) leaves
+    # the line's residual, which never falls below tau
+    cv = np.asarray([0.03, 0.05, 0.0]) ** 2
+    moving = dataclasses.replace(site, curve_var=cv)
+    we = moved.width_effect(moving, grid, [0.65, 0.8])
+    shared = np.exp(np.interp(grid, [2.0, 8.0], np.log(np.sqrt(0.08**2 + cv[:2]))))
+    np.testing.assert_allclose(np.asarray(we.slope)[:, :-1], np.broadcast_to(0.3 * shared,
+                               (2, grid.size)), rtol=1e-5)
+    extra = np.interp(grid, DEPTHS, shift) - 0.09 * (shared**2 - 0.08**2)
+    np.testing.assert_allclose(np.asarray(we.line_sd)[:-1],
+                               np.sqrt(0.012**2 + np.maximum(extra, 0.0)), rtol=1e-5)
+    assert np.any(extra < 0) and np.any(extra > 0)  # both sides of the floor are exercised
+    with pytest.raises(ValueError, match="site: expected the belief's site effect"):
+        moved.width_effect(np.full(32, 0.08), grid, [0.65])
 
 
 def test_width_fit_bad_inputs_are_named():

@@ -152,7 +152,7 @@ def controller_terms(choice: str, tables: Tables, zero: str = "start", own=None)
         site = _site_effect(fit, tables)
         wf = width_fit_of(model, where) if model is not None and choice == "default" else None
         if wf is not None:
-            width = wf.width_effect(fit.sigma_on(g.depths), g.depths, g.stiffnesses)
+            width = wf.width_effect(fit, g.depths, g.stiffnesses)
     return {"site": site, "width": width, "x_offset": x_offset}
 
 
