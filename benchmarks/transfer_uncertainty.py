@@ -60,16 +60,11 @@ EPISODES_PER_DRAW = 40
 
 def _log_mean_curve(model, depths, ks):
     """The model's mean over its posterior draws of log E[F] per (stiffness, condition)."""
+    from fitting.site import log_mean_curves
     from jaxpalp.grid import Grid
-    from models.table import draw_tables
 
     grid = Grid(np.asarray(depths, float), np.asarray(ks, float), k_detect=float(ks[0]))
-    out = []
-    for t in draw_tables(model, grid, "longitudinal", 64):
-        w, loc, sc = (np.asarray(a, float) for a in (t.weights, t.means, t.scales))
-        m = np.exp(loc + 0.5 * sc**2) if t.family == "lognormal" else loc
-        out.append(np.log(np.maximum(np.sum(w * m, -1)[:, :-1], 1e-12)))
-    return np.mean(out, axis=0)
+    return log_mean_curves(model, grid, "longitudinal").mean(0)
 
 
 def _errors(model, truth, depths, ks) -> dict:

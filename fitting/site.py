@@ -206,9 +206,23 @@ def fit_campaign_site_effect(ds, *, seed: int = 0, nuts: NUTSConfig = SITE_NUTS,
                    fit.direction, meta)
 
 
+def log_mean_curves(model, grid, direction: str, n_draws: int = 64) -> np.ndarray:
+    """log of the mean of F (the mixture of the components' locations, before any
+    truncation at 0 N) per posterior draw, stiffness and nodule depth of ``grid``:
+    shape (n_draws, n_stiffness, n_depth) (``models.table.draw_tables``)."""
+    from models.table import draw_tables
+
+    out = []
+    for t in draw_tables(model, grid, direction, n_draws):
+        w, loc, scale = (np.asarray(a, float) for a in (t.weights, t.means, t.scales))
+        m = np.exp(loc + 0.5 * scale**2) if t.family == "lognormal" else loc
+        out.append(np.log(np.maximum(np.sum(w * m, axis=-1)[:, :-1], 1e-12)))
+    return np.stack(out)
+
+
 def curve_variance(model, site: SiteFit, n_draws: int = 64) -> np.ndarray:
-    """Per condition of ``site``, the posterior variance of log F's mean (the mixture of
-    the components' locations) under ``model`` in the site's direction (over ``n_draws``
+    """Per condition of ``site``, the posterior variance of log F's mean
+    (:func:`log_mean_curves`) under ``model`` in the site's direction (over ``n_draws``
     of its draws, averaged over the site fit's stiffness levels; 0 for no nodule): what a
     few sweeps leave unknown of the moved curve, or a fit's campaign of its own. A
     session's sweeps share it, as they share their line's factor, so it belongs in the
@@ -221,20 +235,14 @@ def curve_variance(model, site: SiteFit, n_draws: int = 64) -> np.ndarray:
         n_draws: the posterior draws used (``models.table.draw_tables``).
     """
     from jaxpalp.grid import Grid
-    from models.table import draw_tables
 
     d = np.asarray(site.depths_mm, float)
     nod = np.flatnonzero(np.isfinite(d))
     ks = np.sort(np.asarray(site.stiffnesses, float))
     order = np.argsort(d[nod])
     grid = Grid(d[nod][order], ks, k_detect=float(ks[0]))
-    means = []
-    for t in draw_tables(model, grid, site.direction, n_draws):
-        w, loc, scale = (np.asarray(a, float) for a in (t.weights, t.means, t.scales))
-        # the components' location (their mean before any truncation at 0 N)
-        m = np.exp(loc + 0.5 * scale**2) if t.family == "lognormal" else loc
-        means.append(np.log(np.maximum(np.sum(w * m, axis=-1)[:, :-1], 1e-12)))
-    var = np.var(np.stack(means), axis=0).mean(axis=0)  # (nodule conditions,), sorted
+    means = log_mean_curves(model, grid, site.direction, n_draws)
+    var = np.var(means, axis=0).mean(axis=0)  # (nodule conditions,), sorted
     out = np.zeros(d.shape)
     out[nod[order]] = var
     return out
