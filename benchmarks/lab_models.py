@@ -166,7 +166,7 @@ def build_models(size: dict, log, zero: str = "start", tissue: dict = TISSUE) ->
     site = fit_campaign_site_effect(ds, seed=0)
     site = dataclasses.replace(site, curve_var=curve_variance(refit, site))  # as jaxpalp fit
     refit = with_site_fit(refit, site, "fitted on the sites campaign's repeats")
-    refit = with_width_fit(refit, fit_campaign_width(ds, seed=0),
+    refit = with_width_fit(refit, fit_campaign_width(ds, refit, site, seed=0),
                            "fitted on the sites campaign's repeats")
     refit = with_position_fit(refit, fit_campaign_position(ds),
                               "fitted on the sites campaign's nodule positions")

@@ -1,7 +1,8 @@
 """What a transfer from 25 sweeps says it does not know, against what it gets wrong.
 
 On an unseen tissue of ``benchmarks/lab_models.py`` (``--tissue``: its TISSUES, default
-soft; the longitudinal zero over the nodule, ``palpate``'s default), a full refit
+soft; ``--zero``: the longitudinal zero over the nodule, ``palpate``'s default, or at the
+sweep's start, the paper's, for every sweep and the shipped model of that zero), a full refit
 (``sites:5,5``, as ``jaxpalp fit``) stands for the tissue's truth: its mean log F per
 condition and stiffness, its mean log W, its site effect. Each of ``--draws`` transfers of
 the shipped model starts from its own 25-sweep campaign (a fresh campaign key and draw: the
@@ -16,18 +17,23 @@ session's sweeps:
 For each, the table gives the realised error (transfer minus refit, averaged over the
 stiffness levels) in units of its stated sd: a calibrated statement has z of RMS 1 over the
 draws and conditions (the refit's own curve sd, a fifth of the transfer's or less, is
-neglected). Every transfer is made twice: with the site effect it carries from the source
+neglected). Beside them, over the draws and conditions, the correlation of the two errors
+and the slope of the W error on the F error: the belief's width term takes the W error as
+gamma times the F error (``models.width.WidthFit.width_effect``). Every transfer is made
+twice: with the site effect it carries from the source
 (what ``jaxpalp transfer`` does) and with the tissue's own (the refit's sigma and omega,
 what a lab with a sites campaign of the new tissue could carry), so the table shows how
 much of the stated uncertainty is the source's site variance.
 
 Both transfers of every draw then palpate in closed loop as ``palpate --model`` runs them
 (``lab_models``' ``+site+width+x`` variant: trace level, fresh sites, depths uniform in
-[2, 8] mm, eig rule), ``EPISODES_PER_DRAW`` nodule episodes per draw: the coverage of a
-transfer from 25 sweeps as a method, over its draws, not one draw's.
+[2, 8] mm, eig rule or ``--rule``), ``EPISODES_PER_DRAW`` nodule episodes per draw: the
+coverage of a transfer from 25 sweeps as a method, over its draws, not one draw's.
 
-Usage: ``python benchmarks/transfer_uncertainty.py [--draws 8] [--tissue soft|stiff]``
-(writes benchmarks/results/transfer_uncertainty.md and .json, ``_stiff`` for that tissue).
+Usage: ``python benchmarks/transfer_uncertainty.py [--draws 8] [--tissue soft|stiff]
+[--zero nodule|start] [--rule eig|min_variance]`` (writes
+benchmarks/results/transfer_uncertainty.md and .json, ``_stiff`` for that tissue,
+``_zero_start`` for that zero, ``_min_variance`` for the paper's rule).
 """
 
 from __future__ import annotations
@@ -44,6 +50,7 @@ from lab_models import (
     KEYS,
     SIZES,
     TISSUES,
+    ZERO_TEXT,
     _longitudinal_zero,
     _zero_along_mm,
     episode_cells,
@@ -83,10 +90,11 @@ def _errors(model, truth, depths, ks) -> dict:
     w_err = (w_loc - truth["log_w"]).mean(0)
     w_sd = np.sqrt(np.interp(depths, width.depths_mm, width.shift_var))
     return {"f_err": f_err.tolist(), "f_sd": f_sd.tolist(), "w_err": w_err.tolist(),
-            "w_sd": w_sd.tolist(), "sigma": np.asarray(site.sigma, float)[nod][order].tolist()}
+            "w_sd": w_sd.tolist(), "sigma": np.asarray(site.sigma, float)[nod][order].tolist(),
+            "gamma": float(width.gamma)}
 
 
-def run(draws: int, log, tissue: dict) -> dict:
+def run(draws: int, log, tissue: dict, zero_name: str = "nodule", rule: str = "eig") -> dict:
     import jax
 
     from fitting.data import from_campaign
@@ -100,22 +108,22 @@ def run(draws: int, log, tissue: dict) -> dict:
 
     size = SIZES["full"]
     ks = np.asarray(size["stiffnesses"], float)
-    zero = _longitudinal_zero(_zero_along_mm("nodule"))
+    zero = _longitudinal_zero(_zero_along_mm(zero_name))
     t0 = time.perf_counter()
     ds = sites_dataset(jax.random.key(KEYS["sites"]), n_sites=size["sites"],
                        n_repeats=size["repeats"], stiffnesses=tuple(ks),
                        phantom_overrides=tissue, protocol_overrides=zero)
     refit = fit_svi(from_campaign(ds), seed=0, name="lab refit")
     own_site = fit_campaign_site_effect(ds, seed=0)
-    width = fit_campaign_width(ds, seed=0)
+    width = fit_campaign_width(ds, refit, own_site, seed=0)
     d = np.asarray(own_site.depths_mm, float)
     depths = np.sort(d[np.isfinite(d)])
     truth = {"log_f": _log_mean_curve(refit, depths, ks),
              "log_w": width.loc_on(depths, ks)[:, :-1]}
     log(f"refit on the sites campaign ({time.perf_counter() - t0:.0f} s)")
-    source = load_default("nodule")
+    source = load_default(zero_name)
     own = dataclasses.replace(own_site, curve_var=None)
-    setup = loop_setup(size, "nodule", tissue)
+    setup = loop_setup(size, zero_name, tissue)
     cells = episode_cells(EPISODES_PER_DRAW, setup["grid"])
     loops = {"carried": [], "own": []}
     rows = []
@@ -131,7 +139,7 @@ def run(draws: int, log, tissue: dict) -> dict:
             row[name] = _errors(moved, truth, depths, ks)
             tables, variants = variants_of(moved, site_fit_of(moved), setup["grid"], False)
             key = jax.random.fold_in(jax.random.key(KEYS["episodes"]), r)
-            out, xy = run_variant(setup, tables, variants["+site+width+x"], "eig", cells, key,
+            out, xy = run_variant(setup, tables, variants["+site+width+x"], rule, cells, key,
                                   chunk=64)
             loops[name].append((out, xy))
             row[name]["closed_loop"] = score(out, setup["grid"], xy=xy)["overall"]
@@ -148,9 +156,17 @@ def run(draws: int, log, tissue: dict) -> dict:
 
 
 def summary(res: dict) -> dict:
-    """RMS z and RMS error over the draws and conditions, per quantity and site effect."""
+    """RMS z and RMS error over the draws and conditions, per quantity and site effect;
+    the F and W errors' correlation and the slope of W on F (through 0), per site
+    effect."""
     out = {}
     for name in ("carried", "own"):
+        f = np.asarray([r[name]["f_err"] for r in res["draws"]]).ravel()
+        w = np.asarray([r[name]["w_err"] for r in res["draws"]]).ravel()
+        out[f"{name}_joint"] = {"correlation": float(np.corrcoef(f, w)[0, 1]),
+                                "slope": float(np.sum(f * w) / np.sum(f * f)),
+                                "gamma": float(np.mean([r[name]["gamma"]
+                                                        for r in res["draws"]]))}
         for q in ("f", "w"):
             e = np.asarray([r[name][f"{q}_err"] for r in res["draws"]])
             s = np.asarray([r[name][f"{q}_sd"] for r in res["draws"]])
@@ -177,7 +193,7 @@ def write(res: dict, meta: dict, out: Path) -> None:
         "docstring has the design).",
         "",
         f"Tissue {meta['tissue_name']} of benchmarks/lab_models.py (shear modulus "
-        f"{t['shear_modulus_kpa']} kPa, {t['thickness_mm']:g} mm), zero over the nodule; "
+        f"{t['shear_modulus_kpa']} kPa, {t['thickness_mm']:g} mm), zero {meta['zero_text']}; "
         f"{len(res['draws'])} transfers of the shipped model, each from its own 25-sweep "
         "campaign; the truth: a refit on a sites:5,5 campaign. Error: transfer minus refit, "
         "per condition (mean over the "
@@ -202,8 +218,17 @@ def write(res: dict, meta: dict, out: Path) -> None:
             lines.append(f"| {label[name]} | {qname[q]} | {s['rms_error']:.4f} | "
                          f"{s['rms_sd']:.4f} | {s['rms_z']:.2f} | "
                          + " / ".join(f"{v:.2f}" for v in s["rms_z_by_depth"]) + " |")
+    lines += ["", "The two errors together, over the draws and conditions (the belief's width "
+              "term takes the W error as gamma times the F error):", "",
+              "| site effect in the transfer | correlation of F and W errors | slope of W "
+              "error on F error | gamma |", "|---|---|---|---|"]
+    for name in ("carried", "own"):
+        j = summ[f"{name}_joint"]
+        lines.append(f"| {label[name]} | {j['correlation']:.2f} | {j['slope']:.2f} | "
+                     f"{j['gamma']:.2f} |")
     lines += ["", f"Closed loop, as `palpate --model` runs each transfer ({EPISODES_PER_DRAW} "
-              "nodule episodes per draw at fresh sites, depths uniform in [2, 8] mm, eig, "
+              f"nodule episodes per draw at fresh sites, depths uniform in [2, 8] mm, "
+              f"{meta.get('rule', 'eig').replace('_', '-')} rule, "
               "+site+width+x), pooled over the draws; the last column: each draw's own.", "",
               "| site effect in the transfer | RMSE (mm) | mean error (mm) | 90 % coverage | "
               "50 % coverage | median sweeps | (x, y) RMSE (mm) | 90 % coverage per draw |",
@@ -222,6 +247,10 @@ def main(argv=None) -> int:
     p.add_argument("--draws", type=int, default=8)
     p.add_argument("--tissue", choices=tuple(TISSUES), default="soft",
                    help="the unseen tissue (lab_models.TISSUES; default soft)")
+    p.add_argument("--rule", choices=("eig", "min_variance"), default="eig",
+                   help="the closed loop's stiffness rule (default eig, palpate's)")
+    p.add_argument("--zero", choices=tuple(ZERO_TEXT), default="nodule",
+                   help="where every longitudinal sweep finds its zero (default nodule)")
     p.add_argument("--out", default=None, help="results path without suffix (default "
                    "benchmarks/results/transfer_uncertainty)")
     args = p.parse_args(argv)
@@ -234,18 +263,28 @@ def main(argv=None) -> int:
     def log(msg):
         print(f"[{time.perf_counter() - t_start:7.0f} s] {msg}", flush=True)
 
-    res = run(args.draws, log, TISSUES[args.tissue])
+    res = run(args.draws, log, TISSUES[args.tissue], args.zero, args.rule)
     meta = {"date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
             "machine": machine(), "command": "python benchmarks/transfer_uncertainty.py "
             f"--draws {args.draws}" + (f" --tissue {args.tissue}" if args.tissue != "soft"
-                                       else ""), "seconds": time.perf_counter() - t_start,
-            "tissue": TISSUES[args.tissue], "tissue_name": args.tissue, "keys": KEYS,
-            "stream": STREAM}
-    name = "transfer_uncertainty" + ("" if args.tissue == "soft" else f"_{args.tissue}")
+                                       else "") + (f" --zero {args.zero}" if args.zero != "nodule"
+                                                   else "")
+            + (f" --rule {args.rule}" if args.rule != "eig" else ""),
+            "seconds": time.perf_counter() - t_start, "tissue": TISSUES[args.tissue],
+            "tissue_name": args.tissue, "zero": args.zero, "rule": args.rule,
+            "zero_text": "over the nodule" if args.zero == "nodule" else ZERO_TEXT[args.zero],
+            "keys": KEYS, "stream": STREAM}
+    name = ("transfer_uncertainty" + ("" if args.tissue == "soft" else f"_{args.tissue}")
+            + ("" if args.zero == "nodule" else f"_zero_{args.zero}")
+            + ("" if args.rule == "eig" else f"_{args.rule}"))
     out = Path(args.out) if args.out else Path(__file__).parent / "results" / name
     write(res, meta, out)
     log(f"wrote {out}.md")
     for k, v in summary(res).items():
+        if k.endswith("_joint"):
+            print(f"{k}: correlation {v['correlation']:.2f}, slope {v['slope']:.2f}, "
+                  f"gamma {v['gamma']:.2f}")
+            continue
         print(f"{k}: RMS z {v['rms_z']:.2f} (error {v['rms_error']:.4f}, sd {v['rms_sd']:.4f})")
     for k, v in res["closed_loop"].items():
         o = v["overall"]

@@ -20,13 +20,18 @@ from .inference import nuts_sampler, run_nuts
 from .site import campaign_site_arrays
 
 
-def line_arrays(width_mm: np.ndarray, prominence: np.ndarray, depths_mm):
+def line_arrays(width_mm: np.ndarray, prominence: np.ndarray, depths_mm, log_f_ref=None):
     """The model's arrays from sites x repeats arrays of W and F (module docstring).
 
     Args:
         width_mm, prominence: W (mm) and F (N), (n_sites, n_stiffness, n_conditions,
             n_repeats); NaN or <= 0: not observed.
         depths_mm: each condition's depth (NaN: no nodule), (n_conditions,).
+        log_f_ref: the log F a line's dF is measured from, per (stiffness, condition),
+            (n_stiffness, n_conditions), finite at the nodule conditions: the belief's
+            log F at site node 0 of the likelihood model the term goes with
+            (:func:`log_f_reference`). None: the mean log F of the campaign's own lines,
+            right only where the model's curve was fitted on these lines.
 
     Returns:
         (log_w (n_lines, n_k, n_r), valid, condition index of each line into the nodule
@@ -45,14 +50,21 @@ def line_arrays(width_mm: np.ndarray, prominence: np.ndarray, depths_mm):
                          f"condition, got {w.shape}, {f.shape}, {d.shape}")
     nod = np.flatnonzero(np.isfinite(d))
     nod = nod[np.argsort(d[nod])]
+    if log_f_ref is not None:
+        ref = np.asarray(log_f_ref, float)
+        if ref.shape != w.shape[1:3] or not np.all(np.isfinite(ref[:, nod])):
+            raise ValueError(f"log_f_ref: expected finite values of shape {w.shape[1:3]} "
+                             f"(stiffness, condition) at the nodule conditions, got "
+                             f"{ref.shape}")
     ok = np.isfinite(w) & (w > 0) & np.isfinite(f) & (f > 0)
     lw = np.log(np.where(ok, w, 1.0))
     lf = np.log(np.where(ok, f, 1.0))
-    # per (condition, stiffness): the mean log F of its lines; a line's dF: its mean
-    # deviation from that over its sweeps
+    # a line's dF: its sweeps' mean deviation of log F from the reference per (stiffness,
+    # condition), the model's curve or else the mean of the campaign's lines
     with np.errstate(invalid="ignore"):
         n_ok = ok.sum(axis=(0, 3))
-        cond_mean = np.where(ok, lf, 0.0).sum(axis=(0, 3)) / np.maximum(n_ok, 1)
+        cond_mean = (np.where(ok, lf, 0.0).sum(axis=(0, 3)) / np.maximum(n_ok, 1)
+                     if log_f_ref is None else np.nan_to_num(ref))
         dev = np.where(ok, lf - cond_mean[None, :, :, None], 0.0)
         n_line = ok.sum(axis=(1, 3))  # (site, cond)
         df = dev.sum(axis=(1, 3)) / np.maximum(n_line, 1)
@@ -66,8 +78,48 @@ def line_arrays(width_mm: np.ndarray, prominence: np.ndarray, depths_mm):
     return log_w, valid, cond, delta, d[nod]
 
 
-def fit_width(width_mm, prominence, depths_mm, stiffnesses, *, seed: int = 0,
-              nuts: NUTSConfig = SITE_NUTS, progress: bool = False) -> WidthFit:
+def log_f_reference(model, site, depths_mm, stiffnesses) -> np.ndarray:
+    """The belief's log F at site node 0 per (stiffness, condition): mu_K(cell) of
+    :mod:`jaxpalp.site`, log E[F] of ``model``'s longitudinal table minus (s^2 + omega^2) / 2
+    with the site effect ``site`` (a ``models.SiteFit``).
+
+    The site node z of a session is measured from this curve, so a width term's dF must
+    be (:func:`line_arrays`): measured from its own campaign's lines instead, the term's
+    mean log W takes up gamma times those lines' mean site factor, which the model's curve
+    does not share where it was fitted on other sweeps (the shipped models: the curve on
+    one campaign, the width on a sites campaign).
+
+    Args:
+        model: the likelihood model (``models.FittedModel``).
+        site: its site effect.
+        depths_mm: each condition's depth (NaN: no nodule), (n_conditions,).
+        stiffnesses: the stiffness levels (Nm/rad), (n_stiffness,).
+
+    Returns:
+        (n_stiffness, n_conditions), NaN at the no-nodule conditions.
+    """
+    from jaxpalp.grid import Grid
+    from models.table import predictive_table
+
+    d = np.asarray(depths_mm, float)
+    ks = np.asarray(stiffnesses, float)
+    nod = np.flatnonzero(np.isfinite(d))
+    if nod.size == 0:
+        raise ValueError("depths_mm: expected at least one nodule condition")
+    order = nod[np.argsort(d[nod])]
+    k_order = np.argsort(ks)
+    grid = Grid(d[order], ks[k_order], k_detect=float(ks.min()))
+    table = predictive_table(model, grid, "longitudinal", 32)
+    mu = np.asarray(site.site_effect(table, grid.depths, grid.stiffnesses).within.means,
+                    float)[..., 0]  # (K sorted, n_depth + 1)
+    out = np.full((ks.size, d.size), np.nan)
+    out[np.ix_(k_order, order)] = mu[:, :-1]
+    return out
+
+
+def fit_width(width_mm, prominence, depths_mm, stiffnesses, *, log_f_ref=None,
+              seed: int = 0, nuts: NUTSConfig = SITE_NUTS,
+              progress: bool = False) -> WidthFit:
     """NUTS fit of :func:`models.width.width_model` (arguments as :func:`line_arrays`;
     ``stiffnesses``: the levels, (n_stiffness,)).
 
@@ -78,7 +130,8 @@ def fit_width(width_mm, prominence, depths_mm, stiffnesses, *, seed: int = 0,
         sweep of a session, as the line's residual is (meta: the design, the sampler's
         diagnostics).
     """
-    log_w, valid, cond, delta, depths = line_arrays(width_mm, prominence, depths_mm)
+    log_w, valid, cond, delta, depths = line_arrays(width_mm, prominence, depths_mm,
+                                                    log_f_ref)
     ks = np.asarray(stiffnesses, float)
     if ks.shape != (log_w.shape[1],):
         raise ValueError(f"stiffnesses: expected {log_w.shape[1]} levels, got {ks.shape}")
@@ -107,15 +160,21 @@ def fit_width(width_mm, prominence, depths_mm, stiffnesses, *, seed: int = 0,
                     post["within_sd"], meta, shift_var)
 
 
-def fit_campaign_width(ds, *, seed: int = 0, nuts: NUTSConfig = SITE_NUTS,
-                       progress: bool = False) -> WidthFit | None:
+def fit_campaign_width(ds, model=None, site=None, *, seed: int = 0,
+                       nuts: NUTSConfig = SITE_NUTS, progress: bool = False
+                       ) -> WidthFit | None:
     """:func:`fit_width` on a campaign's repeated longitudinal lines, or None where the
-    campaign has no repeated lines or no peak widths (``peak_width_mm``)."""
+    campaign has no repeated lines or no peak widths (``peak_width_mm``); with the
+    likelihood model and its site effect (``model``, ``site``), each line's dF is measured
+    from the model's curve (:func:`log_f_reference`)."""
     w = campaign_site_arrays(ds, "peak_width_mm")
     f = campaign_site_arrays(ds)
     if w is None or f is None or not np.isfinite(w[0]).any():
         return None
-    fit = fit_width(w[0], f[0], w[1], w[2], seed=seed, nuts=nuts, progress=progress)
+    ref = (None if model is None or site is None
+           else log_f_reference(model, site, w[1], w[2]))
+    fit = fit_width(w[0], f[0], w[1], w[2], log_f_ref=ref, seed=seed, nuts=nuts,
+                    progress=progress)
     return dataclasses.replace(fit, meta=dict(fit.meta, campaign=str(ds.attrs.get("design",
                                                                                    ""))))
 

@@ -8,10 +8,12 @@ condition) is swept at every stiffness k, ``R`` times each. The model, on log W:
     u_l ~ N(0, tau^2)                                   one per line, shared by its sweeps
     log W[l, k, r] ~ N(m[c, k] + gamma dF_l + u_l, omega_k^2)   c = the line's condition
 
-with dF_l the line's measured deviation of log F (its mean over the line's sweeps minus
-the mean of its condition's lines, per stiffness): the part of the width's line error
-that the prominence's site factor explains. Weakly informative priors; NUTS on the
-non-centred parametrisation (``fitting.width.fit_width``).
+with dF_l the line's measured deviation of log F: the mean over the line's sweeps of log F
+minus the likelihood model's curve at site node 0 (``fitting.width.log_f_reference``; the
+mean of the campaign's lines where no model is given), the part of the width's line error
+that the prominence's site factor explains. Measured from the model's curve, m is the mean
+log W at the model's z = 0, whatever sweeps that curve was fitted on. Weakly informative
+priors; NUTS on the non-centred parametrisation (``fitting.width.fit_width``).
 
 On the controller's grid (:class:`jaxpalp.width.WidthEffect`): m interpolated in depth
 between the conditions by a monotone cubic (``scipy.interpolate.PchipInterpolator``, per

@@ -313,7 +313,8 @@ def test_cli_fit_stores_the_peak_width_and_palpate_uses_it(tmp_path, capsys, mon
     monkeypatch.setattr(fs, "fit_campaign_site_effect",
                         lambda ds, seed=0: real_site(ds, seed=seed, nuts=quick))
     monkeypatch.setattr(fw, "fit_campaign_width",
-                        lambda ds, seed=0: real_width(ds, seed=seed, nuts=quick))
+                        lambda ds, model=None, site=None, seed=0:
+                        real_width(ds, model, site, seed=seed, nuts=quick))
     ds = synthetic_campaign(jax.random.PRNGKey(3), n_trials=8)
     t = np.arange(ds.sizes["trial"])
     ds = ds.assign_coords(site=(("direction", "trial"), np.stack([t, t // 4])),
@@ -469,3 +470,64 @@ def test_campaigns_and_the_rig_observation_carry_the_peak_width():
     # a log written without widths replays with none
     assert np.isnan(_logged_observation({"observation": {"prominence_n": 0.4, "x_mm": 1.0,
                                                          "y_mm": None}})[3])
+
+
+def test_line_df_is_measured_from_the_models_curve_when_given():
+    """dF of a line: its sweeps' mean of log F minus the reference (numpy), the campaign's
+    own condition means without one; a reference of the wrong shape is refused."""
+    from fitting.width import line_arrays
+
+    rng = np.random.default_rng(5)
+    n_s, n_k, n_r = 4, 3, 2
+    depths = np.asarray([4.0, np.nan, 2.0])  # unsorted, the no-nodule condition inside
+    f = np.exp(rng.normal(-1.0, 0.1, (n_s, n_k, 3, n_r)))
+    w = np.exp(rng.normal(2.5, 0.05, (n_s, n_k, 3, n_r)))
+    f[1, 2, 0, 1] = np.nan  # a sweep without a peak
+    ref = rng.normal(-1.0, 0.05, (n_k, 3))
+    ref[:, 1] = np.nan
+    _, _, cond, delta, d_sorted = line_arrays(w, f, depths, ref)
+    np.testing.assert_array_equal(d_sorted, [2.0, 4.0])
+    lf = np.log(f)
+    for i, (s, c) in enumerate((s, c) for s in range(n_s) for c in (2, 0)):
+        dev = lf[s, :, c, :] - ref[:, c][:, None]
+        assert delta[i] == pytest.approx(np.nanmean(dev))
+        assert cond[i] == (0 if c == 2 else 1)
+    own = np.nanmean(lf, axis=(0, 3))  # the campaign's condition means
+    _, _, _, d_own, _ = line_arrays(w, f, depths)
+    _, _, _, d_ref, _ = line_arrays(w, f, depths, own)
+    np.testing.assert_allclose(d_own, d_ref, atol=1e-12)
+    with pytest.raises(ValueError, match="log_f_ref: expected finite values of shape"):
+        line_arrays(w, f, depths, ref[:2])
+    bad = ref.copy()
+    bad[0, 0] = np.nan
+    with pytest.raises(ValueError, match="log_f_ref"):
+        line_arrays(w, f, depths, bad)
+
+
+def test_log_f_reference_is_the_beliefs_curve_at_site_node_zero():
+    """log E[F] of the model's table minus (s^2 + omega^2) / 2 (numpy), at conditions and
+    stiffnesses in any order; NaN where no nodule."""
+    from fitting.width import log_f_reference
+    from models import load_default
+    from models.site import site_fit_of
+    from models.table import predictive_table
+
+    model = load_default()
+    site = site_fit_of(model)
+    depths = np.asarray([6.0, np.nan, 2.0, 4.0])
+    ks = np.asarray([0.8, 0.68, 0.74])
+    got = log_f_reference(model, site, depths, ks)
+    assert got.shape == (3, 4) and np.all(np.isnan(got[:, 1]))
+    grid = Grid(np.sort(depths[np.isfinite(depths)]), np.sort(ks), k_detect=0.68)
+    mean = np.asarray(predictive_table(model, grid, "longitudinal", 32).mean(), float)
+    s = np.asarray(site.shared_sigma_on(grid.depths), float)
+    om = np.asarray(site.omega_on(grid.depths, grid.stiffnesses), float)
+    want = np.log(mean) - 0.5 * (s[None, :] ** 2 + om**2)  # (K sorted, cell)
+    for i, k in enumerate(ks):
+        for j, d in enumerate(depths):
+            if np.isfinite(d):
+                ki = int(np.flatnonzero(grid.stiffnesses == k)[0])
+                dj = int(np.flatnonzero(grid.depths == d)[0])
+                assert got[i, j] == pytest.approx(want[ki, dj], abs=1e-5)
+    with pytest.raises(ValueError, match="at least one nodule condition"):
+        log_f_reference(model, site, np.asarray([np.nan]), ks)

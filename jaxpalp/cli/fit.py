@@ -180,7 +180,7 @@ def _with_site_effect(model, ds, args):
         return model, NO_SITE_EFFECT
     # the fitted curve's own posterior uncertainty, shared by a session's sweeps
     fit = dataclasses.replace(fit, curve_var=curve_variance(model, fit))
-    width = fit_campaign_width(ds, seed=args.seed)
+    width = fit_campaign_width(ds, model, fit, seed=args.seed)
     design = fit.meta["design"]
     line = (f"site effect (longitudinal): {design['n_sites']} lines x {design['n_repeats']} "
             f"repeats per condition, between-site sd of log F "

@@ -65,17 +65,23 @@ def run_peak_width(args) -> int:
     import numpy as np
 
     from fitting.site import sites_campaign
-    from fitting.width import fit_width
+    from fitting.width import fit_width, log_f_reference
     from jaxpalp.grid import PAPER_STIFFNESSES
-    from models import SHIPPED_WIDTH
+    from models import SHIPPED_WIDTH, load_default
+    from models.site import site_fit_of
     from models.width import save_width_fit
 
     zero_mm = _zero_along_mm(args.longitudinal_zero)
     prom, depths, widths = sites_campaign(jax.random.key(args.seed), n_sites=args.sites,
                                           n_repeats=args.repeats, progress=True,
                                           zero_along_mm=zero_mm, with_width=True)
-    fit = fit_width(widths, prom, depths, PAPER_STIFFNESSES)
+    # each line's dF from the shipped curve (fitted on another campaign) and site effect
+    model = load_default(args.longitudinal_zero)
+    ref = log_f_reference(model, site_fit_of(model, "shipped model"), depths,
+                          PAPER_STIFFNESSES)
+    fit = fit_width(widths, prom, depths, PAPER_STIFFNESSES, log_f_ref=ref)
     fit.meta["source"] = _sites_source(args, zero_mm)
+    fit.meta["line_df_from"] = "the shipped model's curve at site node 0"
     print(f"peak width: gamma {fit.gamma:.3f}, line sd {fit.line_sd:.4f}, the curve's own "
           f"sd {[round(float(v), 4) for v in np.sqrt(fit.shift_var)]}, within sd "
           f"{[round(float(v), 4) for v in fit.within_sd]}")
