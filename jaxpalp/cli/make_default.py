@@ -15,8 +15,10 @@ repeats campaign (``fitting.site.sites_campaign``, 8 sites x 5 repeats x 15 stif
 
 ``jaxpalp make-default --peak-width`` regenerates the shipped peak-width term
 (``models/data/peak_width_v1.json``, ``peak_width_zero_nodule_v1.json`` with
-``--longitudinal-zero nodule``): the same simulated sites x repeats campaign (same key),
-fitted with NUTS (``fitting.width.fit_width``).
+``--longitudinal-zero nodule``): a larger campaign of the same kind (same key, 24 sites:
+the line residual's sd tau is one number over the lines, and 8 sites' 32 lines put it a
+fifth above what fresh simulated lines show), fitted with NUTS (``fitting.width.fit_width``)
+with each line's dF measured from the shipped curve (``fitting.width.log_f_reference``).
 
 ``jaxpalp make-default --position`` writes the longitudinal peak's x offset and the lateral
 tactile bias curve (``models.position``) into the shipped model of ``--longitudinal-zero``:
@@ -49,6 +51,10 @@ def thin(model, every: int = THIN):
     return FittedModel(fits, model.method, model.grid, model.meta)
 
 
+#: Sites of the shipped site effect's and peak-width term's campaigns (module docstring).
+SITE_SITES, WIDTH_SITES = 8, 24
+
+
 def _sites_source(args, zero_mm: float) -> str:
     return (f"fitting.site.sites_campaign(jax.random.key({args.seed}), n_sites={args.sites}, "
             f"n_repeats={args.repeats}, zero_along_mm={zero_mm:g}): the simulator's Ecoflex "
@@ -72,6 +78,7 @@ def run_peak_width(args) -> int:
     from models.width import save_width_fit
 
     zero_mm = _zero_along_mm(args.longitudinal_zero)
+    args.sites = WIDTH_SITES if args.sites is None else args.sites
     prom, depths, widths = sites_campaign(jax.random.key(args.seed), n_sites=args.sites,
                                           n_repeats=args.repeats, progress=True,
                                           zero_along_mm=zero_mm, with_width=True)
@@ -140,6 +147,7 @@ def run_site_effect(args) -> int:
     from models import SHIPPED, save_site_fit
 
     zero_mm = _zero_along_mm(args.longitudinal_zero)
+    args.sites = SITE_SITES if args.sites is None else args.sites
     prom, depths = sites_campaign(jax.random.key(args.seed), n_sites=args.sites,
                                   n_repeats=args.repeats, progress=True, zero_along_mm=zero_mm)
     fit = fit_site_effect(prom, depths, PAPER_STIFFNESSES)
@@ -294,7 +302,8 @@ def add_arguments(p) -> None:
     p.add_argument("--embed-site-effect", action="store_true",
                    help="write the shipped site effects into the shipped model files (their "
                         "fit_info; --site-effect does it after fitting)")
-    p.add_argument("--sites", type=int, default=8, help="--site-effect, --peak-width: sites (8)")
+    p.add_argument("--sites", type=int, default=None,
+                   help="--site-effect, --peak-width: sites (8 and 24)")
     p.add_argument("--repeats", type=int, default=5,
                    help="--site-effect, --peak-width: repeats (5)")
     p.add_argument("--seed", type=int, default=7,
