@@ -62,8 +62,7 @@ def line_arrays(width_mm: np.ndarray, prominence: np.ndarray, depths_mm, log_f_r
     # a line's dF: its sweeps' mean deviation of log F from the reference per (stiffness,
     # condition), the model's curve or else the mean of the campaign's lines
     with np.errstate(invalid="ignore"):
-        n_ok = ok.sum(axis=(0, 3))
-        cond_mean = (np.where(ok, lf, 0.0).sum(axis=(0, 3)) / np.maximum(n_ok, 1)
+        cond_mean = (np.where(ok, lf, 0.0).sum(axis=(0, 3)) / np.maximum(ok.sum(axis=(0, 3)), 1)
                      if log_f_ref is None else np.nan_to_num(ref))
         dev = np.where(ok, lf - cond_mean[None, :, :, None], 0.0)
         n_line = ok.sum(axis=(1, 3))  # (site, cond)
