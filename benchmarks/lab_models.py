@@ -18,10 +18,10 @@ The tissue: a softer, thicker silicone than the simulator's Ecoflex (shear modul
   the carried site variance does to the transfer's intervals.
 
 Closed loop: trace level (``jaxpalp.studies.episodes.trace_level``: raw simulated sweeps of the
-tissue through the signal pipeline in the episode loop), the tissue's surface from a key
-no campaign used, every episode's nodule at a fresh random place and depth uniform in
-[2, 8] mm, the longitudinal zero at the sweep's start (as ``jaxpalp calibrate`` finds
-it), the min-variance rule; each model with and without its site effect (``+site``),
+tissue through the signal pipeline in the episode loop), each episode on an uneven surface
+of its own (``trace_level``'s ``fresh_surfaces``) drawn from a key no campaign used, every
+episode's nodule at a fresh random place and depth uniform in [2, 8] mm, the longitudinal
+zero at the sweep's start (as ``jaxpalp calibrate`` finds it), the min-variance rule; each model with and without its site effect (``+site``),
 every controller on the same episode keys; ``+site+width`` adds the model's peak-width
 term (``jaxpalp.width``: fitted on the sites campaign by ``fitting.width``, moved by the
 transfer's sweeps). Reported: depth RMSE, mean error, coverage of
@@ -193,8 +193,8 @@ def build_models(size: dict, log, zero: str = "start", tissue: dict = TISSUE) ->
 
 
 def loop_setup(size: dict, zero: str = "start", tissue: dict = TISSUE) -> dict:
-    """The closed loop's grid, phantom (a surface no campaign used), probe and longitudinal
-    protocol on the tissue."""
+    """The closed loop's grid, phantom (its surface only fixes the shapes: every episode
+    draws its own, ``run_variant``), probe and longitudinal protocol on the tissue."""
     import jax
 
     from jaxpalp import sim
@@ -252,7 +252,7 @@ def run_variant(setup: dict, tables: dict, variant: tuple, rule: str, cells, key
                       max_sweeps=15, site=site, width=width, x_offset=x_offset)
     out, xy, _ = trace_level(ctrl, setup["phantom"], setup["probe"], cells, key, chunk=chunk,
                              longitudinal_protocol=setup["lon_p"], depth_range_mm=(2.0, 8.0),
-                             signal_params=signal_params)
+                             signal_params=signal_params, fresh_surfaces=True)
     return out, xy
 
 

@@ -10,8 +10,8 @@ noise: "nodules not used for fitting"). Two fidelities:
   the empirical distribution of simulated sweeps, no model in between; thousands of
   episodes per configuration, batched and sharded.
 - **trace level** (:func:`trace_evaluation`): raw simulated sweeps through the signal
-  pipeline inside the episode loop (:func:`jaxpalp.studies.episodes.trace_level`), in two
-  designs: the nodule at the calibrated depths, and at depths drawn uniformly in
+  pipeline inside the episode loop (:func:`jaxpalp.studies.episodes.trace_level`), each
+  episode on a fresh uneven surface, in two designs: the nodule at the calibrated depths, and at depths drawn uniformly in
   [2, 8] mm (between the calibrated ones). The prominence level stays at the calibrated
   depths: a campaign exists only there.
 
@@ -238,9 +238,10 @@ depth drawn uniformly in [2, 8] mm (between the calibrated ones, as in a patient
 def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict:
     """Trace-level episodes (raw simulated sweeps through the signal pipeline).
 
-    The phantom's surface is the held-out campaign's (``random_surface`` of the test
-    seed); every episode places its nodule and lateral line at random
-    (``jaxpalp.studies.episodes.trace_geometry``). Each rule runs both :data:`TRACE_DESIGNS`
+    Every episode has an uneven surface of its own, drawn from its key
+    (``jaxpalp.studies.episodes.trace_level``'s ``fresh_surfaces``: the phantom's, the
+    test seed's ``random_surface``, only fixes the shapes) and places its nodule and
+    lateral line at random (``jaxpalp.studies.episodes.trace_geometry``). Each rule runs both :data:`TRACE_DESIGNS`
     on the same episode keys (one compiled program per rule): the calibrated depths,
     and uniform depths in [2, 8] mm (as many nodule episodes, each case's count times
     four); with ``cfg.site_fit``, each rule again with the site effect of the
@@ -291,6 +292,7 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
                                        longitudinal_protocol=lon_p,
                                        signal_params=position[1] if position else None,
                                        depth_range_mm=depth_range, progress=cfg.progress,
+                                       fresh_surfaces=True,
                                        desc=f"trace {rule}{suffix} {name}")
                 designs[name][rule + suffix] = summarise(
                     o, grid.depths, ctrl.thresholds.p_nodule, true_xy_mm=(xy[:, 0], xy[:, 1]))

@@ -7,6 +7,7 @@ import textwrap
 
 import jax
 import numpy as np
+import pytest
 
 from jaxpalp import Controller
 from jaxpalp.io import load_synthetic_tables
@@ -236,3 +237,21 @@ def test_trace_level_episodes_on_raw_simulated_sweeps():
     assert 2.0 < d < 8.0 and min(abs(d - grid.depths)) > 1e-3 and np.isnan(u.true_depth_mm[1])
     assert u.p_nodule[0] > 0.99 and u.p_nodule[1] < 0.8
     assert abs(u.depth_mm[0] - d) < 1.0
+
+    # a fresh surface per episode: episode 0 is the shared-surface episode on the surface
+    # drawn from its own key (trace_surface), and the other episode sees another surface
+    from jaxpalp.studies.episodes import trace_surface
+
+    f, xy_f, _ = trace_level(ctrl, phantom, probe, cells, jax.random.key(0), chunk=2,
+                             fresh_surfaces=True)
+    np.testing.assert_array_equal(xy_f, xy)
+    own = phantom._replace(surface=trace_surface(k_geo, {}))
+    g, _, _ = trace_level(ctrl, own, probe, cells, jax.random.key(0), chunk=2)
+    # (two compiled programs: equal up to float32 rounding)
+    np.testing.assert_allclose([f.depth_mm[0], f.p_nodule[0]], [g.depth_mm[0], g.p_nodule[0]],
+                               rtol=1e-4)
+    assert abs(f.depth_mm[0] - out.depth_mm[0]) > 1e-3
+    k1 = jax.random.split(jax.random.fold_in(jax.random.key(0), 1))[0]
+    assert not np.allclose(trace_surface(k1, {}).height_mm, own.surface.height_mm)
+    with pytest.raises(ValueError, match="fresh_surfaces"):
+        trace_level(ctrl, phantom, probe, cells, jax.random.key(0), fresh_surfaces="yes")

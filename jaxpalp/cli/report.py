@@ -160,7 +160,8 @@ def trace_markdown(trace: dict) -> str:
     only "summaries": the calibrated design, overall)."""
     designs = trace.get("designs") or {"calibrated": trace["summaries"]}
     lines = [f"{trace['episodes_per_case']} episodes per case (the uniform design: as many "
-             "nodule episodes as the calibrated one), mixture likelihoods; depth RMSE, worst "
+             "nodule episodes as the calibrated one), each on an uneven surface of its own, "
+             "mixture likelihoods; depth RMSE, worst "
              "error and the coverage of the central 50 % / 90 % credible intervals of the "
              "final P(d) (each grid depth's mass uniform over its +-0.1 mm cell) are over the "
              "detected episodes. A policy named '<rule>+site' marginalises the site effect of "
@@ -239,8 +240,8 @@ def markdown_report(results: dict) -> str:
         "# jaxpalp evaluation: Algorithm 1 in simulation",
         "",
         f"Date {meta['date']}; machine: {meta['machine']}.",
-        (f"Trace level only: the phantom's surface is the held-out seed {meta['test_seed']}'s."
-         if meta.get("trace_only") else
+        ("Trace level only: every episode on an uneven surface of its own, drawn from its "
+         "key." if meta.get("trace_only") else
          f"Episodes per case: {meta['episodes_per_case']} (prominence level: resampled "
          f"held-out simulated campaign, seed {meta['test_seed']}; likelihoods fitted on the "
          f"training campaign, seed {meta['train_seed']}).")

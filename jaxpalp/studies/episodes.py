@@ -12,7 +12,8 @@ Two fidelities share the metrics:
   (the same fitted model, or the KDE route): fast, tens of thousands of episodes.
 - **trace level** (:func:`trace_level`): raw simulated sweeps through the signal
   pipeline inside the episode loop: honest, slower (hundreds of episodes); the nodule at
-  the cells' grid depths or at continuous depths drawn per episode (``depth_range_mm``).
+  the cells' grid depths or at continuous depths drawn per episode (``depth_range_mm``),
+  on one shared surface or on a fresh surface per episode (``fresh_surfaces``).
 
 Every batch goes through :func:`run_batched` with one episode form, ``(builder, params)``
 (:func:`table_episode`, :func:`campaign_episode`, :func:`trace_episode`).
@@ -258,15 +259,28 @@ def trace_depth(key, depth_range_mm) -> Float[Array, ""]:
     return lo + (hi - lo) * jax.random.uniform(jax.random.fold_in(key, 1), ())
 
 
+def trace_surface(key, surface_kwargs: dict):
+    """An episode's own uneven surface (``jaxpalp.sim.random_surface`` with
+    ``surface_kwargs``), drawn from its geometry key (independent of
+    :func:`trace_geometry`'s and :func:`trace_depth`'s draws)."""
+    from ..sim import random_surface
+
+    return random_surface(jax.random.fold_in(key, 2), **surface_kwargs)
+
+
 def trace_episode(ctrl: Controller, params, key, cell, *, probe, lateral_protocol,
-                  longitudinal_protocol, signal_params=None) -> ControllerState:
+                  longitudinal_protocol, signal_params=None,
+                  fresh_surface: tuple | None = None) -> ControllerState:
     """A trace-level episode: ``params = (phantom, depth of each cell in mm[, depth range])``.
 
     The phantom's one nodule slot gets the cell's depth (absent for the no-nodule cell),
     or, where the depth range ``(lo, hi)`` (mm) has ``hi > lo``, a depth drawn uniformly
     in it (:func:`trace_depth`), and a random position with a random lateral line
-    (:func:`trace_geometry`); the sweeps are simulated raw and processed by the signal
-    pipeline (:func:`jaxpalp.studies.trace_sense.trace_sense`).
+    (:func:`trace_geometry`); with ``fresh_surface`` (the ``(name, value)`` pairs of
+    ``jaxpalp.sim.random_surface``'s keyword arguments) the phantom's surface is replaced
+    by one drawn from the episode's key (:func:`trace_surface`). The sweeps are simulated
+    raw and processed by the signal pipeline
+    (:func:`jaxpalp.studies.trace_sense.trace_sense`).
     """
     from .trace_sense import trace_sense
 
@@ -277,6 +291,8 @@ def trace_episode(ctrl: Controller, params, key, cell, *, probe, lateral_protoco
     if depth_range:
         span = depth_range[0]
         depth = jnp.where(span[1] > span[0], trace_depth(k_geo, span), depth)
+    if fresh_surface is not None:
+        phantom = phantom._replace(surface=trace_surface(k_geo, dict(fresh_surface)))
     ph = phantom._replace(
         nodule_depth_mm=depth[None],
         nodule_x_mm=geo.nodule_xy[0][None],
@@ -301,15 +317,16 @@ def _default_protocols():
     return sim.lateral_protocol(), sim.longitudinal_protocol()
 
 
-def _trace_builder(probe, lat_p, lon_p, signal_params):
-    k = (id(probe), id(lat_p), id(lon_p), id(signal_params))
+def _trace_builder(probe, lat_p, lon_p, signal_params, fresh_surface=None):
+    k = (id(probe), id(lat_p), id(lon_p), id(signal_params), fresh_surface)
     if k not in _TRACE_BUILDERS:
         if len(_TRACE_BUILDERS) >= 8:
             _TRACE_BUILDERS.pop(next(iter(_TRACE_BUILDERS)))
-        # the probe and the protocols fix shapes (static); the phantom is a traced argument
+        # the probe, the protocols and the surface's settings fix shapes (static); the
+        # phantom is a traced argument
         _TRACE_BUILDERS[k] = ((probe, lat_p, lon_p, signal_params), functools.partial(
             trace_episode, probe=probe, lateral_protocol=lat_p, longitudinal_protocol=lon_p,
-            signal_params=signal_params))
+            signal_params=signal_params, fresh_surface=fresh_surface))
     return _TRACE_BUILDERS[k][1]
 
 
@@ -324,14 +341,19 @@ def trace_level(
     longitudinal_protocol=None,
     signal_params=None,
     depth_range_mm: tuple[float, float] | None = None,
+    fresh_surfaces: bool | dict = False,
     **kwargs,
 ) -> tuple[Outcome, np.ndarray, ControllerState]:
     """Episodes on raw simulated sweeps (``jaxpalp.studies.trace_sense``), batched and sharded.
 
     Each episode places one nodule (its cell's depth, or a continuous depth drawn
     uniformly in ``depth_range_mm``; none for the no-nodule cell) at a random position
-    of ``phantom`` (whose surface is shared) with a random lateral line
-    (:func:`trace_geometry`).
+    of ``phantom`` with a random lateral line (:func:`trace_geometry`), on the phantom's
+    surface (shared by every episode) or, with ``fresh_surfaces``, on a surface of its
+    own (:func:`trace_surface`). One surface is a handful of independent patches where the
+    nodules fall (a 100 mm square of a 15 mm correlation length), and the figures of one
+    surface's episodes differ from another's by far more than their episodes' spread
+    (docs/results.md): a figure meant for fresh sites is measured on fresh surfaces.
 
     Args:
         ctrl: the controller.
@@ -346,6 +368,9 @@ def trace_level(
         depth_range_mm: ``(lo, hi)`` in mm, e.g. ``(2.0, 8.0)``: continuous true depths
             (default: the cells' grid depths). Both designs share one compiled program
             when called with the same probe and protocol objects.
+        fresh_surfaces: False (the phantom's surface), True (each episode its own
+            ``jaxpalp.sim.random_surface`` with its defaults) or a dict of that function's
+            keyword arguments (e.g. ``{"rms_mm": 0.2}``).
         **kwargs: for :func:`run_batched` (chunk, progress, mesh, desc).
 
     Returns:
@@ -363,7 +388,13 @@ def trace_level(
     depth_of_cell = jnp.asarray(list(ctrl.grid.depths) + [float(np.mean(ctrl.grid.depths))],
                                 jnp.float32)
     span = jnp.asarray(depth_range_mm or (0.0, 0.0), jnp.float32)
-    builder = _trace_builder(probe, lat_p, lon_p, signal_params)
+    if fresh_surfaces is True:
+        fresh_surfaces = {}
+    if fresh_surfaces is not False and not isinstance(fresh_surfaces, dict):
+        raise ValueError(f"fresh_surfaces: expected a bool or a dict of random_surface's "
+                         f"keyword arguments, got {type(fresh_surfaces).__name__}")
+    fresh = None if fresh_surfaces is False else tuple(sorted(fresh_surfaces.items()))
+    builder = _trace_builder(probe, lat_p, lon_p, signal_params, fresh)
     out, states = run_batched(ctrl, cells, key,
                               episode=(builder, (phantom, depth_of_cell, span)), **kwargs)
     n = len(np.asarray(cells))

@@ -159,13 +159,13 @@ class FoundNodule(NamedTuple):
 
 def depth_interval(p_depth: np.ndarray, depths: np.ndarray, mass: float = 0.9
                    ) -> tuple[float, float]:
-    """The central ``mass`` interval (mm) of a depth distribution on the grid (cell edges
-    halfway between grid depths)."""
-    c = np.cumsum(p_depth / p_depth.sum())
-    step = np.diff(depths).mean() if depths.size > 1 else 0.0
-    lo = depths[min(np.searchsorted(c, (1 - mass) / 2), depths.size - 1)] - step / 2
-    hi = depths[min(np.searchsorted(c, 1 - (1 - mass) / 2), depths.size - 1)] + step / 2
-    return float(max(lo, depths[0])), float(min(hi, depths[-1]))
+    """The central ``mass`` credible interval (mm) of one depth distribution on the grid,
+    each depth's mass uniform over its cell (:func:`jaxpalp.studies.metrics.credible_interval`,
+    the interval every evaluation scores)."""
+    from ..studies.metrics import credible_interval
+
+    lo, hi = credible_interval(np.asarray(p_depth, np.float64)[None], depths, mass)
+    return float(lo[0]), float(hi[0])
 
 
 def nodules(belief: core_belief.Belief, grid: AreaGrid, depths, *, report_p: float = 0.5,
