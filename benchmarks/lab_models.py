@@ -17,15 +17,16 @@ The tissue: a softer, thicker silicone than the simulator's Ecoflex (shear modul
   the tissue's own site effect (the refit's sigma and omega) in place of the source's: what
   the carried site variance does to the transfer's intervals.
 
-Closed loop: trace level (``jaxpalp.studies.episodes.trace_level``: raw simulated sweeps of the
-tissue through the signal pipeline in the episode loop), each episode on an uneven surface
-of its own (``trace_level``'s ``fresh_surfaces``) drawn from a key no campaign used, every
-episode's nodule at a fresh random place and depth uniform in [2, 8] mm, the longitudinal
-zero at the sweep's start (as ``jaxpalp calibrate`` finds it), the min-variance rule; each model with and without its site effect (``+site``),
-every controller on the same episode keys; ``+site+width`` adds the model's peak-width
-term (``jaxpalp.width``: fitted on the sites campaign by ``fitting.width``, moved by the
-transfer's sweeps). Reported: depth RMSE, mean error, coverage of
-the 90 % and 50 % credible intervals of the final P(d), median sweeps, per 1 mm bin.
+Closed loop: trace level (``jaxpalp.studies.episodes.trace_level``: raw simulated sweeps of
+the tissue through the signal pipeline in the episode loop), each episode on an uneven
+surface of its own (``trace_level``'s ``fresh_surfaces``) drawn from a key no campaign used,
+every episode's nodule at a fresh random place and depth uniform in [2, 8] mm, the
+longitudinal zero at the sweep's start (as ``jaxpalp calibrate`` finds it), the min-variance
+rule; each model with and without its site effect (``+site``), every controller on the same
+episode keys; ``+site+width`` adds the model's peak-width term (``jaxpalp.width``: fitted on
+the sites campaign by ``fitting.width``, moved by the transfer's sweeps). Reported: depth
+RMSE, mean error, coverage of the 90 % and 50 % credible intervals of the final P(d), median
+sweeps, per 1 mm bin.
 
 ``--rule eig`` closes the loop with ``palpate``'s default rule instead of the paper's.
 ``--zero nodule`` changes one thing: every longitudinal sweep (the calibration's, the few
@@ -242,8 +243,10 @@ def variants_of(model, site_fit, grid, bare: bool) -> tuple[dict, dict]:
     return tables, variants
 
 
-def run_variant(setup: dict, tables: dict, variant: tuple, rule: str, cells, key, chunk: int):
-    """Trace-level episodes of one controller variant: (outcomes, true (x, y))."""
+def run_variant(setup: dict, tables: dict, variant: tuple, rule: str, cells, key, chunk: int,
+                fresh_surfaces: bool = True):
+    """Trace-level episodes of one controller variant: (outcomes, true (x, y)); each episode
+    on its own surface, or (``fresh_surfaces=False``) all on the setup phantom's."""
     from jaxpalp.controller import Controller
     from jaxpalp.studies.episodes import trace_level
 
@@ -252,7 +255,7 @@ def run_variant(setup: dict, tables: dict, variant: tuple, rule: str, cells, key
                       max_sweeps=15, site=site, width=width, x_offset=x_offset)
     out, xy, _ = trace_level(ctrl, setup["phantom"], setup["probe"], cells, key, chunk=chunk,
                              longitudinal_protocol=setup["lon_p"], depth_range_mm=(2.0, 8.0),
-                             signal_params=signal_params, fresh_surfaces=True)
+                             signal_params=signal_params, fresh_surfaces=fresh_surfaces)
     return out, xy
 
 

@@ -11,9 +11,9 @@ noise: "nodules not used for fitting"). Two fidelities:
   episodes per configuration, batched and sharded.
 - **trace level** (:func:`trace_evaluation`): raw simulated sweeps through the signal
   pipeline inside the episode loop (:func:`jaxpalp.studies.episodes.trace_level`), each
-  episode on a fresh uneven surface, in two designs: the nodule at the calibrated depths, and at depths drawn uniformly in
-  [2, 8] mm (between the calibrated ones). The prominence level stays at the calibrated
-  depths: a campaign exists only there.
+  episode on a fresh uneven surface, in two designs: the nodule at the calibrated depths,
+  and at depths drawn uniformly in [2, 8] mm (between the calibrated ones). The prominence
+  level stays at the calibrated depths: a campaign exists only there.
 
 Policies: min-variance (the paper's), expected information gain, fixed 0.68, random.
 Likelihoods: the fitted mixtures (``models.to_table`` of a fitted model, or its
@@ -239,16 +239,16 @@ def trace_evaluation(grid, tables, test_seed: int, cfg: EvalConfig, key) -> dict
     """Trace-level episodes (raw simulated sweeps through the signal pipeline).
 
     Every episode has an uneven surface of its own, drawn from its key
-    (``jaxpalp.studies.episodes.trace_level``'s ``fresh_surfaces``: the phantom's, the
-    test seed's ``random_surface``, only fixes the shapes) and places its nodule and
-    lateral line at random (``jaxpalp.studies.episodes.trace_geometry``). Each rule runs both :data:`TRACE_DESIGNS`
-    on the same episode keys (one compiled program per rule): the calibrated depths,
-    and uniform depths in [2, 8] mm (as many nodule episodes, each case's count times
-    four); with ``cfg.site_fit``, each rule again with the site effect of the
-    longitudinal sweeps (``"<rule>+site"``, :mod:`jaxpalp.site`), and with
-    ``cfg.width_fit`` with the peak width too (``"<rule>+site+width"``, :mod:`jaxpalp.width`),
-    and with ``cfg.position_fit`` the longitudinal x offset and the lateral tactile bias
-    curve as well (``"+site+width+x"``, :mod:`models.position`), on the same keys.
+    (``jaxpalp.studies.episodes.trace_level``'s ``fresh_surfaces``: the phantom's, the test
+    seed's ``random_surface``, only fixes the shapes) and places its nodule and lateral line
+    at random (``jaxpalp.studies.episodes.trace_geometry``). Each rule runs both
+    :data:`TRACE_DESIGNS` on the same episode keys (one compiled program per rule): the
+    calibrated depths, and uniform depths in [2, 8] mm (as many nodule episodes, each case's
+    count times four); with ``cfg.site_fit``, each rule again with the site effect of the
+    longitudinal sweeps (``"<rule>+site"``, :mod:`jaxpalp.site`), and with ``cfg.width_fit``
+    with the peak width too (``"<rule>+site+width"``, :mod:`jaxpalp.width`), and with
+    ``cfg.position_fit`` the longitudinal x offset and the lateral tactile bias curve as
+    well (``"+site+width+x"``, :mod:`models.position`), on the same keys.
 
     Returns:
         {"episodes_per_case", "designs": {design: {rule: summarise dict}}, "summaries":
