@@ -195,7 +195,36 @@ def _transfer_model(base, depth_z, line, line_sd, within_sd, log_w, *, n_lines: 
                    obs=log_w)
 
 
-def transfer_width(source: WidthFit, cal, sigma_of_depth=None, *, seed: int = 0,
+def _line_anchors(source, cal, use, line, n_lines: int, sig, log_f_ref, f_within_sd):
+    """Per line of :func:`transfer_width`: dF (0 where not anchored), the line error's sd,
+    and how many lines were anchored (a line with no sweep of a finite F > 0 is not)."""
+    g, tau = float(source.gamma), float(source.line_sd)
+    d, ks = cal.depth_mm[use], cal.stiffness_nm_per_rad[use]
+    free = np.sqrt(tau**2 + (g * sig) ** 2)  # the site factor integrated
+    df = np.zeros(n_lines)
+    sd = np.asarray([free[line == j].mean() for j in range(n_lines)])
+    if log_f_ref is None:
+        return df, sd, 0
+    f = np.asarray(cal.prominence_n, float)[use]
+    ref = np.asarray(log_f_ref(d, ks), float)
+    om = np.zeros_like(d) if f_within_sd is None else np.asarray(f_within_sd(d, ks), float)
+    if ref.shape != d.shape or om.shape != d.shape:
+        raise ValueError(f"log_f_ref, f_within_sd: expected one value per row ({d.size}), got "
+                         f"{ref.shape} and {om.shape}")
+    ok = np.isfinite(f) & (f > 0) & np.isfinite(ref)
+    dev = np.where(ok, np.log(np.where(ok, f, 1.0)) - np.where(ok, ref, 0.0), 0.0)
+    n = 0
+    for j in range(n_lines):
+        m = ok & (line == j)
+        if m.any():
+            df[j] = dev[m].mean()
+            sd[j] = np.sqrt(tau**2 + g * g * np.mean(om[m] ** 2) / m.sum())
+            n += 1
+    return df, sd, n
+
+
+def transfer_width(source: WidthFit, cal, sigma_of_depth=None, *, log_f_ref=None,
+                   f_within_sd=None, seed: int = 0,
                    nuts: NUTSConfig = SITE_NUTS) -> WidthFit | None:
     """The source's peak-width term moved to a new tissue by its labelled sweeps' widths.
 
@@ -203,9 +232,19 @@ def transfer_width(source: WidthFit, cal, sigma_of_depth=None, *, seed: int = 0,
     calibrated depths, m_new(d, K) = m_src(d, K) + a + b (d - centre) / half-range, a and b
     with weak normal priors (:data:`SHIFT_PRIOR_SD`); every other parameter (the width's
     share of the site factor, the line and within-line sd) is the source's. The sweeps of
-    one line (``Calibration.site_groups``) share one line error of sd
-    sqrt(tau^2 + (gamma sigma)^2) (the line's site factor is not known from a few sweeps,
-    so its width share is integrated with the residual), integrated by NUTS with a and b.
+    one line (``Calibration.site_groups``) share one line error, integrated by NUTS with a
+    and b:
+
+    - anchored (``log_f_ref``, what ``fitting.transfer.transfer`` does): the line's dF is
+      the mean over its sweeps of log F minus the moved model's curve at site node 0, as
+      :func:`line_arrays` measures it for a fit; the line's W is shifted by gamma dF and its
+      error has sd sqrt(tau^2 + gamma^2 omega_F^2 / n) (dF's own noise, ``f_within_sd``
+      over the line's n sweeps). The moved m is then the mean log W at the moved curve's
+      node 0, so where that curve errs, m errs by gamma times it, along the belief's site
+      factor (``models.width.WidthFit.width_effect``);
+    - without: the line's site factor is not known, and its width share is integrated with
+      the residual, sd sqrt(tau^2 + (gamma sigma)^2).
+
     The moved term adds, per condition, the posterior variance of its shift a + b dz to
     the source's ``shift_var``: the shift's uncertainty is shared by every sweep of a
     session, as the line's residual is.
@@ -215,7 +254,11 @@ def transfer_width(source: WidthFit, cal, sigma_of_depth=None, *, seed: int = 0,
         cal: the new tissue's labelled sweeps (``Calibration`` with ``width_mm``).
         sigma_of_depth: the site effect's sigma at each row's depth (a callable of depths
             in mm, e.g. ``SiteFit.sigma_on``'s values without the no-nodule entry); None:
-            no site factor in the line error.
+            no site factor in the line error. Used for the lines without an anchor.
+        log_f_ref: the moved model's log F at site node 0 per row, a callable of (depths
+            mm, stiffnesses Nm/rad) (from :func:`log_f_reference`); None: not anchored.
+        f_within_sd: the within-line sd of log F per row, a callable of the same arguments
+            (``SiteFit.omega_on``); None: 0.
         seed: PRNG seed.
 
     Returns:
@@ -239,10 +282,13 @@ def transfer_width(source: WidthFit, cal, sigma_of_depth=None, *, seed: int = 0,
     loc = source.loc_on(grid_d, np.unique(ks))[:, :-1]  # (K, depth)
     base = loc[np.searchsorted(np.unique(ks), ks), np.searchsorted(grid_d, d)]
     sig = np.zeros_like(d) if sigma_of_depth is None else np.asarray(sigma_of_depth(d), float)
-    line_sd = np.sqrt(source.line_sd**2 + (source.gamma * sig) ** 2)
-    line_sd_of_line = np.asarray([line_sd[line == j].mean() for j in range(line.max() + 1)])
-    within = source._in_k(ks, np.asarray(source.within_sd, float)).ravel()
     n_lines = int(line.max()) + 1
+    g = float(source.gamma)
+    # the lines' dF (0 where not anchored) and line error sd
+    df_of_line, line_sd_of_line, anchored = _line_anchors(
+        source, cal, use, line, n_lines, sig, log_f_ref, f_within_sd)
+    base = base + g * df_of_line[line]
+    within = source._in_k(ks, np.asarray(source.within_sd, float)).ravel()
 
     def model(*args):
         _transfer_model(*args, n_lines=n_lines)
@@ -257,7 +303,8 @@ def transfer_width(source: WidthFit, cal, sigma_of_depth=None, *, seed: int = 0,
     mean = np.asarray(source.mean, float) + a.mean() + b.mean() * dz[:, None]
     meta = dict(source.meta, transfer={
         "level": [float(a.mean()), float(a.std())], "slope": [float(b.mean()), float(b.std())],
-        "rows": int(use.sum()), "lines": n_lines, "sampler": "nuts", **res.info})
+        "rows": int(use.sum()), "lines": n_lines, "anchored_lines": anchored,
+        "sampler": "nuts", **res.info})
     shift = np.var(a[:, None] + b[:, None] * dz[None, :], axis=0)
     if source.shift_var is not None:
         shift = shift + np.asarray(source.shift_var, float)

@@ -165,25 +165,22 @@ class WidthFit:
         the one the belief carries).
 
         The width's share of the belief's shared factor is gamma times that factor's sd
-        per cell, sqrt(sigma^2 + curve_var) (``SiteFit.shared_sigma_on``): a curve moved
-        by a few lines errs as those lines' site factors do, in F and in W together
-        (measured: ``benchmarks/transfer_uncertainty.py``), so its F error carries its W
-        error along as a line's factor does, and the part of ``shift_var`` that it
-        explains, gamma^2 curve_var, is not counted again in the line's residual.
+        per cell, sqrt(sigma^2 + curve_var) (``SiteFit.shared_sigma_on``). Every width term
+        is anchored on its model's curve (``fitting.width.log_f_reference``: each line's dF
+        measured from it), so where that curve is off by e, the term's mean log W is off by
+        gamma e: a curve error lies along the site factor in F and W together, as a line's
+        factor does, and the line residual keeps its full sd, sqrt(tau^2 + shift_var)
+        (:meth:`line_sd_on`; ``shift_var``: the mean's uncertainty beyond the curve's).
         """
         if not callable(getattr(site, "shared_sigma_on", None)):
             raise ValueError(f"site: expected the belief's site effect (a models.SiteFit), got "
                              f"{type(site).__name__}")
         shared = np.asarray(site.shared_sigma_on(depths_mm), float)
-        curve = np.maximum(shared**2 - np.asarray(site.sigma_on(depths_mm), float) ** 2, 0.0)
         loc = self.loc_on(depths_mm, stiffnesses)
-        g = float(self.gamma)
-        slope = np.broadcast_to(g * shared[None, :], loc.shape)
+        slope = np.broadcast_to(float(self.gamma) * shared[None, :], loc.shape)
         om = self._in_k(stiffnesses, np.asarray(self.within_sd, float)).ravel()
-        tau2 = self.line_sd_on(depths_mm) ** 2
-        line_sd = np.sqrt(np.maximum(tau2 - g * g * curve, float(self.line_sd) ** 2))
         return WidthEffect(jnp.asarray(loc, dtype), jnp.asarray(slope, dtype),
-                           jnp.asarray(om, dtype), jnp.asarray(line_sd, dtype))
+                           jnp.asarray(om, dtype), jnp.asarray(self.line_sd_on(depths_mm), dtype))
 
 
 def width_fit_to_dict(fit: WidthFit) -> dict:

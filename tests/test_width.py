@@ -216,18 +216,15 @@ def test_width_fit_document_round_trips_and_lies_on_the_grid():
     np.testing.assert_allclose(np.asarray(moved.width_effect(site, grid, [0.65]).line_sd), want,
                                rtol=1e-6)
     # a site effect with a moved curve's variance: the width's share of the shared factor
-    # grows with it, and what that share explains of shift_var (gamma^2 curve_var) leaves
-    # the line's residual, which never falls below tau
+    # grows with it (the anchored term's mean errs by gamma times the curve's error), and
+    # the line residual keeps its full sd
     cv = np.asarray([0.03, 0.05, 0.0]) ** 2
     moving = dataclasses.replace(site, curve_var=cv)
     we = moved.width_effect(moving, grid, [0.65, 0.8])
     shared = np.exp(np.interp(grid, [2.0, 8.0], np.log(np.sqrt(0.08**2 + cv[:2]))))
     np.testing.assert_allclose(np.asarray(we.slope)[:, :-1], np.broadcast_to(0.3 * shared,
                                (2, grid.size)), rtol=1e-5)
-    extra = np.interp(grid, DEPTHS, shift) - 0.09 * (shared**2 - 0.08**2)
-    np.testing.assert_allclose(np.asarray(we.line_sd)[:-1],
-                               np.sqrt(0.012**2 + np.maximum(extra, 0.0)), rtol=1e-5)
-    assert np.any(extra < 0) and np.any(extra > 0)  # both sides of the floor are exercised
+    np.testing.assert_allclose(np.asarray(we.line_sd), want, rtol=1e-6)
     with pytest.raises(ValueError, match="site: expected the belief's site effect"):
         moved.width_effect(np.full(32, 0.08), grid, [0.65])
 
@@ -395,6 +392,51 @@ def test_transfer_width_recovers_a_tissue_shift_and_keeps_its_uncertainty_per_de
                                         [0.3] * 3, min_trials=1)) is None
     assert transfer_width(src, validate(["lateral"] * 3, [0.8] * 3, [4.0] * 3, [0.3] * 3,
                                         min_trials=1, width_mm=[14.0] * 3)) is None
+
+
+def test_transfer_width_anchored_on_the_moved_curve_follows_its_error_by_gamma():
+    """Lines with site factors zeta of sd 0.08 on a tissue whose mean log W is the source's
+    + 0.05, and a moved curve off the truth by e = +0.04 in log F: anchored, each line's dF
+    = zeta - e is taken out, so the level comes back as 0.05 + gamma e (the mean log W at
+    the moved curve's node 0) with a posterior sd near tau / sqrt(lines); without the
+    anchor the level is 0.05 with the site factor's width share in its noise."""
+    from fitting.width import transfer_width
+    from models.calibration import validate
+
+    rng = np.random.default_rng(5)
+    src = _fit()
+    e, g = 0.04, float(src.gamma)
+    mu_true = np.log(0.5) - 0.1 * np.asarray(DEPTHS)  # the tissue's log F curve (any)
+    rows = []
+    for line in range(24):
+        c = line % 4
+        zeta, u = 0.08 * rng.standard_normal(), 0.012 * rng.standard_normal()
+        for _ in range(4):
+            j = int(rng.integers(3))
+            f = np.exp(mu_true[c] + zeta + 0.02 * rng.standard_normal())
+            w = np.exp(src.mean[c, j] + 0.05 + g * zeta + u
+                       + src.within_sd[j] * rng.standard_normal())
+            rows.append((float(src.stiffnesses[j]), DEPTHS[c], f, w, line))
+    k, d, f, w, site = (np.asarray(v) for v in zip(*rows, strict=True))
+    cal = validate(["longitudinal"] * len(rows), k, d, f, min_trials=1, site=site, width_mm=w)
+
+    def ref(dd, kk):  # the moved curve at node 0, per row
+        return mu_true[np.searchsorted(DEPTHS, dd)] + e
+
+    def omega(dd, kk):
+        return np.full(np.shape(dd), 0.02)
+
+    anchored = transfer_width(src, cal, lambda dd: np.full(np.shape(dd), 0.08),
+                              log_f_ref=ref, f_within_sd=omega, seed=0)
+    a, a_sd = anchored.meta["transfer"]["level"]
+    assert anchored.meta["transfer"]["anchored_lines"] == 24
+    assert abs(a - (0.05 + g * e)) < 3 * a_sd and a_sd < 2.5 * 0.012 / np.sqrt(24)
+    free = transfer_width(src, cal, lambda dd: np.full(np.shape(dd), 0.08), seed=0)
+    a0, a0_sd = free.meta["transfer"]["level"]
+    assert free.meta["transfer"]["anchored_lines"] == 0
+    assert abs(a0 - 0.05) < 3 * a0_sd and a0_sd > 1.5 * a_sd
+    with pytest.raises(ValueError, match="log_f_ref, f_within_sd"):
+        transfer_width(src, cal, log_f_ref=lambda dd, kk: np.zeros(3), seed=0)
 
 
 def test_calibration_rows_carry_their_width_through_select_concat_and_few_shot():

@@ -136,17 +136,20 @@ def transfer(
         site_fit = dataclasses.replace(site_fit, curve_var=curve_variance(out, site_fit))
     out = with_site_fit(out, site_fit, f"carried from the source model {src} by transfer, "
                         "with the moved curve's posterior variance (curve_var)")
-    out = with_width_fit(out, _width_of(source, new_calibration, site_fit, seed),
-                         f"moved from the source model {src} by transfer")
+    out = with_width_fit(out, _width_of(source, new_calibration, site_fit, seed, out),
+                         f"moved from the source model {src} by transfer, anchored on the "
+                         "moved curve")
     return with_position_fit(out, position_fit_of(source, "source"),
                              f"carried from the source model {src} by transfer")
 
 
-def _width_of(source: FittedModel, cal: Calibration, site: SiteFit | None, seed: int):
+def _width_of(source: FittedModel, cal: Calibration, site: SiteFit | None, seed: int,
+              moved: FittedModel):
     """The source's peak-width term moved by the new sweeps' widths
-    (:func:`fitting.width.transfer_width`), where the source has one, the transfer carries
-    its site effect and the sweeps have widths; else None."""
-    from ..width import transfer_width
+    (:func:`fitting.width.transfer_width`), anchored on the moved model's curve at site
+    node 0 (``log_f_reference`` of ``moved`` with ``site``), where the source has one, the
+    transfer carries its site effect and the sweeps have widths; else None."""
+    from ..width import log_f_reference, transfer_width
 
     src = width_fit_of(source, "source")
     if src is None or site is None:
@@ -155,7 +158,16 @@ def _width_of(source: FittedModel, cal: Calibration, site: SiteFit | None, seed:
     def sigma(d):
         return site.sigma_on(d)[:-1]
 
-    return transfer_width(src, cal, sigma, seed=seed)
+    def per_row(table_of):
+        def at(d, k):
+            ud, uk = np.unique(d), np.unique(k)
+            t = table_of(ud, uk)  # (stiffness, depth)
+            return t[np.searchsorted(uk, k), np.searchsorted(ud, d)]
+        return at
+
+    ref = per_row(lambda ud, uk: log_f_reference(moved, site, ud, uk))
+    omega = per_row(lambda ud, uk: site.omega_on(ud, uk)[:, :-1])
+    return transfer_width(src, cal, sigma, log_f_ref=ref, f_within_sd=omega, seed=seed)
 
 
 def _site_of(source: FittedModel, site) -> SiteFit | None:
