@@ -12,14 +12,17 @@ session's sweeps:
 - ``SiteFit.curve_var``: the posterior variance of the moved log F curve per condition
   (``fitting.site.curve_variance``);
 - ``WidthFit.shift_var``: the posterior variance of the moved mean log W per condition
-  (``fitting.width.transfer_width``).
+  beyond gamma times the curve's error (``fitting.width.transfer_width``: the width term
+  is anchored on the moved curve at site node 0, as the refit's is on its own, so its mean
+  errs by gamma times that curve's error by design).
 
 For each, the table gives the realised error (transfer minus refit, averaged over the
-stiffness levels) in units of its stated sd: a calibrated statement has z of RMS 1 over the
-draws and conditions (the refit's own curve sd, a fifth of the transfer's or less, is
-neglected). Beside them, over the draws and conditions, the correlation of the two errors
-and the slope of the W error on the F error: the belief's width term takes the W error as
-gamma times the F error (``models.width.WidthFit.width_effect``). Every transfer is made
+stiffness levels; for W, less gamma times the node-0 curve's error) in units of its stated
+sd: a calibrated statement has z of RMS 1 over the draws and conditions (the refit's own
+curve sd, a fifth of the transfer's or less, is neglected). Beside them, over the draws and
+conditions, the correlation of the mean log W's error with the node-0 curve's and the slope
+of one on the other: the belief's width term takes the W error as gamma times the curve's
+(``models.width.WidthFit.width_effect``). Every transfer is made
 twice: with the site effect it carries from the source
 (what ``jaxpalp transfer`` does) and with the tissue's own (the refit's sigma and omega,
 what a lab with a sites campaign of the new tissue could carry), so the table shows how
@@ -76,6 +79,7 @@ def _log_mean_curve(model, depths, ks):
 
 def _errors(model, truth, depths, ks) -> dict:
     """Per condition, the transfer's F curve and W errors and their stated sds."""
+    from fitting.width import log_f_reference
     from models.site import site_fit_of
     from models.width import width_fit_of
 
@@ -88,8 +92,14 @@ def _errors(model, truth, depths, ks) -> dict:
     f_sd = np.sqrt(np.asarray(site.curve_var, float)[nod][order])
     w_loc = width.loc_on(depths, ks)[:, :-1]
     w_err = (w_loc - truth["log_w"]).mean(0)
+    # both width terms are anchored on their model's curve at site node 0 (mu): the moved
+    # mean log W errs by gamma times that curve's error by design, and shift_var states
+    # what is beyond it
+    mu_err = (log_f_reference(model, site, depths, ks) - truth["mu"]).mean(0)
+    beyond = w_err - float(width.gamma) * mu_err
     w_sd = np.sqrt(np.interp(depths, width.depths_mm, width.shift_var))
     return {"f_err": f_err.tolist(), "f_sd": f_sd.tolist(), "w_err": w_err.tolist(),
+            "mu_err": mu_err.tolist(), "w_beyond_err": beyond.tolist(),
             "w_sd": w_sd.tolist(), "sigma": np.asarray(site.sigma, float)[nod][order].tolist(),
             "gamma": float(width.gamma)}
 
@@ -101,7 +111,7 @@ def run(draws: int, log, tissue: dict, zero_name: str = "nodule", rule: str = "e
     from fitting.site import fit_campaign_site_effect, sites_dataset
     from fitting.svi import fit_svi
     from fitting.transfer import few_shot, transfer
-    from fitting.width import fit_campaign_width
+    from fitting.width import fit_campaign_width, log_f_reference
     from jaxpalp.sim import campaign
     from models import load_default
     from models.site import site_fit_of
@@ -119,7 +129,8 @@ def run(draws: int, log, tissue: dict, zero_name: str = "nodule", rule: str = "e
     d = np.asarray(own_site.depths_mm, float)
     depths = np.sort(d[np.isfinite(d)])
     truth = {"log_f": _log_mean_curve(refit, depths, ks),
-             "log_w": width.loc_on(depths, ks)[:, :-1]}
+             "log_w": width.loc_on(depths, ks)[:, :-1],
+             "mu": log_f_reference(refit, own_site, depths, ks)}
     log(f"refit on the sites campaign ({time.perf_counter() - t0:.0f} s)")
     source = load_default(zero_name)
     own = dataclasses.replace(own_site, curve_var=None)
@@ -161,14 +172,14 @@ def summary(res: dict) -> dict:
     effect."""
     out = {}
     for name in ("carried", "own"):
-        f = np.asarray([r[name]["f_err"] for r in res["draws"]]).ravel()
+        f = np.asarray([r[name]["mu_err"] for r in res["draws"]]).ravel()
         w = np.asarray([r[name]["w_err"] for r in res["draws"]]).ravel()
         out[f"{name}_joint"] = {"correlation": float(np.corrcoef(f, w)[0, 1]),
                                 "slope": float(np.sum(f * w) / np.sum(f * f)),
                                 "gamma": float(np.mean([r[name]["gamma"]
                                                         for r in res["draws"]]))}
-        for q in ("f", "w"):
-            e = np.asarray([r[name][f"{q}_err"] for r in res["draws"]])
+        for q, key in (("f", "f_err"), ("w", "w_beyond_err")):
+            e = np.asarray([r[name][key] for r in res["draws"]])
             s = np.asarray([r[name][f"{q}_sd"] for r in res["draws"]])
             out[f"{name}_{q}"] = {"rms_error": float(np.sqrt(np.mean(e**2))),
                                   "rms_sd": float(np.sqrt(np.mean(s**2))),
@@ -211,15 +222,17 @@ def write(res: dict, meta: dict, out: Path) -> None:
     ]
     label = {"carried": "carried from the source (jaxpalp transfer)",
              "own": "the tissue's own (oracle)"}
-    qname = {"f": "log F curve (curve_var)", "w": "mean log W (shift_var)"}
+    qname = {"f": "log F curve (curve_var)",
+             "w": "mean log W beyond gamma x the curve's error (shift_var)"}
     for name in ("carried", "own"):
         for q in ("f", "w"):
             s = summ[f"{name}_{q}"]
             lines.append(f"| {label[name]} | {qname[q]} | {s['rms_error']:.4f} | "
                          f"{s['rms_sd']:.4f} | {s['rms_z']:.2f} | "
                          + " / ".join(f"{v:.2f}" for v in s["rms_z_by_depth"]) + " |")
-    lines += ["", "The two errors together, over the draws and conditions (the belief's width "
-              "term takes the W error as gamma times the F error):", "",
+    lines += ["", "The two errors together, over the draws and conditions: the mean log W's "
+              "and the curve's at site node 0 (mu, what the width term is anchored on; the "
+              "belief's width term takes the W error as gamma times the curve's):", "",
               "| site effect in the transfer | correlation of F and W errors | slope of W "
               "error on F error | gamma |", "|---|---|---|---|"]
     for name in ("carried", "own"):
