@@ -352,9 +352,10 @@ def trace_level(
     surface (shared by every episode) or, with ``fresh_surfaces``, on a surface of its
     own (:func:`trace_surface`). One surface is a handful of independent patches where the
     nodules fall (a 100 mm square of a 15 mm correlation length): with the longitudinal zero
-    at the sweep's start, where the relief up to the nodule biases the prominence, one
-    surface's figures can stand far from another's (``benchmarks/surface_spread.py``), so a
-    figure meant for fresh sites is measured on fresh surfaces.
+    at the sweep's start, where the relief up to the nodule biases the prominence, the
+    figures of one surface's episodes spread more than those episodes alone would
+    (``benchmarks/surface_spread.py``), so a figure meant for fresh sites is measured on
+    fresh surfaces.
 
     Args:
         ctrl: the controller.
