@@ -91,10 +91,10 @@ class WidthFit:
         within_sd: posterior mean of omega per stiffness.
         meta: provenance (design, sampler diagnostics).
         shift_var: per condition, the variance of the mean log W that the model's
-            posterior leaves (a fit's from its lines, a transfer's from its few sweeps),
-            shared by a session's sweeps as the line's residual is, or None (0): on a grid
-            the line residual's sd is sqrt(tau^2 + shift_var) per cell
-            (:meth:`width_effect`).
+            posterior leaves beyond gamma times its curve's error (the term is anchored on
+            that curve; a fit's from its lines, a transfer's from its few sweeps), shared by
+            a session's sweeps as the line's residual is, or None (0): on a grid the line
+            residual's sd is sqrt(tau^2 + shift_var) per cell (:meth:`width_effect`).
     """
 
     depths_mm: np.ndarray

@@ -161,8 +161,8 @@ def trace_markdown(trace: dict) -> str:
     designs = trace.get("designs") or {"calibrated": trace["summaries"]}
     lines = [f"{trace['episodes_per_case']} episodes per case (the uniform design: as many "
              "nodule episodes as the calibrated one), each on an uneven surface of its own, "
-             "mixture likelihoods; depth RMSE, worst "
-             "error and the coverage of the central 50 % / 90 % credible intervals of the "
+             "mixture likelihoods; depth RMSE, worst error and the coverage of the central "
+             "50 % / 90 % credible intervals of the "
              "final P(d) (each grid depth's mass uniform over its +-0.1 mm cell) are over the "
              "detected episodes. A policy named '<rule>+site' marginalises the site effect of "
              "the longitudinal sweeps (jaxpalp.site); '+site+width' adds the model's peak-"
