@@ -88,7 +88,7 @@ def _metrics(err, lo90, hi90, lo50, hi50, true, sweeps) -> dict:
 
 def _intervals(p_depth, depths, mass):
     """Central credible interval of each P(d) on the grid (the cell edges half-way)."""
-    from jaxpalp.studies.metrics import credible_interval
+    from jaxpalp.grid import credible_interval
 
     return credible_interval(p_depth, depths, mass)
 

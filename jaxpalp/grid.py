@@ -2,6 +2,10 @@
 
 The paper (Table 2) uses D = [2 : 0.2 : 8] mm (31 depths) and the 15 calibrated
 stiffness levels of the VLM probe, with K_detect = 0.68 Nm/rad for lateral sweeps.
+
+A depth distribution P(d) on the grid spreads each depth's mass uniformly over its cell
+(:func:`cell_edges`): its quantiles and central credible intervals (:func:`depth_quantile`,
+:func:`credible_interval`) are the ones the session reports and every evaluation scores.
 """
 
 from __future__ import annotations
@@ -188,3 +192,48 @@ class Grid:
         if not np.isfinite(k) or k < lo - 1e-9 or k > hi + 1e-9:
             raise ValueError(f"{name}: expected a stiffness in [{lo}, {hi}] Nm/rad, got {k}")
         return k
+
+
+# -- credible intervals of a depth distribution on the grid (host-side numpy) --------------
+
+
+def cell_edges(depths_mm) -> np.ndarray:
+    """(n_depth + 1,) edges (mm) of the grid depths' cells: each depth's mass spreads
+    uniformly over its cell, from the midpoints to its neighbours (half a step past
+    the ends)."""
+    d = np.asarray(depths_mm, np.float64)
+    mid = 0.5 * (d[1:] + d[:-1])
+    return np.concatenate([[d[0] - (mid[0] - d[0])], mid, [d[-1] + (d[-1] - mid[-1])]])
+
+
+def depth_quantile(p_depth, depths_mm, q) -> np.ndarray:
+    """Quantiles (mm) of the piecewise-uniform depth distribution of P(d).
+
+    Each grid depth's mass is spread uniformly over its cell (:func:`cell_edges`), so
+    the cumulative distribution is continuous and piecewise linear between the edges.
+
+    Args:
+        p_depth: (n, n_depth) P(d) per episode (normalised here).
+        depths_mm: the grid depths (mm).
+        q: the probability level in [0, 1].
+
+    Returns:
+        (n,) the q-quantile of each episode's distribution (mm).
+    """
+    p = np.asarray(p_depth, np.float64)
+    p = p / p.sum(axis=-1, keepdims=True)
+    edges = cell_edges(depths_mm)
+    cdf = np.cumsum(p, axis=-1)
+    # the cell holding the quantile: the first whose cumulative mass reaches q
+    i = np.minimum(np.sum(cdf < q, axis=-1), p.shape[-1] - 1)
+    rows = np.arange(p.shape[0])
+    below = cdf[rows, i] - p[rows, i]
+    frac = np.clip((q - below) / np.maximum(p[rows, i], 1e-300), 0.0, 1.0)
+    return edges[i] + frac * (edges[i + 1] - edges[i])
+
+
+def credible_interval(p_depth, depths_mm, mass: float) -> tuple[np.ndarray, np.ndarray]:
+    """The central ``mass`` credible interval (mm) of each episode's P(d): its
+    (1 - mass) / 2 and (1 + mass) / 2 quantiles (:func:`depth_quantile`)."""
+    return (depth_quantile(p_depth, depths_mm, 0.5 * (1.0 - mass)),
+            depth_quantile(p_depth, depths_mm, 0.5 * (1.0 + mass)))

@@ -10,15 +10,9 @@ import numpy as np
 import pytest
 
 from jaxpalp import Controller
+from jaxpalp.grid import cell_edges, credible_interval
 from jaxpalp.io import load_synthetic_tables
-from jaxpalp.studies.metrics import (
-    Outcome,
-    cell_edges,
-    coverage,
-    credible_interval,
-    reliability,
-    summarise,
-)
+from jaxpalp.studies.metrics import Outcome, coverage, reliability, summarise
 
 
 def test_summarise_against_hand_computation():

@@ -14,7 +14,7 @@ line, or a header replaced by another schema, is reported as the state's ``error
 :func:`session_state` and :func:`calibration_state` turn (header, records) into the plain
 JSON the page draws: the per-sweep table (direction, stiffness, prominence, P(N), max
 P(d), information gain, compute time), P(d) after each sweep with its Eq. 5 estimate and
-90 % credible interval (:func:`jaxpalp.studies.metrics.credible_interval`), the sweep lines, the
+90 % credible interval (:func:`jaxpalp.grid.credible_interval`), the sweep lines, the
 status; for a calibration, progress, the rig time left
 (:meth:`jaxpalp.lab.calibration_plan.CalibrationPlan.sweep_s` of the sweeps not logged) and
 the logged prominences per direction, stiffness and condition. Plain Python and numpy: no
@@ -209,7 +209,7 @@ def _status(records: list[dict], result_type: str = "result") -> dict:
 
 def depth_summary(p_depth, depths_mm) -> dict:
     """Eq. 5 estimate and the central 90 % interval (mm) of one P(d)."""
-    from jaxpalp.studies.metrics import credible_interval
+    from jaxpalp.grid import credible_interval
 
     p = np.asarray(p_depth, np.float64)
     d = np.asarray(depths_mm, np.float64)
