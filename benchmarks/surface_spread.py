@@ -3,14 +3,15 @@ shared surfaces against fresh surfaces.
 
 A trace-level study places every episode's nodule at a random spot of a 100 mm square
 (``jaxpalp.studies.episodes.trace_geometry``); on one shared surface (15 mm correlation
-length) those spots are a handful of independent patches, so the study's figures are that
-surface's. Here the shipped model runs as ``palpate`` runs it (``--zero``: its default over
+length) those spots are a handful of independent patches, and the study's figures may be
+that surface's. Here the shipped model runs as ``palpate`` runs it (``--zero``: its default over
 the nodule, or the paper's at the sweep's start; eig, +site+width+x; depths uniform in
 [2, 8] mm, the simulator's Ecoflex) on ``--surfaces`` shared surfaces of
 ``--episodes`` episodes each, every surface on the same episode keys, and on fresh surfaces
 (each episode its own, ``trace_level(..., fresh_surfaces=True)``: what every trace-level
-table of the project uses). The spread of the shared rows against the episodes' own
-standard error (the last column) says how much a one-surface figure is the surface's.
+table of the project uses). The spread of the shared rows against what their episodes
+alone would give (the line under the table: normal errors for the RMSE, binomial for the
+coverage) says how much a one-surface figure is the surface's.
 
 Usage: ``python benchmarks/surface_spread.py [--zero nodule|start] [--surfaces 4]
 [--episodes 80]`` (writes benchmarks/results/surface_spread.md and .json, ``_zero_start``

@@ -206,11 +206,18 @@ def _line_anchors(source, cal, use, line, n_lines: int, sig, log_f_ref, f_within
     if log_f_ref is None:
         return df, sd, 0
     f = np.asarray(cal.prominence_n, float)[use]
-    ref = np.asarray(log_f_ref(d, ks), float)
-    om = np.zeros_like(d) if f_within_sd is None else np.asarray(f_within_sd(d, ks), float)
-    if ref.shape != d.shape or om.shape != d.shape:
-        raise ValueError(f"log_f_ref, f_within_sd: expected one value per row ({d.size}), got "
-                         f"{ref.shape} and {om.shape}")
+    ud, uk = np.unique(d), np.unique(ks)
+    rows = (np.searchsorted(uk, ks), np.searchsorted(ud, d))
+
+    def per_row(table_of):  # a (stiffness, depth) table of the rows' levels, at each row
+        t = np.asarray(table_of(ud, uk), float)
+        if t.shape != (uk.size, ud.size):
+            raise ValueError(f"log_f_ref, f_within_sd: expected a table of shape "
+                             f"{(uk.size, ud.size)} (stiffness, depth), got {t.shape}")
+        return t[rows]
+
+    ref = per_row(log_f_ref)
+    om = np.zeros_like(d) if f_within_sd is None else per_row(f_within_sd)
     ok = np.isfinite(f) & (f > 0) & np.isfinite(ref)
     dev = np.where(ok, np.log(np.where(ok, f, 1.0)) - np.where(ok, ref, 0.0), 0.0)
     n = 0
@@ -255,10 +262,11 @@ def transfer_width(source: WidthFit, cal, sigma_of_depth=None, *, log_f_ref=None
         sigma_of_depth: the site effect's sigma at each row's depth (a callable of depths
             in mm, e.g. ``SiteFit.sigma_on``'s values without the no-nodule entry); None:
             no site factor in the line error. Used for the lines without an anchor.
-        log_f_ref: the moved model's log F at site node 0 per row, a callable of (depths
-            mm, stiffnesses Nm/rad) (from :func:`log_f_reference`); None: not anchored.
-        f_within_sd: the within-line sd of log F per row, a callable of the same arguments
-            (``SiteFit.omega_on``); None: 0.
+        log_f_ref: the moved model's log F at site node 0, a callable of (depths mm,
+            stiffnesses Nm/rad), both increasing, that returns a (stiffness, depth) table
+            (as :func:`log_f_reference` does); None: not anchored.
+        f_within_sd: the within-line sd of log F, a callable of the same arguments and
+            table shape (``SiteFit.omega_on`` without the no-nodule cell); None: 0.
         seed: PRNG seed.
 
     Returns:

@@ -420,11 +420,11 @@ def test_transfer_width_anchored_on_the_moved_curve_follows_its_error_by_gamma()
     k, d, f, w, site = (np.asarray(v) for v in zip(*rows, strict=True))
     cal = validate(["longitudinal"] * len(rows), k, d, f, min_trials=1, site=site, width_mm=w)
 
-    def ref(dd, kk):  # the moved curve at node 0, per row
-        return mu_true[np.searchsorted(DEPTHS, dd)] + e
+    def ref(dd, kk):  # the moved curve at node 0, a (stiffness, depth) table
+        return np.broadcast_to(mu_true[np.searchsorted(DEPTHS, dd)] + e, (len(kk), len(dd)))
 
     def omega(dd, kk):
-        return np.full(np.shape(dd), 0.02)
+        return np.full((len(kk), len(dd)), 0.02)
 
     anchored = transfer_width(src, cal, lambda dd: np.full(np.shape(dd), 0.08),
                               log_f_ref=ref, f_within_sd=omega, seed=0)

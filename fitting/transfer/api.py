@@ -158,15 +158,12 @@ def _width_of(source: FittedModel, cal: Calibration, site: SiteFit | None, seed:
     def sigma(d):
         return site.sigma_on(d)[:-1]
 
-    def per_row(table_of):
-        def at(d, k):
-            ud, uk = np.unique(d), np.unique(k)
-            t = table_of(ud, uk)  # (stiffness, depth)
-            return t[np.searchsorted(uk, k), np.searchsorted(ud, d)]
-        return at
+    def ref(d, k):
+        return log_f_reference(moved, site, d, k)
 
-    ref = per_row(lambda ud, uk: log_f_reference(moved, site, ud, uk))
-    omega = per_row(lambda ud, uk: site.omega_on(ud, uk)[:, :-1])
+    def omega(d, k):
+        return site.omega_on(d, k)[:, :-1]
+
     return transfer_width(src, cal, sigma, log_f_ref=ref, f_within_sd=omega, seed=seed)
 
 
