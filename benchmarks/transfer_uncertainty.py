@@ -96,12 +96,12 @@ def _errors(model, truth, depths, ks) -> dict:
     # mean log W errs by gamma times that curve's error by design, and shift_var states
     # what is beyond it
     mu_err = (log_f_reference(model, site, depths, ks) - truth["mu"]).mean(0)
-    beyond = w_err - float(width.gamma) * mu_err
+    beyond = w_err - width.gamma_on(depths) * mu_err
     w_sd = np.sqrt(np.interp(depths, width.depths_mm, width.shift_var))
     return {"f_err": f_err.tolist(), "f_sd": f_sd.tolist(), "w_err": w_err.tolist(),
             "mu_err": mu_err.tolist(), "w_beyond_err": beyond.tolist(),
             "w_sd": w_sd.tolist(), "sigma": np.asarray(site.sigma, float)[nod][order].tolist(),
-            "gamma": float(width.gamma)}
+            "gamma": float(np.mean(width.gamma))}
 
 
 def run(draws: int, log, tissue: dict, zero_name: str = "nodule", rule: str = "eig") -> dict:
@@ -234,7 +234,7 @@ def write(res: dict, meta: dict, out: Path) -> None:
               "and the curve's at site node 0 (mu, what the width term is anchored on; the "
               "belief's width term takes the W error as gamma times the curve's):", "",
               "| site effect in the transfer | correlation of F and W errors | slope of W "
-              "error on F error | gamma |", "|---|---|---|---|"]
+              "error on F error | gamma (mean over the conditions) |", "|---|---|---|---|"]
     for name in ("carried", "own"):
         j = summ[f"{name}_joint"]
         lines.append(f"| {label[name]} | {j['correlation']:.2f} | {j['slope']:.2f} | "

@@ -123,8 +123,8 @@ def fit_width(width_mm, prominence, depths_mm, stiffnesses, *, log_f_ref=None,
     ``stiffnesses``: the levels, (n_stiffness,)).
 
     Returns:
-        A :class:`models.width.WidthFit`: posterior means, the line sd sqrt(E[tau^2]),
-        and per condition the mean curve's posterior variance (averaged over the
+        A :class:`models.width.WidthFit`: posterior means, per condition gamma, the line
+        sd sqrt(E[tau^2]) and the mean curve's posterior variance (averaged over the
         stiffness levels) as ``shift_var``: the curve's uncertainty is shared by every
         sweep of a session, as the line's residual is (meta: the design, the sampler's
         diagnostics).
@@ -140,7 +140,16 @@ def fit_width(width_mm, prominence, depths_mm, stiffnesses, *, log_f_ref=None,
     def model(lw, v, c, df):
         width_model(lw, v, c, df, n_conditions=depths.size, n_stiffness=ks.size)
 
-    mcmc = nuts_sampler(model, nuts, progress=progress)
+    # chains start at no line effect and the conditions' campaign means: NumPyro's uniform
+    # start would put the (centred) line effects far out of their scale
+    n_c = depths.size
+    with np.errstate(invalid="ignore"):
+        start = np.stack([np.nanmean(np.where(valid[cond == c], log_w[cond == c], np.nan),
+                                     axis=(0, 2)) for c in range(n_c)])
+    init = {"mean": np.nan_to_num(start, nan=float(np.mean(log_w[valid]))),
+            "u": np.zeros(log_w.shape[0]), "gamma_z": np.zeros(n_c),
+            "line_sd_z": np.zeros(n_c)}
+    mcmc = nuts_sampler(model, nuts, progress=progress, init_values=init)
     res = run_nuts(mcmc, (log_w, valid, cond, delta), jax.random.PRNGKey(seed),
                    sites=("mean", "gamma", "line_sd", "within_sd"))
     flat = {k: v.reshape((-1,) + v.shape[2:]) for k, v in res.draws.items()}
@@ -149,13 +158,14 @@ def fit_width(width_mm, prominence, depths_mm, stiffnesses, *, log_f_ref=None,
     # line's residual is: it widens the line sd per condition (a few lines calibrate the
     # curve loosely)
     shift_var = flat["mean"].var(0).mean(-1)
-    line_sd = float(np.sqrt(np.mean(flat["line_sd"] ** 2)))
+    line_sd = np.sqrt(np.mean(flat["line_sd"] ** 2, axis=0))
     mean_var = float(np.mean(shift_var))
     meta = {"design": {"n_lines": int(log_w.shape[0]), "n_repeats": int(log_w.shape[2])},
             "sweeps": int(valid.sum()), "sampler": "nuts",
-            "line_sd_posterior_mean": float(post["line_sd"]),
+            "line_sd_posterior_mean": [float(v) for v in post["line_sd"]],
+            "gamma_posterior_sd": [float(v) for v in flat["gamma"].std(0)],
             "mean_posterior_sd": float(np.sqrt(mean_var)), **res.info}
-    return WidthFit(depths, ks, post["mean"], float(post["gamma"]), line_sd,
+    return WidthFit(depths, ks, post["mean"], post["gamma"], line_sd,
                     post["within_sd"], meta, shift_var)
 
 
@@ -198,8 +208,8 @@ def _transfer_model(base, depth_z, line, line_sd, within_sd, log_w, *, n_lines: 
 def _line_anchors(source, cal, use, line, n_lines: int, sig, log_f_ref, f_within_sd):
     """Per line of :func:`transfer_width`: dF (0 where not anchored), the line error's sd,
     and how many lines were anchored (a line with no sweep of a finite F > 0 is not)."""
-    g, tau = float(source.gamma), float(source.line_sd)
     d, ks = cal.depth_mm[use], cal.stiffness_nm_per_rad[use]
+    g, tau = source.gamma_on(d), source.tau_on(d)  # per row (a line's rows: one depth)
     free = np.sqrt(tau**2 + (g * sig) ** 2)  # the site factor integrated
     df = np.zeros(n_lines)
     sd = np.asarray([free[line == j].mean() for j in range(n_lines)])
@@ -225,7 +235,7 @@ def _line_anchors(source, cal, use, line, n_lines: int, sig, log_f_ref, f_within
         m = ok & (line == j)
         if m.any():
             df[j] = dev[m].mean()
-            sd[j] = np.sqrt(tau**2 + g * g * np.mean(om[m] ** 2) / m.sum())
+            sd[j] = np.sqrt(np.mean(tau[m] ** 2 + g[m] ** 2 * np.mean(om[m] ** 2) / m.sum()))
             n += 1
     return df, sd, n
 
@@ -245,7 +255,8 @@ def transfer_width(source: WidthFit, cal, sigma_of_depth=None, *, log_f_ref=None
     - anchored (``log_f_ref``, what ``fitting.transfer.transfer`` does): the line's dF is
       the mean over its sweeps of log F minus the moved model's curve at site node 0, as
       :func:`line_arrays` measures it for a fit; the line's W is shifted by gamma dF and its
-      error has sd sqrt(tau^2 + gamma^2 omega_F^2 / n) (dF's own noise, ``f_within_sd``
+      error has sd sqrt(tau^2 + gamma^2 omega_F^2 / n) (gamma and tau at the line's depth,
+      :meth:`models.width.WidthFit.gamma_on`; dF's own noise, ``f_within_sd``
       over the line's n sweeps). The moved m is then the mean log W at the moved curve's
       node 0, so where that curve errs, m errs by gamma times it, along the belief's site
       factor (``models.width.WidthFit.width_effect``);
@@ -291,11 +302,10 @@ def transfer_width(source: WidthFit, cal, sigma_of_depth=None, *, log_f_ref=None
     base = loc[np.searchsorted(np.unique(ks), ks), np.searchsorted(grid_d, d)]
     sig = np.zeros_like(d) if sigma_of_depth is None else np.asarray(sigma_of_depth(d), float)
     n_lines = int(line.max()) + 1
-    g = float(source.gamma)
     # the lines' dF (0 where not anchored) and line error sd
     df_of_line, line_sd_of_line, anchored = _line_anchors(
         source, cal, use, line, n_lines, sig, log_f_ref, f_within_sd)
-    base = base + g * df_of_line[line]
+    base = base + source.gamma_on(d) * df_of_line[line]
     within = source._in_k(ks, np.asarray(source.within_sd, float)).ravel()
 
     def model(*args):

@@ -189,7 +189,9 @@ def test_width_fit_document_round_trips_and_lies_on_the_grid():
     fit = _fit()
     back = width_fit_from_dict(width_fit_to_dict(fit))
     np.testing.assert_allclose(back.mean, fit.mean)
-    assert (back.gamma, back.line_sd, back.meta) == (fit.gamma, fit.line_sd, fit.meta)
+    assert back.meta == fit.meta
+    np.testing.assert_array_equal(back.gamma, np.full(4, 0.3))  # a scalar: every condition
+    np.testing.assert_array_equal(back.line_sd, np.full(4, 0.012))
     loc = fit.loc_on(np.asarray(DEPTHS), fit.stiffnesses)
     np.testing.assert_allclose(loc[:, :-1], fit.mean.T, atol=1e-12)  # through the fitted means
     grid = np.linspace(2, 8, 31)
@@ -203,7 +205,7 @@ def test_width_fit_document_round_trips_and_lies_on_the_grid():
     site = SiteFit(np.asarray([2.0, 8.0, np.nan]), np.asarray([0.65, 0.94]),
                    np.full(3, 0.08), np.full(3, 0.01), np.full((3, 2), 0.03))
     we = fit.width_effect(site, grid, [0.65, 0.8])
-    np.testing.assert_allclose(np.asarray(we.slope), 0.3 * 0.08, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(we.slope)[:, :-1], 0.3 * 0.08, rtol=1e-6)
     np.testing.assert_allclose(np.asarray(we.line_sd), 0.012, rtol=1e-6)  # no shift_var
     # a curve uncertainty per condition: tau^2 + its linear interpolation, per cell
     shift = np.asarray([4e-4, 1e-4, 2e-4, 9e-4])
@@ -229,11 +231,50 @@ def test_width_fit_document_round_trips_and_lies_on_the_grid():
         moved.width_effect(np.full(32, 0.08), grid, [0.65])
 
 
+def test_width_fit_per_condition_share_and_line_sd_on_the_grid():
+    """gamma linear and tau log-linear in depth between the conditions (constant beyond),
+    per cell of the grid against numpy; a v1 document's scalars hold for every condition."""
+    from models.site import SiteFit
+
+    g = np.asarray([0.7, 0.5, 0.45, 0.4])
+    tau = np.asarray([0.006, 0.008, 0.009, 0.011])
+    shift = np.asarray([4e-6, 1e-6, 2e-6, 9e-6])
+    fit = _fit(gamma=g, line_sd=tau, shift_var=shift)
+    back = width_fit_from_dict(width_fit_to_dict(fit))
+    np.testing.assert_array_equal(back.gamma, g)
+    np.testing.assert_array_equal(back.line_sd, tau)
+    grid = np.random.default_rng(4).uniform(1.0, 9.0, 40)
+    site = SiteFit(np.asarray([2.0, 8.0, np.nan]), np.asarray([0.65, 0.94]),
+                   np.asarray([0.03, 0.06, 0.5]), np.full(3, 0.01), np.full((3, 2), 0.03))
+    we = fit.width_effect(site, grid, [0.65, 0.8])
+    gq = np.interp(grid, DEPTHS, g)
+    sig = np.exp(np.interp(grid, [2.0, 8.0], np.log([0.03, 0.06])))
+    np.testing.assert_allclose(np.asarray(we.slope)[:, :-1],
+                               np.broadcast_to(gq * sig, (2, grid.size)), rtol=1e-5)
+    np.testing.assert_array_equal(np.asarray(we.slope)[:, -1], 0.0)  # no nodule: not used
+    tq = np.exp(np.interp(grid, DEPTHS, np.log(tau)))
+    np.testing.assert_allclose(np.asarray(we.line_sd)[:-1],
+                               np.sqrt(tq**2 + np.interp(grid, DEPTHS, shift)), rtol=1e-6)
+    # v1: one gamma and one tau for every condition
+    doc = dict(width_fit_to_dict(_fit()), schema_version=1, gamma=0.3, line_sd=0.012)
+    old = width_fit_from_dict(doc)
+    np.testing.assert_array_equal(old.gamma, np.full(4, 0.3))
+    np.testing.assert_allclose(old.line_sd_on(grid)[:-1], 0.012, rtol=1e-12)
+    with pytest.raises(ValueError, match="schema_version: expected 2"):
+        width_fit_from_dict(dict(doc, schema_version=3))
+    with pytest.raises(ValueError, match="WidthFit.gamma: expected a scalar or shape"):
+        width_fit_from_dict(dict(width_fit_to_dict(fit), gamma=[0.3, 0.2]))
+
+
 def test_width_fit_bad_inputs_are_named():
     with pytest.raises(ValueError, match="WidthFit.mean"):
         _fit(mean=np.zeros((3, 3)))
     with pytest.raises(ValueError, match="WidthFit.line_sd"):
         _fit(line_sd=0.0)
+    with pytest.raises(ValueError, match="WidthFit.line_sd"):
+        _fit(line_sd=np.asarray([0.01, 0.01, -0.01, 0.01]))
+    with pytest.raises(ValueError, match="WidthFit.gamma: expected finite"):
+        _fit(gamma=np.asarray([0.3, np.nan, 0.3, 0.3]))
     for bad in (np.zeros(3), np.asarray([1e-4, -1e-4, 0.0, 0.0]), np.full(4, np.nan)):
         with pytest.raises(ValueError, match="WidthFit.shift_var"):
             _fit(shift_var=bad)
@@ -253,38 +294,44 @@ def test_width_fit_bad_inputs_are_named():
 
 
 def test_fit_width_recovers_known_parameters():
-    """Data drawn from the model (5 lines per condition, 3 stiffnesses, 4 repeats)."""
+    """Data drawn from the model (16 lines per condition, 3 stiffnesses, 4 repeats) with a
+    share of the site factor and a line sd that change with depth."""
     from fitting.width import fit_width
 
     rng = np.random.default_rng(11)
-    true = _fit()
-    n_s, n_k, n_r = 6, 3, 4
+    g_true = np.asarray([0.7, 0.5, 0.35, 0.2])
+    tau_true = np.asarray([0.008, 0.011, 0.015, 0.02])
+    true = _fit(gamma=g_true, line_sd=tau_true)
+    n_s, n_k, n_r = 16, 3, 4
     depths = np.asarray([*DEPTHS, np.nan])
-    sig_f = 0.09
+    sig_f = 0.12
     f = np.full((n_s, n_k, 5, n_r), np.nan)
     w = np.full_like(f, np.nan)
     for s in range(n_s):
         for c in range(5):
             zf = rng.standard_normal()
-            u = 0.012 * rng.standard_normal()
+            u = tau_true[min(c, 3)] * rng.standard_normal()
             for k in range(n_k):
-                f[s, k, c] = np.exp(-1.0 - 0.1 * c + sig_f * zf + 0.02 * rng.standard_normal(n_r))
+                f[s, k, c] = np.exp(-1.0 - 0.1 * c + sig_f * zf + 0.01 * rng.standard_normal(n_r))
                 if c < 4:
-                    w[s, k, c] = np.exp(true.mean[c, k] + 0.3 * sig_f * zf + u
+                    w[s, k, c] = np.exp(true.mean[c, k] + g_true[c] * sig_f * zf + u
                                         + true.within_sd[k] * rng.standard_normal(n_r))
     fit = fit_width(w, f, depths, true.stiffnesses, seed=0)
-    assert fit.gamma == pytest.approx(0.3, abs=0.1)
-    assert fit.line_sd == pytest.approx(0.012, rel=0.5)
+    sd = np.asarray(fit.meta["gamma_posterior_sd"])
+    assert np.all(np.abs(fit.gamma - g_true) < 3 * sd), (fit.gamma, sd)
+    assert fit.gamma[0] - fit.gamma[3] > 2 * np.hypot(sd[0], sd[3])  # the fall is seen
+    np.testing.assert_allclose(fit.line_sd, tau_true, rtol=0.5)
+    assert fit.line_sd[3] > 1.5 * fit.line_sd[0]
     np.testing.assert_allclose(fit.within_sd, true.within_sd, rtol=0.3)
     np.testing.assert_allclose(fit.mean, true.mean, atol=0.02)
-    assert fit.meta["design"] == {"n_lines": 24, "n_repeats": 4}
+    assert fit.meta["design"] == {"n_lines": 64, "n_repeats": 4}
     # the curve's posterior uncertainty per condition: about a line's residual variance
-    # over the condition's 6 lines
+    # over the condition's 16 lines
     assert fit.shift_var.shape == (4,)
-    ratio = fit.shift_var / (0.012**2 / n_s)
+    ratio = fit.shift_var / (tau_true**2 / n_s)
     assert np.all((ratio > 0.3) & (ratio < 3.0)), ratio
     assert fit.meta["mean_posterior_sd"] == pytest.approx(np.sqrt(fit.shift_var.mean()))
-    assert fit.line_sd >= fit.meta["line_sd_posterior_mean"] > 0
+    assert np.all(fit.line_sd >= np.asarray(fit.meta["line_sd_posterior_mean"]))
     with pytest.raises(ValueError, match="expected at least 2 lines"):
         fit_width(np.full_like(w, np.nan), f, depths, true.stiffnesses)
     with pytest.raises(ValueError, match="width_mm, prominence, depths_mm"):
@@ -378,11 +425,11 @@ def test_transfer_width_recovers_a_tissue_shift_and_keeps_its_uncertainty_per_de
     b, b_sd = moved.meta["transfer"]["slope"]
     assert abs(a - 0.06) < 3 * a_sd and abs(b + 0.03) < 3 * b_sd
     assert moved.meta["transfer"]["rows"] == 25 and moved.meta["transfer"]["lines"] == 4
-    assert moved.gamma == src.gamma and np.all(moved.within_sd == src.within_sd)
+    assert np.all(moved.gamma == src.gamma) and np.all(moved.within_sd == src.within_sd)
     dz = (np.asarray(DEPTHS) - 5.0) / 3.0
     # the shift's uncertainty per condition, Var(a + b dz), on top of the source's tau:
     # at least the larger of the two parts' variances' share at each depth
-    assert moved.line_sd == src.line_sd
+    assert np.all(moved.line_sd == src.line_sd)
     assert np.all(moved.shift_var > 0) and moved.shift_var.shape == (4,)
     assert np.all(moved.shift_var <= (a_sd + np.abs(dz) * b_sd) ** 2 * (1 + 1e-9))
     assert np.all(moved.shift_var >= 0.5 * a_sd**2)
@@ -405,7 +452,7 @@ def test_transfer_width_anchored_on_the_moved_curve_follows_its_error_by_gamma()
 
     rng = np.random.default_rng(5)
     src = _fit()
-    e, g = 0.04, float(src.gamma)
+    e, g = 0.04, float(src.gamma[0])
     mu_true = np.log(0.5) - 0.1 * np.asarray(DEPTHS)  # the tissue's log F curve (any)
     rows = []
     for line in range(24):

@@ -163,6 +163,11 @@ def _campaign(path):
         return ds.load()
 
 
+def _by_depth(depths_mm, values, digits: int) -> str:
+    """'2 mm 0.72, 4 mm 0.52': a value per condition."""
+    return ", ".join(f"{d:g} mm {v:.{digits}f}" for d, v in zip(depths_mm, values, strict=True))
+
+
 def _with_site_effect(model, ds, args):
     """The model with the site effect and the peak-width term of the campaign's repeats,
     and a line saying what was fitted (or why nothing was)."""
@@ -194,7 +199,8 @@ def _with_site_effect(model, ds, args):
                  "(palpate --model uses the prominence alone)")
     else:
         line += (f"\npeak width (longitudinal): {width.meta['design']['n_lines']} lines, "
-                 f"share of the site factor {width.gamma:.3f}, line sd {width.line_sd:.4f} "
+                 f"share of the site factor {_by_depth(width.depths_mm, width.gamma, 3)}, "
+                 f"line sd {_by_depth(width.depths_mm, width.line_sd, 4)} "
                  f"(the curve's own sd up to {float(np.sqrt(np.max(width.shift_var))):.4f}), "
                  f"within sd {float(np.max(width.within_sd)):.4f} of log W "
                  f"({width.meta.get('divergences', 0)} divergences)")

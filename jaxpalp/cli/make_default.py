@@ -89,7 +89,8 @@ def run_peak_width(args) -> int:
     fit = fit_width(widths, prom, depths, PAPER_STIFFNESSES, log_f_ref=ref)
     fit.meta["source"] = _sites_source(args, zero_mm)
     fit.meta["line_df_from"] = "the shipped model's curve at site node 0"
-    print(f"peak width: gamma {fit.gamma:.3f}, line sd {fit.line_sd:.4f}, the curve's own "
+    print(f"peak width: gamma {[round(float(v), 3) for v in fit.gamma]}, line sd "
+          f"{[round(float(v), 4) for v in fit.line_sd]}, the curve's own "
           f"sd {[round(float(v), 4) for v in np.sqrt(fit.shift_var)]}, within sd "
           f"{[round(float(v), 4) for v in fit.within_sd]}")
     out = args.out or str(resources.files("models") / "data"
