@@ -11,8 +11,8 @@ So W tells depth through the combination in which the site's error cancels. The 
     log W = m_K(cell) + b_K(cell) z + u + omega_K e,   u ~ N(0, tau^2), e ~ N(0, 1),
 
 with z the site factor of :mod:`jaxpalp.site` (the node of the belief's P(z | cell)),
-b = gamma s_cell the width's share of it (s_cell the factor's sd in log F:
-``models.width.WidthFit.width_effect``), u the line's own residual shared by every
+b = gamma_cell s_cell the width's share of it (s_cell the factor's sd in log F, gamma_cell
+the fitted share at the cell's depth: ``models.width.WidthFit.width_effect``), u the line's own residual shared by every
 longitudinal sweep of the session (with the model's own uncertainty of m, which the
 session's sweeps share too: tau per cell) and e new at every sweep. u is Gaussian, so it is
 integrated exactly: given (cell, z_j) the widths' residuals r_i = log W_i - m - b z_j are
