@@ -245,14 +245,16 @@ def variants_of(model, site_fit, grid, bare: bool) -> tuple[dict, dict]:
 
 def run_variant(setup: dict, tables: dict, variant: tuple, rule: str, cells, key, chunk: int,
                 fresh_surfaces: bool = True):
-    """Trace-level episodes of one controller variant: (outcomes, true (x, y)); each episode
-    on its own surface, or (``fresh_surfaces=False``) all on the setup phantom's."""
-    from jaxpalp.controller import Controller
+    """Trace-level episodes of one controller variant, with ``palpate``'s detection options
+    (``jaxpalp.controller.DETECTION_DEFAULTS``): (outcomes, true (x, y)); each episode on
+    its own surface, or (``fresh_surfaces=False``) all on the setup phantom's."""
+    from jaxpalp.controller import DETECTION_DEFAULTS, Controller
     from jaxpalp.studies.episodes import trace_level
 
     site, width, x_offset, signal_params = variant
     ctrl = Controller(setup["grid"], tables["lateral"], tables["longitudinal"], rule=rule,
-                      max_sweeps=15, site=site, width=width, x_offset=x_offset)
+                      max_sweeps=15, site=site, width=width, x_offset=x_offset,
+                      **DETECTION_DEFAULTS)
     out, xy, _ = trace_level(ctrl, setup["phantom"], setup["probe"], cells, key, chunk=chunk,
                              longitudinal_protocol=setup["lon_p"], depth_range_mm=(2.0, 8.0),
                              signal_params=signal_params, fresh_surfaces=fresh_surfaces)

@@ -200,9 +200,11 @@ def test_palpate_parses_the_detection_flags():
 
     p = argparse.ArgumentParser()
     add_arguments(p)
-    a = p.parse_args(["--log", "x", "--lateral-rule", "info", "--ambiguous-sweeps", "2"])
-    assert (a.lateral_rule, a.ambiguous_sweeps) == ("info", 2)
-    d = p.parse_args(["--log", "x"])
-    assert (d.lateral_rule, d.ambiguous_sweeps) == ("fixed", 0)
+    a = p.parse_args(["--log", "x", "--lateral-rule", "fixed", "--ambiguous-sweeps", "2"])
+    assert (a.lateral_rule, a.ambiguous_sweeps) == ("fixed", 2)
+    d = p.parse_args(["--log", "x"])  # palpate's defaults: the information rule, one waiver
+    assert (d.lateral_rule, d.ambiguous_sweeps) == ("info", 1)
+    paper = p.parse_args(["--log", "x", "--lateral-rule", "fixed", "--ambiguous-sweeps", "0"])
+    assert (paper.lateral_rule, paper.ambiguous_sweeps) == ("fixed", 0)
     with pytest.raises(SystemExit):
         p.parse_args(["--log", "x", "--ambiguous-sweeps", "-1"])

@@ -21,6 +21,7 @@ from hw.runlog import read_log
 from hw.runner import run_session
 from hw.simrig import SimRig
 from jaxpalp import Controller
+from jaxpalp.controller import DETECTION_DEFAULTS
 from jaxpalp.io import load_synthetic_tables
 
 HERE = Path(__file__).parent
@@ -49,8 +50,9 @@ def _palpate(cache: Path, *args: str) -> subprocess.Popen:
 
 def _uninterrupted(log: Path):
     grid, tables, _ = load_synthetic_tables()  # what --sim-model table composes
-    # palpate's default rule (the table has no site effect; the zero is the sweep's start)
-    ctrl = Controller(grid, tables["lateral"], tables["longitudinal"], rule="eig")
+    # palpate's default rules (the table has no site effect; the zero is the sweep's start)
+    ctrl = Controller(grid, tables["lateral"], tables["longitudinal"], rule="eig",
+                      **DETECTION_DEFAULTS)
     rig = SimRig(4.0, (22.0, 58.0), seed=SEED, model="table", grid=grid, tables=tables)
     return run_session(rig, ctrl, log, seed=SEED, progress=False)
 

@@ -20,6 +20,8 @@ def spec(tmp_path_factory):
     doc = random_specimen(7, area_mm=(0.0, 40.0, 0.0, 30.0), n_nodules=1).to_dict()
     doc["nodules"][0].update(x_mm=20.0, y_mm=15.0, depth_mm=3.0)
     save_map(from_dict(doc), d / "spec.json")
+    deep = dict(doc, nodules=[dict(doc["nodules"][0], depth_mm=7.0)])
+    save_map(from_dict(deep), d / "deep.json")  # a depth phase of more than one sweep
     close = dict(doc, nodules=[dict(doc["nodules"][0]),
                                dict(doc["nodules"][0], x_mm=38.0, label="n1")])
     close["size_mm"] = [doc["size_mm"][0] + 20, doc["size_mm"][1]]
@@ -101,7 +103,7 @@ def test_survey_runs_logs_and_resumes_without_repeating(spec, tmp_path, capsys):
 def test_a_survey_killed_mid_depth_phase_resumes_to_the_uninterrupted_result(spec, tmp_path,
                                                                              capsys):
     log = tmp_path / "log"
-    args = ["survey", "--phantom", str(spec / "spec.json"), "--area", "0,40,0,30",
+    args = ["survey", "--phantom", str(spec / "deep.json"), "--area", "0,40,0,30",
             "--log", str(log), "--expected-nodules", "0.5", "--json"]
     assert main(args) == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

@@ -279,17 +279,23 @@ def _sweeps(text: str) -> int:
 
 
 def add_detection_arguments(p, lateral_rules) -> None:
-    """``--lateral-rule`` and ``--ambiguous-sweeps`` (the controller's detection options)."""
-    p.add_argument("--lateral-rule", choices=lateral_rules, default="fixed",
-                   help="stiffness of the lateral sweeps: fixed (K_detect, the paper's; "
-                        "default) or info (argmax of the information about the nodule's "
-                        "presence, I(F_K; N))")
+    """``--lateral-rule`` and ``--ambiguous-sweeps`` (the controller's detection options;
+    defaults ``jaxpalp.controller.DETECTION_DEFAULTS``)."""
+    from jaxpalp.controller import DETECTION_DEFAULTS
+
+    p.add_argument("--lateral-rule", choices=lateral_rules,
+                   default=DETECTION_DEFAULTS["lateral_rule"],
+                   help="stiffness of the lateral sweeps: info (argmax of the information "
+                        "about the nodule's presence, I(F_K; N); default) or fixed "
+                        "(K_detect, the paper's)")
     p.add_argument("--region", type=_region, default=None, metavar="X,Y",
                    help="place the region: x of its centre line and y of the middle of its "
                         "lateral sweeps (mm); default the line x = 20 mm, y 0 .. 120 mm")
-    p.add_argument("--ambiguous-sweeps", type=_sweeps, default=0, metavar="N",
+    p.add_argument("--ambiguous-sweeps", type=_sweeps,
+                   default=DETECTION_DEFAULTS["ambiguous_sweeps"], metavar="N",
                    help="while P(N) is ambiguous, up to N more sweeps past the information-"
-                        "gain stopping criterion (default 0: the paper's stopping rule)")
+                        f"gain stopping criterion (default {DETECTION_DEFAULTS['ambiguous_sweeps']}"
+                        "; 0: the paper's stopping rule)")
 
 
 def add_arguments(p) -> None:

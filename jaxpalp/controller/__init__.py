@@ -18,6 +18,7 @@ from .base import Controller
 from .episode import BLOCK, Sense, run_episode, table_sense, take_sweep
 from .likelihood import SweepLikelihood, sweep_likelihood, sweep_log_lik
 from .state import (
+    DETECTION_DEFAULTS,
     LATERAL,
     LATERAL_RULES,
     LONGITUDINAL,
@@ -31,6 +32,7 @@ from .state import (
 
 __all__ = [
     "BLOCK",
+    "DETECTION_DEFAULTS",
     "LATERAL",
     "LATERAL_RULES",
     "LONGITUDINAL",

@@ -12,6 +12,12 @@ from ..belief import Belief
 
 RULES = ("min_variance", "eig", "fixed", "random")
 LATERAL_RULES = ("fixed", "info")
+#: The detection options ``jaxpalp palpate`` and ``jaxpalp evaluate`` run unless told
+#: otherwise (the :class:`~jaxpalp.controller.Controller`'s own defaults are the paper's):
+#: each lateral sweep at the stiffness that tells most about the nodule's presence, and one
+#: sweep past the information-gain stop while P(N) is ambiguous (docs/evaluation.md, "Weak
+#: nodules").
+DETECTION_DEFAULTS = {"lateral_rule": "info", "ambiguous_sweeps": 1}
 LATERAL, LONGITUDINAL = 0, 1
 
 
