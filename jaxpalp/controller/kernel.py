@@ -72,7 +72,13 @@ def _lateral_index(ctrl, state: ControllerState) -> Array:
 
 def next_action(ctrl, state: ControllerState) -> Action:
     lateral = belief_lib.p_nodule(state.belief) < ctrl.thresholds.p_nodule
-    k = jnp.where(lateral, _lateral_index(ctrl, state), longitudinal_index(ctrl, state))
+    if ctrl.lateral_rule == "info":
+        # one rule's score per decision on the rig (under vmap both run, as a select)
+        k = jax.lax.cond(lateral,
+                         lambda: _lateral_index(ctrl, state).astype(jnp.int32),
+                         lambda: longitudinal_index(ctrl, state).astype(jnp.int32))
+    else:
+        k = jnp.where(lateral, _lateral_index(ctrl, state), longitudinal_index(ctrl, state))
     direction = jnp.where(lateral, LATERAL, LONGITUDINAL)
     return Action(direction.astype(jnp.int32), k.astype(jnp.int32))
 
