@@ -354,6 +354,7 @@ def run_study(model, kde, train_seed: int, test_ds, test_seed: int, cfg: EvalCon
         "test_seed": test_seed, "thresholds": list(cfg.thresholds), "model": model_name,
         "devices": [str(d) for d in jax.local_devices()],
         "trace_only": not cfg.prominence,
+        "lateral_rule": cfg.lateral_rule, "ambiguous_sweeps": int(cfg.ambiguous_sweeps),
     }, "prominence": {}}
     palpations = {}
     if cfg.prominence:

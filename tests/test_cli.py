@@ -286,3 +286,8 @@ def test_report_markdown_of_trace_and_tradeoff_sections():
                             "prominence": {}, "tradeoff": None, "skipped": None})
     assert "Trace level only" in only and "## Overall" not in only and "Episodes per" not in only
     assert "Representative palpations" not in only  # no figures without the prominence level
+    assert "Lateral sweeps at" not in md  # results that do not name the detection options
+    named = markdown_report({**results, "meta": {**results["meta"], "lateral_rule": "info",
+                                                 "ambiguous_sweeps": 1}})
+    assert ("Lateral sweeps at the stiffness of most information about the nodule's "
+            "presence; the information-gain stop waived for up to 1 sweep while") in named

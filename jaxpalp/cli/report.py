@@ -233,6 +233,17 @@ def _tradeoff_section(rows: list[dict]) -> list[str]:
     return lines + ["", "![trade-off](tradeoff.png)"]
 
 
+def _detection_text(meta: dict) -> str:
+    """The lateral rule and the ambiguity waiver every controller ran (none: the paper's)."""
+    if "lateral_rule" not in meta:
+        return ""
+    rule = {"fixed": "K_detect (the paper's)", "info": "the stiffness of most information "
+            "about the nodule's presence"}.get(meta["lateral_rule"], meta["lateral_rule"])
+    n = int(meta.get("ambiguous_sweeps", 0))
+    return (f"Lateral sweeps at {rule}; the information-gain stop waived for up to {n} "
+            f"sweep{'' if n == 1 else 's'} while P(N) is ambiguous. ")
+
+
 def markdown_report(results: dict) -> str:
     """The evaluation report's markdown from the results (with their "figures" names)."""
     meta = results["meta"]
@@ -246,7 +257,7 @@ def markdown_report(results: dict) -> str:
          f"held-out simulated campaign, seed {meta['test_seed']}; likelihoods fitted on the "
          f"training campaign, seed {meta['train_seed']}).")
         + f" Thresholds P_N^th, P_d^th, IG^th = {tuple(meta['thresholds'])}. "
-        f"Model: {meta['model']}.",
+        + _detection_text(meta) + f"Model: {meta['model']}.",
         "",
         "Depth RMSE and worst error are over the detected episodes. The paper (experimental "
         "likelihoods): 100 % detection, depth RMSE 0.27 mm (max 0.53), median 5 sweeps (3-10).",
