@@ -12,9 +12,10 @@ So W tells depth through the combination in which the site's error cancels. The 
 
 with z the site factor of :mod:`jaxpalp.site` (the node of the belief's P(z | cell)),
 b = gamma_cell s_cell the width's share of it (s_cell the factor's sd in log F, gamma_cell
-the fitted share at the cell's depth: ``models.width.WidthFit.width_effect``), u the line's own residual shared by every
-longitudinal sweep of the session (with the model's own uncertainty of m, which the
-session's sweeps share too: tau per cell) and e new at every sweep. u is Gaussian, so it is
+the fitted share at the cell's depth: ``models.width.WidthFit.width_effect``), u the line's
+own residual shared by every longitudinal sweep of the session (with the model's own
+uncertainty of m, which the session's sweeps share too: tau per cell) and e new at every
+sweep. u is Gaussian, so it is
 integrated exactly: given (cell, z_j) the widths' residuals r_i = log W_i - m - b z_j are
 a Gaussian sequence whose predictive after n sweeps is
 

@@ -13,11 +13,12 @@ minus the likelihood model's curve at site node 0 (``fitting.width.log_f_referen
 mean of the campaign's lines where no model is given), the part of the width's line error
 that the prominence's site factor explains. Measured from the model's curve, m is the mean
 log W at the model's z = 0, whatever sweeps that curve was fitted on. The width's share of
-the site factor gamma_c and the line sd tau_c are per condition: on simulated campaigns
-the share falls and the residual grows with depth (docs/equations.md, "Peak width"). They
-are partially pooled, gamma_c ~ N(gamma_0, s_gamma^2) and log tau_c ~ N(log tau_0,
-s_tau^2), so that a campaign of few lines borrows from its other conditions. Weakly
-informative priors; NUTS on the non-centred parametrisation (``fitting.width.fit_width``).
+the site factor gamma_c and the line sd tau_c are per condition: they can change with depth
+(docs/equations.md, "Peak width"). They are partially pooled, gamma_c ~ N(gamma_0,
+s_gamma^2) and log tau_c ~ N(log tau_0, s_tau^2), so that a campaign of few lines borrows
+from its other conditions. Weakly informative priors; NUTS with the conditions' spreads
+non-centred and the line effects centred (a line's sweeps pin its effect far tighter than
+tau does; ``fitting.width.fit_width``).
 
 On the controller's grid (:class:`jaxpalp.width.WidthEffect`): m interpolated in depth
 between the conditions by a monotone cubic (``scipy.interpolate.PchipInterpolator``, per
