@@ -3,9 +3,10 @@
 The paper (Table 2) uses D = [2 : 0.2 : 8] mm (31 depths) and the 15 calibrated
 stiffness levels of the VLM probe, with K_detect = 0.68 Nm/rad for lateral sweeps.
 
-A depth distribution P(d) on the grid spreads each depth's mass uniformly over its cell
-(:func:`cell_edges`): its quantiles and central credible intervals (:func:`depth_quantile`,
-:func:`credible_interval`) are the ones the session reports and every evaluation scores.
+A depth distribution P(d) on the grid is the belief's density at the grid depths, read
+between them as a continuous density over the depths' cells (:func:`cell_edges`,
+:func:`depth_quantiles`): its quantiles and central credible intervals
+(:func:`credible_interval`) are the ones the session reports and every evaluation scores.
 """
 
 from __future__ import annotations
@@ -196,35 +197,47 @@ class Grid:
 
 # -- credible intervals of a depth distribution on the grid (host-side numpy) --------------
 
+#: Integration points per cell of the depth density between the grid depths.
+_POINTS_PER_CELL = 32
+#: P(d) is read as a smooth density where the grid resolves it: where the neighbours of
+#: its most probable depth lie within this many nats of it (a belief wider than a cell).
+_RESOLVED_NATS = 20.0
+#: A depth with no mass (P(d) = 0, underflow) continues its nearest depth with mass at this
+#: slope (nats per grid step), so that the interpolant meets no cliff.
+_EMPTY_SLOPE_NATS = 100.0
+#: Rows interpolated at once (bounds the memory of the integration grid).
+_CHUNK = 1024
+
 
 def cell_edges(depths_mm) -> np.ndarray:
-    """(n_depth + 1,) edges (mm) of the grid depths' cells: each depth's mass spreads
-    uniformly over its cell, from the midpoints to its neighbours (half a step past
-    the ends)."""
+    """(n_depth + 1,) edges (mm) of the grid depths' cells: from the midpoints to their
+    neighbours, half a step past the ends (the support of a depth distribution)."""
     d = np.asarray(depths_mm, np.float64)
     mid = 0.5 * (d[1:] + d[:-1])
     return np.concatenate([[d[0] - (mid[0] - d[0])], mid, [d[-1] + (d[-1] - mid[-1])]])
 
 
-def depth_quantile(p_depth, depths_mm, q) -> np.ndarray:
-    """Quantiles (mm) of the piecewise-uniform depth distribution of P(d).
-
-    Each grid depth's mass is spread uniformly over its cell (:func:`cell_edges`), so
-    the cumulative distribution is continuous and piecewise linear between the edges.
-
-    Args:
-        p_depth: (n, n_depth) P(d) per episode (normalised here).
-        depths_mm: the grid depths (mm).
-        q: the probability level in [0, 1].
-
-    Returns:
-        (n,) the q-quantile of each episode's distribution (mm).
-    """
+def _check_p_depth(p_depth, depths_mm) -> tuple[np.ndarray, np.ndarray]:
     p = np.asarray(p_depth, np.float64)
-    p = p / p.sum(axis=-1, keepdims=True)
-    edges = cell_edges(depths_mm)
+    d = np.asarray(depths_mm, np.float64)
+    if p.ndim != 2 or d.ndim != 1 or p.shape[-1] != d.size or d.size < 2:
+        raise ValueError(f"p_depth: expected (n, n_depth) with n_depth = {d.size} >= 2 grid "
+                         f"depths, got shape {p.shape}")
+    if not np.all(np.diff(d) > 0):
+        raise ValueError("depths_mm: expected strictly increasing depths")
+    bad = ~np.all(np.isfinite(p), axis=-1) | np.any(p < 0, axis=-1) | ~(p.sum(-1) > 0)
+    if np.any(bad):
+        rows = np.flatnonzero(bad)
+        raise ValueError(f"p_depth: row(s) {rows[:5].tolist()} are not a distribution "
+                         "(a non-finite or negative entry, or no mass)")
+    return p / p.sum(axis=-1, keepdims=True), d
+
+
+def _uniform_quantile(p, d, q) -> np.ndarray:
+    """The q-quantile with each depth's mass uniform over its cell (a belief sharper
+    than a cell: nothing locates its mass within the cell)."""
+    edges = cell_edges(d)
     cdf = np.cumsum(p, axis=-1)
-    # the cell holding the quantile: the first whose cumulative mass reaches q
     i = np.minimum(np.sum(cdf < q, axis=-1), p.shape[-1] - 1)
     rows = np.arange(p.shape[0])
     below = cdf[rows, i] - p[rows, i]
@@ -232,8 +245,102 @@ def depth_quantile(p_depth, depths_mm, q) -> np.ndarray:
     return edges[i] + frac * (edges[i + 1] - edges[i])
 
 
+def _filled_log(p) -> np.ndarray:
+    """log P(d), each empty depth continued from its nearest depth with mass
+    (``_EMPTY_SLOPE_NATS`` per step) so that the interpolant stays finite and smooth."""
+    with np.errstate(divide="ignore"):
+        lp = np.log(p)
+    n = lp.shape[-1]
+    idx = np.arange(n)
+    has = p > 0
+    left = np.maximum.accumulate(np.where(has, idx, -1), axis=-1)
+    right = np.minimum.accumulate(np.where(has, idx, n)[:, ::-1], axis=-1)[:, ::-1]
+    rows = np.arange(p.shape[0])[:, None]
+    from_left = np.where(left >= 0, lp[rows, np.clip(left, 0, n - 1)]
+                         - _EMPTY_SLOPE_NATS * (idx - left), -np.inf)
+    from_right = np.where(right < n, lp[rows, np.clip(right, 0, n - 1)]
+                          - _EMPTY_SLOPE_NATS * (right - idx), -np.inf)
+    return np.where(has, lp, np.maximum(from_left, from_right))
+
+
+def _smooth_quantiles(lp, d, qs) -> np.ndarray:
+    """(n, len(qs)) quantiles of the density whose log is the modified Akima interpolant
+    of ``lp`` through the grid depths (held flat over the half cells past the ends),
+    integrated by the trapezoid rule on ``_POINTS_PER_CELL`` points per cell."""
+    from scipy.integrate import cumulative_trapezoid
+    from scipy.interpolate import Akima1DInterpolator
+
+    edges = cell_edges(d)
+    x = np.unique(np.concatenate([np.linspace(edges[i], edges[i + 1], _POINTS_PER_CELL + 1)
+                                  for i in range(d.size)]))
+    log_f = Akima1DInterpolator(d, lp.T, axis=0, method="makima")(np.clip(x, d[0], d[-1]))
+    f = np.exp(log_f - log_f.max(axis=0))
+    cdf = cumulative_trapezoid(f, x, axis=0, initial=0.0)
+    cdf /= cdf[-1]
+    # the first integration point whose cumulative mass reaches each q, then linear
+    # interpolation within its step
+    out = np.empty((lp.shape[0], len(qs)))
+    for j, q in enumerate(qs):
+        k = np.clip(np.sum(cdf < q, axis=0), 1, x.size - 1)
+        cols = np.arange(lp.shape[0])
+        c0, c1 = cdf[k - 1, cols], cdf[k, cols]
+        frac = np.clip((q - c0) / np.maximum(c1 - c0, 1e-300), 0.0, 1.0)
+        out[:, j] = x[k - 1] + frac * (x[k] - x[k - 1])
+    return out
+
+
+def depth_quantiles(p_depth, depths_mm, qs) -> np.ndarray:
+    """Quantiles (mm) of each episode's depth distribution, read as a continuous density.
+
+    P(d) holds the belief at the grid depths: the posterior density sampled there. Where
+    the grid resolves it (the neighbours of its most probable depth within
+    ``_RESOLVED_NATS`` of it: the belief is wider than a cell), its log is interpolated
+    between the depths by the modified Akima interpolant (local, no overshoot next to an
+    empty depth), held flat over the half cells past the ends (:func:`cell_edges`), and
+    integrated; a Gaussian belief sampled on the grid gets back its own quantiles, where
+    spreading each depth's mass uniformly over its cell would widen the central interval
+    by up to a cell. A belief sharper than a cell keeps each depth's mass uniform over its
+    cell (the grid cannot say where in the cell it lies).
+
+    Args:
+        p_depth: (n, n_depth) P(d) per episode (normalised here; non-negative, finite,
+            with mass).
+        depths_mm: the grid depths (mm), strictly increasing.
+        qs: probability levels in [0, 1].
+
+    Returns:
+        (n, len(qs)) the quantiles of each episode's distribution (mm).
+
+    Raises:
+        ValueError: a shape that does not match the depths, a level outside [0, 1], or a
+            row that is not a distribution.
+    """
+    p, d = _check_p_depth(p_depth, depths_mm)
+    qs = np.atleast_1d(np.asarray(qs, np.float64))
+    if qs.ndim != 1 or not np.all((qs >= 0) & (qs <= 1)):
+        raise ValueError(f"qs: expected probability levels in [0, 1], got {qs.tolist()}")
+    out = np.stack([_uniform_quantile(p, d, q) for q in qs], axis=-1)
+    lp = _filled_log(p)
+    top = np.argmax(lp, axis=-1)
+    rows = np.arange(p.shape[0])
+    nb_lo = lp[rows, np.maximum(top - 1, 0)]
+    nb_hi = lp[rows, np.minimum(top + 1, d.size - 1)]
+    resolved = np.flatnonzero(np.minimum(nb_lo, nb_hi) >= lp[rows, top] - _RESOLVED_NATS)
+    for start in range(0, resolved.size, _CHUNK):
+        r = resolved[start:start + _CHUNK]
+        out[r] = _smooth_quantiles(lp[r], d, qs)
+    return out
+
+
+def depth_quantile(p_depth, depths_mm, q) -> np.ndarray:
+    """(n,) the q-quantile (mm) of each episode's P(d) (:func:`depth_quantiles`)."""
+    return depth_quantiles(p_depth, depths_mm, [q])[:, 0]
+
+
 def credible_interval(p_depth, depths_mm, mass: float) -> tuple[np.ndarray, np.ndarray]:
     """The central ``mass`` credible interval (mm) of each episode's P(d): its
-    (1 - mass) / 2 and (1 + mass) / 2 quantiles (:func:`depth_quantile`)."""
-    return (depth_quantile(p_depth, depths_mm, 0.5 * (1.0 - mass)),
-            depth_quantile(p_depth, depths_mm, 0.5 * (1.0 + mass)))
+    (1 - mass) / 2 and (1 + mass) / 2 quantiles (:func:`depth_quantiles`)."""
+    if not 0.0 < float(mass) < 1.0:
+        raise ValueError(f"mass: expected a probability in (0, 1), got {mass}")
+    q = depth_quantiles(p_depth, depths_mm, [0.5 * (1.0 - mass), 0.5 * (1.0 + mass)])
+    return q[:, 0], q[:, 1]

@@ -8,9 +8,10 @@ import textwrap
 import jax
 import numpy as np
 import pytest
+from scipy import optimize, stats
 
 from jaxpalp import Controller
-from jaxpalp.grid import cell_edges, credible_interval
+from jaxpalp.grid import cell_edges, credible_interval, depth_quantiles
 from jaxpalp.io import load_synthetic_tables
 from jaxpalp.studies.metrics import Outcome, coverage, reliability, summarise
 
@@ -48,31 +49,114 @@ def _piecewise_uniform_draws(rng, p, edges, n):
     return edges[cell] + rng.uniform(0, 1, n) * (edges[cell + 1] - edges[cell])
 
 
-def test_credible_intervals_against_monte_carlo():
+DEPTHS = np.round(np.arange(2.0, 8.01, 0.2), 1)
+
+
+def _mixture_on_grid(means, sds, weights):
+    """A Gaussian mixture's density at the grid depths, and its quantile function
+    (scipy: the root of its CDF), the continuous belief the grid samples."""
+    means, sds, weights = map(np.asarray, (means, sds, weights))
+    p = (weights * stats.norm.pdf(DEPTHS[:, None], means, sds)).sum(-1)
+
+    def quantile(q):
+        cdf = lambda x: float((weights * stats.norm.cdf(x, means, sds)).sum()) - q  # noqa: E731
+        return optimize.brentq(cdf, -50.0, 50.0, xtol=1e-10)
+
+    return p / p.sum(), quantile
+
+
+def test_credible_intervals_of_sampled_densities_against_scipy():
+    """A belief wider than a cell is the density sampled at the grid depths: its intervals
+    are the continuous density's own (single Gaussians and two-mode mixtures, away from
+    the grid's ends), where spreading each cell's mass uniformly widens them."""
     rng = np.random.default_rng(4)
-    depths = np.round(np.arange(2.0, 8.01, 0.2), 1)
-    edges = cell_edges(depths)
-    np.testing.assert_allclose(edges[[0, 1, -1]], [1.9, 2.1, 8.1])
-    # peaked, broad and two-mode beliefs, some cells with no mass at all
-    logits = rng.normal(0, 3, (6, depths.size))
-    logits[2, :20] = -np.inf
+    np.testing.assert_allclose(cell_edges(DEPTHS)[[0, 1, -1]], [1.9, 2.1, 8.1])
+    for k in range(24):
+        if k % 2:
+            mu = rng.uniform(3.5, 6.5, 2)
+            sd = rng.uniform(0.15, 0.45, 2)
+            w = np.array([0.7, 0.3])
+        else:
+            sd = np.array([rng.uniform(0.06, 0.8)])
+            mu = rng.uniform(2.1 + 5 * sd[0], 7.9 - 5 * sd[0], 1) if sd[0] < 0.5 else \
+                rng.uniform(4.5, 5.5, 1)
+            w = np.array([1.0])
+        p, quantile = _mixture_on_grid(mu, sd, w)
+        for mass in (0.5, 0.9):
+            lo, hi = credible_interval(p[None].astype(np.float32), DEPTHS, mass)
+            ref = [quantile(0.5 - mass / 2), quantile(0.5 + mass / 2)]
+            np.testing.assert_allclose([lo[0], hi[0]], ref, atol=0.01,
+                                       err_msg=f"mu {mu}, sd {sd}, mass {mass}")
+    # the widening the uniform reading gives a Gaussian of sd 0.06 mm sampled on the grid
+    p, quantile = _mixture_on_grid([5.05], [0.06], [1.0])
+    lo, hi = credible_interval(p[None], DEPTHS, 0.5)
+    lo_u, hi_u = _uniform_interval(p, 0.5)
+    ref = quantile(0.75) - quantile(0.25)
+    assert abs((hi - lo)[0] - ref) < 0.005 and (hi_u - lo_u) > ref + 0.02
+
+
+def _uniform_interval(p, mass):
+    edges = cell_edges(DEPTHS)
+    cdf = np.concatenate([[0.0], np.cumsum(p / p.sum())])
+    return tuple(np.interp(0.5 + s * mass / 2, cdf, edges) for s in (-1, 1))
+
+
+def test_credible_intervals_of_sharp_and_empty_beliefs():
+    """A belief sharper than a cell keeps each depth's mass uniform over its cell (Monte
+    Carlo reference); depths with no mass get none of the interval."""
+    rng = np.random.default_rng(7)
+    edges = cell_edges(DEPTHS)
+    logits = rng.normal(0, 3, (4, DEPTHS.size)) * 20.0  # neighbours far below the mode
     p = np.exp(logits - logits.max(1, keepdims=True))
     p /= p.sum(1, keepdims=True)
     for mass in (0.5, 0.9):
-        lo, hi = credible_interval(p, depths, mass)
+        lo, hi = credible_interval(p, DEPTHS, mass)
         for i in range(len(p)):
             x = _piecewise_uniform_draws(rng, p[i], edges, 200_000)
             ref = np.quantile(x, [0.5 - mass / 2, 0.5 + mass / 2])
             np.testing.assert_allclose([lo[i], hi[i]], ref, atol=0.01)
-    # coverage: true depths drawn from the beliefs themselves are covered at the nominal
-    # rate; a brute-force count of the same intervals gives the same figure
-    m = 4000
-    idx = rng.integers(0, len(p), m)
-    truth = np.array([_piecewise_uniform_draws(rng, p[i], edges, 1)[0] for i in idx])
-    c90 = coverage(p[idx], depths, truth, 0.9)
-    assert abs(c90 - 0.9) < 0.02 and abs(coverage(p[idx], depths, truth, 0.5) - 0.5) < 0.03
-    lo, hi = credible_interval(p, depths, 0.9)
-    assert c90 == np.mean([(lo[i] <= t <= hi[i]) for i, t in zip(idx, truth, strict=True)])
+    # a broad belief with no mass below 4 mm: the interval starts in the first cell with
+    # mass, and the density next to the empty depths does not overshoot (the modified
+    # Akima interpolant)
+    p, _ = _mixture_on_grid([4.3], [0.8], [1.0])
+    p = np.where(DEPTHS < 4.0 - 1e-9, 0.0, p)
+    lo, hi = credible_interval(p[None], DEPTHS, 0.9)
+    lo_u, hi_u = _uniform_interval(p, 0.9)
+    assert 3.9 <= lo[0] < 4.2 and abs(hi[0] - hi_u) < 0.1
+
+
+def test_coverage_of_a_calibrated_belief_is_nominal():
+    """True depths drawn uniformly, beliefs the exact Gaussian posterior of one to three
+    noisy readings sampled on the grid (float32, as the controller's): the 50 % / 90 %
+    intervals cover at the nominal rates from beliefs sharper than a cell to broad ones;
+    a brute-force count of the same intervals gives the same figure."""
+    rng = np.random.default_rng(8)
+    for sd in (0.015, 0.05, 0.1, 0.3):
+        n, k = 3000, rng.integers(1, 4)
+        truth = rng.uniform(2.0, 8.0, n)
+        obs = truth[:, None] + sd * np.sqrt(k) * rng.standard_normal((n, k))
+        lp = (-0.5 * ((obs[:, :, None] - DEPTHS) / (sd * np.sqrt(k))) ** 2).sum(1)
+        p = np.exp(lp - lp.max(1, keepdims=True)).astype(np.float32)
+        c50, c90 = (coverage(p, DEPTHS, truth, m) for m in (0.5, 0.9))
+        assert abs(c50 - 0.5) < 0.05 and abs(c90 - 0.9) < 0.03, (sd, c50, c90)
+    lo, hi = credible_interval(p, DEPTHS, 0.9)
+    assert c90 == np.mean((truth >= lo) & (truth <= hi))
+
+
+@pytest.mark.parametrize("p, depths, mass, match", [
+    (np.full((2, 31), -0.1), DEPTHS, 0.9, "not a distribution"),
+    (np.zeros((1, 31)), DEPTHS, 0.9, "not a distribution"),
+    (np.full((1, 31), np.nan), DEPTHS, 0.9, "not a distribution"),
+    (np.ones((1, 30)), DEPTHS, 0.9, "n_depth = 31"),
+    (np.ones(31), DEPTHS, 0.9, "expected \\(n, n_depth\\)"),
+    (np.ones((1, 31)), DEPTHS[::-1], 0.9, "strictly increasing"),
+    (np.ones((1, 31)), DEPTHS, 1.2, "mass"),
+])
+def test_credible_interval_rejects_bad_inputs(p, depths, mass, match):
+    with pytest.raises(ValueError, match=match):
+        credible_interval(p, depths, mass)
+    with pytest.raises(ValueError, match="qs"):
+        depth_quantiles(np.ones((1, 31)), DEPTHS, [0.5, 1.5])
 
 
 def test_reliability_table_against_brute_force():

@@ -163,7 +163,7 @@ def trace_markdown(trace: dict) -> str:
              "nodule episodes as the calibrated one), each on an uneven surface of its own, "
              "mixture likelihoods; depth RMSE, worst error and the coverage of the central "
              "50 % / 90 % credible intervals of the "
-             "final P(d) (each grid depth's mass uniform over its +-0.1 mm cell) are over the "
+             "final P(d) (read as a continuous density between the grid depths, jaxpalp.grid) are over the "
              "detected episodes. A policy named '<rule>+site' marginalises the site effect of "
              "the longitudinal sweeps (jaxpalp.site); '+site+width' adds the model's peak-"
              "width term (jaxpalp.width), '+site+width+x' its longitudinal x offset and "

@@ -161,8 +161,8 @@ class FoundNodule(NamedTuple):
 def depth_interval(p_depth: np.ndarray, depths: np.ndarray, mass: float = 0.9
                    ) -> tuple[float, float]:
     """The central ``mass`` credible interval (mm) of one depth distribution on the grid,
-    each depth's mass uniform over its cell (:func:`jaxpalp.grid.credible_interval`, the
-    interval every evaluation scores)."""
+    read as a continuous density between the grid depths
+    (:func:`jaxpalp.grid.credible_interval`, the interval every evaluation scores)."""
     lo, hi = credible_interval(np.asarray(p_depth, np.float64)[None], depths, mass)
     return float(lo[0]), float(hi[0])
 
