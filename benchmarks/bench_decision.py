@@ -13,6 +13,13 @@ Eq. 4 KL, and the rule: Var(F_K) under Eq. 2, or I(F; d) on the same precomputed
 quadrature). Same tables, same prominences; the two jaxpalp paths' results are checked
 equal. Targets: <= 0.1 ms (min-variance) and <= 0.2 ms (information gain), no slower
 than numpy.
+
+The information-gain row also times, in the same turns, the step of the controller
+``jaxpalp palpate`` runs with no option (:func:`palpate_controller`: the shipped model of
+the zero over the nodule with its site effect, peak-width term and x offset, the eig rule
+and palpate's detection options), a longitudinal sweep's prominence, x, y and peak width
+in (``palpate_defaults_s``; no numpy reference: the joint depth x site-effect belief with
+the width's Gaussian sequence is the jitted step's own).
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ from scipy.special import log_ndtr, xlogy
 
 import models
 from jaxpalp import Controller, Grid
+from jaxpalp.controller import DETECTION_DEFAULTS
 from jaxpalp.controller import compiled as controller_compiled
 from jaxpalp.policy import eig_quadrature
 
@@ -96,6 +104,36 @@ class NumpyController:
         return 1, int(np.argmax(mi))
 
 
+def palpate_controller() -> Controller:
+    """The controller ``jaxpalp palpate --rig ...`` runs with no other option."""
+    from jaxpalp.cli.tables import AUTO_ZERO, controller_terms, load_tables, own_model, resolve_zero
+
+    zero = resolve_zero(AUTO_ZERO, True)
+    t = load_tables("fitted", zero=zero)
+    return Controller(t.grid, t.tables["lateral"], t.tables["longitudinal"], rule="eig",
+                      **controller_terms("default", t, zero, own=own_model(t, zero)),
+                      **DETECTION_DEFAULTS)
+
+
+def _palpate_step(prominences):
+    """The donated step of :func:`palpate_controller` on longitudinal sweeps."""
+    ctrl = palpate_controller()
+    s0 = ctrl.init()
+    s = ctrl.observe(s0, ctrl.next_action(s0), 1.0, x=1.0, y=2.0)
+    a = ctrl.next_action(s)
+    assert int(a.direction) == 1 and ctrl.width is not None and ctrl.site is not None
+    carry = [jax.tree_util.tree_map(lambda x: x.copy(), s)]
+    it = iter(prominences)
+
+    def step(ctrl=ctrl, a=a, it=it, carry=carry):
+        new, action, go = ctrl.step(carry[0], a, next(it, 0.2), x=1.0, y=2.0, width=6.0,
+                                    donate=True)
+        carry[0] = jax.block_until_ready(new)
+        return action
+
+    return step
+
+
 def run(repeats: int = 300) -> list[dict]:
     grid = Grid.paper()
     tables = models.default_tables(grid)
@@ -151,9 +189,12 @@ def run(repeats: int = 300) -> list[dict]:
             return jax.block_until_ready(identity(s, a, 0.2, jnp.nan, jnp.nan))
 
         # timed in turns: the load of a busy machine weighs on every path alike
-        t = interleaved_medians({"kept": step_kept, "donated": step_donated,
-                                 "shared": step_shared, "floor": dispatch_floor,
-                                 "numpy": step_np}, repeats=repeats)
+        fns = {"kept": step_kept, "donated": step_donated, "shared": step_shared,
+               "floor": dispatch_floor, "numpy": step_np}
+        if rule == "eig":
+            fns["palpate"] = _palpate_step(prominences)
+        t = interleaved_medians(fns, repeats=repeats)
+        extra = {} if rule != "eig" else {"palpate_defaults_s": t["palpate"]}
         t_kept, t_don, t_shared, t_floor, t_np = (t[k] for k in ("kept", "donated", "shared",
                                                                  "floor", "numpy"))
         # the two programs compute the same step: one more of each, from the same state
@@ -169,7 +210,7 @@ def run(repeats: int = 300) -> list[dict]:
                         shared_over_own=t_shared / t_don, dispatch_floor_s=t_floor,
                         same_as_shared=same,
                         state_leaves=len(jax.tree_util.tree_leaves(s_long)),
-                        controller_leaves=len(jax.tree_util.tree_leaves(ctrl))))
+                        controller_leaves=len(jax.tree_util.tree_leaves(ctrl)), **extra))
     return rows
 
 
@@ -180,4 +221,6 @@ if __name__ == "__main__":
               f"{r['shared_program_s'] * 1e3:.3f} ms, {r['shared_over_own']:.2f}x; dispatch "
               f"floor {r['dispatch_floor_s'] * 1e3:.3f} ms; same {r['same_as_shared']})   numpy "
               f"{r['reference'] * 1e3:8.3f} ms   ratio {r['ratio']:6.2f}x   ({r['target']}; "
-              f"{r['state_leaves']} state leaves, {r['controller_leaves']} controller leaves)")
+              f"{r['state_leaves']} state leaves, {r['controller_leaves']} controller leaves)"
+              + (f"; palpate's defaults {r['palpate_defaults_s'] * 1e3:.3f} ms"
+                 if "palpate_defaults_s" in r else ""))
