@@ -319,15 +319,18 @@ def depth_quantiles(p_depth, depths_mm, qs) -> np.ndarray:
     qs = np.atleast_1d(np.asarray(qs, np.float64))
     if qs.ndim != 1 or not np.all((qs >= 0) & (qs <= 1)):
         raise ValueError(f"qs: expected probability levels in [0, 1], got {qs.tolist()}")
-    out = np.stack([_uniform_quantile(p, d, q) for q in qs], axis=-1)
     lp = _filled_log(p)
     top = np.argmax(lp, axis=-1)
     rows = np.arange(p.shape[0])
     nb_lo = lp[rows, np.maximum(top - 1, 0)]
     nb_hi = lp[rows, np.minimum(top + 1, d.size - 1)]
-    resolved = np.flatnonzero(np.minimum(nb_lo, nb_hi) >= lp[rows, top] - _RESOLVED_NATS)
-    for start in range(0, resolved.size, _CHUNK):
-        r = resolved[start:start + _CHUNK]
+    resolved = np.minimum(nb_lo, nb_hi) >= lp[rows, top] - _RESOLVED_NATS
+    out = np.empty((p.shape[0], qs.size))
+    sharp = ~resolved
+    out[sharp] = np.stack([_uniform_quantile(p[sharp], d, q) for q in qs], axis=-1)
+    smooth = np.flatnonzero(resolved)
+    for start in range(0, smooth.size, _CHUNK):
+        r = smooth[start:start + _CHUNK]
         out[r] = _smooth_quantiles(lp[r], d, qs)
     return out
 
