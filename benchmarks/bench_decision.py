@@ -106,13 +106,9 @@ class NumpyController:
 
 def palpate_controller() -> Controller:
     """The controller ``jaxpalp palpate --rig ...`` runs with no other option."""
-    from jaxpalp.cli.tables import AUTO_ZERO, controller_terms, load_tables, own_model, resolve_zero
+    from jaxpalp.cli.tables import shipped_controller
 
-    zero = resolve_zero(AUTO_ZERO, True)
-    t = load_tables("fitted", zero=zero)
-    return Controller(t.grid, t.tables["lateral"], t.tables["longitudinal"], rule="eig",
-                      **controller_terms("default", t, zero, own=own_model(t, zero)),
-                      **DETECTION_DEFAULTS)
+    return shipped_controller(**DETECTION_DEFAULTS)
 
 
 def _palpate_step(prominences):

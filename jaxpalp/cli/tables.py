@@ -249,14 +249,22 @@ def add_site_argument(p, what: str) -> None:
                         f"{what}")
 
 
-def survey_depth_controller():
-    """The controller of a survey's depth phase (:mod:`jaxpalp.survey.depth`): what
-    ``jaxpalp palpate`` runs by default, the shipped fitted model calibrated with the
-    longitudinal zero found over the nodule (``--longitudinal-zero auto``), its site
-    effect and the "eig" rule."""
+def shipped_controller(**options):
+    """The controller of the shipped fitted model calibrated with the longitudinal zero
+    found over the nodule (``--longitudinal-zero auto``), with its site effect, peak-width
+    term and x offset and the "eig" rule; ``options``: more of the controller's keyword
+    arguments (``jaxpalp palpate`` with no option adds
+    ``jaxpalp.controller.DETECTION_DEFAULTS``)."""
     from jaxpalp.controller import Controller
 
     zero = resolve_zero(AUTO_ZERO, True)
     t = load_tables("fitted", zero=zero)
     return Controller(t.grid, t.tables["lateral"], t.tables["longitudinal"], rule="eig",
-                      **controller_terms("default", t, zero))
+                      **controller_terms("default", t, zero), **options)
+
+
+def survey_depth_controller():
+    """The controller of a survey's depth phase (:mod:`jaxpalp.survey.depth`):
+    :func:`shipped_controller` with the Controller's own detection options (the phase
+    sweeps longitudinally only)."""
+    return shipped_controller()
