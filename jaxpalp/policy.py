@@ -387,7 +387,9 @@ def presence_information(belief: Belief, quad: EIGQuadrature) -> Float[Array, " 
     """
     p_d = jnp.exp(belief.log_p_depth)
     pi, pi_bar = jax.nn.sigmoid(belief.logit_nodule), jax.nn.sigmoid(-belief.logit_nodule)
-    a = quad.ratio[..., :-1] @ p_d  # p_K(F_i | N) / r_K(F_i), (S, n)
+    # p_K(F_i | N) / r_K(F_i), (S, n): over every cell with no weight on "no nodule" (a
+    # slice of the depth cells would copy the quadrature's table on every decision)
+    a = quad.ratio @ jnp.concatenate([p_d, jnp.zeros((1,), p_d.dtype)])
     b = quad.ratio[..., -1]  # p_K(F_i | no nodule) / r_K(F_i)
     s = pi * a + pi_bar * b
     integrand = pi * xlogy(a, a) + pi_bar * xlogy(b, b) - xlogy(s, s)

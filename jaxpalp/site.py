@@ -39,6 +39,7 @@ import numpy as np
 from jax.scipy.special import logsumexp
 from jaxtyping import Array, Float, Int
 
+from .families._base import normal_log_pdf
 from .sensor import MixtureTable
 
 #: Default number of site-effect nodes and their half-width (standard deviations).
@@ -132,13 +133,20 @@ def log_lik(
     """log p_K(F | cell, z_j) = log p_K^w(F e^{-s} | cell) - s, s = sigma_cell z_j."""
     s = site.sigma[:, None] * site.nodes[None, :]  # (n_cell, n_site)
     f = jnp.asarray(f, s.dtype)
-    scaled = (f * jnp.exp(-s))[..., None]  # (n_cell, n_site, 1)
     table = site.within
-    lp = table.component_family.log_prob(
-        scaled, table.means[stiffness_index][:, None, :],
-        table.scales[stiffness_index][:, None, :],
-    )
+    loc = table.means[stiffness_index][:, None, :]
+    scale = table.scales[stiffness_index][:, None, :]
+    if table.component_family.name == "lognormal":
+        # log(F e^{-s}) = log F - s: the node shifts the working variable (one log per
+        # sweep instead of an exp and a log per cell and node); the Jacobian is -(log F - s)
+        pos = f > 0
+        y = (jnp.log(jnp.where(pos, f, 1.0)) - s)[..., None]
+        lp = jnp.where(pos, normal_log_pdf(y, loc, scale) - y, -jnp.inf)
+    else:
+        lp = table.component_family.log_prob((f * jnp.exp(-s))[..., None], loc, scale)
     w = jnp.log(table.weights[stiffness_index])[:, None, :]
+    if table.weights.shape[-1] == 1:  # one component: the sum is its own term
+        return (w + lp)[..., 0] - s
     return logsumexp(w + lp, axis=-1) - s
 
 

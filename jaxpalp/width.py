@@ -97,13 +97,22 @@ def no_nodule_row(lp: Float[Array, "n_cell n_site"], log_p_depth: Float[Array, "
     """``lp`` with its no-nodule row replaced by the width's predictive under "nodule",
     log sum_{d, j} P(d) P(z_j | d) p(W | d, z_j): the width leaves P(N) as it was."""
     pred = logsumexp(log_p_depth[:, None] + log_p_site[:-1] + lp[:-1])
-    return lp.at[-1].set(pred)
+    return jnp.where(_last_row(lp), pred, lp)
+
+
+def _last_row(a: Float[Array, "n_cell n_site"]):
+    """True on the no-nodule row of a (cell, node) array, a broadcastable mask: a select,
+    which the backend fuses with the elementwise work around it (a scatter into the row
+    made the CPU compute the whole fused likelihood element by element: 4x slower)."""
+    return (jnp.arange(a.shape[0]) == a.shape[0] - 1)[:, None]
 
 
 def update_stats(width: WidthEffect, width_sum, width_precision, scaled_residual,
                  stiffness_index, use):
     """(S, L) after one more width where ``use`` (a valid longitudinal sweep with a
-    finite width), else as they were."""
+    finite width), else as they were; the no-nodule row's S stays 0 (its residual is
+    not a width's under a nodule)."""
     add = jnp.asarray(width.within_sd[stiffness_index], width_sum.dtype) ** -2
+    scaled_residual = jnp.where(_last_row(scaled_residual), 0.0, scaled_residual)
     return (jnp.where(use, width_sum + scaled_residual, width_sum),
             jnp.where(use, width_precision + add, width_precision))

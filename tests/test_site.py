@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from reference import mixture_pdf, random_table, scipy_component
+from reference import mixture_logpdf, mixture_pdf, random_table, scipy_component
 from scipy import stats
 
 from jaxpalp import MixtureTable
@@ -69,6 +69,33 @@ def test_log_lik_matches_scipy_change_of_variables():
             # log F ~ N(mu + sigma z, omega): scipy's lognorm at F
             want = stats.lognorm(omega[k, c], scale=np.exp(mu[k, c] + sigma[c] * z)).logpdf(f)
             np.testing.assert_allclose(got[c], want, rtol=2e-4, atol=2e-4)
+
+
+@pytest.mark.parametrize("family", ["lognormal", "truncnormal", "normal"])
+def test_log_lik_of_any_within_table_is_the_scaled_density(family):
+    """log p(F | cell, z_j) = log p^w(F e^{-s}) - s, s = sigma z_j, for a within table of
+    several components of any family (scipy mixture at the scaled F), and -inf at a
+    prominence outside the support."""
+    rng = np.random.default_rng(5)
+    w, m, sc = random_table(rng, n_stiffness=3, n_depth=4, n_components=2, family=family)
+    if family != "lognormal":
+        m, sc = m + 0.3, np.minimum(sc, 0.3 * (m + 0.3))
+    within = MixtureTable(w, m, sc, family=family)
+    sigma = rng.uniform(0.03, 0.12, 5)
+    nodes = np.linspace(-3.0, 3.0, 7)
+    site = S.SiteEffect(within=within, sigma=jnp.asarray(sigma, jnp.float32),
+                        nodes=jnp.asarray(nodes, jnp.float32),
+                        log_prior=jnp.full(7, -np.log(7.0), jnp.float32))
+    for f in rng.uniform(0.1, 1.5, 4):
+        k = int(rng.integers(3))
+        got = np.asarray(S.log_lik(site, f, k), np.float64)
+        for c in range(5):
+            s = sigma[c] * nodes
+            want = mixture_logpdf(family, f * np.exp(-s), w[k, c], m[k, c], sc[k, c]) - s
+            np.testing.assert_allclose(got[c], want, rtol=2e-4, atol=2e-4)
+    if family != "normal":
+        outside = np.asarray(S.log_lik(site, -0.1 if family == "truncnormal" else 0.0, 0))
+        assert np.all(outside == -np.inf)
 
 
 def _joint_reference(p_n, p_d, p_z, lik):

@@ -122,7 +122,7 @@ def observe_rows(ctrl, state: ControllerState, action: Action, prominence, x, y,
         post, info = belief_lib.update_site(state.belief, log_lik)
     if ctrl.width is not None:
         s, lam = width_lib.update_stats(ctrl.width, b.width_sum, b.width_precision,
-                                        resid.at[-1].set(0.0), k, has_w & info.valid)
+                                        resid, k, has_w & info.valid)
         post = post._replace(width_sum=s, width_precision=lam)
     ig = jnp.where(lateral, info.kl_nodule, info.kl_depth)
     # lines 20-21: position from this sweep when the posterior P(N|F) exceeds P_N^th
