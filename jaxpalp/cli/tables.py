@@ -264,7 +264,10 @@ def shipped_controller(**options):
 
 
 def survey_depth_controller():
-    """The controller of a survey's depth phase (:mod:`jaxpalp.survey.depth`):
-    :func:`shipped_controller` with the Controller's own detection options (the phase
-    sweeps longitudinally only)."""
-    return shipped_controller()
+    """The controller of a survey's depth phase (:mod:`jaxpalp.survey.depth`): the one
+    ``jaxpalp palpate`` runs with no option, :func:`shipped_controller` with
+    ``jaxpalp.controller.DETECTION_DEFAULTS`` (the phase sweeps longitudinally only, so of
+    those options its ambiguity waiver is the one that acts)."""
+    from jaxpalp.controller import DETECTION_DEFAULTS
+
+    return shipped_controller(**DETECTION_DEFAULTS)
