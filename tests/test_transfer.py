@@ -419,6 +419,36 @@ def test_cli_transfer_end_to_end(tmp_path, source, target_ds, capsys):
     assert "schema: expected 'jaxpalp.campaign'" in capsys.readouterr().err
 
 
+def test_cli_transfer_keeps_the_source_zero_and_refuses_a_campaign_of_another(
+        tmp_path, source, target_ds, capsys):
+    """A transferred model sweeps as its source was calibrated (its fit_info's
+    longitudinal_zero, which palpate reads); a campaign file whose longitudinal sweeps found
+    their zero elsewhere is refused by name, before any fit."""
+    import dataclasses
+
+    from jaxpalp.cli import main
+    from jaxpalp.cli.tables import model_zero
+
+    meta = dict(source.meta, fit_info={**(source.meta.get("fit_info") or {}),
+                                       "longitudinal_zero": "nodule"})
+    src = tmp_path / "src_nodule.nc"
+    write_netcdf(dataclasses.replace(source, meta=meta), src)
+    few = target_ds.isel(trial=[0, 1]).copy(deep=True)
+    camp, out = tmp_path / "few.nc", tmp_path / "new.nc"
+    few.attrs = dict(few.attrs, longitudinal_zero="nodule")
+    few.to_netcdf(camp, engine="h5netcdf")
+    assert main(["transfer", str(src), str(camp), "--out", str(out), "--max-steps", "300"]) == 0
+    assert model_zero(str(out)) == "nodule"
+    capsys.readouterr()
+    few.attrs = dict(few.attrs, longitudinal_zero="start")
+    few.to_netcdf(camp, engine="h5netcdf")
+    out.unlink()
+    assert main(["transfer", str(src), str(camp), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "found their zero at 'start'" in err and "calibrated with 'nodule'" in err
+    assert not out.exists()
+
+
 def test_campaign_file_with_single_trials_is_accepted(tmp_path, target_ds):
     camp = tmp_path / "few.nc"
     target_ds.isel(trial=[0]).to_netcdf(camp, engine="h5netcdf")

@@ -207,12 +207,16 @@ def _transfer_meta(source: FittedModel, cal: Calibration, info: dict, pops: dict
     """The transferred model's provenance: its sweeps, the source, the population used."""
     src_meta = {"name": source.meta.get("name", ""), "method": source.method,
                 "tissue": source.meta.get("tissue", ""), "source": source.meta.get("source", "")}
+    # the protocol the curves belong to: the transfer moves them, it does not change where
+    # a longitudinal sweep finds its zero (palpate reads it: jaxpalp.cli.tables.model_zero)
+    zero = (source.meta.get("fit_info") or {}).get("longitudinal_zero")
     return provenance(
         cal, name=name, description=description or (
             f"transferred from {src_meta['name'] or 'a source model'} with "
             f"{len(cal)} labelled sweeps ({method})"),
         fit_info={"transfer": info, "transferred_from": src_meta,
-                  "population": {d: p.to_dict() for d, p in pops.items()}},
+                  "population": {d: p.to_dict() for d, p in pops.items()},
+                  **({} if zero is None else {"longitudinal_zero": zero})},
     )
 
 

@@ -41,6 +41,7 @@ def run(args) -> int:
     from models.hierarchical import TISSUE_PARAMS
 
     source = read_netcdf(args.source)
+    _check_zero(args)
     if args.phantom is not None:
         return _with_covariates(args, source, write_netcdf, TISSUE_PARAMS)
     from fitting.transfer import load_new_calibration, load_population, transfer
@@ -57,6 +58,28 @@ def run(args) -> int:
     _print_phi(model.meta["fit_info"]["transfer"], TISSUE_PARAMS, sweeps=True)
     _print_site(model, site_from)
     return 0
+
+
+def _check_zero(args) -> None:
+    """Refuse a campaign file whose longitudinal sweeps found their zero indentation
+    elsewhere than the source model's were (``calibrate --longitudinal-zero``; a CSV does
+    not say, and is taken as the source's): the transfer would take the protocol's
+    difference for the tissue's, and palpate sweeps as the source model was calibrated."""
+    from pathlib import Path
+
+    if args.new_calibration is None or Path(args.new_calibration).suffix.lower() not in (
+            ".nc", ".nc4", ".h5"):
+        return
+    from .fit import campaign_zero
+    from .tables import model_zero
+
+    new, src = campaign_zero(args.new_calibration), model_zero(args.source)
+    if new != src:
+        raise ValueError(
+            f"{args.new_calibration}: its longitudinal sweeps found their "
+            f"zero at {new!r}, the source model {args.source} was calibrated with {src!r} "
+            f"(calibrate the new sweeps with --longitudinal-zero {src}, or transfer from a "
+            f"model of the zero {new!r})")
 
 
 def _site_choice(args):
