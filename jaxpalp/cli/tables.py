@@ -204,14 +204,16 @@ def resolve_zero(choice: str | None, shipped_model: bool, model_path: str | None
     return choice
 
 
-def model_zero(path: str) -> str:
+def model_zero(path: str, model=None) -> str:
     """The longitudinal zero a fitted model file was calibrated with: its
     ``fit_info["longitudinal_zero"]`` (``jaxpalp fit`` records a campaign's
-    ``calibrate --longitudinal-zero``), "start" where it says none."""
+    ``calibrate --longitudinal-zero``), "start" where it says none; ``model``: the file's
+    model, read already (else it is read)."""
     import models
     from jaxpalp.grid import ZERO_POINTS
 
-    zero = models.read_netcdf(path).meta.get("fit_info", {}).get("longitudinal_zero", "start")
+    model = models.read_netcdf(path) if model is None else model
+    zero = (model.meta.get("fit_info") or {}).get("longitudinal_zero", "start")
     if zero not in ZERO_POINTS:
         raise ValueError(f"{path}: fit_info.longitudinal_zero: expected one of "
                          f"{tuple(ZERO_POINTS)}, got {zero!r}")

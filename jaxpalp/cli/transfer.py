@@ -41,7 +41,7 @@ def run(args) -> int:
     from models.hierarchical import TISSUE_PARAMS
 
     source = read_netcdf(args.source)
-    _check_zero(args)
+    _check_zero(args, source)
     if args.phantom is not None:
         return _with_covariates(args, source, write_netcdf, TISSUE_PARAMS)
     from fitting.transfer import load_new_calibration, load_population, transfer
@@ -60,7 +60,7 @@ def run(args) -> int:
     return 0
 
 
-def _check_zero(args) -> None:
+def _check_zero(args, source) -> None:
     """Refuse a campaign file whose longitudinal sweeps found their zero indentation
     elsewhere than the source model's were (``calibrate --longitudinal-zero``; a CSV does
     not say, and is taken as the source's): the transfer would take the protocol's
@@ -73,7 +73,7 @@ def _check_zero(args) -> None:
     from .fit import campaign_zero
     from .tables import model_zero
 
-    new, src = campaign_zero(args.new_calibration), model_zero(args.source)
+    new, src = campaign_zero(args.new_calibration), model_zero(args.source, source)
     if new != src:
         raise ValueError(
             f"{args.new_calibration}: its longitudinal sweeps found their "
