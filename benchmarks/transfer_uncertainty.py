@@ -19,7 +19,10 @@ session's sweeps:
 For each, the table gives the realised error (transfer minus refit, averaged over the
 stiffness levels; for W, less gamma times the node-0 curve's error) in units of its stated
 sd: a calibrated statement has z of RMS 1 over the draws and conditions (the refit's own
-curve sd, a fifth of the transfer's or less, is neglected). Beside them, over the draws and
+curve sd, a fifth of the transfer's or less, is neglected). The mean over the levels lets
+errors of opposite sign at the soft and the stiff levels cancel, while a session sweeps at
+the levels its rule takes (min-variance the soft ones, eig the stiff ones): a second table
+scores each level's own error against the same stated sd. Beside them, over the draws and
 conditions, the correlation of the mean log W's error with the node-0 curve's and the slope
 of one on the other: the belief's width term takes the W error as gamma times the curve's
 (``models.width.WidthFit.width_effect``). Every transfer is made
@@ -88,19 +91,24 @@ def _errors(model, truth, depths, ks) -> dict:
     d = np.asarray(site.depths_mm, float)
     nod = np.isfinite(d)
     order = np.argsort(d[nod])
-    f_err = (_log_mean_curve(model, depths, ks) - truth["log_f"]).mean(0)
+    # (stiffness, condition) errors; the tables score them per condition (their mean over
+    # the levels) and per level (each level's, against the same per-condition sd: the
+    # belief states one per cell, whatever the level a session sweeps at)
+    f_err_k = _log_mean_curve(model, depths, ks) - truth["log_f"]
     f_sd = np.sqrt(np.asarray(site.curve_var, float)[nod][order])
     w_loc = width.loc_on(depths, ks)[:, :-1]
-    w_err = (w_loc - truth["log_w"]).mean(0)
+    w_err_k = w_loc - truth["log_w"]
     # both width terms are anchored on their model's curve at site node 0 (mu): the moved
     # mean log W errs by gamma times that curve's error by design, and shift_var states
     # what is beyond it
-    mu_err = (log_f_reference(model, site, depths, ks) - truth["mu"]).mean(0)
-    beyond = w_err - width.gamma_on(depths) * mu_err
+    mu_err_k = log_f_reference(model, site, depths, ks) - truth["mu"]
+    beyond_k = w_err_k - width.gamma_on(depths)[None, :] * mu_err_k
     w_sd = np.sqrt(np.interp(depths, width.depths_mm, width.shift_var))
-    return {"f_err": f_err.tolist(), "f_sd": f_sd.tolist(), "w_err": w_err.tolist(),
-            "mu_err": mu_err.tolist(), "w_beyond_err": beyond.tolist(),
-            "w_sd": w_sd.tolist(), "sigma": np.asarray(site.sigma, float)[nod][order].tolist(),
+    return {"f_err": f_err_k.mean(0).tolist(), "f_sd": f_sd.tolist(),
+            "w_err": w_err_k.mean(0).tolist(), "mu_err": mu_err_k.mean(0).tolist(),
+            "w_beyond_err": beyond_k.mean(0).tolist(), "w_sd": w_sd.tolist(),
+            "f_err_by_level": f_err_k.tolist(), "w_beyond_err_by_level": beyond_k.tolist(),
+            "sigma": np.asarray(site.sigma, float)[nod][order].tolist(),
             "gamma": float(np.mean(width.gamma))}
 
 
@@ -162,7 +170,8 @@ def run(draws: int, log, tissue: dict, zero_name: str = "nodule", rule: str = "e
         out = type(outs[0])(*[np.concatenate([np.asarray(getattr(o, f)) for o in outs])
                               for f in outs[0]._fields])
         pooled[name] = score(out, setup["grid"], xy=np.concatenate([xy for _, xy in runs]))
-    return {"depths_mm": depths.tolist(), "tissue_sigma": rows[0]["own"]["sigma"],
+    return {"depths_mm": depths.tolist(), "stiffnesses": ks.tolist(),
+            "tissue_sigma": rows[0]["own"]["sigma"],
             "draws": rows, "closed_loop": pooled}
 
 
@@ -181,10 +190,13 @@ def summary(res: dict) -> dict:
         for q, key in (("f", "f_err"), ("w", "w_beyond_err")):
             e = np.asarray([r[name][key] for r in res["draws"]])
             s = np.asarray([r[name][f"{q}_sd"] for r in res["draws"]])
+            ek = np.asarray([r[name][f"{key}_by_level"] for r in res["draws"]])  # (R, K, C)
             out[f"{name}_{q}"] = {"rms_error": float(np.sqrt(np.mean(e**2))),
                                   "rms_sd": float(np.sqrt(np.mean(s**2))),
                                   "rms_z": float(np.sqrt(np.mean((e / s) ** 2))),
-                                  "rms_z_by_depth": np.sqrt(np.mean((e / s) ** 2, 0)).tolist()}
+                                  "rms_z_by_depth": np.sqrt(np.mean((e / s) ** 2, 0)).tolist(),
+                                  "rms_z_by_level": np.sqrt(np.mean(
+                                      (ek / s[:, None, :]) ** 2, axis=(0, 2))).tolist()}
     return out
 
 
@@ -208,8 +220,8 @@ def write(res: dict, meta: dict, out: Path) -> None:
         f"{len(res['draws'])} transfers of the shipped model, each from its own 25-sweep "
         "campaign; the truth: a refit on a sites:5,5 campaign. Error: transfer minus refit, "
         "per condition (mean over the "
-        "stiffness levels); sd: the transfer's stated one; z = error / sd (calibrated: "
-        "RMS 1).",
+        "stiffness levels; level by level below); sd: the transfer's stated one; z = error / "
+        "sd (calibrated: RMS 1).",
         "",
         "Site effect sigma (sd of log F between lines) per condition "
         + ", ".join(f"{v:g} mm" for v in dep) + ": carried from the source "
@@ -220,6 +232,11 @@ def write(res: dict, meta: dict, out: Path) -> None:
         "RMS z per condition |",
         "|---|---|---|---|---|---|",
     ]
+    per_level = ["", "The same errors level by level (each stiffness level's own error, not "
+                 "their mean, against the same stated sd), RMS z per stiffness level "
+                 + " / ".join(f"{k:g}" for k in res["stiffnesses"]) + " Nm/rad:", "",
+                 "| site effect in the transfer | quantity | RMS z per stiffness level |",
+                 "|---|---|---|"]
     label = {"carried": "carried from the source (jaxpalp transfer)",
              "own": "the tissue's own (oracle)"}
     qname = {"f": "log F curve (curve_var)",
@@ -230,6 +247,9 @@ def write(res: dict, meta: dict, out: Path) -> None:
             lines.append(f"| {label[name]} | {qname[q]} | {s['rms_error']:.4f} | "
                          f"{s['rms_sd']:.4f} | {s['rms_z']:.2f} | "
                          + " / ".join(f"{v:.2f}" for v in s["rms_z_by_depth"]) + " |")
+            per_level.append(f"| {label[name]} | {qname[q]} | "
+                             + " / ".join(f"{v:.2f}" for v in s["rms_z_by_level"]) + " |")
+    lines += per_level
     lines += ["", "The two errors together, over the draws and conditions: the mean log W's "
               "and the curve's at site node 0 (mu, what the width term is anchored on; the "
               "belief's width term takes the W error as gamma times the curve's):", "",
