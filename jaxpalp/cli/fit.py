@@ -126,11 +126,11 @@ FEW_LINES = ("warning: {n} lines per condition determine the site effect and the
              "with 90 % intervals that missed them; calibrate more lines (sites:5,5)")
 
 
-def campaign_zero(path) -> str:
+def campaign_zero(path, unknown: str | None = "start") -> str | None:
     """Where the longitudinal sweeps of the calibration at ``path`` found their zero
     (``jaxpalp.grid.ZERO_POINTS``; the campaign's ``longitudinal_zero`` attribute, which
-    ``jaxpalp calibrate --longitudinal-zero`` writes; "start" for a CSV or a campaign
-    without it).
+    ``jaxpalp calibrate --longitudinal-zero`` writes; "start" for a campaign without it);
+    ``unknown`` for a CSV, which does not say.
 
     Raises:
         ValueError: an attribute outside ``ZERO_POINTS``.
@@ -140,7 +140,7 @@ def campaign_zero(path) -> str:
     from jaxpalp.grid import ZERO_POINTS
 
     if Path(path).suffix.lower() not in (".nc", ".nc4", ".h5"):
-        return "start"
+        return unknown
     import xarray as xr
 
     with xr.open_dataset(path, engine="h5netcdf") as ds:

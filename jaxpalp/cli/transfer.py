@@ -65,16 +65,14 @@ def _check_zero(args, source) -> None:
     elsewhere than the source model's were (``calibrate --longitudinal-zero``; a CSV does
     not say, and is taken as the source's): the transfer would take the protocol's
     difference for the tissue's, and palpate sweeps as the source model was calibrated."""
-    from pathlib import Path
-
-    if args.new_calibration is None or Path(args.new_calibration).suffix.lower() not in (
-            ".nc", ".nc4", ".h5"):
-        return
     from .fit import campaign_zero
     from .tables import model_zero
 
-    new, src = campaign_zero(args.new_calibration), model_zero(args.source, source)
-    if new != src:
+    if args.new_calibration is None:
+        return
+    new = campaign_zero(args.new_calibration, unknown=None)
+    src = model_zero(args.source, source)
+    if new is not None and new != src:
         raise ValueError(
             f"{args.new_calibration}: its longitudinal sweeps found their "
             f"zero at {new!r}, the source model {args.source} was calibrated with {src!r} "
