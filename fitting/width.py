@@ -240,17 +240,44 @@ def _line_anchors(source, cal, use, line, n_lines: int, sig, log_f_ref, f_within
     return df, sd, n
 
 
+def _curve_follow(source: WidthFit, log_f_ref, source_log_f_ref, depths, ks) -> np.ndarray:
+    """gamma(d) (mu_moved - mu_source) per (stiffness, depth) of increasing ``depths`` and
+    ``ks``: what the moved width follows of the moved curve (:func:`transfer_width`); 0
+    where either curve is not given."""
+    depths, ks = np.asarray(depths, float), np.asarray(ks, float)
+    if log_f_ref is None or source_log_f_ref is None:
+        return np.zeros((ks.size, depths.size))
+    moved = np.asarray(log_f_ref(depths, ks), float)
+    src = np.asarray(source_log_f_ref(depths, ks), float)
+    if moved.shape != (ks.size, depths.size) or src.shape != moved.shape:
+        raise ValueError(f"log_f_ref, source_log_f_ref: expected tables of shape "
+                         f"{(ks.size, depths.size)} (stiffness, depth), got {moved.shape} "
+                         f"and {src.shape}")
+    return source.gamma_on(depths)[None, :] * (moved - src)
+
+
 def transfer_width(source: WidthFit, cal, sigma_of_depth=None, *, log_f_ref=None,
-                   f_within_sd=None, seed: int = 0,
+                   source_log_f_ref=None, f_within_sd=None, seed: int = 0,
                    nuts: NUTSConfig = SITE_NUTS) -> WidthFit | None:
     """The source's peak-width term moved to a new tissue by its labelled sweeps' widths.
 
-    The new tissue's mean log W is the source's plus a level and a slope over the
-    calibrated depths, m_new(d, K) = m_src(d, K) + a + b (d - centre) / half-range, a and b
-    with weak normal priors (:data:`SHIFT_PRIOR_SD`); every other parameter (the width's
-    share of the site factor, the line and within-line sd) is the source's. The sweeps of
-    one line (``Calibration.site_groups``) share one line error, integrated by NUTS with a
-    and b:
+    The new tissue's mean log W is the source's, moved with the moved curve by the width's
+    share of it, plus a level and a slope over the calibrated depths::
+
+        m_new(d, K) = m_src(d, K) + gamma(d) (mu_new(d, K) - mu_src(d, K)) + a + b dz,
+
+    dz = (d - centre) / half-range, mu the curves at site node 0 (``log_f_ref`` and
+    ``source_log_f_ref``; the follow term is 0 without both), a and b with weak normal
+    priors (:data:`SHIFT_PRIOR_SD`); every other parameter (the width's share of the site
+    factor, the line and within-line sd) is the source's. The follow term puts the moved
+    curve's error at each (depth, stiffness) into the width by gamma, where the belief's
+    site factor expects it (``models.width.WidthFit.width_effect``): with a and b alone the
+    width follows the curve's error only in its mean over the levels the sweeps took, and
+    the error's part that changes with stiffness is left in the width, unstated
+    (docs/transfer.md, "Site effect and peak width"). The tissue's own change of log W
+    follows its change of log F by about gamma too (measured on the simulator's tissues,
+    docs/results.md). The sweeps of one line (``Calibration.site_groups``) share one line
+    error, integrated by NUTS with a and b:
 
     - anchored (``log_f_ref``, what ``fitting.transfer.transfer`` does): the line's dF is
       the mean over its sweeps of log F minus the moved model's curve at site node 0, as
@@ -276,6 +303,9 @@ def transfer_width(source: WidthFit, cal, sigma_of_depth=None, *, log_f_ref=None
         log_f_ref: the moved model's log F at site node 0, a callable of (depths mm,
             stiffnesses Nm/rad), both increasing, that returns a (stiffness, depth) table
             (as :func:`log_f_reference` does); None: not anchored.
+        source_log_f_ref: the source model's log F at site node 0 with the source's own
+            site effect, the curve ``source`` was anchored on, a callable as ``log_f_ref``;
+            None: the width does not follow the moved curve (a and b alone).
         f_within_sd: the within-line sd of log F, a callable of the same arguments and
             table shape (``SiteFit.omega_on`` without the no-nodule cell); None: 0.
         seed: PRNG seed.
@@ -297,9 +327,10 @@ def transfer_width(source: WidthFit, cal, sigma_of_depth=None, *, log_f_ref=None
     _, line = np.unique(groups, return_inverse=True)
     lo, hi = float(source.depths_mm[0]), float(source.depths_mm[-1])
     centre, half = 0.5 * (lo + hi), max(0.5 * (hi - lo), 1e-9)
-    grid_d = np.unique(d)
-    loc = source.loc_on(grid_d, np.unique(ks))[:, :-1]  # (K, depth)
-    base = loc[np.searchsorted(np.unique(ks), ks), np.searchsorted(grid_d, d)]
+    grid_d, grid_k = np.unique(d), np.unique(ks)
+    follow = _curve_follow(source, log_f_ref, source_log_f_ref, grid_d, grid_k)
+    loc = source.loc_on(grid_d, grid_k)[:, :-1] + follow  # (K, depth)
+    base = loc[np.searchsorted(grid_k, ks), np.searchsorted(grid_d, d)]
     sig = np.zeros_like(d) if sigma_of_depth is None else np.asarray(sigma_of_depth(d), float)
     n_lines = int(line.max()) + 1
     # the lines' dF (0 where not anchored) and line error sd
@@ -318,9 +349,13 @@ def transfer_width(source: WidthFit, cal, sigma_of_depth=None, *, log_f_ref=None
     a = res.draws["level"].ravel()
     b = res.draws["slope"].ravel()
     dz = (np.asarray(source.depths_mm, float) - centre) / half
-    mean = np.asarray(source.mean, float) + a.mean() + b.mean() * dz[:, None]
+    follow_c = _curve_follow(source, log_f_ref, source_log_f_ref, source.depths_mm,
+                             source.stiffnesses).T  # (condition, stiffness) as source.mean
+    mean = np.asarray(source.mean, float) + follow_c + a.mean() + b.mean() * dz[:, None]
     meta = dict(source.meta, transfer={
         "level": [float(a.mean()), float(a.std())], "slope": [float(b.mean()), float(b.std())],
+        "follows_curve": bool(log_f_ref is not None and source_log_f_ref is not None),
+        "curve_follow_rms": float(np.sqrt(np.mean(follow_c**2))),
         "rows": int(use.sum()), "lines": n_lines, "anchored_lines": anchored,
         "sampler": "nuts", **res.info})
     shift = np.var(a[:, None] + b[:, None] * dz[None, :], axis=0)

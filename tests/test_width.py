@@ -486,6 +486,61 @@ def test_transfer_width_anchored_on_the_moved_curve_follows_its_error_by_gamma()
         transfer_width(src, cal, log_f_ref=lambda dd, kk: np.zeros(3), seed=0)
 
 
+def test_transfer_width_follows_the_moved_curve_by_gamma_at_every_level():
+    """A tissue whose log F curve moves from the source's by a stiffness-dependent
+    Dmu(K, d), and whose mean log W moves by gamma Dmu + 0.03; the moved curve errs by a
+    stiffness-dependent e(K) as well. Following the moved curve, the moved mean log W errs
+    by gamma e(K) at every level, the error the belief's site factor takes (so the error
+    beyond it is the posterior's: within 3 sd of the level); with a and b alone it errs by
+    gamma times e's mean over the sweeps' levels, and by gamma (Dmu - its mean) of the
+    tissue's own change beside it, far outside that sd at the extreme levels."""
+    from fitting.width import transfer_width
+    from models.calibration import validate
+
+    rng = np.random.default_rng(8)
+    src = _fit()
+    ks, dd = np.asarray(src.stiffnesses), np.asarray(DEPTHS)
+    g = float(src.gamma[0])  # one share for every condition
+    kz = (ks - ks.mean()) / np.ptp(ks) * 2  # -1 ... 1 over the levels
+    mu_src = np.log(0.5) - 0.1 * dd[None, :] + 0.2 * kz[:, None]  # (K, depth), any
+    d_mu = 0.06 + 0.05 * kz[:, None] + 0.01 * (dd[None, :] - 5.0) / 3.0  # the tissue's move
+    mu_true = mu_src + d_mu
+    e = 0.03 * kz  # the moved curve's error per level
+    m_true = src.mean + (g * d_mu).T + 0.03  # (condition, stiffness)
+    rows = []
+    for line in range(24):
+        c = line % 4
+        zeta, u = 0.08 * rng.standard_normal(), 0.012 * rng.standard_normal()
+        for _ in range(4):
+            j = int(rng.integers(3))
+            f = np.exp(mu_true[j, c] + zeta + 0.02 * rng.standard_normal())
+            w = np.exp(m_true[c, j] + g * zeta + u + src.within_sd[j] * rng.standard_normal())
+            rows.append((float(ks[j]), DEPTHS[c], f, w, line))
+    k, d, f, w, site = (np.asarray(v) for v in zip(*rows, strict=True))
+    cal = validate(["longitudinal"] * len(rows), k, d, f, min_trials=1, site=site, width_mm=w)
+
+    def table(t):  # a (stiffness, depth) table as the callables return it
+        return lambda qd, qk: t[np.ix_(np.searchsorted(ks, qk), np.searchsorted(dd, qd))]
+
+    def omega(qd, qk):
+        return np.full((len(qk), len(qd)), 0.02)
+
+    kw = dict(log_f_ref=table(mu_true + e[:, None]), f_within_sd=omega, seed=0)
+    sig = lambda q: np.full(np.shape(q), 0.08)  # noqa: E731
+    moved = transfer_width(src, cal, sig, source_log_f_ref=table(mu_src), **kw)
+    info = moved.meta["transfer"]
+    assert info["follows_curve"] and info["curve_follow_rms"] > 0.01
+    beyond = moved.mean - m_true - g * e[None, :]  # (condition, stiffness)
+    assert np.max(np.abs(beyond)) < 3 * info["level"][1] + 3 * info["slope"][1]
+    alone = transfer_width(src, cal, sig, **kw)
+    assert not alone.meta["transfer"]["follows_curve"]
+    beyond0 = alone.mean - m_true - g * e[None, :]
+    # the levels' spread of gamma (Dmu + e), 2 x 0.08 g from the softest to the stiffest
+    assert np.all(np.abs(beyond0[:, [0, -1]]) > 5 * alone.meta["transfer"]["level"][1])
+    with pytest.raises(ValueError, match="log_f_ref, source_log_f_ref"):
+        transfer_width(src, cal, sig, source_log_f_ref=lambda qd, qk: np.zeros(2), **kw)
+
+
 def test_calibration_rows_carry_their_width_through_select_concat_and_few_shot():
     import jax
 

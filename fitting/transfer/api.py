@@ -147,7 +147,8 @@ def _width_of(source: FittedModel, cal: Calibration, site: SiteFit | None, seed:
               moved: FittedModel):
     """The source's peak-width term moved by the new sweeps' widths
     (:func:`fitting.width.transfer_width`), anchored on the moved model's curve at site
-    node 0 (``log_f_reference`` of ``moved`` with ``site``), where the source has one, the
+    node 0 (``log_f_reference`` of ``moved`` with ``site``) and following its move from the
+    source's curve (with the source's own site effect), where the source has one, the
     transfer carries its site effect and the sweeps have widths; else None."""
     from ..width import log_f_reference, transfer_width
 
@@ -164,7 +165,15 @@ def _width_of(source: FittedModel, cal: Calibration, site: SiteFit | None, seed:
     def omega(d, k):
         return site.omega_on(d, k)[:, :-1]
 
-    return transfer_width(src, cal, sigma, log_f_ref=ref, f_within_sd=omega, seed=seed)
+    # the curve the source's term was anchored on: the source's, with its own site effect
+    src_site = site_fit_of(source, "source")
+
+    def src_ref(d, k):
+        return log_f_reference(source, src_site, d, k)
+
+    return transfer_width(src, cal, sigma, log_f_ref=ref,
+                          source_log_f_ref=None if src_site is None else src_ref,
+                          f_within_sd=omega, seed=seed)
 
 
 def _site_of(source: FittedModel, site) -> SiteFit | None:
