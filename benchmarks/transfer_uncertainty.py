@@ -31,6 +31,13 @@ twice: with the site effect it carries from the source
 what a lab with a sites campaign of the new tissue could carry), so the table shows how
 much of the stated uncertainty is the source's site variance.
 
+The transfer moves the source's width term with its moved curve by gamma
+(``transfer_width``'s follow term) and fits a level and a depth slope on top; whether the
+tissue's own change of the mean log W follows its change of log F so is measured on the
+truth itself: the refit's mean log W and curve at node 0 minus the source's, Dm and Dmu per
+(stiffness, condition), and the RMS of what a level and a depth slope leave of Dm (what the
+transfer without the follow term cannot state) and of Dm - gamma Dmu (what it leaves with it).
+
 Both transfers of every draw then palpate in closed loop as ``palpate --model`` runs them
 (``lab_models``' ``+site+width+x`` variant: trace level, fresh sites, depths uniform in
 [2, 8] mm, eig rule or ``--rule``), ``EPISODES_PER_DRAW`` nodule episodes per draw: the
@@ -112,6 +119,28 @@ def _errors(model, truth, depths, ks) -> dict:
             "gamma": float(np.mean(width.gamma))}
 
 
+def tissue_move(source, truth: dict, depths, ks) -> dict:
+    """What a level and a depth slope leave of the tissue's change of the mean log W, Dm
+    (truth minus source per (stiffness, condition)), and of Dm - gamma Dmu (Dmu: the change
+    of the curve at site node 0): RMS over the table and per stiffness level."""
+    from fitting.width import log_f_reference
+    from models.site import site_fit_of
+    from models.width import width_fit_of
+
+    width = width_fit_of(source)
+    d_m = truth["log_w"] - width.loc_on(depths, ks)[:, :-1]
+    d_mu = truth["mu"] - log_f_reference(source, site_fit_of(source), depths, ks)
+    dz = (depths - 0.5 * (depths[0] + depths[-1])) / (0.5 * (depths[-1] - depths[0]))
+    a = np.stack([np.ones(d_m.size), np.broadcast_to(dz, d_m.shape).ravel()], axis=1)
+    out = {}
+    for name, x in (("alone", d_m), ("follow", d_m - width.gamma_on(depths)[None, :] * d_mu)):
+        coef, *_ = np.linalg.lstsq(a, x.ravel(), rcond=None)
+        r = (x.ravel() - a @ coef).reshape(x.shape)
+        out[name] = {"rms": float(np.sqrt(np.mean(r**2))),
+                     "rms_by_level": np.sqrt(np.mean(r**2, axis=1)).tolist()}
+    return out
+
+
 def run(draws: int, log, tissue: dict, zero_name: str = "nodule", rule: str = "eig") -> dict:
     import jax
 
@@ -141,6 +170,7 @@ def run(draws: int, log, tissue: dict, zero_name: str = "nodule", rule: str = "e
              "mu": log_f_reference(refit, own_site, depths, ks)}
     log(f"refit on the sites campaign ({time.perf_counter() - t0:.0f} s)")
     source = load_default(zero_name)
+    move = tissue_move(source, truth, depths, ks)
     own = dataclasses.replace(own_site, curve_var=None)
     setup = loop_setup(size, zero_name, tissue)
     cells = episode_cells(EPISODES_PER_DRAW, setup["grid"])
@@ -171,7 +201,7 @@ def run(draws: int, log, tissue: dict, zero_name: str = "nodule", rule: str = "e
                               for f in outs[0]._fields])
         pooled[name] = score(out, setup["grid"], xy=np.concatenate([xy for _, xy in runs]))
     return {"depths_mm": depths.tolist(), "stiffnesses": ks.tolist(),
-            "tissue_sigma": rows[0]["own"]["sigma"],
+            "tissue_sigma": rows[0]["own"]["sigma"], "tissue_move": move,
             "draws": rows, "closed_loop": pooled}
 
 
@@ -259,6 +289,19 @@ def write(res: dict, meta: dict, out: Path) -> None:
         j = summ[f"{name}_joint"]
         lines.append(f"| {label[name]} | {j['correlation']:.2f} | {j['slope']:.2f} | "
                      f"{j['gamma']:.2f} |")
+    mv = res.get("tissue_move")
+    if mv is not None:
+        lines += ["", "The tissue's own change of the mean log W from the source's (Dm, per "
+                  "stiffness and condition, the refit's minus the shipped model's) against its "
+                  "change of the curve at site node 0 (Dmu): the RMS of what a level and a "
+                  "depth slope leave (what the transfer fits), RMS per stiffness level "
+                  + " / ".join(f"{k:g}" for k in res["stiffnesses"]) + " Nm/rad:", "",
+                  "| the width's change | RMS left | RMS left per stiffness level |",
+                  "|---|---|---|"]
+        for key, text in (("alone", "Dm (a level and a slope alone)"),
+                          ("follow", "Dm - gamma Dmu (following the curve, the transfer's)")):
+            lines.append(f"| {text} | {mv[key]['rms']:.4f} | "
+                         + " / ".join(f"{v:.4f}" for v in mv[key]["rms_by_level"]) + " |")
     lines += ["", f"Closed loop, as `palpate --model` runs each transfer ({EPISODES_PER_DRAW} "
               f"nodule episodes per draw at fresh sites, depths uniform in [2, 8] mm, "
               f"{meta.get('rule', 'eig').replace('_', '-')} rule, "
