@@ -249,12 +249,17 @@ def test_cli_plan_then_calibrate_on_the_simulated_rig(shipped, tmp_path, capsys)
     assert "active few-shot plan" in out and "jaxpalp calibrate --plan" in out
     plan = load_plan(tmp_path / "plan.json")
     assert plan.design == "active:6" and len(plan) == 6
+    # the covariate model's zero (the paper's): calibrate runs the plan with it
+    assert plan.longitudinal_zero == "start"
     log, camp = tmp_path / "log", tmp_path / "new.nc"
     common = ["calibrate", "--plan", str(tmp_path / "plan.json"), "--phantom",
               str(tmp_path / "map.json")]
     assert main([*common, "--rig", "sim", "--sim-model", "table", "--log", str(log),
                  "--out", str(camp), "--no-progress"]) == 0
     capsys.readouterr()
+    from jaxpalp.cli.fit import campaign_zero
+
+    assert campaign_zero(camp) == "start"
     assert main([*common, "--protocol", "paper", "--dry-run"]) == 2
     assert "--plan: the saved plan fixes" in capsys.readouterr().err
     assert main(["calibrate", "--log", str(log), "--resume", "--no-progress"]) == 0

@@ -286,12 +286,35 @@ def test_cli_dry_run_run_collect_and_bad_input(tmp_path, capsys):
                  str(tmp_path / "p.json")]) == 0
     out = capsys.readouterr().out
     assert "4 sweeps (2 lateral, 2 longitudinal)" in out and "estimated rig time" in out
-    assert json.loads((tmp_path / "p.json").read_text())["schema"] == "jaxpalp.calibration_plan"
+    # the zero over the nodule by default, said and saved with the plan
+    assert "longitudinal zero: over the target" in out
+    saved = json.loads((tmp_path / "p.json").read_text())
+    assert saved["schema"] == "jaxpalp.calibration_plan"
+    assert saved["longitudinal_zero"] == "nodule"
     log, out_nc = tmp_path / "log", tmp_path / "c.nc"
     assert main(["calibrate", *common, "--log", str(log), "--out", str(out_nc),
                  "--no-progress"]) == 0
     ds = load_campaign(out_nc)
     assert int(ds.valid.sum()) == 4 and ds.attrs["design"] == "few-shot:4"
+    assert ds.attrs["longitudinal_zero"] == "nodule"
+    # the saved plan runs with its zero; the paper's is one flag away, the plan's another
+    # refused; the zero is not the plan's fingerprint (a log of the same sweeps resumes)
+    from jaxpalp.lab.calibration_plan import load_plan
+
+    plan = load_plan(tmp_path / "p.json")
+    assert plan.longitudinal_zero == "nodule"
+    assert plan.fingerprint() == plan.with_zero(None).fingerprint()
+    assert main(["calibrate", "--plan", str(tmp_path / "p.json"), "--sim-model", "table",
+                 "--longitudinal-zero", "start", "--log", str(tmp_path / "l2")]) == 2
+    assert "the plan finds its zero at 'nodule'" in capsys.readouterr().err
+    assert not (tmp_path / "l2").exists()
+    assert main(["calibrate", *common, "--longitudinal-zero", "start", "--dry-run",
+                 "--save-plan", str(tmp_path / "p0.json")]) == 0
+    assert load_plan(tmp_path / "p0.json").longitudinal_zero == "start"
+    bad_zero = dict(saved, longitudinal_zero="middle")
+    (tmp_path / "pz.json").write_text(json.dumps(bad_zero))
+    with pytest.raises(ValueError, match=r"pz\.json\.longitudinal_zero: expected one of"):
+        load_plan(tmp_path / "pz.json")
     assert all(set(quality_names(q)) <= {"no_peak", "clipped"} for q in ds.quality.values.ravel())
     # resume of a completed log with the stored options; --collect rewrites the campaign
     assert main(["calibrate", "--log", str(log), "--resume", "--no-progress"]) == 0

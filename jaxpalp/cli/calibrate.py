@@ -269,6 +269,7 @@ def run(args) -> int:
     # a saved plan on --resume: the log's, unless --plan names a file (then the run checks
     # that file against the log's fingerprint)
     plan = _plan(args, phantom, header if args.plan is not None and not plan_given else None)
+    plan = plan.with_zero(_zero(args, plan))
     if args.dry_run:
         return _dry_run(args, plan, overhead)
     from hw.calibrate import check_plan_safety, run_calibration
@@ -292,7 +293,7 @@ def run(args) -> int:
         res = run_calibration(rig, plan, args.log, phantom=phantom, safety=limits,
                               resume=args.resume, progress=None if args.progress else False,
                               overhead_s=overhead, options=options,
-                              longitudinal_zero=_zero(args, plan))
+                              longitudinal_zero=plan.longitudinal_zero)
     except RigError as e:
         print(f"jaxpalp calibrate: rig error: {e} (log kept in {args.log}; continue with "
               "--resume)", file=sys.stderr)
@@ -331,9 +332,12 @@ def run(args) -> int:
 
 
 def _zero(args, plan) -> str:
-    """``--longitudinal-zero`` for ``plan`` (refused for the offset protocol, whose lines
-    are not centred on their nodule and whose model is calibrated with the zero at the
-    start)."""
+    """Where the campaign's longitudinal sweeps find their zero: a resumed campaign's
+    logged one; else ``--longitudinal-zero``; else the plan's own (a plan made for a model,
+    ``jaxpalp transfer --plan``, says the model's); else over the nodule, the line's
+    middle (the most accurate protocol measured: docs/results.md), except for the offset
+    protocol, whose lines are not centred on their nodule and whose model is calibrated
+    with the zero at the start (``--longitudinal-zero nodule`` refused there)."""
     zero = getattr(args, "longitudinal_zero", None)
     if args.resume:
         from hw.calibrate import logged_zero
@@ -344,8 +348,13 @@ def _zero(args, plan) -> str:
             raise ValueError(f"--longitudinal-zero: the log's campaign finds its zero at "
                              f"{logged!r}, got {zero!r} (a resumed campaign keeps its own)")
         return logged
-    zero = zero or "start"
-    if zero != "start" and str(plan.design).startswith("offsets"):
+    offsets = str(plan.design).startswith("offsets")
+    own = plan.longitudinal_zero
+    if own is not None and zero is not None and zero != own:
+        raise ValueError(f"--longitudinal-zero: the plan finds its zero at {own!r} (a plan "
+                         f"made for a model of that zero), got {zero!r}; drop it")
+    zero = zero or own or ("start" if offsets else "nodule")
+    if zero != "start" and offsets:
         raise ValueError("--longitudinal-zero: the offset protocol finds its zero at the "
                          "sweep's start (its lines are not centred on the nodule); drop it")
     return zero
@@ -400,10 +409,12 @@ def add_arguments(p) -> None:
     p.add_argument("--collect", action="store_true",
                    help="write the campaign of --log as it stands (partial or not) to --out")
     p.add_argument("--longitudinal-zero", choices=("start", "nodule"), default=None,
-                   help="where each longitudinal sweep finds its zero indentation: at its "
-                        "start (the paper's; default) or over its target, the line's middle "
-                        "(the protocol palpate then uses with the fitted model: fit records "
-                        "it); a resumed campaign keeps the logged one")
+                   help="where each longitudinal sweep finds its zero indentation: over "
+                        "its target, the line's middle (default: the most accurate "
+                        "protocol measured; palpate then uses it with the fitted model, "
+                        "which fit records), or at its start (the paper's; the offset "
+                        "protocol's always); a saved plan's own zero is its default, and a "
+                        "resumed campaign keeps the logged one")
     add_foxglove_arguments(p, "the campaign")
     p.add_argument("--no-progress", dest="progress", action="store_false",
                    help="no progress bar (default: one on a terminal)")

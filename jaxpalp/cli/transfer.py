@@ -165,7 +165,10 @@ def _active_plan(args) -> int:
     from jaxpalp.lab.phantom_map import load_map
     from models.fitted import read_netcdf
 
-    cm = covariate_model_of(read_netcdf(args.source), args.source)
+    from .tables import model_zero
+
+    source = read_netcdf(args.source)
+    cm = covariate_model_of(source, args.source)
     phantom = load_map(args.phantom)
     if args.stiffness is None:
         ks = PAPER_STIFFNESSES
@@ -186,6 +189,9 @@ def _active_plan(args) -> int:
                               ("lateral", args.lateral_indentation_mm),
                               ("longitudinal", args.longitudinal_indentation_mm))
                               if v is not None})
+    # the sweeps' zero is the model's: calibrate runs the plan with it, and the transfer
+    # of its campaign refuses another
+    cal = cal.with_zero(model_zero(args.source, source))
     cal.save(args.plan_out)
     print(f"active few-shot plan for {args.phantom} from {args.source}: {args.plan} sweeps "
           f"({plan.n_nodes} latent-effect nodes per direction, tau floor "

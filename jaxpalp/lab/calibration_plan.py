@@ -19,6 +19,7 @@ import hashlib
 import json
 from typing import NamedTuple
 
+from ..grid import ZERO_POINTS
 from ..io import check_schema
 from ..jsonio import read_json
 
@@ -79,6 +80,11 @@ class CalibrationPlan(NamedTuple):
         n_trials: length of the campaign's trial axis.
         phantom: the map's name.
         sweeps: the sweeps, in order (``sweeps[i].sequence == i``).
+        longitudinal_zero: where the plan's longitudinal sweeps find their zero
+            (``jaxpalp.grid.ZERO_POINTS``), where it is the plan's to say: a plan made for
+            a model (``jaxpalp transfer --plan``: the model's zero) or saved by ``calibrate
+            --dry-run --save-plan`` (the zero it would run); None: the runner's choice.
+            Not part of :meth:`fingerprint` (a run log records the zero it ran).
     """
 
     design: str
@@ -90,9 +96,19 @@ class CalibrationPlan(NamedTuple):
     n_trials: int
     phantom: str
     sweeps: tuple[PlannedSweep, ...]
+    longitudinal_zero: str | None = None
 
     def __len__(self) -> int:
         return len(self.sweeps)
+
+    def with_zero(self, longitudinal_zero: str | None) -> CalibrationPlan:
+        """The same plan with ``longitudinal_zero`` (``_replace`` counts the fields with
+        ``len``, which is the sweeps' here)."""
+        if longitudinal_zero is not None and longitudinal_zero not in ZERO_POINTS:
+            raise ValueError(f"longitudinal_zero: expected one of {tuple(ZERO_POINTS)} or "
+                             f"None, got {longitudinal_zero!r}")
+        return CalibrationPlan(*(getattr(self, f) for f in self._fields[:-1]),
+                               longitudinal_zero)
 
     def to_dict(self) -> dict:
         """The plan's JSON document (schema header first)."""
@@ -102,11 +118,16 @@ class CalibrationPlan(NamedTuple):
                 "stiffnesses": list(self.stiffnesses), "conditions": list(self.conditions),
                 "directions": list(self.directions), "n_trials": self.n_trials,
                 "phantom": self.phantom,
+                **({} if self.longitudinal_zero is None
+                   else {"longitudinal_zero": self.longitudinal_zero}),
                 "sweeps": [{**s._asdict(), "start_mm": list(s.start_mm)} for s in self.sweeps]}
 
     def fingerprint(self) -> str:
-        """SHA-256 of the plan's canonical JSON: equal exactly for the same sweeps."""
-        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        """SHA-256 of the plan's canonical JSON without its zero: equal exactly for the
+        same sweeps."""
+        doc = self.to_dict()
+        doc.pop("longitudinal_zero", None)
+        text = json.dumps(doc, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
 
     def save(self, path) -> None:
@@ -143,6 +164,10 @@ class CalibrationPlan(NamedTuple):
             f"  estimated rig time: {format_duration(t)} ({overhead_s:g} s overhead per "
             "sweep assumed)",
         ]
+        if self.longitudinal_zero is not None:
+            lines.insert(-1, "  longitudinal zero: "
+                         + ("at the sweep's start" if self.longitudinal_zero == "start"
+                            else "over the target (the line's middle)"))
         return "\n".join(lines)
 
 
@@ -185,6 +210,7 @@ def plan_from_dict(doc: dict, where: str = "plan") -> CalibrationPlan:
                 tuple(str(v) for v in doc["directions"]), int(doc["n_trials"]),
                 str(doc["phantom"]))
         raw = list(doc["sweeps"])
+        zero = doc.get("longitudinal_zero")
     except KeyError as e:
         raise ValueError(f"{where}: missing field {e}") from None
     except (TypeError, ValueError) as e:
@@ -213,7 +239,10 @@ def plan_from_dict(doc: dict, where: str = "plan") -> CalibrationPlan:
         sweeps.append(s)
     if not sweeps:
         raise ValueError(f"{where}.sweeps: expected at least one sweep")
-    return CalibrationPlan(*head, tuple(sweeps))
+    if zero is not None and zero not in ZERO_POINTS:
+        raise ValueError(f"{where}.longitudinal_zero: expected one of {tuple(ZERO_POINTS)}, "
+                         f"got {zero!r}")
+    return CalibrationPlan(*head, tuple(sweeps), zero)
 
 
 def load_plan(path) -> CalibrationPlan:
