@@ -274,7 +274,7 @@ def transfer_width(source: WidthFit, cal, sigma_of_depth=None, *, log_f_ref=None
     site factor expects it (``models.width.WidthFit.width_effect``): with a and b alone the
     width follows the curve's error only in its mean over the levels the sweeps took, and
     the error's part that changes with stiffness is left in the width, unstated
-    (docs/transfer.md, "Site effect and peak width"). The tissue's own change of log W
+    (docs/transfer.md, "The site in the transfer"). The tissue's own change of log W
     follows its change of log F by about gamma too (measured on the simulator's tissues,
     docs/results.md). The sweeps of one line (``Calibration.site_groups``) share one line
     error, integrated by NUTS with a and b:
