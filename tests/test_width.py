@@ -441,6 +441,27 @@ def test_transfer_width_recovers_a_tissue_shift_and_keeps_its_uncertainty_per_de
                                         min_trials=1, width_mm=[14.0] * 3)) is None
 
 
+def _lined_calibration(rng, src, log_f, log_w, gamma):
+    """24 lines (6 per condition of DEPTHS) of 4 longitudinal sweeps at random levels of
+    ``src``: log F = log_f[k, c] + zeta + 0.02 e and log W = log_w[c, k] + gamma zeta + u +
+    omega_k e', the line's site factor zeta ~ N(0, 0.08^2) and width residual
+    u ~ N(0, 0.012^2) shared by its sweeps."""
+    from models.calibration import validate
+
+    rows = []
+    for line in range(24):
+        c = line % 4
+        zeta, u = 0.08 * rng.standard_normal(), 0.012 * rng.standard_normal()
+        for _ in range(4):
+            j = int(rng.integers(3))
+            f = np.exp(log_f[j, c] + zeta + 0.02 * rng.standard_normal())
+            w = np.exp(log_w[c, j] + gamma * zeta + u + src.within_sd[j] * rng.standard_normal())
+            rows.append((float(src.stiffnesses[j]), DEPTHS[c], f, w, line))
+    k, d, f, w, site = (np.asarray(v) for v in zip(*rows, strict=True))
+    return validate(["longitudinal"] * len(rows), k, d, f, min_trials=1, site=site,
+                    width_mm=w)
+
+
 def test_transfer_width_anchored_on_the_moved_curve_follows_its_error_by_gamma():
     """Lines with site factors zeta of sd 0.08 on a tissue whose mean log W is the source's
     + 0.05, and a moved curve off the truth by e = +0.04 in log F: anchored, each line's dF
@@ -448,24 +469,12 @@ def test_transfer_width_anchored_on_the_moved_curve_follows_its_error_by_gamma()
     the moved curve's node 0) with a posterior sd near tau / sqrt(lines); without the
     anchor the level is 0.05 with the site factor's width share in its noise."""
     from fitting.width import transfer_width
-    from models.calibration import validate
 
     rng = np.random.default_rng(5)
     src = _fit()
     e, g = 0.04, float(src.gamma[0])
     mu_true = np.log(0.5) - 0.1 * np.asarray(DEPTHS)  # the tissue's log F curve (any)
-    rows = []
-    for line in range(24):
-        c = line % 4
-        zeta, u = 0.08 * rng.standard_normal(), 0.012 * rng.standard_normal()
-        for _ in range(4):
-            j = int(rng.integers(3))
-            f = np.exp(mu_true[c] + zeta + 0.02 * rng.standard_normal())
-            w = np.exp(src.mean[c, j] + 0.05 + g * zeta + u
-                       + src.within_sd[j] * rng.standard_normal())
-            rows.append((float(src.stiffnesses[j]), DEPTHS[c], f, w, line))
-    k, d, f, w, site = (np.asarray(v) for v in zip(*rows, strict=True))
-    cal = validate(["longitudinal"] * len(rows), k, d, f, min_trials=1, site=site, width_mm=w)
+    cal = _lined_calibration(rng, src, np.broadcast_to(mu_true, (3, 4)), src.mean + 0.05, g)
 
     def ref(dd, kk):  # the moved curve at node 0, a (stiffness, depth) table
         return np.broadcast_to(mu_true[np.searchsorted(DEPTHS, dd)] + e, (len(kk), len(dd)))
@@ -495,7 +504,6 @@ def test_transfer_width_follows_the_moved_curve_by_gamma_at_every_level():
     gamma times e's mean over the sweeps' levels, and by gamma (Dmu - its mean) of the
     tissue's own change beside it, far outside that sd at the extreme levels."""
     from fitting.width import transfer_width
-    from models.calibration import validate
 
     rng = np.random.default_rng(8)
     src = _fit()
@@ -507,17 +515,7 @@ def test_transfer_width_follows_the_moved_curve_by_gamma_at_every_level():
     mu_true = mu_src + d_mu
     e = 0.03 * kz  # the moved curve's error per level
     m_true = src.mean + (g * d_mu).T + 0.03  # (condition, stiffness)
-    rows = []
-    for line in range(24):
-        c = line % 4
-        zeta, u = 0.08 * rng.standard_normal(), 0.012 * rng.standard_normal()
-        for _ in range(4):
-            j = int(rng.integers(3))
-            f = np.exp(mu_true[j, c] + zeta + 0.02 * rng.standard_normal())
-            w = np.exp(m_true[c, j] + g * zeta + u + src.within_sd[j] * rng.standard_normal())
-            rows.append((float(ks[j]), DEPTHS[c], f, w, line))
-    k, d, f, w, site = (np.asarray(v) for v in zip(*rows, strict=True))
-    cal = validate(["longitudinal"] * len(rows), k, d, f, min_trials=1, site=site, width_mm=w)
+    cal = _lined_calibration(rng, src, mu_true, m_true, g)
 
     def table(t):  # a (stiffness, depth) table as the callables return it
         return lambda qd, qk: t[np.ix_(np.searchsorted(ks, qk), np.searchsorted(dd, qd))]
