@@ -296,6 +296,7 @@ def test_width_fit_bad_inputs_are_named():
 def test_fit_width_recovers_known_parameters():
     """Data drawn from the model (16 lines per condition, 3 stiffnesses, 4 repeats) with a
     share of the site factor and a line sd that change with depth."""
+    from fitting.config import NUTSConfig
     from fitting.width import fit_width
 
     rng = np.random.default_rng(11)
@@ -316,7 +317,9 @@ def test_fit_width_recovers_known_parameters():
                 if c < 4:
                     w[s, k, c] = np.exp(true.mean[c, k] + g_true[c] * sig_f * zf + u
                                         + true.within_sd[k] * rng.standard_normal(n_r))
-    fit = fit_width(w, f, depths, true.stiffnesses, seed=0)
+    # half the default sampler's draws: the recovery bounds are in posterior sds
+    fit = fit_width(w, f, depths, true.stiffnesses, seed=0,
+                    nuts=NUTSConfig(num_warmup=250, num_samples=250, num_chains=1))
     sd = np.asarray(fit.meta["gamma_posterior_sd"])
     assert np.all(np.abs(fit.gamma - g_true) < 3 * sd), (fit.gamma, sd)
     assert fit.gamma[0] - fit.gamma[3] > 2 * np.hypot(sd[0], sd[3])  # the fall is seen
