@@ -239,10 +239,10 @@ def plan_from_dict(doc: dict, where: str = "plan") -> CalibrationPlan:
         sweeps.append(s)
     if not sweeps:
         raise ValueError(f"{where}.sweeps: expected at least one sweep")
-    if zero is not None and zero not in ZERO_POINTS:
-        raise ValueError(f"{where}.longitudinal_zero: expected one of {tuple(ZERO_POINTS)}, "
-                         f"got {zero!r}")
-    return CalibrationPlan(*head, tuple(sweeps), zero)
+    try:
+        return CalibrationPlan(*head, tuple(sweeps)).with_zero(zero)
+    except ValueError as e:  # the zero's check, named at its place in the document
+        raise ValueError(f"{where}.{e}") from None
 
 
 def load_plan(path) -> CalibrationPlan:
