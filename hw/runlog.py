@@ -70,7 +70,7 @@ import numpy as np
 
 from jaxpalp.io import check_schema
 from jaxpalp.jsonio import loads, read_json
-from jaxpalp.recording import SweepRecording, from_xarray, to_xarray
+from jaxpalp.recording import SweepRecording, from_xarray, netcdf_bytes
 
 LOG_SCHEMA = "jaxpalp.run_log"
 LOG_SCHEMA_VERSION = 1
@@ -330,8 +330,7 @@ class RunLog:
                        suffix: str = "") -> dict:
         """Write a raw recording durably; returns {"file", "sha256"} for its record."""
         rel = f"{SWEEPS_DIR}/sweep_{int(sequence):04d}{suffix}.nc"
-        data = to_xarray(recording).to_netcdf(None, engine="h5netcdf")
-        data = bytes(data) if not isinstance(data, bytes) else data
+        data = netcdf_bytes(recording)
         _write_durable(self.path / rel, data)
         return {"file": rel, "sha256": hashlib.sha256(data).hexdigest()}
 

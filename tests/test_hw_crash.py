@@ -1,9 +1,9 @@
 """Kill ``jaxpalp palpate`` (a subprocess) mid-session, ``--resume`` it, and get the
 uninterrupted result.
 
-The two subprocesses share a persistent JAX compilation cache (a fresh one per test): the
-killed one compiles the signal pipeline and the controller step, the resumed one loads
-them; the uninterrupted reference session runs in a thread of this process meanwhile.
+The two subprocesses share a persistent JAX compilation cache (the test run's, from
+tests/conftest.py, or a fresh one for this test): what the killed one compiles, the resumed
+one loads; the uninterrupted reference session runs in a thread of this process meanwhile.
 """
 
 from __future__ import annotations
@@ -42,7 +42,8 @@ def _sweeps_on_disk(log: Path) -> int:
 
 def _palpate(cache: Path, *args: str) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "jaxpalp.cli", "palpate", *args]
-    env = dict(os.environ, PYTHONPATH=str(HERE.parent), JAX_COMPILATION_CACHE_DIR=str(cache),
+    env = dict(os.environ, PYTHONPATH=str(HERE.parent),
+               JAX_COMPILATION_CACHE_DIR=os.environ.get("JAX_COMPILATION_CACHE_DIR", str(cache)),
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
                JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")
     return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)

@@ -89,6 +89,12 @@ def test_netcdf_round_trip_is_lossless(tmp_path, tactile):
         assert ds.attrs["schema"] == R.RECORDING_SCHEMA
         assert int(ds.attrs["schema_version"]) == R.RECORDING_SCHEMA_VERSION
         assert ds["force_n"].attrs["units"] == "N"
+        # the file h5netcdf's own API writes is the one xarray's writer would: same dims,
+        # variables, values (NaN kept), attributes
+        xr.testing.assert_identical(ds.load(), R.to_xarray(rec))
+    ref = tmp_path / "xarray.nc"
+    R.to_xarray(rec).to_netcdf(ref, engine="h5netcdf")
+    assert load_netcdf(ref) == rec  # and a file xarray wrote reads back the same
 
 
 def test_npz_and_csv_round_trips(tmp_path):

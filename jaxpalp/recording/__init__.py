@@ -37,7 +37,7 @@ from .constants import (
     TACTILE_RATE_HZ,
 )
 from .csv_dir import load_csv_dir, save_csv_dir
-from .netcdf import from_xarray, load_netcdf, save_netcdf, to_xarray
+from .netcdf import from_xarray, load_netcdf, netcdf_bytes, save_netcdf, to_xarray
 from .npz import load_npz, save_npz
 from .sweep_recording import SweepRecording, stack_recordings
 
@@ -60,6 +60,7 @@ __all__ = [
     "load_csv_dir",
     "load_netcdf",
     "load_npz",
+    "netcdf_bytes",
     "save_csv_dir",
     "save_netcdf",
     "save_npz",

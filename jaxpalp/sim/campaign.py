@@ -240,7 +240,8 @@ def campaign(
         features_fn: maps a stacked ``SweepRecording`` (leading batch axis) to the
             DATA_VARS arrays; default ``signal_features`` (the signal pipeline).
         keep_raw: keep this many first trials of every cell as ``SweepRecording``s.
-        batch_size: sweeps per vmapped simulator call.
+        batch_size: sweeps per vmapped simulator call (at most a direction's cells: a
+            smaller campaign is not padded to it).
         progress: show a tqdm bar; default when stderr is a terminal.
         tissue: the tissue id stored in the Dataset and the recordings.
         site_range_mm: each (condition, trial) sits at its own site along y, drawn
@@ -260,6 +261,7 @@ def campaign(
     """
     conds = tuple(conditions)
     k_levels = _check_arguments(stiffnesses, conds, n_trials, directions, batch_size)
+    batch_size = min(int(batch_size), len(k_levels) * len(conds) * n_trials)
     if share is not None and not (len(share) == 2 and 0 <= int(share[0]) < int(share[1])):
         raise ValueError(f"campaign.share: expected (index, count) with 0 <= index < count, "
                          f"got {share!r}")
