@@ -120,8 +120,13 @@ def live(tmp_path_factory):
     res = run_session(SimRig(4.0, (20.0, 15.0), seed=0, model="table"), ctrl, log,
                       process=scipy_features, progress=False, seed=0,
                       plan=ExplorationPlan(lateral_length_mm=30.0, longitudinal_length_mm=12.0))
-    server.stop()
+    # the follower publishes what the session appended: its last records reach the client
+    # before the server is stopped (a stop's own last publish has only STOP_GRACE_S to go)
+    deadline = time.time() + 60
+    while not client.topic("/jaxpalp/result") and time.time() < deadline:
+        time.sleep(0.05)
     client.wait_quiet(0.5)
+    server.stop()
     client.close()
     assert res.status == "completed"
     assert server.errors == []

@@ -55,6 +55,7 @@ import json
 import math
 import os
 import threading
+import time
 from importlib import resources
 from pathlib import Path
 
@@ -66,6 +67,11 @@ from .messages import STAGE, color, entity, pose, segment, time_of
 from .survey import grid_message, survey_scene
 
 DEFAULT_PORT = 8766
+#: Seconds :meth:`FoxgloveServer.stop` waits, after its last publish, before closing the
+#: server while a client is subscribed: the SDK sends from its own per-client queues and
+#: has no flush, so closing at once can drop the last messages (the session's result, its
+#: final scene) before a viewer has them.
+STOP_GRACE_S = 0.5
 #: The Foxglove layout shipped with the package.
 LAYOUT_FILE = "layout.json"
 #: topic -> schema name.
@@ -224,6 +230,7 @@ class FoxgloveServer:
         self._replay = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._subscriptions = 0  # channel subscriptions of the connected clients
         self.errors: list[str] = []
         self.counts: dict[str, int] = {t: 0 for t in TOPICS}
         try:
@@ -236,10 +243,11 @@ class FoxgloveServer:
 
     # -- the server listener (called on the SDK's threads) ------------------------------
     def on_subscribe(self, client, channel) -> None:
+        self._subscriptions += 1
         self._replay.set()
 
     def on_unsubscribe(self, client, channel) -> None:
-        pass
+        self._subscriptions = max(self._subscriptions - 1, 0)
 
     @property
     def port(self) -> int:
@@ -365,12 +373,16 @@ class FoxgloveServer:
         """Follow and publish in this thread until :meth:`stop` (or Ctrl-C)."""
         self._loop()
 
-    def stop(self) -> None:
-        """Publish the last records, stop following and close the server (idempotent)."""
+    def stop(self, grace_s: float = STOP_GRACE_S) -> None:
+        """Publish the last records, stop following and close the server (idempotent),
+        ``grace_s`` after the last publish while a client is subscribed
+        (:data:`STOP_GRACE_S`)."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join()
             self._thread = None
         if self._server is not None:
+            if self._subscriptions > 0 and grace_s > 0:
+                time.sleep(float(grace_s))
             self._server.stop()
             self._server = None
