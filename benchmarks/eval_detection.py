@@ -6,13 +6,14 @@ phantoms of the same material, other surfaces and nodule sites); a full refit
 (``fitting.svi.fit_svi`` on ``fitting.data.from_campaign``) on one palpates the other in
 closed loop as ``fitting.transfer.closed_loop`` does (Algorithm 1 with the model's
 predictive tables, each sweep resampling a held-out trial's prominence), and the folds are
-swapped. Four controllers share every fold's episode key (common random numbers):
+swapped. The controllers share every fold's episode key (common random numbers):
 
 - (a) ``paper``: the paper's rule (lateral sweeps at K_detect, IG stopping rule);
 - (b) ``info``: the lateral stiffness maximising I(F_K; N) (``lateral_rule="info"``);
-- (c) ``ambiguous1`` / ``ambiguous3``: K_detect, up to 1 / 3 sweeps past the IG
-  criterion while P(N) is ambiguous (``ambiguous_sweeps``);
-- (d) ``both1`` / ``both3``: (b) and (c).
+- (c) ``ambiguous1`` / ``ambiguous2`` / ``ambiguous3``: K_detect, up to 1 / 2 / 3 sweeps
+  past the IG criterion while P(N) is ambiguous (``ambiguous_sweeps``);
+- (d) ``both1`` / ``both2`` / ``both3``: (b) and (c); ``both1`` is ``palpate``'s
+  (``jaxpalp.controller.DETECTION_DEFAULTS``).
 
 Reported per phantom and controller: detection rate per depth, false-positive rate,
 median sweeps, depth RMSE over the detected episodes (the longitudinal rule is the
@@ -74,13 +75,15 @@ PHANTOMS = {
                       "lateral indentation 15 mm"),
 }
 #: The controllers compared: name -> (lateral_rule, ambiguous_sweeps); the waiver with one
-#: extra sweep (a second lateral sweep) and with three.
+#: extra sweep (a second lateral sweep), with two and with three.
 CONTROLLERS = {
     "paper": ("fixed", 0),
     "info": ("info", 0),
     "ambiguous1": ("fixed", 1),
+    "ambiguous2": ("fixed", 2),
     "ambiguous3": ("fixed", 3),
     "both1": ("info", 1),
+    "both2": ("info", 2),
     "both3": ("info", 3),
 }
 SIZES = {
@@ -244,8 +247,10 @@ LABELS = {
     "paper": "(a) paper: K_detect, IG stop",
     "info": "(b) lateral K by I(F; N)",
     "ambiguous1": "(c) K_detect, 1 sweep past the IG stop while P(N) ambiguous",
+    "ambiguous2": "(c) K_detect, up to 2 sweeps past the IG stop",
     "ambiguous3": "(c) K_detect, up to 3 sweeps past the IG stop",
-    "both1": "(d) (b) + (c), 1 sweep",
+    "both1": "(d) (b) + (c), 1 sweep (palpate's)",
+    "both2": "(d) (b) + (c), up to 2 sweeps",
     "both3": "(d) (b) + (c), up to 3 sweeps",
 }
 
