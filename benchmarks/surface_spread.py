@@ -13,9 +13,14 @@ table of the project uses). The spread of the shared rows against what their epi
 alone would give (the line under the table: normal errors for the RMSE, binomial for the
 coverage) says how much a one-surface figure is the surface's.
 
+``--fresh-draws N`` runs the fresh row on N independent episode keys (draw 0: the shared
+rows' key; draw i: that key folded with i) and pools them: the coverage of ``palpate``'s
+intervals over N times as many episodes, with its binomial standard error, the figure a
+single 320-episode table only brackets.
+
 Usage: ``python benchmarks/surface_spread.py [--zero nodule|start] [--surfaces 4]
-[--episodes 80]`` (writes benchmarks/results/surface_spread.md and .json, ``_zero_start``
-for that zero).
+[--episodes 80] [--fresh-draws 1]`` (writes benchmarks/results/surface_spread.md and
+.json, ``_zero_start`` for that zero).
 """
 
 from __future__ import annotations
@@ -46,9 +51,11 @@ def main(argv=None) -> int:
     p.add_argument("--zero", choices=("nodule", "start"), default="nodule")
     p.add_argument("--surfaces", type=int, default=4)
     p.add_argument("--episodes", type=int, default=80)
+    p.add_argument("--fresh-draws", type=int, default=1)
     args = p.parse_args(argv)
-    if args.surfaces < 2 or args.episodes < 8:
-        raise SystemExit("--surfaces: expected >= 2; --episodes: expected >= 8")
+    if args.surfaces < 2 or args.episodes < 8 or args.fresh_draws < 1:
+        raise SystemExit("--surfaces: expected >= 2; --episodes: expected >= 8; "
+                         "--fresh-draws: expected >= 1")
     t0 = time.perf_counter()
     size = dict(SIZES["full"], episodes=args.episodes)
     setup = loop_setup(size, args.zero, {})
@@ -66,15 +73,29 @@ def main(argv=None) -> int:
                               fresh_surfaces=False)
         rows[f"shared surface {s}"] = score(out, grid, xy=xy)
         print(f"surface {s}: {rows[f'shared surface {s}']['overall']}", flush=True)
-    # the fresh rows: as many episodes as all the shared rows together
+    # the fresh rows: as many episodes as all the shared rows together, per draw
     many = episode_cells(args.episodes * args.surfaces, grid)
-    out, xy = run_variant(setup, tables, variant, "eig", many, key, size["chunk"])
-    rows["fresh surfaces"] = score(out, grid, xy=xy)
+    draws = []
+    for i in range(args.fresh_draws):
+        out, xy = run_variant(setup, tables, variant, "eig", many,
+                              key if i == 0 else jax.random.fold_in(key, i), size["chunk"])
+        name = "fresh surfaces" + (f", draw {i}" if args.fresh_draws > 1 else "")
+        rows[name] = score(out, grid, xy=xy)
+        print(f"{name}: {rows[name]['overall']}", flush=True)
+        draws.append((out, xy))
+    if args.fresh_draws > 1:
+        out = jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a]),
+                           *[o for o, _ in draws])
+        xy = np.concatenate([x for _, x in draws])
+        rows["fresh surfaces, pooled"] = score(out, grid, xy=xy)
     meta = {"date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
             "machine": machine(), "zero": args.zero, "surfaces": args.surfaces,
-            "episodes": args.episodes, "seconds": time.perf_counter() - t0,
+            "episodes": args.episodes, "fresh_draws": args.fresh_draws,
+            "seconds": time.perf_counter() - t0,
             "command": f"python benchmarks/surface_spread.py --zero {args.zero} --surfaces "
-                       f"{args.surfaces} --episodes {args.episodes}"}
+                       f"{args.surfaces} --episodes {args.episodes}"
+                       + (f" --fresh-draws {args.fresh_draws}" if args.fresh_draws > 1
+                          else "")}
     out_path = Path(__file__).parent / "results" / (
         "surface_spread" + ("_zero_start" if args.zero == "start" else ""))
     write(rows, meta, out_path)
@@ -95,8 +116,10 @@ def write(rows: dict, meta: dict, out: Path) -> None:
         f"The shipped model as `palpate` runs it (zero {ZERO[meta['zero']]}, eig, "
         "+site+width+x), the simulator's Ecoflex, depths uniform in [2, 8] mm; "
         f"{meta['episodes']} nodule episodes per shared surface, all on the same episode "
-        f"keys; the fresh row: {meta['episodes'] * meta['surfaces']} episodes, each on "
-        "its own surface.", "",
+        f"keys; a fresh row: {meta['episodes'] * meta['surfaces']} episodes, each on "
+        "its own surface" + (f"; {meta['fresh_draws']} fresh draws on independent keys, and "
+                             "all of them pooled" if meta.get("fresh_draws", 1) > 1 else "")
+        + ".", "",
         "| surfaces | RMSE (mm) | mean error (mm) | 90 % coverage | 50 % coverage |",
         "|---|---|---|---|---|",
     ]
@@ -111,6 +134,13 @@ def write(rows: dict, meta: dict, out: Path) -> None:
               f"coverage sd {c90.std(ddof=1):.3f}; what {n} independent episodes alone would "
               f"give: about {np.mean(rm) / np.sqrt(2 * n):.3f} mm (normal errors) and "
               f"{np.sqrt(0.9 * 0.1 / n):.3f}."]
+    if "fresh surfaces, pooled" in rows:
+        o = rows["fresh surfaces, pooled"]["overall"]
+        se = {q: np.sqrt(o[f"coverage_{q}"] * (1 - o[f"coverage_{q}"]) / o["n"])
+              for q in (90, 50)}
+        lines += ["", f"Pooled over the fresh draws ({o['n']} detected nodule episodes): 90 % "
+                  f"coverage {o['coverage_90']:.3f} +- {se[90]:.3f}, 50 % coverage "
+                  f"{o['coverage_50']:.3f} +- {se[50]:.3f} (binomial standard errors)."]
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
 
 
