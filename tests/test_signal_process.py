@@ -76,6 +76,58 @@ def test_batched_process_equals_one_by_one():
         np.testing.assert_allclose(stacked.t_peak[i], one.t_peak, atol=1e-6)
 
 
+def test_padded_length_rounds_up_by_less_than_a_32nd():
+    from jaxpalp.signal.process import padded_length
+
+    rng = np.random.default_rng(12)
+    ns = np.concatenate([np.arange(1, 5000), rng.integers(5000, 10**7, 2000)])
+    m = np.array([padded_length(n) for n in ns])
+    assert np.all(m >= ns) and np.all(m - ns < np.maximum(ns / 32, 1))
+    np.testing.assert_array_equal(m[ns < 64], ns[ns < 64])
+    assert np.all(np.diff(m[:4999]) >= 0)  # monotone
+    assert all(padded_length(k) == k for k in m)  # a padded length is its own
+    assert len(set(m[(ns >= 2**14) & (ns < 2**15)])) <= 32  # 32 lengths per octave
+
+
+def test_sweeps_a_few_samples_apart_share_one_compiled_pipeline():
+    """process pads every stream past the recording's end (outside the sweeping period and
+    its guards): the features are the core's on the unpadded arrays, and sweeps of lengths
+    in one padded length compile the pipeline once."""
+    import jax.numpy as jnp
+    from test_signal_traces import make_sweep
+
+    from jaxpalp.signal.process import _inputs, padded_length, process_arrays
+
+    arrays, _ = make_sweep(5, direction="lateral", height_n=0.5, nodule_offset_mm=1.0)
+    n = arrays["force"].size
+    cuts = [k for k in range(0, 400, 97) if padded_length(n - k) == padded_length(n)]
+    assert len(cuts) >= 3
+    for i, k in enumerate(cuts):
+        cut = dict(arrays)
+        for name in ("force_time", "force", "indentation"):
+            cut[name] = arrays[name][: n - k]
+        cut["position_time"], cut["x"], cut["y"] = (arrays[v][: -1 - k % 3] for v in
+                                                    ("position_time", "x", "y"))
+        rec = SweepRecording.from_arrays(**cut)
+        before = process_arrays._cache_size()
+        got = sig.process(rec)
+        assert i == 0 or process_arrays._cache_size() == before, f"cut {k}: compiled again"
+        if 0 < i < len(cuts) - 1:
+            continue  # the reference (one more compiled core per length) at both ends
+        args, t_ref = _inputs(rec, jnp.float32, pad=False)
+        ref = process_arrays(*args, direction="lateral", force_rate_hz=rec.force_rate_hz,
+                             tactile_rate_hz=rec.tactile_rate_hz, nan_free=True)
+        assert np.asarray(args[1]).size == n - k
+        # equal up to float32 rounding (the filters run over another length): micro-newtons
+        for name, tol in (("prominence", 2e-5), ("x_n", 1e-4), ("y_n", 1e-4),
+                          ("peak_width_mm", 1e-3), ("sweep_end", 1e-6)):
+            want = np.asarray(getattr(ref, name)) + (t_ref if name == "sweep_end" else 0.0)
+            np.testing.assert_allclose(getattr(got, name), want, atol=tol,
+                                       err_msg=f"cut {k}: {name}")
+        np.testing.assert_allclose(got.t_peak, np.asarray(ref.t_peak) + t_ref, atol=1e-5)
+        np.testing.assert_allclose(got.tactile_map, ref.tactile_map, atol=1e-6)
+
+
 def test_nan_free_core_equals_the_gap_filling_core():
     # process() skips the gap filling when the host check finds no NaN; on NaN-free data
     # the two compiled variants must agree exactly.

@@ -28,6 +28,13 @@ Algorithm 1, lines 11-13 and 21, and paper Figs. 4, 5, 7:
    (``tactile_fit_ok`` says whether a fit was used); ``SignalParams.tactile_method``
    "fit" or "centroid" selects the others (docs/tactile.md).
 
+``process`` pads each stream on the host to the next of 32 lengths per octave
+(:func:`padded_length`: at most 1/32 longer), the samples past the recording's end holding
+its last value at its last step, so that the compiled pipeline serves every sweep of about
+the same duration: a rig's sweeps differ by a few samples, and each new length would
+otherwise compile the pipeline again (seconds, against milliseconds per sweep). The padding
+lies past the sweeping period and its guards, where no feature reads it.
+
 ``process`` validates on the host what jit cannot raise: a sweep with no motion along its
 axis or a sweeping period too short is a ``ValueError`` naming the field. Timestamps are
 shifted to start at 0 (on the host, float64) before the float32 computation, so epoch
@@ -259,8 +266,43 @@ def _peak_vertex(td, fd, t_max, w0, w1, half: int):
     return jnp.clip(jnp.where(concave, vertex, t_max), w0, w1)
 
 
-def _inputs(rec: SweepRecording, dtype) -> tuple[tuple, np.ndarray]:
-    """Arrays for process_arrays with each sweep's clock shifted to its first force time."""
+#: :func:`padded_length` rounds a stream's length up to one of this many lengths per octave.
+PAD_LENGTHS_PER_OCTAVE = 32
+
+
+def padded_length(n: int) -> int:
+    """The length ``process`` pads a stream of ``n`` samples to: ``n`` rounded up to a
+    multiple of 2^(floor(log2 n) - 5) (:data:`PAD_LENGTHS_PER_OCTAVE` lengths per octave;
+    at most n / 32 samples more), ``n`` itself below 64 samples."""
+    n = int(n)
+    if n < 2 * PAD_LENGTHS_PER_OCTAVE:
+        return n
+    step = 1 << (n.bit_length() - PAD_LENGTHS_PER_OCTAVE.bit_length())
+    return -(-n // step) * step
+
+
+def _pad_stream(times, *values, axis: int = -1):
+    """Times and values of one stream padded along ``axis`` (the sample axis of the values;
+    times: their last axis) to :func:`padded_length`: times continue at the last step,
+    values hold their last sample."""
+    n = times.shape[-1]
+    extra = padded_length(n) - n
+    if extra == 0 or n < 2:
+        return (times, *values)
+    step = times[..., -1:] - times[..., -2:-1]
+    tail = times[..., -1:] + step * np.arange(1, extra + 1, dtype=times.dtype)
+    out = [np.concatenate([times, tail], axis=-1)]
+    for v in values:
+        ax = axis % v.ndim
+        width = [(0, 0)] * v.ndim
+        width[ax] = (0, extra)
+        out.append(np.pad(v, width, mode="edge"))
+    return tuple(out)
+
+
+def _inputs(rec: SweepRecording, dtype, pad: bool = True) -> tuple[tuple, np.ndarray]:
+    """Arrays for process_arrays with each sweep's clock shifted to its first force time,
+    each stream padded to :func:`padded_length` (unless ``pad`` is False)."""
     t_ref = np.asarray(rec.force_time)[..., :1]
     args = [np.asarray(rec.force_time) - t_ref, np.asarray(rec.force, dtype),
             np.asarray(rec.position_time) - t_ref, np.asarray(rec.x, dtype),
@@ -275,6 +317,11 @@ def _inputs(rec: SweepRecording, dtype) -> tuple[tuple, np.ndarray]:
     args[0], args[2] = args[0].astype(dtype), args[2].astype(dtype)
     if args[6] is not None:
         args[6] = args[6].astype(dtype)
+    if pad:
+        args[0], args[1] = _pad_stream(args[0], args[1])
+        args[2], args[3], args[4] = _pad_stream(args[2], args[3], args[4])
+        if args[6] is not None:
+            args[6], args[7] = _pad_stream(args[6], args[7], axis=-2)
     return tuple(args), t_ref[..., 0]
 
 
