@@ -266,7 +266,8 @@ def _peak_vertex(td, fd, t_max, w0, w1, half: int):
     return jnp.clip(jnp.where(concave, vertex, t_max), w0, w1)
 
 
-#: :func:`padded_length` rounds a stream's length up to one of this many lengths per octave.
+#: :func:`padded_length` rounds a stream's length up to one of this many lengths per octave
+#: (a power of two).
 PAD_LENGTHS_PER_OCTAVE = 32
 
 
