@@ -118,7 +118,7 @@ def write(rows: dict, meta: dict, out: Path) -> None:
         f"{meta['episodes']} nodule episodes per shared surface, all on the same episode "
         f"keys; a fresh row: {meta['episodes'] * meta['surfaces']} episodes, each on "
         "its own surface" + (f"; {meta['fresh_draws']} fresh draws on independent keys, and "
-                             "all of them pooled" if meta.get("fresh_draws", 1) > 1 else "")
+                             "all of them pooled" if meta["fresh_draws"] > 1 else "")
         + ".", "",
         "| surfaces | RMSE (mm) | mean error (mm) | 90 % coverage | 50 % coverage |",
         "|---|---|---|---|---|",

@@ -86,7 +86,9 @@ def test_padded_length_rounds_up_by_less_than_a_32nd():
     np.testing.assert_array_equal(m[ns < 64], ns[ns < 64])
     assert np.all(np.diff(m[:4999]) >= 0)  # monotone
     assert all(padded_length(k) == k for k in m)  # a padded length is its own
-    assert len(set(m[(ns >= 2**14) & (ns < 2**15)])) <= 32  # 32 lengths per octave
+    # 32 steps per octave: an octave's lengths round up to its start plus j / 32 of it
+    assert {padded_length(k) for k in range(2**14, 2**15)} == {2**14 + 512 * j
+                                                            for j in range(33)}
 
 
 def test_sweeps_a_few_samples_apart_share_one_compiled_pipeline():

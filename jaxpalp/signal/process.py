@@ -273,8 +273,9 @@ PAD_LENGTHS_PER_OCTAVE = 32
 
 def padded_length(n: int) -> int:
     """The length ``process`` pads a stream of ``n`` samples to: ``n`` rounded up to a
-    multiple of 2^(floor(log2 n) - 5) (:data:`PAD_LENGTHS_PER_OCTAVE` lengths per octave;
-    at most n / 32 samples more), ``n`` itself below 64 samples."""
+    multiple of 2^floor(log2 n) / :data:`PAD_LENGTHS_PER_OCTAVE` (that many lengths per
+    octave; fewer than n / PAD_LENGTHS_PER_OCTAVE samples more), ``n`` itself below two
+    octaves' worth (2 x PAD_LENGTHS_PER_OCTAVE samples)."""
     n = int(n)
     if n < 2 * PAD_LENGTHS_PER_OCTAVE:
         return n
@@ -288,7 +289,7 @@ def _pad_stream(times, *values, axis: int = -1):
     values hold their last sample."""
     n = times.shape[-1]
     extra = padded_length(n) - n
-    if extra == 0 or n < 2:
+    if extra == 0:  # (always so below 2 x PAD_LENGTHS_PER_OCTAVE samples)
         return (times, *values)
     step = times[..., -1:] - times[..., -2:-1]
     tail = times[..., -1:] + step * np.arange(1, extra + 1, dtype=times.dtype)
