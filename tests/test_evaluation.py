@@ -320,12 +320,14 @@ def test_trace_level_episodes_on_raw_simulated_sweeps():
     # drawn from its own key (trace_surface), and the other episode sees another surface
     from jaxpalp.studies.episodes import trace_surface
 
+    # (the phantom's surface has a drawn surface's shapes: the same compiled program)
     f, xy_f, _ = trace_level(ctrl, phantom, probe, cells, jax.random.key(0), chunk=2,
                              fresh_surfaces=True)
+    assert _compiled_episodes.cache_info().misses == before.misses
     np.testing.assert_array_equal(xy_f, xy)
     own = phantom._replace(surface=trace_surface(k_geo, {}))
     g, _, _ = trace_level(ctrl, own, probe, cells, jax.random.key(0), chunk=2)
-    # (two compiled programs: equal up to float32 rounding)
+    # (the surface drawn in the program and on the host: equal up to float32 rounding)
     np.testing.assert_allclose([f.depth_mm[0], f.p_nodule[0]], [g.depth_mm[0], g.p_nodule[0]],
                                rtol=1e-4)
     assert abs(f.depth_mm[0] - out.depth_mm[0]) > 1e-3
@@ -333,3 +335,36 @@ def test_trace_level_episodes_on_raw_simulated_sweeps():
     assert not np.allclose(trace_surface(k1, {}).height_mm, own.surface.height_mm)
     with pytest.raises(ValueError, match="fresh_surfaces"):
         trace_level(ctrl, phantom, probe, cells, jax.random.key(0), fresh_surfaces="yes")
+
+
+def test_trace_program_shares_one_program_between_surface_modes_where_shapes_allow():
+    """The builder and parameters trace_level hands to run_batched (nothing compiled)."""
+    import jax.numpy as jnp
+
+    from jaxpalp import Grid, sim
+    from jaxpalp.studies.episodes import _default_protocols, _trace_program
+
+    lat, lon = _default_protocols()
+    probe, key = sim.vlm_probe(0.68), jax.random.key(0)
+    depth = jnp.asarray(Grid.paper().depths, jnp.float32)
+    span = jnp.zeros(2, jnp.float32)
+    rough = sim.ecoflex_phantom(surface=sim.random_surface(jax.random.key(3)))
+    flat = sim.ecoflex_phantom(surface=sim.flat_surface())
+
+    def program(phantom, fresh):
+        return _trace_program(probe, lat, lon, None, fresh, phantom, depth, span, key)
+
+    b_plain, p_plain = program(rough, False)
+    b_fresh, p_fresh = program(rough, {})
+    assert b_plain is b_fresh and len(p_plain) == len(p_fresh) == 4
+    assert not bool(p_plain[3]) and bool(p_fresh[3])
+    assert p_fresh[0].surface is rough.surface
+    # other surface settings are static: their own program
+    b_rms, p_rms = program(rough, {"rms_mm": 0.2})
+    assert b_rms is not b_plain and bool(p_rms[3])
+    # a flat surface: its own program without the switch; fresh ones replace it
+    b_flat, p_flat = program(flat, False)
+    assert len(p_flat) == 3 and b_flat is not b_plain
+    b_ff, p_ff = program(flat, {})
+    assert b_ff is b_plain and bool(p_ff[3])
+    assert p_ff[0].surface.height_mm.shape == rough.surface.height_mm.shape

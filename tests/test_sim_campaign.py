@@ -9,12 +9,14 @@ from jaxpalp.sim.campaign import campaign, unstack
 from jaxpalp.sim.campaign_io import CAMPAIGN_SCHEMA, check_campaign, load_campaign, save_campaign
 
 SHORT = dict(length_mm=48.0, approach_s=0.1, hold_s=0.1)
+BATCH_SIZES = []  # of every stack provisional_features is given
 
 
 def provisional_features(stacked):
     """Test-only features (the campaign's default is the signal pipeline): scipy
     Savitzky-Golay on the sweeping period, peak minus the lower of the two end levels."""
     n = stacked.force.shape[0]
+    BATCH_SIZES.append(n)
     out = {k: np.full(n, np.nan) for k in ("prominence", "t_peak_s", "x_n_mm", "y_n_mm")}
     for i in range(n):
         rec = unstack(stacked, i)
@@ -42,6 +44,8 @@ def small():
 def test_schema_and_contents(small):
     ds, kept = small
     check_campaign(ds)
+    # the short last batch is processed padded, as it is simulated: one batch shape
+    assert set(BATCH_SIZES) == {5} and len(BATCH_SIZES) >= 4
     assert ds.attrs["schema"] == CAMPAIGN_SCHEMA and ds.attrs["schema_version"] == 1
     assert ds.prominence.dims == ("direction", "stiffness", "condition", "trial")
     assert ds.prominence.shape == (2, 2, 2, 2)

@@ -441,14 +441,19 @@ def _keep_recordings(raw: RawSweep, idx, c: _Cells, conds, keep_raw: int, tissue
 
 def _store_features(raw: RawSweep, idx, c: _Cells, features_fn: FeaturesFn, tissue: str,
                     data: dict) -> None:
-    """The batch's features (``features_fn`` on the stacked recordings) into ``data``."""
+    """The batch's features (``features_fn`` on the stacked recordings) into ``data``.
+
+    ``features_fn`` sees the whole padded batch (its last cell repeated, as simulated):
+    one batch shape, so a short last batch does not compile the signal pipeline again.
+    """
     m = idx.size
-    stacked = stack_raw(RawSweep(*(a[:m] for a in raw)), _recording(raw, 0, idx[0], c, tissue),
-                        c.k_levels[c.ki[idx]], c.start[idx])
+    idx_p = np.concatenate([idx, np.full(c.batch_size - m, idx[-1])])
+    stacked = stack_raw(raw, _recording(raw, 0, idx[0], c, tissue),
+                        c.k_levels[c.ki[idx_p]], c.start[idx_p])
     feats = features_fn(stacked)
     di = DIRECTIONS.index(c.protocol.direction)
     for v in (*DATA_VARS, *(v for v in FEATURE_VARS if v in feats)):
-        vals = np.asarray(feats[v])
+        vals = np.asarray(feats[v])[:m]
         if v == "valid":
             vals = vals.astype(bool)
         data[v][di, c.ki[idx], c.ci[idx], c.ti[idx]] = vals

@@ -271,28 +271,34 @@ def trace_surface(key, surface_kwargs: dict):
 def trace_episode(ctrl: Controller, params, key, cell, *, probe, lateral_protocol,
                   longitudinal_protocol, signal_params=None,
                   fresh_surface: tuple | None = None) -> ControllerState:
-    """A trace-level episode: ``params = (phantom, depth of each cell in mm[, depth range])``.
+    """A trace-level episode: ``params = (phantom, depth of each cell in mm[, depth range[,
+    fresh]])``.
 
     The phantom's one nodule slot gets the cell's depth (absent for the no-nodule cell),
     or, where the depth range ``(lo, hi)`` (mm) has ``hi > lo``, a depth drawn uniformly
     in it (:func:`trace_depth`), and a random position with a random lateral line
     (:func:`trace_geometry`); with ``fresh_surface`` (the ``(name, value)`` pairs of
     ``jaxpalp.sim.random_surface``'s keyword arguments) the phantom's surface is replaced
-    by one drawn from the episode's key (:func:`trace_surface`). The sweeps are simulated
-    raw and processed by the signal pipeline
+    by one drawn from the episode's key (:func:`trace_surface`) where the traced boolean
+    ``fresh`` is True (its default), so that one program serves both kinds of episode
+    (the phantom's surface must then have the drawn surface's shapes). The sweeps are
+    simulated raw and processed by the signal pipeline
     (:func:`jaxpalp.studies.trace_sense.trace_sense`).
     """
     from .trace_sense import trace_sense
 
-    phantom, depth_of_cell, *depth_range = params  # (phantom, depths): the grid depths
+    phantom, depth_of_cell, *rest = params  # (phantom, depths): the grid depths
     k_geo, k_run = jax.random.split(key)
     geo = trace_geometry(k_geo, lateral_protocol.length_mm)
     depth = depth_of_cell[cell]
-    if depth_range:
-        span = depth_range[0]
+    if rest:
+        span = rest[0]
         depth = jnp.where(span[1] > span[0], trace_depth(k_geo, span), depth)
     if fresh_surface is not None:
-        phantom = phantom._replace(surface=trace_surface(k_geo, dict(fresh_surface)))
+        own = trace_surface(k_geo, dict(fresh_surface))
+        if len(rest) > 1:  # a traced choice between the drawn and the phantom's surface
+            own = jax.tree.map(lambda a, b: jnp.where(rest[1], a, b), own, phantom.surface)
+        phantom = phantom._replace(surface=own)
     ph = phantom._replace(
         nodule_depth_mm=depth[None],
         nodule_x_mm=geo.nodule_xy[0][None],
@@ -328,6 +334,31 @@ def _trace_builder(probe, lat_p, lon_p, signal_params, fresh_surface=None):
             trace_episode, probe=probe, lateral_protocol=lat_p, longitudinal_protocol=lon_p,
             signal_params=signal_params, fresh_surface=fresh_surface))
     return _TRACE_BUILDERS[k][1]
+
+
+def _trace_program(probe, lat_p, lon_p, signal_params, fresh_surfaces, phantom,
+                   depth_of_cell, span, key):
+    """The builder and its parameters for :func:`trace_level`.
+
+    Episodes on the phantom's surface and on fresh default surfaces share one program
+    (a traced switch, :func:`trace_episode`) where the phantom's surface has the drawn
+    surface's shapes, as a random surface of the same settings has: a study that runs
+    both compiles the simulator, the signal pipeline and the controller once (about 20 s
+    on a 2-core CPU). A surface of other shapes (a flat one) gets a program without it.
+    """
+    kw = fresh_surfaces if isinstance(fresh_surfaces, dict) else {}
+    drawn = jax.eval_shape(lambda k: trace_surface(k, kw), key)
+    same = all(a.shape == np.shape(b) and a.dtype == jnp.asarray(b).dtype
+               for a, b in zip(drawn, phantom.surface, strict=True))
+    if fresh_surfaces is False and not same:
+        return (_trace_builder(probe, lat_p, lon_p, signal_params, None),
+                (phantom, depth_of_cell, span))
+    if not same:  # fresh surfaces only: the phantom's is never read
+        phantom = phantom._replace(surface=jax.tree.map(
+            lambda a: jnp.zeros(a.shape, a.dtype), drawn))
+    fresh = jnp.asarray(fresh_surfaces is not False)
+    return (_trace_builder(probe, lat_p, lon_p, signal_params, tuple(sorted(kw.items()))),
+            (phantom, depth_of_cell, span, fresh))
 
 
 def trace_level(
@@ -395,10 +426,9 @@ def trace_level(
     if fresh_surfaces is not False and not isinstance(fresh_surfaces, dict):
         raise ValueError(f"fresh_surfaces: expected a bool or a dict of random_surface's "
                          f"keyword arguments, got {type(fresh_surfaces).__name__}")
-    fresh = None if fresh_surfaces is False else tuple(sorted(fresh_surfaces.items()))
-    builder = _trace_builder(probe, lat_p, lon_p, signal_params, fresh)
-    out, states = run_batched(ctrl, cells, key,
-                              episode=(builder, (phantom, depth_of_cell, span)), **kwargs)
+    builder, params = _trace_program(probe, lat_p, lon_p, signal_params, fresh_surfaces,
+                                     phantom, depth_of_cell, span, key)
+    out, states = run_batched(ctrl, cells, key, episode=(builder, params), **kwargs)
     n = len(np.asarray(cells))
     keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(key, i))[0])(jnp.arange(n))
     xy = np.asarray(jax.vmap(lambda k: trace_geometry(k, lat_p.length_mm).nodule_xy)(keys))
