@@ -140,14 +140,14 @@ def fit_width(width_mm, prominence, depths_mm, stiffnesses, *, log_f_ref=None,
     def model(lw, v, c, df):
         width_model(lw, v, c, df, n_conditions=depths.size, n_stiffness=ks.size)
 
-    # chains start at no line effect and the conditions' campaign means: NumPyro's uniform
-    # start would put the (centred) line effects far out of their scale
+    # chains start at no line effect, no site share and the conditions' campaign means:
+    # NumPyro's uniform start would put the (centred) line effects far out of their scale
     n_c = depths.size
     with np.errstate(invalid="ignore"):
         start = np.stack([np.nanmean(np.where(valid[cond == c], log_w[cond == c], np.nan),
                                      axis=(0, 2)) for c in range(n_c)])
     init = {"mean": np.nan_to_num(start, nan=float(np.mean(log_w[valid]))),
-            "u": np.zeros(log_w.shape[0]), "gamma_z": np.zeros(n_c),
+            "u": np.zeros(log_w.shape[0]), "gamma": np.zeros(n_c),
             "line_sd_z": np.zeros(n_c)}
     mcmc = nuts_sampler(model, nuts, progress=progress, init_values=init)
     res = run_nuts(mcmc, (log_w, valid, cond, delta), jax.random.PRNGKey(seed),

@@ -16,9 +16,9 @@ log W at the model's z = 0, whatever sweeps that curve was fitted on. The width'
 the site factor gamma_c and the line sd tau_c are per condition: they can change with depth
 (docs/equations.md, "Peak width"). They are partially pooled, gamma_c ~ N(gamma_0,
 s_gamma^2) and log tau_c ~ N(log tau_0, s_tau^2), so that a campaign of few lines borrows
-from its other conditions. Weakly informative priors; NUTS with the conditions' spreads
-non-centred and the line effects centred (a line's sweeps pin its effect far tighter than
-tau does; ``fitting.width.fit_width``).
+from its other conditions. Weakly informative priors; NUTS with gamma_c and the line
+effects centred (a condition's lines pin its gamma, and a line's sweeps its effect, far
+tighter than their spreads do) and log tau_c non-centred (``fitting.width.fit_width``).
 
 On the controller's grid (:class:`jaxpalp.width.WidthEffect`): m interpolated in depth
 between the conditions by a monotone cubic (``scipy.interpolate.PchipInterpolator``, per
@@ -76,15 +76,16 @@ def width_model(log_w, valid, condition_of_line, delta_f, *, n_conditions: int,
     centre = jnp.sum(jnp.where(valid, log_w, 0.0)) / jnp.maximum(jnp.sum(valid), 1)
     mean = numpyro.sample("mean", dist.Normal(centre, 1.0).expand([n_conditions, n_stiffness])
                           .to_event(2))
-    # per condition, partially pooled (non-centred): the share of the site factor and the
-    # line residual's sd
+    # per condition, partially pooled: the share of the site factor (centred: measured on a
+    # 16-line design, the non-centred form left NUTS at its tree-depth cap in 44 % of draws,
+    # 675 leapfrog steps a draw against 123; on 5 lines 230 against 64) and the line
+    # residual's sd (non-centred)
     g0 = numpyro.sample("gamma_0", dist.Normal(0.0, 1.0))
     g_spread = numpyro.sample("gamma_spread", dist.HalfNormal(GAMMA_SPREAD_PRIOR))
     t0 = numpyro.sample("line_sd_0", dist.LogNormal(np.log(LINE_SD_PRIOR_MEDIAN), 1.0))
     t_spread = numpyro.sample("line_sd_spread", dist.HalfNormal(LOG_LINE_SD_SPREAD_PRIOR))
     with numpyro.plate("condition", n_conditions):
-        gamma = numpyro.deterministic(
-            "gamma", g0 + g_spread * numpyro.sample("gamma_z", dist.Normal(0.0, 1.0)))
+        gamma = numpyro.sample("gamma", dist.Normal(g0, g_spread))
         tau = numpyro.deterministic(
             "line_sd", t0 * jnp.exp(t_spread * numpyro.sample("line_sd_z", dist.Normal(0.0, 1.0))))
     omega = numpyro.sample("within_sd", dist.LogNormal(np.log(WITHIN_SD_PRIOR_MEDIAN), 1.0)
