@@ -76,10 +76,9 @@ def width_model(log_w, valid, condition_of_line, delta_f, *, n_conditions: int,
     centre = jnp.sum(jnp.where(valid, log_w, 0.0)) / jnp.maximum(jnp.sum(valid), 1)
     mean = numpyro.sample("mean", dist.Normal(centre, 1.0).expand([n_conditions, n_stiffness])
                           .to_event(2))
-    # per condition, partially pooled: the share of the site factor (centred: measured on a
-    # 16-line design, the non-centred form left NUTS at its tree-depth cap in 44 % of draws,
-    # 675 leapfrog steps a draw against 123; on 5 lines 230 against 64) and the line
-    # residual's sd (non-centred)
+    # per condition, partially pooled: the share of the site factor (centred: a condition's
+    # lines pin it; non-centred, NUTS ran at its tree-depth cap on a 16-line design) and
+    # the line residual's sd (non-centred)
     g0 = numpyro.sample("gamma_0", dist.Normal(0.0, 1.0))
     g_spread = numpyro.sample("gamma_spread", dist.HalfNormal(GAMMA_SPREAD_PRIOR))
     t0 = numpyro.sample("line_sd_0", dist.LogNormal(np.log(LINE_SD_PRIOR_MEDIAN), 1.0))

@@ -343,8 +343,8 @@ def _trace_program(probe, lat_p, lon_p, signal_params, fresh_surfaces, phantom,
     Episodes on the phantom's surface and on fresh default surfaces share one program
     (a traced switch, :func:`trace_episode`) where the phantom's surface has the drawn
     surface's shapes, as a random surface of the same settings has: a study that runs
-    both compiles the simulator, the signal pipeline and the controller once (about 20 s
-    on a 2-core CPU). A surface of other shapes (a flat one) gets a program without it.
+    both compiles the simulator, the signal pipeline and the controller once, not twice.
+    A surface of other shapes (a flat one) gets a program without the switch.
     """
     kw = fresh_surfaces if isinstance(fresh_surfaces, dict) else {}
     drawn = jax.eval_shape(lambda k: trace_surface(k, kw), key)
