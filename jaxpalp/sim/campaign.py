@@ -186,10 +186,14 @@ class _Cells(NamedTuple):
     batch_size: int
 
 
+def _padded(idx: np.ndarray, batch_size: int) -> np.ndarray:
+    """``idx`` with its last cell repeated up to ``batch_size`` (one compiled shape)."""
+    return np.concatenate([idx, np.full(batch_size - idx.size, idx[-1])])
+
+
 def _simulate_batch(idx: np.ndarray, c: _Cells) -> RawSweep:
     """Raw sweeps of the cells ``idx`` (padded to the batch size: one compiled shape)."""
-    pad = c.batch_size - idx.size
-    idx_p = np.concatenate([idx, np.full(pad, idx[-1])]) if pad else idx
+    idx_p = _padded(idx, c.batch_size)
     flat = (c.ki[idx_p] * c.n_c + c.ci[idx_p]) * c.n_t + c.ti[idx_p]
     keys = _fold_keys(c.key, jnp.asarray(flat))
     ph = c.phantom._replace(
@@ -447,7 +451,7 @@ def _store_features(raw: RawSweep, idx, c: _Cells, features_fn: FeaturesFn, tiss
     one batch shape, so a short last batch does not compile the signal pipeline again.
     """
     m = idx.size
-    idx_p = np.concatenate([idx, np.full(c.batch_size - m, idx[-1])])
+    idx_p = _padded(idx, c.batch_size)
     stacked = stack_raw(raw, _recording(raw, 0, idx[0], c, tissue),
                         c.k_levels[c.ki[idx_p]], c.start[idx_p])
     feats = features_fn(stacked)
